@@ -1,0 +1,286 @@
+//! Value functions on disk: `value_<name>.npy` (float32, C order, axes `(dx, dv, dy)`, loads
+//! with `numpy.load`) and `value_<name>.json`, a sidecar with the grid, the full
+//! configuration, the scheme, the solver version, timings, the unsafe volume and the sha256
+//! of the `.npy` file. Loading checks the hash, the shape and the configuration.
+
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+use ndarray::Array3;
+use ndarray_npy::{ReadNpyExt, WriteNpyExt};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::config::{Config, ValueFunctionName};
+use crate::reach::grid::{AXIS_NAMES, Grid};
+use crate::reach::{Solution, ValueFunction};
+
+/// Version of the sidecar format.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// The sidecar of a value-function artifact.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ValueFunctionMeta {
+    /// Sidecar format version.
+    pub format_version: u32,
+    /// Always `"value-function"`.
+    pub kind: String,
+    /// `nominal` or `comfort`.
+    pub name: ValueFunctionName,
+    /// Version of the cyclesafe solver that wrote it.
+    pub solver_version: String,
+    /// Axis names in storage order.
+    pub axis_order: [String; 3],
+    /// Element type of the array (`float32`).
+    pub dtype: String,
+    /// The grid.
+    pub grid: Grid,
+    /// Scheme summary, for people: spatial, time, dissipation, boundary, CFL.
+    pub scheme: SchemeMeta,
+    /// Horizon [s].
+    pub horizon: f64,
+    /// Time steps taken.
+    pub time_steps: usize,
+    /// Step length [s].
+    pub dt: f64,
+    /// Wall time of the solve [s].
+    pub wall_time_s: f64,
+    /// Fraction of grid nodes with `V <= 0`.
+    pub unsafe_volume_fraction: f64,
+    /// Fraction of grid nodes with the startled disturbance box.
+    pub startled_fraction: f64,
+    /// sha256 of the `.npy` file, hex.
+    pub npy_sha256: String,
+    /// The full configuration the artifact was computed with.
+    pub config: Config,
+}
+
+/// The numerical scheme, as recorded.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SchemeMeta {
+    /// Spatial derivatives.
+    pub spatial: crate::config::SpatialScheme,
+    /// Time integrator.
+    pub time: crate::config::TimeScheme,
+    /// CFL number.
+    pub cfl: f64,
+    /// Numerical Hamiltonian.
+    pub hamiltonian: String,
+    /// Boundary condition.
+    pub boundary: String,
+    /// Post-processing after each step.
+    pub postprocess: String,
+}
+
+/// Why an artifact could not be written or loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ArtifactError {
+    /// A file is missing.
+    #[error("{path} is missing; run `cyclesafe precompute` (with the same configuration) to create it")]
+    Missing {
+        /// The missing file.
+        path: PathBuf,
+    },
+    /// A file cannot be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The `.npy` file's bytes do not match the sidecar's hash.
+    #[error(
+        "{path} is corrupt: its sha256 is {actual} but the sidecar records {recorded}; delete it and rerun `cyclesafe precompute`"
+    )]
+    HashMismatch {
+        /// The file.
+        path: PathBuf,
+        /// Hash of the bytes on disk.
+        actual: String,
+        /// Hash in the sidecar.
+        recorded: String,
+    },
+    /// The sidecar or the array cannot be parsed, or they disagree.
+    #[error("{path} is not a valid value-function artifact: {message}; rerun `cyclesafe precompute --force`")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The artifact was computed with another configuration.
+    #[error(
+        "{path} was computed with a different configuration ({differences}); rerun `cyclesafe precompute` with the current configuration"
+    )]
+    ConfigMismatch {
+        /// The sidecar.
+        path: PathBuf,
+        /// The differing keys, `key: artifact value -> current value`.
+        differences: String,
+    },
+}
+
+/// Paths of the two files of a named value function in `dir`.
+pub fn value_paths(dir: &Path, name: ValueFunctionName) -> (PathBuf, PathBuf) {
+    let stem = format!("value_{}", name.as_str());
+    (dir.join(format!("{stem}.npy")), dir.join(format!("{stem}.json")))
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    format!("{:x}", Sha256::digest(bytes))
+}
+
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> ArtifactError + '_ {
+    move |source| {
+        if source.kind() == std::io::ErrorKind::NotFound {
+            ArtifactError::Missing { path: path.to_owned() }
+        } else {
+            ArtifactError::Io { path: path.to_owned(), source }
+        }
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename, so that a crash never
+/// leaves a half-written artifact under the real name.
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ArtifactError> {
+    let tmp = path.with_extension("partial");
+    std::fs::write(&tmp, bytes).map_err(io_error(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_error(path))
+}
+
+/// The parts of the configuration a value function depends on.
+fn relevant_config(config: &Config, name: ValueFunctionName) -> serde_json::Value {
+    let mut v = serde_json::json!({
+        "dynamics": config.dynamics,
+        "reachability": config.reachability,
+    });
+    if name == ValueFunctionName::Comfort {
+        v["comfort"] = serde_json::json!(config.comfort);
+    }
+    v
+}
+
+/// Leaf paths where `a` and `b` differ, as `key: a -> b`.
+fn differences(prefix: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            for k in keys {
+                let path = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                differences(&path, x.get(k).unwrap_or(&Value::Null), y.get(k).unwrap_or(&Value::Null), out);
+            }
+        }
+        _ if a != b => out.push(format!("{prefix}: {a} -> {b}")),
+        _ => {}
+    }
+}
+
+/// Writes a solved value function and its sidecar; returns the sidecar.
+pub fn write_value_function(
+    dir: &Path,
+    name: ValueFunctionName,
+    config: &Config,
+    grid: &Grid,
+    solution: &Solution,
+    startled_fraction: f64,
+) -> Result<ValueFunctionMeta, ArtifactError> {
+    std::fs::create_dir_all(dir).map_err(io_error(dir))?;
+    let (npy_path, json_path) = value_paths(dir, name);
+    let mut bytes = Vec::with_capacity(solution.values.len() * 4 + 128);
+    solution
+        .values
+        .write_npy(&mut bytes)
+        .map_err(|e| ArtifactError::Invalid { path: npy_path.clone(), message: e.to_string() })?;
+    let unsafe_nodes = solution.values.iter().filter(|&&v| v <= 0.0).count();
+    let r = &config.reachability;
+    let meta = ValueFunctionMeta {
+        format_version: FORMAT_VERSION,
+        kind: "value-function".into(),
+        name,
+        solver_version: env!("CARGO_PKG_VERSION").into(),
+        axis_order: AXIS_NAMES.map(String::from),
+        dtype: "float32".into(),
+        grid: *grid,
+        scheme: SchemeMeta {
+            spatial: r.spatial_scheme,
+            time: r.time_scheme,
+            cfl: r.cfl,
+            hamiltonian: "local Lax-Friedrichs".into(),
+            boundary: "linear extrapolation".into(),
+            postprocess: "V = min(V, g) after every step (avoid tube)".into(),
+        },
+        horizon: r.horizon,
+        time_steps: solution.steps,
+        dt: solution.dt,
+        wall_time_s: solution.wall_time.as_secs_f64(),
+        unsafe_volume_fraction: unsafe_nodes as f64 / solution.values.len() as f64,
+        startled_fraction,
+        npy_sha256: sha256_hex(&bytes),
+        config: config.clone(),
+    };
+    let json = serde_json::to_vec_pretty(&meta).expect("the sidecar always serialises");
+    write_atomically(&npy_path, &bytes)?;
+    write_atomically(&json_path, &json)?;
+    Ok(meta)
+}
+
+/// Reads the sidecar of a named value function.
+pub fn read_meta(dir: &Path, name: ValueFunctionName) -> Result<ValueFunctionMeta, ArtifactError> {
+    let (_, json_path) = value_paths(dir, name);
+    let text = std::fs::read(&json_path).map_err(io_error(&json_path))?;
+    serde_json::from_slice(&text)
+        .map_err(|e| ArtifactError::Invalid { path: json_path.clone(), message: e.to_string() })
+}
+
+/// Checks that an artifact was computed with `config`'s dynamics, reachability settings and
+/// (for `comfort`) comfort map.
+pub fn check_config(meta: &ValueFunctionMeta, config: &Config, json_path: &Path) -> Result<(), ArtifactError> {
+    let (recorded, current) = (relevant_config(&meta.config, meta.name), relevant_config(config, meta.name));
+    let mut diffs = Vec::new();
+    differences("", &recorded, &current, &mut diffs);
+    if diffs.is_empty() {
+        Ok(())
+    } else {
+        Err(ArtifactError::ConfigMismatch { path: json_path.to_owned(), differences: diffs.join("; ") })
+    }
+}
+
+/// Loads a named value function, verifying the hash, the shape and the configuration.
+pub fn load_value_function(
+    dir: &Path,
+    name: ValueFunctionName,
+    config: &Config,
+) -> Result<(ValueFunction, ValueFunctionMeta), ArtifactError> {
+    let (npy_path, json_path) = value_paths(dir, name);
+    let meta = read_meta(dir, name)?;
+    if meta.format_version != FORMAT_VERSION || meta.name != name {
+        return Err(ArtifactError::Invalid {
+            path: json_path,
+            message: format!(
+                "format version {} for `{}`, expected version {FORMAT_VERSION} for `{}`",
+                meta.format_version,
+                meta.name.as_str(),
+                name.as_str()
+            ),
+        });
+    }
+    check_config(&meta, config, &json_path)?;
+    let bytes = std::fs::read(&npy_path).map_err(io_error(&npy_path))?;
+    let actual = sha256_hex(&bytes);
+    if actual != meta.npy_sha256 {
+        return Err(ArtifactError::HashMismatch { path: npy_path, actual, recorded: meta.npy_sha256 });
+    }
+    let values = Array3::<f32>::read_npy(Cursor::new(&bytes))
+        .map_err(|e| ArtifactError::Invalid { path: npy_path.clone(), message: e.to_string() })?;
+    if values.shape() != meta.grid.shape() {
+        return Err(ArtifactError::Invalid {
+            path: npy_path,
+            message: format!("array shape {:?} differs from the grid {:?}", values.shape(), meta.grid.shape()),
+        });
+    }
+    Ok((ValueFunction::new(meta.grid, values), meta))
+}

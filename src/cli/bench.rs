@@ -1,0 +1,130 @@
+//! `cyclesafe bench ...`: programs that print speed and memory, never timed tests.
+
+use std::ops::ControlFlow;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+
+use crate::config::{AxisConfig, ComfortMapSource, Config, RegionConfig};
+use crate::reach::ReachProblem;
+
+/// Benchmarks.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Solver wall time, node updates per second and peak memory for the default grid
+    /// (121 x 81 x 33) and a large one (241 x 161 x 65), with 1 and 2 threads.
+    Solver {
+        /// Grids to run: `default`, `large` (comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "default,large")]
+        grids: Vec<String>,
+        /// Thread counts to run (comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Runs per case; the fastest is reported.
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
+        /// Solve the comfort-aware game (a box per node) instead of the nominal one, using
+        /// the configured comfort map or, without one, a startled box within 8 m x 2 m.
+        #[arg(long)]
+        per_node: bool,
+    },
+}
+
+/// Peak resident memory of this process [bytes], from `/proc/self/status` (Linux).
+pub(crate) fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Resets the peak-memory mark so the next reading covers only what follows (Linux).
+pub(crate) fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+fn grid_for(name: &str, base: &Config) -> Result<Config> {
+    let mut c = base.clone();
+    let g = &mut c.reachability.grid;
+    match name {
+        "default" => {
+            *g = Config::defaults().reachability.grid;
+        }
+        "large" => {
+            g.dx = AxisConfig { min: -20.0, max: 40.0, nodes: 241 };
+            g.dv = AxisConfig { min: -10.0, max: 10.0, nodes: 161 };
+            g.dy = AxisConfig { min: -4.0, max: 4.0, nodes: 65 };
+        }
+        other => anyhow::bail!("unknown grid `{other}`; use default or large"),
+    }
+    c.validate()?;
+    Ok(c)
+}
+
+/// Runs `cyclesafe bench ...`.
+pub fn run(config: &Config, cmd: &BenchCommand) -> Result<()> {
+    match cmd {
+        BenchCommand::Solver { grids, threads, repeat, per_node } => {
+            let cpu = std::fs::read_to_string("/proc/cpuinfo")
+                .ok()
+                .and_then(|s| {
+                    s.lines()
+                        .find(|l| l.starts_with("model name"))
+                        .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
+                })
+                .unwrap_or_else(|| "unknown CPU".into());
+            println!(
+                "solver benchmark: {cpu}, {} logical CPUs",
+                std::thread::available_parallelism().map_or(0, |n| n.get())
+            );
+            println!(
+                "scheme {:?} + {:?}, CFL {}, T = {} s, {} game; one update = one node through one full time step",
+                config.reachability.spatial_scheme,
+                config.reachability.time_scheme,
+                config.reachability.cfl,
+                config.reachability.horizon,
+                if *per_node { "per-node (comfort) box" } else { "uniform (nominal) box" }
+            );
+            println!();
+            println!("| grid | nodes | steps | threads | wall time [s] | node updates/s | peak RSS [MiB] |");
+            println!("|---|---:|---:|---:|---:|---:|---:|");
+            for name in grids {
+                let mut c = grid_for(name, config)?;
+                if *per_node && c.comfort.map == ComfortMapSource::None {
+                    c.comfort.map = ComfortMapSource::Boxes;
+                    c.comfort.discomfort_boxes =
+                        vec![RegionConfig { dx: Some([-8.0, 8.0].into()), dv: None, dy: Some([-2.0, 2.0].into()) }];
+                }
+                let problem = ReachProblem::from_config(&c);
+                let game = if *per_node {
+                    problem.game(problem.configured_comfort_field(&c).context("no comfort map configured")?)
+                } else {
+                    problem.nominal_game()
+                };
+                let [n0, n1, n2] = problem.grid.shape();
+                for &t in threads {
+                    let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build()?;
+                    let mut best: Option<(Duration, usize)> = None;
+                    reset_peak_rss();
+                    for _ in 0..(*repeat).max(1) {
+                        let solution = pool.install(|| problem.solve(&game, |_| ControlFlow::Continue(())))?;
+                        if best.is_none_or(|(w, _)| solution.wall_time < w) {
+                            best = Some((solution.wall_time, solution.steps));
+                        }
+                    }
+                    let (wall, steps) = best.expect("at least one run");
+                    let updates = problem.grid.len() as f64 * steps as f64 / wall.as_secs_f64();
+                    let peak = peak_rss_bytes().map_or("n/a".into(), |b| format!("{:.0}", b as f64 / 1048576.0));
+                    println!(
+                        "| {name} {n0}x{n1}x{n2} | {} | {steps} | {t} | {:.3} | {:.3e} | {peak} |",
+                        problem.grid.len(),
+                        wall.as_secs_f64(),
+                        updates
+                    );
+                }
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,104 @@
+//! The command-line interface: one binary, one subcommand per job.
+
+mod bench;
+mod plot;
+mod precompute;
+mod query;
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand};
+
+use crate::config::Config;
+
+/// cyclesafe: safe passing and following of cyclists (HJ reachability + comfort + DQN).
+#[derive(Debug, Parser)]
+#[command(name = "cyclesafe", version, about, long_about = None)]
+pub struct Cli {
+    /// Options shared by every subcommand.
+    #[command(flatten)]
+    pub global: GlobalArgs,
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Options shared by every subcommand.
+#[derive(Debug, Args)]
+pub struct GlobalArgs {
+    /// Configuration file laid over the defaults (only the keys it changes).
+    #[arg(long, global = true, env = "CYCLESAFE_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Built-in profile: `default`, or `quick` (coarse grid, tiny budgets).
+    #[arg(long, global = true, env = "CYCLESAFE_PROFILE")]
+    pub profile: Option<String>,
+    /// Override one key, e.g. `--set reachability.cfl=0.5` (repeatable; applied last).
+    #[arg(long = "set", global = true, value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+}
+
+impl GlobalArgs {
+    /// The effective configuration.
+    pub fn load_config(&self) -> Result<Config> {
+        Ok(Config::load(self.profile.as_deref(), self.config.as_deref(), &self.overrides)?)
+    }
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Show or check the configuration.
+    #[command(subcommand)]
+    Config(ConfigCommand),
+    /// Compute the artifacts: the nominal value function, and the comfort-aware one when a
+    /// comfort map is configured. Up-to-date artifacts are kept.
+    Precompute(precompute::PrecomputeArgs),
+    /// Query a value function at one state (prints JSON).
+    Value(query::ValueArgs),
+    /// Draw pictures.
+    #[command(subcommand)]
+    Plot(plot::PlotCommand),
+    /// Benchmarks that print numbers.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+}
+
+/// `cyclesafe config ...`.
+#[derive(Debug, Subcommand)]
+pub enum ConfigCommand {
+    /// Print the effective configuration as TOML.
+    Show,
+    /// Validate the configuration and say so.
+    Check,
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<()> {
+    let config = cli.global.load_config()?;
+    match cli.command {
+        Command::Config(ConfigCommand::Show) => {
+            print!("{}", config.to_toml());
+            Ok(())
+        }
+        Command::Config(ConfigCommand::Check) => {
+            println!("configuration is valid");
+            Ok(())
+        }
+        Command::Precompute(args) => precompute::run(&config, &args),
+        Command::Value(args) => query::run(&config, &args),
+        Command::Plot(cmd) => plot::run(&config, &cmd),
+        Command::Bench(cmd) => bench::run(&config, &cmd),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn command_line_definition_is_consistent() {
+        Cli::command().debug_assert();
+    }
+}

@@ -1,0 +1,139 @@
+//! `cyclesafe precompute`: solve and write the value functions.
+
+use std::ops::ControlFlow;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::artifact::{self, ArtifactError, ValueFunctionMeta};
+use crate::config::{Config, ValueFunctionName};
+use crate::reach::compare::extra_unsafe;
+use crate::reach::{CyclistVehicleGame, ReachProblem, ValueFunction};
+
+/// Options of `cyclesafe precompute`.
+#[derive(Debug, Args)]
+pub struct PrecomputeArgs {
+    /// Recompute even artifacts that are up to date.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// A progress bar over solver steps (drawn only on a terminal).
+pub(crate) fn step_bar(label: &str) -> ProgressBar {
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix:>9} [{bar:40.cyan/blue}] {pos}/{len} steps  {elapsed_precise} (eta {eta})",
+        )
+        .expect("the progress template is valid")
+        .progress_chars("=> "),
+    );
+    bar.set_prefix(label.to_owned());
+    bar
+}
+
+/// Solves `game` with a progress bar and writes it as artifact `name`.
+fn solve_and_write(
+    config: &Config,
+    problem: &ReachProblem,
+    name: ValueFunctionName,
+    game: &CyclistVehicleGame,
+) -> Result<(ValueFunction, ValueFunctionMeta)> {
+    let bar = step_bar(name.as_str());
+    let solution = problem
+        .solve(game, |p| {
+            bar.set_length(p.steps as u64);
+            bar.set_position(p.step as u64);
+            ControlFlow::Continue(())
+        })
+        .with_context(|| format!("solving the {} value function", name.as_str()))?;
+    bar.finish_and_clear();
+    let startled = game.cyclist.non_first_fraction();
+    let meta =
+        artifact::write_value_function(config.artifacts_dir(), name, config, &problem.grid, &solution, startled)?;
+    Ok((ValueFunction::new(problem.grid, solution.values), meta))
+}
+
+/// Loads artifact `name` if it is present, intact and made with this configuration.
+fn up_to_date(config: &Config, name: ValueFunctionName) -> Result<Option<(ValueFunction, ValueFunctionMeta)>> {
+    match artifact::load_value_function(config.artifacts_dir(), name, config) {
+        Ok(found) => Ok(Some(found)),
+        Err(ArtifactError::Missing { .. } | ArtifactError::ConfigMismatch { .. }) => Ok(None),
+        Err(e @ (ArtifactError::HashMismatch { .. } | ArtifactError::Invalid { .. })) => {
+            tracing::warn!("{e}; recomputing");
+            Ok(None)
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Runs `cyclesafe precompute`.
+pub fn run(config: &Config, args: &PrecomputeArgs) -> Result<()> {
+    let started = Instant::now();
+    let problem = ReachProblem::from_config(config);
+    let mut jobs = vec![(ValueFunctionName::Nominal, problem.nominal_game())];
+    if let Some(field) = problem.configured_comfort_field(config) {
+        jobs.push((ValueFunctionName::Comfort, problem.game(field)));
+    }
+    let [n0, n1, n2] = problem.grid.shape();
+    eprintln!(
+        "precompute: grid {n0} x {n1} x {n2} = {} nodes, T = {} s, {:?} + {:?}, CFL {}",
+        problem.grid.len(),
+        problem.horizon,
+        problem.settings.spatial,
+        problem.settings.time,
+        problem.settings.cfl
+    );
+    let mut done = Vec::new();
+    for (name, game) in &jobs {
+        let cached = if args.force { None } else { up_to_date(config, *name)? };
+        let (vf, meta, fresh) = match cached {
+            Some((vf, meta)) => (vf, meta, false),
+            None => {
+                let (vf, meta) = solve_and_write(config, &problem, *name, game)?;
+                (vf, meta, true)
+            }
+        };
+        print_summary(config.artifacts_dir(), &meta, fresh);
+        done.push((*name, vf));
+    }
+    if let [(_, nominal), (_, comfort)] = &done[..] {
+        let extra = extra_unsafe(nominal, comfort);
+        println!(
+            "extra unsafe region (comfort unsafe, nominal safe): {} nodes = {:.2} % of the grid",
+            extra.nodes,
+            100.0 * extra.fraction
+        );
+        if let (Some(b), Some(c)) = (extra.bounds, extra.centroid) {
+            println!(
+                "  within dx [{:.1}, {:.1}] m, dv [{:.1}, {:.1}] m/s, dy [{:.1}, {:.1}] m; centroid ({:.1} m, {:.1} m/s, {:.1} m)",
+                b[0].lo, b[0].hi, b[1].lo, b[1].hi, b[2].lo, b[2].hi, c[0], c[1], c[2]
+            );
+        }
+    }
+    println!("precompute finished in {:.1} s", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn print_summary(dir: &Path, meta: &ValueFunctionMeta, fresh: bool) {
+    let (npy, _) = artifact::value_paths(dir, meta.name);
+    println!(
+        "{:>8}: {} ({}; {} steps of {:.4} s, solved in {:.2} s{}); unsafe volume {:.2} %{}",
+        meta.name.as_str(),
+        npy.display(),
+        if fresh { "written" } else { "up to date" },
+        meta.time_steps,
+        meta.dt,
+        meta.wall_time_s,
+        if fresh { "" } else { " earlier" },
+        100.0 * meta.unsafe_volume_fraction,
+        if meta.startled_fraction > 0.0 {
+            format!(", startled box on {:.2} % of nodes", 100.0 * meta.startled_fraction)
+        } else {
+            String::new()
+        }
+    );
+}

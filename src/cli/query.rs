@@ -1,0 +1,74 @@
+//! `cyclesafe value`: query a value function at one state.
+
+use anyhow::Result;
+use clap::Args;
+use serde_json::json;
+
+use crate::artifact;
+use crate::config::{Config, ValueFunctionName};
+use crate::reach::{ReachProblem, StateQuery};
+
+/// Options of `cyclesafe value`.
+#[derive(Debug, Args)]
+pub struct ValueArgs {
+    /// Longitudinal range dx [m] (cyclist ahead > 0).
+    #[arg(long, allow_negative_numbers = true)]
+    pub dx: f64,
+    /// Range rate dv [m/s] (closing < 0).
+    #[arg(long, allow_negative_numbers = true)]
+    pub dv: f64,
+    /// Lateral range dy [m] (cyclist to the left > 0).
+    #[arg(long, allow_negative_numbers = true)]
+    pub dy: f64,
+    /// Which value function.
+    #[arg(long, value_enum, default_value = "nominal")]
+    pub function: FunctionArg,
+    /// Outside the grid, also report the value at the nearest boundary point (a hint only).
+    #[arg(long)]
+    pub boundary_value: bool,
+}
+
+/// Value-function names on the command line.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum FunctionArg {
+    /// Nominal disturbance everywhere.
+    Nominal,
+    /// Comfort-aware disturbance.
+    Comfort,
+}
+
+impl From<FunctionArg> for ValueFunctionName {
+    fn from(f: FunctionArg) -> Self {
+        match f {
+            FunctionArg::Nominal => Self::Nominal,
+            FunctionArg::Comfort => Self::Comfort,
+        }
+    }
+}
+
+/// Runs `cyclesafe value`.
+pub fn run(config: &Config, args: &ValueArgs) -> Result<()> {
+    let name = ValueFunctionName::from(args.function);
+    let (vf, _) = artifact::load_value_function(config.artifacts_dir(), name, config)?;
+    let vehicle = ReachProblem::from_config(config).vehicle;
+    let state = [args.dx, args.dv, args.dy];
+    let out = match vf.query(state, &vehicle, args.boundary_value) {
+        StateQuery::Inside(q) => json!({
+            "function": name.as_str(),
+            "state": { "dx": args.dx, "dv": args.dv, "dy": args.dy },
+            "inside": true,
+            "value": q.value,
+            "unsafe": q.unsafe_,
+            "gradient": { "dx": q.gradient[0], "dv": q.gradient[1], "dy": q.gradient[2] },
+            "optimal_control": { "accel": q.optimal_control[0], "lateral_velocity": q.optimal_control[1] },
+        }),
+        StateQuery::Outside { nearest_boundary_value } => json!({
+            "function": name.as_str(),
+            "state": { "dx": args.dx, "dv": args.dv, "dy": args.dy },
+            "inside": false,
+            "nearest_boundary_value": nearest_boundary_value,
+        }),
+    };
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}

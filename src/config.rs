@@ -1,0 +1,632 @@
+//! Configuration: every number of the model, with `config/default.toml` as the defaults.
+//!
+//! A configuration is built in layers, each laid over the one before it:
+//! the built-in defaults, a named profile (`default` or `quick`), an optional user file and
+//! optional `key=value` overrides. The merged document is deserialised strictly (unknown keys
+//! are errors that name their path) and then validated (out-of-range values are errors that
+//! name the key and the allowed range).
+
+use std::fmt;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+/// The built-in defaults (the single home of the model's numbers).
+pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
+/// The `quick` profile: a coarse grid and tiny budgets for tests and smoke runs.
+pub const QUICK_TOML: &str = include_str!("../config/quick.toml");
+
+/// Names of the built-in profiles, for error messages and `--help`.
+pub const PROFILES: &[&str] = &["default", "quick"];
+
+/// A closed interval `[lo, hi]`, written in TOML as a two-element array.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(from = "[f64; 2]", into = "[f64; 2]")]
+pub struct Range {
+    /// Lower end.
+    pub lo: f64,
+    /// Upper end.
+    pub hi: f64,
+}
+
+impl From<[f64; 2]> for Range {
+    fn from([lo, hi]: [f64; 2]) -> Self {
+        Self { lo, hi }
+    }
+}
+
+impl From<Range> for [f64; 2] {
+    fn from(r: Range) -> Self {
+        [r.lo, r.hi]
+    }
+}
+
+impl fmt::Display for Range {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "[{}, {}]", self.lo, self.hi)
+    }
+}
+
+/// The whole configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// The cyclist-vehicle game (MODEL.md section 1).
+    pub dynamics: DynamicsConfig,
+    /// The reachability solver (MODEL.md section 2).
+    pub reachability: ReachabilityConfig,
+    /// Where the cyclist is uncomfortable (MODEL.md section 3).
+    pub comfort: ComfortConfig,
+    /// Cyclist events (MODEL.md section 5).
+    pub data: DataConfig,
+    /// Navigation episodes (MODEL.md section 4).
+    pub navigation: NavigationConfig,
+    /// Deep Q-learning (MODEL.md section 4).
+    pub dqn: DqnConfig,
+    /// Evaluation (MODEL.md section 6).
+    pub evaluation: EvaluationConfig,
+    /// Artifact locations.
+    pub artifacts: ArtifactsConfig,
+}
+
+/// Input bounds of the game and the collision disc.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DynamicsConfig {
+    /// Radius `r` of the collision disc [m].
+    pub collision_radius: f64,
+    /// The vehicle's control box.
+    pub vehicle: InputBoxConfig,
+    /// The comfortable cyclist's disturbance box.
+    pub cyclist_nominal: InputBoxConfig,
+    /// The startled cyclist's disturbance box.
+    pub cyclist_startled: InputBoxConfig,
+}
+
+/// A box of longitudinal accelerations and lateral velocities.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputBoxConfig {
+    /// Longitudinal acceleration bounds [m/s^2].
+    pub accel: Range,
+    /// Lateral velocity bounds [m/s].
+    pub lateral_velocity: Range,
+}
+
+/// Spatial derivative approximation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SpatialScheme {
+    /// First-order upwind differences.
+    Upwind1,
+    /// Second-order essentially non-oscillatory.
+    Eno2,
+    /// Fifth-order weighted essentially non-oscillatory.
+    Weno5,
+}
+
+/// Explicit time integrator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TimeScheme {
+    /// Forward Euler (first order).
+    Euler,
+    /// Total-variation-diminishing Runge-Kutta, second order (Heun).
+    TvdRk2,
+    /// Total-variation-diminishing Runge-Kutta, third order (Shu-Osher).
+    TvdRk3,
+}
+
+/// Solver settings and the grid.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReachabilityConfig {
+    /// Horizon `T` of the avoid tube [s].
+    pub horizon: f64,
+    /// Spatial derivative scheme.
+    pub spatial_scheme: SpatialScheme,
+    /// Time integrator.
+    pub time_scheme: TimeScheme,
+    /// CFL number.
+    pub cfl: f64,
+    /// The state grid.
+    pub grid: GridConfig,
+}
+
+/// One grid axis: `nodes` equally spaced nodes from `min` to `max`, both included.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisConfig {
+    /// First node.
+    pub min: f64,
+    /// Last node.
+    pub max: f64,
+    /// Number of nodes.
+    pub nodes: usize,
+}
+
+/// The 3-D state grid `(dx, dv, dy)`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridConfig {
+    /// Longitudinal range axis [m].
+    pub dx: AxisConfig,
+    /// Range-rate axis [m/s].
+    pub dv: AxisConfig,
+    /// Lateral range axis [m].
+    pub dy: AxisConfig,
+}
+
+/// Source of the comfort map.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ComfortMapSource {
+    /// No comfort map: only the nominal value function.
+    None,
+    /// Explicit discomfort boxes from the configuration.
+    Boxes,
+}
+
+/// An axis-aligned region of the state space; an axis left out is unbounded.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegionConfig {
+    /// Bounds on dx [m].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dx: Option<Range>,
+    /// Bounds on dv [m/s].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dv: Option<Range>,
+    /// Bounds on dy [m].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dy: Option<Range>,
+}
+
+/// The comfort map.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComfortConfig {
+    /// Where the map comes from.
+    pub map: ComfortMapSource,
+    /// Regions where the cyclist is uncomfortable (used when `map = "boxes"`).
+    pub discomfort_boxes: Vec<RegionConfig>,
+}
+
+/// Sign convention of SPMD's `Transversal` column.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TransversalSign {
+    /// Positive to the right (Mobileye's native frame).
+    RightPositive,
+    /// Positive to the left (the model's frame).
+    LeftPositive,
+}
+
+/// Event extraction and filters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// Drop events whose maximum longitudinal range exceeds this [m].
+    pub max_range: f64,
+    /// Drop events shorter than this [s].
+    pub min_duration: f64,
+    /// Split a track at time gaps longer than this [s].
+    pub track_gap: f64,
+    /// Sign of `Transversal`.
+    pub transversal_sign: TransversalSign,
+    /// Margin beyond the right lane line [m].
+    pub right_side_margin: f64,
+}
+
+/// Navigation episodes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NavigationConfig {
+    /// Simulation step [s].
+    pub dt: f64,
+    /// Time limit as a multiple of the human driver's duration.
+    pub time_limit_factor: f64,
+    /// Time added to the time limit [s].
+    pub time_limit_extra: f64,
+    /// Number of discrete accelerations.
+    pub accel_levels: usize,
+    /// Number of discrete yaw angles.
+    pub yaw_levels: usize,
+}
+
+/// Deep Q-learning.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DqnConfig {
+    /// Adam learning rate.
+    pub learning_rate: f64,
+}
+
+/// Which value function scores a trajectory.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ValueFunctionName {
+    /// With the nominal disturbance everywhere (Fisac '19).
+    Nominal,
+    /// With the comfort-aware disturbance (the paper's framework).
+    Comfort,
+}
+
+impl ValueFunctionName {
+    /// The name used in file names and APIs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Nominal => "nominal",
+            Self::Comfort => "comfort",
+        }
+    }
+}
+
+/// Evaluation settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluationConfig {
+    /// Number of held-out events.
+    pub test_events: usize,
+    /// The value function that scores every policy.
+    pub scored_by: ValueFunctionName,
+}
+
+/// Artifact locations.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArtifactsConfig {
+    /// Directory of artifacts, relative to the working directory unless absolute.
+    pub dir: String,
+}
+
+/// Why a configuration could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The TOML text is malformed.
+    #[error("{source_name}: {message}")]
+    Syntax {
+        /// Which layer (file name, profile, override).
+        source_name: String,
+        /// The parser's message.
+        message: String,
+    },
+    /// A key is unknown or has the wrong type.
+    #[error("{source_name}: key `{key}`: {message}")]
+    Schema {
+        /// Which layers were merged.
+        source_name: String,
+        /// Dotted path of the key.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A value is out of its allowed range.
+    #[error("key `{key}` = {value}: {message}")]
+    Invalid {
+        /// Dotted path of the key.
+        key: String,
+        /// The offending value as written.
+        value: String,
+        /// The rule it breaks.
+        message: String,
+    },
+    /// The profile name is not one of [`PROFILES`].
+    #[error("unknown profile `{0}`; known profiles: default, quick")]
+    UnknownProfile(String),
+    /// A `--set` override is not `key=value`.
+    #[error("override `{0}` is not of the form key=value (for example reachability.cfl=0.5)")]
+    BadOverride(String),
+    /// The configuration file cannot be read.
+    #[error("cannot read configuration file {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+fn parse_layer(text: &str, source_name: &str) -> Result<toml::Table, ConfigError> {
+    text.parse::<toml::Table>().map_err(|e| ConfigError::Syntax {
+        source_name: source_name.to_owned(),
+        message: e.to_string().trim_end().to_owned(),
+    })
+}
+
+/// Lays `over` onto `base`: tables merge key by key, anything else is replaced.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
+}
+
+/// Turns `a.b.c=value` into a nested table; the value is parsed as TOML, or taken as a
+/// string when it is not valid TOML (so `comfort.map=boxes` works unquoted).
+fn override_table(assignment: &str) -> Result<toml::Table, ConfigError> {
+    let (key, raw) = assignment.split_once('=').ok_or_else(|| ConfigError::BadOverride(assignment.to_owned()))?;
+    let key = key.trim();
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        return Err(ConfigError::BadOverride(assignment.to_owned()));
+    }
+    let raw = raw.trim();
+    let value = format!("v = {raw}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_owned()));
+    let mut table = toml::Table::new();
+    let mut parts: Vec<&str> = key.split('.').collect();
+    let last = parts.pop().unwrap_or(key);
+    let mut node = toml::Value::Table(toml::Table::from_iter([(last.to_owned(), value)]));
+    while let Some(part) = parts.pop() {
+        node = toml::Value::Table(toml::Table::from_iter([(part.to_owned(), node)]));
+    }
+    if let toml::Value::Table(t) = node {
+        table = t;
+    }
+    Ok(table)
+}
+
+impl Config {
+    /// The built-in defaults.
+    pub fn defaults() -> Self {
+        Self::from_layers(&[(DEFAULT_TOML, "config/default.toml")])
+            .expect("the built-in defaults are valid (checked by a unit test)")
+    }
+
+    /// The built-in `quick` profile.
+    pub fn quick() -> Self {
+        Self::load(Some("quick"), None, &[]).expect("the quick profile is valid (checked by a unit test)")
+    }
+
+    /// Loads defaults, then `profile`, then the file at `path`, then `overrides`.
+    pub fn load(profile: Option<&str>, path: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
+        let file_text = match path {
+            Some(p) => Some(
+                std::fs::read_to_string(p)
+                    .map_err(|source| ConfigError::Io { path: p.display().to_string(), source })?,
+            ),
+            None => None,
+        };
+        let mut layers: Vec<(String, String)> = Vec::new();
+        match profile.unwrap_or("default") {
+            "default" => {}
+            "quick" => layers.push((QUICK_TOML.to_owned(), "profile `quick`".to_owned())),
+            other => return Err(ConfigError::UnknownProfile(other.to_owned())),
+        }
+        if let (Some(text), Some(p)) = (file_text, path) {
+            layers.push((text, p.display().to_string()));
+        }
+        let mut merged = parse_layer(DEFAULT_TOML, "config/default.toml")?;
+        for (text, name) in &layers {
+            merge(&mut merged, parse_layer(text, name)?);
+        }
+        for o in overrides {
+            merge(&mut merged, override_table(o)?);
+        }
+        let mut names = vec!["defaults".to_owned()];
+        names.extend(layers.iter().map(|(_, n)| n.clone()));
+        if !overrides.is_empty() {
+            names.push("overrides".to_owned());
+        }
+        Self::from_table(merged, &names.join(" + "))
+    }
+
+    fn from_layers(layers: &[(&str, &str)]) -> Result<Self, ConfigError> {
+        let mut merged = toml::Table::new();
+        for (text, name) in layers {
+            merge(&mut merged, parse_layer(text, name)?);
+        }
+        Self::from_table(merged, "defaults")
+    }
+
+    fn from_table(table: toml::Table, source_name: &str) -> Result<Self, ConfigError> {
+        let config: Config =
+            serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| ConfigError::Schema {
+                source_name: source_name.to_owned(),
+                key: e.path().to_string(),
+                message: e.inner().to_string(),
+            })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The configuration as TOML text.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a configuration always serialises")
+    }
+
+    /// Checks every value against its allowed range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let d = &self.dynamics;
+        positive("dynamics.collision_radius", d.collision_radius)?;
+        for (name, b) in [
+            ("dynamics.vehicle", &d.vehicle),
+            ("dynamics.cyclist_nominal", &d.cyclist_nominal),
+            ("dynamics.cyclist_startled", &d.cyclist_startled),
+        ] {
+            ordered(&format!("{name}.accel"), b.accel)?;
+            ordered(&format!("{name}.lateral_velocity"), b.lateral_velocity)?;
+        }
+        let r = &self.reachability;
+        positive("reachability.horizon", r.horizon)?;
+        if !(r.cfl > 0.0 && r.cfl <= 1.0) {
+            return Err(invalid("reachability.cfl", r.cfl, "must be in (0, 1]"));
+        }
+        for (name, axis) in [("dx", r.grid.dx), ("dv", r.grid.dv), ("dy", r.grid.dy)] {
+            let key = format!("reachability.grid.{name}");
+            if !(axis.min.is_finite() && axis.max.is_finite() && axis.min < axis.max) {
+                return Err(invalid(
+                    &key,
+                    format!("{{ min = {}, max = {} }}", axis.min, axis.max),
+                    "needs finite min < max",
+                ));
+            }
+            if !(5..=2049).contains(&axis.nodes) {
+                return Err(invalid(&format!("{key}.nodes"), axis.nodes, "must be in [5, 2049]"));
+            }
+        }
+        let cells = r.grid.dx.nodes * r.grid.dv.nodes * r.grid.dy.nodes;
+        if cells > 200_000_000 {
+            return Err(invalid(
+                "reachability.grid",
+                cells,
+                "has more than 200,000,000 nodes (about 0.8 GB per array)",
+            ));
+        }
+        let c = &self.comfort;
+        if c.map == ComfortMapSource::Boxes && c.discomfort_boxes.is_empty() {
+            return Err(invalid(
+                "comfort.discomfort_boxes",
+                "[]",
+                "must hold at least one box when comfort.map = \"boxes\"",
+            ));
+        }
+        for (i, b) in c.discomfort_boxes.iter().enumerate() {
+            for (axis, range) in [("dx", b.dx), ("dv", b.dv), ("dy", b.dy)] {
+                if let Some(range) = range {
+                    ordered(&format!("comfort.discomfort_boxes[{i}].{axis}"), range)?;
+                }
+            }
+        }
+        let data = &self.data;
+        positive("data.max_range", data.max_range)?;
+        non_negative("data.min_duration", data.min_duration)?;
+        positive("data.track_gap", data.track_gap)?;
+        non_negative("data.right_side_margin", data.right_side_margin)?;
+        let n = &self.navigation;
+        positive("navigation.dt", n.dt)?;
+        positive("navigation.time_limit_factor", n.time_limit_factor)?;
+        non_negative("navigation.time_limit_extra", n.time_limit_extra)?;
+        for (key, levels) in [("navigation.accel_levels", n.accel_levels), ("navigation.yaw_levels", n.yaw_levels)] {
+            if !(1..=21).contains(&levels) {
+                return Err(invalid(key, levels, "must be in [1, 21]"));
+            }
+        }
+        if !(self.dqn.learning_rate > 0.0 && self.dqn.learning_rate < 1.0) {
+            return Err(invalid("dqn.learning_rate", self.dqn.learning_rate, "must be in (0, 1)"));
+        }
+        if self.evaluation.test_events == 0 {
+            return Err(invalid("evaluation.test_events", 0, "must be at least 1"));
+        }
+        if self.artifacts.dir.trim().is_empty() {
+            return Err(invalid("artifacts.dir", "\"\"", "must not be empty"));
+        }
+        Ok(())
+    }
+
+    /// The artifact directory.
+    pub fn artifacts_dir(&self) -> &Path {
+        Path::new(&self.artifacts.dir)
+    }
+}
+
+fn invalid(key: &str, value: impl fmt::Display, message: &str) -> ConfigError {
+    ConfigError::Invalid { key: key.to_owned(), value: value.to_string(), message: message.to_owned() }
+}
+
+fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 { Ok(()) } else { Err(invalid(key, v, "must be a finite number > 0")) }
+}
+
+fn non_negative(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(invalid(key, v, "must be a finite number >= 0")) }
+}
+
+fn ordered(key: &str, r: Range) -> Result<(), ConfigError> {
+    if r.lo.is_finite() && r.hi.is_finite() && r.lo <= r.hi {
+        Ok(())
+    } else {
+        Err(invalid(key, r, "must be [lo, hi] with finite lo <= hi"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_numbers_of_model_md() {
+        let c = Config::defaults();
+        assert_eq!(c.dynamics.vehicle.accel, Range { lo: -4.0, hi: 2.0 });
+        assert_eq!(c.dynamics.cyclist_startled.lateral_velocity, Range { lo: -1.2, hi: 1.2 });
+        assert_eq!(c.reachability.grid.dx.nodes, 121);
+        assert_eq!(c.reachability.grid.dv.nodes, 81);
+        assert_eq!(c.reachability.grid.dy.nodes, 33);
+        assert_eq!(c.reachability.cfl, 0.75);
+        assert_eq!(c.reachability.horizon, 3.0);
+        assert_eq!(c.evaluation.test_events, 60);
+    }
+
+    #[test]
+    fn quick_profile_is_coarse_and_valid() {
+        let q = Config::quick();
+        assert!(q.reachability.grid.dx.nodes < Config::defaults().reachability.grid.dx.nodes);
+        assert_eq!(q.dynamics, Config::defaults().dynamics);
+    }
+
+    #[test]
+    fn printed_configuration_reads_back_identically() {
+        let c = Config::quick();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        std::fs::write(&path, c.to_toml()).unwrap();
+        assert_eq!(Config::load(None, Some(&path), &[]).unwrap(), c);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let err = Config::load(None, None, &["reachability.grid.dz.nodes=3".into()]).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("reachability.grid") && msg.contains("dz"), "{msg}");
+    }
+
+    #[test]
+    fn out_of_range_value_names_key_and_range() {
+        let err = Config::load(None, None, &["reachability.cfl=1.5".into()]).unwrap_err();
+        assert_eq!(err.to_string(), "key `reachability.cfl` = 1.5: must be in (0, 1]");
+        let err = Config::load(None, None, &["dynamics.vehicle.accel=[2.0, -4.0]".into()]).unwrap_err();
+        assert!(err.to_string().contains("dynamics.vehicle.accel"), "{err}");
+    }
+
+    #[test]
+    fn wrong_type_names_key() {
+        let err = Config::load(None, None, &["reachability.grid.dx.nodes=\"many\"".into()]).unwrap_err();
+        assert!(err.to_string().contains("reachability.grid.dx.nodes"), "{err}");
+    }
+
+    #[test]
+    fn unknown_enum_value_is_an_error() {
+        let err = Config::load(None, None, &["reachability.spatial_scheme=weno7".into()]).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("reachability.spatial_scheme") && msg.contains("weno5"), "{msg}");
+    }
+
+    #[test]
+    fn boxes_map_needs_boxes() {
+        let err = Config::load(None, None, &["comfort.map=boxes".into()]).unwrap_err();
+        assert!(err.to_string().contains("comfort.discomfort_boxes"), "{err}");
+    }
+
+    #[test]
+    fn unknown_profile_and_malformed_override_are_errors() {
+        assert!(matches!(Config::load(Some("fast"), None, &[]), Err(ConfigError::UnknownProfile(_))));
+        assert!(matches!(Config::load(None, None, &["cfl".into()]), Err(ConfigError::BadOverride(_))));
+    }
+
+    #[test]
+    fn malformed_file_is_a_syntax_error_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("broken.toml");
+        std::fs::write(&path, "[reachability\ncfl = 0.5").unwrap();
+        let err = Config::load(None, Some(&path), &[]).unwrap_err();
+        assert!(matches!(err, ConfigError::Syntax { .. }));
+        assert!(err.to_string().contains("broken.toml"), "{err}");
+    }
+}

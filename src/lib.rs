@@ -1,0 +1,15 @@
+//! cyclesafe: letting automated vehicles pass and follow cyclists safely.
+//!
+//! Layers, from the bottom up:
+//! - [`config`]: every number of the model, validated.
+//! - [`reach`]: the Hamilton-Jacobi reachability solver and value-function queries (pure
+//!   numerics; no I/O).
+//! - [`artifact`]: value functions on disk (NumPy `.npy` + JSON sidecar, hashed and checked).
+//! - [`plot`]: pictures (value-function slices).
+//! - [`cli`]: the command-line interface.
+
+pub mod artifact;
+pub mod cli;
+pub mod config;
+pub mod plot;
+pub mod reach;

@@ -1,0 +1,202 @@
+//! The paper's Figure 1: `V` over `(dx, dv)` at one lateral range, one panel per value
+//! function, with the zero level set (the boundary of the unsafe set) drawn and, on a panel
+//! compared with a baseline, the baseline's zero level dashed and the extra unsafe region
+//! shaded.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use contour::ContourBuilder;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::{FAMILY, ImageFormat, diverging, ensure_font};
+use crate::reach::ValueFunction;
+
+/// One panel of the figure.
+pub struct SlicePanel<'a> {
+    /// Panel title, e.g. "nominal (Fisac '19)".
+    pub title: String,
+    /// The value function drawn.
+    pub value: &'a ValueFunction,
+    /// A baseline whose zero level is drawn dashed and whose safe-but-here-unsafe region is
+    /// shaded.
+    pub baseline: Option<&'a ValueFunction>,
+}
+
+/// `V(dx_i, dv_j, dy)` at the grid's `(dx, dv)` nodes, row-major with `dx` fastest.
+fn slice(value: &ValueFunction, dy: f64) -> Result<Vec<f64>> {
+    let g = value.grid();
+    let [n0, n1, _] = g.shape();
+    let mut out = Vec::with_capacity(n0 * n1);
+    for j in 0..n1 {
+        for i in 0..n0 {
+            let s = [g.axes[0].coordinate(i), g.axes[1].coordinate(j), dy];
+            out.push(value.value(s).with_context(|| format!("dy = {dy} m is outside the grid's dy axis"))?);
+        }
+    }
+    Ok(out)
+}
+
+/// Polylines of the zero level set in `(dx, dv)` coordinates, cut where the marching-squares
+/// rings run along the outside of the grid.
+fn zero_level(value: &ValueFunction, values: &[f64]) -> Result<Vec<Vec<(f64, f64)>>> {
+    let g = value.grid();
+    let [a0, a1, _] = g.axes;
+    let (h0, h1) = (a0.spacing(), a1.spacing());
+    // Marching squares puts node m at m + 0.5 in its own units.
+    let builder = ContourBuilder::new(a0.nodes, a1.nodes, false)
+        .x_origin(a0.min - 0.5 * h0)
+        .x_step(h0)
+        .y_origin(a1.min - 0.5 * h1)
+        .y_step(h1);
+    let lines = builder.lines(values, &[0.0]).map_err(|e| anyhow::anyhow!("contouring failed: {e:?}"))?;
+    let inside = |x: f64, y: f64| {
+        x >= a0.min - 0.25 * h0 && x <= a0.max + 0.25 * h0 && y >= a1.min - 0.25 * h1 && y <= a1.max + 0.25 * h1
+    };
+    let mut out = Vec::new();
+    for line in &lines {
+        for ls in line.geometry().0.iter() {
+            let mut run = Vec::new();
+            for p in ls.0.iter() {
+                if inside(p.x, p.y) {
+                    run.push((p.x, p.y));
+                } else if run.len() > 1 {
+                    out.push(std::mem::take(&mut run));
+                } else {
+                    run.clear();
+                }
+            }
+            if run.len() > 1 {
+                out.push(run);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Draws the figure to `path` (`.png` or `.svg`).
+pub fn render_value_slice(path: &Path, dy: f64, panels: &[SlicePanel<'_>]) -> Result<()> {
+    if panels.is_empty() {
+        bail!("no value function to plot");
+    }
+    ensure_font();
+    let size = (620 * panels.len() as u32 + 110, 560);
+    match ImageFormat::from_path(path) {
+        Some(ImageFormat::Png) => draw(BitMapBackend::new(path, size).into_drawing_area(), dy, panels),
+        Some(ImageFormat::Svg) => draw(SVGBackend::new(path, size).into_drawing_area(), dy, panels),
+        None => bail!("{}: the file name must end in .png or .svg", path.display()),
+    }
+    .with_context(|| format!("drawing {}", path.display()))
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, dy: f64, panels: &[SlicePanel<'_>]) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e:?}");
+    root.fill(&WHITE).map_err(err)?;
+    let (body, bar) = root.split_horizontally(root.dim_in_pixel().0 - 110);
+    let slices: Vec<Vec<f64>> = panels.iter().map(|p| slice(p.value, dy)).collect::<Result<_>>()?;
+    // One colour scale for all panels, symmetric about zero.
+    let vmax = slices.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs())).clamp(1e-6, 10.0);
+    let areas = body.split_evenly((1, panels.len()));
+    for ((panel, values), area) in panels.iter().zip(&slices).zip(&areas) {
+        let g = panel.value.grid();
+        let [a0, a1, _] = g.axes;
+        let (h0, h1) = (a0.spacing(), a1.spacing());
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("{}  (dy = {dy} m)", panel.title), (FAMILY, 20))
+            .margin(12)
+            .x_label_area_size(45)
+            .y_label_area_size(55)
+            .build_cartesian_2d(a0.min - 0.5 * h0..a0.max + 0.5 * h0, a1.min - 0.5 * h1..a1.max + 0.5 * h1)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("dx: longitudinal range [m] (cyclist ahead > 0)")
+            .y_desc("dv: range rate [m/s] (closing < 0)")
+            .label_style((FAMILY, 14))
+            .draw()
+            .map_err(err)?;
+        let n0 = a0.nodes;
+        chart
+            .draw_series(values.iter().enumerate().map(|(m, v)| {
+                let (x, y) = (a0.coordinate(m % n0), a1.coordinate(m / n0));
+                Rectangle::new(
+                    [(x - 0.5 * h0, y - 0.5 * h1), (x + 0.5 * h0, y + 0.5 * h1)],
+                    diverging(v / vmax).filled(),
+                )
+            }))
+            .map_err(err)?;
+        if let Some(base) = panel.baseline {
+            let base_values = slice(base, dy)?;
+            let extra = ShapeStyle::from(&RGBAColor(110, 0, 150, 0.55)).filled();
+            chart
+                .draw_series(
+                    values.iter().zip(&base_values).enumerate().filter(|(_, (v, b))| **v <= 0.0 && **b > 0.0).map(
+                        |(m, _)| {
+                            let (x, y) = (a0.coordinate(m % n0), a1.coordinate(m / n0));
+                            Rectangle::new([(x - 0.5 * h0, y - 0.5 * h1), (x + 0.5 * h0, y + 0.5 * h1)], extra)
+                        },
+                    ),
+                )
+                .map_err(err)?
+                .label("unsafe here, safe for the baseline")
+                .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 14, y + 6)], extra));
+            let dashed = ShapeStyle::from(&BLACK).stroke_width(2);
+            let mut first = true;
+            for run in zero_level(base, &base_values)? {
+                let series = chart.draw_series(DashedLineSeries::new(run, 6, 5, dashed)).map_err(err)?;
+                if std::mem::take(&mut first) {
+                    series.label("baseline V = 0").legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 14, y)], ShapeStyle::from(&BLACK).stroke_width(1))
+                    });
+                }
+            }
+        }
+        let solid = ShapeStyle::from(&BLACK).stroke_width(3);
+        let mut first = true;
+        for run in zero_level(panel.value, values)? {
+            let series = chart.draw_series(LineSeries::new(run, solid)).map_err(err)?;
+            if std::mem::take(&mut first) {
+                series
+                    .label("V = 0 (unsafe inside)")
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], solid));
+            }
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FAMILY, 13))
+            .draw()
+            .map_err(err)?;
+    }
+    draw_colour_bar(&bar, vmax).map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+fn draw_colour_bar<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    vmax: f64,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let mut chart = ChartBuilder::on(area)
+        .caption("V [m]", (FAMILY, 16))
+        .margin_top(40)
+        .margin_bottom(57)
+        .margin_right(10)
+        .y_label_area_size(45)
+        .build_cartesian_2d(0.0..1.0, -vmax..vmax)?;
+    chart.configure_mesh().disable_mesh().disable_x_axis().label_style((FAMILY, 13)).draw()?;
+    let steps = 100;
+    chart.draw_series((0..steps).map(|s| {
+        let lo = -vmax + 2.0 * vmax * s as f64 / steps as f64;
+        let hi = lo + 2.0 * vmax / steps as f64;
+        Rectangle::new([(0.0, lo), (1.0, hi)], diverging((lo + hi) / 2.0 / vmax).filled())
+    }))?;
+    Ok(())
+}

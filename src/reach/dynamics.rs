@@ -1,0 +1,342 @@
+//! Dynamics handed to the solver, and the cyclist-vehicle game.
+//!
+//! The solver only sees [`Dynamics`]: per row of nodes, the Hamiltonian
+//! `H(s, p) = max_u min_d p . f(s, u, d)` and the per-axis maximum speeds `max |f_i|` that set
+//! the Lax-Friedrichs dissipation and the CFL step. The cyclist-vehicle game of MODEL.md
+//! section 1 implements it with a disturbance box that may differ per node; where the boxes
+//! come from (a uniform box, configured regions, a learned comfort map) is decided by the
+//! caller.
+//!
+//! Relative state `s = (dx, dv, dy)`, control `u = (a_v, w_v)`, disturbance `d = (a_c, w_c)`:
+//!
+//! ```text
+//! d/dt (dx, dv, dy) = (dv, a_c - a_v, w_c - w_v)
+//! ```
+
+use ndarray::Array3;
+
+use super::boundary::GHOSTS;
+use super::grid::Grid;
+use super::sets::{InputBox, Region};
+
+/// What the solver needs of a problem's dynamics, one plane of nodes `(i, ., .)` at a time.
+pub trait Dynamics: Sync {
+    /// The dynamics on one plane of nodes.
+    type Plane<'a>: PlaneDynamics
+    where
+        Self: 'a;
+
+    /// The plane of nodes `(i, j, k)` for all `j`, `k`.
+    fn plane(&self, i: usize) -> Self::Plane<'_>;
+}
+
+/// Dynamics on one plane of nodes.
+///
+/// Positions are numbered along the plane's padded rows,
+/// `q = j * (n_dy + 2 * GHOSTS) + GHOSTS + k` (see [`plane_position`]); the solver also asks
+/// at ghost positions (`k` outside the grid) and discards those answers, which must merely
+/// be finite.
+pub trait PlaneDynamics {
+    /// `H(s, p) = max_u min_d p . f(s, u, d)` at position `q` with state `x`.
+    fn hamiltonian(&self, q: usize, x: [f32; 3], p: [f32; 3]) -> f32;
+    /// `max_{u, d} |f_i(s, u, d)|` for each axis `i` at position `q` with state `x`.
+    fn max_speeds(&self, q: usize, x: [f32; 3]) -> [f32; 3];
+}
+
+/// The position of node `(., j, k)` in a plane of [`PlaneDynamics`] for a grid whose last
+/// axis has `n2` nodes.
+#[inline(always)]
+pub fn plane_position(j: usize, k: usize, n2: usize) -> usize {
+    j * (n2 + 2 * GHOSTS) + GHOSTS + k
+}
+
+/// The game's constants for one disturbance box, in the form the inner loop uses.
+///
+/// Along `dv` the Hamiltonian term is `max_{a_v} min_{a_c} p1 (a_c - a_v)`, which is
+/// `p1 (a_c_lo - a_v_lo)` when `p1 >= 0` and `p1 (a_c_hi - a_v_hi)` otherwise; likewise
+/// along `dy` with the lateral velocities.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BoxCoefficients {
+    dv_pos: f32,
+    dv_neg: f32,
+    dy_pos: f32,
+    dy_neg: f32,
+    dv_speed: f32,
+    dy_speed: f32,
+}
+
+impl BoxCoefficients {
+    /// The coefficients of the game with vehicle box `u` and cyclist box `d`.
+    pub fn new(u: &InputBox, d: &InputBox) -> Self {
+        let (a_v, w_v, a_c, w_c) = (u.accel, u.lateral_velocity, d.accel, d.lateral_velocity);
+        Self {
+            dv_pos: (a_c.lo - a_v.lo) as f32,
+            dv_neg: (a_c.hi - a_v.hi) as f32,
+            dy_pos: (w_c.lo - w_v.lo) as f32,
+            dy_neg: (w_c.hi - w_v.hi) as f32,
+            dv_speed: (a_c.hi - a_v.lo).abs().max((a_c.lo - a_v.hi).abs()) as f32,
+            dy_speed: (w_c.hi - w_v.lo).abs().max((w_c.lo - w_v.hi).abs()) as f32,
+        }
+    }
+
+    #[inline(always)]
+    fn hamiltonian(&self, x: [f32; 3], p: [f32; 3]) -> f32 {
+        let dv_term = p[1] * if p[1] >= 0.0 { self.dv_pos } else { self.dv_neg };
+        let dy_term = p[2] * if p[2] >= 0.0 { self.dy_pos } else { self.dy_neg };
+        p[0] * x[1] + dv_term + dy_term
+    }
+
+    #[inline(always)]
+    fn max_speeds(&self, x: [f32; 3]) -> [f32; 3] {
+        [x[1].abs(), self.dv_speed, self.dy_speed]
+    }
+}
+
+/// Where the cyclist's disturbance box varies over the grid.
+#[derive(Clone, Debug, PartialEq)]
+pub enum DisturbanceField {
+    /// The same box at every node.
+    Uniform(InputBox),
+    /// Box `boxes[index[node]]` at each node (at most 256 boxes).
+    PerNode {
+        /// The distinct boxes.
+        boxes: Vec<InputBox>,
+        /// Index into `boxes` per node, shaped like the grid.
+        index: Array3<u8>,
+    },
+}
+
+impl DisturbanceField {
+    /// `startled` inside any of `regions` (judged at the node), `nominal` elsewhere.
+    pub fn from_regions(grid: &Grid, nominal: InputBox, startled: InputBox, regions: &[Region]) -> Self {
+        let [n0, n1, n2] = grid.shape();
+        let index = Array3::from_shape_fn((n0, n1, n2), |(i, j, k)| {
+            let s = grid.state([i, j, k]);
+            u8::from(regions.iter().any(|r| r.contains(s)))
+        });
+        Self::PerNode { boxes: vec![nominal, startled], index }
+    }
+
+    /// The box at node `(i, j, k)`.
+    pub fn at(&self, node: [usize; 3]) -> &InputBox {
+        match self {
+            Self::Uniform(b) => b,
+            Self::PerNode { boxes, index } => &boxes[usize::from(index[node])],
+        }
+    }
+
+    /// Fraction of nodes whose box is not the first box (for the per-node field: the
+    /// startled fraction when built by [`DisturbanceField::from_regions`]).
+    pub fn non_first_fraction(&self) -> f64 {
+        match self {
+            Self::Uniform(_) => 0.0,
+            Self::PerNode { index, .. } => index.iter().filter(|&&i| i != 0).count() as f64 / index.len().max(1) as f64,
+        }
+    }
+}
+
+/// The cyclist-vehicle pursuit-evasion game: the vehicle's control box and the cyclist's
+/// disturbance field.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CyclistVehicleGame {
+    /// The vehicle's control box.
+    pub vehicle: InputBox,
+    /// The cyclist's disturbance box per node.
+    pub cyclist: DisturbanceField,
+}
+
+/// [`CyclistVehicleGame`] with one disturbance box, as the solver sees it.
+#[derive(Clone, Copy, Debug)]
+pub struct UniformGame {
+    coefficients: BoxCoefficients,
+}
+
+impl Dynamics for UniformGame {
+    type Plane<'a> = UniformGame;
+
+    fn plane(&self, _i: usize) -> UniformGame {
+        *self
+    }
+}
+
+impl PlaneDynamics for UniformGame {
+    #[inline(always)]
+    fn hamiltonian(&self, _q: usize, x: [f32; 3], p: [f32; 3]) -> f32 {
+        self.coefficients.hamiltonian(x, p)
+    }
+
+    #[inline(always)]
+    fn max_speeds(&self, _q: usize, x: [f32; 3]) -> [f32; 3] {
+        self.coefficients.max_speeds(x)
+    }
+}
+
+/// [`CyclistVehicleGame`] with a box per node, as the solver sees it.
+#[derive(Debug)]
+pub struct PerNodeGame {
+    table: Box<[BoxCoefficients; 256]>,
+    /// Box index per plane position (ghost positions hold box 0), plane after plane.
+    index: Vec<u8>,
+    plane_len: usize,
+}
+
+/// One plane of a [`PerNodeGame`].
+#[derive(Clone, Copy, Debug)]
+pub struct PerNodePlane<'a> {
+    table: &'a [BoxCoefficients; 256],
+    index: &'a [u8],
+}
+
+impl Dynamics for PerNodeGame {
+    type Plane<'a> = PerNodePlane<'a>;
+
+    fn plane(&self, i: usize) -> PerNodePlane<'_> {
+        PerNodePlane { table: &self.table, index: &self.index[i * self.plane_len..][..self.plane_len] }
+    }
+}
+
+impl PlaneDynamics for PerNodePlane<'_> {
+    #[inline(always)]
+    fn hamiltonian(&self, q: usize, x: [f32; 3], p: [f32; 3]) -> f32 {
+        self.table[usize::from(self.index[q])].hamiltonian(x, p)
+    }
+
+    #[inline(always)]
+    fn max_speeds(&self, q: usize, x: [f32; 3]) -> [f32; 3] {
+        self.table[usize::from(self.index[q])].max_speeds(x)
+    }
+}
+
+/// The solver's view of a game: one of the two monomorphic forms.
+#[derive(Debug)]
+pub enum GameView {
+    /// Same box everywhere.
+    Uniform(UniformGame),
+    /// A box per node.
+    PerNode(PerNodeGame),
+}
+
+impl CyclistVehicleGame {
+    /// The solver's view of the game; panics if a per-node field does not match `grid` or
+    /// holds more than 256 boxes (both are construction errors, not input errors).
+    pub fn view(&self, grid: &Grid) -> GameView {
+        match &self.cyclist {
+            DisturbanceField::Uniform(d) => {
+                GameView::Uniform(UniformGame { coefficients: BoxCoefficients::new(&self.vehicle, d) })
+            }
+            DisturbanceField::PerNode { boxes, index } => {
+                assert_eq!(index.shape(), &grid.shape(), "disturbance field shape differs from the grid");
+                assert!(boxes.len() <= 256, "at most 256 distinct disturbance boxes");
+                let mut table = Box::new([BoxCoefficients::default(); 256]);
+                for (slot, b) in table.iter_mut().zip(boxes) {
+                    *slot = BoxCoefficients::new(&self.vehicle, b);
+                }
+                let [n0, n1, n2] = grid.shape();
+                let plane_len = n1 * (n2 + 2 * GHOSTS);
+                let mut padded = vec![0u8; n0 * plane_len];
+                for ((i, j, k), &b) in index.indexed_iter() {
+                    padded[i * plane_len + plane_position(j, k, n2)] = b;
+                }
+                GameView::PerNode(PerNodeGame { table, index: padded, plane_len })
+            }
+        }
+    }
+
+    /// The Hamiltonian at node `node` with state `s` and costate `p`, in f64 (for queries
+    /// and tests; the solver uses the f32 row form).
+    pub fn hamiltonian(&self, node: [usize; 3], s: [f64; 3], p: [f64; 3]) -> f64 {
+        let (u, d) = (self.optimal_control(p), self.worst_disturbance(node, p));
+        p[0] * s[1] + p[1] * (d[0] - u[0]) + p[2] * (d[1] - u[1])
+    }
+
+    /// The control `(a_v, w_v)` maximising `p . f`: brake when safety grows with `dv`
+    /// (`p1 > 0`), move right when it grows with `dy` (`p2 > 0`).
+    pub fn optimal_control(&self, p: [f64; 3]) -> [f64; 2] {
+        [self.vehicle.accel.argmin_linear(p[1]), self.vehicle.lateral_velocity.argmin_linear(p[2])]
+    }
+
+    /// The cyclist's disturbance `(a_c, w_c)` minimising `p . f` at node `node`.
+    pub fn worst_disturbance(&self, node: [usize; 3], p: [f64; 3]) -> [f64; 2] {
+        let d = self.cyclist.at(node);
+        [d.accel.argmin_linear(p[1]), d.lateral_velocity.argmin_linear(p[2])]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reach::sets::Interval;
+
+    fn boxes() -> (InputBox, InputBox) {
+        (
+            InputBox { accel: Interval::new(-4.0, 2.0), lateral_velocity: Interval::new(-1.0, 1.0) },
+            InputBox { accel: Interval::new(-2.0, 1.0), lateral_velocity: Interval::new(-0.5, 0.5) },
+        )
+    }
+
+    /// max over the control box's vertices of min over the disturbance box's vertices.
+    fn brute_force_hamiltonian(u: &InputBox, d: &InputBox, s: [f64; 3], p: [f64; 3]) -> f64 {
+        let mut best = f64::NEG_INFINITY;
+        for a_v in [u.accel.lo, u.accel.hi] {
+            for w_v in [u.lateral_velocity.lo, u.lateral_velocity.hi] {
+                let mut worst = f64::INFINITY;
+                for a_c in [d.accel.lo, d.accel.hi] {
+                    for w_c in [d.lateral_velocity.lo, d.lateral_velocity.hi] {
+                        worst = worst.min(p[0] * s[1] + p[1] * (a_c - a_v) + p[2] * (w_c - w_v));
+                    }
+                }
+                best = best.max(worst);
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn closed_form_hamiltonian_matches_brute_force() {
+        let (u, d) = boxes();
+        let c = BoxCoefficients::new(&u, &d);
+        let game = CyclistVehicleGame { vehicle: u, cyclist: DisturbanceField::Uniform(d) };
+        for p in [[1.0, 0.5, -0.3], [-0.2, -1.0, 0.7], [0.0, 0.0, 0.0], [0.3, 2.0, 1.0], [-1.0, -0.1, -2.0]] {
+            let s = [5.0, -3.0, 1.0];
+            let want = brute_force_hamiltonian(&u, &d, s, p);
+            let got = c.hamiltonian(s.map(|x| x as f32), p.map(|x| x as f32));
+            assert!((f64::from(got) - want).abs() < 1e-5, "p = {p:?}: {got} vs {want}");
+            assert!((game.hamiltonian([0, 0, 0], s, p) - want).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn max_speeds_bound_every_vertex() {
+        let (u, d) = boxes();
+        let c = BoxCoefficients::new(&u, &d);
+        let [_, sv, sy] = c.max_speeds([0.0, -7.0, 0.0]);
+        assert_eq!(sv, 5.0); // a_c = 1, a_v = -4
+        assert_eq!(sy, 1.5); // w_c = 0.5, w_v = -1
+        assert_eq!(c.max_speeds([0.0, -7.0, 0.0])[0], 7.0);
+    }
+
+    #[test]
+    fn optimal_control_is_bang_bang_by_gradient_sign() {
+        let (u, d) = boxes();
+        let game = CyclistVehicleGame { vehicle: u, cyclist: DisturbanceField::Uniform(d) };
+        // Safety grows with dv (cyclist pulling away): brake hardest.
+        assert_eq!(game.optimal_control([0.0, 1.0, 0.0])[0], -4.0);
+        assert_eq!(game.optimal_control([0.0, -1.0, 0.0])[0], 2.0);
+        // Safety grows with dy (cyclist further left): move right (negative w_v).
+        assert_eq!(game.optimal_control([0.0, 0.0, 1.0])[1], -1.0);
+        assert_eq!(game.worst_disturbance([0, 0, 0], [0.0, 1.0, -1.0]), [-2.0, 0.5]);
+    }
+
+    #[test]
+    fn field_from_regions_marks_nodes_inside() {
+        use crate::reach::grid::Axis;
+        let (_, d) = boxes();
+        let startled = InputBox { accel: Interval::new(-5.0, 1.5), lateral_velocity: Interval::new(-1.2, 1.2) };
+        let grid = Grid::new([Axis::new(-10.0, 10.0, 21), Axis::new(-1.0, 1.0, 3), Axis::new(-2.0, 2.0, 5)]);
+        let region = Region { bounds: [Some(Interval::new(-2.0, 2.0)), None, None] };
+        let field = DisturbanceField::from_regions(&grid, d, startled, &[region]);
+        assert_eq!(field.at([10, 0, 0]), &startled);
+        assert_eq!(field.at([0, 0, 0]), &d);
+        assert!((field.non_first_fraction() - 5.0 / 21.0).abs() < 1e-12);
+    }
+}

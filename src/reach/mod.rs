@@ -1,0 +1,26 @@
+//! Hamilton-Jacobi reachability: the numerical core.
+//!
+//! One idea per file, each tested beside it: [`grid`] (axes, interpolation), [`sets`]
+//! (boxes), [`dynamics`] (what the solver needs of a game, and the cyclist-vehicle game),
+//! [`upwind`] (one-sided derivatives), [`boundary`] (ghost nodes), [`time`] (TVD stages),
+//! [`solver`] (the loop), [`value`] (queries), [`closed_form`] (a known answer) and
+//! [`problem`] (the configured problem). Nothing here knows of HTTP, the database or
+//! learning.
+
+pub mod boundary;
+pub mod closed_form;
+pub mod compare;
+pub mod dynamics;
+pub mod grid;
+pub mod problem;
+pub mod sets;
+pub mod solver;
+pub mod time;
+pub mod upwind;
+pub mod value;
+
+pub use dynamics::{CyclistVehicleGame, DisturbanceField};
+pub use grid::{Axis, Grid};
+pub use problem::ReachProblem;
+pub use solver::{Progress, Solution, SolveError, SolverSettings};
+pub use value::{StateQuery, ValueFunction};

@@ -1,0 +1,222 @@
+//! The solver against known answers: a closed form with convergence under refinement,
+//! invariants of the avoid tube, and symmetry.
+
+use std::ops::ControlFlow;
+
+use cyclesafe::config::Config;
+use cyclesafe::reach::closed_form::LongitudinalGame;
+use cyclesafe::reach::dynamics::DisturbanceField;
+use cyclesafe::reach::{ReachProblem, ValueFunction};
+use ndarray::{Array3, Axis, Zip};
+
+fn config(overrides: &[&str]) -> Config {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    Config::load(Some("quick"), None, &o).expect("test configuration is valid")
+}
+
+fn solve(problem: &ReachProblem, field: Option<DisturbanceField>) -> Array3<f32> {
+    let game = match field {
+        Some(f) => problem.game(f),
+        None => problem.nominal_game(),
+    };
+    problem.solve(&game, |_| ControlFlow::Continue(())).expect("solve succeeds").values
+}
+
+/// Mean and maximum error against the closed form on the `dy = 0` slice, away from the
+/// grid's edges, for a grid with `n_dx x n_dv` nodes.
+fn longitudinal_errors(n_dx: usize, n_dv: usize, scheme: &str) -> (f64, f64) {
+    let c = config(&[
+        &format!("reachability.grid.dx={{ min = -20.0, max = 40.0, nodes = {n_dx} }}"),
+        &format!("reachability.grid.dv={{ min = -10.0, max = 10.0, nodes = {n_dv} }}"),
+        "reachability.grid.dy={ min = -1.0, max = 1.0, nodes = 5 }",
+        "dynamics.vehicle.lateral_velocity=[0.0, 0.0]",
+        "dynamics.cyclist_nominal.lateral_velocity=[0.0, 0.0]",
+        &format!("reachability.spatial_scheme=\"{scheme}\""),
+    ]);
+    let problem = ReachProblem::from_config(&c);
+    let values = solve(&problem, None);
+    let d = &c.dynamics;
+    let exact = LongitudinalGame {
+        accel_ahead: d.cyclist_nominal.accel.lo - d.vehicle.accel.lo,
+        accel_behind: d.cyclist_nominal.accel.hi - d.vehicle.accel.hi,
+        radius: d.collision_radius,
+        horizon: c.reachability.horizon,
+    };
+    let grid = problem.grid;
+    let k0 = grid.axes[2].nodes / 2;
+    assert_eq!(grid.axes[2].coordinate(k0), 0.0);
+    let (mut sum, mut max, mut count) = (0.0, 0.0f64, 0usize);
+    for i in 0..grid.axes[0].nodes {
+        for j in 0..grid.axes[1].nodes {
+            let [dx, dv, _] = grid.state([i, j, k0]);
+            if !(-15.0..=35.0).contains(&dx) || !(-8.0..=8.0).contains(&dv) {
+                continue;
+            }
+            let e = (f64::from(values[[i, j, k0]]) - exact.value(dx, dv)).abs();
+            sum += e;
+            max = max.max(e);
+            count += 1;
+        }
+    }
+    (sum / count as f64, max)
+}
+
+#[test]
+fn longitudinal_closed_form_converges_under_refinement() {
+    let levels = [(31, 21), (61, 41), (121, 81), (241, 161)];
+    let errors: Vec<(f64, f64)> = levels.iter().map(|&(a, b)| longitudinal_errors(a, b, "weno5")).collect();
+    for (w, ((n0, n1), (mean, max))) in errors.windows(2).zip(levels.iter().skip(1).zip(&errors[1..])) {
+        let order = (w[0].0 / w[1].0).log2();
+        eprintln!("grid {n0} x {n1}: mean error {mean:.4} m, max error {max:.4} m, observed order (mean) {order:.2}");
+    }
+    for w in errors.windows(2) {
+        assert!(w[1].0 < w[0].0, "mean error must shrink under refinement: {errors:?}");
+        assert!(w[1].1 < w[0].1, "max error must shrink under refinement: {errors:?}");
+    }
+    let last = errors.len() - 1;
+    let order = (errors[last - 1].0 / errors[last].0).log2();
+    // The value has kinks (at dx = 0 and where the closest approach reaches T), so first
+    // order is what a consistent scheme attains in the mean.
+    assert!(order > 0.8, "observed order {order:.2} in the mean: {errors:?}");
+    assert!(errors[last].0 < 0.02, "mean error on the finest grid: {errors:?}");
+    assert!(errors[last].1 < 0.35, "max error on the finest grid: {errors:?}");
+}
+
+#[test]
+fn lower_order_schemes_also_converge_and_weno5_is_most_accurate() {
+    let weno = longitudinal_errors(121, 81, "weno5");
+    for scheme in ["upwind1", "eno2"] {
+        let coarse = longitudinal_errors(61, 41, scheme);
+        let fine = longitudinal_errors(121, 81, scheme);
+        eprintln!("{scheme}: mean error {:.4} -> {:.4} m", coarse.0, fine.0);
+        assert!(fine.0 < coarse.0, "{scheme} must converge: {coarse:?} -> {fine:?}");
+        assert!(weno.0 <= fine.0, "weno5 {weno:?} vs {scheme} {fine:?}");
+    }
+}
+
+#[test]
+fn value_never_exceeds_the_target() {
+    let c = config(&[]);
+    let problem = ReachProblem::from_config(&c);
+    let values = solve(&problem, None);
+    Zip::from(&values).and(&problem.target).for_each(|&v, &g| assert!(v <= g, "{v} > {g}"));
+    // The collision disc itself is unsafe.
+    Zip::from(&values).and(&problem.target).for_each(|&v, &g| assert!(g > 0.0 || v <= 0.0));
+}
+
+fn unsafe_count(values: &Array3<f32>) -> usize {
+    values.iter().filter(|&&v| v <= 0.0).count()
+}
+
+/// Every node unsafe under `a` by more than `band` is unsafe under `b`: the unsafe set of
+/// `a` lies inside that of `b`, up to numerical diffusion across the zero level (LLF
+/// dissipation moves values by a small fraction of the grid spacing near kinks).
+fn assert_unsafe_inclusion(a: &Array3<f32>, b: &Array3<f32>, band: f32, what: &str) {
+    let violations = Zip::from(a).and(b).fold(0usize, |n, &x, &y| n + usize::from(x <= -band && y > 0.0));
+    let near = Zip::from(a).and(b).fold(0usize, |n, &x, &y| n + usize::from(x <= 0.0 && y > 0.0));
+    eprintln!("{what}: {near} nodes leave the unsafe set, all within {band} m of V = 0: {}", violations == 0);
+    assert_eq!(violations, 0, "{what}: {violations} nodes unsafe by more than {band} m became safe");
+    assert!(unsafe_count(b) > unsafe_count(a), "{what}: the unsafe set must grow");
+}
+
+/// The default grid: fine enough that diffusion stays within a tenth of the spacing.
+fn default_grid(overrides: &[&str]) -> ReachProblem {
+    let mut o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    let d = Config::defaults().reachability.grid;
+    for (name, a) in [("dx", d.dx), ("dv", d.dv), ("dy", d.dy)] {
+        o.push(format!("reachability.grid.{name}={{ min = {:?}, max = {:?}, nodes = {} }}", a.min, a.max, a.nodes));
+    }
+    ReachProblem::from_config(&Config::load(Some("quick"), None, &o).expect("valid"))
+}
+
+#[test]
+fn unsafe_set_grows_with_the_horizon() {
+    let mut previous: Option<Array3<f32>> = None;
+    for t in ["1.0", "2.0", "3.0"] {
+        let values = solve(&default_grid(&[&format!("reachability.horizon={t}")]), None);
+        if let Some(p) = &previous {
+            assert_unsafe_inclusion(p, &values, 0.05, &format!("T -> {t} s"));
+        }
+        previous = Some(values);
+    }
+}
+
+#[test]
+fn unsafe_set_grows_with_the_disturbance_box() {
+    let problem = default_grid(&[]);
+    let nominal = solve(&problem, None);
+    let startled = solve(&problem, Some(DisturbanceField::Uniform(problem.startled)));
+    assert_unsafe_inclusion(&nominal, &startled, 0.05, "nominal -> startled box");
+    // A discomfort region in between.
+    let c = config(&["comfort.map=\"boxes\"", "comfort.discomfort_boxes=[{ dx = [-8.0, 8.0], dy = [-2.0, 2.0] }]"]);
+    let field = problem.configured_comfort_field(&c).expect("boxes configured");
+    let comfort = solve(&problem, Some(field));
+    assert_unsafe_inclusion(&nominal, &comfort, 0.05, "nominal -> comfort boxes");
+    assert_unsafe_inclusion(&comfort, &startled, 0.05, "comfort boxes -> startled everywhere");
+}
+
+#[test]
+fn startled_everywhere_per_node_equals_startled_as_nominal() {
+    let c = config(&[]);
+    let problem = ReachProblem::from_config(&c);
+    let everywhere = DisturbanceField::from_regions(
+        &problem.grid,
+        problem.nominal,
+        problem.startled,
+        &[cyclesafe::reach::sets::Region::default()],
+    );
+    let per_node = solve(&problem, Some(everywhere));
+    let c2 = config(&[
+        "dynamics.cyclist_nominal.accel=[-5.0, 1.5]",
+        "dynamics.cyclist_nominal.lateral_velocity=[-1.2, 1.2]",
+    ]);
+    let as_nominal = solve(&ReachProblem::from_config(&c2), None);
+    let diff = Zip::from(&per_node).and(&as_nominal).fold(0.0f32, |m, &a, &b| m.max((a - b).abs()));
+    assert!(diff <= 1e-6, "max difference {diff}");
+}
+
+#[test]
+fn default_problem_is_symmetric_in_lateral_range() {
+    let problem = ReachProblem::from_config(&config(&[]));
+    let values = solve(&problem, None);
+    let mut mirrored = values.clone();
+    mirrored.invert_axis(Axis(2));
+    let diff = Zip::from(&values).and(&mirrored).fold(0.0f32, |m, &a, &b| m.max((a - b).abs()));
+    assert!(diff < 1e-4, "asymmetry {diff}");
+}
+
+#[test]
+fn queries_interpolate_the_solution_and_report_outside() {
+    let c = config(&[]);
+    let problem = ReachProblem::from_config(&c);
+    let vf = ValueFunction::new(problem.grid, solve(&problem, None));
+    let node = problem.grid.state([10, 5, 4]);
+    assert_eq!(vf.value(node), Some(f64::from(vf.values()[[10, 5, 4]])));
+    // Far ahead and opening: safe, and the optimal control brakes (V grows with dv).
+    let q = vf.query([30.0, 5.0, 0.0], &problem.vehicle, false);
+    match q {
+        cyclesafe::reach::StateQuery::Inside(q) => assert!(!q.unsafe_ && q.value > 20.0),
+        other => panic!("{other:?}"),
+    }
+    // Right behind the vehicle and closing fast: unsafe.
+    match vf.query([-2.0, 8.0, 0.0], &problem.vehicle, false) {
+        cyclesafe::reach::StateQuery::Inside(q) => assert!(q.unsafe_),
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(
+        vf.query([41.0, 0.0, 0.0], &problem.vehicle, false),
+        cyclesafe::reach::StateQuery::Outside { nearest_boundary_value: None }
+    ));
+}
+
+#[test]
+fn cancelled_solve_says_where_it_stopped() {
+    let problem = ReachProblem::from_config(&config(&[]));
+    let err = problem
+        .solve(
+            &problem.nominal_game(),
+            |p| if p.step == 3 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) },
+        )
+        .unwrap_err();
+    assert!(matches!(err, cyclesafe::reach::SolveError::Cancelled { step: 3, .. }), "{err}");
+}
