@@ -79,12 +79,13 @@ pub fn run(config: &Config, cmd: &BenchCommand) -> Result<()> {
                 std::thread::available_parallelism().map_or(0, |n| n.get())
             );
             println!(
-                "scheme {:?} + {:?}, CFL {}, T = {} s, {} game; one update = one node through one full time step",
+                "scheme {:?} + {:?}, CFL {}, T = {} s, {} game, {} kernel; one update = one node through one full time step",
                 config.reachability.spatial_scheme,
                 config.reachability.time_scheme,
                 config.reachability.cfl,
                 config.reachability.horizon,
-                if *per_node { "per-node (comfort) box" } else { "uniform (nominal) box" }
+                if *per_node { "per-node (comfort) box" } else { "uniform (nominal) box" },
+                crate::reach::solver::kernel_instruction_set()
             );
             println!();
             println!("| grid | nodes | steps | threads | wall time [s] | node updates/s | peak RSS [MiB] |");

@@ -98,8 +98,13 @@ where
     root.fill(&WHITE).map_err(err)?;
     let (body, bar) = root.split_horizontally(root.dim_in_pixel().0 - 110);
     let slices: Vec<Vec<f64>> = panels.iter().map(|p| slice(p.value, dy)).collect::<Result<_>>()?;
-    // One colour scale for all panels, symmetric about zero.
-    let vmax = slices.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs())).clamp(1e-6, 10.0);
+    // One colour scale for all panels, with zero white: the unsafe side scaled to the
+    // deepest value (about -r), the safe side to at most 10 m so that the region near the
+    // zero level keeps its contrast.
+    let scale = ColourScale {
+        unsafe_depth: slices.iter().flatten().fold(0.0f64, |m, &v| m.max(-v)).max(0.1),
+        safe_height: slices.iter().flatten().fold(0.0f64, |m, &v| m.max(v)).clamp(0.1, 10.0),
+    };
     let areas = body.split_evenly((1, panels.len()));
     for ((panel, values), area) in panels.iter().zip(&slices).zip(&areas) {
         let g = panel.value.grid();
@@ -124,10 +129,7 @@ where
         chart
             .draw_series(values.iter().enumerate().map(|(m, v)| {
                 let (x, y) = (a0.coordinate(m % n0), a1.coordinate(m / n0));
-                Rectangle::new(
-                    [(x - 0.5 * h0, y - 0.5 * h1), (x + 0.5 * h0, y + 0.5 * h1)],
-                    diverging(v / vmax).filled(),
-                )
+                Rectangle::new([(x - 0.5 * h0, y - 0.5 * h1), (x + 0.5 * h0, y + 0.5 * h1)], scale.colour(*v).filled())
             }))
             .map_err(err)?;
         if let Some(base) = panel.baseline {
@@ -158,13 +160,18 @@ where
         }
         let solid = ShapeStyle::from(&BLACK).stroke_width(3);
         let mut first = true;
+        let mut labelled = panel.baseline.is_some();
         for run in zero_level(panel.value, values)? {
             let series = chart.draw_series(LineSeries::new(run, solid)).map_err(err)?;
             if std::mem::take(&mut first) {
+                labelled = true;
                 series
                     .label("V = 0 (unsafe inside)")
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], solid));
             }
+        }
+        if !labelled {
+            continue;
         }
         chart
             .configure_series_labels()
@@ -175,28 +182,41 @@ where
             .draw()
             .map_err(err)?;
     }
-    draw_colour_bar(&bar, vmax).map_err(err)?;
+    draw_colour_bar(&bar, &scale).map_err(err)?;
     root.present().map_err(err)?;
     Ok(())
 }
 
+/// Maps values to the diverging colours, zero white.
+struct ColourScale {
+    unsafe_depth: f64,
+    safe_height: f64,
+}
+
+impl ColourScale {
+    fn colour(&self, v: f64) -> RGBColor {
+        diverging(if v < 0.0 { v / self.unsafe_depth } else { v / self.safe_height })
+    }
+}
+
 fn draw_colour_bar<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
-    vmax: f64,
+    scale: &ColourScale,
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let (lo, hi) = (-scale.unsafe_depth, scale.safe_height);
     let mut chart = ChartBuilder::on(area)
         .caption("V [m]", (FAMILY, 16))
         .margin_top(40)
         .margin_bottom(57)
         .margin_right(10)
         .y_label_area_size(45)
-        .build_cartesian_2d(0.0..1.0, -vmax..vmax)?;
+        .build_cartesian_2d(0.0..1.0, lo..hi)?;
     chart.configure_mesh().disable_mesh().disable_x_axis().label_style((FAMILY, 13)).draw()?;
-    let steps = 100;
+    let steps = 200;
     chart.draw_series((0..steps).map(|s| {
-        let lo = -vmax + 2.0 * vmax * s as f64 / steps as f64;
-        let hi = lo + 2.0 * vmax / steps as f64;
-        Rectangle::new([(0.0, lo), (1.0, hi)], diverging((lo + hi) / 2.0 / vmax).filled())
+        let a = lo + (hi - lo) * s as f64 / steps as f64;
+        let b = a + (hi - lo) / steps as f64;
+        Rectangle::new([(0.0, a), (1.0, b)], scale.colour((a + b) / 2.0).filled())
     }))?;
     Ok(())
 }

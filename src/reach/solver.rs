@@ -350,6 +350,17 @@ fn stencil_at(lines: &[&[f32]; 7], q: usize) -> [f32; 7] {
     [lines[0][q], lines[1][q], lines[2][q], lines[3][q], lines[4][q], lines[5][q], lines[6][q]]
 }
 
+/// The instruction set the stage kernel runs with on this CPU, for benchmark reports.
+pub fn kernel_instruction_set() -> &'static str {
+    if wide_vectors_available() {
+        "AVX-512"
+    } else if cfg!(target_feature = "avx2") {
+        "AVX2"
+    } else {
+        "baseline"
+    }
+}
+
 /// Whether the CPU runs the AVX-512 build of the stage kernel.
 fn wide_vectors_available() -> bool {
     #[cfg(target_arch = "x86_64")]

@@ -1,0 +1,82 @@
+"""The reference point of the solver benchmark: hj_reachability 0.7.0 (JAX on CPU) on the
+same problem, grid and scheme as `cyclesafe bench solver` (WENO5 + TVD-RK3 + local
+Lax-Friedrichs, CFL 0.75, T = 3 s, 121 x 81 x 33 nodes), and a cross-check of the values.
+
+Run through scripts/bench-hj-reachability.sh, which installs the packages. Prints the wall
+time of a first call (with JIT compilation) and of a second call, and, when
+artifacts/value_nominal.npy exists (from `cyclesafe precompute`), how far cyclesafe's values
+are from hj_reachability's.
+"""
+
+import sys
+import time
+
+import hj_reachability as hj
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class CyclistVehicle(hj.ControlAndDisturbanceAffineDynamics):
+    """d/dt (dx, dv, dy) = (dv, a_c - a_v, w_c - w_v); vehicle maximises, cyclist minimises."""
+
+    def __init__(self):
+        super().__init__(
+            control_mode="max",
+            disturbance_mode="min",
+            control_space=hj.sets.Box(jnp.array([-4.0, -1.0]), jnp.array([2.0, 1.0])),
+            disturbance_space=hj.sets.Box(jnp.array([-2.0, -0.5]), jnp.array([1.0, 0.5])),
+        )
+
+    def open_loop_dynamics(self, state, time):
+        return jnp.array([state[1], 0.0, 0.0])
+
+    def control_jacobian(self, state, time):
+        return jnp.array([[0.0, 0.0], [-1.0, 0.0], [0.0, -1.0]])
+
+    def disturbance_jacobian(self, state, time):
+        return jnp.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+
+
+def main():
+    shape = (121, 81, 33)
+    grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
+        hj.sets.Box(np.array([-20.0, -10.0, -4.0]), np.array([40.0, 10.0, 4.0])), shape
+    )
+    target = jnp.sqrt(grid.states[..., 0] ** 2 + grid.states[..., 2] ** 2) - 1.0
+    # WENO5 + TVD-RK3, local Lax-Friedrichs, and V = min(V, g) after every step: the
+    # scheme of MODEL.md section 2 (hj_reachability's defaults are global Lax-Friedrichs
+    # and no tube post-processing).
+    settings = hj.SolverSettings.with_accuracy(
+        "very_high",
+        artificial_dissipation_scheme=hj.artificial_dissipation.local_lax_friedrichs,
+        value_postprocessor=lambda t, v: jnp.minimum(v, target),
+    )
+    dynamics = CyclistVehicle()
+    print(f"hj_reachability {getattr(hj, '__version__', '?')}, jax {jax.__version__}, devices {jax.devices()}")
+    for run in ("first (with JIT compilation)", "second"):
+        start = time.perf_counter()
+        values = hj.step(settings, dynamics, grid, 0.0, target, -3.0, progress_bar=False)
+        values.block_until_ready()
+        print(f"{run}: {time.perf_counter() - start:.2f} s for {np.prod(shape)} nodes")
+    values = np.asarray(values)
+    print(f"unsafe volume: {100.0 * (values <= 0).mean():.2f} %")
+    try:
+        ours = np.load("artifacts/value_nominal.npy")
+    except FileNotFoundError:
+        print("no artifacts/value_nominal.npy: run `cyclesafe precompute` to cross-check the values")
+        return 0
+    if ours.shape != values.shape:
+        print(f"artifacts/value_nominal.npy has shape {ours.shape}, not {values.shape}: not compared")
+        return 0
+    diff = np.abs(ours - values)
+    # Away from the grid's edges the two boundary extrapolations do not matter.
+    inner = diff[5:-5, 5:-5, 5:-5]
+    agree = ((ours <= 0) == (values <= 0)).mean()
+    print(f"cyclesafe vs hj_reachability: max |dV| {diff.max():.4f} m (interior {inner.max():.4f} m), "
+          f"mean {diff.mean():.5f} m; unsafe/safe labels agree on {100.0 * agree:.3f} % of nodes")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+//! Value-function artifacts: round trip, hash and configuration checks, NumPy compatibility.
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use cyclesafe::artifact::{self, ArtifactError};
+use cyclesafe::config::{Config, ValueFunctionName};
+use cyclesafe::reach::ReachProblem;
+
+fn quick_in(dir: &Path, extra: &[&str]) -> Config {
+    let mut o = vec![format!("artifacts.dir={:?}", dir.display().to_string())];
+    o.extend(extra.iter().map(|s| s.to_string()));
+    Config::load(Some("quick"), None, &o).expect("valid test configuration")
+}
+
+fn write_nominal(config: &Config) -> artifact::ValueFunctionMeta {
+    let problem = ReachProblem::from_config(config);
+    let solution = problem.solve(&problem.nominal_game(), |_| ControlFlow::Continue(())).expect("solves");
+    artifact::write_value_function(
+        config.artifacts_dir(),
+        ValueFunctionName::Nominal,
+        config,
+        &problem.grid,
+        &solution,
+        0.0,
+    )
+    .expect("writes")
+}
+
+#[test]
+fn round_trip_keeps_values_and_records_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = quick_in(dir.path(), &[]);
+    let meta = write_nominal(&config);
+    let (vf, loaded) = artifact::load_value_function(dir.path(), ValueFunctionName::Nominal, &config).unwrap();
+    assert_eq!(loaded, meta);
+    assert_eq!(vf.grid().shape(), [31, 21, 9]);
+    assert_eq!(meta.config, config);
+    assert_eq!(meta.dtype, "float32");
+    assert!(meta.time_steps > 0 && meta.wall_time_s > 0.0);
+    assert!((meta.unsafe_volume_fraction - vf.unsafe_fraction()).abs() < 1e-12);
+    assert!(meta.unsafe_volume_fraction > 0.0 && meta.unsafe_volume_fraction < 0.5);
+    // The recorded hash is the sha256 of the file as it is on disk.
+    let (npy, _) = artifact::value_paths(dir.path(), ValueFunctionName::Nominal);
+    let bytes = std::fs::read(&npy).unwrap();
+    use sha2::Digest;
+    assert_eq!(format!("{:x}", sha2::Sha256::digest(&bytes)), meta.npy_sha256);
+}
+
+#[test]
+fn missing_artifact_says_how_to_make_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = quick_in(dir.path(), &[]);
+    let err = artifact::load_value_function(dir.path(), ValueFunctionName::Nominal, &config).unwrap_err();
+    assert!(matches!(err, ArtifactError::Missing { .. }));
+    assert!(err.to_string().contains("cyclesafe precompute"), "{err}");
+}
+
+#[test]
+fn corrupt_array_is_detected_by_its_hash() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = quick_in(dir.path(), &[]);
+    write_nominal(&config);
+    let (npy, _) = artifact::value_paths(dir.path(), ValueFunctionName::Nominal);
+    let mut bytes = std::fs::read(&npy).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0x40;
+    std::fs::write(&npy, bytes).unwrap();
+    let err = artifact::load_value_function(dir.path(), ValueFunctionName::Nominal, &config).unwrap_err();
+    assert!(matches!(err, ArtifactError::HashMismatch { .. }), "{err}");
+    assert!(err.to_string().contains("corrupt"), "{err}");
+}
+
+#[test]
+fn truncated_sidecar_is_invalid_not_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = quick_in(dir.path(), &[]);
+    write_nominal(&config);
+    let (_, json) = artifact::value_paths(dir.path(), ValueFunctionName::Nominal);
+    let text = std::fs::read_to_string(&json).unwrap();
+    std::fs::write(&json, &text[..text.len() / 2]).unwrap();
+    let err = artifact::load_value_function(dir.path(), ValueFunctionName::Nominal, &config).unwrap_err();
+    assert!(matches!(err, ArtifactError::Invalid { .. }), "{err}");
+}
+
+#[test]
+fn configuration_mismatch_names_the_keys() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = quick_in(dir.path(), &[]);
+    write_nominal(&config);
+    let other = quick_in(dir.path(), &["reachability.cfl=0.5", "dynamics.vehicle.accel=[-5.0, 2.0]"]);
+    let err = artifact::load_value_function(dir.path(), ValueFunctionName::Nominal, &other).unwrap_err();
+    let msg = err.to_string();
+    assert!(matches!(err, ArtifactError::ConfigMismatch { .. }), "{msg}");
+    assert!(msg.contains("reachability.cfl: 0.75 -> 0.5"), "{msg}");
+    assert!(msg.contains("dynamics.vehicle.accel"), "{msg}");
+    // Keys the nominal value does not depend on do not invalidate it.
+    let unrelated = quick_in(dir.path(), &["dqn.learning_rate=0.001"]);
+    assert!(artifact::load_value_function(dir.path(), ValueFunctionName::Nominal, &unrelated).is_ok());
+}
+
+fn project_python() -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let python = root.join(".cache/venv/bin/python");
+    assert!(python.exists(), "{} is missing: run scripts/setup.sh (the README's test command does)", python.display());
+    python
+}
+
+#[test]
+fn numpy_loads_the_array_as_it_is() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = quick_in(dir.path(), &[]);
+    let meta = write_nominal(&config);
+    let (npy, json) = artifact::value_paths(dir.path(), ValueFunctionName::Nominal);
+    let (vf, _) = artifact::load_value_function(dir.path(), ValueFunctionName::Nominal, &config).unwrap();
+    let probe = vf.values()[[7, 3, 2]];
+    let script = r#"
+import json, sys, numpy as np
+a = np.load(sys.argv[1])
+meta = json.load(open(sys.argv[2]))
+assert a.dtype == np.float32, a.dtype
+assert a.flags["C_CONTIGUOUS"]
+assert list(a.shape) == [ax["nodes"] for ax in meta["grid"]["axes"]], a.shape
+print(repr(float(a[7, 3, 2])), int((a <= 0).sum()))
+"#;
+    let out = Command::new(project_python()).arg("-c").arg(script).arg(&npy).arg(&json).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let mut parts = text.split_whitespace();
+    let value: f32 = parts.next().unwrap().parse().unwrap();
+    let unsafe_nodes: usize = parts.next().unwrap().parse().unwrap();
+    assert_eq!(value, probe);
+    let expected = (meta.unsafe_volume_fraction * vf.grid().len() as f64).round() as usize;
+    assert_eq!(unsafe_nodes, expected);
+}

@@ -1,0 +1,143 @@
+//! The `cyclesafe` binary end to end with the quick profile.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use cyclesafe::config::Config;
+
+fn cyclesafe(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cyclesafe"))
+        .current_dir(dir)
+        .env_remove("CYCLESAFE_CONFIG")
+        .env_remove("CYCLESAFE_PROFILE")
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn config_show_prints_the_defaults_as_loadable_toml() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = cyclesafe(dir.path(), &["config", "show"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let path = dir.path().join("shown.toml");
+    std::fs::write(&path, stdout(&out)).unwrap();
+    assert_eq!(Config::load(None, Some(&path), &[]).unwrap(), Config::defaults());
+}
+
+#[test]
+fn bad_configuration_fails_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = cyclesafe(dir.path(), &["--set", "reachability.cfl=2", "config", "check"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("reachability.cfl"), "{}", stderr(&out));
+
+    std::fs::write(dir.path().join("c.toml"), "[reachability]\nhorizon = 3.0\nhorizn = 2.0\n").unwrap();
+    let out = cyclesafe(dir.path(), &["--config", "c.toml", "config", "check"]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(err.contains("horizn") && err.contains("reachability"), "{err}");
+
+    let out = cyclesafe(dir.path(), &["--config", "missing.toml", "config", "check"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("missing.toml"), "{}", stderr(&out));
+}
+
+#[test]
+fn precompute_query_and_plot_with_the_quick_profile() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(
+        d.join("whatif.toml"),
+        "[comfort]\nmap = \"boxes\"\ndiscomfort_boxes = [{ dx = [-8.0, 8.0], dy = [-2.0, 2.0] }]\n[artifacts]\ndir = \"art\"\n",
+    )
+    .unwrap();
+    let base = ["--profile", "quick", "--config", "whatif.toml"];
+    let run = |extra: &[&str]| {
+        let args: Vec<&str> = base.iter().chain(extra).copied().collect();
+        cyclesafe(d, &args)
+    };
+
+    let out = run(&["precompute"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(
+        text.contains("art/value_nominal.npy (written") && text.contains("art/value_comfort.npy (written"),
+        "{text}"
+    );
+    assert!(text.contains("extra unsafe region"), "{text}");
+    for f in ["value_nominal.npy", "value_nominal.json", "value_comfort.npy", "value_comfort.json"] {
+        assert!(d.join("art").join(f).exists(), "{f}");
+    }
+    // A second run keeps what is up to date.
+    let out = run(&["precompute"]);
+    assert!(stdout(&out).matches("up to date").count() == 2, "{}", stdout(&out));
+
+    let out = run(&["value", "--function", "comfort", "--dx", "12", "--dv", "-3", "--dy", "1.5"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert_eq!(v["inside"], true);
+    assert!(v["value"].as_f64().unwrap().is_finite());
+    assert!(v["optimal_control"]["accel"].is_number());
+
+    let out = run(&["value", "--dx", "100", "--dv", "0", "--dy", "0"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert_eq!(v["inside"], false);
+    assert!(v["nearest_boundary_value"].is_null());
+    let out = run(&["value", "--dx", "100", "--dv", "0", "--dy", "0", "--boundary-value"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert!(v["nearest_boundary_value"].as_f64().unwrap() > 30.0);
+
+    let out = run(&["plot", "value-slice", "--dy", "0.5", "--out", "fig/slice.png"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let png = std::fs::read(d.join("fig/slice.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(png.len() > 10_000, "a real picture, not an empty canvas: {} bytes", png.len());
+    let out = run(&["plot", "value-slice", "--dy", "0.5", "--out", "fig/slice.svg"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let svg = std::fs::read_to_string(d.join("fig/slice.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("comfort-aware"));
+    let out = run(&["plot", "value-slice", "--dy", "9", "--out", "fig/x.png"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("outside the grid"), "{}", stderr(&out));
+    let out = run(&["plot", "value-slice", "--out", "fig/x.jpg"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains(".png or .svg"), "{}", stderr(&out));
+}
+
+#[test]
+fn loading_with_another_configuration_is_refused_with_the_fix() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let out = cyclesafe(d, &["--profile", "quick", "--set", "artifacts.dir=\"a\"", "precompute"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let out = cyclesafe(
+        d,
+        &[
+            "--profile",
+            "quick",
+            "--set",
+            "artifacts.dir=\"a\"",
+            "--set",
+            "reachability.horizon=2.0",
+            "value",
+            "--dx",
+            "1",
+            "--dv",
+            "0",
+            "--dy",
+            "0",
+        ],
+    );
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(err.contains("reachability.horizon: 3.0 -> 2.0") && err.contains("cyclesafe precompute"), "{err}");
+}
