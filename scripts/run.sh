@@ -1,11 +1,14 @@
 #!/usr/bin/env bash
 # The main job with the default configuration, from a fresh clone: set-up, build, then
-# compute the value functions (kept when up to date) and draw the paper's Figure 1.
+# generate and import the default synthetic events when the store is empty, compute the
+# value functions (kept when up to date) and draw the paper's Figure 1.
 # Arguments go to every cyclesafe call, e.g. `scripts/run.sh --profile quick`.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/setup.sh
 cargo build --release --locked
 bin=target/release/cyclesafe
+"$bin" "$@" data ensure
+"$bin" "$@" data stats
 "$bin" "$@" precompute
 "$bin" "$@" plot value-slice --dy 1.5

@@ -59,6 +59,10 @@ pub struct Config {
     pub comfort: ComfortConfig,
     /// Cyclist events (MODEL.md section 5).
     pub data: DataConfig,
+    /// The SQLite store.
+    pub store: StoreConfig,
+    /// The synthetic generator.
+    pub generator: GeneratorConfig,
     /// Navigation episodes (MODEL.md section 4).
     pub navigation: NavigationConfig,
     /// Deep Q-learning (MODEL.md section 4).
@@ -216,6 +220,32 @@ pub struct DataConfig {
     pub transversal_sign: TransversalSign,
     /// Margin beyond the right lane line [m].
     pub right_side_margin: f64,
+    /// Savitzky-Golay window for derived accelerations [s].
+    pub smoothing_window: f64,
+    /// Lane lines of at least this quality (0-3) are used.
+    pub usable_lane_quality: u8,
+    /// Seed of the train / validation / test assignment.
+    pub split_seed: u64,
+    /// Fraction of the non-test kept events assigned to validation.
+    pub validation_fraction: f64,
+}
+
+/// The SQLite store.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StoreConfig {
+    /// Path of the database file.
+    pub path: String,
+}
+
+/// The synthetic event generator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeneratorConfig {
+    /// Cyclist tracks to generate.
+    pub events: usize,
+    /// Seed.
+    pub seed: u64,
 }
 
 /// Navigation episodes.
@@ -500,6 +530,19 @@ impl Config {
         non_negative("data.min_duration", data.min_duration)?;
         positive("data.track_gap", data.track_gap)?;
         non_negative("data.right_side_margin", data.right_side_margin)?;
+        positive("data.smoothing_window", data.smoothing_window)?;
+        if data.usable_lane_quality > 3 {
+            return Err(invalid("data.usable_lane_quality", data.usable_lane_quality, "must be in [0, 3]"));
+        }
+        if !(0.0..1.0).contains(&data.validation_fraction) {
+            return Err(invalid("data.validation_fraction", data.validation_fraction, "must be in [0, 1)"));
+        }
+        if self.store.path.trim().is_empty() {
+            return Err(invalid("store.path", "\"\"", "must not be empty"));
+        }
+        if !(1..=10_000_000).contains(&self.generator.events) {
+            return Err(invalid("generator.events", self.generator.events, "must be in [1, 10000000]"));
+        }
         let n = &self.navigation;
         positive("navigation.dt", n.dt)?;
         positive("navigation.time_limit_factor", n.time_limit_factor)?;

@@ -4,6 +4,8 @@
 //! - [`config`]: every number of the model, validated.
 //! - [`reach`]: the Hamilton-Jacobi reachability solver and value-function queries (pure
 //!   numerics; no I/O).
+//! - [`data`]: cyclist events: the SPMD importer and the synthetic generator.
+//! - [`store`]: the SQLite store of events, splits, runs and jobs.
 //! - [`artifact`]: value functions on disk (NumPy `.npy` + JSON sidecar, hashed and checked).
 //! - [`plot`]: pictures (value-function slices).
 //! - [`cli`]: the command-line interface.
@@ -11,5 +13,7 @@
 pub mod artifact;
 pub mod cli;
 pub mod config;
+pub mod data;
 pub mod plot;
 pub mod reach;
+pub mod store;

@@ -141,3 +141,38 @@ fn loading_with_another_configuration_is_refused_with_the_fix() {
     let err = stderr(&out);
     assert!(err.contains("reachability.horizon: 3.0 -> 2.0") && err.contains("cyclesafe precompute"), "{err}");
 }
+
+#[test]
+fn data_commands_generate_import_and_describe() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let base = ["--profile", "quick", "--set", "store.path=\"s/store.sqlite\""];
+    let run = |extra: &[&str]| {
+        let args: Vec<&str> = base.iter().chain(extra).copied().collect();
+        cyclesafe(d, &args)
+    };
+    let out = run(&["data", "ensure"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("generated 150 encounters") && text.contains("stored as dataset 1"), "{text}");
+    let out = run(&["data", "ensure"]);
+    assert!(stdout(&out).contains("nothing to generate"), "{}", stdout(&out));
+    let out = run(&["data", "stats"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("test 10") && text.contains("duration [s]"), "{text}");
+    // Importing the same tables again changes nothing.
+    let out = run(&["data", "import-spmd", "s/synthetic-150-seed7"]);
+    assert!(stdout(&out).contains("imported before as dataset 1"), "{}", stdout(&out));
+    // The real sample rows hold no bicycle: zero events, no error.
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/spmd-sample");
+    let out = run(&["data", "import-spmd", sample.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("0 cyclist events found"), "{}", stdout(&out));
+    let out = run(&["data", "import-spmd", "nowhere"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("nowhere"), "{}", stderr(&out));
+    let out = run(&["data", "stats", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert_eq!(v["datasets"].as_array().unwrap().len(), 2);
+}

@@ -29,6 +29,20 @@ pub enum BenchCommand {
         #[arg(long)]
         per_node: bool,
     },
+    /// SPMD import throughput (rows per second, end to end: read, extract, store) and peak
+    /// memory, on generated tables of the given DataFrontTargets sizes, mostly rows without
+    /// cyclists as in the real release.
+    Import {
+        /// Approximate DataFrontTargets rows per case (comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "2500000,10000000")]
+        rows: Vec<u64>,
+        /// Cyclist encounters per case.
+        #[arg(long, default_value_t = 200)]
+        encounters: usize,
+        /// Scratch directory for the generated tables (removed afterwards).
+        #[arg(long)]
+        scratch: Option<std::path::PathBuf>,
+    },
 }
 
 /// Peak resident memory of this process [bytes], from `/proc/self/status` (Linux).
@@ -65,6 +79,9 @@ fn grid_for(name: &str, base: &Config) -> Result<Config> {
 /// Runs `cyclesafe bench ...`.
 pub fn run(config: &Config, cmd: &BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Import { rows, encounters, scratch } => {
+            bench_import(config, rows, *encounters, scratch.as_deref())
+        }
         BenchCommand::Solver { grids, threads, repeat, per_node } => {
             let cpu = std::fs::read_to_string("/proc/cpuinfo")
                 .ok()
@@ -128,4 +145,63 @@ pub fn run(config: &Config, cmd: &BenchCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn bench_import(config: &Config, sizes: &[u64], encounters: usize, scratch: Option<&std::path::Path>) -> Result<()> {
+    use crate::data::{spmd, synthetic};
+    use crate::store::{Store, events};
+    let base = scratch.map_or_else(|| std::env::temp_dir().join("cyclesafe-bench-import"), |p| p.to_owned());
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    println!("import benchmark: {encounters} cyclist encounters per case, the rest rows without cyclists");
+    println!();
+    println!(
+        "| DataFrontTargets rows | all rows | input [MiB] | read + extract [s] | store [s] | rows/s end to end | peak RSS [MiB] |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|");
+    for &target in sizes {
+        let dir = base.join(format!("rows-{target}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        // Two other targets per background frame.
+        let background = (target as f64 / 2.0 / 10.0 / encounters as f64).max(0.0);
+        let report = synthetic::generate_with_background(&dir, encounters, 1, background, |_| {})
+            .with_context(|| format!("generating {}", dir.display()))?;
+        let bytes: u64 = ["DataFrontTargets.csv", "DataWsu.csv", "DataLane.csv"]
+            .iter()
+            .filter_map(|f| std::fs::metadata(dir.join(f)).ok())
+            .map(|m| m.len())
+            .sum();
+        reset_peak_rss();
+        let start = std::time::Instant::now();
+        let (found, imported) = spmd::read_spmd_dir(&dir, &config.data, &|_, _, _, _| {})?;
+        let read = start.elapsed();
+        let store_path = dir.join("bench.sqlite");
+        runtime.block_on(async {
+            let store = Store::open(&store_path).await?;
+            let dataset = events::NewDataset {
+                source: "synthetic",
+                path: dir.display().to_string(),
+                content_sha256: imported.content_sha256.clone(),
+                parameters: serde_json::json!({}),
+                rows: imported.rows,
+                malformed_rows: imported.malformed_rows,
+            };
+            let split = events::SplitSettings { seed: 1, test_events: 60, validation_fraction: 0.15 };
+            events::import(&store, &dataset, &found, split).await?;
+            store.close().await;
+            anyhow::Ok(())
+        })?;
+        let total = start.elapsed();
+        let all_rows: u64 = imported.rows.iter().sum();
+        let peak = peak_rss_bytes().map_or("n/a".into(), |b| format!("{:.0}", b as f64 / 1048576.0));
+        println!(
+            "| {} | {all_rows} | {:.0} | {:.2} | {:.2} | {:.3e} | {peak} |",
+            report.rows[0],
+            bytes as f64 / 1048576.0,
+            read.as_secs_f64(),
+            (total - read).as_secs_f64(),
+            all_rows as f64 / total.as_secs_f64()
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(())
 }

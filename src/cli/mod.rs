@@ -1,6 +1,7 @@
 //! The command-line interface: one binary, one subcommand per job.
 
 mod bench;
+mod data;
 mod plot;
 mod precompute;
 mod query;
@@ -54,6 +55,9 @@ pub enum Command {
     /// Compute the artifacts: the nominal value function, and the comfort-aware one when a
     /// comfort map is configured. Up-to-date artifacts are kept.
     Precompute(precompute::PrecomputeArgs),
+    /// Cyclist events: generate, import, describe.
+    #[command(subcommand)]
+    Data(data::DataCommand),
     /// Query a value function at one state (prints JSON).
     Value(query::ValueArgs),
     /// Draw pictures.
@@ -86,6 +90,7 @@ pub fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Precompute(args) => precompute::run(&config, &args),
+        Command::Data(cmd) => data::run(&config, &cmd),
         Command::Value(args) => query::run(&config, &args),
         Command::Plot(cmd) => plot::run(&config, &cmd),
         Command::Bench(cmd) => bench::run(&config, &cmd),

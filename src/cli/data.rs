@@ -1,0 +1,254 @@
+//! `cyclesafe data ...`: generate, import and describe cyclist events.
+
+use std::cell::RefCell;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+use indicatif::{HumanBytes, ProgressBar, ProgressStyle};
+use serde_json::json;
+
+use crate::config::Config;
+use crate::data::spmd::{self, ImportReport, TableKind};
+use crate::data::synthetic;
+use crate::store::events::{self, ImportOutcome, NewDataset, SplitSettings};
+use crate::store::{Store, stats};
+
+/// Event data.
+#[derive(Debug, Subcommand)]
+pub enum DataCommand {
+    /// Import the SPMD tables DataFrontTargets, DataWsu and DataLane (.csv, .csv.gz or
+    /// .csv.zip) found in DIR into the store.
+    ImportSpmd {
+        /// Directory holding the three tables.
+        dir: PathBuf,
+    },
+    /// Write synthetic encounters as the three SPMD tables.
+    Generate {
+        /// Encounters to generate (default: generator.events).
+        #[arg(long)]
+        events: Option<usize>,
+        /// Seed (default: generator.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Events per split, filter counts and distributions.
+    Stats {
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Generate and import the default synthetic dataset if the store holds no events.
+    Ensure,
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_current_thread().enable_all().build()?)
+}
+
+/// Runs `cyclesafe data ...`.
+pub fn run(config: &Config, cmd: &DataCommand) -> Result<()> {
+    match cmd {
+        DataCommand::Generate { events, seed, out } => {
+            generate(out, events.unwrap_or(config.generator.events), seed.unwrap_or(config.generator.seed))
+        }
+        DataCommand::ImportSpmd { dir } => runtime()?.block_on(async {
+            let store = Store::open(Path::new(&config.store.path)).await?;
+            import(config, &store, dir, "spmd", json!({})).await?;
+            store.close().await;
+            Ok(())
+        }),
+        DataCommand::Stats { json } => runtime()?.block_on(async {
+            let store = Store::open(Path::new(&config.store.path)).await?;
+            let s = stats::stats(&store).await?;
+            store.close().await;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            } else {
+                print_stats(&s);
+            }
+            Ok(())
+        }),
+        DataCommand::Ensure => runtime()?.block_on(async {
+            let store = Store::open(Path::new(&config.store.path)).await?;
+            let n = events::count(&store).await?;
+            if n > 0 {
+                println!("store {}: {n} events, nothing to generate", config.store.path);
+            } else {
+                let (events, seed) = (config.generator.events, config.generator.seed);
+                let dir = Path::new(&config.store.path)
+                    .parent()
+                    .unwrap_or(Path::new("."))
+                    .join(format!("synthetic-{events}-seed{seed}"));
+                generate(&dir, events, seed)?;
+                import(config, &store, &dir, "synthetic", json!({ "events": events, "seed": seed })).await?;
+            }
+            store.close().await;
+            Ok(())
+        }),
+    }
+}
+
+fn generate(out: &Path, events: usize, seed: u64) -> Result<()> {
+    let started = Instant::now();
+    let bar = ProgressBar::new(events as u64);
+    bar.set_style(
+        ProgressStyle::with_template("generate [{bar:40.cyan/blue}] {pos}/{len} encounters {elapsed_precise}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let report = synthetic::generate(out, events, seed, |n| bar.set_position(n as u64))
+        .with_context(|| format!("writing synthetic tables to {}", out.display()))?;
+    bar.finish_and_clear();
+    let [pass, hold, path, far, short] = report.scenarios;
+    println!(
+        "generated {events} encounters (seed {seed}) in {}: pass {pass}, hold back {hold}, bike path {path}, far {far}, short {short}",
+        out.display()
+    );
+    println!(
+        "  rows: DataFrontTargets {}, DataWsu {}, DataLane {} ({:.1} s)",
+        report.rows[0],
+        report.rows[1],
+        report.rows[2],
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// Reads `dir` and stores what it holds; prints the report.
+async fn import(
+    config: &Config,
+    store: &Store,
+    dir: &Path,
+    source: &'static str,
+    extra: serde_json::Value,
+) -> Result<(ImportReport, ImportOutcome)> {
+    let started = Instant::now();
+    let bars: RefCell<Vec<(TableKind, ProgressBar)>> = RefCell::new(Vec::new());
+    let progress = |kind: TableKind, rows: u64, read: u64, total: u64| {
+        let mut bars = bars.borrow_mut();
+        if bars.last().is_none_or(|(k, _)| *k != kind) {
+            if let Some((_, b)) = bars.last() {
+                b.finish();
+            }
+            let b = ProgressBar::new(total);
+            b.set_style(
+                ProgressStyle::with_template("{prefix:>16} [{bar:30.cyan/blue}] {bytes}/{total_bytes} {msg}")
+                    .expect("valid template")
+                    .progress_chars("=> "),
+            );
+            b.set_prefix(kind.name());
+            bars.push((kind, b));
+        }
+        let (_, b) = bars.last().expect("just pushed");
+        b.set_position(read);
+        let secs = b.elapsed().as_secs_f64().max(1e-3);
+        b.set_message(format!("{rows} rows, {:.0} rows/s", rows as f64 / secs));
+    };
+    let (found, report) =
+        spmd::read_spmd_dir(dir, &config.data, &progress).with_context(|| format!("importing {}", dir.display()))?;
+    for (_, b) in bars.borrow().iter() {
+        b.finish_and_clear();
+    }
+    let read_secs = started.elapsed().as_secs_f64();
+    let mut parameters = json!({ "data": config.data });
+    if let (Some(p), Some(e)) = (parameters.as_object_mut(), extra.as_object()) {
+        p.extend(e.clone());
+    }
+    let dataset = NewDataset {
+        source,
+        path: dir.display().to_string(),
+        content_sha256: report.content_sha256.clone(),
+        parameters,
+        rows: report.rows,
+        malformed_rows: report.malformed_rows,
+    };
+    let split = SplitSettings {
+        seed: config.data.split_seed,
+        test_events: config.evaluation.test_events,
+        validation_fraction: config.data.validation_fraction,
+    };
+    let outcome = events::import(store, &dataset, &found, split).await?;
+    print_report(dir, &report, &outcome, read_secs, started.elapsed().as_secs_f64());
+    Ok((report, outcome))
+}
+
+fn print_report(dir: &Path, r: &ImportReport, outcome: &ImportOutcome, read_secs: f64, total_secs: f64) {
+    let rows: u64 = r.rows.iter().sum();
+    let bytes: u64 = r.files.iter().filter_map(|f| std::fs::metadata(f).ok()).map(|m| m.len()).sum();
+    println!(
+        "read {} in {read_secs:.2} s: DataFrontTargets {} rows, DataWsu {}, DataLane {} ({:.0} rows/s, {})",
+        dir.display(),
+        r.rows[0],
+        r.rows[1],
+        r.rows[2],
+        rows as f64 / read_secs.max(1e-9),
+        HumanBytes(bytes)
+    );
+    if r.malformed_rows > 0 {
+        println!("  {} malformed rows skipped; the first ones:", r.malformed_rows);
+        for (file, line, message) in &r.malformed_examples {
+            println!("    {file}:{line}: {message}");
+        }
+    }
+    println!(
+        "  {} bicycle detections, {} cyclist events found: {} kept, dropped by max range {}, min duration {}, right side {}",
+        r.bicycle_rows, r.events_found, r.events_kept, r.dropped[0], r.dropped[1], r.dropped[2]
+    );
+    if r.samples_without_host > 0 || r.tracks_without_host > 0 {
+        println!(
+            "  {} detections without a valid host row were left out ({} tracks had none at all)",
+            r.samples_without_host, r.tracks_without_host
+        );
+    }
+    match outcome {
+        ImportOutcome::Imported { dataset_id, inserted, duplicates } => println!(
+            "  stored as dataset {dataset_id}: {inserted} events inserted, {duplicates} already present ({total_secs:.2} s in all)"
+        ),
+        ImportOutcome::AlreadyImported { dataset_id } => {
+            println!("  this data was imported before as dataset {dataset_id}; the store is unchanged")
+        }
+    }
+}
+
+fn print_stats(s: &stats::StoreStats) {
+    println!("datasets:");
+    for d in &s.datasets {
+        println!(
+            "  {} {} {} ({}): {} rows of DataFrontTargets, {} malformed; {} events, {} kept, dropped max range {}, min duration {}, right side {}",
+            d.id,
+            d.source,
+            d.path,
+            d.created_at,
+            d.rows_front_targets,
+            d.malformed_rows,
+            d.events_found,
+            d.events_kept,
+            d.dropped_max_range,
+            d.dropped_min_duration,
+            d.dropped_right_side
+        );
+    }
+    let [train, validation, test] = s.per_split;
+    let [kept, range, duration, right] = s.by_status;
+    println!("events: {kept} kept (train {train}, validation {validation}, test {test})");
+    println!("dropped: max range {range}, min duration {duration}, right side {right}");
+    println!("distributions over kept events:");
+    println!(
+        "  {:<28} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "", "n", "min", "p10", "median", "p90", "max", "mean"
+    );
+    for d in &s.distributions {
+        let [a, b, c, e, f] = d.quantiles;
+        println!(
+            "  {:<28} {:>6} {a:>8.2} {b:>8.2} {c:>8.2} {e:>8.2} {f:>8.2} {:>8.2}",
+            format!("{} [{}]", d.name, d.unit),
+            d.n,
+            d.mean
+        );
+    }
+}

@@ -1,0 +1,7 @@
+//! The SPMD importer (SPMD.md): streaming table reads and event extraction.
+
+pub mod extract;
+pub mod table;
+
+pub use extract::{ImportReport, apply_filters, read_spmd_dir};
+pub use table::{TableError, TableKind};

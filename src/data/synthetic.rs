@@ -1,0 +1,646 @@
+//! A seeded generator of synthetic cyclist encounters, written as the three SPMD tables in
+//! exactly the real format (columns and their order, units, 10 Hz, km/h for `SpeedWsu`,
+//! the 1/144 value grid of the Mobileye columns, 5 Hz sample-and-hold of `AxWsu` and
+//! `YawRateWsu`, byte-order marks, CRLF, Java-style exponents), so that the importer reads it
+//! exactly as it reads real data.
+//!
+//! The figures come from published studies (SPMD.md); every distribution is listed in the
+//! README. A track lasts until the cyclist is alongside the car (out of the front camera's
+//! view) or until the camera loses it (track life: log-normal, median 3 s, at most 20 s).
+//! Scenarios, with their shares:
+//! - `pass` (55 %): the driver approaches a cyclist riding near the right edge of the lane,
+//!   follows for a while (60 %) or not, then moves left and overtakes with a
+//!   gamma-distributed clearance; 10 % of the followers brake harshly (>= 3 m/s^2);
+//! - `hold back` (20 %): the driver slows to the cyclist's speed and follows until the
+//!   cyclist turns off;
+//! - `bike path` (9 %): the cyclist rides beyond the right lane line (dropped by the
+//!   right-side filter);
+//! - `far` (8 %): the cyclist is seen only beyond 50 m (dropped by the range filter);
+//! - `short` (8 %): the track lasts under a second, as with occlusions (dropped by the
+//!   duration filter).
+//!
+//! Every frame also holds one to three other targets (cars, trucks, motorbikes,
+//! pedestrians), and a trip may hold several encounters that reuse the camera's obstacle id.
+
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::Path;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Gamma, LogNormal, Normal};
+use serde::Serialize;
+
+/// Frames per second of every table.
+const HZ: f64 = 10.0;
+/// Mobileye values lie on this grid [m, m/s].
+const MOBILEYE_GRID: f64 = 1.0 / 144.0;
+/// Lane distances lie on this grid [m].
+const LANE_GRID: f64 = 1.0 / 256.0;
+/// Host rows are logged from this long before a track to this long after it [s].
+const HOST_MARGIN: f64 = 2.0;
+
+/// The five kinds of encounter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Scenario {
+    /// Follow (or not), then overtake.
+    Pass,
+    /// Slow down and follow.
+    HoldBack,
+    /// Cyclist beyond the right lane line.
+    BikePath,
+    /// Seen beyond 50 m only.
+    Far,
+    /// Track under a second.
+    Short,
+}
+
+impl Scenario {
+    fn draw(rng: &mut impl Rng) -> Self {
+        let u: f64 = rng.random();
+        match u {
+            u if u < 0.55 => Self::Pass,
+            u if u < 0.75 => Self::HoldBack,
+            u if u < 0.84 => Self::BikePath,
+            u if u < 0.92 => Self::Far,
+            _ => Self::Short,
+        }
+    }
+}
+
+/// What was generated.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct GenerationReport {
+    /// Encounters per scenario: pass, hold back, bike path, far, short.
+    pub scenarios: [usize; 5],
+    /// Data rows written: DataFrontTargets, DataWsu, DataLane.
+    pub rows: [u64; 3],
+}
+
+/// One 10 Hz frame of an encounter's ground truth, in a road frame (x along the road,
+/// y left-positive from the lane centre).
+#[derive(Clone, Copy, Debug)]
+struct Frame {
+    host_x: f64,
+    host_y: f64,
+    host_v: f64,
+    host_a: f64,
+    host_w: f64,
+    cyc_x: f64,
+    cyc_y: f64,
+    cyc_v: f64,
+    /// Whether the camera reports the cyclist in this frame.
+    tracked: bool,
+}
+
+/// The truth of one encounter.
+struct Encounter {
+    lane_width: f64,
+    frames: Vec<Frame>,
+}
+
+fn gaussian(rng: &mut impl Rng, sd: f64) -> f64 {
+    Normal::new(0.0, sd).map_or(0.0, |n| n.sample(rng))
+}
+
+fn quantise(x: f64, grid: f64) -> f64 {
+    (x / grid).round() * grid
+}
+
+/// Simulates one encounter at 10 Hz.
+fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
+    let dt = 1.0 / HZ;
+    let lane_width = rng.random_range(3.3..3.7);
+    // Cyclist cruise speed: median 16 km/h, 85th percentile 22 km/h.
+    let cyc_speed = LogNormal::new((16.0f64 / 3.6).ln(), 0.307).map_or(4.4, |d| d.sample(rng)).clamp(2.0, 9.0);
+    let cyc_y0 = match scenario {
+        Scenario::BikePath => -lane_width / 2.0 - rng.random_range(0.9..2.5),
+        _ => -lane_width / 2.0 + rng.random_range(0.4..1.0),
+    };
+    let sway_amp = rng.random_range(0.1..0.3);
+    let sway_freq = rng.random_range(0.3..0.7);
+    let sway_phase = rng.random_range(0.0..std::f64::consts::TAU);
+    // Host speed on an arterial, faster than the cyclist so that it closes in.
+    let host_v0 = match scenario {
+        // A far cyclist is seen briefly while the gap barely changes.
+        Scenario::Far => cyc_speed + rng.random_range(0.0..1.0),
+        _ => rng.random_range(8.0f64..20.0).max(cyc_speed + 2.0),
+    };
+    let dx0: f64 = match scenario {
+        Scenario::Far => rng.random_range(54.0..75.0),
+        _ => rng.random_range(12.0..35.0),
+    };
+    // Passing clearance, edge to edge: gamma with mean 1.5 m (18 % at or under 0.9 m), or
+    // mean 2.3 m on wider roads; centre to centre adds 1.2 m.
+    let clearance =
+        if rng.random_bool(0.3) { Gamma::new(5.0, 0.46) } else { Gamma::new(5.0, 0.3) }.map_or(1.5, |g| g.sample(rng));
+    let follows = scenario == Scenario::HoldBack || (scenario == Scenario::Pass && rng.random_bool(0.6));
+    let harsh = follows && rng.random_bool(0.1);
+    let follow_gap = rng.random_range(6.0..15.0);
+    // A follower brakes at least as hard as it must to reach the cyclist's speed at the gap.
+    let needed = (host_v0 - cyc_speed).powi(2) / (2.0 * (dx0 - follow_gap - 2.0).max(1.0));
+    let brake: f64 = if harsh { rng.random_range(3.0..4.0) } else { rng.random_range(0.3..2.0) };
+    let brake = brake.max(1.3 * needed);
+    let follow_time = rng.random_range(0.5..4.0);
+    let hold_time = rng.random_range(1.0..8.0);
+    // The camera keeps a track for a while only (occlusion, field of view): median 3 s,
+    // with a tail to 20 s.
+    let track_life = LogNormal::new(3.0f64.ln(), 0.7).map_or(3.0, |d| d.sample(rng)).min(20.0);
+    let pass_lateral_speed = rng.random_range(0.4..0.9);
+    let pass_accel = rng.random_range(0.8..2.0);
+    let pass_speed = cyc_speed + rng.random_range(2.0..6.0);
+    let start_shift_at = rng.random_range(15.0..30.0);
+    let end_at_range = rng.random_range(0.5..2.0);
+    let cyclist_brakes = rng.random_bool(0.08);
+    let cyclist_brake_at = rng.random_range(1.0..4.0);
+    let short_len = rng.random_range(0.3..0.9);
+    let far_len = rng.random_range(1.5..4.0);
+
+    let margin = (HOST_MARGIN * HZ) as usize;
+    let mut frames = Vec::new();
+    let (mut hx, mut hy, mut hv) = (0.0, rng.random_range(-0.2..0.2), host_v0);
+    let (mut cx, mut cv, mut ca) = (dx0, cyc_speed, 0.0f64);
+    let mut following_since: Option<f64> = None;
+    let mut passing = false;
+    // Host frames before the track starts: cruising, rewound from the first detection.
+    hx -= host_v0 * HOST_MARGIN;
+    cx -= cyc_speed * HOST_MARGIN;
+    let mut t = -HOST_MARGIN;
+    let mut track_started = false;
+    let mut track_done_at: Option<usize> = None;
+    for n in 0.. {
+        let dx = cx - hx;
+        let tracked_time = t >= -1e-9;
+        let mut ha = 0.0;
+        let mut hw = 0.0;
+        if tracked_time {
+            track_started = true;
+            match scenario {
+                Scenario::Pass | Scenario::HoldBack => {
+                    let can_pass = scenario == Scenario::Pass
+                        && (passing
+                            || following_since.is_some_and(|s| t - s > follow_time)
+                            || (!follows && dx < start_shift_at));
+                    if can_pass {
+                        passing = true;
+                        let target_y = cx_y(cyc_y0, sway_amp, sway_freq, sway_phase, t) + clearance + 1.2;
+                        hw = ((target_y - hy) * 1.5).clamp(-pass_lateral_speed, pass_lateral_speed);
+                        ha = if hv < pass_speed { pass_accel } else { 0.0 };
+                    } else if follows {
+                        // Slow to the cyclist's speed at the following gap.
+                        ha = (0.8 * (cv - hv) + 0.25 * (dx - follow_gap)).clamp(-brake, 1.0);
+                        if (hv - cv).abs() < 0.7 && dx < follow_gap + 4.0 && following_since.is_none() {
+                            following_since = Some(t);
+                        }
+                    }
+                }
+                Scenario::BikePath | Scenario::Far | Scenario::Short => {
+                    ha = 0.2 * gaussian(rng, 1.0);
+                }
+            }
+        }
+        let cyc_y = cx_y(cyc_y0, sway_amp, sway_freq, sway_phase, t) + gaussian(rng, 0.02);
+        // Every track ends when the cyclist leaves the front camera's view alongside the car.
+        let ends = match scenario {
+            Scenario::Pass | Scenario::BikePath => false,
+            Scenario::HoldBack => following_since.is_some_and(|s| t - s > hold_time),
+            Scenario::Far => t > far_len,
+            Scenario::Short => t > short_len,
+        } || dx < end_at_range
+            || (scenario != Scenario::Short && t > track_life.max(1.2));
+        let tracked = tracked_time && track_done_at.is_none() && !ends;
+        if track_started && !tracked && track_done_at.is_none() {
+            track_done_at = Some(n);
+        }
+        frames.push(Frame {
+            host_x: hx,
+            host_y: hy,
+            host_v: hv,
+            host_a: ha,
+            host_w: hw,
+            cyc_x: cx,
+            cyc_y,
+            cyc_v: cv,
+            tracked,
+        });
+        if track_done_at.is_some_and(|d| n >= d + margin) {
+            break;
+        }
+        // Cyclist: slowly varying acceleration (about 0.25 m/s^2), sometimes a 2.5 m/s^2 stop.
+        ca += -ca * dt / 2.0 + gaussian(rng, 0.25 * (dt / 1.0f64).sqrt());
+        let mut a_c = ca;
+        if cyclist_brakes && t > cyclist_brake_at && t < cyclist_brake_at + 1.2 {
+            a_c = -2.5;
+        }
+        cv = (cv + a_c * dt).max(1.0);
+        cx += cv * dt;
+        hv = (hv + ha * dt).max(0.0);
+        hx += hv * dt;
+        hy += hw * dt;
+        t += dt;
+    }
+    Encounter { lane_width, frames }
+}
+
+/// The cyclist's lateral position with its sway.
+fn cx_y(y0: f64, amp: f64, freq: f64, phase: f64, t: f64) -> f64 {
+    y0 + amp * (std::f64::consts::TAU * freq * t + phase).sin()
+}
+
+/// Formats a value as Java's `Float.toString` does (the SPMD export's style): plain
+/// decimals from 1e-3 to 1e7, otherwise `d.dddE-n`.
+pub fn java_float(x: f64) -> String {
+    let f = x as f32;
+    if f == 0.0 {
+        return "0.0".into();
+    }
+    let a = f.abs();
+    if (1e-3..1e7).contains(&a) {
+        let s = format!("{f}");
+        if s.contains('.') { s } else { format!("{s}.0") }
+    } else {
+        let s = format!("{f:E}");
+        match s.split_once('E') {
+            Some((m, e)) if !m.contains('.') => format!("{m}.0E{e}"),
+            _ => s,
+        }
+    }
+}
+
+/// A table file with the real header, byte-order mark where the real one has it, CRLF.
+struct TableWriter {
+    out: BufWriter<File>,
+    rows: u64,
+}
+
+impl TableWriter {
+    fn create(path: &Path, header: &[&str], bom: bool) -> io::Result<Self> {
+        let mut out = BufWriter::with_capacity(1 << 20, File::create(path)?);
+        if bom {
+            out.write_all(b"\xEF\xBB\xBF")?;
+        }
+        out.write_all(header.join(",").as_bytes())?;
+        out.write_all(b"\r\n")?;
+        Ok(Self { out, rows: 0 })
+    }
+
+    fn row(&mut self, fields: &[String]) -> io::Result<()> {
+        self.out.write_all(fields.join(",").as_bytes())?;
+        self.out.write_all(b"\r\n")?;
+        self.rows += 1;
+        Ok(())
+    }
+}
+
+/// Header of DataFrontTargets.
+pub const FRONT_HEADER: [&str; 11] = [
+    "Device",
+    "Trip",
+    "Time",
+    "TargetId",
+    "ObstacleId",
+    "Range",
+    "Rangerate",
+    "Transversal",
+    "TargetType",
+    "Status",
+    "CIPV",
+];
+/// Header of DataWsu (27 columns).
+pub const WSU_HEADER: [&str; 27] = [
+    "Device",
+    "Trip",
+    "Time",
+    "GpsValidWsu",
+    "GpsTimeWsu",
+    "LatitudeWsu",
+    "LongitudeWsu",
+    "AltitudeWsu",
+    "GpsHeadingWsu",
+    "GpsSpeedWsu",
+    "HdopWsu",
+    "PdopWsu",
+    "FixQualityWsu",
+    "GpsCoastingWsu",
+    "ValidCanWsu",
+    "YawRateWsu",
+    "SpeedWsu",
+    "TurnSngRWsu",
+    "TurnSngLWsu",
+    "BrakeAbsTcsWsu",
+    "AxWsu",
+    "PrndlWsu",
+    "VsaActiveWsu",
+    "HeadlampWsu",
+    "WiperWsu",
+    "ThrottleWsu",
+    "SteerWsu",
+];
+/// Header of DataLane.
+pub const LANE_HEADER: [&str; 8] = [
+    "Device",
+    "Trip",
+    "Time",
+    "LaneDistanceLeft",
+    "LaneDistanceRight",
+    "LaneHeading",
+    "LaneQualityRight",
+    "LaneQualityLeft",
+];
+
+/// Writes `events` encounters (seeded) as DataFrontTargets.csv, DataWsu.csv and
+/// DataLane.csv in `dir`.
+pub fn generate(dir: &Path, events: usize, seed: u64, progress: impl FnMut(usize)) -> io::Result<GenerationReport> {
+    generate_with_background(dir, events, seed, 0.0, progress)
+}
+
+/// [`generate`], with `background_seconds` of driving without any cyclist after every
+/// encounter (cars and trucks in view, host and lane rows): real tables are mostly such
+/// rows, which the importer must stream past. Used by the import benchmark.
+pub fn generate_with_background(
+    dir: &Path,
+    events: usize,
+    seed: u64,
+    background_seconds: f64,
+    mut progress: impl FnMut(usize),
+) -> io::Result<GenerationReport> {
+    std::fs::create_dir_all(dir)?;
+    let mut front = TableWriter::create(&dir.join("DataFrontTargets.csv"), &FRONT_HEADER, true)?;
+    let mut wsu = TableWriter::create(&dir.join("DataWsu.csv"), &WSU_HEADER, false)?;
+    let mut lane = TableWriter::create(&dir.join("DataLane.csv"), &LANE_HEADER, true)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut report = GenerationReport::default();
+    let devices: Vec<i64> = (0..40).map(|i| 10101 + 7 * i).collect();
+    let mut trip_counter: i64 = 0;
+    let mut done = 0;
+    while done < events {
+        // A trip holds one to three encounters, separated by at least five seconds.
+        let device = devices[rng.random_range(0..devices.len())];
+        trip_counter += 1;
+        let trip = 20 + trip_counter;
+        let mut time_cs: i64 = rng.random_range(0..30_000) * 10;
+        let mut obstacle: i64 = rng.random_range(0..64);
+        let gps_epoch_ms: i64 = 1_349_093_298_700 + trip_counter * 3_600_000;
+        let (lat0, lon0) = (42.28 + rng.random_range(-0.05..0.05), -83.74 + rng.random_range(-0.05..0.05));
+        let heading = rng.random_range(0.0..360.0f64);
+        let in_trip = rng.random_range(1..=3).min(events - done);
+        for _ in 0..in_trip {
+            let scenario = Scenario::draw(&mut rng);
+            report.scenarios[scenario as usize] += 1;
+            let enc = simulate(&mut rng, scenario);
+            // The camera reuses obstacle ids: keep the id for the next encounter 30 % of
+            // the time, so that only the time gap separates the two tracks.
+            if !rng.random_bool(0.3) {
+                obstacle = rng.random_range(0..64);
+            }
+            write_encounter(
+                &mut rng,
+                &enc,
+                EncounterIds { device, trip, obstacle, start_cs: time_cs, gps_epoch_ms, lat0, lon0, heading },
+                (&mut front, &mut wsu, &mut lane),
+            )?;
+            time_cs += (enc.frames.len() as i64) * 10 + rng.random_range(50..400) * 10;
+            if background_seconds > 0.0 {
+                let frames = (background_seconds * HZ) as usize;
+                let ids = [device.to_string(), trip.to_string()];
+                write_background(&mut rng, &ids, time_cs, frames, (&mut front, &mut wsu, &mut lane))?;
+                time_cs += frames as i64 * 10;
+            }
+            done += 1;
+            progress(done);
+        }
+    }
+    for w in [&mut front, &mut wsu, &mut lane] {
+        w.out.flush()?;
+    }
+    report.rows = [front.rows, wsu.rows, lane.rows];
+    Ok(report)
+}
+
+/// Frames of driving with other traffic only.
+fn write_background(
+    rng: &mut impl Rng,
+    [device, trip]: &[String; 2],
+    start_cs: i64,
+    frames: usize,
+    (front, wsu, lane): (&mut TableWriter, &mut TableWriter, &mut TableWriter),
+) -> io::Result<()> {
+    let f = java_float;
+    let mut others = distractors(rng, 0);
+    while others.len() < 2 {
+        others.extend(distractors(rng, 9));
+    }
+    let speed = rng.random_range(8.0..20.0f64);
+    for n in 0..frames {
+        let time = (start_cs + 10 * n as i64).to_string();
+        for (k, &(oid, kind, r0, y, dv)) in others.iter().enumerate().take(2) {
+            let r = quantise(r0 + (dv * n as f64 / HZ) % 30.0, MOBILEYE_GRID).abs().max(2.0);
+            front.row(&[
+                device.clone(),
+                trip.clone(),
+                time.clone(),
+                (k + 2).to_string(),
+                oid.to_string(),
+                f(r),
+                f(quantise(dv, MOBILEYE_GRID)),
+                f(quantise(y, MOBILEYE_GRID)),
+                kind.to_string(),
+                "3".into(),
+                "0".into(),
+            ])?;
+        }
+        let mut row: Vec<String> = vec![device.clone(), trip.clone(), time.clone(), "1".into(), "0".into()];
+        row.extend(["42.28", "-83.74", "183.78", "90.0"].map(String::from));
+        row.push(f(speed));
+        row.extend(["1.0", "1.7", "1", "0", "1", "0.0"].map(String::from));
+        row.push(f(speed * 3.6));
+        row.extend(["0.0", "0.0", "0", "0.0", "5", "0", "0", "0", "0.0", "0.0"].map(String::from));
+        wsu.row(&row)?;
+        lane.row(&[
+            device.clone(),
+            trip.clone(),
+            time,
+            "-1.75".into(),
+            "1.75".into(),
+            "0.0".into(),
+            "3".into(),
+            "3".into(),
+        ])?;
+    }
+    Ok(())
+}
+
+/// Where an encounter sits in the tables.
+struct EncounterIds {
+    device: i64,
+    trip: i64,
+    obstacle: i64,
+    start_cs: i64,
+    gps_epoch_ms: i64,
+    lat0: f64,
+    lon0: f64,
+    heading: f64,
+}
+
+/// Other targets in view: (obstacle id, target type, range, lateral, speed offset).
+fn distractors(rng: &mut impl Rng, bike_obstacle: i64) -> Vec<(i64, i64, f64, f64, f64)> {
+    let n = rng.random_range(1..=3);
+    (0..n)
+        .map(|k| {
+            let id = (bike_obstacle + 1 + k * 17 + rng.random_range(0..5)) % 64;
+            let kind = [0, 0, 0, 1, 2, 3][rng.random_range(0..6)];
+            (id, kind, rng.random_range(15.0..80.0), rng.random_range(-6.0..4.0), rng.random_range(-2.0..2.0))
+        })
+        .collect()
+}
+
+fn write_encounter(
+    rng: &mut impl Rng,
+    enc: &Encounter,
+    ids: EncounterIds,
+    (front, wsu, lane): (&mut TableWriter, &mut TableWriter, &mut TableWriter),
+) -> io::Result<()> {
+    let f = java_float;
+    let others = distractors(rng, ids.obstacle);
+    let bias_ax = gaussian(rng, 0.03);
+    let lane_quality = if rng.random_bool(0.9) { rng.random_range(2..=3) } else { rng.random_range(0..=1) };
+    let (mut held_ax, mut held_yaw) = (0.0, 0.0);
+    let (mut lat, mut lon) = (ids.lat0, ids.lon0);
+    let id = |n: usize| [ids.device.to_string(), ids.trip.to_string(), (ids.start_cs + 10 * n as i64).to_string()];
+    for (n, fr) in enc.frames.iter().enumerate() {
+        let [device, trip, time] = id(n);
+        // Mobileye targets: the cyclist while tracked, and the other targets.
+        if fr.tracked {
+            let dx = fr.cyc_x - fr.host_x;
+            let range = quantise(dx + gaussian(rng, 0.08 + 0.004 * dx.abs()), MOBILEYE_GRID);
+            let rate = quantise(fr.cyc_v - fr.host_v + gaussian(rng, 0.12), MOBILEYE_GRID);
+            // Transversal in Mobileye's right-positive frame, centre to centre.
+            let transversal = quantise(-(fr.cyc_y - fr.host_y) + gaussian(rng, 0.04), MOBILEYE_GRID);
+            front.row(&[
+                device.clone(),
+                trip.clone(),
+                time.clone(),
+                "1".into(),
+                ids.obstacle.to_string(),
+                f(range),
+                f(rate),
+                f(transversal),
+                "4".into(),
+                "3".into(),
+                "0".into(),
+            ])?;
+        }
+        if fr.tracked || n % 3 == 0 {
+            for (k, &(oid, kind, r0, y, dv)) in others.iter().enumerate() {
+                let r = quantise(r0 + dv * n as f64 / HZ, MOBILEYE_GRID);
+                if r <= 1.0 {
+                    continue;
+                }
+                front.row(&[
+                    device.clone(),
+                    trip.clone(),
+                    time.clone(),
+                    (k + 2).to_string(),
+                    oid.to_string(),
+                    f(r),
+                    f(quantise(dv + gaussian(rng, 0.1), MOBILEYE_GRID)),
+                    f(quantise(y, MOBILEYE_GRID)),
+                    kind.to_string(),
+                    "3".into(),
+                    u8::from(k == 0 && kind == 0).to_string(),
+                ])?;
+            }
+        }
+        // Host: AxWsu and YawRateWsu refresh at 5 Hz (values repeat in pairs).
+        if n % 2 == 0 {
+            held_ax = fr.host_a + bias_ax + gaussian(rng, 0.05);
+            held_yaw = (fr.host_w / fr.host_v.max(1.0)).to_degrees() + gaussian(rng, 0.2);
+        }
+        let step = fr.host_v / HZ;
+        lat += step * ids.heading.to_radians().cos() / 111_320.0;
+        lon += step * ids.heading.to_radians().sin() / (111_320.0 * lat.to_radians().cos());
+        let speed_kmh = (fr.host_v * 3.6 + gaussian(rng, 0.1)).max(0.0);
+        wsu.row(&[
+            device.clone(),
+            trip.clone(),
+            time.clone(),
+            "1".into(),
+            (ids.gps_epoch_ms + 100 * n as i64).to_string(),
+            format!("{lat:.6}"),
+            format!("{lon:.6}"),
+            "183.78".into(),
+            f(ids.heading),
+            f(fr.host_v + gaussian(rng, 0.05)),
+            "1.0".into(),
+            "1.7".into(),
+            "1".into(),
+            "0".into(),
+            "1".into(),
+            f(held_yaw),
+            f(speed_kmh),
+            "0.0".into(),
+            "0.0".into(),
+            "0".into(),
+            f(held_ax),
+            "5".into(),
+            "0".into(),
+            "0".into(),
+            "0".into(),
+            f((fr.host_a.max(0.0) * 12.0).min(60.0)),
+            f(fr.host_w * 20.0),
+        ])?;
+        // Lane model: distances from the host's centre line, left negative, right positive.
+        let left = quantise(fr.host_y - enc.lane_width / 2.0 + gaussian(rng, 0.02), LANE_GRID);
+        let right = quantise(fr.host_y + enc.lane_width / 2.0 + gaussian(rng, 0.02), LANE_GRID);
+        lane.row(&[
+            device,
+            trip,
+            time,
+            format!("{left:.6}"),
+            format!("{right:.6}"),
+            f(fr.host_w / fr.host_v.max(1.0) + gaussian(rng, 0.002)),
+            lane_quality.to_string(),
+            lane_quality.to_string(),
+        ])?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn java_style_numbers() {
+        assert_eq!(java_float(67.645844), "67.645844");
+        assert_eq!(java_float(-0.0095000006), "-9.5000006E-3");
+        assert_eq!(java_float(2.0), "2.0");
+        assert_eq!(java_float(0.0), "0.0");
+        assert_eq!(java_float(1.0e-4), "1.0E-4");
+    }
+
+    #[test]
+    fn scenarios_end_as_designed() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..200 {
+            let s = Scenario::draw(&mut rng);
+            let e = simulate(&mut rng, s);
+            let tracked: Vec<&Frame> = e.frames.iter().filter(|f| f.tracked).collect();
+            let secs = tracked.len() as f64 / HZ;
+            match s {
+                Scenario::Short => assert!(secs < 1.0, "{secs}"),
+                Scenario::Far => assert!(tracked.iter().all(|f| f.cyc_x - f.host_x > 50.0)),
+                Scenario::BikePath => assert!(tracked.iter().all(|f| f.cyc_y < -e.lane_width / 2.0)),
+                Scenario::Pass => {
+                    let last = tracked.last().unwrap();
+                    assert!(last.cyc_x - last.host_x < 2.5, "a pass ends alongside the cyclist");
+                }
+                Scenario::HoldBack => assert!(secs >= 1.0),
+            }
+            // Host rows cover the track with margins.
+            let first = e.frames.iter().position(|f| f.tracked).unwrap();
+            assert!(first >= (HOST_MARGIN * HZ) as usize - 1);
+        }
+    }
+}

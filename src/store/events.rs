@@ -1,0 +1,268 @@
+//! Datasets, cyclist events and their samples.
+
+use serde::Serialize;
+use sqlx::{Row, SqliteConnection, SqlitePool};
+
+use super::splits::{self, Split};
+use super::{Store, StoreError};
+use crate::data::event::{CyclistEvent, DropReason, Sample};
+
+/// A dataset about to be stored.
+#[derive(Clone, Debug)]
+pub struct NewDataset {
+    /// `spmd` or `synthetic`.
+    pub source: &'static str,
+    /// Where it was read from.
+    pub path: String,
+    /// sha256 over the tables' text.
+    pub content_sha256: String,
+    /// Import parameters (JSON).
+    pub parameters: serde_json::Value,
+    /// Data rows per table: DataFrontTargets, DataWsu, DataLane.
+    pub rows: [u64; 3],
+    /// Malformed rows skipped.
+    pub malformed_rows: u64,
+}
+
+/// How splits are drawn.
+#[derive(Clone, Copy, Debug)]
+pub struct SplitSettings {
+    /// Seed.
+    pub seed: u64,
+    /// Size of the test split.
+    pub test_events: usize,
+    /// Fraction of the rest that is validation.
+    pub validation_fraction: f64,
+}
+
+/// What an import did to the store.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub enum ImportOutcome {
+    /// A new dataset.
+    Imported {
+        /// Its id.
+        dataset_id: i64,
+        /// Events inserted.
+        inserted: usize,
+        /// Events already in the store (same device, trip, obstacle id and start) and skipped.
+        duplicates: usize,
+    },
+    /// The same data was imported before; nothing changed.
+    AlreadyImported {
+        /// The earlier dataset's id.
+        dataset_id: i64,
+    },
+}
+
+/// Stores a dataset and its events atomically (`BEGIN IMMEDIATE`), then recomputes the
+/// splits. Importing the same content twice changes nothing; an error changes nothing.
+pub async fn import(
+    store: &Store,
+    dataset: &NewDataset,
+    events: &[CyclistEvent],
+    split: SplitSettings,
+) -> Result<ImportOutcome, StoreError> {
+    let mut tx = store.pool().begin_with("BEGIN IMMEDIATE").await?;
+    let existing: Option<i64> = sqlx::query_scalar("SELECT id FROM datasets WHERE content_sha256 = ?")
+        .bind(&dataset.content_sha256)
+        .fetch_optional(&mut *tx)
+        .await?;
+    if let Some(dataset_id) = existing {
+        tx.rollback().await?;
+        return Ok(ImportOutcome::AlreadyImported { dataset_id });
+    }
+    let dropped = |r: DropReason| events.iter().filter(|e| e.dropped_by == Some(r)).count() as i64;
+    let kept = events.iter().filter(|e| e.dropped_by.is_none()).count() as i64;
+    let dataset_id: i64 = sqlx::query_scalar(
+        "INSERT INTO datasets (source, path, content_sha256, parameters, rows_front_targets, rows_wsu, rows_lane, \
+         malformed_rows, events_found, events_kept, dropped_max_range, dropped_min_duration, dropped_right_side) \
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(dataset.source)
+    .bind(&dataset.path)
+    .bind(&dataset.content_sha256)
+    .bind(dataset.parameters.to_string())
+    .bind(dataset.rows[0] as i64)
+    .bind(dataset.rows[1] as i64)
+    .bind(dataset.rows[2] as i64)
+    .bind(dataset.malformed_rows as i64)
+    .bind(events.len() as i64)
+    .bind(kept)
+    .bind(dropped(DropReason::MaxRange))
+    .bind(dropped(DropReason::MinDuration))
+    .bind(dropped(DropReason::RightSide))
+    .fetch_one(&mut *tx)
+    .await?;
+    let (mut inserted, mut duplicates) = (0, 0);
+    for event in events {
+        match insert_event(&mut tx, dataset_id, event).await? {
+            true => inserted += 1,
+            false => duplicates += 1,
+        }
+    }
+    splits::recompute(&mut tx, split.seed, split.test_events, split.validation_fraction).await?;
+    tx.commit().await?;
+    Ok(ImportOutcome::Imported { dataset_id, inserted, duplicates })
+}
+
+/// Inserts one event (and its samples when kept); `false` if it is already stored.
+async fn insert_event(conn: &mut SqliteConnection, dataset_id: i64, e: &CyclistEvent) -> Result<bool, StoreError> {
+    let s = e.summary();
+    let id: Option<i64> = sqlx::query_scalar(
+        "INSERT OR IGNORE INTO events (dataset_id, device, trip, obstacle_id, start_time_cs, end_time_cs, samples, \
+         duration_s, max_range_m, min_range_m, min_lateral_m, mean_host_speed, mean_cyclist_speed, status, dropped_by) \
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(dataset_id)
+    .bind(e.device)
+    .bind(e.trip)
+    .bind(e.obstacle_id)
+    .bind(e.start_time_cs)
+    .bind(e.end_time_cs)
+    .bind(e.samples.len() as i64)
+    .bind(s.duration_s)
+    .bind(s.max_range_m)
+    .bind(s.min_range_m)
+    .bind(s.min_lateral_m)
+    .bind(s.mean_host_speed)
+    .bind(s.mean_cyclist_speed)
+    .bind(if e.dropped_by.is_none() { "kept" } else { "dropped" })
+    .bind(e.dropped_by.map(DropReason::as_str))
+    .fetch_optional(&mut *conn)
+    .await?;
+    let Some(event_id) = id else { return Ok(false) };
+    if e.dropped_by.is_none() {
+        for (c, chunk) in e.samples.chunks(400).enumerate() {
+            let mut q = sqlx::QueryBuilder::new(
+                "INSERT INTO event_samples (event_id, seq, t, dx, dv, dy, cyclist_accel, host_speed, host_accel, \
+                 lane_left, lane_right, host_x, host_y) ",
+            );
+            q.push_values(chunk.iter().enumerate(), |mut b, (i, x)| {
+                b.push_bind(event_id)
+                    .push_bind((c * 400 + i) as i64)
+                    .push_bind(x.t)
+                    .push_bind(x.dx)
+                    .push_bind(x.dv)
+                    .push_bind(x.dy)
+                    .push_bind(x.cyclist_accel)
+                    .push_bind(x.host_speed)
+                    .push_bind(x.host_accel)
+                    .push_bind(x.lane_left)
+                    .push_bind(x.lane_right)
+                    .push_bind(x.host_x)
+                    .push_bind(x.host_y);
+            });
+            q.build().execute(&mut *conn).await?;
+        }
+    }
+    Ok(true)
+}
+
+/// A stored event with its id and split.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StoredEvent {
+    /// Row id.
+    pub id: i64,
+    /// Its split (kept events only).
+    pub split: Option<Split>,
+    /// The event (samples loaded for kept events).
+    pub event: CyclistEvent,
+}
+
+fn parse_split(s: Option<String>) -> Result<Option<Split>, StoreError> {
+    match s.as_deref() {
+        None => Ok(None),
+        Some("train") => Ok(Some(Split::Train)),
+        Some("validation") => Ok(Some(Split::Validation)),
+        Some("test") => Ok(Some(Split::Test)),
+        Some(other) => Err(StoreError::Corrupt(format!("unknown split `{other}`"))),
+    }
+}
+
+fn parse_reason(s: Option<String>) -> Result<Option<DropReason>, StoreError> {
+    match s.as_deref() {
+        None => Ok(None),
+        Some(r) => DropReason::ALL
+            .into_iter()
+            .find(|x| x.as_str() == r)
+            .map(Some)
+            .ok_or_else(|| StoreError::Corrupt(format!("unknown drop reason `{r}`"))),
+    }
+}
+
+const EVENT_COLUMNS: &str =
+    "e.id, e.device, e.trip, e.obstacle_id, e.start_time_cs, e.end_time_cs, e.dropped_by, s.split";
+
+async fn samples_of(pool: &SqlitePool, event_id: i64) -> Result<Vec<Sample>, StoreError> {
+    let rows = sqlx::query(
+        "SELECT t, dx, dv, dy, cyclist_accel, host_speed, host_accel, lane_left, lane_right, host_x, host_y \
+         FROM event_samples WHERE event_id = ? ORDER BY seq",
+    )
+    .bind(event_id)
+    .fetch_all(pool)
+    .await?;
+    rows.iter()
+        .map(|r| {
+            Ok(Sample {
+                t: r.try_get(0)?,
+                dx: r.try_get(1)?,
+                dv: r.try_get(2)?,
+                dy: r.try_get(3)?,
+                cyclist_accel: r.try_get(4)?,
+                host_speed: r.try_get(5)?,
+                host_accel: r.try_get(6)?,
+                lane_left: r.try_get(7)?,
+                lane_right: r.try_get(8)?,
+                host_x: r.try_get(9)?,
+                host_y: r.try_get(10)?,
+            })
+        })
+        .collect::<Result<_, sqlx::Error>>()
+        .map_err(StoreError::from)
+}
+
+async fn stored_event(pool: &SqlitePool, row: &sqlx::sqlite::SqliteRow) -> Result<StoredEvent, StoreError> {
+    let id: i64 = row.try_get(0)?;
+    let dropped_by = parse_reason(row.try_get(6)?)?;
+    let samples = if dropped_by.is_none() { samples_of(pool, id).await? } else { Vec::new() };
+    Ok(StoredEvent {
+        id,
+        split: parse_split(row.try_get(7)?)?,
+        event: CyclistEvent {
+            device: row.try_get(1)?,
+            trip: row.try_get(2)?,
+            obstacle_id: row.try_get(3)?,
+            start_time_cs: row.try_get(4)?,
+            end_time_cs: row.try_get(5)?,
+            samples,
+            dropped_by,
+        },
+    })
+}
+
+/// One event with its samples, or `None`.
+pub async fn get(store: &Store, id: i64) -> Result<Option<StoredEvent>, StoreError> {
+    let sql = format!("SELECT {EVENT_COLUMNS} FROM events e LEFT JOIN splits s ON s.event_id = e.id WHERE e.id = ?");
+    match sqlx::query(&sql).bind(id).fetch_optional(store.pool()).await? {
+        Some(row) => Ok(Some(stored_event(store.pool(), &row).await?)),
+        None => Ok(None),
+    }
+}
+
+/// The kept events of `split`, with samples, in id order.
+pub async fn load_split(store: &Store, split: Split) -> Result<Vec<StoredEvent>, StoreError> {
+    let sql = format!(
+        "SELECT {EVENT_COLUMNS} FROM events e JOIN splits s ON s.event_id = e.id WHERE s.split = ? ORDER BY e.id"
+    );
+    let rows = sqlx::query(&sql).bind(split.as_str()).fetch_all(store.pool()).await?;
+    let mut out = Vec::with_capacity(rows.len());
+    for row in &rows {
+        out.push(stored_event(store.pool(), row).await?);
+    }
+    Ok(out)
+}
+
+/// Number of events in the store.
+pub async fn count(store: &Store) -> Result<i64, StoreError> {
+    Ok(sqlx::query_scalar("SELECT COUNT(*) FROM events").fetch_one(store.pool()).await?)
+}

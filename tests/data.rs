@@ -1,0 +1,309 @@
+//! The SPMD importer, the synthetic generator and the store, on real sample rows, on
+//! generated tables and on broken ones.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use cyclesafe::config::{Config, TransversalSign};
+use cyclesafe::data::event::DropReason;
+use cyclesafe::data::spmd::{self, ImportReport, TableError};
+use cyclesafe::data::synthetic;
+use cyclesafe::store::events::{self, ImportOutcome, NewDataset, SplitSettings};
+use cyclesafe::store::splits::Split;
+use cyclesafe::store::{Store, stats};
+
+fn config() -> Config {
+    Config::quick()
+}
+
+fn sample_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/spmd-sample")
+}
+
+fn read(dir: &Path, config: &Config) -> Result<(Vec<cyclesafe::data::event::CyclistEvent>, ImportReport), TableError> {
+    spmd::read_spmd_dir(dir, &config.data, &|_, _, _, _| {})
+}
+
+fn generated(events: usize, seed: u64) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    synthetic::generate(dir.path(), events, seed, |_| {}).unwrap();
+    dir
+}
+
+async fn store_in(dir: &Path) -> Store {
+    Store::open(&dir.join("store.sqlite")).await.unwrap()
+}
+
+fn dataset(report: &ImportReport, path: &Path) -> NewDataset {
+    NewDataset {
+        source: "synthetic",
+        path: path.display().to_string(),
+        content_sha256: report.content_sha256.clone(),
+        parameters: serde_json::json!({}),
+        rows: report.rows,
+        malformed_rows: report.malformed_rows,
+    }
+}
+
+const SPLITS: SplitSettings = SplitSettings { seed: 1, test_events: 10, validation_fraction: 0.2 };
+
+#[test]
+fn real_sample_rows_import_with_no_events_and_no_error() {
+    let (events, report) = read(&sample_dir(), &config()).expect("the real SPMD rows are readable");
+    assert_eq!(report.rows, [19, 19, 19], "{report:?}");
+    assert_eq!(report.malformed_rows, 0, "{report:?}");
+    assert_eq!(report.bicycle_rows, 0);
+    assert!(events.is_empty());
+}
+
+#[test]
+fn generated_tables_round_trip_through_the_importer() {
+    let dir = generated(150, 11);
+    let (events, report) = read(dir.path(), &config()).unwrap();
+    assert_eq!(report.malformed_rows, 0);
+    assert_eq!(report.events_found, 150, "one event per generated encounter, despite reused obstacle ids");
+    assert_eq!(report.events_kept + report.dropped.iter().sum::<usize>(), 150);
+    for (i, reason) in DropReason::ALL.iter().enumerate() {
+        assert!(report.dropped[i] > 0, "some events are dropped by {reason:?}: {report:?}");
+    }
+    let kept: Vec<_> = events.iter().filter(|e| e.dropped_by.is_none()).collect();
+    assert!(kept.len() > 100);
+    for e in &kept {
+        let s = e.summary();
+        assert!(s.max_range_m <= 50.0 && s.duration_s >= 1.0);
+        // Speeds in m/s from SpeedWsu in km/h: arterial hosts, bicycle-speed cyclists.
+        let host = s.mean_host_speed.unwrap();
+        assert!((1.0..25.0).contains(&host), "host speed {host}");
+        let cyclist = s.mean_cyclist_speed.unwrap();
+        assert!((0.0..12.0).contains(&cyclist), "cyclist speed {cyclist}");
+        for x in &e.samples {
+            assert!(x.cyclist_accel.abs() < 8.0, "derived cyclist acceleration {}", x.cyclist_accel);
+        }
+    }
+    // Default sign convention: Transversal is right-positive, so cyclists riding on the
+    // right of the car have negative dy.
+    let mean_dy: f64 = kept.iter().flat_map(|e| e.samples.iter().map(|x| x.dy)).sum::<f64>()
+        / kept.iter().map(|e| e.samples.len()).sum::<usize>() as f64;
+    assert!(mean_dy < 0.0, "{mean_dy}");
+}
+
+#[test]
+fn generator_is_deterministic_for_a_seed() {
+    let a = generated(20, 5);
+    let b = generated(20, 5);
+    let c = generated(20, 6);
+    for name in ["DataFrontTargets.csv", "DataWsu.csv", "DataLane.csv"] {
+        let read = |d: &tempfile::TempDir| std::fs::read(d.path().join(name)).unwrap();
+        assert_eq!(read(&a), read(&b), "{name}");
+        assert_ne!(read(&a), read(&c), "{name}");
+    }
+}
+
+#[test]
+fn generator_writes_the_real_format() {
+    let dir = generated(10, 3);
+    for (name, header) in [
+        ("DataFrontTargets.csv", synthetic::FRONT_HEADER.join(",")),
+        ("DataWsu.csv", synthetic::WSU_HEADER.join(",")),
+        ("DataLane.csv", synthetic::LANE_HEADER.join(",")),
+    ] {
+        let text = std::fs::read_to_string(dir.path().join(name)).unwrap();
+        let real = std::fs::read_to_string(sample_dir().join(name)).unwrap();
+        let first = |t: &str| t.lines().next().unwrap().trim_start_matches('\u{feff}').trim_end().to_string();
+        assert_eq!(first(&text), first(&real), "{name}: same columns in the same order as the real table");
+        assert_eq!(first(&text), header);
+        assert!(text.contains("\r\n"), "{name}: CRLF line ends");
+    }
+    let front = std::fs::read_to_string(dir.path().join("DataFrontTargets.csv")).unwrap();
+    for line in front.lines().skip(1).take(200) {
+        let f: Vec<&str> = line.split(',').collect();
+        for col in [5, 6, 7] {
+            let v: f64 = f[col].parse().unwrap();
+            assert!(((v * 144.0) - (v * 144.0).round()).abs() < 1e-3, "{line}: column {col} off the 1/144 grid");
+        }
+    }
+}
+
+#[test]
+fn tracks_split_at_time_gaps_when_the_camera_reuses_an_obstacle_id() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut front =
+        String::from("Device,Trip,Time,TargetId,ObstacleId,Range,Rangerate,Transversal,TargetType,Status,CIPV\r\n");
+    let mut wsu = synthetic::WSU_HEADER.join(",") + "\r\n";
+    let mut lane = synthetic::LANE_HEADER.join(",") + "\r\n";
+    // Two passes of obstacle 7 separated by 2 s; 40000 cs exceeds a 16-bit Time.
+    for (start, n) in [(40_000i64, 15), (40_000 + 150 + 200, 20)] {
+        for k in 0..n {
+            let time = start + 10 * k;
+            let range = 20.0 - 0.5 * k as f64;
+            front += &format!("10101,3,{time},1,7,{range},-5.0,1.5,4,3,0\r\n");
+        }
+    }
+    for time in (39_800..41_000).step_by(10) {
+        wsu += &format!(
+            "10101,3,{time},1,0,42.0,-83.0,180.0,90.0,10.0,1.0,1.7,1,0,1,0.0,36.0,0.0,0.0,0,0.5,5,0,0,0,0.0,0.0\r\n"
+        );
+        lane += &format!("10101,3,{time},-1.5,2.0,0.0,3,3\r\n");
+    }
+    std::fs::write(d.join("DataFrontTargets.csv"), front).unwrap();
+    std::fs::write(d.join("DataWsu.csv"), wsu).unwrap();
+    std::fs::write(d.join("DataLane.csv"), lane).unwrap();
+    let (events, report) = read(d, &config()).unwrap();
+    assert_eq!(report.events_found, 2, "{report:?}");
+    assert_eq!(events[0].start_time_cs, 40_000);
+    assert_eq!(events[1].start_time_cs, 40_350);
+    let e = &events[1];
+    // SpeedWsu 36 km/h is 10 m/s; Transversal 1.5 m right-positive is dy = -1.5 m.
+    assert!((e.samples[0].host_speed - 10.0).abs() < 1e-9);
+    assert!((e.samples[0].dy + 1.5).abs() < 1e-9);
+    // Range rate constant and AxWsu 0.5: the cyclist accelerates with the host.
+    for x in &e.samples {
+        assert!((x.cyclist_accel - 0.5).abs() < 1e-6, "{}", x.cyclist_accel);
+    }
+    // Host 0.25 m left of the lane centre: the lines are 1.5 m left and 2.0 m right.
+    assert!((e.samples[0].host_y - 0.25).abs() < 1e-9);
+    assert_eq!((e.samples[0].lane_left, e.samples[0].lane_right), (Some(1.5), Some(2.0)));
+    assert!((e.samples[10].host_x - 10.0).abs() < 1e-9, "1 s at 10 m/s");
+    // The other sign convention flips dy.
+    let mut left = config();
+    left.data.transversal_sign = TransversalSign::LeftPositive;
+    let (events, _) = read(d, &left).unwrap();
+    assert!((events[1].samples[0].dy - 1.5).abs() < 1e-9);
+}
+
+#[test]
+fn header_case_and_compressed_forms_read_the_same() {
+    let dir = generated(30, 2);
+    let (plain, report) = read(dir.path(), &config()).unwrap();
+    // Another release spells `RangeRate`; columns are matched by name, case-insensitively.
+    let front_path = dir.path().join("DataFrontTargets.csv");
+    let text = std::fs::read_to_string(&front_path).unwrap().replacen("Rangerate", "RangeRate", 1);
+    std::fs::write(&front_path, &text).unwrap();
+    let (renamed, _) = read(dir.path(), &config()).unwrap();
+    assert_eq!(plain, renamed);
+    // .csv.gz and .csv.zip forms of the same tables.
+    let gz = tempfile::tempdir().unwrap();
+    let zip = tempfile::tempdir().unwrap();
+    for name in ["DataFrontTargets", "DataWsu", "DataLane"] {
+        let bytes = std::fs::read(dir.path().join(format!("{name}.csv"))).unwrap();
+        let mut enc = flate2::write::GzEncoder::new(
+            std::fs::File::create(gz.path().join(format!("{name}.csv.gz"))).unwrap(),
+            flate2::Compression::fast(),
+        );
+        enc.write_all(&bytes).unwrap();
+        enc.finish().unwrap();
+        let mut z = zip::ZipWriter::new(std::fs::File::create(zip.path().join(format!("{name}.csv.zip"))).unwrap());
+        z.start_file(format!("{name}.csv"), zip::write::SimpleFileOptions::default()).unwrap();
+        z.write_all(&bytes).unwrap();
+        z.finish().unwrap();
+    }
+    let (from_gz, gz_report) = read(gz.path(), &config()).unwrap();
+    let (from_zip, zip_report) = read(zip.path(), &config()).unwrap();
+    assert_eq!(from_gz, renamed);
+    assert_eq!(from_zip, renamed);
+    // The content hash is over the tables' text, so the forms are the same data.
+    assert_eq!(gz_report.content_sha256, zip_report.content_sha256);
+    assert_ne!(report.content_sha256, gz_report.content_sha256, "the header was renamed in between");
+}
+
+#[test]
+fn a_file_that_is_not_an_spmd_table_is_rejected_naming_the_columns() {
+    let dir = generated(5, 1);
+    let path = dir.path().join("DataLane.csv");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let broken = text.replacen("LaneDistanceRight", "Foo", 1).replacen("LaneQualityLeft", "Bar", 1);
+    std::fs::write(&path, broken).unwrap();
+    let err = read(dir.path(), &config()).unwrap_err();
+    let msg = err.to_string();
+    assert!(matches!(err, TableError::MissingColumns { .. }), "{msg}");
+    assert!(
+        msg.contains("LaneDistanceRight") && msg.contains("LaneQualityLeft") && msg.contains("DataLane.csv"),
+        "{msg}"
+    );
+
+    std::fs::remove_file(&path).unwrap();
+    let err = read(dir.path(), &config()).unwrap_err();
+    assert!(matches!(err, TableError::NotFound { .. }), "{err}");
+}
+
+#[test]
+fn malformed_rows_are_counted_with_file_and_line() {
+    let dir = generated(20, 4);
+    let path = dir.path().join("DataFrontTargets.csv");
+    let mut lines: Vec<String> = std::fs::read_to_string(&path).unwrap().split("\r\n").map(String::from).collect();
+    lines[5] = "10101,21,123,1,3,not-a-number,0.0,0.0,4,3,0".into();
+    lines[9] = "10101,21,133,1".into();
+    std::fs::write(&path, lines.join("\r\n")).unwrap();
+    let (_, report) = read(dir.path(), &config()).unwrap();
+    assert_eq!(report.malformed_rows, 2, "{report:?}");
+    let lines_reported: Vec<u64> = report.malformed_examples.iter().map(|m| m.1).collect();
+    assert_eq!(lines_reported, vec![6, 10]);
+    assert!(report.malformed_examples[0].0.ends_with("DataFrontTargets.csv"));
+    assert!(report.malformed_examples[0].2.contains("Range"), "{:?}", report.malformed_examples[0]);
+}
+
+#[tokio::test]
+async fn import_is_atomic_idempotent_and_splits_deterministically() {
+    let work = tempfile::tempdir().unwrap();
+    let store = store_in(work.path()).await;
+    let dir = generated(120, 9);
+    let (found, report) = read(dir.path(), &config()).unwrap();
+    let outcome = events::import(&store, &dataset(&report, dir.path()), &found, SPLITS).await.unwrap();
+    assert_eq!(outcome, ImportOutcome::Imported { dataset_id: 1, inserted: 120, duplicates: 0 });
+    // The same data again: nothing changes.
+    let again = events::import(&store, &dataset(&report, dir.path()), &found, SPLITS).await.unwrap();
+    assert_eq!(again, ImportOutcome::AlreadyImported { dataset_id: 1 });
+    assert_eq!(events::count(&store).await.unwrap(), 120);
+    // The same events under another dataset hash are not duplicated.
+    let mut other = dataset(&report, dir.path());
+    other.content_sha256 = "another".into();
+    let third = events::import(&store, &other, &found, SPLITS).await.unwrap();
+    assert_eq!(third, ImportOutcome::Imported { dataset_id: 2, inserted: 0, duplicates: 120 });
+
+    let s = stats::stats(&store).await.unwrap();
+    assert_eq!(s.by_status[0] as usize, report.events_kept);
+    assert_eq!(s.per_split[2], 10);
+    assert_eq!(s.per_split.iter().sum::<i64>() as usize, report.events_kept);
+    let test = events::load_split(&store, Split::Test).await.unwrap();
+    assert_eq!(test.len(), 10);
+    assert!(test.iter().all(|e| !e.event.samples.is_empty() && e.split == Some(Split::Test)));
+    let stored = events::get(&store, test[0].id).await.unwrap().unwrap();
+    let original = found.iter().find(|e| e.start_time_cs == stored.event.start_time_cs && e.trip == stored.event.trip);
+    assert_eq!(Some(&stored.event), original, "samples survive the store unchanged");
+    assert!(events::get(&store, 999_999).await.unwrap().is_none());
+
+    // A broken import leaves the stored data as it was.
+    let broken = generated(10, 10);
+    let lane = broken.path().join("DataLane.csv");
+    std::fs::write(&lane, "Device,Trip,Time\r\n1,1,0\r\n").unwrap();
+    assert!(read(broken.path(), &config()).is_err());
+    assert_eq!(events::count(&store).await.unwrap(), 120);
+    store.close().await;
+
+    // Splits are the same in a fresh store with the same data and seed.
+    let work2 = tempfile::tempdir().unwrap();
+    let store2 = store_in(work2.path()).await;
+    events::import(&store2, &dataset(&report, dir.path()), &found, SPLITS).await.unwrap();
+    let test2 = events::load_split(&store2, Split::Test).await.unwrap();
+    let keys = |v: &[events::StoredEvent]| -> Vec<(i64, i64)> {
+        v.iter().map(|e| (e.event.trip, e.event.start_time_cs)).collect()
+    };
+    assert_eq!(keys(&test), keys(&test2));
+    store2.close().await;
+}
+
+#[tokio::test]
+async fn reopening_the_store_keeps_the_data() {
+    let work = tempfile::tempdir().unwrap();
+    let dir = generated(15, 12);
+    let (found, report) = read(dir.path(), &config()).unwrap();
+    {
+        let store = store_in(work.path()).await;
+        events::import(&store, &dataset(&report, dir.path()), &found, SPLITS).await.unwrap();
+        store.close().await;
+    }
+    let store = store_in(work.path()).await;
+    assert_eq!(events::count(&store).await.unwrap(), 15);
+    store.close().await;
+}
