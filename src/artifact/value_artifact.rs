@@ -51,8 +51,9 @@ pub struct ValueFunctionMeta {
     pub startled_fraction: f64,
     /// sha256 of the `.npy` file, hex.
     pub npy_sha256: String,
-    /// The full configuration the artifact was computed with.
-    pub config: Config,
+    /// The full configuration the artifact was computed with (as JSON, so that keys added
+    /// to the configuration later do not make old artifacts unreadable).
+    pub config: serde_json::Value,
 }
 
 /// The numerical scheme, as recorded.
@@ -149,16 +150,20 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ArtifactError> {
     std::fs::rename(&tmp, path).map_err(io_error(path))
 }
 
-/// The parts of the configuration a value function depends on.
-fn relevant_config(config: &Config, name: ValueFunctionName) -> serde_json::Value {
+/// The parts of the configuration (as JSON) a value function depends on.
+fn relevant_config(config: &serde_json::Value, name: ValueFunctionName) -> serde_json::Value {
     let mut v = serde_json::json!({
-        "dynamics": config.dynamics,
-        "reachability": config.reachability,
+        "dynamics": config["dynamics"],
+        "reachability": config["reachability"],
     });
     if name == ValueFunctionName::Comfort {
-        v["comfort"] = serde_json::json!(config.comfort);
+        v["comfort"] = config["comfort"].clone();
     }
     v
+}
+
+fn config_json(config: &Config) -> serde_json::Value {
+    serde_json::to_value(config).expect("a configuration always serialises")
 }
 
 /// Leaf paths where `a` and `b` differ, as `key: a -> b`.
@@ -220,7 +225,7 @@ pub fn write_value_function(
         unsafe_volume_fraction: unsafe_nodes as f64 / solution.values.len() as f64,
         startled_fraction,
         npy_sha256: sha256_hex(&bytes),
-        config: config.clone(),
+        config: config_json(config),
     };
     let json = serde_json::to_vec_pretty(&meta).expect("the sidecar always serialises");
     write_atomically(&npy_path, &bytes)?;
@@ -239,7 +244,8 @@ pub fn read_meta(dir: &Path, name: ValueFunctionName) -> Result<ValueFunctionMet
 /// Checks that an artifact was computed with `config`'s dynamics, reachability settings and
 /// (for `comfort`) comfort map.
 pub fn check_config(meta: &ValueFunctionMeta, config: &Config, json_path: &Path) -> Result<(), ArtifactError> {
-    let (recorded, current) = (relevant_config(&meta.config, meta.name), relevant_config(config, meta.name));
+    let (recorded, current) =
+        (relevant_config(&meta.config, meta.name), relevant_config(&config_json(config), meta.name));
     let mut diffs = Vec::new();
     differences("", &recorded, &current, &mut diffs);
     if diffs.is_empty() {
