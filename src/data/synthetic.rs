@@ -613,7 +613,7 @@ mod tests {
 
     #[test]
     fn java_style_numbers() {
-        assert_eq!(java_float(67.645844).parse::<f32>().unwrap(), 67.645844f32);
+        assert_eq!(java_float(67.645844).parse::<f32>().unwrap(), 67.645844f64 as f32);
         assert!(!java_float(67.645844).contains('E'));
         let small = java_float(-0.0095000006);
         assert!(small.starts_with("-9.5") && small.ends_with("E-3"), "{small}");
