@@ -617,7 +617,7 @@ mod tests {
         assert!(!java_float(67.645844).contains('E'));
         let small = java_float(-0.0095000006);
         assert!(small.starts_with("-9.5") && small.ends_with("E-3"), "{small}");
-        assert_eq!(small.parse::<f32>().unwrap(), -0.0095000006f32);
+        assert_eq!(small.parse::<f32>().unwrap(), -0.0095000006f64 as f32);
         assert_eq!(java_float(2.0), "2.0");
         assert_eq!(java_float(0.0), "0.0");
         assert_eq!(java_float(1.0e-4), "1.0E-4");
