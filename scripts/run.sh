@@ -12,3 +12,4 @@ bin=target/release/cyclesafe
 "$bin" "$@" data stats
 "$bin" "$@" precompute
 "$bin" "$@" plot value-slice --dy 1.5
+"$bin" "$@" plot comfort-errors

@@ -169,6 +169,8 @@ pub enum ComfortMapSource {
     None,
     /// Explicit discomfort boxes from the configuration.
     Boxes,
+    /// The learned comfort model.
+    Learned,
 }
 
 /// An axis-aligned region of the state space; an axis left out is unbounded.
@@ -192,8 +194,42 @@ pub struct RegionConfig {
 pub struct ComfortConfig {
     /// Where the map comes from.
     pub map: ComfortMapSource,
+    /// Cyclist accelerations sampled per node for the learned map.
+    pub da_samples: usize,
     /// Regions where the cyclist is uncomfortable (used when `map = "boxes"`).
     pub discomfort_boxes: Vec<RegionConfig>,
+    /// The autoencoder.
+    pub autoencoder: AutoencoderConfig,
+    /// Synthetic training states.
+    pub augmentation: AugmentationConfig,
+}
+
+/// The comfort autoencoder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AutoencoderConfig {
+    /// Encoder widths after the input; the decoder mirrors them.
+    pub encoder: Vec<usize>,
+    /// Passes over the training data.
+    pub epochs: usize,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Seed.
+    pub seed: u64,
+}
+
+/// Synthetic comfort-training states.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AugmentationConfig {
+    /// Synthetic states per observed closing state.
+    pub copies: usize,
+    /// Range of the factor on the time to collision.
+    pub ttc_scale: Range,
+    /// Range of the synthetic cyclist acceleration [m/s^2].
+    pub accel: Range,
 }
 
 /// Sign convention of SPMD's `Transversal` column.
@@ -517,6 +553,35 @@ impl Config {
                 "[]",
                 "must hold at least one box when comfort.map = \"boxes\"",
             ));
+        }
+        if !(1..=64).contains(&c.da_samples) {
+            return Err(invalid("comfort.da_samples", c.da_samples, "must be in [1, 64]"));
+        }
+        let ae = &c.autoencoder;
+        if ae.encoder.is_empty() || ae.encoder.iter().any(|&w| !(1..=1024).contains(&w)) {
+            return Err(invalid(
+                "comfort.autoencoder.encoder",
+                format!("{:?}", ae.encoder),
+                "needs 1 to n widths in [1, 1024]",
+            ));
+        }
+        if !(1..=100_000).contains(&ae.batch_size) {
+            return Err(invalid("comfort.autoencoder.batch_size", ae.batch_size, "must be in [1, 100000]"));
+        }
+        if !(ae.learning_rate > 0.0 && ae.learning_rate < 1.0) {
+            return Err(invalid("comfort.autoencoder.learning_rate", ae.learning_rate, "must be in (0, 1)"));
+        }
+        if ae.epochs > 100_000 {
+            return Err(invalid("comfort.autoencoder.epochs", ae.epochs, "must be at most 100000"));
+        }
+        let aug = &c.augmentation;
+        ordered("comfort.augmentation.ttc_scale", aug.ttc_scale)?;
+        ordered("comfort.augmentation.accel", aug.accel)?;
+        if !(aug.ttc_scale.lo > 0.0 && aug.ttc_scale.lo < aug.ttc_scale.hi) {
+            return Err(invalid("comfort.augmentation.ttc_scale", aug.ttc_scale, "needs 0 < lo < hi"));
+        }
+        if aug.accel.lo >= aug.accel.hi {
+            return Err(invalid("comfort.augmentation.accel", aug.accel, "needs lo < hi"));
         }
         for (i, b) in c.discomfort_boxes.iter().enumerate() {
             for (axis, range) in [("dx", b.dx), ("dv", b.dv), ("dy", b.dy)] {

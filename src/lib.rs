@@ -6,14 +6,18 @@
 //!   numerics; no I/O).
 //! - [`data`]: cyclist events: the SPMD importer and the synthetic generator.
 //! - [`store`]: the SQLite store of events, splits, runs and jobs.
+//! - [`comfort`]: the cyclist-comfort autoencoder and the comfort map (candle, ONNX).
+//! - [`onnx`]: ONNX export and ONNX Runtime inference.
 //! - [`artifact`]: value functions on disk (NumPy `.npy` + JSON sidecar, hashed and checked).
 //! - [`plot`]: pictures (value-function slices).
 //! - [`cli`]: the command-line interface.
 
 pub mod artifact;
 pub mod cli;
+pub mod comfort;
 pub mod config;
 pub mod data;
+pub mod onnx;
 pub mod plot;
 pub mod reach;
 pub mod store;

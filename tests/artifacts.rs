@@ -24,6 +24,7 @@ fn write_nominal(config: &Config) -> artifact::ValueFunctionMeta {
         &problem.grid,
         &solution,
         0.0,
+        None,
     )
     .expect("writes")
 }

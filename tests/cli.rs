@@ -117,26 +117,12 @@ fn precompute_query_and_plot_with_the_quick_profile() {
 fn loading_with_another_configuration_is_refused_with_the_fix() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let out = cyclesafe(d, &["--profile", "quick", "--set", "artifacts.dir=\"a\"", "precompute"]);
+    let base = ["--profile", "quick", "--set", "artifacts.dir=\"a\"", "--set", "comfort.map=\"none\""];
+    let args = |extra: &[&'static str]| -> Vec<&'static str> { base.iter().chain(extra).copied().collect() };
+    let out = cyclesafe(d, &args(&["precompute"]));
     assert!(out.status.success(), "{}", stderr(&out));
-    let out = cyclesafe(
-        d,
-        &[
-            "--profile",
-            "quick",
-            "--set",
-            "artifacts.dir=\"a\"",
-            "--set",
-            "reachability.horizon=2.0",
-            "value",
-            "--dx",
-            "1",
-            "--dv",
-            "0",
-            "--dy",
-            "0",
-        ],
-    );
+    let out =
+        cyclesafe(d, &args(&["--set", "reachability.horizon=2.0", "value", "--dx", "1", "--dv", "0", "--dy", "0"]));
     assert!(!out.status.success());
     let err = stderr(&out);
     assert!(err.contains("reachability.horizon: 3.0 -> 2.0") && err.contains("cyclesafe precompute"), "{err}");
@@ -175,4 +161,40 @@ fn data_commands_generate_import_and_describe() {
     let out = run(&["data", "stats", "--json"]);
     let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
     assert_eq!(v["datasets"].as_array().unwrap().len(), 2);
+}
+
+#[test]
+fn learned_comfort_pipeline_from_an_empty_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let base = ["--profile", "quick"];
+    let run = |extra: &[&str]| {
+        let args: Vec<&str> = base.iter().chain(extra).copied().collect();
+        cyclesafe(d, &args)
+    };
+    // Without events the learned map cannot be trained, and the error says what to do.
+    let out = run(&["precompute"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("cyclesafe data ensure"), "{}", stderr(&out));
+    assert!(run(&["data", "ensure"]).status.success());
+    let out = run(&["precompute"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    for want in [
+        "comfort model",
+        "(trained;",
+        "ROC AUC",
+        "rule V_nominal <= 0",
+        "value_comfort.npy (written",
+        "extra unsafe region",
+    ] {
+        assert!(text.contains(want), "{want}: {text}");
+    }
+    let out = run(&["precompute"]);
+    let text = stdout(&out);
+    assert!(text.contains("comfort_model.onnx (up to date") && text.matches("(up to date;").count() == 3, "{text}");
+    let out = run(&["plot", "comfort-errors"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(d.join("artifacts/quick/plots/comfort_errors.png").exists());
+    assert!(d.join("artifacts/quick/comfort_model.onnx").exists());
 }

@@ -51,6 +51,10 @@ pub struct ValueFunctionMeta {
     pub startled_fraction: f64,
     /// sha256 of the `.npy` file, hex.
     pub npy_sha256: String,
+    /// For a comfort value function from the learned map: the sha256 of the comfort model's
+    /// `.onnx` file that made the map.
+    #[serde(default)]
+    pub comfort_model_sha256: Option<String>,
     /// The full configuration the artifact was computed with (as JSON, so that keys added
     /// to the configuration later do not make old artifacts unreadable).
     pub config: serde_json::Value,
@@ -132,7 +136,7 @@ fn sha256_hex(bytes: &[u8]) -> String {
     format!("{:x}", Sha256::digest(bytes))
 }
 
-fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> ArtifactError + '_ {
+pub(crate) fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> ArtifactError + '_ {
     move |source| {
         if source.kind() == std::io::ErrorKind::NotFound {
             ArtifactError::Missing { path: path.to_owned() }
@@ -144,7 +148,7 @@ fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> ArtifactError + '_ {
 
 /// Writes `bytes` to `path` through a temporary file and a rename, so that a crash never
 /// leaves a half-written artifact under the real name.
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ArtifactError> {
+pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ArtifactError> {
     let tmp = path.with_extension("partial");
     std::fs::write(&tmp, bytes).map_err(io_error(&tmp))?;
     std::fs::rename(&tmp, path).map_err(io_error(path))
@@ -162,12 +166,12 @@ fn relevant_config(config: &serde_json::Value, name: ValueFunctionName) -> serde
     v
 }
 
-fn config_json(config: &Config) -> serde_json::Value {
+pub(crate) fn config_json(config: &Config) -> serde_json::Value {
     serde_json::to_value(config).expect("a configuration always serialises")
 }
 
 /// Leaf paths where `a` and `b` differ, as `key: a -> b`.
-fn differences(prefix: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+pub(crate) fn differences(prefix: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
     use serde_json::Value;
     match (a, b) {
         (Value::Object(x), Value::Object(y)) => {
@@ -192,6 +196,7 @@ pub fn write_value_function(
     grid: &Grid,
     solution: &Solution,
     startled_fraction: f64,
+    comfort_model_sha256: Option<&str>,
 ) -> Result<ValueFunctionMeta, ArtifactError> {
     std::fs::create_dir_all(dir).map_err(io_error(dir))?;
     let (npy_path, json_path) = value_paths(dir, name);
@@ -225,6 +230,7 @@ pub fn write_value_function(
         unsafe_volume_fraction: unsafe_nodes as f64 / solution.values.len() as f64,
         startled_fraction,
         npy_sha256: sha256_hex(&bytes),
+        comfort_model_sha256: comfort_model_sha256.map(String::from),
         config: config_json(config),
     };
     let json = serde_json::to_vec_pretty(&meta).expect("the sidecar always serialises");

@@ -29,6 +29,16 @@ pub enum BenchCommand {
         #[arg(long)]
         per_node: bool,
     },
+    /// Comfort classifications per second through ONNX Runtime (the precomputed comfort
+    /// model) for several batch sizes.
+    Comfort {
+        /// Batch sizes (comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "1,64,4096")]
+        batches: Vec<usize>,
+        /// Seconds per batch size.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+    },
     /// SPMD import throughput (rows per second, end to end: read, extract, store) and peak
     /// memory, on generated tables of the given DataFrontTargets sizes, mostly rows without
     /// cyclists as in the real release.
@@ -82,6 +92,7 @@ pub fn run(config: &Config, cmd: &BenchCommand) -> Result<()> {
         BenchCommand::Import { rows, encounters, scratch } => {
             bench_import(config, rows, *encounters, scratch.as_deref())
         }
+        BenchCommand::Comfort { batches, seconds } => bench_comfort(config, batches, *seconds),
         BenchCommand::Solver { grids, threads, repeat, per_node } => {
             let cpu = std::fs::read_to_string("/proc/cpuinfo")
                 .ok()
@@ -202,6 +213,41 @@ fn bench_import(config: &Config, sizes: &[u64], encounters: usize, scratch: Opti
             all_rows as f64 / total.as_secs_f64()
         );
         let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(())
+}
+
+fn bench_comfort(config: &Config, batches: &[usize], seconds: f64) -> Result<()> {
+    use rand::{Rng, SeedableRng};
+    let (model, _) = crate::artifact::load_comfort_model(config.artifacts_dir(), config)
+        .context("the benchmark runs the precomputed comfort model")?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let rows: Vec<[f32; 4]> = (0..8192)
+        .map(|_| {
+            [
+                rng.random_range(-20.0..40.0),
+                rng.random_range(-10.0..10.0),
+                rng.random_range(-4.0..4.0),
+                rng.random_range(-3.0..1.5),
+            ]
+        })
+        .collect();
+    println!("comfort classification through ONNX Runtime (one intra-op thread, one caller)");
+    println!();
+    println!("| batch | calls | mean latency per call [us] | classifications/s |");
+    println!("|---:|---:|---:|---:|");
+    for &b in batches {
+        anyhow::ensure!((1..=8192).contains(&b), "batch sizes must be in [1, 8192]");
+        let _ = model.classify(&rows[..b])?; // warm-up
+        let start = std::time::Instant::now();
+        let mut calls = 0usize;
+        while start.elapsed().as_secs_f64() < seconds {
+            let off = (calls * 97) % (rows.len() - b + 1);
+            std::hint::black_box(model.classify(&rows[off..off + b])?);
+            calls += 1;
+        }
+        let secs = start.elapsed().as_secs_f64();
+        println!("| {b} | {calls} | {:.1} | {:.3e} |", secs / calls as f64 * 1e6, (calls * b) as f64 / secs);
     }
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! The command-line interface: one binary, one subcommand per job.
 
 mod bench;
+mod comfort_step;
 mod data;
 mod plot;
 mod precompute;

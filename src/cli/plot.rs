@@ -22,6 +22,20 @@ pub enum PlotCommand {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Reconstruction-error distributions of safe and dangerous test states with the
+    /// comfort model's threshold.
+    ComfortErrors {
+        /// Output file (.png or .svg); default `<artifacts>/plots/comfort_errors.png`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+fn ensure_parent(path: &std::path::Path) -> Result<()> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    }
+    Ok(())
 }
 
 /// Runs `cyclesafe plot ...`.
@@ -40,10 +54,21 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
                 panels.push(SlicePanel { title: "comfort-aware".into(), value: c, baseline: Some(&nominal) });
             }
             let path = out.clone().unwrap_or_else(|| dir.join("plots").join(format!("value_slice_dy{dy}.png")));
-            if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-                std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
-            }
+            ensure_parent(&path)?;
             render_value_slice(&path, *dy, &panels)?;
+            println!("wrote {}", path.display());
+            Ok(())
+        }
+        PlotCommand::ComfortErrors { out } => {
+            if config.comfort.map != ComfortMapSource::Learned {
+                println!("no comfort model to plot: comfort.map is not \"learned\"");
+                return Ok(());
+            }
+            let dir = config.artifacts_dir();
+            let meta = crate::artifact::comfort_artifact::read_comfort_meta(dir)?;
+            let path = out.clone().unwrap_or_else(|| dir.join("plots").join("comfort_errors.png"));
+            ensure_parent(&path)?;
+            crate::plot::comfort_errors::render_comfort_errors(&path, &meta.report.test_errors, meta.threshold)?;
             println!("wrote {}", path.display());
             Ok(())
         }

@@ -8,8 +8,9 @@ use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::comfort_step;
 use crate::artifact::{self, ArtifactError, ValueFunctionMeta};
-use crate::config::{Config, ValueFunctionName};
+use crate::config::{ComfortMapSource, Config, ValueFunctionName};
 use crate::reach::compare::extra_unsafe;
 use crate::reach::{CyclistVehicleGame, ReachProblem, ValueFunction};
 
@@ -41,6 +42,7 @@ fn solve_and_write(
     problem: &ReachProblem,
     name: ValueFunctionName,
     game: &CyclistVehicleGame,
+    comfort_model_sha256: Option<&str>,
 ) -> Result<(ValueFunction, ValueFunctionMeta)> {
     let bar = step_bar(name.as_str());
     let solution = problem
@@ -52,8 +54,15 @@ fn solve_and_write(
         .with_context(|| format!("solving the {} value function", name.as_str()))?;
     bar.finish_and_clear();
     let startled = game.cyclist.non_first_fraction();
-    let meta =
-        artifact::write_value_function(config.artifacts_dir(), name, config, &problem.grid, &solution, startled)?;
+    let meta = artifact::write_value_function(
+        config.artifacts_dir(),
+        name,
+        config,
+        &problem.grid,
+        &solution,
+        startled,
+        comfort_model_sha256,
+    )?;
     Ok((ValueFunction::new(problem.grid, solution.values), meta))
 }
 
@@ -70,14 +79,33 @@ fn up_to_date(config: &Config, name: ValueFunctionName) -> Result<Option<(ValueF
     }
 }
 
+/// The value function `name` of `game`: loaded when up to date (and, for a learned map,
+/// made from the same comfort model), solved and written otherwise.
+fn ensure_value(
+    config: &Config,
+    problem: &ReachProblem,
+    name: ValueFunctionName,
+    game: impl FnOnce() -> Result<CyclistVehicleGame>,
+    comfort_model_sha256: Option<&str>,
+    force: bool,
+) -> Result<ValueFunction> {
+    let cached = if force { None } else { up_to_date(config, name)? }
+        .filter(|(_, meta)| meta.comfort_model_sha256.as_deref() == comfort_model_sha256);
+    let (vf, meta, fresh) = match cached {
+        Some((vf, meta)) => (vf, meta, false),
+        None => {
+            let (vf, meta) = solve_and_write(config, problem, name, &game()?, comfort_model_sha256)?;
+            (vf, meta, true)
+        }
+    };
+    print_summary(config.artifacts_dir(), &meta, fresh);
+    Ok(vf)
+}
+
 /// Runs `cyclesafe precompute`.
 pub fn run(config: &Config, args: &PrecomputeArgs) -> Result<()> {
     let started = Instant::now();
     let problem = ReachProblem::from_config(config);
-    let mut jobs = vec![(ValueFunctionName::Nominal, problem.nominal_game())];
-    if let Some(field) = problem.configured_comfort_field(config) {
-        jobs.push((ValueFunctionName::Comfort, problem.game(field)));
-    }
     let [n0, n1, n2] = problem.grid.shape();
     eprintln!(
         "precompute: grid {n0} x {n1} x {n2} = {} nodes, T = {} s, {:?} + {:?}, CFL {}",
@@ -87,21 +115,33 @@ pub fn run(config: &Config, args: &PrecomputeArgs) -> Result<()> {
         problem.settings.time,
         problem.settings.cfl
     );
-    let mut done = Vec::new();
-    for (name, game) in &jobs {
-        let cached = if args.force { None } else { up_to_date(config, *name)? };
-        let (vf, meta, fresh) = match cached {
-            Some((vf, meta)) => (vf, meta, false),
-            None => {
-                let (vf, meta) = solve_and_write(config, &problem, *name, game)?;
-                (vf, meta, true)
-            }
-        };
-        print_summary(config.artifacts_dir(), &meta, fresh);
-        done.push((*name, vf));
-    }
-    if let [(_, nominal), (_, comfort)] = &done[..] {
-        let extra = extra_unsafe(nominal, comfort);
+    let nominal =
+        ensure_value(config, &problem, ValueFunctionName::Nominal, || Ok(problem.nominal_game()), None, args.force)?;
+    let comfort = match config.comfort.map {
+        ComfortMapSource::None => None,
+        ComfortMapSource::Boxes => {
+            let game = || {
+                let field = problem.configured_comfort_field(config).context("comfort boxes configured")?;
+                Ok(problem.game(field))
+            };
+            Some(ensure_value(config, &problem, ValueFunctionName::Comfort, game, None, args.force)?)
+        }
+        ComfortMapSource::Learned => {
+            let (model, meta) = comfort_step::ensure_comfort_model(config, &nominal, args.force)?;
+            let game = || {
+                let spinner = ProgressBar::new_spinner();
+                spinner.set_message("comfort map: classifying the grid through ONNX Runtime");
+                spinner.enable_steady_tick(std::time::Duration::from_millis(200));
+                let field =
+                    model.comfort_field(&problem.grid, problem.nominal, problem.startled, config.comfort.da_samples)?;
+                spinner.finish_and_clear();
+                Ok(problem.game(field))
+            };
+            Some(ensure_value(config, &problem, ValueFunctionName::Comfort, game, Some(&meta.onnx_sha256), args.force)?)
+        }
+    };
+    if let Some(comfort) = &comfort {
+        let extra = extra_unsafe(&nominal, comfort);
         println!(
             "extra unsafe region (comfort unsafe, nominal safe): {} nodes = {:.2} % of the grid",
             extra.nodes,

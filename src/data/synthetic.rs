@@ -114,8 +114,11 @@ fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
     let lane_width = rng.random_range(3.3..3.7);
     // Cyclist cruise speed: median 16 km/h, 85th percentile 22 km/h.
     let cyc_speed = LogNormal::new((16.0f64 / 3.6).ln(), 0.307).map_or(4.4, |d| d.sample(rng)).clamp(2.0, 9.0);
+    // Most cyclists keep right; half ride further into the lane (narrow roads, parked cars),
+    // more in front of the car.
     let cyc_y0 = match scenario {
         Scenario::BikePath => -lane_width / 2.0 - rng.random_range(0.9..2.5),
+        _ if rng.random_bool(0.5) => -lane_width / 2.0 + rng.random_range(1.1..2.0),
         _ => -lane_width / 2.0 + rng.random_range(0.4..1.0),
     };
     let sway_amp = rng.random_range(0.1..0.3);
@@ -137,11 +140,12 @@ fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
         if rng.random_bool(0.3) { Gamma::new(5.0, 0.46) } else { Gamma::new(5.0, 0.3) }.map_or(1.5, |g| g.sample(rng));
     let follows = scenario == Scenario::HoldBack || (scenario == Scenario::Pass && rng.random_bool(0.6));
     let harsh = follows && rng.random_bool(0.1);
-    let follow_gap = rng.random_range(6.0..15.0);
+    let follow_gap = rng.random_range(2.0..10.0);
     // A follower brakes at least as hard as it must to reach the cyclist's speed at the gap.
     let needed = (host_v0 - cyc_speed).powi(2) / (2.0 * (dx0 - follow_gap - 2.0).max(1.0));
     let brake: f64 = if harsh { rng.random_range(3.0..4.0) } else { rng.random_range(0.3..2.0) };
-    let brake = brake.max(1.3 * needed);
+    // ... up to an emergency stop's 4.5 m/s^2 (the track ends if the gap closes anyway).
+    let brake = brake.max(1.3 * needed).min(4.5);
     let follow_time = rng.random_range(0.5..4.0);
     let hold_time = rng.random_range(1.0..8.0);
     // The camera keeps a track for a while only (occlusion, field of view): median 3 s,
@@ -162,6 +166,7 @@ fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
     let (mut hx, mut hy, mut hv) = (0.0, rng.random_range(-0.2..0.2), host_v0);
     let (mut cx, mut cv, mut ca) = (dx0, cyc_speed, 0.0f64);
     let mut following_since: Option<f64> = None;
+    let mut braking = false;
     let mut passing = false;
     // Host frames before the track starts: cruising, rewound from the first detection.
     hx -= host_v0 * HOST_MARGIN;
@@ -188,8 +193,20 @@ fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
                         hw = ((target_y - hy) * 1.5).clamp(-pass_lateral_speed, pass_lateral_speed);
                         ha = if hv < pass_speed { pass_accel } else { 0.0 };
                     } else if follows {
-                        // Slow to the cyclist's speed at the following gap.
-                        ha = (0.8 * (cv - hv) + 0.25 * (dx - follow_gap)).clamp(-brake, 1.0);
+                        // Keep speed until braking at `brake` just reaches the cyclist's speed
+                        // at the following gap (drivers brake late), then follow.
+                        let closing = hv - cv;
+                        let braking_distance = closing.max(0.0).powi(2) / (2.0 * brake);
+                        if !braking && dx - follow_gap <= braking_distance + 0.5 {
+                            braking = true;
+                        }
+                        ha = if braking && closing > 0.3 {
+                            -brake
+                        } else if braking {
+                            (0.8 * (cv - hv) + 0.25 * (dx - follow_gap)).clamp(-brake, 1.0)
+                        } else {
+                            0.0
+                        };
                         if (hv - cv).abs() < 0.7 && dx < follow_gap + 4.0 && following_since.is_none() {
                             following_since = Some(t);
                         }

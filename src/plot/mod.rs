@@ -1,6 +1,7 @@
 //! Pictures: PNG or SVG by file extension, drawn with plotters and a bundled font so that
 //! nothing depends on the fonts of the machine.
 
+pub mod comfort_errors;
 pub mod value_slice;
 
 use std::path::Path;

@@ -75,10 +75,10 @@ impl ReachProblem {
     }
 
     /// The configured comfort map as a disturbance field, if the configuration has one that
-    /// needs no learned model.
+    /// needs no learned model (`None` for `none` and `learned`).
     pub fn configured_comfort_field(&self, config: &Config) -> Option<DisturbanceField> {
         match config.comfort.map {
-            ComfortMapSource::None => None,
+            ComfortMapSource::None | ComfortMapSource::Learned => None,
             ComfortMapSource::Boxes => {
                 let regions: Vec<Region> = config
                     .comfort

@@ -1,0 +1,190 @@
+//! Training data of the comfort model (MODEL.md section 3): states `(dx, dv, dy, da)` from
+//! events, labelled by the nominal value (`V > 0` safe, `V <= 0` dangerous), augmented with
+//! synthetic states whose time to collision and cyclist acceleration are changed.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::data::event::CyclistEvent;
+use crate::reach::ValueFunction;
+
+/// One labelled state.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LabelledState {
+    /// `(dx, dv, dy, da)`: range [m], range rate [m/s], lateral range [m], cyclist
+    /// acceleration [m/s^2].
+    pub features: [f32; 4],
+    /// `V_nominal(dx, dv, dy) <= 0`.
+    pub dangerous: bool,
+    /// Made by augmentation rather than observed.
+    pub synthetic: bool,
+}
+
+/// How synthetic states are made.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Augmentation {
+    /// Synthetic states per observed closing state.
+    pub copies: usize,
+    /// Range of the factor applied to the time to collision.
+    pub ttc_scale: (f64, f64),
+    /// Range of the synthetic cyclist acceleration [m/s^2].
+    pub accel: (f64, f64),
+}
+
+/// Counts of a labelled set.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ClassBalance {
+    /// Safe states.
+    pub safe: usize,
+    /// Dangerous states.
+    pub dangerous: usize,
+}
+
+impl ClassBalance {
+    /// Of a set of states.
+    pub fn of(states: &[LabelledState]) -> Self {
+        let dangerous = states.iter().filter(|s| s.dangerous).count();
+        Self { safe: states.len() - dangerous, dangerous }
+    }
+
+    /// Dangerous share.
+    pub fn dangerous_fraction(&self) -> f64 {
+        self.dangerous as f64 / (self.safe + self.dangerous).max(1) as f64
+    }
+}
+
+fn label(nominal: &ValueFunction, s: [f64; 3]) -> Option<bool> {
+    nominal.value(s).map(|v| v <= 0.0)
+}
+
+/// The observed states of `events` that lie on the value function's grid, labelled.
+pub fn observed_states<'a>(
+    events: impl IntoIterator<Item = &'a CyclistEvent>,
+    nominal: &ValueFunction,
+) -> Vec<LabelledState> {
+    let mut out = Vec::new();
+    for e in events {
+        for x in &e.samples {
+            let s = [x.dx, x.dv, x.dy];
+            if let Some(dangerous) = label(nominal, s) {
+                out.push(LabelledState {
+                    features: [x.dx as f32, x.dv as f32, x.dy as f32, x.cyclist_accel as f32],
+                    dangerous,
+                    synthetic: false,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// Synthetic states (MODEL.md 3.3): for each observed closing state (`dx > 0`, `dv < 0`),
+/// `copies` states with the time to collision `dx / -dv` scaled by a uniform factor (the
+/// range rate changes, the range and lateral range stay) and a uniform cyclist
+/// acceleration, labelled the same way. Seeded.
+pub fn augment(
+    observed: &[LabelledState],
+    nominal: &ValueFunction,
+    aug: &Augmentation,
+    seed: u64,
+) -> Vec<LabelledState> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut out = Vec::new();
+    for s in observed {
+        let [dx, dv, dy, _] = s.features.map(f64::from);
+        if !(dx > 0.0 && dv < 0.0) {
+            continue;
+        }
+        let ttc = dx / -dv;
+        for _ in 0..aug.copies {
+            let new_ttc = ttc * rng.random_range(aug.ttc_scale.0..aug.ttc_scale.1);
+            let new_dv = -dx / new_ttc.max(1e-3);
+            let da = rng.random_range(aug.accel.0..aug.accel.1);
+            let state = [dx, new_dv, dy];
+            if let Some(dangerous) = label(nominal, state) {
+                out.push(LabelledState {
+                    features: [dx as f32, new_dv as f32, dy as f32, da as f32],
+                    dangerous,
+                    synthetic: true,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// Per-feature mean and standard deviation for the z-score.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Normalisation {
+    /// Means.
+    pub mean: [f32; 4],
+    /// Standard deviations (at least 1e-6).
+    pub std: [f32; 4],
+}
+
+impl Normalisation {
+    /// From the feature rows.
+    pub fn fit(rows: &[[f32; 4]]) -> Self {
+        let n = rows.len().max(1) as f64;
+        let mut mean = [0.0f64; 4];
+        for r in rows {
+            for d in 0..4 {
+                mean[d] += f64::from(r[d]) / n;
+            }
+        }
+        let mut var = [0.0f64; 4];
+        for r in rows {
+            for d in 0..4 {
+                var[d] += (f64::from(r[d]) - mean[d]).powi(2) / n;
+            }
+        }
+        Self { mean: mean.map(|m| m as f32), std: var.map(|v| (v.sqrt() as f32).max(1e-6)) }
+    }
+
+    /// The z-score of a row.
+    pub fn apply(&self, r: [f32; 4]) -> [f32; 4] {
+        std::array::from_fn(|d| (r[d] - self.mean[d]) / self.std[d])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reach::grid::{Axis, Grid};
+
+    fn linear_value() -> ValueFunction {
+        // V = dx - 10: dangerous closer than 10 m.
+        let grid = Grid::new([Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 9)]);
+        ValueFunction::new(grid, grid.map_states(|s| (s[0] - 10.0) as f32))
+    }
+
+    #[test]
+    fn augmentation_changes_ttc_and_acceleration_only() {
+        let vf = linear_value();
+        let observed = vec![LabelledState { features: [20.0, -4.0, 1.0, 0.1], dangerous: false, synthetic: false }];
+        let aug = Augmentation { copies: 50, ttc_scale: (0.5, 2.0), accel: (-3.0, 1.0) };
+        let out = augment(&observed, &vf, &aug, 1);
+        assert!(!out.is_empty());
+        for s in &out {
+            let [dx, dv, dy, da] = s.features;
+            assert_eq!((dx, dy), (20.0, 1.0));
+            let ttc = dx / -dv;
+            assert!((2.5 - 1e-3..=10.0 + 1e-3).contains(&ttc), "{ttc}");
+            assert!((-3.0..1.0).contains(&da));
+            assert!(s.synthetic && !s.dangerous);
+        }
+        // Opening states are not augmented.
+        let opening = vec![LabelledState { features: [20.0, 1.0, 1.0, 0.0], dangerous: false, synthetic: false }];
+        assert!(augment(&opening, &vf, &aug, 1).is_empty());
+    }
+
+    #[test]
+    fn normalisation_is_a_z_score() {
+        let rows = [[1.0, 2.0, 3.0, 4.0], [3.0, 2.0, 5.0, 0.0]];
+        let n = Normalisation::fit(&rows);
+        assert_eq!(n.mean, [2.0, 2.0, 4.0, 2.0]);
+        assert_eq!(n.apply(rows[0]), [-1.0, 0.0, -1.0, 1.0]);
+        assert!(n.std[1] > 0.0);
+    }
+}

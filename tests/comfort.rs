@@ -1,0 +1,187 @@
+//! The comfort model: training on generated events, ONNX export, agreement of candle and
+//! ONNX Runtime (Rust and Python), the comfort map and the comfort-aware value function.
+
+use std::ops::ControlFlow;
+use std::path::Path;
+use std::process::Command;
+use std::sync::OnceLock;
+
+use cyclesafe::artifact::{self, ArtifactError};
+use cyclesafe::comfort::{ComfortLabel, ComfortModel, TrainedComfort, train_comfort};
+use cyclesafe::config::Config;
+use cyclesafe::data::event::CyclistEvent;
+use cyclesafe::data::{spmd, synthetic};
+use cyclesafe::onnx::OnnxMlp;
+use cyclesafe::reach::{ReachProblem, ValueFunction};
+use ndarray::Array2;
+
+struct Fixture {
+    config: Config,
+    nominal: ValueFunction,
+    trained: TrainedComfort,
+}
+
+/// One trained quick model shared by the tests (training is the slow part).
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let config = Config::quick();
+        let dir = tempfile::tempdir().unwrap();
+        synthetic::generate(dir.path(), 300, 21, |_| {}).unwrap();
+        let (events, _) = spmd::read_spmd_dir(dir.path(), &config.data, &|_, _, _, _| {}).unwrap();
+        let kept: Vec<&CyclistEvent> = events.iter().filter(|e| e.dropped_by.is_none()).collect();
+        let n = kept.len();
+        let (train, rest) = kept.split_at(n * 6 / 10);
+        let (val, test) = rest.split_at(rest.len() / 2);
+        let problem = ReachProblem::from_config(&config);
+        let values = problem.solve(&problem.nominal_game(), |_| ControlFlow::Continue(())).unwrap().values;
+        let nominal = ValueFunction::new(problem.grid, values);
+        let trained = train_comfort(&config, &nominal, train, val, test, |_, _, _| {}).unwrap();
+        Fixture { config, nominal, trained }
+    })
+}
+
+fn probe_rows() -> Vec<[f32; 4]> {
+    (0..257)
+        .map(|i| {
+            let t = i as f32 / 256.0;
+            [-15.0 + 50.0 * t, -8.0 + 14.0 * t, -3.0 + 6.0 * (t * 7.0).fract(), -2.0 + 3.0 * (t * 3.0).fract()]
+        })
+        .collect()
+}
+
+#[test]
+fn training_reports_balance_loss_and_metrics() {
+    let r = &fixture().trained.report;
+    assert!(
+        r.balance_augmented.safe + r.balance_augmented.dangerous
+            > r.balance_observed.safe + r.balance_observed.dangerous
+    );
+    assert_eq!(r.loss.train.len(), fixture().config.comfort.autoencoder.epochs);
+    assert!(r.loss.train.last().unwrap() < &r.loss.train[0], "{:?}", r.loss.train);
+    for m in [&r.validation, &r.test, &r.test_observed] {
+        assert!(
+            (0.0..=1.0).contains(&m.precision) && (0.0..=1.0).contains(&m.recall) && (0.0..=1.0).contains(&m.roc_auc)
+        );
+    }
+    // The labels are the rule's, so the rule is perfect on them whenever there are dangerous states.
+    if r.test.positives > 0 {
+        assert_eq!((r.test_rule_nominal.precision, r.test_rule_nominal.recall), (1.0, 1.0));
+    }
+    assert!(fixture().trained.threshold > 0.0);
+}
+
+#[test]
+fn onnx_runtime_agrees_with_candle_to_1e_5() {
+    let f = fixture();
+    let rows: Vec<[f32; 4]> = probe_rows().into_iter().map(|r| f.trained.normalisation.apply(r)).collect();
+    let candle = f.trained.autoencoder.reconstruct(&rows).unwrap();
+    let mlp = OnnxMlp::from_bytes(&f.trained.onnx, 4).expect("ONNX Runtime loads the exported model");
+    let x = Array2::from_shape_fn((rows.len(), 4), |(i, d)| rows[i][d]);
+    let ort = mlp.run(x.view()).unwrap();
+    let mut worst = 0.0f32;
+    for (i, c) in candle.iter().enumerate() {
+        for d in 0..4 {
+            worst = worst.max((c[d] - ort[[i, d]]).abs());
+        }
+    }
+    assert!(worst <= 1e-5, "max |candle - ort| = {worst}");
+    // Dynamic batch dimension.
+    for n in [1, 7, 4096] {
+        let x = Array2::from_shape_fn((n, 4), |(i, d)| rows[i % rows.len()][d]);
+        assert_eq!(mlp.run(x.view()).unwrap().dim(), (n, 4));
+    }
+    assert!(mlp.run(Array2::<f32>::zeros((3, 5)).view()).is_err(), "wrong width is an error");
+}
+
+#[test]
+fn python_onnxruntime_loads_the_model_and_agrees() {
+    let f = fixture();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.onnx");
+    std::fs::write(&path, &f.trained.onnx).unwrap();
+    let rows: Vec<[f32; 4]> = probe_rows().into_iter().take(16).map(|r| f.trained.normalisation.apply(r)).collect();
+    let candle = f.trained.autoencoder.reconstruct(&rows).unwrap();
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".cache/venv/bin/python");
+    assert!(python.exists(), "run scripts/setup.sh first (the README's test command does)");
+    let script = r#"
+import json, sys
+import numpy as np, onnxruntime as ort
+s = ort.InferenceSession(sys.argv[1], providers=["CPUExecutionProvider"])
+x = np.array(json.loads(sys.argv[2]), dtype=np.float32)
+(y,) = s.run(None, {s.get_inputs()[0].name: x})
+print(json.dumps(y.tolist()))
+"#;
+    let out = Command::new(python)
+        .arg("-c")
+        .arg(script)
+        .arg(&path)
+        .arg(serde_json::to_string(&rows).unwrap())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let y: Vec<Vec<f32>> = serde_json::from_slice(&out.stdout).unwrap();
+    for (a, b) in candle.iter().zip(&y) {
+        for d in 0..4 {
+            assert!((a[d] - b[d]).abs() <= 1e-5, "{a:?} vs {b:?}");
+        }
+    }
+}
+
+#[test]
+fn classification_thresholds_the_error() {
+    let f = fixture();
+    let model = ComfortModel::new(&f.trained.onnx, f.trained.normalisation, f.trained.threshold).unwrap();
+    let rows = probe_rows();
+    let out = model.classify(&rows).unwrap();
+    let errors = f
+        .trained
+        .autoencoder
+        .errors(&rows.iter().map(|r| f.trained.normalisation.apply(*r)).collect::<Vec<_>>())
+        .unwrap();
+    for (c, e) in out.iter().zip(errors) {
+        assert!((c.error - e).abs() <= 1e-5);
+        assert_eq!(c.label == ComfortLabel::Outlier, c.error > f.trained.threshold);
+    }
+    // Far from any driving data the cyclist is uncomfortable.
+    let far = model.classify(&[[-19.0, 9.5, 3.9, -1.9]]).unwrap();
+    assert_eq!(far[0].label, ComfortLabel::Outlier, "{far:?}");
+}
+
+#[test]
+fn comfort_map_enlarges_the_unsafe_set() {
+    let f = fixture();
+    let problem = ReachProblem::from_config(&f.config);
+    let model = ComfortModel::new(&f.trained.onnx, f.trained.normalisation, f.trained.threshold).unwrap();
+    let field = model.comfort_field(&problem.grid, problem.nominal, problem.startled, 5).unwrap();
+    let startled = field.non_first_fraction();
+    assert!(startled > 0.0 && startled < 1.0, "startled fraction {startled}");
+    let comfort = problem.solve(&problem.game(field), |_| ControlFlow::Continue(())).unwrap().values;
+    let nominal = f.nominal.values();
+    let unsafe_nominal = nominal.iter().filter(|v| **v <= 0.0).count();
+    let unsafe_comfort = comfort.iter().filter(|v| **v <= 0.0).count();
+    assert!(unsafe_comfort > unsafe_nominal, "{unsafe_comfort} vs {unsafe_nominal}");
+}
+
+#[test]
+fn comfort_artifact_round_trip_and_tampering() {
+    let f = fixture();
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = f.config.clone();
+    config.artifacts.dir = dir.path().display().to_string();
+    let meta = artifact::write_comfort_model(dir.path(), &config, &f.trained, "fp").unwrap();
+    let (model, loaded) = artifact::load_comfort_model(dir.path(), &config).unwrap();
+    assert_eq!(loaded.onnx_sha256, meta.onnx_sha256);
+    assert_eq!(loaded.normalisation, meta.normalisation);
+    assert_eq!(loaded.report.test.n, meta.report.test.n);
+    assert_eq!(model.threshold, f.trained.threshold);
+    let (onnx, _) = artifact::comfort_paths(dir.path());
+    let mut bytes = std::fs::read(&onnx).unwrap();
+    bytes[20] ^= 1;
+    std::fs::write(&onnx, bytes).unwrap();
+    let err = artifact::load_comfort_model(dir.path(), &config).unwrap_err();
+    assert!(matches!(err, ArtifactError::HashMismatch { .. }), "{err}");
+    config.comfort.autoencoder.epochs += 1;
+    let err = artifact::load_comfort_model(dir.path(), &config).unwrap_err();
+    assert!(err.to_string().contains("comfort.autoencoder.epochs"), "{err}");
+}
