@@ -657,7 +657,12 @@ mod tests {
                     let last = tracked.last().unwrap();
                     assert!(last.cyc_x - last.host_x < 4.0 || secs >= 1.1, "{secs}");
                 }
-                Scenario::HoldBack => assert!(secs >= 1.0),
+                Scenario::HoldBack => {
+                    // After following, when the camera loses it, or alongside if even an
+                    // emergency stop could not keep the gap.
+                    let last = tracked.last().unwrap();
+                    assert!(secs >= 1.0 || last.cyc_x - last.host_x < 4.0, "{secs}");
+                }
             }
             // Host rows cover the track with margins.
             let first = e.frames.iter().position(|f| f.tracked).unwrap();
