@@ -69,8 +69,26 @@ pub struct Config {
     pub dqn: DqnConfig,
     /// Evaluation (MODEL.md section 6).
     pub evaluation: EvaluationConfig,
+    /// The HTTP service.
+    pub service: ServiceConfig,
     /// Artifact locations.
     pub artifacts: ArtifactsConfig,
+}
+
+/// The HTTP service.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServiceConfig {
+    /// Address to bind.
+    pub bind: String,
+    /// Largest request body [bytes].
+    pub max_body_bytes: usize,
+    /// Most states or samples per batch request.
+    pub max_batch: usize,
+    /// Request timeout [s].
+    pub request_timeout: f64,
+    /// CPU-heavy requests in flight at once.
+    pub max_inflight_cpu: usize,
 }
 
 /// Input bounds of the game and the collision disc.
@@ -622,6 +640,20 @@ impl Config {
         }
         if self.evaluation.test_events == 0 {
             return Err(invalid("evaluation.test_events", 0, "must be at least 1"));
+        }
+        let sv = &self.service;
+        if sv.bind.parse::<std::net::SocketAddr>().is_err() {
+            return Err(invalid("service.bind", &sv.bind, "must be an address such as 127.0.0.1:8080"));
+        }
+        if !(1024..=1 << 30).contains(&sv.max_body_bytes) {
+            return Err(invalid("service.max_body_bytes", sv.max_body_bytes, "must be in [1024, 1073741824]"));
+        }
+        if !(1..=1_000_000).contains(&sv.max_batch) {
+            return Err(invalid("service.max_batch", sv.max_batch, "must be in [1, 1000000]"));
+        }
+        positive("service.request_timeout", sv.request_timeout)?;
+        if !(1..=4096).contains(&sv.max_inflight_cpu) {
+            return Err(invalid("service.max_inflight_cpu", sv.max_inflight_cpu, "must be in [1, 4096]"));
         }
         if self.artifacts.dir.trim().is_empty() {
             return Err(invalid("artifacts.dir", "\"\"", "must not be empty"));

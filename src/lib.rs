@@ -10,6 +10,7 @@
 //! - [`onnx`]: ONNX export and ONNX Runtime inference.
 //! - [`artifact`]: value functions on disk (NumPy `.npy` + JSON sidecar, hashed and checked).
 //! - [`plot`]: pictures (value-function slices).
+//! - [`service`]: the HTTP service.
 //! - [`cli`]: the command-line interface.
 
 pub mod artifact;
@@ -20,4 +21,5 @@ pub mod data;
 pub mod onnx;
 pub mod plot;
 pub mod reach;
+pub mod service;
 pub mod store;

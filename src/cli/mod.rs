@@ -59,6 +59,14 @@ pub enum Command {
     /// Cyclist events: generate, import, describe.
     #[command(subcommand)]
     Data(data::DataCommand),
+    /// Serve the HTTP API (artifacts must be precomputed).
+    Serve {
+        /// Address to bind (default: service.bind); port 0 picks a free port.
+        #[arg(long)]
+        bind: Option<String>,
+    },
+    /// Print the OpenAPI document.
+    Openapi,
     /// Query a value function at one state (prints JSON).
     Value(query::ValueArgs),
     /// Draw pictures.
@@ -93,6 +101,15 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Precompute(args) => precompute::run(&config, &args),
         Command::Data(cmd) => data::run(&config, &cmd),
         Command::Value(args) => query::run(&config, &args),
+        Command::Serve { bind } => {
+            let bind = bind.unwrap_or_else(|| config.service.bind.clone());
+            let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+            runtime.block_on(crate::service::serve(config, &bind))
+        }
+        Command::Openapi => {
+            println!("{}", crate::service::openapi_json());
+            Ok(())
+        }
         Command::Plot(cmd) => plot::run(&config, &cmd),
         Command::Bench(cmd) => bench::run(&config, &cmd),
     }

@@ -435,6 +435,35 @@ pub fn generate_with_background(
     Ok(report)
 }
 
+/// A DataFrontTargets row of a target other than the cyclist (target id `k + 2`).
+struct OtherTarget {
+    k: usize,
+    obstacle: i64,
+    kind: i64,
+    range: f64,
+    rate: f64,
+    lateral: f64,
+    cipv: bool,
+}
+
+impl OtherTarget {
+    fn write(&self, front: &mut TableWriter, [device, trip, time]: [&String; 3]) -> io::Result<()> {
+        front.row(&[
+            device.clone(),
+            trip.clone(),
+            time.clone(),
+            (self.k + 2).to_string(),
+            self.obstacle.to_string(),
+            java_float(self.range),
+            java_float(quantise(self.rate, MOBILEYE_GRID)),
+            java_float(quantise(self.lateral, MOBILEYE_GRID)),
+            self.kind.to_string(),
+            "3".into(),
+            u8::from(self.cipv).to_string(),
+        ])
+    }
+}
+
 /// Frames of driving with other traffic only.
 fn write_background(
     rng: &mut impl Rng,
@@ -453,19 +482,8 @@ fn write_background(
         let time = (start_cs + 10 * n as i64).to_string();
         for (k, &(oid, kind, r0, y, dv)) in others.iter().enumerate().take(2) {
             let r = quantise(r0 + (dv * n as f64 / HZ) % 30.0, MOBILEYE_GRID).abs().max(2.0);
-            front.row(&[
-                device.clone(),
-                trip.clone(),
-                time.clone(),
-                (k + 2).to_string(),
-                oid.to_string(),
-                f(r),
-                f(quantise(dv, MOBILEYE_GRID)),
-                f(quantise(y, MOBILEYE_GRID)),
-                kind.to_string(),
-                "3".into(),
-                "0".into(),
-            ])?;
+            let target = OtherTarget { k, obstacle: oid, kind, range: r, rate: dv, lateral: y, cipv: false };
+            target.write(front, [device, trip, &time])?;
         }
         let mut row: Vec<String> = vec![device.clone(), trip.clone(), time.clone(), "1".into(), "0".into()];
         row.extend(["42.28", "-83.74", "183.78", "90.0"].map(String::from));
@@ -554,19 +572,10 @@ fn write_encounter(
                 if r <= 1.0 {
                     continue;
                 }
-                front.row(&[
-                    device.clone(),
-                    trip.clone(),
-                    time.clone(),
-                    (k + 2).to_string(),
-                    oid.to_string(),
-                    f(r),
-                    f(quantise(dv + gaussian(rng, 0.1), MOBILEYE_GRID)),
-                    f(quantise(y, MOBILEYE_GRID)),
-                    kind.to_string(),
-                    "3".into(),
-                    u8::from(k == 0 && kind == 0).to_string(),
-                ])?;
+                let rate = dv + gaussian(rng, 0.1);
+                let target =
+                    OtherTarget { k, obstacle: oid, kind, range: r, rate, lateral: y, cipv: k == 0 && kind == 0 };
+                target.write(front, [&device, &trip, &time])?;
             }
         }
         // Host: AxWsu and YawRateWsu refresh at 5 Hz (values repeat in pairs).

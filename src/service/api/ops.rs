@@ -1,0 +1,82 @@
+//! Operations: liveness, readiness, metrics and what is loaded.
+
+use axum::Json;
+use axum::extract::State;
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::service::error::ErrorBody;
+use crate::service::state::Shared;
+
+/// Liveness: the process answers.
+#[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, description = "Alive", body = String)))]
+pub async fn healthz() -> &'static str {
+    "ok"
+}
+
+/// Readiness: artifacts loaded and the store answers.
+#[utoipa::path(get, path = "/readyz", tag = "operations",
+    responses((status = 200, description = "Ready", body = String), (status = 503, description = "The store does not answer", body = ErrorBody)))]
+pub async fn readyz(State(state): State<Shared>) -> Response {
+    match sqlx::query_scalar::<_, i64>("SELECT 1").fetch_one(state.store.pool()).await {
+        Ok(_) => "ready".into_response(),
+        Err(e) => {
+            crate::service::error::ApiError::unavailable(format!("the store does not answer: {e}")).into_response()
+        }
+    }
+}
+
+/// Prometheus metrics (text exposition format).
+#[utoipa::path(get, path = "/metrics", tag = "operations", responses((status = 200, description = "Metrics", body = String)))]
+pub async fn metrics(State(state): State<Shared>) -> Response {
+    (StatusCode::OK, [(header::CONTENT_TYPE, "text/plain; version=0.0.4")], state.metrics.render()).into_response()
+}
+
+/// One loaded artifact.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ArtifactInfo {
+    /// Artifact name.
+    pub name: String,
+    /// sha256 of its file.
+    pub sha256: String,
+    /// Its sidecar (configuration, scheme, timings, metrics).
+    #[schema(value_type = Object)]
+    pub sidecar: serde_json::Value,
+}
+
+/// What is loaded.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ArtifactsAnswer {
+    /// cyclesafe version.
+    pub version: String,
+    /// The loaded artifacts.
+    pub artifacts: Vec<ArtifactInfo>,
+}
+
+/// The loaded artifacts with hashes, configuration and training metrics.
+#[utoipa::path(get, path = "/v1/artifacts", tag = "artifacts", responses((status = 200, description = "Loaded artifacts", body = ArtifactsAnswer)))]
+pub async fn artifacts(State(state): State<Shared>) -> Json<ArtifactsAnswer> {
+    let mut out = Vec::new();
+    for v in [Some(&state.nominal), state.comfort.as_ref()].into_iter().flatten() {
+        let mut sidecar = serde_json::to_value(&v.meta).unwrap_or_default();
+        sidecar.as_object_mut().map(|o| o.remove("config"));
+        out.push(ArtifactInfo {
+            name: format!("value_{}", v.meta.name.as_str()),
+            sha256: v.meta.npy_sha256.clone(),
+            sidecar,
+        });
+    }
+    if let Some((_, meta)) = &state.comfort_model {
+        let mut sidecar = serde_json::to_value(meta).unwrap_or_default();
+        if let Some(o) = sidecar.as_object_mut() {
+            o.remove("config");
+            if let Some(r) = o.get_mut("report").and_then(|r| r.as_object_mut()) {
+                r.remove("test_errors");
+            }
+        }
+        out.push(ArtifactInfo { name: "comfort_model".into(), sha256: meta.onnx_sha256.clone(), sidecar });
+    }
+    Json(ArtifactsAnswer { version: env!("CARGO_PKG_VERSION").into(), artifacts: out })
+}

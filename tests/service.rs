@@ -1,0 +1,241 @@
+//! The HTTP service: handlers in process (tower `oneshot`) and a real server on 127.0.0.1
+//! port 0, with quick-profile artifacts computed in a temporary directory.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::{Arc, OnceLock};
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use cyclesafe::config::Config;
+use cyclesafe::service::{self, state::AppState};
+use serde_json::{Value, json};
+use tower::ServiceExt;
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+}
+
+fn overrides(root: &Path) -> Vec<String> {
+    vec![
+        format!("artifacts.dir={:?}", root.join("artifacts").display().to_string()),
+        format!("store.path={:?}", root.join("store.sqlite").display().to_string()),
+    ]
+}
+
+/// Quick-profile data and artifacts, made once by the real binary.
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_owned();
+        for cmd in [&["data", "ensure"][..], &["precompute"][..]] {
+            let mut args: Vec<String> = vec!["--profile".into(), "quick".into()];
+            for o in overrides(&root) {
+                args.push("--set".into());
+                args.push(o);
+            }
+            args.extend(cmd.iter().map(|s| s.to_string()));
+            let out = Command::new(env!("CARGO_BIN_EXE_cyclesafe")).args(&args).current_dir(&root).output().unwrap();
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        }
+        Fixture { _dir: dir, root }
+    })
+}
+
+fn config() -> Config {
+    Config::load(Some("quick"), None, &overrides(&fixture().root)).unwrap()
+}
+
+async fn app() -> axum::Router {
+    let state = AppState::load(config()).await.expect("artifacts load");
+    service::router(Arc::new(state))
+}
+
+async fn call(app: &axum::Router, method: &str, uri: &str, body: Option<&str>) -> (StatusCode, Value) {
+    let req = Request::builder()
+        .method(method)
+        .uri(uri)
+        .header("content-type", "application/json")
+        .body(body.map_or_else(Body::empty, |b| Body::from(b.to_owned())))
+        .unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    let status = resp.status();
+    let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+    let v =
+        serde_json::from_slice(&bytes).unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&bytes).into_owned()));
+    (status, v)
+}
+
+#[tokio::test]
+async fn safety_values_single_batch_and_outside() {
+    let app = app().await;
+    let (s, v) = call(&app, "POST", "/v1/safety/value", Some(r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5}}"#)).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["inside"], true);
+    assert!(v["value"].as_f64().unwrap().is_finite() && v["unsafe"].is_boolean());
+    assert!(v["optimal_control"]["accel"].is_number() && v["gradient"]["dv"].is_number());
+    let (s, v) = call(
+        &app,
+        "POST",
+        "/v1/safety/value",
+        Some(r#"{"function": "comfort", "state": {"dx": 0.2, "dv": -5, "dy": 0}}"#),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["unsafe"], true);
+    let (s, v) = call(&app, "POST", "/v1/safety/value", Some(r#"{"state": {"dx": 100, "dv": 0, "dy": 0}}"#)).await;
+    assert_eq!((s, &v["inside"]), (StatusCode::OK, &json!(false)));
+    assert!(v.get("value").is_none());
+    let batch = json!({"states": (0..1000).map(|i| json!({"dx": -15.0 + 0.05 * i as f64, "dv": -2.0, "dy": 0.5})).collect::<Vec<_>>()});
+    let (s, v) = call(&app, "POST", "/v1/safety/values", Some(&batch.to_string())).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(v["results"].as_array().unwrap().len(), 1000);
+}
+
+#[tokio::test]
+async fn bad_requests_get_a_json_error_naming_the_problem() {
+    let app = app().await;
+    for (body, status, code) in [
+        ("{not json", StatusCode::BAD_REQUEST, "malformed_json"),
+        (r#"{"state": {"dx": "ten", "dv": 0, "dy": 0}}"#, StatusCode::UNPROCESSABLE_ENTITY, "malformed_json"),
+        (r#"{"state": {"dx": NaN, "dv": 0, "dy": 0}}"#, StatusCode::BAD_REQUEST, "malformed_json"),
+        (r#"{"state": {"dx": 1e999, "dv": 0, "dy": 0}}"#, StatusCode::BAD_REQUEST, "malformed_json"),
+        (r#"{"state": {"dx": 1, "dv": 0}}"#, StatusCode::UNPROCESSABLE_ENTITY, "malformed_json"),
+        (
+            r#"{"function": "optimistic", "state": {"dx": 1, "dv": 0, "dy": 0}}"#,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "malformed_json",
+        ),
+        (r#"{"state": {"dx": 1, "dv": 0, "dy": 0}, "extra": 1}"#, StatusCode::UNPROCESSABLE_ENTITY, "malformed_json"),
+    ] {
+        let (s, v) = call(&app, "POST", "/v1/safety/value", Some(body)).await;
+        assert_eq!(s, status, "{body}: {v}");
+        assert_eq!(v["code"], code, "{body}: {v}");
+        assert!(!v["message"].as_str().unwrap().is_empty());
+    }
+    let (s, v) = call(&app, "POST", "/v1/safety/values", Some(r#"{"states": []}"#)).await;
+    assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("states")));
+    let many = json!({"states": vec![json!({"dx": 1, "dv": 0, "dy": 0}); 10001]});
+    let (s, v) = call(&app, "POST", "/v1/safety/values", Some(&many.to_string())).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert!(v["message"].as_str().unwrap().contains("at most 10000"));
+    let huge = format!(
+        r#"{{"states": [{}]}}"#,
+        vec![r#"{"dx": 1.00000000, "dv": 0.0000000, "dy": 0.00000000}"#; 90000].join(",")
+    );
+    let (s, v) = call(&app, "POST", "/v1/safety/values", Some(&huge)).await;
+    assert_eq!(s, StatusCode::PAYLOAD_TOO_LARGE, "{v}");
+    assert_eq!(v["code"], "payload_too_large");
+    let (s, v) = call(&app, "GET", "/v1/nothing", None).await;
+    assert_eq!((s, v["code"].as_str()), (StatusCode::NOT_FOUND, Some("not_found")));
+}
+
+#[tokio::test]
+async fn comfort_classification() {
+    let app = app().await;
+    let body =
+        r#"{"samples": [{"dx": 12, "dv": -3, "dy": 1.5, "da": -0.2}, {"dx": -19, "dv": 9.5, "dy": 3.9, "da": -1.9}]}"#;
+    let (s, v) = call(&app, "POST", "/v1/comfort/classify", Some(body)).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let r = v["results"].as_array().unwrap();
+    assert_eq!(r.len(), 2);
+    for x in r {
+        let (e, t) = (x["error"].as_f64().unwrap(), x["threshold"].as_f64().unwrap());
+        assert_eq!(x["label"], if e > t { "outlier" } else { "target" });
+    }
+    assert_eq!(r[1]["label"], "outlier");
+    let (s, v) = call(&app, "POST", "/v1/comfort/classify", Some(r#"{"samples": []}"#)).await;
+    assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("samples")));
+}
+
+#[tokio::test]
+async fn events_artifacts_health_and_metrics() {
+    let app = app().await;
+    let (s, v) = call(&app, "GET", "/v1/events?limit=5&offset=2", None).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["events"].as_array().unwrap().len(), 5);
+    assert_eq!(v["total"], 150);
+    let (_, v) = call(&app, "GET", "/v1/events?split=test&limit=500", None).await;
+    assert_eq!(v["total"], 10);
+    let id = v["events"][0]["id"].as_i64().unwrap();
+    let (s, v) = call(&app, "GET", &format!("/v1/events/{id}"), None).await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(!v["samples"].as_array().unwrap().is_empty());
+    assert_eq!(call(&app, "GET", "/v1/events/999999", None).await.0, StatusCode::NOT_FOUND);
+    assert_eq!(call(&app, "GET", "/v1/events/abc", None).await.0, StatusCode::BAD_REQUEST);
+    assert_eq!(call(&app, "GET", "/v1/events?limit=0", None).await.0, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(call(&app, "GET", "/v1/events?split=holdout", None).await.0, StatusCode::UNPROCESSABLE_ENTITY);
+    let (s, v) = call(&app, "GET", "/v1/artifacts", None).await;
+    assert_eq!(s, StatusCode::OK);
+    let names: Vec<&str> = v["artifacts"].as_array().unwrap().iter().map(|a| a["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["value_nominal", "value_comfort", "comfort_model"]);
+    assert_eq!(call(&app, "GET", "/healthz", None).await.0, StatusCode::OK);
+    assert_eq!(call(&app, "GET", "/readyz", None).await.0, StatusCode::OK);
+    let (s, v) = call(&app, "GET", "/metrics", None).await;
+    assert_eq!(s, StatusCode::OK);
+    let text = v.as_str().unwrap();
+    assert!(text.contains("cyclesafe_http_requests_total") && text.contains("route=\"/v1/events/{id}\""), "{text}");
+    let (s, v) = call(&app, "GET", "/docs/", None).await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(v.as_str().unwrap().contains("swagger"), "interactive docs are served from the binary");
+}
+
+#[tokio::test]
+async fn checked_in_openapi_matches_what_is_served() {
+    let app = app().await;
+    let (s, served) = call(&app, "GET", "/openapi.json", None).await;
+    assert_eq!(s, StatusCode::OK);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("openapi/openapi.json");
+    let checked_in: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert_eq!(
+        served, checked_in,
+        "openapi/openapi.json is stale: regenerate it with `cargo run --release -- openapi > openapi/openapi.json`"
+    );
+}
+
+fn http(port: u16, request: &str) -> String {
+    let mut stream = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    stream.write_all(request.as_bytes()).unwrap();
+    let mut out = String::new();
+    stream.read_to_string(&mut out).unwrap();
+    out
+}
+
+#[test]
+fn real_server_on_port_0_answers_and_shuts_down_on_sigterm() {
+    let root = &fixture().root;
+    let mut args: Vec<String> = vec!["--profile".into(), "quick".into()];
+    for o in overrides(root) {
+        args.push("--set".into());
+        args.push(o);
+    }
+    args.extend(["serve".into(), "--bind".into(), "127.0.0.1:0".into()]);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cyclesafe"))
+        .args(&args)
+        .current_dir(root)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let port: u16 = line.trim().rsplit(':').next().unwrap().parse().unwrap_or_else(|_| panic!("{line}"));
+    let health = http(port, "GET /healthz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n");
+    assert!(health.starts_with("HTTP/1.1 200") && health.contains("x-request-id"), "{health}");
+    let body = r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5}}"#;
+    let req = format!(
+        "POST /v1/safety/value HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    let resp = http(port, &req);
+    assert!(resp.starts_with("HTTP/1.1 200") && resp.contains("\"inside\":true"), "{resp}");
+    // SIGTERM: graceful shutdown, exit code 0.
+    let status = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status().unwrap();
+    assert!(status.success());
+    let exit = child.wait().unwrap();
+    assert!(exit.success(), "{exit:?}");
+}
