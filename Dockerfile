@@ -14,7 +14,7 @@ RUN bash scripts/setup.sh \
 
 FROM debian:bookworm-slim
 RUN apt-get update \
- && apt-get install -y --no-install-recommends libstdc++6 ca-certificates \
+ && apt-get install -y --no-install-recommends libstdc++6 ca-certificates curl \
  && rm -rf /var/lib/apt/lists/* \
  && useradd --system --create-home --home-dir /var/lib/cyclesafe cyclesafe
 COPY --from=build /out/cyclesafe /usr/local/bin/cyclesafe
@@ -22,6 +22,10 @@ COPY --from=build /out/libonnxruntime.so /opt/onnxruntime/lib/libonnxruntime.so
 ENV ORT_DYLIB_PATH=/opt/onnxruntime/lib/libonnxruntime.so
 USER cyclesafe
 WORKDIR /var/lib/cyclesafe
-# Artifacts built into the image; mount a volume on /var/lib/cyclesafe/artifacts to replace them.
-RUN cyclesafe precompute
-CMD ["cyclesafe", "precompute"]
+# Events and artifacts built into the image (synthetic data); mount volumes on
+# /var/lib/cyclesafe/data and /var/lib/cyclesafe/artifacts to replace them.
+RUN cyclesafe data ensure && cyclesafe precompute
+ENV CYCLESAFE_BIND=0.0.0.0:8080
+EXPOSE 8080
+HEALTHCHECK --interval=30s --timeout=3s CMD curl -fsS http://127.0.0.1:8080/healthz || exit 1
+CMD ["cyclesafe", "serve"]

@@ -1,6 +1,7 @@
 //! The command-line interface: one binary, one subcommand per job.
 
 mod bench;
+mod bench_service;
 mod comfort_step;
 mod data;
 mod plot;
@@ -62,7 +63,7 @@ pub enum Command {
     /// Serve the HTTP API (artifacts must be precomputed).
     Serve {
         /// Address to bind (default: service.bind); port 0 picks a free port.
-        #[arg(long)]
+        #[arg(long, env = "CYCLESAFE_BIND")]
         bind: Option<String>,
     },
     /// Print the OpenAPI document.
