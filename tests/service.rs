@@ -185,6 +185,23 @@ async fn events_artifacts_health_and_metrics() {
 }
 
 #[tokio::test]
+async fn value_slice_pictures() {
+    let app = app().await;
+    let req = Request::builder().uri("/v1/pictures/value-slice?dy=0.5").body(Body::empty()).unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    assert_eq!(resp.headers()["content-type"], "image/png");
+    let png = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let (s, v) = call(&app, "GET", "/v1/pictures/value-slice?dy=0.5&format=svg", None).await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(v.as_str().unwrap().contains("<svg"));
+    let (s, v) = call(&app, "GET", "/v1/pictures/value-slice?dy=9", None).await;
+    assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("dy")));
+    assert_eq!(call(&app, "GET", "/v1/pictures/value-slice?format=gif", None).await.0, StatusCode::BAD_REQUEST);
+}
+
+#[tokio::test]
 async fn checked_in_openapi_matches_what_is_served() {
     let app = app().await;
     let (s, served) = call(&app, "GET", "/openapi.json", None).await;
@@ -238,4 +255,111 @@ fn real_server_on_port_0_answers_and_shuts_down_on_sigterm() {
     assert!(status.success());
     let exit = child.wait().unwrap();
     assert!(exit.success(), "{exit:?}");
+}
+
+/// A state over the fixture's artifacts and a fresh, empty store of its own.
+async fn state_with_fresh_store() -> (tempfile::TempDir, AppState) {
+    let store_dir = tempfile::tempdir().unwrap();
+    let mut o = overrides(&fixture().root);
+    o[1] = format!("store.path={:?}", store_dir.path().join("s.sqlite").display().to_string());
+    let config = Config::load(Some("quick"), None, &o).unwrap();
+    (store_dir, AppState::load(config).await.unwrap())
+}
+
+async fn call_with(
+    app: &axum::Router,
+    method: &str,
+    uri: &str,
+    body: &str,
+    token: Option<&str>,
+) -> (StatusCode, Value, Option<String>) {
+    let mut req = Request::builder().method(method).uri(uri).header("content-type", "application/json");
+    if let Some(t) = token {
+        req = req.header("authorization", format!("Bearer {t}"));
+    }
+    let resp = app.clone().oneshot(req.body(Body::from(body.to_owned())).unwrap()).await.unwrap();
+    let status = resp.status();
+    let location = resp.headers().get("location").map(|v| v.to_str().unwrap().to_owned());
+    let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+    (status, serde_json::from_slice(&bytes).unwrap_or(Value::Null), location)
+}
+
+async fn wait_for(app: &axum::Router, location: &str) -> Value {
+    for _ in 0..300 {
+        let (_, v) = call(app, "GET", location, None).await;
+        if !["enqueued", "processing"].contains(&v["status"].as_str().unwrap_or("")) {
+            return v;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    panic!("job {location} did not finish in 30 s");
+}
+
+#[tokio::test]
+async fn import_job_runs_in_the_background_and_reports() {
+    let (_store_dir, state) = state_with_fresh_store().await;
+    let state = Arc::new(state);
+    let runner = service::start_background(state.clone());
+    let app = service::router(state.clone());
+    let tables = tempfile::tempdir().unwrap();
+    cyclesafe::data::synthetic::generate(tables.path(), 20, 3, |_| {}).unwrap();
+    let body = json!({"kind": "import-spmd", "dir": tables.path()}).to_string();
+    let (s, v, location) = call_with(&app, "POST", "/v1/jobs", &body, None).await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{v}");
+    let location = location.expect("a Location header");
+    assert_eq!(location, format!("/v1/jobs/{}", v["id"].as_str().unwrap()));
+    let done = wait_for(&app, &location).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["progress"], 1.0);
+    assert_eq!(done["result"]["outcome"]["Imported"]["inserted"], 20, "{done}");
+    let (_, page) = call(&app, "GET", "/v1/events?limit=1", None).await;
+    assert_eq!(page["total"], 20);
+    let (s, _, _) = call_with(&app, "POST", &format!("{location}/cancel"), "", None).await;
+    assert_eq!(s, StatusCode::CONFLICT);
+    let (_, jobs) = call(&app, "GET", "/v1/jobs", None).await;
+    assert_eq!(jobs["total"], 1);
+    assert_eq!(call(&app, "GET", "/v1/jobs/nope", None).await.0, StatusCode::NOT_FOUND);
+    let (s, v, _) =
+        call_with(&app, "POST", "/v1/jobs", r#"{"kind": "import-spmd", "dir": "/no/such/dir"}"#, None).await;
+    assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("dir")));
+    let (s, _, _) = call_with(&app, "POST", "/v1/jobs", r#"{"kind": "evaluate-everything"}"#, None).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    runner.abort();
+}
+
+#[tokio::test]
+async fn a_job_left_processing_by_a_dead_process_runs_again_after_restart() {
+    let (_store_dir, state) = state_with_fresh_store().await;
+    let tables = tempfile::tempdir().unwrap();
+    cyclesafe::data::synthetic::generate(tables.path(), 12, 4, |_| {}).unwrap();
+    // What a crash leaves behind: a job marked processing that nobody runs.
+    let params = json!({"dir": tables.path()});
+    let id = cyclesafe::store::jobs::create(&state.store, "import-spmd", &params).await.unwrap();
+    let claimed = cyclesafe::store::jobs::claim_next(&state.store).await.unwrap().unwrap();
+    assert_eq!((claimed.id.as_str(), claimed.status.as_str()), (id.as_str(), "processing"));
+    // The next start queues it again and runs it.
+    let state = Arc::new(state);
+    let runner = service::start_background(state.clone());
+    let app = service::router(state.clone());
+    let done = wait_for(&app, &format!("/v1/jobs/{id}")).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["result"]["outcome"]["Imported"]["inserted"], 12);
+    runner.abort();
+}
+
+#[tokio::test]
+async fn bearer_token_guards_writes_and_leaves_reads_open() {
+    let (_store_dir, mut state) = state_with_fresh_store().await;
+    state.token = Some("s3cret-token".into());
+    let app = service::router(Arc::new(state));
+    let tables = tempfile::tempdir().unwrap();
+    let body = json!({"kind": "import-spmd", "dir": tables.path()}).to_string();
+    let (s, v, _) = call_with(&app, "POST", "/v1/jobs", &body, None).await;
+    assert_eq!((s, v["code"].as_str()), (StatusCode::UNAUTHORIZED, Some("unauthorized")));
+    assert!(!v.to_string().contains("s3cret"), "the token never appears in answers");
+    assert_eq!(call_with(&app, "POST", "/v1/jobs", &body, Some("wrong")).await.0, StatusCode::UNAUTHORIZED);
+    assert_eq!(call_with(&app, "POST", "/v1/jobs", &body, Some("s3cret-token")).await.0, StatusCode::ACCEPTED);
+    assert_eq!(call(&app, "GET", "/v1/jobs", None).await.0, StatusCode::OK);
+    let (s, _) = call(&app, "POST", "/v1/safety/value", Some(r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5}}"#)).await;
+    assert_eq!(s, StatusCode::OK, "queries stay open");
 }

@@ -3,7 +3,9 @@
 //! interactive docs that need no internet access.
 
 pub mod api;
+pub mod auth;
 pub mod error;
+pub mod jobs;
 pub mod metrics;
 pub mod state;
 
@@ -35,7 +37,8 @@ use crate::config::Config;
     info(title = "cyclesafe", description = "Safety values, comfort classification and cyclist events for automated vehicles passing and following cyclists."),
     paths(
         api::safety::value, api::safety::values, api::comfort::classify, api::events::list, api::events::get,
-        api::ops::artifacts, api::ops::healthz, api::ops::readyz, api::ops::metrics
+        api::jobs::submit, api::jobs::list, api::jobs::get, api::jobs::cancel,
+        api::ops::artifacts, api::pictures::value_slice, api::ops::healthz, api::ops::readyz, api::ops::metrics
     ),
     components(schemas(ErrorBody)),
     tags(
@@ -43,6 +46,8 @@ use crate::config::Config;
         (name = "comfort", description = "Cyclist comfort"),
         (name = "events", description = "Cyclist events"),
         (name = "artifacts", description = "Loaded artifacts"),
+        (name = "pictures", description = "Figures"),
+        (name = "jobs", description = "Background jobs (persisted)"),
         (name = "operations", description = "Health and metrics"),
     )
 )]
@@ -83,6 +88,7 @@ pub fn router(state: Shared) -> Router {
         .route("/v1/events", get(api::events::list))
         .route("/v1/events/{id}", get(api::events::get))
         .route("/v1/artifacts", get(api::ops::artifacts))
+        .route("/v1/pictures/value-slice", get(api::pictures::value_slice))
         .route("/healthz", get(api::ops::healthz))
         .route("/readyz", get(api::ops::readyz))
         .route("/metrics", get(api::ops::metrics))
@@ -90,9 +96,16 @@ pub fn router(state: Shared) -> Router {
             "/openapi.json",
             get(|| async { ([(axum::http::header::CONTENT_TYPE, "application/json")], openapi_json()) }),
         );
+    // State-changing endpoints; the token check passes reads through.
+    let writes = Router::new()
+        .route("/v1/jobs", post(api::jobs::submit).get(api::jobs::list))
+        .route("/v1/jobs/{id}", get(api::jobs::get))
+        .route("/v1/jobs/{id}/cancel", post(api::jobs::cancel))
+        .route_layer(axum::middleware::from_fn_with_state(state.clone(), auth::require_token));
     let docs = SwaggerUi::new("/docs").url("/docs/openapi.json", ApiDoc::openapi());
     Router::new()
         .merge(api)
+        .merge(writes)
         .merge(docs)
         .fallback(fallback)
         .layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))
@@ -116,13 +129,24 @@ pub async fn serve(config: Config, bind: &str) -> Result<()> {
     let addr: SocketAddr = listener.local_addr()?;
     tracing::info!("ready: listening on http://{addr}");
     println!("listening on http://{addr}");
+    let runner = start_background(state.clone());
     let app = router(state.clone());
     axum::serve(listener, app).with_graceful_shutdown(shutdown_signal()).await?;
+    // A job still running is left `processing` and queued again at the next start; imports
+    // write in one transaction, so stopping mid-way loses nothing.
+    runner.abort();
+    let _ = runner.await;
     tracing::info!("shut down: in-flight requests drained");
     if let Ok(state) = Arc::try_unwrap(state) {
         state.store.close().await;
     }
     Ok(())
+}
+
+/// Starts the job runner.
+pub fn start_background(state: Shared) -> tokio::task::JoinHandle<()> {
+    let wake = state.job_wake.clone();
+    tokio::spawn(jobs::run(state, wake))
 }
 
 async fn shutdown_signal() {

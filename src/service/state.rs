@@ -4,7 +4,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use tokio::sync::Semaphore;
+use tokio::sync::{Notify, Semaphore};
 
 use super::metrics::Metrics;
 use crate::artifact::{self, ComfortModelMeta, ValueFunctionMeta};
@@ -40,6 +40,10 @@ pub struct AppState {
     pub cpu: Arc<Semaphore>,
     /// Prometheus metrics.
     pub metrics: Metrics,
+    /// The bearer token state-changing endpoints require (`CYCLESAFE_TOKEN`), if any.
+    pub token: Option<String>,
+    /// Wakes the job runner when a job is submitted.
+    pub job_wake: Arc<Notify>,
 }
 
 /// The shared state as handlers see it.
@@ -75,7 +79,19 @@ impl AppState {
         let store = Store::open(Path::new(&config.store.path)).await.context("opening the store")?;
         let vehicle = ReachProblem::from_config(&config).vehicle;
         let cpu = Arc::new(Semaphore::new(config.service.max_inflight_cpu));
-        Ok(Self { config, nominal, comfort, comfort_model, vehicle, store, cpu, metrics: Metrics::new() })
+        let token = std::env::var("CYCLESAFE_TOKEN").ok().filter(|t| !t.is_empty());
+        Ok(Self {
+            config,
+            nominal,
+            comfort,
+            comfort_model,
+            vehicle,
+            store,
+            cpu,
+            metrics: Metrics::new(),
+            token,
+            job_wake: Arc::new(Notify::new()),
+        })
     }
 
     /// The value function of a name, or `None` when not configured.

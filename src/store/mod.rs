@@ -3,6 +3,7 @@
 //! they compose inside transactions; writes that must be atomic use `BEGIN IMMEDIATE`.
 
 pub mod events;
+pub mod jobs;
 pub mod splits;
 pub mod stats;
 

@@ -101,23 +101,18 @@ pub async fn list(
         }
     }
     let pool = state.store.pool();
-    let (filter, split) = match &q.split {
-        Some(s) => (" WHERE s.split = ?", s.clone()),
-        None => (" WHERE ? IS NOT NULL", String::new()),
-    };
-    let total: i64 =
-        sqlx::query_scalar(&format!("SELECT COUNT(*) FROM events e LEFT JOIN splits s ON s.event_id = e.id{filter}"))
-            .bind(&split)
-            .fetch_one(pool)
-            .await
-            .map_err(|e| ApiError::internal("listing events", e))?;
-    let events: Vec<EventSummary> = sqlx::query_as(&format!("{SUMMARY}{filter} ORDER BY e.id LIMIT ? OFFSET ?"))
-        .bind(&split)
-        .bind(limit)
-        .bind(offset)
-        .fetch_all(pool)
-        .await
-        .map_err(|e| ApiError::internal("listing events", e))?;
+    let filter = if q.split.is_some() { " WHERE s.split = ?" } else { "" };
+    let count_sql = format!("SELECT COUNT(*) FROM events e LEFT JOIN splits s ON s.event_id = e.id{filter}");
+    let page_sql = format!("{SUMMARY}{filter} ORDER BY e.id LIMIT ? OFFSET ?");
+    let mut count = sqlx::query_scalar::<_, i64>(&count_sql);
+    let mut page = sqlx::query_as::<_, EventSummary>(&page_sql);
+    if let Some(split) = &q.split {
+        count = count.bind(split);
+        page = page.bind(split);
+    }
+    let total = count.fetch_one(pool).await.map_err(|e| ApiError::internal("listing events", e))?;
+    let events =
+        page.bind(limit).bind(offset).fetch_all(pool).await.map_err(|e| ApiError::internal("listing events", e))?;
     Ok(Json(EventPage { total, events, limit, offset }))
 }
 

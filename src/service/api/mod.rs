@@ -2,5 +2,7 @@
 
 pub mod comfort;
 pub mod events;
+pub mod jobs;
 pub mod ops;
+pub mod pictures;
 pub mod safety;

@@ -1,0 +1,3 @@
+-- Results of finished jobs (JSON), and the time of the last progress report.
+ALTER TABLE jobs ADD COLUMN result TEXT;
+ALTER TABLE jobs ADD COLUMN updated_at TEXT;

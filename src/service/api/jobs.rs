@@ -1,0 +1,182 @@
+//! Jobs: submit (202 with `Location`), list, status with progress, cancel.
+
+use axum::Json;
+use axum::extract::{Path, Query, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum_extra::extract::WithRejection;
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+
+use crate::service::error::{ApiError, ErrorBody};
+use crate::service::state::Shared;
+use crate::store::jobs::{self, JobRow};
+
+/// A job to run.
+#[derive(Clone, Debug, Deserialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+#[schema(example = json!({"kind": "import-spmd", "dir": "/data/spmd/april"}))]
+pub enum JobRequest {
+    /// Import the SPMD tables in a directory on the server.
+    ImportSpmd {
+        /// Directory holding DataFrontTargets, DataWsu and DataLane.
+        dir: String,
+    },
+}
+
+/// A job's state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobStatus {
+    /// Job id.
+    pub id: String,
+    /// Kind.
+    pub kind: String,
+    /// `enqueued`, `processing`, `succeeded`, `failed`, `canceled` or `interrupted`.
+    pub status: String,
+    /// Progress in [0, 1].
+    pub progress: f64,
+    /// The latest message.
+    pub message: Option<String>,
+    /// Whether cancellation was asked for.
+    pub cancel_requested: bool,
+    /// Parameters.
+    #[schema(value_type = Object)]
+    pub parameters: serde_json::Value,
+    /// Result of a succeeded job.
+    #[schema(value_type = Object)]
+    pub result: Option<serde_json::Value>,
+    /// Submitted.
+    pub created_at: String,
+    /// Started.
+    pub started_at: Option<String>,
+    /// Finished.
+    pub finished_at: Option<String>,
+}
+
+impl From<JobRow> for JobStatus {
+    fn from(j: JobRow) -> Self {
+        Self {
+            parameters: serde_json::from_str(&j.parameters).unwrap_or(serde_json::Value::Null),
+            result: j.result.as_deref().and_then(|r| serde_json::from_str(r).ok()),
+            id: j.id,
+            kind: j.kind,
+            status: j.status,
+            progress: j.progress,
+            message: j.message,
+            cancel_requested: j.cancel_requested,
+            created_at: j.created_at,
+            started_at: j.started_at,
+            finished_at: j.finished_at,
+        }
+    }
+}
+
+/// A page of jobs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobPage {
+    /// Jobs in all.
+    pub total: i64,
+    /// This page, newest first.
+    pub jobs: Vec<JobStatus>,
+    /// Page size.
+    pub limit: i64,
+    /// Offset.
+    pub offset: i64,
+}
+
+/// Pagination.
+#[derive(Clone, Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+pub struct JobListQuery {
+    /// Page size, 1 to 500 (default 50).
+    pub limit: Option<i64>,
+    /// Jobs to skip (default 0).
+    pub offset: Option<i64>,
+}
+
+/// Submits a job; it runs in the background and survives restarts.
+#[utoipa::path(post, path = "/v1/jobs", tag = "jobs", request_body = JobRequest,
+    responses(
+        (status = 202, description = "Accepted; `Location` is the job's URL", body = JobStatus),
+        (status = 400, description = "Malformed JSON", body = ErrorBody),
+        (status = 401, description = "A bearer token is required", body = ErrorBody),
+        (status = 422, description = "Unknown kind or bad parameters", body = ErrorBody),
+    ))]
+pub async fn submit(
+    State(state): State<Shared>,
+    WithRejection(Json(req), _): WithRejection<Json<JobRequest>, ApiError>,
+) -> Result<Response, ApiError> {
+    let (kind, params) = match req {
+        JobRequest::ImportSpmd { dir } => {
+            if !std::path::Path::new(&dir).is_dir() {
+                return Err(ApiError::invalid("dir", format!("`{dir}` is not a directory on the server")));
+            }
+            ("import-spmd", serde_json::json!({ "dir": dir }))
+        }
+    };
+    let id = jobs::create(&state.store, kind, &params).await.map_err(|e| ApiError::internal("submitting a job", e))?;
+    state.job_wake.notify_one();
+    let job = jobs::get(&state.store, &id).await.map_err(|e| ApiError::internal("reading a job", e))?;
+    let job = job.ok_or_else(|| ApiError::internal("reading a job", "vanished"))?;
+    Ok((StatusCode::ACCEPTED, [(header::LOCATION, format!("/v1/jobs/{id}"))], Json(JobStatus::from(job)))
+        .into_response())
+}
+
+/// Lists jobs, newest first.
+#[utoipa::path(get, path = "/v1/jobs", tag = "jobs", params(JobListQuery),
+    responses((status = 200, description = "A page of jobs", body = JobPage), (status = 422, description = "Bad limit or offset", body = ErrorBody)))]
+pub async fn list(
+    State(state): State<Shared>,
+    WithRejection(Query(q), _): WithRejection<Query<JobListQuery>, ApiError>,
+) -> Result<Json<JobPage>, ApiError> {
+    let (limit, offset) = (q.limit.unwrap_or(50), q.offset.unwrap_or(0));
+    if !(1..=500).contains(&limit) {
+        return Err(ApiError::invalid("limit", "must be in [1, 500]"));
+    }
+    if offset < 0 {
+        return Err(ApiError::invalid("offset", "must be >= 0"));
+    }
+    let (total, rows) =
+        jobs::list(&state.store, limit, offset).await.map_err(|e| ApiError::internal("listing jobs", e))?;
+    Ok(Json(JobPage { total, jobs: rows.into_iter().map(JobStatus::from).collect(), limit, offset }))
+}
+
+/// A job's status, progress and result.
+#[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs", params(("id" = String, Path, description = "Job id")),
+    responses((status = 200, description = "The job", body = JobStatus), (status = 404, description = "No such job", body = ErrorBody)))]
+pub async fn get(
+    State(state): State<Shared>,
+    WithRejection(Path(id), _): WithRejection<Path<String>, ApiError>,
+) -> Result<Json<JobStatus>, ApiError> {
+    let job = jobs::get(&state.store, &id).await.map_err(|e| ApiError::internal("reading a job", e))?;
+    job.map(|j| Json(j.into())).ok_or_else(|| ApiError::not_found(format!("no job {id}")))
+}
+
+/// Cancels a job: at once when queued, at its next safe point when running.
+#[utoipa::path(post, path = "/v1/jobs/{id}/cancel", tag = "jobs", params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 202, description = "Cancellation recorded", body = JobStatus),
+        (status = 401, description = "A bearer token is required", body = ErrorBody),
+        (status = 404, description = "No such job", body = ErrorBody),
+        (status = 409, description = "The job has already finished", body = ErrorBody),
+    ))]
+pub async fn cancel(
+    State(state): State<Shared>,
+    WithRejection(Path(id), _): WithRejection<Path<String>, ApiError>,
+) -> Result<Response, ApiError> {
+    let before = jobs::get(&state.store, &id).await.map_err(|e| ApiError::internal("reading a job", e))?;
+    let before = before.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
+    if !matches!(before.status.as_str(), "enqueued" | "processing") {
+        return Err(ApiError {
+            status: StatusCode::CONFLICT,
+            body: ErrorBody {
+                code: "conflict".into(),
+                message: format!("job {id} has already {}", before.status),
+                field: None,
+            },
+        });
+    }
+    let after = jobs::request_cancel(&state.store, &id).await.map_err(|e| ApiError::internal("canceling a job", e))?;
+    let after = after.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
+    Ok((StatusCode::ACCEPTED, Json(JobStatus::from(after))).into_response())
+}
