@@ -70,16 +70,7 @@ pub async fn classify(
     if state.comfort_model.is_none() {
         return Err(ApiError::unavailable("no comfort model is loaded: comfort.map is not \"learned\""));
     }
-    let max = state.config.service.max_batch;
-    if req.samples.is_empty() {
-        return Err(ApiError::invalid("samples", "must hold at least one sample"));
-    }
-    if req.samples.len() > max {
-        return Err(ApiError::invalid(
-            "samples",
-            format!("at most {max} samples per request, got {}", req.samples.len()),
-        ));
-    }
+    super::batch("samples", req.samples.len(), state.config.service.max_batch)?;
     let permit = state.cpu.clone().try_acquire_owned().map_err(|_| ApiError::overloaded())?;
     let shared = state.clone();
     let results = tokio::task::spawn_blocking(move || {

@@ -87,14 +87,7 @@ pub async fn list(
     State(state): State<Shared>,
     WithRejection(Query(q), _): WithRejection<Query<EventListQuery>, ApiError>,
 ) -> Result<Json<EventPage>, ApiError> {
-    let limit = q.limit.unwrap_or(50);
-    let offset = q.offset.unwrap_or(0);
-    if !(1..=500).contains(&limit) {
-        return Err(ApiError::invalid("limit", "must be in [1, 500]"));
-    }
-    if offset < 0 {
-        return Err(ApiError::invalid("offset", "must be >= 0"));
-    }
+    let (limit, offset) = super::page(q.limit, q.offset)?;
     if let Some(s) = &q.split {
         if !["train", "validation", "test"].contains(&s.as_str()) {
             return Err(ApiError::invalid("split", format!("`{s}` is not one of train, validation, test")));

@@ -129,13 +129,7 @@ pub async fn list(
     State(state): State<Shared>,
     WithRejection(Query(q), _): WithRejection<Query<JobListQuery>, ApiError>,
 ) -> Result<Json<JobPage>, ApiError> {
-    let (limit, offset) = (q.limit.unwrap_or(50), q.offset.unwrap_or(0));
-    if !(1..=500).contains(&limit) {
-        return Err(ApiError::invalid("limit", "must be in [1, 500]"));
-    }
-    if offset < 0 {
-        return Err(ApiError::invalid("offset", "must be >= 0"));
-    }
+    let (limit, offset) = super::page(q.limit, q.offset)?;
     let (total, rows) =
         jobs::list(&state.store, limit, offset).await.map_err(|e| ApiError::internal("listing jobs", e))?;
     Ok(Json(JobPage { total, jobs: rows.into_iter().map(JobStatus::from).collect(), limit, offset }))

@@ -194,13 +194,7 @@ pub async fn values(
     State(state): State<Shared>,
     WithRejection(Json(req), _): WithRejection<Json<BatchValueRequest>, ApiError>,
 ) -> Result<Json<BatchValueAnswer>, ApiError> {
-    let max = state.config.service.max_batch;
-    if req.states.is_empty() {
-        return Err(ApiError::invalid("states", "must hold at least one state"));
-    }
-    if req.states.len() > max {
-        return Err(ApiError::invalid("states", format!("at most {max} states per request, got {}", req.states.len())));
-    }
+    super::batch("states", req.states.len(), state.config.service.max_batch)?;
     let permit = state.cpu.clone().try_acquire_owned().map_err(|_| ApiError::overloaded())?;
     let shared = state.clone();
     let results = tokio::task::spawn_blocking(move || {
