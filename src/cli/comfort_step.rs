@@ -64,7 +64,7 @@ pub(crate) fn ensure_comfort_model(
         !force && read_comfort_meta(dir).is_ok_and(|meta| check_comfort_meta(&meta, config, Some(&fp), dir).is_ok());
     if reusable {
         if let Ok((model, meta)) = artifact::load_comfort_model(dir, config) {
-            print_comfort_summary(&meta, false);
+            print_comfort_summary(dir, &meta, false);
             return Ok((model, meta));
         }
     }
@@ -86,16 +86,16 @@ pub(crate) fn ensure_comfort_model(
     bar.finish_and_clear();
     artifact::write_comfort_model(dir, config, &trained, &fp)?;
     let (model, meta) = artifact::load_comfort_model(dir, config)?;
-    print_comfort_summary(&meta, true);
+    print_comfort_summary(dir, &meta, true);
     Ok((model, meta))
 }
 
-fn print_comfort_summary(meta: &ComfortModelMeta, fresh: bool) {
+fn print_comfort_summary(dir: &Path, meta: &ComfortModelMeta, fresh: bool) {
     let r = &meta.report;
-    let (onnx, _) = artifact::comfort_paths(Path::new("."));
+    let (onnx, _) = artifact::comfort_paths(dir);
     println!(
         " comfort model: {} ({}; {} epochs, final loss {:.4}, trained in {:.1} s); threshold {:.4}",
-        onnx.file_name().map_or("comfort_model.onnx".into(), |n| n.to_string_lossy().into_owned()),
+        onnx.display(),
         if fresh { "trained" } else { "up to date" },
         r.loss.train.len(),
         r.loss.train.last().copied().unwrap_or(f64::NAN),
