@@ -204,14 +204,7 @@ fn bench_import(config: &Config, sizes: &[u64], encounters: usize, scratch: Opti
         let store_path = dir.join("bench.sqlite");
         runtime.block_on(async {
             let store = Store::open(&store_path).await?;
-            let dataset = events::NewDataset {
-                source: "synthetic",
-                path: dir.display().to_string(),
-                content_sha256: imported.content_sha256.clone(),
-                parameters: serde_json::json!({}),
-                rows: imported.rows,
-                malformed_rows: imported.malformed_rows,
-            };
+            let dataset = events::NewDataset::from_report("synthetic", &dir, &imported, serde_json::json!({}));
             let split = events::SplitSettings { seed: 1, test_events: 60, validation_fraction: 0.15 };
             events::import(&store, &dataset, &found, split).await?;
             store.close().await;

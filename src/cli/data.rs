@@ -159,19 +159,8 @@ async fn import(
     if let (Some(p), Some(e)) = (parameters.as_object_mut(), extra.as_object()) {
         p.extend(e.clone());
     }
-    let dataset = NewDataset {
-        source,
-        path: dir.display().to_string(),
-        content_sha256: report.content_sha256.clone(),
-        parameters,
-        rows: report.rows,
-        malformed_rows: report.malformed_rows,
-    };
-    let split = SplitSettings {
-        seed: config.data.split_seed,
-        test_events: config.evaluation.test_events,
-        validation_fraction: config.data.validation_fraction,
-    };
+    let dataset = NewDataset::from_report(source, dir, &report, parameters);
+    let split = SplitSettings::from_config(config);
     let outcome = events::import(store, &dataset, &found, split).await?;
     print_report(dir, &report, &outcome, read_secs, started.elapsed().as_secs_f64());
     Ok((report, outcome))

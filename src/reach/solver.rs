@@ -151,10 +151,11 @@ pub fn solve_avoid_tube<D: Dynamics>(
     if !(horizon.is_finite() && horizon > 0.0) {
         return Err(SolveError::BadHorizon(horizon));
     }
-    let needed = match settings.spatial {
-        SpatialScheme::Upwind1 => 2,
-        SpatialScheme::Eno2 => 3,
-        SpatialScheme::Weno5 => 4,
+    // A stencil reaching r nodes to each side needs r + 1 nodes along every axis.
+    let needed = 1 + match settings.spatial {
+        SpatialScheme::Upwind1 => Upwind1::REACH,
+        SpatialScheme::Eno2 => Eno2::REACH,
+        SpatialScheme::Weno5 => Weno5::REACH,
     };
     if grid.shape().iter().any(|&n| n < needed) {
         return Err(SolveError::GridTooSmall { needed });

@@ -99,19 +99,9 @@ async fn import(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
     if canceled {
         return Ok(JobEnd::Canceled("canceled after reading, before storing; the store is unchanged".into()));
     }
-    let dataset = NewDataset {
-        source: "spmd",
-        path: params.dir.display().to_string(),
-        content_sha256: report.content_sha256.clone(),
-        parameters: serde_json::json!({ "data": state.config.data }),
-        rows: report.rows,
-        malformed_rows: report.malformed_rows,
-    };
-    let split = SplitSettings {
-        seed: state.config.data.split_seed,
-        test_events: state.config.evaluation.test_events,
-        validation_fraction: state.config.data.validation_fraction,
-    };
+    let dataset =
+        NewDataset::from_report("spmd", &params.dir, &report, serde_json::json!({ "data": state.config.data }));
+    let split = SplitSettings::from_config(&state.config);
     let outcome = events::import(&state.store, &dataset, &found, split).await.map_err(|e| e.to_string())?;
     let message = match &outcome {
         ImportOutcome::Imported { dataset_id, inserted, duplicates } => {

@@ -24,6 +24,25 @@ pub struct NewDataset {
     pub malformed_rows: u64,
 }
 
+impl NewDataset {
+    /// The dataset of an import report.
+    pub fn from_report(
+        source: &'static str,
+        path: &std::path::Path,
+        report: &crate::data::spmd::ImportReport,
+        parameters: serde_json::Value,
+    ) -> Self {
+        Self {
+            source,
+            path: path.display().to_string(),
+            content_sha256: report.content_sha256.clone(),
+            parameters,
+            rows: report.rows,
+            malformed_rows: report.malformed_rows,
+        }
+    }
+}
+
 /// How splits are drawn.
 #[derive(Clone, Copy, Debug)]
 pub struct SplitSettings {
@@ -33,6 +52,18 @@ pub struct SplitSettings {
     pub test_events: usize,
     /// Fraction of the rest that is validation.
     pub validation_fraction: f64,
+}
+
+impl SplitSettings {
+    /// The configured splits: `data.split_seed`, `evaluation.test_events`,
+    /// `data.validation_fraction`.
+    pub fn from_config(config: &crate::config::Config) -> Self {
+        Self {
+            seed: config.data.split_seed,
+            test_events: config.evaluation.test_events,
+            validation_fraction: config.data.validation_fraction,
+        }
+    }
 }
 
 /// What an import did to the store.
