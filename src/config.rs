@@ -312,10 +312,60 @@ pub struct NavigationConfig {
     pub time_limit_factor: f64,
     /// Time added to the time limit [s].
     pub time_limit_extra: f64,
-    /// Number of discrete accelerations.
+    /// Number of discrete accelerations (over `dynamics.vehicle.accel`).
     pub accel_levels: usize,
-    /// Number of discrete yaw angles.
+    /// Number of discrete yaw angles (over `[-max_yaw, max_yaw]`).
     pub yaw_levels: usize,
+    /// Largest yaw angle [rad].
+    pub max_yaw: f64,
+    /// Largest AV speed [m/s].
+    pub max_speed: f64,
+    /// Road left of the left lane line usable for overtaking [m].
+    pub overtaking_width: f64,
+    /// Lane width when no lane line is usable [m].
+    pub default_lane_width: f64,
+    /// Reward weights.
+    pub reward: RewardConfig,
+    /// The HJ safety filter.
+    pub filter: FilterConfig,
+}
+
+/// The reward of one step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RewardConfig {
+    /// Every step.
+    pub time: f64,
+    /// Per metre of distance to the goal gained.
+    pub progress: f64,
+    /// On reaching the goal.
+    pub goal: f64,
+    /// On a collision.
+    pub collision: f64,
+    /// On leaving the road.
+    pub off_road: f64,
+    /// `w_s`.
+    pub safety_weight: f64,
+    /// `c` [m].
+    pub safety_clip: f64,
+}
+
+/// The HJ safety filter.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FilterConfig {
+    /// Replace actions leading to `V <= epsilon` [m].
+    pub epsilon: f64,
+}
+
+/// The TD loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TdLoss {
+    /// Mean squared error (the paper's).
+    Mse,
+    /// Huber (smooth L1, delta 1).
+    Huber,
 }
 
 /// Deep Q-learning.
@@ -324,10 +374,46 @@ pub struct NavigationConfig {
 pub struct DqnConfig {
     /// Adam learning rate.
     pub learning_rate: f64,
+    /// Hidden layer widths.
+    pub hidden: Vec<usize>,
+    /// Discount per step.
+    pub gamma: f64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Replay buffer capacity [transitions].
+    pub replay_capacity: usize,
+    /// Environment steps before the first update.
+    pub learning_starts: usize,
+    /// Environment steps per gradient update.
+    pub train_every: usize,
+    /// Gradient updates between target-network copies.
+    pub target_update: usize,
+    /// Exploration at the start.
+    pub epsilon_start: f64,
+    /// Exploration after the decay.
+    pub epsilon_end: f64,
+    /// Environment steps of the linear decay.
+    pub epsilon_decay_steps: usize,
+    /// TD loss.
+    pub loss: TdLoss,
+    /// Double DQN targets.
+    pub double: bool,
+    /// Budget of environment steps.
+    pub max_steps: usize,
+    /// Environment steps between validation evaluations.
+    pub eval_every: usize,
+    /// Validation events per evaluation.
+    pub validation_events: usize,
+    /// Evaluations without improvement that make a plateau.
+    pub patience: usize,
+    /// Improvement of the mean validation return that counts.
+    pub plateau_tolerance: f64,
+    /// Seed of weights, exploration, replay sampling and event order.
+    pub seed: u64,
 }
 
 /// Which value function scores a trajectory.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum ValueFunctionName {
     /// With the nominal disturbance everywhere (Fisac '19).
@@ -354,6 +440,10 @@ pub struct EvaluationConfig {
     pub test_events: usize,
     /// The value function that scores every policy.
     pub scored_by: ValueFunctionName,
+    /// Bootstrap resamples for the confidence intervals.
+    pub bootstrap: usize,
+    /// Seed of the resampling.
+    pub seed: u64,
 }
 
 /// Artifact locations.
@@ -635,11 +725,68 @@ impl Config {
                 return Err(invalid(key, levels, "must be in [1, 21]"));
             }
         }
-        if !(self.dqn.learning_rate > 0.0 && self.dqn.learning_rate < 1.0) {
-            return Err(invalid("dqn.learning_rate", self.dqn.learning_rate, "must be in (0, 1)"));
+        if !(n.max_yaw.is_finite() && (0.0..1.5).contains(&n.max_yaw)) {
+            return Err(invalid("navigation.max_yaw", n.max_yaw, "must be in [0, 1.5) rad"));
         }
+        positive("navigation.max_speed", n.max_speed)?;
+        non_negative("navigation.overtaking_width", n.overtaking_width)?;
+        positive("navigation.default_lane_width", n.default_lane_width)?;
+        let rw = &n.reward;
+        for (key, v) in [
+            ("navigation.reward.time", rw.time),
+            ("navigation.reward.progress", rw.progress),
+            ("navigation.reward.goal", rw.goal),
+            ("navigation.reward.collision", rw.collision),
+            ("navigation.reward.off_road", rw.off_road),
+        ] {
+            if !v.is_finite() {
+                return Err(invalid(key, v, "must be a finite number"));
+            }
+        }
+        non_negative("navigation.reward.safety_weight", rw.safety_weight)?;
+        positive("navigation.reward.safety_clip", rw.safety_clip)?;
+        if !n.filter.epsilon.is_finite() {
+            return Err(invalid("navigation.filter.epsilon", n.filter.epsilon, "must be a finite number"));
+        }
+        let q = &self.dqn;
+        if !(q.learning_rate > 0.0 && q.learning_rate < 1.0) {
+            return Err(invalid("dqn.learning_rate", q.learning_rate, "must be in (0, 1)"));
+        }
+        if q.hidden.is_empty() || q.hidden.iter().any(|&w| !(1..=4096).contains(&w)) {
+            return Err(invalid("dqn.hidden", format!("{:?}", q.hidden), "needs 1 to n widths in [1, 4096]"));
+        }
+        if !(q.gamma > 0.0 && q.gamma < 1.0) {
+            return Err(invalid("dqn.gamma", q.gamma, "must be in (0, 1)"));
+        }
+        if !(1..=65_536).contains(&q.batch_size) {
+            return Err(invalid("dqn.batch_size", q.batch_size, "must be in [1, 65536]"));
+        }
+        if q.replay_capacity < q.batch_size || q.replay_capacity > 100_000_000 {
+            return Err(invalid("dqn.replay_capacity", q.replay_capacity, "must be in [dqn.batch_size, 100000000]"));
+        }
+        for (key, v) in [
+            ("dqn.train_every", q.train_every),
+            ("dqn.target_update", q.target_update),
+            ("dqn.eval_every", q.eval_every),
+            ("dqn.validation_events", q.validation_events),
+            ("dqn.patience", q.patience),
+            ("dqn.max_steps", q.max_steps),
+        ] {
+            if v == 0 {
+                return Err(invalid(key, v, "must be at least 1"));
+            }
+        }
+        for (key, v) in [("dqn.epsilon_start", q.epsilon_start), ("dqn.epsilon_end", q.epsilon_end)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(invalid(key, v, "must be in [0, 1]"));
+            }
+        }
+        non_negative("dqn.plateau_tolerance", q.plateau_tolerance)?;
         if self.evaluation.test_events == 0 {
             return Err(invalid("evaluation.test_events", 0, "must be at least 1"));
+        }
+        if !(10..=1_000_000).contains(&self.evaluation.bootstrap) {
+            return Err(invalid("evaluation.bootstrap", self.evaluation.bootstrap, "must be in [10, 1000000]"));
         }
         let sv = &self.service;
         if sv.bind.parse::<std::net::SocketAddr>().is_err() {

@@ -7,6 +7,9 @@
 //! - [`data`]: cyclist events: the SPMD importer and the synthetic generator.
 //! - [`store`]: the SQLite store of events, splits, runs and jobs.
 //! - [`comfort`]: the cyclist-comfort autoencoder and the comfort map (candle, ONNX).
+//! - [`nn`]: the candle MLP shared by the autoencoder and the Q-networks.
+//! - [`nav`]: navigation episodes, the DQN policies and the HJ safety filter.
+//! - [`eval`]: the evaluation of MODEL.md section 6 (Table I).
 //! - [`onnx`]: ONNX export and ONNX Runtime inference.
 //! - [`artifact`]: value functions on disk (NumPy `.npy` + JSON sidecar, hashed and checked).
 //! - [`plot`]: pictures (value-function slices).
@@ -18,6 +21,9 @@ pub mod cli;
 pub mod comfort;
 pub mod config;
 pub mod data;
+pub mod eval;
+pub mod nav;
+pub mod nn;
 pub mod onnx;
 pub mod plot;
 pub mod reach;

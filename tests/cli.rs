@@ -66,6 +66,7 @@ fn precompute_query_and_plot_with_the_quick_profile() {
         cyclesafe(d, &args)
     };
 
+    assert!(run(&["data", "ensure"]).status.success());
     let out = run(&["precompute"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stdout(&out);
@@ -73,13 +74,39 @@ fn precompute_query_and_plot_with_the_quick_profile() {
         text.contains("art/value_nominal.npy (written") && text.contains("art/value_comfort.npy (written"),
         "{text}"
     );
+    assert!(
+        text.contains("art/policy_fisac19.onnx (trained") && text.contains("art/policy_ours.onnx (trained"),
+        "{text}"
+    );
+    assert!(d.join("art/plots/training_curves.png").exists() && d.join("art/policy_ours_curve.csv").exists());
     assert!(text.contains("extra unsafe region"), "{text}");
     for f in ["value_nominal.npy", "value_nominal.json", "value_comfort.npy", "value_comfort.json"] {
         assert!(d.join("art").join(f).exists(), "{f}");
     }
     // A second run keeps what is up to date.
     let out = run(&["precompute"]);
-    assert!(stdout(&out).matches("up to date").count() == 2, "{}", stdout(&out));
+    assert!(stdout(&out).matches("(up to date;").count() == 4, "{}", stdout(&out));
+
+    // Table I on the test events, stored, exported, and one event drawn.
+    let out = run(&["evaluate", "--csv", "rows.csv"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    for want in ["Scored by V_comfort", "| human |", "| fisac19 |", "| ours |", "| ours+filter |", "evaluation run 1"] {
+        assert!(text.contains(want), "{want}: {text}");
+    }
+    let rows = std::fs::read_to_string(d.join("rows.csv")).unwrap();
+    assert_eq!(rows.lines().count(), 1 + 4 * 10, "{rows}");
+    let out = run(&["evaluate", "--export", "1"]);
+    assert_eq!(stdout(&out).lines().count(), rows.lines().count());
+    let event: i64 = rows.lines().nth(1).unwrap().split(',').next().unwrap().parse().unwrap();
+    let out = run(&["plot", "event", &event.to_string(), "--out", "fig/event.svg"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let svg = std::fs::read_to_string(d.join("fig/event.svg")).unwrap();
+    assert!(svg.contains("cyclist") && svg.contains("human driver") && svg.contains("ours"));
+    let out = run(&["plot", "event", "999999"]);
+    assert!(!out.status.success() && stderr(&out).contains("no event 999999"), "{}", stderr(&out));
+    let out = run(&["evaluate", "--export", "7"]);
+    assert!(!out.status.success() && stderr(&out).contains("no evaluation run 7"), "{}", stderr(&out));
 
     let out = run(&["value", "--function", "comfort", "--dx", "12", "--dv", "-3", "--dy", "1.5"]);
     assert!(out.status.success(), "{}", stderr(&out));
@@ -119,6 +146,7 @@ fn loading_with_another_configuration_is_refused_with_the_fix() {
     let d = dir.path();
     let base = ["--profile", "quick", "--set", "artifacts.dir=\"a\"", "--set", "comfort.map=\"none\""];
     let args = |extra: &[&'static str]| -> Vec<&'static str> { base.iter().chain(extra).copied().collect() };
+    assert!(cyclesafe(d, &args(&["data", "ensure"])).status.success());
     let out = cyclesafe(d, &args(&["precompute"]));
     assert!(out.status.success(), "{}", stderr(&out));
     let out =
@@ -192,7 +220,7 @@ fn learned_comfort_pipeline_from_an_empty_store() {
     }
     let out = run(&["precompute"]);
     let text = stdout(&out);
-    assert!(text.contains("comfort_model.onnx (up to date") && text.matches("(up to date;").count() == 3, "{text}");
+    assert!(text.contains("comfort_model.onnx (up to date") && text.matches("(up to date;").count() == 5, "{text}");
     let out = run(&["plot", "comfort-errors"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(d.join("artifacts/quick/plots/comfort_errors.png").exists());

@@ -172,7 +172,7 @@ async fn events_artifacts_health_and_metrics() {
     let (s, v) = call(&app, "GET", "/v1/artifacts", None).await;
     assert_eq!(s, StatusCode::OK);
     let names: Vec<&str> = v["artifacts"].as_array().unwrap().iter().map(|a| a["name"].as_str().unwrap()).collect();
-    assert_eq!(names, ["value_nominal", "value_comfort", "comfort_model"]);
+    assert_eq!(names, ["value_nominal", "value_comfort", "comfort_model", "policy_fisac19", "policy_ours"]);
     assert_eq!(call(&app, "GET", "/healthz", None).await.0, StatusCode::OK);
     assert_eq!(call(&app, "GET", "/readyz", None).await.0, StatusCode::OK);
     let (s, v) = call(&app, "GET", "/metrics", None).await;
@@ -362,4 +362,123 @@ async fn bearer_token_guards_writes_and_leaves_reads_open() {
     assert_eq!(call(&app, "GET", "/v1/jobs", None).await.0, StatusCode::OK);
     let (s, _) = call(&app, "POST", "/v1/safety/value", Some(r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5}}"#)).await;
     assert_eq!(s, StatusCode::OK, "queries stay open");
+}
+
+const OBSERVATION: &str =
+    r#"{"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}"#;
+
+#[tokio::test]
+async fn action_recommendations_with_and_without_the_filter() {
+    let app = app().await;
+    let body = format!(r#"{{"policy": "ours", "observation": {OBSERVATION}}}"#);
+    let (s, v) = call(&app, "POST", "/v1/actions/recommend", Some(&body)).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let q = v["q_values"].as_array().unwrap();
+    let config = config();
+    assert_eq!(q.len(), config.navigation.accel_levels * config.navigation.yaw_levels);
+    // The action is the greedy one and is described.
+    let best = q.iter().enumerate().max_by(|a, b| a.1.as_f64().unwrap().total_cmp(&b.1.as_f64().unwrap())).unwrap().0;
+    assert_eq!(v["action"]["index"], best);
+    assert_eq!(v["filtered"], false);
+    assert!(v["action"]["accel"].is_f64() && v["action"]["yaw"].is_f64());
+    // A cyclist 1.5 m ahead, closing at 8 m/s: any action the policy picks is replaced unless
+    // it is already the closest to the HJ optimal safe control.
+    let close = r#"{"dx": 1.6, "dv": -8.0, "dy": 0.0, "speed": 12.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 40.0}"#;
+    let body = format!(r#"{{"policy": "fisac19", "filter": true, "observations": [{OBSERVATION}, {close}]}}"#);
+    let (s, v) = call(&app, "POST", "/v1/actions/recommendations", Some(&body)).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let results = v["results"].as_array().unwrap();
+    assert_eq!(results.len(), 2);
+    let unsafe_one = &results[1];
+    assert!(unsafe_one["predicted_value"].as_f64().unwrap() <= config.navigation.filter.epsilon, "{unsafe_one}");
+    // The replacement is the discrete action closest to the HJ optimal safe control there.
+    let (_, q) = call(&app, "POST", "/v1/safety/value", Some(r#"{"state": {"dx": 1.6, "dv": -8.0, "dy": 0.0}}"#)).await;
+    let u = &q["optimal_control"];
+    let nav = cyclesafe::nav::NavSettings::from_config(&config);
+    let want =
+        nav.actions.closest(u["accel"].as_f64().unwrap(), u["lateral_velocity"].as_f64().unwrap(), 12.0, [6.0, 2.0]);
+    assert_eq!(unsafe_one["action"]["index"], want.index, "{unsafe_one} vs u* {u}");
+    assert_eq!(
+        unsafe_one["filtered"].as_bool().unwrap(),
+        unsafe_one["action"]["index"] != unsafe_one["policy_action"]["index"]
+    );
+    // Errors: unknown policy, empty batch, negative speed, a string for a number, a huge number.
+    let cases = [
+        (format!(r#"{{"policy": "nope", "observation": {OBSERVATION}}}"#), None),
+        (r#"{"policy": "ours", "observations": []}"#.to_owned(), Some("observations")),
+        (
+            format!(
+                r#"{{"policy": "ours", "observation": {}}}"#,
+                OBSERVATION.replace("\"speed\": 11.0", "\"speed\": -1.0")
+            ),
+            Some("observation.speed"),
+        ),
+        (format!(r#"{{"policy": "ours", "observation": {}}}"#, OBSERVATION.replace("12.0", "\"12\"")), None),
+        (format!(r#"{{"policy": "ours", "observation": {}}}"#, OBSERVATION.replace("12.0", "1e999")), None),
+    ];
+    for (body, field) in cases {
+        let (s, v) = call(
+            &app,
+            "POST",
+            if body.contains("observations") { "/v1/actions/recommendations" } else { "/v1/actions/recommend" },
+            Some(&body),
+        )
+        .await;
+        assert!(s.is_client_error(), "{body}: {s} {v}");
+        assert!(v["code"].is_string() && v["message"].is_string(), "{v}");
+        if let Some(f) = field {
+            assert_eq!(v["field"], f, "{body}: {v}");
+        }
+    }
+}
+
+#[tokio::test]
+async fn evaluation_job_results_and_event_picture() {
+    let state = Arc::new(AppState::load(config()).await.unwrap());
+    let runner = service::start_background(state.clone());
+    let app = service::router(state.clone());
+    let (s, v, location) = call_with(&app, "POST", "/v1/jobs", r#"{"kind": "evaluate"}"#, None).await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{v}");
+    let location = location.unwrap();
+    let done = wait_for(&app, &location).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let (s, r) = call(&app, "GET", &format!("{location}/results"), None).await;
+    assert_eq!(s, StatusCode::OK, "{r}");
+    let table = r["summary"]["table"].as_array().unwrap();
+    let policies: Vec<&str> = table.iter().map(|row| row["policy"].as_str().unwrap()).collect();
+    assert_eq!(policies, ["human", "fisac19", "ours", "ours+filter"]);
+    let events = config().evaluation.test_events;
+    assert_eq!(r["rows"].as_array().unwrap().len(), 4 * events);
+    assert_eq!(r["scored_by"], "comfort");
+    for row in table {
+        let sf = &row["safety_factor"];
+        assert!(sf["lo"].as_f64().unwrap() <= sf["estimate"].as_f64().unwrap(), "{row}");
+    }
+    assert!(r["summary"]["markdown"].as_str().unwrap().contains("| ours+filter |"));
+    // The evaluated events can be drawn.
+    let event = r["rows"][0]["event_id"].as_i64().unwrap();
+    let req = Request::builder().uri(format!("/v1/pictures/event/{event}")).body(Body::empty()).unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    assert_eq!(resp.headers()["content-type"], "image/png");
+    let png = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+    assert_eq!(&png[..4], b"\x89PNG");
+    let (s, v) = call(&app, "GET", &format!("/v1/pictures/event/{event}?format=svg&run=999999"), None).await;
+    assert_eq!(s, StatusCode::NOT_FOUND, "{v}");
+    // Results of a job that is not an evaluation, of an unknown job; a queued job cancelled.
+    let (s, _) = call(&app, "GET", "/v1/jobs/nope/results", None).await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    runner.abort();
+    let _ = runner.await;
+    let (_, v, location) =
+        call_with(&app, "POST", "/v1/jobs", r#"{"kind": "evaluate", "scored_by": "nominal"}"#, None).await;
+    let location = location.unwrap();
+    let (s, c, _) = call_with(&app, "POST", &format!("{location}/cancel"), "", None).await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{c}");
+    let (_, job) = call(&app, "GET", &location, None).await;
+    assert_eq!(job["status"], "canceled", "{job} {v}");
+    let (s, _) = call(&app, "GET", &format!("{location}/results"), None).await;
+    assert_eq!(s, StatusCode::CONFLICT);
+    let (s, v, _) = call_with(&app, "POST", "/v1/jobs", r#"{"kind": "evaluate", "scored_by": "best"}"#, None).await;
+    assert!(s.is_client_error(), "{v}");
 }

@@ -39,6 +39,20 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
     },
+    /// Navigation policies: environment steps per second in DQN training (one thread, the
+    /// configured network) and without learning, and recommendations per second through
+    /// ONNX Runtime (the precomputed fisac19 policy) for several batch sizes.
+    Policy {
+        /// Training steps to time.
+        #[arg(long, default_value_t = 20_000)]
+        steps: usize,
+        /// Batch sizes (comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "1,64,4096")]
+        batches: Vec<usize>,
+        /// Seconds per batch size.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+    },
     /// A bounded loopback load test of the HTTP service (in process, port 0): requests per
     /// second and p50/p99 latency for single and batch value queries and classifications.
     Service {
@@ -106,6 +120,7 @@ pub fn run(config: &Config, cmd: &BenchCommand) -> Result<()> {
             bench_import(config, rows, *encounters, scratch.as_deref())
         }
         BenchCommand::Comfort { batches, seconds } => bench_comfort(config, batches, *seconds),
+        BenchCommand::Policy { steps, batches, seconds } => bench_policy(config, *steps, batches, *seconds),
         BenchCommand::Service { connections, seconds, max_requests } => {
             super::bench_service::run(config, *connections, *seconds, *max_requests)
         }
@@ -243,20 +258,104 @@ fn bench_comfort(config: &Config, batches: &[usize], seconds: f64) -> Result<()>
         .collect();
     println!("comfort classification through ONNX Runtime (one intra-op thread, one caller)");
     println!();
-    println!("| batch | calls | mean latency per call [us] | classifications/s |");
+    batch_throughput("classifications/s", batches, seconds, 8192, |off, b| {
+        std::hint::black_box(model.classify(&rows[off..off + b])?);
+        Ok(())
+    })?;
+    Ok(())
+}
+
+/// Calls `run(offset, batch)` for `seconds` per batch size and prints a Markdown table of
+/// calls, latency and items per second; offsets stay within `pool` items.
+fn batch_throughput(
+    unit: &str,
+    batches: &[usize],
+    seconds: f64,
+    pool: usize,
+    mut run: impl FnMut(usize, usize) -> Result<()>,
+) -> Result<()> {
+    println!("| batch | calls | mean latency per call [us] | {unit} |");
     println!("|---:|---:|---:|---:|");
     for &b in batches {
-        anyhow::ensure!((1..=8192).contains(&b), "batch sizes must be in [1, 8192]");
-        let _ = model.classify(&rows[..b])?; // warm-up
+        anyhow::ensure!((1..=pool).contains(&b), "batch sizes must be in [1, {pool}]");
+        run(0, b)?; // warm-up
         let start = std::time::Instant::now();
         let mut calls = 0usize;
         while start.elapsed().as_secs_f64() < seconds {
-            let off = (calls * 97) % (rows.len() - b + 1);
-            std::hint::black_box(model.classify(&rows[off..off + b])?);
+            run((calls * 97) % (pool - b + 1), b)?;
             calls += 1;
         }
         let secs = start.elapsed().as_secs_f64();
         println!("| {b} | {calls} | {:.1} | {:.3e} |", secs / calls as f64 * 1e6, (calls * b) as f64 / secs);
     }
+    Ok(())
+}
+
+fn bench_policy(config: &Config, steps: usize, batches: &[usize], seconds: f64) -> Result<()> {
+    use ndarray::Array2;
+    use rand::{Rng, SeedableRng};
+
+    use crate::nav::dqn::{TrainingInput, train};
+    use crate::nav::{Episode, NavSettings, OBSERVATION, QFunction};
+    let (nominal, _) = super::evaluate::load_values(config)?;
+    let splits = super::comfort_step::load_splits(config)?;
+    let nav = NavSettings::from_config(config);
+    let train_set = super::policy_step::scenarios(&splits[0], &nav);
+    let validation = super::policy_step::scenarios(&splits[1], &nav);
+    anyhow::ensure!(
+        !train_set.is_empty() && !validation.is_empty(),
+        "no events in the store; run `cyclesafe data ensure`"
+    );
+    // The simulator alone: random actions.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let start = std::time::Instant::now();
+    let mut done = 0usize;
+    while done < 200_000 {
+        let mut ep = Episode::new(&train_set[done % train_set.len()], &nav, &nominal);
+        while ep.ending().is_none() {
+            let _ = std::hint::black_box(ep.raw_observation().normalised());
+            ep.step(nav.actions.get(rng.random_range(0..nav.actions.len())));
+            done += 1;
+        }
+    }
+    let sim = done as f64 / start.elapsed().as_secs_f64();
+    let mut dqn = config.dqn.clone();
+    dqn.max_steps = steps;
+    dqn.eval_every = steps; // one validation pass at the end, as at every evaluation
+    dqn.learning_starts = dqn.learning_starts.min(steps / 4);
+    let input = TrainingInput { train: &train_set, validation: &validation, value: &nominal, nav: &nav, dqn: &dqn };
+    let trained = train(&input, |_| std::ops::ControlFlow::Continue(()))?;
+    let hidden: Vec<String> = dqn.hidden.iter().map(usize::to_string).collect();
+    println!(
+        "navigation environment and DQN training (one thread; network {OBSERVATION}-{}-{})",
+        hidden.join("-"),
+        nav.actions.len()
+    );
+    println!();
+    println!("| what | steps | environment steps/s |");
+    println!("|---|---:|---:|");
+    println!("| simulator only (random actions, reward with V lookups) | {done} | {sim:.0} |");
+    println!(
+        "| DQN training (action selection, replay, batch-{} Adam update per step, one validation pass) | {} | {:.0} |",
+        dqn.batch_size, trained.summary.env_steps, trained.summary.env_steps_per_s
+    );
+    println!();
+    let dir = config.artifacts_dir();
+    let sha = super::policy_step::value_sha(config, crate::nav::PolicyName::Fisac19)?;
+    let policy = crate::artifact::policy_artifact::load_policy(dir, crate::nav::PolicyName::Fisac19, config, &sha)
+        .context("the benchmark runs the precomputed fisac19 policy")?;
+    let pool = 8192;
+    let obs = Array2::from_shape_fn((pool, OBSERVATION), |_| rng.random_range(-2.0f32..2.0));
+    println!(
+        "recommendations through ONNX Runtime (fisac19 Q-network, one intra-op thread, one caller; greedy action included)"
+    );
+    println!();
+    batch_throughput("recommendations/s", batches, seconds, pool, |off, b| {
+        let q = policy.q.q_values(obs.slice(ndarray::s![off..off + b, ..]))?;
+        std::hint::black_box(
+            q.rows().into_iter().map(|r| crate::nav::policy::greedy(r.as_slice().unwrap_or(&[]))).sum::<usize>(),
+        );
+        Ok(())
+    })?;
     Ok(())
 }

@@ -116,6 +116,15 @@ pub fn run(config: &Config, connections: usize, seconds: f64, max_requests: usiz
                 cpu_bound: true,
             });
         }
+        let observation = r#"{"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}"#;
+        for (name, filter) in [("recommendation (fisac19)", false), ("recommendation (fisac19 + filter)", true)] {
+            scenarios.push(Scenario {
+                name: name.into(),
+                path: "/v1/actions/recommend",
+                body: format!(r#"{{"policy": "fisac19", "filter": {filter}, "observation": {observation}}}"#),
+                cpu_bound: true,
+            });
+        }
         println!(
             "service load test on {addr}: {connections} keep-alive connections, {seconds} s per scenario, loopback only"
         );

@@ -32,7 +32,7 @@ pub(crate) fn load_splits(config: &Config) -> Result<[Vec<StoredEvent>; 3]> {
 }
 
 /// sha256 over the splits' natural keys: which events a model was trained on.
-fn fingerprint(splits: &[Vec<StoredEvent>; 3]) -> String {
+pub(crate) fn fingerprint(splits: &[Vec<StoredEvent>; 3]) -> String {
     let mut h = Sha256::new();
     for (name, events) in ["train", "validation", "test"].iter().zip(splits) {
         for e in events {

@@ -4,7 +4,9 @@ mod bench;
 mod bench_service;
 mod comfort_step;
 mod data;
+mod evaluate;
 mod plot;
+mod policy_step;
 mod precompute;
 mod query;
 
@@ -57,6 +59,9 @@ pub enum Command {
     /// Compute the artifacts: the nominal value function, and the comfort-aware one when a
     /// comfort map is configured. Up-to-date artifacts are kept.
     Precompute(precompute::PrecomputeArgs),
+    /// Table I on the held-out test events: human driver, fisac19, ours and ours with the
+    /// safety filter, with bootstrap confidence intervals; stored as an evaluation run.
+    Evaluate(evaluate::EvaluateArgs),
     /// Cyclist events: generate, import, describe.
     #[command(subcommand)]
     Data(data::DataCommand),
@@ -101,6 +106,7 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Precompute(args) => precompute::run(&config, &args),
         Command::Data(cmd) => data::run(&config, &cmd),
+        Command::Evaluate(args) => evaluate::run(&config, &args),
         Command::Value(args) => query::run(&config, &args),
         Command::Serve { bind } => {
             let bind = bind.unwrap_or_else(|| config.service.bind.clone());

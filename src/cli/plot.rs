@@ -22,6 +22,18 @@ pub enum PlotCommand {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// One evaluated event (the paper's Figure 2): the cyclist, the human driver, fisac19,
+    /// ours and ours with the filter, from the newest evaluation run holding the event.
+    Event {
+        /// The event's id in the store (`cyclesafe evaluate` lists the test events' rows).
+        id: i64,
+        /// The evaluation run (default: the newest one holding the event).
+        #[arg(long)]
+        run: Option<i64>,
+        /// Output file (.png or .svg); default `<artifacts>/plots/event_<id>.png`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Reconstruction-error distributions of safe and dangerous test states with the
     /// comfort model's threshold.
     ComfortErrors {
@@ -59,6 +71,14 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
             println!("wrote {}", path.display());
             Ok(())
         }
+        PlotCommand::Event { id, run, out } => {
+            let path =
+                out.clone().unwrap_or_else(|| config.artifacts_dir().join("plots").join(format!("event_{id}.png")));
+            ensure_parent(&path)?;
+            let run_id = plot_event(config, *id, *run, &path)?;
+            println!("wrote {} (event {id} of evaluation run {run_id})", path.display());
+            Ok(())
+        }
         PlotCommand::ComfortErrors { out } => {
             if config.comfort.map != ComfortMapSource::Learned {
                 println!("no comfort model to plot: comfort.map is not \"learned\"");
@@ -73,4 +93,43 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// Draws event `id` of run `run` (default: the newest holding it) to `path`; returns the run.
+fn plot_event(config: &Config, id: i64, run: Option<i64>, path: &std::path::Path) -> Result<i64> {
+    use crate::store::{Store, evaluations, events};
+    let store_path = std::path::Path::new(&config.store.path);
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let (run_id, rows, event) = runtime.block_on(async {
+        let store = Store::open(store_path).await?;
+        let event = events::get(&store, id).await?;
+        let run_id = match run {
+            Some(r) => Some(r),
+            None => evaluations::latest_run_with_event(&store, id).await?,
+        };
+        let rows = match run_id {
+            Some(r) => evaluations::results(&store, r, Some(id), true).await?,
+            None => Vec::new(),
+        };
+        store.close().await;
+        anyhow::Ok((run_id, rows, event))
+    })?;
+    let event = event.with_context(|| format!("no event {id} in {}", store_path.display()))?;
+    let Some(run_id) = run_id.filter(|_| !rows.is_empty()) else {
+        anyhow::bail!(
+            "event {id} is in no evaluation run{}; `cyclesafe evaluate` evaluates the test events (see `cyclesafe evaluate --export RUN` for their ids)",
+            run.map(|r| format!(" {r}")).unwrap_or_default()
+        );
+    };
+    let nav = crate::nav::NavSettings::from_config(config);
+    let scenario =
+        crate::nav::Scenario::from_event(&event.event, Some(id), &nav).context("the event has too few samples")?;
+    let picture = crate::plot::event::EventPicture {
+        title: format!("Event {id} (evaluation run {run_id}): cyclist, human driver and policies"),
+        road: scenario.road,
+        goal_x: scenario.goal_x,
+        rows: &rows,
+    };
+    crate::plot::event::render_event(path, &picture)?;
+    Ok(run_id)
 }

@@ -8,9 +8,10 @@ use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::comfort_step;
+use super::{comfort_step, policy_step};
 use crate::artifact::{self, ArtifactError, ValueFunctionMeta};
 use crate::config::{ComfortMapSource, Config, ValueFunctionName};
+use crate::nav::PolicyName;
 use crate::reach::compare::extra_unsafe;
 use crate::reach::{CyclistVehicleGame, ReachProblem, ValueFunction};
 
@@ -154,6 +155,13 @@ pub fn run(config: &Config, args: &PrecomputeArgs) -> Result<()> {
             );
         }
     }
+    let mut values = vec![(PolicyName::Fisac19, &nominal)];
+    if let Some(comfort) = &comfort {
+        values.push((PolicyName::Ours, comfort));
+    } else {
+        println!("    ours policy: not trained (comfort.map = \"none\": no comfort value function)");
+    }
+    policy_step::ensure_policies(config, &values, args.force)?;
     println!("precompute finished in {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
 }

@@ -1,15 +1,15 @@
 //! The comfort autoencoder, trained with candle: a symmetric MLP on the four normalised
 //! features, ReLU between layers, mean-squared reconstruction error, Adam, seeded.
 
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::Tensor;
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Uniform};
 use serde::{Deserialize, Serialize};
 
-use crate::onnx::{Activation, DenseLayer};
+use crate::nn::Mlp;
+use crate::onnx::DenseLayer;
 
 /// Width of the feature vector `(dx, dv, dy, da)`.
 pub const FEATURES: usize = 4;
@@ -40,8 +40,7 @@ pub struct LossCurve {
 
 /// A trained (or initialised) autoencoder.
 pub struct Autoencoder {
-    layers: Vec<(Var, Var)>,
-    device: Device,
+    net: Mlp,
 }
 
 type Result<T> = std::result::Result<T, candle_core::Error>;
@@ -54,37 +53,16 @@ impl Autoencoder {
         widths.extend_from_slice(encoder);
         widths.extend(encoder.iter().rev().skip(1));
         widths.push(FEATURES);
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let device = Device::Cpu;
-        let mut layers = Vec::new();
-        for w in widths.windows(2) {
-            let (inputs, outputs) = (w[0], w[1]);
-            let bound = (6.0 / inputs as f64).sqrt() / 2.0f64.sqrt();
-            let dist = Uniform::new(-bound, bound).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-            let weight: Vec<f32> = (0..inputs * outputs).map(|_| dist.sample(&mut rng) as f32).collect();
-            let weight = Var::from_tensor(&Tensor::from_vec(weight, (outputs, inputs), &device)?)?;
-            let bias = Var::from_tensor(&Tensor::zeros(outputs, DType::F32, &device)?)?;
-            layers.push((weight, bias));
-        }
-        Ok(Self { layers, device })
+        Ok(Self { net: Mlp::new(&widths, seed)? })
     }
 
     /// Reconstruction of a `[n, 4]` batch.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mut h = x.clone();
-        let last = self.layers.len() - 1;
-        for (i, (w, b)) in self.layers.iter().enumerate() {
-            h = h.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?;
-            if i < last {
-                h = h.relu()?;
-            }
-        }
-        Ok(h)
+        self.net.forward(x)
     }
 
     fn tensor(&self, rows: &[[f32; FEATURES]]) -> Result<Tensor> {
-        let flat: Vec<f32> = rows.iter().flatten().copied().collect();
-        Tensor::from_vec(flat, (rows.len(), FEATURES), &self.device)
+        self.net.tensor(rows.iter().flatten().copied().collect(), FEATURES)
     }
 
     /// Per-row mean-squared reconstruction errors of normalised rows.
@@ -113,7 +91,7 @@ impl Autoencoder {
         s: &TrainSettings,
         mut progress: impl FnMut(usize, f64),
     ) -> Result<LossCurve> {
-        let vars: Vec<Var> = self.layers.iter().flat_map(|(w, b)| [w.clone(), b.clone()]).collect();
+        let vars = self.net.vars();
         let params = ParamsAdamW { lr: s.learning_rate, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 };
         let mut opt = AdamW::new(vars, params)?;
         let mut rng = ChaCha8Rng::seed_from_u64(s.seed ^ 0x9e37_79b9_7f4a_7c15);
@@ -143,21 +121,7 @@ impl Autoencoder {
 
     /// The layers for ONNX export.
     pub fn dense_layers(&self) -> Result<Vec<DenseLayer>> {
-        let last = self.layers.len() - 1;
-        self.layers
-            .iter()
-            .enumerate()
-            .map(|(i, (w, b))| {
-                let (outputs, inputs) = w.as_tensor().dims2()?;
-                Ok(DenseLayer {
-                    weight: w.as_tensor().flatten_all()?.to_vec1::<f32>()?,
-                    bias: b.as_tensor().to_vec1::<f32>()?,
-                    inputs,
-                    outputs,
-                    activation: if i < last { Activation::Relu } else { Activation::Identity },
-                })
-            })
-            .collect()
+        self.net.dense_layers()
     }
 }
 

@@ -2,6 +2,8 @@
 //! nothing depends on the fonts of the machine.
 
 pub mod comfort_errors;
+pub mod event;
+pub mod training_curves;
 pub mod value_slice;
 
 use std::path::Path;

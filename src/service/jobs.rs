@@ -9,9 +9,16 @@ use serde::Deserialize;
 use tokio::sync::Notify;
 
 use super::state::Shared;
+use std::ops::ControlFlow;
+
+use crate::config::ValueFunctionName;
 use crate::data::spmd;
+use crate::eval::{EvalInputs, evaluate_with_table};
+use crate::nav::QFunction;
+use crate::store::evaluations;
 use crate::store::events::{self, ImportOutcome, NewDataset, SplitSettings};
 use crate::store::jobs::{self, JobRow};
+use crate::store::splits::Split;
 
 /// Parameters of an `import-spmd` job.
 #[derive(Clone, Debug, Deserialize)]
@@ -46,6 +53,7 @@ async fn run_one(state: &Shared, job: JobRow) {
     tracing::info!(job = %job.id, kind = %job.kind, "job started");
     let outcome = match job.kind.as_str() {
         "import-spmd" => import(state, &job).await,
+        "evaluate" => evaluate(state, &job).await,
         other => Err(format!("unknown job kind `{other}`")),
     };
     let (status, message, result) = match outcome {
@@ -62,6 +70,87 @@ async fn run_one(state: &Shared, job: JobRow) {
 enum JobEnd {
     Done(String, serde_json::Value),
     Canceled(String),
+}
+
+/// Parameters of an `evaluate` job.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluateParams {
+    /// The value function that scores every row (default: `evaluation.scored_by`).
+    #[serde(default)]
+    pub scored_by: Option<ValueFunctionName>,
+}
+
+/// Runs Table I on the test split and stores it as an evaluation run; the safe points for
+/// cancellation are between policies (nothing is stored until the end, in one transaction).
+async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
+    let params: EvaluateParams = serde_json::from_str(&job.parameters).map_err(|e| format!("bad parameters: {e}"))?;
+    let scored_by = params.scored_by.unwrap_or(state.config.evaluation.scored_by);
+    if state.value(scored_by).is_none() {
+        return Err(format!("the {} value function is not configured", scored_by.as_str()));
+    }
+    jobs::progress(&state.store, &job.id, 0.0, "loading the test events").await.map_err(|e| e.to_string())?;
+    let test = events::load_split(&state.store, Split::Test).await.map_err(|e| e.to_string())?;
+    let shared = state.clone();
+    let id = job.id.clone();
+    let handle = tokio::runtime::Handle::current();
+    let outcome = tokio::task::spawn_blocking(move || {
+        let scenarios = crate::nav::env::scenarios(test.iter().map(|e| (&e.event, e.id)), &shared.nav);
+        if scenarios.is_empty() {
+            return Err("the store holds no test events".to_owned());
+        }
+        let inputs = EvalInputs {
+            scenarios: &scenarios,
+            nav: &shared.nav,
+            scored_by: (scored_by, &shared.value(scored_by).expect("checked above").value),
+            policies: shared
+                .policies
+                .iter()
+                .filter_map(|p| {
+                    let own = &shared.value(p.meta.value_function)?.value;
+                    Some((p.meta.name, &p.q as &dyn QFunction, own))
+                })
+                .collect(),
+            filter: (shared.vehicle, shared.config.navigation.filter.epsilon),
+        };
+        let e = &shared.config.evaluation;
+        let progress = |f: f64, what: &str| {
+            let message = format!("running {what}");
+            match handle.block_on(jobs::progress(&shared.store, &id, 0.95 * f, &message)) {
+                Ok(true) => ControlFlow::Break(()),
+                _ => ControlFlow::Continue(()),
+            }
+        };
+        match evaluate_with_table(&inputs, e.bootstrap, e.seed, progress) {
+            Ok(done) => Ok(Some(done)),
+            Err(_)
+                if handle
+                    .block_on(jobs::get(&shared.store, &id))
+                    .ok()
+                    .flatten()
+                    .is_some_and(|j| j.cancel_requested) =>
+            {
+                Ok(None)
+            }
+            Err(err) => Err(err.to_string()),
+        }
+    })
+    .await
+    .map_err(|e| format!("the evaluation panicked: {e}"))??;
+    let Some((evaluation, summary)) = outcome else {
+        return Ok(JobEnd::Canceled("canceled between policies; nothing was stored".into()));
+    };
+    let config = serde_json::to_value(&state.config).map_err(|e| e.to_string())?;
+    let run_id = evaluations::save(&state.store, &config, scored_by, &summary, &evaluation.rows)
+        .await
+        .map_err(|e| e.to_string())?;
+    let message = format!(
+        "evaluation run {run_id}: {} events x {} policies in {:.2} s",
+        summary.events,
+        summary.table.len(),
+        summary.wall_time_s
+    );
+    Ok(JobEnd::Done(message, serde_json::json!({ "run_id": run_id, "scored_by": scored_by, "summary": summary })))
 }
 
 /// Imports SPMD tables; the safe point for cancellation is after reading, before storing

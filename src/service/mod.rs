@@ -34,16 +34,19 @@ use crate::config::Config;
 /// The OpenAPI document.
 #[derive(OpenApi)]
 #[openapi(
-    info(title = "cyclesafe", description = "Safety values, comfort classification and cyclist events for automated vehicles passing and following cyclists."),
+    info(title = "cyclesafe", description = "Safety values, comfort classification, action recommendations, evaluations and cyclist events for automated vehicles passing and following cyclists."),
     paths(
-        api::safety::value, api::safety::values, api::comfort::classify, api::events::list, api::events::get,
-        api::jobs::submit, api::jobs::list, api::jobs::get, api::jobs::cancel,
-        api::ops::artifacts, api::pictures::value_slice, api::ops::healthz, api::ops::readyz, api::ops::metrics
+        api::safety::value, api::safety::values, api::comfort::classify, api::actions::recommend,
+        api::actions::recommendations, api::events::list, api::events::get,
+        api::jobs::submit, api::jobs::list, api::jobs::get, api::jobs::results, api::jobs::cancel,
+        api::ops::artifacts, api::pictures::value_slice, api::pictures::event, api::ops::healthz, api::ops::readyz,
+        api::ops::metrics
     ),
     components(schemas(ErrorBody)),
     tags(
         (name = "safety", description = "HJ safety values"),
         (name = "comfort", description = "Cyclist comfort"),
+        (name = "actions", description = "Navigation policies (DQN) and the HJ safety filter"),
         (name = "events", description = "Cyclist events"),
         (name = "artifacts", description = "Loaded artifacts"),
         (name = "pictures", description = "Figures"),
@@ -85,10 +88,13 @@ pub fn router(state: Shared) -> Router {
         .route("/v1/safety/value", post(api::safety::value))
         .route("/v1/safety/values", post(api::safety::values))
         .route("/v1/comfort/classify", post(api::comfort::classify))
+        .route("/v1/actions/recommend", post(api::actions::recommend))
+        .route("/v1/actions/recommendations", post(api::actions::recommendations))
         .route("/v1/events", get(api::events::list))
         .route("/v1/events/{id}", get(api::events::get))
         .route("/v1/artifacts", get(api::ops::artifacts))
         .route("/v1/pictures/value-slice", get(api::pictures::value_slice))
+        .route("/v1/pictures/event/{id}", get(api::pictures::event))
         .route("/healthz", get(api::ops::healthz))
         .route("/readyz", get(api::ops::readyz))
         .route("/metrics", get(api::ops::metrics))
@@ -100,6 +106,7 @@ pub fn router(state: Shared) -> Router {
     let writes = Router::new()
         .route("/v1/jobs", post(api::jobs::submit).get(api::jobs::list))
         .route("/v1/jobs/{id}", get(api::jobs::get))
+        .route("/v1/jobs/{id}/results", get(api::jobs::results))
         .route("/v1/jobs/{id}/cancel", post(api::jobs::cancel))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), auth::require_token));
     let docs = SwaggerUi::new("/docs").url("/docs/openapi.json", ApiDoc::openapi());

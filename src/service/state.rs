@@ -7,9 +7,11 @@ use anyhow::{Context, Result};
 use tokio::sync::{Notify, Semaphore};
 
 use super::metrics::Metrics;
+use crate::artifact::policy_artifact::{LoadedPolicy, load_policy};
 use crate::artifact::{self, ComfortModelMeta, ValueFunctionMeta};
 use crate::comfort::ComfortModel;
 use crate::config::{ComfortMapSource, Config, ValueFunctionName};
+use crate::nav::{NavSettings, PolicyName};
 use crate::reach::sets::InputBox;
 use crate::reach::{ReachProblem, ValueFunction};
 use crate::store::Store;
@@ -30,6 +32,10 @@ pub struct AppState {
     pub nominal: LoadedValue,
     /// The comfort-aware value function, when a comfort map is configured.
     pub comfort: Option<LoadedValue>,
+    /// The ONNX-served navigation policies (those whose value function is configured).
+    pub policies: Vec<LoadedPolicy>,
+    /// Navigation settings (actions, step, speeds) of the policies and the filter.
+    pub nav: NavSettings,
     /// The comfort model, when the map is learned.
     pub comfort_model: Option<(ComfortModel, ComfortModelMeta)>,
     /// The vehicle's control box (for the optimal safe control).
@@ -76,6 +82,23 @@ impl AppState {
         } else {
             None
         };
+        let mut policies = Vec::new();
+        for name in PolicyName::ALL {
+            let value = match name.value_function() {
+                ValueFunctionName::Nominal => Some(&nominal),
+                ValueFunctionName::Comfort => comfort.as_ref(),
+            };
+            let Some(value) = value else { continue };
+            let policy = load_policy(&dir, name, &config, &value.meta.npy_sha256)
+                .with_context(|| format!("loading the {} policy", name.as_str()))?;
+            // Warm the session.
+            policy
+                .q
+                .run(ndarray::Array2::<f32>::zeros((1, crate::nav::OBSERVATION)).view())
+                .context("warming a policy")?;
+            policies.push(policy);
+        }
+        let nav = NavSettings::from_config(&config);
         let store = Store::open(Path::new(&config.store.path)).await.context("opening the store")?;
         let vehicle = ReachProblem::from_config(&config).vehicle;
         let cpu = Arc::new(Semaphore::new(config.service.max_inflight_cpu));
@@ -84,6 +107,8 @@ impl AppState {
             config,
             nominal,
             comfort,
+            policies,
+            nav,
             comfort_model,
             vehicle,
             store,
@@ -92,6 +117,11 @@ impl AppState {
             token,
             job_wake: Arc::new(Notify::new()),
         })
+    }
+
+    /// A loaded policy.
+    pub fn policy(&self, name: PolicyName) -> Option<&LoadedPolicy> {
+        self.policies.iter().find(|p| p.meta.name == name)
     }
 
     /// The value function of a name, or `None` when not configured.

@@ -2,6 +2,7 @@
 //! `migrations/` applied on open. Repository functions take the pool or a connection so that
 //! they compose inside transactions; writes that must be atomic use `BEGIN IMMEDIATE`.
 
+pub mod evaluations;
 pub mod events;
 pub mod jobs;
 pub mod splits;

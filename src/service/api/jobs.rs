@@ -8,15 +8,26 @@ use axum_extra::extract::WithRejection;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
+use crate::config::ValueFunctionName;
+use crate::eval::EventRow;
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
+use crate::store::evaluations::{self, RunSummary};
 use crate::store::jobs::{self, JobRow};
 
 /// A job to run.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
-#[schema(example = json!({"kind": "import-spmd", "dir": "/data/spmd/april"}))]
+#[schema(example = json!({"kind": "evaluate"}))]
 pub enum JobRequest {
+    /// Table I on the held-out test events (human, fisac19, ours, ours + filter), stored as
+    /// an evaluation run; `GET /v1/jobs/{id}/results` gives the table and per-event rows.
+    Evaluate {
+        /// The value function that scores every row (default: `evaluation.scored_by`).
+        #[serde(default)]
+        #[schema(value_type = Option<String>, example = "comfort")]
+        scored_by: Option<ValueFunctionName>,
+    },
     /// Import the SPMD tables in a directory on the server.
     ImportSpmd {
         /// Directory holding DataFrontTargets, DataWsu and DataLane.
@@ -107,6 +118,15 @@ pub async fn submit(
     WithRejection(Json(req), _): WithRejection<Json<JobRequest>, ApiError>,
 ) -> Result<Response, ApiError> {
     let (kind, params) = match req {
+        JobRequest::Evaluate { scored_by } => {
+            if let Some(name) = scored_by.filter(|n| state.value(*n).is_none()) {
+                return Err(ApiError::invalid(
+                    "scored_by",
+                    format!("the {} value function is not configured", name.as_str()),
+                ));
+            }
+            ("evaluate", serde_json::json!({ "scored_by": scored_by }))
+        }
         JobRequest::ImportSpmd { dir } => {
             if !std::path::Path::new(&dir).is_dir() {
                 return Err(ApiError::invalid("dir", format!("`{dir}` is not a directory on the server")));
@@ -173,4 +193,57 @@ pub async fn cancel(
     let after = jobs::request_cancel(&state.store, &id).await.map_err(|e| ApiError::internal("canceling a job", e))?;
     let after = after.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
     Ok((StatusCode::ACCEPTED, Json(JobStatus::from(after))).into_response())
+}
+
+/// The results of a finished evaluation job.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct EvaluationResults {
+    /// The job.
+    pub job_id: String,
+    /// The stored evaluation run.
+    pub run_id: i64,
+    /// Table I, the timing and the Markdown table.
+    pub summary: RunSummary,
+    /// The value function that scored every row.
+    #[schema(value_type = String, example = "comfort")]
+    pub scored_by: ValueFunctionName,
+    /// The per-event rows (trajectories omitted; see `/v1/pictures/event/{id}`).
+    pub rows: Vec<EventRow>,
+}
+
+fn conflict(message: String) -> ApiError {
+    ApiError { status: StatusCode::CONFLICT, body: ErrorBody { code: "conflict".into(), message, field: None } }
+}
+
+/// Table I and the per-event rows of a succeeded evaluation job.
+#[utoipa::path(get, path = "/v1/jobs/{id}/results", tag = "jobs", params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "Table I and the per-event rows", body = EvaluationResults),
+        (status = 404, description = "No such job", body = ErrorBody),
+        (status = 409, description = "Not an evaluation job, or not (yet) succeeded", body = ErrorBody),
+    ))]
+pub async fn results(
+    State(state): State<Shared>,
+    WithRejection(Path(id), _): WithRejection<Path<String>, ApiError>,
+) -> Result<Json<EvaluationResults>, ApiError> {
+    let job = jobs::get(&state.store, &id).await.map_err(|e| ApiError::internal("reading a job", e))?;
+    let job = job.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
+    if job.kind != "evaluate" {
+        return Err(conflict(format!("job {id} is a {} job; only evaluate jobs have results", job.kind)));
+    }
+    if job.status != "succeeded" {
+        return Err(conflict(format!("job {id} is {}; results exist once it has succeeded", job.status)));
+    }
+    let result: serde_json::Value =
+        job.result.as_deref().and_then(|r| serde_json::from_str(r).ok()).unwrap_or(serde_json::Value::Null);
+    let run_id =
+        result["run_id"].as_i64().ok_or_else(|| ApiError::internal("reading a job", "no run id in its result"))?;
+    let run = evaluations::get_run(&state.store, run_id).await.map_err(|e| ApiError::internal("reading a run", e))?;
+    let run = run.ok_or_else(|| ApiError::internal("reading a run", format!("run {run_id} is missing")))?;
+    let summary: RunSummary =
+        serde_json::from_value(run.summary).map_err(|e| ApiError::internal("reading a run's summary", e))?;
+    let rows = evaluations::results(&state.store, run_id, None, false)
+        .await
+        .map_err(|e| ApiError::internal("reading a run's rows", e))?;
+    Ok(Json(EvaluationResults { job_id: id, run_id, summary, scored_by: run.scored_by, rows }))
 }

@@ -1,5 +1,6 @@
 //! One module per resource.
 
+pub mod actions;
 pub mod comfort;
 pub mod events;
 pub mod jobs;

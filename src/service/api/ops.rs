@@ -78,5 +78,14 @@ pub async fn artifacts(State(state): State<Shared>) -> Json<ArtifactsAnswer> {
         }
         out.push(ArtifactInfo { name: "comfort_model".into(), sha256: meta.onnx_sha256.clone(), sidecar });
     }
+    for p in &state.policies {
+        let mut sidecar = serde_json::to_value(&p.meta).unwrap_or_default();
+        sidecar.as_object_mut().map(|o| o.remove("config"));
+        out.push(ArtifactInfo {
+            name: format!("policy_{}", p.meta.name.as_str()),
+            sha256: p.meta.onnx_sha256.clone(),
+            sidecar,
+        });
+    }
     Json(ArtifactsAnswer { version: env!("CARGO_PKG_VERSION").into(), artifacts: out })
 }

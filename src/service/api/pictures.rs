@@ -1,15 +1,19 @@
-//! Pictures: value-function slices (the paper's Figure 1) as PNG or SVG.
+//! Pictures: value-function slices (the paper's Figure 1) and evaluated events (Figure 2) as
+//! PNG or SVG.
 
-use axum::extract::{Query, State};
+use axum::extract::{Path, Query, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum_extra::extract::WithRejection;
 use serde::Deserialize;
 use utoipa::{IntoParams, ToSchema};
 
+use crate::nav::Scenario;
+use crate::plot::event::{EventPicture, render_event};
 use crate::plot::value_slice::{SlicePanel, render_value_slice};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
+use crate::store::{evaluations, events};
 
 /// Picture formats.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, ToSchema)]
@@ -72,6 +76,72 @@ pub async fn value_slice(
     .await
     .map_err(|e| ApiError::internal("drawing a value slice", e))?
     .map_err(|e| ApiError::internal("drawing a value slice", e))?;
+    let content_type = if format == PictureFormat::Png { "image/png" } else { "image/svg+xml" };
+    Ok(([(header::CONTENT_TYPE, content_type)], bytes).into_response())
+}
+
+/// Which evaluation run and format.
+#[derive(Clone, Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+pub struct EventPictureQuery {
+    /// Evaluation run (default: the newest one holding the event).
+    pub run: Option<i64>,
+    /// `png` (default) or `svg`.
+    pub format: Option<PictureFormat>,
+}
+
+/// One evaluated event (the paper's Figure 2): the cyclist, the human driver, fisac19, ours
+/// and ours with the filter, dots every second, a star at the start, a circle at the goal.
+#[utoipa::path(get, path = "/v1/pictures/event/{id}", tag = "pictures",
+    params(("id" = i64, Path, description = "Event id"), EventPictureQuery),
+    responses(
+        (status = 200, description = "The picture", content_type = "image/png"),
+        (status = 400, description = "Bad query parameters", body = ErrorBody),
+        (status = 404, description = "No such event, or the event is in no evaluation run", body = ErrorBody),
+        (status = 429, description = "Overloaded", body = ErrorBody),
+    ))]
+pub async fn event(
+    State(state): State<Shared>,
+    WithRejection(Path(id), _): WithRejection<Path<i64>, ApiError>,
+    WithRejection(Query(q), _): WithRejection<Query<EventPictureQuery>, ApiError>,
+) -> Result<Response, ApiError> {
+    let stored = events::get(&state.store, id).await.map_err(|e| ApiError::internal("reading an event", e))?;
+    let stored = stored.ok_or_else(|| ApiError::not_found(format!("no event {id}")))?;
+    let run = match q.run {
+        Some(r) => Some(r),
+        None => evaluations::latest_run_with_event(&state.store, id)
+            .await
+            .map_err(|e| ApiError::internal("finding a run", e))?,
+    };
+    let rows = match run {
+        Some(r) => evaluations::results(&state.store, r, Some(id), true)
+            .await
+            .map_err(|e| ApiError::internal("reading a run's rows", e))?,
+        None => Vec::new(),
+    };
+    let Some(run) = run.filter(|_| !rows.is_empty()) else {
+        return Err(ApiError::not_found(format!("event {id} is in no evaluation run; submit an `evaluate` job")));
+    };
+    let scenario = Scenario::from_event(&stored.event, Some(id), &state.nav)
+        .ok_or_else(|| ApiError::not_found(format!("event {id} has too few samples")))?;
+    let format = q.format.unwrap_or_default();
+    let permit = state.cpu.clone().try_acquire_owned().map_err(|_| ApiError::overloaded())?;
+    let bytes = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<u8>> {
+        let _permit = permit;
+        let picture = EventPicture {
+            title: format!("Event {id} (evaluation run {run}): cyclist, human driver and policies"),
+            road: scenario.road,
+            goal_x: scenario.goal_x,
+            rows: &rows,
+        };
+        let dir = tempfile::tempdir()?;
+        let path = dir.path().join(if format == PictureFormat::Png { "event.png" } else { "event.svg" });
+        render_event(&path, &picture)?;
+        Ok(std::fs::read(&path)?)
+    })
+    .await
+    .map_err(|e| ApiError::internal("drawing an event", e))?
+    .map_err(|e| ApiError::internal("drawing an event", e))?;
     let content_type = if format == PictureFormat::Png { "image/png" } else { "image/svg+xml" };
     Ok(([(header::CONTENT_TYPE, content_type)], bytes).into_response())
 }

@@ -1,0 +1,413 @@
+//! Deep Q-learning (MODEL.md section 4) with candle: experience replay, a target network
+//! copied every `target_update` updates, Adam, MSE (or Huber) loss on
+//! `R + gamma * max_u' Q_target(s', u')` (or the Double DQN target), linear epsilon decay,
+//! all seeded.
+//!
+//! "Until convergence" is defined as: training stops at a plateau of the greedy return on
+//! the validation split (`patience` evaluations in a row without an improvement of more than
+//! `plateau_tolerance` over the best so far) or at the step budget, whichever comes first.
+//! The network kept is the best evaluated one, and why training stopped is recorded.
+
+use std::ops::ControlFlow;
+use std::time::Instant;
+
+use candle_core::{DType, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use ndarray::ArrayView2;
+use rand::seq::IndexedRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::env::{Ending, Episode, NavSettings, OBSERVATION, Scenario};
+use super::policy::{QFunction, greedy};
+use super::rollout::run_greedy;
+use crate::config::{DqnConfig, TdLoss};
+use crate::nn::Mlp;
+use crate::reach::ValueFunction;
+
+/// A ring buffer of transitions.
+struct Replay {
+    capacity: usize,
+    obs: Vec<f32>,
+    next: Vec<f32>,
+    action: Vec<u32>,
+    reward: Vec<f32>,
+    terminal: Vec<f32>,
+    len: usize,
+    pos: usize,
+}
+
+impl Replay {
+    fn new(capacity: usize) -> Self {
+        Self {
+            capacity,
+            obs: vec![0.0; capacity * OBSERVATION],
+            next: vec![0.0; capacity * OBSERVATION],
+            action: vec![0; capacity],
+            reward: vec![0.0; capacity],
+            terminal: vec![0.0; capacity],
+            len: 0,
+            pos: 0,
+        }
+    }
+
+    fn push(
+        &mut self,
+        obs: &[f32; OBSERVATION],
+        action: usize,
+        reward: f64,
+        next: &[f32; OBSERVATION],
+        terminal: bool,
+    ) {
+        let p = self.pos;
+        self.obs[p * OBSERVATION..(p + 1) * OBSERVATION].copy_from_slice(obs);
+        self.next[p * OBSERVATION..(p + 1) * OBSERVATION].copy_from_slice(next);
+        self.action[p] = action as u32;
+        self.reward[p] = reward as f32;
+        self.terminal[p] = f32::from(u8::from(terminal));
+        self.pos = (p + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+}
+
+/// One point of the training curves (at a validation evaluation).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    /// Environment steps so far.
+    pub step: usize,
+    /// Training episodes finished so far.
+    pub episodes: usize,
+    /// Mean return of the training episodes finished since the last point.
+    pub train_return: f64,
+    /// Mean TD loss of the updates since the last point.
+    pub loss: f64,
+    /// Exploration rate.
+    pub epsilon: f64,
+    /// Mean greedy return on the validation events.
+    pub validation_return: f64,
+    /// Fraction of validation episodes ending in a collision.
+    pub collision_rate: f64,
+    /// Fraction of validation episodes reaching the goal.
+    pub goal_rate: f64,
+    /// Fraction of validation episodes leaving the road.
+    pub off_road_rate: f64,
+}
+
+/// Why training stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StopReason {
+    /// The validation return reached a plateau.
+    Plateau,
+    /// The step budget was spent.
+    Budget,
+}
+
+/// What training measured.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainingSummary {
+    /// Why it stopped.
+    pub stop_reason: StopReason,
+    /// Environment steps taken.
+    pub env_steps: usize,
+    /// Gradient updates.
+    pub updates: usize,
+    /// Training episodes.
+    pub episodes: usize,
+    /// The step of the kept (best) network.
+    pub best_step: usize,
+    /// Its mean validation return.
+    pub best_validation_return: f64,
+    /// Wall time [s].
+    pub wall_time_s: f64,
+    /// Environment steps per second, updates included.
+    pub env_steps_per_s: f64,
+}
+
+/// A trained Q-network.
+pub struct TrainedQ {
+    /// The kept network.
+    pub net: Mlp,
+    /// The curves.
+    pub curve: Vec<CurvePoint>,
+    /// The summary.
+    pub summary: TrainingSummary,
+}
+
+/// Training progress, for bars.
+#[derive(Clone, Copy, Debug)]
+pub struct TrainProgress {
+    /// Environment steps so far.
+    pub step: usize,
+    /// The budget.
+    pub max_steps: usize,
+    /// The latest validation return.
+    pub validation_return: Option<f64>,
+}
+
+/// The data and settings of one training run.
+pub struct TrainingInput<'a> {
+    /// Training scenarios (episodes are drawn from them).
+    pub train: &'a [Scenario],
+    /// Validation scenarios (the plateau criterion and the kept network).
+    pub validation: &'a [Scenario],
+    /// The value function of the reward's safety term.
+    pub value: &'a ValueFunction,
+    /// Navigation settings.
+    pub nav: &'a NavSettings,
+    /// DQN settings.
+    pub dqn: &'a DqnConfig,
+}
+
+fn epsilon_at(dqn: &DqnConfig, step: usize) -> f64 {
+    let f = (step as f64 / dqn.epsilon_decay_steps.max(1) as f64).min(1.0);
+    dqn.epsilon_start + f * (dqn.epsilon_end - dqn.epsilon_start)
+}
+
+/// Mean greedy return and ending rates on `scenarios`.
+fn validate(q: &Mlp, scenarios: &[&Scenario], nav: &NavSettings, value: &ValueFunction) -> anyhow::Result<[f64; 4]> {
+    let results = run_greedy(q, scenarios, nav, value, None, false, |_| {})?;
+    let n = results.len().max(1) as f64;
+    let rate = |e: Ending| results.iter().filter(|r| r.ending == e).count() as f64 / n;
+    let mean = results.iter().map(|r| r.total_reward).sum::<f64>() / n;
+    Ok([mean, rate(Ending::Collision), rate(Ending::Goal), rate(Ending::OffRoad)])
+}
+
+/// One gradient step on a sampled minibatch; returns the loss.
+fn update(
+    online: &Mlp,
+    target: &Mlp,
+    opt: &mut AdamW,
+    replay: &Replay,
+    dqn: &DqnConfig,
+    rng: &mut ChaCha8Rng,
+) -> anyhow::Result<f32> {
+    let b = dqn.batch_size;
+    let idx: Vec<usize> = (0..b).map(|_| rng.random_range(0..replay.len)).collect();
+    let gather = |src: &[f32]| -> Vec<f32> {
+        idx.iter().flat_map(|&i| src[i * OBSERVATION..(i + 1) * OBSERVATION].iter().copied()).collect()
+    };
+    let obs = online.tensor(gather(&replay.obs), OBSERVATION)?;
+    let next = online.tensor(gather(&replay.next), OBSERVATION)?;
+    let next_q = target.forward(&next)?;
+    let next_value = if dqn.double {
+        let best = online.forward(&next)?.argmax_keepdim(1)?;
+        next_q.gather(&best, 1)?.squeeze(1)?
+    } else {
+        next_q.max(1)?
+    };
+    let next_value = next_value.to_vec1::<f32>()?;
+    let gamma = dqn.gamma as f32;
+    let targets: Vec<f32> = idx
+        .iter()
+        .zip(&next_value)
+        .map(|(&i, &nv)| replay.reward[i] + gamma * (1.0 - replay.terminal[i]) * nv)
+        .collect();
+    let device = online.device();
+    let targets = Tensor::from_vec(targets, b, device)?;
+    let actions = Tensor::from_vec(idx.iter().map(|&i| replay.action[i]).collect::<Vec<u32>>(), (b, 1), device)?;
+    let q = online.forward(&obs)?.gather(&actions, 1)?.squeeze(1)?;
+    let err = (q - targets)?;
+    let loss = match dqn.loss {
+        TdLoss::Mse => err.sqr()?.mean_all()?,
+        TdLoss::Huber => {
+            // 0.5 min(|e|, 1)^2 + (|e| - min(|e|, 1)).
+            let abs = err.abs()?;
+            let small = abs.clamp(0f32, 1f32)?;
+            ((small.sqr()? * 0.5)? + (abs - &small)?)?.mean_all()?
+        }
+    };
+    opt.backward_step(&loss)?;
+    Ok(loss.to_dtype(DType::F32)?.to_scalar::<f32>()?)
+}
+
+/// Trains a Q-network. `progress` is called every 1000 steps and at every evaluation;
+/// returning `Break` stops training (the best network so far is returned).
+pub fn train(
+    input: &TrainingInput<'_>,
+    mut progress: impl FnMut(TrainProgress) -> ControlFlow<()>,
+) -> anyhow::Result<TrainedQ> {
+    let started = Instant::now();
+    let (nav, dqn) = (input.nav, input.dqn);
+    anyhow::ensure!(!input.train.is_empty(), "no training scenarios");
+    anyhow::ensure!(!input.validation.is_empty(), "no validation scenarios");
+    let mut widths = vec![OBSERVATION];
+    widths.extend_from_slice(&dqn.hidden);
+    widths.push(nav.actions.len());
+    let online = Mlp::new(&widths, dqn.seed)?;
+    let target = online.try_clone()?;
+    let params = ParamsAdamW { lr: dqn.learning_rate, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 };
+    let mut opt = AdamW::new(online.vars(), params)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(dqn.seed ^ 0x5151_d0d0_a5a5_7e7e);
+    let mut replay = Replay::new(dqn.replay_capacity);
+    let validation: Vec<&Scenario> = input.validation.iter().take(dqn.validation_events).collect();
+
+    let mut curve = Vec::new();
+    let mut best: Option<(f64, usize, Mlp)> = None;
+    let mut since_best = 0;
+    let (mut updates, mut episodes) = (0usize, 0usize);
+    let (mut loss_sum, mut loss_n, mut ret_sum, mut ret_n) = (0.0f64, 0usize, 0.0f64, 0usize);
+    let mut stop = StopReason::Budget;
+    let mut episode = Episode::new(input.train.choose(&mut rng).expect("not empty"), nav, input.value);
+    let mut episode_return = 0.0;
+    let mut steps = 0;
+    while steps < dqn.max_steps {
+        steps += 1;
+        let eps = epsilon_at(dqn, steps);
+        let obs = episode.raw_observation().normalised();
+        let action = if rng.random::<f64>() < eps {
+            rng.random_range(0..nav.actions.len())
+        } else {
+            let q = online.q_values(ArrayView2::from_shape((1, OBSERVATION), &obs)?)?;
+            greedy(q.as_slice().expect("contiguous"))
+        };
+        let record = episode.step(nav.actions.get(action));
+        let reward = record.reward.total();
+        episode_return += reward;
+        let next = episode.raw_observation().normalised();
+        replay.push(&obs, action, reward, &next, episode.ending().is_some_and(Ending::is_terminal));
+        if episode.ending().is_some() {
+            episodes += 1;
+            ret_sum += episode_return;
+            ret_n += 1;
+            episode_return = 0.0;
+            episode = Episode::new(input.train.choose(&mut rng).expect("not empty"), nav, input.value);
+        }
+        if steps >= dqn.learning_starts && replay.len >= dqn.batch_size && steps % dqn.train_every == 0 {
+            loss_sum += f64::from(update(&online, &target, &mut opt, &replay, dqn, &mut rng)?);
+            loss_n += 1;
+            updates += 1;
+            if updates % dqn.target_update == 0 {
+                target.copy_from(&online)?;
+            }
+        }
+        let evaluate = steps % dqn.eval_every == 0 || steps == dqn.max_steps;
+        if evaluate {
+            let [val, collision_rate, goal_rate, off_road_rate] = validate(&online, &validation, nav, input.value)?;
+            curve.push(CurvePoint {
+                step: steps,
+                episodes,
+                train_return: if ret_n > 0 { ret_sum / ret_n as f64 } else { f64::NAN },
+                loss: if loss_n > 0 { loss_sum / loss_n as f64 } else { f64::NAN },
+                epsilon: eps,
+                validation_return: val,
+                collision_rate,
+                goal_rate,
+                off_road_rate,
+            });
+            (loss_sum, loss_n, ret_sum, ret_n) = (0.0, 0, 0.0, 0);
+            let improved = best.as_ref().is_none_or(|(b, _, _)| val > b + dqn.plateau_tolerance);
+            if improved {
+                best = Some((val, steps, online.try_clone()?));
+                since_best = 0;
+            } else {
+                // A better but not significantly better network is still the one kept.
+                if best.as_ref().is_some_and(|(b, _, _)| val > *b) {
+                    best = Some((val, steps, online.try_clone()?));
+                }
+                since_best += 1;
+                // Exploration must have decayed before a plateau counts.
+                if since_best >= dqn.patience && steps >= dqn.epsilon_decay_steps {
+                    stop = StopReason::Plateau;
+                }
+            }
+        }
+        if (steps % 1000 == 0 || evaluate)
+            && progress(TrainProgress {
+                step: steps,
+                max_steps: dqn.max_steps,
+                validation_return: curve.last().map(|c| c.validation_return),
+            })
+            .is_break()
+        {
+            anyhow::bail!("training was cancelled at step {steps}");
+        }
+        if stop == StopReason::Plateau {
+            break;
+        }
+    }
+    let (best_val, best_step, net) = best.ok_or_else(|| anyhow::anyhow!("training ended before any evaluation"))?;
+    let wall = started.elapsed().as_secs_f64();
+    Ok(TrainedQ {
+        net,
+        curve,
+        summary: TrainingSummary {
+            stop_reason: stop,
+            env_steps: steps,
+            updates,
+            episodes,
+            best_step,
+            best_validation_return: best_val,
+            wall_time_s: wall,
+            env_steps_per_s: steps as f64 / wall.max(1e-9),
+        },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::nav::env::{AvState, Road};
+    use crate::reach::grid::{Axis, Grid};
+
+    /// Episodes where the cyclist is 30 m ahead riding away faster than the AV can reach:
+    /// the best policy drives to the goal at full acceleration, straight.
+    fn scenarios(n: usize, seed: u64) -> Vec<Scenario> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| {
+                let v = rng.random_range(6.0..10.0);
+                let times: Vec<f64> = (0..=30).map(|i| i as f64 * 0.1).collect();
+                let cyclist = times.iter().map(|&t| [40.0 + 30.0 * t, 0.0, 30.0]).collect();
+                let human = times.iter().map(|&t| AvState { x: v * t, y: 0.0, v, yaw: 0.0 }).collect();
+                let road = Road { left_line: 1.75, right_line: -1.75, left_limit: 5.25 };
+                Scenario::from_tracks(times, cyclist, human, road, 16.0)
+            })
+            .collect()
+    }
+
+    fn settings() -> (NavSettings, DqnConfig, ValueFunction) {
+        let mut config = Config::quick();
+        config.dqn.max_steps = 3000;
+        config.dqn.eval_every = 1000;
+        config.dqn.patience = 100;
+        config.dqn.learning_starts = 200;
+        config.dqn.epsilon_decay_steps = 1500;
+        let grid = Grid::new([Axis::new(-20.0, 40.0, 13), Axis::new(-10.0, 10.0, 5), Axis::new(-4.0, 4.0, 5)]);
+        let vf = ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32));
+        (NavSettings::from_config(&config), config.dqn, vf)
+    }
+
+    #[test]
+    fn training_is_reproducible_and_learns_to_reach_the_goal() {
+        let (nav, dqn, vf) = settings();
+        let train_set = scenarios(20, 1);
+        let val_set = scenarios(8, 2);
+        let input = TrainingInput { train: &train_set, validation: &val_set, value: &vf, nav: &nav, dqn: &dqn };
+        let a = train(&input, |_| ControlFlow::Continue(())).unwrap();
+        let b = train(&input, |_| ControlFlow::Continue(())).unwrap();
+        assert_eq!(a.curve, b.curve, "same seed, same curves");
+        // The kept network is the best evaluated one, and it has learned to drive to the goal
+        // 24-30 m away (the early, exploring network weaves off the 7 m road half the time).
+        let refs: Vec<&Scenario> = val_set.iter().collect();
+        let [ret, collisions, goals, _] = validate(&a.net, &refs, &nav, &vf).unwrap();
+        assert_eq!(a.summary.stop_reason, StopReason::Budget);
+        assert!((ret - a.summary.best_validation_return).abs() < 1e-9);
+        assert!(a.curve.iter().all(|c| c.validation_return <= ret));
+        assert_eq!((goals, collisions), (1.0, 0.0), "{:?}", a.curve);
+        assert!(ret > a.curve[0].validation_return + 10.0, "{:?}", a.curve);
+        assert!(a.curve.iter().all(|c| c.loss.is_finite()));
+    }
+
+    #[test]
+    fn epsilon_decays_linearly_to_its_floor() {
+        let (_, dqn, _) = settings();
+        assert_eq!(epsilon_at(&dqn, 0), dqn.epsilon_start);
+        assert!(
+            (epsilon_at(&dqn, dqn.epsilon_decay_steps / 2) - 0.5 * (dqn.epsilon_start + dqn.epsilon_end)).abs() < 1e-3
+        );
+        assert!((epsilon_at(&dqn, 10 * dqn.epsilon_decay_steps) - dqn.epsilon_end).abs() < 1e-12);
+    }
+}

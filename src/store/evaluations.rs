@@ -1,0 +1,242 @@
+//! Evaluation runs: the configuration, which value function scored them, Table I (as the
+//! run's summary) and the per-event rows with their trajectories.
+
+use serde::{Deserialize, Serialize};
+use sqlx::Row;
+use utoipa::ToSchema;
+
+use super::{Store, StoreError};
+use crate::config::ValueFunctionName;
+use crate::eval::{EvalPolicy, EventRow, TableRow};
+use crate::nav::Ending;
+
+/// A stored run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RunRecord {
+    /// Run id.
+    pub id: i64,
+    /// When it was stored.
+    pub created_at: String,
+    /// The value function that scored every row.
+    pub scored_by: ValueFunctionName,
+    /// Table I, the policies that could not be run, the timing.
+    #[schema(value_type = Object)]
+    pub summary: serde_json::Value,
+}
+
+/// What a run's summary holds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RunSummary {
+    /// Table I.
+    pub table: Vec<TableRow>,
+    /// Rows that could not be run (an untrained policy).
+    pub missing: Vec<EvalPolicy>,
+    /// Bootstrap resamples of the intervals.
+    pub bootstrap: usize,
+    /// Test events evaluated.
+    pub events: usize,
+    /// Wall time of the evaluation [s].
+    pub wall_time_s: f64,
+    /// Table I as Markdown.
+    pub markdown: String,
+}
+
+fn ending_str(e: Ending) -> &'static str {
+    match e {
+        Ending::Goal => "goal",
+        Ending::Collision => "collision",
+        Ending::OffRoad => "off-road",
+        Ending::TimeLimit => "time-limit",
+    }
+}
+
+fn parse_ending(s: &str) -> Result<Ending, StoreError> {
+    Ok(match s {
+        "goal" => Ending::Goal,
+        "collision" => Ending::Collision,
+        "off-road" => Ending::OffRoad,
+        "time-limit" => Ending::TimeLimit,
+        other => return Err(StoreError::Corrupt(format!("unknown ending `{other}`"))),
+    })
+}
+
+/// Stores a run and its rows in one transaction; returns the run id.
+pub async fn save(
+    store: &Store,
+    config: &serde_json::Value,
+    scored_by: ValueFunctionName,
+    summary: &RunSummary,
+    rows: &[EventRow],
+) -> Result<i64, StoreError> {
+    let mut tx = store.pool().begin().await?;
+    let summary = serde_json::to_string(summary).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+    let id: i64 =
+        sqlx::query_scalar("INSERT INTO evaluation_runs (config, scored_by, summary) VALUES (?, ?, ?) RETURNING id")
+            .bind(config.to_string())
+            .bind(scored_by.as_str())
+            .bind(summary)
+            .fetch_one(&mut *tx)
+            .await?;
+    for r in rows {
+        let trajectory = serde_json::to_string(&r.trajectory).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+        sqlx::query(
+            "INSERT INTO evaluation_results (run_id, event_id, policy, safety_factor, unsafe_steps, steps, time_to_goal_s, \
+             collisions, goal_reached, filter_interventions, trajectory, ending, time_counted_s, outside_steps) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(id)
+        .bind(r.event_id)
+        .bind(r.policy.as_str())
+        .bind(r.safety_factor)
+        .bind(r.unsafe_steps as i64)
+        .bind(r.steps as i64)
+        .bind(r.time_to_goal_s)
+        .bind(r.collisions as i64)
+        .bind(r.goal_reached)
+        .bind(r.filter_interventions as i64)
+        .bind(trajectory)
+        .bind(ending_str(r.ending))
+        .bind(r.time_counted_s)
+        .bind(r.outside_steps as i64)
+        .execute(&mut *tx)
+        .await?;
+    }
+    tx.commit().await?;
+    Ok(id)
+}
+
+fn run_record(row: &sqlx::sqlite::SqliteRow) -> Result<RunRecord, StoreError> {
+    let scored_by = match row.try_get::<String, _>("scored_by")?.as_str() {
+        "nominal" => ValueFunctionName::Nominal,
+        "comfort" => ValueFunctionName::Comfort,
+        other => return Err(StoreError::Corrupt(format!("unknown value function `{other}`"))),
+    };
+    let summary: Option<String> = row.try_get("summary")?;
+    Ok(RunRecord {
+        id: row.try_get("id")?,
+        created_at: row.try_get("created_at")?,
+        scored_by,
+        summary: match summary {
+            Some(s) => serde_json::from_str(&s).map_err(|e| StoreError::Corrupt(e.to_string()))?,
+            None => serde_json::Value::Null,
+        },
+    })
+}
+
+/// One run.
+pub async fn get_run(store: &Store, id: i64) -> Result<Option<RunRecord>, StoreError> {
+    let row = sqlx::query("SELECT id, created_at, scored_by, summary FROM evaluation_runs WHERE id = ?")
+        .bind(id)
+        .fetch_optional(store.pool())
+        .await?;
+    row.as_ref().map(run_record).transpose()
+}
+
+/// Runs, newest first: the total and one page.
+pub async fn list_runs(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<RunRecord>), StoreError> {
+    let total: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM evaluation_runs").fetch_one(store.pool()).await?;
+    let rows =
+        sqlx::query("SELECT id, created_at, scored_by, summary FROM evaluation_runs ORDER BY id DESC LIMIT ? OFFSET ?")
+            .bind(limit)
+            .bind(offset)
+            .fetch_all(store.pool())
+            .await?;
+    Ok((total, rows.iter().map(run_record).collect::<Result<_, _>>()?))
+}
+
+/// The rows of a run (optionally of one event), in event and table order; trajectories only
+/// when asked for.
+pub async fn results(
+    store: &Store,
+    run_id: i64,
+    event_id: Option<i64>,
+    with_trajectories: bool,
+) -> Result<Vec<EventRow>, StoreError> {
+    let rows = sqlx::query(
+        "SELECT event_id, policy, safety_factor, unsafe_steps, steps, time_to_goal_s, collisions, goal_reached, \
+         filter_interventions, trajectory, ending, time_counted_s, outside_steps FROM evaluation_results \
+         WHERE run_id = ? AND (? IS NULL OR event_id = ?) ORDER BY event_id",
+    )
+    .bind(run_id)
+    .bind(event_id)
+    .bind(event_id)
+    .fetch_all(store.pool())
+    .await?;
+    let mut out = Vec::with_capacity(rows.len());
+    for row in &rows {
+        let policy: String = row.try_get("policy")?;
+        let policy =
+            EvalPolicy::parse(&policy).ok_or_else(|| StoreError::Corrupt(format!("unknown policy `{policy}`")))?;
+        let trajectory = if with_trajectories {
+            let text: Option<String> = row.try_get("trajectory")?;
+            match text {
+                Some(t) => serde_json::from_str(&t).map_err(|e| StoreError::Corrupt(e.to_string()))?,
+                None => Vec::new(),
+            }
+        } else {
+            Vec::new()
+        };
+        out.push(EventRow {
+            event_id: row.try_get("event_id")?,
+            policy,
+            safety_factor: row.try_get("safety_factor")?,
+            unsafe_steps: row.try_get::<i64, _>("unsafe_steps")? as usize,
+            steps: row.try_get::<i64, _>("steps")? as usize,
+            time_to_goal_s: row.try_get("time_to_goal_s")?,
+            time_counted_s: row.try_get("time_counted_s")?,
+            collisions: row.try_get::<i64, _>("collisions")? as usize,
+            goal_reached: row.try_get("goal_reached")?,
+            ending: parse_ending(&row.try_get::<String, _>("ending")?)?,
+            filter_interventions: row.try_get::<i64, _>("filter_interventions")? as usize,
+            outside_steps: row.try_get::<i64, _>("outside_steps")? as usize,
+            trajectory,
+        });
+    }
+    out.sort_by_key(|r| (r.event_id, EvalPolicy::ALL.iter().position(|p| *p == r.policy)));
+    Ok(out)
+}
+
+/// The rows as CSV (no trajectories).
+pub fn to_csv(rows: &[EventRow]) -> Result<String, csv::Error> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record([
+        "event_id",
+        "policy",
+        "safety_factor",
+        "unsafe_steps",
+        "steps",
+        "time_to_goal_s",
+        "time_counted_s",
+        "collisions",
+        "goal_reached",
+        "ending",
+        "filter_interventions",
+        "outside_steps",
+    ])?;
+    for r in rows {
+        w.write_record([
+            r.event_id.to_string(),
+            r.policy.as_str().to_owned(),
+            format!("{:.6}", r.safety_factor),
+            r.unsafe_steps.to_string(),
+            r.steps.to_string(),
+            r.time_to_goal_s.map_or(String::new(), |t| format!("{t:.2}")),
+            format!("{:.2}", r.time_counted_s),
+            r.collisions.to_string(),
+            u8::from(r.goal_reached).to_string(),
+            ending_str(r.ending).to_owned(),
+            r.filter_interventions.to_string(),
+            r.outside_steps.to_string(),
+        ])?;
+    }
+    let bytes = w.into_inner().map_err(|e| e.into_error())?;
+    Ok(String::from_utf8(bytes).expect("CSV of UTF-8 fields is UTF-8"))
+}
+
+/// The newest run that evaluated `event_id`.
+pub async fn latest_run_with_event(store: &Store, event_id: i64) -> Result<Option<i64>, StoreError> {
+    Ok(sqlx::query_scalar("SELECT MAX(run_id) FROM evaluation_results WHERE event_id = ?")
+        .bind(event_id)
+        .fetch_one(store.pool())
+        .await?)
+}
