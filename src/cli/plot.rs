@@ -25,8 +25,9 @@ pub enum PlotCommand {
     /// One evaluated event (the paper's Figure 2): the cyclist, the human driver, fisac19,
     /// ours and ours with the filter, from the newest evaluation run holding the event.
     Event {
-        /// The event's id in the store (`cyclesafe evaluate` lists the test events' rows).
-        id: i64,
+        /// The event's id in the store (default: the newest run's event where the human
+        /// driver spent most states in the unsafe set).
+        id: Option<i64>,
         /// The evaluation run (default: the newest one holding the event).
         #[arg(long)]
         run: Option<i64>,
@@ -72,10 +73,14 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
             Ok(())
         }
         PlotCommand::Event { id, run, out } => {
+            let (id, run) = match id {
+                Some(id) => (*id, *run),
+                None => most_unsafe_human_event(config, *run)?,
+            };
             let path =
                 out.clone().unwrap_or_else(|| config.artifacts_dir().join("plots").join(format!("event_{id}.png")));
             ensure_parent(&path)?;
-            let run_id = plot_event(config, *id, *run, &path)?;
+            let run_id = plot_event(config, id, run, &path)?;
             println!("wrote {} (event {id} of evaluation run {run_id})", path.display());
             Ok(())
         }
@@ -93,6 +98,32 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// The event of run `run` (default: the newest) where the human driver spent the most states
+/// in the unsafe set, and the run.
+fn most_unsafe_human_event(config: &Config, run: Option<i64>) -> Result<(i64, Option<i64>)> {
+    use crate::store::{Store, evaluations};
+    let store_path = std::path::Path::new(&config.store.path);
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    runtime.block_on(async {
+        let store = Store::open(store_path).await?;
+        let run = match run {
+            Some(r) => Some(r),
+            None => evaluations::list_runs(&store, 1, 0).await?.1.first().map(|r| r.id),
+        };
+        let rows = match run {
+            Some(r) => evaluations::results(&store, r, None, false).await?,
+            None => Vec::new(),
+        };
+        store.close().await;
+        let human = rows.iter().filter(|r| r.policy == crate::eval::EvalPolicy::Human);
+        let best = human.max_by_key(|r| (r.unsafe_steps, -r.event_id));
+        let best = best.with_context(|| {
+            format!("no evaluation run in {}; run `cyclesafe evaluate` first", store_path.display())
+        })?;
+        anyhow::Ok((best.event_id, run))
+    })
 }
 
 /// Draws event `id` of run `run` (default: the newest holding it) to `path`; returns the run.

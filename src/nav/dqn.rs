@@ -223,8 +223,21 @@ fn update(
 }
 
 /// Trains a Q-network. `progress` is called every 1000 steps and at every evaluation;
-/// returning `Break` stops training (the best network so far is returned).
+/// returning `Break` cancels training.
+///
+/// The networks are small: candle's multi-threaded matrix products cost more in
+/// synchronisation than they gain (measured: 586 against 2214 environment steps/s on two
+/// cores), so training runs on a one-thread pool of its own; two policies train at once on
+/// two threads instead.
 pub fn train(
+    input: &TrainingInput<'_>,
+    progress: impl FnMut(TrainProgress) -> ControlFlow<()> + Send,
+) -> anyhow::Result<TrainedQ> {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    pool.install(|| train_here(input, progress))
+}
+
+fn train_here(
     input: &TrainingInput<'_>,
     mut progress: impl FnMut(TrainProgress) -> ControlFlow<()>,
 ) -> anyhow::Result<TrainedQ> {

@@ -57,8 +57,7 @@ where
     let human = p.rows.iter().find(|r| r.policy == EvalPolicy::Human);
     let Some(human) = human else { bail!("the event has no human-driver row") };
     // Tracks: (policy or cyclist, points (t, x, y)).
-    let mut tracks: Vec<Track> =
-        vec![(None, human.trajectory.iter().map(|q| (q[0], q[3], q[4])).collect())];
+    let mut tracks: Vec<Track> = vec![(None, human.trajectory.iter().map(|q| (q[0], q[3], q[4])).collect())];
     for r in p.rows {
         tracks.push((Some(r.policy), r.trajectory.iter().map(|q| (q[0], q[1], q[2])).collect()));
     }
