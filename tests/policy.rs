@@ -80,26 +80,32 @@ fn policy_artifact_round_trip_and_tampering() {
         curve: &t.curve,
     };
     write_policy(dir.path(), &config, &write).unwrap();
-    let loaded = load_policy(dir.path(), PolicyName::Ours, &config, "abc").unwrap();
+    let loaded = load_policy(dir.path(), PolicyName::Ours, &config, "abc", None).unwrap();
     assert_eq!(loaded.meta.actions.len(), nav.actions.len());
     assert_eq!(read_curve(dir.path(), PolicyName::Ours).unwrap(), t.curve);
     // Another value function, another configuration, a missing file, a changed byte.
     assert!(matches!(
-        load_policy(dir.path(), PolicyName::Ours, &config, "def"),
+        load_policy(dir.path(), PolicyName::Ours, &config, "def", None),
         Err(ArtifactError::ConfigMismatch { .. })
     ));
     let mut other = config.clone();
     other.dqn.gamma = 0.9;
-    let err = load_policy(dir.path(), PolicyName::Ours, &other, "abc").unwrap_err();
+    let err = load_policy(dir.path(), PolicyName::Ours, &other, "abc", None).unwrap_err();
     assert!(err.to_string().contains("dqn.gamma"), "{err}");
-    assert!(matches!(load_policy(dir.path(), PolicyName::Fisac19, &config, "abc"), Err(ArtifactError::Missing { .. })));
+    assert!(matches!(
+        load_policy(dir.path(), PolicyName::Fisac19, &config, "abc", None),
+        Err(ArtifactError::Missing { .. })
+    ));
+    // Events other than those it was trained on.
+    let err = load_policy(dir.path(), PolicyName::Ours, &config, "abc", Some("other")).unwrap_err();
+    assert!(err.to_string().contains("training events: fp -> other"), "{err}");
     let path = dir.path().join("policy_ours.onnx");
     let mut bytes = std::fs::read(&path).unwrap();
     let last = bytes.len() - 1;
     bytes[last] ^= 0x55;
     std::fs::write(&path, bytes).unwrap();
     assert!(matches!(
-        load_policy(dir.path(), PolicyName::Ours, &config, "abc"),
+        load_policy(dir.path(), PolicyName::Ours, &config, "abc", None),
         Err(ArtifactError::HashMismatch { .. })
     ));
 }

@@ -222,18 +222,18 @@ fn http(port: u16, request: &str) -> String {
     out
 }
 
-#[test]
-fn real_server_on_port_0_answers_and_shuts_down_on_sigterm() {
-    let root = &fixture().root;
+/// Starts the real binary on 127.0.0.1 port 0 with the quick profile and `overrides`;
+/// returns the child and its port.
+fn spawn_server(overrides: &[String], cwd: &Path) -> (std::process::Child, u16) {
     let mut args: Vec<String> = vec!["--profile".into(), "quick".into()];
-    for o in overrides(root) {
+    for o in overrides {
         args.push("--set".into());
-        args.push(o);
+        args.push(o.clone());
     }
     args.extend(["serve".into(), "--bind".into(), "127.0.0.1:0".into()]);
     let mut child = Command::new(env!("CARGO_BIN_EXE_cyclesafe"))
         .args(&args)
-        .current_dir(root)
+        .current_dir(cwd)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -241,7 +241,26 @@ fn real_server_on_port_0_answers_and_shuts_down_on_sigterm() {
     let mut line = String::new();
     BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
     let port: u16 = line.trim().rsplit(':').next().unwrap().parse().unwrap_or_else(|_| panic!("{line}"));
-    let health = http(port, "GET /healthz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n");
+    (child, port)
+}
+
+/// SIGTERM: graceful shutdown, exit code 0.
+fn stop(mut child: std::process::Child) {
+    let status = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status().unwrap();
+    assert!(status.success());
+    let exit = child.wait().unwrap();
+    assert!(exit.success(), "{exit:?}");
+}
+
+fn get(port: u16, path: &str) -> String {
+    http(port, &format!("GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"))
+}
+
+#[test]
+fn real_server_on_port_0_answers_and_shuts_down_on_sigterm() {
+    let root = &fixture().root;
+    let (child, port) = spawn_server(&overrides(root), root);
+    let health = get(port, "/healthz");
     assert!(health.starts_with("HTTP/1.1 200") && health.contains("x-request-id"), "{health}");
     let body = r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5}}"#;
     let req = format!(
@@ -250,11 +269,50 @@ fn real_server_on_port_0_answers_and_shuts_down_on_sigterm() {
     );
     let resp = http(port, &req);
     assert!(resp.starts_with("HTTP/1.1 200") && resp.contains("\"inside\":true"), "{resp}");
-    // SIGTERM: graceful shutdown, exit code 0.
-    let status = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status().unwrap();
-    assert!(status.success());
-    let exit = child.wait().unwrap();
-    assert!(exit.success(), "{exit:?}");
+    stop(child);
+}
+
+#[test]
+fn an_interrupted_evaluation_job_runs_after_a_real_restart_and_its_result_survives_the_next() {
+    // A store of its own, with the quick profile's events.
+    let dir = tempfile::tempdir().unwrap();
+    let mut o = overrides(&fixture().root);
+    o[1] = format!("store.path={:?}", dir.path().join("s.sqlite").display().to_string());
+    let mut args: Vec<String> = vec!["--profile".into(), "quick".into()];
+    for x in &o {
+        args.extend(["--set".into(), x.clone()]);
+    }
+    args.extend(["data".into(), "ensure".into()]);
+    let out = Command::new(env!("CARGO_BIN_EXE_cyclesafe")).args(&args).current_dir(dir.path()).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // What a killed server leaves behind: an evaluation job marked processing.
+    let id = tokio::runtime::Runtime::new().unwrap().block_on(async {
+        let store = cyclesafe::store::Store::open(&dir.path().join("s.sqlite")).await.unwrap();
+        let id = cyclesafe::store::jobs::create(&store, "evaluate", &json!({"scored_by": null})).await.unwrap();
+        let claimed = cyclesafe::store::jobs::claim_next(&store).await.unwrap().unwrap();
+        assert_eq!(claimed.status, "processing");
+        store.close().await;
+        id
+    });
+    let (child, port) = spawn_server(&o, dir.path());
+    let mut status = String::new();
+    for _ in 0..300 {
+        status = get(port, &format!("/v1/jobs/{id}"));
+        if status.contains("\"status\":\"succeeded\"") || status.contains("\"status\":\"failed\"") {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    assert!(status.contains("\"status\":\"succeeded\""), "{status}");
+    let first = get(port, &format!("/v1/jobs/{id}/results"));
+    assert!(first.starts_with("HTTP/1.1 200") && first.contains("ours+filter"), "{first}");
+    stop(child);
+    // After another restart the finished result is intact.
+    let (child, port) = spawn_server(&o, dir.path());
+    let again = get(port, &format!("/v1/jobs/{id}/results"));
+    let body = |r: &str| r.split("\r\n\r\n").nth(1).map(str::to_owned);
+    assert_eq!(body(&again), body(&first));
+    stop(child);
 }
 
 /// A state over the fixture's artifacts and a fresh, empty store of its own.

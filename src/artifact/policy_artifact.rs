@@ -16,8 +16,9 @@ use crate::nav::env::{OBSERVATION, OBSERVATION_SCALE};
 use crate::nav::{ActionSet, PolicyName};
 use crate::onnx::OnnxMlp;
 
-/// Sidecar format version.
-pub const POLICY_FORMAT_VERSION: u32 = 1;
+/// Sidecar format version (2: off-grid values in the reward are extrapolated, not clamped;
+/// policies of version 1 are retrained).
+pub const POLICY_FORMAT_VERSION: u32 = 2;
 /// The ONNX input name.
 pub const INPUT: &str = "observation";
 /// The ONNX output name.
@@ -176,16 +177,18 @@ pub struct LoadedPolicy {
 }
 
 /// Loads a policy, verifying the hash, the configuration and the value function it was
-/// trained with.
+/// trained with and, when given, the fingerprint of the events (the evaluation passes it, so
+/// that no policy is scored on events it may have been trained on).
 pub fn load_policy(
     dir: &Path,
     name: PolicyName,
     config: &Config,
     value_sha256: &str,
+    data_fingerprint: Option<&str>,
 ) -> Result<LoadedPolicy, ArtifactError> {
     let [onnx_path, _, _] = policy_paths(dir, name);
     let meta = read_policy_meta(dir, name)?;
-    check_policy_meta(&meta, config, value_sha256, None, dir)?;
+    check_policy_meta(&meta, config, value_sha256, data_fingerprint, dir)?;
     let bytes = std::fs::read(&onnx_path).map_err(io_error(&onnx_path))?;
     let actual = format!("{:x}", Sha256::digest(&bytes));
     if actual != meta.onnx_sha256 {

@@ -342,8 +342,9 @@ fn bench_policy(config: &Config, steps: usize, batches: &[usize], seconds: f64) 
     println!();
     let dir = config.artifacts_dir();
     let sha = super::policy_step::value_sha(config, crate::nav::PolicyName::Fisac19)?;
-    let policy = crate::artifact::policy_artifact::load_policy(dir, crate::nav::PolicyName::Fisac19, config, &sha)
-        .context("the benchmark runs the precomputed fisac19 policy")?;
+    let policy =
+        crate::artifact::policy_artifact::load_policy(dir, crate::nav::PolicyName::Fisac19, config, &sha, None)
+            .context("the benchmark runs the precomputed fisac19 policy")?;
     let pool = 8192;
     let obs = Array2::from_shape_fn((pool, OBSERVATION), |_| rng.random_range(-2.0f32..2.0));
     println!(

@@ -5,7 +5,6 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use sha2::{Digest, Sha256};
 
 use crate::artifact::comfort_artifact::{check_comfort_meta, read_comfort_meta};
 use crate::artifact::{self, ComfortModelMeta};
@@ -33,14 +32,8 @@ pub(crate) fn load_splits(config: &Config) -> Result<[Vec<StoredEvent>; 3]> {
 
 /// sha256 over the splits' natural keys: which events a model was trained on.
 pub(crate) fn fingerprint(splits: &[Vec<StoredEvent>; 3]) -> String {
-    let mut h = Sha256::new();
-    for (name, events) in ["train", "validation", "test"].iter().zip(splits) {
-        for e in events {
-            let e = &e.event;
-            h.update(format!("{name} {} {} {} {}\\n", e.device, e.trip, e.obstacle_id, e.start_time_cs).as_bytes());
-        }
-    }
-    format!("{:x}", h.finalize())
+    let names = [Split::Train, Split::Validation, Split::Test];
+    events::split_fingerprint(names.iter().zip(splits).flat_map(|(s, v)| v.iter().map(|e| (*s, &e.event))))
 }
 
 /// The comfort model: reused when its artifact matches the configuration and the events,

@@ -134,7 +134,7 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
         let config_json = serde_json::to_value(config)?;
         Some(block_on(async {
             let store = Store::open(store_path).await?;
-            let id = evaluations::save(&store, &config_json, scored_by, &summary, &evaluation.rows).await?;
+            let id = evaluations::save(&store, &config_json, scored_by, &summary, &evaluation.rows, None).await?;
             store.close().await;
             Ok(id)
         })?)

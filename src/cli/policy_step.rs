@@ -30,13 +30,19 @@ pub(crate) fn value_sha(config: &Config, name: PolicyName) -> Result<String> {
     Ok(artifact::read_meta(config.artifacts_dir(), name.value_function())?.npy_sha256)
 }
 
-/// Loads both policies (those whose value function exists) for inference.
+/// Loads both policies (those whose value function exists) for inference, checking that they
+/// were trained on the store's current splits.
 pub(crate) fn load_policies(config: &Config) -> Result<Vec<LoadedPolicy>> {
+    let fp = fingerprint(&load_splits(config)?);
     let dir = config.artifacts_dir();
     let mut out = Vec::new();
     for name in PolicyName::ALL {
         let Ok(sha) = value_sha(config, name) else { continue };
-        out.push(policy_artifact::load_policy(dir, name, config, &sha)?);
+        out.push(
+            policy_artifact::load_policy(dir, name, config, &sha, Some(&fp)).with_context(|| {
+                format!("the {} policy cannot be evaluated on the store's test events", name.as_str())
+            })?,
+        );
     }
     Ok(out)
 }
@@ -60,7 +66,7 @@ pub(crate) fn ensure_policies(config: &Config, values: &[(PolicyName, &ValueFunc
         let sha = value_sha(config, name)?;
         let fresh = !force
             && read_policy_meta(dir, name).is_ok_and(|m| check_policy_meta(&m, config, &sha, Some(&fp), dir).is_ok())
-            && policy_artifact::load_policy(dir, name, config, &sha).is_ok();
+            && policy_artifact::load_policy(dir, name, config, &sha, Some(&fp)).is_ok();
         if fresh {
             print_policy_summary(dir, &read_policy_meta(dir, name)?, None, false);
         } else {

@@ -5,10 +5,12 @@
 //! Conventions (stated with every table):
 //! - a trajectory's states are its initial state and the state after every step (for the
 //!   human driver: every recorded sample);
-//! - a state off the value function's grid is scored with the value at the nearest grid point
-//!   (off the grid means far from the cyclist or moving apart fast); such states are counted;
+//! - a state off the value function's grid is scored by first-order extrapolation from the
+//!   nearest grid point ([`value_extrapolated`]); such states are counted;
 //! - time: the time to reach the goal; an episode that does not reach it counts with its
-//!   time limit (so failing is never faster than arriving).
+//!   time limit (so failing is never faster than arriving);
+//! - collisions: states within the collision disc; a policy's episode ends at its first,
+//!   the logged human trajectory goes on (so a human event may count several).
 
 pub mod table;
 
@@ -17,11 +19,11 @@ use std::ops::ControlFlow;
 use serde::{Deserialize, Serialize};
 
 use crate::config::ValueFunctionName;
-use crate::nav::env::value_or_nearest;
+use crate::nav::env::value_extrapolated;
 use crate::nav::rollout::{EpisodeResult, run_greedy};
 use crate::nav::{Ending, NavSettings, PolicyName, QFunction, SafetyFilter, Scenario};
 use crate::reach::ValueFunction;
-pub use table::{Interval, TableRow, bootstrap_table, markdown_table};
+pub use table::{Difference, Interval, TableRow, Tables, bootstrap_table, markdown_table};
 
 /// The rows of Table I.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
@@ -68,6 +70,9 @@ impl EvalPolicy {
         }
     }
 }
+
+/// How the error of a cancelled evaluation begins.
+pub const CANCELLED: &str = "the evaluation was cancelled";
 
 /// One point of a trajectory: `[t, x, y, cyclist x, cyclist y, V]` in the road frame.
 pub type TrajectoryPoint = [f64; 6];
@@ -146,7 +151,7 @@ fn score(head: RowHead, points: Points, value: &ValueFunction, radius: f64) -> E
     let mut trajectory = Vec::with_capacity(points.len());
     let (mut sum, mut unsafe_steps, mut collisions, mut outside) = (0.0, 0, 0, 0);
     for (t, av, cyclist, s) in &points {
-        let v = value_or_nearest(value, *s);
+        let v = value_extrapolated(value, *s);
         outside += usize::from(!value.grid().contains(*s));
         sum += v;
         unsafe_steps += usize::from(v <= 0.0);
@@ -230,7 +235,7 @@ pub fn evaluate(
     let runs = EvalPolicy::ALL.len() as f64;
     for (k, policy) in EvalPolicy::ALL.into_iter().enumerate().skip(1) {
         if progress(k as f64 / runs, policy.as_str()).is_break() {
-            anyhow::bail!("the evaluation was cancelled before {}", policy.as_str());
+            anyhow::bail!("{CANCELLED} before {}", policy.as_str());
         }
         let name = policy.policy().expect("trained policies after the human row");
         let Some((_, q, own)) = inputs.policies.iter().find(|(n, _, _)| *n == name) else {
@@ -256,10 +261,11 @@ pub fn evaluate_with_table(
 ) -> anyhow::Result<(Evaluation, crate::store::evaluations::RunSummary)> {
     let started = std::time::Instant::now();
     let evaluation = evaluate(inputs, progress)?;
-    let table = bootstrap_table(&evaluation.rows, bootstrap, seed);
-    let markdown = markdown_table(&table, evaluation.scored_by, bootstrap);
+    let tables = bootstrap_table(&evaluation.rows, bootstrap, seed);
+    let markdown = markdown_table(&tables, evaluation.scored_by, bootstrap);
     let summary = crate::store::evaluations::RunSummary {
-        table,
+        table: tables.rows,
+        differences: tables.differences,
         missing: evaluation.missing.clone(),
         bootstrap,
         events: inputs.scenarios.len(),
@@ -343,7 +349,15 @@ mod tests {
         // The safety factor is the mean of the trajectory's values.
         let mean = filtered.trajectory.iter().map(|p| p[5]).sum::<f64>() / filtered.steps as f64;
         assert!((filtered.safety_factor - mean).abs() < 1e-12);
-        let table = bootstrap_table(&e.rows, 100, 1);
+        // Cancelling between policies stops the evaluation.
+        let mut calls = 0;
+        let err = evaluate(&inputs, |_, _| {
+            calls += 1;
+            if calls > 1 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+        })
+        .unwrap_err();
+        assert!(err.to_string().contains("cancelled before ours"), "{err}");
+        let table = bootstrap_table(&e.rows, 100, 1).rows;
         assert_eq!(table.len(), 4);
         assert_eq!(table[1].collisions.estimate, (fisac.collisions * 2) as f64);
     }

@@ -67,55 +67,105 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[i] + f * (sorted[j] - sorted[i])
 }
 
-/// Table I of `rows` with `resamples` bootstrap resamples drawn from `seed`.
-pub fn bootstrap_table(rows: &[EventRow], resamples: usize, seed: u64) -> Vec<TableRow> {
+/// A paired difference `a - b` of Table I's statistics, over the events both ran.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Difference {
+    /// The first policy.
+    pub a: EvalPolicy,
+    /// The one subtracted.
+    pub b: EvalPolicy,
+    /// Safety factor difference [m].
+    pub safety_factor: Interval,
+    /// Unsafe-state share difference [percentage points].
+    pub unsafe_percent: Interval,
+    /// Time difference [s].
+    pub time_s: Interval,
+}
+
+/// The differences reported: each change the paper (and this project) argues for.
+pub const PAIRS: [(EvalPolicy, EvalPolicy); 4] = [
+    (EvalPolicy::Fisac19, EvalPolicy::Human),
+    (EvalPolicy::Ours, EvalPolicy::Human),
+    (EvalPolicy::Ours, EvalPolicy::Fisac19),
+    (EvalPolicy::OursFiltered, EvalPolicy::Ours),
+];
+
+/// Table I and the paired differences.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tables {
+    /// Table I.
+    pub rows: Vec<TableRow>,
+    /// The differences of [`PAIRS`] (those whose policies both ran).
+    pub differences: Vec<Difference>,
+}
+
+fn interval(estimate: f64, samples: &mut [f64]) -> Interval {
+    samples.sort_by(f64::total_cmp);
+    Interval { estimate, lo: percentile(samples, 0.025), hi: percentile(samples, 0.975) }
+}
+
+/// Table I of `rows` with `resamples` bootstrap resamples drawn from `seed`, and the paired
+/// differences (each resample's events are the same for every policy, so a difference's
+/// interval is that of the difference, not of two independent estimates).
+pub fn bootstrap_table(rows: &[EventRow], resamples: usize, seed: u64) -> Tables {
     let mut events: Vec<i64> = rows.iter().map(|r| r.event_id).collect();
     events.sort_unstable();
     events.dedup();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let draws: Vec<Vec<usize>> =
         (0..resamples).map(|_| (0..events.len()).map(|_| rng.random_range(0..events.len())).collect()).collect();
-    let mut table = Vec::new();
+    // Per policy: its row per event, the estimates and the statistics of every resample.
+    let mut per_policy = Vec::new();
     for policy in EvalPolicy::ALL {
-        // The policy's row per event (index into `events`).
         let by_event: Vec<Option<&EventRow>> =
             events.iter().map(|id| rows.iter().find(|r| r.policy == policy && r.event_id == *id)).collect();
         let present: Vec<&EventRow> = by_event.iter().flatten().copied().collect();
         if present.is_empty() {
             continue;
         }
-        let estimate = statistics(&present);
-        let mut samples: [Vec<f64>; 5] = Default::default();
-        for draw in &draws {
-            let sample: Vec<&EventRow> = draw.iter().filter_map(|&i| by_event[i]).collect();
-            for (k, v) in statistics(&sample).into_iter().enumerate() {
-                samples[k].push(v);
-            }
-        }
-        let interval = |k: usize| {
-            let mut s = samples[k].clone();
-            s.sort_by(f64::total_cmp);
-            Interval { estimate: estimate[k], lo: percentile(&s, 0.025), hi: percentile(&s, 0.975) }
-        };
+        let samples: Vec<[f64; 5]> = draws
+            .iter()
+            .map(|draw| statistics(&draw.iter().filter_map(|&i| by_event[i]).collect::<Vec<_>>()))
+            .collect();
+        per_policy.push((
+            policy,
+            present,
+            statistics(&rows.iter().filter(|r| r.policy == policy).collect::<Vec<_>>()),
+            samples,
+        ));
+    }
+    let mut table = Vec::new();
+    for (policy, present, estimate, samples) in &per_policy {
+        let column = |k: usize| interval(estimate[k], &mut samples.iter().map(|s| s[k]).collect::<Vec<_>>());
         let steps: usize = present.iter().map(|r| r.steps).sum();
         table.push(TableRow {
-            policy,
+            policy: *policy,
             events: present.len(),
-            safety_factor: interval(0),
-            unsafe_percent: interval(1),
-            time_s: interval(2),
-            collisions: interval(3),
-            goal_reached: interval(4),
+            safety_factor: column(0),
+            unsafe_percent: column(1),
+            time_s: column(2),
+            collisions: column(3),
+            goal_reached: column(4),
             filter_interventions: present.iter().map(|r| r.filter_interventions).sum(),
             outside_percent: 100.0 * present.iter().map(|r| r.outside_steps).sum::<usize>() as f64
                 / steps.max(1) as f64,
         });
     }
-    table
+    let find = |p: EvalPolicy| per_policy.iter().find(|x| x.0 == p);
+    let mut differences = Vec::new();
+    for (a, b) in PAIRS {
+        let (Some(pa), Some(pb)) = (find(a), find(b)) else { continue };
+        let column = |k: usize| {
+            let mut d: Vec<f64> = pa.3.iter().zip(&pb.3).map(|(x, y)| x[k] - y[k]).collect();
+            interval(pa.2[k] - pb.2[k], &mut d)
+        };
+        differences.push(Difference { a, b, safety_factor: column(0), unsafe_percent: column(1), time_s: column(2) });
+    }
+    Tables { rows: table, differences }
 }
 
-/// Table I as Markdown, saying which value function scored it.
-pub fn markdown_table(table: &[TableRow], scored_by: ValueFunctionName, resamples: usize) -> String {
+/// Table I and the paired differences as Markdown, saying which value function scored them.
+pub fn markdown_table(tables: &Tables, scored_by: ValueFunctionName, resamples: usize) -> String {
     let fmt =
         |i: &Interval, digits: usize| format!("{:.*} [{:.*}, {:.*}]", digits, i.estimate, digits, i.lo, digits, i.hi);
     let mut out = String::new();
@@ -126,7 +176,7 @@ pub fn markdown_table(table: &[TableRow], scored_by: ValueFunctionName, resample
     ));
     out.push_str("| policy | events | safety factor [m] | unsafe states [%] | time [s] | collisions | goal reached | filter interventions | off grid [%] |\n");
     out.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
-    for r in table {
+    for r in &tables.rows {
         out.push_str(&format!(
             "| {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
             r.policy.as_str(),
@@ -139,6 +189,21 @@ pub fn markdown_table(table: &[TableRow], scored_by: ValueFunctionName, resample
             if r.policy == EvalPolicy::OursFiltered { r.filter_interventions.to_string() } else { "-".into() },
             r.outside_percent
         ));
+    }
+    if !tables.differences.is_empty() {
+        out.push_str("\nPaired differences (same resamples; an interval that excludes 0 is a difference these events support):\n\n");
+        out.push_str("| difference | safety factor [m] | unsafe states [points] | time [s] |\n");
+        out.push_str("|---|---:|---:|---:|\n");
+        for d in &tables.differences {
+            out.push_str(&format!(
+                "| {} - {} | {} | {} | {} |\n",
+                d.a.as_str(),
+                d.b.as_str(),
+                fmt(&d.safety_factor, 2),
+                fmt(&d.unsafe_percent, 1),
+                fmt(&d.time_s, 0)
+            ));
+        }
     }
     out
 }
@@ -176,7 +241,8 @@ mod tests {
                 ]
             })
             .collect();
-        let t = bootstrap_table(&rows, 500, 3);
+        let tables = bootstrap_table(&rows, 500, 3);
+        let t = &tables.rows;
         assert_eq!(t.len(), 2);
         let human = &t[0];
         // Mean of (i mod 5) over 40 events is 2; unsafe 39 of 400 states (i mod 3 summed).
@@ -184,7 +250,7 @@ mod tests {
         let unsafe_steps: usize = (0..40).map(|i| i % 3).sum();
         assert!((human.unsafe_percent.estimate - 100.0 * unsafe_steps as f64 / 400.0).abs() < 1e-12);
         assert_eq!(human.time_s.estimate, 160.0);
-        for r in &t {
+        for r in t {
             for i in [r.safety_factor, r.unsafe_percent, r.time_s, r.goal_reached] {
                 assert!(i.lo <= i.estimate && i.estimate <= i.hi, "{i:?}");
             }
@@ -196,7 +262,15 @@ mod tests {
         // The goal-rate interval of 30/40 is about +-0.13 (binomial standard error 0.068).
         let width = t[1].goal_reached.hi - t[1].goal_reached.lo;
         assert!((0.18..0.36).contains(&width), "{width}");
-        let md = markdown_table(&t, ValueFunctionName::Comfort, 500);
-        assert!(md.contains("V_comfort") && md.contains("| human | 40 |"), "{md}");
+        // ours is constant (1), so each resample's difference is 1 minus the human's mean: the
+        // difference's interval is the human's, mirrored.
+        let d = &tables.differences;
+        assert_eq!(d.len(), 1, "only ours - human has both rows");
+        assert_eq!((d[0].a, d[0].b), (EvalPolicy::Ours, EvalPolicy::Human));
+        assert!((d[0].safety_factor.estimate + 1.0).abs() < 1e-12);
+        assert!((d[0].safety_factor.lo - (1.0 - human.safety_factor.hi)).abs() < 1e-9);
+        assert!((d[0].safety_factor.hi - (1.0 - human.safety_factor.lo)).abs() < 1e-9);
+        let md = markdown_table(&tables, ValueFunctionName::Comfort, 500);
+        assert!(md.contains("V_comfort") && md.contains("| human | 40 |") && md.contains("| ours - human |"), "{md}");
     }
 }

@@ -258,7 +258,8 @@ fn train_here(
 
     let mut curve = Vec::new();
     let mut best: Option<(f64, usize, Mlp)> = None;
-    let mut since_best = 0;
+    let mut reference: Option<f64> = None;
+    let mut since_improvement = 0;
     let (mut updates, mut episodes) = (0usize, 0usize);
     let (mut loss_sum, mut loss_n, mut ret_sum, mut ret_n) = (0.0f64, 0usize, 0.0f64, 0usize);
     let mut stop = StopReason::Budget;
@@ -310,18 +311,18 @@ fn train_here(
                 off_road_rate,
             });
             (loss_sum, loss_n, ret_sum, ret_n) = (0.0, 0, 0.0, 0);
-            let improved = best.as_ref().is_none_or(|(b, _, _)| val > b + dqn.plateau_tolerance);
-            if improved {
+            // The plateau rule measures against the last significant improvement
+            // (`reference`); the kept network is simply the best evaluated one.
+            if best.as_ref().is_none_or(|(b, _, _)| val > *b) {
                 best = Some((val, steps, online.try_clone()?));
-                since_best = 0;
+            }
+            if reference.is_none_or(|r| val > r + dqn.plateau_tolerance) {
+                reference = Some(val);
+                since_improvement = 0;
             } else {
-                // A better but not significantly better network is still the one kept.
-                if best.as_ref().is_some_and(|(b, _, _)| val > *b) {
-                    best = Some((val, steps, online.try_clone()?));
-                }
-                since_best += 1;
+                since_improvement += 1;
                 // Exploration must have decayed before a plateau counts.
-                if since_best >= dqn.patience && steps >= dqn.epsilon_decay_steps {
+                if since_improvement >= dqn.patience && steps >= dqn.epsilon_decay_steps {
                     stop = StopReason::Plateau;
                 }
             }
@@ -412,6 +413,27 @@ mod tests {
         assert_eq!((goals, collisions), (1.0, 0.0), "{:?}", a.curve);
         assert!(ret > a.curve[0].validation_return + 10.0, "{:?}", a.curve);
         assert!(a.curve.iter().all(|c| c.loss.is_finite()));
+    }
+
+    #[test]
+    fn double_dqn_with_huber_loss_learns_too() {
+        let (nav, mut dqn, vf) = settings();
+        dqn.double = true;
+        dqn.loss = TdLoss::Huber;
+        let train_set = scenarios(20, 1);
+        let val_set = scenarios(8, 2);
+        let input = TrainingInput { train: &train_set, validation: &val_set, value: &vf, nav: &nav, dqn: &dqn };
+        let t = train(&input, |_| ControlFlow::Continue(())).unwrap();
+        let refs: Vec<&Scenario> = val_set.iter().collect();
+        let [_, collisions, goals, _] = validate(&t.net, &refs, &nav, &vf).unwrap();
+        assert_eq!((goals, collisions), (1.0, 0.0), "{:?}", t.curve);
+        // The Huber losses are finite and positive.
+        assert!(t.curve.iter().all(|c| c.loss.is_finite() && c.loss > 0.0));
+        // Cancelling stops training with an error that says so.
+        let err = train(&input, |p| if p.step >= 1000 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) })
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("cancelled at step 1000"), "{err}");
     }
 
     #[test]

@@ -243,7 +243,7 @@ impl RewardTerms {
 pub struct RawObservation {
     /// Longitudinal range, cyclist ahead > 0 [m].
     pub dx: f64,
-    /// Range rate, closing < 0 [m/s].
+    /// Longitudinal relative speed `v_c - v cos(yaw)`, closing < 0 [m/s].
     pub dv: f64,
     /// Lateral range, cyclist to the left > 0 [m].
     pub dy: f64,
@@ -255,6 +255,10 @@ pub struct RawObservation {
     pub lane_right: f64,
     /// Distance along the road to the goal [m].
     pub goal_distance: f64,
+    /// The AV's yaw angle to the road [rad] (default 0). Not a network input: the safety
+    /// filter uses it to tell the cyclist's speed from `dv`.
+    #[serde(default)]
+    pub yaw: f64,
 }
 
 impl RawObservation {
@@ -270,10 +274,20 @@ impl RawObservation {
     }
 }
 
-/// `V(s)`, or at the nearest grid point when `s` is off the grid (the reward's and the
-/// scores' convention: off the grid means far from the cyclist or fast apart).
-pub fn value_or_nearest(vf: &ValueFunction, s: [f64; 3]) -> f64 {
-    vf.value(s).or_else(|| vf.value(vf.grid().clamp(s))).unwrap_or(f64::NEG_INFINITY)
+/// `V(s)` on the grid; off it, the first-order extrapolation from the nearest grid point `c`,
+/// `V(c) + D_s V(c) . (s - c)` (one-sided differences at the edge, as the solver's boundary
+/// treatment). Off the grid is mostly "closing faster than the grid's `dv` range" (where
+/// `V(c)` alone would flatter the state) or "far away" (where it would understate it).
+/// The reward, the safety filter and the evaluation's scores all use this.
+pub fn value_extrapolated(vf: &ValueFunction, s: [f64; 3]) -> f64 {
+    if let Some(v) = vf.value(s) {
+        return v;
+    }
+    let c = vf.grid().clamp(s);
+    match (vf.value(c), vf.gradient(c)) {
+        (Some(v), Some(g)) => v + (0..3).map(|i| g[i] * (s[i] - c[i])).sum::<f64>(),
+        _ => f64::NEG_INFINITY,
+    }
 }
 
 /// One step's record.
@@ -356,6 +370,7 @@ impl<'a> Episode<'a> {
             lane_left: road.left_line - self.av.y,
             lane_right: self.av.y - road.right_line,
             goal_distance: self.scenario.goal_x - self.av.x,
+            yaw: self.av.yaw,
         }
     }
 
@@ -382,7 +397,7 @@ impl<'a> Episode<'a> {
         let mut r = RewardTerms {
             time: w.time,
             progress: w.progress * ((goal_x - before.x) - (goal_x - av.x)),
-            safety: w.safety_weight * value_or_nearest(self.value, s).clamp(-w.safety_clip, w.safety_clip),
+            safety: w.safety_weight * value_extrapolated(self.value, s).clamp(-w.safety_clip, w.safety_clip),
             ..RewardTerms::default()
         };
         self.ending = if g <= 0.0 {

@@ -9,7 +9,7 @@
 use serde::Serialize;
 
 use super::actions::{Action, ActionSet};
-use super::env::{RawObservation, value_or_nearest};
+use super::env::{RawObservation, value_extrapolated};
 use crate::reach::sets::InputBox;
 use crate::reach::{ValueFunction, optimal_safe_control};
 
@@ -44,7 +44,7 @@ impl<'a> SafetyFilter<'a> {
     /// The relative state one step after `action`.
     pub fn predict(&self, obs: &RawObservation, action: Action) -> [f64; 3] {
         let dt = self.dt;
-        let cyclist_speed = obs.dv + obs.speed;
+        let cyclist_speed = obs.dv + obs.speed * obs.yaw.cos();
         let v_next = (obs.speed + action.accel * dt).clamp(0.0, self.max_speed);
         [
             obs.dx + (cyclist_speed - obs.speed * action.yaw.cos()) * dt,
@@ -53,8 +53,8 @@ impl<'a> SafetyFilter<'a> {
         ]
     }
 
-    /// The HJ optimal safe control `(a_v, w_v)` at the observation's state (at the nearest
-    /// grid point off the grid).
+    /// The HJ optimal safe control `(a_v, w_v)` at the observation's state (from the
+    /// gradient at the nearest grid point off the grid).
     pub fn optimal_control(&self, obs: &RawObservation) -> [f64; 2] {
         let s = obs.relative();
         let grid = self.value.grid();
@@ -64,7 +64,7 @@ impl<'a> SafetyFilter<'a> {
 
     /// Keeps `chosen` or replaces it.
     pub fn decide(&self, obs: &RawObservation, chosen: Action, actions: &ActionSet) -> FilterDecision {
-        let predicted_value = value_or_nearest(self.value, self.predict(obs, chosen));
+        let predicted_value = value_extrapolated(self.value, self.predict(obs, chosen));
         if predicted_value > self.epsilon {
             return FilterDecision { action: chosen, replaced: false, predicted_value };
         }
@@ -131,6 +131,7 @@ mod tests {
             lane_left: 1.0,
             lane_right: 1.0,
             goal_distance: 50.0,
+            yaw: 0.0,
         };
         assert!(!filter.decide(&far, floor, &nav.actions).replaced);
     }
@@ -151,12 +152,22 @@ mod tests {
         let road = Road { left_line: 1.75, right_line: -1.75, left_limit: 5.0 };
         let scenario = Scenario::from_tracks(times, cyclist, human, road, 20.0);
         let filter = SafetyFilter::new(&vf, ReachProblem::from_config(&config).vehicle, 0.5, nav.dt, nav.max_speed);
-        for action in nav.actions.all() {
-            let mut ep = Episode::new(&scenario, &nav, &vf);
-            let predicted = filter.predict(&ep.raw_observation(), action);
-            let actual = ep.step(action).relative;
-            for d in 0..3 {
-                assert!((predicted[d] - actual[d]).abs() < 1e-9, "{action:?}: {predicted:?} vs {actual:?}");
+        // From a straight start and from a yawed one (after a step steering left).
+        let left = nav.actions.all().find(|a| a.accel == 0.0 && a.yaw > 0.09).unwrap();
+        for first in [None, Some(left)] {
+            for action in nav.actions.all() {
+                let mut ep = Episode::new(&scenario, &nav, &vf);
+                if let Some(a) = first {
+                    ep.step(a);
+                }
+                let predicted = filter.predict(&ep.raw_observation(), action);
+                let actual = ep.step(action).relative;
+                for d in 0..3 {
+                    assert!(
+                        (predicted[d] - actual[d]).abs() < 1e-9,
+                        "{first:?} {action:?}: {predicted:?} vs {actual:?}"
+                    );
+                }
             }
         }
     }

@@ -57,6 +57,10 @@ async fn run_one(state: &Shared, job: JobRow) {
         other => Err(format!("unknown job kind `{other}`")),
     };
     let (status, message, result) = match outcome {
+        Ok(JobEnd::Recorded(message)) => {
+            tracing::info!(job = %job.id, status = "succeeded", "job finished: {message}");
+            return;
+        }
         Ok(JobEnd::Done(message, result)) => ("succeeded", message, Some(result)),
         Ok(JobEnd::Canceled(message)) => ("canceled", message, None),
         Err(message) => ("failed", message, None),
@@ -68,6 +72,8 @@ async fn run_one(state: &Shared, job: JobRow) {
 }
 
 enum JobEnd {
+    /// Succeeded, and its end was recorded with its result (in one transaction).
+    Recorded(String),
     Done(String, serde_json::Value),
     Canceled(String),
 }
@@ -90,11 +96,24 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
         return Err(format!("the {} value function is not configured", scored_by.as_str()));
     }
     jobs::progress(&state.store, &job.id, 0.0, "loading the test events").await.map_err(|e| e.to_string())?;
+    // No policy is scored on events it may have been trained on: the splits must be the
+    // ones it was trained with (an import since then reassigns them).
+    let fp = events::current_fingerprint(&state.store).await.map_err(|e| e.to_string())?;
+    if let Some(p) = state.policies.iter().find(|p| p.meta.data_fingerprint != fp) {
+        return Err(format!(
+            "the store's events changed since the {} policy was trained (an import reassigns the splits); \
+             run `cyclesafe precompute` and restart the service",
+            p.meta.name.as_str()
+        ));
+    }
     let test = events::load_split(&state.store, Split::Test).await.map_err(|e| e.to_string())?;
+    // The evaluation is CPU work like any other: it waits for a slot.
+    let permit = state.cpu.clone().acquire_owned().await.map_err(|e| e.to_string())?;
     let shared = state.clone();
     let id = job.id.clone();
     let handle = tokio::runtime::Handle::current();
     let outcome = tokio::task::spawn_blocking(move || {
+        let _permit = permit;
         let scenarios = crate::nav::env::scenarios(test.iter().map(|e| (&e.event, e.id)), &shared.nav);
         if scenarios.is_empty() {
             return Err("the store holds no test events".to_owned());
@@ -123,15 +142,7 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
         };
         match evaluate_with_table(&inputs, e.bootstrap, e.seed, progress) {
             Ok(done) => Ok(Some(done)),
-            Err(_)
-                if handle
-                    .block_on(jobs::get(&shared.store, &id))
-                    .ok()
-                    .flatten()
-                    .is_some_and(|j| j.cancel_requested) =>
-            {
-                Ok(None)
-            }
+            Err(err) if err.to_string().starts_with(crate::eval::CANCELLED) => Ok(None),
             Err(err) => Err(err.to_string()),
         }
     })
@@ -141,16 +152,15 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
         return Ok(JobEnd::Canceled("canceled between policies; nothing was stored".into()));
     };
     let config = serde_json::to_value(&state.config).map_err(|e| e.to_string())?;
-    let run_id = evaluations::save(&state.store, &config, scored_by, &summary, &evaluation.rows)
-        .await
-        .map_err(|e| e.to_string())?;
-    let message = format!(
-        "evaluation run {run_id}: {} events x {} policies in {:.2} s",
-        summary.events,
-        summary.table.len(),
-        summary.wall_time_s
-    );
-    Ok(JobEnd::Done(message, serde_json::json!({ "run_id": run_id, "scored_by": scored_by, "summary": summary })))
+    // The run, its rows and the job's end in one transaction: a crash leaves either nothing
+    // (the job runs again) or everything.
+    let message =
+        format!("{} events x {} policies in {:.2} s", summary.events, summary.table.len(), summary.wall_time_s);
+    let run_id =
+        evaluations::save(&state.store, &config, scored_by, &summary, &evaluation.rows, Some((&job.id, &message)))
+            .await
+            .map_err(|e| e.to_string())?;
+    Ok(JobEnd::Recorded(format!("evaluation run {run_id}: {message}")))
 }
 
 /// Imports SPMD tables; the safe point for cancellation is after reading, before storing

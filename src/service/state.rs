@@ -89,7 +89,7 @@ impl AppState {
                 ValueFunctionName::Comfort => comfort.as_ref(),
             };
             let Some(value) = value else { continue };
-            let policy = load_policy(&dir, name, &config, &value.meta.npy_sha256)
+            let policy = load_policy(&dir, name, &config, &value.meta.npy_sha256, None)
                 .with_context(|| format!("loading the {} policy", name.as_str()))?;
             // Warm the session.
             policy

@@ -7,7 +7,7 @@ use utoipa::ToSchema;
 
 use super::{Store, StoreError};
 use crate::config::ValueFunctionName;
-use crate::eval::{EvalPolicy, EventRow, TableRow};
+use crate::eval::{Difference, EvalPolicy, EventRow, TableRow};
 use crate::nav::Ending;
 
 /// A stored run.
@@ -29,6 +29,9 @@ pub struct RunRecord {
 pub struct RunSummary {
     /// Table I.
     pub table: Vec<TableRow>,
+    /// Paired differences with their intervals.
+    #[serde(default)]
+    pub differences: Vec<Difference>,
     /// Rows that could not be run (an untrained policy).
     pub missing: Vec<EvalPolicy>,
     /// Bootstrap resamples of the intervals.
@@ -60,21 +63,23 @@ fn parse_ending(s: &str) -> Result<Ending, StoreError> {
     })
 }
 
-/// Stores a run and its rows in one transaction; returns the run id.
+/// Stores a run and its rows in one transaction; returns the run id. With `job` = (id,
+/// message), the same transaction marks that job succeeded with the run as its result.
 pub async fn save(
     store: &Store,
     config: &serde_json::Value,
     scored_by: ValueFunctionName,
     summary: &RunSummary,
     rows: &[EventRow],
+    job: Option<(&str, &str)>,
 ) -> Result<i64, StoreError> {
     let mut tx = store.pool().begin().await?;
-    let summary = serde_json::to_string(summary).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+    let summary_text = serde_json::to_string(summary).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let id: i64 =
         sqlx::query_scalar("INSERT INTO evaluation_runs (config, scored_by, summary) VALUES (?, ?, ?) RETURNING id")
             .bind(config.to_string())
             .bind(scored_by.as_str())
-            .bind(summary)
+            .bind(summary_text)
             .fetch_one(&mut *tx)
             .await?;
     for r in rows {
@@ -98,6 +103,20 @@ pub async fn save(
         .bind(ending_str(r.ending))
         .bind(r.time_counted_s)
         .bind(r.outside_steps as i64)
+        .execute(&mut *tx)
+        .await?;
+    }
+    if let Some((job_id, message)) = job {
+        let result = serde_json::json!({ "run_id": id, "scored_by": scored_by, "summary": summary });
+        sqlx::query(
+            "UPDATE jobs SET status = 'succeeded', progress = 1, message = ?, result = ?, result_run_id = ?, \
+             finished_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now'), updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now') \
+             WHERE id = ?",
+        )
+        .bind(format!("evaluation run {id}: {message}"))
+        .bind(result.to_string())
+        .bind(id)
+        .bind(job_id)
         .execute(&mut *tx)
         .await?;
     }

@@ -280,6 +280,48 @@ pub async fn get(store: &Store, id: i64) -> Result<Option<StoredEvent>, StoreErr
     }
 }
 
+/// sha256 over the natural keys of the train, validation and test events, in split and id
+/// order: which events a model was trained on (recorded in model sidecars).
+pub fn split_fingerprint<'a>(keys: impl IntoIterator<Item = (Split, &'a CyclistEvent)>) -> String {
+    use sha2::{Digest, Sha256};
+    let mut keys: Vec<_> = keys.into_iter().collect();
+    let order = |s: Split| [Split::Train, Split::Validation, Split::Test].iter().position(|x| *x == s);
+    // Stable: keeps the id order within a split.
+    keys.sort_by_key(|(s, _)| order(*s));
+    let mut h = Sha256::new();
+    for (split, e) in keys {
+        h.update(
+            format!("{} {} {} {} {}\\n", split.as_str(), e.device, e.trip, e.obstacle_id, e.start_time_cs).as_bytes(),
+        );
+    }
+    format!("{:x}", h.finalize())
+}
+
+/// The fingerprint of the store's current splits (events without their samples).
+pub async fn current_fingerprint(store: &Store) -> Result<String, StoreError> {
+    let rows = sqlx::query(
+        "SELECT s.split, e.device, e.trip, e.obstacle_id, e.start_time_cs FROM events e JOIN splits s ON s.event_id = e.id \
+         ORDER BY e.id",
+    )
+    .fetch_all(store.pool())
+    .await?;
+    let mut events = Vec::with_capacity(rows.len());
+    for row in &rows {
+        let split = parse_split(Some(row.try_get("split")?))?.expect("a split was selected");
+        let event = CyclistEvent {
+            device: row.try_get("device")?,
+            trip: row.try_get("trip")?,
+            obstacle_id: row.try_get("obstacle_id")?,
+            start_time_cs: row.try_get("start_time_cs")?,
+            end_time_cs: 0,
+            samples: Vec::new(),
+            dropped_by: None,
+        };
+        events.push((split, event));
+    }
+    Ok(split_fingerprint(events.iter().map(|(s, e)| (*s, e))))
+}
+
 /// The kept events of `split`, with samples, in id order.
 pub async fn load_split(store: &Store, split: Split) -> Result<Vec<StoredEvent>, StoreError> {
     let sql = format!(

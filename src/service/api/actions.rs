@@ -91,9 +91,12 @@ fn check(observations: &[RawObservation], single: bool) -> Result<(), ApiError> 
             ("goal_distance", o.goal_distance),
         ];
         for (name, v) in fields {
-            if !v.is_finite() {
-                return Err(ApiError::invalid(&format!("{at}.{name}"), "must be a finite number"));
+            if !v.is_finite() || v.abs() > 1e6 {
+                return Err(ApiError::invalid(&format!("{at}.{name}"), "must be a finite number within +-1e6"));
             }
+        }
+        if !(o.yaw.is_finite() && o.yaw.abs() < 1.6) {
+            return Err(ApiError::invalid(&format!("{at}.yaw"), "must be an angle in (-1.6, 1.6) rad"));
         }
         if o.speed < 0.0 {
             return Err(ApiError::invalid(&format!("{at}.speed"), "must be >= 0"));
