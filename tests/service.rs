@@ -513,6 +513,12 @@ async fn evaluation_job_results_and_event_picture() {
         assert!(sf["lo"].as_f64().unwrap() <= sf["estimate"].as_f64().unwrap(), "{row}");
     }
     assert!(r["summary"]["markdown"].as_str().unwrap().contains("| ours+filter |"));
+    // Job states and finished jobs are metrics.
+    let (_, m) = call(&app, "GET", "/metrics", None).await;
+    let m = m.as_str().unwrap();
+    assert!(m.contains("cyclesafe_jobs_finished_total{kind=\"evaluate\",status=\"succeeded\"} 1"), "{m}");
+    assert!(m.lines().any(|l| l.starts_with("cyclesafe_jobs{status=\"succeeded\"}") && !l.ends_with(" 0")), "{m}");
+    assert!(m.contains("cyclesafe_jobs{status=\"interrupted\"}"), "{m}");
     // The evaluated events can be drawn.
     let event = r["rows"][0]["event_id"].as_i64().unwrap();
     let req = Request::builder().uri(format!("/v1/pictures/event/{event}")).body(Body::empty()).unwrap();

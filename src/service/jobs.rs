@@ -59,6 +59,7 @@ async fn run_one(state: &Shared, job: JobRow) {
     let (status, message, result) = match outcome {
         Ok(JobEnd::Recorded(message)) => {
             tracing::info!(job = %job.id, status = "succeeded", "job finished: {message}");
+            state.metrics.jobs_finished.with_label_values(&[&job.kind, "succeeded"]).inc();
             return;
         }
         Ok(JobEnd::Done(message, result)) => ("succeeded", message, Some(result)),
@@ -66,6 +67,7 @@ async fn run_one(state: &Shared, job: JobRow) {
         Err(message) => ("failed", message, None),
     };
     tracing::info!(job = %job.id, status, "job finished: {message}");
+    state.metrics.jobs_finished.with_label_values(&[&job.kind, status]).inc();
     if let Err(e) = jobs::finish(&state.store, &job.id, status, &message, result.as_ref()).await {
         tracing::error!(job = %job.id, "cannot record the job's end: {e}");
     }

@@ -1,12 +1,13 @@
 //! Prometheus metrics: request counts and latencies by route template (bounded labels,
-//! from `MatchedPath`), and model inference time.
+//! from `MatchedPath`), model inference time, and jobs by state (read from the store at
+//! every scrape) and finished jobs by kind and outcome.
 
 use std::time::Instant;
 
 use axum::extract::{MatchedPath, Request, State};
 use axum::middleware::Next;
 use axum::response::Response;
-use prometheus::{Encoder, HistogramOpts, HistogramVec, IntCounterVec, Opts, Registry, TextEncoder};
+use prometheus::{Encoder, HistogramOpts, HistogramVec, IntCounterVec, IntGaugeVec, Opts, Registry, TextEncoder};
 
 use super::state::Shared;
 
@@ -17,6 +18,10 @@ pub struct Metrics {
     latency: HistogramVec,
     /// Inference / interpolation time by model.
     pub inference: HistogramVec,
+    /// Jobs in the store by status.
+    pub jobs: IntGaugeVec,
+    /// Jobs finished by this process, by kind and status.
+    pub jobs_finished: IntCounterVec,
 }
 
 impl Default for Metrics {
@@ -46,14 +51,23 @@ impl Metrics {
             &["model"],
         )
         .expect("valid metric");
+        let jobs =
+            IntGaugeVec::new(Opts::new("jobs", "Jobs in the store by status"), &["status"]).expect("valid metric");
+        let jobs_finished = IntCounterVec::new(
+            Opts::new("jobs_finished_total", "Jobs finished by this process, by kind and status"),
+            &["kind", "status"],
+        )
+        .expect("valid metric");
         for c in [
             Box::new(requests.clone()) as Box<dyn prometheus::core::Collector>,
             Box::new(latency.clone()),
             Box::new(inference.clone()),
+            Box::new(jobs.clone()),
+            Box::new(jobs_finished.clone()),
         ] {
             registry.register(c).expect("metric names are unique");
         }
-        Self { registry, requests, latency, inference }
+        Self { registry, requests, latency, inference, jobs, jobs_finished }
     }
 
     /// The text exposition format.

@@ -38,6 +38,14 @@ const COLUMNS: &str =
     "id, kind, status, parameters, progress, message, cancel_requested, result, created_at, started_at, finished_at";
 const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
 
+/// Every job status.
+pub const STATUSES: [&str; 6] = ["enqueued", "processing", "succeeded", "failed", "canceled", "interrupted"];
+
+/// The number of jobs per status (statuses without jobs are left out).
+pub async fn count_by_status(store: &Store) -> Result<Vec<(String, i64)>, StoreError> {
+    Ok(sqlx::query_as("SELECT status, COUNT(*) FROM jobs GROUP BY status").fetch_all(store.pool()).await?)
+}
+
 /// Stores a new job; returns its id.
 pub async fn create(store: &Store, kind: &str, parameters: &serde_json::Value) -> Result<String, StoreError> {
     let id = uuid::Uuid::new_v4().to_string();

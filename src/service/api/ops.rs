@@ -31,6 +31,15 @@ pub async fn readyz(State(state): State<Shared>) -> Response {
 /// Prometheus metrics (text exposition format).
 #[utoipa::path(get, path = "/metrics", tag = "operations", responses((status = 200, description = "Metrics", body = String)))]
 pub async fn metrics(State(state): State<Shared>) -> Response {
+    match crate::store::jobs::count_by_status(&state.store).await {
+        Ok(counts) => {
+            for status in crate::store::jobs::STATUSES {
+                let n = counts.iter().find(|(s, _)| s == status).map_or(0, |(_, n)| *n);
+                state.metrics.jobs.with_label_values(&[status]).set(n);
+            }
+        }
+        Err(e) => tracing::warn!("metrics: cannot count jobs: {e}"),
+    }
     (StatusCode::OK, [(header::CONTENT_TYPE, "text/plain; version=0.0.4")], state.metrics.render()).into_response()
 }
 
