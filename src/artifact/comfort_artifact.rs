@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use super::value_artifact::{ArtifactError, config_json, differences, io_error, write_atomically};
+use super::value_artifact::{ArtifactError, config_json, differences, io_error, mismatch, write_atomically};
 use crate::comfort::dataset::Normalisation;
 use crate::comfort::{ComfortModel, TrainedComfort, TrainingReport};
 use crate::config::Config;
@@ -113,14 +113,7 @@ pub fn check_comfort_meta(
     let (_, json_path) = comfort_paths(dir);
     let mut diffs = Vec::new();
     differences("", &relevant(&meta.config), &relevant(&config_json(config)), &mut diffs);
-    if let Some(fp) = data_fingerprint.filter(|fp| *fp != meta.data_fingerprint) {
-        diffs.push(format!("training events: {} -> {fp}", meta.data_fingerprint));
-    }
-    if diffs.is_empty() {
-        Ok(())
-    } else {
-        Err(ArtifactError::ConfigMismatch { path: json_path, differences: diffs.join("; ") })
-    }
+    mismatch(json_path, diffs, &meta.data_fingerprint, data_fingerprint)
 }
 
 /// Loads the model for ONNX Runtime inference, verifying the hash and the configuration.

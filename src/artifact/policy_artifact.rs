@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use super::value_artifact::{ArtifactError, config_json, differences, io_error, write_atomically};
+use super::value_artifact::{ArtifactError, config_json, differences, io_error, mismatch, write_atomically};
 use crate::config::{Config, ValueFunctionName};
 use crate::nav::actions::Action;
 use crate::nav::dqn::{CurvePoint, TrainingSummary};
@@ -157,14 +157,7 @@ pub fn check_policy_meta(
     if meta.value_sha256 != value_sha256 {
         diffs.push(format!("{} value function: {} -> {value_sha256}", meta.value_function.as_str(), meta.value_sha256));
     }
-    if let Some(fp) = data_fingerprint.filter(|fp| *fp != meta.data_fingerprint) {
-        diffs.push(format!("training events: {} -> {fp}", meta.data_fingerprint));
-    }
-    if diffs.is_empty() {
-        Ok(())
-    } else {
-        Err(ArtifactError::ConfigMismatch { path: json_path, differences: diffs.join("; ") })
-    }
+    mismatch(json_path, diffs, &meta.data_fingerprint, data_fingerprint)
 }
 
 /// A policy loaded for ONNX Runtime inference.

@@ -171,6 +171,20 @@ pub(crate) fn config_json(config: &Config) -> serde_json::Value {
 }
 
 /// Leaf paths where `a` and `b` differ, as `key: a -> b`.
+/// The differences of a sidecar from the current state, with the training events' fingerprint
+/// when both are known, as a `ConfigMismatch` naming `path` (none: `Ok`).
+pub(crate) fn mismatch(
+    path: PathBuf,
+    mut diffs: Vec<String>,
+    recorded_fingerprint: &str,
+    current_fingerprint: Option<&str>,
+) -> Result<(), ArtifactError> {
+    if let Some(fp) = current_fingerprint.filter(|fp| *fp != recorded_fingerprint) {
+        diffs.push(format!("training events: {recorded_fingerprint} -> {fp}"));
+    }
+    if diffs.is_empty() { Ok(()) } else { Err(ArtifactError::ConfigMismatch { path, differences: diffs.join("; ") }) }
+}
+
 pub(crate) fn differences(prefix: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
     use serde_json::Value;
     match (a, b) {

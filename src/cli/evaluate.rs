@@ -7,6 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::comfort_step::{fingerprint, load_splits};
 use super::policy_step::{load_policies, scenarios};
 use crate::artifact::{self};
 use crate::config::{ComfortMapSource, Config, ValueFunctionName};
@@ -15,7 +16,6 @@ use crate::nav::{NavSettings, QFunction};
 use crate::reach::{ReachProblem, ValueFunction};
 use crate::store::Store;
 use crate::store::evaluations;
-use crate::store::splits::Split;
 
 /// Options of `cyclesafe evaluate`.
 #[derive(Debug, Args)]
@@ -72,16 +72,12 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
     }
     let started = Instant::now();
     let (nominal, comfort) = load_values(config)?;
-    let policies = load_policies(config)?;
+    let splits = load_splits(config)?;
+    let policies = load_policies(config, &fingerprint(&splits))?;
     if policies.is_empty() {
         bail!("no trained policies in {}; run `cyclesafe precompute`", config.artifacts_dir().display());
     }
-    let test = block_on(async {
-        let store = Store::open(store_path).await?;
-        let events = crate::store::events::load_split(&store, Split::Test).await?;
-        store.close().await;
-        Ok(events)
-    })?;
+    let [_, _, test] = splits;
     let nav = NavSettings::from_config(config);
     let test_set = scenarios(&test, &nav);
     if test_set.is_empty() {

@@ -31,15 +31,14 @@ pub(crate) fn value_sha(config: &Config, name: PolicyName) -> Result<String> {
 }
 
 /// Loads both policies (those whose value function exists) for inference, checking that they
-/// were trained on the store's current splits.
-pub(crate) fn load_policies(config: &Config) -> Result<Vec<LoadedPolicy>> {
-    let fp = fingerprint(&load_splits(config)?);
+/// were trained on the splits whose fingerprint is `fp` (the store's current ones).
+pub(crate) fn load_policies(config: &Config, fp: &str) -> Result<Vec<LoadedPolicy>> {
     let dir = config.artifacts_dir();
     let mut out = Vec::new();
     for name in PolicyName::ALL {
         let Ok(sha) = value_sha(config, name) else { continue };
         out.push(
-            policy_artifact::load_policy(dir, name, config, &sha, Some(&fp)).with_context(|| {
+            policy_artifact::load_policy(dir, name, config, &sha, Some(fp)).with_context(|| {
                 format!("the {} policy cannot be evaluated on the store's test events", name.as_str())
             })?,
         );

@@ -26,6 +26,29 @@ pub enum PictureFormat {
     Svg,
 }
 
+/// Draws a picture off the async runtime under the CPU semaphore (429 when it is full):
+/// `draw` writes the file it is given (its extension says the format), the answer is its bytes.
+async fn render(
+    state: &Shared,
+    format: PictureFormat,
+    what: &'static str,
+    draw: impl FnOnce(&std::path::Path) -> anyhow::Result<()> + Send + 'static,
+) -> Result<Response, ApiError> {
+    let permit = state.cpu.clone().try_acquire_owned().map_err(|_| ApiError::overloaded())?;
+    let bytes = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<u8>> {
+        let _permit = permit;
+        let dir = tempfile::tempdir()?;
+        let path = dir.path().join(if format == PictureFormat::Png { "picture.png" } else { "picture.svg" });
+        draw(&path)?;
+        Ok(std::fs::read(&path)?)
+    })
+    .await
+    .map_err(|e| ApiError::internal(what, e))?
+    .map_err(|e| ApiError::internal(what, e))?;
+    let content_type = if format == PictureFormat::Png { "image/png" } else { "image/svg+xml" };
+    Ok(([(header::CONTENT_TYPE, content_type)], bytes).into_response())
+}
+
 /// Which slice.
 #[derive(Clone, Debug, Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
@@ -54,11 +77,8 @@ pub async fn value_slice(
     if !(dy.is_finite() && dy >= axis.min && dy <= axis.max) {
         return Err(ApiError::invalid("dy", format!("must lie in the grid's dy range [{}, {}]", axis.min, axis.max)));
     }
-    let format = q.format.unwrap_or_default();
-    let permit = state.cpu.clone().try_acquire_owned().map_err(|_| ApiError::overloaded())?;
     let shared = state.clone();
-    let bytes = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<u8>> {
-        let _permit = permit;
+    render(&state, q.format.unwrap_or_default(), "drawing a value slice", move |path| {
         let mut panels =
             vec![SlicePanel { title: "nominal (Fisac '19)".into(), value: &shared.nominal.value, baseline: None }];
         if let Some(c) = &shared.comfort {
@@ -68,16 +88,9 @@ pub async fn value_slice(
                 baseline: Some(&shared.nominal.value),
             });
         }
-        let dir = tempfile::tempdir()?;
-        let path = dir.path().join(if format == PictureFormat::Png { "slice.png" } else { "slice.svg" });
-        render_value_slice(&path, dy, &panels)?;
-        Ok(std::fs::read(&path)?)
+        render_value_slice(path, dy, &panels)
     })
     .await
-    .map_err(|e| ApiError::internal("drawing a value slice", e))?
-    .map_err(|e| ApiError::internal("drawing a value slice", e))?;
-    let content_type = if format == PictureFormat::Png { "image/png" } else { "image/svg+xml" };
-    Ok(([(header::CONTENT_TYPE, content_type)], bytes).into_response())
 }
 
 /// Which evaluation run and format.
@@ -124,24 +137,14 @@ pub async fn event(
     };
     let scenario = Scenario::from_event(&stored.event, Some(id), &state.nav)
         .ok_or_else(|| ApiError::not_found(format!("event {id} has too few samples")))?;
-    let format = q.format.unwrap_or_default();
-    let permit = state.cpu.clone().try_acquire_owned().map_err(|_| ApiError::overloaded())?;
-    let bytes = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<u8>> {
-        let _permit = permit;
+    render(&state, q.format.unwrap_or_default(), "drawing an event", move |path| {
         let picture = EventPicture {
             title: format!("Event {id} (evaluation run {run}): cyclist, human driver and policies"),
             road: scenario.road,
             goal_x: scenario.goal_x,
             rows: &rows,
         };
-        let dir = tempfile::tempdir()?;
-        let path = dir.path().join(if format == PictureFormat::Png { "event.png" } else { "event.svg" });
-        render_event(&path, &picture)?;
-        Ok(std::fs::read(&path)?)
+        render_event(path, &picture)
     })
     .await
-    .map_err(|e| ApiError::internal("drawing an event", e))?
-    .map_err(|e| ApiError::internal("drawing an event", e))?;
-    let content_type = if format == PictureFormat::Png { "image/png" } else { "image/svg+xml" };
-    Ok(([(header::CONTENT_TYPE, content_type)], bytes).into_response())
 }
