@@ -1,11 +1,12 @@
 """The reference point of the solver benchmark: hj_reachability 0.7.0 (JAX on CPU) on the
 same problem, grid and scheme as `cyclesafe bench solver` (WENO5 + TVD-RK3 + local
-Lax-Friedrichs, CFL 0.75, T = 3 s, 121 x 81 x 33 nodes), and a cross-check of the values.
+Lax-Friedrichs, CFL 0.75, T = 3 s, the reference grid 121 x 81 x 33 with dv in [-10, 10]),
+and a cross-check of the values.
 
-Run through scripts/bench-hj-reachability.sh, which installs the packages. Prints the wall
-time of a first call (with JIT compilation) and of a second call, and, when
-artifacts/value_nominal.npy exists (from `cyclesafe precompute`), how far cyclesafe's values
-are from hj_reachability's.
+Run through scripts/bench-hj-reachability.sh, which installs the packages and computes
+cyclesafe's value function on the reference grid (artifacts/reference-grid/). Prints the wall
+time of a first call (with JIT compilation) and of a second call, and how far cyclesafe's
+values are from hj_reachability's.
 """
 
 import sys
@@ -15,6 +16,8 @@ import hj_reachability as hj
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+ARTIFACT = "artifacts/reference-grid/value_nominal.npy"
 
 
 class CyclistVehicle(hj.ControlAndDisturbanceAffineDynamics):
@@ -62,12 +65,12 @@ def main():
     values = np.asarray(values)
     print(f"unsafe volume: {100.0 * (values <= 0).mean():.2f} %")
     try:
-        ours = np.load("artifacts/value_nominal.npy")
+        ours = np.load(ARTIFACT)
     except FileNotFoundError:
-        print("no artifacts/value_nominal.npy: run `cyclesafe precompute` to cross-check the values")
+        print(f"no {ARTIFACT}: run `cyclesafe --config config/reference-grid.toml precompute --values-only`")
         return 0
     if ours.shape != values.shape:
-        print(f"artifacts/value_nominal.npy has shape {ours.shape}, not {values.shape}: not compared")
+        print(f"{ARTIFACT} has shape {ours.shape}, not {values.shape}: not compared")
         return 0
     diff = np.abs(ours - values)
     # Away from the grid's edges the two boundary extrapolations do not matter.

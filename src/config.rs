@@ -214,12 +214,33 @@ pub struct ComfortConfig {
     pub map: ComfortMapSource,
     /// Cyclist accelerations sampled per node for the learned map.
     pub da_samples: usize,
+    /// The interaction zone: only here can the learned map startle the cyclist.
+    pub zone: RegionConfig,
     /// Regions where the cyclist is uncomfortable (used when `map = "boxes"`).
     pub discomfort_boxes: Vec<RegionConfig>,
+    /// The model's inputs, computed from `(dx, dv, dy, da)`.
+    pub features: Vec<crate::comfort::Feature>,
+    /// Train on the data and its mirror image in `dy`, and score a state as the mean of its
+    /// and its mirror's errors, so that the map is symmetric.
+    pub mirror: bool,
+    /// How the outlier threshold is chosen on the validation split.
+    pub threshold: ThresholdConfig,
     /// The autoencoder.
     pub autoencoder: AutoencoderConfig,
     /// Synthetic training states.
     pub augmentation: AugmentationConfig,
+}
+
+/// How the outlier threshold is chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThresholdConfig {
+    /// The rule.
+    pub rule: crate::comfort::ThresholdRule,
+    /// For `rule = "false-positive-rate"`: the share of safe validation states called outliers.
+    pub false_positive_rate: f64,
+    /// Which validation states the rule sees.
+    pub states: crate::comfort::ThresholdStates,
 }
 
 /// The comfort autoencoder.
@@ -234,7 +255,9 @@ pub struct AutoencoderConfig {
     pub batch_size: usize,
     /// Adam learning rate.
     pub learning_rate: f64,
-    /// Seed.
+    /// Networks trained from consecutive seeds; the best on the validation split is kept.
+    pub restarts: usize,
+    /// Seed of the first network.
     pub seed: u64,
 }
 
@@ -386,8 +409,13 @@ pub struct DqnConfig {
     pub learning_starts: usize,
     /// Environment steps per gradient update.
     pub train_every: usize,
-    /// Gradient updates between target-network copies.
+    /// Gradient updates between target-network copies (with `target_tau = 0`).
     pub target_update: usize,
+    /// Target-network averaging: after every update `target += tau (online - target)`;
+    /// 0 copies the online network every `target_update` updates instead.
+    pub target_tau: f64,
+    /// Steps of the return before bootstrapping (`n`-step targets; 1 is plain DQN).
+    pub n_step: usize,
     /// Exploration at the start.
     pub epsilon_start: f64,
     /// Exploration after the decay.
@@ -408,8 +436,10 @@ pub struct DqnConfig {
     pub patience: usize,
     /// Improvement of the mean validation return that counts.
     pub plateau_tolerance: f64,
-    /// Seed of weights, exploration, replay sampling and event order.
+    /// Seed of weights, exploration, replay sampling and event order (of the first run).
     pub seed: u64,
+    /// Training runs per policy, from seeds `seed, seed + 1, ...`.
+    pub seeds: usize,
 }
 
 /// Which value function scores a trajectory.
@@ -438,8 +468,17 @@ impl ValueFunctionName {
 pub struct EvaluationConfig {
     /// Number of held-out events.
     pub test_events: usize,
-    /// The value function that scores every policy.
+    /// The value function listed first and drawn along trajectories (every configured value
+    /// function scores every row).
     pub scored_by: ValueFunctionName,
+    /// The vehicle is alongside the cyclist while `dx` lies in this range [m] (the range is
+    /// measured from the vehicle's front: from its rear to just ahead of it).
+    pub alongside: Range,
+    /// Centre-to-centre lateral range minus edge-to-edge clearance: half the car's and half
+    /// the bicycle's width [m].
+    pub width_offset: f64,
+    /// A pass closer than this clearance is a close pass (the common legal minimum) [m].
+    pub close_pass: f64,
     /// Bootstrap resamples for the confidence intervals.
     pub bootstrap: usize,
     /// Seed of the resampling.
@@ -592,6 +631,15 @@ impl Config {
         Self::from_table(merged, &names.join(" + "))
     }
 
+    /// This configuration with `overrides` (`key=value`, as `--set` takes them) applied.
+    pub fn with_overrides(&self, overrides: &[&str]) -> Result<Self, ConfigError> {
+        let mut table: toml::Table = toml::from_str(&self.to_toml()).expect("a configuration's TOML parses");
+        for o in overrides {
+            merge(&mut table, override_table(o)?);
+        }
+        Self::from_table(table, "overrides")
+    }
+
     fn from_layers(layers: &[(&str, &str)]) -> Result<Self, ConfigError> {
         let mut merged = toml::Table::new();
         for (text, name) in layers {
@@ -665,6 +713,23 @@ impl Config {
         if !(1..=64).contains(&c.da_samples) {
             return Err(invalid("comfort.da_samples", c.da_samples, "must be in [1, 64]"));
         }
+        for (axis, range) in [("dx", c.zone.dx), ("dv", c.zone.dv), ("dy", c.zone.dy)] {
+            if let Some(range) = range {
+                ordered(&format!("comfort.zone.{axis}"), range)?;
+            }
+        }
+        let mut seen = std::collections::HashSet::new();
+        if c.features.is_empty() || c.features.len() > 16 || !c.features.iter().all(|f| seen.insert(*f)) {
+            return Err(invalid(
+                "comfort.features",
+                format!("{:?}", c.features.iter().map(|f| f.as_str()).collect::<Vec<_>>()),
+                "needs 1 to 16 distinct features among dx, dv, dy, abs-dy, da, range, closing-rate",
+            ));
+        }
+        let fpr = c.threshold.false_positive_rate;
+        if !(fpr > 0.0 && fpr < 1.0) {
+            return Err(invalid("comfort.threshold.false_positive_rate", fpr, "must be in (0, 1)"));
+        }
         let ae = &c.autoencoder;
         if ae.encoder.is_empty() || ae.encoder.iter().any(|&w| !(1..=1024).contains(&w)) {
             return Err(invalid(
@@ -678,6 +743,9 @@ impl Config {
         }
         if !(ae.learning_rate > 0.0 && ae.learning_rate < 1.0) {
             return Err(invalid("comfort.autoencoder.learning_rate", ae.learning_rate, "must be in (0, 1)"));
+        }
+        if !(1..=100).contains(&ae.restarts) {
+            return Err(invalid("comfort.autoencoder.restarts", ae.restarts, "must be in [1, 100]"));
         }
         if ae.epochs > 100_000 {
             return Err(invalid("comfort.autoencoder.epochs", ae.epochs, "must be at most 100000"));
@@ -710,6 +778,10 @@ impl Config {
         if !(0.0..1.0).contains(&data.validation_fraction) {
             return Err(invalid("data.validation_fraction", data.validation_fraction, "must be in [0, 1)"));
         }
+        let e = &self.evaluation;
+        ordered("evaluation.alongside", e.alongside)?;
+        non_negative("evaluation.width_offset", e.width_offset)?;
+        positive("evaluation.close_pass", e.close_pass)?;
         if self.store.path.trim().is_empty() {
             return Err(invalid("store.path", "\"\"", "must not be empty"));
         }
@@ -775,6 +847,15 @@ impl Config {
             if v == 0 {
                 return Err(invalid(key, v, "must be at least 1"));
             }
+        }
+        if !(0.0..=1.0).contains(&q.target_tau) {
+            return Err(invalid("dqn.target_tau", q.target_tau, "must be in [0, 1]"));
+        }
+        if !(1..=64).contains(&q.n_step) {
+            return Err(invalid("dqn.n_step", q.n_step, "must be in [1, 64]"));
+        }
+        if !(1..=64).contains(&q.seeds) {
+            return Err(invalid("dqn.seeds", q.seeds, "must be in [1, 64]"));
         }
         for (key, v) in [("dqn.epsilon_start", q.epsilon_start), ("dqn.epsilon_end", q.epsilon_end)] {
             if !(0.0..=1.0).contains(&v) {
@@ -844,8 +925,17 @@ mod tests {
         assert_eq!(c.dynamics.vehicle.accel, Range { lo: -4.0, hi: 2.0 });
         assert_eq!(c.dynamics.cyclist_startled.lateral_velocity, Range { lo: -1.2, hi: 1.2 });
         assert_eq!(c.reachability.grid.dx.nodes, 121);
-        assert_eq!(c.reachability.grid.dv.nodes, 81);
+        assert_eq!(
+            (c.reachability.grid.dv.min, c.reachability.grid.dv.max, c.reachability.grid.dv.nodes),
+            (-20.0, 10.0, 121)
+        );
         assert_eq!(c.reachability.grid.dy.nodes, 33);
+        // The interaction zone |dx| <= 10 m, |dy| <= 2.5 m.
+        let zone = c.comfort.zone;
+        assert_eq!(
+            (zone.dx, zone.dv, zone.dy),
+            (Some(Range { lo: -10.0, hi: 10.0 }), None, Some(Range { lo: -2.5, hi: 2.5 }))
+        );
         assert_eq!(c.reachability.cfl, 0.75);
         assert_eq!(c.reachability.horizon, 3.0);
         assert_eq!(c.evaluation.test_events, 60);

@@ -6,8 +6,8 @@
 //!   numerics; no I/O).
 //! - [`data`]: cyclist events: the SPMD importer and the synthetic generator.
 //! - [`store`]: the SQLite store of events, splits, runs and jobs.
-//! - [`comfort`]: the cyclist-comfort autoencoder and the comfort map (candle, ONNX).
-//! - [`nn`]: the candle MLP shared by the autoencoder and the Q-networks.
+//! - [`comfort`]: the cyclist-comfort autoencoder and the comfort map (ONNX).
+//! - [`nn`]: the MLP (forward, backward, Adam on `ndarray`) of the autoencoder and the Q-networks.
 //! - [`nav`]: navigation episodes, the DQN policies and the HJ safety filter.
 //! - [`eval`]: the evaluation of MODEL.md section 6 (Table I).
 //! - [`onnx`]: ONNX export and ONNX Runtime inference.
@@ -20,6 +20,7 @@ pub mod artifact;
 pub mod cli;
 pub mod comfort;
 pub mod config;
+pub mod cpu;
 pub mod data;
 pub mod eval;
 pub mod nav;

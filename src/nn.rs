@@ -1,134 +1,431 @@
-//! A multilayer perceptron in candle with its own variables: the network of the comfort
-//! autoencoder and of the Q-networks. ReLU after every hidden layer, identity at the output,
-//! Kaiming-uniform weights drawn from a seed, zero biases.
+//! The multilayer perceptron of the comfort autoencoder and of the Q-networks, on `ndarray`:
+//! dense layers, ReLU after every hidden layer, identity at the output, Kaiming-uniform
+//! weights drawn from a seed, zero biases; backpropagation written out and Adam.
+//!
+//! The networks are small (at most a few hundred units, batches of tens to thousands of
+//! rows), so a general tensor library mostly adds overhead per operation: here a forward
+//! and a backward pass are a handful of matrix products (the `gemm` crate's kernels, which
+//! pick AVX2/FMA or AVX-512 at run time) into buffers that are reused between calls.
+//! A gradient check against finite differences keeps the backward pass honest.
 
-use candle_core::{DType, Device, Tensor, Var};
+use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut2, Axis, Zip, s};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Uniform};
 
 use crate::onnx::{Activation, DenseLayer};
 
-type Result<T> = std::result::Result<T, candle_core::Error>;
+/// One dense layer `y = x W^T + b`.
+#[derive(Clone, Debug, PartialEq)]
+struct Dense {
+    /// `[outputs, inputs]`, as ONNX's `Gemm` with `transB = 1` takes it.
+    weight: Array2<f32>,
+    /// `[outputs]`.
+    bias: Array1<f32>,
+}
 
 /// A trainable MLP.
+#[derive(Clone, Debug, PartialEq)]
 pub struct Mlp {
-    layers: Vec<(Var, Var)>,
-    device: Device,
+    layers: Vec<Dense>,
+}
+
+/// What a forward pass keeps for the backward pass, reused between calls of one batch size.
+#[derive(Debug, Default)]
+pub struct Workspace {
+    /// `acts[0]` is the input, `acts[l + 1]` the output of layer `l` (after its activation).
+    acts: Vec<Array2<f32>>,
+    /// `deltas[l]`: the loss's derivative with respect to layer `l`'s pre-activation output.
+    deltas: Vec<Array2<f32>>,
+}
+
+/// Gradients (or Adam moments) shaped like a network's parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Gradients {
+    layers: Vec<(Array2<f32>, Array1<f32>)>,
+}
+
+impl Gradients {
+    /// Zeros shaped like `net`.
+    pub fn zeros_like(net: &Mlp) -> Self {
+        Self {
+            layers: net
+                .layers
+                .iter()
+                .map(|d| (Array2::zeros(d.weight.raw_dim()), Array1::zeros(d.bias.len())))
+                .collect(),
+        }
+    }
 }
 
 impl Mlp {
-    /// Layers of the given widths (input first, output last), initialised from `seed`.
-    pub fn new(widths: &[usize], seed: u64) -> Result<Self> {
+    /// Layers of the given widths (input first, output last), initialised from `seed`: weights
+    /// uniform in `+-sqrt(3 / inputs)` (Kaiming-uniform for ReLU), biases zero.
+    pub fn new(widths: &[usize], seed: u64) -> Self {
+        assert!(widths.len() >= 2 && widths.iter().all(|&w| w > 0), "an MLP needs at least two positive widths");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let device = Device::Cpu;
-        let mut layers = Vec::new();
-        for w in widths.windows(2) {
-            let (inputs, outputs) = (w[0], w[1]);
-            let bound = (6.0 / inputs as f64).sqrt() / 2.0f64.sqrt();
-            let dist = Uniform::new(-bound, bound).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-            let weight: Vec<f32> = (0..inputs * outputs).map(|_| dist.sample(&mut rng) as f32).collect();
-            let weight = Var::from_tensor(&Tensor::from_vec(weight, (outputs, inputs), &device)?)?;
-            let bias = Var::from_tensor(&Tensor::zeros(outputs, DType::F32, &device)?)?;
-            layers.push((weight, bias));
-        }
-        Ok(Self { layers, device })
-    }
-
-    /// The device the variables live on.
-    pub fn device(&self) -> &Device {
-        &self.device
+        let layers = widths
+            .windows(2)
+            .map(|w| {
+                let (inputs, outputs) = (w[0], w[1]);
+                let bound = (3.0 / inputs as f64).sqrt();
+                let dist = Uniform::new(-bound, bound).expect("a positive bound");
+                let weight = Array2::from_shape_simple_fn((outputs, inputs), || dist.sample(&mut rng) as f32);
+                Dense { weight, bias: Array1::zeros(outputs) }
+            })
+            .collect();
+        Self { layers }
     }
 
     /// Input width.
     pub fn inputs(&self) -> usize {
-        self.layers.first().map_or(0, |(w, _)| w.as_tensor().dims()[1])
+        self.layers[0].weight.ncols()
     }
 
     /// Output width.
     pub fn outputs(&self) -> usize {
-        self.layers.last().map_or(0, |(w, _)| w.as_tensor().dims()[0])
+        self.layers[self.layers.len() - 1].weight.nrows()
+    }
+
+    /// Number of parameters.
+    pub fn parameters(&self) -> usize {
+        self.layers.iter().map(|d| d.weight.len() + d.bias.len()).sum()
     }
 
     /// The output for a `[n, inputs]` batch.
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mut h = x.clone();
+    pub fn forward(&self, x: ArrayView2<'_, f32>) -> Array2<f32> {
+        let mut ws = Workspace::default();
+        self.forward_with(x, &mut ws).to_owned()
+    }
+
+    /// The output for a `[n, inputs]` batch, keeping in `ws` what [`Mlp::backward`] needs.
+    pub fn forward_with<'w>(&self, x: ArrayView2<'_, f32>, ws: &'w mut Workspace) -> ArrayView2<'w, f32> {
+        assert_eq!(x.ncols(), self.inputs(), "input width");
+        let n = x.nrows();
+        let shapes_differ = ws.acts.len() != self.layers.len() + 1 || ws.acts[0].nrows() != n;
+        if shapes_differ {
+            ws.acts = std::iter::once(self.inputs())
+                .chain(self.layers.iter().map(|d| d.weight.nrows()))
+                .map(|w| Array2::zeros((n, w)))
+                .collect();
+            ws.deltas = self.layers.iter().map(|d| Array2::zeros((n, d.weight.nrows()))).collect();
+        }
+        ws.acts[0].assign(&x);
         let last = self.layers.len() - 1;
-        for (i, (w, b)) in self.layers.iter().enumerate() {
-            h = h.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?;
-            if i < last {
-                h = h.relu()?;
+        for (l, d) in self.layers.iter().enumerate() {
+            let (before, after) = ws.acts.split_at_mut(l + 1);
+            let (input, out) = (&before[l], &mut after[0]);
+            // out = b (broadcast), then out += x W^T.
+            out.assign(&d.bias.broadcast((n, d.bias.len())).expect("bias broadcasts over rows"));
+            matmul(input.view(), d.weight.t(), out.view_mut(), true);
+            if l < last {
+                out.mapv_inplace(|v| v.max(0.0));
             }
         }
-        Ok(h)
+        ws.acts[last + 1].view()
     }
 
-    /// A `[rows, width]` tensor of flat row-major data.
-    pub fn tensor(&self, flat: Vec<f32>, width: usize) -> Result<Tensor> {
-        let rows = flat.len() / width.max(1);
-        Tensor::from_vec(flat, (rows, width), &self.device)
-    }
-
-    /// The trainable variables (weights and biases, layer by layer).
-    pub fn vars(&self) -> Vec<Var> {
-        self.layers.iter().flat_map(|(w, b)| [w.clone(), b.clone()]).collect()
-    }
-
-    /// Sets every variable to a copy of `other`'s (same widths), as for a target network.
-    pub fn copy_from(&self, other: &Mlp) -> Result<()> {
-        for ((w, b), (ow, ob)) in self.layers.iter().zip(&other.layers) {
-            w.set(&ow.as_tensor().copy()?)?;
-            b.set(&ob.as_tensor().copy()?)?;
+    /// Backpropagates `grad_out` (the loss's derivative with respect to the output of the last
+    /// [`Mlp::forward_with`] through `ws`) into `grads` (overwritten).
+    pub fn backward(&self, ws: &mut Workspace, grad_out: ArrayView2<'_, f32>, grads: &mut Gradients) {
+        let last = self.layers.len() - 1;
+        ws.deltas[last].assign(&grad_out);
+        for l in (0..=last).rev() {
+            let (gw, gb) = &mut grads.layers[l];
+            let delta = &ws.deltas[l];
+            // dW = delta^T x, db = sum of delta's rows.
+            matmul(delta.t(), ws.acts[l].view(), gw.view_mut(), false);
+            gb.assign(&delta.sum_axis(Axis(0)));
+            if l > 0 {
+                let (lower, upper) = ws.deltas.split_at_mut(l);
+                let below = &mut lower[l - 1];
+                // d(input) = delta W, through the ReLU that made the input: zero where it was.
+                matmul(upper[0].view(), self.layers[l].weight.view(), below.view_mut(), false);
+                Zip::from(below).and(&ws.acts[l]).for_each(|g, &a| {
+                    if a <= 0.0 {
+                        *g = 0.0;
+                    }
+                });
+            }
         }
-        Ok(())
     }
 
-    /// A new network holding a copy of these weights.
-    pub fn try_clone(&self) -> Result<Mlp> {
-        let layers = self
-            .layers
-            .iter()
-            .map(|(w, b)| Ok((Var::from_tensor(&w.as_tensor().copy()?)?, Var::from_tensor(&b.as_tensor().copy()?)?)))
-            .collect::<Result<Vec<_>>>()?;
-        Ok(Mlp { layers, device: self.device.clone() })
+    /// Sets every parameter to `other`'s (same widths), as for a target network.
+    pub fn copy_from(&mut self, other: &Mlp) {
+        for (d, o) in self.layers.iter_mut().zip(&other.layers) {
+            d.weight.assign(&o.weight);
+            d.bias.assign(&o.bias);
+        }
+    }
+
+    /// Moves every parameter a fraction `tau` of the way to `other`'s (Polyak averaging).
+    pub fn blend_from(&mut self, other: &Mlp, tau: f32) {
+        for (d, o) in self.layers.iter_mut().zip(&other.layers) {
+            Zip::from(&mut d.weight).and(&o.weight).for_each(|w, &v| *w += tau * (v - *w));
+            Zip::from(&mut d.bias).and(&o.bias).for_each(|w, &v| *w += tau * (v - *w));
+        }
     }
 
     /// The layers for ONNX export.
-    pub fn dense_layers(&self) -> Result<Vec<DenseLayer>> {
+    pub fn dense_layers(&self) -> Vec<DenseLayer> {
         let last = self.layers.len() - 1;
         self.layers
             .iter()
             .enumerate()
-            .map(|(i, (w, b))| {
-                let (outputs, inputs) = w.as_tensor().dims2()?;
-                Ok(DenseLayer {
-                    weight: w.as_tensor().flatten_all()?.to_vec1::<f32>()?,
-                    bias: b.as_tensor().to_vec1::<f32>()?,
-                    inputs,
-                    outputs,
-                    activation: if i < last { Activation::Relu } else { Activation::Identity },
-                })
+            .map(|(i, d)| DenseLayer {
+                weight: d.weight.iter().copied().collect(),
+                bias: d.bias.to_vec(),
+                inputs: d.weight.ncols(),
+                outputs: d.weight.nrows(),
+                activation: if i < last { Activation::Relu } else { Activation::Identity },
             })
             .collect()
     }
 }
 
+/// Adam (Kingma & Ba) with bias correction and no weight decay.
+#[derive(Clone, Debug)]
+pub struct Adam {
+    learning_rate: f32,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    steps: i32,
+    m: Gradients,
+    v: Gradients,
+}
+
+impl Adam {
+    /// For the parameters of `net`, with `beta1 = 0.9`, `beta2 = 0.999`, `eps = 1e-8`.
+    pub fn new(net: &Mlp, learning_rate: f64) -> Self {
+        Self {
+            learning_rate: learning_rate as f32,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            steps: 0,
+            m: Gradients::zeros_like(net),
+            v: Gradients::zeros_like(net),
+        }
+    }
+
+    /// One step of `net` against `grads`.
+    pub fn step(&mut self, net: &mut Mlp, grads: &Gradients) {
+        self.steps += 1;
+        let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
+        let rule = AdamRule {
+            b1,
+            b2,
+            eps,
+            lr_t: self.learning_rate / (1.0 - b1.powi(self.steps)),
+            v_correction: 1.0 / (1.0 - b2.powi(self.steps)),
+        };
+        for (l, d) in net.layers.iter_mut().enumerate() {
+            let (gw, gb) = &grads.layers[l];
+            let ((mw, mb), (vw, vb)) = (&mut self.m.layers[l], &mut self.v.layers[l]);
+            rule.apply(
+                flat(d.weight.view_mut()),
+                flat(mw.view_mut()),
+                flat(vw.view_mut()),
+                gw.as_slice().expect("contiguous"),
+            );
+            rule.apply(
+                flat(d.bias.view_mut()),
+                flat(mb.view_mut()),
+                flat(vb.view_mut()),
+                gb.as_slice().expect("contiguous"),
+            );
+        }
+    }
+}
+
+/// One Adam step's constants.
+#[derive(Clone, Copy)]
+struct AdamRule {
+    b1: f32,
+    b2: f32,
+    eps: f32,
+    /// The learning rate over the first moment's bias correction.
+    lr_t: f32,
+    /// One over the second moment's bias correction.
+    v_correction: f32,
+}
+
+impl AdamRule {
+    /// Updates parameters `p` and moments `m`, `v` with gradients `g`, with AVX-512 where the
+    /// CPU has it (the loop is a large share of a DQN update).
+    fn apply(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::cpu::wide_vectors_available() {
+            // SAFETY: checked at run time that this CPU has the features `apply_avx512` uses.
+            unsafe { self.apply_avx512(p, m, v, g) };
+            return;
+        }
+        self.apply_here(p, m, v, g);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+    fn apply_avx512(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+        self.apply_here(p, m, v, g);
+    }
+
+    #[inline(always)]
+    fn apply_here(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+        let Self { b1, b2, eps, lr_t, v_correction } = self;
+        for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= lr_t * *m / ((*v * v_correction).sqrt() + eps);
+        }
+    }
+}
+
+/// `c = a b`, or `c += a b` with `accumulate`, for views of any strides, on this thread
+/// (the `gemm` crate's kernels, AVX-512 where the CPU has it).
+pub fn matmul(a: ArrayView2<'_, f32>, b: ArrayView2<'_, f32>, mut c: ArrayViewMut2<'_, f32>, accumulate: bool) {
+    let ((m, k), (k2, n)) = (a.dim(), b.dim());
+    assert!(k == k2 && c.dim() == (m, n), "matmul shapes {:?} x {:?} -> {:?}", a.dim(), b.dim(), c.dim());
+    let (sa, sb, sc) = (a.strides(), b.strides(), c.strides());
+    let (sc0, sc1) = (sc[0], sc[1]);
+    // SAFETY: the pointers and strides come from live ndarray views of the stated shapes, and
+    // `c` is borrowed mutably, so it aliases neither input.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            sc1,
+            sc0,
+            accumulate,
+            a.as_ptr(),
+            sa[1],
+            sa[0],
+            b.as_ptr(),
+            sb[1],
+            sb[0],
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// A contiguous array's elements.
+fn flat<D: ndarray::Dimension>(a: ndarray::ArrayViewMut<'_, f32, D>) -> &mut [f32] {
+    a.into_slice().expect("parameters are contiguous")
+}
+
+/// Row `i` of `x` as a `[1, width]` view.
+pub fn row(x: ArrayView2<'_, f32>, i: usize) -> ArrayView2<'_, f32> {
+    x.slice_move(s![i..i + 1, ..])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::Rng;
+
+    fn batch(n: usize, width: usize, seed: u64) -> Array2<f32> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        Array2::from_shape_simple_fn((n, width), || rng.random_range(-1.0..1.0))
+    }
+
+    /// Half the sum of squared outputs, and its derivative.
+    fn loss(y: ArrayView2<'_, f32>) -> (f64, Array2<f32>) {
+        (y.iter().map(|&v| 0.5 * f64::from(v) * f64::from(v)).sum(), y.to_owned())
+    }
 
     #[test]
-    fn copies_are_independent_and_equal() {
-        let a = Mlp::new(&[3, 5, 2], 1).unwrap();
-        let b = Mlp::new(&[3, 5, 2], 2).unwrap();
-        let x = a.tensor(vec![0.1, -0.2, 0.3, 1.0, 2.0, -3.0], 3).unwrap();
-        let out = |m: &Mlp| m.forward(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        assert_ne!(out(&a), out(&b));
-        b.copy_from(&a).unwrap();
-        assert_eq!(out(&a), out(&b));
-        let c = a.try_clone().unwrap();
-        a.copy_from(&Mlp::new(&[3, 5, 2], 3).unwrap()).unwrap();
-        assert_eq!(out(&c), out(&b));
-        assert_eq!((c.inputs(), c.outputs()), (3, 2));
+    fn backward_matches_finite_differences() {
+        let mut net = Mlp::new(&[3, 6, 5, 2], 4);
+        // Biases away from zero so that ReLU kinks are not at the probe points.
+        for d in &mut net.layers {
+            d.bias.iter_mut().enumerate().for_each(|(i, b)| *b = 0.1 * (i as f32 + 1.0));
+        }
+        let x = batch(7, 3, 1);
+        let mut ws = Workspace::default();
+        let (_, g_out) = loss(net.forward_with(x.view(), &mut ws));
+        let mut grads = Gradients::zeros_like(&net);
+        net.backward(&mut ws, g_out.view(), &mut grads);
+        let h = 1e-3f32;
+        let mut worst = 0.0f64;
+        for l in 0..net.layers.len() {
+            for idx in 0..net.layers[l].weight.len() {
+                let probe = |net: &Mlp| loss(net.forward(x.view()).view()).0;
+                let (r, c) = (idx / net.layers[l].weight.ncols(), idx % net.layers[l].weight.ncols());
+                let mut plus = net.clone();
+                plus.layers[l].weight[[r, c]] += h;
+                let mut minus = net.clone();
+                minus.layers[l].weight[[r, c]] -= h;
+                let numeric = (probe(&plus) - probe(&minus)) / (2.0 * f64::from(h));
+                worst = worst.max((numeric - f64::from(grads.layers[l].0[[r, c]])).abs());
+            }
+            for j in 0..net.layers[l].bias.len() {
+                let probe = |net: &Mlp| loss(net.forward(x.view()).view()).0;
+                let mut plus = net.clone();
+                plus.layers[l].bias[j] += h;
+                let mut minus = net.clone();
+                minus.layers[l].bias[j] -= h;
+                let numeric = (probe(&plus) - probe(&minus)) / (2.0 * f64::from(h));
+                worst = worst.max((numeric - f64::from(grads.layers[l].1[j])).abs());
+            }
+        }
+        assert!(worst < 2e-3, "largest gradient error {worst}");
+    }
+
+    #[test]
+    fn forward_is_the_layers_composed() {
+        let net = Mlp::new(&[2, 3, 1], 9);
+        let x = batch(4, 2, 2);
+        let y = net.forward(x.view());
+        for i in 0..4 {
+            let (d0, d1) = (&net.layers[0], &net.layers[1]);
+            let h: Vec<f32> = (0..3).map(|j| (d0.weight.row(j).dot(&x.row(i)) + d0.bias[j]).max(0.0)).collect();
+            let want = d1.weight.row(0).dot(&Array1::from(h)) + d1.bias[0];
+            assert!((y[[i, 0]] - want).abs() < 1e-6);
+        }
+        // The same through a workspace sized for another batch first.
+        let mut ws = Workspace::default();
+        net.forward_with(batch(9, 2, 3).view(), &mut ws);
+        assert_eq!(net.forward_with(x.view(), &mut ws), y);
+        assert_eq!(net.forward(row(x.view(), 2)).row(0), y.row(2));
+    }
+
+    /// Adam fits a linear map (a one-layer network) from noise-free samples.
+    #[test]
+    fn adam_fits_a_linear_map() {
+        let mut net = Mlp::new(&[2, 1], 1);
+        let mut opt = Adam::new(&net, 0.05);
+        let x = batch(64, 2, 5);
+        let target = x.map_axis(Axis(1), |r| 1.5 * r[0] - 0.5 * r[1] + 0.25).insert_axis(Axis(1));
+        let (mut ws, mut grads) = (Workspace::default(), Gradients::zeros_like(&net));
+        for _ in 0..500 {
+            let y = net.forward_with(x.view(), &mut ws).to_owned();
+            let g = (&y - &target) * (2.0 / 64.0);
+            net.backward(&mut ws, g.view(), &mut grads);
+            opt.step(&mut net, &grads);
+        }
+        let d = &net.layers[0];
+        assert!((d.weight[[0, 0]] - 1.5).abs() < 1e-3 && (d.weight[[0, 1]] + 0.5).abs() < 1e-3, "{:?}", d.weight);
+        assert!((d.bias[0] - 0.25).abs() < 1e-3, "{}", d.bias[0]);
+    }
+
+    #[test]
+    fn copies_and_blends() {
+        let a = Mlp::new(&[3, 5, 2], 1);
+        let mut b = Mlp::new(&[3, 5, 2], 2);
+        assert_ne!(a, b);
+        let mut c = b.clone();
+        c.blend_from(&a, 0.5);
+        let mid = (&a.layers[0].weight + &b.layers[0].weight) * 0.5;
+        assert!(c.layers[0].weight.iter().zip(&mid).all(|(x, y)| (x - y).abs() < 1e-6));
+        b.copy_from(&a);
+        assert_eq!(a, b);
+        assert_eq!((a.inputs(), a.outputs(), a.parameters()), (3, 2, 3 * 5 + 5 + 5 * 2 + 2));
     }
 }

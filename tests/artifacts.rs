@@ -23,8 +23,7 @@ fn write_nominal(config: &Config) -> artifact::ValueFunctionMeta {
         config,
         &problem.grid,
         &solution,
-        0.0,
-        None,
+        artifact::FieldOrigin::default(),
     )
     .expect("writes")
 }
@@ -36,7 +35,7 @@ fn round_trip_keeps_values_and_records_the_run() {
     let meta = write_nominal(&config);
     let (vf, loaded) = artifact::load_value_function(dir.path(), ValueFunctionName::Nominal, &config).unwrap();
     assert_eq!(loaded, meta);
-    assert_eq!(vf.grid().shape(), [31, 21, 9]);
+    assert_eq!(vf.grid().shape(), [31, 31, 9]);
     assert_eq!(meta.config, serde_json::to_value(&config).unwrap());
     assert_eq!(meta.dtype, "float32");
     assert!(meta.time_steps > 0 && meta.wall_time_s > 0.0);

@@ -75,27 +75,41 @@ fn precompute_query_and_plot_with_the_quick_profile() {
         "{text}"
     );
     assert!(
-        text.contains("art/policy_fisac19.onnx (trained") && text.contains("art/policy_ours.onnx (trained"),
+        text.contains("art/policy_fisac19_seed21.onnx (trained")
+            && text.contains("art/policy_ours_seed22.onnx (trained"),
         "{text}"
     );
-    assert!(d.join("art/plots/training_curves.png").exists() && d.join("art/policy_ours_curve.csv").exists());
+    assert!(d.join("art/plots/training_curves.png").exists() && d.join("art/policy_ours_seed21_curve.csv").exists());
     assert!(text.contains("extra unsafe region"), "{text}");
     for f in ["value_nominal.npy", "value_nominal.json", "value_comfort.npy", "value_comfort.json"] {
         assert!(d.join("art").join(f).exists(), "{f}");
     }
     // A second run keeps what is up to date.
     let out = run(&["precompute"]);
-    assert!(stdout(&out).matches("(up to date;").count() == 4, "{}", stdout(&out));
+    // (Two value functions and two seeds of each policy.)
+    assert!(stdout(&out).matches("(up to date;").count() == 6, "{}", stdout(&out));
 
     // Table I on the test events, stored, exported, and one event drawn.
     let out = run(&["evaluate", "--csv", "rows.csv"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stdout(&out);
-    for want in ["Scored by V_comfort", "| human |", "| fisac19 |", "| ours |", "| ours+filter |", "evaluation run 1"] {
+    for want in [
+        "Scored by V_comfort",
+        "Scored by V_nominal",
+        "| human |",
+        "| fisac19 |",
+        "| ours |",
+        "| ours+filter |",
+        "| fisac19 seed 22 |",
+        "| ours - fisac19 |",
+        "| ours+filter - ours |",
+        "evaluation run 1",
+    ] {
         assert!(text.contains(want), "{want}: {text}");
     }
     let rows = std::fs::read_to_string(d.join("rows.csv")).unwrap();
-    assert_eq!(rows.lines().count(), 1 + 4 * 10, "{rows}");
+    // The human once, each learned row once per seed.
+    assert_eq!(rows.lines().count(), 1 + (1 + 3 * 2) * 10, "{rows}");
     let out = run(&["evaluate", "--export", "1"]);
     assert_eq!(stdout(&out).lines().count(), rows.lines().count());
     let event: i64 = rows.lines().nth(1).unwrap().split(',').next().unwrap().parse().unwrap();
@@ -118,10 +132,10 @@ fn precompute_query_and_plot_with_the_quick_profile() {
     let out = run(&["value", "--dx", "100", "--dv", "0", "--dy", "0"]);
     let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
     assert_eq!(v["inside"], false);
-    assert!(v["nearest_boundary_value"].is_null());
-    let out = run(&["value", "--dx", "100", "--dv", "0", "--dy", "0", "--boundary-value"]);
-    let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
-    assert!(v["nearest_boundary_value"].as_f64().unwrap() > 30.0);
+    assert_eq!(v["rule"], "extrapolated");
+    // 100 m ahead at the same speed: safe, and at most g(s) = 99 m.
+    let value = v["value"].as_f64().unwrap();
+    assert!(value > 30.0 && value <= 99.0, "{v}");
 
     let out = run(&["plot", "value-slice", "--dy", "0.5", "--out", "fig/slice.png"]);
     assert!(out.status.success(), "{}", stderr(&out));
@@ -212,15 +226,20 @@ fn learned_comfort_pipeline_from_an_empty_store() {
         "comfort model",
         "(trained;",
         "ROC AUC",
-        "rule V_nominal <= 0",
+        "knn-distance",
+        "isolation-forest",
         "value_comfort.npy (written",
+        "startled box on",
+        "of the observed states",
+        "% dangerous",
         "extra unsafe region",
+        "Figure 1's slice",
     ] {
         assert!(text.contains(want), "{want}: {text}");
     }
     let out = run(&["precompute"]);
     let text = stdout(&out);
-    assert!(text.contains("comfort_model.onnx (up to date") && text.matches("(up to date;").count() == 5, "{text}");
+    assert!(text.contains("comfort_model.onnx (up to date") && text.matches("(up to date;").count() == 7, "{text}");
     let out = run(&["plot", "comfort-errors"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(d.join("artifacts/quick/plots/comfort_errors.png").exists());

@@ -1,5 +1,6 @@
-//! The comfort model: training on generated events, ONNX export, agreement of candle and
-//! ONNX Runtime (Rust and Python), the comfort map and the comfort-aware value function.
+//! The comfort model: training on generated events, ONNX export, agreement of the trained
+//! network and ONNX Runtime (Rust and Python), the reference detectors, the comfort map (its
+//! interaction zone and its symmetry) and the comfort-aware value function.
 
 use std::ops::ControlFlow;
 use std::path::Path;
@@ -7,12 +8,13 @@ use std::process::Command;
 use std::sync::OnceLock;
 
 use cyclesafe::artifact::{self, ArtifactError};
-use cyclesafe::comfort::{ComfortLabel, ComfortModel, TrainedComfort, train_comfort};
+use cyclesafe::comfort::features::mirrored;
+use cyclesafe::comfort::{ComfortLabel, ComfortModel, Sample, TrainedComfort, train_comfort};
 use cyclesafe::config::Config;
 use cyclesafe::data::event::CyclistEvent;
 use cyclesafe::data::{spmd, synthetic};
 use cyclesafe::onnx::OnnxMlp;
-use cyclesafe::reach::{ReachProblem, ValueFunction};
+use cyclesafe::reach::{DisturbanceField, ReachProblem, ValueFunction};
 use ndarray::Array2;
 
 struct Fixture {
@@ -24,24 +26,34 @@ struct Fixture {
 /// One trained quick model shared by the tests (training is the slow part).
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| train(Config::quick()))
+}
+
+/// A model on the paper's raw features `(dx, dv, dy, da)`, mirrored: its scores are
+/// symmetrised explicitly.
+fn raw_fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let config = Config::quick();
-        let dir = tempfile::tempdir().unwrap();
-        synthetic::generate(dir.path(), 300, 21, |_| {}).unwrap();
-        let (events, _) = spmd::read_spmd_dir(dir.path(), &config.data, &|_, _, _, _| {}).unwrap();
-        let kept: Vec<&CyclistEvent> = events.iter().filter(|e| e.dropped_by.is_none()).collect();
-        let n = kept.len();
-        let (train, rest) = kept.split_at(n * 6 / 10);
-        let (val, test) = rest.split_at(rest.len() / 2);
-        let problem = ReachProblem::from_config(&config);
-        let values = problem.solve(&problem.nominal_game(), |_| ControlFlow::Continue(())).unwrap().values;
-        let nominal = ValueFunction::new(problem.grid, values);
-        let trained = train_comfort(&config, &nominal, train, val, test, |_, _, _| {}).unwrap();
-        Fixture { config, nominal, trained }
+        train(Config::quick().with_overrides(&["comfort.features=[\"dx\", \"dv\", \"dy\", \"da\"]"]).unwrap())
     })
 }
 
-fn probe_rows() -> Vec<[f32; 4]> {
+fn train(config: Config) -> Fixture {
+    let dir = tempfile::tempdir().unwrap();
+    synthetic::generate(dir.path(), 300, 21, |_| {}).unwrap();
+    let (events, _) = spmd::read_spmd_dir(dir.path(), &config.data, &|_, _, _, _| {}).unwrap();
+    let kept: Vec<&CyclistEvent> = events.iter().filter(|e| e.dropped_by.is_none()).collect();
+    let n = kept.len();
+    let (train, rest) = kept.split_at(n * 6 / 10);
+    let (val, test) = rest.split_at(rest.len() / 2);
+    let problem = ReachProblem::from_config(&config);
+    let values = problem.solve(&problem.nominal_game(), |_| ControlFlow::Continue(())).unwrap().values;
+    let nominal = problem.value_function(values);
+    let trained = train_comfort(&config, &nominal, train, val, test, |_, _, _| {}).unwrap();
+    Fixture { config, nominal, trained }
+}
+
+fn probe_rows() -> Vec<Sample> {
     (0..257)
         .map(|i| {
             let t = i as f32 / 256.0;
@@ -72,26 +84,22 @@ fn training_reports_balance_loss_and_metrics() {
 }
 
 #[test]
-fn onnx_runtime_agrees_with_candle_to_1e_5() {
-    let f = fixture();
-    let rows: Vec<[f32; 4]> = probe_rows().into_iter().map(|r| f.trained.normalisation.apply(r)).collect();
-    let candle = f.trained.autoencoder.reconstruct(&rows).unwrap();
-    let mlp = OnnxMlp::from_bytes(&f.trained.onnx, 4).expect("ONNX Runtime loads the exported model");
-    let x = Array2::from_shape_fn((rows.len(), 4), |(i, d)| rows[i][d]);
-    let ort = mlp.run(x.view()).unwrap();
-    let mut worst = 0.0f32;
-    for (i, c) in candle.iter().enumerate() {
-        for d in 0..4 {
-            worst = worst.max((c[d] - ort[[i, d]]).abs());
+fn onnx_runtime_agrees_with_the_trained_network_to_1e_5() {
+    for f in [fixture(), raw_fixture()] {
+        let rows = f.trained.inputs.rows(&probe_rows());
+        let width = f.trained.inputs.width();
+        let trained = f.trained.autoencoder.reconstruct(rows.view());
+        let mlp = OnnxMlp::from_bytes(&f.trained.onnx, width).expect("ONNX Runtime loads the exported model");
+        let ort = mlp.run(rows.view()).unwrap();
+        let worst = (&trained - &ort).iter().fold(0.0f32, |m, d| m.max(d.abs()));
+        assert!(worst <= 1e-5, "max |trained - ort| = {worst}");
+        // Dynamic batch dimension.
+        for n in [1, 7, 4096] {
+            let x = Array2::from_shape_fn((n, width), |(i, d)| rows[[i % rows.nrows(), d]]);
+            assert_eq!(mlp.run(x.view()).unwrap().dim(), (n, width));
         }
+        assert!(mlp.run(Array2::<f32>::zeros((3, width + 1)).view()).is_err(), "wrong width is an error");
     }
-    assert!(worst <= 1e-5, "max |candle - ort| = {worst}");
-    // Dynamic batch dimension.
-    for n in [1, 7, 4096] {
-        let x = Array2::from_shape_fn((n, 4), |(i, d)| rows[i % rows.len()][d]);
-        assert_eq!(mlp.run(x.view()).unwrap().dim(), (n, 4));
-    }
-    assert!(mlp.run(Array2::<f32>::zeros((3, 5)).view()).is_err(), "wrong width is an error");
 }
 
 #[test]
@@ -100,8 +108,10 @@ fn python_onnxruntime_loads_the_model_and_agrees() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("m.onnx");
     std::fs::write(&path, &f.trained.onnx).unwrap();
-    let rows: Vec<[f32; 4]> = probe_rows().into_iter().take(16).map(|r| f.trained.normalisation.apply(r)).collect();
-    let candle = f.trained.autoencoder.reconstruct(&rows).unwrap();
+    let probes: Vec<Sample> = probe_rows().into_iter().take(16).collect();
+    let x = f.trained.inputs.rows(&probes);
+    let trained = f.trained.autoencoder.reconstruct(x.view());
+    let rows: Vec<Vec<f32>> = x.rows().into_iter().map(|r| r.to_vec()).collect();
     let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".cache/venv/bin/python");
     assert!(python.exists(), "run scripts/setup.sh first (the README's test command does)");
     let script = r#"
@@ -121,41 +131,67 @@ print(json.dumps(y.tolist()))
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let y: Vec<Vec<f32>> = serde_json::from_slice(&out.stdout).unwrap();
-    for (a, b) in candle.iter().zip(&y) {
-        for d in 0..4 {
-            assert!((a[d] - b[d]).abs() <= 1e-5, "{a:?} vs {b:?}");
+    for (a, b) in trained.rows().into_iter().zip(&y) {
+        for (u, v) in a.iter().zip(b) {
+            assert!((u - v).abs() <= 1e-5, "{a:?} vs {b:?}");
         }
     }
 }
 
 #[test]
-fn classification_thresholds_the_error() {
-    let f = fixture();
-    let model = ComfortModel::new(&f.trained.onnx, f.trained.normalisation, f.trained.threshold).unwrap();
-    let rows = probe_rows();
-    let out = model.classify(&rows).unwrap();
-    let errors = f
-        .trained
-        .autoencoder
-        .errors(&rows.iter().map(|r| f.trained.normalisation.apply(*r)).collect::<Vec<_>>())
-        .unwrap();
-    for (c, e) in out.iter().zip(errors) {
-        assert!((c.error - e).abs() <= 1e-5);
-        assert_eq!(c.label == ComfortLabel::Outlier, c.error > f.trained.threshold);
+fn classification_thresholds_the_symmetrised_error() {
+    for f in [fixture(), raw_fixture()] {
+        let t = &f.trained;
+        let model = ComfortModel::new(&t.onnx, t.inputs.clone(), t.threshold).unwrap();
+        let rows = probe_rows();
+        let out = model.classify(&rows).unwrap();
+        let errors = t.inputs.score(&rows, |x| t.autoencoder.errors(x));
+        for (c, e) in out.iter().zip(errors) {
+            assert!((f64::from(c.error) - e).abs() <= 1e-5);
+            assert_eq!(c.label == ComfortLabel::Outlier, c.error > t.threshold);
+        }
+        // A state and its mirror image get the same error: the map is symmetric in dy.
+        let mirrored: Vec<Sample> = rows.iter().map(|&s| mirrored(s)).collect();
+        for (a, b) in out.iter().zip(model.classify(&mirrored).unwrap()) {
+            assert!((a.error - b.error).abs() <= 1e-6 * a.error.max(1.0), "{a:?} vs {b:?}");
+        }
+        // Far from any driving data the cyclist is uncomfortable.
+        let far = model.classify(&[[-19.0, 9.5, 3.9, -1.9]]).unwrap();
+        assert_eq!(far[0].label, ComfortLabel::Outlier, "{far:?}");
     }
-    // Far from any driving data the cyclist is uncomfortable.
-    let far = model.classify(&[[-19.0, 9.5, 3.9, -1.9]]).unwrap();
-    assert_eq!(far[0].label, ComfortLabel::Outlier, "{far:?}");
+    assert!(raw_fixture().trained.inputs.symmetrise && !fixture().trained.inputs.symmetrise);
 }
 
 #[test]
-fn comfort_map_enlarges_the_unsafe_set() {
+fn reference_detectors_are_reported_on_observed_and_synthetic_states() {
+    let r = &fixture().trained.report;
+    let names: Vec<&str> = r.detectors.iter().map(|d| d.name.as_str()).collect();
+    assert_eq!(names, ["autoencoder", "knn-distance (k = 5)", "isolation-forest"]);
+    assert_eq!(r.detectors[0].test_observed, r.test_observed);
+    for d in &r.detectors {
+        for m in [&d.test_observed, &d.test_synthetic] {
+            assert!(m.n > 0 && (0.5..=1.0).contains(&m.roc_auc.max(0.5)) && m.best_f1 >= m.f1 - 1e-12, "{d:?}");
+        }
+    }
+    assert_eq!(r.test.n, r.test_observed.n + r.test_synthetic.n);
+}
+
+#[test]
+fn comfort_map_startles_only_in_the_zone_symmetrically_and_enlarges_the_unsafe_set() {
     let f = fixture();
     let problem = ReachProblem::from_config(&f.config);
-    let model = ComfortModel::new(&f.trained.onnx, f.trained.normalisation, f.trained.threshold).unwrap();
-    let field = model.comfort_field(&problem.grid, problem.nominal, problem.startled, 5).unwrap();
+    let model = ComfortModel::new(&f.trained.onnx, f.trained.inputs.clone(), f.trained.threshold).unwrap();
+    let zone = problem.comfort_zone(&f.config);
+    let field = model.comfort_field(&problem.grid, problem.nominal, problem.startled, 5, &zone).unwrap();
     let startled = field.non_first_fraction();
     assert!(startled > 0.0 && startled < 1.0, "startled fraction {startled}");
+    let DisturbanceField::PerNode { index, .. } = &field else { panic!("a map per node") };
+    let n2 = problem.grid.axes[2].nodes;
+    for ((i, j, k), &b) in index.indexed_iter() {
+        let s = problem.grid.state([i, j, k]);
+        assert!(b == 0 || zone.contains(s), "startled outside the zone at {s:?}");
+        assert_eq!(b, index[[i, j, n2 - 1 - k]], "asymmetric at {s:?}");
+    }
     let comfort = problem.solve(&problem.game(field), |_| ControlFlow::Continue(())).unwrap().values;
     let nominal = f.nominal.values();
     let unsafe_nominal = nominal.iter().filter(|v| **v <= 0.0).count();
@@ -172,7 +208,8 @@ fn comfort_artifact_round_trip_and_tampering() {
     let meta = artifact::write_comfort_model(dir.path(), &config, &f.trained, "fp").unwrap();
     let (model, loaded) = artifact::load_comfort_model(dir.path(), &config).unwrap();
     assert_eq!(loaded.onnx_sha256, meta.onnx_sha256);
-    assert_eq!(loaded.normalisation, meta.normalisation);
+    assert_eq!(loaded.inputs, meta.inputs);
+    assert_eq!(loaded.inputs, f.trained.inputs);
     assert_eq!(loaded.report.test.n, meta.report.test.n);
     assert_eq!(model.threshold, f.trained.threshold);
     let (onnx, _) = artifact::comfort_paths(dir.path());

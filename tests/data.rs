@@ -307,3 +307,50 @@ async fn reopening_the_store_keeps_the_data() {
     assert_eq!(events::count(&store).await.unwrap(), 15);
     store.close().await;
 }
+
+/// Migration 0004 rebuilds `evaluation_results` (one row per seed, scores as JSON): rows of
+/// runs stored before it keep their numbers, as the run's one score, with the seed of the
+/// run's configuration (and none for the human driver).
+#[tokio::test]
+async fn evaluation_rows_stored_before_the_seeds_migration_keep_their_numbers() {
+    use sqlx::{Connection, Executor, Row};
+    let dir = tempfile::tempdir().unwrap();
+    let url = format!("sqlite://{}?mode=rwc", dir.path().join("old.sqlite").display());
+    let mut conn = sqlx::SqliteConnection::connect(&url).await.unwrap();
+    for sql in [
+        include_str!("../migrations/0001_store.sql"),
+        include_str!("../migrations/0002_job_results.sql"),
+        include_str!("../migrations/0003_evaluation_details.sql"),
+    ] {
+        conn.execute(sql).await.unwrap();
+    }
+    // (No events are stored here: the rows' event ids are not checked.)
+    conn.execute("PRAGMA foreign_keys = OFF").await.unwrap();
+    conn.execute(
+        r#"INSERT INTO evaluation_runs (id, config, scored_by, summary) VALUES (1, '{"dqn": {"seed": 21}}', 'comfort', '{}');
+           INSERT INTO evaluation_results (run_id, event_id, policy, safety_factor, unsafe_steps, steps, time_to_goal_s,
+               collisions, goal_reached, filter_interventions, trajectory, ending, time_counted_s, outside_steps)
+           VALUES (1, 7, 'human', 2.5, 3, 40, 4.0, 0, 1, 0, '[[0,0,0,1,1,2.5]]', 'goal', 4.0, 2),
+                  (1, 7, 'ours', 3.5, 1, 30, NULL, 1, 0, 0, '[]', 'collision', 20.0, 0);"#,
+    )
+    .await
+    .unwrap();
+    conn.execute(include_str!("../migrations/0004_evaluation_seeds_and_yardsticks.sql")).await.unwrap();
+    let rows = sqlx::query("SELECT policy, seed, scores, steps, time_counted_s, ending, trajectory FROM evaluation_results ORDER BY policy")
+        .fetch_all(&mut conn)
+        .await
+        .unwrap();
+    assert_eq!(rows.len(), 2);
+    let seeds: Vec<i64> = rows.iter().map(|r| r.get("seed")).collect();
+    assert_eq!(seeds, [-1, 21]);
+    let scores: serde_json::Value = serde_json::from_str(rows[0].get::<&str, _>("scores")).unwrap();
+    assert_eq!(
+        scores,
+        serde_json::json!([{"scored_by": "comfort", "safety_factor": 2.5, "shortfall": null, "unsafe_steps": 3, "outside_steps": 2}])
+    );
+    assert_eq!((rows[0].get::<i64, _>("steps"), rows[1].get::<String, _>("ending")), (40, "collision".to_owned()));
+    assert_eq!(rows[0].get::<String, _>("trajectory"), "[[0,0,0,1,1,2.5]]");
+    // The rows read back as the evaluation's rows.
+    let parsed: Vec<cyclesafe::eval::Score> = serde_json::from_value(scores).unwrap();
+    assert_eq!(parsed[0].shortfall, None);
+}

@@ -6,6 +6,7 @@ use std::ops::ControlFlow;
 use cyclesafe::artifact::ArtifactError;
 use cyclesafe::artifact::policy_artifact::{INPUT, OUTPUT, PolicyToWrite, load_policy, read_curve, write_policy};
 use cyclesafe::config::Config;
+use cyclesafe::nav::PolicyId;
 use cyclesafe::nav::dqn::{TrainedQ, TrainingInput, train};
 use cyclesafe::nav::env::{AvState, Road};
 use cyclesafe::nav::{NavSettings, OBSERVATION, PolicyName, QFunction, Scenario};
@@ -36,7 +37,7 @@ fn scenarios(n: usize, seed: u64) -> Vec<Scenario> {
 
 fn trained(config: &Config) -> (TrainedQ, NavSettings) {
     let grid = Grid::new([Axis::new(-20.0, 40.0, 31), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 9)]);
-    let vf = ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32));
+    let vf = ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32), 1.0);
     let nav = NavSettings::from_config(config);
     let (train_set, validation) = (scenarios(16, 1), scenarios(4, 2));
     let mut dqn = config.dqn.clone();
@@ -51,7 +52,7 @@ fn trained(config: &Config) -> (TrainedQ, NavSettings) {
 fn onnx_runtime_and_candle_agree_on_q_values_to_1e_5() {
     let config = Config::quick();
     let (t, nav) = trained(&config);
-    let onnx = export_mlp(&t.net.dense_layers().unwrap(), INPUT, OUTPUT, "test");
+    let onnx = export_mlp(&t.net.dense_layers(), INPUT, OUTPUT, "test");
     let served = cyclesafe::onnx::OnnxMlp::from_bytes(&onnx, OBSERVATION).unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     for batch in [1, 7, 300] {
@@ -69,9 +70,10 @@ fn policy_artifact_round_trip_and_tampering() {
     let config = Config::quick();
     let (t, nav) = trained(&config);
     let dir = tempfile::tempdir().unwrap();
-    let onnx = export_mlp(&t.net.dense_layers().unwrap(), INPUT, OUTPUT, "test");
+    let onnx = export_mlp(&t.net.dense_layers(), INPUT, OUTPUT, "test");
+    let ours = PolicyId { name: PolicyName::Ours, seed: 7 };
     let write = PolicyToWrite {
-        name: PolicyName::Ours,
+        id: ours,
         onnx: &onnx,
         actions: &nav.actions,
         value_sha256: "abc",
@@ -80,32 +82,29 @@ fn policy_artifact_round_trip_and_tampering() {
         curve: &t.curve,
     };
     write_policy(dir.path(), &config, &write).unwrap();
-    let loaded = load_policy(dir.path(), PolicyName::Ours, &config, "abc", None).unwrap();
+    let loaded = load_policy(dir.path(), ours, &config, "abc", None).unwrap();
     assert_eq!(loaded.meta.actions.len(), nav.actions.len());
-    assert_eq!(read_curve(dir.path(), PolicyName::Ours).unwrap(), t.curve);
+    assert_eq!(read_curve(dir.path(), ours).unwrap(), t.curve);
     // Another value function, another configuration, a missing file, a changed byte.
-    assert!(matches!(
-        load_policy(dir.path(), PolicyName::Ours, &config, "def", None),
-        Err(ArtifactError::ConfigMismatch { .. })
-    ));
+    assert!(matches!(load_policy(dir.path(), ours, &config, "def", None), Err(ArtifactError::ConfigMismatch { .. })));
     let mut other = config.clone();
     other.dqn.gamma = 0.9;
-    let err = load_policy(dir.path(), PolicyName::Ours, &other, "abc", None).unwrap_err();
+    let err = load_policy(dir.path(), ours, &other, "abc", None).unwrap_err();
     assert!(err.to_string().contains("dqn.gamma"), "{err}");
-    assert!(matches!(
-        load_policy(dir.path(), PolicyName::Fisac19, &config, "abc", None),
-        Err(ArtifactError::Missing { .. })
-    ));
+    for missing in [PolicyId { name: PolicyName::Fisac19, seed: 7 }, PolicyId { name: PolicyName::Ours, seed: 8 }] {
+        assert!(matches!(load_policy(dir.path(), missing, &config, "abc", None), Err(ArtifactError::Missing { .. })));
+    }
+    // How many seeds are configured does not matter to one run; its own seed is recorded.
+    let mut more = config.clone();
+    more.dqn.seeds += 3;
+    assert_eq!(load_policy(dir.path(), ours, &more, "abc", None).unwrap().meta.seed, 7);
     // Events other than those it was trained on.
-    let err = load_policy(dir.path(), PolicyName::Ours, &config, "abc", Some("other")).unwrap_err();
+    let err = load_policy(dir.path(), ours, &config, "abc", Some("other")).unwrap_err();
     assert!(err.to_string().contains("training events: fp -> other"), "{err}");
-    let path = dir.path().join("policy_ours.onnx");
+    let path = dir.path().join("policy_ours_seed7.onnx");
     let mut bytes = std::fs::read(&path).unwrap();
     let last = bytes.len() - 1;
     bytes[last] ^= 0x55;
     std::fs::write(&path, bytes).unwrap();
-    assert!(matches!(
-        load_policy(dir.path(), PolicyName::Ours, &config, "abc", None),
-        Err(ArtifactError::HashMismatch { .. })
-    ));
+    assert!(matches!(load_policy(dir.path(), ours, &config, "abc", None), Err(ArtifactError::HashMismatch { .. })));
 }

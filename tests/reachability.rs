@@ -4,9 +4,9 @@
 use std::ops::ControlFlow;
 
 use cyclesafe::config::Config;
+use cyclesafe::reach::ReachProblem;
 use cyclesafe::reach::closed_form::LongitudinalGame;
 use cyclesafe::reach::dynamics::DisturbanceField;
-use cyclesafe::reach::{ReachProblem, ValueFunction};
 use ndarray::{Array3, Axis, Zip};
 
 fn config(overrides: &[&str]) -> Config {
@@ -189,24 +189,23 @@ fn default_problem_is_symmetric_in_lateral_range() {
 fn queries_interpolate_the_solution_and_report_outside() {
     let c = config(&[]);
     let problem = ReachProblem::from_config(&c);
-    let vf = ValueFunction::new(problem.grid, solve(&problem, None));
+    let vf = problem.value_function(solve(&problem, None));
     let node = problem.grid.state([10, 5, 4]);
     assert_eq!(vf.value(node), Some(f64::from(vf.values()[[10, 5, 4]])));
-    // Far ahead and opening: safe, and the optimal control brakes (V grows with dv).
-    let q = vf.query([30.0, 5.0, 0.0], &problem.vehicle, false);
-    match q {
-        cyclesafe::reach::StateQuery::Inside(q) => assert!(!q.unsafe_ && q.value > 20.0),
-        other => panic!("{other:?}"),
-    }
+    // Far ahead and opening: safe.
+    let q = vf.query([30.0, 5.0, 0.0], &problem.vehicle).unwrap();
+    assert!(q.inside() && !q.unsafe_ && q.value > 20.0, "{q:?}");
     // Right behind the vehicle and closing fast: unsafe.
-    match vf.query([-2.0, 8.0, 0.0], &problem.vehicle, false) {
-        cyclesafe::reach::StateQuery::Inside(q) => assert!(q.unsafe_),
-        other => panic!("{other:?}"),
+    let q = vf.query([-2.0, 8.0, 0.0], &problem.vehicle).unwrap();
+    assert!(q.inside() && q.unsafe_, "{q:?}");
+    // Off the grid the answer says so and stays within [-r, g(s)].
+    for s in [[41.0, 0.0, 0.0], [5.0, -40.0, 0.0], [0.5, 30.0, 0.2], [-60.0, 3.0, 9.0]] {
+        let q = vf.query(s, &problem.vehicle).unwrap();
+        assert_eq!(q.rule, cyclesafe::reach::ValueRule::Extrapolated, "{s:?}");
+        assert!((-1.0..=s[0].hypot(s[2]) - 1.0).contains(&q.value), "{s:?}: {q:?}");
     }
-    assert!(matches!(
-        vf.query([41.0, 0.0, 0.0], &problem.vehicle, false),
-        cyclesafe::reach::StateQuery::Outside { nearest_boundary_value: None }
-    ));
+    // Closing at 40 m/s from 5 m is a collision the vehicle cannot avoid.
+    assert!(vf.query([5.0, -40.0, 0.0], &problem.vehicle).unwrap().unsafe_);
 }
 
 #[test]
@@ -219,4 +218,49 @@ fn cancelled_solve_says_where_it_stopped() {
         )
         .unwrap_err();
     assert!(matches!(err, cyclesafe::reach::SolveError::Cancelled { step: 3, .. }), "{err}");
+}
+
+/// A discomfort zone around the cyclist (MODEL.md 3.7, the paper's Figure 1 finding) adds
+/// unsafe states next to it and none where the zone cannot be reached within the horizon.
+///
+/// Known answer: outside the zone the cyclist has the nominal box, so a state from which no
+/// trajectory (under any inputs, nominal until the zone is entered) reaches the zone within
+/// `T` has exactly its nominal value. With `T = 1 s`, `|d(dy)/dt| <= 0.5 + 1` and
+/// `|d(dv)/dt| <= 5`, the zone is reachable only from `|dy| <= 1 + 1.5` and from `dx` within
+/// `max |dv| + 2.5` of its `dx` range.
+#[test]
+fn a_discomfort_zone_adds_unsafe_states_near_it_and_none_far_away() {
+    let c = config(&[
+        "reachability.horizon=1.0",
+        "reachability.grid.dx={ min = -20.0, max = 40.0, nodes = 61 }",
+        "reachability.grid.dv={ min = -6.0, max = 6.0, nodes = 25 }",
+        "reachability.grid.dy={ min = -4.0, max = 4.0, nodes = 33 }",
+        "comfort.map=\"boxes\"",
+        // Close to the cyclist, the vehicle behind it and slower than it.
+        "comfort.discomfort_boxes=[{ dx = [1.0, 5.0], dv = [-1.0, 3.0], dy = [-1.0, 1.0] }]",
+    ]);
+    let problem = ReachProblem::from_config(&c);
+    let nominal = solve(&problem, None);
+    let comfort = solve(&problem, problem.configured_comfort_field(&c));
+    let grid = problem.grid;
+    let (dx_zone, dy_zone) = ((1.0, 5.0), 1.0);
+    let dx_reach = 6.0 + 5.0 * 1.0 + 2.5;
+    let dy_reach = dy_zone + 1.5;
+    let (mut near, mut far, mut far_diff) = (0, 0, 0.0f32);
+    for ((i, j, k), &v) in comfort.indexed_iter() {
+        let [dx, _, dy] = grid.state([i, j, k]);
+        // Unsafe only with the zone, beyond a 0.05 m band at the zero level.
+        let extra = v <= 0.0 && nominal[[i, j, k]] > 0.05;
+        let reachable = dx >= dx_zone.0 - dx_reach && dx <= dx_zone.1 + dx_reach && dy.abs() <= dy_reach;
+        if reachable {
+            near += usize::from(extra);
+        } else {
+            far += usize::from(extra);
+            far_diff = far_diff.max((v - nominal[[i, j, k]]).abs());
+        }
+    }
+    assert!(near >= 10, "the zone adds unsafe states near it ({near})");
+    assert_eq!(far, 0, "no extra unsafe state where the zone cannot be reached");
+    // Away from the zone the values agree up to the scheme's numerical domain of dependence.
+    assert!(far_diff < 0.05, "largest change far from the zone: {far_diff} m");
 }

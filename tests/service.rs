@@ -87,9 +87,20 @@ async fn safety_values_single_batch_and_outside() {
     .await;
     assert_eq!(s, StatusCode::OK, "{v}");
     assert_eq!(v["unsafe"], true);
-    let (s, v) = call(&app, "POST", "/v1/safety/value", Some(r#"{"state": {"dx": 100, "dv": 0, "dy": 0}}"#)).await;
-    assert_eq!((s, &v["inside"]), (StatusCode::OK, &json!(false)));
-    assert!(v.get("value").is_none());
+    // Off the grid: the value function's one rule, saying so.
+    let c = config();
+    let (vf, _) =
+        cyclesafe::artifact::load_value_function(c.artifacts_dir(), cyclesafe::config::ValueFunctionName::Nominal, &c)
+            .unwrap();
+    for state in [[100.0, 0.0, 0.0], [6.0, -30.0, 0.3], [-2.0, 3.0, -7.5]] {
+        let body = json!({"state": {"dx": state[0], "dv": state[1], "dy": state[2]}}).to_string();
+        let (s, v) = call(&app, "POST", "/v1/safety/value", Some(&body)).await;
+        assert_eq!((s, &v["inside"], &v["rule"]), (StatusCode::OK, &json!(false), &json!("extrapolated")), "{v}");
+        let want = vf.at(state).unwrap();
+        // (serde_json's default float parsing is within an ulp or two.)
+        assert!((v["value"].as_f64().unwrap() - want.value).abs() < 1e-9, "{state:?}: {v} vs {want:?}");
+        assert!((-1.0..=vf.target(state)).contains(&want.value));
+    }
     let batch = json!({"states": (0..1000).map(|i| json!({"dx": -15.0 + 0.05 * i as f64, "dv": -2.0, "dy": 0.5})).collect::<Vec<_>>()});
     let (s, v) = call(&app, "POST", "/v1/safety/values", Some(&batch.to_string())).await;
     assert_eq!(s, StatusCode::OK);
@@ -172,7 +183,18 @@ async fn events_artifacts_health_and_metrics() {
     let (s, v) = call(&app, "GET", "/v1/artifacts", None).await;
     assert_eq!(s, StatusCode::OK);
     let names: Vec<&str> = v["artifacts"].as_array().unwrap().iter().map(|a| a["name"].as_str().unwrap()).collect();
-    assert_eq!(names, ["value_nominal", "value_comfort", "comfort_model", "policy_fisac19", "policy_ours"]);
+    assert_eq!(
+        names,
+        [
+            "value_nominal",
+            "value_comfort",
+            "comfort_model",
+            "policy_fisac19_seed21",
+            "policy_fisac19_seed22",
+            "policy_ours_seed21",
+            "policy_ours_seed22"
+        ]
+    );
     assert_eq!(call(&app, "GET", "/healthz", None).await.0, StatusCode::OK);
     assert_eq!(call(&app, "GET", "/readyz", None).await.0, StatusCode::OK);
     let (s, v) = call(&app, "GET", "/metrics", None).await;
@@ -439,6 +461,27 @@ async fn action_recommendations_with_and_without_the_filter() {
     assert_eq!(v["action"]["index"], best);
     assert_eq!(v["filtered"], false);
     assert!(v["action"]["accel"].is_f64() && v["action"]["yaw"].is_f64());
+    // By default the run with the best validation return answers; any run can be asked for.
+    let c = &config;
+    let best_seed = cyclesafe::nav::training_seeds(&c.dqn)
+        .map(|seed| {
+            let id = cyclesafe::nav::PolicyId { name: cyclesafe::nav::PolicyName::Ours, seed };
+            let meta = cyclesafe::artifact::policy_artifact::read_policy_meta(c.artifacts_dir(), id).unwrap();
+            (meta.training.best_validation_return, std::cmp::Reverse(seed))
+        })
+        .max_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+        .unwrap()
+        .1
+        .0;
+    assert_eq!(v["seed"], best_seed, "{v}");
+    for seed in cyclesafe::nav::training_seeds(&c.dqn) {
+        let body = format!(r#"{{"policy": "ours", "seed": {seed}, "observation": {OBSERVATION}}}"#);
+        let (s, v) = call(&app, "POST", "/v1/actions/recommend", Some(&body)).await;
+        assert_eq!((s, &v["seed"]), (StatusCode::OK, &json!(seed)), "{v}");
+    }
+    let body = format!(r#"{{"policy": "ours", "seed": 9999, "observation": {OBSERVATION}}}"#);
+    let (s, v) = call(&app, "POST", "/v1/actions/recommend", Some(&body)).await;
+    assert_eq!((s, &v["field"]), (StatusCode::UNPROCESSABLE_ENTITY, &json!("seed")), "{v}");
     // A cyclist 1.5 m ahead, closing at 8 m/s: any action the policy picks is replaced unless
     // it is already the closest to the HJ optimal safe control.
     let close = r#"{"dx": 1.6, "dv": -8.0, "dy": 0.0, "speed": 12.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 40.0}"#;
@@ -502,17 +545,25 @@ async fn evaluation_job_results_and_event_picture() {
     assert_eq!(done["status"], "succeeded", "{done}");
     let (s, r) = call(&app, "GET", &format!("{location}/results"), None).await;
     assert_eq!(s, StatusCode::OK, "{r}");
-    let table = r["summary"]["table"].as_array().unwrap();
-    let policies: Vec<&str> = table.iter().map(|row| row["policy"].as_str().unwrap()).collect();
-    assert_eq!(policies, ["human", "fisac19", "ours", "ours+filter"]);
-    let events = config().evaluation.test_events;
-    assert_eq!(r["rows"].as_array().unwrap().len(), 4 * events);
-    assert_eq!(r["scored_by"], "comfort");
-    for row in table {
-        let sf = &row["safety_factor"];
-        assert!(sf["lo"].as_f64().unwrap() <= sf["estimate"].as_f64().unwrap(), "{row}");
+    // Table I under both yardsticks, over the two seeds of the quick profile.
+    let tables = r["summary"]["tables"].as_array().unwrap();
+    let yardsticks: Vec<&str> = tables.iter().map(|t| t["scored_by"].as_str().unwrap()).collect();
+    assert_eq!(yardsticks, ["comfort", "nominal"]);
+    for t in tables {
+        let policies: Vec<&str> =
+            t["rows"].as_array().unwrap().iter().map(|row| row["policy"].as_str().unwrap()).collect();
+        assert_eq!(policies, ["human", "fisac19", "ours", "ours+filter"]);
+        assert_eq!(t["per_seed"].as_array().unwrap().len(), 3 * 2);
+        assert_eq!(t["differences"].as_array().unwrap().len(), 5);
+        for row in t["rows"].as_array().unwrap() {
+            let sf = &row["safety_factor"];
+            assert!(sf["lo"].as_f64().unwrap() <= sf["estimate"].as_f64().unwrap(), "{row}");
+        }
     }
-    assert!(r["summary"]["markdown"].as_str().unwrap().contains("| ours+filter |"));
+    let events = config().evaluation.test_events;
+    assert_eq!(r["rows"].as_array().unwrap().len(), (1 + 3 * 2) * events);
+    assert_eq!(r["scored_by"], "comfort");
+    assert!(r["summary"]["markdown"].as_str().unwrap().contains("| ours+filter seed 22 |"));
     // Job states and finished jobs are metrics.
     let (_, m) = call(&app, "GET", "/metrics", None).await;
     let m = m.as_str().unwrap();

@@ -1,5 +1,5 @@
 //! The comfort model on disk: `comfort_model.onnx` and its sidecar `comfort_model.json`
-//! (normalisation, threshold, metrics, loss curve, class balance, the configuration, the
+//! (features, normalisation, threshold, metrics with the reference detectors, loss curve, class balance, the configuration, the
 //! fingerprint of the events it was trained on, and the sha256 of the `.onnx` file), so that
 //! ONNX Runtime inference needs nothing else.
 
@@ -9,12 +9,11 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use super::value_artifact::{ArtifactError, config_json, differences, io_error, mismatch, write_atomically};
-use crate::comfort::dataset::Normalisation;
-use crate::comfort::{ComfortModel, TrainedComfort, TrainingReport};
+use crate::comfort::{ComfortModel, InputMap, TrainedComfort, TrainingReport};
 use crate::config::Config;
 
 /// Sidecar format version.
-pub const COMFORT_FORMAT_VERSION: u32 = 1;
+pub const COMFORT_FORMAT_VERSION: u32 = 2;
 
 /// The sidecar of the comfort model.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -31,8 +30,9 @@ pub struct ComfortModelMeta {
     pub input: String,
     /// Output name and shape.
     pub output: String,
-    /// The z-score of `(dx, dv, dy, da)`.
-    pub normalisation: Normalisation,
+    /// The features of `(dx, dv, dy, da)`, their z-score, and whether states are scored with
+    /// their mirror images.
+    pub inputs: InputMap,
     /// Errors above this are outliers.
     pub threshold: f32,
     /// What training measured.
@@ -55,6 +55,7 @@ fn relevant(config: &serde_json::Value) -> serde_json::Value {
         c.remove("map");
         c.remove("discomfort_boxes");
         c.remove("da_samples");
+        c.remove("zone");
     }
     serde_json::json!({
         "dynamics": config["dynamics"],
@@ -83,9 +84,14 @@ pub fn write_comfort_model(
         kind: "comfort-model".into(),
         version: env!("CARGO_PKG_VERSION").into(),
         onnx_sha256: format!("{:x}", Sha256::digest(&trained.onnx)),
-        input: format!("{} float32 [batch, 4]: (dx, dv, dy, da), z-scored", crate::comfort::training::INPUT),
-        output: format!("{} float32 [batch, 4]", crate::comfort::training::OUTPUT),
-        normalisation: trained.normalisation,
+        input: format!(
+            "{} float32 [batch, {}]: ({}) of (dx, dv, dy, da), z-scored",
+            crate::comfort::training::INPUT,
+            trained.inputs.width(),
+            trained.inputs.features.iter().map(|f| f.as_str()).collect::<Vec<_>>().join(", ")
+        ),
+        output: format!("{} float32 [batch, {}]", crate::comfort::training::OUTPUT, trained.inputs.width()),
+        inputs: trained.inputs.clone(),
         threshold: trained.threshold,
         report,
         data_fingerprint: data_fingerprint.to_owned(),
@@ -132,7 +138,7 @@ pub fn load_comfort_model(dir: &Path, config: &Config) -> Result<(ComfortModel, 
     if actual != meta.onnx_sha256 {
         return Err(ArtifactError::HashMismatch { path: onnx_path, actual, recorded: meta.onnx_sha256 });
     }
-    let model = ComfortModel::new(&bytes, meta.normalisation, meta.threshold)
+    let model = ComfortModel::new(&bytes, meta.inputs.clone(), meta.threshold)
         .map_err(|e| ArtifactError::Invalid { path: onnx_path, message: e.to_string() })?;
     Ok((model, meta))
 }

@@ -6,5 +6,5 @@ pub mod value_artifact;
 
 pub use comfort_artifact::{ComfortModelMeta, comfort_paths, load_comfort_model, write_comfort_model};
 pub use value_artifact::{
-    ArtifactError, ValueFunctionMeta, load_value_function, read_meta, value_paths, write_value_function,
+    ArtifactError, FieldOrigin, ValueFunctionMeta, load_value_function, read_meta, value_paths, write_value_function,
 };

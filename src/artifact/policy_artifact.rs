@@ -1,7 +1,7 @@
-//! Navigation policies on disk: `policy_<name>.onnx` (the Q-network), its sidecar
-//! `policy_<name>.json` (observation scale, action table, training summary, the value
-//! function and events it was trained with, the configuration, the `.onnx` hash) and the
-//! training curves `policy_<name>_curve.csv`.
+//! Navigation policies on disk, one set of files per training run (a policy and a seed):
+//! `policy_<name>_seed<seed>.onnx` (the Q-network), its sidecar `.json` (observation scale,
+//! action table, training summary, the value function and events it was trained with, the
+//! configuration, the `.onnx` hash) and the training curves `..._curve.csv`.
 
 use std::path::{Path, PathBuf};
 
@@ -13,12 +13,11 @@ use crate::config::{Config, ValueFunctionName};
 use crate::nav::actions::Action;
 use crate::nav::dqn::{CurvePoint, TrainingSummary};
 use crate::nav::env::{OBSERVATION, OBSERVATION_SCALE};
-use crate::nav::{ActionSet, PolicyName};
+use crate::nav::{ActionSet, PolicyId, PolicyName};
 use crate::onnx::OnnxMlp;
 
-/// Sidecar format version (2: off-grid values in the reward are extrapolated, not clamped;
-/// policies of version 1 are retrained).
-pub const POLICY_FORMAT_VERSION: u32 = 2;
+/// Sidecar format version (3: one artifact per seed; older policies are retrained).
+pub const POLICY_FORMAT_VERSION: u32 = 3;
 /// The ONNX input name.
 pub const INPUT: &str = "observation";
 /// The ONNX output name.
@@ -33,6 +32,8 @@ pub struct PolicyMeta {
     pub kind: String,
     /// Which policy.
     pub name: PolicyName,
+    /// The seed of its training run.
+    pub seed: u64,
     /// Version of cyclesafe that trained it.
     pub version: String,
     /// sha256 of the `.onnx` file.
@@ -58,27 +59,34 @@ pub struct PolicyMeta {
 }
 
 /// Paths of the model, its sidecar and its curves.
-pub fn policy_paths(dir: &Path, name: PolicyName) -> [PathBuf; 3] {
-    let n = name.as_str();
+pub fn policy_paths(dir: &Path, id: PolicyId) -> [PathBuf; 3] {
+    let (n, s) = (id.name.as_str(), id.seed);
     [
-        dir.join(format!("policy_{n}.onnx")),
-        dir.join(format!("policy_{n}.json")),
-        dir.join(format!("policy_{n}_curve.csv")),
+        dir.join(format!("policy_{n}_seed{s}.onnx")),
+        dir.join(format!("policy_{n}_seed{s}.json")),
+        dir.join(format!("policy_{n}_seed{s}_curve.csv")),
     ]
 }
 
-fn relevant(config: &serde_json::Value) -> serde_json::Value {
+/// What a run's network depends on: the dynamics, the navigation settings and the DQN
+/// settings with the run's own seed (how many seeds there are does not matter to one run).
+fn relevant(config: &serde_json::Value, seed: u64) -> serde_json::Value {
+    let mut dqn = config["dqn"].clone();
+    if let Some(d) = dqn.as_object_mut() {
+        d.remove("seeds");
+        d.insert("seed".into(), seed.into());
+    }
     serde_json::json!({
         "dynamics": config["dynamics"],
         "navigation": config["navigation"],
-        "dqn": config["dqn"],
+        "dqn": dqn,
     })
 }
 
 /// What a trained policy brings to be written.
 pub struct PolicyToWrite<'a> {
-    /// Which policy.
-    pub name: PolicyName,
+    /// Which policy and run.
+    pub id: PolicyId,
     /// The serialised ONNX model.
     pub onnx: &'a [u8],
     /// The actions.
@@ -96,11 +104,12 @@ pub struct PolicyToWrite<'a> {
 /// Writes the model, its sidecar and its curves.
 pub fn write_policy(dir: &Path, config: &Config, p: &PolicyToWrite<'_>) -> Result<PolicyMeta, ArtifactError> {
     std::fs::create_dir_all(dir).map_err(io_error(dir))?;
-    let [onnx_path, json_path, csv_path] = policy_paths(dir, p.name);
+    let [onnx_path, json_path, csv_path] = policy_paths(dir, p.id);
     let meta = PolicyMeta {
         format_version: POLICY_FORMAT_VERSION,
         kind: "policy".into(),
-        name: p.name,
+        name: p.id.name,
+        seed: p.id.seed,
         version: env!("CARGO_PKG_VERSION").into(),
         onnx_sha256: format!("{:x}", Sha256::digest(p.onnx)),
         input: format!(
@@ -109,7 +118,7 @@ pub fn write_policy(dir: &Path, config: &Config, p: &PolicyToWrite<'_>) -> Resul
         output: format!("{OUTPUT} float32 [batch, {}]", p.actions.len()),
         observation_scale: OBSERVATION_SCALE,
         actions: p.actions.all().collect(),
-        value_function: p.name.value_function(),
+        value_function: p.id.name.value_function(),
         value_sha256: p.value_sha256.to_owned(),
         data_fingerprint: p.data_fingerprint.to_owned(),
         training: p.training.clone(),
@@ -128,15 +137,26 @@ pub fn write_policy(dir: &Path, config: &Config, p: &PolicyToWrite<'_>) -> Resul
 }
 
 /// Reads the sidecar.
-pub fn read_policy_meta(dir: &Path, name: PolicyName) -> Result<PolicyMeta, ArtifactError> {
-    let [_, json_path, _] = policy_paths(dir, name);
+pub fn read_policy_meta(dir: &Path, id: PolicyId) -> Result<PolicyMeta, ArtifactError> {
+    let [_, json_path, _] = policy_paths(dir, id);
     let bytes = std::fs::read(&json_path).map_err(io_error(&json_path))?;
-    let meta: PolicyMeta = serde_json::from_slice(&bytes)
-        .map_err(|e| ArtifactError::Invalid { path: json_path.clone(), message: e.to_string() })?;
-    if meta.format_version != POLICY_FORMAT_VERSION || meta.name != name {
+    let version = serde_json::from_slice::<serde_json::Value>(&bytes)
+        .map_err(|e| ArtifactError::Invalid { path: json_path.clone(), message: e.to_string() })?["format_version"]
+        .as_u64();
+    if version != Some(u64::from(POLICY_FORMAT_VERSION)) {
         return Err(ArtifactError::Invalid {
             path: json_path,
-            message: format!("format version {} of policy {}", meta.format_version, meta.name.as_str()),
+            message: format!(
+                "format version {version:?}, expected {POLICY_FORMAT_VERSION}: rerun `cyclesafe precompute`"
+            ),
+        });
+    }
+    let meta: PolicyMeta = serde_json::from_slice(&bytes)
+        .map_err(|e| ArtifactError::Invalid { path: json_path.clone(), message: e.to_string() })?;
+    if meta.name != id.name || meta.seed != id.seed {
+        return Err(ArtifactError::Invalid {
+            path: json_path,
+            message: format!("holds policy {} seed {}", meta.name.as_str(), meta.seed),
         });
     }
     Ok(meta)
@@ -151,9 +171,9 @@ pub fn check_policy_meta(
     data_fingerprint: Option<&str>,
     dir: &Path,
 ) -> Result<(), ArtifactError> {
-    let [_, json_path, _] = policy_paths(dir, meta.name);
+    let [_, json_path, _] = policy_paths(dir, PolicyId { name: meta.name, seed: meta.seed });
     let mut diffs = Vec::new();
-    differences("", &relevant(&meta.config), &relevant(&config_json(config)), &mut diffs);
+    differences("", &relevant(&meta.config, meta.seed), &relevant(&config_json(config), meta.seed), &mut diffs);
     if meta.value_sha256 != value_sha256 {
         diffs.push(format!("{} value function: {} -> {value_sha256}", meta.value_function.as_str(), meta.value_sha256));
     }
@@ -174,13 +194,13 @@ pub struct LoadedPolicy {
 /// that no policy is scored on events it may have been trained on).
 pub fn load_policy(
     dir: &Path,
-    name: PolicyName,
+    id: PolicyId,
     config: &Config,
     value_sha256: &str,
     data_fingerprint: Option<&str>,
 ) -> Result<LoadedPolicy, ArtifactError> {
-    let [onnx_path, _, _] = policy_paths(dir, name);
-    let meta = read_policy_meta(dir, name)?;
+    let [onnx_path, _, _] = policy_paths(dir, id);
+    let meta = read_policy_meta(dir, id)?;
     check_policy_meta(&meta, config, value_sha256, data_fingerprint, dir)?;
     let bytes = std::fs::read(&onnx_path).map_err(io_error(&onnx_path))?;
     let actual = format!("{:x}", Sha256::digest(&bytes));
@@ -193,8 +213,8 @@ pub fn load_policy(
 }
 
 /// Reads the training curves.
-pub fn read_curve(dir: &Path, name: PolicyName) -> Result<Vec<CurvePoint>, ArtifactError> {
-    let [_, _, csv_path] = policy_paths(dir, name);
+pub fn read_curve(dir: &Path, id: PolicyId) -> Result<Vec<CurvePoint>, ArtifactError> {
+    let [_, _, csv_path] = policy_paths(dir, id);
     let mut reader = csv::Reader::from_path(&csv_path).map_err(|e| match e.into_kind() {
         csv::ErrorKind::Io(io) => io_error(&csv_path)(io),
         other => ArtifactError::Invalid { path: csv_path.clone(), message: format!("{other:?}") },

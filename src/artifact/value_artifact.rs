@@ -11,6 +11,7 @@ use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use crate::comfort::ComfortMapReport;
 use crate::config::{Config, ValueFunctionName};
 use crate::reach::grid::{AXIS_NAMES, Grid};
 use crate::reach::{Solution, ValueFunction};
@@ -55,6 +56,9 @@ pub struct ValueFunctionMeta {
     /// `.onnx` file that made the map.
     #[serde(default)]
     pub comfort_model_sha256: Option<String>,
+    /// For a comfort value function from the learned map: what the map does.
+    #[serde(default)]
+    pub comfort_map: Option<ComfortMapReport>,
     /// The full configuration the artifact was computed with (as JSON, so that keys added
     /// to the configuration later do not make old artifacts unreadable).
     pub config: serde_json::Value,
@@ -202,6 +206,17 @@ pub(crate) fn differences(prefix: &str, a: &serde_json::Value, b: &serde_json::V
     }
 }
 
+/// Where a value function's disturbance field came from.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FieldOrigin {
+    /// Fraction of grid nodes with the startled box.
+    pub startled_fraction: f64,
+    /// The sha256 of the comfort model that made a learned map.
+    pub comfort_model_sha256: Option<String>,
+    /// What a learned map does.
+    pub comfort_map: Option<ComfortMapReport>,
+}
+
 /// Writes a solved value function and its sidecar; returns the sidecar.
 pub fn write_value_function(
     dir: &Path,
@@ -209,8 +224,7 @@ pub fn write_value_function(
     config: &Config,
     grid: &Grid,
     solution: &Solution,
-    startled_fraction: f64,
-    comfort_model_sha256: Option<&str>,
+    origin: FieldOrigin,
 ) -> Result<ValueFunctionMeta, ArtifactError> {
     std::fs::create_dir_all(dir).map_err(io_error(dir))?;
     let (npy_path, json_path) = value_paths(dir, name);
@@ -242,9 +256,10 @@ pub fn write_value_function(
         dt: solution.dt,
         wall_time_s: solution.wall_time.as_secs_f64(),
         unsafe_volume_fraction: unsafe_nodes as f64 / solution.values.len() as f64,
-        startled_fraction,
+        startled_fraction: origin.startled_fraction,
         npy_sha256: sha256_hex(&bytes),
-        comfort_model_sha256: comfort_model_sha256.map(String::from),
+        comfort_model_sha256: origin.comfort_model_sha256,
+        comfort_map: origin.comfort_map,
         config: config_json(config),
     };
     let json = serde_json::to_vec_pretty(&meta).expect("the sidecar always serialises");
@@ -308,5 +323,5 @@ pub fn load_value_function(
             message: format!("array shape {:?} differs from the grid {:?}", values.shape(), meta.grid.shape()),
         });
     }
-    Ok((ValueFunction::new(meta.grid, values), meta))
+    Ok((ValueFunction::new(meta.grid, values, config.dynamics.collision_radius), meta))
 }

@@ -13,10 +13,11 @@ use crate::reach::ReachProblem;
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
     /// Solver wall time, node updates per second and peak memory for the default grid
-    /// (121 x 81 x 33) and a large one (241 x 161 x 65), with 1 and 2 threads.
+    /// (121 x 121 x 33), the reference grid of the hj_reachability comparison (121 x 81 x 33)
+    /// and a large one (241 x 241 x 65, the default refined twice), with 1 and 2 threads.
     Solver {
-        /// Grids to run: `default`, `large` (comma-separated).
-        #[arg(long, value_delimiter = ',', default_value = "default,large")]
+        /// Grids to run: `default`, `reference`, `large` (comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "default,reference,large")]
         grids: Vec<String>,
         /// Thread counts to run (comma-separated).
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
@@ -102,12 +103,16 @@ fn grid_for(name: &str, base: &Config) -> Result<Config> {
         "default" => {
             *g = Config::defaults().reachability.grid;
         }
-        "large" => {
-            g.dx = AxisConfig { min: -20.0, max: 40.0, nodes: 241 };
-            g.dv = AxisConfig { min: -10.0, max: 10.0, nodes: 161 };
-            g.dy = AxisConfig { min: -4.0, max: 4.0, nodes: 65 };
+        "reference" => {
+            *g = Config::defaults().reachability.grid;
+            g.dv = AxisConfig { min: -10.0, max: 10.0, nodes: 81 };
         }
-        other => anyhow::bail!("unknown grid `{other}`; use default or large"),
+        "large" => {
+            let d = Config::defaults().reachability.grid;
+            let refine = |a: AxisConfig| AxisConfig { nodes: 2 * a.nodes - 1, ..a };
+            (g.dx, g.dv, g.dy) = (refine(d.dx), refine(d.dv), refine(d.dy));
+        }
+        other => anyhow::bail!("unknown grid `{other}`; use default, reference or large"),
     }
     c.validate()?;
     Ok(c)
@@ -144,7 +149,7 @@ pub fn run(config: &Config, cmd: &BenchCommand) -> Result<()> {
                 config.reachability.cfl,
                 config.reachability.horizon,
                 if *per_node { "per-node (comfort) box" } else { "uniform (nominal) box" },
-                crate::reach::solver::kernel_instruction_set()
+                crate::cpu::kernel_instruction_set()
             );
             println!();
             println!("| grid | nodes | steps | threads | wall time [s] | node updates/s | peak RSS [MiB] |");
@@ -319,13 +324,23 @@ fn bench_policy(config: &Config, steps: usize, batches: &[usize], seconds: f64) 
         }
     }
     let sim = done as f64 / start.elapsed().as_secs_f64();
-    let mut dqn = config.dqn.clone();
-    dqn.max_steps = steps;
-    dqn.eval_every = steps; // one validation pass at the end, as at every evaluation
-    dqn.learning_starts = dqn.learning_starts.min(steps / 4);
-    let input = TrainingInput { train: &train_set, validation: &validation, value: &nominal, nav: &nav, dqn: &dqn };
-    let trained = train(&input, |_| std::ops::ControlFlow::Continue(()))?;
-    let hidden: Vec<String> = dqn.hidden.iter().map(usize::to_string).collect();
+    // The default learner, and the one the project started with (plain DQN: the algorithm
+    // of the candle-based trainer this one replaced).
+    let start = config.with_overrides(super::study::LEARNER_START)?;
+    let mut rates = Vec::new();
+    for (what, c) in [
+        ("default learner (Double DQN, Huber, 3-step, target averaging)", config),
+        ("starting learner (plain DQN, MSE)", &start),
+    ] {
+        let mut dqn = c.dqn.clone();
+        dqn.max_steps = steps;
+        dqn.eval_every = steps; // one validation pass at the end, as at every evaluation
+        dqn.learning_starts = dqn.learning_starts.min(steps / 4);
+        let input = TrainingInput { train: &train_set, validation: &validation, value: &nominal, nav: &nav, dqn: &dqn };
+        let trained = train(&input, |_| std::ops::ControlFlow::Continue(()))?;
+        rates.push((what, trained.summary.env_steps, trained.summary.env_steps_per_s));
+    }
+    let hidden: Vec<String> = config.dqn.hidden.iter().map(usize::to_string).collect();
     println!(
         "navigation environment and DQN training (one thread; network {OBSERVATION}-{}-{})",
         hidden.join("-"),
@@ -335,16 +350,23 @@ fn bench_policy(config: &Config, steps: usize, batches: &[usize], seconds: f64) 
     println!("| what | steps | environment steps/s |");
     println!("|---|---:|---:|");
     println!("| simulator only (random actions, reward with V lookups) | {done} | {sim:.0} |");
-    println!(
-        "| DQN training (action selection, replay, batch-{} Adam update per step, one validation pass) | {} | {:.0} |",
-        dqn.batch_size, trained.summary.env_steps, trained.summary.env_steps_per_s
-    );
+    for (what, n, rate) in rates {
+        println!(
+            "| DQN training, {what}: action selection, replay, a batch-{} Adam update per step, one validation pass | {n} | {rate:.0} |",
+            config.dqn.batch_size
+        );
+    }
     println!();
     let dir = config.artifacts_dir();
     let sha = super::policy_step::value_sha(config, crate::nav::PolicyName::Fisac19)?;
-    let policy =
-        crate::artifact::policy_artifact::load_policy(dir, crate::nav::PolicyName::Fisac19, config, &sha, None)
-            .context("the benchmark runs the precomputed fisac19 policy")?;
+    let policy = crate::artifact::policy_artifact::load_policy(
+        dir,
+        crate::nav::PolicyId { name: crate::nav::PolicyName::Fisac19, seed: config.dqn.seed },
+        config,
+        &sha,
+        None,
+    )
+    .context("the benchmark runs the precomputed fisac19 policy")?;
     let pool = 8192;
     let obs = Array2::from_shape_fn((pool, OBSERVATION), |_| rng.random_range(-2.0f32..2.0));
     println!(

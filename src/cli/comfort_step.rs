@@ -8,9 +8,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::artifact::comfort_artifact::{check_comfort_meta, read_comfort_meta};
 use crate::artifact::{self, ComfortModelMeta};
-use crate::comfort::{ComfortModel, train_comfort};
+use crate::comfort::{ComfortMapReport, ComfortModel, train_comfort};
 use crate::config::Config;
+use crate::reach::DisturbanceField;
 use crate::reach::ValueFunction;
+use crate::reach::sets::Region;
 use crate::store::Store;
 use crate::store::events::{self, StoredEvent};
 use crate::store::splits::Split;
@@ -41,10 +43,10 @@ pub(crate) fn fingerprint(splits: &[Vec<StoredEvent>; 3]) -> String {
 pub(crate) fn ensure_comfort_model(
     config: &Config,
     nominal: &ValueFunction,
+    splits: &[Vec<StoredEvent>; 3],
     force: bool,
 ) -> Result<(ComfortModel, ComfortModelMeta)> {
     let dir = config.artifacts_dir();
-    let splits = load_splits(config)?;
     if splits[0].is_empty() || splits[1].is_empty() {
         bail!(
             "the store {} holds no training or validation events; run `cyclesafe data ensure` (synthetic) or \
@@ -52,7 +54,7 @@ pub(crate) fn ensure_comfort_model(
             config.store.path
         );
     }
-    let fp = fingerprint(&splits);
+    let fp = fingerprint(splits);
     let reusable =
         !force && read_comfort_meta(dir).is_ok_and(|meta| check_comfort_meta(&meta, config, Some(&fp), dir).is_ok());
     if reusable {
@@ -64,7 +66,8 @@ pub(crate) fn ensure_comfort_model(
     fn refs(v: &[StoredEvent]) -> Vec<&crate::data::event::CyclistEvent> {
         v.iter().map(|e| &e.event).collect()
     }
-    let bar = ProgressBar::new(config.comfort.autoencoder.epochs as u64);
+    let ae = &config.comfort.autoencoder;
+    let bar = ProgressBar::new((ae.epochs * ae.restarts.max(1)) as u64);
     bar.set_style(
         ProgressStyle::with_template("  comfort [{bar:40.cyan/blue}] epoch {pos}/{len} {msg} {elapsed_precise}")
             .expect("valid template")
@@ -87,9 +90,11 @@ fn print_comfort_summary(dir: &Path, meta: &ComfortModelMeta, fresh: bool) {
     let r = &meta.report;
     let (onnx, _) = artifact::comfort_paths(dir);
     println!(
-        " comfort model: {} ({}; {} epochs, final loss {:.4}, trained in {:.1} s); threshold {:.4}",
+        " comfort model: {} ({}; seed {} kept of {} restarts, {} epochs, final loss {:.4}, trained in {:.1} s); threshold {:.4}",
         onnx.display(),
         if fresh { "trained" } else { "up to date" },
+        r.chosen_seed,
+        meta_restarts(meta),
         r.loss.train.len(),
         r.loss.train.last().copied().unwrap_or(f64::NAN),
         r.wall_time_s,
@@ -104,14 +109,49 @@ fn print_comfort_summary(dir: &Path, meta: &ComfortModelMeta, fresh: bool) {
         r.balance_augmented.dangerous,
         100.0 * r.balance_augmented.dangerous_fraction()
     );
-    for (what, m) in [
-        ("autoencoder, test states", &r.test),
-        ("autoencoder, observed test states", &r.test_observed),
-        ("rule V_nominal <= 0, test states", &r.test_rule_nominal),
-    ] {
-        println!(
-            "   {what:<34} precision {:.3} recall {:.3} F1 {:.3} ROC AUC {:.3} ({} states, {} dangerous)",
-            m.precision, m.recall, m.f1, m.roc_auc, m.n, m.positives
-        );
+    let (rule, states) = r.threshold_rule;
+    println!(
+        "   threshold by {} on the {} validation states; on the test split ({} observed, {} synthetic states):",
+        serde_json::to_value(rule).map(|v| v.as_str().unwrap_or_default().to_owned()).unwrap_or_default(),
+        serde_json::to_value(states).map(|v| v.as_str().unwrap_or_default().to_owned()).unwrap_or_default(),
+        r.test_observed.n,
+        r.test_synthetic.n
+    );
+    for d in &r.detectors {
+        for (what, m) in [("observed", &d.test_observed), ("synthetic", &d.test_synthetic)] {
+            println!(
+                "   {:<22} {what:<9} precision {:.3} recall {:.3} F1 {:.3} (best {:.3}) ROC AUC {:.3} ({} dangerous)",
+                d.name, m.precision, m.recall, m.f1, m.best_f1, m.roc_auc, m.positives
+            );
+        }
     }
+}
+
+fn meta_restarts(meta: &ComfortModelMeta) -> u64 {
+    meta.config["comfort"]["autoencoder"]["restarts"].as_u64().unwrap_or(1)
+}
+
+/// The comfort map's figures: startled shares of the zone, the grid and the observed states
+/// of every split, and the zone's support in the training states.
+pub(crate) fn measure_map(
+    grid: &crate::reach::Grid,
+    field: &DisturbanceField,
+    zone: &Region,
+    splits: &[Vec<StoredEvent>; 3],
+) -> ComfortMapReport {
+    let samples = |events: &[StoredEvent]| -> Vec<[f32; 4]> {
+        events
+            .iter()
+            .flat_map(|e| {
+                e.event.samples.iter().map(|x| [x.dx as f32, x.dv as f32, x.dy as f32, x.cyclist_accel as f32])
+            })
+            .collect()
+    };
+    let observed: Vec<[f32; 4]> = splits.iter().flat_map(|s| samples(s)).collect();
+    let training = samples(&splits[0]);
+    let startled = match field {
+        DisturbanceField::Uniform(_) => ndarray::Array3::zeros(grid.shape()),
+        DisturbanceField::PerNode { index, .. } => index.clone(),
+    };
+    ComfortMapReport::measure(grid, startled.view(), zone, &observed, &training)
 }

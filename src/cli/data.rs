@@ -9,9 +9,12 @@ use clap::Subcommand;
 use indicatif::{HumanBytes, ProgressBar, ProgressStyle};
 use serde_json::json;
 
-use crate::config::Config;
+use crate::artifact;
+use crate::comfort::dataset::{DangerShare, danger_share};
+use crate::config::{Config, ValueFunctionName};
 use crate::data::spmd::{self, ImportReport, TableKind};
 use crate::data::synthetic;
+use crate::reach::{ReachProblem, ValueFunction};
 use crate::store::events::{self, ImportOutcome, NewDataset, SplitSettings};
 use crate::store::{Store, stats};
 
@@ -62,17 +65,35 @@ pub fn run(config: &Config, cmd: &DataCommand) -> Result<()> {
             store.close().await;
             Ok(())
         }),
-        DataCommand::Stats { json } => runtime()?.block_on(async {
-            let store = Store::open(Path::new(&config.store.path)).await?;
-            let s = stats::stats(&store).await?;
-            store.close().await;
+        DataCommand::Stats { json } => {
+            let s = runtime()?.block_on(async {
+                let store = Store::open(Path::new(&config.store.path)).await?;
+                let s = stats::stats(&store).await?;
+                store.close().await;
+                anyhow::Ok(s)
+            })?;
+            let (nominal, how) = nominal_value(config)?;
+            let splits = super::comfort_step::load_splits(config)?;
+            let observed = danger_share(splits.iter().flatten().map(|e| &e.event), &nominal);
             if *json {
-                println!("{}", serde_json::to_string_pretty(&s)?);
+                #[derive(serde::Serialize)]
+                struct Out<'a> {
+                    #[serde(flatten)]
+                    store: &'a stats::StoreStats,
+                    observed_states: DangerShare,
+                }
+                println!("{}", serde_json::to_string_pretty(&Out { store: &s, observed_states: observed })?);
             } else {
                 print_stats(&s);
+                println!(
+                    "observed states: {}, {:.2} % dangerous (V_nominal <= 0, every state counted; {:.2} % off the grid, valued by extrapolation; {how})",
+                    observed.states,
+                    100.0 * observed.dangerous_fraction(),
+                    100.0 * observed.off_grid_fraction()
+                );
             }
             Ok(())
-        }),
+        }
         DataCommand::Ensure => runtime()?.block_on(async {
             let store = Store::open(Path::new(&config.store.path)).await?;
             let n = events::count(&store).await?;
@@ -200,6 +221,19 @@ fn print_report(dir: &Path, r: &ImportReport, outcome: &ImportOutcome, read_secs
         ),
         ImportOutcome::AlreadyImported { dataset_id } => {
             println!("  this data was imported before as dataset {dataset_id}; the store is unchanged")
+        }
+    }
+}
+
+/// The nominal value function: the artifact when it is up to date, else solved in memory
+/// (a few seconds on the default grid); with a note saying which.
+fn nominal_value(config: &Config) -> Result<(ValueFunction, &'static str)> {
+    match artifact::load_value_function(config.artifacts_dir(), ValueFunctionName::Nominal, config) {
+        Ok((vf, _)) => Ok((vf, "the nominal artifact")),
+        Err(_) => {
+            let problem = ReachProblem::from_config(config);
+            let solution = problem.solve(&problem.nominal_game(), |_| std::ops::ControlFlow::Continue(()))?;
+            Ok((problem.value_function(solution.values), "nominal value function solved now: no up-to-date artifact"))
         }
     }
 }

@@ -11,8 +11,8 @@ use super::comfort_step::{fingerprint, load_splits};
 use super::policy_step::{load_policies, scenarios};
 use crate::artifact::{self};
 use crate::config::{ComfortMapSource, Config, ValueFunctionName};
-use crate::eval::{EvalInputs, evaluate_with_table};
-use crate::nav::{NavSettings, QFunction};
+use crate::eval::{EvalInputs, PassSettings, TableSettings, evaluate_with_table, yardsticks};
+use crate::nav::{NavSettings, PolicyId, QFunction};
 use crate::reach::{ReachProblem, ValueFunction};
 use crate::store::Store;
 use crate::store::evaluations;
@@ -84,12 +84,6 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
         bail!("the store {} holds no test events; run `cyclesafe data ensure` first", store_path.display());
     }
     let scored_by = config.evaluation.scored_by;
-    let scoring = match scored_by {
-        ValueFunctionName::Nominal => &nominal,
-        ValueFunctionName::Comfort => comfort
-            .as_ref()
-            .context("evaluation.scored_by = \"comfort\" needs a comfort value function (comfort.map is \"none\")")?,
-    };
     let own = |vf: ValueFunctionName| match vf {
         ValueFunctionName::Nominal => Some(&nominal),
         ValueFunctionName::Comfort => comfort.as_ref(),
@@ -97,28 +91,32 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
     let inputs = EvalInputs {
         scenarios: &test_set,
         nav: &nav,
-        scored_by: (scored_by, scoring),
+        yardsticks: yardsticks(scored_by, &nominal, comfort.as_ref()).context("evaluation.scored_by")?,
         policies: policies
             .iter()
-            .filter_map(|p| Some((p.meta.name, &p.q as &dyn QFunction, own(p.meta.value_function)?)))
+            .filter_map(|p| {
+                let id = PolicyId { name: p.meta.name, seed: p.meta.seed };
+                Some((id, &p.q as &dyn QFunction, own(p.meta.value_function)?))
+            })
             .collect(),
         filter: (ReachProblem::from_config(config).vehicle, config.navigation.filter.epsilon),
+        passes: PassSettings::from_config(&config.evaluation),
     };
     let loaded = started.elapsed().as_secs_f64();
     let bar = ProgressBar::new(100);
     bar.set_style(ProgressStyle::with_template("evaluate [{bar:40.cyan/blue}] {pos}% {msg}").expect("valid template"));
     let (evaluation, summary) =
-        evaluate_with_table(&inputs, config.evaluation.bootstrap, config.evaluation.seed, |f, what| {
+        evaluate_with_table(&inputs, &TableSettings::from_config(&config.evaluation), |f, what| {
             bar.set_position((100.0 * f) as u64);
             bar.set_message(what.to_owned());
             std::ops::ControlFlow::Continue(())
         })?;
     bar.finish_and_clear();
     println!(
-        "Table I on {} held-out test events ({} policies x {} events):\n",
+        "Table I on {} held-out test events: the human driver and {} training runs of each learned policy, scored by {}:\n",
         test_set.len(),
-        summary.table.len(),
-        test_set.len()
+        summary.seeds,
+        summary.tables.iter().map(|t| format!("V_{}", t.scored_by.as_str())).collect::<Vec<_>>().join(" and ")
     );
     print!("{}", summary.markdown);
     for m in &summary.missing {

@@ -9,6 +9,7 @@ mod plot;
 mod policy_step;
 mod precompute;
 mod query;
+mod study;
 
 use std::path::PathBuf;
 
@@ -81,6 +82,9 @@ pub enum Command {
     /// Benchmarks that print numbers.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Comparisons that retrain models under several settings and print a table.
+    #[command(subcommand)]
+    Study(study::StudyCommand),
 }
 
 /// `cyclesafe config ...`.
@@ -119,6 +123,7 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Plot(cmd) => plot::run(&config, &cmd),
         Command::Bench(cmd) => bench::run(&config, &cmd),
+        Command::Study(cmd) => study::run(&config, &cmd),
     }
 }
 

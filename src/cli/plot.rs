@@ -15,8 +15,8 @@ pub enum PlotCommand {
     /// V over (dx, dv) at one lateral range with the zero level set, one panel per value
     /// function (the paper's Figure 1).
     ValueSlice {
-        /// Lateral range of the slice [m].
-        #[arg(long, default_value_t = 1.5, allow_negative_numbers = true)]
+        /// Lateral range of the slice [m] (default: the cyclist 1.5 m to the right, where the data are).
+        #[arg(long, default_value_t = crate::plot::value_slice::FIGURE_DY, allow_negative_numbers = true)]
         dy: f64,
         /// Output file (.png or .svg); default `<artifacts>/plots/value_slice_dy<dy>.png`.
         #[arg(long)]
@@ -118,7 +118,7 @@ fn most_unsafe_human_event(config: &Config, run: Option<i64>) -> Result<(i64, Op
         };
         store.close().await;
         let human = rows.iter().filter(|r| r.policy == crate::eval::EvalPolicy::Human);
-        let best = human.max_by_key(|r| (r.unsafe_steps, -r.event_id));
+        let best = human.max_by_key(|r| (r.scores.first().map_or(0, |s| s.unsafe_steps), -r.event_id));
         let best = best.with_context(|| {
             format!("no evaluation run in {}; run `cyclesafe evaluate` first", store_path.display())
         })?;
@@ -155,8 +155,14 @@ fn plot_event(config: &Config, id: i64, run: Option<i64>, path: &std::path::Path
     let nav = crate::nav::NavSettings::from_config(config);
     let scenario =
         crate::nav::Scenario::from_event(&event.event, Some(id), &nav).context("the event has too few samples")?;
+    // One run per learned policy: its best on the validation split, as the service picks.
+    let rows = crate::plot::event::one_run_per_policy(rows, |p| {
+        p.policy().and_then(|name| super::policy_step::best_seed(config, name))
+    });
+    let seeds: Vec<String> =
+        rows.iter().filter_map(|r| Some(format!("{} seed {}", r.policy.as_str(), r.seed?))).collect();
     let picture = crate::plot::event::EventPicture {
-        title: format!("Event {id} (evaluation run {run_id}): cyclist, human driver and policies"),
+        title: format!("Event {id} (evaluation run {run_id}; {})", seeds.join(", ")),
         road: scenario.road,
         goal_x: scenario.goal_x,
         rows: &rows,

@@ -1,6 +1,6 @@
 //! The policy stage of `cyclesafe precompute`: train (or reuse) the `fisac19` and `ours`
-//! DQN policies on the store's training events, the two at once on separate threads,
-//! export them to ONNX and draw their training curves.
+//! DQN policies, each with `dqn.seeds` seeds, on the store's training events, one run per
+//! core at a time, export them to ONNX and draw their training curves.
 
 use std::ops::ControlFlow;
 use std::path::Path;
@@ -13,9 +13,9 @@ use crate::artifact::policy_artifact::{
     self, INPUT, LoadedPolicy, OUTPUT, PolicyMeta, PolicyToWrite, check_policy_meta, read_policy_meta,
 };
 use crate::artifact::{self};
-use crate::config::Config;
+use crate::config::{Config, DqnConfig};
 use crate::nav::dqn::{self, CurvePoint, TrainedQ, TrainingInput};
-use crate::nav::{NavSettings, PolicyName, Scenario};
+use crate::nav::{NavSettings, PolicyId, PolicyName, Scenario, training_seeds};
 use crate::onnx::export_mlp;
 use crate::reach::ValueFunction;
 use crate::store::events::StoredEvent;
@@ -30,23 +30,46 @@ pub(crate) fn value_sha(config: &Config, name: PolicyName) -> Result<String> {
     Ok(artifact::read_meta(config.artifacts_dir(), name.value_function())?.npy_sha256)
 }
 
-/// Loads both policies (those whose value function exists) for inference, checking that they
-/// were trained on the splits whose fingerprint is `fp` (the store's current ones).
+/// Loads every trained run of both policies (those whose value function exists) for
+/// inference, checking that they were trained on the splits whose fingerprint is `fp` (the
+/// store's current ones).
 pub(crate) fn load_policies(config: &Config, fp: &str) -> Result<Vec<LoadedPolicy>> {
     let dir = config.artifacts_dir();
     let mut out = Vec::new();
     for name in PolicyName::ALL {
         let Ok(sha) = value_sha(config, name) else { continue };
-        out.push(
-            policy_artifact::load_policy(dir, name, config, &sha, Some(fp)).with_context(|| {
-                format!("the {} policy cannot be evaluated on the store's test events", name.as_str())
-            })?,
-        );
+        for seed in training_seeds(&config.dqn) {
+            let id = PolicyId { name, seed };
+            out.push(policy_artifact::load_policy(dir, id, config, &sha, Some(fp)).with_context(|| {
+                format!("the {} policy (seed {seed}) cannot be evaluated on the store's test events", name.as_str())
+            })?);
+        }
     }
     Ok(out)
 }
 
-/// Ensures the policies: `values` pairs each policy with its reward's value function.
+/// The seed of `name`'s run with the best validation return among the configured seeds whose
+/// sidecars can be read (the rule the service uses by default).
+pub(crate) fn best_seed(config: &Config, name: PolicyName) -> Option<u64> {
+    training_seeds(&config.dqn)
+        .filter_map(|seed| read_policy_meta(config.artifacts_dir(), PolicyId { name, seed }).ok())
+        .fold(None, |best: Option<PolicyMeta>, m| match best {
+            Some(b) if b.training.best_validation_return >= m.training.best_validation_return => Some(b),
+            _ => Some(m),
+        })
+        .map(|m| m.seed)
+}
+
+/// One training run to do.
+struct Run<'a> {
+    id: PolicyId,
+    value: &'a ValueFunction,
+    value_sha256: String,
+}
+
+/// Ensures the policies: `values` pairs each policy with its reward's value function. Every
+/// policy is trained with `dqn.seeds` seeds; runs whose artifacts are up to date are kept,
+/// the others train on as many threads as there are cores (one run per thread).
 pub(crate) fn ensure_policies(config: &Config, values: &[(PolicyName, &ValueFunction)], force: bool) -> Result<()> {
     let dir = config.artifacts_dir();
     let splits = load_splits(config)?;
@@ -63,72 +86,45 @@ pub(crate) fn ensure_policies(config: &Config, values: &[(PolicyName, &ValueFunc
     let mut todo = Vec::new();
     for &(name, vf) in values {
         let sha = value_sha(config, name)?;
-        let fresh = !force
-            && read_policy_meta(dir, name).is_ok_and(|m| check_policy_meta(&m, config, &sha, Some(&fp), dir).is_ok())
-            && policy_artifact::load_policy(dir, name, config, &sha, Some(&fp)).is_ok();
-        if fresh {
-            print_policy_summary(dir, &read_policy_meta(dir, name)?, None, false);
-        } else {
-            todo.push((name, vf, sha));
+        for seed in training_seeds(&config.dqn) {
+            let id = PolicyId { name, seed };
+            let fresh = !force
+                && read_policy_meta(dir, id).is_ok_and(|m| check_policy_meta(&m, config, &sha, Some(&fp), dir).is_ok())
+                && policy_artifact::load_policy(dir, id, config, &sha, Some(&fp)).is_ok();
+            if fresh {
+                print_policy_summary(dir, &read_policy_meta(dir, id)?, None, false);
+            } else {
+                todo.push(Run { id, value: vf, value_sha256: sha.clone() });
+            }
         }
     }
     if todo.is_empty() {
-        return Ok(());
+        return draw_curves(config);
     }
     eprintln!(
-        "policies: training {} on {} training events (validation: {} events), budget {} steps each",
-        todo.iter().map(|(n, _, _)| n.as_str()).collect::<Vec<_>>().join(" and "),
+        "policies: {} training runs ({} seeds of {}) on {} training events (validation: {} events), budget {} steps each",
+        todo.len(),
+        config.dqn.seeds,
+        values.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(" and "),
         train_set.len(),
         validation_set.len().min(config.dqn.validation_events),
         config.dqn.max_steps
     );
-    let bars = MultiProgress::new();
-    let style = ProgressStyle::with_template(
-        "{prefix:>9} [{bar:40.cyan/blue}] {pos}/{len} steps {per_sec} {msg} {elapsed_precise} (eta {eta})",
-    )
-    .expect("valid template")
-    .progress_chars("=> ");
-    let trained: Vec<Result<TrainedQ>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = todo
-            .iter()
-            .map(|(name, vf, _)| {
-                let bar = bars.add(ProgressBar::new(config.dqn.max_steps as u64));
-                bar.set_style(style.clone());
-                bar.set_prefix(name.as_str());
-                let input = TrainingInput {
-                    train: &train_set,
-                    validation: &validation_set,
-                    value: vf,
-                    nav: &nav,
-                    dqn: &config.dqn,
-                };
-                scope.spawn(move || {
-                    let out = dqn::train(&input, |p| {
-                        bar.set_position(p.step as u64);
-                        if let Some(v) = p.validation_return {
-                            bar.set_message(format!("val return {v:.2}"));
-                        }
-                        ControlFlow::Continue(())
-                    });
-                    bar.finish_and_clear();
-                    out
-                })
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("training panicked")))).collect()
-    });
-    for ((name, _, sha), result) in todo.iter().zip(trained) {
-        let trained = result.with_context(|| format!("training the {} policy", name.as_str()))?;
+    let runs: Vec<(PolicyId, &ValueFunction)> = todo.iter().map(|r| (r.id, r.value)).collect();
+    let results = train_runs(config, &runs, &train_set, &validation_set, &nav);
+    for (run, result) in todo.iter().zip(results) {
+        let (name, seed) = (run.id.name.as_str(), run.id.seed);
+        let trained = result?;
         let onnx =
-            export_mlp(&trained.net.dense_layers()?, INPUT, OUTPUT, &format!("cyclesafe policy {}", name.as_str()));
+            export_mlp(&trained.net.dense_layers(), INPUT, OUTPUT, &format!("cyclesafe policy {name} seed {seed}"));
         let meta = policy_artifact::write_policy(
             dir,
             config,
             &PolicyToWrite {
-                name: *name,
+                id: run.id,
                 onnx: &onnx,
                 actions: &nav.actions,
-                value_sha256: sha,
+                value_sha256: &run.value_sha256,
                 data_fingerprint: &fp,
                 training: &trained.summary,
                 curve: &trained.curve,
@@ -139,19 +135,77 @@ pub(crate) fn ensure_policies(config: &Config, values: &[(PolicyName, &ValueFunc
     draw_curves(config)
 }
 
-/// Draws the curves of the policies on disk to `plots/training_curves.png`.
+/// Trains `runs` (each a policy and seed with its reward's value function), one per core at a
+/// time, with progress bars; the results in the order of `runs`.
+pub(crate) fn train_runs(
+    config: &Config,
+    runs: &[(PolicyId, &ValueFunction)],
+    train_set: &[Scenario],
+    validation_set: &[Scenario],
+    nav: &NavSettings,
+) -> Vec<Result<TrainedQ>> {
+    let threads = std::thread::available_parallelism().map_or(1, usize::from).min(runs.len()).max(1);
+    let bars = MultiProgress::new();
+    let style = ProgressStyle::with_template(
+        "{prefix:>16} [{bar:40.cyan/blue}] {pos}/{len} steps {per_sec} {msg} {elapsed_precise} (eta {eta})",
+    )
+    .expect("valid template")
+    .progress_chars("=> ");
+    let overall = bars.add(ProgressBar::new(runs.len() as u64));
+    overall.set_style(
+        ProgressStyle::with_template("{prefix:>16} {pos}/{len} runs done, {elapsed_precise}").expect("valid template"),
+    );
+    overall.set_prefix("training");
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: std::sync::Mutex<Vec<(usize, Result<TrainedQ>)>> = std::sync::Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(&(id, value)) = runs.get(k) else { break };
+                    let bar = bars.add(ProgressBar::new(config.dqn.max_steps as u64));
+                    bar.set_style(style.clone());
+                    bar.set_prefix(format!("{} seed {}", id.name.as_str(), id.seed));
+                    let dqn = DqnConfig { seed: id.seed, ..config.dqn.clone() };
+                    let input = TrainingInput { train: train_set, validation: validation_set, value, nav, dqn: &dqn };
+                    let out = dqn::train(&input, |p| {
+                        bar.set_position(p.step as u64);
+                        if let Some(v) = p.validation_return {
+                            bar.set_message(format!("val return {v:.2}"));
+                        }
+                        ControlFlow::Continue(())
+                    })
+                    .with_context(|| format!("training the {} policy with seed {}", id.name.as_str(), id.seed));
+                    bar.finish_and_clear();
+                    bars.remove(&bar);
+                    overall.inc(1);
+                    results.lock().expect("no panic while holding the lock").push((k, out));
+                }
+            });
+        }
+    });
+    overall.finish_and_clear();
+    let mut results = results.into_inner().expect("no panic while holding the lock");
+    results.sort_by_key(|(k, _)| *k);
+    results.into_iter().map(|(_, r)| r).collect()
+}
+
+/// Draws the curves of every run on disk to `plots/training_curves.png`.
 fn draw_curves(config: &Config) -> Result<()> {
     let dir = config.artifacts_dir();
-    let mut curves: Vec<(&str, Vec<CurvePoint>)> = Vec::new();
+    let mut curves: Vec<(String, Vec<CurvePoint>)> = Vec::new();
     for name in PolicyName::ALL {
-        if let Ok(c) = policy_artifact::read_curve(dir, name) {
-            curves.push((name.as_str(), c));
+        for seed in training_seeds(&config.dqn) {
+            if let Ok(c) = policy_artifact::read_curve(dir, PolicyId { name, seed }) {
+                curves.push((format!("{} seed {seed}", name.as_str()), c));
+            }
         }
     }
     let plots = dir.join("plots");
     std::fs::create_dir_all(&plots)?;
     let path = plots.join("training_curves.png");
-    let refs: Vec<(&str, &[CurvePoint])> = curves.iter().map(|(n, c)| (*n, c.as_slice())).collect();
+    let refs: Vec<(&str, &[CurvePoint])> = curves.iter().map(|(n, c)| (n.as_str(), c.as_slice())).collect();
     crate::plot::training_curves::render_training_curves(&path, &refs)?;
     println!("  training curves: {}", path.display());
     Ok(())
@@ -159,11 +213,12 @@ fn draw_curves(config: &Config) -> Result<()> {
 
 fn print_policy_summary(dir: &Path, meta: &PolicyMeta, last: Option<&CurvePoint>, fresh: bool) {
     let t = &meta.training;
-    let [onnx, _, csv] = policy_artifact::policy_paths(dir, meta.name);
+    let [onnx, _, csv] = policy_artifact::policy_paths(dir, PolicyId { name: meta.name, seed: meta.seed });
     println!(
-        "{:>8} policy: {} ({}; stopped by {:?} after {} steps / {} episodes / {} updates in {:.1} s = {:.0} env steps/s; \
+        "{:>8} seed {}: {} ({}; stopped by {:?} after {} steps / {} episodes / {} updates in {:.1} s = {:.0} env steps/s; \
          kept step {} with validation return {:.2}); curves {}",
         meta.name.as_str(),
+        meta.seed,
         onnx.display(),
         if fresh { "trained" } else { "up to date" },
         t.stop_reason,

@@ -6,7 +6,7 @@ use serde_json::json;
 
 use crate::artifact;
 use crate::config::{Config, ValueFunctionName};
-use crate::reach::{ReachProblem, StateQuery};
+use crate::reach::ReachProblem;
 
 /// Options of `cyclesafe value`.
 #[derive(Debug, Args)]
@@ -23,9 +23,6 @@ pub struct ValueArgs {
     /// Which value function.
     #[arg(long, value_enum, default_value = "nominal")]
     pub function: FunctionArg,
-    /// Outside the grid, also report the value at the nearest boundary point (a hint only).
-    #[arg(long)]
-    pub boundary_value: bool,
 }
 
 /// Value-function names on the command line.
@@ -52,23 +49,19 @@ pub fn run(config: &Config, args: &ValueArgs) -> Result<()> {
     let (vf, _) = artifact::load_value_function(config.artifacts_dir(), name, config)?;
     let vehicle = ReachProblem::from_config(config).vehicle;
     let state = [args.dx, args.dv, args.dy];
-    let out = match vf.query(state, &vehicle, args.boundary_value) {
-        StateQuery::Inside(q) => json!({
-            "function": name.as_str(),
-            "state": { "dx": args.dx, "dv": args.dv, "dy": args.dy },
-            "inside": true,
-            "value": q.value,
-            "unsafe": q.unsafe_,
-            "gradient": { "dx": q.gradient[0], "dv": q.gradient[1], "dy": q.gradient[2] },
-            "optimal_control": { "accel": q.optimal_control[0], "lateral_velocity": q.optimal_control[1] },
-        }),
-        StateQuery::Outside { nearest_boundary_value } => json!({
-            "function": name.as_str(),
-            "state": { "dx": args.dx, "dv": args.dv, "dy": args.dy },
-            "inside": false,
-            "nearest_boundary_value": nearest_boundary_value,
-        }),
-    };
+    let q = vf
+        .query(state, &vehicle)
+        .ok_or_else(|| anyhow::anyhow!("the state ({}, {}, {}) is not finite", args.dx, args.dv, args.dy))?;
+    let out = json!({
+        "function": name.as_str(),
+        "state": { "dx": args.dx, "dv": args.dv, "dy": args.dy },
+        "inside": q.inside(),
+        "rule": q.rule,
+        "value": q.value,
+        "unsafe": q.unsafe_,
+        "gradient": { "dx": q.gradient[0], "dv": q.gradient[1], "dy": q.gradient[2] },
+        "optimal_control": { "accel": q.optimal_control[0], "lateral_velocity": q.optimal_control[1] },
+    });
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
 }

@@ -1,11 +1,14 @@
 //! Training data of the comfort model (MODEL.md section 3): states `(dx, dv, dy, da)` from
-//! events, labelled by the nominal value (`V > 0` safe, `V <= 0` dangerous), augmented with
-//! synthetic states whose time to collision and cyclist acceleration are changed.
+//! events, labelled by the nominal value (`V > 0` safe, `V <= 0` dangerous; off the grid by
+//! the value function's extrapolation rule, so that every observed state counts), augmented
+//! with synthetic states whose time to collision and cyclist acceleration are changed, and
+//! mirrored in `dy`.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use super::features::{Sample, mirrored};
 use crate::data::event::CyclistEvent;
 use crate::reach::ValueFunction;
 
@@ -14,7 +17,7 @@ use crate::reach::ValueFunction;
 pub struct LabelledState {
     /// `(dx, dv, dy, da)`: range [m], range rate [m/s], lateral range [m], cyclist
     /// acceleration [m/s^2].
-    pub features: [f32; 4],
+    pub sample: Sample,
     /// `V_nominal(dx, dv, dy) <= 0`.
     pub dangerous: bool,
     /// Made by augmentation rather than observed.
@@ -55,10 +58,10 @@ impl ClassBalance {
 }
 
 fn label(nominal: &ValueFunction, s: [f64; 3]) -> Option<bool> {
-    nominal.value(s).map(|v| v <= 0.0)
+    nominal.at(s).map(|v| v.value <= 0.0)
 }
 
-/// The observed states of `events` that lie on the value function's grid, labelled.
+/// Every observed state of `events`, labelled (off the grid by the extrapolation rule).
 pub fn observed_states<'a>(
     events: impl IntoIterator<Item = &'a CyclistEvent>,
     nominal: &ValueFunction,
@@ -69,7 +72,7 @@ pub fn observed_states<'a>(
             let s = [x.dx, x.dv, x.dy];
             if let Some(dangerous) = label(nominal, s) {
                 out.push(LabelledState {
-                    features: [x.dx as f32, x.dv as f32, x.dy as f32, x.cyclist_accel as f32],
+                    sample: [x.dx as f32, x.dv as f32, x.dy as f32, x.cyclist_accel as f32],
                     dangerous,
                     synthetic: false,
                 });
@@ -92,7 +95,7 @@ pub fn augment(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut out = Vec::new();
     for s in observed {
-        let [dx, dv, dy, _] = s.features.map(f64::from);
+        let [dx, dv, dy, _] = s.sample.map(f64::from);
         if !(dx > 0.0 && dv < 0.0) {
             continue;
         }
@@ -104,7 +107,7 @@ pub fn augment(
             let state = [dx, new_dv, dy];
             if let Some(dangerous) = label(nominal, state) {
                 out.push(LabelledState {
-                    features: [dx as f32, new_dv as f32, dy as f32, da as f32],
+                    sample: [dx as f32, new_dv as f32, dy as f32, da as f32],
                     dangerous,
                     synthetic: true,
                 });
@@ -114,38 +117,47 @@ pub fn augment(
     out
 }
 
-/// Per-feature mean and standard deviation for the z-score.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Normalisation {
-    /// Means.
-    pub mean: [f32; 4],
-    /// Standard deviations (at least 1e-6).
-    pub std: [f32; 4],
+/// How many observed states are dangerous.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct DangerShare {
+    /// Observed states.
+    pub states: usize,
+    /// Those with `V_nominal <= 0`.
+    pub dangerous: usize,
+    /// Those off the value function's grid (valued by its extrapolation rule).
+    pub off_grid: usize,
 }
 
-impl Normalisation {
-    /// From the feature rows.
-    pub fn fit(rows: &[[f32; 4]]) -> Self {
-        let n = rows.len().max(1) as f64;
-        let mut mean = [0.0f64; 4];
-        for r in rows {
-            for d in 0..4 {
-                mean[d] += f64::from(r[d]) / n;
-            }
-        }
-        let mut var = [0.0f64; 4];
-        for r in rows {
-            for d in 0..4 {
-                var[d] += (f64::from(r[d]) - mean[d]).powi(2) / n;
-            }
-        }
-        Self { mean: mean.map(|m| m as f32), std: var.map(|v| (v.sqrt() as f32).max(1e-6)) }
+impl DangerShare {
+    /// Dangerous share.
+    pub fn dangerous_fraction(&self) -> f64 {
+        self.dangerous as f64 / self.states.max(1) as f64
     }
 
-    /// The z-score of a row.
-    pub fn apply(&self, r: [f32; 4]) -> [f32; 4] {
-        std::array::from_fn(|d| (r[d] - self.mean[d]) / self.std[d])
+    /// Off-grid share.
+    pub fn off_grid_fraction(&self) -> f64 {
+        self.off_grid as f64 / self.states.max(1) as f64
     }
+}
+
+/// The dangerous share of every observed state of `events` under `nominal` (none dropped).
+pub fn danger_share<'a>(events: impl IntoIterator<Item = &'a CyclistEvent>, nominal: &ValueFunction) -> DangerShare {
+    let mut share = DangerShare::default();
+    for e in events {
+        for x in &e.samples {
+            if let Some(v) = nominal.at([x.dx, x.dv, x.dy]) {
+                share.states += 1;
+                share.dangerous += usize::from(v.value <= 0.0);
+                share.off_grid += usize::from(!v.inside());
+            }
+        }
+    }
+    share
+}
+
+/// `states` followed by their mirror images in `dy` (same labels: the game is symmetric).
+pub fn with_mirrors(states: &[LabelledState]) -> Vec<LabelledState> {
+    states.iter().copied().chain(states.iter().map(|s| LabelledState { sample: mirrored(s.sample), ..*s })).collect()
 }
 
 #[cfg(test)]
@@ -156,18 +168,18 @@ mod tests {
     fn linear_value() -> ValueFunction {
         // V = dx - 10: dangerous closer than 10 m.
         let grid = Grid::new([Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 9)]);
-        ValueFunction::new(grid, grid.map_states(|s| (s[0] - 10.0) as f32))
+        ValueFunction::new(grid, grid.map_states(|s| (s[0] - 10.0) as f32), 1.0)
     }
 
     #[test]
     fn augmentation_changes_ttc_and_acceleration_only() {
         let vf = linear_value();
-        let observed = vec![LabelledState { features: [20.0, -4.0, 1.0, 0.1], dangerous: false, synthetic: false }];
+        let observed = vec![LabelledState { sample: [20.0, -4.0, 1.0, 0.1], dangerous: false, synthetic: false }];
         let aug = Augmentation { copies: 50, ttc_scale: (0.5, 2.0), accel: (-3.0, 1.0) };
         let out = augment(&observed, &vf, &aug, 1);
         assert!(!out.is_empty());
         for s in &out {
-            let [dx, dv, dy, da] = s.features;
+            let [dx, dv, dy, da] = s.sample;
             assert_eq!((dx, dy), (20.0, 1.0));
             let ttc = dx / -dv;
             assert!((2.5 - 1e-3..=10.0 + 1e-3).contains(&ttc), "{ttc}");
@@ -175,16 +187,16 @@ mod tests {
             assert!(s.synthetic && !s.dangerous);
         }
         // Opening states are not augmented.
-        let opening = vec![LabelledState { features: [20.0, 1.0, 1.0, 0.0], dangerous: false, synthetic: false }];
+        let opening = vec![LabelledState { sample: [20.0, 1.0, 1.0, 0.0], dangerous: false, synthetic: false }];
         assert!(augment(&opening, &vf, &aug, 1).is_empty());
     }
 
     #[test]
-    fn normalisation_is_a_z_score() {
-        let rows = [[1.0, 2.0, 3.0, 4.0], [3.0, 2.0, 5.0, 0.0]];
-        let n = Normalisation::fit(&rows);
-        assert_eq!(n.mean, [2.0, 2.0, 4.0, 2.0]);
-        assert_eq!(n.apply(rows[0]), [-1.0, 0.0, -1.0, 1.0]);
-        assert!(n.std[1] > 0.0);
+    fn mirrors_flip_dy_and_keep_labels() {
+        let a = LabelledState { sample: [5.0, -2.0, 1.5, 0.3], dangerous: true, synthetic: false };
+        let out = with_mirrors(&[a]);
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[1].sample, [5.0, -2.0, -1.5, 0.3]);
+        assert!(out[1].dangerous && !out[1].synthetic);
     }
 }

@@ -1,14 +1,15 @@
 //! The comfort model as it is served: the exported autoencoder run through ONNX Runtime,
-//! with the normalisation and threshold of its sidecar; and the comfort map it induces.
+//! with the inputs, normalisation and threshold of its sidecar; and the comfort map it
+//! induces (MODEL.md 3.5).
 
-use ndarray::Array2;
+use ndarray::Array3;
 use serde::{Deserialize, Serialize};
 
-use super::dataset::Normalisation;
+use super::features::{InputMap, Sample};
 use crate::onnx::{OnnxMlp, OrtError};
 use crate::reach::dynamics::DisturbanceField;
 use crate::reach::grid::Grid;
-use crate::reach::sets::InputBox;
+use crate::reach::sets::{InputBox, Region};
 
 /// The classifier's verdict.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -23,7 +24,8 @@ pub enum ComfortLabel {
 /// One classification.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Classification {
-    /// Mean-squared reconstruction error of the normalised features.
+    /// Mean-squared reconstruction error of the normalised features (with `mirror`, the mean
+    /// of the sample's and its mirror image's).
     pub error: f32,
     /// The label.
     pub label: ComfortLabel,
@@ -33,36 +35,41 @@ pub struct Classification {
 #[derive(Debug)]
 pub struct ComfortModel {
     mlp: OnnxMlp,
-    /// The z-score applied to `(dx, dv, dy, da)`.
-    pub normalisation: Normalisation,
+    /// How samples become the network's rows.
+    pub inputs: InputMap,
     /// Errors above this are outliers.
     pub threshold: f32,
 }
 
 impl ComfortModel {
-    /// From the ONNX bytes and the sidecar's normalisation and threshold.
-    pub fn new(onnx: &[u8], normalisation: Normalisation, threshold: f32) -> Result<Self, OrtError> {
-        Ok(Self { mlp: OnnxMlp::from_bytes(onnx, 4)?, normalisation, threshold })
+    /// From the ONNX bytes and the sidecar's inputs and threshold.
+    pub fn new(onnx: &[u8], inputs: InputMap, threshold: f32) -> Result<Self, OrtError> {
+        Ok(Self { mlp: OnnxMlp::from_bytes(onnx, inputs.width())?, inputs, threshold })
     }
 
-    /// Reconstruction errors of raw `(dx, dv, dy, da)` rows.
-    pub fn errors(&self, rows: &[[f32; 4]]) -> Result<Vec<f32>, OrtError> {
-        let mut out = Vec::with_capacity(rows.len());
-        for chunk in rows.chunks(4096) {
-            let x = Array2::from_shape_fn((chunk.len(), 4), |(i, d)| self.normalisation.apply(chunk[i])[d]);
-            let y = self.mlp.run(x.view())?;
-            for (xr, yr) in x.rows().into_iter().zip(y.rows()) {
-                let e: f32 = xr.iter().zip(yr.iter()).map(|(a, b)| (a - b) * (a - b)).sum::<f32>() / 4.0;
-                out.push(e);
-            }
+    /// Reconstruction errors of raw `(dx, dv, dy, da)` samples.
+    pub fn errors(&self, samples: &[Sample]) -> Result<Vec<f32>, OrtError> {
+        let mut out = Vec::with_capacity(samples.len());
+        let width = self.inputs.width() as f32;
+        for chunk in samples.chunks(4096) {
+            let scores = self.inputs.try_score(chunk, |rows| {
+                let y = self.mlp.run(rows)?;
+                Ok(rows
+                    .rows()
+                    .into_iter()
+                    .zip(y.rows())
+                    .map(|(x, y)| x.iter().zip(y).map(|(a, b)| (a - b) * (a - b)).sum::<f32>() / width)
+                    .collect())
+            })?;
+            out.extend(scores.into_iter().map(|e| e as f32));
         }
         Ok(out)
     }
 
-    /// Classifies raw `(dx, dv, dy, da)` rows.
-    pub fn classify(&self, rows: &[[f32; 4]]) -> Result<Vec<Classification>, OrtError> {
+    /// Classifies raw `(dx, dv, dy, da)` samples.
+    pub fn classify(&self, samples: &[Sample]) -> Result<Vec<Classification>, OrtError> {
         Ok(self
-            .errors(rows)?
+            .errors(samples)?
             .into_iter()
             .map(|error| Classification {
                 error,
@@ -71,26 +78,30 @@ impl ComfortModel {
             .collect())
     }
 
-    /// The comfort map on `grid` (MODEL.md 3.5): a node is uncomfortable when the classifier
-    /// says `outlier` for at least half of `da_samples` cyclist accelerations spanning the
-    /// nominal range; there the cyclist gets the `startled` box, elsewhere `nominal`.
+    /// The comfort map on `grid` (MODEL.md 3.5): a node is uncomfortable when it lies in the
+    /// interaction `zone` and the classifier says `outlier` for at least half of `da_samples`
+    /// cyclist accelerations spanning the nominal range; there the cyclist gets the `startled`
+    /// box, everywhere else `nominal`.
     pub fn comfort_field(
         &self,
         grid: &Grid,
         nominal: InputBox,
         startled: InputBox,
         da_samples: usize,
+        zone: &Region,
     ) -> Result<DisturbanceField, OrtError> {
         let (lo, hi) = (nominal.accel.lo, nominal.accel.hi);
         let das: Vec<f32> = (0..da_samples)
             .map(|m| if da_samples == 1 { (lo + hi) / 2.0 } else { lo + (hi - lo) * m as f64 / (da_samples - 1) as f64 } as f32)
             .collect();
         let [n0, n1, n2] = grid.shape();
-        let mut index = ndarray::Array3::<u8>::zeros((n0, n1, n2));
-        let nodes: Vec<[usize; 3]> =
-            (0..n0).flat_map(|i| (0..n1).flat_map(move |j| (0..n2).map(move |k| [i, j, k]))).collect();
+        let mut index = Array3::<u8>::zeros((n0, n1, n2));
+        let nodes: Vec<[usize; 3]> = (0..n0)
+            .flat_map(|i| (0..n1).flat_map(move |j| (0..n2).map(move |k| [i, j, k])))
+            .filter(|&n| zone.contains(grid.state(n)))
+            .collect();
         for chunk in nodes.chunks(4096 / da_samples.max(1)) {
-            let rows: Vec<[f32; 4]> = chunk
+            let rows: Vec<Sample> = chunk
                 .iter()
                 .flat_map(|&n| {
                     let s = grid.state(n);

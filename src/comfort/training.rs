@@ -1,13 +1,17 @@
-//! Training the comfort model: data, autoencoder, threshold on validation, metrics on test,
-//! ONNX export.
+//! Training the comfort model: labelled and augmented states, mirrored; the autoencoder on
+//! the safe ones; the threshold by a stated rule on the validation split; metrics on the test
+//! split (observed and synthetic states apart) beside reference detectors trained on the same
+//! safe states; ONNX export.
 
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
 use super::autoencoder::{Autoencoder, LossCurve, TrainSettings};
-use super::dataset::{Augmentation, ClassBalance, LabelledState, Normalisation, augment, observed_states};
-use super::metrics::{ClassifierMetrics, best_f1_threshold, evaluate};
+use super::dataset::{Augmentation, ClassBalance, LabelledState, augment, observed_states, with_mirrors};
+use super::features::{InputMap, Normalisation, Sample, feature_rows};
+use super::metrics::{ClassifierMetrics, best_f1_threshold, evaluate, false_positive_rate_threshold};
+use super::reference::{IsolationForest, knn_distance};
 use crate::config::Config;
 use crate::data::event::CyclistEvent;
 use crate::onnx::export_mlp;
@@ -18,21 +22,61 @@ pub const INPUT: &str = "features";
 /// Name of the model's output.
 pub const OUTPUT: &str = "reconstruction";
 
+/// How the threshold on the reconstruction error is chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ThresholdRule {
+    /// The threshold with the best F1 of the outlier (dangerous) class.
+    BestF1,
+    /// The threshold that calls a given share of the safe states outliers.
+    FalsePositiveRate,
+}
+
+/// Which validation states the threshold rule sees.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ThresholdStates {
+    /// The observed states only (those the map is for).
+    Observed,
+    /// Observed and synthetic states.
+    All,
+}
+
+/// A detector's figures on the test split.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DetectorMetrics {
+    /// `autoencoder`, `knn-distance (k = 5)` or `isolation-forest`.
+    pub name: String,
+    /// At the detector's own threshold (chosen by the same rule on the same validation states).
+    pub test_observed: ClassifierMetrics,
+    /// The same on the synthetic test states.
+    pub test_synthetic: ClassifierMetrics,
+}
+
 /// What training measured.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainingReport {
-    /// Observed training states.
+    /// Observed training states (before mirroring).
     pub balance_observed: ClassBalance,
-    /// Observed plus synthetic training states.
+    /// Observed plus synthetic training states (before mirroring).
     pub balance_augmented: ClassBalance,
-    /// Safe states the autoencoder was trained on.
+    /// Safe states the autoencoder was trained on (mirrors included).
     pub trained_on: usize,
-    /// Validation states (observed and synthetic) the threshold was chosen on.
+    /// The seed of the network kept among the restarts.
+    #[serde(default)]
+    pub chosen_seed: u64,
+    /// The rule that chose the threshold, and on which validation states.
+    pub threshold_rule: (ThresholdRule, ThresholdStates),
+    /// The states the threshold was chosen on.
     pub validation: ClassifierMetrics,
     /// Autoencoder on the test states (observed and synthetic).
     pub test: ClassifierMetrics,
     /// Autoencoder on the observed test states only.
     pub test_observed: ClassifierMetrics,
+    /// Autoencoder on the synthetic test states only.
+    pub test_synthetic: ClassifierMetrics,
+    /// The autoencoder and the reference detectors, side by side.
+    pub detectors: Vec<DetectorMetrics>,
     /// The rule "outlier iff V_nominal <= 0" on the same test states. The labels are made by
     /// this rule, so it scores 1 by construction: the autoencoder's worth is a smooth map in
     /// `(dx, dv, dy, da)` learned from driving data, not a better fit to these labels.
@@ -48,30 +92,58 @@ pub struct TrainingReport {
 
 /// A trained comfort model.
 pub struct TrainedComfort {
-    /// The candle model (for parity checks).
+    /// The trained network (for parity checks with ONNX Runtime).
     pub autoencoder: Autoencoder,
     /// The exported model.
     pub onnx: Vec<u8>,
-    /// The z-score.
-    pub normalisation: Normalisation,
+    /// How samples become the network's rows.
+    pub inputs: InputMap,
     /// The outlier threshold on the reconstruction error.
     pub threshold: f32,
     /// The measurements.
     pub report: TrainingReport,
 }
 
-fn labelled(
-    events: &[&CyclistEvent],
-    nominal: &ValueFunction,
-    aug: &Augmentation,
-    seed: u64,
-) -> (Vec<LabelledState>, Vec<LabelledState>) {
-    let observed = observed_states(events.iter().copied(), nominal);
-    let synthetic = augment(&observed, nominal, aug, seed);
-    (observed, synthetic)
+/// The labelled states of one split: observed and synthetic.
+struct Split {
+    observed: Vec<LabelledState>,
+    synthetic: Vec<LabelledState>,
 }
 
-/// Trains, thresholds, evaluates and exports. `progress` sees (epoch, epochs, loss).
+impl Split {
+    fn of(events: &[&CyclistEvent], nominal: &ValueFunction, aug: &Augmentation, seed: u64) -> Self {
+        let observed = observed_states(events.iter().copied(), nominal);
+        let synthetic = augment(&observed, nominal, aug, seed);
+        Self { observed, synthetic }
+    }
+
+    fn all(&self) -> Vec<LabelledState> {
+        self.observed.iter().chain(&self.synthetic).copied().collect()
+    }
+}
+
+fn samples(states: &[LabelledState]) -> Vec<Sample> {
+    states.iter().map(|s| s.sample).collect()
+}
+
+fn labels(states: &[LabelledState]) -> Vec<bool> {
+    states.iter().map(|s| s.dangerous).collect()
+}
+
+/// The threshold chosen by `rule` on validation `scores`.
+fn choose_threshold(config: &Config, scores: &[f64], actual: &[bool]) -> f64 {
+    let t = &config.comfort.threshold;
+    match t.rule {
+        ThresholdRule::BestF1 => best_f1_threshold(scores, actual),
+        ThresholdRule::FalsePositiveRate => false_positive_rate_threshold(scores, actual, t.false_positive_rate),
+    }
+}
+
+/// A score over samples (larger: more anomalous).
+type Scorer<'a> = Box<dyn Fn(&[Sample]) -> Vec<f64> + 'a>;
+
+/// Trains, thresholds, evaluates and exports. `progress` sees (epoch, epochs, loss), the
+/// epochs of every restart counted together.
 pub fn train_comfort(
     config: &Config,
     nominal: &ValueFunction,
@@ -88,65 +160,104 @@ pub fn train_comfort(
         accel: (c.augmentation.accel.lo, c.augmentation.accel.hi),
     };
     let seed = c.autoencoder.seed;
-    let (train_obs, train_syn) = labelled(train, nominal, &aug, seed);
-    anyhow::ensure!(!train_obs.is_empty(), "no training states on the value function's grid");
-    let balance_observed = ClassBalance::of(&train_obs);
-    let all_train: Vec<LabelledState> = train_obs.iter().chain(&train_syn).copied().collect();
-    let balance_augmented = ClassBalance::of(&all_train);
-    let safe_rows: Vec<[f32; 4]> = all_train.iter().filter(|s| !s.dangerous).map(|s| s.features).collect();
-    let normalisation = Normalisation::fit(&safe_rows);
-    let norm =
-        |rows: &[LabelledState]| -> Vec<[f32; 4]> { rows.iter().map(|s| normalisation.apply(s.features)).collect() };
-    let train_rows: Vec<[f32; 4]> = safe_rows.iter().map(|&r| normalisation.apply(r)).collect();
+    let train_split = Split::of(train, nominal, &aug, seed);
+    anyhow::ensure!(!train_split.observed.is_empty(), "no observed training states");
+    let train_all = train_split.all();
+    let fit_on = if c.mirror { with_mirrors(&train_all) } else { train_all.clone() };
+    let safe: Vec<Sample> = fit_on.iter().filter(|s| !s.dangerous).map(|s| s.sample).collect();
+    anyhow::ensure!(!safe.is_empty(), "no safe training states");
+    let raw = feature_rows(&c.features, &safe);
+    let inputs = InputMap::new(c.features.clone(), Normalisation::fit(raw.view()), c.mirror);
+    let train_rows = inputs.rows(&safe);
 
-    let (val_obs, val_syn) = labelled(validation, nominal, &aug, seed + 1);
-    let val: Vec<LabelledState> = val_obs.into_iter().chain(val_syn).collect();
-    anyhow::ensure!(!val.is_empty(), "no validation states on the value function's grid");
-    let val_safe: Vec<LabelledState> = val.iter().filter(|s| !s.dangerous).copied().collect();
-
-    let settings = TrainSettings {
-        encoder: c.autoencoder.encoder.clone(),
-        epochs: c.autoencoder.epochs,
-        batch_size: c.autoencoder.batch_size,
-        learning_rate: c.autoencoder.learning_rate,
-        seed,
+    let val_split = Split::of(validation, nominal, &aug, seed + 1);
+    let val = match c.threshold.states {
+        ThresholdStates::Observed => val_split.observed.clone(),
+        ThresholdStates::All => val_split.all(),
     };
-    let ae = Autoencoder::new(&settings.encoder, seed)?;
-    let epochs = settings.epochs;
-    let loss = ae.train(&train_rows, &norm(&val_safe), &settings, |e, l| progress(e, epochs, l))?;
+    anyhow::ensure!(!val.is_empty(), "no validation states");
+    let val_safe: Vec<Sample> = val_split.all().iter().filter(|s| !s.dangerous).map(|s| s.sample).collect();
 
-    let score = |rows: &[LabelledState]| -> anyhow::Result<Vec<f64>> {
-        Ok(ae.errors(&norm(rows))?.into_iter().map(f64::from).collect())
-    };
-    let val_scores = score(&val)?;
-    let val_actual: Vec<bool> = val.iter().map(|s| s.dangerous).collect();
-    let threshold = best_f1_threshold(&val_scores, &val_actual);
-    let validation_metrics = evaluate(&val_scores, &val_actual, threshold);
+    // `restarts` networks from consecutive seeds; the one whose threshold does best on the
+    // validation states is kept (an autoencoder's worth as a detector varies a lot with its
+    // initial weights, and the validation split is there to choose).
+    let val_actual = labels(&val);
+    let val_safe_rows = inputs.rows(&val_safe);
+    let mut best: Option<(f64, u64, Autoencoder, LossCurve)> = None;
+    let restarts = c.autoencoder.restarts.max(1);
+    for r in 0..restarts {
+        let seed = seed + r as u64;
+        let settings = TrainSettings {
+            encoder: c.autoencoder.encoder.clone(),
+            epochs: c.autoencoder.epochs,
+            batch_size: c.autoencoder.batch_size,
+            learning_rate: c.autoencoder.learning_rate,
+            seed,
+        };
+        let mut ae = Autoencoder::new(c.features.len(), &settings.encoder, seed);
+        let epochs = settings.epochs;
+        let loss = ae.train(train_rows.view(), val_safe_rows.view(), &settings, |e, l| {
+            progress(r * epochs + e, restarts * epochs, l)
+        });
+        let scores = inputs.score(&samples(&val), |rows| ae.errors(rows));
+        let f1 = evaluate(&scores, &val_actual, choose_threshold(config, &scores, &val_actual)).f1;
+        if best.as_ref().is_none_or(|b| f1 > b.0) {
+            best = Some((f1, seed, ae, loss));
+        }
+    }
+    let (_, chosen_seed, ae, loss) = best.expect("at least one restart");
 
-    let (test_obs, test_syn) = labelled(test, nominal, &aug, seed + 2);
-    let test_all: Vec<LabelledState> = test_obs.iter().chain(&test_syn).copied().collect();
-    anyhow::ensure!(!test_all.is_empty(), "no test states on the value function's grid");
-    let test_scores = score(&test_all)?;
-    let test_actual: Vec<bool> = test_all.iter().map(|s| s.dangerous).collect();
-    let obs_scores = score(&test_obs)?;
-    let obs_actual: Vec<bool> = test_obs.iter().map(|s| s.dangerous).collect();
+    let test_split = Split::of(test, nominal, &aug, seed + 2);
+    anyhow::ensure!(!test_split.observed.is_empty(), "no observed test states");
+    let test_all = test_split.all();
+
+    let ae_scorer: Scorer<'_> = Box::new(|s: &[Sample]| inputs.score(s, |rows| ae.errors(rows)));
+    let knn_scorer: Scorer<'_> =
+        Box::new(|s: &[Sample]| inputs.score(s, |rows| knn_distance(train_rows.view(), rows, 5)));
+    let forest = IsolationForest::fit(train_rows.view(), 100, 256, seed ^ 0x1f0e);
+    let forest_scorer: Scorer<'_> = Box::new(|s: &[Sample]| inputs.score(s, |rows| forest.scores(rows)));
+
+    let mut detectors = Vec::new();
+    let mut ae_threshold = 0.0;
+    for (name, scorer) in
+        [("autoencoder", &ae_scorer), ("knn-distance (k = 5)", &knn_scorer), ("isolation-forest", &forest_scorer)]
+    {
+        let threshold = choose_threshold(config, &scorer(&samples(&val)), &val_actual);
+        if name == "autoencoder" {
+            ae_threshold = threshold;
+        }
+        let on = |states: &[LabelledState]| evaluate(&scorer(&samples(states)), &labels(states), threshold);
+        detectors.push(DetectorMetrics {
+            name: name.to_owned(),
+            test_observed: on(&test_split.observed),
+            test_synthetic: on(&test_split.synthetic),
+        });
+    }
+
+    let test_scores = ae_scorer(&samples(&test_all));
+    let test_actual = labels(&test_all);
     // The rule's score: -V_nominal, so that larger means more dangerous; threshold 0.
     let rule_scores: Vec<f64> = test_all
         .iter()
-        .map(|s| -nominal.value([s.features[0], s.features[1], s.features[2]].map(f64::from)).unwrap_or(0.0))
+        .map(|s| -nominal.at([s.sample[0], s.sample[1], s.sample[2]].map(f64::from)).map_or(0.0, |v| v.value))
         .collect();
     let report = TrainingReport {
-        balance_observed,
-        balance_augmented,
-        trained_on: train_rows.len(),
-        validation: validation_metrics,
-        test: evaluate(&test_scores, &test_actual, threshold),
-        test_observed: evaluate(&obs_scores, &obs_actual, threshold),
+        balance_observed: ClassBalance::of(&train_split.observed),
+        balance_augmented: ClassBalance::of(&train_all),
+        trained_on: train_rows.nrows(),
+        chosen_seed,
+        threshold_rule: (c.threshold.rule, c.threshold.states),
+        validation: evaluate(&ae_scorer(&samples(&val)), &val_actual, ae_threshold),
+        test: evaluate(&test_scores, &test_actual, ae_threshold),
+        test_observed: detectors[0].test_observed,
+        test_synthetic: detectors[0].test_synthetic,
+        detectors,
         test_rule_nominal: evaluate(&rule_scores, &test_actual, -1e-12),
         test_errors: test_scores.iter().zip(&test_actual).map(|(&e, &d)| (e as f32, d)).collect(),
         loss,
         wall_time_s: started.elapsed().as_secs_f64(),
     };
-    let onnx = export_mlp(&ae.dense_layers()?, INPUT, OUTPUT, "cyclesafe-comfort-autoencoder");
-    Ok(TrainedComfort { autoencoder: ae, onnx, normalisation, threshold: threshold as f32, report })
+    drop((ae_scorer, knn_scorer, forest_scorer));
+    let onnx = export_mlp(&ae.dense_layers(), INPUT, OUTPUT, "cyclesafe-comfort-autoencoder");
+    Ok(TrainedComfort { autoencoder: ae, onnx, inputs, threshold: ae_threshold as f32, report })
 }

@@ -114,11 +114,12 @@ fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
     let lane_width = rng.random_range(3.3..3.7);
     // Cyclist cruise speed: median 16 km/h, 85th percentile 22 km/h.
     let cyc_speed = LogNormal::new((16.0f64 / 3.6).ln(), 0.307).map_or(4.4, |d| d.sample(rng)).clamp(2.0, 9.0);
-    // Most cyclists keep right; half ride further into the lane (narrow roads, parked cars),
-    // more in front of the car.
+    // Some cyclists keep right; most ride further into the lane (narrow roads, parked cars,
+    // debris at the edge), more in front of the car. The share (65 %) is calibrated so that
+    // 5-10 % of the observed states are dangerous, the figure the paper gives for SPMD.
     let cyc_y0 = match scenario {
         Scenario::BikePath => -lane_width / 2.0 - rng.random_range(0.9..2.5),
-        _ if rng.random_bool(0.5) => -lane_width / 2.0 + rng.random_range(1.1..2.0),
+        _ if rng.random_bool(0.65) => -lane_width / 2.0 + rng.random_range(1.1..2.0),
         _ => -lane_width / 2.0 + rng.random_range(0.4..1.0),
     };
     let sway_amp = rng.random_range(0.1..0.3);
@@ -154,7 +155,9 @@ fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
     let pass_lateral_speed = rng.random_range(0.4..0.9);
     let pass_accel = rng.random_range(0.8..2.0);
     let pass_speed = cyc_speed + rng.random_range(2.0..6.0);
-    let start_shift_at = rng.random_range(15.0..30.0);
+    // A driver who does not slow down first moves over 8-25 m behind the cyclist, about 1-3 s
+    // ahead at the closing speeds here (part of the same calibration).
+    let start_shift_at = rng.random_range(8.0..25.0);
     let end_at_range = rng.random_range(0.5..2.0);
     let cyclist_brakes = rng.random_bool(0.08);
     let cyclist_brake_at = rng.random_range(1.0..4.0);

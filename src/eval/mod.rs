@@ -1,12 +1,14 @@
-//! The evaluation of MODEL.md section 6 (the paper's Table I): the human driver, `fisac19`,
-//! `ours` and `ours` with the HJ safety filter on held-out events, every trajectory scored by
-//! one value function, with 95 % bootstrap confidence intervals over events.
+//! The evaluation of MODEL.md section 6 (the paper's Table I): the human driver and every
+//! training run of `fisac19`, `ours` and `ours` with the HJ safety filter on held-out
+//! events, every trajectory scored by every value function (`V_nominal` and `V_comfort`),
+//! with 95 % bootstrap intervals over events and seeds.
 //!
 //! Conventions (stated with every table):
 //! - a trajectory's states are its initial state and the state after every step (for the
 //!   human driver: every recorded sample);
-//! - a state off the value function's grid is scored by first-order extrapolation from the
-//!   nearest grid point ([`value_extrapolated`]); such states are counted;
+//! - a state off the value function's grid is scored by the value function's one off-grid
+//!   rule ([`ValueFunction::at`]: first-order extrapolation from the nearest grid point,
+//!   clamped to `[-r, g(s)]`); such states are counted;
 //! - time: the time to reach the goal; an episode that does not reach it counts with its
 //!   time limit (so failing is never faster than arriving);
 //! - collisions: states within the collision disc; a policy's episode ends at its first,
@@ -19,11 +21,10 @@ use std::ops::ControlFlow;
 use serde::{Deserialize, Serialize};
 
 use crate::config::ValueFunctionName;
-use crate::nav::env::value_extrapolated;
 use crate::nav::rollout::{EpisodeResult, run_greedy};
-use crate::nav::{Ending, NavSettings, PolicyName, QFunction, SafetyFilter, Scenario};
+use crate::nav::{Ending, NavSettings, PolicyId, PolicyName, QFunction, SafetyFilter, Scenario};
 use crate::reach::ValueFunction;
-pub use table::{Difference, Interval, TableRow, Tables, bootstrap_table, markdown_table};
+pub use table::{Difference, Interval, TableRow, TableSettings, Tables, bootstrap_table, markdown_table};
 
 /// The rows of Table I.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
@@ -61,6 +62,14 @@ impl EvalPolicy {
         Self::ALL.into_iter().find(|p| p.as_str() == s)
     }
 
+    /// The row of a trained policy run without the filter.
+    pub fn from(name: PolicyName) -> Self {
+        match name {
+            PolicyName::Fisac19 => Self::Fisac19,
+            PolicyName::Ours => Self::Ours,
+        }
+    }
+
     /// The trained policy it runs, if any.
     pub fn policy(self) -> Option<PolicyName> {
         match self {
@@ -74,20 +83,46 @@ impl EvalPolicy {
 /// How the error of a cancelled evaluation begins.
 pub const CANCELLED: &str = "the evaluation was cancelled";
 
-/// One point of a trajectory: `[t, x, y, cyclist x, cyclist y, V]` in the road frame.
+/// One point of a trajectory: `[t, x, y, cyclist x, cyclist y, V]` in the road frame, `V`
+/// by the first yardstick.
 pub type TrajectoryPoint = [f64; 6];
 
-/// One event under one policy.
+/// A trajectory scored by one value function.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Score {
+    /// The value function.
+    pub scored_by: ValueFunctionName,
+    /// Mean value along the trajectory [m].
+    pub safety_factor: f64,
+    /// Mean of `min(V, 0)` along the trajectory [m] (sign-comparable with the paper's
+    /// negative safety factors); absent in runs stored before it was measured.
+    pub shortfall: Option<f64>,
+    /// States with `V <= 0`.
+    pub unsafe_steps: usize,
+    /// States off the grid (valued by the extrapolation rule).
+    pub outside_steps: usize,
+}
+
+/// The closest moment of a pass: the vehicle alongside the cyclist (`dx` in `alongside`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Pass {
+    /// The smallest edge-to-edge lateral clearance while alongside [m].
+    pub clearance: f64,
+    /// The vehicle's speed minus the cyclist's at that moment [m/s].
+    pub speed_difference: f64,
+}
+
+/// One event under one policy (and, for a learned policy, one training run).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct EventRow {
     /// The store's event id.
     pub event_id: i64,
     /// The policy.
     pub policy: EvalPolicy,
-    /// Mean scored value along the trajectory [m].
-    pub safety_factor: f64,
-    /// States with `V <= 0`.
-    pub unsafe_steps: usize,
+    /// The training run (seed) of a learned policy; none for the human driver.
+    pub seed: Option<u64>,
+    /// The trajectory scored by each value function.
+    pub scores: Vec<Score>,
     /// States scored.
     pub steps: usize,
     /// Time to the goal, or `None` when it was not reached [s].
@@ -102,12 +137,71 @@ pub struct EventRow {
     pub ending: Ending,
     /// Steps at which the safety filter replaced the action.
     pub filter_interventions: usize,
-    /// States off the grid (scored at the nearest grid point).
-    pub outside_steps: usize,
+    /// The pass, when the vehicle came alongside the cyclist.
+    pub pass: Option<Pass>,
     /// The trajectory.
     #[schema(value_type = Vec<Vec<f64>>)]
     pub trajectory: Vec<TrajectoryPoint>,
 }
+
+impl EventRow {
+    /// The score by `name`, if that value function scored the row.
+    pub fn score(&self, name: ValueFunctionName) -> Option<&Score> {
+        self.scores.iter().find(|s| s.scored_by == name)
+    }
+}
+
+/// How passes are measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PassSettings {
+    /// Alongside: `dx` in `[lo, hi]` [m].
+    pub alongside: (f64, f64),
+    /// Centre-to-centre lateral range minus clearance [m].
+    pub width_offset: f64,
+}
+
+impl PassSettings {
+    /// From the configuration.
+    pub fn from_config(e: &crate::config::EvaluationConfig) -> Self {
+        Self { alongside: (e.alongside.lo, e.alongside.hi), width_offset: e.width_offset }
+    }
+}
+
+impl TableSettings {
+    /// From the configuration.
+    pub fn from_config(e: &crate::config::EvaluationConfig) -> Self {
+        Self {
+            resamples: e.bootstrap,
+            seed: e.seed,
+            close_pass: e.close_pass,
+            alongside: (e.alongside.lo, e.alongside.hi),
+        }
+    }
+}
+
+/// The yardsticks: every configured value function, `first` first; an error when `first`
+/// is not configured.
+pub fn yardsticks<'a>(
+    first: ValueFunctionName,
+    nominal: &'a ValueFunction,
+    comfort: Option<&'a ValueFunction>,
+) -> anyhow::Result<Vec<(ValueFunctionName, &'a ValueFunction)>> {
+    let mut all = vec![(ValueFunctionName::Nominal, nominal)];
+    if let Some(c) = comfort {
+        all.push((ValueFunctionName::Comfort, c));
+    }
+    let k = all.iter().position(|(n, _)| *n == first).ok_or_else(|| {
+        anyhow::anyhow!(
+            "scoring by the {} value function needs it configured (comfort.map is \"none\")",
+            first.as_str()
+        )
+    })?;
+    all.swap(0, k);
+    Ok(all)
+}
+
+/// A training run to evaluate: its id, Q-function and own value function (reward, filter).
+pub type TrainedRun<'a> = (PolicyId, &'a dyn QFunction, &'a ValueFunction);
 
 /// What the evaluation needs.
 pub struct EvalInputs<'a> {
@@ -115,20 +209,22 @@ pub struct EvalInputs<'a> {
     pub scenarios: &'a [Scenario],
     /// Navigation settings.
     pub nav: &'a NavSettings,
-    /// The value function that scores every row, and its name.
-    pub scored_by: (ValueFunctionName, &'a ValueFunction),
-    /// Each trained policy with its Q-function and its own value function (reward, filter).
-    pub policies: Vec<(PolicyName, &'a dyn QFunction, &'a ValueFunction)>,
+    /// The value functions that score every row, the first drawn along trajectories.
+    pub yardsticks: Vec<(ValueFunctionName, &'a ValueFunction)>,
+    /// Each trained run with its Q-function and its own value function (reward, filter).
+    pub policies: Vec<TrainedRun<'a>>,
     /// The filter's settings: the vehicle's control box and epsilon.
     pub filter: (crate::reach::sets::InputBox, f64),
+    /// How passes are measured.
+    pub passes: PassSettings,
 }
 
-/// A whole evaluation: per-event rows, ready for the table.
+/// A whole evaluation: per-event rows, ready for the tables.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Evaluation {
-    /// Which value function scored it.
-    pub scored_by: ValueFunctionName,
-    /// Rows, event by event, in the order of [`EvalPolicy::ALL`].
+    /// The value functions that scored it, in order.
+    pub yardsticks: Vec<ValueFunctionName>,
+    /// Rows, policy by policy (in the order of [`EvalPolicy::ALL`]), run by run, event by event.
     pub rows: Vec<EventRow>,
     /// Rows of Table I that could not be run (a policy that is not trained).
     pub missing: Vec<EvalPolicy>,
@@ -138,6 +234,7 @@ pub struct Evaluation {
 struct RowHead {
     event_id: i64,
     policy: EvalPolicy,
+    seed: Option<u64>,
     ending: Ending,
     time_limit: f64,
     interventions: usize,
@@ -146,25 +243,66 @@ struct RowHead {
 /// A trajectory's states: time, AV position, cyclist position, relative state.
 type Points = Vec<(f64, [f64; 2], [f64; 2], [f64; 3])>;
 
-fn score(head: RowHead, points: Points, value: &ValueFunction, radius: f64) -> EventRow {
-    let RowHead { event_id, policy, ending, time_limit, interventions } = head;
-    let mut trajectory = Vec::with_capacity(points.len());
-    let (mut sum, mut unsafe_steps, mut collisions, mut outside) = (0.0, 0, 0, 0);
-    for (t, av, cyclist, s) in &points {
-        let v = value_extrapolated(value, *s);
-        outside += usize::from(!value.grid().contains(*s));
+/// The trajectory scored by `value`.
+fn score_by(name: ValueFunctionName, value: &ValueFunction, points: &Points) -> (Score, Vec<f64>) {
+    let (mut sum, mut shortfall, mut unsafe_steps, mut outside) = (0.0, 0.0, 0, 0);
+    let mut values = Vec::with_capacity(points.len());
+    for (_, _, _, s) in points {
+        // Trajectory states are finite (simulated, or imported through a parser that
+        // rejects non-finite numbers).
+        let Some(valued) = value.at(*s) else { continue };
+        let v = valued.value;
+        outside += usize::from(!valued.inside());
         sum += v;
+        shortfall += v.min(0.0);
         unsafe_steps += usize::from(v <= 0.0);
-        collisions += usize::from(s[0].hypot(s[2]) - radius <= 0.0);
-        trajectory.push([*t, av[0], av[1], cyclist[0], cyclist[1], v]);
+        values.push(v);
     }
+    let n = points.len().max(1) as f64;
+    let score = Score {
+        scored_by: name,
+        safety_factor: sum / n,
+        shortfall: Some(shortfall / n),
+        unsafe_steps,
+        outside_steps: outside,
+    };
+    (score, values)
+}
+
+/// The closest moment while alongside.
+fn pass_of(points: &Points, settings: PassSettings) -> Option<Pass> {
+    points
+        .iter()
+        .filter(|(_, _, _, s)| (settings.alongside.0..=settings.alongside.1).contains(&s[0]))
+        .map(|(_, _, _, s)| Pass { clearance: s[2].abs() - settings.width_offset, speed_difference: -s[1] })
+        .min_by(|a, b| a.clearance.total_cmp(&b.clearance))
+}
+
+fn row(head: RowHead, points: Points, inputs: &EvalInputs<'_>) -> EventRow {
+    let RowHead { event_id, policy, seed, ending, time_limit, interventions } = head;
+    let radius = inputs.nav.collision_radius;
+    let mut scores = Vec::with_capacity(inputs.yardsticks.len());
+    let mut drawn = Vec::new();
+    for (k, (name, value)) in inputs.yardsticks.iter().enumerate() {
+        let (score, values) = score_by(*name, value, &points);
+        scores.push(score);
+        if k == 0 {
+            drawn = values;
+        }
+    }
+    let collisions = points.iter().filter(|(_, _, _, s)| s[0].hypot(s[2]) - radius <= 0.0).count();
+    let trajectory = points
+        .iter()
+        .zip(&drawn)
+        .map(|((t, av, cyclist, _), v)| [*t, av[0], av[1], cyclist[0], cyclist[1], *v])
+        .collect();
     let goal_reached = ending == Ending::Goal;
     let end_time = points.last().map_or(0.0, |p| p.0);
     EventRow {
         event_id,
         policy,
-        safety_factor: sum / points.len().max(1) as f64,
-        unsafe_steps,
+        seed,
+        scores,
         steps: points.len(),
         time_to_goal_s: goal_reached.then_some(end_time),
         time_counted_s: if goal_reached { end_time } else { time_limit },
@@ -172,12 +310,12 @@ fn score(head: RowHead, points: Points, value: &ValueFunction, radius: f64) -> E
         goal_reached,
         ending,
         filter_interventions: interventions,
-        outside_steps: outside,
+        pass: pass_of(&points, inputs.passes),
         trajectory,
     }
 }
 
-fn human_row(scenario: &Scenario, value: &ValueFunction, radius: f64) -> EventRow {
+fn human_row(scenario: &Scenario, inputs: &EvalInputs<'_>) -> EventRow {
     let points = scenario
         .human()
         .map(|(t, av, s)| {
@@ -189,19 +327,20 @@ fn human_row(scenario: &Scenario, value: &ValueFunction, radius: f64) -> EventRo
     let head = RowHead {
         event_id: scenario.event_id.unwrap_or(-1),
         policy: EvalPolicy::Human,
+        seed: None,
         ending: Ending::Goal,
         time_limit: scenario.time_limit,
         interventions: 0,
     };
-    score(head, points, value, radius)
+    row(head, points, inputs)
 }
 
 fn policy_row(
     scenario: &Scenario,
     policy: EvalPolicy,
+    seed: u64,
     result: &EpisodeResult,
-    value: &ValueFunction,
-    radius: f64,
+    inputs: &EvalInputs<'_>,
 ) -> EventRow {
     let start = scenario.start();
     let c0 = scenario.cyclist_at(0.0);
@@ -214,61 +353,70 @@ fn policy_row(
     let head = RowHead {
         event_id: scenario.event_id.unwrap_or(-1),
         policy,
+        seed: Some(seed),
         ending: result.ending,
         time_limit: scenario.time_limit,
         interventions: result.interventions,
     };
-    score(head, points, value, radius)
+    row(head, points, inputs)
 }
 
-/// Runs every row of Table I on every scenario. `progress` sees the fraction done and may
-/// stop the evaluation (between policies) by returning `Break`.
+/// Runs every row of Table I on every scenario: the human driver once, each learned policy
+/// once per training run. `progress` sees the fraction done and may stop the evaluation
+/// (between runs) by returning `Break`.
 pub fn evaluate(
     inputs: &EvalInputs<'_>,
     mut progress: impl FnMut(f64, &str) -> ControlFlow<()>,
 ) -> anyhow::Result<Evaluation> {
-    let (scored_by, value) = inputs.scored_by;
-    let radius = inputs.nav.collision_radius;
+    anyhow::ensure!(!inputs.yardsticks.is_empty(), "no value function to score with");
     let refs: Vec<&Scenario> = inputs.scenarios.iter().collect();
-    let mut rows: Vec<EventRow> = inputs.scenarios.iter().map(|s| human_row(s, value, radius)).collect();
+    let mut rows: Vec<EventRow> = inputs.scenarios.iter().map(|s| human_row(s, inputs)).collect();
     let mut missing = Vec::new();
-    let runs = EvalPolicy::ALL.len() as f64;
-    for (k, policy) in EvalPolicy::ALL.into_iter().enumerate().skip(1) {
-        if progress(k as f64 / runs, policy.as_str()).is_break() {
-            anyhow::bail!("{CANCELLED} before {}", policy.as_str());
-        }
-        let name = policy.policy().expect("trained policies after the human row");
-        let Some((_, q, own)) = inputs.policies.iter().find(|(n, _, _)| *n == name) else {
+    let runs: Vec<(EvalPolicy, &TrainedRun<'_>)> = EvalPolicy::ALL
+        .into_iter()
+        .skip(1)
+        .flat_map(|policy| {
+            let name = policy.policy().expect("trained policies after the human row");
+            inputs.policies.iter().filter(move |(id, _, _)| id.name == name).map(move |p| (policy, p))
+        })
+        .collect();
+    for policy in EvalPolicy::ALL.into_iter().skip(1) {
+        if !runs.iter().any(|(p, _)| *p == policy) {
             missing.push(policy);
-            continue;
-        };
-        let filter = (policy == EvalPolicy::OursFiltered)
+        }
+    }
+    for (k, (policy, (id, q, own))) in runs.iter().enumerate() {
+        let what = format!("{} seed {}", policy.as_str(), id.seed);
+        if progress(k as f64 / runs.len().max(1) as f64, &what).is_break() {
+            anyhow::bail!("{CANCELLED} before {what}");
+        }
+        let filter = (*policy == EvalPolicy::OursFiltered)
             .then(|| SafetyFilter::new(own, inputs.filter.0, inputs.filter.1, inputs.nav.dt, inputs.nav.max_speed));
         let results = run_greedy(*q, &refs, inputs.nav, own, filter.as_ref(), true, |_| {})?;
-        rows.extend(refs.iter().zip(&results).map(|(s, r)| policy_row(s, policy, r, value, radius)));
+        rows.extend(refs.iter().zip(&results).map(|(s, r)| policy_row(s, *policy, id.seed, r, inputs)));
     }
     let _ = progress(1.0, "done");
-    Ok(Evaluation { scored_by, rows, missing })
+    Ok(Evaluation { yardsticks: inputs.yardsticks.iter().map(|(n, _)| *n).collect(), rows, missing })
 }
 
-/// Runs the evaluation and makes its summary (Table I with bootstrap intervals, Markdown,
-/// wall time).
+/// Runs the evaluation and makes its summary (Table I under every yardstick with bootstrap
+/// intervals over events and seeds, Markdown, wall time).
 pub fn evaluate_with_table(
     inputs: &EvalInputs<'_>,
-    bootstrap: usize,
-    seed: u64,
+    settings: &TableSettings,
     progress: impl FnMut(f64, &str) -> ControlFlow<()>,
 ) -> anyhow::Result<(Evaluation, crate::store::evaluations::RunSummary)> {
     let started = std::time::Instant::now();
     let evaluation = evaluate(inputs, progress)?;
-    let tables = bootstrap_table(&evaluation.rows, bootstrap, seed);
-    let markdown = markdown_table(&tables, evaluation.scored_by, bootstrap);
+    let tables: Vec<Tables> =
+        evaluation.yardsticks.iter().map(|&y| bootstrap_table(&evaluation.rows, y, settings)).collect();
+    let markdown = tables.iter().map(|t| markdown_table(t, settings)).collect::<Vec<_>>().join("\n");
     let summary = crate::store::evaluations::RunSummary {
-        table: tables.rows,
-        differences: tables.differences,
+        tables,
         missing: evaluation.missing.clone(),
-        bootstrap,
+        bootstrap: settings.resamples,
         events: inputs.scenarios.len(),
+        seeds: inputs.policies.iter().map(|(id, _, _)| id.seed).collect::<std::collections::BTreeSet<_>>().len(),
         wall_time_s: started.elapsed().as_secs_f64(),
         markdown,
     };
@@ -295,7 +443,7 @@ mod tests {
 
     fn clearance() -> ValueFunction {
         let grid = Grid::new([Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 17)]);
-        ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32))
+        ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32), 1.0)
     }
 
     /// A cyclist at 3 m/s 20 m ahead on a narrow lane; the human slows behind it and stops
@@ -320,18 +468,26 @@ mod tests {
         // The policies' own value function: a headway rule, V = dx + 2 dv - 1 (braking raises
         // it), so that u* brakes.
         let grid = *vf.grid();
-        let headway = ValueFunction::new(grid, grid.map_states(|s| (s[0] + 2.0 * s[1] - 1.0) as f32));
+        let headway = ValueFunction::new(grid, grid.map_states(|s| (s[0] + 2.0 * s[1] - 1.0) as f32), 1.0);
         let scenarios = [scenario(1), scenario(2)];
+        let id = |name, seed| PolicyId { name, seed };
         let inputs = EvalInputs {
             scenarios: &scenarios,
             nav: &nav,
-            scored_by: (ValueFunctionName::Nominal, &vf),
-            policies: vec![(PolicyName::Fisac19, &reckless, &headway), (PolicyName::Ours, &reckless, &headway)],
+            yardsticks: vec![(ValueFunctionName::Nominal, &vf), (ValueFunctionName::Comfort, &headway)],
+            policies: vec![
+                (id(PolicyName::Fisac19, 5), &reckless, &headway),
+                (id(PolicyName::Ours, 5), &reckless, &headway),
+                (id(PolicyName::Ours, 6), &reckless, &headway),
+            ],
             filter: (crate::reach::ReachProblem::from_config(&config).vehicle, 0.5),
+            passes: PassSettings { alongside: (-4.5, 0.5), width_offset: 1.2 },
         };
         let e = evaluate(&inputs, |_, _| ControlFlow::Continue(())).unwrap();
         assert!(e.missing.is_empty());
-        assert_eq!(e.rows.len(), 8);
+        // The human once per event; fisac19 once per event and seed; ours and ours+filter twice.
+        assert_eq!(e.rows.len(), 2 * (1 + 1 + 2 + 2));
+        assert!(e.rows.iter().all(|r| r.scores.len() == 2 && (r.seed.is_none() == (r.policy == EvalPolicy::Human))));
         let human = &e.rows[0];
         assert_eq!((human.policy, human.steps, human.goal_reached), (EvalPolicy::Human, 31, true));
         assert_eq!(human.time_to_goal_s, Some(3.0));
@@ -346,9 +502,18 @@ mod tests {
         let filtered = e.rows.iter().find(|r| r.policy == EvalPolicy::OursFiltered).unwrap();
         assert!(filtered.filter_interventions > 0);
         assert_eq!(filtered.collisions, 0, "{filtered:?}");
-        // The safety factor is the mean of the trajectory's values.
+        // The safety factor is the mean of the trajectory's values (drawn by the first
+        // yardstick), the shortfall the mean of their negative parts.
         let mean = filtered.trajectory.iter().map(|p| p[5]).sum::<f64>() / filtered.steps as f64;
-        assert!((filtered.safety_factor - mean).abs() < 1e-12);
+        let first = &filtered.scores[0];
+        assert_eq!(first.scored_by, ValueFunctionName::Nominal);
+        assert!((first.safety_factor - mean).abs() < 1e-12);
+        let shortfall = filtered.trajectory.iter().map(|p| p[5].min(0.0)).sum::<f64>() / filtered.steps as f64;
+        assert!((first.shortfall.unwrap() - shortfall).abs() < 1e-12);
+        // The human drives through the cyclist: a pass with negative clearance at the moment
+        // closest alongside.
+        let pass = human.pass.expect("the human comes alongside");
+        assert!(pass.clearance < 0.0 && (pass.speed_difference - 7.0).abs() < 1e-9, "{pass:?}");
         // Cancelling between policies stops the evaluation.
         let mut calls = 0;
         let err = evaluate(&inputs, |_, _| {
@@ -356,8 +521,9 @@ mod tests {
             if calls > 1 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
         })
         .unwrap_err();
-        assert!(err.to_string().contains("cancelled before ours"), "{err}");
-        let table = bootstrap_table(&e.rows, 100, 1).rows;
+        assert!(err.to_string().contains("cancelled before ours seed 5"), "{err}");
+        let settings = TableSettings { resamples: 100, seed: 1, close_pass: 1.5, alongside: (-4.5, 0.5) };
+        let table = bootstrap_table(&e.rows, ValueFunctionName::Nominal, &settings).rows;
         assert_eq!(table.len(), 4);
         assert_eq!(table[1].collisions.estimate, (fisac.collisions * 2) as f64);
     }

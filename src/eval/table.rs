@@ -1,6 +1,12 @@
-//! Table I from per-event rows, with 95 % percentile-bootstrap confidence intervals: events
-//! are resampled with replacement (the same resample for every policy, so that rows stay
-//! comparable) and each statistic is recomputed on every resample.
+//! Table I from per-event rows, under one yardstick (the value function that scores the
+//! rows), with 95 % percentile-bootstrap intervals that cover both the events and the
+//! training seeds.
+//!
+//! A learned policy's statistic is the mean over its training runs (seeds) of the statistic
+//! of each run on the events. Every bootstrap resample draws the events with replacement
+//! (the same draw for every policy, so that rows and differences stay paired by event) and,
+//! for each learned policy, its seeds with replacement (`ours` with the filter shares the
+//! draw of `ours`: the same networks with and without it). The human driver has no seeds.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -12,7 +18,7 @@ use crate::config::ValueFunctionName;
 /// An estimate with its 95 % confidence interval.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Interval {
-    /// On the events as they are.
+    /// On the events (and seeds) as they are.
     pub estimate: f64,
     /// 2.5th percentile of the bootstrap distribution.
     pub lo: f64,
@@ -20,15 +26,28 @@ pub struct Interval {
     pub hi: f64,
 }
 
+impl Interval {
+    /// Whether the interval excludes zero.
+    pub fn excludes_zero(&self) -> bool {
+        self.lo > 0.0 || self.hi < 0.0
+    }
+}
+
 /// One row of Table I.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct TableRow {
     /// The policy.
     pub policy: EvalPolicy,
+    /// For a per-seed row, the seed; for a policy's row, none.
+    pub seed: Option<u64>,
+    /// Training runs in the row (0 for the human driver).
+    pub seeds: usize,
     /// Events in the row.
     pub events: usize,
     /// Mean over trajectories of the mean value along them [m] (higher is safer).
     pub safety_factor: Interval,
+    /// Mean over trajectories of the mean of `min(V, 0)` along them [m] (0 is best).
+    pub shortfall: Interval,
     /// States with `V <= 0` over all states [%].
     pub unsafe_percent: Interval,
     /// Sum over trajectories of the time to the goal [s].
@@ -37,24 +56,162 @@ pub struct TableRow {
     pub collisions: Interval,
     /// Fraction of events reaching the goal.
     pub goal_reached: Interval,
-    /// Safety-filter interventions (steps), in all.
-    pub filter_interventions: usize,
-    /// States off the grid (scored at the nearest grid point) [%].
+    /// Passes closer than `evaluation.close_pass` over all passes [%]; none without a pass.
+    pub close_pass_percent: Option<Interval>,
+    /// Trajectories with a pass (the vehicle alongside the cyclist), per run.
+    pub passes: f64,
+    /// Safety-filter interventions (steps), per run.
+    pub filter_interventions: f64,
+    /// States off the grid (valued by extrapolation) [%].
     pub outside_percent: f64,
 }
 
-/// The statistics of Table I on one sample of rows: safety factor, unsafe %, time, collisions,
-/// goal rate.
-fn statistics(rows: &[&EventRow]) -> [f64; 5] {
-    let n = rows.len().max(1) as f64;
-    let steps: usize = rows.iter().map(|r| r.steps).sum();
-    [
-        rows.iter().map(|r| r.safety_factor).sum::<f64>() / n,
-        100.0 * rows.iter().map(|r| r.unsafe_steps).sum::<usize>() as f64 / steps.max(1) as f64,
-        rows.iter().map(|r| r.time_counted_s).sum(),
-        rows.iter().map(|r| r.collisions).sum::<usize>() as f64,
-        rows.iter().filter(|r| r.goal_reached).count() as f64 / n,
-    ]
+/// A paired difference `a - b` of Table I's statistics.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Difference {
+    /// The first policy.
+    pub a: EvalPolicy,
+    /// The one subtracted.
+    pub b: EvalPolicy,
+    /// Safety factor difference [m].
+    pub safety_factor: Interval,
+    /// Shortfall difference [m].
+    pub shortfall: Interval,
+    /// Unsafe-state share difference [percentage points].
+    pub unsafe_percent: Interval,
+    /// Time difference [s].
+    pub time_s: Interval,
+    /// Close-pass share difference [percentage points]; none when a side has no pass.
+    pub close_pass_percent: Option<Interval>,
+}
+
+/// The differences reported: each change the paper (and this project) argues for.
+pub const PAIRS: [(EvalPolicy, EvalPolicy); 5] = [
+    (EvalPolicy::Ours, EvalPolicy::Fisac19),
+    (EvalPolicy::OursFiltered, EvalPolicy::Ours),
+    (EvalPolicy::Fisac19, EvalPolicy::Human),
+    (EvalPolicy::Ours, EvalPolicy::Human),
+    (EvalPolicy::OursFiltered, EvalPolicy::Human),
+];
+
+/// Table I under one yardstick: the policies' rows over all seeds, the per-seed rows and the
+/// paired differences.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Tables {
+    /// The value function that scored every row.
+    pub scored_by: ValueFunctionName,
+    /// One row per policy, over all its seeds.
+    pub rows: Vec<TableRow>,
+    /// One row per learned policy and seed (intervals over events only).
+    pub per_seed: Vec<TableRow>,
+    /// The differences of [`PAIRS`] (those whose policies both ran).
+    pub differences: Vec<Difference>,
+}
+
+/// How the tables are made.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TableSettings {
+    /// Bootstrap resamples.
+    pub resamples: usize,
+    /// Seed of the resampling.
+    pub seed: u64,
+    /// A pass closer than this clearance is a close pass [m].
+    pub close_pass: f64,
+    /// Alongside: `dx` in `[lo, hi]` [m] (for the table's caption).
+    pub alongside: (f64, f64),
+}
+
+/// Statistics of one sample of rows: safety factor, shortfall, unsafe %, time, collisions,
+/// goal rate, close-pass %.
+const STATS: usize = 7;
+
+/// The sums one row contributes, from which every statistic of a sample follows.
+#[derive(Clone, Copy, Debug, Default)]
+struct Sums {
+    trajectories: f64,
+    safety: f64,
+    shortfall: f64,
+    unsafe_steps: f64,
+    steps: f64,
+    time: f64,
+    collisions: f64,
+    goals: f64,
+    passes: f64,
+    close: f64,
+}
+
+impl Sums {
+    fn of(r: &EventRow, scored_by: ValueFunctionName, close_pass: f64) -> Self {
+        let score = r.score(scored_by);
+        Self {
+            trajectories: 1.0,
+            safety: score.map_or(f64::NAN, |s| s.safety_factor),
+            shortfall: score.and_then(|s| s.shortfall).unwrap_or(f64::NAN),
+            unsafe_steps: score.map_or(f64::NAN, |s| s.unsafe_steps as f64),
+            steps: r.steps as f64,
+            time: r.time_counted_s,
+            collisions: r.collisions as f64,
+            goals: f64::from(u8::from(r.goal_reached)),
+            passes: f64::from(u8::from(r.pass.is_some())),
+            close: f64::from(u8::from(r.pass.is_some_and(|p| p.clearance < close_pass))),
+        }
+    }
+
+    fn add(&mut self, o: &Sums) {
+        self.trajectories += o.trajectories;
+        self.safety += o.safety;
+        self.shortfall += o.shortfall;
+        self.unsafe_steps += o.unsafe_steps;
+        self.steps += o.steps;
+        self.time += o.time;
+        self.collisions += o.collisions;
+        self.goals += o.goals;
+        self.passes += o.passes;
+        self.close += o.close;
+    }
+
+    fn statistics(&self) -> [f64; STATS] {
+        let n = self.trajectories.max(1.0);
+        [
+            self.safety / n,
+            self.shortfall / n,
+            100.0 * self.unsafe_steps / self.steps.max(1.0),
+            self.time,
+            self.collisions,
+            self.goals / n,
+            if self.passes > 0.0 { 100.0 * self.close / self.passes } else { f64::NAN },
+        ]
+    }
+}
+
+/// A learned policy's (or the human's) rows, indexed by run and event.
+struct PolicyRows {
+    policy: EvalPolicy,
+    /// Seeds, in order; `[None]` for the human driver.
+    seeds: Vec<Option<u64>>,
+    /// `sums[run][event]`, `None` where the run has no row for the event.
+    sums: Vec<Vec<Option<Sums>>>,
+    rows: Vec<Vec<Option<usize>>>,
+}
+
+impl PolicyRows {
+    /// The statistics of the runs `runs` (with repetition) on the events `events`: the mean
+    /// over runs of each run's statistics.
+    fn statistics(&self, runs: &[usize], events: &[usize]) -> [f64; STATS] {
+        let mut mean = [0.0; STATS];
+        for &k in runs {
+            let mut total = Sums::default();
+            for &e in events {
+                if let Some(s) = &self.sums[k][e] {
+                    total.add(s);
+                }
+            }
+            for (m, v) in mean.iter_mut().zip(total.statistics()) {
+                *m += v / runs.len() as f64;
+            }
+        }
+        mean
+    }
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -67,141 +224,221 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[i] + f * (sorted[j] - sorted[i])
 }
 
-/// A paired difference `a - b` of Table I's statistics, over the events both ran.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct Difference {
-    /// The first policy.
-    pub a: EvalPolicy,
-    /// The one subtracted.
-    pub b: EvalPolicy,
-    /// Safety factor difference [m].
-    pub safety_factor: Interval,
-    /// Unsafe-state share difference [percentage points].
-    pub unsafe_percent: Interval,
-    /// Time difference [s].
-    pub time_s: Interval,
+fn interval(estimate: f64, samples: impl Iterator<Item = f64>) -> Interval {
+    let mut s: Vec<f64> = samples.filter(|v| v.is_finite()).collect();
+    s.sort_by(f64::total_cmp);
+    Interval { estimate, lo: percentile(&s, 0.025), hi: percentile(&s, 0.975) }
 }
 
-/// The differences reported: each change the paper (and this project) argues for.
-pub const PAIRS: [(EvalPolicy, EvalPolicy); 4] = [
-    (EvalPolicy::Fisac19, EvalPolicy::Human),
-    (EvalPolicy::Ours, EvalPolicy::Human),
-    (EvalPolicy::Ours, EvalPolicy::Fisac19),
-    (EvalPolicy::OursFiltered, EvalPolicy::Ours),
-];
-
-/// Table I and the paired differences.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Tables {
-    /// Table I.
-    pub rows: Vec<TableRow>,
-    /// The differences of [`PAIRS`] (those whose policies both ran).
-    pub differences: Vec<Difference>,
-}
-
-fn interval(estimate: f64, samples: &mut [f64]) -> Interval {
-    samples.sort_by(f64::total_cmp);
-    Interval { estimate, lo: percentile(samples, 0.025), hi: percentile(samples, 0.975) }
-}
-
-/// Table I of `rows` with `resamples` bootstrap resamples drawn from `seed`, and the paired
-/// differences (each resample's events are the same for every policy, so a difference's
-/// interval is that of the difference, not of two independent estimates).
-pub fn bootstrap_table(rows: &[EventRow], resamples: usize, seed: u64) -> Tables {
+/// Table I of `rows` scored by `scored_by`, with bootstrap intervals over events and seeds.
+pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings: &TableSettings) -> Tables {
     let mut events: Vec<i64> = rows.iter().map(|r| r.event_id).collect();
     events.sort_unstable();
     events.dedup();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let draws: Vec<Vec<usize>> =
-        (0..resamples).map(|_| (0..events.len()).map(|_| rng.random_range(0..events.len())).collect()).collect();
-    // Per policy: its row per event, the estimates and the statistics of every resample.
-    let mut per_policy = Vec::new();
+    let mut per_policy: Vec<PolicyRows> = Vec::new();
     for policy in EvalPolicy::ALL {
-        let by_event: Vec<Option<&EventRow>> =
-            events.iter().map(|id| rows.iter().find(|r| r.policy == policy && r.event_id == *id)).collect();
-        let present: Vec<&EventRow> = by_event.iter().flatten().copied().collect();
-        if present.is_empty() {
+        let mut seeds: Vec<Option<u64>> = rows.iter().filter(|r| r.policy == policy).map(|r| r.seed).collect();
+        seeds.sort_unstable();
+        seeds.dedup();
+        if seeds.is_empty() {
             continue;
         }
-        let samples: Vec<[f64; 5]> = draws
+        let index = |seed: Option<u64>| -> Vec<Option<usize>> {
+            events
+                .iter()
+                .map(|id| rows.iter().position(|r| r.policy == policy && r.seed == seed && r.event_id == *id))
+                .collect()
+        };
+        let idx: Vec<Vec<Option<usize>>> = seeds.iter().map(|&s| index(s)).collect();
+        let sums = idx
             .iter()
-            .map(|draw| statistics(&draw.iter().filter_map(|&i| by_event[i]).collect::<Vec<_>>()))
+            .map(|run| run.iter().map(|i| i.map(|i| Sums::of(&rows[i], scored_by, settings.close_pass))).collect())
             .collect();
-        per_policy.push((
-            policy,
-            present,
-            statistics(&rows.iter().filter(|r| r.policy == policy).collect::<Vec<_>>()),
-            samples,
-        ));
+        per_policy.push(PolicyRows { policy, seeds, sums, rows: idx });
     }
-    let mut table = Vec::new();
-    for (policy, present, estimate, samples) in &per_policy {
-        let column = |k: usize| interval(estimate[k], &mut samples.iter().map(|s| s[k]).collect::<Vec<_>>());
+    let all_events: Vec<usize> = (0..events.len()).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
+    // Per resample: the events, and each policy's runs (ours+filter shares ours' draw).
+    struct Draw {
+        events: Vec<usize>,
+        runs: Vec<Vec<usize>>,
+    }
+    let draws: Vec<Draw> = (0..settings.resamples)
+        .map(|_| {
+            let events = (0..events.len()).map(|_| rng.random_range(0..events.len())).collect();
+            let mut runs: Vec<Vec<usize>> = Vec::new();
+            for (k, p) in per_policy.iter().enumerate() {
+                let shared = (p.policy == EvalPolicy::OursFiltered)
+                    .then(|| per_policy.iter().position(|q| q.policy == EvalPolicy::Ours))
+                    .flatten()
+                    .filter(|&o| o < k && per_policy[o].seeds == p.seeds);
+                let draw = match shared {
+                    Some(o) => runs[o].clone(),
+                    None => (0..p.seeds.len()).map(|_| rng.random_range(0..p.seeds.len())).collect(),
+                };
+                runs.push(draw);
+            }
+            Draw { events, runs }
+        })
+        .collect();
+    let samples: Vec<Vec<[f64; STATS]>> = per_policy
+        .iter()
+        .enumerate()
+        .map(|(k, p)| draws.iter().map(|d| p.statistics(&d.runs[k], &d.events)).collect())
+        .collect();
+    let make_row = |p: &PolicyRows, runs: &[usize], estimate: [f64; STATS], samples: &[[f64; STATS]]| {
+        let column = |j: usize| interval(estimate[j], samples.iter().map(|s| s[j]));
+        let present: Vec<&EventRow> =
+            runs.iter().flat_map(|&k| p.rows[k].iter().flatten().map(|&i| &rows[i])).collect();
+        let per_run = runs.len().max(1) as f64;
         let steps: usize = present.iter().map(|r| r.steps).sum();
-        table.push(TableRow {
-            policy: *policy,
-            events: present.len(),
+        let outside: usize = present.iter().filter_map(|r| r.score(scored_by)).map(|s| s.outside_steps).sum();
+        TableRow {
+            policy: p.policy,
+            seed: None,
+            seeds: p.seeds.iter().flatten().count(),
+            events: p.rows[runs[0]].iter().flatten().count(),
             safety_factor: column(0),
-            unsafe_percent: column(1),
-            time_s: column(2),
-            collisions: column(3),
-            goal_reached: column(4),
-            filter_interventions: present.iter().map(|r| r.filter_interventions).sum(),
-            outside_percent: 100.0 * present.iter().map(|r| r.outside_steps).sum::<usize>() as f64
-                / steps.max(1) as f64,
-        });
+            shortfall: column(1),
+            unsafe_percent: column(2),
+            time_s: column(3),
+            collisions: column(4),
+            goal_reached: column(5),
+            close_pass_percent: Some(column(6)).filter(|i| i.estimate.is_finite()),
+            passes: present.iter().filter(|r| r.pass.is_some()).count() as f64 / per_run,
+            filter_interventions: present.iter().map(|r| r.filter_interventions).sum::<usize>() as f64 / per_run,
+            outside_percent: 100.0 * outside as f64 / steps.max(1) as f64,
+        }
+    };
+    let mut table = Vec::new();
+    let mut per_seed = Vec::new();
+    for (k, p) in per_policy.iter().enumerate() {
+        let runs: Vec<usize> = (0..p.seeds.len()).collect();
+        table.push(make_row(p, &runs, p.statistics(&runs, &all_events), &samples[k]));
+        if p.seeds.iter().all(Option::is_some) {
+            for run in 0..p.seeds.len() {
+                let only = [run];
+                let s: Vec<[f64; STATS]> = draws.iter().map(|d| p.statistics(&only, &d.events)).collect();
+                let mut r = make_row(p, &only, p.statistics(&only, &all_events), &s);
+                r.seed = p.seeds[run];
+                r.seeds = 1;
+                per_seed.push(r);
+            }
+        }
     }
-    let find = |p: EvalPolicy| per_policy.iter().find(|x| x.0 == p);
+    let find = |policy: EvalPolicy| per_policy.iter().position(|p| p.policy == policy);
     let mut differences = Vec::new();
     for (a, b) in PAIRS {
-        let (Some(pa), Some(pb)) = (find(a), find(b)) else { continue };
-        let column = |k: usize| {
-            let mut d: Vec<f64> = pa.3.iter().zip(&pb.3).map(|(x, y)| x[k] - y[k]).collect();
-            interval(pa.2[k] - pb.2[k], &mut d)
+        let (Some(ia), Some(ib)) = (find(a), find(b)) else { continue };
+        let column = |j: usize| {
+            interval(
+                table[ia].column(j) - table[ib].column(j),
+                samples[ia].iter().zip(&samples[ib]).map(|(x, y)| x[j] - y[j]),
+            )
         };
-        differences.push(Difference { a, b, safety_factor: column(0), unsafe_percent: column(1), time_s: column(2) });
+        differences.push(Difference {
+            a,
+            b,
+            safety_factor: column(0),
+            shortfall: column(1),
+            unsafe_percent: column(2),
+            time_s: column(3),
+            close_pass_percent: Some(column(6)).filter(|i| i.estimate.is_finite()),
+        });
     }
-    Tables { rows: table, differences }
+    Tables { scored_by, rows: table, per_seed, differences }
 }
 
-/// Table I and the paired differences as Markdown, saying which value function scored them.
-pub fn markdown_table(tables: &Tables, scored_by: ValueFunctionName, resamples: usize) -> String {
-    let fmt =
-        |i: &Interval, digits: usize| format!("{:.*} [{:.*}, {:.*}]", digits, i.estimate, digits, i.lo, digits, i.hi);
-    let mut out = String::new();
+impl TableRow {
+    /// Statistic `j` of [`STATS`]'s order.
+    fn column(&self, j: usize) -> f64 {
+        [
+            self.safety_factor,
+            self.shortfall,
+            self.unsafe_percent,
+            self.time_s,
+            self.collisions,
+            self.goal_reached,
+            self.close_pass_percent.unwrap_or(Interval { estimate: f64::NAN, lo: f64::NAN, hi: f64::NAN }),
+        ][j]
+            .estimate
+    }
+}
+
+fn fmt(i: &Interval, digits: usize) -> String {
+    if !i.estimate.is_finite() {
+        return "-".into();
+    }
+    format!("{:.*} [{:.*}, {:.*}]", digits, i.estimate, digits, i.lo, digits, i.hi)
+}
+
+fn markdown_rows(out: &mut String, rows: &[TableRow], first: &str) {
     out.push_str(&format!(
-        "Scored by V_{} for every row; 95 % bootstrap confidence intervals over events ({} resamples).\n\n",
-        scored_by.as_str(),
-        resamples
+        "| {first} | seeds | events | safety factor [m] | shortfall [m] | unsafe states [%] | time [s] | collisions | goal reached | close passes [%] of passes | filter interventions | off grid [%] |\n"
     ));
-    out.push_str("| policy | events | safety factor [m] | unsafe states [%] | time [s] | collisions | goal reached | filter interventions | off grid [%] |\n");
-    out.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
-    for r in &tables.rows {
+    out.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    for r in rows {
+        let name = match r.seed {
+            Some(s) => format!("{} seed {s}", r.policy.as_str()),
+            None => r.policy.as_str().to_owned(),
+        };
         out.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
-            r.policy.as_str(),
+            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
+            r.seeds,
             r.events,
             fmt(&r.safety_factor, 2),
+            fmt(&r.shortfall, 3),
             fmt(&r.unsafe_percent, 1),
             fmt(&r.time_s, 0),
-            fmt(&r.collisions, 0),
+            fmt(&r.collisions, 1),
             fmt(&r.goal_reached, 2),
-            if r.policy == EvalPolicy::OursFiltered { r.filter_interventions.to_string() } else { "-".into() },
+            match &r.close_pass_percent {
+                Some(i) => format!("{} of {:.0}", fmt(i, 0), r.passes),
+                None => "no pass".into(),
+            },
+            if r.policy == EvalPolicy::OursFiltered { format!("{:.0}", r.filter_interventions) } else { "-".into() },
             r.outside_percent
         ));
     }
+}
+
+/// Table I, its per-seed rows and the paired differences as Markdown, saying which value
+/// function scored them.
+pub fn markdown_table(tables: &Tables, settings: &TableSettings) -> String {
+    let mut out = String::new();
+    out.push_str(&format!(
+        "Scored by V_{}; learned policies: the mean over their training runs (seeds); 95 % bootstrap intervals over \
+         events and seeds ({} resamples); a pass: the vehicle alongside the cyclist (dx in [{}, {}] m), close when \
+         the clearance is under {} m edge to edge.\n\n",
+        tables.scored_by.as_str(),
+        settings.resamples,
+        settings.alongside.0,
+        settings.alongside.1,
+        settings.close_pass
+    ));
+    markdown_rows(&mut out, &tables.rows, "policy");
+    if !tables.per_seed.is_empty() {
+        out.push_str("\nPer training run (intervals over events only):\n\n");
+        markdown_rows(&mut out, &tables.per_seed, "run");
+    }
     if !tables.differences.is_empty() {
-        out.push_str("\nPaired differences (same resamples; an interval that excludes 0 is a difference these events support):\n\n");
-        out.push_str("| difference | safety factor [m] | unsafe states [points] | time [s] |\n");
-        out.push_str("|---|---:|---:|---:|\n");
+        out.push_str(&format!(
+            "\nPaired differences scored by V_{} (same resamples; an interval that excludes 0 is a difference these \
+             events and seeds support):\n\n",
+            tables.scored_by.as_str()
+        ));
+        out.push_str("| difference | safety factor [m] | shortfall [m] | unsafe states [points] | time [s] | close passes [points] |\n");
+        out.push_str("|---|---:|---:|---:|---:|---:|\n");
         for d in &tables.differences {
             out.push_str(&format!(
-                "| {} - {} | {} | {} | {} |\n",
+                "| {} - {} | {} | {} | {} | {} | {} |\n",
                 d.a.as_str(),
                 d.b.as_str(),
                 fmt(&d.safety_factor, 2),
+                fmt(&d.shortfall, 3),
                 fmt(&d.unsafe_percent, 1),
-                fmt(&d.time_s, 0)
+                fmt(&d.time_s, 0),
+                d.close_pass_percent.as_ref().map_or("-".into(), |i| fmt(i, 0))
             ));
         }
     }
@@ -211,14 +448,34 @@ pub fn markdown_table(tables: &Tables, scored_by: ValueFunctionName, resamples: 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::eval::{Pass, Score};
     use crate::nav::Ending;
 
-    fn row(event_id: i64, policy: EvalPolicy, safety: f64, unsafe_steps: usize, goal: bool) -> EventRow {
+    const BY: ValueFunctionName = ValueFunctionName::Comfort;
+
+    fn settings() -> TableSettings {
+        TableSettings { resamples: 1000, seed: 3, close_pass: 1.5, alongside: (-4.5, 0.5) }
+    }
+
+    fn row(
+        event_id: i64,
+        policy: EvalPolicy,
+        seed: Option<u64>,
+        safety: f64,
+        unsafe_steps: usize,
+        goal: bool,
+    ) -> EventRow {
         EventRow {
             event_id,
             policy,
-            safety_factor: safety,
-            unsafe_steps,
+            seed,
+            scores: vec![Score {
+                scored_by: BY,
+                safety_factor: safety,
+                shortfall: Some(-0.1 * unsafe_steps as f64),
+                unsafe_steps,
+                outside_steps: 0,
+            }],
             steps: 10,
             time_to_goal_s: goal.then_some(4.0),
             time_counted_s: if goal { 4.0 } else { 20.0 },
@@ -226,7 +483,7 @@ mod tests {
             goal_reached: goal,
             ending: if goal { Ending::Goal } else { Ending::TimeLimit },
             filter_interventions: 0,
-            outside_steps: 0,
+            pass: None,
             trajectory: Vec::new(),
         }
     }
@@ -236,22 +493,25 @@ mod tests {
         let rows: Vec<EventRow> = (0..40)
             .flat_map(|i| {
                 [
-                    row(i, EvalPolicy::Human, f64::from(i as i32 % 5), (i % 3) as usize, true),
-                    row(i, EvalPolicy::Ours, 1.0, 0, i % 4 != 0),
+                    row(i, EvalPolicy::Human, None, f64::from(i as i32 % 5), (i % 3) as usize, true),
+                    row(i, EvalPolicy::Ours, Some(1), 1.0, 0, i % 4 != 0),
+                    row(i, EvalPolicy::Ours, Some(2), 1.0, 0, i % 4 != 0),
                 ]
             })
             .collect();
-        let tables = bootstrap_table(&rows, 500, 3);
+        let tables = bootstrap_table(&rows, BY, &settings());
         let t = &tables.rows;
         assert_eq!(t.len(), 2);
         let human = &t[0];
-        // Mean of (i mod 5) over 40 events is 2; unsafe 39 of 400 states (i mod 3 summed).
+        assert_eq!((human.seeds, human.events), (0, 40));
+        // Mean of (i mod 5) over 40 events is 2; unsafe: (i mod 3) summed over 400 states.
         assert!((human.safety_factor.estimate - 2.0).abs() < 1e-12);
         let unsafe_steps: usize = (0..40).map(|i| i % 3).sum();
         assert!((human.unsafe_percent.estimate - 100.0 * unsafe_steps as f64 / 400.0).abs() < 1e-12);
+        assert!((human.shortfall.estimate + 0.1 * unsafe_steps as f64 / 40.0).abs() < 1e-12);
         assert_eq!(human.time_s.estimate, 160.0);
         for r in t {
-            for i in [r.safety_factor, r.unsafe_percent, r.time_s, r.goal_reached] {
+            for i in [r.safety_factor, r.shortfall, r.unsafe_percent, r.time_s, r.goal_reached] {
                 assert!(i.lo <= i.estimate && i.estimate <= i.hi, "{i:?}");
             }
         }
@@ -259,18 +519,73 @@ mod tests {
         assert_eq!((t[1].safety_factor.lo, t[1].safety_factor.hi), (1.0, 1.0));
         assert!(human.safety_factor.hi - human.safety_factor.lo > 0.1);
         assert!((t[1].goal_reached.estimate - 0.75).abs() < 1e-12);
-        // The goal-rate interval of 30/40 is about +-0.13 (binomial standard error 0.068).
+        // The goal-rate interval of 30/40 is about +-0.13 (binomial standard error 0.068);
+        // two identical seeds add nothing.
         let width = t[1].goal_reached.hi - t[1].goal_reached.lo;
         assert!((0.18..0.36).contains(&width), "{width}");
-        // ours is constant (1), so each resample's difference is 1 minus the human's mean: the
-        // difference's interval is the human's, mirrored.
+        assert_eq!(t[1].seeds, 2);
+        assert_eq!(tables.per_seed.len(), 2);
+        // ours is constant (1), so each resample's difference is 1 minus the human's mean.
         let d = &tables.differences;
         assert_eq!(d.len(), 1, "only ours - human has both rows");
         assert_eq!((d[0].a, d[0].b), (EvalPolicy::Ours, EvalPolicy::Human));
         assert!((d[0].safety_factor.estimate + 1.0).abs() < 1e-12);
         assert!((d[0].safety_factor.lo - (1.0 - human.safety_factor.hi)).abs() < 1e-9);
         assert!((d[0].safety_factor.hi - (1.0 - human.safety_factor.lo)).abs() < 1e-9);
-        let md = markdown_table(&tables, ValueFunctionName::Comfort, 500);
-        assert!(md.contains("V_comfort") && md.contains("| human | 40 |") && md.contains("| ours - human |"), "{md}");
+        let md = markdown_table(&tables, &settings());
+        assert!(
+            md.contains("V_comfort") && md.contains("| human | 0 | 40 |") && md.contains("| ours - human |"),
+            "{md}"
+        );
+        assert!(md.contains("| ours seed 2 | 1 | 40 |"), "{md}");
+    }
+
+    /// Two seeds that differ, each constant over events: resampling events alone sees no
+    /// spread; resampling seeds too covers both. With two seeds a resample's mean is 1, 2 or 3
+    /// (probabilities 1/4, 1/2, 1/4), so the 95 % interval is [1, 3].
+    #[test]
+    fn intervals_cover_the_spread_between_seeds() {
+        let rows: Vec<EventRow> = (0..30)
+            .flat_map(|i| {
+                [
+                    row(i, EvalPolicy::Ours, Some(1), 1.0, 0, true),
+                    row(i, EvalPolicy::Ours, Some(2), 3.0, 0, true),
+                    row(i, EvalPolicy::OursFiltered, Some(1), 1.5, 0, true),
+                    row(i, EvalPolicy::OursFiltered, Some(2), 3.5, 0, true),
+                ]
+            })
+            .collect();
+        let tables = bootstrap_table(&rows, BY, &settings());
+        let ours = &tables.rows[0];
+        assert_eq!(ours.safety_factor, Interval { estimate: 2.0, lo: 1.0, hi: 3.0 });
+        for per_seed in &tables.per_seed {
+            let sf = per_seed.safety_factor;
+            assert_eq!(sf.lo, sf.hi, "one seed, constant over events: {per_seed:?}");
+        }
+        // The filter is paired with the same networks: its difference is exactly 0.5 in every
+        // resample, although each row's interval is wide.
+        let d = tables.differences.iter().find(|d| d.a == EvalPolicy::OursFiltered).unwrap();
+        assert_eq!(d.safety_factor, Interval { estimate: 0.5, lo: 0.5, hi: 0.5 });
+    }
+
+    #[test]
+    fn close_passes_are_a_share_of_the_passes() {
+        let mut rows: Vec<EventRow> = (0..20).map(|i| row(i, EvalPolicy::Fisac19, Some(1), 1.0, 0, true)).collect();
+        for (i, r) in rows.iter_mut().enumerate() {
+            // Half the events pass, and of those one in five closer than 1.5 m.
+            if i % 2 == 0 {
+                r.pass = Some(Pass { clearance: if i % 10 == 0 { 1.0 } else { 2.0 }, speed_difference: 3.0 });
+            }
+        }
+        let t = &bootstrap_table(&rows, BY, &settings()).rows[0];
+        assert_eq!(t.passes, 10.0);
+        let close = t.close_pass_percent.unwrap();
+        assert!((close.estimate - 20.0).abs() < 1e-12, "{t:?}");
+        assert!(close.lo < 20.0 && close.hi > 20.0);
+        // Without a pass there is no share, and the table survives a JSON round trip.
+        let none = &bootstrap_table(&rows[1..2], BY, &settings());
+        assert_eq!(none.rows[0].close_pass_percent, None);
+        let back: Tables = serde_json::from_str(&serde_json::to_string(none).unwrap()).unwrap();
+        assert_eq!(&back, none);
     }
 }

@@ -1,7 +1,7 @@
-//! Deep Q-learning (MODEL.md section 4) with candle: experience replay, a target network
-//! copied every `target_update` updates, Adam, MSE (or Huber) loss on
-//! `R + gamma * max_u' Q_target(s', u')` (or the Double DQN target), linear epsilon decay,
-//! all seeded.
+//! Deep Q-learning (MODEL.md section 4): experience replay, a target network copied every
+//! `target_update` updates (or averaged after every update), Adam, MSE (or Huber) loss on
+//! `R + gamma * max_u' Q_target(s', u')` (or the Double DQN target, or `n`-step returns),
+//! linear epsilon decay, all seeded.
 //!
 //! "Until convergence" is defined as: training stops at a plateau of the greedy return on
 //! the validation split (`patience` evaluations in a row without an improvement of more than
@@ -11,29 +11,29 @@
 use std::ops::ControlFlow;
 use std::time::Instant;
 
-use candle_core::{DType, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
-use ndarray::ArrayView2;
+use ndarray::{Array2, ArrayView2};
 use rand::seq::IndexedRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::env::{Ending, Episode, NavSettings, OBSERVATION, Scenario};
-use super::policy::{QFunction, greedy};
+use super::policy::greedy;
 use super::rollout::run_greedy;
 use crate::config::{DqnConfig, TdLoss};
-use crate::nn::Mlp;
+use crate::nn::{Adam, Gradients, Mlp, Workspace};
 use crate::reach::ValueFunction;
 
-/// A ring buffer of transitions.
+/// A ring buffer of transitions `(s, a, R, s', discount)`: the target is
+/// `R + discount * max Q_target(s', .)`, with `discount = gamma^n` for an `n`-step return
+/// and 0 after a terminal state.
 struct Replay {
     capacity: usize,
     obs: Vec<f32>,
     next: Vec<f32>,
     action: Vec<u32>,
     reward: Vec<f32>,
-    terminal: Vec<f32>,
+    discount: Vec<f32>,
     len: usize,
     pos: usize,
 }
@@ -46,28 +46,67 @@ impl Replay {
             next: vec![0.0; capacity * OBSERVATION],
             action: vec![0; capacity],
             reward: vec![0.0; capacity],
-            terminal: vec![0.0; capacity],
+            discount: vec![0.0; capacity],
             len: 0,
             pos: 0,
         }
     }
 
-    fn push(
-        &mut self,
-        obs: &[f32; OBSERVATION],
-        action: usize,
-        reward: f64,
-        next: &[f32; OBSERVATION],
-        terminal: bool,
-    ) {
+    fn push(&mut self, obs: &[f32; OBSERVATION], action: usize, reward: f64, next: &[f32; OBSERVATION], discount: f64) {
         let p = self.pos;
         self.obs[p * OBSERVATION..(p + 1) * OBSERVATION].copy_from_slice(obs);
         self.next[p * OBSERVATION..(p + 1) * OBSERVATION].copy_from_slice(next);
         self.action[p] = action as u32;
         self.reward[p] = reward as f32;
-        self.terminal[p] = f32::from(u8::from(terminal));
+        self.discount[p] = discount as f32;
         self.pos = (p + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
+    }
+}
+
+/// The last `n` steps of the running episode, turned into `n`-step transitions.
+struct NStep {
+    n: usize,
+    gamma: f64,
+    steps: std::collections::VecDeque<([f32; OBSERVATION], usize, f64)>,
+}
+
+impl NStep {
+    fn new(n: usize, gamma: f64) -> Self {
+        Self { n: n.max(1), gamma, steps: std::collections::VecDeque::with_capacity(n.max(1)) }
+    }
+
+    /// The transition of the oldest pending step, its return running to `next`.
+    fn emit(&mut self, replay: &mut Replay, next: &[f32; OBSERVATION], terminal: bool) {
+        let Some(&(obs, action, _)) = self.steps.front() else { return };
+        let mut ret = 0.0;
+        for (k, &(_, _, r)) in self.steps.iter().enumerate() {
+            ret += self.gamma.powi(k as i32) * r;
+        }
+        let discount = if terminal { 0.0 } else { self.gamma.powi(self.steps.len() as i32) };
+        replay.push(&obs, action, ret, next, discount);
+        self.steps.pop_front();
+    }
+
+    /// Records a step; `ended` is `Some(terminal)` when the episode ended with it (a
+    /// terminal state, or a truncation at the time limit that still bootstraps).
+    fn push(
+        &mut self,
+        replay: &mut Replay,
+        step: ([f32; OBSERVATION], usize, f64),
+        next: &[f32; OBSERVATION],
+        ended: Option<bool>,
+    ) {
+        self.steps.push_back(step);
+        match ended {
+            Some(terminal) => {
+                while !self.steps.is_empty() {
+                    self.emit(replay, next, terminal);
+                }
+            }
+            None if self.steps.len() == self.n => self.emit(replay, next, false),
+            None => {}
+        }
     }
 }
 
@@ -174,70 +213,97 @@ fn validate(q: &Mlp, scenarios: &[&Scenario], nav: &NavSettings, value: &ValueFu
     Ok([mean, rate(Ending::Collision), rate(Ending::Goal), rate(Ending::OffRoad)])
 }
 
-/// One gradient step on a sampled minibatch; returns the loss.
-fn update(
-    online: &Mlp,
-    target: &Mlp,
-    opt: &mut AdamW,
-    replay: &Replay,
-    dqn: &DqnConfig,
-    rng: &mut ChaCha8Rng,
-) -> anyhow::Result<f32> {
-    let b = dqn.batch_size;
-    let idx: Vec<usize> = (0..b).map(|_| rng.random_range(0..replay.len)).collect();
-    let gather = |src: &[f32]| -> Vec<f32> {
-        idx.iter().flat_map(|&i| src[i * OBSERVATION..(i + 1) * OBSERVATION].iter().copied()).collect()
-    };
-    let obs = online.tensor(gather(&replay.obs), OBSERVATION)?;
-    let next = online.tensor(gather(&replay.next), OBSERVATION)?;
-    let next_q = target.forward(&next)?;
-    let next_value = if dqn.double {
-        let best = online.forward(&next)?.argmax_keepdim(1)?;
-        next_q.gather(&best, 1)?.squeeze(1)?
-    } else {
-        next_q.max(1)?
-    };
-    let next_value = next_value.to_vec1::<f32>()?;
-    let gamma = dqn.gamma as f32;
-    let targets: Vec<f32> = idx
-        .iter()
-        .zip(&next_value)
-        .map(|(&i, &nv)| replay.reward[i] + gamma * (1.0 - replay.terminal[i]) * nv)
-        .collect();
-    let device = online.device();
-    let targets = Tensor::from_vec(targets, b, device)?;
-    let actions = Tensor::from_vec(idx.iter().map(|&i| replay.action[i]).collect::<Vec<u32>>(), (b, 1), device)?;
-    let q = online.forward(&obs)?.gather(&actions, 1)?.squeeze(1)?;
-    let err = (q - targets)?;
-    let loss = match dqn.loss {
-        TdLoss::Mse => err.sqr()?.mean_all()?,
-        TdLoss::Huber => {
-            // 0.5 min(|e|, 1)^2 + (|e| - min(|e|, 1)).
-            let abs = err.abs()?;
-            let small = abs.clamp(0f32, 1f32)?;
-            ((small.sqr()? * 0.5)? + (abs - &small)?)?.mean_all()?
+/// The online and target networks with their optimiser and the buffers of one update.
+struct Learner {
+    online: Mlp,
+    target: Mlp,
+    opt: Adam,
+    grads: Gradients,
+    obs: Array2<f32>,
+    next: Array2<f32>,
+    grad_out: Array2<f32>,
+    ws_obs: Workspace,
+    ws_next: Workspace,
+    ws_next_online: Workspace,
+    ws_act: Workspace,
+}
+
+impl Learner {
+    fn new(widths: &[usize], dqn: &DqnConfig) -> Self {
+        let online = Mlp::new(widths, dqn.seed);
+        let (b, actions) = (dqn.batch_size, online.outputs());
+        Self {
+            target: online.clone(),
+            opt: Adam::new(&online, dqn.learning_rate),
+            grads: Gradients::zeros_like(&online),
+            obs: Array2::zeros((b, OBSERVATION)),
+            next: Array2::zeros((b, OBSERVATION)),
+            grad_out: Array2::zeros((b, actions)),
+            ws_obs: Workspace::default(),
+            ws_next: Workspace::default(),
+            ws_next_online: Workspace::default(),
+            ws_act: Workspace::default(),
+            online,
         }
-    };
-    opt.backward_step(&loss)?;
-    Ok(loss.to_dtype(DType::F32)?.to_scalar::<f32>()?)
+    }
+
+    /// The greedy action of the online network for one normalised observation.
+    fn act(&mut self, obs: &[f32; OBSERVATION]) -> usize {
+        let x = ArrayView2::from_shape((1, OBSERVATION), obs).expect("one observation");
+        let q = self.online.forward_with(x, &mut self.ws_act);
+        greedy(q.as_slice().expect("contiguous"))
+    }
+
+    /// One gradient step on a sampled minibatch; returns the loss.
+    fn update(&mut self, replay: &Replay, dqn: &DqnConfig, rng: &mut ChaCha8Rng) -> f32 {
+        let b = dqn.batch_size;
+        let idx: Vec<usize> = (0..b).map(|_| rng.random_range(0..replay.len)).collect();
+        for (row, &i) in idx.iter().enumerate() {
+            let span = i * OBSERVATION..(i + 1) * OBSERVATION;
+            self.obs.row_mut(row).as_slice_mut().expect("contiguous").copy_from_slice(&replay.obs[span.clone()]);
+            self.next.row_mut(row).as_slice_mut().expect("contiguous").copy_from_slice(&replay.next[span]);
+        }
+        let next_q = self.target.forward_with(self.next.view(), &mut self.ws_next);
+        let next_value: Vec<f32> = if dqn.double {
+            let online_next = self.online.forward_with(self.next.view(), &mut self.ws_next_online);
+            online_next
+                .rows()
+                .into_iter()
+                .zip(next_q.rows())
+                .map(|(o, t)| t[greedy(o.as_slice().expect("contiguous"))])
+                .collect()
+        } else {
+            next_q.rows().into_iter().map(|r| r.iter().copied().fold(f32::NEG_INFINITY, f32::max)).collect()
+        };
+        let q = self.online.forward_with(self.obs.view(), &mut self.ws_obs);
+        self.grad_out.fill(0.0);
+        let mut loss = 0.0f32;
+        let scale = 1.0 / b as f32;
+        for (row, (&i, &nv)) in idx.iter().zip(&next_value).enumerate() {
+            let target = replay.reward[i] + replay.discount[i] * nv;
+            let a = replay.action[i] as usize;
+            let e = q[[row, a]] - target;
+            let (l, dl) = match dqn.loss {
+                TdLoss::Mse => (e * e, 2.0 * e),
+                // 0.5 min(|e|, 1)^2 + (|e| - min(|e|, 1)).
+                TdLoss::Huber if e.abs() <= 1.0 => (0.5 * e * e, e),
+                TdLoss::Huber => (e.abs() - 0.5, e.signum()),
+            };
+            loss += l * scale;
+            self.grad_out[[row, a]] = dl * scale;
+        }
+        self.online.backward(&mut self.ws_obs, self.grad_out.view(), &mut self.grads);
+        self.opt.step(&mut self.online, &self.grads);
+        loss
+    }
 }
 
 /// Trains a Q-network. `progress` is called every 1000 steps and at every evaluation;
 /// returning `Break` cancels training.
 ///
-/// The networks are small: candle's multi-threaded matrix products cost more in
-/// synchronisation than they gain (measured: 586 against 2214 environment steps/s on two
-/// cores), so training runs on a one-thread pool of its own; two policies train at once on
-/// two threads instead.
+/// Training runs on the calling thread (the networks are too small for threaded matrix
+/// products to pay); several runs train at once on several threads instead.
 pub fn train(
-    input: &TrainingInput<'_>,
-    progress: impl FnMut(TrainProgress) -> ControlFlow<()> + Send,
-) -> anyhow::Result<TrainedQ> {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    pool.install(|| train_here(input, progress))
-}
-
-fn train_here(
     input: &TrainingInput<'_>,
     mut progress: impl FnMut(TrainProgress) -> ControlFlow<()>,
 ) -> anyhow::Result<TrainedQ> {
@@ -248,12 +314,10 @@ fn train_here(
     let mut widths = vec![OBSERVATION];
     widths.extend_from_slice(&dqn.hidden);
     widths.push(nav.actions.len());
-    let online = Mlp::new(&widths, dqn.seed)?;
-    let target = online.try_clone()?;
-    let params = ParamsAdamW { lr: dqn.learning_rate, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 };
-    let mut opt = AdamW::new(online.vars(), params)?;
+    let mut learner = Learner::new(&widths, dqn);
     let mut rng = ChaCha8Rng::seed_from_u64(dqn.seed ^ 0x5151_d0d0_a5a5_7e7e);
     let mut replay = Replay::new(dqn.replay_capacity);
+    let mut pending = NStep::new(dqn.n_step, dqn.gamma);
     let validation: Vec<&Scenario> = input.validation.iter().take(dqn.validation_events).collect();
 
     let mut curve = Vec::new();
@@ -270,17 +334,12 @@ fn train_here(
         steps += 1;
         let eps = epsilon_at(dqn, steps);
         let obs = episode.raw_observation().normalised();
-        let action = if rng.random::<f64>() < eps {
-            rng.random_range(0..nav.actions.len())
-        } else {
-            let q = online.q_values(ArrayView2::from_shape((1, OBSERVATION), &obs)?)?;
-            greedy(q.as_slice().expect("contiguous"))
-        };
+        let action = if rng.random::<f64>() < eps { rng.random_range(0..nav.actions.len()) } else { learner.act(&obs) };
         let record = episode.step(nav.actions.get(action));
         let reward = record.reward.total();
         episode_return += reward;
         let next = episode.raw_observation().normalised();
-        replay.push(&obs, action, reward, &next, episode.ending().is_some_and(Ending::is_terminal));
+        pending.push(&mut replay, (obs, action, reward), &next, episode.ending().map(Ending::is_terminal));
         if episode.ending().is_some() {
             episodes += 1;
             ret_sum += episode_return;
@@ -289,16 +348,20 @@ fn train_here(
             episode = Episode::new(input.train.choose(&mut rng).expect("not empty"), nav, input.value);
         }
         if steps >= dqn.learning_starts && replay.len >= dqn.batch_size && steps % dqn.train_every == 0 {
-            loss_sum += f64::from(update(&online, &target, &mut opt, &replay, dqn, &mut rng)?);
+            loss_sum += f64::from(learner.update(&replay, dqn, &mut rng));
             loss_n += 1;
             updates += 1;
-            if updates % dqn.target_update == 0 {
-                target.copy_from(&online)?;
+            let Learner { online, target, .. } = &mut learner;
+            if dqn.target_tau > 0.0 {
+                target.blend_from(online, dqn.target_tau as f32);
+            } else if updates % dqn.target_update == 0 {
+                target.copy_from(online);
             }
         }
         let evaluate = steps % dqn.eval_every == 0 || steps == dqn.max_steps;
         if evaluate {
-            let [val, collision_rate, goal_rate, off_road_rate] = validate(&online, &validation, nav, input.value)?;
+            let [val, collision_rate, goal_rate, off_road_rate] =
+                validate(&learner.online, &validation, nav, input.value)?;
             curve.push(CurvePoint {
                 step: steps,
                 episodes,
@@ -314,7 +377,7 @@ fn train_here(
             // The plateau rule measures against the last significant improvement
             // (`reference`); the kept network is simply the best evaluated one.
             if best.as_ref().is_none_or(|(b, _, _)| val > *b) {
-                best = Some((val, steps, online.try_clone()?));
+                best = Some((val, steps, learner.online.clone()));
             }
             if reference.is_none_or(|r| val > r + dqn.plateau_tolerance) {
                 reference = Some(val);
@@ -390,7 +453,7 @@ mod tests {
         config.dqn.learning_starts = 200;
         config.dqn.epsilon_decay_steps = 1500;
         let grid = Grid::new([Axis::new(-20.0, 40.0, 13), Axis::new(-10.0, 10.0, 5), Axis::new(-4.0, 4.0, 5)]);
-        let vf = ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32));
+        let vf = ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32), 1.0);
         (NavSettings::from_config(&config), config.dqn, vf)
     }
 
@@ -411,7 +474,12 @@ mod tests {
         assert!((ret - a.summary.best_validation_return).abs() < 1e-9);
         assert!(a.curve.iter().all(|c| c.validation_return <= ret));
         assert_eq!((goals, collisions), (1.0, 0.0), "{:?}", a.curve);
-        assert!(ret > a.curve[0].validation_return + 10.0, "{:?}", a.curve);
+        // The untrained network (the same seed's initial weights) does far worse.
+        let mut widths = vec![OBSERVATION];
+        widths.extend_from_slice(&dqn.hidden);
+        widths.push(nav.actions.len());
+        let [untrained, ..] = validate(&Mlp::new(&widths, dqn.seed), &refs, &nav, &vf).unwrap();
+        assert!(ret > untrained + 10.0, "{ret} vs untrained {untrained}");
         assert!(a.curve.iter().all(|c| c.loss.is_finite()));
     }
 
@@ -434,6 +502,35 @@ mod tests {
             .err()
             .unwrap();
         assert!(err.to_string().contains("cancelled at step 1000"), "{err}");
+    }
+
+    #[test]
+    fn n_step_returns_discount_and_end_where_the_episode_ends() {
+        let g = 0.5;
+        let obs = |i: usize| [i as f32; OBSERVATION];
+        for (terminal, tail_discount) in [(true, [0.0, 0.0, 0.0]), (false, [g * g * g, g * g, g])] {
+            let mut replay = Replay::new(16);
+            let mut pending = NStep::new(3, g);
+            // Rewards 1, 2, 3, 4 on steps from states 0..4; the episode ends after the fourth.
+            for i in 0..4 {
+                let ended = (i == 3).then_some(terminal);
+                pending.push(&mut replay, (obs(i), i, (i + 1) as f64), &obs(i + 1), ended);
+            }
+            assert_eq!(replay.len, 4);
+            let want_returns = [1.0 + 2.0 * g + 3.0 * g * g, 2.0 + 3.0 * g + 4.0 * g * g, 3.0 + 4.0 * g, 4.0];
+            let want_discounts = [g * g * g, tail_discount[0], tail_discount[1], tail_discount[2]];
+            let want_next = [3.0, 4.0, 4.0, 4.0];
+            for k in 0..4 {
+                assert!((f64::from(replay.reward[k]) - want_returns[k]).abs() < 1e-6, "{k}");
+                assert!((f64::from(replay.discount[k]) - want_discounts[k]).abs() < 1e-6, "{k}");
+                assert_eq!((replay.obs[k * OBSERVATION], replay.next[k * OBSERVATION]), (k as f32, want_next[k]));
+                assert_eq!(replay.action[k], k as u32);
+            }
+        }
+        // One step is plain DQN: R = r, discount gamma.
+        let mut replay = Replay::new(4);
+        NStep::new(1, 0.9).push(&mut replay, (obs(0), 2, 1.5), &obs(1), None);
+        assert_eq!((replay.len, replay.reward[0], replay.discount[0]), (1, 1.5, 0.9));
     }
 
     #[test]

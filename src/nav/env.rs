@@ -274,22 +274,6 @@ impl RawObservation {
     }
 }
 
-/// `V(s)` on the grid; off it, the first-order extrapolation from the nearest grid point `c`,
-/// `V(c) + D_s V(c) . (s - c)` (one-sided differences at the edge, as the solver's boundary
-/// treatment). Off the grid is mostly "closing faster than the grid's `dv` range" (where
-/// `V(c)` alone would flatter the state) or "far away" (where it would understate it).
-/// The reward, the safety filter and the evaluation's scores all use this.
-pub fn value_extrapolated(vf: &ValueFunction, s: [f64; 3]) -> f64 {
-    if let Some(v) = vf.value(s) {
-        return v;
-    }
-    let c = vf.grid().clamp(s);
-    match (vf.value(c), vf.gradient(c)) {
-        (Some(v), Some(g)) => v + (0..3).map(|i| g[i] * (s[i] - c[i])).sum::<f64>(),
-        _ => f64::NEG_INFINITY,
-    }
-}
-
 /// One step's record.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StepRecord {
@@ -397,7 +381,10 @@ impl<'a> Episode<'a> {
         let mut r = RewardTerms {
             time: w.time,
             progress: w.progress * ((goal_x - before.x) - (goal_x - av.x)),
-            safety: w.safety_weight * value_extrapolated(self.value, s).clamp(-w.safety_clip, w.safety_clip),
+            // The simulated state is finite, so the value function answers (off the grid by its
+            // one extrapolation rule).
+            safety: w.safety_weight
+                * self.value.at(s).map_or(-w.safety_clip, |v| v.value).clamp(-w.safety_clip, w.safety_clip),
             ..RewardTerms::default()
         };
         self.ending = if g <= 0.0 {
@@ -427,7 +414,7 @@ mod tests {
     /// clearance).
     fn clearance_value() -> ValueFunction {
         let grid = Grid::new([Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 17)]);
-        ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32))
+        ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32), 1.0)
     }
 
     fn settings() -> NavSettings {

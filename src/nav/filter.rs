@@ -9,9 +9,9 @@
 use serde::Serialize;
 
 use super::actions::{Action, ActionSet};
-use super::env::{RawObservation, value_extrapolated};
+use super::env::RawObservation;
+use crate::reach::ValueFunction;
 use crate::reach::sets::InputBox;
-use crate::reach::{ValueFunction, optimal_safe_control};
 
 /// The filter around a value function.
 #[derive(Clone, Copy, Debug)]
@@ -54,17 +54,16 @@ impl<'a> SafetyFilter<'a> {
     }
 
     /// The HJ optimal safe control `(a_v, w_v)` at the observation's state (from the
-    /// gradient at the nearest grid point off the grid).
+    /// gradient at the nearest grid point off the grid; hardest braking, straight, for a
+    /// state that is not finite).
     pub fn optimal_control(&self, obs: &RawObservation) -> [f64; 2] {
-        let s = obs.relative();
-        let grid = self.value.grid();
-        let gradient = self.value.gradient(s).or_else(|| self.value.gradient(grid.clamp(s))).unwrap_or([0.0; 3]);
-        optimal_safe_control(&self.vehicle, gradient)
+        self.value.query(obs.relative(), &self.vehicle).map_or([self.vehicle.accel.lo, 0.0], |q| q.optimal_control)
     }
 
     /// Keeps `chosen` or replaces it.
     pub fn decide(&self, obs: &RawObservation, chosen: Action, actions: &ActionSet) -> FilterDecision {
-        let predicted_value = value_extrapolated(self.value, self.predict(obs, chosen));
+        // A prediction that is not finite counts as unsafe.
+        let predicted_value = self.value.at(self.predict(obs, chosen)).map_or(f64::NEG_INFINITY, |v| v.value);
         if predicted_value > self.epsilon {
             return FilterDecision { action: chosen, replaced: false, predicted_value };
         }
@@ -90,7 +89,7 @@ mod tests {
         let config = Config::defaults();
         let problem = ReachProblem::from_config(&config);
         let solution = problem.solve(&problem.nominal_game(), |_| std::ops::ControlFlow::Continue(())).unwrap();
-        let vf = ValueFunction::new(problem.grid, solution.values);
+        let vf = problem.value_function(solution.values);
         let nav = NavSettings::from_config(&config);
         // A cyclist at 3 m/s 30 m ahead on a lane too narrow to pass; the AV starts at
         // 14 m/s (the human then drives at 8 m/s to a goal beyond the cyclist) and the reckless policy floors it.
@@ -145,7 +144,7 @@ mod tests {
             crate::reach::grid::Axis::new(-10.0, 10.0, 5),
             crate::reach::grid::Axis::new(-4.0, 4.0, 5),
         ]);
-        let vf = ValueFunction::new(grid, grid.map_states(|s| s[0] as f32));
+        let vf = ValueFunction::new(grid, grid.map_states(|s| s[0] as f32), 1.0);
         let times: Vec<f64> = (0..=30).map(|i| i as f64 * 0.1).collect();
         let cyclist = times.iter().map(|&t| [12.0 + 4.0 * t, 0.5, 4.0]).collect();
         let human = times.iter().map(|&t| AvState { x: 9.0 * t, y: 0.0, v: 9.0, yaw: 0.0 }).collect();

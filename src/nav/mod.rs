@@ -24,4 +24,4 @@ pub mod rollout;
 pub use actions::{Action, ActionSet};
 pub use env::{Ending, Episode, NavSettings, OBSERVATION, RawObservation, RewardTerms, Scenario};
 pub use filter::SafetyFilter;
-pub use policy::{PolicyName, QFunction};
+pub use policy::{PolicyId, PolicyName, QFunction, training_seeds};

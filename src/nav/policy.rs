@@ -1,5 +1,5 @@
 //! Policies: the two trained navigation policies and the Q-function interface shared by the
-//! candle network (training) and its ONNX export (serving and evaluation).
+//! trained network and its ONNX export (serving and evaluation).
 
 use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
@@ -40,6 +40,21 @@ impl PolicyName {
     }
 }
 
+/// One trained network: a policy and the seed of its training run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct PolicyId {
+    /// The policy.
+    pub name: PolicyName,
+    /// The seed of the run.
+    pub seed: u64,
+}
+
+/// The seeds of a policy's training runs: `dqn.seeds` of them from `dqn.seed` on.
+pub fn training_seeds(dqn: &crate::config::DqnConfig) -> impl Iterator<Item = u64> + use<> {
+    let first = dqn.seed;
+    (0..dqn.seeds as u64).map(move |k| first + k)
+}
+
 /// Anything that gives Q-values for a batch of normalised observations.
 pub trait QFunction: Sync {
     /// `[n, actions]` Q-values of `[n, OBSERVATION]` observations.
@@ -48,11 +63,8 @@ pub trait QFunction: Sync {
 
 impl QFunction for Mlp {
     fn q_values(&self, observations: ArrayView2<'_, f32>) -> anyhow::Result<Array2<f32>> {
-        let n = observations.nrows();
-        let flat: Vec<f32> = observations.iter().copied().collect();
-        let q = self.forward(&self.tensor(flat, OBSERVATION)?)?;
-        let width = q.dims2()?.1;
-        Ok(Array2::from_shape_vec((n, width), q.flatten_all()?.to_vec1::<f32>()?)?)
+        anyhow::ensure!(observations.ncols() == OBSERVATION, "observations must have {OBSERVATION} columns");
+        Ok(self.forward(observations))
     }
 }
 

@@ -20,11 +20,26 @@ pub struct EventPicture<'a> {
     pub road: Road,
     /// The goal's longitudinal position [m].
     pub goal_x: f64,
-    /// The event's rows (the human's carries the cyclist's track).
+    /// The event's rows (the human's carries the cyclist's track), one run per learned policy
+    /// ([`one_run_per_policy`]).
     pub rows: &'a [EventRow],
 }
 
 /// Draws `picture` to `path` (PNG or SVG).
+/// The human's row and, for each learned policy, the row of the run `seed(policy)` (when it
+/// has one; otherwise its lowest seed): the picture draws one trajectory per policy.
+pub fn one_run_per_policy(rows: Vec<EventRow>, seed: impl Fn(EvalPolicy) -> Option<u64>) -> Vec<EventRow> {
+    let mut out: Vec<EventRow> = Vec::new();
+    for policy in EvalPolicy::ALL {
+        let runs: Vec<&EventRow> = rows.iter().filter(|r| r.policy == policy).collect();
+        let wanted = seed(policy);
+        let pick =
+            runs.iter().find(|r| wanted.is_some() && r.seed == wanted).or_else(|| runs.iter().min_by_key(|r| r.seed));
+        out.extend(pick.map(|r| (*r).clone()));
+    }
+    out
+}
+
 pub fn render_event(path: &Path, picture: &EventPicture<'_>) -> Result<()> {
     match ImageFormat::from_path(path) {
         Some(ImageFormat::Png) => draw(BitMapBackend::new(path, SIZE).into_drawing_area(), picture),

@@ -38,6 +38,22 @@ const METRICS: [Metric; 6] = [
 const COLOURS: [RGBColor; 4] =
     [RGBColor(33, 102, 172), RGBColor(178, 24, 43), RGBColor(27, 120, 55), RGBColor(90, 90, 90)];
 
+/// A curve's group: its name up to ` seed` (`fisac19 seed 21` is in `fisac19`).
+fn group(name: &str) -> &str {
+    name.split(" seed").next().unwrap_or(name)
+}
+
+/// The colour of a curve's group, in order of first appearance.
+fn group_colour(curves: &[(&str, &[CurvePoint])], name: &str) -> RGBColor {
+    let mut groups: Vec<&str> = Vec::new();
+    for (n, _) in curves {
+        if !groups.contains(&group(n)) {
+            groups.push(group(n));
+        }
+    }
+    COLOURS[groups.iter().position(|g| *g == group(name)).unwrap_or(0) % COLOURS.len()]
+}
+
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, curves: &[(&str, &[CurvePoint])]) -> Result<()>
 where
     DB::ErrorType: 'static,
@@ -45,7 +61,7 @@ where
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e:?}");
     root.fill(&WHITE).map_err(err)?;
     let root = root
-        .titled("DQN training (validation split; the kept network is the best validation return)", (FAMILY, 20))
+        .titled("DQN training, every seed (validation split; each run keeps its best validation return)", (FAMILY, 20))
         .map_err(err)?;
     let max_step = curves.iter().flat_map(|(_, c)| c.iter().map(|p| p.step)).max().unwrap_or(1).max(1) as f64;
     for (panel, (title, metric, log)) in root.split_evenly((2, 3)).iter().zip(METRICS) {
@@ -76,9 +92,9 @@ where
                 .label_style((FAMILY, 11))
                 .draw()
                 .map_err(err)?;
-            for (k, (name, c)) in curves.iter().enumerate() {
+            for (name, c) in curves {
                 let pts = c.iter().filter(|p| metric(p) > 0.0).map(|p| (p.step as f64, metric(p)));
-                chart.draw_series(LineSeries::new(pts, COLOURS[k % 4].stroke_width(2))).map_err(err)?.label(*name);
+                chart.draw_series(LineSeries::new(pts, group_colour(curves, name).stroke_width(1))).map_err(err)?;
             }
         } else {
             let mut chart = builder.build_cartesian_2d(0.0..max_step, (lo - pad)..(hi + pad)).map_err(err)?;
@@ -90,16 +106,21 @@ where
                 .label_style((FAMILY, 11))
                 .draw()
                 .map_err(err)?;
-            for (k, (name, c)) in curves.iter().enumerate() {
-                let colour = COLOURS[k % 4];
+            let mut labelled = Vec::new();
+            for (name, c) in curves {
+                let colour = group_colour(curves, name);
                 let pts: Vec<(f64, f64)> =
                     c.iter().filter(|p| metric(p).is_finite()).map(|p| (p.step as f64, metric(p))).collect();
-                chart
-                    .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
-                    .map_err(err)?
-                    .label(*name)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
-                chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled()))).map_err(err)?;
+                let series = chart.draw_series(LineSeries::new(pts.clone(), colour.stroke_width(1))).map_err(err)?;
+                // One legend entry per group (a policy's seeds share a colour).
+                let g = group(name);
+                if !labelled.contains(&g) {
+                    labelled.push(g);
+                    series
+                        .label(g)
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+                }
+                chart.draw_series(pts.iter().map(|&p| Circle::new(p, 2, colour.filled()))).map_err(err)?;
             }
             chart
                 .configure_series_labels()

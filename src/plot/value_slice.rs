@@ -13,6 +13,10 @@ use plotters::prelude::*;
 use super::{FAMILY, ImageFormat, diverging, ensure_font};
 use crate::reach::ValueFunction;
 
+/// The lateral range of Figure 1 by default [m]: the cyclist 1.5 m to the right of the
+/// vehicle, where the data are (the paper draws its slice at 1.25 m).
+pub const FIGURE_DY: f64 = -1.5;
+
 /// One panel of the figure.
 pub struct SlicePanel<'a> {
     /// Panel title, e.g. "nominal (Fisac '19)".

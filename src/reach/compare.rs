@@ -18,6 +18,11 @@ pub struct ExtraUnsafe {
 
 /// The nodes unsafe under `b` and safe under `a`; panics if the grids differ.
 pub fn extra_unsafe(a: &ValueFunction, b: &ValueFunction) -> ExtraUnsafe {
+    extra_unsafe_where(a, b, |_| true)
+}
+
+/// [`extra_unsafe`] among the nodes whose state satisfies `keep` (a slice, a region).
+pub fn extra_unsafe_where(a: &ValueFunction, b: &ValueFunction, keep: impl Fn([f64; 3]) -> bool) -> ExtraUnsafe {
     assert_eq!(a.grid(), b.grid(), "comparing value functions on different grids");
     let grid = a.grid();
     let mut nodes = 0usize;
@@ -25,9 +30,9 @@ pub fn extra_unsafe(a: &ValueFunction, b: &ValueFunction) -> ExtraUnsafe {
     let mut hi = [f64::NEG_INFINITY; 3];
     let mut sum = [0.0; 3];
     for ((idx, &va), &vb) in a.values().indexed_iter().zip(b.values().iter()) {
-        if vb <= 0.0 && va > 0.0 {
+        let s = grid.state([idx.0, idx.1, idx.2]);
+        if vb <= 0.0 && va > 0.0 && keep(s) {
             nodes += 1;
-            let s = grid.state([idx.0, idx.1, idx.2]);
             for d in 0..3 {
                 lo[d] = lo[d].min(s[d]);
                 hi[d] = hi[d].max(s[d]);
@@ -52,8 +57,8 @@ mod tests {
     #[test]
     fn counts_and_bounds_the_difference() {
         let grid = Grid::new([Axis::new(0.0, 4.0, 5), Axis::new(0.0, 1.0, 2), Axis::new(0.0, 1.0, 2)]);
-        let a = ValueFunction::new(grid, grid.map_states(|s| (s[0] - 1.5) as f32));
-        let b = ValueFunction::new(grid, grid.map_states(|s| (s[0] - 2.5) as f32));
+        let a = ValueFunction::new(grid, grid.map_states(|s| (s[0] - 1.5) as f32), 1.0);
+        let b = ValueFunction::new(grid, grid.map_states(|s| (s[0] - 2.5) as f32), 1.0);
         let d = extra_unsafe(&a, &b);
         assert_eq!(d.nodes, 4); // dx = 2 for all (dv, dy)
         assert_eq!(d.bounds.unwrap()[0], Interval::new(2.0, 2.0));

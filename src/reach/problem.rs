@@ -9,7 +9,7 @@ use super::dynamics::{CyclistVehicleGame, DisturbanceField, GameView};
 use super::grid::{Axis, Grid};
 use super::sets::{InputBox, Interval, Region};
 use super::solver::{Progress, Solution, SolveError, SolverSettings, solve_avoid_tube};
-use crate::config::{AxisConfig, ComfortMapSource, Config, InputBoxConfig, Range};
+use crate::config::{AxisConfig, ComfortMapSource, Config, InputBoxConfig, Range, RegionConfig};
 
 /// Everything the solver needs except the disturbance field.
 #[derive(Clone, Debug)]
@@ -18,6 +18,8 @@ pub struct ReachProblem {
     pub grid: Grid,
     /// `g(s) = sqrt(dx^2 + dy^2) - r` at the nodes [m].
     pub target: Array3<f32>,
+    /// The collision radius `r` [m].
+    pub collision_radius: f64,
     /// The vehicle's control box.
     pub vehicle: InputBox,
     /// The comfortable cyclist's box.
@@ -38,6 +40,10 @@ fn input_box(b: &InputBoxConfig) -> InputBox {
     InputBox { accel: interval(b.accel), lateral_velocity: interval(b.lateral_velocity) }
 }
 
+fn region(b: &RegionConfig) -> Region {
+    Region { bounds: [b.dx.map(interval), b.dv.map(interval), b.dy.map(interval)] }
+}
+
 fn axis(a: &AxisConfig) -> Axis {
     Axis::new(a.min, a.max, a.nodes)
 }
@@ -55,6 +61,7 @@ impl ReachProblem {
         let d = &config.dynamics;
         Self {
             target: collision_target(&grid, d.collision_radius),
+            collision_radius: d.collision_radius,
             grid,
             vehicle: input_box(&d.vehicle),
             nominal: input_box(&d.cyclist_nominal),
@@ -80,15 +87,20 @@ impl ReachProblem {
         match config.comfort.map {
             ComfortMapSource::None | ComfortMapSource::Learned => None,
             ComfortMapSource::Boxes => {
-                let regions: Vec<Region> = config
-                    .comfort
-                    .discomfort_boxes
-                    .iter()
-                    .map(|b| Region { bounds: [b.dx.map(interval), b.dv.map(interval), b.dy.map(interval)] })
-                    .collect();
+                let regions: Vec<Region> = config.comfort.discomfort_boxes.iter().map(region).collect();
                 Some(DisturbanceField::from_regions(&self.grid, self.nominal, self.startled, &regions))
             }
         }
+    }
+
+    /// The value function of a solution of this problem.
+    pub fn value_function(&self, values: Array3<f32>) -> super::ValueFunction {
+        super::ValueFunction::new(self.grid, values, self.collision_radius)
+    }
+
+    /// The interaction zone of the learned comfort map (`comfort.zone`).
+    pub fn comfort_zone(&self, config: &Config) -> Region {
+        region(&config.comfort.zone)
     }
 
     /// Solves the avoid tube of `game`.

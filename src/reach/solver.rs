@@ -265,12 +265,12 @@ impl Kernel {
         let n0 = self.shape[0];
         let s0 = input.stride0;
         let interior = &mut output.data[GHOSTS * s0..(GHOSTS + n0) * s0];
-        let wide = wide_vectors_available();
+        let wide = crate::cpu::wide_vectors_available();
         interior.par_chunks_mut(s0).enumerate().for_each(|(i, plane)| {
             let args = PlaneArgs { input, base, tube, keep, advance, i };
             #[cfg(target_arch = "x86_64")]
             if wide {
-                // SAFETY: `wide_vectors_available` checked at run time that this CPU has
+                // SAFETY: `cpu::wide_vectors_available` checked at run time that this CPU has
                 // every feature `plane_avx512` is compiled for.
                 unsafe { self.plane_avx512::<S, D>(dynamics, &args, plane) };
                 return;
@@ -349,36 +349,6 @@ impl Kernel {
 #[inline(always)]
 fn stencil_at(lines: &[&[f32]; 7], q: usize) -> [f32; 7] {
     [lines[0][q], lines[1][q], lines[2][q], lines[3][q], lines[4][q], lines[5][q], lines[6][q]]
-}
-
-/// The instruction set the stage kernel runs with on this CPU, for benchmark reports.
-pub fn kernel_instruction_set() -> &'static str {
-    if wide_vectors_available() {
-        "AVX-512"
-    } else if cfg!(target_feature = "avx2") {
-        "AVX2"
-    } else {
-        "baseline"
-    }
-}
-
-/// Whether the CPU runs the AVX-512 build of the stage kernel.
-fn wide_vectors_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::sync::OnceLock;
-        static WIDE: OnceLock<bool> = OnceLock::new();
-        *WIDE.get_or_init(|| {
-            std::arch::is_x86_feature_detected!("avx512f")
-                && std::arch::is_x86_feature_detected!("avx512vl")
-                && std::arch::is_x86_feature_detected!("avx512dq")
-                && std::arch::is_x86_feature_detected!("avx512bw")
-                && std::arch::is_x86_feature_detected!("fma")
-                && std::env::var_os("CYCLESAFE_NO_AVX512").is_none()
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
 }
 
 /// What one plane of a stage reads.

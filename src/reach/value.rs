@@ -1,43 +1,77 @@
 //! A solved value function and the queries made of it: value, gradient, unsafe or not, the
-//! HJ optimal safe control, with an explicit answer for states outside the grid.
+//! HJ optimal safe control, anywhere in the state space, with one explicit rule for states
+//! outside the grid (MODEL.md section 2).
+//!
+//! On the grid the value is the multilinear interpolation of the nodes. Off the grid it is
+//! the first-order extrapolation from the nearest grid point `c`, bounded by what a value can
+//! be: `V(s) = clamp(V(c) + D_s V(c) . (s - c), -r, g(s))`, since the avoid tube's value lies
+//! in `[-r, g(s)]` (`V <= g` by the `min(V, g)` of every step, and `g >= -r`). Every caller
+//! (the API, the reward, the safety filter, the evaluation) goes through [`ValueFunction::at`]
+//! or [`ValueFunction::query`], so there is one rule and the answer says which one gave it.
 
 use ndarray::{Array3, ArrayView3, Axis as NdAxis, Zip};
+use serde::{Deserialize, Serialize};
 
 use super::grid::Grid;
 use super::sets::InputBox;
 
-/// A safety value function `V(dx, dv, dy)` on a grid, with its gradient at the nodes.
+/// A safety value function `V(dx, dv, dy)` on a grid, with its gradient at the nodes and the
+/// collision radius of its target `g(s) = sqrt(dx^2 + dy^2) - r` (which bounds it off the grid).
 #[derive(Clone, Debug)]
 pub struct ValueFunction {
     grid: Grid,
     values: Array3<f32>,
     gradient: [Array3<f32>; 3],
+    collision_radius: f64,
 }
 
-/// The answer to a query at one state.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum StateQuery {
-    /// The state is on the grid.
-    Inside(Inside),
-    /// The state is off the grid; nothing is interpolated.
-    Outside {
-        /// The value at the nearest point of the grid's box, when the caller asked for it.
-        /// A hint, not a value: the state itself was not solved for.
-        nearest_boundary_value: Option<f64>,
-    },
+/// Which rule produced a value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum ValueRule {
+    /// On the grid: multilinear interpolation of the nodes.
+    Interpolated,
+    /// Off the grid: first-order extrapolation from the nearest grid point, clamped to
+    /// `[-r, g(s)]`.
+    Extrapolated,
 }
 
-/// A query's answer on the grid.
+/// A value and how it was obtained.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Inside {
+pub struct Valued {
+    /// `V(s)` [m].
+    pub value: f64,
+    /// The rule that gave it.
+    pub rule: ValueRule,
+}
+
+impl Valued {
+    /// Whether the state lies on the grid.
+    pub fn inside(&self) -> bool {
+        self.rule == ValueRule::Interpolated
+    }
+}
+
+/// Everything about one state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StateQuery {
     /// `V(s)` [m]: the worst-case clearance; `<= 0` is unsafe.
     pub value: f64,
+    /// The rule that gave the value; off the grid the gradient is the nearest grid point's.
+    pub rule: ValueRule,
     /// `D_s V(s)`, per unit of `(dx, dv, dy)`.
     pub gradient: [f64; 3],
     /// Whether `V(s) <= 0` (the state is in the backward reachable tube).
     pub unsafe_: bool,
     /// The HJ optimal safe control `(a_v [m/s^2], w_v [m/s])`.
     pub optimal_control: [f64; 2],
+}
+
+impl StateQuery {
+    /// Whether the state lies on the grid.
+    pub fn inside(&self) -> bool {
+        self.rule == ValueRule::Interpolated
+    }
 }
 
 /// Central differences at interior nodes, one-sided at the ends, along `axis`.
@@ -56,12 +90,13 @@ fn node_gradient(values: ArrayView3<'_, f32>, axis: usize, h: f64) -> Array3<f32
 }
 
 impl ValueFunction {
-    /// Wraps solved values; panics if the shape differs from the grid's.
-    pub fn new(grid: Grid, values: Array3<f32>) -> Self {
+    /// Wraps solved values of the target with collision radius `collision_radius` [m];
+    /// panics if the shape differs from the grid's.
+    pub fn new(grid: Grid, values: Array3<f32>, collision_radius: f64) -> Self {
         assert_eq!(values.shape(), &grid.shape(), "values shaped like the grid");
         let h = grid.spacings();
         let gradient = [0, 1, 2].map(|a| node_gradient(values.view(), a, h[a]));
-        Self { grid, values, gradient }
+        Self { grid, values, gradient, collision_radius }
     }
 
     /// The grid.
@@ -69,17 +104,23 @@ impl ValueFunction {
         &self.grid
     }
 
+    /// The collision radius `r` of the target [m].
+    pub fn collision_radius(&self) -> f64 {
+        self.collision_radius
+    }
+
     /// The values at the nodes, axes `(dx, dv, dy)`.
     pub fn values(&self) -> ArrayView3<'_, f32> {
         self.values.view()
     }
 
-    /// `V(s)` by multilinear interpolation, or `None` outside the grid.
+    /// `V(s)` by multilinear interpolation, or `None` off the grid. Most callers want
+    /// [`ValueFunction::at`], which also answers off the grid.
     pub fn value(&self, s: [f64; 3]) -> Option<f64> {
         self.grid.interpolate(self.values.view(), s)
     }
 
-    /// `D_s V(s)`, interpolated from node-wise central differences, or `None` outside.
+    /// `D_s V(s)` on the grid, interpolated from node-wise central differences, or `None` off it.
     pub fn gradient(&self, s: [f64; 3]) -> Option<[f64; 3]> {
         Some([
             self.grid.interpolate(self.gradient[0].view(), s)?,
@@ -88,24 +129,40 @@ impl ValueFunction {
         ])
     }
 
-    /// Everything about state `s`, with `vehicle` the control box for the optimal control.
-    /// Outside the grid the nearest boundary value is given only if `with_boundary_value`.
-    pub fn query(&self, s: [f64; 3], vehicle: &InputBox, with_boundary_value: bool) -> StateQuery {
-        match (self.value(s), self.gradient(s)) {
-            (Some(value), Some(gradient)) => StateQuery::Inside(Inside {
-                value,
-                gradient,
-                unsafe_: value <= 0.0,
-                optimal_control: optimal_safe_control(vehicle, gradient),
-            }),
-            _ => StateQuery::Outside {
-                nearest_boundary_value: if with_boundary_value && s.iter().all(|x| !x.is_nan()) {
-                    self.value(self.grid.clamp(s))
-                } else {
-                    None
-                },
-            },
+    /// The target `g(s) = sqrt(dx^2 + dy^2) - r` [m].
+    pub fn target(&self, s: [f64; 3]) -> f64 {
+        s[0].hypot(s[2]) - self.collision_radius
+    }
+
+    /// `V(s)` anywhere (the module's one off-grid rule), or `None` when `s` is not finite.
+    pub fn at(&self, s: [f64; 3]) -> Option<Valued> {
+        if !s.iter().all(|x| x.is_finite()) {
+            return None;
         }
+        if let Some(value) = self.value(s) {
+            return Some(Valued { value, rule: ValueRule::Interpolated });
+        }
+        let c = self.grid.clamp(s);
+        let (v, g) = (self.value(c)?, self.gradient(c)?);
+        let linear = v + (0..3).map(|i| g[i] * (s[i] - c[i])).sum::<f64>();
+        // g(s) >= -r, so the bounds are ordered.
+        let value = linear.clamp(-self.collision_radius, self.target(s));
+        Some(Valued { value, rule: ValueRule::Extrapolated })
+    }
+
+    /// Everything about state `s`, with `vehicle` the control box for the optimal control;
+    /// `None` when `s` is not finite. Off the grid the value follows [`ValueFunction::at`] and
+    /// the gradient (hence the optimal control) is the nearest grid point's.
+    pub fn query(&self, s: [f64; 3], vehicle: &InputBox) -> Option<StateQuery> {
+        let Valued { value, rule } = self.at(s)?;
+        let gradient = self.gradient(self.grid.clamp(s))?;
+        Some(StateQuery {
+            value,
+            rule,
+            gradient,
+            unsafe_: value <= 0.0,
+            optimal_control: optimal_safe_control(vehicle, gradient),
+        })
     }
 
     /// Fraction of grid nodes with `V <= 0`.
@@ -131,10 +188,14 @@ mod tests {
         InputBox { accel: Interval::new(-4.0, 2.0), lateral_velocity: Interval::new(-1.0, 1.0) }
     }
 
+    fn grid() -> Grid {
+        Grid::new([Axis::new(-5.0, 5.0, 11), Axis::new(-2.0, 2.0, 9), Axis::new(-1.0, 1.0, 5)])
+    }
+
     #[test]
     fn gradient_of_an_affine_function_is_exact() {
-        let grid = Grid::new([Axis::new(-5.0, 5.0, 11), Axis::new(-2.0, 2.0, 9), Axis::new(-1.0, 1.0, 5)]);
-        let vf = ValueFunction::new(grid, grid.map_states(|s| (2.0 * s[0] - 3.0 * s[1] + 0.5 * s[2]) as f32));
+        let grid = grid();
+        let vf = ValueFunction::new(grid, grid.map_states(|s| (2.0 * s[0] - 3.0 * s[1] + 0.5 * s[2]) as f32), 1.0);
         let g = vf.gradient([0.3, 1.99, -1.0]).unwrap();
         for (got, want) in g.iter().zip([2.0, -3.0, 0.5]) {
             assert!((got - want).abs() < 1e-4, "{g:?}");
@@ -142,25 +203,49 @@ mod tests {
     }
 
     #[test]
-    fn query_reports_unsafe_control_and_outside() {
-        let grid = Grid::new([Axis::new(-5.0, 5.0, 11), Axis::new(-2.0, 2.0, 9), Axis::new(-1.0, 1.0, 5)]);
+    fn query_reports_unsafe_control_and_the_rule() {
+        let grid = grid();
         // V grows with dv and dy: brake and move right.
-        let vf = ValueFunction::new(grid, grid.map_states(|s| (s[0] + s[1] + s[2]) as f32));
-        match vf.query([-1.0, 0.0, 0.5], &vehicle(), false) {
-            StateQuery::Inside(q) => {
-                assert!(q.unsafe_ && (q.value + 0.5).abs() < 1e-6);
-                assert_eq!(q.optimal_control, [-4.0, -1.0]);
+        let vf = ValueFunction::new(grid, grid.map_states(|s| (s[0] + s[1] + s[2]) as f32), 1.0);
+        let q = vf.query([-1.0, 0.0, 0.5], &vehicle()).unwrap();
+        assert!(q.unsafe_ && (q.value + 0.5).abs() < 1e-6 && q.inside());
+        assert_eq!(q.optimal_control, [-4.0, -1.0]);
+        let off = vf.query([6.0, 0.0, 0.0], &vehicle()).unwrap();
+        assert_eq!(off.rule, ValueRule::Extrapolated);
+        assert!(!off.inside());
+        assert!(vf.query([f64::NAN, 0.0, 0.0], &vehicle()).is_none());
+        assert!(vf.at([0.0, f64::INFINITY, 0.0]).is_none());
+    }
+
+    /// Affine data extrapolate exactly to first order until the bounds `[-r, g(s)]` bite.
+    #[test]
+    fn extrapolation_is_first_order_and_bounded_by_minus_r_and_the_target() {
+        let grid = grid();
+        let r = 1.0;
+        // An affine function below g at the grid's dv edge: V = 0.5 dx + 2 dv - 5.
+        let f = |s: [f64; 3]| 0.5 * s[0] + 2.0 * s[1] - 5.0;
+        let vf = ValueFunction::new(grid, grid.map_states(|s| f(s) as f32), r);
+        // Just past the dv edge, inside the bounds: exactly the affine continuation.
+        let s = [4.0, 2.2, 0.0];
+        let got = vf.at(s).unwrap();
+        assert_eq!(got.rule, ValueRule::Extrapolated);
+        assert!((got.value - f(s)).abs() < 1e-5, "{got:?} vs {}", f(s));
+        // Far below: clamped at -r.
+        assert_eq!(vf.at([-4.0, -9.0, 0.0]).unwrap().value, -r);
+        // Far above: clamped at g(s) = |(dx, dy)| - r.
+        let s = [4.5, 9.0, 0.8];
+        assert!((vf.at(s).unwrap().value - (s[0].hypot(s[2]) - r)).abs() < 1e-12);
+        // Every off-grid answer lies in [-r, g(s)].
+        for dx in [-30.0, -6.0, 0.0, 6.0, 30.0] {
+            for dv in [-20.0, -2.5, 0.0, 2.5, 20.0] {
+                for dy in [-3.0, -1.2, 0.0, 1.2, 3.0] {
+                    let s = [dx, dv, dy];
+                    let v = vf.at(s).unwrap();
+                    if !v.inside() {
+                        assert!((-r..=vf.target(s)).contains(&v.value), "{s:?}: {v:?}");
+                    }
+                }
             }
-            other => panic!("{other:?}"),
         }
-        assert_eq!(vf.query([6.0, 0.0, 0.0], &vehicle(), false), StateQuery::Outside { nearest_boundary_value: None });
-        match vf.query([6.0, 0.0, 0.0], &vehicle(), true) {
-            StateQuery::Outside { nearest_boundary_value: Some(v) } => assert!((v - 5.0).abs() < 1e-6),
-            other => panic!("{other:?}"),
-        }
-        assert_eq!(
-            vf.query([f64::NAN, 0.0, 0.0], &vehicle(), true),
-            StateQuery::Outside { nearest_boundary_value: None }
-        );
     }
 }

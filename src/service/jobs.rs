@@ -13,8 +13,8 @@ use std::ops::ControlFlow;
 
 use crate::config::ValueFunctionName;
 use crate::data::spmd;
-use crate::eval::{EvalInputs, evaluate_with_table};
-use crate::nav::QFunction;
+use crate::eval::{EvalInputs, PassSettings, TableSettings, evaluate_with_table, yardsticks};
+use crate::nav::{PolicyId, QFunction};
 use crate::store::evaluations;
 use crate::store::events::{self, ImportOutcome, NewDataset, SplitSettings};
 use crate::store::jobs::{self, JobRow};
@@ -84,7 +84,8 @@ enum JobEnd {
 #[derive(Clone, Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EvaluateParams {
-    /// The value function that scores every row (default: `evaluation.scored_by`).
+    /// The value function listed first (default: `evaluation.scored_by`); every configured
+    /// one scores every row.
     #[serde(default)]
     pub scored_by: Option<ValueFunctionName>,
 }
@@ -120,21 +121,23 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
         if scenarios.is_empty() {
             return Err("the store holds no test events".to_owned());
         }
+        let e = &shared.config.evaluation;
+        let comfort = shared.comfort.as_ref().map(|c| &c.value);
         let inputs = EvalInputs {
             scenarios: &scenarios,
             nav: &shared.nav,
-            scored_by: (scored_by, &shared.value(scored_by).expect("checked above").value),
+            yardsticks: yardsticks(scored_by, &shared.nominal.value, comfort).map_err(|e| e.to_string())?,
             policies: shared
                 .policies
                 .iter()
                 .filter_map(|p| {
                     let own = &shared.value(p.meta.value_function)?.value;
-                    Some((p.meta.name, &p.q as &dyn QFunction, own))
+                    Some((PolicyId { name: p.meta.name, seed: p.meta.seed }, &p.q as &dyn QFunction, own))
                 })
                 .collect(),
             filter: (shared.vehicle, shared.config.navigation.filter.epsilon),
+            passes: PassSettings::from_config(e),
         };
-        let e = &shared.config.evaluation;
         let progress = |f: f64, what: &str| {
             let message = format!("running {what}");
             match handle.block_on(jobs::progress(&shared.store, &id, 0.95 * f, &message)) {
@@ -142,7 +145,7 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
                 _ => ControlFlow::Continue(()),
             }
         };
-        match evaluate_with_table(&inputs, e.bootstrap, e.seed, progress) {
+        match evaluate_with_table(&inputs, &TableSettings::from_config(e), progress) {
             Ok(done) => Ok(Some(done)),
             Err(err) if err.to_string().starts_with(crate::eval::CANCELLED) => Ok(None),
             Err(err) => Err(err.to_string()),
@@ -156,8 +159,13 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
     let config = serde_json::to_value(&state.config).map_err(|e| e.to_string())?;
     // The run, its rows and the job's end in one transaction: a crash leaves either nothing
     // (the job runs again) or everything.
-    let message =
-        format!("{} events x {} policies in {:.2} s", summary.events, summary.table.len(), summary.wall_time_s);
+    let message = format!(
+        "{} events x {} rows of Table I ({} seeds each) in {:.2} s",
+        summary.events,
+        summary.tables.first().map_or(0, |t| t.rows.len()),
+        summary.seeds,
+        summary.wall_time_s
+    );
     let run_id =
         evaluations::save(&state.store, &config, scored_by, &summary, &evaluation.rows, Some((&job.id, &message)))
             .await

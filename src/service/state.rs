@@ -11,7 +11,7 @@ use crate::artifact::policy_artifact::{LoadedPolicy, load_policy};
 use crate::artifact::{self, ComfortModelMeta, ValueFunctionMeta};
 use crate::comfort::ComfortModel;
 use crate::config::{ComfortMapSource, Config, ValueFunctionName};
-use crate::nav::{NavSettings, PolicyName};
+use crate::nav::{NavSettings, PolicyId, PolicyName, training_seeds};
 use crate::reach::sets::InputBox;
 use crate::reach::{ReachProblem, ValueFunction};
 use crate::store::Store;
@@ -89,14 +89,16 @@ impl AppState {
                 ValueFunctionName::Comfort => comfort.as_ref(),
             };
             let Some(value) = value else { continue };
-            let policy = load_policy(&dir, name, &config, &value.meta.npy_sha256, None)
-                .with_context(|| format!("loading the {} policy", name.as_str()))?;
-            // Warm the session.
-            policy
-                .q
-                .run(ndarray::Array2::<f32>::zeros((1, crate::nav::OBSERVATION)).view())
-                .context("warming a policy")?;
-            policies.push(policy);
+            for seed in training_seeds(&config.dqn) {
+                let policy = load_policy(&dir, PolicyId { name, seed }, &config, &value.meta.npy_sha256, None)
+                    .with_context(|| format!("loading the {} policy, seed {seed}", name.as_str()))?;
+                // Warm the session.
+                policy
+                    .q
+                    .run(ndarray::Array2::<f32>::zeros((1, crate::nav::OBSERVATION)).view())
+                    .context("warming a policy")?;
+                policies.push(policy);
+            }
         }
         let nav = NavSettings::from_config(&config);
         let store = Store::open(Path::new(&config.store.path)).await.context("opening the store")?;
@@ -119,9 +121,17 @@ impl AppState {
         })
     }
 
-    /// A loaded policy.
-    pub fn policy(&self, name: PolicyName) -> Option<&LoadedPolicy> {
-        self.policies.iter().find(|p| p.meta.name == name)
+    /// A loaded policy: the run of `seed`, or by default the run with the best validation
+    /// return (the network its training kept; ties go to the lowest seed).
+    pub fn policy(&self, name: PolicyName, seed: Option<u64>) -> Option<&LoadedPolicy> {
+        let runs = self.policies.iter().filter(|p| p.meta.name == name);
+        match seed {
+            Some(s) => runs.into_iter().find(|p| p.meta.seed == s),
+            None => runs.fold(None, |best: Option<&LoadedPolicy>, p| match best {
+                Some(b) if b.meta.training.best_validation_return >= p.meta.training.best_validation_return => Some(b),
+                _ => Some(p),
+            }),
+        }
     }
 
     /// The value function of a name, or `None` when not configured.

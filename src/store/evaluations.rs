@@ -7,7 +7,7 @@ use utoipa::ToSchema;
 
 use super::{Store, StoreError};
 use crate::config::ValueFunctionName;
-use crate::eval::{Difference, EvalPolicy, EventRow, TableRow};
+use crate::eval::{EvalPolicy, EventRow, Pass, Score, Tables};
 use crate::nav::Ending;
 
 /// A stored run.
@@ -27,21 +27,25 @@ pub struct RunRecord {
 /// What a run's summary holds.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct RunSummary {
-    /// Table I.
-    pub table: Vec<TableRow>,
-    /// Paired differences with their intervals.
-    #[serde(default)]
-    pub differences: Vec<Difference>,
+    /// Table I under each value function (yardstick), the run's `scored_by` first: the
+    /// policies over all seeds, the per-seed rows and the paired differences.
+    pub tables: Vec<Tables>,
     /// Rows that could not be run (an untrained policy).
     pub missing: Vec<EvalPolicy>,
     /// Bootstrap resamples of the intervals.
     pub bootstrap: usize,
     /// Test events evaluated.
     pub events: usize,
+    /// Training runs (seeds) per learned policy.
+    pub seeds: usize,
     /// Wall time of the evaluation [s].
     pub wall_time_s: f64,
     /// Table I as Markdown.
     pub markdown: String,
+}
+
+fn to_json<T: Serialize>(v: &T) -> Result<String, StoreError> {
+    serde_json::to_string(v).map_err(|e| StoreError::Corrupt(e.to_string()))
 }
 
 fn ending_str(e: Ending) -> &'static str {
@@ -83,26 +87,26 @@ pub async fn save(
             .fetch_one(&mut *tx)
             .await?;
     for r in rows {
-        let trajectory = serde_json::to_string(&r.trajectory).map_err(|e| StoreError::Corrupt(e.to_string()))?;
         sqlx::query(
-            "INSERT INTO evaluation_results (run_id, event_id, policy, safety_factor, unsafe_steps, steps, time_to_goal_s, \
-             collisions, goal_reached, filter_interventions, trajectory, ending, time_counted_s, outside_steps) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            "INSERT INTO evaluation_results (run_id, event_id, policy, seed, scores, steps, time_to_goal_s, \
+             time_counted_s, collisions, goal_reached, ending, filter_interventions, pass_clearance, \
+             pass_speed_difference, trajectory) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
         )
         .bind(id)
         .bind(r.event_id)
         .bind(r.policy.as_str())
-        .bind(r.safety_factor)
-        .bind(r.unsafe_steps as i64)
+        .bind(r.seed.map_or(-1, |s| s as i64))
+        .bind(to_json(&r.scores)?)
         .bind(r.steps as i64)
         .bind(r.time_to_goal_s)
+        .bind(r.time_counted_s)
         .bind(r.collisions as i64)
         .bind(r.goal_reached)
-        .bind(r.filter_interventions as i64)
-        .bind(trajectory)
         .bind(ending_str(r.ending))
-        .bind(r.time_counted_s)
-        .bind(r.outside_steps as i64)
+        .bind(r.filter_interventions as i64)
+        .bind(r.pass.map(|p| p.clearance))
+        .bind(r.pass.map(|p| p.speed_difference))
+        .bind(to_json(&r.trajectory)?)
         .execute(&mut *tx)
         .await?;
     }
@@ -172,10 +176,12 @@ pub async fn results(
     with_trajectories: bool,
 ) -> Result<Vec<EventRow>, StoreError> {
     let rows = sqlx::query(
-        "SELECT event_id, policy, safety_factor, unsafe_steps, steps, time_to_goal_s, collisions, goal_reached, \
-         filter_interventions, trajectory, ending, time_counted_s, outside_steps FROM evaluation_results \
+        "SELECT event_id, policy, seed, scores, steps, time_to_goal_s, time_counted_s, collisions, goal_reached, \
+         ending, filter_interventions, pass_clearance, pass_speed_difference, \
+         CASE WHEN ? THEN trajectory END AS trajectory FROM evaluation_results \
          WHERE run_id = ? AND (? IS NULL OR event_id = ?) ORDER BY event_id",
     )
+    .bind(with_trajectories)
     .bind(run_id)
     .bind(event_id)
     .bind(event_id)
@@ -186,20 +192,22 @@ pub async fn results(
         let policy: String = row.try_get("policy")?;
         let policy =
             EvalPolicy::parse(&policy).ok_or_else(|| StoreError::Corrupt(format!("unknown policy `{policy}`")))?;
-        let trajectory = if with_trajectories {
-            let text: Option<String> = row.try_get("trajectory")?;
-            match text {
-                Some(t) => serde_json::from_str(&t).map_err(|e| StoreError::Corrupt(e.to_string()))?,
-                None => Vec::new(),
-            }
-        } else {
-            Vec::new()
+        let parse = |text: &str| serde_json::from_str(text).map_err(|e| StoreError::Corrupt(e.to_string()));
+        let trajectory: Vec<crate::eval::TrajectoryPoint> = match row.try_get::<Option<String>, _>("trajectory")? {
+            Some(t) => serde_json::from_str(&t).map_err(|e| StoreError::Corrupt(e.to_string()))?,
+            None => Vec::new(),
+        };
+        let scores: Vec<Score> = parse(&row.try_get::<String, _>("scores")?)?;
+        let seed: i64 = row.try_get("seed")?;
+        let pass = match (row.try_get::<Option<f64>, _>("pass_clearance")?, row.try_get("pass_speed_difference")?) {
+            (Some(clearance), Some(speed_difference)) => Some(Pass { clearance, speed_difference }),
+            _ => None,
         };
         out.push(EventRow {
             event_id: row.try_get("event_id")?,
             policy,
-            safety_factor: row.try_get("safety_factor")?,
-            unsafe_steps: row.try_get::<i64, _>("unsafe_steps")? as usize,
+            seed: u64::try_from(seed).ok(),
+            scores,
             steps: row.try_get::<i64, _>("steps")? as usize,
             time_to_goal_s: row.try_get("time_to_goal_s")?,
             time_counted_s: row.try_get("time_counted_s")?,
@@ -207,37 +215,59 @@ pub async fn results(
             goal_reached: row.try_get("goal_reached")?,
             ending: parse_ending(&row.try_get::<String, _>("ending")?)?,
             filter_interventions: row.try_get::<i64, _>("filter_interventions")? as usize,
-            outside_steps: row.try_get::<i64, _>("outside_steps")? as usize,
+            pass,
             trajectory,
         });
     }
-    out.sort_by_key(|r| (r.event_id, EvalPolicy::ALL.iter().position(|p| *p == r.policy)));
+    out.sort_by_key(|r| (r.event_id, EvalPolicy::ALL.iter().position(|p| *p == r.policy), r.seed));
     Ok(out)
 }
 
-/// The rows as CSV (no trajectories).
+/// The rows as CSV (no trajectories): one line per event, policy and seed, with a
+/// safety factor, shortfall, unsafe and off-grid count per value function.
 pub fn to_csv(rows: &[EventRow]) -> Result<String, csv::Error> {
+    let mut yardsticks: Vec<ValueFunctionName> =
+        rows.iter().flat_map(|r| r.scores.iter().map(|s| s.scored_by)).collect();
+    yardsticks.dedup();
+    yardsticks.sort_by_key(|y| y.as_str());
+    yardsticks.dedup();
     let mut w = csv::Writer::from_writer(Vec::new());
-    w.write_record([
-        "event_id",
-        "policy",
-        "safety_factor",
-        "unsafe_steps",
-        "steps",
-        "time_to_goal_s",
-        "time_counted_s",
-        "collisions",
-        "goal_reached",
-        "ending",
-        "filter_interventions",
-        "outside_steps",
-    ])?;
+    let mut header: Vec<String> = ["event_id", "policy", "seed"].map(String::from).to_vec();
+    for y in &yardsticks {
+        for what in ["safety_factor", "shortfall", "unsafe_steps", "outside_steps"] {
+            header.push(format!("{what}_{}", y.as_str()));
+        }
+    }
+    header.extend(
+        [
+            "steps",
+            "time_to_goal_s",
+            "time_counted_s",
+            "collisions",
+            "goal_reached",
+            "ending",
+            "filter_interventions",
+            "pass_clearance_m",
+            "pass_speed_difference_mps",
+        ]
+        .map(String::from),
+    );
+    w.write_record(&header)?;
     for r in rows {
-        w.write_record([
-            r.event_id.to_string(),
-            r.policy.as_str().to_owned(),
-            format!("{:.6}", r.safety_factor),
-            r.unsafe_steps.to_string(),
+        let mut line =
+            vec![r.event_id.to_string(), r.policy.as_str().to_owned(), r.seed.map_or(String::new(), |s| s.to_string())];
+        for y in &yardsticks {
+            match r.score(*y) {
+                Some(s) => line.extend([
+                    format!("{:.6}", s.safety_factor),
+                    s.shortfall.map_or(String::new(), |v| format!("{v:.6}")),
+                    s.unsafe_steps.to_string(),
+                    s.outside_steps.to_string(),
+                ]),
+                None => line.extend(std::iter::repeat_n(String::new(), 4)),
+            }
+        }
+        line.extend([
             r.steps.to_string(),
             r.time_to_goal_s.map_or(String::new(), |t| format!("{t:.2}")),
             format!("{:.2}", r.time_counted_s),
@@ -245,8 +275,10 @@ pub fn to_csv(rows: &[EventRow]) -> Result<String, csv::Error> {
             u8::from(r.goal_reached).to_string(),
             ending_str(r.ending).to_owned(),
             r.filter_interventions.to_string(),
-            r.outside_steps.to_string(),
-        ])?;
+            r.pass.map_or(String::new(), |p| format!("{:.3}", p.clearance)),
+            r.pass.map_or(String::new(), |p| format!("{:.3}", p.speed_difference)),
+        ]);
+        w.write_record(&line)?;
     }
     let bytes = w.into_inner().map_err(|e| e.into_error())?;
     Ok(String::from_utf8(bytes).expect("CSV of UTF-8 fields is UTF-8"))

@@ -28,6 +28,10 @@ pub struct RecommendRequest {
     /// Pass the action through the HJ safety filter (default false).
     #[serde(default)]
     pub filter: bool,
+    /// The training run (seed) of the policy to use; default: the run with the best
+    /// validation return.
+    #[serde(default)]
+    pub seed: Option<u64>,
     /// The observation.
     pub observation: RawObservation,
 }
@@ -43,13 +47,17 @@ pub struct BatchRecommendRequest {
     /// Pass the actions through the HJ safety filter (default false).
     #[serde(default)]
     pub filter: bool,
+    /// The training run (seed) of the policy to use; default: the run with the best
+    /// validation return.
+    #[serde(default)]
+    pub seed: Option<u64>,
     /// 1 to `service.max_batch` observations.
     pub observations: Vec<RawObservation>,
 }
 
 /// The recommendation for one observation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "lateral_velocity": 0.0, "policy_action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "filtered": false, "predicted_value": 3.2, "q_values": [1.0, 1.2]}))]
+#[schema(example = json!({"action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "lateral_velocity": 0.0, "policy_action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "filtered": false, "predicted_value": 3.2, "q_values": [1.0, 1.2], "seed": 21}))]
 pub struct Recommendation {
     /// The action to take: acceleration [m/s^2] and yaw angle to the road [rad].
     pub action: Action,
@@ -64,6 +72,8 @@ pub struct Recommendation {
     pub predicted_value: Option<f64>,
     /// The Q-values of every action, by index.
     pub q_values: Vec<f32>,
+    /// The training run (seed) of the policy that answered.
+    pub seed: u64,
 }
 
 /// The recommendations of a batch.
@@ -74,6 +84,8 @@ pub struct BatchRecommendation {
     pub policy: PolicyName,
     /// Whether the filter was applied.
     pub filter: bool,
+    /// The training run (seed) of the policy that answered.
+    pub seed: u64,
     /// One per observation, in order.
     pub results: Vec<Recommendation>,
 }
@@ -108,18 +120,22 @@ fn check(observations: &[RawObservation], single: bool) -> Result<(), ApiError> 
 async fn recommend_all(
     state: &Shared,
     policy: PolicyName,
+    seed: Option<u64>,
     filter: bool,
     observations: Vec<RawObservation>,
-) -> Result<Vec<Recommendation>, ApiError> {
+) -> Result<(u64, Vec<Recommendation>), ApiError> {
     check(&observations, observations.len() == 1)?;
-    if state.policy(policy).is_none() {
-        return Err(ApiError::invalid("policy", format!("the {} policy is not loaded", policy.as_str())));
-    }
+    let Some(seed) = state.policy(policy, seed).map(|p| p.meta.seed) else {
+        return Err(match seed {
+            Some(s) => ApiError::invalid("seed", format!("the {} policy has no run with seed {s}", policy.as_str())),
+            None => ApiError::invalid("policy", format!("the {} policy is not loaded", policy.as_str())),
+        });
+    };
     let permit = state.cpu.clone().try_acquire_owned().map_err(|_| ApiError::overloaded())?;
     let shared = state.clone();
-    tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<Recommendation>> {
+    let out = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<Recommendation>> {
         let _permit = permit;
-        let loaded = shared.policy(policy).expect("checked above");
+        let loaded = shared.policy(policy, Some(seed)).expect("checked above");
         let mut x = Array2::<f32>::zeros((observations.len(), OBSERVATION));
         for (mut row, o) in x.rows_mut().into_iter().zip(&observations) {
             row.assign(&ndarray::ArrayView1::from(&o.normalised()));
@@ -160,13 +176,15 @@ async fn recommend_all(
                     filtered,
                     predicted_value,
                     q_values,
+                    seed,
                 }
             })
             .collect())
     })
     .await
     .map_err(|e| ApiError::internal("recommending actions", e))?
-    .map_err(|e| ApiError::internal("recommending actions", e))
+    .map_err(|e| ApiError::internal("recommending actions", e))?;
+    Ok((seed, out))
 }
 
 /// The recommended action for one observation.
@@ -181,7 +199,7 @@ pub async fn recommend(
     State(state): State<Shared>,
     WithRejection(Json(req), _): WithRejection<Json<RecommendRequest>, ApiError>,
 ) -> Result<Json<Recommendation>, ApiError> {
-    let mut out = recommend_all(&state, req.policy, req.filter, vec![req.observation]).await?;
+    let (_, mut out) = recommend_all(&state, req.policy, req.seed, req.filter, vec![req.observation]).await?;
     Ok(Json(out.remove(0)))
 }
 
@@ -199,6 +217,6 @@ pub async fn recommendations(
     WithRejection(Json(req), _): WithRejection<Json<BatchRecommendRequest>, ApiError>,
 ) -> Result<Json<BatchRecommendation>, ApiError> {
     super::batch("observations", req.observations.len(), state.config.service.max_batch)?;
-    let results = recommend_all(&state, req.policy, req.filter, req.observations).await?;
-    Ok(Json(BatchRecommendation { policy: req.policy, filter: req.filter, results }))
+    let (seed, results) = recommend_all(&state, req.policy, req.seed, req.filter, req.observations).await?;
+    Ok(Json(BatchRecommendation { policy: req.policy, filter: req.filter, seed, results }))
 }

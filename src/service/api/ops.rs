@@ -91,7 +91,7 @@ pub async fn artifacts(State(state): State<Shared>) -> Json<ArtifactsAnswer> {
         let mut sidecar = serde_json::to_value(&p.meta).unwrap_or_default();
         sidecar.as_object_mut().map(|o| o.remove("config"));
         out.push(ArtifactInfo {
-            name: format!("policy_{}", p.meta.name.as_str()),
+            name: format!("policy_{}_seed{}", p.meta.name.as_str(), p.meta.seed),
             sha256: p.meta.onnx_sha256.clone(),
             sidecar,
         });

@@ -9,7 +9,7 @@ use serde::Deserialize;
 use utoipa::{IntoParams, ToSchema};
 
 use crate::nav::Scenario;
-use crate::plot::event::{EventPicture, render_event};
+use crate::plot::event::{EventPicture, one_run_per_policy, render_event};
 use crate::plot::value_slice::{SlicePanel, render_value_slice};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
@@ -53,7 +53,7 @@ async fn render(
 #[derive(Clone, Debug, Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
 pub struct SliceQuery {
-    /// Lateral range of the slice [m] (default 1.5).
+    /// Lateral range of the slice [m] (default -1.5: the cyclist to the right, where the data are).
     pub dy: Option<f64>,
     /// `png` (default) or `svg`.
     pub format: Option<PictureFormat>,
@@ -72,7 +72,7 @@ pub async fn value_slice(
     State(state): State<Shared>,
     WithRejection(Query(q), _): WithRejection<Query<SliceQuery>, ApiError>,
 ) -> Result<Response, ApiError> {
-    let dy = q.dy.unwrap_or(1.5);
+    let dy = q.dy.unwrap_or(crate::plot::value_slice::FIGURE_DY);
     let axis = state.nominal.value.grid().axes[2];
     if !(dy.is_finite() && dy >= axis.min && dy <= axis.max) {
         return Err(ApiError::invalid("dy", format!("must lie in the grid's dy range [{}, {}]", axis.min, axis.max)));
@@ -137,6 +137,8 @@ pub async fn event(
     };
     let scenario = Scenario::from_event(&stored.event, Some(id), &state.nav)
         .ok_or_else(|| ApiError::not_found(format!("event {id} has too few samples")))?;
+    // One run per learned policy: the one the recommendation endpoint answers with.
+    let rows = one_run_per_policy(rows, |p| p.policy().and_then(|name| state.policy(name, None)).map(|l| l.meta.seed));
     render(&state, q.format.unwrap_or_default(), "drawing an event", move |path| {
         let picture = EventPicture {
             title: format!("Event {id} (evaluation run {run}): cyclist, human driver and policies"),

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::config::ValueFunctionName;
-use crate::reach::StateQuery;
+use crate::reach::{StateQuery, ValueRule};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
 
@@ -57,9 +57,6 @@ pub struct ValueRequest {
     pub function: FunctionName,
     /// The state.
     pub state: RelativeState,
-    /// Outside the grid, also give the value at the nearest boundary point (a hint only).
-    #[serde(default)]
-    pub boundary_value: bool,
 }
 
 /// Several states to query.
@@ -72,9 +69,6 @@ pub struct BatchValueRequest {
     pub function: FunctionName,
     /// The states (1 to `service.max_batch`).
     pub states: Vec<RelativeState>,
-    /// Outside the grid, also give the value at the nearest boundary point.
-    #[serde(default)]
-    pub boundary_value: bool,
 }
 
 /// A 3-vector over `(dx, dv, dy)`.
@@ -99,25 +93,22 @@ pub struct Control {
 
 /// The answer for one state.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"inside": true, "value": 6.99, "unsafe": false, "gradient": {"dx": 0.96, "dv": 1.39, "dy": 0.27}, "optimal_control": {"accel": -4.0, "lateral_velocity": -1.0}}))]
+#[schema(example = json!({"inside": true, "rule": "interpolated", "value": 6.99, "unsafe": false, "gradient": {"dx": 0.96, "dv": 1.39, "dy": 0.27}, "optimal_control": {"accel": -4.0, "lateral_velocity": -1.0}}))]
 pub struct ValueAnswer {
-    /// Whether the state lies on the grid; outside, nothing is interpolated.
+    /// Whether the state lies on the grid.
     pub inside: bool,
+    /// The rule that gave the value: `interpolated` on the grid; off it `extrapolated`
+    /// (first order from the nearest grid point, clamped to `[-r, g(s)]`).
+    pub rule: ValueRule,
     /// `V(s)` [m], the worst-case clearance over the horizon.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub value: Option<f64>,
+    pub value: f64,
     /// `V(s) <= 0`: the cyclist can force a collision.
-    #[serde(rename = "unsafe", skip_serializing_if = "Option::is_none")]
-    pub unsafe_: Option<bool>,
-    /// `D_s V(s)`.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub gradient: Option<Gradient>,
-    /// The HJ optimal safe control `u*(s)`.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub optimal_control: Option<Control>,
-    /// Outside the grid and asked for: the value at the nearest boundary point.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub nearest_boundary_value: Option<f64>,
+    #[serde(rename = "unsafe")]
+    pub unsafe_: bool,
+    /// `D_s V(s)` (off the grid: at the nearest grid point).
+    pub gradient: Gradient,
+    /// The HJ optimal safe control `u*(s)` (off the grid: from the nearest grid point's gradient).
+    pub optimal_control: Control,
 }
 
 /// The answer for a batch.
@@ -130,38 +121,32 @@ pub struct BatchValueAnswer {
 }
 
 fn answer(q: StateQuery) -> ValueAnswer {
-    match q {
-        StateQuery::Inside(i) => ValueAnswer {
-            inside: true,
-            value: Some(i.value),
-            unsafe_: Some(i.unsafe_),
-            gradient: Some(Gradient { dx: i.gradient[0], dv: i.gradient[1], dy: i.gradient[2] }),
-            optimal_control: Some(Control { accel: i.optimal_control[0], lateral_velocity: i.optimal_control[1] }),
-            nearest_boundary_value: None,
-        },
-        StateQuery::Outside { nearest_boundary_value } => ValueAnswer {
-            inside: false,
-            value: None,
-            unsafe_: None,
-            gradient: None,
-            optimal_control: None,
-            nearest_boundary_value,
-        },
+    ValueAnswer {
+        inside: q.inside(),
+        rule: q.rule,
+        value: q.value,
+        unsafe_: q.unsafe_,
+        gradient: Gradient { dx: q.gradient[0], dv: q.gradient[1], dy: q.gradient[2] },
+        optimal_control: Control { accel: q.optimal_control[0], lateral_velocity: q.optimal_control[1] },
     }
 }
 
-fn query(
-    state: &Shared,
-    function: FunctionName,
-    states: &[RelativeState],
-    boundary: bool,
-) -> Result<Vec<ValueAnswer>, ApiError> {
+fn query(state: &Shared, function: FunctionName, states: &[RelativeState]) -> Result<Vec<ValueAnswer>, ApiError> {
     let name = ValueFunctionName::from(function);
     let loaded = state.value(name).ok_or_else(|| {
         ApiError::invalid("function", "the comfort value function is not configured (comfort.map = \"none\")")
     })?;
     let started = Instant::now();
-    let out = states.iter().map(|s| answer(loaded.value.query([s.dx, s.dv, s.dy], &state.vehicle, boundary))).collect();
+    let out =
+        states
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                loaded.value.query([s.dx, s.dv, s.dy], &state.vehicle).map(answer).ok_or_else(|| {
+                    ApiError::invalid(&format!("states[{i}]"), "every coordinate must be a finite number")
+                })
+            })
+            .collect::<Result<_, _>>()?;
     state.metrics.inference.with_label_values(&[name.as_str()]).observe(started.elapsed().as_secs_f64());
     Ok(out)
 }
@@ -177,7 +162,7 @@ pub async fn value(
     State(state): State<Shared>,
     WithRejection(Json(req), _): WithRejection<Json<ValueRequest>, ApiError>,
 ) -> Result<Json<ValueAnswer>, ApiError> {
-    let mut out = query(&state, req.function, &[req.state], req.boundary_value)?;
+    let mut out = query(&state, req.function, &[req.state])?;
     Ok(Json(out.remove(0)))
 }
 
@@ -199,7 +184,7 @@ pub async fn values(
     let shared = state.clone();
     let results = tokio::task::spawn_blocking(move || {
         let _permit = permit;
-        query(&shared, req.function, &req.states, req.boundary_value)
+        query(&shared, req.function, &req.states)
     })
     .await
     .map_err(|e| ApiError::internal("batch value query", e))??;

@@ -1,0 +1,269 @@
+//! `cyclesafe study ...`: comparisons that retrain models under several settings and print
+//! a table, so that the README's choices can be rerun.
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+
+use super::comfort_step::load_splits;
+use crate::artifact;
+use crate::comfort::train_comfort;
+use crate::config::{Config, ValueFunctionName};
+use crate::data::event::CyclistEvent;
+
+/// Studies.
+#[derive(Debug, Subcommand)]
+pub enum StudyCommand {
+    /// The comfort model under several feature sets, mirroring, threshold rules,
+    /// architectures and training lengths, beside the reference detectors (k-nearest-neighbour
+    /// distance, isolation forest) trained on the same safe states; scored on the observed
+    /// test states. Needs the nominal value function (`cyclesafe precompute`).
+    Comfort {
+        /// Run only the variants whose names contain one of these (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+        /// Autoencoder seeds per variant (from `comfort.autoencoder.seed` on).
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+    },
+    /// DQN learners across seeds: for the learner the project started with and each candidate
+    /// (Double DQN, Huber loss, n-step returns, a slower epsilon decay, target-network
+    /// averaging, more steps, and all but the last two together),
+    /// both policies trained with `dqn.seeds` seeds and run on the test events; prints the
+    /// mean and spread over seeds of the validation return and of the test unsafe share
+    /// (scored by `V_nominal`, the same yardstick for both policies). Needs the value
+    /// functions (`cyclesafe precompute --values-only`). Writes no artifact.
+    Learners {
+        /// Run only the candidates whose names contain one of these (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+    },
+}
+
+/// The learner the project started with: MSE, the target copied every 1000 updates, one-step
+/// targets (epsilon over 60k steps, a 200k budget, as configured).
+pub(crate) const LEARNER_START: &[&str] =
+    &["dqn.double=false", "dqn.loss=\"mse\"", "dqn.n_step=1", "dqn.target_tau=0.0"];
+
+/// The DQN candidates, each a change to [`LEARNER_START`].
+const LEARNER_VARIANTS: &[Variant] = &[
+    Variant { name: "start: MSE, target copied every 1000 updates, 1-step", overrides: &[] },
+    Variant { name: "Double DQN", overrides: &["dqn.double=true"] },
+    Variant { name: "Huber loss", overrides: &["dqn.loss=\"huber\""] },
+    Variant { name: "3-step returns", overrides: &["dqn.n_step=3"] },
+    Variant { name: "epsilon over 150k steps", overrides: &["dqn.epsilon_decay_steps=150000"] },
+    Variant { name: "target averaging (tau 0.005)", overrides: &["dqn.target_tau=0.005"] },
+    Variant { name: "400k budget, patience 12", overrides: &["dqn.max_steps=400000", "dqn.patience=12"] },
+    Variant {
+        name: "Double + Huber + 3-step + averaging: the default",
+        overrides: &["dqn.double=true", "dqn.loss=\"huber\"", "dqn.n_step=3", "dqn.target_tau=0.005"],
+    },
+];
+
+/// A named set of configuration overrides.
+struct Variant {
+    name: &'static str,
+    overrides: &'static [&'static str],
+}
+
+/// The raw features of the paper.
+const RAW: &str = "comfort.features=[\"dx\", \"dv\", \"dy\", \"da\"]";
+/// The first network tried: 4-16-8-3-8-16-4.
+const SMALL: &str = "comfort.autoencoder.encoder=[16, 8, 3]";
+/// Its training length.
+const SHORT: &str = "comfort.autoencoder.epochs=40";
+
+/// The comfort variants: from the paper's set-up to the default one step at a time, then
+/// one change at a time from the default.
+const COMFORT_VARIANTS: &[Variant] = &[
+    Variant {
+        name: "paper: (dx, dv, dy, da), 16-8-3, 40 epochs, threshold on all states",
+        overrides: &[RAW, SMALL, SHORT, "comfort.mirror=false", "comfort.threshold.states=\"all\""],
+    },
+    Variant { name: "+ threshold on observed states", overrides: &[RAW, SMALL, SHORT, "comfort.mirror=false"] },
+    Variant { name: "+ mirrored in dy", overrides: &[RAW, SMALL, SHORT] },
+    Variant {
+        name: "(dx, dv, abs-dy, da)",
+        overrides: &["comfort.features=[\"dx\", \"dv\", \"abs-dy\", \"da\"]", SMALL, SHORT],
+    },
+    Variant {
+        name: "(dx, dv, dy, da, closing-rate)",
+        overrides: &["comfort.features=[\"dx\", \"dv\", \"dy\", \"da\", \"closing-rate\"]", SMALL, SHORT],
+    },
+    Variant {
+        name: "(dx, dv, dy, da, range, closing-rate)",
+        overrides: &["comfort.features=[\"dx\", \"dv\", \"dy\", \"da\", \"range\", \"closing-rate\"]", SMALL, SHORT],
+    },
+    Variant { name: "(range, closing-rate, abs-dy, dv, da)", overrides: &[SMALL, SHORT] },
+    Variant { name: "+ wider (64-32-3)", overrides: &[SHORT] },
+    Variant { name: "+ 100 epochs: the default", overrides: &[] },
+    Variant { name: "default, one network (no restarts)", overrides: &["comfort.autoencoder.restarts=1"] },
+    Variant { name: "default, code of 2", overrides: &["comfort.autoencoder.encoder=[64, 32, 2]"] },
+    Variant { name: "default, no synthetic states", overrides: &["comfort.augmentation.copies=0"] },
+    Variant { name: "default, 4 synthetic copies", overrides: &["comfort.augmentation.copies=4"] },
+    Variant {
+        name: "default, threshold at 5 % false positives",
+        overrides: &["comfort.threshold.rule=\"false-positive-rate\""],
+    },
+];
+
+/// Runs `cyclesafe study ...`.
+pub fn run(config: &Config, cmd: &StudyCommand) -> Result<()> {
+    match cmd {
+        StudyCommand::Comfort { only, seeds } => study_comfort(config, only, *seeds),
+        StudyCommand::Learners { only } => study_learners(config, only),
+    }
+}
+
+fn study_comfort(config: &Config, only: &[String], seeds: u64) -> Result<()> {
+    let (nominal, _) = artifact::load_value_function(config.artifacts_dir(), ValueFunctionName::Nominal, config)
+        .context("the study needs the nominal value function; run `cyclesafe precompute` first")?;
+    let splits = load_splits(config)?;
+    let refs = |i: usize| -> Vec<&CyclistEvent> { splits[i].iter().map(|e| &e.event).collect() };
+    let (train, validation, test) = (refs(0), refs(1), refs(2));
+    let seed0 = config.comfort.autoencoder.seed;
+    println!(
+        "comfort model variants on the observed test states: F1 at the threshold chosen on the validation split, the \
+         F1 ceiling over all thresholds (best) and ROC AUC; autoencoder: mean [min, max] over {} base seeds from \
+         {seed0} (each with its restarts); the references (trained on the same safe states) do not depend on the seed",
+        seeds.max(1)
+    );
+    println!(
+        "| variant | autoencoder F1 | best F1 | ROC AUC | kNN F1 | best F1 | ROC AUC | isolation forest F1 | best F1 | ROC AUC |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for v in COMFORT_VARIANTS.iter().filter(|v| only.is_empty() || only.iter().any(|o| v.name.contains(o.as_str()))) {
+        let base = config.with_overrides(v.overrides).with_context(|| format!("variant `{}`", v.name))?;
+        let mut ae = Vec::new();
+        let mut references = String::new();
+        // Base seeds far enough apart that the restarts of one never reuse another's.
+        let stride = base.comfort.autoencoder.restarts.max(1) as u64;
+        for k in 0..seeds.max(1) {
+            let seed = format!("comfort.autoencoder.seed={}", seed0 + k * stride);
+            let c = base.with_overrides(&[&seed])?;
+            let trained = train_comfort(&c, &nominal, &train, &validation, &test, |_, _, _| {})?;
+            let r = &trained.report;
+            ae.push(r.detectors[0].test_observed);
+            if k == 0 {
+                references = r.detectors[1..]
+                    .iter()
+                    .map(|d| {
+                        format!(
+                            "{:.3} | {:.3} | {:.3}",
+                            d.test_observed.f1, d.test_observed.best_f1, d.test_observed.roc_auc
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join(" | ");
+            }
+        }
+        let stat = |f: fn(&crate::comfort::metrics::ClassifierMetrics) -> f64| {
+            let x: Vec<f64> = ae.iter().map(f).collect();
+            let mean = x.iter().sum::<f64>() / x.len() as f64;
+            let (lo, hi) = x.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+            format!("{mean:.3} [{lo:.3}, {hi:.3}]")
+        };
+        println!(
+            "| {} | {} | {} | {} | {references} |",
+            v.name,
+            stat(|m| m.f1),
+            stat(|m| m.best_f1),
+            stat(|m| m.roc_auc)
+        );
+    }
+    Ok(())
+}
+
+/// Mean and sample standard deviation.
+fn mean_sd(x: &[f64]) -> (f64, f64) {
+    let n = x.len().max(1) as f64;
+    let mean = x.iter().sum::<f64>() / n;
+    let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, var.sqrt())
+}
+
+fn study_learners(config: &Config, only: &[String]) -> Result<()> {
+    use crate::eval::{EvalInputs, EvalPolicy, PassSettings, evaluate};
+    use crate::nav::{NavSettings, PolicyId, PolicyName, QFunction, training_seeds};
+    let (nominal, comfort) = super::evaluate::load_values(config)
+        .context("the study needs the value functions; run `cyclesafe precompute --values-only` first")?;
+    let splits = load_splits(config)?;
+    let nav = NavSettings::from_config(config);
+    let [train, validation, test] = [0, 1, 2].map(|i| super::policy_step::scenarios(&splits[i], &nav));
+    let vehicle = crate::reach::ReachProblem::from_config(config).vehicle;
+    println!(
+        "DQN learners over {} seeds from {} per policy: validation return of the kept network and of the last \
+         evaluation, and the kept networks' unsafe share on the {} test events scored by V_nominal; mean +- standard \
+         deviation over seeds [min, max]",
+        config.dqn.seeds,
+        config.dqn.seed,
+        test.len()
+    );
+    println!(
+        "| learner | policy | kept validation return | last validation return | test unsafe states [%] | goal reached [%] | env steps | wall [s] |"
+    );
+    println!("|---|---|---:|---:|---:|---:|---:|---:|");
+    let start = config.with_overrides(LEARNER_START)?;
+    for v in LEARNER_VARIANTS.iter().filter(|v| only.is_empty() || only.iter().any(|o| v.name.contains(o.as_str()))) {
+        let c = start.with_overrides(v.overrides).with_context(|| format!("candidate `{}`", v.name))?;
+        let mut runs = Vec::new();
+        for name in PolicyName::ALL {
+            let value = match name.value_function() {
+                ValueFunctionName::Nominal => &nominal,
+                ValueFunctionName::Comfort => comfort.as_ref().context("`ours` needs the comfort value function")?,
+            };
+            runs.extend(training_seeds(&c.dqn).map(|seed| (PolicyId { name, seed }, value)));
+        }
+        let started = std::time::Instant::now();
+        let trained = super::policy_step::train_runs(&c, &runs, &train, &validation, &nav);
+        let wall = started.elapsed().as_secs_f64();
+        for name in PolicyName::ALL {
+            let mut kept = Vec::new();
+            let mut last = Vec::new();
+            let mut unsafe_share = Vec::new();
+            let mut goals = Vec::new();
+            let mut steps = Vec::new();
+            for ((id, value), result) in runs.iter().zip(&trained) {
+                if id.name != name {
+                    continue;
+                }
+                let t = match result {
+                    Ok(t) => t,
+                    Err(e) => anyhow::bail!("{e:#}"),
+                };
+                kept.push(t.summary.best_validation_return);
+                last.push(t.curve.last().map_or(f64::NAN, |p| p.validation_return));
+                steps.push(t.summary.env_steps as f64);
+                let inputs = EvalInputs {
+                    scenarios: &test,
+                    nav: &nav,
+                    yardsticks: vec![(ValueFunctionName::Nominal, &nominal)],
+                    policies: vec![(*id, &t.net as &dyn QFunction, *value)],
+                    filter: (vehicle, c.navigation.filter.epsilon),
+                    passes: PassSettings::from_config(&c.evaluation),
+                };
+                let e = evaluate(&inputs, |_, _| std::ops::ControlFlow::Continue(()))?;
+                let rows: Vec<_> = e.rows.iter().filter(|r| r.policy == EvalPolicy::from(name)).collect();
+                let (u, n): (usize, usize) =
+                    rows.iter().fold((0, 0), |(u, n), r| (u + r.scores[0].unsafe_steps, n + r.steps));
+                unsafe_share.push(100.0 * u as f64 / n.max(1) as f64);
+                goals.push(100.0 * rows.iter().filter(|r| r.goal_reached).count() as f64 / rows.len().max(1) as f64);
+            }
+            let show = |x: &[f64], digits: usize| {
+                let (m, sd) = mean_sd(x);
+                let (lo, hi) = x.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+                format!("{m:.digits$} +- {sd:.digits$} [{lo:.digits$}, {hi:.digits$}]")
+            };
+            println!(
+                "| {} | {} | {} | {} | {} | {} | {:.0} | {wall:.0} |",
+                v.name,
+                name.as_str(),
+                show(&kept, 2),
+                show(&last, 2),
+                show(&unsafe_share, 1),
+                show(&goals, 0),
+                mean_sd(&steps).0
+            );
+        }
+    }
+    Ok(())
+}
