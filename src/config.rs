@@ -87,8 +87,26 @@ pub struct ServiceConfig {
     pub max_batch: usize,
     /// Request timeout [s].
     pub request_timeout: f64,
-    /// CPU-heavy requests in flight at once.
+    /// Batch value queries and pictures computed at once (more wait in a queue).
     pub max_inflight_cpu: usize,
+    /// The model queues and their batching.
+    pub batching: BatchingConfig,
+    /// Directories below which `import-spmd` jobs may read (after resolving symlinks);
+    /// empty: the store's directory only.
+    pub import_roots: Vec<String>,
+}
+
+/// The queue and batcher in front of each model (`service.batching`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BatchingConfig {
+    /// Requests that may wait per model (and for the CPU beyond `max_inflight_cpu`); more get
+    /// 429.
+    pub queue: usize,
+    /// Most rows per model call.
+    pub max_rows: usize,
+    /// How long a model's worker waits for more requests once it holds some [us].
+    pub max_wait_us: u64,
 }
 
 /// Input bounds of the game and the collision disc.
@@ -271,6 +289,10 @@ pub struct AugmentationConfig {
     pub ttc_scale: Range,
     /// Range of the synthetic cyclist acceleration [m/s^2].
     pub accel: Range,
+    /// Seed of the synthetic states (of the training split; the validation and test splits
+    /// use the next two), apart from the networks' seeds so that every detector sees the
+    /// same states.
+    pub seed: u64,
 }
 
 /// Sign convention of SPMD's `Transversal` column.
@@ -882,6 +904,16 @@ impl Config {
         positive("service.request_timeout", sv.request_timeout)?;
         if !(1..=4096).contains(&sv.max_inflight_cpu) {
             return Err(invalid("service.max_inflight_cpu", sv.max_inflight_cpu, "must be in [1, 4096]"));
+        }
+        let b = &sv.batching;
+        if !(1..=1_000_000).contains(&b.queue) {
+            return Err(invalid("service.batching.queue", b.queue, "must be in [1, 1000000]"));
+        }
+        if !(1..=1_000_000).contains(&b.max_rows) {
+            return Err(invalid("service.batching.max_rows", b.max_rows, "must be in [1, 1000000]"));
+        }
+        if b.max_wait_us > 1_000_000 {
+            return Err(invalid("service.batching.max_wait_us", b.max_wait_us, "must be in [0, 1000000]"));
         }
         if self.artifacts.dir.trim().is_empty() {
             return Err(invalid("artifacts.dir", "\"\"", "must not be empty"));

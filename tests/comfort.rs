@@ -170,15 +170,22 @@ fn reference_detectors_are_reported_on_observed_and_synthetic_states() {
     assert_eq!(r.detectors[0].test_observed, r.test_observed);
     for d in &r.detectors {
         for m in [&d.test_observed, &d.test_synthetic] {
-            assert!(m.n > 0 && (0.5..=1.0).contains(&m.roc_auc.max(0.5)) && m.best_f1 >= m.f1 - 1e-12, "{d:?}");
+            assert!(m.n > 0 && m.positives > 0 && m.positives < m.n, "{d:?}");
+            assert!((0.0..=1.0).contains(&m.f1) && (0.0..=1.0).contains(&m.best_f1), "{d:?}");
         }
+    }
+    // Trained on safe states only, the autoencoder and the nearest-neighbour distance still
+    // rank the dangerous observed test states above the safe ones far better than chance.
+    for d in &r.detectors[..2] {
+        assert!(d.test_observed.roc_auc > 0.75, "{}: ROC AUC {}", d.name, d.test_observed.roc_auc);
     }
     assert_eq!(r.test.n, r.test_observed.n + r.test_synthetic.n);
 }
 
 #[test]
 fn comfort_map_startles_only_in_the_zone_symmetrically_and_enlarges_the_unsafe_set() {
-    let f = fixture();
+    // The raw features' model: symmetric only because its scores are symmetrised.
+    let f = raw_fixture();
     let problem = ReachProblem::from_config(&f.config);
     let model = ComfortModel::new(&f.trained.onnx, f.trained.inputs.clone(), f.trained.threshold).unwrap();
     let zone = problem.comfort_zone(&f.config);

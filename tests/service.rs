@@ -112,28 +112,38 @@ async fn bad_requests_get_a_json_error_naming_the_problem() {
     let app = app().await;
     for (body, status, code) in [
         ("{not json", StatusCode::BAD_REQUEST, "malformed_json"),
-        (r#"{"state": {"dx": "ten", "dv": 0, "dy": 0}}"#, StatusCode::UNPROCESSABLE_ENTITY, "malformed_json"),
+        (r#"{"state": {"dx": "ten", "dv": 0, "dy": 0}}"#, StatusCode::UNPROCESSABLE_ENTITY, "invalid_body"),
         (r#"{"state": {"dx": NaN, "dv": 0, "dy": 0}}"#, StatusCode::BAD_REQUEST, "malformed_json"),
         (r#"{"state": {"dx": 1e999, "dv": 0, "dy": 0}}"#, StatusCode::BAD_REQUEST, "malformed_json"),
-        (r#"{"state": {"dx": 1, "dv": 0}}"#, StatusCode::UNPROCESSABLE_ENTITY, "malformed_json"),
+        (r#"{"state": {"dx": 1, "dv": 0}}"#, StatusCode::UNPROCESSABLE_ENTITY, "invalid_body"),
         (
             r#"{"function": "optimistic", "state": {"dx": 1, "dv": 0, "dy": 0}}"#,
             StatusCode::UNPROCESSABLE_ENTITY,
-            "malformed_json",
+            "invalid_body",
         ),
-        (r#"{"state": {"dx": 1, "dv": 0, "dy": 0}, "extra": 1}"#, StatusCode::UNPROCESSABLE_ENTITY, "malformed_json"),
+        (r#"{"state": {"dx": 1, "dv": 0, "dy": 0}, "extra": 1}"#, StatusCode::UNPROCESSABLE_ENTITY, "invalid_body"),
+        // An array where the state object belongs.
+        (r#"{"state": [10, -3, 1.5]}"#, StatusCode::UNPROCESSABLE_ENTITY, "invalid_body"),
+        // Finite but beyond the documented bounds.
+        (r#"{"state": {"dx": 1e300, "dv": 0, "dy": 0}}"#, StatusCode::UNPROCESSABLE_ENTITY, "invalid_field"),
     ] {
         let (s, v) = call(&app, "POST", "/v1/safety/value", Some(body)).await;
         assert_eq!(s, status, "{body}: {v}");
         assert_eq!(v["code"], code, "{body}: {v}");
-        assert!(!v["message"].as_str().unwrap().is_empty());
+        assert!(!v["detail"].as_str().unwrap().is_empty());
+        // RFC 9457 problems.
+        assert_eq!(
+            (v["type"].as_str(), v["status"].as_u64()),
+            (Some("about:blank"), Some(u64::from(s.as_u16()))),
+            "{v}"
+        );
     }
     let (s, v) = call(&app, "POST", "/v1/safety/values", Some(r#"{"states": []}"#)).await;
     assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("states")));
     let many = json!({"states": vec![json!({"dx": 1, "dv": 0, "dy": 0}); 10001]});
     let (s, v) = call(&app, "POST", "/v1/safety/values", Some(&many.to_string())).await;
     assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
-    assert!(v["message"].as_str().unwrap().contains("at most 10000"));
+    assert!(v["detail"].as_str().unwrap().contains("at most 10000"));
     let huge = format!(
         r#"{{"states": [{}]}}"#,
         vec![r#"{"dx": 1.00000000, "dv": 0.0000000, "dy": 0.00000000}"#; 90000].join(",")
@@ -179,7 +189,7 @@ async fn events_artifacts_health_and_metrics() {
     assert_eq!(call(&app, "GET", "/v1/events/999999", None).await.0, StatusCode::NOT_FOUND);
     assert_eq!(call(&app, "GET", "/v1/events/abc", None).await.0, StatusCode::BAD_REQUEST);
     assert_eq!(call(&app, "GET", "/v1/events?limit=0", None).await.0, StatusCode::UNPROCESSABLE_ENTITY);
-    assert_eq!(call(&app, "GET", "/v1/events?split=holdout", None).await.0, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(call(&app, "GET", "/v1/events?split=holdout", None).await.0, StatusCode::BAD_REQUEST);
     let (s, v) = call(&app, "GET", "/v1/artifacts", None).await;
     assert_eq!(s, StatusCode::OK);
     let names: Vec<&str> = v["artifacts"].as_array().unwrap().iter().map(|a| a["name"].as_str().unwrap()).collect();
@@ -244,9 +254,21 @@ fn http(port: u16, request: &str) -> String {
     out
 }
 
+/// A running server, killed when dropped (a failing test leaves none behind).
+struct Server(Option<std::process::Child>);
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
 /// Starts the real binary on 127.0.0.1 port 0 with the quick profile and `overrides`;
-/// returns the child and its port.
-fn spawn_server(overrides: &[String], cwd: &Path) -> (std::process::Child, u16) {
+/// returns the server and its port.
+fn spawn_server(overrides: &[String], cwd: &Path) -> (Server, u16) {
     let mut args: Vec<String> = vec!["--profile".into(), "quick".into()];
     for o in overrides {
         args.push("--set".into());
@@ -263,11 +285,12 @@ fn spawn_server(overrides: &[String], cwd: &Path) -> (std::process::Child, u16) 
     let mut line = String::new();
     BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
     let port: u16 = line.trim().rsplit(':').next().unwrap().parse().unwrap_or_else(|_| panic!("{line}"));
-    (child, port)
+    (Server(Some(child)), port)
 }
 
 /// SIGTERM: graceful shutdown, exit code 0.
-fn stop(mut child: std::process::Child) {
+fn stop(mut server: Server) {
+    let mut child = server.0.take().expect("running");
     let status = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status().unwrap();
     assert!(status.success());
     let exit = child.wait().unwrap();
@@ -377,13 +400,14 @@ async fn wait_for(app: &axum::Router, location: &str) -> Value {
 
 #[tokio::test]
 async fn import_job_runs_in_the_background_and_reports() {
-    let (_store_dir, state) = state_with_fresh_store().await;
+    let (store_dir, state) = state_with_fresh_store().await;
     let state = Arc::new(state);
     let runner = service::start_background(state.clone());
     let app = service::router(state.clone());
-    let tables = tempfile::tempdir().unwrap();
-    cyclesafe::data::synthetic::generate(tables.path(), 20, 3, |_| {}).unwrap();
-    let body = json!({"kind": "import-spmd", "dir": tables.path()}).to_string();
+    // Below the store's directory, the default import root.
+    let tables = store_dir.path().join("tables");
+    cyclesafe::data::synthetic::generate(&tables, 20, 3, |_| {}).unwrap();
+    let body = json!({"kind": "import-spmd", "dir": tables}).to_string();
     let (s, v, location) = call_with(&app, "POST", "/v1/jobs", &body, None).await;
     assert_eq!(s, StatusCode::ACCEPTED, "{v}");
     let location = location.expect("a Location header");
@@ -399,9 +423,29 @@ async fn import_job_runs_in_the_background_and_reports() {
     let (_, jobs) = call(&app, "GET", "/v1/jobs", None).await;
     assert_eq!(jobs["total"], 1);
     assert_eq!(call(&app, "GET", "/v1/jobs/nope", None).await.0, StatusCode::NOT_FOUND);
-    let (s, v, _) =
-        call_with(&app, "POST", "/v1/jobs", r#"{"kind": "import-spmd", "dir": "/no/such/dir"}"#, None).await;
-    assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("dir")));
+    // Not there and not allowed get the same answer: a client learns nothing of the files.
+    let outside = tempfile::tempdir().unwrap();
+    cyclesafe::data::synthetic::generate(outside.path(), 5, 3, |_| {}).unwrap();
+    let mut answers = Vec::new();
+    for dir in [json!("/no/such/dir"), json!("/etc"), json!("../../"), json!(outside.path())] {
+        let body = json!({"kind": "import-spmd", "dir": dir}).to_string();
+        let (s, v, _) = call_with(&app, "POST", "/v1/jobs", &body, None).await;
+        assert_eq!((s, v["field"].as_str()), (StatusCode::NOT_FOUND, Some("dir")), "{dir}: {v}");
+        answers.push(v["detail"].clone());
+    }
+    assert!(answers.windows(2).all(|w| w[0] == w[1]), "{answers:?}");
+    // A table in an allowed directory that links outside is not read.
+    let linked = store_dir.path().join("linked");
+    std::fs::create_dir(&linked).unwrap();
+    for name in ["DataFrontTargets.csv", "DataWsu.csv", "DataLane.csv"] {
+        std::os::unix::fs::symlink(outside.path().join(name), linked.join(name)).unwrap();
+    }
+    let body = json!({"kind": "import-spmd", "dir": linked}).to_string();
+    let (s, v, location) = call_with(&app, "POST", "/v1/jobs", &body, None).await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{v}");
+    let done = wait_for(&app, &location.unwrap()).await;
+    assert_eq!(done["status"], "failed", "{done}");
+    assert!(done["message"].as_str().unwrap().contains("outside the import roots"), "{done}");
     let (s, _, _) = call_with(&app, "POST", "/v1/jobs", r#"{"kind": "evaluate-everything"}"#, None).await;
     assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
     runner.abort();
@@ -409,11 +453,11 @@ async fn import_job_runs_in_the_background_and_reports() {
 
 #[tokio::test]
 async fn a_job_left_processing_by_a_dead_process_runs_again_after_restart() {
-    let (_store_dir, state) = state_with_fresh_store().await;
-    let tables = tempfile::tempdir().unwrap();
-    cyclesafe::data::synthetic::generate(tables.path(), 12, 4, |_| {}).unwrap();
+    let (store_dir, state) = state_with_fresh_store().await;
+    let tables = store_dir.path().join("tables");
+    cyclesafe::data::synthetic::generate(&tables, 12, 4, |_| {}).unwrap();
     // What a crash leaves behind: a job marked processing that nobody runs.
-    let params = json!({"dir": tables.path()});
+    let params = json!({"dir": tables});
     let id = cyclesafe::store::jobs::create(&state.store, "import-spmd", &params).await.unwrap();
     let claimed = cyclesafe::store::jobs::claim_next(&state.store).await.unwrap().unwrap();
     assert_eq!((claimed.id.as_str(), claimed.status.as_str()), (id.as_str(), "processing"));
@@ -429,10 +473,11 @@ async fn a_job_left_processing_by_a_dead_process_runs_again_after_restart() {
 
 #[tokio::test]
 async fn bearer_token_guards_writes_and_leaves_reads_open() {
-    let (_store_dir, mut state) = state_with_fresh_store().await;
+    let (store_dir, mut state) = state_with_fresh_store().await;
     state.token = Some("s3cret-token".into());
     let app = service::router(Arc::new(state));
-    let tables = tempfile::tempdir().unwrap();
+    // Below the import root (the store's directory).
+    let tables = tempfile::tempdir_in(store_dir.path()).unwrap();
     let body = json!({"kind": "import-spmd", "dir": tables.path()}).to_string();
     let (s, v, _) = call_with(&app, "POST", "/v1/jobs", &body, None).await;
     assert_eq!((s, v["code"].as_str()), (StatusCode::UNAUTHORIZED, Some("unauthorized")));
@@ -481,7 +526,7 @@ async fn action_recommendations_with_and_without_the_filter() {
     }
     let body = format!(r#"{{"policy": "ours", "seed": 9999, "observation": {OBSERVATION}}}"#);
     let (s, v) = call(&app, "POST", "/v1/actions/recommend", Some(&body)).await;
-    assert_eq!((s, &v["field"]), (StatusCode::UNPROCESSABLE_ENTITY, &json!("seed")), "{v}");
+    assert_eq!((s, &v["field"]), (StatusCode::NOT_FOUND, &json!("seed")), "{v}");
     // A cyclist 1.5 m ahead, closing at 8 m/s: any action the policy picks is replaced unless
     // it is already the closest to the HJ optimal safe control.
     let close = r#"{"dx": 1.6, "dv": -8.0, "dy": 0.0, "speed": 12.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 40.0}"#;
@@ -526,11 +571,134 @@ async fn action_recommendations_with_and_without_the_filter() {
         )
         .await;
         assert!(s.is_client_error(), "{body}: {s} {v}");
-        assert!(v["code"].is_string() && v["message"].is_string(), "{v}");
+        assert!(v["code"].is_string() && v["detail"].is_string(), "{v}");
         if let Some(f) = field {
             assert_eq!(v["field"], f, "{body}: {v}");
         }
     }
+}
+
+/// Observations around the default one: cyclists ahead and behind, near and far, each side.
+fn observations(n: usize) -> Vec<String> {
+    (0..n)
+        .map(|i| {
+            let f = i as f64;
+            format!(
+                r#"{{"dx": {:.2}, "dv": {:.2}, "dy": {:.2}, "speed": {:.1}, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": {:.0}}}"#,
+                -8.0 + 0.7 * f,
+                -6.0 + 0.37 * (f % 9.0),
+                -1.8 + 0.13 * (f % 11.0),
+                8.0 + 0.3 * (f % 7.0),
+                20.0 + 3.0 * f
+            )
+        })
+        .collect()
+}
+
+/// Sends every body at once (one task each) and returns the answers in order.
+async fn all_at_once(
+    app: &axum::Router,
+    uri: &'static str,
+    bodies: impl Iterator<Item = String>,
+) -> Vec<(StatusCode, Value)> {
+    let tasks: Vec<_> = bodies
+        .map(|body| {
+            let app = app.clone();
+            tokio::spawn(async move { call(&app, "POST", uri, Some(&body)).await })
+        })
+        .collect();
+    let mut out = Vec::new();
+    for t in tasks {
+        out.push(t.await.unwrap());
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn batched_recommendations_and_classifications_equal_single_ones_exactly() {
+    // A 20 ms wait makes the model workers batch requests that arrive together.
+    let mut c = config();
+    c.service.batching.max_wait_us = 20_000;
+    let state = Arc::new(AppState::load(c).await.unwrap());
+    let app = service::router(state);
+    let obs = observations(24);
+    for filter in [false, true] {
+        // One at a time: each request is a batch of one.
+        let mut alone = Vec::new();
+        for o in &obs {
+            let body = format!(r#"{{"policy": "ours", "filter": {filter}, "observation": {o}}}"#);
+            let (s, v) = call(&app, "POST", "/v1/actions/recommend", Some(&body)).await;
+            assert_eq!(s, StatusCode::OK, "{v}");
+            alone.push(v);
+        }
+        // All at once: answered from shared model calls.
+        let together = all_at_once(
+            &app,
+            "/v1/actions/recommend",
+            obs.iter().map(|o| format!(r#"{{"policy": "ours", "filter": {filter}, "observation": {o}}}"#)),
+        )
+        .await;
+        for ((s, v), a) in together.iter().zip(&alone) {
+            assert_eq!(*s, StatusCode::OK, "{v}");
+            assert_eq!(v, a, "batched and single answers differ");
+        }
+        // And as one batch request.
+        let body = format!(r#"{{"policy": "ours", "filter": {filter}, "observations": [{}]}}"#, obs.join(","));
+        let (s, v) = call(&app, "POST", "/v1/actions/recommendations", Some(&body)).await;
+        assert_eq!(s, StatusCode::OK, "{v}");
+        assert_eq!(v["results"].as_array().unwrap(), &alone);
+    }
+    let samples: Vec<String> = (0..24)
+        .map(|i| {
+            format!(
+                r#"{{"dx": {:.2}, "dv": {:.2}, "dy": {:.2}, "da": {:.2}}}"#,
+                -9.0 + 0.8 * i as f64,
+                -4.0 + 0.3 * i as f64,
+                1.5 - 0.1 * i as f64,
+                -0.5 + 0.05 * i as f64
+            )
+        })
+        .collect();
+    let mut alone = Vec::new();
+    for smp in &samples {
+        let (s, v) = call(&app, "POST", "/v1/comfort/classify", Some(&format!(r#"{{"samples": [{smp}]}}"#))).await;
+        assert_eq!(s, StatusCode::OK, "{v}");
+        alone.push(v["results"][0].clone());
+    }
+    let together =
+        all_at_once(&app, "/v1/comfort/classify", samples.iter().map(|smp| format!(r#"{{"samples": [{smp}]}}"#))).await;
+    for ((s, v), a) in together.iter().zip(&alone) {
+        assert_eq!((*s, &v["results"][0]), (StatusCode::OK, a));
+    }
+    // The concurrent requests were batched: some model call took more than one row.
+    let (_, m) = call(&app, "GET", "/metrics", None).await;
+    let m = m.as_str().unwrap();
+    let sum_and_count = |model: &str| -> (f64, f64) {
+        let find = |what: &str| -> f64 {
+            let key = format!("cyclesafe_batch_rows_{what}{{model=\"{model}\"}} ");
+            m.lines()
+                .find_map(|l| l.strip_prefix(&key))
+                .unwrap_or_else(|| panic!("no {key} in metrics"))
+                .parse()
+                .unwrap()
+        };
+        (find("sum"), find("count"))
+    };
+    let seed = {
+        let (_, v) = call(
+            &app,
+            "POST",
+            "/v1/actions/recommend",
+            Some(&format!(r#"{{"policy": "ours", "observation": {}}}"#, obs[0])),
+        )
+        .await;
+        v["seed"].as_u64().unwrap()
+    };
+    for model in [format!("policy_ours_seed{seed}"), "comfort_model".to_owned()] {
+        let (rows, calls) = sum_and_count(&model);
+        assert!(rows > calls, "{model}: {rows} rows in {calls} calls: nothing was batched");
+    }
+    assert!(m.contains("cyclesafe_batch_queue_depth{model=\"comfort_model\"} 0"), "the queue is empty at rest");
 }
 
 #[tokio::test]
@@ -596,4 +764,100 @@ async fn evaluation_job_results_and_event_picture() {
     assert_eq!(s, StatusCode::CONFLICT);
     let (s, v, _) = call_with(&app, "POST", "/v1/jobs", r#"{"kind": "evaluate", "scored_by": "best"}"#, None).await;
     assert!(s.is_client_error(), "{v}");
+}
+
+/// Defects a contract fuzzer found: each answer is now what the document says.
+#[tokio::test]
+async fn the_contract_holds_where_it_once_did_not() {
+    let (_store_dir, mut state) = state_with_fresh_store().await;
+    state.token = Some("t0ken".into());
+    // One batch query at a time, one more waiting.
+    state.cpu = cyclesafe::service::state::CpuGate::new(1, 1);
+    let state = Arc::new(state);
+    let app = service::router(state.clone());
+    // A number the model cannot have been trained on is an error, not a verdict.
+    for (sample, field) in [
+        (r#"{"dx": 1, "dv": -5, "dy": 0.2, "da": 1e39}"#, "samples[0].da"),
+        (r#"{"dx": 1e300, "dv": -5, "dy": 0.2, "da": 0}"#, "samples[0].dx"),
+    ] {
+        let (s, v) = call(&app, "POST", "/v1/comfort/classify", Some(&format!(r#"{{"samples": [{sample}]}}"#))).await;
+        assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some(field)), "{v}");
+    }
+    // Made-up methods fold into one label: /metrics does not grow with them.
+    let metrics_len = |app: axum::Router| async move {
+        let (_, m) = call(&app, "GET", "/metrics", None).await;
+        m.as_str().unwrap().len()
+    };
+    for i in 0..50 {
+        let _ = call(&app, &format!("XYZZY{i}"), "/healthz", None).await;
+    }
+    // The first scrape adds its own route's series to the next one.
+    metrics_len(app.clone()).await;
+    let before = metrics_len(app.clone()).await;
+    for i in 50..550 {
+        let (s, v) = call(&app, &format!("XYZZY{i}"), "/healthz", None).await;
+        assert_eq!((s, v["code"].as_str()), (StatusCode::METHOD_NOT_ALLOWED, Some("method_not_allowed")));
+    }
+    let after = metrics_len(app.clone()).await;
+    assert!(after <= before + 64, "/metrics grew from {before} to {after} bytes");
+    let (_, m) = call(&app, "GET", "/metrics", None).await;
+    assert!(m.as_str().unwrap().contains("method=\"other\""), "{m}");
+    // 405 and 415 answer problems; so does 429, with Retry-After.
+    let req = Request::builder().method("DELETE").uri("/v1/safety/value").body(Body::empty()).unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    assert_eq!(resp.status(), StatusCode::METHOD_NOT_ALLOWED);
+    assert_eq!(resp.headers()["content-type"], "application/problem+json");
+    let req = Request::builder()
+        .method("POST")
+        .uri("/v1/safety/value")
+        .header("content-type", "text/plain")
+        .body(Body::from(r#"{"state": {"dx": 1, "dv": 0, "dy": 0}}"#))
+        .unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    assert_eq!(resp.status(), StatusCode::UNSUPPORTED_MEDIA_TYPE);
+    let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+    let v: Value = serde_json::from_slice(&bytes).unwrap();
+    assert_eq!(v["code"], "unsupported_media_type");
+    // The CPU is taken and one request waits for it: the next is refused with Retry-After,
+    // and the waiting one is answered once the CPU is free.
+    let busy = state.cpu.enter().await.unwrap();
+    let batch = r#"{"states": [{"dx": 1, "dv": 0, "dy": 0}]}"#;
+    let waiting = {
+        let app = app.clone();
+        tokio::spawn(async move { call(&app, "POST", "/v1/safety/values", Some(batch)).await })
+    };
+    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    assert!(!waiting.is_finished(), "the second request waits its turn");
+    let req = Request::builder()
+        .method("POST")
+        .uri("/v1/safety/values")
+        .header("content-type", "application/json")
+        .body(Body::from(batch))
+        .unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    assert_eq!(resp.status(), StatusCode::TOO_MANY_REQUESTS);
+    assert_eq!(resp.headers()["retry-after"], "1");
+    drop(busy);
+    assert_eq!(waiting.await.unwrap().0, StatusCode::OK);
+    // The scheme name of the token is compared case-insensitively.
+    for scheme in ["Bearer", "bearer", "BEARER"] {
+        let req = Request::builder()
+            .method("POST")
+            .uri("/v1/jobs/none/cancel")
+            .header("authorization", format!("{scheme} t0ken"))
+            .body(Body::empty())
+            .unwrap();
+        assert_eq!(app.clone().oneshot(req).await.unwrap().status(), StatusCode::NOT_FOUND, "{scheme}");
+    }
+}
+
+#[test]
+fn a_server_on_a_network_address_needs_a_token_or_an_explicit_choice() {
+    use cyclesafe::service::check_exposure;
+    assert!(check_exposure("127.0.0.1:8080", false, false).is_ok());
+    assert!(check_exposure("[::1]:8080", false, false).is_ok());
+    let err = check_exposure("0.0.0.0:8080", false, false).unwrap_err().to_string();
+    assert!(err.contains("CYCLESAFE_TOKEN") && err.contains("--allow-unauthenticated"), "{err}");
+    assert!(check_exposure("0.0.0.0:8080", true, false).is_ok());
+    assert!(check_exposure("0.0.0.0:8080", false, true).is_ok());
 }

@@ -54,19 +54,6 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
     },
-    /// A bounded loopback load test of the HTTP service (in process, port 0): requests per
-    /// second and p50/p99 latency for single and batch value queries and classifications.
-    Service {
-        /// Keep-alive connections.
-        #[arg(long, default_value_t = 32)]
-        connections: usize,
-        /// Seconds per scenario.
-        #[arg(long, default_value_t = 5.0)]
-        seconds: f64,
-        /// At most this many requests per connection and scenario.
-        #[arg(long, default_value_t = 1_000_000)]
-        max_requests: usize,
-    },
     /// SPMD import throughput (rows per second, end to end: read, extract, store) and peak
     /// memory, on generated tables of the given DataFrontTargets sizes, mostly rows without
     /// cyclists as in the real release.
@@ -126,9 +113,6 @@ pub fn run(config: &Config, cmd: &BenchCommand) -> Result<()> {
         }
         BenchCommand::Comfort { batches, seconds } => bench_comfort(config, batches, *seconds),
         BenchCommand::Policy { steps, batches, seconds } => bench_policy(config, *steps, batches, *seconds),
-        BenchCommand::Service { connections, seconds, max_requests } => {
-            super::bench_service::run(config, *connections, *seconds, *max_requests)
-        }
         BenchCommand::Solver { grids, threads, repeat, per_node } => {
             let cpu = std::fs::read_to_string("/proc/cpuinfo")
                 .ok()

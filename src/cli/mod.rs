@@ -1,7 +1,6 @@
 //! The command-line interface: one binary, one subcommand per job.
 
 mod bench;
-mod bench_service;
 mod comfort_step;
 mod data;
 mod evaluate;
@@ -71,6 +70,10 @@ pub enum Command {
         /// Address to bind (default: service.bind); port 0 picks a free port.
         #[arg(long, env = "CYCLESAFE_BIND")]
         bind: Option<String>,
+        /// Serve on an address other than loopback without a token (CYCLESAFE_TOKEN): anyone
+        /// who reaches it may then submit and cancel jobs.
+        #[arg(long, env = "CYCLESAFE_ALLOW_UNAUTHENTICATED")]
+        allow_unauthenticated: bool,
     },
     /// Print the OpenAPI document.
     Openapi,
@@ -112,8 +115,10 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Data(cmd) => data::run(&config, &cmd),
         Command::Evaluate(args) => evaluate::run(&config, &args),
         Command::Value(args) => query::run(&config, &args),
-        Command::Serve { bind } => {
+        Command::Serve { bind, allow_unauthenticated } => {
             let bind = bind.unwrap_or_else(|| config.service.bind.clone());
+            let token = std::env::var("CYCLESAFE_TOKEN").ok().filter(|t| !t.is_empty());
+            crate::service::check_exposure(&bind, token.is_some(), allow_unauthenticated)?;
             let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
             runtime.block_on(crate::service::serve(config, &bind))
         }

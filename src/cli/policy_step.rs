@@ -111,10 +111,10 @@ pub(crate) fn ensure_policies(config: &Config, values: &[(PolicyName, &ValueFunc
         config.dqn.max_steps
     );
     let runs: Vec<(PolicyId, &ValueFunction)> = todo.iter().map(|r| (r.id, r.value)).collect();
-    let results = train_runs(config, &runs, &train_set, &validation_set, &nav);
-    for (run, result) in todo.iter().zip(results) {
+    // Each run is written as soon as it is trained: a failure or an interruption later keeps it.
+    let write = |k: usize, trained: &TrainedQ| -> Result<()> {
+        let run = &todo[k];
         let (name, seed) = (run.id.name.as_str(), run.id.seed);
-        let trained = result?;
         let onnx =
             export_mlp(&trained.net.dense_layers(), INPUT, OUTPUT, &format!("cyclesafe policy {name} seed {seed}"));
         let meta = policy_artifact::write_policy(
@@ -131,18 +131,33 @@ pub(crate) fn ensure_policies(config: &Config, values: &[(PolicyName, &ValueFunc
             },
         )?;
         print_policy_summary(dir, &meta, trained.curve.last(), true);
+        Ok(())
+    };
+    let results = train_runs(config, &runs, &train_set, &validation_set, &nav, &write);
+    let failures: Vec<String> = results.iter().filter_map(|r| r.as_ref().err()).map(|e| format!("{e:#}")).collect();
+    let drawn = draw_curves(config);
+    if !failures.is_empty() {
+        bail!(
+            "{} of {} training runs failed (the others are written): {}",
+            failures.len(),
+            todo.len(),
+            failures.join("; ")
+        );
     }
-    draw_curves(config)
+    drawn
 }
 
 /// Trains `runs` (each a policy and seed with its reward's value function), one per core at a
-/// time, with progress bars; the results in the order of `runs`.
+/// time, with progress bars, handing each trained run to `finished` (with its index) as soon
+/// as it is done; the results in the order of `runs` (a run whose `finished` failed is that
+/// error).
 pub(crate) fn train_runs(
     config: &Config,
     runs: &[(PolicyId, &ValueFunction)],
     train_set: &[Scenario],
     validation_set: &[Scenario],
     nav: &NavSettings,
+    finished: &(dyn Fn(usize, &TrainedQ) -> Result<()> + Sync),
 ) -> Vec<Result<TrainedQ>> {
     let threads = std::thread::available_parallelism().map_or(1, usize::from).min(runs.len()).max(1);
     let bars = MultiProgress::new();
@@ -179,6 +194,7 @@ pub(crate) fn train_runs(
                     .with_context(|| format!("training the {} policy with seed {}", id.name.as_str(), id.seed));
                     bar.finish_and_clear();
                     bars.remove(&bar);
+                    let out = out.and_then(|t| bars.suspend(|| finished(k, &t)).map(|()| t));
                     overall.inc(1);
                     results.lock().expect("no panic while holding the lock").push((k, out));
                 }

@@ -228,11 +228,14 @@ fn print_map(config: &Config, r: &ComfortMapReport) {
         100.0 * r.supported_share_of_zone()
     );
     println!(
-        "   startled box on {:.2} % of the grid's nodes ({:.1} % of the zone's, {} outside it) and on {:.2} % of the observed states",
+        "   startled box on {:.2} % of the grid's nodes ({:.1} % of the zone's, {} outside it) and on {:.2} % of the observed states ({} of {}; {} off the grid)",
         100.0 * r.startled_share_of_grid(),
         100.0 * r.startled_share_of_zone(),
         r.startled_outside_zone,
-        100.0 * r.startled_share_of_observed()
+        100.0 * r.startled_share_of_observed(),
+        r.observed_startled,
+        r.observed_states,
+        r.observed_off_grid
     );
 }
 

@@ -69,7 +69,7 @@ struct Variant {
 const RAW: &str = "comfort.features=[\"dx\", \"dv\", \"dy\", \"da\"]";
 /// The first network tried: 4-16-8-3-8-16-4.
 const SMALL: &str = "comfort.autoencoder.encoder=[16, 8, 3]";
-/// Its training length.
+/// The default training length, spelled out where a variant also changes the network.
 const SHORT: &str = "comfort.autoencoder.epochs=40";
 
 /// The comfort variants: from the paper's set-up to the default one step at a time, then
@@ -94,8 +94,8 @@ const COMFORT_VARIANTS: &[Variant] = &[
         overrides: &["comfort.features=[\"dx\", \"dv\", \"dy\", \"da\", \"range\", \"closing-rate\"]", SMALL, SHORT],
     },
     Variant { name: "(range, closing-rate, abs-dy, dv, da)", overrides: &[SMALL, SHORT] },
-    Variant { name: "+ wider (64-32-3)", overrides: &[SHORT] },
-    Variant { name: "+ 100 epochs: the default", overrides: &[] },
+    Variant { name: "+ wider (64-32-3): the default", overrides: &[] },
+    Variant { name: "default, 200 epochs", overrides: &["comfort.autoencoder.epochs=200"] },
     Variant { name: "default, one network (no restarts)", overrides: &["comfort.autoencoder.restarts=1"] },
     Variant { name: "default, code of 2", overrides: &["comfort.autoencoder.encoder=[64, 32, 2]"] },
     Variant { name: "default, no synthetic states", overrides: &["comfort.augmentation.copies=0"] },
@@ -214,7 +214,7 @@ fn study_learners(config: &Config, only: &[String]) -> Result<()> {
             runs.extend(training_seeds(&c.dqn).map(|seed| (PolicyId { name, seed }, value)));
         }
         let started = std::time::Instant::now();
-        let trained = super::policy_step::train_runs(&c, &runs, &train, &validation, &nav);
+        let trained = super::policy_step::train_runs(&c, &runs, &train, &validation, &nav, &|_, _| Ok(()));
         let wall = started.elapsed().as_secs_f64();
         for name in PolicyName::ALL {
             let mut kept = Vec::new();

@@ -23,6 +23,9 @@ pub struct ComfortMapReport {
     pub observed_states: usize,
     /// Observed states whose nearest node has the startled box.
     pub observed_startled: usize,
+    /// Observed states off the grid (never startled: the zone lies inside the grid).
+    #[serde(default)]
+    pub observed_off_grid: usize,
     /// Zone nodes with an observed training state (or its mirror image) within one grid
     /// spacing on every axis: the part of the zone the data support.
     pub zone_supported: usize,
@@ -52,6 +55,7 @@ impl ComfortMapReport {
         }
         let observed_startled =
             observed.iter().filter(|s| nearest_node(grid, s).is_some_and(|n| startled[n] != 0)).count();
+        let observed_off_grid = observed.iter().filter(|s| nearest_node(grid, s).is_none()).count();
         let mut supported = Array3::<bool>::from_elem((shape[0], shape[1], shape[2]), false);
         for s in training {
             for dy in [s[2], -s[2]] {
@@ -73,6 +77,7 @@ impl ComfortMapReport {
             startled_outside_zone,
             observed_states: observed.len(),
             observed_startled,
+            observed_off_grid,
             zone_supported,
         }
     }
@@ -137,7 +142,7 @@ mod tests {
         assert!((r.startled_share_of_zone() - 9.0 / 27.0).abs() < 1e-12);
         assert!((r.startled_share_of_grid() - 9.0 / 135.0).abs() < 1e-12);
         // Two of four observed states are nearest a startled node; one is off the grid.
-        assert_eq!((r.observed_states, r.observed_startled), (4, 2));
+        assert_eq!((r.observed_states, r.observed_startled, r.observed_off_grid), (4, 2, 1));
         // dy = 0.5 lies in the cell [0, 1] and its mirror in [-1, 0]: nodes dx {0, 1},
         // dv {0, 1}, dy {-1, 0, 1}: 12 nodes, all in the zone.
         assert_eq!(r.zone_supported, 12);

@@ -12,7 +12,7 @@ use crate::reach::grid::Grid;
 use crate::reach::sets::{InputBox, Region};
 
 /// The classifier's verdict.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum ComfortLabel {
     /// Reconstruction error at or below the threshold: comfortable.

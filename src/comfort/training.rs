@@ -60,7 +60,8 @@ pub struct TrainingReport {
     pub balance_observed: ClassBalance,
     /// Observed plus synthetic training states (before mirroring).
     pub balance_augmented: ClassBalance,
-    /// Safe states the autoencoder was trained on (mirrors included).
+    /// Safe states the autoencoder was trained on (mirror images included when a feature is
+    /// odd in `dy`).
     pub trained_on: usize,
     /// The seed of the network kept among the restarts.
     #[serde(default)]
@@ -160,17 +161,21 @@ pub fn train_comfort(
         accel: (c.augmentation.accel.lo, c.augmentation.accel.hi),
     };
     let seed = c.autoencoder.seed;
-    let train_split = Split::of(train, nominal, &aug, seed);
+    let data_seed = c.augmentation.seed;
+    let train_split = Split::of(train, nominal, &aug, data_seed);
     anyhow::ensure!(!train_split.observed.is_empty(), "no observed training states");
     let train_all = train_split.all();
-    let fit_on = if c.mirror { with_mirrors(&train_all) } else { train_all.clone() };
+    // Mirror images only matter when a feature sees the sign of dy (otherwise they are
+    // copies, which would double every state for the nearest-neighbour reference).
+    let symmetric_features = !c.features.iter().any(|f| f.is_odd_in_dy());
+    let fit_on = if c.mirror && !symmetric_features { with_mirrors(&train_all) } else { train_all.clone() };
     let safe: Vec<Sample> = fit_on.iter().filter(|s| !s.dangerous).map(|s| s.sample).collect();
     anyhow::ensure!(!safe.is_empty(), "no safe training states");
     let raw = feature_rows(&c.features, &safe);
     let inputs = InputMap::new(c.features.clone(), Normalisation::fit(raw.view()), c.mirror);
     let train_rows = inputs.rows(&safe);
 
-    let val_split = Split::of(validation, nominal, &aug, seed + 1);
+    let val_split = Split::of(validation, nominal, &aug, data_seed + 1);
     let val = match c.threshold.states {
         ThresholdStates::Observed => val_split.observed.clone(),
         ThresholdStates::All => val_split.all(),
@@ -207,14 +212,14 @@ pub fn train_comfort(
     }
     let (_, chosen_seed, ae, loss) = best.expect("at least one restart");
 
-    let test_split = Split::of(test, nominal, &aug, seed + 2);
+    let test_split = Split::of(test, nominal, &aug, data_seed + 2);
     anyhow::ensure!(!test_split.observed.is_empty(), "no observed test states");
     let test_all = test_split.all();
 
     let ae_scorer: Scorer<'_> = Box::new(|s: &[Sample]| inputs.score(s, |rows| ae.errors(rows)));
     let knn_scorer: Scorer<'_> =
         Box::new(|s: &[Sample]| inputs.score(s, |rows| knn_distance(train_rows.view(), rows, 5)));
-    let forest = IsolationForest::fit(train_rows.view(), 100, 256, seed ^ 0x1f0e);
+    let forest = IsolationForest::fit(train_rows.view(), 100, 256, data_seed ^ 0x1f0e);
     let forest_scorer: Scorer<'_> = Box::new(|s: &[Sample]| inputs.score(s, |rows| forest.scores(rows)));
 
     let mut detectors = Vec::new();

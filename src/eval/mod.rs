@@ -408,19 +408,35 @@ pub fn evaluate_with_table(
 ) -> anyhow::Result<(Evaluation, crate::store::evaluations::RunSummary)> {
     let started = std::time::Instant::now();
     let evaluation = evaluate(inputs, progress)?;
-    let tables: Vec<Tables> =
-        evaluation.yardsticks.iter().map(|&y| bootstrap_table(&evaluation.rows, y, settings)).collect();
-    let markdown = tables.iter().map(|t| markdown_table(t, settings)).collect::<Vec<_>>().join("\n");
-    let summary = crate::store::evaluations::RunSummary {
-        tables,
-        missing: evaluation.missing.clone(),
-        bootstrap: settings.resamples,
-        events: inputs.scenarios.len(),
-        seeds: inputs.policies.iter().map(|(id, _, _)| id.seed).collect::<std::collections::BTreeSet<_>>().len(),
-        wall_time_s: started.elapsed().as_secs_f64(),
-        markdown,
-    };
+    let summary = summary_of_rows(&evaluation.rows, settings, started.elapsed().as_secs_f64());
     Ok((evaluation, summary))
+}
+
+/// Table I under every yardstick the rows were scored by (in the order of the first row's
+/// scores), the per-seed rows, the differences and the Markdown of `rows`; `wall_time_s` is
+/// what producing the rows took.
+pub fn summary_of_rows(
+    rows: &[EventRow],
+    settings: &TableSettings,
+    wall_time_s: f64,
+) -> crate::store::evaluations::RunSummary {
+    let yardsticks: Vec<ValueFunctionName> =
+        rows.first().map(|r| r.scores.iter().map(|s| s.scored_by).collect()).unwrap_or_default();
+    let tables: Vec<Tables> = yardsticks.iter().map(|&y| bootstrap_table(rows, y, settings)).collect();
+    let markdown = tables.iter().map(|t| markdown_table(t, settings)).collect::<Vec<_>>().join("\n");
+    let present = |p: EvalPolicy| rows.iter().any(|r| r.policy == p);
+    let count = |f: &dyn Fn(&EventRow) -> Option<i64>| {
+        rows.iter().filter_map(f).collect::<std::collections::BTreeSet<_>>().len()
+    };
+    crate::store::evaluations::RunSummary {
+        tables,
+        missing: EvalPolicy::ALL.into_iter().filter(|p| !present(*p)).collect(),
+        bootstrap: settings.resamples,
+        events: count(&|r| Some(r.event_id)),
+        seeds: count(&|r| r.seed.map(|s| s as i64)),
+        wall_time_s,
+        markdown,
+    }
 }
 
 #[cfg(test)]

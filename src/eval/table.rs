@@ -56,7 +56,8 @@ pub struct TableRow {
     pub collisions: Interval,
     /// Fraction of events reaching the goal.
     pub goal_reached: Interval,
-    /// Passes closer than `evaluation.close_pass` over all passes [%]; none without a pass.
+    /// Passes closer than `evaluation.close_pass` over all passes of all runs [%]; none
+    /// without a pass.
     pub close_pass_percent: Option<Interval>,
     /// Trajectories with a pass (the vehicle alongside the cyclist), per run.
     pub passes: f64,
@@ -196,9 +197,11 @@ struct PolicyRows {
 
 impl PolicyRows {
     /// The statistics of the runs `runs` (with repetition) on the events `events`: the mean
-    /// over runs of each run's statistics.
+    /// over runs of each run's statistics, except the close-pass share, which pools the passes
+    /// of every run (a run without a pass on these events would leave its share undefined).
     fn statistics(&self, runs: &[usize], events: &[usize]) -> [f64; STATS] {
         let mut mean = [0.0; STATS];
+        let (mut passes, mut close) = (0.0, 0.0);
         for &k in runs {
             let mut total = Sums::default();
             for &e in events {
@@ -209,7 +212,10 @@ impl PolicyRows {
             for (m, v) in mean.iter_mut().zip(total.statistics()) {
                 *m += v / runs.len() as f64;
             }
+            passes += total.passes;
+            close += total.close;
         }
+        mean[6] = if passes > 0.0 { 100.0 * close / passes } else { f64::NAN };
         mean
     }
 }

@@ -89,6 +89,9 @@ where
                 .x_desc("environment steps")
                 .x_label_formatter(&|x| format!("{:.0}k", x / 1000.0))
                 .x_labels(6)
+                .y_labels(6)
+                .y_label_formatter(&|y| format!("{y:.2}"))
+                .light_line_style(WHITE)
                 .label_style((FAMILY, 11))
                 .draw()
                 .map_err(err)?;

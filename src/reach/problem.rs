@@ -100,6 +100,11 @@ impl ReachProblem {
 
     /// The interaction zone of the learned comfort map (`comfort.zone`).
     pub fn comfort_zone(&self, config: &Config) -> Region {
+        Self::comfort_zone_of(config)
+    }
+
+    /// The interaction zone of a configuration (`comfort.zone`).
+    pub fn comfort_zone_of(config: &Config) -> Region {
         region(&config.comfort.zone)
     }
 

@@ -2,11 +2,11 @@
 //! comes from `CYCLESAFE_TOKEN` (never from a file that might be logged) and is never logged.
 
 use axum::extract::{Request, State};
-use axum::http::{Method, StatusCode, header};
+use axum::http::{Method, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
-use super::error::ErrorBody;
+use super::error::ApiError;
 use super::state::Shared;
 
 /// Equality whose time depends on the lengths only.
@@ -25,27 +25,34 @@ pub async fn require_token(State(state): State<Shared>, request: Request, next: 
     if !writes {
         return next.run(request).await;
     }
-    let given = request
-        .headers()
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .unwrap_or("");
+    let given =
+        request.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok()).and_then(bearer_token).unwrap_or("");
     if constant_time_eq(given.as_bytes(), token.as_bytes()) {
         next.run(request).await
     } else {
-        let body = ErrorBody {
-            code: "unauthorized".into(),
-            message: "this endpoint needs `Authorization: Bearer <token>` (the server's CYCLESAFE_TOKEN)".into(),
-            field: None,
-        };
-        (StatusCode::UNAUTHORIZED, [(header::WWW_AUTHENTICATE, "Bearer")], axum::Json(body)).into_response()
+        ApiError::unauthorized().into_response()
     }
+}
+
+/// The token of an `Authorization` value `Bearer <token>` (the scheme name in any case, as
+/// RFC 9110 says scheme names are compared).
+fn bearer_token(value: &str) -> Option<&str> {
+    let (scheme, token) = value.trim().split_once(' ')?;
+    scheme.eq_ignore_ascii_case("bearer").then(|| token.trim_start())
 }
 
 #[cfg(test)]
 mod tests {
-    use super::constant_time_eq;
+    use super::{bearer_token, constant_time_eq};
+
+    #[test]
+    fn scheme_names_are_case_insensitive() {
+        for v in ["Bearer abc", "bearer abc", "BEARER  abc", " Bearer abc "] {
+            assert_eq!(bearer_token(v), Some("abc"), "{v}");
+        }
+        assert_eq!(bearer_token("Basic abc"), None);
+        assert_eq!(bearer_token("Bearer"), None);
+    }
 
     #[test]
     fn compares_bytes() {

@@ -1,24 +1,101 @@
 //! The one error body of the API, and the single place that maps errors to status codes.
+//!
+//! Every 4xx and 5xx answer is an RFC 9457 problem (`application/problem+json`): `type`
+//! (always `about:blank`: the status says it), `title` (the status's reason phrase),
+//! `status`, `detail` (what is wrong, for people), and two extension members, `code` (a
+//! machine-readable kind) and `field` (the offending field, when there is one).
 
-use axum::Json;
 use axum::extract::rejection::{JsonRejection, PathRejection, QueryRejection};
-use axum::http::StatusCode;
+use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-/// Every 4xx and 5xx answer has this body.
+/// The media type of every error answer.
+pub const PROBLEM_JSON: &str = "application/problem+json";
+
+/// Seconds a client is told to wait after a 429 (`Retry-After`).
+pub const RETRY_AFTER_S: u64 = 1;
+
+/// Every 4xx and 5xx answer has this body (RFC 9457, with `code` and `field`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"code": "invalid_field", "message": "states: at most 10000 states per request", "field": "states"}))]
+#[schema(example = json!({"type": "about:blank", "title": "Unprocessable Entity", "status": 422, "detail": "states: at most 10000 items per request, got 10001", "code": "invalid_field", "field": "states"}))]
 pub struct ErrorBody {
-    /// Machine-readable kind: `malformed_json`, `invalid_field`, `not_found`, `unavailable`,
-    /// `overloaded`, `unauthorized`, `internal`.
-    pub code: String,
+    /// The problem type: `about:blank` (the status code says what kind of problem it is).
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// The status code's reason phrase.
+    pub title: String,
+    /// The HTTP status code.
+    #[schema(minimum = 400, maximum = 599)]
+    pub status: u16,
     /// What is wrong, for people.
-    pub message: String,
-    /// The offending field, when there is one.
+    pub detail: String,
+    /// Machine-readable kind.
+    #[schema(value_type = ErrorCode)]
+    pub code: String,
+    /// The offending field, when there is one (`states[3].dx`, `limit`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub field: Option<String>,
+}
+
+/// The machine-readable kinds of error.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    /// The body is not JSON (400).
+    MalformedJson,
+    /// The body is JSON of the wrong shape: a wrong type, a missing or unknown field (422).
+    InvalidBody,
+    /// A field with a bad value (422).
+    InvalidField,
+    /// Bad query parameters (400).
+    InvalidQuery,
+    /// Bad path parameters (400).
+    InvalidPath,
+    /// The body is not `application/json` (415).
+    UnsupportedMediaType,
+    /// The body is larger than `service.max_body_bytes` (413).
+    PayloadTooLarge,
+    /// No such resource (404).
+    NotFound,
+    /// The method is not allowed on this path (405).
+    MethodNotAllowed,
+    /// The resource is in a state that does not allow it (409).
+    Conflict,
+    /// A bearer token is needed (401).
+    Unauthorized,
+    /// Too much work queued; retry after `Retry-After` seconds (429).
+    Overloaded,
+    /// The server lacks something right now (503).
+    Unavailable,
+    /// The request took longer than `service.request_timeout` (503).
+    Timeout,
+    /// A failure of the server (500).
+    Internal,
+}
+
+impl ErrorCode {
+    /// The name in bodies.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::MalformedJson => "malformed_json",
+            Self::InvalidBody => "invalid_body",
+            Self::InvalidField => "invalid_field",
+            Self::InvalidQuery => "invalid_query",
+            Self::InvalidPath => "invalid_path",
+            Self::UnsupportedMediaType => "unsupported_media_type",
+            Self::PayloadTooLarge => "payload_too_large",
+            Self::NotFound => "not_found",
+            Self::MethodNotAllowed => "method_not_allowed",
+            Self::Conflict => "conflict",
+            Self::Unauthorized => "unauthorized",
+            Self::Overloaded => "overloaded",
+            Self::Unavailable => "unavailable",
+            Self::Timeout => "timeout",
+            Self::Internal => "internal",
+        }
+    }
 }
 
 /// An error answered to a client.
@@ -26,53 +103,110 @@ pub struct ErrorBody {
 pub struct ApiError {
     /// HTTP status.
     pub status: StatusCode,
-    /// The body.
-    pub body: ErrorBody,
+    /// The body (boxed: errors travel in every handler's `Result`).
+    pub body: Box<ErrorBody>,
 }
 
 impl ApiError {
-    fn new(status: StatusCode, code: &str, message: impl Into<String>, field: Option<&str>) -> Self {
-        Self { status, body: ErrorBody { code: code.into(), message: message.into(), field: field.map(String::from) } }
+    /// An error of `status` and `code`.
+    pub fn new(status: StatusCode, code: ErrorCode, detail: impl Into<String>, field: Option<&str>) -> Self {
+        Self {
+            status,
+            body: Box::new(ErrorBody {
+                kind: "about:blank".into(),
+                title: status.canonical_reason().unwrap_or("Error").into(),
+                status: status.as_u16(),
+                detail: detail.into(),
+                code: code.as_str().into(),
+                field: field.map(String::from),
+            }),
+        }
     }
 
     /// A request field with a bad value (422).
     pub fn invalid(field: &str, message: impl Into<String>) -> Self {
-        let message = format!("{field}: {}", message.into());
-        Self::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_field", message, Some(field))
+        let detail = format!("{field}: {}", message.into());
+        Self::new(StatusCode::UNPROCESSABLE_ENTITY, ErrorCode::InvalidField, detail, Some(field))
     }
 
     /// An unknown resource (404).
     pub fn not_found(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::NOT_FOUND, "not_found", message, None)
+        Self::new(StatusCode::NOT_FOUND, ErrorCode::NotFound, message, None)
+    }
+
+    /// The resource's state does not allow it (409).
+    pub fn conflict(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::CONFLICT, ErrorCode::Conflict, message, None)
     }
 
     /// Something the server lacks right now (503).
     pub fn unavailable(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::SERVICE_UNAVAILABLE, "unavailable", message, None)
+        Self::new(StatusCode::SERVICE_UNAVAILABLE, ErrorCode::Unavailable, message, None)
     }
 
-    /// Too much work in flight (429).
+    /// Too much work queued (429, with `Retry-After`).
     pub fn overloaded() -> Self {
-        Self::new(StatusCode::TOO_MANY_REQUESTS, "overloaded", "too many requests in flight; retry shortly", None)
+        Self::new(StatusCode::TOO_MANY_REQUESTS, ErrorCode::Overloaded, "too many requests queued; retry shortly", None)
+    }
+
+    /// A bearer token is needed (401, with `WWW-Authenticate: Bearer`).
+    pub fn unauthorized() -> Self {
+        Self::new(
+            StatusCode::UNAUTHORIZED,
+            ErrorCode::Unauthorized,
+            "this endpoint needs `Authorization: Bearer <token>` (the server's CYCLESAFE_TOKEN)",
+            None,
+        )
+    }
+
+    /// The method is not allowed on this path (405).
+    pub fn method_not_allowed() -> Self {
+        Self::new(
+            StatusCode::METHOD_NOT_ALLOWED,
+            ErrorCode::MethodNotAllowed,
+            "this method is not allowed here; see /docs",
+            None,
+        )
     }
 
     /// A failure of the server (500); the details go to the log, not to the client.
     pub fn internal(context: &str, error: impl std::fmt::Display) -> Self {
         tracing::error!("{context}: {error}");
-        Self::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", format!("{context} failed; see the server log"), None)
+        Self::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            ErrorCode::Internal,
+            format!("{context} failed; see the server log"),
+            None,
+        )
     }
 }
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        (self.status, Json(self.body)).into_response()
+        let body = serde_json::to_vec(&self.body).unwrap_or_default();
+        let mut response = (self.status, body).into_response();
+        let headers = response.headers_mut();
+        headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
+        if self.status == StatusCode::TOO_MANY_REQUESTS {
+            headers.insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_S));
+        }
+        if self.status == StatusCode::UNAUTHORIZED {
+            headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        }
+        response
     }
 }
 
 impl From<JsonRejection> for ApiError {
     fn from(r: JsonRejection) -> Self {
         let status = r.status();
-        let code = if status == StatusCode::PAYLOAD_TOO_LARGE { "payload_too_large" } else { "malformed_json" };
+        let code = match r {
+            JsonRejection::JsonSyntaxError(_) => ErrorCode::MalformedJson,
+            JsonRejection::MissingJsonContentType(_) => ErrorCode::UnsupportedMediaType,
+            _ if status == StatusCode::PAYLOAD_TOO_LARGE => ErrorCode::PayloadTooLarge,
+            JsonRejection::JsonDataError(_) => ErrorCode::InvalidBody,
+            _ => ErrorCode::MalformedJson,
+        };
         // serde's message names the field path and the problem (e.g. "states[0].dx: invalid type").
         Self::new(status, code, r.body_text(), None)
     }
@@ -80,12 +214,12 @@ impl From<JsonRejection> for ApiError {
 
 impl From<QueryRejection> for ApiError {
     fn from(r: QueryRejection) -> Self {
-        Self::new(StatusCode::BAD_REQUEST, "invalid_query", r.body_text(), None)
+        Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidQuery, r.body_text(), None)
     }
 }
 
 impl From<PathRejection> for ApiError {
     fn from(r: PathRejection) -> Self {
-        Self::new(StatusCode::BAD_REQUEST, "invalid_path", r.body_text(), None)
+        Self::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidPath, r.body_text(), None)
     }
 }

@@ -111,7 +111,7 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
     }
     let test = events::load_split(&state.store, Split::Test).await.map_err(|e| e.to_string())?;
     // The evaluation is CPU work like any other: it waits for a slot.
-    let permit = state.cpu.clone().acquire_owned().await.map_err(|e| e.to_string())?;
+    let permit = state.cpu.wait().await.map_err(|e| e.to_string())?;
     let shared = state.clone();
     let id = job.id.clone();
     let handle = tokio::runtime::Handle::current();
@@ -177,6 +177,14 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
 /// (the store write is one transaction).
 async fn import(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
     let params: ImportParams = serde_json::from_str(&job.parameters).map_err(|e| format!("bad parameters: {e}"))?;
+    // The tables themselves must resolve below the roots too (a symlink in an allowed
+    // directory may point anywhere).
+    for kind in [spmd::TableKind::FrontTargets, spmd::TableKind::Wsu, spmd::TableKind::Lane] {
+        let path = spmd::table::find_table(&params.dir, kind).map_err(|e| e.to_string())?;
+        if crate::service::state::below_roots(&path, &state.import_roots).is_none() {
+            return Err(format!("{} resolves outside the import roots (service.import_roots)", kind.name()));
+        }
+    }
     let shared = state.clone();
     let id = job.id.clone();
     let handle = tokio::runtime::Handle::current();

@@ -1,6 +1,7 @@
-//! Prometheus metrics: request counts and latencies by route template (bounded labels,
-//! from `MatchedPath`), model inference time, and jobs by state (read from the store at
-//! every scrape) and finished jobs by kind and outcome.
+//! Prometheus metrics: request counts and latencies by method and route template (bounded
+//! labels: standard methods or `other`, `MatchedPath` or `unmatched`), model inference time, and jobs by state (read from the store at
+//! every scrape), finished jobs by kind and outcome, and each model queue's depth, batch sizes,
+//! waiting times and refusals.
 
 use std::time::Instant;
 
@@ -22,6 +23,14 @@ pub struct Metrics {
     pub jobs: IntGaugeVec,
     /// Jobs finished by this process, by kind and status.
     pub jobs_finished: IntCounterVec,
+    /// Requests waiting in each model's queue.
+    pub batch_queue_depth: IntGaugeVec,
+    /// Rows per model call.
+    pub batch_rows: HistogramVec,
+    /// Time a request waited in its model's queue.
+    pub batch_queue_seconds: HistogramVec,
+    /// Requests refused because their model's queue was full.
+    pub batch_rejected: IntCounterVec,
 }
 
 impl Default for Metrics {
@@ -58,16 +67,51 @@ impl Metrics {
             &["kind", "status"],
         )
         .expect("valid metric");
+        let batch_queue_depth =
+            IntGaugeVec::new(Opts::new("batch_queue_depth", "Requests waiting in a model's queue"), &["model"])
+                .expect("valid metric");
+        let batch_rows = HistogramVec::new(
+            HistogramOpts::new("batch_rows", "Rows per model call (requests batched together)")
+                .buckets(vec![1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 1024.0, 4096.0]),
+            &["model"],
+        )
+        .expect("valid metric");
+        let batch_queue_seconds = HistogramVec::new(
+            HistogramOpts::new("batch_queue_seconds", "Time a request waited in its model's queue")
+                .buckets(vec![0.00001, 0.00005, 0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.05, 0.25]),
+            &["model"],
+        )
+        .expect("valid metric");
+        let batch_rejected = IntCounterVec::new(
+            Opts::new("batch_rejected_total", "Requests refused (429) because a model's queue was full"),
+            &["model"],
+        )
+        .expect("valid metric");
         for c in [
             Box::new(requests.clone()) as Box<dyn prometheus::core::Collector>,
             Box::new(latency.clone()),
             Box::new(inference.clone()),
             Box::new(jobs.clone()),
             Box::new(jobs_finished.clone()),
+            Box::new(batch_queue_depth.clone()),
+            Box::new(batch_rows.clone()),
+            Box::new(batch_queue_seconds.clone()),
+            Box::new(batch_rejected.clone()),
         ] {
             registry.register(c).expect("metric names are unique");
         }
-        Self { registry, requests, latency, inference, jobs, jobs_finished }
+        Self {
+            registry,
+            requests,
+            latency,
+            inference,
+            jobs,
+            jobs_finished,
+            batch_queue_depth,
+            batch_rows,
+            batch_queue_seconds,
+            batch_rejected,
+        }
     }
 
     /// The text exposition format.
@@ -81,11 +125,32 @@ impl Metrics {
 /// Middleware counting and timing every request.
 pub async fn track(State(state): State<Shared>, request: Request, next: Next) -> Response {
     let started = Instant::now();
-    let method = request.method().as_str().to_owned();
+    // Labels stay bounded whatever clients send: a method the API knows or `other`, a route
+    // template or `unmatched`.
+    let method = known_method(request.method());
     let route = request.extensions().get::<MatchedPath>().map_or("unmatched", |p| p.as_str()).to_owned();
     let response = next.run(request).await;
     let status = response.status().as_u16().to_string();
-    state.metrics.requests.with_label_values(&[&method, &route, &status]).inc();
-    state.metrics.latency.with_label_values(&[&method, &route]).observe(started.elapsed().as_secs_f64());
+    state.metrics.requests.with_label_values(&[method, &route, &status]).inc();
+    state.metrics.latency.with_label_values(&[method, &route]).observe(started.elapsed().as_secs_f64());
     response
+}
+
+/// The label of a request method: one of the standard methods, or `other`.
+fn known_method(m: &axum::http::Method) -> &'static str {
+    use axum::http::Method;
+    [
+        (Method::GET, "GET"),
+        (Method::POST, "POST"),
+        (Method::PUT, "PUT"),
+        (Method::DELETE, "DELETE"),
+        (Method::HEAD, "HEAD"),
+        (Method::OPTIONS, "OPTIONS"),
+        (Method::PATCH, "PATCH"),
+        (Method::TRACE, "TRACE"),
+        (Method::CONNECT, "CONNECT"),
+    ]
+    .into_iter()
+    .find(|(k, _)| k == m)
+    .map_or("other", |(_, name)| name)
 }

@@ -4,9 +4,11 @@
 
 pub mod api;
 pub mod auth;
+pub mod batcher;
 pub mod error;
 pub mod jobs;
 pub mod metrics;
+pub mod openapi;
 pub mod state;
 
 use std::net::SocketAddr;
@@ -24,54 +26,28 @@ use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::TraceLayer;
-use utoipa::OpenApi;
 use utoipa_swagger_ui::SwaggerUi;
 
-use self::error::{ApiError, ErrorBody};
+use self::error::{ApiError, ErrorCode};
 use self::state::{AppState, Shared};
 use crate::config::Config;
 
-/// The OpenAPI document.
-#[derive(OpenApi)]
-#[openapi(
-    info(title = "cyclesafe", description = "Safety values, comfort classification, action recommendations, evaluations and cyclist events for automated vehicles passing and following cyclists."),
-    paths(
-        api::safety::value, api::safety::values, api::comfort::classify, api::actions::recommend,
-        api::actions::recommendations, api::events::list, api::events::get,
-        api::jobs::submit, api::jobs::list, api::jobs::get, api::jobs::results, api::jobs::cancel,
-        api::ops::artifacts, api::pictures::value_slice, api::pictures::event, api::ops::healthz, api::ops::readyz,
-        api::ops::metrics
-    ),
-    components(schemas(ErrorBody)),
-    tags(
-        (name = "safety", description = "HJ safety values"),
-        (name = "comfort", description = "Cyclist comfort"),
-        (name = "actions", description = "Navigation policies (DQN) and the HJ safety filter"),
-        (name = "events", description = "Cyclist events"),
-        (name = "artifacts", description = "Loaded artifacts"),
-        (name = "pictures", description = "Figures"),
-        (name = "jobs", description = "Background jobs (persisted)"),
-        (name = "operations", description = "Health and metrics"),
-    )
-)]
-pub struct ApiDoc;
-
 /// The OpenAPI document as pretty JSON (what `openapi/openapi.json` holds).
 pub fn openapi_json() -> String {
-    ApiDoc::openapi().to_pretty_json().expect("the OpenAPI document serialises")
+    serde_json::to_string_pretty(&openapi::document()).expect("the OpenAPI document serialises")
 }
 
 async fn fallback() -> ApiError {
     ApiError::not_found("no such endpoint; see /docs")
 }
 
+async fn method_not_allowed() -> ApiError {
+    ApiError::method_not_allowed()
+}
+
 async fn timeout_error(err: tower::BoxError) -> axum::response::Response {
     if err.is::<tower::timeout::error::Elapsed>() {
-        (
-            StatusCode::SERVICE_UNAVAILABLE,
-            axum::Json(ErrorBody { code: "timeout".into(), message: "request timed out".into(), field: None }),
-        )
-            .into_response()
+        ApiError::new(StatusCode::SERVICE_UNAVAILABLE, ErrorCode::Timeout, "request timed out", None).into_response()
     } else {
         ApiError::internal("request", err).into_response()
     }
@@ -109,12 +85,13 @@ pub fn router(state: Shared) -> Router {
         .route("/v1/jobs/{id}/results", get(api::jobs::results))
         .route("/v1/jobs/{id}/cancel", post(api::jobs::cancel))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), auth::require_token));
-    let docs = SwaggerUi::new("/docs").url("/docs/openapi.json", ApiDoc::openapi());
+    let docs = SwaggerUi::new("/docs").url("/docs/openapi.json", openapi::typed());
     Router::new()
         .merge(api)
         .merge(writes)
         .merge(docs)
         .fallback(fallback)
+        .method_not_allowed_fallback(method_not_allowed)
         .layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))
         .layer(
             ServiceBuilder::new()
@@ -127,6 +104,21 @@ pub fn router(state: Shared) -> Router {
                 .layer(DefaultBodyLimit::max(s.max_body_bytes)),
         )
         .with_state(state)
+}
+
+/// Refuses to serve on an address other than loopback without a token, unless told to: an
+/// open write API on a network is a decision, not a default.
+pub fn check_exposure(bind: &str, has_token: bool, allow_unauthenticated: bool) -> Result<()> {
+    use std::net::ToSocketAddrs;
+    let addrs: Vec<SocketAddr> = bind.to_socket_addrs().with_context(|| format!("resolving `{bind}`"))?.collect();
+    let exposed = addrs.iter().any(|a| !a.ip().is_loopback());
+    if exposed && !has_token && !allow_unauthenticated {
+        anyhow::bail!(
+            "refusing to serve on {bind} (not loopback) without a token: set CYCLESAFE_TOKEN, which writes then need, \
+             or pass --allow-unauthenticated (CYCLESAFE_ALLOW_UNAUTHENTICATED=true) to serve it open"
+        );
+    }
+    Ok(())
 }
 
 /// Loads everything, binds `bind`, logs "ready", serves until SIGINT or SIGTERM.

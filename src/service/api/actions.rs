@@ -1,21 +1,19 @@
 //! Action recommendations: the trained DQN policies through ONNX Runtime, optionally through
 //! the HJ safety filter.
 
-use std::time::Instant;
-
 use axum::Json;
 use axum::extract::State;
 use axum_extra::extract::WithRejection;
-use ndarray::Array2;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use super::inputs::Observation;
 use crate::nav::actions::Action;
-use crate::nav::env::{OBSERVATION, RawObservation};
+use crate::nav::env::RawObservation;
 use crate::nav::policy::greedy;
-use crate::nav::{PolicyName, QFunction, SafetyFilter};
+use crate::nav::{PolicyName, SafetyFilter};
 use crate::service::error::{ApiError, ErrorBody};
-use crate::service::state::Shared;
+use crate::service::state::{AppState, Shared, batch_error};
 
 /// One observation to act on.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
@@ -23,17 +21,17 @@ use crate::service::state::Shared;
 #[schema(example = json!({"policy": "ours", "filter": true, "observation": {"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}}))]
 pub struct RecommendRequest {
     /// `fisac19` or `ours`.
-    #[schema(value_type = String, example = "ours")]
+    #[schema(example = "ours")]
     pub policy: PolicyName,
     /// Pass the action through the HJ safety filter (default false).
     #[serde(default)]
     pub filter: bool,
     /// The training run (seed) of the policy to use; default: the run with the best
     /// validation return.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "super::inputs::optional_integer")]
     pub seed: Option<u64>,
     /// The observation.
-    pub observation: RawObservation,
+    pub observation: Observation,
 }
 
 /// A batch of observations.
@@ -42,17 +40,18 @@ pub struct RecommendRequest {
 #[schema(example = json!({"policy": "fisac19", "observations": [{"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}]}))]
 pub struct BatchRecommendRequest {
     /// `fisac19` or `ours`.
-    #[schema(value_type = String, example = "fisac19")]
+    #[schema(example = "fisac19")]
     pub policy: PolicyName,
     /// Pass the actions through the HJ safety filter (default false).
     #[serde(default)]
     pub filter: bool,
     /// The training run (seed) of the policy to use; default: the run with the best
     /// validation return.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "super::inputs::optional_integer")]
     pub seed: Option<u64>,
-    /// 1 to `service.max_batch` observations.
-    pub observations: Vec<RawObservation>,
+    /// 1 to `service.max_batch` (default 10000) observations.
+    #[schema(min_items = 1, max_items = 10000)]
+    pub observations: Vec<Observation>,
 }
 
 /// The recommendation for one observation.
@@ -80,7 +79,6 @@ pub struct Recommendation {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct BatchRecommendation {
     /// The policy used.
-    #[schema(value_type = String)]
     pub policy: PolicyName,
     /// Whether the filter was applied.
     pub filter: bool,
@@ -90,126 +88,115 @@ pub struct BatchRecommendation {
     pub results: Vec<Recommendation>,
 }
 
-fn check(observations: &[RawObservation], single: bool) -> Result<(), ApiError> {
-    for (i, o) in observations.iter().enumerate() {
-        let at = if single { "observation".to_owned() } else { format!("observations[{i}]") };
-        let fields = [
-            ("dx", o.dx),
-            ("dv", o.dv),
-            ("dy", o.dy),
-            ("speed", o.speed),
-            ("lane_left", o.lane_left),
-            ("lane_right", o.lane_right),
-            ("goal_distance", o.goal_distance),
-        ];
-        for (name, v) in fields {
-            if !v.is_finite() || v.abs() > 1e6 {
-                return Err(ApiError::invalid(&format!("{at}.{name}"), "must be a finite number within +-1e6"));
-            }
-        }
-        if !(o.yaw.is_finite() && o.yaw.abs() < 1.6) {
-            return Err(ApiError::invalid(&format!("{at}.yaw"), "must be an angle in (-1.6, 1.6) rad"));
-        }
-        if o.speed < 0.0 {
-            return Err(ApiError::invalid(&format!("{at}.speed"), "must be >= 0"));
-        }
-    }
-    Ok(())
+fn check(observations: &[Observation], single: bool) -> Result<Vec<RawObservation>, ApiError> {
+    observations
+        .iter()
+        .enumerate()
+        .map(|(i, o)| o.check(&if single { "observation".to_owned() } else { format!("observations[{i}]") }))
+        .collect()
 }
+
+/// Requests with more rows than this do their post-processing (greedy choice, filter) off
+/// the async runtime.
+const INLINE_ROWS: usize = 64;
 
 async fn recommend_all(
     state: &Shared,
     policy: PolicyName,
     seed: Option<u64>,
     filter: bool,
-    observations: Vec<RawObservation>,
+    observations: Vec<Observation>,
+    single: bool,
 ) -> Result<(u64, Vec<Recommendation>), ApiError> {
-    check(&observations, observations.len() == 1)?;
-    let Some(seed) = state.policy(policy, seed).map(|p| p.meta.seed) else {
+    let observations = check(&observations, single)?;
+    let Some(index) = state.policy_index(policy, seed) else {
         return Err(match seed {
-            Some(s) => ApiError::invalid("seed", format!("the {} policy has no run with seed {s}", policy.as_str())),
+            Some(s) => ApiError::new(
+                axum::http::StatusCode::NOT_FOUND,
+                crate::service::error::ErrorCode::NotFound,
+                format!("seed: the {} policy has no run with seed {s}", policy.as_str()),
+                Some("seed"),
+            ),
             None => ApiError::invalid("policy", format!("the {} policy is not loaded", policy.as_str())),
         });
     };
-    let permit = state.cpu.clone().try_acquire_owned().map_err(|_| ApiError::overloaded())?;
+    let seed = state.policies[index].meta.seed;
+    if filter && state.value(policy.value_function()).is_none() {
+        return Err(ApiError::unavailable("no value function is loaded for the filter"));
+    }
+    // One model call for this and whatever else is queued for the same run.
+    let rows = observations.iter().map(RawObservation::normalised).collect();
+    let q = state.policy_queues[index].submit(rows).await.map_err(|e| batch_error("recommending actions", e))?;
+    let inline = observations.len() <= INLINE_ROWS;
     let shared = state.clone();
-    let out = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<Recommendation>> {
-        let _permit = permit;
-        let loaded = shared.policy(policy, Some(seed)).expect("checked above");
-        let mut x = Array2::<f32>::zeros((observations.len(), OBSERVATION));
-        for (mut row, o) in x.rows_mut().into_iter().zip(&observations) {
-            row.assign(&ndarray::ArrayView1::from(&o.normalised()));
-        }
-        let started = Instant::now();
-        let q = loaded.q.q_values(x.view())?;
-        shared.metrics.inference.with_label_values(&[policy.as_str()]).observe(started.elapsed().as_secs_f64());
-        let value = shared.value(policy.value_function()).map(|v| &v.value);
-        let nav = &shared.nav;
-        let safety = match (filter, value) {
-            (true, Some(v)) => Some(SafetyFilter::new(
-                v,
-                shared.vehicle,
-                shared.config.navigation.filter.epsilon,
-                nav.dt,
-                nav.max_speed,
-            )),
-            (true, None) => anyhow::bail!("no value function for the filter"),
-            _ => None,
-        };
-        Ok(observations
-            .iter()
-            .zip(q.rows())
-            .map(|(o, qs)| {
-                let q_values = qs.to_vec();
-                let chosen = nav.actions.get(greedy(&q_values));
-                let (action, filtered, predicted_value) = match &safety {
-                    Some(f) => {
-                        let d = f.decide(o, chosen, &nav.actions);
-                        (d.action, d.replaced, Some(d.predicted_value))
-                    }
-                    None => (chosen, false, None),
-                };
-                Recommendation {
-                    action,
-                    lateral_velocity: o.speed * action.yaw.sin(),
-                    policy_action: chosen,
-                    filtered,
-                    predicted_value,
-                    q_values,
-                    seed,
-                }
-            })
-            .collect())
-    })
-    .await
-    .map_err(|e| ApiError::internal("recommending actions", e))?
-    .map_err(|e| ApiError::internal("recommending actions", e))?;
+    let decide = move || decide_all(&shared, policy, seed, filter, &observations, q);
+    let out = if inline {
+        decide()
+    } else {
+        tokio::task::spawn_blocking(decide).await.map_err(|e| ApiError::internal("recommending actions", e))?
+    };
     Ok((seed, out))
 }
 
+/// The greedy choice for each observation from its Q-values and, with `filter`, the safety
+/// filter's decision.
+fn decide_all(
+    state: &AppState,
+    policy: PolicyName,
+    seed: u64,
+    filter: bool,
+    observations: &[RawObservation],
+    q: Vec<Vec<f32>>,
+) -> Vec<Recommendation> {
+    let nav = &state.nav;
+    let safety = state.value(policy.value_function()).filter(|_| filter).map(|v| {
+        SafetyFilter::new(&v.value, state.vehicle, state.config.navigation.filter.epsilon, nav.dt, nav.max_speed)
+    });
+    observations
+        .iter()
+        .zip(q)
+        .map(|(o, q_values)| {
+            let chosen = nav.actions.get(greedy(&q_values));
+            let (action, filtered, predicted_value) = match &safety {
+                Some(f) => {
+                    let d = f.decide(o, chosen, &nav.actions);
+                    (d.action, d.replaced, Some(d.predicted_value))
+                }
+                None => (chosen, false, None),
+            };
+            Recommendation {
+                action,
+                lateral_velocity: o.speed * action.yaw.sin(),
+                policy_action: chosen,
+                filtered,
+                predicted_value,
+                q_values,
+                seed,
+            }
+        })
+        .collect()
+}
+
 /// The recommended action for one observation.
-#[utoipa::path(post, path = "/v1/actions/recommend", tag = "actions", request_body = RecommendRequest,
+#[utoipa::path(post, path = "/v1/actions/recommend", tag = "actions", operation_id = "recommend_action", request_body = RecommendRequest,
     responses(
         (status = 200, description = "The action, its meaning, the Q-values and whether the filter replaced it", body = Recommendation),
-        (status = 400, description = "Malformed JSON, wrong types or an unknown policy", body = ErrorBody),
-        (status = 422, description = "A field with a bad value", body = ErrorBody),
+        (status = 404, description = "The policy has no training run with that seed", body = ErrorBody),
         (status = 429, description = "Overloaded", body = ErrorBody),
     ))]
 pub async fn recommend(
     State(state): State<Shared>,
     WithRejection(Json(req), _): WithRejection<Json<RecommendRequest>, ApiError>,
 ) -> Result<Json<Recommendation>, ApiError> {
-    let (_, mut out) = recommend_all(&state, req.policy, req.seed, req.filter, vec![req.observation]).await?;
+    let (_, mut out) = recommend_all(&state, req.policy, req.seed, req.filter, vec![req.observation], true).await?;
     Ok(Json(out.remove(0)))
 }
 
 /// The recommended actions for a batch of observations.
-#[utoipa::path(post, path = "/v1/actions/recommendations", tag = "actions", request_body = BatchRecommendRequest,
+#[utoipa::path(post, path = "/v1/actions/recommendations", tag = "actions", operation_id = "recommend_actions", request_body = BatchRecommendRequest,
     responses(
         (status = 200, description = "One recommendation per observation", body = BatchRecommendation),
-        (status = 400, description = "Malformed JSON, wrong types or an unknown policy", body = ErrorBody),
-        (status = 413, description = "Body too large", body = ErrorBody),
-        (status = 422, description = "Empty or oversized batch, or a bad value", body = ErrorBody),
+        (status = 404, description = "The policy has no training run with that seed", body = ErrorBody),
         (status = 429, description = "Overloaded", body = ErrorBody),
     ))]
 pub async fn recommendations(
@@ -217,6 +204,6 @@ pub async fn recommendations(
     WithRejection(Json(req), _): WithRejection<Json<BatchRecommendRequest>, ApiError>,
 ) -> Result<Json<BatchRecommendation>, ApiError> {
     super::batch("observations", req.observations.len(), state.config.service.max_batch)?;
-    let (seed, results) = recommend_all(&state, req.policy, req.seed, req.filter, req.observations).await?;
+    let (seed, results) = recommend_all(&state, req.policy, req.seed, req.filter, req.observations, false).await?;
     Ok(Json(BatchRecommendation { policy: req.policy, filter: req.filter, seed, results }))
 }

@@ -1,37 +1,23 @@
 //! Comfort classification through the served ONNX model.
 
-use std::time::Instant;
-
 use axum::Json;
 use axum::extract::State;
 use axum_extra::extract::WithRejection;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use super::inputs::ComfortSample;
 use crate::comfort::ComfortLabel;
 use crate::service::error::{ApiError, ErrorBody};
-use crate::service::state::Shared;
-
-/// One state with the cyclist's acceleration.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct ComfortSample {
-    /// Longitudinal range [m].
-    pub dx: f64,
-    /// Range rate [m/s].
-    pub dv: f64,
-    /// Lateral range [m].
-    pub dy: f64,
-    /// Cyclist longitudinal acceleration [m/s^2].
-    pub da: f64,
-}
+use crate::service::state::{Shared, batch_error};
 
 /// States to classify.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 #[schema(example = json!({"samples": [{"dx": 12.0, "dv": -3.0, "dy": 1.5, "da": -0.2}]}))]
 pub struct ClassifyRequest {
-    /// 1 to `service.max_batch` samples.
+    /// 1 to `service.max_batch` (default 10000) samples.
+    #[schema(min_items = 1, max_items = 10000)]
     pub samples: Vec<ComfortSample>,
 }
 
@@ -42,9 +28,15 @@ pub struct Verdict {
     pub error: f32,
     /// The model's threshold: above it is `outlier`.
     pub threshold: f32,
-    /// `target` (comfortable) or `outlier` (uncomfortable).
-    #[schema(value_type = String, example = "target")]
+    /// The autoencoder's verdict: `target` (comfortable) or `outlier` (uncomfortable).
+    #[schema(example = "target")]
     pub label: ComfortLabel,
+    /// Whether the state lies in the interaction zone (`comfort.zone`), the only place where
+    /// the comfort map can startle the cyclist.
+    pub in_zone: bool,
+    /// `outlier` inside the zone: the comfort map's reading of this one sample (the map
+    /// itself takes the majority over several cyclist accelerations per grid node).
+    pub startled: bool,
 }
 
 /// The verdicts, in order.
@@ -55,11 +47,9 @@ pub struct ClassifyAnswer {
 }
 
 /// Classifies states as comfortable (`target`) or not (`outlier`).
-#[utoipa::path(post, path = "/v1/comfort/classify", tag = "comfort", request_body = ClassifyRequest,
+#[utoipa::path(post, path = "/v1/comfort/classify", tag = "comfort", operation_id = "classify_comfort", request_body = ClassifyRequest,
     responses(
         (status = 200, description = "Reconstruction error, threshold and label per sample", body = ClassifyAnswer),
-        (status = 400, description = "Malformed JSON or wrong types", body = ErrorBody),
-        (status = 422, description = "Empty or oversized batch", body = ErrorBody),
         (status = 429, description = "Overloaded", body = ErrorBody),
         (status = 503, description = "No comfort model loaded (comfort.map is not learned)", body = ErrorBody),
     ))]
@@ -67,26 +57,32 @@ pub async fn classify(
     State(state): State<Shared>,
     WithRejection(Json(req), _): WithRejection<Json<ClassifyRequest>, ApiError>,
 ) -> Result<Json<ClassifyAnswer>, ApiError> {
-    if state.comfort_model.is_none() {
-        return Err(ApiError::unavailable("no comfort model is loaded: comfort.map is not \"learned\""));
-    }
     super::batch("samples", req.samples.len(), state.config.service.max_batch)?;
-    let permit = state.cpu.clone().try_acquire_owned().map_err(|_| ApiError::overloaded())?;
-    let shared = state.clone();
-    let results = tokio::task::spawn_blocking(move || {
-        let _permit = permit;
-        let (model, _) = shared.comfort_model.as_ref().expect("checked above");
-        let rows: Vec<[f32; 4]> =
-            req.samples.iter().map(|s| [s.dx as f32, s.dv as f32, s.dy as f32, s.da as f32]).collect();
-        let started = Instant::now();
-        let out = model.classify(&rows);
-        shared.metrics.inference.with_label_values(&["comfort_model"]).observe(started.elapsed().as_secs_f64());
-        out.map(|v| {
-            v.into_iter().map(|c| Verdict { error: c.error, threshold: model.threshold, label: c.label }).collect()
+    let rows = req
+        .samples
+        .iter()
+        .enumerate()
+        .map(|(i, s)| s.check(&format!("samples[{i}]")))
+        .collect::<Result<Vec<[f32; 4]>, ApiError>>()?;
+    let (Some(model), Some(queue)) = (&state.comfort_model, &state.comfort_queue) else {
+        return Err(ApiError::unavailable("no comfort model is loaded: comfort.map is not \"learned\""));
+    };
+    // One model call for this and whatever else is queued.
+    let out = queue.submit(rows).await.map_err(|e| batch_error("comfort classification", e))?;
+    let zone = crate::reach::ReachProblem::comfort_zone_of(&state.config);
+    let results = out
+        .into_iter()
+        .zip(&req.samples)
+        .map(|(c, s)| {
+            let in_zone = zone.contains([s.dx, s.dv, s.dy]);
+            Verdict {
+                error: c.error,
+                threshold: model.0.threshold,
+                label: c.label,
+                in_zone,
+                startled: in_zone && c.label == ComfortLabel::Outlier,
+            }
         })
-    })
-    .await
-    .map_err(|e| ApiError::internal("comfort classification", e))?
-    .map_err(|e| ApiError::internal("comfort classification", e))?;
+        .collect();
     Ok(Json(ClassifyAnswer { results }))
 }

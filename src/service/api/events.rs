@@ -10,17 +10,21 @@ use crate::data::event::Sample;
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
 use crate::store::events;
+use crate::store::splits::Split;
 
 /// Pagination and filters of the event list.
 #[derive(Clone, Debug, Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct EventListQuery {
     /// Page size, 1 to 500 (default 50).
+    #[param(minimum = 1, maximum = 500)]
     pub limit: Option<i64>,
     /// Events to skip (default 0).
+    #[param(minimum = 0)]
     pub offset: Option<i64>,
-    /// Only this split: `train`, `validation` or `test`.
-    pub split: Option<String>,
+    /// Only this split.
+    pub split: Option<Split>,
 }
 
 /// One event without its samples.
@@ -77,29 +81,25 @@ const SUMMARY: &str = "SELECT e.id, e.device, e.trip, e.obstacle_id, e.start_tim
     e.min_range_m, e.status, e.dropped_by, s.split FROM events e LEFT JOIN splits s ON s.event_id = e.id";
 
 /// Lists events, paginated.
-#[utoipa::path(get, path = "/v1/events", tag = "events", params(EventListQuery),
+#[utoipa::path(get, path = "/v1/events", tag = "events", operation_id = "list_events", params(EventListQuery),
     responses(
         (status = 200, description = "A page of events", body = EventPage),
-        (status = 400, description = "Bad query parameters", body = ErrorBody),
-        (status = 422, description = "Out-of-range limit, offset or unknown split", body = ErrorBody),
+        (status = 400, description = "Bad query parameters: an unknown split or parameter, a wrong type", body = ErrorBody),
+        (status = 422, description = "Out-of-range limit or offset", body = ErrorBody),
     ))]
 pub async fn list(
     State(state): State<Shared>,
     WithRejection(Query(q), _): WithRejection<Query<EventListQuery>, ApiError>,
 ) -> Result<Json<EventPage>, ApiError> {
     let (limit, offset) = super::page(q.limit, q.offset)?;
-    if let Some(s) = &q.split {
-        if !["train", "validation", "test"].contains(&s.as_str()) {
-            return Err(ApiError::invalid("split", format!("`{s}` is not one of train, validation, test")));
-        }
-    }
+    let split = q.split.map(Split::as_str);
     let pool = state.store.pool();
-    let filter = if q.split.is_some() { " WHERE s.split = ?" } else { "" };
+    let filter = if split.is_some() { " WHERE s.split = ?" } else { "" };
     let count_sql = format!("SELECT COUNT(*) FROM events e LEFT JOIN splits s ON s.event_id = e.id{filter}");
     let page_sql = format!("{SUMMARY}{filter} ORDER BY e.id LIMIT ? OFFSET ?");
     let mut count = sqlx::query_scalar::<_, i64>(&count_sql);
     let mut page = sqlx::query_as::<_, EventSummary>(&page_sql);
-    if let Some(split) = &q.split {
+    if let Some(split) = split {
         count = count.bind(split);
         page = page.bind(split);
     }
@@ -110,7 +110,7 @@ pub async fn list(
 }
 
 /// One event with its samples.
-#[utoipa::path(get, path = "/v1/events/{id}", tag = "events", params(("id" = i64, Path, description = "Event id")),
+#[utoipa::path(get, path = "/v1/events/{id}", tag = "events", operation_id = "get_event", params(("id" = i64, Path, description = "Event id")),
     responses(
         (status = 200, description = "The event and its samples", body = EventDetail),
         (status = 400, description = "The id is not an integer", body = ErrorBody),

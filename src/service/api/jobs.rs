@@ -10,6 +10,7 @@ use utoipa::{IntoParams, ToSchema};
 
 use crate::config::ValueFunctionName;
 use crate::eval::EventRow;
+use crate::eval::TableSettings;
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
 use crate::store::evaluations::{self, RunSummary};
@@ -23,16 +24,47 @@ pub enum JobRequest {
     /// Table I on the held-out test events (human, fisac19, ours, ours + filter), stored as
     /// an evaluation run; `GET /v1/jobs/{id}/results` gives the table and per-event rows.
     Evaluate {
-        /// The value function that scores every row (default: `evaluation.scored_by`).
+        /// The value function listed first (default: `evaluation.scored_by`); every configured
+        /// one scores every row.
         #[serde(default)]
-        #[schema(value_type = Option<String>, example = "comfort")]
+        #[schema(example = "comfort")]
         scored_by: Option<ValueFunctionName>,
     },
-    /// Import the SPMD tables in a directory on the server.
+    /// Import the SPMD tables in a directory on the server, below one of the configured
+    /// import roots (`service.import_roots`).
     ImportSpmd {
         /// Directory holding DataFrontTargets, DataWsu and DataLane.
+        #[schema(min_length = 1, max_length = 4096)]
         dir: String,
     },
+}
+
+/// The kinds of job.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum JobKind {
+    /// Table I on the test events.
+    Evaluate,
+    /// An SPMD import.
+    ImportSpmd,
+}
+
+/// The states of a job.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum JobState {
+    /// Waiting to run.
+    Enqueued,
+    /// Running.
+    Processing,
+    /// Finished with a result.
+    Succeeded,
+    /// Finished with an error (see the message).
+    Failed,
+    /// Stopped on request.
+    Canceled,
+    /// Left running by a process that died (queued again at the next start).
+    Interrupted,
 }
 
 /// A job's state.
@@ -41,10 +73,13 @@ pub struct JobStatus {
     /// Job id.
     pub id: String,
     /// Kind.
+    #[schema(value_type = JobKind)]
     pub kind: String,
-    /// `enqueued`, `processing`, `succeeded`, `failed`, `canceled` or `interrupted`.
+    /// State.
+    #[schema(value_type = JobState)]
     pub status: String,
     /// Progress in [0, 1].
+    #[schema(minimum = 0.0, maximum = 1.0)]
     pub progress: f64,
     /// The latest message.
     pub message: Option<String>,
@@ -53,8 +88,8 @@ pub struct JobStatus {
     /// Parameters.
     #[schema(value_type = Object)]
     pub parameters: serde_json::Value,
-    /// Result of a succeeded job.
-    #[schema(value_type = Object)]
+    /// Result of a succeeded job; null before.
+    #[schema(value_type = Option<Object>)]
     pub result: Option<serde_json::Value>,
     /// Submitted.
     pub created_at: String,
@@ -98,20 +133,23 @@ pub struct JobPage {
 /// Pagination.
 #[derive(Clone, Debug, Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct JobListQuery {
     /// Page size, 1 to 500 (default 50).
+    #[param(minimum = 1, maximum = 500)]
     pub limit: Option<i64>,
     /// Jobs to skip (default 0).
+    #[param(minimum = 0)]
     pub offset: Option<i64>,
 }
 
 /// Submits a job; it runs in the background and survives restarts.
-#[utoipa::path(post, path = "/v1/jobs", tag = "jobs", request_body = JobRequest,
+#[utoipa::path(post, path = "/v1/jobs", tag = "jobs", operation_id = "submit_job", request_body = JobRequest,
     responses(
-        (status = 202, description = "Accepted; `Location` is the job's URL", body = JobStatus),
-        (status = 400, description = "Malformed JSON", body = ErrorBody),
+        (status = 202, description = "Accepted", body = JobStatus,
+            headers(("Location" = String, description = "The job's URL, `/v1/jobs/{id}`"))),
         (status = 401, description = "A bearer token is required", body = ErrorBody),
-        (status = 422, description = "Unknown kind or bad parameters", body = ErrorBody),
+        (status = 404, description = "No importable directory `dir` (it must exist below an import root; both cases answer the same)", body = ErrorBody),
     ))]
 pub async fn submit(
     State(state): State<Shared>,
@@ -128,10 +166,19 @@ pub async fn submit(
             ("evaluate", serde_json::json!({ "scored_by": scored_by }))
         }
         JobRequest::ImportSpmd { dir } => {
-            if !std::path::Path::new(&dir).is_dir() {
-                return Err(ApiError::invalid("dir", format!("`{dir}` is not a directory on the server")));
-            }
-            ("import-spmd", serde_json::json!({ "dir": dir }))
+            // One answer for "not there" and "not allowed": a client learns nothing of the
+            // server's files outside the import roots.
+            let resolved = crate::service::state::below_roots(std::path::Path::new(&dir), &state.import_roots)
+                .filter(|p| p.is_dir())
+                .ok_or_else(|| {
+                    ApiError::new(
+                        StatusCode::NOT_FOUND,
+                        crate::service::error::ErrorCode::NotFound,
+                        "dir: no importable directory there: it must exist below one of the import roots (service.import_roots)",
+                        Some("dir"),
+                    )
+                })?;
+            ("import-spmd", serde_json::json!({ "dir": resolved }))
         }
     };
     let id = jobs::create(&state.store, kind, &params).await.map_err(|e| ApiError::internal("submitting a job", e))?;
@@ -143,7 +190,7 @@ pub async fn submit(
 }
 
 /// Lists jobs, newest first.
-#[utoipa::path(get, path = "/v1/jobs", tag = "jobs", params(JobListQuery),
+#[utoipa::path(get, path = "/v1/jobs", tag = "jobs", operation_id = "list_jobs", params(JobListQuery),
     responses((status = 200, description = "A page of jobs", body = JobPage), (status = 422, description = "Bad limit or offset", body = ErrorBody)))]
 pub async fn list(
     State(state): State<Shared>,
@@ -156,7 +203,7 @@ pub async fn list(
 }
 
 /// A job's status, progress and result.
-#[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs", params(("id" = String, Path, description = "Job id")),
+#[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs", operation_id = "get_job", params(("id" = String, Path, description = "Job id")),
     responses((status = 200, description = "The job", body = JobStatus), (status = 404, description = "No such job", body = ErrorBody)))]
 pub async fn get(
     State(state): State<Shared>,
@@ -167,9 +214,10 @@ pub async fn get(
 }
 
 /// Cancels a job: at once when queued, at its next safe point when running.
-#[utoipa::path(post, path = "/v1/jobs/{id}/cancel", tag = "jobs", params(("id" = String, Path, description = "Job id")),
+#[utoipa::path(post, path = "/v1/jobs/{id}/cancel", tag = "jobs", operation_id = "cancel_job", params(("id" = String, Path, description = "Job id")),
     responses(
-        (status = 202, description = "Cancellation recorded", body = JobStatus),
+        (status = 202, description = "Cancellation recorded", body = JobStatus,
+            headers(("Location" = String, description = "The job's URL, `/v1/jobs/{id}`"))),
         (status = 401, description = "A bearer token is required", body = ErrorBody),
         (status = 404, description = "No such job", body = ErrorBody),
         (status = 409, description = "The job has already finished", body = ErrorBody),
@@ -181,18 +229,12 @@ pub async fn cancel(
     let before = jobs::get(&state.store, &id).await.map_err(|e| ApiError::internal("reading a job", e))?;
     let before = before.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
     if !matches!(before.status.as_str(), "enqueued" | "processing") {
-        return Err(ApiError {
-            status: StatusCode::CONFLICT,
-            body: ErrorBody {
-                code: "conflict".into(),
-                message: format!("job {id} has already {}", before.status),
-                field: None,
-            },
-        });
+        return Err(ApiError::conflict(format!("job {id} has already {}", before.status)));
     }
     let after = jobs::request_cancel(&state.store, &id).await.map_err(|e| ApiError::internal("canceling a job", e))?;
     let after = after.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
-    Ok((StatusCode::ACCEPTED, Json(JobStatus::from(after))).into_response())
+    Ok((StatusCode::ACCEPTED, [(header::LOCATION, format!("/v1/jobs/{id}"))], Json(JobStatus::from(after)))
+        .into_response())
 }
 
 /// The results of a finished evaluation job.
@@ -204,19 +246,15 @@ pub struct EvaluationResults {
     pub run_id: i64,
     /// Table I, the timing and the Markdown table.
     pub summary: RunSummary,
-    /// The value function that scored every row.
-    #[schema(value_type = String, example = "comfort")]
+    /// The value function listed first (every configured one scored every row).
+    #[schema(example = "comfort")]
     pub scored_by: ValueFunctionName,
     /// The per-event rows (trajectories omitted; see `/v1/pictures/event/{id}`).
     pub rows: Vec<EventRow>,
 }
 
-fn conflict(message: String) -> ApiError {
-    ApiError { status: StatusCode::CONFLICT, body: ErrorBody { code: "conflict".into(), message, field: None } }
-}
-
 /// Table I and the per-event rows of a succeeded evaluation job.
-#[utoipa::path(get, path = "/v1/jobs/{id}/results", tag = "jobs", params(("id" = String, Path, description = "Job id")),
+#[utoipa::path(get, path = "/v1/jobs/{id}/results", tag = "jobs", operation_id = "job_results", params(("id" = String, Path, description = "Job id")),
     responses(
         (status = 200, description = "Table I and the per-event rows", body = EvaluationResults),
         (status = 404, description = "No such job", body = ErrorBody),
@@ -229,10 +267,10 @@ pub async fn results(
     let job = jobs::get(&state.store, &id).await.map_err(|e| ApiError::internal("reading a job", e))?;
     let job = job.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
     if job.kind != "evaluate" {
-        return Err(conflict(format!("job {id} is a {} job; only evaluate jobs have results", job.kind)));
+        return Err(ApiError::conflict(format!("job {id} is a {} job; only evaluate jobs have results", job.kind)));
     }
     if job.status != "succeeded" {
-        return Err(conflict(format!("job {id} is {}; results exist once it has succeeded", job.status)));
+        return Err(ApiError::conflict(format!("job {id} is {}; results exist once it has succeeded", job.status)));
     }
     let result: serde_json::Value =
         job.result.as_deref().and_then(|r| serde_json::from_str(r).ok()).unwrap_or(serde_json::Value::Null);
@@ -240,10 +278,14 @@ pub async fn results(
         result["run_id"].as_i64().ok_or_else(|| ApiError::internal("reading a job", "no run id in its result"))?;
     let run = evaluations::get_run(&state.store, run_id).await.map_err(|e| ApiError::internal("reading a run", e))?;
     let run = run.ok_or_else(|| ApiError::internal("reading a run", format!("run {run_id} is missing")))?;
-    let summary: RunSummary =
-        serde_json::from_value(run.summary).map_err(|e| ApiError::internal("reading a run's summary", e))?;
     let rows = evaluations::results(&state.store, run_id, None, false)
         .await
         .map_err(|e| ApiError::internal("reading a run's rows", e))?;
+    // A run stored before the summary had today's shape: its tables are made again from its
+    // stored rows (which migrations keep), with today's table settings.
+    let summary: RunSummary = match serde_json::from_value(run.summary) {
+        Ok(s) => s,
+        Err(_) => crate::eval::summary_of_rows(&rows, &TableSettings::from_config(&state.config.evaluation), 0.0),
+    };
     Ok(Json(EvaluationResults { job_id: id, run_id, summary, scored_by: run.scored_by, rows }))
 }

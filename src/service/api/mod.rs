@@ -3,6 +3,7 @@
 pub mod actions;
 pub mod comfort;
 pub mod events;
+pub mod inputs;
 pub mod jobs;
 pub mod ops;
 pub mod pictures;

@@ -11,13 +11,13 @@ use crate::service::error::ErrorBody;
 use crate::service::state::Shared;
 
 /// Liveness: the process answers.
-#[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, description = "Alive", body = String)))]
+#[utoipa::path(get, path = "/healthz", tag = "operations", operation_id = "healthz", responses((status = 200, description = "Alive", body = String)))]
 pub async fn healthz() -> &'static str {
     "ok"
 }
 
 /// Readiness: artifacts loaded and the store answers.
-#[utoipa::path(get, path = "/readyz", tag = "operations",
+#[utoipa::path(get, path = "/readyz", tag = "operations", operation_id = "readyz",
     responses((status = 200, description = "Ready", body = String), (status = 503, description = "The store does not answer", body = ErrorBody)))]
 pub async fn readyz(State(state): State<Shared>) -> Response {
     match sqlx::query_scalar::<_, i64>("SELECT 1").fetch_one(state.store.pool()).await {
@@ -29,7 +29,7 @@ pub async fn readyz(State(state): State<Shared>) -> Response {
 }
 
 /// Prometheus metrics (text exposition format).
-#[utoipa::path(get, path = "/metrics", tag = "operations", responses((status = 200, description = "Metrics", body = String)))]
+#[utoipa::path(get, path = "/metrics", tag = "operations", operation_id = "metrics", responses((status = 200, description = "Metrics (Prometheus text format)", body = String, content_type = "text/plain; version=0.0.4")))]
 pub async fn metrics(State(state): State<Shared>) -> Response {
     match crate::store::jobs::count_by_status(&state.store).await {
         Ok(counts) => {
@@ -65,7 +65,7 @@ pub struct ArtifactsAnswer {
 }
 
 /// The loaded artifacts with hashes, configuration and training metrics.
-#[utoipa::path(get, path = "/v1/artifacts", tag = "artifacts", responses((status = 200, description = "Loaded artifacts", body = ArtifactsAnswer)))]
+#[utoipa::path(get, path = "/v1/artifacts", tag = "artifacts", operation_id = "artifacts", responses((status = 200, description = "Loaded artifacts", body = ArtifactsAnswer)))]
 pub async fn artifacts(State(state): State<Shared>) -> Json<ArtifactsAnswer> {
     let mut out = Vec::new();
     for v in [Some(&state.nominal), state.comfort.as_ref()].into_iter().flatten() {
@@ -77,7 +77,8 @@ pub async fn artifacts(State(state): State<Shared>) -> Json<ArtifactsAnswer> {
             sidecar,
         });
     }
-    if let Some((_, meta)) = &state.comfort_model {
+    if let Some(model) = &state.comfort_model {
+        let meta = &model.1;
         let mut sidecar = serde_json::to_value(meta).unwrap_or_default();
         if let Some(o) = sidecar.as_object_mut() {
             o.remove("config");

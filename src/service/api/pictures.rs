@@ -26,7 +26,7 @@ pub enum PictureFormat {
     Svg,
 }
 
-/// Draws a picture off the async runtime under the CPU semaphore (429 when it is full):
+/// Draws a picture off the async runtime through the CPU gate (429 when its queue is full):
 /// `draw` writes the file it is given (its extension says the format), the answer is its bytes.
 async fn render(
     state: &Shared,
@@ -34,7 +34,7 @@ async fn render(
     what: &'static str,
     draw: impl FnOnce(&std::path::Path) -> anyhow::Result<()> + Send + 'static,
 ) -> Result<Response, ApiError> {
-    let permit = state.cpu.clone().try_acquire_owned().map_err(|_| ApiError::overloaded())?;
+    let permit = state.cpu.enter().await?;
     let bytes = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<u8>> {
         let _permit = permit;
         let dir = tempfile::tempdir()?;
@@ -52,8 +52,11 @@ async fn render(
 /// Which slice.
 #[derive(Clone, Debug, Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct SliceQuery {
-    /// Lateral range of the slice [m] (default -1.5: the cyclist to the right, where the data are).
+    /// Lateral range of the slice [m], within the grid (the default grid's `[-4, 4]`;
+    /// default -1.5: the cyclist to the right, where the data are).
+    #[param(minimum = -4.0, maximum = 4.0)]
     pub dy: Option<f64>,
     /// `png` (default) or `svg`.
     pub format: Option<PictureFormat>,
@@ -61,11 +64,10 @@ pub struct SliceQuery {
 
 /// V over (dx, dv) at one lateral range, nominal and (when configured) comfort-aware side by
 /// side, with the zero level sets and the extra unsafe region.
-#[utoipa::path(get, path = "/v1/pictures/value-slice", tag = "pictures", params(SliceQuery),
+#[utoipa::path(get, path = "/v1/pictures/value-slice", tag = "pictures", operation_id = "value_slice_picture", params(SliceQuery),
     responses(
-        (status = 200, description = "The picture", content_type = "image/png"),
-        (status = 400, description = "Bad query parameters", body = ErrorBody),
-        (status = 422, description = "dy outside the grid", body = ErrorBody),
+        (status = 200, description = "The picture (PNG or SVG by `format`)"),
+        (status = 422, description = "dy outside the configured grid", body = ErrorBody),
         (status = 429, description = "Overloaded", body = ErrorBody),
     ))]
 pub async fn value_slice(
@@ -96,6 +98,7 @@ pub async fn value_slice(
 /// Which evaluation run and format.
 #[derive(Clone, Debug, Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct EventPictureQuery {
     /// Evaluation run (default: the newest one holding the event).
     pub run: Option<i64>,
@@ -105,11 +108,10 @@ pub struct EventPictureQuery {
 
 /// One evaluated event (the paper's Figure 2): the cyclist, the human driver, fisac19, ours
 /// and ours with the filter, dots every second, a star at the start, a circle at the goal.
-#[utoipa::path(get, path = "/v1/pictures/event/{id}", tag = "pictures",
+#[utoipa::path(get, path = "/v1/pictures/event/{id}", tag = "pictures", operation_id = "event_picture",
     params(("id" = i64, Path, description = "Event id"), EventPictureQuery),
     responses(
-        (status = 200, description = "The picture", content_type = "image/png"),
-        (status = 400, description = "Bad query parameters", body = ErrorBody),
+        (status = 200, description = "The picture (PNG or SVG by `format`)"),
         (status = 404, description = "No such event, or the event is in no evaluation run", body = ErrorBody),
         (status = 429, description = "Overloaded", body = ErrorBody),
     ))]

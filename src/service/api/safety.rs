@@ -9,6 +9,7 @@ use axum_extra::extract::WithRejection;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use super::inputs::RelativeState;
 use crate::config::ValueFunctionName;
 use crate::reach::{StateQuery, ValueRule};
 use crate::service::error::{ApiError, ErrorBody};
@@ -34,19 +35,6 @@ impl From<FunctionName> for ValueFunctionName {
     }
 }
 
-/// A relative state.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[schema(example = json!({"dx": 10.0, "dv": -3.0, "dy": 1.5}))]
-pub struct RelativeState {
-    /// Longitudinal range [m], cyclist ahead > 0.
-    pub dx: f64,
-    /// Range rate [m/s], closing < 0.
-    pub dv: f64,
-    /// Lateral range [m], cyclist to the left > 0.
-    pub dy: f64,
-}
-
 /// One state to query.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -67,7 +55,8 @@ pub struct BatchValueRequest {
     /// Which value function (default `nominal`).
     #[serde(default)]
     pub function: FunctionName,
-    /// The states (1 to `service.max_batch`).
+    /// The states (1 to `service.max_batch`, default 10000).
+    #[schema(min_items = 1, max_items = 10000)]
     pub states: Vec<RelativeState>,
 }
 
@@ -131,48 +120,47 @@ fn answer(q: StateQuery) -> ValueAnswer {
     }
 }
 
-fn query(state: &Shared, function: FunctionName, states: &[RelativeState]) -> Result<Vec<ValueAnswer>, ApiError> {
+fn query(
+    state: &Shared,
+    function: FunctionName,
+    states: &[RelativeState],
+    single: bool,
+) -> Result<Vec<ValueAnswer>, ApiError> {
     let name = ValueFunctionName::from(function);
     let loaded = state.value(name).ok_or_else(|| {
         ApiError::invalid("function", "the comfort value function is not configured (comfort.map = \"none\")")
     })?;
     let started = Instant::now();
-    let out =
-        states
-            .iter()
-            .enumerate()
-            .map(|(i, s)| {
-                loaded.value.query([s.dx, s.dv, s.dy], &state.vehicle).map(answer).ok_or_else(|| {
-                    ApiError::invalid(&format!("states[{i}]"), "every coordinate must be a finite number")
-                })
-            })
-            .collect::<Result<_, _>>()?;
+    let out = states
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let at = if single { "state".to_owned() } else { format!("states[{i}]") };
+            let s = s.check(&at)?;
+            loaded.value.query(s, &state.vehicle).map(answer).ok_or_else(|| ApiError::invalid(&at, "must be finite"))
+        })
+        .collect::<Result<_, _>>()?;
     state.metrics.inference.with_label_values(&[name.as_str()]).observe(started.elapsed().as_secs_f64());
     Ok(out)
 }
 
 /// The safety value of one state.
-#[utoipa::path(post, path = "/v1/safety/value", tag = "safety", request_body = ValueRequest,
+#[utoipa::path(post, path = "/v1/safety/value", tag = "safety", operation_id = "safety_value", request_body = ValueRequest,
     responses(
         (status = 200, description = "The value, unsafe flag, gradient and optimal safe control", body = ValueAnswer),
-        (status = 400, description = "Malformed JSON or wrong types", body = ErrorBody),
-        (status = 422, description = "A field with a bad value", body = ErrorBody),
     ))]
 pub async fn value(
     State(state): State<Shared>,
     WithRejection(Json(req), _): WithRejection<Json<ValueRequest>, ApiError>,
 ) -> Result<Json<ValueAnswer>, ApiError> {
-    let mut out = query(&state, req.function, &[req.state])?;
+    let mut out = query(&state, req.function, &[req.state], true)?;
     Ok(Json(out.remove(0)))
 }
 
 /// The safety values of a batch of states.
-#[utoipa::path(post, path = "/v1/safety/values", tag = "safety", request_body = BatchValueRequest,
+#[utoipa::path(post, path = "/v1/safety/values", tag = "safety", operation_id = "safety_values", request_body = BatchValueRequest,
     responses(
         (status = 200, description = "One answer per state", body = BatchValueAnswer),
-        (status = 400, description = "Malformed JSON or wrong types", body = ErrorBody),
-        (status = 413, description = "Body too large", body = ErrorBody),
-        (status = 422, description = "Empty or oversized batch", body = ErrorBody),
         (status = 429, description = "Overloaded", body = ErrorBody),
     ))]
 pub async fn values(
@@ -180,11 +168,11 @@ pub async fn values(
     WithRejection(Json(req), _): WithRejection<Json<BatchValueRequest>, ApiError>,
 ) -> Result<Json<BatchValueAnswer>, ApiError> {
     super::batch("states", req.states.len(), state.config.service.max_batch)?;
-    let permit = state.cpu.clone().try_acquire_owned().map_err(|_| ApiError::overloaded())?;
+    let permit = state.cpu.enter().await?;
     let shared = state.clone();
     let results = tokio::task::spawn_blocking(move || {
         let _permit = permit;
-        query(&shared, req.function, &req.states)
+        query(&shared, req.function, &req.states, false)
     })
     .await
     .map_err(|e| ApiError::internal("batch value query", e))??;

@@ -1,0 +1,136 @@
+#!/usr/bin/env bash
+# The HTTP service under load from an external load generator (wrk, Debian's package), as a
+# user would measure it: starts `cyclesafe serve` on 127.0.0.1 (a free port), runs wrk against
+# each model endpoint at 1, 32 and 256 connections for SECONDS each (default 5), and prints
+# requests/s, p50 and p99 latency, the share of non-2xx answers (429s and others counted
+# from the server's own /metrics), and the server's memory. Ends with the issue's ratios at 32
+# connections (each endpoint's throughput over the single value's of the same run).
+#
+#   bash scripts/bench-load.sh [cyclesafe options, e.g. --profile quick]
+#   SECONDS_PER_RUN=10 CONNECTIONS="1 32 256" bash scripts/bench-load.sh
+#
+# Uses the artifacts and store of the configuration (run `cyclesafe precompute` first; this
+# script runs `data ensure` and `precompute`, which keep what is up to date). Loopback only,
+# bounded in time. Installs wrk with apt-get when it is missing and this runs as root.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+seconds=${SECONDS_PER_RUN:-5}
+connections=${CONNECTIONS:-1 32 256}
+if ! command -v wrk >/dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "bench-load: installing wrk (apt-get install -y wrk)" >&2
+    apt-get install -y wrk >/dev/null
+  else
+    echo "bench-load: wrk is missing: sudo apt-get install -y wrk" >&2
+    exit 1
+  fi
+fi
+bin=${CYCLESAFE_BIN:-target/release/cyclesafe}
+if [ -z "${CYCLESAFE_BIN:-}" ]; then cargo build --release --locked; fi
+"$bin" "$@" data ensure >/dev/null
+"$bin" "$@" precompute >/dev/null
+
+work=$(mktemp -d)
+server=
+cleanup() {
+  if [ -n "$server" ]; then kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true; fi
+  rm -rf "$work"
+}
+trap cleanup EXIT
+"$bin" "$@" serve --bind 127.0.0.1:0 >"$work/serve.out" 2>"$work/serve.log" &
+server=$!
+for _ in $(seq 1 300); do
+  grep -q "listening on" "$work/serve.out" 2>/dev/null && break
+  kill -0 "$server" 2>/dev/null || { cat "$work/serve.log"; echo "bench-load: the server did not start" >&2; exit 1; }
+  sleep 0.2
+done
+url=$(grep -o 'http://127.0.0.1:[0-9]*' "$work/serve.out" | head -n1)
+[ -n "$url" ] || { echo "bench-load: no address from the server" >&2; exit 1; }
+
+# One wrk script per scenario: name|route|body.
+observation='{"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}'
+states=$(python3 -c 'import json; print(json.dumps([{"dx": -15 + 0.3 * i, "dv": -2.5, "dy": -3 + 0.06 * i} for i in range(100)]))')
+scenarios=(
+  "single value|/v1/safety/value|{\"state\": {\"dx\": 12.0, \"dv\": -3.0, \"dy\": 1.5}}"
+  "batch of 100 values|/v1/safety/values|{\"function\": \"nominal\", \"states\": $states}"
+  "classification (1 sample)|/v1/comfort/classify|{\"samples\": [{\"dx\": 12.0, \"dv\": -3.0, \"dy\": 1.5, \"da\": -0.2}]}"
+  "recommendation (ours)|/v1/actions/recommend|{\"policy\": \"ours\", \"observation\": $observation}"
+  "recommendation (ours + filter)|/v1/actions/recommend|{\"policy\": \"ours\", \"filter\": true, \"observation\": $observation}"
+)
+
+lua_for() {
+  python3 - "$1" "$2" <<'EOF'
+import json, sys
+path, body = sys.argv[1], sys.argv[2]
+print('wrk.method = "POST"')
+print('wrk.path = %s' % json.dumps(path))
+print('wrk.headers["Content-Type"] = "application/json"')
+print('wrk.body = %s' % json.dumps(body))
+EOF
+}
+
+# Counts by status of one route from /metrics: "<2xx> <429> <other>".
+statuses() {
+  curl -s "$url/metrics" | python3 -c '
+import re, sys
+route = sys.argv[1]
+ok = busy = other = 0
+for line in sys.stdin:
+    m = re.match(r"cyclesafe_http_requests_total\{(.*)\} (\S+)", line)
+    if not m: continue
+    labels = dict(re.findall(r"(\w+)=\"([^\"]*)\"", m.group(1)))
+    if labels.get("route") != route: continue
+    n, s = int(float(m.group(2))), labels["status"]
+    if s.startswith("2"): ok += n
+    elif s == "429": busy += n
+    else: other += n
+print(ok, busy, other)' "$1"
+}
+
+rss_mib() { awk '/^VmRSS/ {printf "%.0f", $2 / 1024}' "/proc/$server/status"; }
+hwm_mib() { awk '/^VmHWM/ {printf "%.0f", $2 / 1024}' "/proc/$server/status"; }
+
+cpu=$(awk -F: '/model name/ {gsub(/^ /, "", $2); print $2; exit}' /proc/cpuinfo)
+echo "load test of $url with wrk $(wrk -v 2>&1 | head -n1 | awk '{print $2}') (1 thread), $seconds s per run, on $cpu, $(nproc) vCPUs shared by server and load generator"
+echo "server RSS at start: $(rss_mib) MiB"
+echo
+echo "| endpoint | connections | requests/s | p50 [ms] | p99 [ms] | non-2xx [%] | 429 | other non-2xx | socket errors | server RSS after [MiB] |"
+echo "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+declare -A rate
+for c in $connections; do
+  for s in "${scenarios[@]}"; do
+    IFS='|' read -r name route body <<<"$s"
+    lua_for "$route" "$body" >"$work/s.lua"
+    read -r ok0 busy0 other0 <<<"$(statuses "$route")"
+    wrk -t1 -c"$c" -d"${seconds}s" --timeout 5s --latency -s "$work/s.lua" "$url" >"$work/wrk.out" 2>&1 || true
+    read -r ok1 busy1 other1 <<<"$(statuses "$route")"
+    python3 - "$work/wrk.out" "$name" "$c" $((ok1 - ok0)) $((busy1 - busy0)) $((other1 - other0)) "$(rss_mib)" >"$work/row" <<'EOF'
+import re, sys
+out = open(sys.argv[1]).read()
+name, c, ok, busy, other, rss = sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6]), sys.argv[7]
+def ms(v):
+    n, u = re.match(r"([\d.]+)(us|ms|s)", v).groups()
+    return float(n) * {"us": 1e-3, "ms": 1.0, "s": 1e3}[u]
+rps = float(re.search(r"Requests/sec:\s+([\d.]+)", out).group(1))
+p50 = ms(re.search(r"^\s+50%\s+(\S+)", out, re.M).group(1))
+p99 = ms(re.search(r"^\s+99%\s+(\S+)", out, re.M).group(1))
+sock = re.search(r"Socket errors: (.*)", out)
+sock = sock.group(1).replace(",", "") if sock else "none"
+total = ok + busy + other
+share = 100.0 * (busy + other) / total if total else 0.0
+print(f"| {name} | {c} | {rps:.0f} | {p50:.3f} | {p99:.3f} | {share:.2f} | {busy} | {other} | {sock} | {rss} |")
+print(f"RATE {rps:.0f}")
+EOF
+    grep -v '^RATE' "$work/row"
+    rate["$name/$c"]=$(awk '/^RATE/ {print $2}' "$work/row")
+  done
+done
+echo
+echo "server peak RSS: $(hwm_mib) MiB"
+if [[ " $connections " == *" 32 "* ]]; then
+  base=${rate["single value/32"]}
+  for n in "classification (1 sample)" "recommendation (ours)" "recommendation (ours + filter)"; do
+    r=${rate["$n/32"]}
+    awk -v n="$n" -v r="$r" -v b="$base" 'BEGIN {printf "at 32 connections, %s: %.0f requests/s = %.0f %% of the single value'"'"'s %.0f\n", n, r, 100 * r / b, b}'
+  done
+fi

@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# The API contract, checked against a real server (run by scripts/test.sh):
+#  1. openapi/openapi.json is valid OpenAPI 3.1 (openapi-spec-validator);
+#  2. schemathesis, with every check, a fixed seed and bounded examples per operation, finds
+#     no failure against `cyclesafe serve` on 127.0.0.1 (quick-profile artifacts made here);
+#  3. the Python client generated from the document (openapi-python-client) answers a value,
+#     a batch, a classification, a recommendation and an evaluation job with its Table I.
+# The Python tools are pinned in scripts/requirements-test.txt (installed by scripts/test.sh).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+root=$PWD
+py=.cache/venv/bin
+examples=${CONTRACT_EXAMPLES:-40}
+bin=${CYCLESAFE_BIN:-target/debug/cyclesafe}
+[ -x "$bin" ] || cargo build --locked
+work=$(mktemp -d)
+server=
+cleanup() {
+  if [ -n "$server" ]; then kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true; fi
+  rm -rf "$work"
+}
+trap cleanup EXIT
+
+echo "contract: validating openapi/openapi.json"
+"$py/openapi-spec-validator" openapi/openapi.json
+
+set_args=(--profile quick --set "artifacts.dir=\"$work/artifacts\"" --set "store.path=\"$work/data/store.sqlite\"")
+echo "contract: quick-profile data and artifacts in $work"
+(cd "$work" && "$root/$bin" "${set_args[@]}" data ensure >/dev/null && "$root/$bin" "${set_args[@]}" precompute >/dev/null)
+(cd "$work" && exec "$root/$bin" "${set_args[@]}" serve --bind 127.0.0.1:0 >"$work/serve.out" 2>"$work/serve.log") &
+server=$!
+for _ in $(seq 1 300); do
+  grep -q "listening on" "$work/serve.out" 2>/dev/null && break
+  kill -0 "$server" 2>/dev/null || { cat "$work/serve.log"; echo "contract: the server did not start" >&2; exit 1; }
+  sleep 0.2
+done
+url=$(grep -o 'http://127.0.0.1:[0-9]*' "$work/serve.out" | head -n1)
+[ -n "$url" ] || { echo "contract: no address from the server" >&2; exit 1; }
+echo "contract: server at $url"
+
+echo "contract: schemathesis, all checks, $examples examples per operation, seed 1"
+(cd "$work" && "$root/$py/schemathesis" run "$url/openapi.json" --checks all --max-examples "$examples" --seed 1 \
+  --generation-database none --workers 1 --request-timeout 30 --no-color)
+
+echo "contract: the generated Python client"
+"$py/openapi-python-client" generate --path openapi/openapi.json --output-path "$work/client/cyclesafe_client" \
+  --meta none >"$work/generate.log" 2>&1 || { cat "$work/generate.log"; exit 1; }
+"$py/python" tests/contract/client_test.py "$work/client" "$url"

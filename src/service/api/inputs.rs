@@ -1,0 +1,289 @@
+//! The API's inputs: one type per quantity (a relative state, a comfort sample, an
+//! observation), read from a JSON object only (an array in its place, an unknown or a
+//! repeated key is an error), each number finite and within documented bounds, checked in
+//! one place and answered with 422 naming the field otherwise.
+//!
+//! The bounds are wide (far beyond any grid or any road) and exist so that no endpoint
+//! answers a number it could not compute: `da = 1e39` would otherwise be classified.
+
+use std::fmt;
+
+use serde::de::{self, Deserializer, MapAccess, Visitor};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::nav::env::RawObservation;
+use crate::service::error::ApiError;
+
+/// Bounds of the longitudinal and lateral ranges [m].
+pub const RANGE_BOUND: f64 = 1000.0;
+/// Bound of range rates and speeds [m/s].
+pub const SPEED_BOUND: f64 = 100.0;
+/// Bound of accelerations [m/s^2].
+pub const ACCEL_BOUND: f64 = 50.0;
+/// Bound of the distance to the goal [m].
+pub const GOAL_BOUND: f64 = 100_000.0;
+/// Bound of the yaw angle [rad] (exclusive).
+pub const YAW_BOUND: f64 = 1.6;
+
+/// Reads a JSON object whose values are numbers, by field name: only an object (no array),
+/// no unknown and no repeated key, every field not in `optional` present.
+fn object_of_numbers<'de, D: Deserializer<'de>, const N: usize>(
+    d: D,
+    what: &'static str,
+    fields: &'static [&'static str; N],
+    optional: [bool; N],
+) -> Result<[Option<f64>; N], D::Error> {
+    struct V<const N: usize> {
+        what: &'static str,
+        fields: &'static [&'static str; N],
+        optional: [bool; N],
+    }
+    impl<'de, const N: usize> Visitor<'de> for V<N> {
+        type Value = [Option<f64>; N];
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "{} as an object with fields {}", self.what, self.fields.join(", "))
+        }
+        fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+            let mut out = [None; N];
+            while let Some(key) = map.next_key::<String>()? {
+                let Some(i) = self.fields.iter().position(|f| *f == key) else {
+                    return Err(de::Error::unknown_field(&key, self.fields));
+                };
+                if out[i].is_some() {
+                    return Err(de::Error::custom(format_args!("duplicate field `{key}`")));
+                }
+                out[i] = Some(map.next_value::<f64>()?);
+            }
+            for (i, f) in self.fields.iter().enumerate() {
+                if out[i].is_none() && !self.optional[i] {
+                    return Err(de::Error::missing_field(f));
+                }
+            }
+            Ok(out)
+        }
+    }
+    d.deserialize_map(V { what, fields, optional })
+}
+
+/// An optional non-negative integer that JSON may spell `203` or `203.0` (JSON Schema counts
+/// both as integers).
+pub fn optional_integer<'de, D: Deserializer<'de>>(d: D) -> Result<Option<u64>, D::Error> {
+    let Some(v) = Option::<serde_json::Number>::deserialize(d)? else { return Ok(None) };
+    if let Some(u) = v.as_u64() {
+        return Ok(Some(u));
+    }
+    match v.as_f64() {
+        Some(f) if f >= 0.0 && f.fract() == 0.0 && f < 1.8e19 => Ok(Some(f as u64)),
+        _ => Err(de::Error::custom(format_args!("invalid value: {v}, expected a non-negative integer"))),
+    }
+}
+
+/// `value` finite and in `[lo, hi]`, or 422 naming `field`.
+fn within(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), ApiError> {
+    if value.is_finite() && (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(ApiError::invalid(field, format!("must be a finite number in [{lo}, {hi}], got {value}")))
+    }
+}
+
+/// A relative state.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"dx": 10.0, "dv": -3.0, "dy": 1.5}))]
+pub struct RelativeState {
+    /// Longitudinal range [m], cyclist ahead > 0.
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub dx: f64,
+    /// Range rate [m/s], closing < 0.
+    #[schema(minimum = -100.0, maximum = 100.0)]
+    pub dv: f64,
+    /// Lateral range [m], cyclist to the left > 0.
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub dy: f64,
+}
+
+impl<'de> Deserialize<'de> for RelativeState {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let [dx, dv, dy] = object_of_numbers(d, "a state", &["dx", "dv", "dy"], [false; 3])?;
+        Ok(Self { dx: dx.unwrap_or_default(), dv: dv.unwrap_or_default(), dy: dy.unwrap_or_default() })
+    }
+}
+
+impl RelativeState {
+    /// Checks the bounds; `at` names the state in errors (`state`, `states[3]`).
+    pub fn check(&self, at: &str) -> Result<[f64; 3], ApiError> {
+        within(&format!("{at}.dx"), self.dx, -RANGE_BOUND, RANGE_BOUND)?;
+        within(&format!("{at}.dv"), self.dv, -SPEED_BOUND, SPEED_BOUND)?;
+        within(&format!("{at}.dy"), self.dy, -RANGE_BOUND, RANGE_BOUND)?;
+        Ok([self.dx, self.dv, self.dy])
+    }
+}
+
+/// One state with the cyclist's acceleration.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"dx": 12.0, "dv": -3.0, "dy": 1.5, "da": -0.2}))]
+pub struct ComfortSample {
+    /// Longitudinal range [m].
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub dx: f64,
+    /// Range rate [m/s].
+    #[schema(minimum = -100.0, maximum = 100.0)]
+    pub dv: f64,
+    /// Lateral range [m].
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub dy: f64,
+    /// Cyclist longitudinal acceleration [m/s^2].
+    #[schema(minimum = -50.0, maximum = 50.0)]
+    pub da: f64,
+}
+
+impl<'de> Deserialize<'de> for ComfortSample {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let [dx, dv, dy, da] = object_of_numbers(d, "a comfort sample", &["dx", "dv", "dy", "da"], [false; 4])?;
+        let v = |x: Option<f64>| x.unwrap_or_default();
+        Ok(Self { dx: v(dx), dv: v(dv), dy: v(dy), da: v(da) })
+    }
+}
+
+impl ComfortSample {
+    /// Checks the bounds; `at` names the sample in errors.
+    pub fn check(&self, at: &str) -> Result<[f32; 4], ApiError> {
+        let [dx, dv, dy] = RelativeState { dx: self.dx, dv: self.dv, dy: self.dy }.check(at)?;
+        within(&format!("{at}.da"), self.da, -ACCEL_BOUND, ACCEL_BOUND)?;
+        Ok([dx as f32, dv as f32, dy as f32, self.da as f32])
+    }
+}
+
+/// What the policy sees, in physical units.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}))]
+pub struct Observation {
+    /// Longitudinal range, cyclist ahead > 0 [m].
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub dx: f64,
+    /// Longitudinal relative speed `v_c - v cos(yaw)`, closing < 0 [m/s].
+    #[schema(minimum = -100.0, maximum = 100.0)]
+    pub dv: f64,
+    /// Lateral range, cyclist to the left > 0 [m].
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub dy: f64,
+    /// The vehicle's speed [m/s].
+    #[schema(minimum = 0.0, maximum = 100.0)]
+    pub speed: f64,
+    /// Distance from the vehicle to the left lane line (positive inside the lane) [m].
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub lane_left: f64,
+    /// Distance from the vehicle to the right lane line (positive inside the lane) [m].
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub lane_right: f64,
+    /// Distance along the road to the goal [m].
+    #[schema(minimum = -100000.0, maximum = 100000.0)]
+    pub goal_distance: f64,
+    /// The vehicle's yaw angle to the road [rad] (default 0; strictly within +-1.6). Not a
+    /// network input: the safety filter uses it to tell the cyclist's speed from `dv`.
+    #[schema(minimum = -1.599, maximum = 1.599)]
+    #[serde(default)]
+    pub yaw: f64,
+}
+
+const OBSERVATION_FIELDS: [&str; 8] = ["dx", "dv", "dy", "speed", "lane_left", "lane_right", "goal_distance", "yaw"];
+
+impl<'de> Deserialize<'de> for Observation {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let mut optional = [false; 8];
+        optional[7] = true;
+        let v = object_of_numbers(d, "an observation", &OBSERVATION_FIELDS, optional)?.map(Option::unwrap_or_default);
+        Ok(Self {
+            dx: v[0],
+            dv: v[1],
+            dy: v[2],
+            speed: v[3],
+            lane_left: v[4],
+            lane_right: v[5],
+            goal_distance: v[6],
+            yaw: v[7],
+        })
+    }
+}
+
+impl Observation {
+    /// Checks the bounds; `at` names the observation in errors.
+    pub fn check(&self, at: &str) -> Result<RawObservation, ApiError> {
+        let [dx, dv, dy] = RelativeState { dx: self.dx, dv: self.dv, dy: self.dy }.check(at)?;
+        within(&format!("{at}.speed"), self.speed, 0.0, SPEED_BOUND)?;
+        within(&format!("{at}.lane_left"), self.lane_left, -RANGE_BOUND, RANGE_BOUND)?;
+        within(&format!("{at}.lane_right"), self.lane_right, -RANGE_BOUND, RANGE_BOUND)?;
+        within(&format!("{at}.goal_distance"), self.goal_distance, -GOAL_BOUND, GOAL_BOUND)?;
+        if !(self.yaw.is_finite() && self.yaw.abs() < YAW_BOUND) {
+            return Err(ApiError::invalid(
+                &format!("{at}.yaw"),
+                format!("must be an angle in (-{YAW_BOUND}, {YAW_BOUND}) rad"),
+            ));
+        }
+        Ok(RawObservation {
+            dx,
+            dv,
+            dy,
+            speed: self.speed,
+            lane_left: self.lane_left,
+            lane_right: self.lane_right,
+            goal_distance: self.goal_distance,
+            yaw: self.yaw,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_objects_with_the_known_fields_each_once() {
+        let ok: RelativeState = serde_json::from_str(r#"{"dx": 1, "dv": -2.5, "dy": 0}"#).unwrap();
+        assert_eq!(ok, RelativeState { dx: 1.0, dv: -2.5, dy: 0.0 });
+        for (bad, says) in [
+            ("[10, -3, 1.5]", "object"),
+            (r#"{"dx": 1, "dv": 2}"#, "missing field `dy`"),
+            (r#"{"dx": 1, "dv": 2, "dy": 3, "dz": 4}"#, "unknown field `dz`"),
+            (r#"{"dx": 1, "dx": 1, "dv": 2, "dy": 3}"#, "duplicate field `dx`"),
+            (r#"{"dx": "1", "dv": 2, "dy": 3}"#, "invalid type"),
+        ] {
+            let err = serde_json::from_str::<RelativeState>(bad).unwrap_err().to_string();
+            assert!(err.contains(says), "{bad}: {err}");
+        }
+        let o: Observation = serde_json::from_str(
+            r#"{"dx": 1, "dv": 2, "dy": 3, "speed": 4, "lane_left": 5, "lane_right": 6, "goal_distance": 7}"#,
+        )
+        .unwrap();
+        assert_eq!(o.yaw, 0.0, "yaw is optional");
+    }
+
+    #[test]
+    fn bounds_name_the_field() {
+        let s = ComfortSample { dx: 1.0, dv: -5.0, dy: 0.2, da: 1e39 };
+        let err = s.check("samples[0]").unwrap_err();
+        assert_eq!(err.body.field.as_deref(), Some("samples[0].da"));
+        assert!(RelativeState { dx: 1e300, dv: 0.0, dy: 0.0 }.check("state").is_err());
+        assert!(RelativeState { dx: 1000.0, dv: -100.0, dy: -1000.0 }.check("state").is_ok());
+        let mut o = Observation {
+            dx: 1.0,
+            dv: 0.0,
+            dy: 0.0,
+            speed: 10.0,
+            lane_left: 1.0,
+            lane_right: 1.0,
+            goal_distance: 50.0,
+            yaw: 0.0,
+        };
+        assert!(o.check("observation").is_ok());
+        o.speed = -1.0;
+        assert_eq!(o.check("observation").unwrap_err().body.field.as_deref(), Some("observation.speed"));
+        o.speed = 1.0;
+        o.yaw = 1.6;
+        assert_eq!(o.check("observations[2]").unwrap_err().body.field.as_deref(), Some("observations[2].yaw"));
+    }
+}
