@@ -25,6 +25,8 @@ WORKDIR /var/lib/cyclesafe
 # Events and artifacts built into the image (synthetic data); mount volumes on
 # /var/lib/cyclesafe/data and /var/lib/cyclesafe/artifacts to replace them.
 RUN cyclesafe data ensure && cyclesafe precompute
+# A non-loopback bind needs a token: `docker run -e CYCLESAFE_TOKEN=... IMAGE` (without one
+# `serve` refuses to start and says so; CYCLESAFE_ALLOW_UNAUTHENTICATED=true serves it open).
 ENV CYCLESAFE_BIND=0.0.0.0:8080
 EXPOSE 8080
 HEALTHCHECK --interval=30s --timeout=3s CMD curl -fsS http://127.0.0.1:8080/healthz || exit 1

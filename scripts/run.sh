@@ -13,7 +13,7 @@ bin=target/release/cyclesafe
 "$bin" "$@" data ensure
 "$bin" "$@" data stats
 "$bin" "$@" precompute
-"$bin" "$@" plot value-slice --dy 1.5
+"$bin" "$@" plot value-slice
 "$bin" "$@" plot comfort-errors
 "$bin" "$@" evaluate
 "$bin" "$@" plot event

@@ -11,6 +11,13 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::data::{DataConfig, TransversalSign};
+use crate::reach::ValueFunctionName;
+pub use crate::reach::grid::Axis;
+pub use crate::reach::sets::{InputBox, Interval, Region};
+pub use crate::reach::solver::SpatialScheme;
+pub use crate::reach::time::TimeScheme;
+
 /// The built-in defaults (the single home of the model's numbers).
 pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
 /// The `quick` profile: a coarse grid and tiny budgets for tests and smoke runs.
@@ -18,34 +25,6 @@ pub const QUICK_TOML: &str = include_str!("../config/quick.toml");
 
 /// Names of the built-in profiles, for error messages and `--help`.
 pub const PROFILES: &[&str] = &["default", "quick"];
-
-/// A closed interval `[lo, hi]`, written in TOML as a two-element array.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(from = "[f64; 2]", into = "[f64; 2]")]
-pub struct Range {
-    /// Lower end.
-    pub lo: f64,
-    /// Upper end.
-    pub hi: f64,
-}
-
-impl From<[f64; 2]> for Range {
-    fn from([lo, hi]: [f64; 2]) -> Self {
-        Self { lo, hi }
-    }
-}
-
-impl From<Range> for [f64; 2] {
-    fn from(r: Range) -> Self {
-        [r.lo, r.hi]
-    }
-}
-
-impl fmt::Display for Range {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "[{}, {}]", self.lo, self.hi)
-    }
-}
 
 /// The whole configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -116,45 +95,11 @@ pub struct DynamicsConfig {
     /// Radius `r` of the collision disc [m].
     pub collision_radius: f64,
     /// The vehicle's control box.
-    pub vehicle: InputBoxConfig,
+    pub vehicle: InputBox,
     /// The comfortable cyclist's disturbance box.
-    pub cyclist_nominal: InputBoxConfig,
+    pub cyclist_nominal: InputBox,
     /// The startled cyclist's disturbance box.
-    pub cyclist_startled: InputBoxConfig,
-}
-
-/// A box of longitudinal accelerations and lateral velocities.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct InputBoxConfig {
-    /// Longitudinal acceleration bounds [m/s^2].
-    pub accel: Range,
-    /// Lateral velocity bounds [m/s].
-    pub lateral_velocity: Range,
-}
-
-/// Spatial derivative approximation.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum SpatialScheme {
-    /// First-order upwind differences.
-    Upwind1,
-    /// Second-order essentially non-oscillatory.
-    Eno2,
-    /// Fifth-order weighted essentially non-oscillatory.
-    Weno5,
-}
-
-/// Explicit time integrator.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum TimeScheme {
-    /// Forward Euler (first order).
-    Euler,
-    /// Total-variation-diminishing Runge-Kutta, second order (Heun).
-    TvdRk2,
-    /// Total-variation-diminishing Runge-Kutta, third order (Shu-Osher).
-    TvdRk3,
+    pub cyclist_startled: InputBox,
 }
 
 /// Solver settings and the grid.
@@ -173,28 +118,16 @@ pub struct ReachabilityConfig {
     pub grid: GridConfig,
 }
 
-/// One grid axis: `nodes` equally spaced nodes from `min` to `max`, both included.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AxisConfig {
-    /// First node.
-    pub min: f64,
-    /// Last node.
-    pub max: f64,
-    /// Number of nodes.
-    pub nodes: usize,
-}
-
 /// The 3-D state grid `(dx, dv, dy)`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GridConfig {
     /// Longitudinal range axis [m].
-    pub dx: AxisConfig,
+    pub dx: Axis,
     /// Range-rate axis [m/s].
-    pub dv: AxisConfig,
+    pub dv: Axis,
     /// Lateral range axis [m].
-    pub dy: AxisConfig,
+    pub dy: Axis,
 }
 
 /// Source of the comfort map.
@@ -209,21 +142,6 @@ pub enum ComfortMapSource {
     Learned,
 }
 
-/// An axis-aligned region of the state space; an axis left out is unbounded.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RegionConfig {
-    /// Bounds on dx [m].
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dx: Option<Range>,
-    /// Bounds on dv [m/s].
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dv: Option<Range>,
-    /// Bounds on dy [m].
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dy: Option<Range>,
-}
-
 /// The comfort map.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -233,9 +151,9 @@ pub struct ComfortConfig {
     /// Cyclist accelerations sampled per node for the learned map.
     pub da_samples: usize,
     /// The interaction zone: only here can the learned map startle the cyclist.
-    pub zone: RegionConfig,
+    pub zone: Region,
     /// Regions where the cyclist is uncomfortable (used when `map = "boxes"`).
-    pub discomfort_boxes: Vec<RegionConfig>,
+    pub discomfort_boxes: Vec<Region>,
     /// The model's inputs, computed from `(dx, dv, dy, da)`.
     pub features: Vec<crate::comfort::Feature>,
     /// Train on the data and its mirror image in `dy`, and score a state as the mean of its
@@ -286,47 +204,13 @@ pub struct AugmentationConfig {
     /// Synthetic states per observed closing state.
     pub copies: usize,
     /// Range of the factor on the time to collision.
-    pub ttc_scale: Range,
+    pub ttc_scale: Interval,
     /// Range of the synthetic cyclist acceleration [m/s^2].
-    pub accel: Range,
+    pub accel: Interval,
     /// Seed of the synthetic states (of the training split; the validation and test splits
     /// use the next two), apart from the networks' seeds so that every detector sees the
     /// same states.
     pub seed: u64,
-}
-
-/// Sign convention of SPMD's `Transversal` column.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum TransversalSign {
-    /// Positive to the right (Mobileye's native frame).
-    RightPositive,
-    /// Positive to the left (the model's frame).
-    LeftPositive,
-}
-
-/// Event extraction and filters.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DataConfig {
-    /// Drop events whose maximum longitudinal range exceeds this [m].
-    pub max_range: f64,
-    /// Drop events shorter than this [s].
-    pub min_duration: f64,
-    /// Split a track at time gaps longer than this [s].
-    pub track_gap: f64,
-    /// Sign of `Transversal`.
-    pub transversal_sign: TransversalSign,
-    /// Margin beyond the right lane line [m].
-    pub right_side_margin: f64,
-    /// Savitzky-Golay window for derived accelerations [s].
-    pub smoothing_window: f64,
-    /// Lane lines of at least this quality (0-3) are used.
-    pub usable_lane_quality: u8,
-    /// Seed of the train / validation / test assignment.
-    pub split_seed: u64,
-    /// Fraction of the non-test kept events assigned to validation.
-    pub validation_fraction: f64,
 }
 
 /// The SQLite store.
@@ -464,26 +348,6 @@ pub struct DqnConfig {
     pub seeds: usize,
 }
 
-/// Which value function scores a trajectory.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
-#[serde(rename_all = "kebab-case")]
-pub enum ValueFunctionName {
-    /// With the nominal disturbance everywhere (Fisac '19).
-    Nominal,
-    /// With the comfort-aware disturbance (the paper's framework).
-    Comfort,
-}
-
-impl ValueFunctionName {
-    /// The name used in file names and APIs.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Nominal => "nominal",
-            Self::Comfort => "comfort",
-        }
-    }
-}
-
 /// Evaluation settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -495,7 +359,7 @@ pub struct EvaluationConfig {
     pub scored_by: ValueFunctionName,
     /// The vehicle is alongside the cyclist while `dx` lies in this range [m] (the range is
     /// measured from the vehicle's front: from its rear to just ahead of it).
-    pub alongside: Range,
+    pub alongside: Interval,
     /// Centre-to-centre lateral range minus edge-to-edge clearance: half the car's and half
     /// the bicycle's width [m].
     pub width_offset: f64,
@@ -735,11 +599,7 @@ impl Config {
         if !(1..=64).contains(&c.da_samples) {
             return Err(invalid("comfort.da_samples", c.da_samples, "must be in [1, 64]"));
         }
-        for (axis, range) in [("dx", c.zone.dx), ("dv", c.zone.dv), ("dy", c.zone.dy)] {
-            if let Some(range) = range {
-                ordered(&format!("comfort.zone.{axis}"), range)?;
-            }
-        }
+        region_ordered("comfort.zone", &c.zone)?;
         let mut seen = std::collections::HashSet::new();
         if c.features.is_empty() || c.features.len() > 16 || !c.features.iter().all(|f| seen.insert(*f)) {
             return Err(invalid(
@@ -782,11 +642,7 @@ impl Config {
             return Err(invalid("comfort.augmentation.accel", aug.accel, "needs lo < hi"));
         }
         for (i, b) in c.discomfort_boxes.iter().enumerate() {
-            for (axis, range) in [("dx", b.dx), ("dv", b.dv), ("dy", b.dy)] {
-                if let Some(range) = range {
-                    ordered(&format!("comfort.discomfort_boxes[{i}].{axis}"), range)?;
-                }
-            }
+            region_ordered(&format!("comfort.discomfort_boxes[{i}]"), b)?;
         }
         let data = &self.data;
         positive("data.max_range", data.max_range)?;
@@ -939,7 +795,16 @@ fn non_negative(key: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(invalid(key, v, "must be a finite number >= 0")) }
 }
 
-fn ordered(key: &str, r: Range) -> Result<(), ConfigError> {
+fn region_ordered(key: &str, r: &Region) -> Result<(), ConfigError> {
+    for (axis, range) in crate::reach::sets::REGION_AXES.iter().zip(r.bounds) {
+        if let Some(range) = range {
+            ordered(&format!("{key}.{axis}"), range)?;
+        }
+    }
+    Ok(())
+}
+
+fn ordered(key: &str, r: Interval) -> Result<(), ConfigError> {
     if r.lo.is_finite() && r.hi.is_finite() && r.lo <= r.hi {
         Ok(())
     } else {
@@ -954,8 +819,8 @@ mod tests {
     #[test]
     fn defaults_are_the_numbers_of_model_md() {
         let c = Config::defaults();
-        assert_eq!(c.dynamics.vehicle.accel, Range { lo: -4.0, hi: 2.0 });
-        assert_eq!(c.dynamics.cyclist_startled.lateral_velocity, Range { lo: -1.2, hi: 1.2 });
+        assert_eq!(c.dynamics.vehicle.accel, Interval { lo: -4.0, hi: 2.0 });
+        assert_eq!(c.dynamics.cyclist_startled.lateral_velocity, Interval { lo: -1.2, hi: 1.2 });
         assert_eq!(c.reachability.grid.dx.nodes, 121);
         assert_eq!(
             (c.reachability.grid.dv.min, c.reachability.grid.dv.max, c.reachability.grid.dv.nodes),
@@ -964,10 +829,7 @@ mod tests {
         assert_eq!(c.reachability.grid.dy.nodes, 33);
         // The interaction zone |dx| <= 10 m, |dy| <= 2.5 m.
         let zone = c.comfort.zone;
-        assert_eq!(
-            (zone.dx, zone.dv, zone.dy),
-            (Some(Range { lo: -10.0, hi: 10.0 }), None, Some(Range { lo: -2.5, hi: 2.5 }))
-        );
+        assert_eq!(zone.bounds, [Some(Interval { lo: -10.0, hi: 10.0 }), None, Some(Interval { lo: -2.5, hi: 2.5 })]);
         assert_eq!(c.reachability.cfl, 0.75);
         assert_eq!(c.reachability.horizon, 3.0);
         assert_eq!(c.evaluation.test_events, 60);

@@ -16,6 +16,7 @@
 //! - [`service`]: the HTTP service.
 //! - [`cli`]: the command-line interface.
 
+pub mod app;
 pub mod artifact;
 pub mod cli;
 pub mod comfort;

@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use cyclesafe::artifact::{self, ArtifactError};
-use cyclesafe::config::{Config, ValueFunctionName};
-use cyclesafe::reach::ReachProblem;
+use cyclesafe::config::Config;
+use cyclesafe::reach::ValueFunctionName;
 
 fn quick_in(dir: &Path, extra: &[&str]) -> Config {
     let mut o = vec![format!("artifacts.dir={:?}", dir.display().to_string())];
@@ -15,7 +15,7 @@ fn quick_in(dir: &Path, extra: &[&str]) -> Config {
 }
 
 fn write_nominal(config: &Config) -> artifact::ValueFunctionMeta {
-    let problem = ReachProblem::from_config(config);
+    let problem = cyclesafe::app::reach_problem(config);
     let solution = problem.solve(&problem.nominal_game(), |_| ControlFlow::Continue(())).expect("solves");
     artifact::write_value_function(
         config.artifacts_dir(),

@@ -14,7 +14,7 @@ use cyclesafe::config::Config;
 use cyclesafe::data::event::CyclistEvent;
 use cyclesafe::data::{spmd, synthetic};
 use cyclesafe::onnx::OnnxMlp;
-use cyclesafe::reach::{DisturbanceField, ReachProblem, ValueFunction};
+use cyclesafe::reach::{DisturbanceField, ValueFunction};
 use ndarray::Array2;
 
 struct Fixture {
@@ -46,7 +46,7 @@ fn train(config: Config) -> Fixture {
     let n = kept.len();
     let (train, rest) = kept.split_at(n * 6 / 10);
     let (val, test) = rest.split_at(rest.len() / 2);
-    let problem = ReachProblem::from_config(&config);
+    let problem = cyclesafe::app::reach_problem(&config);
     let values = problem.solve(&problem.nominal_game(), |_| ControlFlow::Continue(())).unwrap().values;
     let nominal = problem.value_function(values);
     let trained = train_comfort(&config, &nominal, train, val, test, |_, _, _| {}).unwrap();
@@ -186,9 +186,9 @@ fn reference_detectors_are_reported_on_observed_and_synthetic_states() {
 fn comfort_map_startles_only_in_the_zone_symmetrically_and_enlarges_the_unsafe_set() {
     // The raw features' model: symmetric only because its scores are symmetrised.
     let f = raw_fixture();
-    let problem = ReachProblem::from_config(&f.config);
+    let problem = cyclesafe::app::reach_problem(&f.config);
     let model = ComfortModel::new(&f.trained.onnx, f.trained.inputs.clone(), f.trained.threshold).unwrap();
-    let zone = problem.comfort_zone(&f.config);
+    let zone = f.config.comfort.zone;
     let field = model.comfort_field(&problem.grid, problem.nominal, problem.startled, 5, &zone).unwrap();
     let startled = field.non_first_fraction();
     assert!(startled > 0.0 && startled < 1.0, "startled fraction {startled}");

@@ -5,12 +5,13 @@
 
 use std::ops::ControlFlow;
 
-use cyclesafe::config::{Config, ValueFunctionName};
+use cyclesafe::config::Config;
 use cyclesafe::eval::{EvalInputs, EvalPolicy, PassSettings, evaluate};
 use cyclesafe::nav::env::{AvState, Road};
 use cyclesafe::nav::{Episode, NavSettings, PolicyId, PolicyName, QFunction, SafetyFilter, Scenario};
+use cyclesafe::reach::ValueFunctionName;
 use cyclesafe::reach::grid::{Axis, Grid};
-use cyclesafe::reach::{ReachProblem, ValueFunction, ValueRule};
+use cyclesafe::reach::{ValueFunction, ValueRule};
 use ndarray::{Array2, ArrayView2};
 
 /// A value function on a grid far smaller than the episodes: most of their states are off it.
@@ -82,7 +83,7 @@ fn reward_filter_and_evaluation_use_the_value_functions_rule() {
     assert!(off_grid_steps > 10, "the episode runs off the grid ({off_grid_steps} steps)");
 
     // The filter: its predicted value is `at` of its predicted state.
-    let vehicle = ReachProblem::from_config(&config).vehicle;
+    let vehicle = config.dynamics.vehicle;
     let filter = SafetyFilter::new(&vf, vehicle, 0.5, nav.dt, nav.max_speed);
     let ep = Episode::new(&scenario, &nav, &vf);
     let obs = ep.raw_observation();

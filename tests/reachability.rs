@@ -33,7 +33,7 @@ fn longitudinal_errors(n_dx: usize, n_dv: usize, scheme: &str) -> (f64, f64) {
         "dynamics.cyclist_nominal.lateral_velocity=[0.0, 0.0]",
         &format!("reachability.spatial_scheme=\"{scheme}\""),
     ]);
-    let problem = ReachProblem::from_config(&c);
+    let problem = cyclesafe::app::reach_problem(&c);
     let values = solve(&problem, None);
     let d = &c.dynamics;
     let exact = LongitudinalGame {
@@ -97,7 +97,7 @@ fn lower_order_schemes_also_converge_and_weno5_is_most_accurate() {
 #[test]
 fn value_never_exceeds_the_target() {
     let c = config(&[]);
-    let problem = ReachProblem::from_config(&c);
+    let problem = cyclesafe::app::reach_problem(&c);
     let values = solve(&problem, None);
     Zip::from(&values).and(&problem.target).for_each(|&v, &g| assert!(v <= g, "{v} > {g}"));
     // The collision disc itself is unsafe.
@@ -126,7 +126,7 @@ fn default_grid(overrides: &[&str]) -> ReachProblem {
     for (name, a) in [("dx", d.dx), ("dv", d.dv), ("dy", d.dy)] {
         o.push(format!("reachability.grid.{name}={{ min = {:?}, max = {:?}, nodes = {} }}", a.min, a.max, a.nodes));
     }
-    ReachProblem::from_config(&Config::load(Some("quick"), None, &o).expect("valid"))
+    cyclesafe::app::reach_problem(&Config::load(Some("quick"), None, &o).expect("valid"))
 }
 
 #[test]
@@ -149,7 +149,7 @@ fn unsafe_set_grows_with_the_disturbance_box() {
     assert_unsafe_inclusion(&nominal, &startled, 0.05, "nominal -> startled box");
     // A discomfort region in between.
     let c = config(&["comfort.map=\"boxes\"", "comfort.discomfort_boxes=[{ dx = [-8.0, 8.0], dy = [-2.0, 2.0] }]"]);
-    let field = problem.configured_comfort_field(&c).expect("boxes configured");
+    let field = cyclesafe::app::configured_comfort_field(&c, &problem).expect("boxes configured");
     let comfort = solve(&problem, Some(field));
     assert_unsafe_inclusion(&nominal, &comfort, 0.05, "nominal -> comfort boxes");
     assert_unsafe_inclusion(&comfort, &startled, 0.05, "comfort boxes -> startled everywhere");
@@ -158,7 +158,7 @@ fn unsafe_set_grows_with_the_disturbance_box() {
 #[test]
 fn startled_everywhere_per_node_equals_startled_as_nominal() {
     let c = config(&[]);
-    let problem = ReachProblem::from_config(&c);
+    let problem = cyclesafe::app::reach_problem(&c);
     let everywhere = DisturbanceField::from_regions(
         &problem.grid,
         problem.nominal,
@@ -170,14 +170,14 @@ fn startled_everywhere_per_node_equals_startled_as_nominal() {
         "dynamics.cyclist_nominal.accel=[-5.0, 1.5]",
         "dynamics.cyclist_nominal.lateral_velocity=[-1.2, 1.2]",
     ]);
-    let as_nominal = solve(&ReachProblem::from_config(&c2), None);
+    let as_nominal = solve(&cyclesafe::app::reach_problem(&c2), None);
     let diff = Zip::from(&per_node).and(&as_nominal).fold(0.0f32, |m, &a, &b| m.max((a - b).abs()));
     assert!(diff <= 1e-6, "max difference {diff}");
 }
 
 #[test]
 fn default_problem_is_symmetric_in_lateral_range() {
-    let problem = ReachProblem::from_config(&config(&[]));
+    let problem = cyclesafe::app::reach_problem(&config(&[]));
     let values = solve(&problem, None);
     let mut mirrored = values.clone();
     mirrored.invert_axis(Axis(2));
@@ -188,7 +188,7 @@ fn default_problem_is_symmetric_in_lateral_range() {
 #[test]
 fn queries_interpolate_the_solution_and_report_outside() {
     let c = config(&[]);
-    let problem = ReachProblem::from_config(&c);
+    let problem = cyclesafe::app::reach_problem(&c);
     let vf = problem.value_function(solve(&problem, None));
     let node = problem.grid.state([10, 5, 4]);
     assert_eq!(vf.value(node), Some(f64::from(vf.values()[[10, 5, 4]])));
@@ -210,7 +210,7 @@ fn queries_interpolate_the_solution_and_report_outside() {
 
 #[test]
 fn cancelled_solve_says_where_it_stopped() {
-    let problem = ReachProblem::from_config(&config(&[]));
+    let problem = cyclesafe::app::reach_problem(&config(&[]));
     let err = problem
         .solve(
             &problem.nominal_game(),
@@ -239,9 +239,9 @@ fn a_discomfort_zone_adds_unsafe_states_near_it_and_none_far_away() {
         // Close to the cyclist, the vehicle behind it and slower than it.
         "comfort.discomfort_boxes=[{ dx = [1.0, 5.0], dv = [-1.0, 3.0], dy = [-1.0, 1.0] }]",
     ]);
-    let problem = ReachProblem::from_config(&c);
+    let problem = cyclesafe::app::reach_problem(&c);
     let nominal = solve(&problem, None);
-    let comfort = solve(&problem, problem.configured_comfort_field(&c));
+    let comfort = solve(&problem, cyclesafe::app::configured_comfort_field(&c, &problem));
     let grid = problem.grid;
     let (dx_zone, dy_zone) = ((1.0, 5.0), 1.0);
     let dx_reach = 6.0 + 5.0 * 1.0 + 2.5;

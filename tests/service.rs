@@ -11,6 +11,7 @@ use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use cyclesafe::config::Config;
 use cyclesafe::service::{self, state::AppState};
+use cyclesafe::store::jobs::{JobSpec, JobState};
 use serde_json::{Value, json};
 use tower::ServiceExt;
 
@@ -90,7 +91,7 @@ async fn safety_values_single_batch_and_outside() {
     // Off the grid: the value function's one rule, saying so.
     let c = config();
     let (vf, _) =
-        cyclesafe::artifact::load_value_function(c.artifacts_dir(), cyclesafe::config::ValueFunctionName::Nominal, &c)
+        cyclesafe::artifact::load_value_function(c.artifacts_dir(), cyclesafe::reach::ValueFunctionName::Nominal, &c)
             .unwrap();
     for state in [[100.0, 0.0, 0.0], [6.0, -30.0, 0.3], [-2.0, 3.0, -7.5]] {
         let body = json!({"state": {"dx": state[0], "dv": state[1], "dy": state[2]}}).to_string();
@@ -333,9 +334,9 @@ fn an_interrupted_evaluation_job_runs_after_a_real_restart_and_its_result_surviv
     // What a killed server leaves behind: an evaluation job marked processing.
     let id = tokio::runtime::Runtime::new().unwrap().block_on(async {
         let store = cyclesafe::store::Store::open(&dir.path().join("s.sqlite")).await.unwrap();
-        let id = cyclesafe::store::jobs::create(&store, "evaluate", &json!({"scored_by": null})).await.unwrap();
+        let id = cyclesafe::store::jobs::create(&store, &JobSpec::Evaluate { scored_by: None }).await.unwrap();
         let claimed = cyclesafe::store::jobs::claim_next(&store).await.unwrap().unwrap();
-        assert_eq!(claimed.status, "processing");
+        assert_eq!(claimed.state, JobState::Processing);
         store.close().await;
         id
     });
@@ -457,10 +458,10 @@ async fn a_job_left_processing_by_a_dead_process_runs_again_after_restart() {
     let tables = store_dir.path().join("tables");
     cyclesafe::data::synthetic::generate(&tables, 12, 4, |_| {}).unwrap();
     // What a crash leaves behind: a job marked processing that nobody runs.
-    let params = json!({"dir": tables});
-    let id = cyclesafe::store::jobs::create(&state.store, "import-spmd", &params).await.unwrap();
+    let spec = JobSpec::ImportSpmd { dir: tables.display().to_string() };
+    let id = cyclesafe::store::jobs::create(&state.store, &spec).await.unwrap();
     let claimed = cyclesafe::store::jobs::claim_next(&state.store).await.unwrap().unwrap();
-    assert_eq!((claimed.id.as_str(), claimed.status.as_str()), (id.as_str(), "processing"));
+    assert_eq!((claimed.id.as_str(), claimed.state), (id.as_str(), JobState::Processing));
     // The next start queues it again and runs it.
     let state = Arc::new(state);
     let runner = service::start_background(state.clone());

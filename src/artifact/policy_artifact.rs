@@ -9,12 +9,13 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use super::value_artifact::{ArtifactError, config_json, differences, io_error, mismatch, write_atomically};
-use crate::config::{Config, ValueFunctionName};
+use crate::config::Config;
 use crate::nav::actions::Action;
 use crate::nav::dqn::{CurvePoint, TrainingSummary};
 use crate::nav::env::{OBSERVATION, OBSERVATION_SCALE};
 use crate::nav::{ActionSet, PolicyId, PolicyName};
 use crate::onnx::OnnxMlp;
+use crate::reach::ValueFunctionName;
 
 /// Sidecar format version (3: one artifact per seed; older policies are retrained).
 pub const POLICY_FORMAT_VERSION: u32 = 3;

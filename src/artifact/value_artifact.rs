@@ -12,7 +12,8 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::comfort::ComfortMapReport;
-use crate::config::{Config, ValueFunctionName};
+use crate::config::Config;
+use crate::reach::ValueFunctionName;
 use crate::reach::grid::{AXIS_NAMES, Grid};
 use crate::reach::{Solution, ValueFunction};
 

@@ -6,8 +6,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Subcommand;
 
-use crate::config::{AxisConfig, ComfortMapSource, Config, RegionConfig};
-use crate::reach::ReachProblem;
+use crate::config::{Axis, ComfortMapSource, Config, Interval, Region};
 
 /// Benchmarks.
 #[derive(Debug, Subcommand)]
@@ -92,11 +91,11 @@ fn grid_for(name: &str, base: &Config) -> Result<Config> {
         }
         "reference" => {
             *g = Config::defaults().reachability.grid;
-            g.dv = AxisConfig { min: -10.0, max: 10.0, nodes: 81 };
+            g.dv = Axis { min: -10.0, max: 10.0, nodes: 81 };
         }
         "large" => {
             let d = Config::defaults().reachability.grid;
-            let refine = |a: AxisConfig| AxisConfig { nodes: 2 * a.nodes - 1, ..a };
+            let refine = |a: Axis| Axis { nodes: 2 * a.nodes - 1, ..a };
             (g.dx, g.dv, g.dy) = (refine(d.dx), refine(d.dv), refine(d.dy));
         }
         other => anyhow::bail!("unknown grid `{other}`; use default, reference or large"),
@@ -143,11 +142,12 @@ pub fn run(config: &Config, cmd: &BenchCommand) -> Result<()> {
                 if *per_node && c.comfort.map == ComfortMapSource::None {
                     c.comfort.map = ComfortMapSource::Boxes;
                     c.comfort.discomfort_boxes =
-                        vec![RegionConfig { dx: Some([-8.0, 8.0].into()), dv: None, dy: Some([-2.0, 2.0].into()) }];
+                        vec![Region { bounds: [Some(Interval::new(-8.0, 8.0)), None, Some(Interval::new(-2.0, 2.0))] }];
                 }
-                let problem = ReachProblem::from_config(&c);
+                let problem = crate::app::reach_problem(&c);
                 let game = if *per_node {
-                    problem.game(problem.configured_comfort_field(&c).context("no comfort map configured")?)
+                    problem
+                        .game(crate::app::configured_comfort_field(&c, &problem).context("no comfort map configured")?)
                 } else {
                     problem.nominal_game()
                 };
@@ -286,7 +286,7 @@ fn bench_policy(config: &Config, steps: usize, batches: &[usize], seconds: f64) 
 
     use crate::nav::dqn::{TrainingInput, train};
     use crate::nav::{Episode, NavSettings, OBSERVATION, QFunction};
-    let (nominal, _) = super::evaluate::load_values(config)?;
+    let nominal = crate::app::ValueFunctions::load(config)?.nominal.value;
     let splits = super::comfort_step::load_splits(config)?;
     let nav = NavSettings::from_config(config);
     let train_set = super::policy_step::scenarios(&splits[0], &nav);

@@ -11,11 +11,12 @@ use serde_json::json;
 
 use crate::artifact;
 use crate::comfort::dataset::{DangerShare, danger_share};
-use crate::config::{Config, ValueFunctionName};
+use crate::config::Config;
 use crate::data::spmd::{self, ImportReport, TableKind};
 use crate::data::synthetic;
-use crate::reach::{ReachProblem, ValueFunction};
-use crate::store::events::{self, ImportOutcome, NewDataset, SplitSettings};
+use crate::reach::ValueFunction;
+use crate::reach::ValueFunctionName;
+use crate::store::events::{self, ImportOutcome, NewDataset};
 use crate::store::{Store, stats};
 
 /// Event data.
@@ -181,7 +182,7 @@ async fn import(
         p.extend(e.clone());
     }
     let dataset = NewDataset::from_report(source, dir, &report, parameters);
-    let split = SplitSettings::from_config(config);
+    let split = crate::app::split_settings(config);
     let outcome = events::import(store, &dataset, &found, split).await?;
     print_report(dir, &report, &outcome, read_secs, started.elapsed().as_secs_f64());
     Ok((report, outcome))
@@ -231,7 +232,7 @@ fn nominal_value(config: &Config) -> Result<(ValueFunction, &'static str)> {
     match artifact::load_value_function(config.artifacts_dir(), ValueFunctionName::Nominal, config) {
         Ok((vf, _)) => Ok((vf, "the nominal artifact")),
         Err(_) => {
-            let problem = ReachProblem::from_config(config);
+            let problem = crate::app::reach_problem(config);
             let solution = problem.solve(&problem.nominal_game(), |_| std::ops::ControlFlow::Continue(()))?;
             Ok((problem.value_function(solution.values), "nominal value function solved now: no up-to-date artifact"))
         }

@@ -8,12 +8,10 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::comfort_step::{fingerprint, load_splits};
-use super::policy_step::{load_policies, scenarios};
-use crate::artifact::{self};
-use crate::config::{ComfortMapSource, Config, ValueFunctionName};
-use crate::eval::{EvalInputs, PassSettings, TableSettings, evaluate_with_table, yardsticks};
-use crate::nav::{NavSettings, PolicyId, QFunction};
-use crate::reach::{ReachProblem, ValueFunction};
+use super::policy_step::load_policies;
+use crate::app::{ValueFunctions, evaluate_test_events};
+use crate::config::Config;
+use crate::nav::NavSettings;
 use crate::store::Store;
 use crate::store::evaluations;
 
@@ -33,17 +31,6 @@ pub struct EvaluateArgs {
 
 fn block_on<T>(f: impl std::future::Future<Output = Result<T>>) -> Result<T> {
     tokio::runtime::Builder::new_current_thread().enable_all().build()?.block_on(f)
-}
-
-/// The value functions of the configuration: nominal, and comfort when configured.
-pub(crate) fn load_values(config: &Config) -> Result<(ValueFunction, Option<ValueFunction>)> {
-    let dir = config.artifacts_dir();
-    let nominal = artifact::load_value_function(dir, ValueFunctionName::Nominal, config)?.0;
-    let comfort = match config.comfort.map {
-        ComfortMapSource::None => None,
-        _ => Some(artifact::load_value_function(dir, ValueFunctionName::Comfort, config)?.0),
-    };
-    Ok((nominal, comfort))
 }
 
 /// Runs `cyclesafe evaluate`.
@@ -71,50 +58,24 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
         return Ok(());
     }
     let started = Instant::now();
-    let (nominal, comfort) = load_values(config)?;
+    let values = ValueFunctions::load(config)?;
     let splits = load_splits(config)?;
     let policies = load_policies(config, &fingerprint(&splits))?;
-    if policies.is_empty() {
-        bail!("no trained policies in {}; run `cyclesafe precompute`", config.artifacts_dir().display());
-    }
     let [_, _, test] = splits;
     let nav = NavSettings::from_config(config);
-    let test_set = scenarios(&test, &nav);
-    if test_set.is_empty() {
-        bail!("the store {} holds no test events; run `cyclesafe data ensure` first", store_path.display());
-    }
     let scored_by = config.evaluation.scored_by;
-    let own = |vf: ValueFunctionName| match vf {
-        ValueFunctionName::Nominal => Some(&nominal),
-        ValueFunctionName::Comfort => comfort.as_ref(),
-    };
-    let inputs = EvalInputs {
-        scenarios: &test_set,
-        nav: &nav,
-        yardsticks: yardsticks(scored_by, &nominal, comfort.as_ref()).context("evaluation.scored_by")?,
-        policies: policies
-            .iter()
-            .filter_map(|p| {
-                let id = PolicyId { name: p.meta.name, seed: p.meta.seed };
-                Some((id, &p.q as &dyn QFunction, own(p.meta.value_function)?))
-            })
-            .collect(),
-        filter: (ReachProblem::from_config(config).vehicle, config.navigation.filter.epsilon),
-        passes: PassSettings::from_config(&config.evaluation),
-    };
     let loaded = started.elapsed().as_secs_f64();
     let bar = ProgressBar::new(100);
     bar.set_style(ProgressStyle::with_template("evaluate [{bar:40.cyan/blue}] {pos}% {msg}").expect("valid template"));
-    let (evaluation, summary) =
-        evaluate_with_table(&inputs, &TableSettings::from_config(&config.evaluation), |f, what| {
-            bar.set_position((100.0 * f) as u64);
-            bar.set_message(what.to_owned());
-            std::ops::ControlFlow::Continue(())
-        })?;
+    let (evaluation, summary) = evaluate_test_events(config, &nav, &values, &policies, &test, scored_by, |f, what| {
+        bar.set_position((100.0 * f) as u64);
+        bar.set_message(what.to_owned());
+        std::ops::ControlFlow::Continue(())
+    })?;
     bar.finish_and_clear();
     println!(
         "Table I on {} held-out test events: the human driver and {} training runs of each learned policy, scored by {}:\n",
-        test_set.len(),
+        summary.events,
         summary.seeds,
         summary.tables.iter().map(|t| format!("V_{}", t.scored_by.as_str())).collect::<Vec<_>>().join(" and ")
     );

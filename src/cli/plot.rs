@@ -5,8 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Subcommand;
 
-use crate::artifact;
-use crate::config::{ComfortMapSource, Config, ValueFunctionName};
+use crate::config::{ComfortMapSource, Config};
 use crate::plot::value_slice::{SlicePanel, render_value_slice};
 
 /// Plots.
@@ -56,15 +55,11 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
     match cmd {
         PlotCommand::ValueSlice { dy, out } => {
             let dir = config.artifacts_dir();
-            let (nominal, _) = artifact::load_value_function(dir, ValueFunctionName::Nominal, config)?;
-            let comfort = if config.comfort.map == ComfortMapSource::None {
-                None
-            } else {
-                Some(artifact::load_value_function(dir, ValueFunctionName::Comfort, config)?.0)
-            };
-            let mut panels = vec![SlicePanel { title: "nominal (Fisac '19)".into(), value: &nominal, baseline: None }];
-            if let Some(c) = &comfort {
-                panels.push(SlicePanel { title: "comfort-aware".into(), value: c, baseline: Some(&nominal) });
+            let values = crate::app::ValueFunctions::load(config)?;
+            let nominal = &values.nominal.value;
+            let mut panels = vec![SlicePanel { title: "nominal (Fisac '19)".into(), value: nominal, baseline: None }];
+            if let Some(c) = &values.comfort {
+                panels.push(SlicePanel { title: "comfort-aware".into(), value: &c.value, baseline: Some(nominal) });
             }
             let path = out.clone().unwrap_or_else(|| dir.join("plots").join(format!("value_slice_dy{dy}.png")));
             ensure_parent(&path)?;

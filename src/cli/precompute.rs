@@ -12,9 +12,10 @@ use super::{comfort_step, policy_step};
 use crate::artifact::{self, ArtifactError, FieldOrigin, ValueFunctionMeta};
 use crate::comfort::ComfortMapReport;
 use crate::comfort::dataset::danger_share;
-use crate::config::{ComfortMapSource, Config, ValueFunctionName};
+use crate::config::{ComfortMapSource, Config};
 use crate::nav::PolicyName;
 use crate::plot::value_slice::FIGURE_DY;
+use crate::reach::ValueFunctionName;
 use crate::reach::compare::{ExtraUnsafe, extra_unsafe, extra_unsafe_where};
 use crate::reach::{CyclistVehicleGame, ReachProblem, ValueFunction};
 use crate::store::events::StoredEvent;
@@ -107,7 +108,7 @@ fn ensure_value(
 /// Runs `cyclesafe precompute`.
 pub fn run(config: &Config, args: &PrecomputeArgs) -> Result<()> {
     let started = Instant::now();
-    let problem = ReachProblem::from_config(config);
+    let problem = crate::app::reach_problem(config);
     let [n0, n1, n2] = problem.grid.shape();
     eprintln!(
         "precompute: grid {n0} x {n1} x {n2} = {} nodes, T = {} s, {:?} + {:?}, CFL {}",
@@ -125,7 +126,8 @@ pub fn run(config: &Config, args: &PrecomputeArgs) -> Result<()> {
         ComfortMapSource::None => None,
         ComfortMapSource::Boxes => {
             let game = || {
-                let field = problem.configured_comfort_field(config).context("comfort boxes configured")?;
+                let field =
+                    crate::app::configured_comfort_field(config, &problem).context("comfort boxes configured")?;
                 Ok((problem.game(field), FieldOrigin::default()))
             };
             Some(ensure_value(config, &problem, ValueFunctionName::Comfort, game, None, args.force)?.0)
@@ -136,7 +138,7 @@ pub fn run(config: &Config, args: &PrecomputeArgs) -> Result<()> {
                 let spinner = ProgressBar::new_spinner();
                 spinner.set_message("comfort map: classifying the interaction zone through ONNX Runtime");
                 spinner.enable_steady_tick(std::time::Duration::from_millis(200));
-                let zone = problem.comfort_zone(config);
+                let zone = config.comfort.zone;
                 let field = model.comfort_field(
                     &problem.grid,
                     problem.nominal,
@@ -183,7 +185,7 @@ pub fn run(config: &Config, args: &PrecomputeArgs) -> Result<()> {
 /// over the grid, and on the slice of Figure 1.
 fn print_extra_unsafe(config: &Config, problem: &ReachProblem, nominal: &ValueFunction, comfort: &ValueFunction) {
     let extra = extra_unsafe(nominal, comfort);
-    let zone = problem.comfort_zone(config);
+    let zone = config.comfort.zone;
     let in_zone = extra_unsafe_where(nominal, comfort, |s| zone.contains(s));
     println!(
         "extra unsafe region (comfort unsafe, nominal safe): {} nodes = {:.2} % of the grid, {:.1} % of them in the interaction zone",
@@ -240,10 +242,12 @@ fn print_map(config: &Config, r: &ComfortMapReport) {
 }
 
 /// `|dx| <= 10 m, |dy| <= 2.5 m` for a region.
-fn describe_region(r: &crate::config::RegionConfig) -> String {
-    let parts: Vec<String> = [("dx", r.dx, "m"), ("dv", r.dv, "m/s"), ("dy", r.dy, "m")]
+fn describe_region(r: &crate::reach::sets::Region) -> String {
+    let parts: Vec<String> = crate::reach::sets::REGION_AXES
         .into_iter()
-        .filter_map(|(name, range, unit)| {
+        .zip(r.bounds)
+        .zip(["m", "m/s", "m"])
+        .filter_map(|((name, range), unit)| {
             range.map(|b| {
                 if b.lo == -b.hi { format!("|{name}| <= {} {unit}", b.hi) } else { format!("{name} in {b} {unit}") }
             })

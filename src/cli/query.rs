@@ -5,8 +5,8 @@ use clap::Args;
 use serde_json::json;
 
 use crate::artifact;
-use crate::config::{Config, ValueFunctionName};
-use crate::reach::ReachProblem;
+use crate::config::Config;
+use crate::reach::ValueFunctionName;
 
 /// Options of `cyclesafe value`.
 #[derive(Debug, Args)]
@@ -20,34 +20,16 @@ pub struct ValueArgs {
     /// Lateral range dy [m] (cyclist to the left > 0).
     #[arg(long, allow_negative_numbers = true)]
     pub dy: f64,
-    /// Which value function.
-    #[arg(long, value_enum, default_value = "nominal")]
-    pub function: FunctionArg,
-}
-
-/// Value-function names on the command line.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum FunctionArg {
-    /// Nominal disturbance everywhere.
-    Nominal,
-    /// Comfort-aware disturbance.
-    Comfort,
-}
-
-impl From<FunctionArg> for ValueFunctionName {
-    fn from(f: FunctionArg) -> Self {
-        match f {
-            FunctionArg::Nominal => Self::Nominal,
-            FunctionArg::Comfort => Self::Comfort,
-        }
-    }
+    /// Which value function: nominal or comfort.
+    #[arg(long, default_value = "nominal")]
+    pub function: ValueFunctionName,
 }
 
 /// Runs `cyclesafe value`.
 pub fn run(config: &Config, args: &ValueArgs) -> Result<()> {
-    let name = ValueFunctionName::from(args.function);
+    let name = args.function;
     let (vf, _) = artifact::load_value_function(config.artifacts_dir(), name, config)?;
-    let vehicle = ReachProblem::from_config(config).vehicle;
+    let vehicle = config.dynamics.vehicle;
     let state = [args.dx, args.dv, args.dy];
     let q = vf
         .query(state, &vehicle)

@@ -7,8 +7,9 @@ use clap::Subcommand;
 use super::comfort_step::load_splits;
 use crate::artifact;
 use crate::comfort::train_comfort;
-use crate::config::{Config, ValueFunctionName};
+use crate::config::Config;
 use crate::data::event::CyclistEvent;
+use crate::reach::ValueFunctionName;
 
 /// Studies.
 #[derive(Debug, Subcommand)]
@@ -184,12 +185,12 @@ fn mean_sd(x: &[f64]) -> (f64, f64) {
 fn study_learners(config: &Config, only: &[String]) -> Result<()> {
     use crate::eval::{EvalInputs, EvalPolicy, PassSettings, evaluate};
     use crate::nav::{NavSettings, PolicyId, PolicyName, QFunction, training_seeds};
-    let (nominal, comfort) = super::evaluate::load_values(config)
+    let values = crate::app::ValueFunctions::load(config)
         .context("the study needs the value functions; run `cyclesafe precompute --values-only` first")?;
     let splits = load_splits(config)?;
     let nav = NavSettings::from_config(config);
     let [train, validation, test] = [0, 1, 2].map(|i| super::policy_step::scenarios(&splits[i], &nav));
-    let vehicle = crate::reach::ReachProblem::from_config(config).vehicle;
+    let vehicle = config.dynamics.vehicle;
     println!(
         "DQN learners over {} seeds from {} per policy: validation return of the kept network and of the last \
          evaluation, and the kept networks' unsafe share on the {} test events scored by V_nominal; mean +- standard \
@@ -207,10 +208,10 @@ fn study_learners(config: &Config, only: &[String]) -> Result<()> {
         let c = start.with_overrides(v.overrides).with_context(|| format!("candidate `{}`", v.name))?;
         let mut runs = Vec::new();
         for name in PolicyName::ALL {
-            let value = match name.value_function() {
-                ValueFunctionName::Nominal => &nominal,
-                ValueFunctionName::Comfort => comfort.as_ref().context("`ours` needs the comfort value function")?,
-            };
+            let value = &values
+                .get(name.value_function())
+                .with_context(|| format!("`{}` needs the {} value function", name.as_str(), name.value_function()))?
+                .value;
             runs.extend(training_seeds(&c.dqn).map(|seed| (PolicyId { name, seed }, value)));
         }
         let started = std::time::Instant::now();
@@ -236,7 +237,7 @@ fn study_learners(config: &Config, only: &[String]) -> Result<()> {
                 let inputs = EvalInputs {
                     scenarios: &test,
                     nav: &nav,
-                    yardsticks: vec![(ValueFunctionName::Nominal, &nominal)],
+                    yardsticks: vec![(ValueFunctionName::Nominal, &values.nominal.value)],
                     policies: vec![(*id, &t.net as &dyn QFunction, *value)],
                     filter: (vehicle, c.navigation.filter.epsilon),
                     passes: PassSettings::from_config(&c.evaluation),

@@ -43,7 +43,7 @@ const HOST_MARGIN: f64 = 2.0;
 /// The five kinds of encounter.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
-pub enum Scenario {
+pub enum EncounterKind {
     /// Follow (or not), then overtake.
     Pass,
     /// Slow down and follow.
@@ -56,7 +56,7 @@ pub enum Scenario {
     Short,
 }
 
-impl Scenario {
+impl EncounterKind {
     fn draw(rng: &mut impl Rng) -> Self {
         let u: f64 = rng.random();
         match u {
@@ -109,7 +109,7 @@ fn quantise(x: f64, grid: f64) -> f64 {
 }
 
 /// Simulates one encounter at 10 Hz.
-fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
+fn simulate(rng: &mut impl Rng, scenario: EncounterKind) -> Encounter {
     let dt = 1.0 / HZ;
     let lane_width = rng.random_range(3.3..3.7);
     // Cyclist cruise speed: median 16 km/h, 85th percentile 22 km/h.
@@ -118,7 +118,7 @@ fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
     // debris at the edge), more in front of the car. The share (65 %) is calibrated so that
     // 5-10 % of the observed states are dangerous, the figure the paper gives for SPMD.
     let cyc_y0 = match scenario {
-        Scenario::BikePath => -lane_width / 2.0 - rng.random_range(0.9..2.5),
+        EncounterKind::BikePath => -lane_width / 2.0 - rng.random_range(0.9..2.5),
         _ if rng.random_bool(0.65) => -lane_width / 2.0 + rng.random_range(1.1..2.0),
         _ => -lane_width / 2.0 + rng.random_range(0.4..1.0),
     };
@@ -128,18 +128,18 @@ fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
     // Host speed on an arterial, faster than the cyclist so that it closes in.
     let host_v0 = match scenario {
         // A far cyclist is seen briefly while the gap barely changes.
-        Scenario::Far => cyc_speed + rng.random_range(0.0..1.0),
+        EncounterKind::Far => cyc_speed + rng.random_range(0.0..1.0),
         _ => rng.random_range(8.0f64..20.0).max(cyc_speed + 2.0),
     };
     let dx0: f64 = match scenario {
-        Scenario::Far => rng.random_range(54.0..75.0),
+        EncounterKind::Far => rng.random_range(54.0..75.0),
         _ => rng.random_range(12.0..35.0),
     };
     // Passing clearance, edge to edge: gamma with mean 1.5 m (18 % at or under 0.9 m), or
     // mean 2.3 m on wider roads; centre to centre adds 1.2 m.
     let clearance =
         if rng.random_bool(0.3) { Gamma::new(5.0, 0.46) } else { Gamma::new(5.0, 0.3) }.map_or(1.5, |g| g.sample(rng));
-    let follows = scenario == Scenario::HoldBack || (scenario == Scenario::Pass && rng.random_bool(0.6));
+    let follows = scenario == EncounterKind::HoldBack || (scenario == EncounterKind::Pass && rng.random_bool(0.6));
     let harsh = follows && rng.random_bool(0.1);
     let follow_gap = rng.random_range(2.0..10.0);
     // A follower brakes at least as hard as it must to reach the cyclist's speed at the gap.
@@ -185,8 +185,8 @@ fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
         if tracked_time {
             track_started = true;
             match scenario {
-                Scenario::Pass | Scenario::HoldBack => {
-                    let can_pass = scenario == Scenario::Pass
+                EncounterKind::Pass | EncounterKind::HoldBack => {
+                    let can_pass = scenario == EncounterKind::Pass
                         && (passing
                             || following_since.is_some_and(|s| t - s > follow_time)
                             || (!follows && dx < start_shift_at));
@@ -215,7 +215,7 @@ fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
                         }
                     }
                 }
-                Scenario::BikePath | Scenario::Far | Scenario::Short => {
+                EncounterKind::BikePath | EncounterKind::Far | EncounterKind::Short => {
                     ha = 0.2 * gaussian(rng, 1.0);
                 }
             }
@@ -223,12 +223,12 @@ fn simulate(rng: &mut impl Rng, scenario: Scenario) -> Encounter {
         let cyc_y = cx_y(cyc_y0, sway_amp, sway_freq, sway_phase, t) + gaussian(rng, 0.02);
         // Every track ends when the cyclist leaves the front camera's view alongside the car.
         let ends = match scenario {
-            Scenario::Pass | Scenario::BikePath => false,
-            Scenario::HoldBack => following_since.is_some_and(|s| t - s > hold_time),
-            Scenario::Far => t > far_len,
-            Scenario::Short => t > short_len,
+            EncounterKind::Pass | EncounterKind::BikePath => false,
+            EncounterKind::HoldBack => following_since.is_some_and(|s| t - s > hold_time),
+            EncounterKind::Far => t > far_len,
+            EncounterKind::Short => t > short_len,
         } || dx < end_at_range
-            || (scenario != Scenario::Short && t > track_life.max(1.2));
+            || (scenario != EncounterKind::Short && t > track_life.max(1.2));
         let tracked = tracked_time && track_done_at.is_none() && !ends;
         if track_started && !tracked && track_done_at.is_none() {
             track_done_at = Some(n);
@@ -406,7 +406,7 @@ pub fn generate_with_background(
         let heading = rng.random_range(0.0..360.0f64);
         let in_trip = rng.random_range(1..=3).min(events - done);
         for _ in 0..in_trip {
-            let scenario = Scenario::draw(&mut rng);
+            let scenario = EncounterKind::draw(&mut rng);
             report.scenarios[scenario as usize] += 1;
             let enc = simulate(&mut rng, scenario);
             // The camera reuses obstacle ids: keep the id for the next encounter 30 % of
@@ -656,20 +656,20 @@ mod tests {
     fn scenarios_end_as_designed() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for _ in 0..200 {
-            let s = Scenario::draw(&mut rng);
+            let s = EncounterKind::draw(&mut rng);
             let e = simulate(&mut rng, s);
             let tracked: Vec<&Frame> = e.frames.iter().filter(|f| f.tracked).collect();
             let secs = tracked.len() as f64 / HZ;
             match s {
-                Scenario::Short => assert!(secs < 1.0, "{secs}"),
-                Scenario::Far => assert!(tracked.iter().all(|f| f.cyc_x - f.host_x > 50.0)),
-                Scenario::BikePath => assert!(tracked.iter().all(|f| f.cyc_y < -e.lane_width / 2.0)),
-                Scenario::Pass => {
+                EncounterKind::Short => assert!(secs < 1.0, "{secs}"),
+                EncounterKind::Far => assert!(tracked.iter().all(|f| f.cyc_x - f.host_x > 50.0)),
+                EncounterKind::BikePath => assert!(tracked.iter().all(|f| f.cyc_y < -e.lane_width / 2.0)),
+                EncounterKind::Pass => {
                     // Alongside the cyclist, or when the camera loses the track.
                     let last = tracked.last().unwrap();
                     assert!(last.cyc_x - last.host_x < 4.0 || secs >= 1.1, "{secs}");
                 }
-                Scenario::HoldBack => {
+                EncounterKind::HoldBack => {
                     // After following, when the camera loses it, or alongside if even an
                     // emergency stop could not keep the gap.
                     let last = tracked.last().unwrap();

@@ -20,11 +20,11 @@ use std::ops::ControlFlow;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::ValueFunctionName;
 use crate::nav::rollout::{EpisodeResult, run_greedy};
 use crate::nav::{Ending, NavSettings, PolicyId, PolicyName, QFunction, SafetyFilter, Scenario};
 use crate::reach::ValueFunction;
-pub use table::{Difference, Interval, TableRow, TableSettings, Tables, bootstrap_table, markdown_table};
+use crate::reach::ValueFunctionName;
+pub use table::{Difference, Estimate, TableRow, TableSettings, Tables, bootstrap_table, markdown_table};
 
 /// The rows of Table I.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
@@ -80,8 +80,10 @@ impl EvalPolicy {
     }
 }
 
-/// How the error of a cancelled evaluation begins.
-pub const CANCELLED: &str = "the evaluation was cancelled";
+/// The error of an evaluation stopped by its progress callback (a cancelled job).
+#[derive(Debug, thiserror::Error)]
+#[error("the evaluation was cancelled before {0}")]
+pub struct Cancelled(pub String);
 
 /// One point of a trajectory: `[t, x, y, cyclist x, cyclist y, V]` in the road frame, `V`
 /// by the first yardstick.
@@ -388,7 +390,7 @@ pub fn evaluate(
     for (k, (policy, (id, q, own))) in runs.iter().enumerate() {
         let what = format!("{} seed {}", policy.as_str(), id.seed);
         if progress(k as f64 / runs.len().max(1) as f64, &what).is_break() {
-            anyhow::bail!("{CANCELLED} before {what}");
+            return Err(Cancelled(what).into());
         }
         let filter = (*policy == EvalPolicy::OursFiltered)
             .then(|| SafetyFilter::new(own, inputs.filter.0, inputs.filter.1, inputs.nav.dt, inputs.nav.max_speed));
@@ -496,7 +498,7 @@ mod tests {
                 (id(PolicyName::Ours, 5), &reckless, &headway),
                 (id(PolicyName::Ours, 6), &reckless, &headway),
             ],
-            filter: (crate::reach::ReachProblem::from_config(&config).vehicle, 0.5),
+            filter: (config.dynamics.vehicle, 0.5),
             passes: PassSettings { alongside: (-4.5, 0.5), width_offset: 1.2 },
         };
         let e = evaluate(&inputs, |_, _| ControlFlow::Continue(())).unwrap();

@@ -13,11 +13,11 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{EvalPolicy, EventRow};
-use crate::config::ValueFunctionName;
+use crate::reach::ValueFunctionName;
 
 /// An estimate with its 95 % confidence interval.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct Interval {
+pub struct Estimate {
     /// On the events (and seeds) as they are.
     pub estimate: f64,
     /// 2.5th percentile of the bootstrap distribution.
@@ -26,7 +26,7 @@ pub struct Interval {
     pub hi: f64,
 }
 
-impl Interval {
+impl Estimate {
     /// Whether the interval excludes zero.
     pub fn excludes_zero(&self) -> bool {
         self.lo > 0.0 || self.hi < 0.0
@@ -45,20 +45,20 @@ pub struct TableRow {
     /// Events in the row.
     pub events: usize,
     /// Mean over trajectories of the mean value along them [m] (higher is safer).
-    pub safety_factor: Interval,
+    pub safety_factor: Estimate,
     /// Mean over trajectories of the mean of `min(V, 0)` along them [m] (0 is best).
-    pub shortfall: Interval,
+    pub shortfall: Estimate,
     /// States with `V <= 0` over all states [%].
-    pub unsafe_percent: Interval,
+    pub unsafe_percent: Estimate,
     /// Sum over trajectories of the time to the goal [s].
-    pub time_s: Interval,
+    pub time_s: Estimate,
     /// States within the collision disc.
-    pub collisions: Interval,
+    pub collisions: Estimate,
     /// Fraction of events reaching the goal.
-    pub goal_reached: Interval,
+    pub goal_reached: Estimate,
     /// Passes closer than `evaluation.close_pass` over all passes of all runs [%]; none
     /// without a pass.
-    pub close_pass_percent: Option<Interval>,
+    pub close_pass_percent: Option<Estimate>,
     /// Trajectories with a pass (the vehicle alongside the cyclist), per run.
     pub passes: f64,
     /// Safety-filter interventions (steps), per run.
@@ -75,15 +75,15 @@ pub struct Difference {
     /// The one subtracted.
     pub b: EvalPolicy,
     /// Safety factor difference [m].
-    pub safety_factor: Interval,
+    pub safety_factor: Estimate,
     /// Shortfall difference [m].
-    pub shortfall: Interval,
+    pub shortfall: Estimate,
     /// Unsafe-state share difference [percentage points].
-    pub unsafe_percent: Interval,
+    pub unsafe_percent: Estimate,
     /// Time difference [s].
-    pub time_s: Interval,
+    pub time_s: Estimate,
     /// Close-pass share difference [percentage points]; none when a side has no pass.
-    pub close_pass_percent: Option<Interval>,
+    pub close_pass_percent: Option<Estimate>,
 }
 
 /// The differences reported: each change the paper (and this project) argues for.
@@ -230,10 +230,10 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[i] + f * (sorted[j] - sorted[i])
 }
 
-fn interval(estimate: f64, samples: impl Iterator<Item = f64>) -> Interval {
+fn interval(estimate: f64, samples: impl Iterator<Item = f64>) -> Estimate {
     let mut s: Vec<f64> = samples.filter(|v| v.is_finite()).collect();
     s.sort_by(f64::total_cmp);
-    Interval { estimate, lo: percentile(&s, 0.025), hi: percentile(&s, 0.975) }
+    Estimate { estimate, lo: percentile(&s, 0.025), hi: percentile(&s, 0.975) }
 }
 
 /// Table I of `rows` scored by `scored_by`, with bootstrap intervals over events and seeds.
@@ -365,13 +365,13 @@ impl TableRow {
             self.time_s,
             self.collisions,
             self.goal_reached,
-            self.close_pass_percent.unwrap_or(Interval { estimate: f64::NAN, lo: f64::NAN, hi: f64::NAN }),
+            self.close_pass_percent.unwrap_or(Estimate { estimate: f64::NAN, lo: f64::NAN, hi: f64::NAN }),
         ][j]
             .estimate
     }
 }
 
-fn fmt(i: &Interval, digits: usize) -> String {
+fn fmt(i: &Estimate, digits: usize) -> String {
     if !i.estimate.is_finite() {
         return "-".into();
     }
@@ -563,7 +563,7 @@ mod tests {
             .collect();
         let tables = bootstrap_table(&rows, BY, &settings());
         let ours = &tables.rows[0];
-        assert_eq!(ours.safety_factor, Interval { estimate: 2.0, lo: 1.0, hi: 3.0 });
+        assert_eq!(ours.safety_factor, Estimate { estimate: 2.0, lo: 1.0, hi: 3.0 });
         for per_seed in &tables.per_seed {
             let sf = per_seed.safety_factor;
             assert_eq!(sf.lo, sf.hi, "one seed, constant over events: {per_seed:?}");
@@ -571,7 +571,7 @@ mod tests {
         // The filter is paired with the same networks: its difference is exactly 0.5 in every
         // resample, although each row's interval is wide.
         let d = tables.differences.iter().find(|d| d.a == EvalPolicy::OursFiltered).unwrap();
-        assert_eq!(d.safety_factor, Interval { estimate: 0.5, lo: 0.5, hi: 0.5 });
+        assert_eq!(d.safety_factor, Estimate { estimate: 0.5, lo: 0.5, hi: 0.5 });
     }
 
     #[test]

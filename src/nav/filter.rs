@@ -82,12 +82,11 @@ mod tests {
     use super::*;
     use crate::config::Config;
     use crate::nav::env::{AvState, Ending, Episode, NavSettings, Road, Scenario};
-    use crate::reach::ReachProblem;
 
     #[test]
     fn the_filter_makes_a_reckless_policy_brake_behind_a_slow_cyclist() {
         let config = Config::defaults();
-        let problem = ReachProblem::from_config(&config);
+        let problem = crate::app::reach_problem(&config);
         let solution = problem.solve(&problem.nominal_game(), |_| std::ops::ControlFlow::Continue(())).unwrap();
         let vf = problem.value_function(solution.values);
         let nav = NavSettings::from_config(&config);
@@ -150,7 +149,7 @@ mod tests {
         let human = times.iter().map(|&t| AvState { x: 9.0 * t, y: 0.0, v: 9.0, yaw: 0.0 }).collect();
         let road = Road { left_line: 1.75, right_line: -1.75, left_limit: 5.0 };
         let scenario = Scenario::from_tracks(times, cyclist, human, road, 20.0);
-        let filter = SafetyFilter::new(&vf, ReachProblem::from_config(&config).vehicle, 0.5, nav.dt, nav.max_speed);
+        let filter = SafetyFilter::new(&vf, config.dynamics.vehicle, 0.5, nav.dt, nav.max_speed);
         // From a straight start and from a yawed one (after a step steering left).
         let left = nav.actions.all().find(|a| a.accel == 0.0 && a.yaw > 0.09).unwrap();
         for first in [None, Some(left)] {

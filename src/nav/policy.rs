@@ -5,9 +5,9 @@ use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 
 use super::env::OBSERVATION;
-use crate::config::ValueFunctionName;
 use crate::nn::Mlp;
 use crate::onnx::OnnxMlp;
+use crate::reach::ValueFunctionName;
 
 /// The trained policies.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 /// One axis: `nodes` equally spaced nodes from `min` to `max`, both included.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Axis {
     /// Coordinate of the first node.
     pub min: f64,

@@ -23,4 +23,4 @@ pub use dynamics::{CyclistVehicleGame, DisturbanceField};
 pub use grid::{Axis, Grid};
 pub use problem::ReachProblem;
 pub use solver::{Progress, Solution, SolveError, SolverSettings};
-pub use value::{StateQuery, ValueFunction, ValueRule, Valued, optimal_safe_control};
+pub use value::{StateQuery, ValueFunction, ValueFunctionName, ValueRule, Valued, optimal_safe_control};

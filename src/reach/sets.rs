@@ -1,14 +1,37 @@
-//! Boxes: input boxes of the game and axis-aligned regions of the state space.
+//! Boxes: input boxes of the game and axis-aligned regions of the state space. The
+//! configuration reads them as they are (an interval is a two-element array, `[lo, hi]`).
+
+use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-/// A closed interval `[lo, hi]`.
+/// A closed interval `[lo, hi]`, written as a two-element array.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(from = "[f64; 2]", into = "[f64; 2]")]
 pub struct Interval {
     /// Lower end.
     pub lo: f64,
     /// Upper end.
     pub hi: f64,
+}
+
+impl From<[f64; 2]> for Interval {
+    /// Unchecked: the configuration checks `lo <= hi` with the key's name.
+    fn from([lo, hi]: [f64; 2]) -> Self {
+        Self { lo, hi }
+    }
+}
+
+impl From<Interval> for [f64; 2] {
+    fn from(r: Interval) -> Self {
+        [r.lo, r.hi]
+    }
+}
+
+impl fmt::Display for Interval {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "[{}, {}]", self.lo, self.hi)
+    }
 }
 
 impl Interval {
@@ -47,6 +70,7 @@ impl Interval {
 
 /// A box of inputs `(a, w)`: longitudinal acceleration [m/s^2] and lateral velocity [m/s].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct InputBox {
     /// Longitudinal acceleration bounds [m/s^2].
     pub accel: Interval,
@@ -61,11 +85,44 @@ impl InputBox {
     }
 }
 
-/// An axis-aligned region of `(dx, dv, dy)`; `None` leaves an axis unbounded.
+/// An axis-aligned region of `(dx, dv, dy)`; `None` leaves an axis unbounded. Written as a
+/// table of the bounded axes, `{dx = [-10, 10], dy = [-2.5, 2.5]}`.
 #[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
+#[serde(from = "RegionAxes", into = "RegionAxes")]
 pub struct Region {
     /// Bounds per axis.
     pub bounds: [Option<Interval>; 3],
+}
+
+/// The names of a region's axes, in order.
+pub const REGION_AXES: [&str; 3] = ["dx", "dv", "dy"];
+
+/// How a region is written: one optional interval per axis.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RegionAxes {
+    /// Bounds on dx [m].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    dx: Option<Interval>,
+    /// Bounds on dv [m/s].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    dv: Option<Interval>,
+    /// Bounds on dy [m].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    dy: Option<Interval>,
+}
+
+impl From<RegionAxes> for Region {
+    fn from(r: RegionAxes) -> Self {
+        Self { bounds: [r.dx, r.dv, r.dy] }
+    }
+}
+
+impl From<Region> for RegionAxes {
+    fn from(r: Region) -> Self {
+        let [dx, dv, dy] = r.bounds;
+        Self { dx, dv, dy }
+    }
 }
 
 impl Region {
@@ -87,6 +144,17 @@ mod tests {
         assert_eq!(i.argmin_linear(1.0), -4.0);
         assert_eq!(i.argmax_linear(0.0), 0.0);
         assert_eq!(Interval::new(1.0, 3.0).argmax_linear(0.0), 1.0);
+    }
+
+    #[test]
+    fn boxes_read_as_the_configuration_writes_them() {
+        let r: Region = toml::from_str("dx = [-10.0, 10.0]\ndy = [-2.5, 2.5]").unwrap();
+        assert_eq!(r.bounds, [Some(Interval::new(-10.0, 10.0)), None, Some(Interval::new(-2.5, 2.5))]);
+        assert_eq!(toml::to_string(&r).unwrap(), "dx = [-10.0, 10.0]\ndy = [-2.5, 2.5]\n");
+        assert!(toml::from_str::<Region>("dz = [0.0, 1.0]").is_err());
+        let b: InputBox = toml::from_str("accel = [-4.0, 2.0]\nlateral_velocity = [-1.0, 1.0]").unwrap();
+        assert_eq!(b.accel, Interval::new(-4.0, 2.0));
+        assert_eq!(Interval::new(-1.0, 2.5).to_string(), "[-1, 2.5]");
     }
 
     #[test]

@@ -26,10 +26,22 @@ use rayon::prelude::*;
 use super::boundary::{GHOSTS, PaddedField};
 use super::dynamics::{Dynamics, PlaneDynamics, plane_position};
 use super::grid::Grid;
+use serde::{Deserialize, Serialize};
+
 use super::time::TimeScheme;
 use super::upwind::{Eno2, Stencil, Upwind1, Weno5};
 
-pub use crate::config::SpatialScheme;
+/// Spatial derivative approximation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SpatialScheme {
+    /// First-order upwind differences.
+    Upwind1,
+    /// Second-order essentially non-oscillatory.
+    Eno2,
+    /// Fifth-order weighted essentially non-oscillatory.
+    Weno5,
+}
 
 /// Numerical settings of a solve.
 #[derive(Clone, Copy, Debug, PartialEq)]

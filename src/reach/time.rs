@@ -3,7 +3,19 @@
 //! Every stage is `V_next = keep * V_n + advance * (V_in + dt * L(V_in))`, where `V_in` is
 //! the previous stage's result (the step's start for the first stage).
 
-pub use crate::config::TimeScheme;
+use serde::{Deserialize, Serialize};
+
+/// Explicit time integrator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TimeScheme {
+    /// Forward Euler (first order).
+    Euler,
+    /// Total-variation-diminishing Runge-Kutta, second order (Heun).
+    TvdRk2,
+    /// Total-variation-diminishing Runge-Kutta, third order (Shu-Osher).
+    TvdRk3,
+}
 
 /// One stage's convex-combination coefficients.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -15,6 +15,46 @@ use serde::{Deserialize, Serialize};
 use super::grid::Grid;
 use super::sets::InputBox;
 
+/// Which value function: the nominal game's or the comfort-aware one's.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum ValueFunctionName {
+    /// With the nominal disturbance everywhere (Fisac '19).
+    Nominal,
+    /// With the comfort-aware disturbance (the paper's framework).
+    Comfort,
+}
+
+impl ValueFunctionName {
+    /// Both, nominal first.
+    pub const ALL: [Self; 2] = [Self::Nominal, Self::Comfort];
+
+    /// The name used in file names and APIs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Nominal => "nominal",
+            Self::Comfort => "comfort",
+        }
+    }
+}
+
+impl std::str::FromStr for ValueFunctionName {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|n| n.as_str() == s)
+            .ok_or_else(|| format!("unknown value function `{s}`: use nominal or comfort"))
+    }
+}
+
+impl std::fmt::Display for ValueFunctionName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// A safety value function `V(dx, dv, dy)` on a grid, with its gradient at the nodes and the
 /// collision radius of its target `g(s) = sqrt(dx^2 + dy^2) - r` (which bounds it off the grid).
 #[derive(Clone, Debug)]

@@ -197,6 +197,13 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// A store failure is the server's (500); the cause goes to the log, not to the client.
+impl From<crate::store::StoreError> for ApiError {
+    fn from(e: crate::store::StoreError) -> Self {
+        Self::internal("reading or writing the store", e)
+    }
+}
+
 impl From<JsonRejection> for ApiError {
     fn from(r: JsonRejection) -> Self {
         let status = r.status();

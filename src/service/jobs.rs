@@ -1,32 +1,22 @@
 //! The job runner: takes queued jobs from the store one at a time, runs them off the async
 //! runtime, records progress, honours cancellation at safe points, and stores the result.
 
-use std::path::PathBuf;
+use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use serde::Deserialize;
 use tokio::sync::Notify;
 
 use super::state::Shared;
 use std::ops::ControlFlow;
 
-use crate::config::ValueFunctionName;
+use crate::app::evaluate_test_events;
 use crate::data::spmd;
-use crate::eval::{EvalInputs, PassSettings, TableSettings, evaluate_with_table, yardsticks};
-use crate::nav::{PolicyId, QFunction};
+use crate::reach::ValueFunctionName;
 use crate::store::evaluations;
-use crate::store::events::{self, ImportOutcome, NewDataset, SplitSettings};
-use crate::store::jobs::{self, JobRow};
+use crate::store::events::{self, ImportOutcome, NewDataset};
+use crate::store::jobs::{self, Job, JobSpec, JobState};
 use crate::store::splits::Split;
-
-/// Parameters of an `import-spmd` job.
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ImportParams {
-    /// Directory holding the three SPMD tables, on the server.
-    pub dir: PathBuf,
-}
 
 /// Runs queued jobs until the process ends; `wake` is notified when a job is submitted.
 pub async fn run(state: Shared, wake: Arc<Notify>) {
@@ -49,26 +39,26 @@ pub async fn run(state: Shared, wake: Arc<Notify>) {
     }
 }
 
-async fn run_one(state: &Shared, job: JobRow) {
-    tracing::info!(job = %job.id, kind = %job.kind, "job started");
-    let outcome = match job.kind.as_str() {
-        "import-spmd" => import(state, &job).await,
-        "evaluate" => evaluate(state, &job).await,
-        other => Err(format!("unknown job kind `{other}`")),
+async fn run_one(state: &Shared, job: Job) {
+    let kind = job.spec.kind().as_str();
+    tracing::info!(job = %job.id, kind, "job started");
+    let outcome = match &job.spec {
+        JobSpec::ImportSpmd { dir } => import(state, &job.id, Path::new(dir)).await,
+        JobSpec::Evaluate { scored_by } => evaluate(state, &job.id, *scored_by).await,
     };
-    let (status, message, result) = match outcome {
+    let (end, message, result) = match outcome {
         Ok(JobEnd::Recorded(message)) => {
             tracing::info!(job = %job.id, status = "succeeded", "job finished: {message}");
-            state.metrics.jobs_finished.with_label_values(&[&job.kind, "succeeded"]).inc();
+            state.metrics.jobs_finished.with_label_values(&[kind, JobState::Succeeded.as_str()]).inc();
             return;
         }
-        Ok(JobEnd::Done(message, result)) => ("succeeded", message, Some(result)),
-        Ok(JobEnd::Canceled(message)) => ("canceled", message, None),
-        Err(message) => ("failed", message, None),
+        Ok(JobEnd::Done(message, result)) => (JobState::Succeeded, message, Some(result)),
+        Ok(JobEnd::Canceled(message)) => (JobState::Canceled, message, None),
+        Err(message) => (JobState::Failed, message, None),
     };
-    tracing::info!(job = %job.id, status, "job finished: {message}");
-    state.metrics.jobs_finished.with_label_values(&[&job.kind, status]).inc();
-    if let Err(e) = jobs::finish(&state.store, &job.id, status, &message, result.as_ref()).await {
+    tracing::info!(job = %job.id, status = end.as_str(), "job finished: {message}");
+    state.metrics.jobs_finished.with_label_values(&[kind, end.as_str()]).inc();
+    if let Err(e) = jobs::finish(&state.store, &job.id, end, &message, result.as_ref()).await {
         tracing::error!(job = %job.id, "cannot record the job's end: {e}");
     }
 }
@@ -80,25 +70,14 @@ enum JobEnd {
     Canceled(String),
 }
 
-/// Parameters of an `evaluate` job.
-#[derive(Clone, Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EvaluateParams {
-    /// The value function listed first (default: `evaluation.scored_by`); every configured
-    /// one scores every row.
-    #[serde(default)]
-    pub scored_by: Option<ValueFunctionName>,
-}
-
 /// Runs Table I on the test split and stores it as an evaluation run; the safe points for
 /// cancellation are between policies (nothing is stored until the end, in one transaction).
-async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
-    let params: EvaluateParams = serde_json::from_str(&job.parameters).map_err(|e| format!("bad parameters: {e}"))?;
-    let scored_by = params.scored_by.unwrap_or(state.config.evaluation.scored_by);
+async fn evaluate(state: &Shared, job_id: &str, scored_by: Option<ValueFunctionName>) -> Result<JobEnd, String> {
+    let scored_by = scored_by.unwrap_or(state.config.evaluation.scored_by);
     if state.value(scored_by).is_none() {
         return Err(format!("the {} value function is not configured", scored_by.as_str()));
     }
-    jobs::progress(&state.store, &job.id, 0.0, "loading the test events").await.map_err(|e| e.to_string())?;
+    jobs::progress(&state.store, job_id, 0.0, "loading the test events").await.map_err(|e| e.to_string())?;
     // No policy is scored on events it may have been trained on: the splits must be the
     // ones it was trained with (an import since then reassigns them).
     let fp = events::current_fingerprint(&state.store).await.map_err(|e| e.to_string())?;
@@ -113,31 +92,10 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
     // The evaluation is CPU work like any other: it waits for a slot.
     let permit = state.cpu.wait().await.map_err(|e| e.to_string())?;
     let shared = state.clone();
-    let id = job.id.clone();
+    let id = job_id.to_owned();
     let handle = tokio::runtime::Handle::current();
     let outcome = tokio::task::spawn_blocking(move || {
         let _permit = permit;
-        let scenarios = crate::nav::env::scenarios(test.iter().map(|e| (&e.event, e.id)), &shared.nav);
-        if scenarios.is_empty() {
-            return Err("the store holds no test events".to_owned());
-        }
-        let e = &shared.config.evaluation;
-        let comfort = shared.comfort.as_ref().map(|c| &c.value);
-        let inputs = EvalInputs {
-            scenarios: &scenarios,
-            nav: &shared.nav,
-            yardsticks: yardsticks(scored_by, &shared.nominal.value, comfort).map_err(|e| e.to_string())?,
-            policies: shared
-                .policies
-                .iter()
-                .filter_map(|p| {
-                    let own = &shared.value(p.meta.value_function)?.value;
-                    Some((PolicyId { name: p.meta.name, seed: p.meta.seed }, &p.q as &dyn QFunction, own))
-                })
-                .collect(),
-            filter: (shared.vehicle, shared.config.navigation.filter.epsilon),
-            passes: PassSettings::from_config(e),
-        };
         let progress = |f: f64, what: &str| {
             let message = format!("running {what}");
             match handle.block_on(jobs::progress(&shared.store, &id, 0.95 * f, &message)) {
@@ -145,10 +103,12 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
                 _ => ControlFlow::Continue(()),
             }
         };
-        match evaluate_with_table(&inputs, &TableSettings::from_config(e), progress) {
+        let policies = shared.policies.iter().map(|p| &**p);
+        let s = &shared;
+        match evaluate_test_events(&s.config, &s.nav, &s.values, policies, &test, scored_by, progress) {
             Ok(done) => Ok(Some(done)),
-            Err(err) if err.to_string().starts_with(crate::eval::CANCELLED) => Ok(None),
-            Err(err) => Err(err.to_string()),
+            Err(err) if err.is::<crate::eval::Cancelled>() => Ok(None),
+            Err(err) => Err(format!("{err:#}")),
         }
     })
     .await
@@ -167,7 +127,7 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
         summary.wall_time_s
     );
     let run_id =
-        evaluations::save(&state.store, &config, scored_by, &summary, &evaluation.rows, Some((&job.id, &message)))
+        evaluations::save(&state.store, &config, scored_by, &summary, &evaluation.rows, Some((job_id, &message)))
             .await
             .map_err(|e| e.to_string())?;
     Ok(JobEnd::Recorded(format!("evaluation run {run_id}: {message}")))
@@ -175,20 +135,19 @@ async fn evaluate(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
 
 /// Imports SPMD tables; the safe point for cancellation is after reading, before storing
 /// (the store write is one transaction).
-async fn import(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
-    let params: ImportParams = serde_json::from_str(&job.parameters).map_err(|e| format!("bad parameters: {e}"))?;
+async fn import(state: &Shared, job_id: &str, dir: &Path) -> Result<JobEnd, String> {
     // The tables themselves must resolve below the roots too (a symlink in an allowed
     // directory may point anywhere).
     for kind in [spmd::TableKind::FrontTargets, spmd::TableKind::Wsu, spmd::TableKind::Lane] {
-        let path = spmd::table::find_table(&params.dir, kind).map_err(|e| e.to_string())?;
+        let path = spmd::table::find_table(dir, kind).map_err(|e| e.to_string())?;
         if crate::service::state::below_roots(&path, &state.import_roots).is_none() {
             return Err(format!("{} resolves outside the import roots (service.import_roots)", kind.name()));
         }
     }
     let shared = state.clone();
-    let id = job.id.clone();
+    let id = job_id.to_owned();
     let handle = tokio::runtime::Handle::current();
-    let dir = params.dir.clone();
+    let owned = dir.to_owned();
     let (found, report) = tokio::task::spawn_blocking(move || {
         let last = std::cell::Cell::new(Instant::now());
         let progress = |kind: spmd::TableKind, rows: u64, read: u64, total: u64| {
@@ -206,19 +165,17 @@ async fn import(state: &Shared, job: &JobRow) -> Result<JobEnd, String> {
             let message = format!("reading {}: {rows} rows", kind.name());
             let _ = handle.block_on(jobs::progress(&shared.store, &id, p, &message));
         };
-        spmd::read_spmd_dir(&dir, &shared.config.data, &progress)
+        spmd::read_spmd_dir(&owned, &shared.config.data, &progress)
     })
     .await
     .map_err(|e| format!("the import panicked: {e}"))?
     .map_err(|e| e.to_string())?;
-    let canceled =
-        jobs::progress(&state.store, &job.id, 0.95, "storing the events").await.map_err(|e| e.to_string())?;
+    let canceled = jobs::progress(&state.store, job_id, 0.95, "storing the events").await.map_err(|e| e.to_string())?;
     if canceled {
         return Ok(JobEnd::Canceled("canceled after reading, before storing; the store is unchanged".into()));
     }
-    let dataset =
-        NewDataset::from_report("spmd", &params.dir, &report, serde_json::json!({ "data": state.config.data }));
-    let split = SplitSettings::from_config(&state.config);
+    let dataset = NewDataset::from_report("spmd", dir, &report, serde_json::json!({ "data": state.config.data }));
+    let split = crate::app::split_settings(&state.config);
     let outcome = events::import(&state.store, &dataset, &found, split).await.map_err(|e| e.to_string())?;
     let message = match &outcome {
         ImportOutcome::Imported { dataset_id, inserted, duplicates } => {

@@ -9,31 +9,22 @@ use tokio::sync::{Notify, OwnedSemaphorePermit, Semaphore};
 use super::batcher::{BatchError, BatchSettings, Batcher, RunBatch};
 use super::error::ApiError;
 use super::metrics::Metrics;
+use crate::app::{LoadedValue, ValueFunctions};
 use crate::artifact::policy_artifact::{LoadedPolicy, load_policy};
-use crate::artifact::{self, ComfortModelMeta, ValueFunctionMeta};
+use crate::artifact::{self, ComfortModelMeta};
 use crate::comfort::{Classification, ComfortModel};
-use crate::config::{ComfortMapSource, Config, ValueFunctionName};
+use crate::config::{ComfortMapSource, Config};
 use crate::nav::{NavSettings, OBSERVATION, PolicyId, PolicyName, QFunction, training_seeds};
+use crate::reach::ValueFunctionName;
 use crate::reach::sets::InputBox;
-use crate::reach::{ReachProblem, ValueFunction};
 use crate::store::Store;
-
-/// A loaded value function with its sidecar.
-pub struct LoadedValue {
-    /// The function.
-    pub value: ValueFunction,
-    /// Its sidecar.
-    pub meta: ValueFunctionMeta,
-}
 
 /// Shared state of every handler.
 pub struct AppState {
     /// The configuration the artifacts were verified against.
     pub config: Config,
-    /// The nominal value function.
-    pub nominal: LoadedValue,
-    /// The comfort-aware value function, when a comfort map is configured.
-    pub comfort: Option<LoadedValue>,
+    /// The value functions (nominal, and comfort-aware when a comfort map is configured).
+    pub values: ValueFunctions,
     /// The ONNX-served navigation policies (those whose value function is configured).
     pub policies: Vec<Arc<LoadedPolicy>>,
     /// The queue and batcher of each policy run, in the order of `policies`.
@@ -136,17 +127,10 @@ impl AppState {
     /// any missing, corrupt or mismatched artifact is an error that says how to fix it.
     pub async fn load(config: Config) -> Result<Self> {
         let dir = config.artifacts_dir().to_owned();
-        let load = |name: ValueFunctionName| -> Result<LoadedValue> {
-            let (value, meta) = artifact::load_value_function(&dir, name, &config)
-                .with_context(|| format!("loading the {} value function", name.as_str()))?;
-            Ok(LoadedValue { value, meta })
-        };
-        let nominal = load(ValueFunctionName::Nominal)?;
-        let comfort =
-            if config.comfort.map == ComfortMapSource::None { None } else { Some(load(ValueFunctionName::Comfort)?) };
+        let values = ValueFunctions::load(&config)?;
         let comfort_model = if config.comfort.map == ComfortMapSource::Learned {
             let (model, meta) = artifact::load_comfort_model(&dir, &config).context("loading the comfort model")?;
-            if let Some(c) = &comfort {
+            if let Some(c) = &values.comfort {
                 anyhow::ensure!(
                     c.meta.comfort_model_sha256.as_deref() == Some(meta.onnx_sha256.as_str()),
                     "the comfort value function was made with another comfort model; run `cyclesafe precompute`"
@@ -160,11 +144,7 @@ impl AppState {
         };
         let mut policies = Vec::new();
         for name in PolicyName::ALL {
-            let value = match name.value_function() {
-                ValueFunctionName::Nominal => Some(&nominal),
-                ValueFunctionName::Comfort => comfort.as_ref(),
-            };
-            let Some(value) = value else { continue };
+            let Some(value) = values.get(name.value_function()) else { continue };
             for seed in training_seeds(&config.dqn) {
                 let policy = load_policy(&dir, PolicyId { name, seed }, &config, &value.meta.npy_sha256, None)
                     .with_context(|| format!("loading the {} policy, seed {seed}", name.as_str()))?;
@@ -178,7 +158,7 @@ impl AppState {
         }
         let nav = NavSettings::from_config(&config);
         let store = Store::open(Path::new(&config.store.path)).await.context("opening the store")?;
-        let vehicle = ReachProblem::from_config(&config).vehicle;
+        let vehicle = config.dynamics.vehicle;
         let batching = &config.service.batching;
         let cpu = CpuGate::new(config.service.max_inflight_cpu, batching.queue);
         let settings = BatchSettings {
@@ -222,8 +202,7 @@ impl AppState {
         let import_roots = import_roots(&config);
         Ok(Self {
             config,
-            nominal,
-            comfort,
+            values,
             policies,
             policy_queues,
             nav,
@@ -263,9 +242,6 @@ impl AppState {
 
     /// The value function of a name, or `None` when not configured.
     pub fn value(&self, name: ValueFunctionName) -> Option<&LoadedValue> {
-        match name {
-            ValueFunctionName::Nominal => Some(&self.nominal),
-            ValueFunctionName::Comfort => self.comfort.as_ref(),
-        }
+        self.values.get(name)
     }
 }

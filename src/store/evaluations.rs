@@ -6,9 +6,9 @@ use sqlx::Row;
 use utoipa::ToSchema;
 
 use super::{Store, StoreError};
-use crate::config::ValueFunctionName;
 use crate::eval::{EvalPolicy, EventRow, Pass, Score, Tables};
 use crate::nav::Ending;
+use crate::reach::ValueFunctionName;
 
 /// A stored run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]

@@ -54,18 +54,6 @@ pub struct SplitSettings {
     pub validation_fraction: f64,
 }
 
-impl SplitSettings {
-    /// The configured splits: `data.split_seed`, `evaluation.test_events`,
-    /// `data.validation_fraction`.
-    pub fn from_config(config: &crate::config::Config) -> Self {
-        Self {
-            seed: config.data.split_seed,
-            test_events: config.evaluation.test_events,
-            validation_fraction: config.data.validation_fraction,
-        }
-    }
-}
-
 /// What an import did to the store.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub enum ImportOutcome {
@@ -269,6 +257,71 @@ async fn stored_event(pool: &SqlitePool, row: &sqlx::sqlite::SqliteRow) -> Resul
             dropped_by,
         },
     })
+}
+
+/// One event without its samples.
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize, utoipa::ToSchema, sqlx::FromRow)]
+pub struct EventListing {
+    /// Event id.
+    pub id: i64,
+    /// SPMD device.
+    pub device: i64,
+    /// SPMD trip.
+    pub trip: i64,
+    /// Camera obstacle id.
+    pub obstacle_id: i64,
+    /// First detection [cs].
+    pub start_time_cs: i64,
+    /// Duration [s].
+    pub duration_s: f64,
+    /// Samples.
+    pub samples: i64,
+    /// Smallest longitudinal range [m].
+    pub min_range_m: f64,
+    /// `kept` or `dropped`.
+    pub status: String,
+    /// The filter that dropped it.
+    pub dropped_by: Option<String>,
+    /// Its split (kept events).
+    pub split: Option<String>,
+}
+
+const LISTING: &str = "SELECT e.id, e.device, e.trip, e.obstacle_id, e.start_time_cs, e.duration_s, e.samples, \
+    e.min_range_m, e.status, e.dropped_by, s.split FROM events e LEFT JOIN splits s ON s.event_id = e.id";
+
+/// A page of events (kept and dropped, in id order), of one split if given, and how many
+/// match in all.
+pub async fn list(
+    store: &Store,
+    split: Option<Split>,
+    limit: i64,
+    offset: i64,
+) -> Result<(i64, Vec<EventListing>), StoreError> {
+    let filter = if split.is_some() { " WHERE s.split = ?" } else { "" };
+    let count_sql = format!("SELECT COUNT(*) FROM events e LEFT JOIN splits s ON s.event_id = e.id{filter}");
+    let page_sql = format!("{LISTING}{filter} ORDER BY e.id LIMIT ? OFFSET ?");
+    let mut count = sqlx::query_scalar::<_, i64>(&count_sql);
+    let mut page = sqlx::query_as::<_, EventListing>(&page_sql);
+    if let Some(split) = split {
+        count = count.bind(split.as_str());
+        page = page.bind(split.as_str());
+    }
+    let total = count.fetch_one(store.pool()).await?;
+    Ok((total, page.bind(limit).bind(offset).fetch_all(store.pool()).await?))
+}
+
+/// One event's listing and its samples in the model's frame (none for a dropped event), in
+/// one read.
+pub async fn get_listed(store: &Store, id: i64) -> Result<Option<(EventListing, Vec<Sample>)>, StoreError> {
+    let Some(listing) = sqlx::query_as::<_, EventListing>(&format!("{LISTING} WHERE e.id = ?"))
+        .bind(id)
+        .fetch_optional(store.pool())
+        .await?
+    else {
+        return Ok(None);
+    };
+    let samples = get(store, id).await?.map(|s| s.event.samples).unwrap_or_default();
+    Ok(Some((listing, samples)))
 }
 
 /// One event with its samples, or `None`.

@@ -6,26 +6,140 @@ use sqlx::FromRow;
 use utoipa::ToSchema;
 
 use super::{Store, StoreError};
+use crate::reach::ValueFunctionName;
 
-/// A job as stored.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, FromRow, ToSchema)]
-pub struct JobRow {
+/// What a job does, as submitted through the API and kept in the store (the `kind` column
+/// and the other fields as the `parameters` JSON).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+#[schema(as = JobRequest, example = json!({"kind": "evaluate"}))]
+pub enum JobSpec {
+    /// Table I on the held-out test events (human, fisac19, ours, ours + filter), stored as
+    /// an evaluation run; `GET /v1/jobs/{id}/results` gives the table and per-event rows.
+    Evaluate {
+        /// The value function listed first (default: `evaluation.scored_by`); every configured
+        /// one scores every row.
+        #[serde(default)]
+        #[schema(example = "comfort")]
+        scored_by: Option<ValueFunctionName>,
+    },
+    /// Import the SPMD tables in a directory on the server, below one of the configured
+    /// import roots (`service.import_roots`).
+    ImportSpmd {
+        /// Directory holding DataFrontTargets, DataWsu and DataLane.
+        #[schema(min_length = 1, max_length = 4096)]
+        dir: String,
+    },
+}
+
+impl JobSpec {
+    /// Its kind.
+    pub fn kind(&self) -> JobKind {
+        match self {
+            Self::Evaluate { .. } => JobKind::Evaluate,
+            Self::ImportSpmd { .. } => JobKind::ImportSpmd,
+        }
+    }
+
+    /// Its fields other than the kind, as stored in `parameters`.
+    fn parameters(&self) -> serde_json::Value {
+        let mut v = serde_json::to_value(self).expect("a job spec serialises");
+        v.as_object_mut().map(|o| o.remove("kind"));
+        v
+    }
+
+    /// From the `kind` column and the `parameters` JSON.
+    fn from_columns(kind: &str, parameters: &str) -> Result<Self, StoreError> {
+        let bad = |e: String| StoreError::Corrupt(format!("job of kind `{kind}` with parameters {parameters}: {e}"));
+        let mut v: serde_json::Value = serde_json::from_str(parameters).map_err(|e| bad(e.to_string()))?;
+        let o = v.as_object_mut().ok_or_else(|| bad("not an object".into()))?;
+        o.insert("kind".into(), kind.into());
+        serde_json::from_value(v).map_err(|e| bad(e.to_string()))
+    }
+}
+
+/// The kinds of job.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum JobKind {
+    /// Table I on the test events.
+    Evaluate,
+    /// An SPMD import.
+    ImportSpmd,
+}
+
+impl JobKind {
+    /// The name in the store, the API and metrics.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Evaluate => "evaluate",
+            Self::ImportSpmd => "import-spmd",
+        }
+    }
+}
+
+/// The states of a job.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum JobState {
+    /// Waiting to run.
+    Enqueued,
+    /// Running.
+    Processing,
+    /// Finished with a result.
+    Succeeded,
+    /// Finished with an error (see the message).
+    Failed,
+    /// Stopped on request.
+    Canceled,
+    /// Left running by a process that died (queued again at the next start).
+    Interrupted,
+}
+
+impl JobState {
+    /// Every state.
+    pub const ALL: [Self; 6] =
+        [Self::Enqueued, Self::Processing, Self::Succeeded, Self::Failed, Self::Canceled, Self::Interrupted];
+
+    /// The name in the store, the API and metrics.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Enqueued => "enqueued",
+            Self::Processing => "processing",
+            Self::Succeeded => "succeeded",
+            Self::Failed => "failed",
+            Self::Canceled => "canceled",
+            Self::Interrupted => "interrupted",
+        }
+    }
+
+    /// Whether the job has ended.
+    pub fn is_finished(self) -> bool {
+        matches!(self, Self::Succeeded | Self::Failed | Self::Canceled)
+    }
+
+    fn parse(s: &str) -> Result<Self, StoreError> {
+        Self::ALL.into_iter().find(|j| j.as_str() == s).ok_or_else(|| StoreError::Corrupt(format!("job state `{s}`")))
+    }
+}
+
+/// A job.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Job {
     /// Job id (UUID).
     pub id: String,
-    /// What it does, e.g. `import-spmd`.
-    pub kind: String,
-    /// `enqueued`, `processing`, `succeeded`, `failed`, `canceled` or `interrupted`.
-    pub status: String,
-    /// Its parameters (JSON text).
-    pub parameters: String,
+    /// What it does.
+    pub spec: JobSpec,
+    /// Where it is.
+    pub state: JobState,
     /// Progress in [0, 1].
     pub progress: f64,
     /// The latest message (progress step, error, reason).
     pub message: Option<String>,
     /// Whether cancellation was asked for.
     pub cancel_requested: bool,
-    /// The result (JSON text) of a succeeded job.
-    pub result: Option<String>,
+    /// The result of a succeeded job.
+    pub result: Option<serde_json::Value>,
     /// Submission time.
     pub created_at: String,
     /// Start of the (latest) run.
@@ -34,52 +148,106 @@ pub struct JobRow {
     pub finished_at: Option<String>,
 }
 
+impl Job {
+    /// Its fields other than the kind (what `parameters` shows).
+    pub fn parameters(&self) -> serde_json::Value {
+        self.spec.parameters()
+    }
+}
+
+/// A job as stored.
+#[derive(FromRow)]
+struct JobRow {
+    id: String,
+    kind: String,
+    status: String,
+    parameters: String,
+    progress: f64,
+    message: Option<String>,
+    cancel_requested: bool,
+    result: Option<String>,
+    created_at: String,
+    started_at: Option<String>,
+    finished_at: Option<String>,
+}
+
+impl TryFrom<JobRow> for Job {
+    type Error = StoreError;
+
+    fn try_from(j: JobRow) -> Result<Self, StoreError> {
+        Ok(Self {
+            spec: JobSpec::from_columns(&j.kind, &j.parameters)?,
+            state: JobState::parse(&j.status)?,
+            result: j
+                .result
+                .as_deref()
+                .map(serde_json::from_str)
+                .transpose()
+                .map_err(|e| StoreError::Corrupt(format!("result of job {}: {e}", j.id)))?,
+            id: j.id,
+            progress: j.progress,
+            message: j.message,
+            cancel_requested: j.cancel_requested,
+            created_at: j.created_at,
+            started_at: j.started_at,
+            finished_at: j.finished_at,
+        })
+    }
+}
+
+fn job(row: Option<JobRow>) -> Result<Option<Job>, StoreError> {
+    row.map(Job::try_from).transpose()
+}
+
 const COLUMNS: &str =
     "id, kind, status, parameters, progress, message, cancel_requested, result, created_at, started_at, finished_at";
 const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
 
-/// Every job status.
-pub const STATUSES: [&str; 6] = ["enqueued", "processing", "succeeded", "failed", "canceled", "interrupted"];
-
-/// The number of jobs per status (statuses without jobs are left out).
-pub async fn count_by_status(store: &Store) -> Result<Vec<(String, i64)>, StoreError> {
-    Ok(sqlx::query_as("SELECT status, COUNT(*) FROM jobs GROUP BY status").fetch_all(store.pool()).await?)
+/// The number of jobs in each state (every state, zero included).
+pub async fn count_by_state(store: &Store) -> Result<Vec<(JobState, i64)>, StoreError> {
+    let counts: Vec<(String, i64)> =
+        sqlx::query_as("SELECT status, COUNT(*) FROM jobs GROUP BY status").fetch_all(store.pool()).await?;
+    Ok(JobState::ALL
+        .into_iter()
+        .map(|state| (state, counts.iter().find(|(s, _)| s == state.as_str()).map_or(0, |(_, n)| *n)))
+        .collect())
 }
 
 /// Stores a new job; returns its id.
-pub async fn create(store: &Store, kind: &str, parameters: &serde_json::Value) -> Result<String, StoreError> {
+pub async fn create(store: &Store, spec: &JobSpec) -> Result<String, StoreError> {
     let id = uuid::Uuid::new_v4().to_string();
     sqlx::query("INSERT INTO jobs (id, kind, status, parameters) VALUES (?, ?, 'enqueued', ?)")
         .bind(&id)
-        .bind(kind)
-        .bind(parameters.to_string())
+        .bind(spec.kind().as_str())
+        .bind(spec.parameters().to_string())
         .execute(store.pool())
         .await?;
     Ok(id)
 }
 
 /// One job.
-pub async fn get(store: &Store, id: &str) -> Result<Option<JobRow>, StoreError> {
-    Ok(sqlx::query_as(&format!("SELECT {COLUMNS} FROM jobs WHERE id = ?"))
+pub async fn get(store: &Store, id: &str) -> Result<Option<Job>, StoreError> {
+    job(sqlx::query_as(&format!("SELECT {COLUMNS} FROM jobs WHERE id = ?"))
         .bind(id)
         .fetch_optional(store.pool())
         .await?)
 }
 
 /// A page of jobs, newest first, and the total.
-pub async fn list(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<JobRow>), StoreError> {
+pub async fn list(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<Job>), StoreError> {
     let total = sqlx::query_scalar("SELECT COUNT(*) FROM jobs").fetch_one(store.pool()).await?;
-    let rows = sqlx::query_as(&format!("SELECT {COLUMNS} FROM jobs ORDER BY created_at DESC, id LIMIT ? OFFSET ?"))
-        .bind(limit)
-        .bind(offset)
-        .fetch_all(store.pool())
-        .await?;
-    Ok((total, rows))
+    let rows: Vec<JobRow> =
+        sqlx::query_as(&format!("SELECT {COLUMNS} FROM jobs ORDER BY created_at DESC, id LIMIT ? OFFSET ?"))
+            .bind(limit)
+            .bind(offset)
+            .fetch_all(store.pool())
+            .await?;
+    Ok((total, rows.into_iter().map(Job::try_from).collect::<Result<_, _>>()?))
 }
 
 /// Marks the oldest queued job `processing` and returns it.
-pub async fn claim_next(store: &Store) -> Result<Option<JobRow>, StoreError> {
-    Ok(sqlx::query_as(&format!(
+pub async fn claim_next(store: &Store) -> Result<Option<Job>, StoreError> {
+    job(sqlx::query_as(&format!(
         "UPDATE jobs SET status = 'processing', started_at = {NOW}, updated_at = {NOW} WHERE id = \
          (SELECT id FROM jobs WHERE status = 'enqueued' ORDER BY created_at, id LIMIT 1) RETURNING {COLUMNS}"
     ))
@@ -100,11 +268,11 @@ pub async fn progress(store: &Store, id: &str, progress: f64, message: &str) -> 
     Ok(cancel.unwrap_or(false))
 }
 
-/// Ends a job with `status` (`succeeded`, `failed` or `canceled`).
+/// Ends a job in a finished state (`succeeded`, `failed` or `canceled`).
 pub async fn finish(
     store: &Store,
     id: &str,
-    status: &str,
+    state: JobState,
     message: &str,
     result: Option<&serde_json::Value>,
 ) -> Result<(), StoreError> {
@@ -112,10 +280,10 @@ pub async fn finish(
         "UPDATE jobs SET status = ?, message = ?, result = ?, progress = CASE WHEN ? = 'succeeded' THEN 1 ELSE progress END, \
          finished_at = {NOW}, updated_at = {NOW} WHERE id = ?"
     ))
-    .bind(status)
+    .bind(state.as_str())
     .bind(message)
     .bind(result.map(|r| r.to_string()))
-    .bind(status)
+    .bind(state.as_str())
     .bind(id)
     .execute(store.pool())
     .await?;
@@ -124,7 +292,7 @@ pub async fn finish(
 
 /// Asks a job to stop: a queued job is canceled at once, a running one at its next safe
 /// point. Returns the job after the request, or `None` if there is no such job.
-pub async fn request_cancel(store: &Store, id: &str) -> Result<Option<JobRow>, StoreError> {
+pub async fn request_cancel(store: &Store, id: &str) -> Result<Option<Job>, StoreError> {
     sqlx::query(&format!(
         "UPDATE jobs SET status = 'canceled', message = 'canceled before it started', finished_at = {NOW} \
          WHERE id = ? AND status = 'enqueued'"

@@ -13,9 +13,9 @@ use serde::Serialize;
 use sha2::{Digest, Sha256};
 
 use super::table::{Malformed, Row, Table, TableError, TableKind, find_table, open_table};
-use crate::config::{DataConfig, TransversalSign};
 use crate::data::event::{CyclistEvent, DropReason, Sample};
 use crate::data::smoothing::smooth_with_derivative;
+use crate::data::{DataConfig, TransversalSign};
 
 /// Mobileye's `TargetType` of a bicycle.
 pub const BICYCLE: i64 = 4;

@@ -69,7 +69,7 @@ pub async fn classify(
     };
     // One model call for this and whatever else is queued.
     let out = queue.submit(rows).await.map_err(|e| batch_error("comfort classification", e))?;
-    let zone = crate::reach::ReachProblem::comfort_zone_of(&state.config);
+    let zone = state.config.comfort.zone;
     let results = out
         .into_iter()
         .zip(&req.samples)

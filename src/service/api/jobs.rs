@@ -8,64 +8,13 @@ use axum_extra::extract::WithRejection;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use crate::config::ValueFunctionName;
 use crate::eval::EventRow;
 use crate::eval::TableSettings;
+use crate::reach::ValueFunctionName;
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
 use crate::store::evaluations::{self, RunSummary};
-use crate::store::jobs::{self, JobRow};
-
-/// A job to run.
-#[derive(Clone, Debug, Deserialize, ToSchema)]
-#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
-#[schema(example = json!({"kind": "evaluate"}))]
-pub enum JobRequest {
-    /// Table I on the held-out test events (human, fisac19, ours, ours + filter), stored as
-    /// an evaluation run; `GET /v1/jobs/{id}/results` gives the table and per-event rows.
-    Evaluate {
-        /// The value function listed first (default: `evaluation.scored_by`); every configured
-        /// one scores every row.
-        #[serde(default)]
-        #[schema(example = "comfort")]
-        scored_by: Option<ValueFunctionName>,
-    },
-    /// Import the SPMD tables in a directory on the server, below one of the configured
-    /// import roots (`service.import_roots`).
-    ImportSpmd {
-        /// Directory holding DataFrontTargets, DataWsu and DataLane.
-        #[schema(min_length = 1, max_length = 4096)]
-        dir: String,
-    },
-}
-
-/// The kinds of job.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "kebab-case")]
-pub enum JobKind {
-    /// Table I on the test events.
-    Evaluate,
-    /// An SPMD import.
-    ImportSpmd,
-}
-
-/// The states of a job.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "kebab-case")]
-pub enum JobState {
-    /// Waiting to run.
-    Enqueued,
-    /// Running.
-    Processing,
-    /// Finished with a result.
-    Succeeded,
-    /// Finished with an error (see the message).
-    Failed,
-    /// Stopped on request.
-    Canceled,
-    /// Left running by a process that died (queued again at the next start).
-    Interrupted,
-}
+use crate::store::jobs::{self, Job, JobKind, JobSpec, JobState};
 
 /// A job's state.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -73,11 +22,9 @@ pub struct JobStatus {
     /// Job id.
     pub id: String,
     /// Kind.
-    #[schema(value_type = JobKind)]
-    pub kind: String,
+    pub kind: JobKind,
     /// State.
-    #[schema(value_type = JobState)]
-    pub status: String,
+    pub status: JobState,
     /// Progress in [0, 1].
     #[schema(minimum = 0.0, maximum = 1.0)]
     pub progress: f64,
@@ -99,14 +46,14 @@ pub struct JobStatus {
     pub finished_at: Option<String>,
 }
 
-impl From<JobRow> for JobStatus {
-    fn from(j: JobRow) -> Self {
+impl From<Job> for JobStatus {
+    fn from(j: Job) -> Self {
         Self {
-            parameters: serde_json::from_str(&j.parameters).unwrap_or(serde_json::Value::Null),
-            result: j.result.as_deref().and_then(|r| serde_json::from_str(r).ok()),
+            parameters: j.parameters(),
+            kind: j.spec.kind(),
+            result: j.result,
             id: j.id,
-            kind: j.kind,
-            status: j.status,
+            status: j.state,
             progress: j.progress,
             message: j.message,
             cancel_requested: j.cancel_requested,
@@ -144,7 +91,7 @@ pub struct JobListQuery {
 }
 
 /// Submits a job; it runs in the background and survives restarts.
-#[utoipa::path(post, path = "/v1/jobs", tag = "jobs", operation_id = "submit_job", request_body = JobRequest,
+#[utoipa::path(post, path = "/v1/jobs", tag = "jobs", operation_id = "submit_job", request_body = JobSpec,
     responses(
         (status = 202, description = "Accepted", body = JobStatus,
             headers(("Location" = String, description = "The job's URL, `/v1/jobs/{id}`"))),
@@ -153,19 +100,19 @@ pub struct JobListQuery {
     ))]
 pub async fn submit(
     State(state): State<Shared>,
-    WithRejection(Json(req), _): WithRejection<Json<JobRequest>, ApiError>,
+    WithRejection(Json(spec), _): WithRejection<Json<JobSpec>, ApiError>,
 ) -> Result<Response, ApiError> {
-    let (kind, params) = match req {
-        JobRequest::Evaluate { scored_by } => {
+    let spec = match spec {
+        JobSpec::Evaluate { scored_by } => {
             if let Some(name) = scored_by.filter(|n| state.value(*n).is_none()) {
                 return Err(ApiError::invalid(
                     "scored_by",
                     format!("the {} value function is not configured", name.as_str()),
                 ));
             }
-            ("evaluate", serde_json::json!({ "scored_by": scored_by }))
+            JobSpec::Evaluate { scored_by }
         }
-        JobRequest::ImportSpmd { dir } => {
+        JobSpec::ImportSpmd { dir } => {
             // One answer for "not there" and "not allowed": a client learns nothing of the
             // server's files outside the import roots.
             let resolved = crate::service::state::below_roots(std::path::Path::new(&dir), &state.import_roots)
@@ -178,12 +125,12 @@ pub async fn submit(
                         Some("dir"),
                     )
                 })?;
-            ("import-spmd", serde_json::json!({ "dir": resolved }))
+            JobSpec::ImportSpmd { dir: resolved.display().to_string() }
         }
     };
-    let id = jobs::create(&state.store, kind, &params).await.map_err(|e| ApiError::internal("submitting a job", e))?;
+    let id = jobs::create(&state.store, &spec).await?;
     state.job_wake.notify_one();
-    let job = jobs::get(&state.store, &id).await.map_err(|e| ApiError::internal("reading a job", e))?;
+    let job = jobs::get(&state.store, &id).await?;
     let job = job.ok_or_else(|| ApiError::internal("reading a job", "vanished"))?;
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, format!("/v1/jobs/{id}"))], Json(JobStatus::from(job)))
         .into_response())
@@ -197,8 +144,7 @@ pub async fn list(
     WithRejection(Query(q), _): WithRejection<Query<JobListQuery>, ApiError>,
 ) -> Result<Json<JobPage>, ApiError> {
     let (limit, offset) = super::page(q.limit, q.offset)?;
-    let (total, rows) =
-        jobs::list(&state.store, limit, offset).await.map_err(|e| ApiError::internal("listing jobs", e))?;
+    let (total, rows) = jobs::list(&state.store, limit, offset).await?;
     Ok(Json(JobPage { total, jobs: rows.into_iter().map(JobStatus::from).collect(), limit, offset }))
 }
 
@@ -209,7 +155,7 @@ pub async fn get(
     State(state): State<Shared>,
     WithRejection(Path(id), _): WithRejection<Path<String>, ApiError>,
 ) -> Result<Json<JobStatus>, ApiError> {
-    let job = jobs::get(&state.store, &id).await.map_err(|e| ApiError::internal("reading a job", e))?;
+    let job = jobs::get(&state.store, &id).await?;
     job.map(|j| Json(j.into())).ok_or_else(|| ApiError::not_found(format!("no job {id}")))
 }
 
@@ -226,12 +172,12 @@ pub async fn cancel(
     State(state): State<Shared>,
     WithRejection(Path(id), _): WithRejection<Path<String>, ApiError>,
 ) -> Result<Response, ApiError> {
-    let before = jobs::get(&state.store, &id).await.map_err(|e| ApiError::internal("reading a job", e))?;
+    let before = jobs::get(&state.store, &id).await?;
     let before = before.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
-    if !matches!(before.status.as_str(), "enqueued" | "processing") {
-        return Err(ApiError::conflict(format!("job {id} has already {}", before.status)));
+    if before.state.is_finished() {
+        return Err(ApiError::conflict(format!("job {id} has already {}", before.state.as_str())));
     }
-    let after = jobs::request_cancel(&state.store, &id).await.map_err(|e| ApiError::internal("canceling a job", e))?;
+    let after = jobs::request_cancel(&state.store, &id).await?;
     let after = after.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, format!("/v1/jobs/{id}"))], Json(JobStatus::from(after)))
         .into_response())
@@ -264,23 +210,26 @@ pub async fn results(
     State(state): State<Shared>,
     WithRejection(Path(id), _): WithRejection<Path<String>, ApiError>,
 ) -> Result<Json<EvaluationResults>, ApiError> {
-    let job = jobs::get(&state.store, &id).await.map_err(|e| ApiError::internal("reading a job", e))?;
+    let job = jobs::get(&state.store, &id).await?;
     let job = job.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
-    if job.kind != "evaluate" {
-        return Err(ApiError::conflict(format!("job {id} is a {} job; only evaluate jobs have results", job.kind)));
+    if job.spec.kind() != JobKind::Evaluate {
+        return Err(ApiError::conflict(format!(
+            "job {id} is a {} job; only evaluate jobs have results",
+            job.spec.kind().as_str()
+        )));
     }
-    if job.status != "succeeded" {
-        return Err(ApiError::conflict(format!("job {id} is {}; results exist once it has succeeded", job.status)));
+    if job.state != JobState::Succeeded {
+        return Err(ApiError::conflict(format!(
+            "job {id} is {}; results exist once it has succeeded",
+            job.state.as_str()
+        )));
     }
-    let result: serde_json::Value =
-        job.result.as_deref().and_then(|r| serde_json::from_str(r).ok()).unwrap_or(serde_json::Value::Null);
+    let result = job.result.unwrap_or(serde_json::Value::Null);
     let run_id =
         result["run_id"].as_i64().ok_or_else(|| ApiError::internal("reading a job", "no run id in its result"))?;
-    let run = evaluations::get_run(&state.store, run_id).await.map_err(|e| ApiError::internal("reading a run", e))?;
+    let run = evaluations::get_run(&state.store, run_id).await?;
     let run = run.ok_or_else(|| ApiError::internal("reading a run", format!("run {run_id} is missing")))?;
-    let rows = evaluations::results(&state.store, run_id, None, false)
-        .await
-        .map_err(|e| ApiError::internal("reading a run's rows", e))?;
+    let rows = evaluations::results(&state.store, run_id, None, false).await?;
     // A run stored before the summary had today's shape: its tables are made again from its
     // stored rows (which migrations keep), with today's table settings.
     let summary: RunSummary = match serde_json::from_value(run.summary) {

@@ -31,11 +31,10 @@ pub async fn readyz(State(state): State<Shared>) -> Response {
 /// Prometheus metrics (text exposition format).
 #[utoipa::path(get, path = "/metrics", tag = "operations", operation_id = "metrics", responses((status = 200, description = "Metrics (Prometheus text format)", body = String, content_type = "text/plain; version=0.0.4")))]
 pub async fn metrics(State(state): State<Shared>) -> Response {
-    match crate::store::jobs::count_by_status(&state.store).await {
+    match crate::store::jobs::count_by_state(&state.store).await {
         Ok(counts) => {
-            for status in crate::store::jobs::STATUSES {
-                let n = counts.iter().find(|(s, _)| s == status).map_or(0, |(_, n)| *n);
-                state.metrics.jobs.with_label_values(&[status]).set(n);
+            for (job_state, n) in counts {
+                state.metrics.jobs.with_label_values(&[job_state.as_str()]).set(n);
             }
         }
         Err(e) => tracing::warn!("metrics: cannot count jobs: {e}"),
@@ -68,7 +67,7 @@ pub struct ArtifactsAnswer {
 #[utoipa::path(get, path = "/v1/artifacts", tag = "artifacts", operation_id = "artifacts", responses((status = 200, description = "Loaded artifacts", body = ArtifactsAnswer)))]
 pub async fn artifacts(State(state): State<Shared>) -> Json<ArtifactsAnswer> {
     let mut out = Vec::new();
-    for v in [Some(&state.nominal), state.comfort.as_ref()].into_iter().flatten() {
+    for v in state.values.iter() {
         let mut sidecar = serde_json::to_value(&v.meta).unwrap_or_default();
         sidecar.as_object_mut().map(|o| o.remove("config"));
         out.push(ArtifactInfo {

@@ -75,19 +75,22 @@ pub async fn value_slice(
     WithRejection(Query(q), _): WithRejection<Query<SliceQuery>, ApiError>,
 ) -> Result<Response, ApiError> {
     let dy = q.dy.unwrap_or(crate::plot::value_slice::FIGURE_DY);
-    let axis = state.nominal.value.grid().axes[2];
+    let axis = state.values.nominal.value.grid().axes[2];
     if !(dy.is_finite() && dy >= axis.min && dy <= axis.max) {
         return Err(ApiError::invalid("dy", format!("must lie in the grid's dy range [{}, {}]", axis.min, axis.max)));
     }
     let shared = state.clone();
     render(&state, q.format.unwrap_or_default(), "drawing a value slice", move |path| {
-        let mut panels =
-            vec![SlicePanel { title: "nominal (Fisac '19)".into(), value: &shared.nominal.value, baseline: None }];
-        if let Some(c) = &shared.comfort {
+        let mut panels = vec![SlicePanel {
+            title: "nominal (Fisac '19)".into(),
+            value: &shared.values.nominal.value,
+            baseline: None,
+        }];
+        if let Some(c) = &shared.values.comfort {
             panels.push(SlicePanel {
                 title: "comfort-aware".into(),
                 value: &c.value,
-                baseline: Some(&shared.nominal.value),
+                baseline: Some(&shared.values.nominal.value),
             });
         }
         render_value_slice(path, dy, &panels)

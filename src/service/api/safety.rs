@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::inputs::RelativeState;
-use crate::config::ValueFunctionName;
+use crate::reach::ValueFunctionName;
 use crate::reach::{StateQuery, ValueRule};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;

@@ -1,0 +1,12 @@
+//! The use cases, shared by the command line and the service: what the configuration builds
+//! (the reachability problem, the split settings), the verified value functions, and the
+//! evaluation of Table I. `cli/` parses arguments and
+//! prints, `service/` maps HTTP; both call these.
+
+mod configured;
+mod evaluate;
+mod values;
+
+pub use configured::{configured_comfort_field, reach_problem, split_settings};
+pub use evaluate::evaluate_test_events;
+pub use values::{LoadedValue, ValueFunctions};
