@@ -8,10 +8,9 @@ use anyhow::{Context, Result, bail};
 use super::ValueFunctions;
 use crate::artifact::policy_artifact::LoadedPolicy;
 use crate::config::Config;
-use crate::eval::{EvalInputs, Evaluation, PassSettings, TableSettings, evaluate_with_table, yardsticks};
+use crate::eval::{EvalInputs, Evaluation, PassSettings, RunSummary, TableSettings, evaluate_with_table, yardsticks};
 use crate::nav::{NavSettings, PolicyId, QFunction};
 use crate::reach::ValueFunctionName;
-use crate::store::evaluations::RunSummary;
 use crate::store::events::StoredEvent;
 
 /// Runs the human driver and every loaded policy run on `test`, scores every trajectory by

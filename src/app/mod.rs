@@ -5,8 +5,10 @@
 
 mod configured;
 mod evaluate;
+mod stored;
 mod values;
 
 pub use configured::{configured_comfort_field, reach_problem, split_settings};
 pub use evaluate::evaluate_test_events;
+pub use stored::{best_seed, fingerprint, load_policies, load_splits, scenarios, value_sha};
 pub use values::{LoadedValue, ValueFunctions};

@@ -190,6 +190,16 @@ pub struct LoadedPolicy {
     pub meta: PolicyMeta,
 }
 
+/// The run with the best validation return of its kept network; ties go to the first (the
+/// lowest seed when `runs` are in seed order). The rule the recommendation endpoint and
+/// Figure 2 use to pick a policy's run.
+pub fn best_run<'a>(runs: impl IntoIterator<Item = &'a PolicyMeta>) -> Option<&'a PolicyMeta> {
+    runs.into_iter().fold(None, |best: Option<&PolicyMeta>, m| match best {
+        Some(b) if b.training.best_validation_return >= m.training.best_validation_return => Some(b),
+        _ => Some(m),
+    })
+}
+
 /// Loads a policy, verifying the hash, the configuration and the value function it was
 /// trained with and, when given, the fingerprint of the events (the evaluation passes it, so
 /// that no policy is scored on events it may have been trained on).

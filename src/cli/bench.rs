@@ -287,10 +287,10 @@ fn bench_policy(config: &Config, steps: usize, batches: &[usize], seconds: f64) 
     use crate::nav::dqn::{TrainingInput, train};
     use crate::nav::{Episode, NavSettings, OBSERVATION, QFunction};
     let nominal = crate::app::ValueFunctions::load(config)?.nominal.value;
-    let splits = super::comfort_step::load_splits(config)?;
+    let splits = crate::app::load_splits(config)?;
     let nav = NavSettings::from_config(config);
-    let train_set = super::policy_step::scenarios(&splits[0], &nav);
-    let validation = super::policy_step::scenarios(&splits[1], &nav);
+    let train_set = crate::app::scenarios(&splits[0], &nav);
+    let validation = crate::app::scenarios(&splits[1], &nav);
     anyhow::ensure!(
         !train_set.is_empty() && !validation.is_empty(),
         "no events in the store; run `cyclesafe data ensure`"
@@ -342,7 +342,7 @@ fn bench_policy(config: &Config, steps: usize, batches: &[usize], seconds: f64) 
     }
     println!();
     let dir = config.artifacts_dir();
-    let sha = super::policy_step::value_sha(config, crate::nav::PolicyName::Fisac19)?;
+    let sha = crate::app::value_sha(config, crate::nav::PolicyName::Fisac19)?;
     let policy = crate::artifact::policy_artifact::load_policy(
         dir,
         crate::nav::PolicyId { name: crate::nav::PolicyName::Fisac19, seed: config.dqn.seed },

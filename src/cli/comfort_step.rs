@@ -6,6 +6,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::app::fingerprint;
 use crate::artifact::comfort_artifact::{check_comfort_meta, read_comfort_meta};
 use crate::artifact::{self, ComfortModelMeta};
 use crate::comfort::{ComfortMapReport, ComfortModel, train_comfort};
@@ -13,30 +14,7 @@ use crate::config::Config;
 use crate::reach::DisturbanceField;
 use crate::reach::ValueFunction;
 use crate::reach::sets::Region;
-use crate::store::Store;
-use crate::store::events::{self, StoredEvent};
-use crate::store::splits::Split;
-
-/// The train, validation and test events of the store.
-pub(crate) fn load_splits(config: &Config) -> Result<[Vec<StoredEvent>; 3]> {
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    runtime.block_on(async {
-        let store = Store::open(Path::new(&config.store.path)).await?;
-        let out = [
-            events::load_split(&store, Split::Train).await?,
-            events::load_split(&store, Split::Validation).await?,
-            events::load_split(&store, Split::Test).await?,
-        ];
-        store.close().await;
-        Ok(out)
-    })
-}
-
-/// sha256 over the splits' natural keys: which events a model was trained on.
-pub(crate) fn fingerprint(splits: &[Vec<StoredEvent>; 3]) -> String {
-    let names = [Split::Train, Split::Validation, Split::Test];
-    events::split_fingerprint(names.iter().zip(splits).flat_map(|(s, v)| v.iter().map(|e| (*s, &e.event))))
-}
+use crate::store::events::StoredEvent;
 
 /// The comfort model: reused when its artifact matches the configuration and the events,
 /// trained and written otherwise; loaded through ONNX Runtime either way.

@@ -74,7 +74,7 @@ pub fn run(config: &Config, cmd: &DataCommand) -> Result<()> {
                 anyhow::Ok(s)
             })?;
             let (nominal, how) = nominal_value(config)?;
-            let splits = super::comfort_step::load_splits(config)?;
+            let splits = crate::app::load_splits(config)?;
             let observed = danger_share(splits.iter().flatten().map(|e| &e.event), &nominal);
             if *json {
                 #[derive(serde::Serialize)]

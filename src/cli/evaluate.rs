@@ -7,9 +7,9 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::comfort_step::{fingerprint, load_splits};
-use super::policy_step::load_policies;
+use crate::app::load_policies;
 use crate::app::{ValueFunctions, evaluate_test_events};
+use crate::app::{fingerprint, load_splits};
 use crate::config::Config;
 use crate::nav::NavSettings;
 use crate::store::Store;
@@ -47,7 +47,7 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
             }
             Ok(rows)
         })?;
-        let csv = evaluations::to_csv(&rows)?;
+        let csv = crate::eval::to_csv(&rows)?;
         match &args.csv {
             Some(path) => {
                 std::fs::write(path, csv).with_context(|| format!("writing {}", path.display()))?;
@@ -95,7 +95,7 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
         })?)
     };
     if let Some(path) = &args.csv {
-        std::fs::write(path, evaluations::to_csv(&evaluation.rows)?)
+        std::fs::write(path, crate::eval::to_csv(&evaluation.rows)?)
             .with_context(|| format!("writing {}", path.display()))?;
         println!("\nper-event rows: {}", path.display());
     }

@@ -152,7 +152,7 @@ fn plot_event(config: &Config, id: i64, run: Option<i64>, path: &std::path::Path
         crate::nav::Scenario::from_event(&event.event, Some(id), &nav).context("the event has too few samples")?;
     // One run per learned policy: its best on the validation split, as the service picks.
     let rows = crate::plot::event::one_run_per_policy(rows, |p| {
-        p.policy().and_then(|name| super::policy_step::best_seed(config, name))
+        p.policy().and_then(|name| crate::app::best_seed(config, name))
     });
     let seeds: Vec<String> =
         rows.iter().filter_map(|r| Some(format!("{} seed {}", r.policy.as_str(), r.seed?))).collect();

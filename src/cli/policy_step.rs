@@ -8,57 +8,15 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
-use super::comfort_step::{fingerprint, load_splits};
+use crate::app::{fingerprint, load_splits, scenarios, value_sha};
 use crate::artifact::policy_artifact::{
-    self, INPUT, LoadedPolicy, OUTPUT, PolicyMeta, PolicyToWrite, check_policy_meta, read_policy_meta,
+    self, INPUT, OUTPUT, PolicyMeta, PolicyToWrite, check_policy_meta, read_policy_meta,
 };
-use crate::artifact::{self};
 use crate::config::{Config, DqnConfig};
 use crate::nav::dqn::{self, CurvePoint, TrainedQ, TrainingInput};
 use crate::nav::{NavSettings, PolicyId, PolicyName, Scenario, training_seeds};
 use crate::onnx::export_mlp;
 use crate::reach::ValueFunction;
-use crate::store::events::StoredEvent;
-
-/// Scenarios of stored events (events with fewer than two samples are skipped).
-pub(crate) fn scenarios(events: &[StoredEvent], nav: &NavSettings) -> Vec<Scenario> {
-    crate::nav::env::scenarios(events.iter().map(|e| (&e.event, e.id)), nav)
-}
-
-/// The sha256 of the `.npy` file of the value function a policy is rewarded with.
-pub(crate) fn value_sha(config: &Config, name: PolicyName) -> Result<String> {
-    Ok(artifact::read_meta(config.artifacts_dir(), name.value_function())?.npy_sha256)
-}
-
-/// Loads every trained run of both policies (those whose value function exists) for
-/// inference, checking that they were trained on the splits whose fingerprint is `fp` (the
-/// store's current ones).
-pub(crate) fn load_policies(config: &Config, fp: &str) -> Result<Vec<LoadedPolicy>> {
-    let dir = config.artifacts_dir();
-    let mut out = Vec::new();
-    for name in PolicyName::ALL {
-        let Ok(sha) = value_sha(config, name) else { continue };
-        for seed in training_seeds(&config.dqn) {
-            let id = PolicyId { name, seed };
-            out.push(policy_artifact::load_policy(dir, id, config, &sha, Some(fp)).with_context(|| {
-                format!("the {} policy (seed {seed}) cannot be evaluated on the store's test events", name.as_str())
-            })?);
-        }
-    }
-    Ok(out)
-}
-
-/// The seed of `name`'s run with the best validation return among the configured seeds whose
-/// sidecars can be read (the rule the service uses by default).
-pub(crate) fn best_seed(config: &Config, name: PolicyName) -> Option<u64> {
-    training_seeds(&config.dqn)
-        .filter_map(|seed| read_policy_meta(config.artifacts_dir(), PolicyId { name, seed }).ok())
-        .fold(None, |best: Option<PolicyMeta>, m| match best {
-            Some(b) if b.training.best_validation_return >= m.training.best_validation_return => Some(b),
-            _ => Some(m),
-        })
-        .map(|m| m.seed)
-}
 
 /// One training run to do.
 struct Run<'a> {

@@ -120,7 +120,7 @@ pub fn run(config: &Config, args: &PrecomputeArgs) -> Result<()> {
     );
     let nominal_game = || Ok((problem.nominal_game(), FieldOrigin::default()));
     let (nominal, _) = ensure_value(config, &problem, ValueFunctionName::Nominal, nominal_game, None, args.force)?;
-    let splits = comfort_step::load_splits(config)?;
+    let splits = crate::app::load_splits(config)?;
     print_danger_share(&splits, &nominal);
     let comfort = match config.comfort.map {
         ComfortMapSource::None => None,

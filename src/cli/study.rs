@@ -4,7 +4,7 @@
 use anyhow::{Context, Result};
 use clap::Subcommand;
 
-use super::comfort_step::load_splits;
+use crate::app::load_splits;
 use crate::artifact;
 use crate::comfort::train_comfort;
 use crate::config::Config;
@@ -189,7 +189,7 @@ fn study_learners(config: &Config, only: &[String]) -> Result<()> {
         .context("the study needs the value functions; run `cyclesafe precompute --values-only` first")?;
     let splits = load_splits(config)?;
     let nav = NavSettings::from_config(config);
-    let [train, validation, test] = [0, 1, 2].map(|i| super::policy_step::scenarios(&splits[i], &nav));
+    let [train, validation, test] = [0, 1, 2].map(|i| crate::app::scenarios(&splits[i], &nav));
     let vehicle = config.dynamics.vehicle;
     println!(
         "DQN learners over {} seeds from {} per policy: validation return of the kept network and of the last \

@@ -407,7 +407,7 @@ pub fn evaluate_with_table(
     inputs: &EvalInputs<'_>,
     settings: &TableSettings,
     progress: impl FnMut(f64, &str) -> ControlFlow<()>,
-) -> anyhow::Result<(Evaluation, crate::store::evaluations::RunSummary)> {
+) -> anyhow::Result<(Evaluation, RunSummary)> {
     let started = std::time::Instant::now();
     let evaluation = evaluate(inputs, progress)?;
     let summary = summary_of_rows(&evaluation.rows, settings, started.elapsed().as_secs_f64());
@@ -417,11 +417,7 @@ pub fn evaluate_with_table(
 /// Table I under every yardstick the rows were scored by (in the order of the first row's
 /// scores), the per-seed rows, the differences and the Markdown of `rows`; `wall_time_s` is
 /// what producing the rows took.
-pub fn summary_of_rows(
-    rows: &[EventRow],
-    settings: &TableSettings,
-    wall_time_s: f64,
-) -> crate::store::evaluations::RunSummary {
+pub fn summary_of_rows(rows: &[EventRow], settings: &TableSettings, wall_time_s: f64) -> RunSummary {
     let yardsticks: Vec<ValueFunctionName> =
         rows.first().map(|r| r.scores.iter().map(|s| s.scored_by).collect()).unwrap_or_default();
     let tables: Vec<Tables> = yardsticks.iter().map(|&y| bootstrap_table(rows, y, settings)).collect();
@@ -430,7 +426,7 @@ pub fn summary_of_rows(
     let count = |f: &dyn Fn(&EventRow) -> Option<i64>| {
         rows.iter().filter_map(f).collect::<std::collections::BTreeSet<_>>().len()
     };
-    crate::store::evaluations::RunSummary {
+    RunSummary {
         tables,
         missing: EvalPolicy::ALL.into_iter().filter(|p| !present(*p)).collect(),
         bootstrap: settings.resamples,
@@ -439,6 +435,87 @@ pub fn summary_of_rows(
         wall_time_s,
         markdown,
     }
+}
+
+/// What a run's summary holds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct RunSummary {
+    /// Table I under each value function (yardstick), the run's `scored_by` first: the
+    /// policies over all seeds, the per-seed rows and the paired differences.
+    pub tables: Vec<Tables>,
+    /// Rows that could not be run (an untrained policy).
+    pub missing: Vec<EvalPolicy>,
+    /// Bootstrap resamples of the intervals.
+    pub bootstrap: usize,
+    /// Test events evaluated.
+    pub events: usize,
+    /// Training runs (seeds) per learned policy.
+    pub seeds: usize,
+    /// Wall time of the evaluation [s].
+    pub wall_time_s: f64,
+    /// Table I as Markdown.
+    pub markdown: String,
+}
+
+/// The rows as CSV (no trajectories): one line per event, policy and seed, with a
+/// safety factor, shortfall, unsafe and off-grid count per value function.
+pub fn to_csv(rows: &[EventRow]) -> Result<String, csv::Error> {
+    let mut yardsticks: Vec<ValueFunctionName> =
+        rows.iter().flat_map(|r| r.scores.iter().map(|s| s.scored_by)).collect();
+    yardsticks.dedup();
+    yardsticks.sort_by_key(|y| y.as_str());
+    yardsticks.dedup();
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let mut header: Vec<String> = ["event_id", "policy", "seed"].map(String::from).to_vec();
+    for y in &yardsticks {
+        for what in ["safety_factor", "shortfall", "unsafe_steps", "outside_steps"] {
+            header.push(format!("{what}_{}", y.as_str()));
+        }
+    }
+    header.extend(
+        [
+            "steps",
+            "time_to_goal_s",
+            "time_counted_s",
+            "collisions",
+            "goal_reached",
+            "ending",
+            "filter_interventions",
+            "pass_clearance_m",
+            "pass_speed_difference_mps",
+        ]
+        .map(String::from),
+    );
+    w.write_record(&header)?;
+    for r in rows {
+        let mut line =
+            vec![r.event_id.to_string(), r.policy.as_str().to_owned(), r.seed.map_or(String::new(), |s| s.to_string())];
+        for y in &yardsticks {
+            match r.score(*y) {
+                Some(s) => line.extend([
+                    format!("{:.6}", s.safety_factor),
+                    s.shortfall.map_or(String::new(), |v| format!("{v:.6}")),
+                    s.unsafe_steps.to_string(),
+                    s.outside_steps.to_string(),
+                ]),
+                None => line.extend(std::iter::repeat_n(String::new(), 4)),
+            }
+        }
+        line.extend([
+            r.steps.to_string(),
+            r.time_to_goal_s.map_or(String::new(), |t| format!("{t:.2}")),
+            format!("{:.2}", r.time_counted_s),
+            r.collisions.to_string(),
+            u8::from(r.goal_reached).to_string(),
+            r.ending.as_str().to_owned(),
+            r.filter_interventions.to_string(),
+            r.pass.map_or(String::new(), |p| format!("{:.3}", p.clearance)),
+            r.pass.map_or(String::new(), |p| format!("{:.3}", p.speed_difference)),
+        ]);
+        w.write_record(&line)?;
+    }
+    let bytes = w.into_inner().map_err(|e| e.into_error())?;
+    Ok(String::from_utf8(bytes).expect("CSV of UTF-8 fields is UTF-8"))
 }
 
 #[cfg(test)]

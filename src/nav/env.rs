@@ -207,6 +207,24 @@ pub enum Ending {
 }
 
 impl Ending {
+    /// Every ending.
+    pub const ALL: [Self; 4] = [Self::Goal, Self::Collision, Self::OffRoad, Self::TimeLimit];
+
+    /// The name in the store, CSV and the API.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Goal => "goal",
+            Self::Collision => "collision",
+            Self::OffRoad => "off-road",
+            Self::TimeLimit => "time-limit",
+        }
+    }
+
+    /// The ending of a name.
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|e| e.as_str() == s)
+    }
+
     /// Whether the state is terminal for bootstrapping (the time limit is not).
     pub fn is_terminal(self) -> bool {
         self != Self::TimeLimit

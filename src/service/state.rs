@@ -226,18 +226,12 @@ impl AppState {
 
     /// The index in `policies` (and `policy_queues`) of [`AppState::policy`]'s choice.
     pub fn policy_index(&self, name: PolicyName, seed: Option<u64>) -> Option<usize> {
-        let runs = self.policies.iter().enumerate().filter(|(_, p)| p.meta.name == name);
-        match seed {
-            Some(s) => runs.into_iter().find(|(_, p)| p.meta.seed == s).map(|(i, _)| i),
-            None => runs
-                .fold(None, |best: Option<(usize, &Arc<LoadedPolicy>)>, (i, p)| match best {
-                    Some(b) if b.1.meta.training.best_validation_return >= p.meta.training.best_validation_return => {
-                        Some(b)
-                    }
-                    _ => Some((i, p)),
-                })
-                .map(|(i, _)| i),
-        }
+        let runs = self.policies.iter().filter(|p| p.meta.name == name);
+        let chosen = match seed {
+            Some(s) => runs.into_iter().find(|p| p.meta.seed == s).map(|p| &p.meta),
+            None => crate::artifact::policy_artifact::best_run(runs.map(|p| &p.meta)),
+        }?;
+        self.policies.iter().position(|p| std::ptr::eq(&p.meta, chosen))
     }
 
     /// The value function of a name, or `None` when not configured.

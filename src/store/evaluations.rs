@@ -6,7 +6,7 @@ use sqlx::Row;
 use utoipa::ToSchema;
 
 use super::{Store, StoreError};
-use crate::eval::{EvalPolicy, EventRow, Pass, Score, Tables};
+use crate::eval::{EvalPolicy, EventRow, Pass, RunSummary, Score};
 use crate::nav::Ending;
 use crate::reach::ValueFunctionName;
 
@@ -24,47 +24,8 @@ pub struct RunRecord {
     pub summary: serde_json::Value,
 }
 
-/// What a run's summary holds.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-pub struct RunSummary {
-    /// Table I under each value function (yardstick), the run's `scored_by` first: the
-    /// policies over all seeds, the per-seed rows and the paired differences.
-    pub tables: Vec<Tables>,
-    /// Rows that could not be run (an untrained policy).
-    pub missing: Vec<EvalPolicy>,
-    /// Bootstrap resamples of the intervals.
-    pub bootstrap: usize,
-    /// Test events evaluated.
-    pub events: usize,
-    /// Training runs (seeds) per learned policy.
-    pub seeds: usize,
-    /// Wall time of the evaluation [s].
-    pub wall_time_s: f64,
-    /// Table I as Markdown.
-    pub markdown: String,
-}
-
 fn to_json<T: Serialize>(v: &T) -> Result<String, StoreError> {
     serde_json::to_string(v).map_err(|e| StoreError::Corrupt(e.to_string()))
-}
-
-fn ending_str(e: Ending) -> &'static str {
-    match e {
-        Ending::Goal => "goal",
-        Ending::Collision => "collision",
-        Ending::OffRoad => "off-road",
-        Ending::TimeLimit => "time-limit",
-    }
-}
-
-fn parse_ending(s: &str) -> Result<Ending, StoreError> {
-    Ok(match s {
-        "goal" => Ending::Goal,
-        "collision" => Ending::Collision,
-        "off-road" => Ending::OffRoad,
-        "time-limit" => Ending::TimeLimit,
-        other => return Err(StoreError::Corrupt(format!("unknown ending `{other}`"))),
-    })
 }
 
 /// Stores a run and its rows in one transaction; returns the run id. With `job` = (id,
@@ -102,7 +63,7 @@ pub async fn save(
         .bind(r.time_counted_s)
         .bind(r.collisions as i64)
         .bind(r.goal_reached)
-        .bind(ending_str(r.ending))
+        .bind(Ending::as_str(r.ending))
         .bind(r.filter_interventions as i64)
         .bind(r.pass.map(|p| p.clearance))
         .bind(r.pass.map(|p| p.speed_difference))
@@ -213,7 +174,10 @@ pub async fn results(
             time_counted_s: row.try_get("time_counted_s")?,
             collisions: row.try_get::<i64, _>("collisions")? as usize,
             goal_reached: row.try_get("goal_reached")?,
-            ending: parse_ending(&row.try_get::<String, _>("ending")?)?,
+            ending: {
+                let e: String = row.try_get("ending")?;
+                Ending::parse(&e).ok_or_else(|| StoreError::Corrupt(format!("unknown ending `{e}`")))?
+            },
             filter_interventions: row.try_get::<i64, _>("filter_interventions")? as usize,
             pass,
             trajectory,
@@ -221,67 +185,6 @@ pub async fn results(
     }
     out.sort_by_key(|r| (r.event_id, EvalPolicy::ALL.iter().position(|p| *p == r.policy), r.seed));
     Ok(out)
-}
-
-/// The rows as CSV (no trajectories): one line per event, policy and seed, with a
-/// safety factor, shortfall, unsafe and off-grid count per value function.
-pub fn to_csv(rows: &[EventRow]) -> Result<String, csv::Error> {
-    let mut yardsticks: Vec<ValueFunctionName> =
-        rows.iter().flat_map(|r| r.scores.iter().map(|s| s.scored_by)).collect();
-    yardsticks.dedup();
-    yardsticks.sort_by_key(|y| y.as_str());
-    yardsticks.dedup();
-    let mut w = csv::Writer::from_writer(Vec::new());
-    let mut header: Vec<String> = ["event_id", "policy", "seed"].map(String::from).to_vec();
-    for y in &yardsticks {
-        for what in ["safety_factor", "shortfall", "unsafe_steps", "outside_steps"] {
-            header.push(format!("{what}_{}", y.as_str()));
-        }
-    }
-    header.extend(
-        [
-            "steps",
-            "time_to_goal_s",
-            "time_counted_s",
-            "collisions",
-            "goal_reached",
-            "ending",
-            "filter_interventions",
-            "pass_clearance_m",
-            "pass_speed_difference_mps",
-        ]
-        .map(String::from),
-    );
-    w.write_record(&header)?;
-    for r in rows {
-        let mut line =
-            vec![r.event_id.to_string(), r.policy.as_str().to_owned(), r.seed.map_or(String::new(), |s| s.to_string())];
-        for y in &yardsticks {
-            match r.score(*y) {
-                Some(s) => line.extend([
-                    format!("{:.6}", s.safety_factor),
-                    s.shortfall.map_or(String::new(), |v| format!("{v:.6}")),
-                    s.unsafe_steps.to_string(),
-                    s.outside_steps.to_string(),
-                ]),
-                None => line.extend(std::iter::repeat_n(String::new(), 4)),
-            }
-        }
-        line.extend([
-            r.steps.to_string(),
-            r.time_to_goal_s.map_or(String::new(), |t| format!("{t:.2}")),
-            format!("{:.2}", r.time_counted_s),
-            r.collisions.to_string(),
-            u8::from(r.goal_reached).to_string(),
-            ending_str(r.ending).to_owned(),
-            r.filter_interventions.to_string(),
-            r.pass.map_or(String::new(), |p| format!("{:.3}", p.clearance)),
-            r.pass.map_or(String::new(), |p| format!("{:.3}", p.speed_difference)),
-        ]);
-        w.write_record(&line)?;
-    }
-    let bytes = w.into_inner().map_err(|e| e.into_error())?;
-    Ok(String::from_utf8(bytes).expect("CSV of UTF-8 fields is UTF-8"))
 }
 
 /// The newest run that evaluated `event_id`.

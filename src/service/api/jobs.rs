@@ -9,11 +9,12 @@ use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
 use crate::eval::EventRow;
+use crate::eval::RunSummary;
 use crate::eval::TableSettings;
 use crate::reach::ValueFunctionName;
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
-use crate::store::evaluations::{self, RunSummary};
+use crate::store::evaluations;
 use crate::store::jobs::{self, Job, JobKind, JobSpec, JobState};
 
 /// A job's state.

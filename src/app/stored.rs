@@ -1,0 +1,72 @@
+//! What the command line reads from the store and the artifacts: the splits, their
+//! fingerprint, the scenarios of stored events and the trained policy runs.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+
+use crate::artifact::policy_artifact::{self, LoadedPolicy, PolicyMeta, read_policy_meta};
+use crate::artifact::{self};
+use crate::config::Config;
+use crate::nav::{NavSettings, PolicyId, PolicyName, Scenario, training_seeds};
+use crate::store::Store;
+use crate::store::events::{self, StoredEvent};
+use crate::store::splits::Split;
+
+/// The train, validation and test events of the store.
+pub fn load_splits(config: &Config) -> Result<[Vec<StoredEvent>; 3]> {
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    runtime.block_on(async {
+        let store = Store::open(Path::new(&config.store.path)).await?;
+        let out = [
+            events::load_split(&store, Split::Train).await?,
+            events::load_split(&store, Split::Validation).await?,
+            events::load_split(&store, Split::Test).await?,
+        ];
+        store.close().await;
+        Ok(out)
+    })
+}
+
+/// sha256 over the splits' natural keys: which events a model was trained on.
+pub fn fingerprint(splits: &[Vec<StoredEvent>; 3]) -> String {
+    let names = [Split::Train, Split::Validation, Split::Test];
+    events::split_fingerprint(names.iter().zip(splits).flat_map(|(s, v)| v.iter().map(|e| (*s, &e.event))))
+}
+
+/// Scenarios of stored events (events with fewer than two samples are skipped).
+pub fn scenarios(events: &[StoredEvent], nav: &NavSettings) -> Vec<Scenario> {
+    crate::nav::env::scenarios(events.iter().map(|e| (&e.event, e.id)), nav)
+}
+
+/// The sha256 of the `.npy` file of the value function a policy is rewarded with.
+pub fn value_sha(config: &Config, name: PolicyName) -> Result<String> {
+    Ok(artifact::read_meta(config.artifacts_dir(), name.value_function())?.npy_sha256)
+}
+
+/// Loads every trained run of both policies (those whose value function exists) for
+/// inference, checking that they were trained on the splits whose fingerprint is `fp` (the
+/// store's current ones).
+pub fn load_policies(config: &Config, fp: &str) -> Result<Vec<LoadedPolicy>> {
+    let dir = config.artifacts_dir();
+    let mut out = Vec::new();
+    for name in PolicyName::ALL {
+        let Ok(sha) = value_sha(config, name) else { continue };
+        for seed in training_seeds(&config.dqn) {
+            let id = PolicyId { name, seed };
+            out.push(policy_artifact::load_policy(dir, id, config, &sha, Some(fp)).with_context(|| {
+                format!("the {} policy (seed {seed}) cannot be evaluated on the store's test events", name.as_str())
+            })?);
+        }
+    }
+    Ok(out)
+}
+
+/// The seed of `name`'s run with the best validation return among the configured seeds whose
+/// sidecars can be read (the rule the service uses by default, [`policy_artifact::best_run`]).
+pub fn best_seed(config: &Config, name: PolicyName) -> Option<u64> {
+    let metas: Vec<PolicyMeta> = training_seeds(&config.dqn)
+        .filter_map(|seed| read_policy_meta(config.artifacts_dir(), PolicyId { name, seed }).ok())
+        .collect();
+    policy_artifact::best_run(&metas).map(|m| m.seed)
+}
