@@ -552,7 +552,30 @@ impl Config {
 
     /// Checks every value against its allowed range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let d = &self.dynamics;
+        self.dynamics.validate()?;
+        self.reachability.validate()?;
+        self.comfort.validate()?;
+        self.data.validate()?;
+        self.evaluation.validate()?;
+        self.store.validate()?;
+        self.generator.validate()?;
+        self.navigation.validate()?;
+        self.dqn.validate()?;
+        self.service.validate()?;
+        self.artifacts.validate()?;
+        Ok(())
+    }
+
+    /// The artifact directory.
+    pub fn artifacts_dir(&self) -> &Path {
+        Path::new(&self.artifacts.dir)
+    }
+}
+
+impl DynamicsConfig {
+    /// Checks the `[dynamics]` section; errors name the key.
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        let d = self;
         positive("dynamics.collision_radius", d.collision_radius)?;
         for (name, b) in [
             ("dynamics.vehicle", &d.vehicle),
@@ -562,7 +585,14 @@ impl Config {
             ordered(&format!("{name}.accel"), b.accel)?;
             ordered(&format!("{name}.lateral_velocity"), b.lateral_velocity)?;
         }
-        let r = &self.reachability;
+        Ok(())
+    }
+}
+
+impl ReachabilityConfig {
+    /// Checks the `[reachability]` section; errors name the key.
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        let r = self;
         positive("reachability.horizon", r.horizon)?;
         if !(r.cfl > 0.0 && r.cfl <= 1.0) {
             return Err(invalid("reachability.cfl", r.cfl, "must be in (0, 1]"));
@@ -588,7 +618,14 @@ impl Config {
                 "has more than 200,000,000 nodes (about 0.8 GB per array)",
             ));
         }
-        let c = &self.comfort;
+        Ok(())
+    }
+}
+
+impl ComfortConfig {
+    /// Checks the `[comfort]` section; errors name the key.
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        let c = self;
         if c.map == ComfortMapSource::Boxes && c.discomfort_boxes.is_empty() {
             return Err(invalid(
                 "comfort.discomfort_boxes",
@@ -644,7 +681,14 @@ impl Config {
         for (i, b) in c.discomfort_boxes.iter().enumerate() {
             region_ordered(&format!("comfort.discomfort_boxes[{i}]"), b)?;
         }
-        let data = &self.data;
+        Ok(())
+    }
+}
+
+impl DataConfig {
+    /// Checks the `[data]` section; errors name the key.
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        let data = self;
         positive("data.max_range", data.max_range)?;
         non_negative("data.min_duration", data.min_duration)?;
         positive("data.track_gap", data.track_gap)?;
@@ -656,17 +700,51 @@ impl Config {
         if !(0.0..1.0).contains(&data.validation_fraction) {
             return Err(invalid("data.validation_fraction", data.validation_fraction, "must be in [0, 1)"));
         }
-        let e = &self.evaluation;
+        Ok(())
+    }
+}
+
+impl EvaluationConfig {
+    /// Checks the `[evaluation]` section; errors name the key.
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        let e = self;
         ordered("evaluation.alongside", e.alongside)?;
         non_negative("evaluation.width_offset", e.width_offset)?;
         positive("evaluation.close_pass", e.close_pass)?;
-        if self.store.path.trim().is_empty() {
+        if e.test_events == 0 {
+            return Err(invalid("evaluation.test_events", 0, "must be at least 1"));
+        }
+        if !(10..=1_000_000).contains(&e.bootstrap) {
+            return Err(invalid("evaluation.bootstrap", e.bootstrap, "must be in [10, 1000000]"));
+        }
+        Ok(())
+    }
+}
+
+impl StoreConfig {
+    /// Checks the `[store]` section; errors name the key.
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        if self.path.trim().is_empty() {
             return Err(invalid("store.path", "\"\"", "must not be empty"));
         }
-        if !(1..=10_000_000).contains(&self.generator.events) {
-            return Err(invalid("generator.events", self.generator.events, "must be in [1, 10000000]"));
+        Ok(())
+    }
+}
+
+impl GeneratorConfig {
+    /// Checks the `[generator]` section; errors name the key.
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        if !(1..=10_000_000).contains(&self.events) {
+            return Err(invalid("generator.events", self.events, "must be in [1, 10000000]"));
         }
-        let n = &self.navigation;
+        Ok(())
+    }
+}
+
+impl NavigationConfig {
+    /// Checks the `[navigation]` section; errors name the key.
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        let n = self;
         positive("navigation.dt", n.dt)?;
         positive("navigation.time_limit_factor", n.time_limit_factor)?;
         non_negative("navigation.time_limit_extra", n.time_limit_extra)?;
@@ -698,7 +776,14 @@ impl Config {
         if !n.filter.epsilon.is_finite() {
             return Err(invalid("navigation.filter.epsilon", n.filter.epsilon, "must be a finite number"));
         }
-        let q = &self.dqn;
+        Ok(())
+    }
+}
+
+impl DqnConfig {
+    /// Checks the `[dqn]` section; errors name the key.
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        let q = self;
         if !(q.learning_rate > 0.0 && q.learning_rate < 1.0) {
             return Err(invalid("dqn.learning_rate", q.learning_rate, "must be in (0, 1)"));
         }
@@ -741,13 +826,14 @@ impl Config {
             }
         }
         non_negative("dqn.plateau_tolerance", q.plateau_tolerance)?;
-        if self.evaluation.test_events == 0 {
-            return Err(invalid("evaluation.test_events", 0, "must be at least 1"));
-        }
-        if !(10..=1_000_000).contains(&self.evaluation.bootstrap) {
-            return Err(invalid("evaluation.bootstrap", self.evaluation.bootstrap, "must be in [10, 1000000]"));
-        }
-        let sv = &self.service;
+        Ok(())
+    }
+}
+
+impl ServiceConfig {
+    /// Checks the `[service]` section; errors name the key.
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        let sv = self;
         if sv.bind.parse::<std::net::SocketAddr>().is_err() {
             return Err(invalid("service.bind", &sv.bind, "must be an address such as 127.0.0.1:8080"));
         }
@@ -771,15 +857,18 @@ impl Config {
         if b.max_wait_us > 1_000_000 {
             return Err(invalid("service.batching.max_wait_us", b.max_wait_us, "must be in [0, 1000000]"));
         }
-        if self.artifacts.dir.trim().is_empty() {
-            return Err(invalid("artifacts.dir", "\"\"", "must not be empty"));
-        }
         Ok(())
     }
+}
 
-    /// The artifact directory.
-    pub fn artifacts_dir(&self) -> &Path {
-        Path::new(&self.artifacts.dir)
+impl ArtifactsConfig {
+    /// Checks the `[artifacts]` section; errors name the key.
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        if self.dir.trim().is_empty() {
+            return Err(invalid("artifacts.dir", "\"\"", "must not be empty"));
+        }
+
+        Ok(())
     }
 }
 
