@@ -1,6 +1,11 @@
 #!/usr/bin/env bash
 # One-time, idempotent set-up of everything the project needs besides the Rust toolchain.
 #
+# - First, every prerequisite is checked (Rust 1.92 or newer with rustfmt and clippy, a C
+#   compiler, python3 with venv); each missing one is named with the command that installs
+#   it. `bash scripts/setup.sh --install-prerequisites`, as root on Debian, installs the
+#   Debian packages itself (Rust comes from rustup, https://rustup.rs, not from Debian: its
+#   rustc is too old).
 # - A project-local Python environment in .cache/venv (numpy, onnxruntime) from PyPI.
 # - The ONNX Runtime shared library from the official `onnxruntime` wheel, linked at
 #   .cache/onnxruntime/libonnxruntime.so, which the binary finds by itself (or through
@@ -9,6 +14,49 @@
 # Nothing is downloaded from anywhere but PyPI; a second run does nothing.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+
+install=false
+for arg in "$@"; do
+  case "$arg" in
+    --install-prerequisites) install=true ;;
+    *) echo "setup: unknown argument $arg (only --install-prerequisites)" >&2; exit 2 ;;
+  esac
+done
+
+# Debian packages: what is missing, by package.
+debian=()
+command -v cc >/dev/null || debian+=(build-essential)
+command -v python3 >/dev/null || debian+=(python3)
+if command -v python3 >/dev/null && ! python3 -c 'import ensurepip, venv' 2>/dev/null; then
+  debian+=(python3-venv)
+fi
+if [ ${#debian[@]} -gt 0 ]; then
+  if $install && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "setup: installing ${debian[*]} (apt-get install -y ${debian[*]})" >&2
+    apt-get install -y "${debian[@]}" >/dev/null
+  else
+    echo "setup: missing Debian packages: sudo apt-get install -y ${debian[*]}" >&2
+    echo "       (or, as root: bash scripts/setup.sh --install-prerequisites)" >&2
+    exit 1
+  fi
+fi
+# Rust: the locked ort release needs rustc 1.92 or newer (Cargo.toml's rust-version).
+min_rust=1.92
+if ! command -v cargo >/dev/null || ! command -v rustc >/dev/null; then
+  echo "setup: no Rust toolchain: install rustup (https://rustup.rs), then: rustup toolchain install stable --component rustfmt clippy" >&2
+  exit 1
+fi
+have_rust="$(rustc --version | awk '{print $2}')"
+if [ "$(printf '%s\n%s\n' "$min_rust" "$have_rust" | sort -V | head -n1)" != "$min_rust" ]; then
+  echo "setup: rustc $have_rust is older than $min_rust (Debian's rustc is): rustup toolchain install stable && rustup default stable" >&2
+  exit 1
+fi
+for component in rustfmt clippy; do
+  if ! cargo "${component/rustfmt/fmt}" --version >/dev/null 2>&1; then
+    echo "setup: the Rust component $component is missing: rustup component add $component" >&2
+    exit 1
+  fi
+done
 cache="$root/.cache"
 venv="$cache/venv"
 stamp="$venv/.requirements.sha256"

@@ -1,33 +1,60 @@
-//! Which vector instructions this CPU runs: the numerical kernels are compiled twice (the
-//! build's baseline, and AVX-512) and pick one at run time.
+//! Which vector instructions this CPU runs. The build targets plain x86-64 (it runs on any
+//! 64-bit x86 CPU); the numerical kernels (the solver's stencil planes, Adam's update) are
+//! compiled three times, for that baseline, for AVX2 + FMA and for AVX-512, and pick one at
+//! run time. `CYCLESAFE_NO_AVX512=1` and `CYCLESAFE_NO_AVX2=1` step down, for comparisons.
 
-/// The instruction set the kernels run with on this CPU, for benchmark reports.
-pub fn kernel_instruction_set() -> &'static str {
-    if wide_vectors_available() {
-        "AVX-512"
-    } else if cfg!(target_feature = "avx2") {
-        "AVX2"
-    } else {
-        "baseline"
+/// A build of the kernels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernels {
+    /// Plain x86-64 (SSE2).
+    Baseline,
+    /// AVX2 and FMA (x86-64-v3).
+    Avx2,
+    /// AVX-512 (F, VL, DQ, BW) with AVX2 and FMA.
+    Avx512,
+}
+
+impl Kernels {
+    /// The name in benchmark reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Baseline => "baseline x86-64",
+            Self::Avx2 => "AVX2",
+            Self::Avx512 => "AVX-512",
+        }
     }
 }
 
-/// Whether the CPU runs the AVX-512 builds of the kernels (`CYCLESAFE_NO_AVX512=1` says no,
-/// for comparisons).
-pub fn wide_vectors_available() -> bool {
+/// The kernels this CPU runs, detected once.
+pub fn kernels() -> Kernels {
     #[cfg(target_arch = "x86_64")]
     {
+        use std::arch::is_x86_feature_detected as has;
         use std::sync::OnceLock;
-        static WIDE: OnceLock<bool> = OnceLock::new();
-        *WIDE.get_or_init(|| {
-            std::arch::is_x86_feature_detected!("avx512f")
-                && std::arch::is_x86_feature_detected!("avx512vl")
-                && std::arch::is_x86_feature_detected!("avx512dq")
-                && std::arch::is_x86_feature_detected!("avx512bw")
-                && std::arch::is_x86_feature_detected!("fma")
-                && std::env::var_os("CYCLESAFE_NO_AVX512").is_none()
+        static KERNELS: OnceLock<Kernels> = OnceLock::new();
+        *KERNELS.get_or_init(|| {
+            let off = |name: &str| std::env::var_os(name).is_some_and(|v| !v.is_empty() && v != "0");
+            let avx2 = has!("avx2") && has!("fma") && !off("CYCLESAFE_NO_AVX2");
+            let avx512 = avx2
+                && has!("avx512f")
+                && has!("avx512vl")
+                && has!("avx512dq")
+                && has!("avx512bw")
+                && !off("CYCLESAFE_NO_AVX512");
+            if avx512 {
+                Kernels::Avx512
+            } else if avx2 {
+                Kernels::Avx2
+            } else {
+                Kernels::Baseline
+            }
         })
     }
     #[cfg(not(target_arch = "x86_64"))]
-    false
+    Kernels::Baseline
+}
+
+/// The instruction set the kernels run with on this CPU, for benchmark reports.
+pub fn kernel_instruction_set() -> &'static str {
+    kernels().name()
 }

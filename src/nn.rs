@@ -128,6 +128,32 @@ impl Mlp {
     /// Backpropagates `grad_out` (the loss's derivative with respect to the output of the last
     /// [`Mlp::forward_with`] through `ws`) into `grads` (overwritten).
     pub fn backward(&self, ws: &mut Workspace, grad_out: ArrayView2<'_, f32>, grads: &mut Gradients) {
+        match crate::cpu::kernels() {
+            // SAFETY: `cpu::kernels` checked at run time that this CPU has the features each
+            // build uses.
+            #[cfg(target_arch = "x86_64")]
+            crate::cpu::Kernels::Avx512 => unsafe { self.backward_avx512(ws, grad_out, grads) },
+            #[cfg(target_arch = "x86_64")]
+            crate::cpu::Kernels::Avx2 => unsafe { self.backward_avx2(ws, grad_out, grads) },
+            _ => self.backward_here(ws, grad_out, grads),
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn backward_avx2(&self, ws: &mut Workspace, grad_out: ArrayView2<'_, f32>, grads: &mut Gradients) {
+        self.backward_here(ws, grad_out, grads);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+    fn backward_avx512(&self, ws: &mut Workspace, grad_out: ArrayView2<'_, f32>, grads: &mut Gradients) {
+        self.backward_here(ws, grad_out, grads);
+    }
+
+    /// The backward pass (its element-wise loops vectorise for the caller's instruction set).
+    #[inline(always)]
+    fn backward_here(&self, ws: &mut Workspace, grad_out: ArrayView2<'_, f32>, grads: &mut Gradients) {
         let last = self.layers.len() - 1;
         ws.deltas[last].assign(&grad_out);
         for l in (0..=last).rev() {
@@ -161,8 +187,8 @@ impl Mlp {
     /// Moves every parameter a fraction `tau` of the way to `other`'s (Polyak averaging).
     pub fn blend_from(&mut self, other: &Mlp, tau: f32) {
         for (d, o) in self.layers.iter_mut().zip(&other.layers) {
-            Zip::from(&mut d.weight).and(&o.weight).for_each(|w, &v| *w += tau * (v - *w));
-            Zip::from(&mut d.bias).and(&o.bias).for_each(|w, &v| *w += tau * (v - *w));
+            blend(flat(d.weight.view_mut()), o.weight.as_slice().expect("standard layout"), tau);
+            blend(flat(d.bias.view_mut()), o.bias.as_slice().expect("standard layout"), tau);
         }
     }
 
@@ -239,6 +265,36 @@ impl Adam {
     }
 }
 
+/// `dst += tau (src - dst)`, with AVX-512 or AVX2 where the CPU has them (target-network
+/// averaging runs over every parameter after every update).
+fn blend(dst: &mut [f32], src: &[f32], tau: f32) {
+    #[inline(always)]
+    fn here(dst: &mut [f32], src: &[f32], tau: f32) {
+        for (w, &v) in dst.iter_mut().zip(src) {
+            *w += tau * (v - *w);
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn avx2(dst: &mut [f32], src: &[f32], tau: f32) {
+        here(dst, src, tau);
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+    fn avx512(dst: &mut [f32], src: &[f32], tau: f32) {
+        here(dst, src, tau);
+    }
+    match crate::cpu::kernels() {
+        // SAFETY: `cpu::kernels` checked at run time that this CPU has the features each
+        // build uses.
+        #[cfg(target_arch = "x86_64")]
+        crate::cpu::Kernels::Avx512 => unsafe { avx512(dst, src, tau) },
+        #[cfg(target_arch = "x86_64")]
+        crate::cpu::Kernels::Avx2 => unsafe { avx2(dst, src, tau) },
+        _ => here(dst, src, tau),
+    }
+}
+
 /// One Adam step's constants.
 #[derive(Clone, Copy)]
 struct AdamRule {
@@ -252,15 +308,23 @@ struct AdamRule {
 }
 
 impl AdamRule {
-    /// Updates parameters `p` and moments `m`, `v` with gradients `g`, with AVX-512 where the
-    /// CPU has it (the loop is a large share of a DQN update).
+    /// Updates parameters `p` and moments `m`, `v` with gradients `g`, with AVX-512 or AVX2
+    /// where the CPU has them (the loop is a large share of a DQN update).
     fn apply(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
-        #[cfg(target_arch = "x86_64")]
-        if crate::cpu::wide_vectors_available() {
-            // SAFETY: checked at run time that this CPU has the features `apply_avx512` uses.
-            unsafe { self.apply_avx512(p, m, v, g) };
-            return;
+        match crate::cpu::kernels() {
+            // SAFETY: `cpu::kernels` checked at run time that this CPU has the features the
+            // chosen build uses.
+            #[cfg(target_arch = "x86_64")]
+            crate::cpu::Kernels::Avx512 => unsafe { self.apply_avx512(p, m, v, g) },
+            #[cfg(target_arch = "x86_64")]
+            crate::cpu::Kernels::Avx2 => unsafe { self.apply_avx2(p, m, v, g) },
+            _ => self.apply_here(p, m, v, g),
         }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn apply_avx2(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
         self.apply_here(p, m, v, g);
     }
 

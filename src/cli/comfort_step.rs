@@ -35,11 +35,9 @@ pub(crate) fn ensure_comfort_model(
     let fp = fingerprint(splits);
     let reusable =
         !force && read_comfort_meta(dir).is_ok_and(|meta| check_comfort_meta(&meta, config, Some(&fp), dir).is_ok());
-    if reusable {
-        if let Ok((model, meta)) = artifact::load_comfort_model(dir, config) {
-            print_comfort_summary(dir, &meta, false);
-            return Ok((model, meta));
-        }
+    if reusable && let Ok((model, meta)) = artifact::load_comfort_model(dir, config) {
+        print_comfort_summary(dir, &meta, false);
+        return Ok((model, meta));
     }
     fn refs(v: &[StoredEvent]) -> Vec<&crate::data::event::CyclistEvent> {
         v.iter().map(|e| &e.event).collect()

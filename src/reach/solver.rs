@@ -277,20 +277,27 @@ impl Kernel {
         let n0 = self.shape[0];
         let s0 = input.stride0;
         let interior = &mut output.data[GHOSTS * s0..(GHOSTS + n0) * s0];
-        let wide = crate::cpu::wide_vectors_available();
+        let kernels = crate::cpu::kernels();
         interior.par_chunks_mut(s0).enumerate().for_each(|(i, plane)| {
             let args = PlaneArgs { input, base, tube, keep, advance, i };
-            #[cfg(target_arch = "x86_64")]
-            if wide {
-                // SAFETY: `cpu::wide_vectors_available` checked at run time that this CPU has
-                // every feature `plane_avx512` is compiled for.
-                unsafe { self.plane_avx512::<S, D>(dynamics, &args, plane) };
-                return;
+            match kernels {
+                // SAFETY: `cpu::kernels` checked at run time that this CPU has every feature
+                // the chosen build is compiled for.
+                #[cfg(target_arch = "x86_64")]
+                crate::cpu::Kernels::Avx512 => unsafe { self.plane_avx512::<S, D>(dynamics, &args, plane) },
+                #[cfg(target_arch = "x86_64")]
+                crate::cpu::Kernels::Avx2 => unsafe { self.plane_avx2::<S, D>(dynamics, &args, plane) },
+                _ => self.plane::<S, D>(dynamics, &args, plane),
             }
-            let _ = wide;
-            self.plane::<S, D>(dynamics, &args, plane);
         });
         output.fill_outer_ghosts();
+    }
+
+    /// [`Kernel::plane`] compiled for AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn plane_avx2<S: Stencil, D: Dynamics>(&self, dynamics: &D, args: &PlaneArgs<'_>, plane: &mut [f32]) {
+        self.plane::<S, D>(dynamics, args, plane);
     }
 
     /// [`Kernel::plane`] compiled for AVX-512.

@@ -56,13 +56,13 @@ fn complete(path: &str, method: &str, op: &mut Value) {
     let responses = op["responses"].as_object_mut().expect("every operation has responses");
     // Error bodies are problems, whatever the annotation said.
     for (_, r) in responses.iter_mut() {
-        if let Some(content) = r.get_mut("content").and_then(Value::as_object_mut) {
-            if let Some(body) = content.remove("application/json") {
-                if body["schema"]["$ref"] == "#/components/schemas/ErrorBody" {
-                    content.insert(PROBLEM_JSON.into(), body);
-                } else {
-                    content.insert("application/json".into(), body);
-                }
+        if let Some(content) = r.get_mut("content").and_then(Value::as_object_mut)
+            && let Some(body) = content.remove("application/json")
+        {
+            if body["schema"]["$ref"] == "#/components/schemas/ErrorBody" {
+                content.insert(PROBLEM_JSON.into(), body);
+            } else {
+                content.insert("application/json".into(), body);
             }
         }
     }

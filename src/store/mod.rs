@@ -71,7 +71,13 @@ impl Store {
         Ok(Self { pool, path: path.to_owned() })
     }
 
-    /// The connection pool.
+    /// Whether the database answers a query.
+    pub async fn ping(&self) -> Result<(), StoreError> {
+        sqlx::query_scalar::<_, i64>("SELECT 1").fetch_one(&self.pool).await?;
+        Ok(())
+    }
+
+    /// The connection pool (for the store's modules and tests).
     pub fn pool(&self) -> &SqlitePool {
         &self.pool
     }

@@ -122,7 +122,7 @@ fn stream(
     let result = table.for_each_row(
         |row| {
             rows += 1;
-            if rows % 65_536 == 0 {
+            if rows.is_multiple_of(65_536) {
                 progress(kind, rows, counter.load(Ordering::Relaxed), total);
             }
             if let Err(m) = f(&path, row) {

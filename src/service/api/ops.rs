@@ -20,7 +20,7 @@ pub async fn healthz() -> &'static str {
 #[utoipa::path(get, path = "/readyz", tag = "operations", operation_id = "readyz",
     responses((status = 200, description = "Ready", body = String), (status = 503, description = "The store does not answer", body = ErrorBody)))]
 pub async fn readyz(State(state): State<Shared>) -> Response {
-    match sqlx::query_scalar::<_, i64>("SELECT 1").fetch_one(state.store.pool()).await {
+    match state.store.ping().await {
         Ok(_) => "ready".into_response(),
         Err(e) => {
             crate::service::error::ApiError::unavailable(format!("the store does not answer: {e}")).into_response()
