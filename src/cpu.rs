@@ -33,7 +33,9 @@ pub fn kernels() -> Kernels {
         use std::sync::OnceLock;
         static KERNELS: OnceLock<Kernels> = OnceLock::new();
         *KERNELS.get_or_init(|| {
-            let off = |name: &str| std::env::var_os(name).is_some_and(|v| !v.is_empty() && v != "0");
+            // Set to anything but empty, `0` or `false`.
+            let off =
+                |name: &str| std::env::var_os(name).is_some_and(|v| !matches!(v.to_str(), Some("" | "0" | "false")));
             let avx2 = has!("avx2") && has!("fma") && !off("CYCLESAFE_NO_AVX2");
             let avx512 = avx2
                 && has!("avx512f")

@@ -8,4 +8,7 @@ fn missing_onnx_runtime_says_how_to_install_it() {
     let err = cyclesafe::onnx::environment().unwrap_err().to_string();
     assert!(err.contains("scripts/setup.sh") && err.contains("ORT_DYLIB_PATH"), "{err}");
     assert!(err.contains("/nonexistent/libonnxruntime.so"), "{err}");
+    // Said once, and the same the next time.
+    assert_eq!(err.matches("is not installed").count(), 1, "{err}");
+    assert_eq!(cyclesafe::onnx::environment().unwrap_err().to_string(), err);
 }

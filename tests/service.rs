@@ -596,6 +596,42 @@ fn observations(n: usize) -> Vec<String> {
         .collect()
 }
 
+/// Rows and calls a model's batcher has counted so far (`cyclesafe_batch_rows` sum and count).
+#[derive(Clone, Copy, Debug)]
+struct RowsCalls(f64, f64);
+
+impl std::ops::Sub for RowsCalls {
+    type Output = RowsCalls;
+    fn sub(self, o: Self) -> Self {
+        RowsCalls(self.0 - o.0, self.1 - o.1)
+    }
+}
+
+impl From<RowsCalls> for (f64, f64) {
+    fn from(r: RowsCalls) -> Self {
+        (r.0, r.1)
+    }
+}
+
+/// What happened between two readings.
+struct Span(RowsCalls, RowsCalls);
+
+impl Span {
+    fn into_rows_calls(self) -> RowsCalls {
+        self.1 - self.0
+    }
+}
+
+async fn batch_rows(app: &axum::Router, model: &str) -> RowsCalls {
+    let (_, m) = call(app, "GET", "/metrics", None).await;
+    let m = m.as_str().unwrap().to_owned();
+    let find = |what: &str| -> f64 {
+        let key = format!("cyclesafe_batch_rows_{what}{{model=\"{model}\"}} ");
+        m.lines().find_map(|l| l.strip_prefix(&key)).map_or(0.0, |v| v.parse().unwrap())
+    };
+    RowsCalls(find("sum"), find("count"))
+}
+
 /// Sends every body at once (one task each) and returns the answers in order.
 async fn all_at_once(
     app: &axum::Router,
@@ -633,12 +669,16 @@ async fn batched_recommendations_and_classifications_equal_single_ones_exactly()
             alone.push(v);
         }
         // All at once: answered from shared model calls.
+        let model = format!("policy_ours_seed{}", alone[0]["seed"]);
+        let before = batch_rows(&app, &model).await;
         let together = all_at_once(
             &app,
             "/v1/actions/recommend",
             obs.iter().map(|o| format!(r#"{{"policy": "ours", "filter": {filter}, "observation": {o}}}"#)),
         )
         .await;
+        let (rows, calls) = (batch_rows(&app, &model).await - before).into();
+        assert!(rows > calls, "{model}: {rows} rows in {calls} calls: nothing was batched");
         for ((s, v), a) in together.iter().zip(&alone) {
             assert_eq!(*s, StatusCode::OK, "{v}");
             assert_eq!(v, a, "batched and single answers differ");
@@ -666,39 +706,17 @@ async fn batched_recommendations_and_classifications_equal_single_ones_exactly()
         assert_eq!(s, StatusCode::OK, "{v}");
         alone.push(v["results"][0].clone());
     }
+    let before = batch_rows(&app, "comfort_model").await;
     let together =
         all_at_once(&app, "/v1/comfort/classify", samples.iter().map(|smp| format!(r#"{{"samples": [{smp}]}}"#))).await;
+    let batched = Span(before, batch_rows(&app, "comfort_model").await);
     for ((s, v), a) in together.iter().zip(&alone) {
         assert_eq!((*s, &v["results"][0]), (StatusCode::OK, a));
     }
-    // The concurrent requests were batched: some model call took more than one row.
+    let (rows, calls) = batched.into_rows_calls().into();
+    assert!(rows > calls, "comfort_model: {rows} rows in {calls} calls: nothing was batched");
     let (_, m) = call(&app, "GET", "/metrics", None).await;
     let m = m.as_str().unwrap();
-    let sum_and_count = |model: &str| -> (f64, f64) {
-        let find = |what: &str| -> f64 {
-            let key = format!("cyclesafe_batch_rows_{what}{{model=\"{model}\"}} ");
-            m.lines()
-                .find_map(|l| l.strip_prefix(&key))
-                .unwrap_or_else(|| panic!("no {key} in metrics"))
-                .parse()
-                .unwrap()
-        };
-        (find("sum"), find("count"))
-    };
-    let seed = {
-        let (_, v) = call(
-            &app,
-            "POST",
-            "/v1/actions/recommend",
-            Some(&format!(r#"{{"policy": "ours", "observation": {}}}"#, obs[0])),
-        )
-        .await;
-        v["seed"].as_u64().unwrap()
-    };
-    for model in [format!("policy_ours_seed{seed}"), "comfort_model".to_owned()] {
-        let (rows, calls) = sum_and_count(&model);
-        assert!(rows > calls, "{model}: {rows} rows in {calls} calls: nothing was batched");
-    }
     assert!(m.contains("cyclesafe_batch_queue_depth{model=\"comfort_model\"} 0"), "the queue is empty at rest");
 }
 
@@ -861,4 +879,25 @@ fn a_server_on_a_network_address_needs_a_token_or_an_explicit_choice() {
     assert!(err.contains("CYCLESAFE_TOKEN") && err.contains("--allow-unauthenticated"), "{err}");
     assert!(check_exposure("0.0.0.0:8080", true, false).is_ok());
     assert!(check_exposure("0.0.0.0:8080", false, true).is_ok());
+}
+
+#[tokio::test]
+async fn a_job_row_that_cannot_be_read_fails_and_does_not_block_the_queue() {
+    let (_store_dir, state) = state_with_fresh_store().await;
+    let store = &state.store;
+    // A row of a kind this version does not know, queued before a good one.
+    sqlx::query(
+        "INSERT INTO jobs (id, kind, status, parameters, created_at) VALUES ('old', 'retrain', 'enqueued', '{}', '2000-01-01')",
+    )
+    .execute(store.pool())
+    .await
+    .unwrap();
+    let id = cyclesafe::store::jobs::create(store, &JobSpec::Evaluate { scored_by: None }).await.unwrap();
+    let claimed = cyclesafe::store::jobs::claim_next(store).await.unwrap().unwrap();
+    assert_eq!(claimed.id, id, "the readable job is claimed");
+    let (status, message): (String, String) =
+        sqlx::query_as("SELECT status, message FROM jobs WHERE id = 'old'").fetch_one(store.pool()).await.unwrap();
+    assert_eq!(status, "failed");
+    assert!(message.contains("retrain"), "{message}");
+    assert!(cyclesafe::store::jobs::claim_next(store).await.unwrap().is_none());
 }

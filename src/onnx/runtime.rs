@@ -62,26 +62,27 @@ fn candidates() -> Vec<PathBuf> {
 
 /// The process's ONNX Runtime environment, loading the library on first use.
 pub fn environment() -> Result<&'static Environment, OrtError> {
-    static ENV: OnceLock<Result<Environment, String>> = OnceLock::new();
+    /// Why the first load failed, kept for every later call.
+    enum Failed {
+        NotFound(String),
+        Runtime(String),
+    }
+    static ENV: OnceLock<Result<Environment, Failed>> = OnceLock::new();
     let env = ENV.get_or_init(|| {
         let looked = candidates();
         let path = looked.iter().find(|p| p.exists()).ok_or_else(|| {
-            OrtError::NotFound { looked: looked.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ") }
-                .to_string()
+            Failed::NotFound(looked.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "))
         })?;
         tracing::debug!("loading ONNX Runtime from {}", path.display());
         ort::init_from(path)
-            .map_err(|e| runtime_err(e).to_string())?
+            .map_err(|e| Failed::Runtime(e.to_string()))?
             .with_name("cyclesafe")
             .build()
-            .map_err(|e| runtime_err(e).to_string())
+            .map_err(|e| Failed::Runtime(e.to_string()))
     });
-    env.as_ref().map_err(|m| {
-        if m.starts_with("ONNX Runtime is not installed") {
-            OrtError::NotFound { looked: m.clone() }
-        } else {
-            OrtError::Runtime(m.clone())
-        }
+    env.as_ref().map_err(|f| match f {
+        Failed::NotFound(looked) => OrtError::NotFound { looked: looked.clone() },
+        Failed::Runtime(m) => OrtError::Runtime(m.clone()),
     })
 }
 

@@ -155,6 +155,12 @@ async fn work<S: Send + Sync + 'static, T: Send + 'static>(
             rows += next.rows.len();
             batch.push(next);
         }
+        // A request whose client has gone (a timeout) is not computed.
+        batch.retain(|r| !r.reply.is_closed());
+        if batch.is_empty() {
+            continue;
+        }
+        let rows = batch.iter().map(|r| r.rows.len()).sum();
         let now = Instant::now();
         for r in &batch {
             m.queued.observe(now.duration_since(r.queued).as_secs_f64());
@@ -167,12 +173,14 @@ async fn work<S: Send + Sync + 'static, T: Send + 'static>(
             inputs.extend(r.rows);
         }
         let outputs = if rows <= INLINE_ROWS {
-            run(&inputs)
+            // A panicking model fails its batch, as on the blocking pool, and the batcher goes on.
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(&inputs)))
+                .unwrap_or_else(|_| Err("the model panicked".to_owned()))
         } else {
             let run = run.clone();
             tokio::task::spawn_blocking(move || run(&inputs))
                 .await
-                .unwrap_or_else(|e| Err(format!("the model panicked: {e}")))
+                .unwrap_or_else(|_| Err("the model panicked".to_owned()))
         };
         answer(replies, rows, outputs);
     }
@@ -304,5 +312,62 @@ mod tests {
         let short: RunBatch<i64, i64> = Arc::new(|_| Ok(vec![]));
         let b = Batcher::spawn("t", settings(4, 8, 0), &Metrics::new(), short);
         assert!(matches!(b.submit(vec![1]).await, Err(BatchError::Failed(m)) if m.contains("0 outputs for 1 inputs")));
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_request_that_does_not_fit_waits_for_the_next_batch() {
+        // The first request occupies the model until released; two of 3 rows then queue
+        // behind it with max_rows 4: the second cannot join the first's batch and is held.
+        let calls = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
+        let release_rx = std::sync::Mutex::new(release_rx);
+        let seen = calls.clone();
+        let run: RunBatch<i64, i64> = Arc::new(move |xs: &[i64]| {
+            seen.lock().unwrap().push(xs.to_vec());
+            if xs == [0] {
+                release_rx.lock().unwrap().recv().ok();
+            }
+            Ok(xs.iter().map(|x| x + 1000).collect())
+        });
+        let b = Arc::new(Batcher::spawn("t", settings(8, 4, 0), &Metrics::new(), run));
+        let first = {
+            let b = b.clone();
+            tokio::spawn(async move { b.submit(vec![0]).await })
+        };
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        let second = {
+            let b = b.clone();
+            tokio::spawn(async move { b.submit(vec![1, 2, 3]).await })
+        };
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        let third = {
+            let b = b.clone();
+            tokio::spawn(async move { b.submit(vec![4, 5, 6]).await })
+        };
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        release_tx.send(()).unwrap();
+        assert_eq!(first.await.unwrap().unwrap(), vec![1000]);
+        assert_eq!(second.await.unwrap().unwrap(), vec![1001, 1002, 1003]);
+        let third = tokio::time::timeout(Duration::from_secs(5), third).await.expect("the held request is answered");
+        assert_eq!(third.unwrap().unwrap(), vec![1004, 1005, 1006]);
+        let calls = calls.lock().unwrap();
+        assert_eq!(*calls, vec![vec![0], vec![1, 2, 3], vec![4, 5, 6]], "the held request ran next, alone");
+    }
+
+    #[tokio::test]
+    async fn large_batches_run_on_the_blocking_pool_and_a_panic_fails_only_its_batch() {
+        let run: RunBatch<i64, i64> = Arc::new(|xs: &[i64]| {
+            assert!(xs[0] >= 0, "negative input");
+            Ok(xs.iter().map(|x| 2 * x).collect())
+        });
+        let b = Batcher::spawn("t", settings(8, 1000, 0), &Metrics::new(), run);
+        let big: Vec<i64> = (0..(INLINE_ROWS as i64 + 36)).collect();
+        assert_eq!(b.submit(big.clone()).await.unwrap(), big.iter().map(|x| 2 * x).collect::<Vec<_>>());
+        // A panic, inline and on the pool: that batch fails, the next one is answered.
+        assert_eq!(b.submit(vec![-1]).await, Err(BatchError::Failed("the model panicked".into())));
+        let mut bad = big.clone();
+        bad[0] = -1;
+        assert_eq!(b.submit(bad).await, Err(BatchError::Failed("the model panicked".into())));
+        assert_eq!(b.submit(vec![3]).await.unwrap(), vec![6]);
     }
 }

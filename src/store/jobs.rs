@@ -245,14 +245,32 @@ pub async fn list(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<Jo
     Ok((total, rows.into_iter().map(Job::try_from).collect::<Result<_, _>>()?))
 }
 
-/// Marks the oldest queued job `processing` and returns it.
+/// Marks the oldest queued job `processing` and returns it. A row that cannot be read as a
+/// job (written by another version, or damaged) is marked `failed` with the reason and the
+/// next one is taken, so that it neither blocks the queue nor runs again at every restart.
 pub async fn claim_next(store: &Store) -> Result<Option<Job>, StoreError> {
-    job(sqlx::query_as(&format!(
-        "UPDATE jobs SET status = 'processing', started_at = {NOW}, updated_at = {NOW} WHERE id = \
-         (SELECT id FROM jobs WHERE status = 'enqueued' ORDER BY created_at, id LIMIT 1) RETURNING {COLUMNS}"
-    ))
-    .fetch_optional(store.pool())
-    .await?)
+    loop {
+        let row: Option<JobRow> = sqlx::query_as(&format!(
+            "UPDATE jobs SET status = 'processing', started_at = {NOW}, updated_at = {NOW} WHERE id = \
+             (SELECT id FROM jobs WHERE status = 'enqueued' ORDER BY created_at, id LIMIT 1) RETURNING {COLUMNS}"
+        ))
+        .fetch_optional(store.pool())
+        .await?;
+        let Some(row) = row else { return Ok(None) };
+        let id = row.id.clone();
+        match Job::try_from(row) {
+            Ok(job) => return Ok(Some(job)),
+            Err(e) => {
+                sqlx::query(&format!(
+                    "UPDATE jobs SET status = 'failed', message = ?, finished_at = {NOW}, updated_at = {NOW} WHERE id = ?"
+                ))
+                .bind(format!("cannot run: {e}"))
+                .bind(&id)
+                .execute(store.pool())
+                .await?;
+            }
+        }
+    }
 }
 
 /// Records progress; returns whether cancellation was asked for.
