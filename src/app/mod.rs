@@ -3,12 +3,14 @@
 //! evaluation of Table I. `cli/` parses arguments and
 //! prints, `service/` maps HTTP; both call these.
 
+mod artifacts;
 mod configured;
 mod evaluate;
 mod stored;
 mod values;
 
+pub use artifacts::Artifacts;
 pub use configured::{configured_comfort_field, reach_problem, split_settings};
 pub use evaluate::evaluate_test_events;
-pub use stored::{best_seed, fingerprint, load_policies, load_splits, scenarios, value_sha};
+pub use stored::{best_seed, fingerprint, load_splits, scenarios, value_sha};
 pub use values::{LoadedValue, ValueFunctions};

@@ -3,9 +3,9 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
-use crate::artifact::policy_artifact::{self, LoadedPolicy, PolicyMeta, read_policy_meta};
+use crate::artifact::policy_artifact::{self, PolicyMeta, read_policy_meta};
 use crate::artifact::{self};
 use crate::config::Config;
 use crate::nav::{NavSettings, PolicyId, PolicyName, Scenario, training_seeds};
@@ -42,24 +42,6 @@ pub fn scenarios(events: &[StoredEvent], nav: &NavSettings) -> Vec<Scenario> {
 /// The sha256 of the `.npy` file of the value function a policy is rewarded with.
 pub fn value_sha(config: &Config, name: PolicyName) -> Result<String> {
     Ok(artifact::read_meta(config.artifacts_dir(), name.value_function())?.npy_sha256)
-}
-
-/// Loads every trained run of both policies (those whose value function exists) for
-/// inference, checking that they were trained on the splits whose fingerprint is `fp` (the
-/// store's current ones).
-pub fn load_policies(config: &Config, fp: &str) -> Result<Vec<LoadedPolicy>> {
-    let dir = config.artifacts_dir();
-    let mut out = Vec::new();
-    for name in PolicyName::ALL {
-        let Ok(sha) = value_sha(config, name) else { continue };
-        for seed in training_seeds(&config.dqn) {
-            let id = PolicyId { name, seed };
-            out.push(policy_artifact::load_policy(dir, id, config, &sha, Some(fp)).with_context(|| {
-                format!("the {} policy (seed {seed}) cannot be evaluated on the store's test events", name.as_str())
-            })?);
-        }
-    }
-    Ok(out)
 }
 
 /// The seed of `name`'s run with the best validation return among the configured seeds whose

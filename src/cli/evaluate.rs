@@ -7,8 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::app::load_policies;
-use crate::app::{ValueFunctions, evaluate_test_events};
+use crate::app::{Artifacts, evaluate_test_events};
 use crate::app::{fingerprint, load_splits};
 use crate::config::Config;
 use crate::nav::NavSettings;
@@ -58,9 +57,9 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
         return Ok(());
     }
     let started = Instant::now();
-    let values = ValueFunctions::load(config)?;
+
     let splits = load_splits(config)?;
-    let policies = load_policies(config, &fingerprint(&splits))?;
+    let Artifacts { values, policies, .. } = Artifacts::load(config, Some(&fingerprint(&splits)))?;
     let [_, _, test] = splits;
     let nav = NavSettings::from_config(config);
     let scored_by = config.evaluation.scored_by;

@@ -9,12 +9,12 @@ use tokio::sync::{Notify, OwnedSemaphorePermit, Semaphore};
 use super::batcher::{BatchError, BatchSettings, Batcher, RunBatch};
 use super::error::ApiError;
 use super::metrics::Metrics;
-use crate::app::{LoadedValue, ValueFunctions};
-use crate::artifact::policy_artifact::{LoadedPolicy, load_policy};
-use crate::artifact::{self, ComfortModelMeta};
+use crate::app::{Artifacts, LoadedValue, ValueFunctions};
+use crate::artifact::ComfortModelMeta;
+use crate::artifact::policy_artifact::LoadedPolicy;
 use crate::comfort::{Classification, ComfortModel};
-use crate::config::{ComfortMapSource, Config};
-use crate::nav::{NavSettings, OBSERVATION, PolicyId, PolicyName, QFunction, training_seeds};
+use crate::config::Config;
+use crate::nav::{NavSettings, OBSERVATION, PolicyName, QFunction};
 use crate::reach::ValueFunctionName;
 use crate::reach::sets::InputBox;
 use crate::store::Store;
@@ -126,36 +126,13 @@ impl AppState {
     /// Loads and verifies every artifact the configuration calls for and opens the store;
     /// any missing, corrupt or mismatched artifact is an error that says how to fix it.
     pub async fn load(config: Config) -> Result<Self> {
-        let dir = config.artifacts_dir().to_owned();
-        let values = ValueFunctions::load(&config)?;
-        let comfort_model = if config.comfort.map == ComfortMapSource::Learned {
-            let (model, meta) = artifact::load_comfort_model(&dir, &config).context("loading the comfort model")?;
-            if let Some(c) = &values.comfort {
-                anyhow::ensure!(
-                    c.meta.comfort_model_sha256.as_deref() == Some(meta.onnx_sha256.as_str()),
-                    "the comfort value function was made with another comfort model; run `cyclesafe precompute`"
-                );
-            }
-            // Warm the session.
-            model.classify(&[[10.0, -2.0, 1.0, 0.0]]).context("warming the comfort model")?;
-            Some(Arc::new((model, meta)))
-        } else {
-            None
+        let Artifacts { values, comfort_model, policies } = {
+            let artifacts = Artifacts::load(&config, None)?;
+            artifacts.warm()?;
+            artifacts
         };
-        let mut policies = Vec::new();
-        for name in PolicyName::ALL {
-            let Some(value) = values.get(name.value_function()) else { continue };
-            for seed in training_seeds(&config.dqn) {
-                let policy = load_policy(&dir, PolicyId { name, seed }, &config, &value.meta.npy_sha256, None)
-                    .with_context(|| format!("loading the {} policy, seed {seed}", name.as_str()))?;
-                // Warm the session.
-                policy
-                    .q
-                    .run(ndarray::Array2::<f32>::zeros((1, crate::nav::OBSERVATION)).view())
-                    .context("warming a policy")?;
-                policies.push(Arc::new(policy));
-            }
-        }
+        let comfort_model = comfort_model.map(Arc::new);
+        let policies: Vec<Arc<LoadedPolicy>> = policies.into_iter().map(Arc::new).collect();
         let nav = NavSettings::from_config(&config);
         let store = Store::open(Path::new(&config.store.path)).await.context("opening the store")?;
         let vehicle = config.dynamics.vehicle;

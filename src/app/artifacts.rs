@@ -1,0 +1,67 @@
+//! The whole verified artifact set of a configuration: value functions, the comfort model
+//! (when the map is learned) and every trained policy run, loaded once for the service and
+//! the evaluation alike.
+
+use anyhow::{Context, Result};
+
+use super::ValueFunctions;
+use crate::artifact::policy_artifact::{LoadedPolicy, load_policy};
+use crate::artifact::{self, ComfortModelMeta};
+use crate::comfort::ComfortModel;
+use crate::config::{ComfortMapSource, Config};
+use crate::nav::{OBSERVATION, PolicyId, PolicyName, training_seeds};
+
+/// What `cyclesafe precompute` made for a configuration, each part checked against its
+/// sidecar, hash and configuration, and against each other.
+pub struct Artifacts {
+    /// The value functions.
+    pub values: ValueFunctions,
+    /// The comfort model, when `comfort.map = "learned"`.
+    pub comfort_model: Option<(ComfortModel, ComfortModelMeta)>,
+    /// Every configured seed of each policy whose value function is configured.
+    pub policies: Vec<LoadedPolicy>,
+}
+
+impl Artifacts {
+    /// Loads everything the configuration calls for. With `fingerprint`, every policy must
+    /// have been trained on the splits of that fingerprint (the store's current ones), so
+    /// that no policy is scored on events it may have seen. A missing, corrupt or mismatched
+    /// artifact is an error that says how to fix it.
+    pub fn load(config: &Config, fingerprint: Option<&str>) -> Result<Self> {
+        let dir = config.artifacts_dir();
+        let values = ValueFunctions::load(config)?;
+        let comfort_model = if config.comfort.map == ComfortMapSource::Learned {
+            let (model, meta) = artifact::load_comfort_model(dir, config).context("loading the comfort model")?;
+            if let Some(c) = &values.comfort {
+                anyhow::ensure!(
+                    c.meta.comfort_model_sha256.as_deref() == Some(meta.onnx_sha256.as_str()),
+                    "the comfort value function was made with another comfort model; run `cyclesafe precompute`"
+                );
+            }
+            Some((model, meta))
+        } else {
+            None
+        };
+        let mut policies = Vec::new();
+        for name in PolicyName::ALL {
+            let Some(value) = values.get(name.value_function()) else { continue };
+            for seed in training_seeds(&config.dqn) {
+                let policy = load_policy(dir, PolicyId { name, seed }, config, &value.meta.npy_sha256, fingerprint)
+                    .with_context(|| format!("loading the {} policy, seed {seed}", name.as_str()))?;
+                policies.push(policy);
+            }
+        }
+        Ok(Self { values, comfort_model, policies })
+    }
+
+    /// Runs every ONNX Runtime session once, so that the first request pays no set-up.
+    pub fn warm(&self) -> Result<()> {
+        if let Some((model, _)) = &self.comfort_model {
+            model.classify(&[[10.0, -2.0, 1.0, 0.0]]).context("warming the comfort model")?;
+        }
+        for p in &self.policies {
+            p.q.run(ndarray::Array2::<f32>::zeros((1, OBSERVATION)).view()).context("warming a policy")?;
+        }
+        Ok(())
+    }
+}
