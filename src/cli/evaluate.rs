@@ -39,7 +39,7 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
         let rows = block_on(async {
             let store = Store::open(store_path).await?;
             let run = evaluations::get_run(&store, run_id).await?;
-            let rows = evaluations::results(&store, run_id, None, false).await?;
+            let rows = crate::app::run_rows(&store, run_id, None, false).await?;
             store.close().await;
             if run.is_none() {
                 bail!("no evaluation run {run_id} in {}", store_path.display());
@@ -88,7 +88,7 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
         let config_json = serde_json::to_value(config)?;
         Some(block_on(async {
             let store = Store::open(store_path).await?;
-            let id = evaluations::save(&store, &config_json, scored_by, &summary, &evaluation.rows, None).await?;
+            let id = crate::app::save_run(&store, &config_json, scored_by, &summary, &evaluation.rows, None).await?;
             store.close().await;
             Ok(id)
         })?)

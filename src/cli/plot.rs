@@ -108,7 +108,7 @@ fn most_unsafe_human_event(config: &Config, run: Option<i64>) -> Result<(i64, Op
             None => evaluations::list_runs(&store, 1, 0).await?.1.first().map(|r| r.id),
         };
         let rows = match run {
-            Some(r) => evaluations::results(&store, r, None, false).await?,
+            Some(r) => crate::app::run_rows(&store, r, None, false).await?,
             None => Vec::new(),
         };
         store.close().await;
@@ -134,7 +134,7 @@ fn plot_event(config: &Config, id: i64, run: Option<i64>, path: &std::path::Path
             None => evaluations::latest_run_with_event(&store, id).await?,
         };
         let rows = match run_id {
-            Some(r) => evaluations::results(&store, r, Some(id), true).await?,
+            Some(r) => crate::app::run_rows(&store, r, Some(id), true).await?,
             None => Vec::new(),
         };
         store.close().await;

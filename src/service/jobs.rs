@@ -13,7 +13,6 @@ use std::ops::ControlFlow;
 use crate::app::evaluate_test_events;
 use crate::data::spmd;
 use crate::reach::ValueFunctionName;
-use crate::store::evaluations;
 use crate::store::events::{self, ImportOutcome, NewDataset};
 use crate::store::jobs::{self, Job, JobSpec, JobState};
 use crate::store::splits::Split;
@@ -127,7 +126,7 @@ async fn evaluate(state: &Shared, job_id: &str, scored_by: Option<ValueFunctionN
         summary.wall_time_s
     );
     let run_id =
-        evaluations::save(&state.store, &config, scored_by, &summary, &evaluation.rows, Some((job_id, &message)))
+        crate::app::save_run(&state.store, &config, scored_by, &summary, &evaluation.rows, Some((job_id, &message)))
             .await
             .map_err(|e| e.to_string())?;
     Ok(JobEnd::Recorded(format!("evaluation run {run_id}: {message}")))

@@ -6,8 +6,6 @@ use sqlx::Row;
 use utoipa::ToSchema;
 
 use super::{Store, StoreError};
-use crate::eval::{EvalPolicy, EventRow, Pass, RunSummary, Score};
-use crate::nav::Ending;
 use crate::reach::ValueFunctionName;
 
 /// A stored run.
@@ -24,8 +22,38 @@ pub struct RunRecord {
     pub summary: serde_json::Value,
 }
 
-fn to_json<T: Serialize>(v: &T) -> Result<String, StoreError> {
-    serde_json::to_string(v).map_err(|e| StoreError::Corrupt(e.to_string()))
+/// One stored row of a run, as columns: the evaluation's own types are converted to and from
+/// it by the application layer (`app::save_run`, `app::run_rows`); JSON columns are text.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResultRecord {
+    /// The store's event id.
+    pub event_id: i64,
+    /// The policy's name.
+    pub policy: String,
+    /// The training run (seed); none for the human driver.
+    pub seed: Option<u64>,
+    /// The scores by value function (JSON).
+    pub scores: String,
+    /// States scored.
+    pub steps: i64,
+    /// Time to the goal [s].
+    pub time_to_goal_s: Option<f64>,
+    /// The time counted in the table [s].
+    pub time_counted_s: f64,
+    /// States within the collision disc.
+    pub collisions: i64,
+    /// Whether the goal was reached.
+    pub goal_reached: bool,
+    /// How the episode ended.
+    pub ending: String,
+    /// Steps at which the safety filter replaced the action.
+    pub filter_interventions: i64,
+    /// The pass's clearance [m].
+    pub pass_clearance: Option<f64>,
+    /// The pass's speed difference [m/s].
+    pub pass_speed_difference: Option<f64>,
+    /// The trajectory (JSON), when read with trajectories.
+    pub trajectory: Option<String>,
 }
 
 /// Stores a run and its rows in one transaction; returns the run id. With `job` = (id,
@@ -34,17 +62,16 @@ pub async fn save(
     store: &Store,
     config: &serde_json::Value,
     scored_by: ValueFunctionName,
-    summary: &RunSummary,
-    rows: &[EventRow],
+    summary: &serde_json::Value,
+    rows: &[ResultRecord],
     job: Option<(&str, &str)>,
 ) -> Result<i64, StoreError> {
     let mut tx = store.pool().begin().await?;
-    let summary_text = serde_json::to_string(summary).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let id: i64 =
         sqlx::query_scalar("INSERT INTO evaluation_runs (config, scored_by, summary) VALUES (?, ?, ?) RETURNING id")
             .bind(config.to_string())
             .bind(scored_by.as_str())
-            .bind(summary_text)
+            .bind(summary.to_string())
             .fetch_one(&mut *tx)
             .await?;
     for r in rows {
@@ -55,19 +82,19 @@ pub async fn save(
         )
         .bind(id)
         .bind(r.event_id)
-        .bind(r.policy.as_str())
+        .bind(&r.policy)
         .bind(r.seed.map_or(-1, |s| s as i64))
-        .bind(to_json(&r.scores)?)
-        .bind(r.steps as i64)
+        .bind(&r.scores)
+        .bind(r.steps)
         .bind(r.time_to_goal_s)
         .bind(r.time_counted_s)
-        .bind(r.collisions as i64)
+        .bind(r.collisions)
         .bind(r.goal_reached)
-        .bind(Ending::as_str(r.ending))
-        .bind(r.filter_interventions as i64)
-        .bind(r.pass.map(|p| p.clearance))
-        .bind(r.pass.map(|p| p.speed_difference))
-        .bind(to_json(&r.trajectory)?)
+        .bind(&r.ending)
+        .bind(r.filter_interventions)
+        .bind(r.pass_clearance)
+        .bind(r.pass_speed_difference)
+        .bind(r.trajectory.as_deref().unwrap_or("[]"))
         .execute(&mut *tx)
         .await?;
     }
@@ -128,14 +155,14 @@ pub async fn list_runs(store: &Store, limit: i64, offset: i64) -> Result<(i64, V
     Ok((total, rows.iter().map(run_record).collect::<Result<_, _>>()?))
 }
 
-/// The rows of a run (optionally of one event), in event and table order; trajectories only
-/// when asked for.
+/// The rows of a run (optionally of one event), in event order; trajectories only when asked
+/// for.
 pub async fn results(
     store: &Store,
     run_id: i64,
     event_id: Option<i64>,
     with_trajectories: bool,
-) -> Result<Vec<EventRow>, StoreError> {
+) -> Result<Vec<ResultRecord>, StoreError> {
     let rows = sqlx::query(
         "SELECT event_id, policy, seed, scores, steps, time_to_goal_s, time_counted_s, collisions, goal_reached, \
          ending, filter_interventions, pass_clearance, pass_speed_difference, \
@@ -148,43 +175,27 @@ pub async fn results(
     .bind(event_id)
     .fetch_all(store.pool())
     .await?;
-    let mut out = Vec::with_capacity(rows.len());
-    for row in &rows {
-        let policy: String = row.try_get("policy")?;
-        let policy =
-            EvalPolicy::parse(&policy).ok_or_else(|| StoreError::Corrupt(format!("unknown policy `{policy}`")))?;
-        let parse = |text: &str| serde_json::from_str(text).map_err(|e| StoreError::Corrupt(e.to_string()));
-        let trajectory: Vec<crate::eval::TrajectoryPoint> = match row.try_get::<Option<String>, _>("trajectory")? {
-            Some(t) => serde_json::from_str(&t).map_err(|e| StoreError::Corrupt(e.to_string()))?,
-            None => Vec::new(),
-        };
-        let scores: Vec<Score> = parse(&row.try_get::<String, _>("scores")?)?;
-        let seed: i64 = row.try_get("seed")?;
-        let pass = match (row.try_get::<Option<f64>, _>("pass_clearance")?, row.try_get("pass_speed_difference")?) {
-            (Some(clearance), Some(speed_difference)) => Some(Pass { clearance, speed_difference }),
-            _ => None,
-        };
-        out.push(EventRow {
-            event_id: row.try_get("event_id")?,
-            policy,
-            seed: u64::try_from(seed).ok(),
-            scores,
-            steps: row.try_get::<i64, _>("steps")? as usize,
-            time_to_goal_s: row.try_get("time_to_goal_s")?,
-            time_counted_s: row.try_get("time_counted_s")?,
-            collisions: row.try_get::<i64, _>("collisions")? as usize,
-            goal_reached: row.try_get("goal_reached")?,
-            ending: {
-                let e: String = row.try_get("ending")?;
-                Ending::parse(&e).ok_or_else(|| StoreError::Corrupt(format!("unknown ending `{e}`")))?
-            },
-            filter_interventions: row.try_get::<i64, _>("filter_interventions")? as usize,
-            pass,
-            trajectory,
-        });
-    }
-    out.sort_by_key(|r| (r.event_id, EvalPolicy::ALL.iter().position(|p| *p == r.policy), r.seed));
-    Ok(out)
+    rows.iter()
+        .map(|row| {
+            let seed: i64 = row.try_get("seed")?;
+            Ok(ResultRecord {
+                event_id: row.try_get("event_id")?,
+                policy: row.try_get("policy")?,
+                seed: u64::try_from(seed).ok(),
+                scores: row.try_get("scores")?,
+                steps: row.try_get("steps")?,
+                time_to_goal_s: row.try_get("time_to_goal_s")?,
+                time_counted_s: row.try_get("time_counted_s")?,
+                collisions: row.try_get("collisions")?,
+                goal_reached: row.try_get("goal_reached")?,
+                ending: row.try_get("ending")?,
+                filter_interventions: row.try_get("filter_interventions")?,
+                pass_clearance: row.try_get("pass_clearance")?,
+                pass_speed_difference: row.try_get("pass_speed_difference")?,
+                trajectory: row.try_get("trajectory")?,
+            })
+        })
+        .collect()
 }
 
 /// The newest run that evaluated `event_id`.

@@ -230,7 +230,7 @@ pub async fn results(
         result["run_id"].as_i64().ok_or_else(|| ApiError::internal("reading a job", "no run id in its result"))?;
     let run = evaluations::get_run(&state.store, run_id).await?;
     let run = run.ok_or_else(|| ApiError::internal("reading a run", format!("run {run_id} is missing")))?;
-    let rows = evaluations::results(&state.store, run_id, None, false).await?;
+    let rows = crate::app::run_rows(&state.store, run_id, None, false).await?;
     // A run stored before the summary had today's shape: its tables are made again from its
     // stored rows (which migrations keep), with today's table settings.
     let summary: RunSummary = match serde_json::from_value(run.summary) {

@@ -132,7 +132,7 @@ pub async fn event(
             .map_err(|e| ApiError::internal("finding a run", e))?,
     };
     let rows = match run {
-        Some(r) => evaluations::results(&state.store, r, Some(id), true)
+        Some(r) => crate::app::run_rows(&state.store, r, Some(id), true)
             .await
             .map_err(|e| ApiError::internal("reading a run's rows", e))?,
         None => Vec::new(),
