@@ -6,6 +6,7 @@
 mod artifacts;
 mod configured;
 mod evaluate;
+mod import;
 mod results;
 mod stored;
 mod values;
@@ -13,6 +14,7 @@ mod values;
 pub use artifacts::Artifacts;
 pub use configured::{configured_comfort_field, reach_problem, split_settings};
 pub use evaluate::evaluate_test_events;
+pub use import::store_import;
 pub use results::{run_rows, save_run};
 pub use stored::{best_seed, fingerprint, load_splits, scenarios, value_sha};
 pub use values::{LoadedValue, ValueFunctions};

@@ -16,7 +16,7 @@ use crate::data::spmd::{self, ImportReport, TableKind};
 use crate::data::synthetic;
 use crate::reach::ValueFunction;
 use crate::reach::ValueFunctionName;
-use crate::store::events::{self, ImportOutcome, NewDataset};
+use crate::store::events::{self, ImportOutcome};
 use crate::store::{Store, stats};
 
 /// Event data.
@@ -177,13 +177,7 @@ async fn import(
         b.finish_and_clear();
     }
     let read_secs = started.elapsed().as_secs_f64();
-    let mut parameters = json!({ "data": config.data });
-    if let (Some(p), Some(e)) = (parameters.as_object_mut(), extra.as_object()) {
-        p.extend(e.clone());
-    }
-    let dataset = NewDataset::from_report(source, dir, &report, parameters);
-    let split = crate::app::split_settings(config);
-    let outcome = events::import(store, &dataset, &found, split).await?;
+    let outcome = crate::app::store_import(config, store, source, dir, &found, &report, extra).await?;
     print_report(dir, &report, &outcome, read_secs, started.elapsed().as_secs_f64());
     Ok((report, outcome))
 }

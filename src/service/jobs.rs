@@ -13,7 +13,7 @@ use std::ops::ControlFlow;
 use crate::app::evaluate_test_events;
 use crate::data::spmd;
 use crate::reach::ValueFunctionName;
-use crate::store::events::{self, ImportOutcome, NewDataset};
+use crate::store::events::{self, ImportOutcome};
 use crate::store::jobs::{self, Job, JobSpec, JobState};
 use crate::store::splits::Split;
 
@@ -173,9 +173,10 @@ async fn import(state: &Shared, job_id: &str, dir: &Path) -> Result<JobEnd, Stri
     if canceled {
         return Ok(JobEnd::Canceled("canceled after reading, before storing; the store is unchanged".into()));
     }
-    let dataset = NewDataset::from_report("spmd", dir, &report, serde_json::json!({ "data": state.config.data }));
-    let split = crate::app::split_settings(&state.config);
-    let outcome = events::import(&state.store, &dataset, &found, split).await.map_err(|e| e.to_string())?;
+    let outcome =
+        crate::app::store_import(&state.config, &state.store, "spmd", dir, &found, &report, serde_json::json!({}))
+            .await
+            .map_err(|e| e.to_string())?;
     let message = match &outcome {
         ImportOutcome::Imported { dataset_id, inserted, duplicates } => {
             format!("stored as dataset {dataset_id}: {inserted} events inserted, {duplicates} already present")
