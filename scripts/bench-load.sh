@@ -4,7 +4,8 @@
 # each model endpoint at 1, 32 and 256 connections for SECONDS each (default 5), and prints
 # requests/s, p50 and p99 latency, the share of non-2xx answers (429s and others counted
 # from the server's own /metrics), and the server's memory. Ends with the issue's ratios at 32
-# connections (each endpoint's throughput over the single value's of the same run).
+# connections (each endpoint's throughput over the single value's of the same run), and the
+# server's memory after eight more runs of recommendations at 256 connections.
 #
 #   bash scripts/bench-load.sh [cyclesafe options, e.g. --profile quick]
 #   SECONDS_PER_RUN=10 CONNECTIONS="1 32 256" bash scripts/bench-load.sh
@@ -14,6 +15,7 @@
 # bounded in time. Installs wrk with apt-get when it is missing and this runs as root.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+source scripts/lib/serve.sh
 seconds=${SECONDS_PER_RUN:-5}
 connections=${CONNECTIONS:-1 32 256}
 if ! command -v wrk >/dev/null; then
@@ -39,13 +41,7 @@ cleanup() {
 trap cleanup EXIT
 "$bin" "$@" serve --bind 127.0.0.1:0 >"$work/serve.out" 2>"$work/serve.log" &
 server=$!
-for _ in $(seq 1 300); do
-  grep -q "listening on" "$work/serve.out" 2>/dev/null && break
-  kill -0 "$server" 2>/dev/null || { cat "$work/serve.log"; echo "bench-load: the server did not start" >&2; exit 1; }
-  sleep 0.2
-done
-url=$(grep -o 'http://127.0.0.1:[0-9]*' "$work/serve.out" | head -n1)
-[ -n "$url" ] || { echo "bench-load: no address from the server" >&2; exit 1; }
+wait_for_server bench-load "$server" "$work/serve.out" "$work/serve.log"
 
 # One wrk script per scenario: name|route|body.
 observation='{"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}'
@@ -127,6 +123,15 @@ EOF
 done
 echo
 echo "server peak RSS: $(hwm_mib) MiB"
+# Bounded memory: the same heavy load again and again must not grow the server.
+IFS='|' read -r _ route body <<<"${scenarios[3]}"
+lua_for "$route" "$body" >"$work/s.lua"
+sizes=()
+for _ in $(seq 1 "${MEMORY_RUNS:-8}"); do
+  wrk -t1 -c256 -d"${seconds}s" --timeout 5s -s "$work/s.lua" "$url" >/dev/null 2>&1 || true
+  sizes+=("$(rss_mib)")
+done
+echo "server RSS after each of ${#sizes[@]} more ${seconds} s runs of recommendations at 256 connections: ${sizes[*]} MiB"
 if [[ " $connections " == *" 32 "* ]]; then
   base=${rate["single value/32"]}
   for n in "classification (1 sample)" "recommendation (ours)" "recommendation (ours + filter)"; do

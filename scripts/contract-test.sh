@@ -8,6 +8,7 @@
 # The Python tools are pinned in scripts/requirements-test.txt (installed by scripts/test.sh).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+source scripts/lib/serve.sh
 root=$PWD
 py=.cache/venv/bin
 examples=${CONTRACT_EXAMPLES:-40}
@@ -29,13 +30,7 @@ echo "contract: quick-profile data and artifacts in $work"
 (cd "$work" && "$root/$bin" "${set_args[@]}" data ensure >/dev/null && "$root/$bin" "${set_args[@]}" precompute >/dev/null)
 (cd "$work" && exec "$root/$bin" "${set_args[@]}" serve --bind 127.0.0.1:0 >"$work/serve.out" 2>"$work/serve.log") &
 server=$!
-for _ in $(seq 1 300); do
-  grep -q "listening on" "$work/serve.out" 2>/dev/null && break
-  kill -0 "$server" 2>/dev/null || { cat "$work/serve.log"; echo "contract: the server did not start" >&2; exit 1; }
-  sleep 0.2
-done
-url=$(grep -o 'http://127.0.0.1:[0-9]*' "$work/serve.out" | head -n1)
-[ -n "$url" ] || { echo "contract: no address from the server" >&2; exit 1; }
+wait_for_server contract "$server" "$work/serve.out" "$work/serve.log"
 echo "contract: server at $url"
 
 echo "contract: schemathesis, all checks, $examples examples per operation, seed 1"

@@ -597,39 +597,14 @@ fn observations(n: usize) -> Vec<String> {
 }
 
 /// Rows and calls a model's batcher has counted so far (`cyclesafe_batch_rows` sum and count).
-#[derive(Clone, Copy, Debug)]
-struct RowsCalls(f64, f64);
-
-impl std::ops::Sub for RowsCalls {
-    type Output = RowsCalls;
-    fn sub(self, o: Self) -> Self {
-        RowsCalls(self.0 - o.0, self.1 - o.1)
-    }
-}
-
-impl From<RowsCalls> for (f64, f64) {
-    fn from(r: RowsCalls) -> Self {
-        (r.0, r.1)
-    }
-}
-
-/// What happened between two readings.
-struct Span(RowsCalls, RowsCalls);
-
-impl Span {
-    fn into_rows_calls(self) -> RowsCalls {
-        self.1 - self.0
-    }
-}
-
-async fn batch_rows(app: &axum::Router, model: &str) -> RowsCalls {
+async fn batch_rows(app: &axum::Router, model: &str) -> (f64, f64) {
     let (_, m) = call(app, "GET", "/metrics", None).await;
     let m = m.as_str().unwrap().to_owned();
     let find = |what: &str| -> f64 {
         let key = format!("cyclesafe_batch_rows_{what}{{model=\"{model}\"}} ");
         m.lines().find_map(|l| l.strip_prefix(&key)).map_or(0.0, |v| v.parse().unwrap())
     };
-    RowsCalls(find("sum"), find("count"))
+    (find("sum"), find("count"))
 }
 
 /// Sends every body at once (one task each) and returns the answers in order.
@@ -677,7 +652,8 @@ async fn batched_recommendations_and_classifications_equal_single_ones_exactly()
             obs.iter().map(|o| format!(r#"{{"policy": "ours", "filter": {filter}, "observation": {o}}}"#)),
         )
         .await;
-        let (rows, calls) = (batch_rows(&app, &model).await - before).into();
+        let after = batch_rows(&app, &model).await;
+        let (rows, calls) = (after.0 - before.0, after.1 - before.1);
         assert!(rows > calls, "{model}: {rows} rows in {calls} calls: nothing was batched");
         for ((s, v), a) in together.iter().zip(&alone) {
             assert_eq!(*s, StatusCode::OK, "{v}");
@@ -709,11 +685,11 @@ async fn batched_recommendations_and_classifications_equal_single_ones_exactly()
     let before = batch_rows(&app, "comfort_model").await;
     let together =
         all_at_once(&app, "/v1/comfort/classify", samples.iter().map(|smp| format!(r#"{{"samples": [{smp}]}}"#))).await;
-    let batched = Span(before, batch_rows(&app, "comfort_model").await);
+    let after = batch_rows(&app, "comfort_model").await;
     for ((s, v), a) in together.iter().zip(&alone) {
         assert_eq!((*s, &v["results"][0]), (StatusCode::OK, a));
     }
-    let (rows, calls) = batched.into_rows_calls().into();
+    let (rows, calls) = (after.0 - before.0, after.1 - before.1);
     assert!(rows > calls, "comfort_model: {rows} rows in {calls} calls: nothing was batched");
     let (_, m) = call(&app, "GET", "/metrics", None).await;
     let m = m.as_str().unwrap();

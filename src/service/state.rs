@@ -16,7 +16,6 @@ use crate::comfort::{Classification, ComfortModel};
 use crate::config::Config;
 use crate::nav::{NavSettings, OBSERVATION, PolicyName, QFunction};
 use crate::reach::ValueFunctionName;
-use crate::reach::sets::InputBox;
 use crate::store::Store;
 
 /// Shared state of every handler.
@@ -35,8 +34,6 @@ pub struct AppState {
     pub comfort_model: Option<Arc<(ComfortModel, ComfortModelMeta)>>,
     /// The comfort model's queue and batcher.
     pub comfort_queue: Option<Batcher<[f32; 4], Classification>>,
-    /// The vehicle's control box (for the optimal safe control).
-    pub vehicle: InputBox,
     /// The event store.
     pub store: Store,
     /// Bounds CPU-heavy work (batch value queries, pictures, jobs) in flight.
@@ -135,7 +132,6 @@ impl AppState {
         let policies: Vec<Arc<LoadedPolicy>> = policies.into_iter().map(Arc::new).collect();
         let nav = NavSettings::from_config(&config);
         let store = Store::open(Path::new(&config.store.path)).await.context("opening the store")?;
-        let vehicle = config.dynamics.vehicle;
         let batching = &config.service.batching;
         let cpu = CpuGate::new(config.service.max_inflight_cpu, batching.queue);
         let settings = BatchSettings {
@@ -185,7 +181,6 @@ impl AppState {
             nav,
             comfort_model,
             comfort_queue,
-            vehicle,
             store,
             cpu,
             metrics,

@@ -96,10 +96,6 @@ fn check(observations: &[Observation], single: bool) -> Result<Vec<RawObservatio
         .collect()
 }
 
-/// Requests with more rows than this do their post-processing (greedy choice, filter) off
-/// the async runtime.
-const INLINE_ROWS: usize = 64;
-
 async fn recommend_all(
     state: &Shared,
     policy: PolicyName,
@@ -127,7 +123,8 @@ async fn recommend_all(
     // One model call for this and whatever else is queued for the same run.
     let rows = observations.iter().map(RawObservation::normalised).collect();
     let q = state.policy_queues[index].submit(rows).await.map_err(|e| batch_error("recommending actions", e))?;
-    let inline = observations.len() <= INLINE_ROWS;
+    // As for the model call: small requests decide on the runtime, large ones on the pool.
+    let inline = observations.len() <= crate::service::batcher::INLINE_ROWS;
     let shared = state.clone();
     let decide = move || decide_all(&shared, policy, seed, filter, &observations, q);
     let out = if inline {
@@ -150,7 +147,13 @@ fn decide_all(
 ) -> Vec<Recommendation> {
     let nav = &state.nav;
     let safety = state.value(policy.value_function()).filter(|_| filter).map(|v| {
-        SafetyFilter::new(&v.value, state.vehicle, state.config.navigation.filter.epsilon, nav.dt, nav.max_speed)
+        SafetyFilter::new(
+            &v.value,
+            state.config.dynamics.vehicle,
+            state.config.navigation.filter.epsilon,
+            nav.dt,
+            nav.max_speed,
+        )
     });
     observations
         .iter()

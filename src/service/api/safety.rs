@@ -137,7 +137,11 @@ fn query(
         .map(|(i, s)| {
             let at = if single { "state".to_owned() } else { format!("states[{i}]") };
             let s = s.check(&at)?;
-            loaded.value.query(s, &state.vehicle).map(answer).ok_or_else(|| ApiError::invalid(&at, "must be finite"))
+            loaded
+                .value
+                .query(s, &state.config.dynamics.vehicle)
+                .map(answer)
+                .ok_or_else(|| ApiError::invalid(&at, "must be finite"))
         })
         .collect::<Result<_, _>>()?;
     state.metrics.inference.with_label_values(&[name.as_str()]).observe(started.elapsed().as_secs_f64());
