@@ -23,15 +23,21 @@ pub struct ValueFunctions {
     pub comfort: Option<LoadedValue>,
 }
 
+impl LoadedValue {
+    /// Loads value function `name` of the configuration; a missing, corrupt or mismatched
+    /// artifact is an error that says how to fix it.
+    pub fn load(config: &Config, name: ValueFunctionName) -> Result<Self> {
+        let (value, meta) = artifact::load_value_function(config.artifacts_dir(), name, config)
+            .with_context(|| format!("loading the {name} value function"))?;
+        Ok(Self { value, meta })
+    }
+}
+
 impl ValueFunctions {
     /// Loads what the configuration calls for; a missing, corrupt or mismatched artifact is an
     /// error that says how to fix it.
     pub fn load(config: &Config) -> Result<Self> {
-        let load = |name: ValueFunctionName| -> Result<LoadedValue> {
-            let (value, meta) = artifact::load_value_function(config.artifacts_dir(), name, config)
-                .with_context(|| format!("loading the {name} value function"))?;
-            Ok(LoadedValue { value, meta })
-        };
+        let load = |name| LoadedValue::load(config, name);
         let nominal = load(ValueFunctionName::Nominal)?;
         let comfort =
             if config.comfort.map == ComfortMapSource::None { None } else { Some(load(ValueFunctionName::Comfort)?) };

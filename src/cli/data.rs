@@ -9,7 +9,6 @@ use clap::Subcommand;
 use indicatif::{HumanBytes, ProgressBar, ProgressStyle};
 use serde_json::json;
 
-use crate::artifact;
 use crate::comfort::dataset::{DangerShare, danger_share};
 use crate::config::Config;
 use crate::data::spmd::{self, ImportReport, TableKind};
@@ -223,8 +222,8 @@ fn print_report(dir: &Path, r: &ImportReport, outcome: &ImportOutcome, read_secs
 /// The nominal value function: the artifact when it is up to date, else solved in memory
 /// (a few seconds on the default grid); with a note saying which.
 fn nominal_value(config: &Config) -> Result<(ValueFunction, &'static str)> {
-    match artifact::load_value_function(config.artifacts_dir(), ValueFunctionName::Nominal, config) {
-        Ok((vf, _)) => Ok((vf, "the nominal artifact")),
+    match crate::app::LoadedValue::load(config, ValueFunctionName::Nominal) {
+        Ok(loaded) => Ok((loaded.value, "the nominal artifact")),
         Err(_) => {
             let problem = crate::app::reach_problem(config);
             let solution = problem.solve(&problem.nominal_game(), |_| std::ops::ControlFlow::Continue(()))?;

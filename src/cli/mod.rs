@@ -1,12 +1,11 @@
 //! The command-line interface: one binary, one subcommand per job.
 
 mod bench;
-mod comfort_step;
 mod data;
 mod evaluate;
 mod plot;
-mod policy_step;
 mod precompute;
+mod progress;
 mod query;
 mod study;
 

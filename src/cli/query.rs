@@ -4,7 +4,7 @@ use anyhow::Result;
 use clap::Args;
 use serde_json::json;
 
-use crate::artifact;
+use crate::app::LoadedValue;
 use crate::config::Config;
 use crate::reach::ValueFunctionName;
 
@@ -28,7 +28,7 @@ pub struct ValueArgs {
 /// Runs `cyclesafe value`.
 pub fn run(config: &Config, args: &ValueArgs) -> Result<()> {
     let name = args.function;
-    let (vf, _) = artifact::load_value_function(config.artifacts_dir(), name, config)?;
+    let vf = LoadedValue::load(config, name)?.value;
     let vehicle = config.dynamics.vehicle;
     let state = [args.dx, args.dv, args.dy];
     let q = vf

@@ -5,7 +5,6 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 
 use crate::app::load_splits;
-use crate::artifact;
 use crate::comfort::train_comfort;
 use crate::config::Config;
 use crate::data::event::CyclistEvent;
@@ -116,7 +115,8 @@ pub fn run(config: &Config, cmd: &StudyCommand) -> Result<()> {
 }
 
 fn study_comfort(config: &Config, only: &[String], seeds: u64) -> Result<()> {
-    let (nominal, _) = artifact::load_value_function(config.artifacts_dir(), ValueFunctionName::Nominal, config)
+    let nominal = crate::app::LoadedValue::load(config, ValueFunctionName::Nominal)
+        .map(|v| v.value)
         .context("the study needs the nominal value function; run `cyclesafe precompute` first")?;
     let splits = load_splits(config)?;
     let refs = |i: usize| -> Vec<&CyclistEvent> { splits[i].iter().map(|e| &e.event).collect() };
@@ -215,7 +215,9 @@ fn study_learners(config: &Config, only: &[String]) -> Result<()> {
             runs.extend(training_seeds(&c.dqn).map(|seed| (PolicyId { name, seed }, value)));
         }
         let started = std::time::Instant::now();
-        let trained = super::policy_step::train_runs(&c, &runs, &train, &validation, &nav, &|_, _| Ok(()));
+        let terminal = super::progress::Terminal::new(&c);
+        let report = |p: crate::app::progress::Progress<'_>| terminal.show(p);
+        let trained = crate::app::train_runs(&c, &runs, &train, &validation, &nav, &|_, _| Ok(()), &report);
         let wall = started.elapsed().as_secs_f64();
         for name in PolicyName::ALL {
             let mut kept = Vec::new();

@@ -1,0 +1,80 @@
+//! The comfort model: train (or reuse) the autoencoder on the store's events, export it,
+//! load it through ONNX Runtime, and measure the comfort map it makes.
+
+use anyhow::{Context, Result, bail};
+
+use super::fingerprint;
+use super::progress::{Progress, Report};
+use crate::artifact::comfort_artifact::{check_comfort_meta, read_comfort_meta};
+use crate::artifact::{self, ComfortModelMeta};
+use crate::comfort::{ComfortMapReport, ComfortModel, train_comfort};
+use crate::config::Config;
+use crate::data::event::CyclistEvent;
+use crate::reach::sets::Region;
+use crate::reach::{DisturbanceField, Grid, ValueFunction};
+use crate::store::events::StoredEvent;
+
+/// The comfort model: reused when its artifact matches the configuration and the events,
+/// trained and written otherwise; loaded through ONNX Runtime either way.
+pub fn ensure_comfort_model(
+    config: &Config,
+    nominal: &ValueFunction,
+    splits: &[Vec<StoredEvent>; 3],
+    force: bool,
+    report: Report<'_>,
+) -> Result<(ComfortModel, ComfortModelMeta)> {
+    let dir = config.artifacts_dir();
+    if splits[0].is_empty() || splits[1].is_empty() {
+        bail!(
+            "the store {} holds no training or validation events; run `cyclesafe data ensure` (synthetic) or \
+             `cyclesafe data import-spmd DIR` first",
+            config.store.path
+        );
+    }
+    let fp = fingerprint(splits);
+    let reusable =
+        !force && read_comfort_meta(dir).is_ok_and(|meta| check_comfort_meta(&meta, config, Some(&fp), dir).is_ok());
+    if reusable && let Ok((model, meta)) = artifact::load_comfort_model(dir, config) {
+        report(Progress::ComfortModel { dir, meta: &meta, fresh: false });
+        return Ok((model, meta));
+    }
+    fn refs(v: &[StoredEvent]) -> Vec<&CyclistEvent> {
+        v.iter().map(|e| &e.event).collect()
+    }
+    let ae = &config.comfort.autoencoder;
+    let epochs = ae.epochs * ae.restarts.max(1);
+    let trained =
+        train_comfort(config, nominal, &refs(&splits[0]), &refs(&splits[1]), &refs(&splits[2]), |epoch, _, loss| {
+            report(Progress::ComfortEpoch { epoch, epochs, loss })
+        })
+        .context("training the comfort model")?;
+    artifact::write_comfort_model(dir, config, &trained, &fp)?;
+    let (model, meta) = artifact::load_comfort_model(dir, config)?;
+    report(Progress::ComfortModel { dir, meta: &meta, fresh: true });
+    Ok((model, meta))
+}
+
+/// The comfort map's figures: startled shares of the zone, the grid and the observed states
+/// of every split, and the zone's support in the training states.
+pub fn measure_map(
+    grid: &Grid,
+    field: &DisturbanceField,
+    zone: &Region,
+    splits: &[Vec<StoredEvent>; 3],
+) -> ComfortMapReport {
+    let samples = |events: &[StoredEvent]| -> Vec<[f32; 4]> {
+        events
+            .iter()
+            .flat_map(|e| {
+                e.event.samples.iter().map(|x| [x.dx as f32, x.dv as f32, x.dy as f32, x.cyclist_accel as f32])
+            })
+            .collect()
+    };
+    let observed: Vec<[f32; 4]> = splits.iter().flat_map(|s| samples(s)).collect();
+    let training = samples(&splits[0]);
+    let startled = match field {
+        DisturbanceField::Uniform(_) => ndarray::Array3::zeros(grid.shape()),
+        DisturbanceField::PerNode { index, .. } => index.clone(),
+    };
+    ComfortMapReport::measure(grid, startled.view(), zone, &observed, &training)
+}

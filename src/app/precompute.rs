@@ -1,0 +1,165 @@
+//! Precompute: solve (or reuse) the value functions, the comfort model and the policies, in
+//! that order, writing each as an artifact as soon as it is made.
+
+use std::ops::ControlFlow;
+
+use anyhow::{Context, Result};
+
+use super::progress::{ExtraUnsafeReport, Progress, Report};
+use super::{comfort_model, policies};
+use crate::artifact::{self, ArtifactError, FieldOrigin, ValueFunctionMeta};
+use crate::comfort::dataset::danger_share;
+use crate::config::{ComfortMapSource, Config};
+use crate::nav::PolicyName;
+use crate::plot::value_slice::FIGURE_DY;
+use crate::reach::compare::{extra_unsafe, extra_unsafe_where};
+use crate::reach::{CyclistVehicleGame, ReachProblem, ValueFunction, ValueFunctionName};
+
+/// What to precompute.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PrecomputeOptions {
+    /// Recompute even artifacts that are up to date.
+    pub force: bool,
+    /// Stop after the value functions (and, for a learned map, the comfort model).
+    pub values_only: bool,
+}
+
+/// Runs the precompute of `config`, reporting as it goes.
+pub fn precompute(config: &Config, options: PrecomputeOptions, report: Report<'_>) -> Result<()> {
+    let problem = super::reach_problem(config);
+    report(Progress::Started(&problem));
+    let force = options.force;
+    let nominal_game = || Ok((problem.nominal_game(), FieldOrigin::default()));
+    let (nominal, _) = ensure_value(config, &problem, ValueFunctionName::Nominal, nominal_game, None, force, report)?;
+    let splits = super::load_splits(config)?;
+    let share = danger_share(splits.iter().flatten().map(|e| &e.event), &nominal);
+    report(Progress::Observed { share: &share, events: splits.iter().map(Vec::len).sum() });
+    let comfort = match config.comfort.map {
+        ComfortMapSource::None => None,
+        ComfortMapSource::Boxes => {
+            let game = || {
+                let field = super::configured_comfort_field(config, &problem).context("comfort boxes configured")?;
+                Ok((problem.game(field), FieldOrigin::default()))
+            };
+            Some(ensure_value(config, &problem, ValueFunctionName::Comfort, game, None, force, report)?.0)
+        }
+        ComfortMapSource::Learned => {
+            let (model, meta) = comfort_model::ensure_comfort_model(config, &nominal, &splits, force, report)?;
+            let zone = config.comfort.zone;
+            let game = || {
+                report(Progress::ClassifyingZone(true));
+                let field = model.comfort_field(
+                    &problem.grid,
+                    problem.nominal,
+                    problem.startled,
+                    config.comfort.da_samples,
+                    &zone,
+                );
+                report(Progress::ClassifyingZone(false));
+                let field = field?;
+                let map = comfort_model::measure_map(&problem.grid, &field, &zone, &splits);
+                let origin = FieldOrigin {
+                    comfort_model_sha256: Some(meta.onnx_sha256.clone()),
+                    comfort_map: Some(map),
+                    ..FieldOrigin::default()
+                };
+                Ok((problem.game(field), origin))
+            };
+            let sha = Some(meta.onnx_sha256.as_str());
+            let (vf, vmeta) = ensure_value(config, &problem, ValueFunctionName::Comfort, game, sha, force, report)?;
+            if let Some(map) = &vmeta.comfort_map {
+                report(Progress::ComfortMap { zone: &zone, report: map });
+            }
+            Some(vf)
+        }
+    };
+    if let Some(comfort) = &comfort {
+        report(Progress::ExtraUnsafe(&extra_unsafe_report(config, &problem, &nominal, comfort)));
+    }
+    if options.values_only {
+        return Ok(());
+    }
+    let mut values = vec![(PolicyName::Fisac19, &nominal)];
+    match &comfort {
+        Some(comfort) => values.push((PolicyName::Ours, comfort)),
+        None => report(Progress::OursSkipped),
+    }
+    policies::ensure_policies(config, &values, force, report)
+}
+
+/// Solves `game` and writes it as artifact `name`.
+fn solve_and_write(
+    config: &Config,
+    problem: &ReachProblem,
+    name: ValueFunctionName,
+    game: &CyclistVehicleGame,
+    mut origin: FieldOrigin,
+    report: Report<'_>,
+) -> Result<(ValueFunction, ValueFunctionMeta)> {
+    let solution = problem.solve(game, |p| {
+        report(Progress::Solving { name, step: p.step, steps: p.steps });
+        ControlFlow::Continue(())
+    });
+    report(Progress::Solved(name));
+    let solution = solution.with_context(|| format!("solving the {} value function", name.as_str()))?;
+    origin.startled_fraction = game.cyclist.non_first_fraction();
+    let meta = artifact::write_value_function(config.artifacts_dir(), name, config, &problem.grid, &solution, origin)?;
+    Ok((problem.value_function(solution.values), meta))
+}
+
+/// Loads artifact `name` if it is present, intact and made with this configuration.
+fn up_to_date(config: &Config, name: ValueFunctionName) -> Result<Option<(ValueFunction, ValueFunctionMeta)>> {
+    match artifact::load_value_function(config.artifacts_dir(), name, config) {
+        Ok(found) => Ok(Some(found)),
+        Err(ArtifactError::Missing { .. } | ArtifactError::ConfigMismatch { .. }) => Ok(None),
+        Err(e @ (ArtifactError::HashMismatch { .. } | ArtifactError::Invalid { .. })) => {
+            tracing::warn!("{e}; recomputing");
+            Ok(None)
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// The value function `name` of `game`: loaded when up to date (and, for a learned map,
+/// made from the same comfort model), solved and written otherwise. `game` gives the game
+/// and where its disturbance field came from.
+fn ensure_value(
+    config: &Config,
+    problem: &ReachProblem,
+    name: ValueFunctionName,
+    game: impl FnOnce() -> Result<(CyclistVehicleGame, FieldOrigin)>,
+    comfort_model_sha256: Option<&str>,
+    force: bool,
+    report: Report<'_>,
+) -> Result<(ValueFunction, ValueFunctionMeta)> {
+    let cached = if force { None } else { up_to_date(config, name)? }
+        .filter(|(_, meta)| meta.comfort_model_sha256.as_deref() == comfort_model_sha256);
+    let (vf, meta, fresh) = match cached {
+        Some((vf, meta)) => (vf, meta, false),
+        None => {
+            let (game, origin) = game()?;
+            let (vf, meta) = solve_and_write(config, problem, name, &game, origin, report)?;
+            (vf, meta, true)
+        }
+    };
+    report(Progress::Value { dir: config.artifacts_dir(), meta: &meta, fresh });
+    Ok((vf, meta))
+}
+
+/// Where the comfort-aware value function adds unsafe states: over the grid, in the
+/// interaction zone, and on the slice of Figure 1.
+fn extra_unsafe_report(
+    config: &Config,
+    problem: &ReachProblem,
+    nominal: &ValueFunction,
+    comfort: &ValueFunction,
+) -> ExtraUnsafeReport {
+    let zone = config.comfort.zone;
+    let in_zone = extra_unsafe_where(nominal, comfort, |s| zone.contains(s)).nodes;
+    // The node layer nearest the figure's lateral range.
+    let axis = problem.grid.axes[2];
+    let k = (((FIGURE_DY - axis.min) / axis.spacing()).round().max(0.0) as usize).min(axis.nodes - 1);
+    let slice_dy = axis.coordinate(k);
+    let slice = extra_unsafe_where(nominal, comfort, |s| (s[2] - slice_dy).abs() < 0.5 * axis.spacing());
+    ExtraUnsafeReport { whole: extra_unsafe(nominal, comfort), in_zone, slice_dy, slice }
+}
