@@ -14,5 +14,6 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
 fi
 cargo fmt --check
 cargo clippy --all-targets --locked -- -D warnings
-cargo test --locked
+# The PostgreSQL tests (tests/postgres.rs) run against a throwaway cluster on loopback.
+bash scripts/with-postgres.sh cargo test --locked
 bash scripts/contract-test.sh

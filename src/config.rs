@@ -17,6 +17,7 @@ pub use crate::reach::grid::Axis;
 pub use crate::reach::sets::{InputBox, Interval, Region};
 pub use crate::reach::solver::SpatialScheme;
 pub use crate::reach::time::TimeScheme;
+use crate::store::StoreUrl;
 
 /// The built-in defaults (the single home of the model's numbers).
 pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
@@ -73,6 +74,9 @@ pub struct ServiceConfig {
     /// Directories below which `import-spmd` jobs may read (after resolving symlinks);
     /// empty: the store's directory only.
     pub import_roots: Vec<String>,
+    /// How long a claimed job's lease holds [s]; its replica renews it every third of that,
+    /// and a job whose lease expired (its replica died) is claimed again by another.
+    pub job_lease_s: f64,
 }
 
 /// The queue and batcher in front of each model (`service.batching`).
@@ -213,12 +217,13 @@ pub struct AugmentationConfig {
     pub seed: u64,
 }
 
-/// The SQLite store.
+/// The store: SQLite (embedded) or PostgreSQL (shared).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StoreConfig {
-    /// Path of the database file.
-    pub path: String,
+    /// `sqlite://PATH` or `postgres://...` (`path`, the key of earlier versions, is read as
+    /// this key while the layers merge: a plain path is an SQLite file).
+    pub url: StoreUrl,
 }
 
 /// The synthetic event generator.
@@ -433,11 +438,21 @@ fn parse_layer(text: &str, source_name: &str) -> Result<toml::Table, ConfigError
     })
 }
 
-/// Lays `over` onto `base`: tables merge key by key, anything else is replaced.
-fn merge(base: &mut toml::Table, over: toml::Table) {
+/// Lays `over` onto `base`: tables merge key by key, anything else is replaced. Keys of
+/// earlier versions are read as their new names first (`store.path` is `store.url`).
+fn merge(base: &mut toml::Table, mut over: toml::Table) {
+    if let Some(toml::Value::Table(store)) = over.get_mut("store")
+        && let Some(path) = store.remove("path")
+    {
+        store.entry("url").or_insert(path);
+    }
+    merge_tables(base, over);
+}
+
+fn merge_tables(base: &mut toml::Table, over: toml::Table) {
     for (key, value) in over {
         match (base.get_mut(&key), value) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
             (_, value) => {
                 base.insert(key, value);
             }
@@ -724,9 +739,7 @@ impl EvaluationConfig {
 impl StoreConfig {
     /// Checks the `[store]` section; errors name the key.
     pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        if self.path.trim().is_empty() {
-            return Err(invalid("store.path", "\"\"", "must not be empty"));
-        }
+        // The URL was checked as it was read (`StoreUrl`'s parser names what is wrong).
         Ok(())
     }
 }
@@ -856,6 +869,9 @@ impl ServiceConfig {
         }
         if b.max_wait_us > 1_000_000 {
             return Err(invalid("service.batching.max_wait_us", b.max_wait_us, "must be in [0, 1000000]"));
+        }
+        if !(0.3..=86_400.0).contains(&sv.job_lease_s) {
+            return Err(invalid("service.job_lease_s", sv.job_lease_s, "must be in [0.3, 86400]"));
         }
         Ok(())
     }

@@ -31,7 +31,7 @@ fn generated(events: usize, seed: u64) -> tempfile::TempDir {
 }
 
 async fn store_in(dir: &Path) -> Store {
-    Store::open(&dir.join("store.sqlite")).await.unwrap()
+    Store::open(&cyclesafe::store::StoreUrl::Sqlite(dir.join("store.sqlite"))).await.unwrap()
 }
 
 fn dataset(report: &ImportReport, path: &Path) -> NewDataset {
@@ -318,9 +318,9 @@ async fn evaluation_rows_stored_before_the_seeds_migration_keep_their_numbers() 
     let url = format!("sqlite://{}?mode=rwc", dir.path().join("old.sqlite").display());
     let mut conn = sqlx::SqliteConnection::connect(&url).await.unwrap();
     for sql in [
-        include_str!("../migrations/0001_store.sql"),
-        include_str!("../migrations/0002_job_results.sql"),
-        include_str!("../migrations/0003_evaluation_details.sql"),
+        include_str!("../migrations/sqlite/0001_store.sql"),
+        include_str!("../migrations/sqlite/0002_job_results.sql"),
+        include_str!("../migrations/sqlite/0003_evaluation_details.sql"),
     ] {
         conn.execute(sql).await.unwrap();
     }
@@ -335,7 +335,7 @@ async fn evaluation_rows_stored_before_the_seeds_migration_keep_their_numbers() 
     )
     .await
     .unwrap();
-    conn.execute(include_str!("../migrations/0004_evaluation_seeds_and_yardsticks.sql")).await.unwrap();
+    conn.execute(include_str!("../migrations/sqlite/0004_evaluation_seeds_and_yardsticks.sql")).await.unwrap();
     let rows = sqlx::query("SELECT policy, seed, scores, steps, time_counted_s, ending, trajectory FROM evaluation_results ORDER BY policy")
         .fetch_all(&mut conn)
         .await

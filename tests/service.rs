@@ -15,6 +15,10 @@ use cyclesafe::store::jobs::{JobSpec, JobState};
 use serde_json::{Value, json};
 use tower::ServiceExt;
 
+/// Claims jobs as a replica that died would have.
+const TEST_CLAIMANT: cyclesafe::store::jobs::Claimant<'static> =
+    cyclesafe::store::jobs::Claimant { replica: "dead-replica", artifact_set: "none", lease_s: 600.0 };
+
 struct Fixture {
     _dir: tempfile::TempDir,
     root: PathBuf,
@@ -333,9 +337,11 @@ fn an_interrupted_evaluation_job_runs_after_a_real_restart_and_its_result_surviv
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     // What a killed server leaves behind: an evaluation job marked processing.
     let id = tokio::runtime::Runtime::new().unwrap().block_on(async {
-        let store = cyclesafe::store::Store::open(&dir.path().join("s.sqlite")).await.unwrap();
-        let id = cyclesafe::store::jobs::create(&store, &JobSpec::Evaluate { scored_by: None }).await.unwrap();
-        let claimed = cyclesafe::store::jobs::claim_next(&store).await.unwrap().unwrap();
+        let store = cyclesafe::store::Store::open(&cyclesafe::store::StoreUrl::Sqlite(dir.path().join("s.sqlite")))
+            .await
+            .unwrap();
+        let id = cyclesafe::store::jobs::create(&store, &JobSpec::Evaluate { scored_by: None }, None).await.unwrap();
+        let claimed = cyclesafe::store::jobs::claim_next(&store, TEST_CLAIMANT).await.unwrap().unwrap();
         assert_eq!(claimed.state, JobState::Processing);
         store.close().await;
         id
@@ -403,7 +409,7 @@ async fn wait_for(app: &axum::Router, location: &str) -> Value {
 async fn import_job_runs_in_the_background_and_reports() {
     let (store_dir, state) = state_with_fresh_store().await;
     let state = Arc::new(state);
-    let runner = service::start_background(state.clone());
+    let runner = service::start_background(state.clone(), "in-process");
     let app = service::router(state.clone());
     // Below the store's directory, the default import root.
     let tables = store_dir.path().join("tables");
@@ -459,12 +465,12 @@ async fn a_job_left_processing_by_a_dead_process_runs_again_after_restart() {
     cyclesafe::data::synthetic::generate(&tables, 12, 4, |_| {}).unwrap();
     // What a crash leaves behind: a job marked processing that nobody runs.
     let spec = JobSpec::ImportSpmd { dir: tables.display().to_string() };
-    let id = cyclesafe::store::jobs::create(&state.store, &spec).await.unwrap();
-    let claimed = cyclesafe::store::jobs::claim_next(&state.store).await.unwrap().unwrap();
+    let id = cyclesafe::store::jobs::create(&state.store, &spec, None).await.unwrap();
+    let claimed = cyclesafe::store::jobs::claim_next(&state.store, TEST_CLAIMANT).await.unwrap().unwrap();
     assert_eq!((claimed.id.as_str(), claimed.state), (id.as_str(), JobState::Processing));
     // The next start queues it again and runs it.
     let state = Arc::new(state);
-    let runner = service::start_background(state.clone());
+    let runner = service::start_background(state.clone(), "in-process");
     let app = service::router(state.clone());
     let done = wait_for(&app, &format!("/v1/jobs/{id}")).await;
     assert_eq!(done["status"], "succeeded", "{done}");
@@ -699,7 +705,7 @@ async fn batched_recommendations_and_classifications_equal_single_ones_exactly()
 #[tokio::test]
 async fn evaluation_job_results_and_event_picture() {
     let state = Arc::new(AppState::load(config()).await.unwrap());
-    let runner = service::start_background(state.clone());
+    let runner = service::start_background(state.clone(), "in-process");
     let app = service::router(state.clone());
     let (s, v, location) = call_with(&app, "POST", "/v1/jobs", r#"{"kind": "evaluate"}"#, None).await;
     assert_eq!(s, StatusCode::ACCEPTED, "{v}");
@@ -868,12 +874,12 @@ async fn a_job_row_that_cannot_be_read_fails_and_does_not_block_the_queue() {
     .execute(store.pool())
     .await
     .unwrap();
-    let id = cyclesafe::store::jobs::create(store, &JobSpec::Evaluate { scored_by: None }).await.unwrap();
-    let claimed = cyclesafe::store::jobs::claim_next(store).await.unwrap().unwrap();
+    let id = cyclesafe::store::jobs::create(store, &JobSpec::Evaluate { scored_by: None }, None).await.unwrap();
+    let claimed = cyclesafe::store::jobs::claim_next(store, TEST_CLAIMANT).await.unwrap().unwrap();
     assert_eq!(claimed.id, id, "the readable job is claimed");
     let (status, message): (String, String) =
         sqlx::query_as("SELECT status, message FROM jobs WHERE id = 'old'").fetch_one(store.pool()).await.unwrap();
     assert_eq!(status, "failed");
     assert!(message.contains("retrain"), "{message}");
-    assert!(cyclesafe::store::jobs::claim_next(store).await.unwrap().is_none());
+    assert!(cyclesafe::store::jobs::claim_next(store, TEST_CLAIMANT).await.unwrap().is_none());
 }

@@ -22,7 +22,46 @@ pub struct Artifacts {
     pub policies: Vec<LoadedPolicy>,
 }
 
+/// Which artifacts a process serves: each artifact's name and file hash, and one hash over
+/// them all. Replicas that share a store compare these; jobs and evaluation runs record it.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct ArtifactSet {
+    /// sha256 over the `name sha256` lines of every artifact, in name order.
+    pub id: String,
+    /// Each artifact's name and the sha256 of its file, in name order.
+    pub parts: Vec<(String, String)>,
+}
+
+impl ArtifactSet {
+    /// The set of these named hashes.
+    pub fn of(mut parts: Vec<(String, String)>) -> Self {
+        use sha2::{Digest, Sha256};
+        parts.sort();
+        let mut h = Sha256::new();
+        for (name, sha) in &parts {
+            h.update(format!("{name} {sha}\n").as_bytes());
+        }
+        Self { id: format!("{:x}", h.finalize()), parts }
+    }
+}
+
 impl Artifacts {
+    /// The set these artifacts make.
+    pub fn set(&self) -> ArtifactSet {
+        let mut parts: Vec<(String, String)> = self
+            .values
+            .iter()
+            .map(|v| (format!("value_{}", v.meta.name.as_str()), v.meta.npy_sha256.clone()))
+            .collect();
+        if let Some((_, meta)) = &self.comfort_model {
+            parts.push(("comfort_model".into(), meta.onnx_sha256.clone()));
+        }
+        for p in &self.policies {
+            parts.push((format!("policy_{}_seed{}", p.meta.name.as_str(), p.meta.seed), p.meta.onnx_sha256.clone()));
+        }
+        ArtifactSet::of(parts)
+    }
+
     /// Loads everything the configuration calls for. With `fingerprint`, every policy must
     /// have been trained on the splits of that fingerprint (the store's current ones), so
     /// that no policy is scored on events it may have seen. A missing, corrupt or mismatched

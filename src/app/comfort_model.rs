@@ -28,7 +28,7 @@ pub fn ensure_comfort_model(
         bail!(
             "the store {} holds no training or validation events; run `cyclesafe data ensure` (synthetic) or \
              `cyclesafe data import-spmd DIR` first",
-            config.store.path
+            config.store.url
         );
     }
     let fp = fingerprint(splits);

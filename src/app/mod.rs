@@ -16,7 +16,7 @@ mod results;
 mod stored;
 mod values;
 
-pub use artifacts::Artifacts;
+pub use artifacts::{ArtifactSet, Artifacts};
 pub use configured::{configured_comfort_field, reach_problem, split_settings};
 pub use evaluate::evaluate_test_events;
 pub use import::store_import;

@@ -40,7 +40,7 @@ pub fn ensure_policies(
     if train_set.is_empty() || validation_set.is_empty() {
         bail!(
             "the store {} holds no training or validation events; run `cyclesafe data ensure` first",
-            config.store.path
+            config.store.url
         );
     }
     let mut todo = Vec::new();

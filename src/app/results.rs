@@ -4,7 +4,7 @@
 use crate::eval::{EvalPolicy, EventRow, Pass, RunSummary};
 use crate::nav::Ending;
 use crate::reach::ValueFunctionName;
-use crate::store::evaluations::{self, ResultRecord};
+use crate::store::evaluations::{self, ResultRecord, RunOrigin};
 use crate::store::{Store, StoreError};
 
 fn json<T: serde::Serialize>(v: &T) -> Result<String, StoreError> {
@@ -61,19 +61,19 @@ fn row(r: ResultRecord) -> Result<EventRow, StoreError> {
     })
 }
 
-/// Stores an evaluation run and its rows in one transaction (with `job`, that job's end too);
-/// returns the run id.
+/// Stores an evaluation run and its rows in one transaction (with a job in `origin`, that
+/// job's end too); returns the run id.
 pub async fn save_run(
     store: &Store,
     config: &serde_json::Value,
     scored_by: ValueFunctionName,
     summary: &RunSummary,
     rows: &[EventRow],
-    job: Option<(&str, &str)>,
+    origin: RunOrigin<'_>,
 ) -> Result<i64, StoreError> {
     let summary = serde_json::to_value(summary).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let records = rows.iter().map(record).collect::<Result<Vec<_>, _>>()?;
-    evaluations::save(store, config, scored_by, &summary, &records, job).await
+    evaluations::save(store, config, scored_by, &summary, &records, origin).await
 }
 
 /// A stored run's rows (optionally of one event) in event and table order; trajectories only

@@ -1,8 +1,6 @@
 //! What the command line reads from the store and the artifacts: the splits, their
 //! fingerprint, the scenarios of stored events and the trained policy runs.
 
-use std::path::Path;
-
 use anyhow::Result;
 
 use crate::artifact::policy_artifact::{self, PolicyMeta, read_policy_meta};
@@ -17,7 +15,7 @@ use crate::store::splits::Split;
 pub fn load_splits(config: &Config) -> Result<[Vec<StoredEvent>; 3]> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     runtime.block_on(async {
-        let store = Store::open(Path::new(&config.store.path)).await?;
+        let store = Store::open(&config.store.url).await?;
         let out = [
             events::load_split(&store, Split::Train).await?,
             events::load_split(&store, Split::Validation).await?,

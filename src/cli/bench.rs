@@ -207,7 +207,7 @@ fn bench_import(config: &Config, sizes: &[u64], encounters: usize, scratch: Opti
         let read = start.elapsed();
         let store_path = dir.join("bench.sqlite");
         runtime.block_on(async {
-            let store = Store::open(&store_path).await?;
+            let store = Store::open(&crate::store::StoreUrl::Sqlite(store_path.clone())).await?;
             let dataset = events::NewDataset::from_report("synthetic", &dir, &imported, serde_json::json!({}));
             let split = events::SplitSettings { seed: 1, test_events: 60, validation_fraction: 0.15 };
             events::import(&store, &dataset, &found, split).await?;

@@ -60,14 +60,14 @@ pub fn run(config: &Config, cmd: &DataCommand) -> Result<()> {
             generate(out, events.unwrap_or(config.generator.events), seed.unwrap_or(config.generator.seed))
         }
         DataCommand::ImportSpmd { dir } => runtime()?.block_on(async {
-            let store = Store::open(Path::new(&config.store.path)).await?;
+            let store = Store::open(&config.store.url).await?;
             import(config, &store, dir, "spmd", json!({})).await?;
             store.close().await;
             Ok(())
         }),
         DataCommand::Stats { json } => {
             let s = runtime()?.block_on(async {
-                let store = Store::open(Path::new(&config.store.path)).await?;
+                let store = Store::open(&config.store.url).await?;
                 let s = stats::stats(&store).await?;
                 store.close().await;
                 anyhow::Ok(s)
@@ -95,15 +95,19 @@ pub fn run(config: &Config, cmd: &DataCommand) -> Result<()> {
             Ok(())
         }
         DataCommand::Ensure => runtime()?.block_on(async {
-            let store = Store::open(Path::new(&config.store.path)).await?;
+            let store = Store::open(&config.store.url).await?;
             let n = events::count(&store).await?;
             if n > 0 {
-                println!("store {}: {n} events, nothing to generate", config.store.path);
+                println!("store {}: {n} events, nothing to generate", config.store.url);
             } else {
                 let (events, seed) = (config.generator.events, config.generator.seed);
-                let dir = Path::new(&config.store.path)
-                    .parent()
-                    .unwrap_or(Path::new("."))
+                let dir = config
+                    .store
+                    .url
+                    .sqlite_path()
+                    .and_then(Path::parent)
+                    .filter(|p| !p.as_os_str().is_empty())
+                    .unwrap_or(Path::new("data"))
                     .join(format!("synthetic-{events}-seed{seed}"));
                 generate(&dir, events, seed)?;
                 import(config, &store, &dir, "synthetic", json!({ "events": events, "seed": seed })).await?;

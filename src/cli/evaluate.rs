@@ -13,6 +13,7 @@ use crate::config::Config;
 use crate::nav::NavSettings;
 use crate::store::Store;
 use crate::store::evaluations;
+use crate::store::evaluations::RunOrigin;
 
 /// Options of `cyclesafe evaluate`.
 #[derive(Debug, Args)]
@@ -34,15 +35,15 @@ fn block_on<T>(f: impl std::future::Future<Output = Result<T>>) -> Result<T> {
 
 /// Runs `cyclesafe evaluate`.
 pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
-    let store_path = std::path::Path::new(&config.store.path);
+    let store_url = &config.store.url;
     if let Some(run_id) = args.export {
         let rows = block_on(async {
-            let store = Store::open(store_path).await?;
+            let store = Store::open(store_url).await?;
             let run = evaluations::get_run(&store, run_id).await?;
             let rows = crate::app::run_rows(&store, run_id, None, false).await?;
             store.close().await;
             if run.is_none() {
-                bail!("no evaluation run {run_id} in {}", store_path.display());
+                bail!("no evaluation run {run_id} in {}", store_url);
             }
             Ok(rows)
         })?;
@@ -59,7 +60,9 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
     let started = Instant::now();
 
     let splits = load_splits(config)?;
-    let Artifacts { values, policies, .. } = Artifacts::load(config, Some(&fingerprint(&splits)))?;
+    let artifacts = Artifacts::load(config, Some(&fingerprint(&splits)))?;
+    let artifact_set = artifacts.set();
+    let Artifacts { values, policies, .. } = artifacts;
     let [_, _, test] = splits;
     let nav = NavSettings::from_config(config);
     let scored_by = config.evaluation.scored_by;
@@ -86,9 +89,10 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
         None
     } else {
         let config_json = serde_json::to_value(config)?;
+        let origin = RunOrigin { artifact_set: Some(&artifact_set.id), job: None };
         Some(block_on(async {
-            let store = Store::open(store_path).await?;
-            let id = crate::app::save_run(&store, &config_json, scored_by, &summary, &evaluation.rows, None).await?;
+            let store = Store::open(store_url).await?;
+            let id = crate::app::save_run(&store, &config_json, scored_by, &summary, &evaluation.rows, origin).await?;
             store.close().await;
             Ok(id)
         })?)
@@ -101,7 +105,7 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
     if let Some(id) = stored {
         println!(
             "\nstored as evaluation run {id} in {} (`cyclesafe evaluate --export {id}` for CSV, `cyclesafe plot event ID` for a picture)",
-            store_path.display()
+            store_url
         );
     }
     println!(

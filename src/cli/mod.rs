@@ -40,12 +40,19 @@ pub struct GlobalArgs {
     /// Override one key, e.g. `--set reachability.cfl=0.5` (repeatable; applied last).
     #[arg(long = "set", global = true, value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
+    /// The store (`store.url`): sqlite://PATH or postgres://USER:PASSWORD@HOST:PORT/DATABASE.
+    #[arg(long, global = true, env = "CYCLESAFE_STORE_URL", value_name = "URL", hide_env_values = true)]
+    pub store_url: Option<String>,
 }
 
 impl GlobalArgs {
     /// The effective configuration.
     pub fn load_config(&self) -> Result<Config> {
-        Ok(Config::load(self.profile.as_deref(), self.config.as_deref(), &self.overrides)?)
+        let mut overrides = self.overrides.clone();
+        if let Some(url) = &self.store_url {
+            overrides.push(format!("store.url={}", toml::Value::String(url.clone())));
+        }
+        Ok(Config::load(self.profile.as_deref(), self.config.as_deref(), &overrides)?)
     }
 }
 

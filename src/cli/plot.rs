@@ -99,10 +99,10 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
 /// in the unsafe set, and the run.
 fn most_unsafe_human_event(config: &Config, run: Option<i64>) -> Result<(i64, Option<i64>)> {
     use crate::store::{Store, evaluations};
-    let store_path = std::path::Path::new(&config.store.path);
+    let store_url = &config.store.url;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     runtime.block_on(async {
-        let store = Store::open(store_path).await?;
+        let store = Store::open(store_url).await?;
         let run = match run {
             Some(r) => Some(r),
             None => evaluations::list_runs(&store, 1, 0).await?.1.first().map(|r| r.id),
@@ -114,9 +114,8 @@ fn most_unsafe_human_event(config: &Config, run: Option<i64>) -> Result<(i64, Op
         store.close().await;
         let human = rows.iter().filter(|r| r.policy == crate::eval::EvalPolicy::Human);
         let best = human.max_by_key(|r| (r.scores.first().map_or(0, |s| s.unsafe_steps), -r.event_id));
-        let best = best.with_context(|| {
-            format!("no evaluation run in {}; run `cyclesafe evaluate` first", store_path.display())
-        })?;
+        let best =
+            best.with_context(|| format!("no evaluation run in {}; run `cyclesafe evaluate` first", store_url))?;
         anyhow::Ok((best.event_id, run))
     })
 }
@@ -124,10 +123,10 @@ fn most_unsafe_human_event(config: &Config, run: Option<i64>) -> Result<(i64, Op
 /// Draws event `id` of run `run` (default: the newest holding it) to `path`; returns the run.
 fn plot_event(config: &Config, id: i64, run: Option<i64>, path: &std::path::Path) -> Result<i64> {
     use crate::store::{Store, evaluations, events};
-    let store_path = std::path::Path::new(&config.store.path);
+    let store_url = &config.store.url;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let (run_id, rows, event) = runtime.block_on(async {
-        let store = Store::open(store_path).await?;
+        let store = Store::open(store_url).await?;
         let event = events::get(&store, id).await?;
         let run_id = match run {
             Some(r) => Some(r),
@@ -140,7 +139,7 @@ fn plot_event(config: &Config, id: i64, run: Option<i64>, path: &std::path::Path
         store.close().await;
         anyhow::Ok((run_id, rows, event))
     })?;
-    let event = event.with_context(|| format!("no event {id} in {}", store_path.display()))?;
+    let event = event.with_context(|| format!("no event {id} in {}", store_url))?;
     let Some(run_id) = run_id.filter(|_| !rows.is_empty()) else {
         anyhow::bail!(
             "event {id} is in no evaluation run{}; `cyclesafe evaluate` evaluates the test events (see `cyclesafe evaluate --export RUN` for their ids)",

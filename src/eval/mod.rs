@@ -402,31 +402,54 @@ pub fn evaluate(
 }
 
 /// Runs the evaluation and makes its summary (Table I under every yardstick with bootstrap
-/// intervals over events and seeds, Markdown, wall time).
+/// intervals over events and seeds, Markdown, wall time). `progress` may also stop it before
+/// each yardstick's bootstrap.
 pub fn evaluate_with_table(
     inputs: &EvalInputs<'_>,
     settings: &TableSettings,
-    progress: impl FnMut(f64, &str) -> ControlFlow<()>,
+    mut progress: impl FnMut(f64, &str) -> ControlFlow<()>,
 ) -> anyhow::Result<(Evaluation, RunSummary)> {
     let started = std::time::Instant::now();
-    let evaluation = evaluate(inputs, progress)?;
-    let summary = summary_of_rows(&evaluation.rows, settings, started.elapsed().as_secs_f64());
-    Ok((evaluation, summary))
+    let evaluation = evaluate(inputs, &mut progress)?;
+    let wall_time_s = started.elapsed().as_secs_f64();
+    let summary = summary_of_rows_until(&evaluation.rows, settings, wall_time_s, |y| {
+        progress(1.0, &format!("bootstrap intervals under V_{}", y.as_str())).is_continue()
+    });
+    match summary {
+        Some(summary) => Ok((evaluation, summary)),
+        None => Err(Cancelled("before the bootstrap intervals".into()).into()),
+    }
 }
 
 /// Table I under every yardstick the rows were scored by (in the order of the first row's
 /// scores), the per-seed rows, the differences and the Markdown of `rows`; `wall_time_s` is
 /// what producing the rows took.
 pub fn summary_of_rows(rows: &[EventRow], settings: &TableSettings, wall_time_s: f64) -> RunSummary {
+    summary_of_rows_until(rows, settings, wall_time_s, |_| true).expect("never stopped")
+}
+
+/// [`summary_of_rows`], asking `go_on` before each yardstick's bootstrap; `None` if it said no.
+fn summary_of_rows_until(
+    rows: &[EventRow],
+    settings: &TableSettings,
+    wall_time_s: f64,
+    mut go_on: impl FnMut(ValueFunctionName) -> bool,
+) -> Option<RunSummary> {
     let yardsticks: Vec<ValueFunctionName> =
         rows.first().map(|r| r.scores.iter().map(|s| s.scored_by).collect()).unwrap_or_default();
-    let tables: Vec<Tables> = yardsticks.iter().map(|&y| bootstrap_table(rows, y, settings)).collect();
+    let mut tables: Vec<Tables> = Vec::with_capacity(yardsticks.len());
+    for &y in &yardsticks {
+        if !go_on(y) {
+            return None;
+        }
+        tables.push(bootstrap_table(rows, y, settings));
+    }
     let markdown = tables.iter().map(|t| markdown_table(t, settings)).collect::<Vec<_>>().join("\n");
     let present = |p: EvalPolicy| rows.iter().any(|r| r.policy == p);
     let count = |f: &dyn Fn(&EventRow) -> Option<i64>| {
         rows.iter().filter_map(f).collect::<std::collections::BTreeSet<_>>().len()
     };
-    RunSummary {
+    Some(RunSummary {
         tables,
         missing: EvalPolicy::ALL.into_iter().filter(|p| !present(*p)).collect(),
         bootstrap: settings.resamples,
@@ -434,7 +457,7 @@ pub fn summary_of_rows(rows: &[EventRow], settings: &TableSettings, wall_time_s:
         seeds: count(&|r| r.seed.map(|s| s as i64)),
         wall_time_s,
         markdown,
-    }
+    })
 }
 
 /// What a run's summary holds.

@@ -1,6 +1,6 @@
 //! Prometheus metrics: request counts and latencies by method and route template (bounded
-//! labels: standard methods or `other`, `MatchedPath` or `unmatched`), model inference time, and jobs by state (read from the store at
-//! every scrape), finished jobs by kind and outcome, and each model queue's depth, batch sizes,
+//! labels: standard methods or `other`, `MatchedPath` or `unmatched`), model inference time, jobs by state and by replica (read from the
+//! store at every scrape), finished and claimed jobs, the replica's identity, and each model queue's depth, batch sizes,
 //! waiting times and refusals.
 
 use std::time::Instant;
@@ -23,6 +23,12 @@ pub struct Metrics {
     pub jobs: IntGaugeVec,
     /// Jobs finished by this process, by kind and status.
     pub jobs_finished: IntCounterVec,
+    /// Jobs in the store by the replica that holds or last held them, and status.
+    pub jobs_by_replica: IntGaugeVec,
+    /// Jobs this process claimed.
+    pub jobs_claimed: prometheus::IntCounter,
+    /// This replica: its id, store backend and artifact set (value 1).
+    pub replica_info: IntGaugeVec,
     /// Requests waiting in each model's queue.
     pub batch_queue_depth: IntGaugeVec,
     /// Rows per model call.
@@ -67,6 +73,18 @@ impl Metrics {
             &["kind", "status"],
         )
         .expect("valid metric");
+        let jobs_by_replica = IntGaugeVec::new(
+            Opts::new("jobs_by_replica", "Jobs in the store by the replica that holds or last held them, and status"),
+            &["replica", "status"],
+        )
+        .expect("valid metric");
+        let jobs_claimed =
+            prometheus::IntCounter::new("jobs_claimed_total", "Jobs this process claimed").expect("valid metric");
+        let replica_info = IntGaugeVec::new(
+            Opts::new("replica_info", "This replica: its id, store backend and artifact set"),
+            &["replica", "store", "artifact_set"],
+        )
+        .expect("valid metric");
         let batch_queue_depth =
             IntGaugeVec::new(Opts::new("batch_queue_depth", "Requests waiting in a model's queue"), &["model"])
                 .expect("valid metric");
@@ -93,6 +111,9 @@ impl Metrics {
             Box::new(inference.clone()),
             Box::new(jobs.clone()),
             Box::new(jobs_finished.clone()),
+            Box::new(jobs_by_replica.clone()),
+            Box::new(jobs_claimed.clone()),
+            Box::new(replica_info.clone()),
             Box::new(batch_queue_depth.clone()),
             Box::new(batch_rows.clone()),
             Box::new(batch_queue_seconds.clone()),
@@ -107,6 +128,9 @@ impl Metrics {
             inference,
             jobs,
             jobs_finished,
+            jobs_by_replica,
+            jobs_claimed,
+            replica_info,
             batch_queue_depth,
             batch_rows,
             batch_queue_seconds,

@@ -128,13 +128,17 @@ pub async fn serve(config: Config, bind: &str) -> Result<()> {
     let addr: SocketAddr = listener.local_addr()?;
     tracing::info!("ready: listening on http://{addr}");
     println!("listening on http://{addr}");
-    let runner = start_background(state.clone());
+    let runner = start_background(state.clone(), &addr.to_string());
     let app = router(state.clone());
     axum::serve(listener, app).with_graceful_shutdown(shutdown_signal()).await?;
-    // A job still running is left `processing` and queued again at the next start; imports
-    // write in one transaction, so stopping mid-way loses nothing.
+    // A job still running is left `processing`: queued again at the next start (SQLite) or
+    // taken over by another replica when its lease expires (PostgreSQL); imports and
+    // evaluation runs write in one transaction, so stopping mid-way loses nothing.
     runner.abort();
     let _ = runner.await;
+    if let Err(e) = crate::store::replicas::deregister(&state.store, &state.replica).await {
+        tracing::warn!("cannot remove this replica's record: {e}");
+    }
     tracing::info!("shut down: in-flight requests drained");
     if let Ok(state) = Arc::try_unwrap(state) {
         state.store.close().await;
@@ -142,10 +146,10 @@ pub async fn serve(config: Config, bind: &str) -> Result<()> {
     Ok(())
 }
 
-/// Starts the job runner.
-pub fn start_background(state: Shared) -> tokio::task::JoinHandle<()> {
+/// Starts the job runner, recording this replica (serving on `address`) in the store.
+pub fn start_background(state: Shared, address: &str) -> tokio::task::JoinHandle<()> {
     let wake = state.job_wake.clone();
-    tokio::spawn(jobs::run(state, wake))
+    tokio::spawn(jobs::run(state, wake, address.to_owned()))
 }
 
 async fn shutdown_signal() {

@@ -9,6 +9,7 @@ use tokio::sync::{Notify, OwnedSemaphorePermit, Semaphore};
 use super::batcher::{BatchError, BatchSettings, Batcher, RunBatch};
 use super::error::ApiError;
 use super::metrics::Metrics;
+use crate::app::ArtifactSet;
 use crate::app::{Artifacts, LoadedValue, ValueFunctions};
 use crate::artifact::ComfortModelMeta;
 use crate::artifact::policy_artifact::LoadedPolicy;
@@ -17,6 +18,7 @@ use crate::config::Config;
 use crate::nav::{NavSettings, OBSERVATION, PolicyName, QFunction};
 use crate::reach::ValueFunctionName;
 use crate::store::Store;
+use crate::store::jobs::Claimant;
 
 /// Shared state of every handler.
 pub struct AppState {
@@ -46,6 +48,18 @@ pub struct AppState {
     pub job_wake: Arc<Notify>,
     /// The import roots, resolved (`service.import_roots`, or the store's directory).
     pub import_roots: Vec<std::path::PathBuf>,
+    /// This replica's id in the store (`CYCLESAFE_REPLICA`, or made up at start).
+    pub replica: String,
+    /// The artifact set it serves.
+    pub artifact_set: ArtifactSet,
+}
+
+/// `CYCLESAFE_REPLICA`, or `replica-` and 8 random hex digits.
+fn replica_id() -> String {
+    match std::env::var("CYCLESAFE_REPLICA") {
+        Ok(id) if !id.trim().is_empty() => id.trim().to_owned(),
+        _ => format!("replica-{}", &uuid::Uuid::new_v4().simple().to_string()[..8]),
+    }
 }
 
 /// The shared state as handlers see it.
@@ -54,7 +68,7 @@ pub type Shared = Arc<AppState>;
 /// The configured import roots with symlinks resolved (those that exist), or the store's
 /// directory.
 fn import_roots(config: &Config) -> Vec<std::path::PathBuf> {
-    let store_dir = Path::new(&config.store.path).parent().map(Path::to_path_buf).unwrap_or_default();
+    let store_dir = config.store.url.sqlite_path().and_then(Path::parent).map(Path::to_path_buf).unwrap_or_default();
     let configured: Vec<std::path::PathBuf> = if config.service.import_roots.is_empty() {
         vec![if store_dir.as_os_str().is_empty() { ".".into() } else { store_dir }]
     } else {
@@ -123,15 +137,16 @@ impl AppState {
     /// Loads and verifies every artifact the configuration calls for and opens the store;
     /// any missing, corrupt or mismatched artifact is an error that says how to fix it.
     pub async fn load(config: Config) -> Result<Self> {
-        let Artifacts { values, comfort_model, policies } = {
+        let (Artifacts { values, comfort_model, policies }, artifact_set) = {
             let artifacts = Artifacts::load(&config, None)?;
             artifacts.warm()?;
-            artifacts
+            let set = artifacts.set();
+            (artifacts, set)
         };
         let comfort_model = comfort_model.map(Arc::new);
         let policies: Vec<Arc<LoadedPolicy>> = policies.into_iter().map(Arc::new).collect();
         let nav = NavSettings::from_config(&config);
-        let store = Store::open(Path::new(&config.store.path)).await.context("opening the store")?;
+        let store = Store::open(&config.store.url).await.context("opening the store")?;
         let batching = &config.service.batching;
         let cpu = CpuGate::new(config.service.max_inflight_cpu, batching.queue);
         let settings = BatchSettings {
@@ -187,7 +202,18 @@ impl AppState {
             token,
             job_wake: Arc::new(Notify::new()),
             import_roots,
+            replica: replica_id(),
+            artifact_set,
         })
+    }
+
+    /// How this replica claims jobs.
+    pub fn claimant(&self) -> Claimant<'_> {
+        Claimant {
+            replica: &self.replica,
+            artifact_set: &self.artifact_set.id,
+            lease_s: self.config.service.job_lease_s,
+        }
     }
 
     /// A loaded policy: the run of `seed`, or by default the run with the best validation

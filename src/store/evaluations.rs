@@ -56,29 +56,53 @@ pub struct ResultRecord {
     pub trajectory: Option<String>,
 }
 
-/// Stores a run and its rows in one transaction; returns the run id. With `job` = (id,
-/// message), the same transaction marks that job succeeded with the run as its result.
+/// The job a run completes: it succeeds in the run's transaction, if `owner` still holds it.
+#[derive(Clone, Copy, Debug)]
+pub struct JobCompletion<'a> {
+    /// The job.
+    pub id: &'a str,
+    /// The replica that ran it (its lease holder).
+    pub owner: &'a str,
+    /// Its closing message.
+    pub message: &'a str,
+}
+
+/// Where a run came from: the artifact set that produced it and the job it completes.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RunOrigin<'a> {
+    /// The artifact set's hash.
+    pub artifact_set: Option<&'a str>,
+    /// The job, when a job ran it.
+    pub job: Option<JobCompletion<'a>>,
+}
+
+/// Stores a run and its rows in one transaction; returns the run id. With a job, the same
+/// transaction marks that job succeeded with the run as its result; if the job's lease was
+/// lost meanwhile (another replica took it over), nothing is stored and the answer is
+/// [`StoreError::LeaseLost`], so that a job's run is stored exactly once.
 pub async fn save(
     store: &Store,
     config: &serde_json::Value,
     scored_by: ValueFunctionName,
     summary: &serde_json::Value,
     rows: &[ResultRecord],
-    job: Option<(&str, &str)>,
+    origin: RunOrigin<'_>,
 ) -> Result<i64, StoreError> {
     let mut tx = store.pool().begin().await?;
-    let id: i64 =
-        sqlx::query_scalar("INSERT INTO evaluation_runs (config, scored_by, summary) VALUES (?, ?, ?) RETURNING id")
-            .bind(config.to_string())
-            .bind(scored_by.as_str())
-            .bind(summary.to_string())
-            .fetch_one(&mut *tx)
-            .await?;
+    let id: i64 = sqlx::query_scalar(
+        "INSERT INTO evaluation_runs (config, scored_by, summary, artifact_set) VALUES ($1, $2, $3, $4) RETURNING id",
+    )
+    .bind(config.to_string())
+    .bind(scored_by.as_str())
+    .bind(summary.to_string())
+    .bind(origin.artifact_set)
+    .fetch_one(&mut *tx)
+    .await?;
     for r in rows {
         sqlx::query(
             "INSERT INTO evaluation_results (run_id, event_id, policy, seed, scores, steps, time_to_goal_s, \
              time_counted_s, collisions, goal_reached, ending, filter_interventions, pass_clearance, \
-             pass_speed_difference, trajectory) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+             pass_speed_difference, trajectory) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15)",
         )
         .bind(id)
         .bind(r.event_id)
@@ -89,7 +113,7 @@ pub async fn save(
         .bind(r.time_to_goal_s)
         .bind(r.time_counted_s)
         .bind(r.collisions)
-        .bind(r.goal_reached)
+        .bind(super::flag(r.goal_reached))
         .bind(&r.ending)
         .bind(r.filter_interventions)
         .bind(r.pass_clearance)
@@ -98,25 +122,31 @@ pub async fn save(
         .execute(&mut *tx)
         .await?;
     }
-    if let Some((job_id, message)) = job {
+    if let Some(job) = origin.job {
         let result = serde_json::json!({ "run_id": id, "scored_by": scored_by, "summary": summary });
-        sqlx::query(
-            "UPDATE jobs SET status = 'succeeded', progress = 1, message = ?, result = ?, result_run_id = ?, \
-             finished_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now'), updated_at = strftime('%Y-%m-%dT%H:%M:%fZ', 'now') \
-             WHERE id = ?",
-        )
-        .bind(format!("evaluation run {id}: {message}"))
+        let now = store.backend().now();
+        let done = sqlx::query(&format!(
+            "UPDATE jobs SET status = 'succeeded', progress = 1, message = $1, result = $2, result_run_id = $3, \
+             finished_at = {now}, updated_at = {now}, lease_until = NULL \
+             WHERE id = $4 AND status = 'processing' AND lease_owner = $5"
+        ))
+        .bind(format!("evaluation run {id}: {}", job.message))
         .bind(result.to_string())
         .bind(id)
-        .bind(job_id)
+        .bind(job.id)
+        .bind(job.owner)
         .execute(&mut *tx)
         .await?;
+        if done.rows_affected() == 0 {
+            tx.rollback().await?;
+            return Err(StoreError::LeaseLost(job.id.to_owned()));
+        }
     }
     tx.commit().await?;
     Ok(id)
 }
 
-fn run_record(row: &sqlx::sqlite::SqliteRow) -> Result<RunRecord, StoreError> {
+fn run_record(row: &sqlx::any::AnyRow) -> Result<RunRecord, StoreError> {
     let scored_by = match row.try_get::<String, _>("scored_by")?.as_str() {
         "nominal" => ValueFunctionName::Nominal,
         "comfort" => ValueFunctionName::Comfort,
@@ -136,7 +166,7 @@ fn run_record(row: &sqlx::sqlite::SqliteRow) -> Result<RunRecord, StoreError> {
 
 /// One run.
 pub async fn get_run(store: &Store, id: i64) -> Result<Option<RunRecord>, StoreError> {
-    let row = sqlx::query("SELECT id, created_at, scored_by, summary FROM evaluation_runs WHERE id = ?")
+    let row = sqlx::query("SELECT id, created_at, scored_by, summary FROM evaluation_runs WHERE id = $1")
         .bind(id)
         .fetch_optional(store.pool())
         .await?;
@@ -146,12 +176,13 @@ pub async fn get_run(store: &Store, id: i64) -> Result<Option<RunRecord>, StoreE
 /// Runs, newest first: the total and one page.
 pub async fn list_runs(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<RunRecord>), StoreError> {
     let total: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM evaluation_runs").fetch_one(store.pool()).await?;
-    let rows =
-        sqlx::query("SELECT id, created_at, scored_by, summary FROM evaluation_runs ORDER BY id DESC LIMIT ? OFFSET ?")
-            .bind(limit)
-            .bind(offset)
-            .fetch_all(store.pool())
-            .await?;
+    let rows = sqlx::query(
+        "SELECT id, created_at, scored_by, summary FROM evaluation_runs ORDER BY id DESC LIMIT $1 OFFSET $2",
+    )
+    .bind(limit)
+    .bind(offset)
+    .fetch_all(store.pool())
+    .await?;
     Ok((total, rows.iter().map(run_record).collect::<Result<_, _>>()?))
 }
 
@@ -166,8 +197,8 @@ pub async fn results(
     let rows = sqlx::query(
         "SELECT event_id, policy, seed, scores, steps, time_to_goal_s, time_counted_s, collisions, goal_reached, \
          ending, filter_interventions, pass_clearance, pass_speed_difference, \
-         CASE WHEN ? THEN trajectory END AS trajectory FROM evaluation_results \
-         WHERE run_id = ? AND (? IS NULL OR event_id = ?) ORDER BY event_id",
+         CASE WHEN $1 THEN trajectory END AS trajectory FROM evaluation_results \
+         WHERE run_id = $2 AND (CAST($3 AS BIGINT) IS NULL OR event_id = $4) ORDER BY event_id",
     )
     .bind(with_trajectories)
     .bind(run_id)
@@ -187,7 +218,7 @@ pub async fn results(
                 time_to_goal_s: row.try_get("time_to_goal_s")?,
                 time_counted_s: row.try_get("time_counted_s")?,
                 collisions: row.try_get("collisions")?,
-                goal_reached: row.try_get("goal_reached")?,
+                goal_reached: row.try_get::<i64, _>("goal_reached")? != 0,
                 ending: row.try_get("ending")?,
                 filter_interventions: row.try_get("filter_interventions")?,
                 pass_clearance: row.try_get("pass_clearance")?,
@@ -200,7 +231,7 @@ pub async fn results(
 
 /// The newest run that evaluated `event_id`.
 pub async fn latest_run_with_event(store: &Store, event_id: i64) -> Result<Option<i64>, StoreError> {
-    Ok(sqlx::query_scalar("SELECT MAX(run_id) FROM evaluation_results WHERE event_id = ?")
+    Ok(sqlx::query_scalar("SELECT MAX(run_id) FROM evaluation_results WHERE event_id = $1")
         .bind(event_id)
         .fetch_one(store.pool())
         .await?)

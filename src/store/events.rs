@@ -1,10 +1,10 @@
 //! Datasets, cyclist events and their samples.
 
 use serde::Serialize;
-use sqlx::{Row, SqliteConnection, SqlitePool};
+use sqlx::{AnyConnection, AnyPool, Row};
 
 use super::splits::{self, Split};
-use super::{Store, StoreError};
+use super::{Store, StoreError, placeholders};
 use crate::data::event::{CyclistEvent, DropReason, Sample};
 
 /// A dataset about to be stored.
@@ -73,16 +73,17 @@ pub enum ImportOutcome {
     },
 }
 
-/// Stores a dataset and its events atomically (`BEGIN IMMEDIATE`), then recomputes the
-/// splits. Importing the same content twice changes nothing; an error changes nothing.
+/// Stores a dataset and its events atomically (in one write transaction, serialised with
+/// other imports), then recomputes the splits. Importing the same content twice changes
+/// nothing; an error (or a killed process) changes nothing.
 pub async fn import(
     store: &Store,
     dataset: &NewDataset,
     events: &[CyclistEvent],
     split: SplitSettings,
 ) -> Result<ImportOutcome, StoreError> {
-    let mut tx = store.pool().begin_with("BEGIN IMMEDIATE").await?;
-    let existing: Option<i64> = sqlx::query_scalar("SELECT id FROM datasets WHERE content_sha256 = ?")
+    let mut tx = store.backend().begin_write(store.pool()).await?;
+    let existing: Option<i64> = sqlx::query_scalar("SELECT id FROM datasets WHERE content_sha256 = $1")
         .bind(&dataset.content_sha256)
         .fetch_optional(&mut *tx)
         .await?;
@@ -95,7 +96,7 @@ pub async fn import(
     let dataset_id: i64 = sqlx::query_scalar(
         "INSERT INTO datasets (source, path, content_sha256, parameters, rows_front_targets, rows_wsu, rows_lane, \
          malformed_rows, events_found, events_kept, dropped_max_range, dropped_min_duration, dropped_right_side) \
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13) RETURNING id",
     )
     .bind(dataset.source)
     .bind(&dataset.path)
@@ -125,12 +126,12 @@ pub async fn import(
 }
 
 /// Inserts one event (and its samples when kept); `false` if it is already stored.
-async fn insert_event(conn: &mut SqliteConnection, dataset_id: i64, e: &CyclistEvent) -> Result<bool, StoreError> {
+async fn insert_event(conn: &mut AnyConnection, dataset_id: i64, e: &CyclistEvent) -> Result<bool, StoreError> {
     let s = e.summary();
     let id: Option<i64> = sqlx::query_scalar(
-        "INSERT OR IGNORE INTO events (dataset_id, device, trip, obstacle_id, start_time_cs, end_time_cs, samples, \
+        "INSERT INTO events (dataset_id, device, trip, obstacle_id, start_time_cs, end_time_cs, samples, \
          duration_s, max_range_m, min_range_m, min_lateral_m, mean_host_speed, mean_cyclist_speed, status, dropped_by) \
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15) ON CONFLICT DO NOTHING RETURNING id",
     )
     .bind(dataset_id)
     .bind(e.device)
@@ -152,26 +153,29 @@ async fn insert_event(conn: &mut SqliteConnection, dataset_id: i64, e: &CyclistE
     let Some(event_id) = id else { return Ok(false) };
     if e.dropped_by.is_none() {
         for (c, chunk) in e.samples.chunks(400).enumerate() {
-            let mut q = sqlx::QueryBuilder::new(
+            let sql = format!(
                 "INSERT INTO event_samples (event_id, seq, t, dx, dv, dy, cyclist_accel, host_speed, host_accel, \
-                 lane_left, lane_right, host_x, host_y) ",
+                 lane_left, lane_right, host_x, host_y) VALUES {}",
+                placeholders(chunk.len(), 13)
             );
-            q.push_values(chunk.iter().enumerate(), |mut b, (i, x)| {
-                b.push_bind(event_id)
-                    .push_bind((c * 400 + i) as i64)
-                    .push_bind(x.t)
-                    .push_bind(x.dx)
-                    .push_bind(x.dv)
-                    .push_bind(x.dy)
-                    .push_bind(x.cyclist_accel)
-                    .push_bind(x.host_speed)
-                    .push_bind(x.host_accel)
-                    .push_bind(x.lane_left)
-                    .push_bind(x.lane_right)
-                    .push_bind(x.host_x)
-                    .push_bind(x.host_y);
-            });
-            q.build().execute(&mut *conn).await?;
+            let mut q = sqlx::query(&sql);
+            for (i, x) in chunk.iter().enumerate() {
+                q = q
+                    .bind(event_id)
+                    .bind((c * 400 + i) as i64)
+                    .bind(x.t)
+                    .bind(x.dx)
+                    .bind(x.dv)
+                    .bind(x.dy)
+                    .bind(x.cyclist_accel)
+                    .bind(x.host_speed)
+                    .bind(x.host_accel)
+                    .bind(x.lane_left)
+                    .bind(x.lane_right)
+                    .bind(x.host_x)
+                    .bind(x.host_y);
+            }
+            q.execute(&mut *conn).await?;
         }
     }
     Ok(true)
@@ -212,10 +216,10 @@ fn parse_reason(s: Option<String>) -> Result<Option<DropReason>, StoreError> {
 const EVENT_COLUMNS: &str =
     "e.id, e.device, e.trip, e.obstacle_id, e.start_time_cs, e.end_time_cs, e.dropped_by, s.split";
 
-async fn samples_of(pool: &SqlitePool, event_id: i64) -> Result<Vec<Sample>, StoreError> {
+async fn samples_of(pool: &AnyPool, event_id: i64) -> Result<Vec<Sample>, StoreError> {
     let rows = sqlx::query(
         "SELECT t, dx, dv, dy, cyclist_accel, host_speed, host_accel, lane_left, lane_right, host_x, host_y \
-         FROM event_samples WHERE event_id = ? ORDER BY seq",
+         FROM event_samples WHERE event_id = $1 ORDER BY seq",
     )
     .bind(event_id)
     .fetch_all(pool)
@@ -240,7 +244,7 @@ async fn samples_of(pool: &SqlitePool, event_id: i64) -> Result<Vec<Sample>, Sto
         .map_err(StoreError::from)
 }
 
-async fn stored_event(pool: &SqlitePool, row: &sqlx::sqlite::SqliteRow) -> Result<StoredEvent, StoreError> {
+async fn stored_event(pool: &AnyPool, row: &sqlx::any::AnyRow) -> Result<StoredEvent, StoreError> {
     let id: i64 = row.try_get(0)?;
     let dropped_by = parse_reason(row.try_get(6)?)?;
     let samples = if dropped_by.is_none() { samples_of(pool, id).await? } else { Vec::new() };
@@ -297,9 +301,9 @@ pub async fn list(
     limit: i64,
     offset: i64,
 ) -> Result<(i64, Vec<EventListing>), StoreError> {
-    let filter = if split.is_some() { " WHERE s.split = ?" } else { "" };
+    let (filter, page) = if split.is_some() { (" WHERE s.split = $1", "$2 OFFSET $3") } else { ("", "$1 OFFSET $2") };
     let count_sql = format!("SELECT COUNT(*) FROM events e LEFT JOIN splits s ON s.event_id = e.id{filter}");
-    let page_sql = format!("{LISTING}{filter} ORDER BY e.id LIMIT ? OFFSET ?");
+    let page_sql = format!("{LISTING}{filter} ORDER BY e.id LIMIT {page}");
     let mut count = sqlx::query_scalar::<_, i64>(&count_sql);
     let mut page = sqlx::query_as::<_, EventListing>(&page_sql);
     if let Some(split) = split {
@@ -313,7 +317,7 @@ pub async fn list(
 /// One event's listing and its samples in the model's frame (none for a dropped event), in
 /// one read.
 pub async fn get_listed(store: &Store, id: i64) -> Result<Option<(EventListing, Vec<Sample>)>, StoreError> {
-    let Some(listing) = sqlx::query_as::<_, EventListing>(&format!("{LISTING} WHERE e.id = ?"))
+    let Some(listing) = sqlx::query_as::<_, EventListing>(&format!("{LISTING} WHERE e.id = $1"))
         .bind(id)
         .fetch_optional(store.pool())
         .await?
@@ -326,7 +330,7 @@ pub async fn get_listed(store: &Store, id: i64) -> Result<Option<(EventListing, 
 
 /// One event with its samples, or `None`.
 pub async fn get(store: &Store, id: i64) -> Result<Option<StoredEvent>, StoreError> {
-    let sql = format!("SELECT {EVENT_COLUMNS} FROM events e LEFT JOIN splits s ON s.event_id = e.id WHERE e.id = ?");
+    let sql = format!("SELECT {EVENT_COLUMNS} FROM events e LEFT JOIN splits s ON s.event_id = e.id WHERE e.id = $1");
     match sqlx::query(&sql).bind(id).fetch_optional(store.pool()).await? {
         Some(row) => Ok(Some(stored_event(store.pool(), &row).await?)),
         None => Ok(None),
@@ -378,7 +382,7 @@ pub async fn current_fingerprint(store: &Store) -> Result<String, StoreError> {
 /// The kept events of `split`, with samples, in id order.
 pub async fn load_split(store: &Store, split: Split) -> Result<Vec<StoredEvent>, StoreError> {
     let sql = format!(
-        "SELECT {EVENT_COLUMNS} FROM events e JOIN splits s ON s.event_id = e.id WHERE s.split = ? ORDER BY e.id"
+        "SELECT {EVENT_COLUMNS} FROM events e JOIN splits s ON s.event_id = e.id WHERE s.split = $1 ORDER BY e.id"
     );
     let rows = sqlx::query(&sql).bind(split.as_str()).fetch_all(store.pool()).await?;
     let mut out = Vec::with_capacity(rows.len());

@@ -1,5 +1,7 @@
-//! Persisted jobs: submitted through the API, run by the service's job runner, surviving
-//! restarts (a job left `processing` by a dead process is queued again at start-up).
+//! Persisted jobs: submitted through the API, run by the job runner of whichever replica
+//! claims them. A claim holds a lease that the replica renews while it works; a job whose
+//! lease expired (its replica died) is claimed again by another. On SQLite (one process), a
+//! job left `processing` by a dead process is also queued again at start-up.
 
 use serde::{Deserialize, Serialize};
 use sqlx::FromRow;
@@ -138,6 +140,12 @@ pub struct Job {
     pub message: Option<String>,
     /// Whether cancellation was asked for.
     pub cancel_requested: bool,
+    /// The replica that holds (or last held) it.
+    pub replica: Option<String>,
+    /// The artifact set it must run with (evaluations: the submitting replica's).
+    pub artifact_set: Option<String>,
+    /// How many times it was claimed.
+    pub attempts: i64,
     /// The result of a succeeded job.
     pub result: Option<serde_json::Value>,
     /// Submission time.
@@ -164,7 +172,10 @@ struct JobRow {
     parameters: String,
     progress: f64,
     message: Option<String>,
-    cancel_requested: bool,
+    cancel_requested: i64,
+    lease_owner: Option<String>,
+    artifact_set: Option<String>,
+    attempts: i64,
     result: Option<String>,
     created_at: String,
     started_at: Option<String>,
@@ -187,7 +198,10 @@ impl TryFrom<JobRow> for Job {
             id: j.id,
             progress: j.progress,
             message: j.message,
-            cancel_requested: j.cancel_requested,
+            cancel_requested: j.cancel_requested != 0,
+            replica: j.lease_owner,
+            artifact_set: j.artifact_set,
+            attempts: j.attempts,
             created_at: j.created_at,
             started_at: j.started_at,
             finished_at: j.finished_at,
@@ -199,9 +213,8 @@ fn job(row: Option<JobRow>) -> Result<Option<Job>, StoreError> {
     row.map(Job::try_from).transpose()
 }
 
-const COLUMNS: &str =
-    "id, kind, status, parameters, progress, message, cancel_requested, result, created_at, started_at, finished_at";
-const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
+const COLUMNS: &str = "id, kind, status, parameters, progress, message, cancel_requested, lease_owner, artifact_set, \
+                       attempts, result, created_at, started_at, finished_at";
 
 /// The number of jobs in each state (every state, zero included).
 pub async fn count_by_state(store: &Store) -> Result<Vec<(JobState, i64)>, StoreError> {
@@ -213,13 +226,24 @@ pub async fn count_by_state(store: &Store) -> Result<Vec<(JobState, i64)>, Store
         .collect())
 }
 
-/// Stores a new job; returns its id.
-pub async fn create(store: &Store, spec: &JobSpec) -> Result<String, StoreError> {
+/// The jobs each replica holds now (`processing` under a lease) and has finished.
+pub async fn count_by_replica(store: &Store) -> Result<Vec<(String, JobState, i64)>, StoreError> {
+    let rows: Vec<(String, String, i64)> = sqlx::query_as(
+        "SELECT lease_owner, status, COUNT(*) FROM jobs WHERE lease_owner IS NOT NULL GROUP BY lease_owner, status",
+    )
+    .fetch_all(store.pool())
+    .await?;
+    rows.into_iter().map(|(r, s, n)| Ok((r, JobState::parse(&s)?, n))).collect()
+}
+
+/// Stores a new job; returns its id. `artifact_set`: the set it must run with (none: any).
+pub async fn create(store: &Store, spec: &JobSpec, artifact_set: Option<&str>) -> Result<String, StoreError> {
     let id = uuid::Uuid::new_v4().to_string();
-    sqlx::query("INSERT INTO jobs (id, kind, status, parameters) VALUES (?, ?, 'enqueued', ?)")
+    sqlx::query("INSERT INTO jobs (id, kind, status, parameters, artifact_set) VALUES ($1, $2, 'enqueued', $3, $4)")
         .bind(&id)
         .bind(spec.kind().as_str())
         .bind(spec.parameters().to_string())
+        .bind(artifact_set)
         .execute(store.pool())
         .await?;
     Ok(id)
@@ -227,7 +251,7 @@ pub async fn create(store: &Store, spec: &JobSpec) -> Result<String, StoreError>
 
 /// One job.
 pub async fn get(store: &Store, id: &str) -> Result<Option<Job>, StoreError> {
-    job(sqlx::query_as(&format!("SELECT {COLUMNS} FROM jobs WHERE id = ?"))
+    job(sqlx::query_as(&format!("SELECT {COLUMNS} FROM jobs WHERE id = $1"))
         .bind(id)
         .fetch_optional(store.pool())
         .await?)
@@ -237,7 +261,7 @@ pub async fn get(store: &Store, id: &str) -> Result<Option<Job>, StoreError> {
 pub async fn list(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<Job>), StoreError> {
     let total = sqlx::query_scalar("SELECT COUNT(*) FROM jobs").fetch_one(store.pool()).await?;
     let rows: Vec<JobRow> =
-        sqlx::query_as(&format!("SELECT {COLUMNS} FROM jobs ORDER BY created_at DESC, id LIMIT ? OFFSET ?"))
+        sqlx::query_as(&format!("SELECT {COLUMNS} FROM jobs ORDER BY created_at DESC, id LIMIT $1 OFFSET $2"))
             .bind(limit)
             .bind(offset)
             .fetch_all(store.pool())
@@ -245,15 +269,35 @@ pub async fn list(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<Jo
     Ok((total, rows.into_iter().map(Job::try_from).collect::<Result<_, _>>()?))
 }
 
-/// Marks the oldest queued job `processing` and returns it. A row that cannot be read as a
-/// job (written by another version, or damaged) is marked `failed` with the reason and the
-/// next one is taken, so that it neither blocks the queue nor runs again at every restart.
-pub async fn claim_next(store: &Store) -> Result<Option<Job>, StoreError> {
+/// Who claims, with what, for how long.
+#[derive(Clone, Copy, Debug)]
+pub struct Claimant<'a> {
+    /// The replica.
+    pub replica: &'a str,
+    /// The artifact set it serves: it takes only jobs for that set (or for any).
+    pub artifact_set: &'a str,
+    /// How long a claim or renewal holds [s].
+    pub lease_s: f64,
+}
+
+/// Claims the oldest job that is queued, or whose lease expired (its replica died), for
+/// `by` under a fresh lease; PostgreSQL skips rows another replica is claiming at that
+/// moment, so each job goes to exactly one. A row that cannot be read as a job (written by
+/// another version, or damaged) is marked `failed` with the reason and the next one is
+/// taken, so that it neither blocks the queue nor runs again at every restart.
+pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, StoreError> {
+    let b = store.backend();
+    let (now, until) = (b.now(), b.now_plus(by.lease_s));
     loop {
         let row: Option<JobRow> = sqlx::query_as(&format!(
-            "UPDATE jobs SET status = 'processing', started_at = {NOW}, updated_at = {NOW} WHERE id = \
-             (SELECT id FROM jobs WHERE status = 'enqueued' ORDER BY created_at, id LIMIT 1) RETURNING {COLUMNS}"
+            "UPDATE jobs SET status = 'processing', started_at = {now}, updated_at = {now}, lease_owner = $1, \
+             lease_until = {until}, attempts = attempts + 1 WHERE id = \
+             (SELECT id FROM jobs WHERE (status = 'enqueued' OR (status = 'processing' AND lease_until < {now})) \
+             AND (artifact_set IS NULL OR artifact_set = $2) ORDER BY created_at, id LIMIT 1{}) RETURNING {COLUMNS}",
+            b.skip_locked()
         ))
+        .bind(by.replica)
+        .bind(by.artifact_set)
         .fetch_optional(store.pool())
         .await?;
         let Some(row) = row else { return Ok(None) };
@@ -262,7 +306,8 @@ pub async fn claim_next(store: &Store) -> Result<Option<Job>, StoreError> {
             Ok(job) => return Ok(Some(job)),
             Err(e) => {
                 sqlx::query(&format!(
-                    "UPDATE jobs SET status = 'failed', message = ?, finished_at = {NOW}, updated_at = {NOW} WHERE id = ?"
+                    "UPDATE jobs SET status = 'failed', message = $1, finished_at = {now}, updated_at = {now}, \
+                     lease_until = NULL WHERE id = $2"
                 ))
                 .bind(format!("cannot run: {e}"))
                 .bind(&id)
@@ -273,63 +318,102 @@ pub async fn claim_next(store: &Store) -> Result<Option<Job>, StoreError> {
     }
 }
 
-/// Records progress; returns whether cancellation was asked for.
-pub async fn progress(store: &Store, id: &str, progress: f64, message: &str) -> Result<bool, StoreError> {
-    let cancel: Option<bool> = sqlx::query_scalar(&format!(
-        "UPDATE jobs SET progress = ?, message = ?, updated_at = {NOW} WHERE id = ? RETURNING cancel_requested"
-    ))
-    .bind(progress.clamp(0.0, 1.0))
-    .bind(message)
-    .bind(id)
-    .fetch_optional(store.pool())
-    .await?;
-    Ok(cancel.unwrap_or(false))
+/// Where a running job stands for the replica that runs it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Standing {
+    /// Still its own; go on.
+    Held,
+    /// Its own, and someone asked to cancel it (on any replica).
+    CancelRequested,
+    /// No longer its own: the lease expired and another replica took the job. Stop, and
+    /// record nothing.
+    Lost,
 }
 
-/// Ends a job in a finished state (`succeeded`, `failed` or `canceled`).
+/// Renews the lease of job `id` held by `by` (and, with `report`, records its progress and
+/// message); says whether it is still held and whether cancellation was asked for.
+pub async fn renew(
+    store: &Store,
+    id: &str,
+    by: Claimant<'_>,
+    report: Option<(f64, &str)>,
+) -> Result<Standing, StoreError> {
+    let b = store.backend();
+    let (now, until) = (b.now(), b.now_plus(by.lease_s));
+    let (set_progress, progress, message) = match report {
+        Some((p, m)) => (1, p.clamp(0.0, 1.0), Some(m)),
+        None => (0, 0.0, None),
+    };
+    let cancel: Option<i64> = sqlx::query_scalar(&format!(
+        "UPDATE jobs SET lease_until = {until}, updated_at = {now}, \
+         progress = CASE WHEN $1 = 1 THEN $2 ELSE progress END, message = CASE WHEN $1 = 1 THEN $3 ELSE message END \
+         WHERE id = $4 AND status = 'processing' AND lease_owner = $5 RETURNING cancel_requested"
+    ))
+    .bind(set_progress)
+    .bind(progress)
+    .bind(message)
+    .bind(id)
+    .bind(by.replica)
+    .fetch_optional(store.pool())
+    .await?;
+    Ok(match cancel {
+        None => Standing::Lost,
+        Some(0) => Standing::Held,
+        Some(_) => Standing::CancelRequested,
+    })
+}
+
+/// Ends job `id` held by `by` in a finished state (`succeeded`, `failed` or `canceled`);
+/// `false` (and nothing changed) if the lease was lost meanwhile.
 pub async fn finish(
     store: &Store,
     id: &str,
+    by: &str,
     state: JobState,
     message: &str,
     result: Option<&serde_json::Value>,
-) -> Result<(), StoreError> {
-    sqlx::query(&format!(
-        "UPDATE jobs SET status = ?, message = ?, result = ?, progress = CASE WHEN ? = 'succeeded' THEN 1 ELSE progress END, \
-         finished_at = {NOW}, updated_at = {NOW} WHERE id = ?"
+) -> Result<bool, StoreError> {
+    let now = store.backend().now();
+    let done = sqlx::query(&format!(
+        "UPDATE jobs SET status = $1, message = $2, result = $3, progress = CASE WHEN $4 = 'succeeded' THEN 1 ELSE progress END, \
+         finished_at = {now}, updated_at = {now}, lease_until = NULL WHERE id = $5 AND status = 'processing' AND lease_owner = $6"
     ))
     .bind(state.as_str())
     .bind(message)
     .bind(result.map(|r| r.to_string()))
     .bind(state.as_str())
     .bind(id)
+    .bind(by)
     .execute(store.pool())
     .await?;
-    Ok(())
+    Ok(done.rows_affected() == 1)
 }
 
-/// Asks a job to stop: a queued job is canceled at once, a running one at its next safe
-/// point. Returns the job after the request, or `None` if there is no such job.
+/// Asks a job to stop: a queued job is canceled at once, a running one (on any replica) at
+/// its next safe point. Returns the job after the request, or `None` if there is no such job.
 pub async fn request_cancel(store: &Store, id: &str) -> Result<Option<Job>, StoreError> {
+    let now = store.backend().now();
     sqlx::query(&format!(
-        "UPDATE jobs SET status = 'canceled', message = 'canceled before it started', finished_at = {NOW} \
-         WHERE id = ? AND status = 'enqueued'"
+        "UPDATE jobs SET status = 'canceled', message = 'canceled before it started', finished_at = {now} \
+         WHERE id = $1 AND status = 'enqueued'"
     ))
     .bind(id)
     .execute(store.pool())
     .await?;
-    sqlx::query("UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND status = 'processing'")
+    sqlx::query("UPDATE jobs SET cancel_requested = 1 WHERE id = $1 AND status = 'processing'")
         .bind(id)
         .execute(store.pool())
         .await?;
     get(store, id).await
 }
 
-/// Queues again the jobs a dead process left `processing`; returns how many.
+/// Queues again the jobs a dead process left `processing`; returns how many. Only for a
+/// store that one process uses (SQLite): on a shared store the other replicas' jobs are
+/// running, and a dead replica's jobs come back when their leases expire.
 pub async fn requeue_interrupted(store: &Store) -> Result<u64, StoreError> {
     let done = sqlx::query(
-        "UPDATE jobs SET status = 'enqueued', progress = 0, message = 'interrupted by a restart; queued again' \
-         WHERE status = 'processing'",
+        "UPDATE jobs SET status = 'enqueued', progress = 0, lease_until = NULL, \
+         message = 'interrupted by a restart; queued again' WHERE status = 'processing'",
     )
     .execute(store.pool())
     .await?;

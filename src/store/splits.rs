@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use sqlx::SqliteConnection;
+use sqlx::AnyConnection;
 
 use super::StoreError;
 
@@ -79,7 +79,7 @@ pub fn assign(keys: &[EventKey], seed: u64, test_events: usize, validation_fract
 
 /// Recomputes the splits of all kept events inside the caller's transaction.
 pub async fn recompute(
-    conn: &mut SqliteConnection,
+    conn: &mut AnyConnection,
     seed: u64,
     test_events: usize,
     validation_fraction: f64,
@@ -93,11 +93,12 @@ pub async fn recompute(
     sqlx::query("DELETE FROM splits").execute(&mut *conn).await?;
     let seed_i64 = i64::from_le_bytes(seed.to_le_bytes());
     for chunk in assign(&keys, seed, test_events, validation_fraction).chunks(300) {
-        let mut q = sqlx::QueryBuilder::new("INSERT INTO splits (event_id, split, seed) ");
-        q.push_values(chunk, |mut b, (id, split)| {
-            b.push_bind(*id).push_bind(split.as_str()).push_bind(seed_i64);
-        });
-        q.build().execute(&mut *conn).await?;
+        let sql = format!("INSERT INTO splits (event_id, split, seed) VALUES {}", super::placeholders(chunk.len(), 3));
+        let mut q = sqlx::query(&sql);
+        for (id, split) in chunk {
+            q = q.bind(*id).bind(split.as_str()).bind(seed_i64);
+        }
+        q.execute(&mut *conn).await?;
     }
     Ok(())
 }

@@ -106,13 +106,15 @@ pub async fn stats(store: &Store) -> Result<StoreStats, StoreError> {
     let mut per_split = [0i64; 3];
     for (i, name) in ["train", "validation", "test"].iter().enumerate() {
         per_split[i] =
-            sqlx::query_scalar("SELECT COUNT(*) FROM splits WHERE split = ?").bind(name).fetch_one(pool).await?;
+            sqlx::query_scalar("SELECT COUNT(*) FROM splits WHERE split = $1").bind(name).fetch_one(pool).await?;
     }
     let mut by_status = [0i64; 4];
     by_status[0] = sqlx::query_scalar("SELECT COUNT(*) FROM events WHERE status = 'kept'").fetch_one(pool).await?;
     for (i, reason) in ["max_range", "min_duration", "right_side"].iter().enumerate() {
-        by_status[i + 1] =
-            sqlx::query_scalar("SELECT COUNT(*) FROM events WHERE dropped_by = ?").bind(reason).fetch_one(pool).await?;
+        by_status[i + 1] = sqlx::query_scalar("SELECT COUNT(*) FROM events WHERE dropped_by = $1")
+            .bind(reason)
+            .fetch_one(pool)
+            .await?;
     }
     let rows: Vec<EventFigures> = sqlx::query_as(
         "SELECT duration_s, max_range_m, min_range_m, min_lateral_m, mean_host_speed, mean_cyclist_speed \

@@ -45,6 +45,12 @@ pub struct JobStatus {
     pub started_at: Option<String>,
     /// Finished.
     pub finished_at: Option<String>,
+    /// The replica that runs (or ran) it.
+    pub replica: Option<String>,
+    /// The artifact set it runs with (evaluations: the submitting replica's); null: any.
+    pub artifact_set: Option<String>,
+    /// How many times a replica claimed it (more than one: a replica died while running it).
+    pub attempts: i64,
 }
 
 impl From<Job> for JobStatus {
@@ -58,6 +64,9 @@ impl From<Job> for JobStatus {
             progress: j.progress,
             message: j.message,
             cancel_requested: j.cancel_requested,
+            replica: j.replica,
+            artifact_set: j.artifact_set,
+            attempts: j.attempts,
             created_at: j.created_at,
             started_at: j.started_at,
             finished_at: j.finished_at,
@@ -129,7 +138,10 @@ pub async fn submit(
             JobSpec::ImportSpmd { dir: resolved.display().to_string() }
         }
     };
-    let id = jobs::create(&state.store, &spec).await?;
+    // An evaluation runs with the artifacts of the replica it was submitted to; an import
+    // needs none.
+    let artifact_set = matches!(spec, JobSpec::Evaluate { .. }).then_some(state.artifact_set.id.as_str());
+    let id = jobs::create(&state.store, &spec, artifact_set).await?;
     state.job_wake.notify_one();
     let job = jobs::get(&state.store, &id).await?;
     let job = job.ok_or_else(|| ApiError::internal("reading a job", "vanished"))?;

@@ -7,8 +7,9 @@ use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::service::error::ErrorBody;
+use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
+use crate::store::replicas::{self, Replica};
 
 /// Liveness: the process answers.
 #[utoipa::path(get, path = "/healthz", tag = "operations", operation_id = "healthz", responses((status = 200, description = "Alive", body = String)))]
@@ -16,16 +17,37 @@ pub async fn healthz() -> &'static str {
     "ok"
 }
 
-/// Readiness: artifacts loaded and the store answers.
+/// Readiness: artifacts loaded and the store answers. The text says so when other replicas
+/// of the store serve other artifacts (each evaluation then runs only on replicas of the set
+/// it was submitted to).
 #[utoipa::path(get, path = "/readyz", tag = "operations", operation_id = "readyz",
     responses((status = 200, description = "Ready", body = String), (status = 503, description = "The store does not answer", body = ErrorBody)))]
 pub async fn readyz(State(state): State<Shared>) -> Response {
-    match state.store.ping().await {
-        Ok(_) => "ready".into_response(),
-        Err(e) => {
-            crate::service::error::ApiError::unavailable(format!("the store does not answer: {e}")).into_response()
-        }
+    if let Err(e) = state.store.ping().await {
+        return crate::service::error::ApiError::unavailable(format!("the store does not answer: {e}")).into_response();
     }
+    match other_sets(&state).await {
+        Ok(others) if others.is_empty() => "ready".into_response(),
+        Ok(others) => format!(
+            "ready; artifacts differ: this replica {} serves set {}, {}; each evaluation runs only on replicas of the set \
+             it was submitted to",
+            state.replica,
+            short(&state.artifact_set.id),
+            others.iter().map(|r| format!("{} serves {}", r.id, short(&r.artifact_set))).collect::<Vec<_>>().join(", ")
+        )
+        .into_response(),
+        Err(e) => crate::service::error::ApiError::unavailable(format!("the store does not answer: {e}")).into_response(),
+    }
+}
+
+fn short(set: &str) -> &str {
+    &set[..set.len().min(12)]
+}
+
+/// The live replicas of the store whose artifact set is not this one's.
+async fn other_sets(state: &Shared) -> Result<Vec<Replica>, crate::store::StoreError> {
+    let live = replicas::live(&state.store, 3.0 * state.config.service.job_lease_s).await?;
+    Ok(live.into_iter().filter(|r| r.id != state.replica && r.artifact_set != state.artifact_set.id).collect())
 }
 
 /// Prometheus metrics (text exposition format).
@@ -39,6 +61,17 @@ pub async fn metrics(State(state): State<Shared>) -> Response {
         }
         Err(e) => tracing::warn!("metrics: cannot count jobs: {e}"),
     }
+    match crate::store::jobs::count_by_replica(&state.store).await {
+        Ok(counts) => {
+            state.metrics.jobs_by_replica.reset();
+            for (replica, job_state, n) in counts {
+                state.metrics.jobs_by_replica.with_label_values(&[&replica, job_state.as_str()]).set(n);
+            }
+        }
+        Err(e) => tracing::warn!("metrics: cannot count jobs by replica: {e}"),
+    }
+    let backend = state.store.backend().as_str();
+    state.metrics.replica_info.with_label_values(&[&state.replica, backend, &state.artifact_set.id]).set(1);
     (StatusCode::OK, [(header::CONTENT_TYPE, "text/plain; version=0.0.4")], state.metrics.render()).into_response()
 }
 
@@ -59,13 +92,21 @@ pub struct ArtifactInfo {
 pub struct ArtifactsAnswer {
     /// cyclesafe version.
     pub version: String,
+    /// This replica's id in the store.
+    pub replica: String,
+    /// The store's backend: `sqlite` or `postgres`.
+    pub store: String,
+    /// sha256 over the names and hashes of the loaded artifacts (what replicas compare).
+    pub artifact_set: String,
     /// The loaded artifacts.
     pub artifacts: Vec<ArtifactInfo>,
+    /// The store's live replicas (this one included).
+    pub replicas: Vec<Replica>,
 }
 
 /// The loaded artifacts with hashes, configuration and training metrics.
 #[utoipa::path(get, path = "/v1/artifacts", tag = "artifacts", operation_id = "artifacts", responses((status = 200, description = "Loaded artifacts", body = ArtifactsAnswer)))]
-pub async fn artifacts(State(state): State<Shared>) -> Json<ArtifactsAnswer> {
+pub async fn artifacts(State(state): State<Shared>) -> Result<Json<ArtifactsAnswer>, ApiError> {
     let mut out = Vec::new();
     for v in state.values.iter() {
         let mut sidecar = serde_json::to_value(&v.meta).unwrap_or_default();
@@ -96,5 +137,13 @@ pub async fn artifacts(State(state): State<Shared>) -> Json<ArtifactsAnswer> {
             sidecar,
         });
     }
-    Json(ArtifactsAnswer { version: env!("CARGO_PKG_VERSION").into(), artifacts: out })
+    let replicas = replicas::live(&state.store, 3.0 * state.config.service.job_lease_s).await?;
+    Ok(Json(ArtifactsAnswer {
+        version: env!("CARGO_PKG_VERSION").into(),
+        replica: state.replica.clone(),
+        store: state.store.backend().as_str().into(),
+        artifact_set: state.artifact_set.id.clone(),
+        artifacts: out,
+        replicas,
+    }))
 }
