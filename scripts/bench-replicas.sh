@@ -80,7 +80,8 @@ for n in 1 2; do
   first=$url
   [ "$n" = 2 ] && start "$pg_url" replica-2
   read -r wall per <<<"$(submit_and_time "$first")"
-  python3 -c "print(f'| $n | $wall | {$jobs_n / $wall:.2f} | $per |')"
+  rate=$(python3 -c "print(f'{$jobs_n / $wall:.2f}')")
+  echo "| $n | $wall | $rate | $per |"
   stop_servers
 done
 
