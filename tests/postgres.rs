@@ -79,7 +79,10 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
     let a = Claimant { replica: "a", artifact_set: "set-1", lease_s: 60.0 };
     let b = Claimant { replica: "b", artifact_set: "set-2", lease_s: 60.0 };
     let for_set_1 = jobs::create(store, &JobSpec::Evaluate { scored_by: None }, Some("set-1")).await.unwrap();
-    assert!(jobs::claim_next(store, b).await.unwrap().is_none(), "a job for set-1 is not taken by set-2");
+    if store.backend() == cyclesafe::store::Backend::Postgres {
+        // Replicas of a shared store take only their set's jobs; SQLite's one process takes all.
+        assert!(jobs::claim_next(store, b).await.unwrap().is_none(), "a job for set-1 is not taken by set-2");
+    }
     let claimed = jobs::claim_next(store, a).await.unwrap().unwrap();
     assert_eq!((claimed.id.as_str(), claimed.replica.as_deref(), claimed.attempts), (for_set_1.as_str(), Some("a"), 1));
     assert_eq!(jobs::renew(store, &for_set_1, a, Some((0.5, "half"))).await.unwrap(), Standing::Held);

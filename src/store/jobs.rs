@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use sqlx::FromRow;
 use utoipa::ToSchema;
 
-use super::{Store, StoreError};
+use super::{Backend, Store, StoreError};
 use crate::reach::ValueFunctionName;
 
 /// What a job does, as submitted through the API and kept in the store (the `kind` column
@@ -274,7 +274,8 @@ pub async fn list(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<Jo
 pub struct Claimant<'a> {
     /// The replica.
     pub replica: &'a str,
-    /// The artifact set it serves: it takes only jobs for that set (or for any).
+    /// The artifact set it serves: on a shared (PostgreSQL) store it takes only jobs for that
+    /// set (or for any).
     pub artifact_set: &'a str,
     /// How long a claim or renewal holds [s].
     pub lease_s: f64,
@@ -289,17 +290,25 @@ pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, 
     let b = store.backend();
     let (now, until) = (b.now(), b.now_plus(by.lease_s));
     loop {
-        let row: Option<JobRow> = sqlx::query_as(&format!(
+        // Replicas of a shared store take only the jobs of their artifact set; the one
+        // process of an SQLite store takes every job (whatever set it was submitted under,
+        // it runs with the artifacts there are now, and records them).
+        let (only_set, set_filter) = match b {
+            Backend::Postgres => (true, " AND (artifact_set IS NULL OR artifact_set = $2)"),
+            Backend::Sqlite => (false, ""),
+        };
+        let sql = format!(
             "UPDATE jobs SET status = 'processing', started_at = {now}, updated_at = {now}, lease_owner = $1, \
              lease_until = {until}, attempts = attempts + 1 WHERE id = \
-             (SELECT id FROM jobs WHERE (status = 'enqueued' OR (status = 'processing' AND lease_until < {now})) \
-             AND (artifact_set IS NULL OR artifact_set = $2) ORDER BY created_at, id LIMIT 1{}) RETURNING {COLUMNS}",
+             (SELECT id FROM jobs WHERE (status = 'enqueued' OR (status = 'processing' AND lease_until < {now})){set_filter} \
+             ORDER BY created_at, id LIMIT 1{}) RETURNING {COLUMNS}",
             b.skip_locked()
-        ))
-        .bind(by.replica)
-        .bind(by.artifact_set)
-        .fetch_optional(store.pool())
-        .await?;
+        );
+        let mut query = sqlx::query_as(&sql).bind(by.replica);
+        if only_set {
+            query = query.bind(by.artifact_set);
+        }
+        let row: Option<JobRow> = query.fetch_optional(store.pool()).await?;
         let Some(row) = row else { return Ok(None) };
         let id = row.id.clone();
         match Job::try_from(row) {
