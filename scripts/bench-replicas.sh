@@ -18,6 +18,7 @@ source scripts/lib/postgres.sh
 jobs_n=${JOBS:-20}
 seconds=${SECONDS_PER_RUN:-5}
 command -v wrk >/dev/null || { echo "bench-replicas: wrk is missing: sudo apt-get install -y wrk" >&2; exit 1; }
+export RUST_LOG=${RUST_LOG:-info,cyclesafe::access=off}   # as bench-load.sh
 bin=${CYCLESAFE_BIN:-target/release/cyclesafe}
 if [ -z "${CYCLESAFE_BIN:-}" ]; then cargo build --release --locked; fi
 "$bin" "$@" data ensure >/dev/null

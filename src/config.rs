@@ -77,6 +77,9 @@ pub struct ServiceConfig {
     /// How long a claimed job's lease holds [s]; its replica renews it every third of that,
     /// and a job whose lease expired (its replica died) is claimed again by another.
     pub job_lease_s: f64,
+    /// Origins (`https://dash.example.org`) whose browser pages may call the API (CORS);
+    /// empty: none, and no CORS headers are sent.
+    pub cors_origins: Vec<String>,
 }
 
 /// The queue and batcher in front of each model (`service.batching`).
@@ -869,6 +872,18 @@ impl ServiceConfig {
         }
         if b.max_wait_us > 1_000_000 {
             return Err(invalid("service.batching.max_wait_us", b.max_wait_us, "must be in [0, 1000000]"));
+        }
+        for origin in &sv.cors_origins {
+            // As a browser sends it: scheme, host and port, nothing else.
+            let exact = url::Url::parse(origin)
+                .is_ok_and(|u| matches!(u.scheme(), "http" | "https") && u.origin().ascii_serialization() == *origin);
+            if !exact {
+                return Err(invalid(
+                    "service.cors_origins",
+                    origin,
+                    "each must be an origin such as https://dash.example.org (scheme, host, optional port; no path)",
+                ));
+            }
         }
         if !(0.3..=86_400.0).contains(&sv.job_lease_s) {
             return Err(invalid("service.job_lease_s", sv.job_lease_s, "must be in [0.3, 86400]"));

@@ -244,4 +244,76 @@ fn learned_comfort_pipeline_from_an_empty_store() {
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(d.join("artifacts/quick/plots/comfort_errors.png").exists());
     assert!(d.join("artifacts/quick/comfort_model.onnx").exists());
+    batch_queries_from_csv(d, &run);
+}
+
+/// Parses CSV text into its header and rows.
+fn csv_rows(text: &str) -> (Vec<String>, Vec<Vec<String>>) {
+    let mut lines = text.lines().map(|l| l.split(',').map(str::to_owned).collect::<Vec<_>>());
+    let header = lines.next().expect("a header");
+    (header, lines.collect())
+}
+
+/// `value`, `classify` and `recommend --csv` on the artifacts of `run`'s configuration.
+fn batch_queries_from_csv(d: &Path, run: &dyn Fn(&[&str]) -> Output) {
+    // 2 500 states (more than two chunks of 1 024), in a file with the columns shuffled.
+    let states: Vec<[f64; 3]> =
+        (0..2500).map(|i| [-20.0 + 0.021 * i as f64, -6.0 + 0.005 * i as f64, ((i % 9) as f64 - 4.0) * 0.5]).collect();
+    let mut text = String::from("dy,dx,dv\n");
+    for s in &states {
+        text += &format!("{},{},{}\n", s[2], s[0], s[1]);
+    }
+    std::fs::write(d.join("states.csv"), &text).unwrap();
+    let out = run(&["value", "--function", "comfort", "--csv", "states.csv"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let (header, rows) = csv_rows(&stdout(&out));
+    assert_eq!(header[..5], ["dx", "dv", "dy", "value", "unsafe"]);
+    assert_eq!(rows.len(), states.len(), "one output row per input row");
+    // Each row is what the single query answers for that state (spot checks, and the order).
+    for k in [0, 1023, 1024, 2499] {
+        let [dx, dv, dy] = states[k].map(|v| v.to_string());
+        let single = run(&["value", "--function", "comfort", "--dx", &dx, "--dv", &dv, "--dy", &dy]);
+        let v: serde_json::Value = serde_json::from_str(&stdout(&single)).unwrap();
+        assert_eq!(rows[k][..3], [dx.clone(), dv.clone(), dy.clone()], "row {k} keeps its state");
+        assert_eq!(rows[k][3].parse::<f64>().unwrap(), v["value"].as_f64().unwrap(), "row {k}");
+        assert_eq!(rows[k][4], v["unsafe"].to_string(), "row {k}");
+    }
+    // Standard input, and a bad row named by its line (the header is line 1).
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_cyclesafe"))
+        .current_dir(d)
+        .args(["--profile", "quick", "value", "--csv", "-"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    use std::io::Write;
+    child.stdin.take().unwrap().write_all(b"dx,dv,dy\n1,2,3\n4,5,6\n7,oops,9\n").unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("standard input line 4"), "{}", stderr(&out));
+    // Classification: a label per sample, the same for a sample wherever it stands.
+    std::fs::write(d.join("samples.csv"), "dx,dv,dy,da\n10,-2,1,0\n3,-8,0.2,-3\n10,-2,1,0\n").unwrap();
+    let out = run(&["classify", "--csv", "samples.csv"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let (header, rows) = csv_rows(&stdout(&out));
+    assert_eq!(header, ["dx", "dv", "dy", "da", "error", "label"]);
+    assert_eq!(rows.len(), 3);
+    assert_eq!(rows[0][4..], rows[2][4..]);
+    assert!(rows.iter().all(|r| ["target", "outlier"].contains(&r[5].as_str())), "{rows:?}");
+    // Recommendations: with the filter, the policy's own choice is the one without it.
+    let obs = "dx,dv,dy,speed,lane_left,lane_right,goal_distance\n12,-6,0.4,11,1.7,1.7,60\n3,-6,0.1,11,1.7,1.7,60\n-2,1,1.2,9,1.2,2.2,40\n";
+    std::fs::write(d.join("obs.csv"), obs).unwrap();
+    let plain = run(&["recommend", "--csv", "obs.csv", "--policy", "ours"]);
+    let filtered = run(&["recommend", "--csv", "obs.csv", "--policy", "ours", "--filter"]);
+    assert!(plain.status.success() && filtered.status.success(), "{}", stderr(&filtered));
+    let ((h, plain), (_, filtered)) = (csv_rows(&stdout(&plain)), csv_rows(&stdout(&filtered)));
+    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
+    assert_eq!(plain.len(), 3);
+    for (p, f) in plain.iter().zip(&filtered) {
+        assert_eq!(p[col("action")], p[col("policy_action")], "without the filter the policy's choice is taken");
+        assert_eq!(p[col("action")], f[col("policy_action")]);
+        assert_eq!(f[col("filtered")] == "true", f[col("action")] != f[col("policy_action")]);
+        assert!(f[col("predicted_value")].parse::<f64>().is_ok());
+    }
 }

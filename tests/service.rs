@@ -274,7 +274,13 @@ impl Drop for Server {
 /// Starts the real binary on 127.0.0.1 port 0 with the quick profile and `overrides`;
 /// returns the server and its port.
 fn spawn_server(overrides: &[String], cwd: &Path) -> (Server, u16) {
-    let mut args: Vec<String> = vec!["--profile".into(), "quick".into()];
+    spawn_server_logging(overrides, cwd, &[], Stdio::null())
+}
+
+/// [`spawn_server`] with extra global arguments before `serve` and its standard error to `log`.
+fn spawn_server_logging(overrides: &[String], cwd: &Path, global: &[&str], log: Stdio) -> (Server, u16) {
+    let mut args: Vec<String> = global.iter().map(|s| s.to_string()).collect();
+    args.extend(["--profile".into(), "quick".into()]);
     for o in overrides {
         args.push("--set".into());
         args.push(o.clone());
@@ -284,7 +290,7 @@ fn spawn_server(overrides: &[String], cwd: &Path) -> (Server, u16) {
         .args(&args)
         .current_dir(cwd)
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
+        .stderr(log)
         .spawn()
         .unwrap();
     let mut line = String::new();
@@ -882,4 +888,131 @@ async fn a_job_row_that_cannot_be_read_fails_and_does_not_block_the_queue() {
     assert_eq!(status, "failed");
     assert!(message.contains("retrain"), "{message}");
     assert!(cyclesafe::store::jobs::claim_next(store, TEST_CLAIMANT).await.unwrap().is_none());
+}
+
+/// The metric names a PromQL text uses (`cyclesafe_*` and `process_*`), histogram series
+/// reduced to their family.
+fn metric_names(text: &str) -> std::collections::BTreeSet<String> {
+    let mut names = std::collections::BTreeSet::new();
+    let bytes = text.as_bytes();
+    let mut i = 0;
+    while i < bytes.len() {
+        let starts = text[i..].starts_with("cyclesafe_") || text[i..].starts_with("process_");
+        let boundary = i == 0 || !(bytes[i - 1].is_ascii_alphanumeric() || bytes[i - 1] == b'_');
+        if starts && boundary {
+            let end = text[i..].find(|c: char| !(c.is_ascii_alphanumeric() || c == '_')).map_or(text.len(), |n| i + n);
+            let name = &text[i..end];
+            let family = ["_bucket", "_sum", "_count"].iter().find_map(|s| name.strip_suffix(s)).unwrap_or(name);
+            names.insert(family.to_owned());
+            i = end;
+        } else {
+            i += 1;
+        }
+    }
+    names
+}
+
+#[tokio::test]
+async fn every_metric_the_grafana_dashboard_and_the_alerts_name_is_on_metrics() {
+    let app = app().await;
+    // Traffic on each model, so that every per-request family has a series.
+    let obs = r#"{"policy": "ours", "observation": {"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}}"#;
+    assert_eq!(call(&app, "POST", "/v1/actions/recommend", Some(obs)).await.0, StatusCode::OK);
+    let sample = r#"{"samples": [{"dx": 10.0, "dv": -2.0, "dy": 1.0, "da": 0.0}]}"#;
+    assert_eq!(call(&app, "POST", "/v1/comfort/classify", Some(sample)).await.0, StatusCode::OK);
+    let state = r#"{"state": {"dx": 12.0, "dv": -3.0, "dy": 1.5}}"#;
+    assert_eq!(call(&app, "POST", "/v1/safety/value", Some(state)).await.0, StatusCode::OK);
+    let (_, m) = call(&app, "GET", "/metrics", None).await;
+    let exposed: std::collections::BTreeSet<String> = m
+        .as_str()
+        .unwrap()
+        .lines()
+        .filter_map(|l| l.strip_prefix("# TYPE ").and_then(|t| t.split(' ').next()))
+        .map(str::to_owned)
+        .collect();
+    assert!(exposed.contains("process_resident_memory_bytes") && exposed.contains("cyclesafe_build_info"));
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy");
+    let dashboard: Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("grafana/cyclesafe.json")).unwrap()).unwrap();
+    let exprs: Vec<String> = dashboard["panels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|p| p["targets"].as_array().unwrap().iter().map(|t| t["expr"].as_str().unwrap().to_owned()))
+        .collect();
+    let alerts = std::fs::read_to_string(root.join("prometheus/alerts.yaml")).unwrap();
+    for (what, text) in [("the Grafana dashboard", exprs.join("\n")), ("the alert rules", alerts)] {
+        let named = metric_names(&text);
+        assert!(named.len() >= 5, "{what} names metrics: {named:?}");
+        let missing: Vec<&String> = named.iter().filter(|n| !exposed.contains(*n)).collect();
+        assert!(missing.is_empty(), "{what} names metrics that /metrics does not show: {missing:?}");
+    }
+}
+
+#[tokio::test]
+async fn cors_answers_only_the_configured_origins() {
+    let mut c = config();
+    c.service.cors_origins = vec!["https://dash.example.org".into()];
+    let app = service::router(Arc::new(AppState::load(c).await.unwrap()));
+    let preflight = |origin: &'static str| {
+        Request::builder()
+            .method("OPTIONS")
+            .uri("/v1/safety/value")
+            .header("origin", origin)
+            .header("access-control-request-method", "POST")
+            .header("access-control-request-headers", "content-type")
+            .body(Body::empty())
+            .unwrap()
+    };
+    let allowed = app.clone().oneshot(preflight("https://dash.example.org")).await.unwrap();
+    assert_eq!(allowed.headers()["access-control-allow-origin"], "https://dash.example.org");
+    let other = app.clone().oneshot(preflight("https://elsewhere.example.org")).await.unwrap();
+    assert!(other.headers().get("access-control-allow-origin").is_none());
+    // None configured (the default): no CORS headers at all.
+    let plain = service::router(Arc::new(AppState::load(config()).await.unwrap()));
+    let r = plain.oneshot(preflight("https://dash.example.org")).await.unwrap();
+    assert!(r.headers().get("access-control-allow-origin").is_none());
+    // A configured origin must be an origin.
+    let bad = Config::load(Some("quick"), None, &["service.cors_origins=[\"https://x.org/path\"]".to_owned()]);
+    assert!(bad.unwrap_err().to_string().contains("service.cors_origins"));
+}
+
+#[test]
+fn access_log_lines_as_json_or_as_plain_text_without_colour_codes() {
+    let dir = tempfile::tempdir().unwrap();
+    for format in ["json", "text"] {
+        let path = dir.path().join(format!("{format}.log"));
+        let log = std::fs::File::create(&path).unwrap();
+        let (server, port) =
+            spawn_server_logging(&overrides(&fixture().root), &fixture().root, &["--log-format", format], log.into());
+        let answer =
+            http(port, "GET /healthz HTTP/1.1\r\nHost: x\r\nx-request-id: probe-17\r\nConnection: close\r\n\r\n");
+        assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
+        // The line is written once the answer is sent; give the writer a moment.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        let text = loop {
+            let text = std::fs::read_to_string(&path).unwrap();
+            if text.contains("probe-17") || std::time::Instant::now() > deadline {
+                break text;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        };
+        stop(server);
+        assert!(!text.contains('\u{1b}'), "no ANSI codes when standard error is a file: {text}");
+        let line = text.lines().find(|l| l.contains("probe-17")).unwrap_or_else(|| panic!("no access line: {text}"));
+        if format == "json" {
+            let v: Value = serde_json::from_str(line).unwrap();
+            assert_eq!(v["level"], "INFO", "{v}");
+            assert_eq!(v["target"], "cyclesafe::access", "{v}");
+            let f = &v["fields"];
+            assert_eq!(
+                (f["method"].as_str(), f["route"].as_str(), f["status"].as_u64()),
+                (Some("GET"), Some("/healthz"), Some(200)),
+                "{v}"
+            );
+            assert!(f["latency_ms"].as_str().unwrap().parse::<f64>().unwrap() >= 0.0, "{v}");
+        } else {
+            assert!(line.contains("INFO") && line.contains("method=GET") && line.contains("status=200"), "{line}");
+        }
+    }
 }

@@ -12,6 +12,7 @@ mod import;
 mod policies;
 mod precompute;
 pub mod progress;
+pub mod recommend;
 mod results;
 mod stored;
 mod values;

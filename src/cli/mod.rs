@@ -1,5 +1,6 @@
 //! The command-line interface: one binary, one subcommand per job.
 
+mod batch;
 mod bench;
 mod data;
 mod evaluate;
@@ -40,6 +41,10 @@ pub struct GlobalArgs {
     /// Override one key, e.g. `--set reachability.cfl=0.5` (repeatable; applied last).
     #[arg(long = "set", global = true, value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
+    /// How log lines are written to standard error: `text` (coloured only on a terminal) or
+    /// `json` (one object per line).
+    #[arg(long, global = true, env = "CYCLESAFE_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
     /// The store (`store.url`): sqlite://PATH or postgres://USER:PASSWORD@HOST:PORT/DATABASE.
     #[arg(long, global = true, env = "CYCLESAFE_STORE_URL", value_name = "URL", hide_env_values = true)]
     pub store_url: Option<String>,
@@ -54,6 +59,15 @@ impl GlobalArgs {
         }
         Ok(Config::load(self.profile.as_deref(), self.config.as_deref(), &overrides)?)
     }
+}
+
+/// The format of log lines.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable lines.
+    Text,
+    /// One JSON object per line.
+    Json,
 }
 
 /// Subcommands.
@@ -83,8 +97,12 @@ pub enum Command {
     },
     /// Print the OpenAPI document.
     Openapi,
-    /// Query a value function at one state (prints JSON).
+    /// Query a value function at one state (prints JSON), or at every state of a CSV.
     Value(query::ValueArgs),
+    /// Classify the comfort samples of a CSV with the comfort model.
+    Classify(batch::ClassifyArgs),
+    /// Recommend an action for every observation of a CSV.
+    Recommend(batch::RecommendArgs),
     /// Draw pictures.
     #[command(subcommand)]
     Plot(plot::PlotCommand),
@@ -121,6 +139,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Data(cmd) => data::run(&config, &cmd),
         Command::Evaluate(args) => evaluate::run(&config, &args),
         Command::Value(args) => query::run(&config, &args),
+        Command::Classify(args) => batch::classify(&config, &args),
+        Command::Recommend(args) => batch::recommend(&config, &args),
         Command::Serve { bind, allow_unauthenticated } => {
             let bind = bind.unwrap_or_else(|| config.service.bind.clone());
             let token = std::env::var("CYCLESAFE_TOKEN").ok().filter(|t| !t.is_empty());

@@ -1,4 +1,4 @@
-//! `cyclesafe value`: query a value function at one state.
+//! `cyclesafe value`: query a value function at one state (or, with `--csv`, many).
 
 use anyhow::Result;
 use clap::Args;
@@ -12,14 +12,18 @@ use crate::reach::ValueFunctionName;
 #[derive(Debug, Args)]
 pub struct ValueArgs {
     /// Longitudinal range dx [m] (cyclist ahead > 0).
-    #[arg(long, allow_negative_numbers = true)]
-    pub dx: f64,
+    #[arg(long, allow_negative_numbers = true, required_unless_present = "csv")]
+    pub dx: Option<f64>,
     /// Range rate dv [m/s] (closing < 0).
-    #[arg(long, allow_negative_numbers = true)]
-    pub dv: f64,
+    #[arg(long, allow_negative_numbers = true, required_unless_present = "csv")]
+    pub dv: Option<f64>,
     /// Lateral range dy [m] (cyclist to the left > 0).
-    #[arg(long, allow_negative_numbers = true)]
-    pub dy: f64,
+    #[arg(long, allow_negative_numbers = true, required_unless_present = "csv")]
+    pub dy: Option<f64>,
+    /// Instead of one state: a CSV of states with columns dx, dv, dy (a file, or `-` for
+    /// standard input); writes one CSV row per state to standard output.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["dx", "dv", "dy"])]
+    pub csv: Option<std::path::PathBuf>,
     /// Which value function: nominal or comfort.
     #[arg(long, default_value = "nominal")]
     pub function: ValueFunctionName,
@@ -28,15 +32,19 @@ pub struct ValueArgs {
 /// Runs `cyclesafe value`.
 pub fn run(config: &Config, args: &ValueArgs) -> Result<()> {
     let name = args.function;
+    if let Some(path) = &args.csv {
+        return super::batch::values(config, name, path);
+    }
+    let (Some(dx), Some(dv), Some(dy)) = (args.dx, args.dv, args.dy) else {
+        anyhow::bail!("give --dx, --dv and --dy, or --csv FILE");
+    };
     let vf = LoadedValue::load(config, name)?.value;
     let vehicle = config.dynamics.vehicle;
-    let state = [args.dx, args.dv, args.dy];
-    let q = vf
-        .query(state, &vehicle)
-        .ok_or_else(|| anyhow::anyhow!("the state ({}, {}, {}) is not finite", args.dx, args.dv, args.dy))?;
+    let state = [dx, dv, dy];
+    let q = vf.query(state, &vehicle).ok_or_else(|| anyhow::anyhow!("the state ({dx}, {dv}, {dy}) is not finite"))?;
     let out = json!({
         "function": name.as_str(),
-        "state": { "dx": args.dx, "dv": args.dv, "dy": args.dy },
+        "state": { "dx": dx, "dv": dv, "dy": dy },
         "inside": q.inside(),
         "rule": q.rule,
         "value": q.value,

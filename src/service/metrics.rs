@@ -15,6 +15,9 @@ use super::state::Shared;
 /// The service's metrics.
 pub struct Metrics {
     registry: Registry,
+    /// The conventional `process_*` metrics (CPU, memory, open files, start time), without
+    /// the `cyclesafe_` prefix, as exporters name them.
+    process: Registry,
     requests: IntCounterVec,
     latency: HistogramVec,
     /// Inference / interpolation time by model.
@@ -105,8 +108,28 @@ impl Metrics {
             &["model"],
         )
         .expect("valid metric");
+        let build_info = IntGaugeVec::new(
+            Opts::new("build_info", "This build: version, target architecture and the vector kernels in use (value 1)"),
+            &["version", "arch", "kernels"],
+        )
+        .expect("valid metric");
+        build_info
+            .with_label_values(&[env!("CARGO_PKG_VERSION"), std::env::consts::ARCH, crate::cpu::kernels().name()])
+            .set(1);
+        // Every kind and end shows from the start (0 until one happens), so that alerts on
+        // them have a series to read.
+        for kind in [crate::store::jobs::JobKind::Evaluate, crate::store::jobs::JobKind::ImportSpmd] {
+            for end in ["succeeded", "failed", "canceled"] {
+                jobs_finished.with_label_values(&[kind.as_str(), end]);
+            }
+        }
+        let process = Registry::new();
+        process
+            .register(Box::new(prometheus::process_collector::ProcessCollector::for_self()))
+            .expect("one process collector");
         for c in [
-            Box::new(requests.clone()) as Box<dyn prometheus::core::Collector>,
+            Box::new(build_info) as Box<dyn prometheus::core::Collector>,
+            Box::new(requests.clone()),
             Box::new(latency.clone()),
             Box::new(inference.clone()),
             Box::new(jobs.clone()),
@@ -123,6 +146,7 @@ impl Metrics {
         }
         Self {
             registry,
+            process,
             requests,
             latency,
             inference,
@@ -141,7 +165,9 @@ impl Metrics {
     /// The text exposition format.
     pub fn render(&self) -> String {
         let mut out = Vec::new();
-        TextEncoder::new().encode(&self.registry.gather(), &mut out).expect("text encoding cannot fail");
+        let mut families = self.registry.gather();
+        families.extend(self.process.gather());
+        TextEncoder::new().encode(&families, &mut out).expect("text encoding cannot fail");
         String::from_utf8(out).unwrap_or_default()
     }
 }
@@ -153,10 +179,22 @@ pub async fn track(State(state): State<Shared>, request: Request, next: Next) ->
     // template or `unmatched`.
     let method = known_method(request.method());
     let route = request.extensions().get::<MatchedPath>().map_or("unmatched", |p| p.as_str()).to_owned();
+    let request_id = request.headers().get("x-request-id").and_then(|v| v.to_str().ok()).unwrap_or_default().to_owned();
     let response = next.run(request).await;
-    let status = response.status().as_u16().to_string();
-    state.metrics.requests.with_label_values(&[method, &route, &status]).inc();
-    state.metrics.latency.with_label_values(&[method, &route]).observe(started.elapsed().as_secs_f64());
+    let status = response.status().as_u16();
+    let elapsed = started.elapsed().as_secs_f64();
+    state.metrics.requests.with_label_values(&[method, &route, &status.to_string()]).inc();
+    state.metrics.latency.with_label_values(&[method, &route]).observe(elapsed);
+    // The access log: one line per request.
+    tracing::info!(
+        target: "cyclesafe::access",
+        method = %method,
+        route = %route,
+        status,
+        latency_ms = format_args!("{:.3}", 1e3 * elapsed),
+        request_id = %request_id,
+        "request"
+    );
     response
 }
 

@@ -103,7 +103,26 @@ pub fn router(state: Shared) -> Router {
                 .timeout(Duration::from_secs_f64(s.request_timeout))
                 .layer(DefaultBodyLimit::max(s.max_body_bytes)),
         )
+        .layer(tower::util::option_layer(cors(&s.cors_origins)))
         .with_state(state)
+}
+
+/// CORS for the configured origins (checked by the configuration); none: no CORS layer at
+/// all (no CORS headers, preflights answered like any other OPTIONS request).
+fn cors(origins: &[String]) -> Option<tower_http::cors::CorsLayer> {
+    use axum::http::{HeaderValue, Method, header};
+    use tower_http::cors::{AllowOrigin, CorsLayer};
+    let list: Vec<HeaderValue> = origins.iter().filter_map(|o| HeaderValue::from_str(o).ok()).collect();
+    if list.is_empty() {
+        return None;
+    }
+    let layer = CorsLayer::new()
+        .allow_origin(AllowOrigin::list(list))
+        .allow_methods([Method::GET, Method::POST])
+        .allow_headers([header::CONTENT_TYPE, header::AUTHORIZATION])
+        .expose_headers([header::LOCATION, header::RETRY_AFTER, header::HeaderName::from_static("x-request-id")])
+        .max_age(Duration::from_secs(600));
+    Some(layer)
 }
 
 /// Refuses to serve on an address other than loopback without a token, unless told to: an

@@ -8,10 +8,10 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::inputs::Observation;
+use crate::app::recommend::{decide, safety_filter};
+use crate::nav::PolicyName;
 use crate::nav::actions::Action;
 use crate::nav::env::RawObservation;
-use crate::nav::policy::greedy;
-use crate::nav::{PolicyName, SafetyFilter};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::{AppState, Shared, batch_error};
 
@@ -145,37 +145,22 @@ fn decide_all(
     observations: &[RawObservation],
     q: Vec<Vec<f32>>,
 ) -> Vec<Recommendation> {
-    let nav = &state.nav;
-    let safety = state.value(policy.value_function()).filter(|_| filter).map(|v| {
-        SafetyFilter::new(
-            &v.value,
-            state.config.dynamics.vehicle,
-            state.config.navigation.filter.epsilon,
-            nav.dt,
-            nav.max_speed,
-        )
-    });
-    observations
-        .iter()
+    let safety = state
+        .value(policy.value_function())
+        .filter(|_| filter)
+        .map(|v| safety_filter(&state.config, &state.nav, &v.value));
+    let decisions = decide(&state.nav, safety.as_ref(), observations, &q);
+    decisions
+        .into_iter()
         .zip(q)
-        .map(|(o, q_values)| {
-            let chosen = nav.actions.get(greedy(&q_values));
-            let (action, filtered, predicted_value) = match &safety {
-                Some(f) => {
-                    let d = f.decide(o, chosen, &nav.actions);
-                    (d.action, d.replaced, Some(d.predicted_value))
-                }
-                None => (chosen, false, None),
-            };
-            Recommendation {
-                action,
-                lateral_velocity: o.speed * action.yaw.sin(),
-                policy_action: chosen,
-                filtered,
-                predicted_value,
-                q_values,
-                seed,
-            }
+        .map(|(d, q_values)| Recommendation {
+            action: d.action,
+            lateral_velocity: d.lateral_velocity,
+            policy_action: d.policy_action,
+            filtered: d.filtered,
+            predicted_value: d.predicted_value,
+            q_values,
+            seed,
         })
         .collect()
 }

@@ -1,0 +1,270 @@
+//! Batch queries from CSV: `cyclesafe value --csv`, `cyclesafe classify --csv` and
+//! `cyclesafe recommend --csv` read one state, sample or observation per row (a header names
+//! the columns, in any order), from a file or `-` (standard input), and write one output row
+//! per input row to standard output as they go. A bad row stops the run with an error naming
+//! its line (the rows of earlier chunks of 1024 are already written).
+
+use std::io::{BufReader, Read};
+use std::path::Path;
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::Args;
+use serde::de::DeserializeOwned;
+
+use crate::app::recommend::{decide, safety_filter};
+use crate::app::{Artifacts, LoadedValue};
+use crate::config::Config;
+use crate::nav::env::RawObservation;
+use crate::nav::{NavSettings, OBSERVATION, PolicyName, QFunction};
+use crate::reach::ValueFunctionName;
+
+/// Rows are handed to the models this many at a time.
+const CHUNK: usize = 1024;
+
+/// Reads `path` (`-`: standard input) as CSV rows of `T`, calling `each` with chunks of
+/// `(line, row)`; a row that does not parse is an error naming its line and what is wrong.
+fn read_rows<T: DeserializeOwned>(path: &Path, mut each: impl FnMut(&[(u64, T)]) -> Result<()>) -> Result<()> {
+    let input: Box<dyn Read> = if path == Path::new("-") {
+        Box::new(std::io::stdin().lock())
+    } else {
+        Box::new(std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?)
+    };
+    let name = if path == Path::new("-") { "standard input".to_owned() } else { path.display().to_string() };
+    let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(BufReader::new(input));
+    let headers = reader.headers().with_context(|| format!("{name}: reading the header"))?.clone();
+    let mut record = csv::StringRecord::new();
+    let mut chunk = Vec::with_capacity(CHUNK);
+    loop {
+        let more = reader.read_record(&mut record).map_err(|e| {
+            let line = e.position().map_or(0, |p| p.line());
+            anyhow!("{name} line {line}: {e}")
+        })?;
+        if !more {
+            break;
+        }
+        let line = record.position().map_or(0, |p| p.line());
+        let row: T = record.deserialize(Some(&headers)).map_err(|e| anyhow!("{name} line {line}: {e}"))?;
+        chunk.push((line, row));
+        if chunk.len() == CHUNK {
+            each(&chunk)?;
+            chunk.clear();
+        }
+    }
+    if !chunk.is_empty() {
+        each(&chunk)?;
+    }
+    Ok(())
+}
+
+fn finite(line: u64, values: &[(&str, f64)]) -> Result<()> {
+    match values.iter().find(|(_, v)| !v.is_finite()) {
+        Some((name, v)) => bail!("line {line}: {name} = {v} is not a finite number"),
+        None => Ok(()),
+    }
+}
+
+/// One state.
+#[derive(serde::Deserialize)]
+struct StateRow {
+    dx: f64,
+    dv: f64,
+    dy: f64,
+}
+
+/// `cyclesafe value --csv`: V, unsafe, inside, the rule, the gradient and the optimal safe
+/// control for each state.
+pub fn values(config: &Config, name: ValueFunctionName, path: &Path) -> Result<()> {
+    let vf = LoadedValue::load(config, name)?.value;
+    let vehicle = config.dynamics.vehicle;
+    let mut out = csv::Writer::from_writer(std::io::stdout().lock());
+    out.write_record([
+        "dx",
+        "dv",
+        "dy",
+        "value",
+        "unsafe",
+        "inside",
+        "rule",
+        "grad_dx",
+        "grad_dv",
+        "grad_dy",
+        "accel",
+        "lateral_velocity",
+    ])?;
+    read_rows(path, |rows: &[(u64, StateRow)]| {
+        for (line, r) in rows {
+            finite(*line, &[("dx", r.dx), ("dv", r.dv), ("dy", r.dy)])?;
+            let q = vf.query([r.dx, r.dv, r.dy], &vehicle).ok_or_else(|| anyhow!("line {line}: not a finite state"))?;
+            let rule = serde_json::to_value(q.rule)?.as_str().unwrap_or_default().to_owned();
+            out.write_record([
+                r.dx.to_string(),
+                r.dv.to_string(),
+                r.dy.to_string(),
+                q.value.to_string(),
+                q.unsafe_.to_string(),
+                q.inside().to_string(),
+                rule,
+                q.gradient[0].to_string(),
+                q.gradient[1].to_string(),
+                q.gradient[2].to_string(),
+                q.optimal_control[0].to_string(),
+                q.optimal_control[1].to_string(),
+            ])?;
+        }
+        out.flush()?;
+        Ok(())
+    })?;
+    out.flush()?;
+    Ok(())
+}
+
+/// Options of `cyclesafe classify`.
+#[derive(Debug, Args)]
+pub struct ClassifyArgs {
+    /// CSV of samples with columns dx, dv, dy, da (a file, or `-` for standard input).
+    #[arg(long, value_name = "FILE")]
+    pub csv: std::path::PathBuf,
+}
+
+/// One comfort sample.
+#[derive(serde::Deserialize)]
+struct SampleRow {
+    dx: f64,
+    dv: f64,
+    dy: f64,
+    da: f64,
+}
+
+/// `cyclesafe classify --csv`: the comfort model's reconstruction error and label per sample.
+pub fn classify(config: &Config, args: &ClassifyArgs) -> Result<()> {
+    let (model, _) = crate::artifact::load_comfort_model(config.artifacts_dir(), config)
+        .context("classifying needs the comfort model (comfort.map = \"learned\"; run `cyclesafe precompute`)")?;
+    let mut out = csv::Writer::from_writer(std::io::stdout().lock());
+    out.write_record(["dx", "dv", "dy", "da", "error", "label"])?;
+    read_rows(&args.csv, |rows: &[(u64, SampleRow)]| {
+        for (line, r) in rows {
+            finite(*line, &[("dx", r.dx), ("dv", r.dv), ("dy", r.dy), ("da", r.da)])?;
+        }
+        let samples: Vec<[f32; 4]> = rows.iter().map(|(_, r)| [r.dx, r.dv, r.dy, r.da].map(|v| v as f32)).collect();
+        let classified = model.classify(&samples).context("the comfort model")?;
+        for ((_, r), c) in rows.iter().zip(classified) {
+            let label = serde_json::to_value(c.label)?.as_str().unwrap_or_default().to_owned();
+            out.write_record([
+                r.dx.to_string(),
+                r.dv.to_string(),
+                r.dy.to_string(),
+                r.da.to_string(),
+                c.error.to_string(),
+                label,
+            ])?;
+        }
+        out.flush()?;
+        Ok(())
+    })?;
+    out.flush()?;
+    Ok(())
+}
+
+/// Options of `cyclesafe recommend`.
+#[derive(Debug, Args)]
+pub struct RecommendArgs {
+    /// CSV of observations with columns dx, dv, dy, speed, lane_left, lane_right,
+    /// goal_distance and optionally yaw (a file, or `-` for standard input).
+    #[arg(long, value_name = "FILE")]
+    pub csv: std::path::PathBuf,
+    /// `fisac19` or `ours`.
+    #[arg(long, default_value = "ours", value_parser = parse_policy)]
+    pub policy: PolicyName,
+    /// The training run (seed); default: the run with the best validation return.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Pass each action through the HJ safety filter.
+    #[arg(long)]
+    pub filter: bool,
+}
+
+fn parse_policy(s: &str) -> Result<PolicyName, String> {
+    PolicyName::ALL.into_iter().find(|p| p.as_str() == s).ok_or_else(|| format!("`{s}`: expected fisac19 or ours"))
+}
+
+/// `cyclesafe recommend --csv`: the policy's action per observation (and the filter's).
+pub fn recommend(config: &Config, args: &RecommendArgs) -> Result<()> {
+    let artifacts = Artifacts::load(config, None)?;
+    let runs = artifacts.policies.iter().filter(|p| p.meta.name == args.policy);
+    let policy = match args.seed {
+        Some(s) => runs.into_iter().find(|p| p.meta.seed == s),
+        None => crate::artifact::policy_artifact::best_run(runs.clone().map(|p| &p.meta))
+            .and_then(|best| artifacts.policies.iter().find(|p| std::ptr::eq(&p.meta, best))),
+    }
+    .with_context(|| {
+        format!(
+            "no {} policy run{}",
+            args.policy.as_str(),
+            args.seed.map(|s| format!(" with seed {s}")).unwrap_or_default()
+        )
+    })?;
+    let nav = NavSettings::from_config(config);
+    let value = artifacts.values.get(args.policy.value_function()).map(|v| &v.value);
+    let filter = match (args.filter, value) {
+        (true, Some(v)) => Some(safety_filter(config, &nav, v)),
+        (true, None) => bail!("no value function is loaded for the filter"),
+        (false, _) => None,
+    };
+    let mut out = csv::Writer::from_writer(std::io::stdout().lock());
+    out.write_record([
+        "dx",
+        "dv",
+        "dy",
+        "speed",
+        "action",
+        "accel",
+        "yaw",
+        "lateral_velocity",
+        "policy_action",
+        "filtered",
+        "predicted_value",
+        "seed",
+    ])?;
+    read_rows(&args.csv, |rows: &[(u64, RawObservation)]| {
+        for (line, o) in rows {
+            finite(
+                *line,
+                &[
+                    ("dx", o.dx),
+                    ("dv", o.dv),
+                    ("dy", o.dy),
+                    ("speed", o.speed),
+                    ("lane_left", o.lane_left),
+                    ("lane_right", o.lane_right),
+                    ("goal_distance", o.goal_distance),
+                    ("yaw", o.yaw),
+                ],
+            )?;
+        }
+        let observations: Vec<RawObservation> = rows.iter().map(|(_, o)| *o).collect();
+        let x: Vec<[f32; OBSERVATION]> = observations.iter().map(RawObservation::normalised).collect();
+        let x = ndarray::ArrayView2::from_shape((x.len(), OBSERVATION), x.as_flattened())?;
+        let q = policy.q.q_values(x).context("the policy")?;
+        let q: Vec<Vec<f32>> = q.rows().into_iter().map(|r| r.to_vec()).collect();
+        for (o, d) in observations.iter().zip(decide(&nav, filter.as_ref(), &observations, &q)) {
+            out.write_record([
+                o.dx.to_string(),
+                o.dv.to_string(),
+                o.dy.to_string(),
+                o.speed.to_string(),
+                d.action.index.to_string(),
+                d.action.accel.to_string(),
+                d.action.yaw.to_string(),
+                d.lateral_velocity.to_string(),
+                d.policy_action.index.to_string(),
+                d.filtered.to_string(),
+                d.predicted_value.map(|v| v.to_string()).unwrap_or_default(),
+                policy.meta.seed.to_string(),
+            ])?;
+        }
+        out.flush()?;
+        Ok(())
+    })?;
+    out.flush()?;
+    Ok(())
+}
