@@ -317,3 +317,35 @@ fn batch_queries_from_csv(d: &Path, run: &dyn Fn(&[&str]) -> Output) {
         assert!(f[col("predicted_value")].parse::<f64>().is_ok());
     }
 }
+
+/// The project's Python (numpy, scipy), made by `scripts/setup.sh`.
+fn project_python() -> std::path::PathBuf {
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".cache/venv/bin/python");
+    assert!(python.exists(), "{} is missing: run `bash scripts/setup.sh` (the test command does)", python.display());
+    python
+}
+
+#[test]
+fn exported_value_functions_load_back_in_numpy_and_scipy() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let base = ["--profile", "quick", "--set", "artifacts.dir=\"art\"", "--set", "comfort.map=\"none\""];
+    let run = |extra: &[&str]| {
+        let args: Vec<&str> = base.iter().chain(extra).copied().collect();
+        cyclesafe(d, &args)
+    };
+    assert!(run(&["precompute", "--values-only"]).status.success());
+    let mut check = Command::new(project_python());
+    check.arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_exports.py"));
+    check.arg(d.join("art/value_nominal.npy"));
+    for format in ["npz", "mat", "csv"] {
+        let out = run(&["export", "value", "--function", "nominal", "--format", format]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let path = d.join(format!("art/exports/value_nominal.{format}"));
+        assert!(stdout(&out).contains(&format!("art/exports/value_nominal.{format}")), "{}", stdout(&out));
+        check.arg(format!("--{format}")).arg(&path);
+    }
+    let out = check.output().unwrap();
+    assert!(out.status.success(), "{}{}", stdout(&out), stderr(&out));
+    assert!(stdout(&out).contains("npz, mat, csv"), "{}", stdout(&out));
+}

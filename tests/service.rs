@@ -1016,3 +1016,77 @@ fn access_log_lines_as_json_or_as_plain_text_without_colour_codes() {
         }
     }
 }
+
+#[tokio::test]
+async fn value_functions_are_served_as_npy_with_their_grid() {
+    let app = app().await;
+    let (s, index) = call(&app, "GET", "/v1/value-functions", None).await;
+    assert_eq!(s, StatusCode::OK);
+    let listed: Vec<&str> =
+        index["value_functions"].as_array().unwrap().iter().map(|v| v["name"].as_str().unwrap()).collect();
+    assert_eq!(listed, ["nominal", "comfort"]);
+    let nominal = &index["value_functions"][0];
+    let req = Request::builder().uri("/v1/value-functions/nominal").body(Body::empty()).unwrap();
+    let response = app.clone().oneshot(req).await.unwrap();
+    assert_eq!(response.status(), StatusCode::OK);
+    let grid = response.headers()["x-grid"].to_str().unwrap().to_owned();
+    let etag = response.headers()["etag"].to_str().unwrap().to_owned();
+    let bytes = axum::body::to_bytes(response.into_body(), usize::MAX).await.unwrap();
+    use sha2::Digest;
+    let sha = format!("{:x}", sha2::Sha256::digest(&bytes));
+    assert_eq!(etag, format!("\"{sha}\""), "the ETag is the bytes' sha256");
+    assert_eq!(nominal["sha256"], sha.as_str(), "the index lists the same hash");
+    let artifact = fixture().root.join("artifacts/quick/value_nominal.npy");
+    assert_eq!(sha, format!("{:x}", sha2::Sha256::digest(std::fs::read(&artifact).unwrap())), "the artifact's bytes");
+    assert!(grid.starts_with("dx=") && grid.contains("; dv=") && grid.contains("; dy="), "{grid}");
+    // numpy reads it as the artifact, on the grid the headers give.
+    let served = tempfile::NamedTempFile::new().unwrap();
+    std::fs::write(served.path(), &bytes).unwrap();
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".cache/venv/bin/python");
+    let out = Command::new(&python)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_exports.py"))
+        .arg(&artifact)
+        .arg("--npy")
+        .arg(served.path())
+        .args(["--grid", &grid])
+        .output()
+        .unwrap_or_else(|e| panic!("{}: {e} (run scripts/setup.sh)", python.display()));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (s, v) = call(&app, "GET", "/v1/value-functions/elsewhere", None).await;
+    assert_eq!(s, StatusCode::NOT_FOUND, "{v}");
+}
+
+#[tokio::test]
+async fn a_planned_trajectory_is_checked_state_by_state() {
+    let app = app().await;
+    // Closing in on the cyclist from behind, in its lane: safe at first, then unsafe.
+    let states: Vec<Value> = (0..40).map(|k| json!({"dx": 18.0 - 0.5 * k as f64, "dv": -5.0, "dy": 0.3})).collect();
+    let body = json!({"function": "comfort", "dt": 0.1, "states": states, "epsilon": 0.5}).to_string();
+    let (s, v) = call(&app, "POST", "/v1/safety/trajectory", Some(&body)).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let results = v["results"].as_array().unwrap();
+    assert_eq!(results.len(), 40);
+    let mut values = Vec::new();
+    for (k, state) in states.iter().enumerate() {
+        let one = json!({"function": "comfort", "state": state}).to_string();
+        let (_, single) = call(&app, "POST", "/v1/safety/value", Some(&one)).await;
+        assert_eq!(results[k], single, "state {k} is answered as alone");
+        values.push(single["value"].as_f64().unwrap());
+    }
+    let min = values.iter().copied().fold(f64::INFINITY, f64::min);
+    assert_eq!(v["min_value"].as_f64().unwrap(), min);
+    let k_min = values.iter().position(|&x| x == min).unwrap();
+    assert_eq!(v["min_at"], json!({"index": k_min, "t": k_min as f64 * 0.1}));
+    let first_unsafe = values.iter().position(|&x| x <= 0.0).expect("the trajectory enters the unsafe set");
+    assert_eq!(v["first_unsafe"]["index"], first_unsafe);
+    // The filter steps in at each step whose next state has V <= epsilon.
+    let steps: Vec<usize> = (1..40).filter(|&k| values[k] <= 0.5).map(|k| k - 1).collect();
+    let got: Vec<usize> =
+        v["filter_steps"].as_array().unwrap().iter().map(|m| m["index"].as_u64().unwrap() as usize).collect();
+    assert_eq!(got, steps);
+    assert_eq!(v["filter_first_step_in"]["index"], steps[0]);
+    assert!(steps[0] < first_unsafe, "the filter steps in before the state turns unsafe");
+    let bad = json!({"dt": 0.0, "states": [{"dx": 1.0, "dv": 0.0, "dy": 0.0}]}).to_string();
+    let (s, v) = call(&app, "POST", "/v1/safety/trajectory", Some(&bad)).await;
+    assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("dt")), "{v}");
+}

@@ -15,6 +15,7 @@ pub mod progress;
 pub mod recommend;
 mod results;
 mod stored;
+pub mod trajectory;
 mod values;
 
 pub use artifacts::{ArtifactSet, Artifacts};

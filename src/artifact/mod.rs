@@ -1,6 +1,7 @@
 //! Artifacts on disk: written by `cyclesafe precompute`, verified when loaded.
 
 pub mod comfort_artifact;
+pub mod export;
 pub mod policy_artifact;
 pub mod value_artifact;
 

@@ -4,6 +4,7 @@ mod batch;
 mod bench;
 mod data;
 mod evaluate;
+mod export;
 mod plot;
 mod precompute;
 mod progress;
@@ -106,6 +107,9 @@ pub enum Command {
     /// Draw pictures.
     #[command(subcommand)]
     Plot(plot::PlotCommand),
+    /// Write artifacts in the formats other tools read.
+    #[command(subcommand)]
+    Export(export::ExportCommand),
     /// Benchmarks that print numbers.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -139,6 +143,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Data(cmd) => data::run(&config, &cmd),
         Command::Evaluate(args) => evaluate::run(&config, &args),
         Command::Value(args) => query::run(&config, &args),
+        Command::Export(cmd) => export::run(&config, &cmd),
         Command::Classify(args) => batch::classify(&config, &args),
         Command::Recommend(args) => batch::recommend(&config, &args),
         Command::Serve { bind, allow_unauthenticated } => {

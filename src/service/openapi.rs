@@ -14,7 +14,8 @@ use super::error::{ErrorBody, ErrorCode, PROBLEM_JSON};
 #[openapi(
     info(title = "cyclesafe", description = "Safety values, comfort classification, action recommendations, evaluations and cyclist events for automated vehicles passing and following cyclists. Every error is an RFC 9457 problem (`application/problem+json`) with the extension members `code` and `field`."),
     paths(
-        api::safety::value, api::safety::values, api::comfort::classify, api::actions::recommend,
+        api::safety::value, api::safety::values, api::safety::trajectory, api::value_functions::index,
+        api::value_functions::npy, api::comfort::classify, api::actions::recommend,
         api::actions::recommendations, api::events::list, api::events::get,
         api::jobs::submit, api::jobs::list, api::jobs::get, api::jobs::results, api::jobs::cancel,
         api::ops::artifacts, api::pictures::value_slice, api::pictures::event, api::ops::healthz, api::ops::readyz,
@@ -96,6 +97,15 @@ fn complete(path: &str, method: &str, op: &mut Value) {
         let picture = |media: &str| json!({ "schema": { "type": "string", "contentMediaType": media } });
         responses.get_mut("200").expect("a picture operation answers 200")["content"] =
             json!({ "image/png": picture("image/png"), "image/svg+xml": picture("image/svg+xml") });
+    }
+    if path == "/v1/value-functions/{name}" {
+        let r = responses.get_mut("200").expect("the download answers 200");
+        r["content"] = json!({ "application/octet-stream": {
+            "schema": { "type": "string", "contentMediaType": "application/octet-stream" } } });
+        r["headers"] = json!({
+            "ETag": { "description": "The array's sha256", "schema": { "type": "string" } },
+            "X-Grid": { "description": "The grid: `dx=min:max:nodes; dv=...; dy=...`", "schema": { "type": "string" } }
+        });
     }
     if WRITES.contains(&(path, method)) {
         // Open when the server has no token, the bearer token when it has one.

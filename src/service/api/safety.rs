@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::inputs::RelativeState;
+use crate::app::trajectory::{Moment, check_trajectory};
 use crate::reach::ValueFunctionName;
 use crate::reach::{StateQuery, ValueRule};
 use crate::service::error::{ApiError, ErrorBody};
@@ -181,4 +182,101 @@ pub async fn values(
     .await
     .map_err(|e| ApiError::internal("batch value query", e))??;
     Ok(Json(BatchValueAnswer { function: req.function, results }))
+}
+
+/// A planned trajectory to check.
+#[derive(Clone, Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"function": "comfort", "dt": 0.1, "states": [{"dx": -12.0, "dv": 4.0, "dy": 1.5}, {"dx": -11.6, "dv": 4.0, "dy": 1.4}]}))]
+pub struct TrajectoryRequest {
+    /// Which value function (default `nominal`).
+    #[serde(default)]
+    pub function: FunctionName,
+    /// Time between consecutive states [s], in (0, 10].
+    #[schema(exclusive_minimum = 0.0, maximum = 10.0)]
+    pub dt: f64,
+    /// The planned relative states, one every `dt` (1 to `service.max_batch`).
+    #[schema(min_items = 1, max_items = 10000)]
+    pub states: Vec<RelativeState>,
+    /// The filter's margin: it steps in when the next state's `V` is at most this [m]
+    /// (default `navigation.filter.epsilon`).
+    #[serde(default)]
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub epsilon: Option<f64>,
+}
+
+/// What the check of a trajectory found.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TrajectoryAnswer {
+    /// The value function used.
+    pub function: FunctionName,
+    /// The answer at each state, in order.
+    pub results: Vec<ValueAnswer>,
+    /// The smallest value along the trajectory [m].
+    pub min_value: f64,
+    /// Where it is reached (the first such state).
+    pub min_at: Moment,
+    /// The first state in the unsafe set (`V <= 0`); null: none.
+    pub first_unsafe: Option<Moment>,
+    /// The margin the filter used [m].
+    pub epsilon: f64,
+    /// The first step at which the HJ safety filter would have stepped in (its next state
+    /// has `V <= epsilon`); null: never.
+    pub filter_first_step_in: Option<Moment>,
+    /// Every step at which it would have.
+    pub filter_steps: Vec<Moment>,
+    /// States off the value function's grid (valued by extrapolation).
+    pub off_grid: usize,
+}
+
+/// The safety value along a planned trajectory: its minimum, the first time it enters the
+/// unsafe set, and where the HJ safety filter would have stepped in.
+#[utoipa::path(post, path = "/v1/safety/trajectory", tag = "safety", operation_id = "safety_trajectory", request_body = TrajectoryRequest,
+    responses(
+        (status = 200, description = "The value along the trajectory and what it implies", body = TrajectoryAnswer),
+        (status = 429, description = "Overloaded", body = ErrorBody),
+    ))]
+pub async fn trajectory(
+    State(state): State<Shared>,
+    WithRejection(Json(req), _): WithRejection<Json<TrajectoryRequest>, ApiError>,
+) -> Result<Json<TrajectoryAnswer>, ApiError> {
+    super::batch("states", req.states.len(), state.config.service.max_batch)?;
+    if !(req.dt > 0.0 && req.dt <= 10.0) {
+        return Err(ApiError::invalid("dt", "must be in (0, 10] s"));
+    }
+    let epsilon = req.epsilon.unwrap_or(state.config.navigation.filter.epsilon);
+    if epsilon.abs() > 1e3 {
+        return Err(ApiError::invalid("epsilon", "must be in [-1000, 1000] m"));
+    }
+    let name = ValueFunctionName::from(req.function);
+    if state.value(name).is_none() {
+        return Err(ApiError::invalid(
+            "function",
+            "the comfort value function is not configured (comfort.map = \"none\")",
+        ));
+    }
+    let states: Vec<[f64; 3]> =
+        req.states.iter().enumerate().map(|(i, s)| s.check(&format!("states[{i}]"))).collect::<Result<_, _>>()?;
+    let permit = state.cpu.enter().await?;
+    let shared = state.clone();
+    let dt = req.dt;
+    let checked = tokio::task::spawn_blocking(move || {
+        let _permit = permit;
+        let loaded = shared.value(name).expect("checked above");
+        check_trajectory(&loaded.value, &shared.config.dynamics.vehicle, &states, dt, epsilon)
+    })
+    .await
+    .map_err(|e| ApiError::internal("trajectory check", e))?
+    .ok_or_else(|| ApiError::invalid("states", "must be finite"))?;
+    Ok(Json(TrajectoryAnswer {
+        function: req.function,
+        off_grid: checked.queries.iter().filter(|q| !q.inside()).count(),
+        results: checked.queries.into_iter().map(answer).collect(),
+        min_value: checked.minimum.0,
+        min_at: checked.minimum.1,
+        first_unsafe: checked.first_unsafe,
+        epsilon,
+        filter_first_step_in: checked.filter_steps.first().copied(),
+        filter_steps: checked.filter_steps,
+    }))
 }

@@ -1,0 +1,50 @@
+//! Checking a planned trajectory: the value along it, its minimum, the first time it enters
+//! the unsafe set, and where the HJ safety filter would have stepped in (the filter replaces
+//! an action whose next state has `V <= epsilon`), what a planner asks before it commits.
+
+use crate::reach::sets::InputBox;
+use crate::reach::{StateQuery, ValueFunction};
+
+/// A moment of the trajectory.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
+pub struct Moment {
+    /// Index of the state.
+    pub index: usize,
+    /// Its time from the first state [s].
+    pub t: f64,
+}
+
+/// What the check found.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrajectoryCheck {
+    /// The query at each state, in order.
+    pub queries: Vec<StateQuery>,
+    /// The smallest value and where.
+    pub minimum: (f64, Moment),
+    /// The first state with `V <= 0`, if any.
+    pub first_unsafe: Option<Moment>,
+    /// The steps whose next state has `V <= epsilon`: the filter would have replaced the
+    /// action taken at each (by the moment the action starts).
+    pub filter_steps: Vec<Moment>,
+}
+
+/// Checks `states` (a planned trajectory sampled every `dt` seconds) against `value`;
+/// `None` if a state is not finite (the caller checks inputs first).
+pub fn check_trajectory(
+    value: &ValueFunction,
+    vehicle: &InputBox,
+    states: &[[f64; 3]],
+    dt: f64,
+    epsilon: f64,
+) -> Option<TrajectoryCheck> {
+    let queries: Vec<StateQuery> = states.iter().map(|s| value.query(*s, vehicle)).collect::<Option<_>>()?;
+    let moment = |index: usize| Moment { index, t: index as f64 * dt };
+    let (k, min) = queries
+        .iter()
+        .enumerate()
+        .map(|(k, q)| (k, q.value))
+        .fold((0, f64::INFINITY), |best, (k, v)| if v < best.1 { (k, v) } else { best });
+    let first_unsafe = queries.iter().position(|q| q.unsafe_).map(moment);
+    let filter_steps = (1..queries.len()).filter(|&k| queries[k].value <= epsilon).map(|k| moment(k - 1)).collect();
+    Some(TrajectoryCheck { minimum: (min, moment(k)), first_unsafe, filter_steps, queries })
+}

@@ -1,0 +1,135 @@
+//! A value function in the formats other tools read: NumPy `.npz` (the values beside the
+//! grid's axes), MATLAB `.mat` (level 5, as the level set toolbox and helperOC users load
+//! it), and long CSV (one row per grid node).
+
+use std::io::Write;
+
+use ndarray::Array1;
+use ndarray_npy::WriteNpyExt;
+
+use crate::reach::{Grid, ValueFunction};
+
+/// An export format.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExportFormat {
+    /// NumPy `.npz`: `V` (float32, shape dx x dv x dy), and the axes `dx`, `dv`, `dy`.
+    Npz,
+    /// MATLAB level 5 `.mat`: `V` (double, dx x dv x dy) and the grid vectors `dx`, `dv`,
+    /// `dy` (columns).
+    Mat,
+    /// CSV: `dx,dv,dy,value`, one row per node, dx slowest.
+    Csv,
+}
+
+impl ExportFormat {
+    /// The file extension.
+    pub fn extension(self) -> &'static str {
+        match self {
+            Self::Npz => "npz",
+            Self::Mat => "mat",
+            Self::Csv => "csv",
+        }
+    }
+}
+
+/// The coordinates of each axis.
+fn axes(grid: &Grid) -> [Vec<f64>; 3] {
+    grid.axes.map(|a| (0..a.nodes).map(|i| a.coordinate(i)).collect())
+}
+
+/// Writes `vf` in `format` to `out`.
+pub fn export(vf: &ValueFunction, format: ExportFormat, out: &mut impl Write) -> std::io::Result<()> {
+    match format {
+        ExportFormat::Npz => write_npz(vf, out),
+        ExportFormat::Mat => write_mat(vf, out),
+        ExportFormat::Csv => write_csv(vf, out),
+    }
+}
+
+fn npy_bytes(write: impl FnOnce(&mut Vec<u8>) -> Result<(), ndarray_npy::WriteNpyError>) -> std::io::Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    write(&mut bytes).map_err(std::io::Error::other)?;
+    Ok(bytes)
+}
+
+fn write_npz(vf: &ValueFunction, out: &mut impl Write) -> std::io::Result<()> {
+    let mut buffer = std::io::Cursor::new(Vec::new());
+    {
+        let mut zip = zip::ZipWriter::new(&mut buffer);
+        let options = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);
+        let mut entries = vec![("V.npy".to_owned(), npy_bytes(|b| vf.values().write_npy(b))?)];
+        for (name, coords) in ["dx", "dv", "dy"].into_iter().zip(axes(vf.grid())) {
+            entries.push((format!("{name}.npy"), npy_bytes(|b| Array1::from(coords).write_npy(b))?));
+        }
+        for (name, bytes) in entries {
+            zip.start_file(name, options).map_err(std::io::Error::other)?;
+            zip.write_all(&bytes)?;
+        }
+        zip.finish().map_err(std::io::Error::other)?;
+    }
+    out.write_all(&buffer.into_inner())
+}
+
+fn write_csv(vf: &ValueFunction, out: &mut impl Write) -> std::io::Result<()> {
+    let [xs, vs, ys] = axes(vf.grid());
+    let values = vf.values();
+    let mut w = std::io::BufWriter::new(out);
+    writeln!(w, "dx,dv,dy,value")?;
+    for (i, x) in xs.iter().enumerate() {
+        for (j, v) in vs.iter().enumerate() {
+            for (k, y) in ys.iter().enumerate() {
+                writeln!(w, "{x},{v},{y},{}", values[[i, j, k]])?;
+            }
+        }
+    }
+    w.flush()
+}
+
+// MAT-file level 5 (MathWorks, "MAT-File Format"): a 128-byte header, then one miMATRIX
+// element per variable, each sub-element padded to 8 bytes; data in column-major order.
+const MI_INT8: u32 = 1;
+const MI_INT32: u32 = 5;
+const MI_UINT32: u32 = 6;
+const MI_DOUBLE: u32 = 9;
+const MI_MATRIX: u32 = 14;
+const MX_DOUBLE_CLASS: u32 = 6;
+
+fn element(kind: u32, data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(8 + data.len() + 7);
+    out.extend(kind.to_le_bytes());
+    out.extend((data.len() as u32).to_le_bytes());
+    out.extend(data);
+    out.resize(out.len().next_multiple_of(8), 0);
+    out
+}
+
+/// One double matrix of `dims` with `data` in column-major order.
+fn mat_variable(name: &str, dims: &[usize], data: &[f64]) -> Vec<u8> {
+    let mut body = element(MI_UINT32, &[MX_DOUBLE_CLASS.to_le_bytes(), 0u32.to_le_bytes()].concat());
+    body.extend(element(MI_INT32, &dims.iter().flat_map(|d| (*d as i32).to_le_bytes()).collect::<Vec<u8>>()));
+    body.extend(element(MI_INT8, name.as_bytes()));
+    body.extend(element(MI_DOUBLE, &data.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()));
+    element(MI_MATRIX, &body)
+}
+
+fn write_mat(vf: &ValueFunction, out: &mut impl Write) -> std::io::Result<()> {
+    let mut header = format!(
+        "MATLAB 5.0 MAT-file, Platform: cyclesafe {}, Created by: cyclesafe export value",
+        env!("CARGO_PKG_VERSION")
+    )
+    .into_bytes();
+    header.resize(116, b' ');
+    header.extend([0u8; 8]); // no subsystem data
+    header.extend(0x0100u16.to_le_bytes());
+    header.extend(b"IM");
+    out.write_all(&header)?;
+    let values = vf.values();
+    let shape = values.shape().to_vec();
+    // Column-major: the first index runs fastest.
+    let column_major: Vec<f64> = values.t().iter().map(|&v| f64::from(v)).collect();
+    out.write_all(&mat_variable("V", &shape, &column_major))?;
+    for (name, coords) in ["dx", "dv", "dy"].into_iter().zip(axes(vf.grid())) {
+        out.write_all(&mat_variable(name, &[coords.len(), 1], &coords))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,121 @@
+//! The value functions themselves: an index with each one's grid, and each array as `.npy`
+//! (the bytes of the loaded artifact; its sha256 is the ETag).
+
+use axum::Json;
+use axum::extract::{Path, State};
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+use ndarray_npy::WriteNpyExt;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::reach::ValueFunctionName;
+use crate::service::error::{ApiError, ErrorBody};
+use crate::service::state::Shared;
+
+/// One axis of a value function's grid.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct GridAxis {
+    /// `dx`, `dv` or `dy`.
+    pub name: String,
+    /// Its unit.
+    pub unit: String,
+    /// The first node's coordinate.
+    pub min: f64,
+    /// The last node's coordinate.
+    pub max: f64,
+    /// Nodes (evenly spaced from `min` to `max`).
+    pub nodes: usize,
+}
+
+/// One value function as served.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ValueFunctionInfo {
+    /// `nominal` or `comfort`.
+    pub name: String,
+    /// The array's shape (dx, dv, dy).
+    pub shape: Vec<usize>,
+    /// `float32`, C order.
+    pub dtype: String,
+    /// The grid, axis by axis, in the array's order.
+    pub axes: Vec<GridAxis>,
+    /// sha256 of the `.npy` bytes (the ETag of the download).
+    pub sha256: String,
+    /// Where to download the `.npy`.
+    pub href: String,
+}
+
+/// The loaded value functions.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ValueFunctionIndex {
+    /// Nominal first.
+    pub value_functions: Vec<ValueFunctionInfo>,
+}
+
+/// The loaded value functions with their grids.
+#[utoipa::path(get, path = "/v1/value-functions", tag = "safety", operation_id = "value_functions",
+    responses((status = 200, description = "The loaded value functions, their grids and hashes", body = ValueFunctionIndex)))]
+pub async fn index(State(state): State<Shared>) -> Json<ValueFunctionIndex> {
+    let value_functions = state
+        .values
+        .iter()
+        .map(|v| {
+            let grid = v.value.grid();
+            ValueFunctionInfo {
+                name: v.meta.name.as_str().into(),
+                shape: grid.shape().to_vec(),
+                dtype: "float32".into(),
+                axes: ["dx", "dv", "dy"]
+                    .into_iter()
+                    .zip(["m", "m/s", "m"])
+                    .zip(grid.axes)
+                    .map(|((name, unit), a)| GridAxis {
+                        name: name.into(),
+                        unit: unit.into(),
+                        min: a.min,
+                        max: a.max,
+                        nodes: a.nodes,
+                    })
+                    .collect(),
+                sha256: v.meta.npy_sha256.clone(),
+                href: format!("/v1/value-functions/{}", v.meta.name.as_str()),
+            }
+        })
+        .collect();
+    Json(ValueFunctionIndex { value_functions })
+}
+
+/// One value function as a NumPy `.npy` array (float32, shape dx x dv x dy, C order); the
+/// grid is in `GET /v1/value-functions` and in the `X-Grid` header
+/// (`dx=min:max:nodes; dv=...; dy=...`).
+#[utoipa::path(get, path = "/v1/value-functions/{name}", tag = "safety", operation_id = "value_function_npy",
+    params(("name" = String, Path, description = "nominal or comfort")),
+    responses(
+        (status = 200, description = "The array as .npy (NumPy format 1.0)"),
+        (status = 404, description = "No such value function is loaded", body = ErrorBody),
+    ))]
+pub async fn npy(State(state): State<Shared>, Path(name): Path<String>) -> Result<Response, ApiError> {
+    let loaded = name
+        .parse::<ValueFunctionName>()
+        .ok()
+        .and_then(|n| state.value(n))
+        .ok_or_else(|| ApiError::not_found(format!("no value function `{name}` is loaded")))?;
+    let mut bytes = Vec::new();
+    loaded.value.values().write_npy(&mut bytes).map_err(|e| ApiError::internal("encoding the array", e))?;
+    let grid: Vec<String> = ["dx", "dv", "dy"]
+        .into_iter()
+        .zip(loaded.value.grid().axes)
+        .map(|(n, a)| format!("{n}={}:{}:{}", a.min, a.max, a.nodes))
+        .collect();
+    let file = format!("attachment; filename=\"value_{}.npy\"", loaded.meta.name.as_str());
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/octet-stream".to_owned()),
+            (header::CONTENT_DISPOSITION, file),
+            (header::ETAG, format!("\"{}\"", loaded.meta.npy_sha256)),
+            (header::HeaderName::from_static("x-grid"), grid.join("; ")),
+        ],
+        bytes,
+    )
+        .into_response())
+}
