@@ -2,6 +2,7 @@
 
 pub mod actions;
 pub mod comfort;
+pub mod dashboard;
 pub mod events;
 pub mod inputs;
 pub mod jobs;

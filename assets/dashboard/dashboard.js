@@ -1,0 +1,299 @@
+// The cyclesafe dashboard: plain JavaScript over the service's own API, no library.
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+const state = { grid: null, values: null, function: "nominal", dyIndex: 0, latestJob: null };
+
+function showError(message) {
+  window.__errors.push(message);
+  const box = $("errors");
+  box.style.display = "block";
+  box.textContent = message;
+}
+
+function token() { return $("token").value.trim(); }
+
+async function api(path, options = {}) {
+  const headers = Object.assign({}, options.headers || {});
+  if (options.body !== undefined) headers["Content-Type"] = "application/json";
+  if (options.method === "POST" && token()) headers["Authorization"] = "Bearer " + token();
+  const response = await fetch(path, Object.assign({}, options, { headers }));
+  if (!response.ok) {
+    let detail = response.statusText;
+    try { detail = (await response.json()).detail || detail; } catch (_) { /* not JSON */ }
+    throw new Error(`${options.method || "GET"} ${path}: ${response.status} ${detail}`);
+  }
+  return response;
+}
+const json = async (path, options) => (await api(path, options)).json();
+
+function cell(row, text, className) {
+  const td = document.createElement("td");
+  td.textContent = text;
+  if (className) td.className = className;
+  row.appendChild(td);
+  return td;
+}
+
+// --- status and artifacts -------------------------------------------------------------
+async function loadStatus() {
+  const ready = await (await fetch("/readyz")).text();
+  $("status").textContent = ready;
+  $("status").className = "status " + (ready.startsWith("ready") ? "ok" : "bad");
+  const a = await json("/v1/artifacts");
+  $("replica").textContent = `v${a.version} · ${a.replica} · ${a.store} store · artifact set ${a.artifact_set.slice(0, 12)}`;
+  const rows = $("artifact-rows");
+  rows.replaceChildren();
+  for (const x of a.artifacts) {
+    const tr = document.createElement("tr");
+    cell(tr, x.name);
+    cell(tr, x.sha256.slice(0, 16) + "…", "muted");
+    rows.appendChild(tr);
+  }
+}
+
+// --- the value-function explorer ------------------------------------------------------
+// A .npy (format 1.0/2.0, little-endian float32, C order) as its shape and values.
+function parseNpy(buffer) {
+  const bytes = new Uint8Array(buffer);
+  const view = new DataView(buffer);
+  const major = bytes[6];
+  const headerLength = major === 1 ? view.getUint16(8, true) : view.getUint32(8, true);
+  const start = major === 1 ? 10 : 12;
+  const header = new TextDecoder().decode(bytes.slice(start, start + headerLength));
+  if (!header.includes("'<f4'")) throw new Error("expected little-endian float32: " + header);
+  const shape = header.match(/'shape': \(([^)]*)\)/)[1].split(",").filter((s) => s.trim()).map(Number);
+  return { shape, values: new Float32Array(buffer, start + headerLength) };
+}
+
+const PLOT = { left: 52, right: 12, top: 10, bottom: 36 };
+
+function coordinate(axis, i) { return axis.min + (i * (axis.max - axis.min)) / (axis.nodes - 1); }
+
+function drawSlice() {
+  const canvas = $("slice");
+  const ctx = canvas.getContext("2d");
+  const [ax, av] = state.grid.axes;
+  const [n0, n1, n2] = state.grid.shape;
+  const k = state.dyIndex;
+  const w = canvas.width - PLOT.left - PLOT.right;
+  const h = canvas.height - PLOT.top - PLOT.bottom;
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  // The colour scale of Figure 1: white at 0, full at 10 m and beyond.
+  const vmax = 10;
+  const cw = w / n0;
+  const ch = h / n1;
+  for (let i = 0; i < n0; i++) {
+    for (let j = 0; j < n1; j++) {
+      const v = state.values[(i * n1 + j) * n2 + k];
+      if (v <= 0) {
+        ctx.fillStyle = "rgb(200, 60, 50)";
+      } else {
+        const s = Math.min(1, v / vmax);
+        ctx.fillStyle = `rgb(${Math.round(235 - 170 * s)}, ${Math.round(240 - 120 * s)}, ${Math.round(250 - 60 * s)})`;
+      }
+      ctx.fillRect(PLOT.left + i * cw, PLOT.top + h - (j + 1) * ch, Math.ceil(cw), Math.ceil(ch));
+    }
+  }
+  ctx.strokeStyle = "#5b6475";
+  ctx.strokeRect(PLOT.left, PLOT.top, w, h);
+  ctx.fillStyle = "#1d2433";
+  ctx.font = "12px system-ui, sans-serif";
+  ctx.textAlign = "center";
+  for (const f of [0, 0.25, 0.5, 0.75, 1]) {
+    ctx.fillText((ax.min + f * (ax.max - ax.min)).toFixed(1), PLOT.left + f * w, PLOT.top + h + 14);
+  }
+  ctx.fillText("dx [m]", PLOT.left + w / 2, PLOT.top + h + 30);
+  ctx.textAlign = "right";
+  for (const f of [0, 0.25, 0.5, 0.75, 1]) {
+    ctx.fillText((av.min + f * (av.max - av.min)).toFixed(1), PLOT.left - 6, PLOT.top + h - f * h + 4);
+  }
+  ctx.save();
+  ctx.translate(12, PLOT.top + h / 2);
+  ctx.rotate(-Math.PI / 2);
+  ctx.textAlign = "center";
+  ctx.fillText("dv [m/s]", 0, 0);
+  ctx.restore();
+}
+
+async function loadFunction() {
+  state.function = $("function").value;
+  const index = await json("/v1/value-functions");
+  const info = index.value_functions.find((v) => v.name === state.function);
+  if (!info) { showError(`the ${state.function} value function is not loaded`); return; }
+  const buffer = await (await api(info.href)).arrayBuffer();
+  const npy = parseNpy(buffer);
+  state.grid = { shape: npy.shape, axes: info.axes };
+  state.values = npy.values;
+  const dy = $("dy");
+  if (dy.options.length === 0) {
+    const ay = info.axes[2];
+    for (let k = 0; k < ay.nodes; k++) {
+      const option = document.createElement("option");
+      option.value = String(k);
+      option.textContent = coordinate(ay, k).toFixed(2);
+      dy.appendChild(option);
+    }
+    // Figure 1's lateral range: the layer nearest -1.5 m.
+    let best = 0;
+    for (let k = 0; k < ay.nodes; k++) if (Math.abs(coordinate(ay, k) + 1.5) < Math.abs(coordinate(ay, best) + 1.5)) best = k;
+    dy.value = String(best);
+  }
+  state.dyIndex = Number(dy.value);
+  drawSlice();
+  await showPicture($("figure1"), `/v1/pictures/value-slice?dy=${coordinate(info.axes[2], state.dyIndex)}`);
+}
+
+async function showPicture(img, path) {
+  const blob = await (await api(path)).blob();
+  if (img.src.startsWith("blob:")) URL.revokeObjectURL(img.src);
+  img.src = URL.createObjectURL(blob);
+}
+
+async function explore(event) {
+  if (!state.grid) return;
+  const canvas = $("slice");
+  const rect = canvas.getBoundingClientRect();
+  const px = ((event.clientX - rect.left) * canvas.width) / rect.width;
+  const py = ((event.clientY - rect.top) * canvas.height) / rect.height;
+  const w = canvas.width - PLOT.left - PLOT.right;
+  const h = canvas.height - PLOT.top - PLOT.bottom;
+  const fx = (px - PLOT.left) / w;
+  const fv = 1 - (py - PLOT.top) / h;
+  if (fx < 0 || fx > 1 || fv < 0 || fv > 1) return;
+  const [ax, av, ay] = state.grid.axes;
+  const round = (x) => Math.round(x * 1000) / 1000;
+  const s = { dx: round(ax.min + fx * (ax.max - ax.min)), dv: round(av.min + fv * (av.max - av.min)), dy: round(coordinate(ay, state.dyIndex)) };
+  const answer = await json("/v1/safety/value", { method: "POST", body: JSON.stringify({ function: state.function, state: s }) });
+  const stateCell = $("point-state");
+  stateCell.textContent = `dx ${s.dx} m, dv ${s.dv} m/s, dy ${s.dy} m`;
+  stateCell.dataset.state = JSON.stringify(s);
+  $("point-value").textContent = `${answer.value.toFixed(4)} m`;
+  $("point-value").dataset.value = String(answer.value);
+  $("point-unsafe").textContent = answer.unsafe ? "yes: the cyclist can force a collision" : "no";
+  $("point-unsafe").className = answer.unsafe ? "bad" : "ok";
+  const u = answer.optimal_control;
+  $("point-control").textContent = `accel ${u.accel.toFixed(2)} m/s², lateral velocity ${u.lateral_velocity.toFixed(2)} m/s`;
+}
+
+// --- jobs, Table I and events ---------------------------------------------------------
+async function submitEvaluation() {
+  try {
+    const job = await json("/v1/jobs", { method: "POST", body: JSON.stringify({ kind: "evaluate" }) });
+    $("submit-answer").textContent = `submitted ${job.id.slice(0, 8)}`;
+    await refreshJobs();
+  } catch (e) {
+    $("submit-answer").textContent = e.message;
+  }
+}
+
+async function cancel(id) {
+  try {
+    await api(`/v1/jobs/${id}/cancel`, { method: "POST" });
+    await refreshJobs();
+  } catch (e) {
+    $("submit-answer").textContent = e.message;
+  }
+}
+
+async function refreshJobs() {
+  const page = await json("/v1/jobs?limit=10");
+  const rows = $("job-rows");
+  rows.replaceChildren();
+  for (const j of page.jobs) {
+    const tr = document.createElement("tr");
+    tr.dataset.job = j.id;
+    tr.dataset.status = j.status;
+    cell(tr, j.kind);
+    cell(tr, j.status, j.status === "succeeded" ? "ok" : j.status === "failed" ? "bad" : "");
+    const p = document.createElement("progress");
+    p.max = 1;
+    p.value = j.progress;
+    cell(tr, "").appendChild(p);
+    cell(tr, j.message || "", "muted");
+    cell(tr, j.replica || "", "muted");
+    const actions = cell(tr, "");
+    if (j.status === "enqueued" || j.status === "processing") {
+      const b = document.createElement("button");
+      b.className = "secondary";
+      b.textContent = "cancel";
+      b.addEventListener("click", () => cancel(j.id));
+      actions.appendChild(b);
+    }
+    rows.appendChild(tr);
+  }
+  const latest = page.jobs.find((j) => j.kind === "evaluate" && j.status === "succeeded");
+  if (latest && latest.id !== state.latestJob) {
+    state.latestJob = latest.id;
+    await showResults(latest.id);
+  }
+}
+
+// Markdown of Table I (pipe tables and text) as HTML.
+function renderMarkdown(markdown) {
+  const out = document.createElement("div");
+  let table = null;
+  for (const line of markdown.split("\n")) {
+    if (line.startsWith("|")) {
+      const cells = line.split("|").slice(1, -1).map((c) => c.trim());
+      if (cells.every((c) => /^:?-+:?$/.test(c))) continue;
+      if (!table) { table = document.createElement("table"); out.appendChild(table); }
+      const tr = document.createElement("tr");
+      for (const c of cells) {
+        const td = document.createElement(table.rows.length === 0 ? "th" : "td");
+        td.textContent = c.replaceAll("**", "");
+        tr.appendChild(td);
+      }
+      table.appendChild(tr);
+    } else {
+      table = null;
+      if (line.trim()) {
+        const p = document.createElement("p");
+        p.textContent = line.replaceAll("**", "");
+        out.appendChild(p);
+      }
+    }
+  }
+  return out;
+}
+
+async function showResults(jobId) {
+  const r = await json(`/v1/jobs/${jobId}/results`);
+  const body = $("table1-body");
+  body.classList.remove("muted");
+  body.replaceChildren(renderMarkdown(r.summary.markdown));
+  body.dataset.run = String(r.run_id);
+  const select = $("event");
+  select.replaceChildren();
+  for (const id of [...new Set(r.rows.map((row) => row.event_id))]) {
+    const option = document.createElement("option");
+    option.value = String(id);
+    option.textContent = `event ${id}`;
+    select.appendChild(option);
+  }
+  select.dataset.run = String(r.run_id);
+  await showEvent();
+}
+
+async function showEvent() {
+  const select = $("event");
+  if (!select.value) return;
+  await showPicture($("event-picture"), `/v1/pictures/event/${select.value}?run=${select.dataset.run}`);
+}
+
+const guard = (f) => (...args) => f(...args).catch((e) => showError(e.message));
+
+window.addEventListener("DOMContentLoaded", () => {
+  $("token").value = localStorage.getItem("cyclesafe-token") || "";
+  $("token").addEventListener("change", () => localStorage.setItem("cyclesafe-token", token()));
+  $("function").addEventListener("change", guard(loadFunction));
+  $("dy").addEventListener("change", guard(loadFunction));
+  $("slice").addEventListener("click", guard(explore));
+  $("submit").addEventListener("click", guard(submitEvaluation));
+  $("event").addEventListener("change", guard(showEvent));
+  guard(loadStatus)();
+  guard(loadFunction)();
+  guard(refreshJobs)();
+  setInterval(guard(refreshJobs), 1000);
+  setInterval(guard(loadStatus), 10000);
+});
