@@ -235,9 +235,10 @@ async fn the_dashboard_works_in_a_real_browser() {
     .unwrap();
     let function = client.execute("return document.getElementById('function').value;", vec![]).await.unwrap();
     let answer = post(port, "/v1/safety/value", &json!({"function": function, "state": clicked}).to_string());
-    // The same number up to the last bits of a double printed by JavaScript and read back.
+    // The same double: JavaScript prints the shortest text that reads back to it, and the
+    // server and this test read numbers exactly (serde_json's float_roundtrip).
     let (shown, api) = (shown.as_str().unwrap().parse::<f64>().unwrap(), answer["value"].as_f64().unwrap());
-    assert!((shown - api).abs() <= 1e-12 * api.abs().max(1.0), "page {shown}, API {api} for {clicked}");
+    assert_eq!(shown, api, "page and API for {clicked}");
     let unsafe_text = client.find(Locator::Id("point-unsafe")).await.unwrap().text().await.unwrap();
     assert_eq!(unsafe_text.starts_with("yes"), answer["unsafe"].as_bool().unwrap(), "{unsafe_text}");
     // The point lies where the click was: right of the centre and above it.

@@ -1036,7 +1036,7 @@ async fn value_functions_are_served_as_npy_with_their_grid() {
     let sha = format!("{:x}", sha2::Sha256::digest(&bytes));
     assert_eq!(etag, format!("\"{sha}\""), "the ETag is the bytes' sha256");
     assert_eq!(nominal["sha256"], sha.as_str(), "the index lists the same hash");
-    let artifact = fixture().root.join("artifacts/quick/value_nominal.npy");
+    let artifact = config().artifacts_dir().join("value_nominal.npy");
     assert_eq!(sha, format!("{:x}", sha2::Sha256::digest(std::fs::read(&artifact).unwrap())), "the artifact's bytes");
     assert!(grid.starts_with("dx=") && grid.contains("; dv=") && grid.contains("; dy="), "{grid}");
     // numpy reads it as the artifact, on the grid the headers give.

@@ -200,9 +200,14 @@ pub struct TrajectoryRequest {
     pub states: Vec<RelativeState>,
     /// The filter's margin: it steps in when the next state's `V` is at most this [m]
     /// (default `navigation.filter.epsilon`).
-    #[serde(default)]
-    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    #[serde(default, deserialize_with = "present_number")]
+    #[schema(value_type = f64, minimum = -1000.0, maximum = 1000.0)]
     pub epsilon: Option<f64>,
+}
+
+/// A number when the key is given (absent: `None`; `null` is refused like any other non-number).
+fn present_number<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+    f64::deserialize(d).map(Some)
 }
 
 /// What the check of a trajectory found.
