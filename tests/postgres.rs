@@ -102,6 +102,23 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
     let taken = jobs::claim_next(store, b).await.unwrap().unwrap();
     assert_eq!((taken.id.as_str(), taken.replica.as_deref(), taken.attempts), (any.as_str(), Some("b"), 2));
     assert_eq!(jobs::renew(store, &any, short, None).await.unwrap(), Standing::Lost, "the first holder lost it");
+    // A job whose replicas keep dying is failed after MAX_ATTEMPTS claims, not handed on.
+    let doomed = jobs::create(store, &JobSpec::ImportSpmd { dir: "/crashes".into() }, None).await.unwrap();
+    for attempt in 1..=jobs::MAX_ATTEMPTS {
+        let job = jobs::claim_next(store, short).await.unwrap().unwrap();
+        assert_eq!((job.id.as_str(), job.attempts), (doomed.as_str(), attempt));
+        tokio::time::sleep(Duration::from_millis(400)).await;
+    }
+    assert!(jobs::claim_next(store, b).await.unwrap().is_none(), "not claimed a fourth time");
+    let failed = jobs::get(store, &doomed).await.unwrap().unwrap();
+    assert_eq!(failed.state, JobState::Failed);
+    assert!(failed.message.unwrap().contains("3 times"));
+    // Canceling a job whose replica stopped (its lease expired) ends it at once.
+    let orphan = jobs::create(store, &JobSpec::ImportSpmd { dir: "/orphan".into() }, None).await.unwrap();
+    assert_eq!(jobs::claim_next(store, short).await.unwrap().unwrap().id, orphan);
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let after = jobs::request_cancel(store, &orphan).await.unwrap().unwrap();
+    assert_eq!(after.state, JobState::Canceled, "{after:?}");
     seen.push(format!("by state {:?}", jobs::count_by_state(store).await.unwrap()));
     seen
 }

@@ -118,12 +118,17 @@ impl Lease {
         self.standing()
     }
 
-    /// Records progress and renews the lease; where the job stands.
+    /// Records progress and renews the lease; where the job stands. A store that does not
+    /// answer this once is no reason to fail the job: the background renewal tries again,
+    /// and the standing known so far holds.
     async fn progress(&self, progress: f64, message: &str) -> Result<Standing, String> {
-        let standing = jobs::renew(&self.state.store, &self.id, self.state.claimant(), Some((progress, message)))
-            .await
-            .map_err(|e| e.to_string())?;
-        Ok(self.note(standing))
+        match jobs::renew(&self.state.store, &self.id, self.state.claimant(), Some((progress, message))).await {
+            Ok(standing) => Ok(self.note(standing)),
+            Err(e) => {
+                tracing::warn!(job = %self.id, "cannot record the job's progress: {e}");
+                Ok(self.standing())
+            }
+        }
     }
 
     /// Renews the lease every third of it until dropped.
@@ -154,16 +159,19 @@ async fn run_one(state: &Shared, job: Job) {
         JobSpec::ImportSpmd { dir } => import(state, &lease, Path::new(dir)).await,
         JobSpec::Evaluate { scored_by } => evaluate(state, &lease, *scored_by).await,
     };
+    // Recorded in the run's own transaction while the lease was held: done, whatever a
+    // renewal after the commit says.
+    if let Ok(JobEnd::Recorded(message)) = &outcome {
+        tracing::info!(job = %job.id, status = "succeeded", "job finished: {message}");
+        state.metrics.jobs_finished.with_label_values(&[kind, JobState::Succeeded.as_str()]).inc();
+        return;
+    }
     if lease.standing() == Standing::Lost {
         tracing::warn!(job = %job.id, "job given up: its lease expired and another replica took it over");
         return;
     }
     let (end, message, result) = match outcome {
-        Ok(JobEnd::Recorded(message)) => {
-            tracing::info!(job = %job.id, status = "succeeded", "job finished: {message}");
-            state.metrics.jobs_finished.with_label_values(&[kind, JobState::Succeeded.as_str()]).inc();
-            return;
-        }
+        Ok(JobEnd::Recorded(_)) => unreachable!("handled above"),
         Ok(JobEnd::Done(message, result)) => (JobState::Succeeded, message, Some(result)),
         Ok(JobEnd::Canceled(message)) => (JobState::Canceled, message, None),
         Err(message) => (JobState::Failed, message, None),

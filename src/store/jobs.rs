@@ -269,6 +269,9 @@ pub async fn list(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<Jo
     Ok((total, rows.into_iter().map(Job::try_from).collect::<Result<_, _>>()?))
 }
 
+/// Claims of one job after which a job whose replica stopped again is failed.
+pub const MAX_ATTEMPTS: i64 = 3;
+
 /// Who claims, with what, for how long.
 #[derive(Clone, Copy, Debug)]
 pub struct Claimant<'a> {
@@ -289,6 +292,15 @@ pub struct Claimant<'a> {
 pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, StoreError> {
     let b = store.backend();
     let (now, until) = (b.now(), b.now_plus(by.lease_s));
+    // A job whose replicas keep dying while they run it (say it exhausts memory) is not
+    // handed to the next one forever.
+    sqlx::query(&format!(
+        "UPDATE jobs SET status = 'failed', lease_until = NULL, finished_at = {now}, updated_at = {now}, \
+         message = 'given up: its replica stopped while running it ' || attempts || ' times' \
+         WHERE status = 'processing' AND lease_until < {now} AND attempts >= {MAX_ATTEMPTS}"
+    ))
+    .execute(store.pool())
+    .await?;
     loop {
         // Replicas of a shared store take only the jobs of their artifact set; the one
         // process of an SQLite store takes every job (whatever set it was submitted under,
@@ -409,6 +421,15 @@ pub async fn request_cancel(store: &Store, id: &str) -> Result<Option<Job>, Stor
     .bind(id)
     .execute(store.pool())
     .await?;
+    // A job whose lease expired runs nowhere (its replica died, and none of its artifact set
+    // may be left to take it over): canceled at once too.
+    sqlx::query(&format!(
+        "UPDATE jobs SET status = 'canceled', message = 'canceled; its replica had stopped', finished_at = {now}, \
+         lease_until = NULL WHERE id = $1 AND status = 'processing' AND lease_until < {now}"
+    ))
+    .bind(id)
+    .execute(store.pool())
+    .await?;
     sqlx::query("UPDATE jobs SET cancel_requested = 1 WHERE id = $1 AND status = 'processing'")
         .bind(id)
         .execute(store.pool())
@@ -420,6 +441,14 @@ pub async fn request_cancel(store: &Store, id: &str) -> Result<Option<Job>, Stor
 /// store that one process uses (SQLite): on a shared store the other replicas' jobs are
 /// running, and a dead replica's jobs come back when their leases expire.
 pub async fn requeue_interrupted(store: &Store) -> Result<u64, StoreError> {
+    let now = store.backend().now();
+    // One whose cancellation was asked for ends canceled instead of running again.
+    sqlx::query(&format!(
+        "UPDATE jobs SET status = 'canceled', lease_until = NULL, finished_at = {now}, \
+         message = 'canceled; interrupted by a restart' WHERE status = 'processing' AND cancel_requested = 1"
+    ))
+    .execute(store.pool())
+    .await?;
     let done = sqlx::query(
         "UPDATE jobs SET status = 'enqueued', progress = 0, lease_until = NULL, \
          message = 'interrupted by a restart; queued again' WHERE status = 'processing'",
