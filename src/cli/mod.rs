@@ -151,7 +151,11 @@ pub fn run(cli: Cli) -> Result<()> {
             let token = std::env::var("CYCLESAFE_TOKEN").ok().filter(|t| !t.is_empty());
             crate::service::check_exposure(&bind, token.is_some(), allow_unauthenticated)?;
             let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-            runtime.block_on(crate::service::serve(config, &bind))
+            let served = runtime.block_on(crate::service::serve(config, &bind));
+            // A job still running on the blocking pool is not waited for: it left its job
+            // `processing`, to be queued again (SQLite) or taken over once its lease expires.
+            runtime.shutdown_timeout(std::time::Duration::from_secs(1));
+            served
         }
         Command::Openapi => {
             println!("{}", crate::service::openapi_json());
