@@ -27,8 +27,8 @@ if ! command -v wrk >/dev/null; then
     exit 1
   fi
 fi
-# The access log (one info line per request) costs about a seventh of the throughput at
-# 70 000 requests/s; measure the service itself unless RUST_LOG says otherwise.
+# The access log (one info line per request) costs throughput at these rates; measure the
+# service itself unless RUST_LOG says otherwise (RUST_LOG=info includes the access log).
 export RUST_LOG=${RUST_LOG:-info,cyclesafe::access=off}
 bin=${CYCLESAFE_BIN:-target/release/cyclesafe}
 if [ -z "${CYCLESAFE_BIN:-}" ]; then cargo build --release --locked; fi

@@ -56,6 +56,25 @@ fn read_rows<T: DeserializeOwned>(path: &Path, mut each: impl FnMut(&[(u64, T)])
     Ok(())
 }
 
+/// [`read_rows`] of `path`, writing `header` and then, chunk by chunk, the records `each`
+/// makes of the rows, as CSV to standard output.
+fn transform<T: DeserializeOwned>(
+    path: &Path,
+    header: &[&str],
+    mut each: impl FnMut(&[(u64, T)]) -> Result<Vec<Vec<String>>>,
+) -> Result<()> {
+    let mut out = csv::Writer::from_writer(std::io::stdout().lock());
+    out.write_record(header)?;
+    read_rows(path, |rows| {
+        for record in each(rows)? {
+            out.write_record(&record)?;
+        }
+        // What is written is out as each chunk is done.
+        Ok(out.flush()?)
+    })?;
+    Ok(out.flush()?)
+}
+
 fn finite(line: u64, values: &[(&str, f64)]) -> Result<()> {
     match values.iter().find(|(_, v)| !v.is_finite()) {
         Some((name, v)) => bail!("line {line}: {name} = {v} is not a finite number"),
@@ -76,46 +95,47 @@ struct StateRow {
 pub fn values(config: &Config, name: ValueFunctionName, path: &Path) -> Result<()> {
     let vf = LoadedValue::load(config, name)?.value;
     let vehicle = config.dynamics.vehicle;
-    let mut out = csv::Writer::from_writer(std::io::stdout().lock());
-    out.write_record([
-        "dx",
-        "dv",
-        "dy",
-        "value",
-        "unsafe",
-        "inside",
-        "rule",
-        "grad_dx",
-        "grad_dv",
-        "grad_dy",
-        "accel",
-        "lateral_velocity",
-    ])?;
-    read_rows(path, |rows: &[(u64, StateRow)]| {
-        for (line, r) in rows {
-            finite(*line, &[("dx", r.dx), ("dv", r.dv), ("dy", r.dy)])?;
-            let q = vf.query([r.dx, r.dv, r.dy], &vehicle).ok_or_else(|| anyhow!("line {line}: not a finite state"))?;
-            let rule = serde_json::to_value(q.rule)?.as_str().unwrap_or_default().to_owned();
-            out.write_record([
-                r.dx.to_string(),
-                r.dv.to_string(),
-                r.dy.to_string(),
-                q.value.to_string(),
-                q.unsafe_.to_string(),
-                q.inside().to_string(),
-                rule,
-                q.gradient[0].to_string(),
-                q.gradient[1].to_string(),
-                q.gradient[2].to_string(),
-                q.optimal_control[0].to_string(),
-                q.optimal_control[1].to_string(),
-            ])?;
-        }
-        out.flush()?;
-        Ok(())
-    })?;
-    out.flush()?;
-    Ok(())
+    transform(
+        path,
+        &[
+            "dx",
+            "dv",
+            "dy",
+            "value",
+            "unsafe",
+            "inside",
+            "rule",
+            "grad_dx",
+            "grad_dv",
+            "grad_dy",
+            "accel",
+            "lateral_velocity",
+        ],
+        |rows: &[(u64, StateRow)]| {
+            let mut out = Vec::new();
+            for (line, r) in rows {
+                finite(*line, &[("dx", r.dx), ("dv", r.dv), ("dy", r.dy)])?;
+                let q =
+                    vf.query([r.dx, r.dv, r.dy], &vehicle).ok_or_else(|| anyhow!("line {line}: not a finite state"))?;
+                let rule = serde_json::to_value(q.rule)?.as_str().unwrap_or_default().to_owned();
+                out.push(vec![
+                    r.dx.to_string(),
+                    r.dv.to_string(),
+                    r.dy.to_string(),
+                    q.value.to_string(),
+                    q.unsafe_.to_string(),
+                    q.inside().to_string(),
+                    rule,
+                    q.gradient[0].to_string(),
+                    q.gradient[1].to_string(),
+                    q.gradient[2].to_string(),
+                    q.optimal_control[0].to_string(),
+                    q.optimal_control[1].to_string(),
+                ]);
+            }
+            Ok(out)
+        },
+    )
 }
 
 /// Options of `cyclesafe classify`.
@@ -139,9 +159,8 @@ struct SampleRow {
 pub fn classify(config: &Config, args: &ClassifyArgs) -> Result<()> {
     let (model, _) = crate::artifact::load_comfort_model(config.artifacts_dir(), config)
         .context("classifying needs the comfort model (comfort.map = \"learned\"; run `cyclesafe precompute`)")?;
-    let mut out = csv::Writer::from_writer(std::io::stdout().lock());
-    out.write_record(["dx", "dv", "dy", "da", "error", "label"])?;
-    read_rows(&args.csv, |rows: &[(u64, SampleRow)]| {
+    transform(&args.csv, &["dx", "dv", "dy", "da", "error", "label"], |rows: &[(u64, SampleRow)]| {
+        let mut out = Vec::new();
         for (line, r) in rows {
             finite(*line, &[("dx", r.dx), ("dv", r.dv), ("dy", r.dy), ("da", r.da)])?;
         }
@@ -149,20 +168,17 @@ pub fn classify(config: &Config, args: &ClassifyArgs) -> Result<()> {
         let classified = model.classify(&samples).context("the comfort model")?;
         for ((_, r), c) in rows.iter().zip(classified) {
             let label = serde_json::to_value(c.label)?.as_str().unwrap_or_default().to_owned();
-            out.write_record([
+            out.push(vec![
                 r.dx.to_string(),
                 r.dv.to_string(),
                 r.dy.to_string(),
                 r.da.to_string(),
                 c.error.to_string(),
                 label,
-            ])?;
+            ]);
         }
-        out.flush()?;
-        Ok(())
-    })?;
-    out.flush()?;
-    Ok(())
+        Ok(out)
+    })
 }
 
 /// Options of `cyclesafe recommend`.
@@ -210,61 +226,61 @@ pub fn recommend(config: &Config, args: &RecommendArgs) -> Result<()> {
         (true, None) => bail!("no value function is loaded for the filter"),
         (false, _) => None,
     };
-    let mut out = csv::Writer::from_writer(std::io::stdout().lock());
-    out.write_record([
-        "dx",
-        "dv",
-        "dy",
-        "speed",
-        "action",
-        "accel",
-        "yaw",
-        "lateral_velocity",
-        "policy_action",
-        "filtered",
-        "predicted_value",
-        "seed",
-    ])?;
-    read_rows(&args.csv, |rows: &[(u64, RawObservation)]| {
-        for (line, o) in rows {
-            finite(
-                *line,
-                &[
-                    ("dx", o.dx),
-                    ("dv", o.dv),
-                    ("dy", o.dy),
-                    ("speed", o.speed),
-                    ("lane_left", o.lane_left),
-                    ("lane_right", o.lane_right),
-                    ("goal_distance", o.goal_distance),
-                    ("yaw", o.yaw),
-                ],
-            )?;
-        }
-        let observations: Vec<RawObservation> = rows.iter().map(|(_, o)| *o).collect();
-        let x: Vec<[f32; OBSERVATION]> = observations.iter().map(RawObservation::normalised).collect();
-        let x = ndarray::ArrayView2::from_shape((x.len(), OBSERVATION), x.as_flattened())?;
-        let q = policy.q.q_values(x).context("the policy")?;
-        let q: Vec<Vec<f32>> = q.rows().into_iter().map(|r| r.to_vec()).collect();
-        for (o, d) in observations.iter().zip(decide(&nav, filter.as_ref(), &observations, &q)) {
-            out.write_record([
-                o.dx.to_string(),
-                o.dv.to_string(),
-                o.dy.to_string(),
-                o.speed.to_string(),
-                d.action.index.to_string(),
-                d.action.accel.to_string(),
-                d.action.yaw.to_string(),
-                d.lateral_velocity.to_string(),
-                d.policy_action.index.to_string(),
-                d.filtered.to_string(),
-                d.predicted_value.map(|v| v.to_string()).unwrap_or_default(),
-                policy.meta.seed.to_string(),
-            ])?;
-        }
-        out.flush()?;
-        Ok(())
-    })?;
-    out.flush()?;
-    Ok(())
+    transform(
+        &args.csv,
+        &[
+            "dx",
+            "dv",
+            "dy",
+            "speed",
+            "action",
+            "accel",
+            "yaw",
+            "lateral_velocity",
+            "policy_action",
+            "filtered",
+            "predicted_value",
+            "seed",
+        ],
+        |rows: &[(u64, RawObservation)]| {
+            let mut out = Vec::new();
+            for (line, o) in rows {
+                finite(
+                    *line,
+                    &[
+                        ("dx", o.dx),
+                        ("dv", o.dv),
+                        ("dy", o.dy),
+                        ("speed", o.speed),
+                        ("lane_left", o.lane_left),
+                        ("lane_right", o.lane_right),
+                        ("goal_distance", o.goal_distance),
+                        ("yaw", o.yaw),
+                    ],
+                )?;
+            }
+            let observations: Vec<RawObservation> = rows.iter().map(|(_, o)| *o).collect();
+            let x: Vec<[f32; OBSERVATION]> = observations.iter().map(RawObservation::normalised).collect();
+            let x = ndarray::ArrayView2::from_shape((x.len(), OBSERVATION), x.as_flattened())?;
+            let q = policy.q.q_values(x).context("the policy")?;
+            let q: Vec<Vec<f32>> = q.rows().into_iter().map(|r| r.to_vec()).collect();
+            for (o, d) in observations.iter().zip(decide(&nav, filter.as_ref(), &observations, &q)) {
+                out.push(vec![
+                    o.dx.to_string(),
+                    o.dv.to_string(),
+                    o.dy.to_string(),
+                    o.speed.to_string(),
+                    d.action.index.to_string(),
+                    d.action.accel.to_string(),
+                    d.action.yaw.to_string(),
+                    d.lateral_velocity.to_string(),
+                    d.policy_action.index.to_string(),
+                    d.filtered.to_string(),
+                    d.predicted_value.map(|v| v.to_string()).unwrap_or_default(),
+                    policy.meta.seed.to_string(),
+                ]);
+            }
+            Ok(out)
+        },
+    )
 }
