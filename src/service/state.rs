@@ -112,6 +112,22 @@ impl CpuGate {
         Ok(CpuPermit { _running: running, _admitted: Some(admitted) })
     }
 
+    /// Runs `work` on the blocking pool once it has a turn (429 when the queue is full);
+    /// `what` names it in the error if it panics.
+    pub async fn run<T: Send + 'static>(
+        &self,
+        what: &'static str,
+        work: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T, ApiError> {
+        let permit = self.enter().await?;
+        tokio::task::spawn_blocking(move || {
+            let _permit = permit;
+            work()
+        })
+        .await
+        .map_err(|e| ApiError::internal(what, e))
+    }
+
     /// Waits for a turn however long the queue (background jobs, which nobody waits on).
     pub async fn wait(&self) -> Result<CpuPermit, tokio::sync::AcquireError> {
         Ok(CpuPermit { _running: self.running.clone().acquire_owned().await?, _admitted: None })

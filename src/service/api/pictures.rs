@@ -34,17 +34,16 @@ async fn render(
     what: &'static str,
     draw: impl FnOnce(&std::path::Path) -> anyhow::Result<()> + Send + 'static,
 ) -> Result<Response, ApiError> {
-    let permit = state.cpu.enter().await?;
-    let bytes = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<u8>> {
-        let _permit = permit;
-        let dir = tempfile::tempdir()?;
-        let path = dir.path().join(if format == PictureFormat::Png { "picture.png" } else { "picture.svg" });
-        draw(&path)?;
-        Ok(std::fs::read(&path)?)
-    })
-    .await
-    .map_err(|e| ApiError::internal(what, e))?
-    .map_err(|e| ApiError::internal(what, e))?;
+    let bytes = state
+        .cpu
+        .run(what, move || -> anyhow::Result<Vec<u8>> {
+            let dir = tempfile::tempdir()?;
+            let path = dir.path().join(if format == PictureFormat::Png { "picture.png" } else { "picture.svg" });
+            draw(&path)?;
+            Ok(std::fs::read(&path)?)
+        })
+        .await?
+        .map_err(|e| ApiError::internal(what, e))?;
     let content_type = if format == PictureFormat::Png { "image/png" } else { "image/svg+xml" };
     Ok(([(header::CONTENT_TYPE, content_type)], bytes).into_response())
 }

@@ -173,14 +173,9 @@ pub async fn values(
     WithRejection(Json(req), _): WithRejection<Json<BatchValueRequest>, ApiError>,
 ) -> Result<Json<BatchValueAnswer>, ApiError> {
     super::batch("states", req.states.len(), state.config.service.max_batch)?;
-    let permit = state.cpu.enter().await?;
     let shared = state.clone();
-    let results = tokio::task::spawn_blocking(move || {
-        let _permit = permit;
-        query(&shared, req.function, &req.states, false)
-    })
-    .await
-    .map_err(|e| ApiError::internal("batch value query", e))??;
+    let results =
+        state.cpu.run("batch value query", move || query(&shared, req.function, &req.states, false)).await??;
     Ok(Json(BatchValueAnswer { function: req.function, results }))
 }
 
@@ -262,17 +257,16 @@ pub async fn trajectory(
     }
     let states: Vec<[f64; 3]> =
         req.states.iter().enumerate().map(|(i, s)| s.check(&format!("states[{i}]"))).collect::<Result<_, _>>()?;
-    let permit = state.cpu.enter().await?;
     let shared = state.clone();
     let dt = req.dt;
-    let checked = tokio::task::spawn_blocking(move || {
-        let _permit = permit;
-        let loaded = shared.value(name).expect("checked above");
-        check_trajectory(&loaded.value, &shared.config.dynamics.vehicle, &states, dt, epsilon)
-    })
-    .await
-    .map_err(|e| ApiError::internal("trajectory check", e))?
-    .ok_or_else(|| ApiError::invalid("states", "must be finite"))?;
+    let checked = state
+        .cpu
+        .run("trajectory check", move || {
+            let loaded = shared.value(name).expect("checked above");
+            check_trajectory(&loaded.value, &shared.config.dynamics.vehicle, &states, dt, epsilon)
+        })
+        .await?
+        .ok_or_else(|| ApiError::invalid("states", "must be finite"))?;
     Ok(Json(TrajectoryAnswer {
         function: req.function,
         off_grid: checked.queries.iter().filter(|q| !q.inside()).count(),
