@@ -1,9 +1,22 @@
 # Multi-stage build: compile with the project's own set-up (which installs ONNX Runtime from
 # the official PyPI wheel), then a slim non-root runtime with the artifacts built in.
-FROM rust:1.95-bookworm AS build
-RUN apt-get update \
- && apt-get install -y --no-install-recommends python3-venv \
- && rm -rf /var/lib/apt/lists/*
+#
+# The base images are build arguments. The defaults are the public images; where those cannot
+# be pulled, `scripts/docker-smoke.sh` makes local equivalents from Debian's packages and the
+# Rust toolchain at hand and passes them here:
+#   docker build --build-arg BUILD_IMAGE=... --build-arg RUNTIME_IMAGE=... .
+# BUILD_IMAGE needs Debian 12 with Rust 1.92 or newer (cargo on PATH), a C compiler and
+# python3-venv; RUNTIME_IMAGE needs Debian 12 with apt.
+ARG BUILD_IMAGE=rust:1.95-bookworm
+ARG RUNTIME_IMAGE=debian:bookworm-slim
+
+FROM ${BUILD_IMAGE} AS build
+# The public rust image lacks python3-venv; a base that has it skips apt entirely.
+RUN if ! python3 -c 'import ensurepip' 2>/dev/null; then \
+      apt-get update \
+      && apt-get install -y --no-install-recommends python3-venv \
+      && rm -rf /var/lib/apt/lists/*; \
+    fi
 WORKDIR /src
 COPY . .
 RUN bash scripts/setup.sh \
@@ -12,22 +25,28 @@ RUN bash scripts/setup.sh \
  && cp target/release/cyclesafe /out/ \
  && cp -L .cache/onnxruntime/libonnxruntime.so /out/libonnxruntime.so
 
-FROM debian:bookworm-slim
+FROM ${RUNTIME_IMAGE}
 RUN apt-get update \
  && apt-get install -y --no-install-recommends libstdc++6 ca-certificates curl \
  && rm -rf /var/lib/apt/lists/* \
  && useradd --system --create-home --home-dir /var/lib/cyclesafe cyclesafe
 COPY --from=build /out/cyclesafe /usr/local/bin/cyclesafe
 COPY --from=build /out/libonnxruntime.so /opt/onnxruntime/lib/libonnxruntime.so
-ENV ORT_DYLIB_PATH=/opt/onnxruntime/lib/libonnxruntime.so
+ENV ORT_DYLIB_PATH=/opt/onnxruntime/lib/libonnxruntime.so \
+    CYCLESAFE_STORE_URL=sqlite:///var/lib/cyclesafe/data/cyclesafe.sqlite
 USER cyclesafe
 WORKDIR /var/lib/cyclesafe
-# Events and artifacts built into the image (synthetic data); mount volumes on
-# /var/lib/cyclesafe/data and /var/lib/cyclesafe/artifacts to replace them.
-RUN cyclesafe data ensure && cyclesafe precompute
+# The synthetic events and the artifacts are built into the image. The store (events, jobs,
+# evaluation runs) lives on the volume below: a new named volume starts as a copy of the
+# image's store, and what is written to it outlives the container. Mount a volume on
+# /var/lib/cyclesafe/artifacts to serve other artifacts.
+RUN mkdir -p data && cyclesafe data ensure && cyclesafe precompute
+VOLUME ["/var/lib/cyclesafe/data"]
 # A non-loopback bind needs a token: `docker run -e CYCLESAFE_TOKEN=... IMAGE` (without one
 # `serve` refuses to start and says so; CYCLESAFE_ALLOW_UNAUTHENTICATED=true serves it open).
 ENV CYCLESAFE_BIND=0.0.0.0:8080
 EXPOSE 8080
-HEALTHCHECK --interval=30s --timeout=3s CMD curl -fsS http://127.0.0.1:8080/healthz || exit 1
+# The check follows CYCLESAFE_BIND's port, so a container started on another port stays healthy.
+HEALTHCHECK --interval=30s --timeout=3s --start-period=10s \
+  CMD curl -fsS "http://127.0.0.1:${CYCLESAFE_BIND##*:}/healthz" || exit 1
 CMD ["cyclesafe", "serve"]

@@ -6,6 +6,7 @@
 # median ratio. Not part of CI: the baseline's cold build takes several minutes.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+source scripts/lib/toolchain.sh
 baseline=${BASELINE:-5d45274}
 rounds=${ROUNDS:-3}
 steps=${STEPS:-20000}

@@ -3,6 +3,7 @@
 # cyclesafe's nominal value function against it. Installs into .cache/hj-venv from PyPI.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+source scripts/lib/toolchain.sh
 venv=.cache/hj-venv
 if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import hj_reachability" 2>/dev/null; then
   python3 -m venv "$venv"

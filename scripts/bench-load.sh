@@ -15,6 +15,7 @@
 # bounded in time. Installs wrk with apt-get when it is missing and this runs as root.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+source scripts/lib/toolchain.sh
 source scripts/lib/serve.sh
 seconds=${SECONDS_PER_RUN:-5}
 connections=${CONNECTIONS:-1 32 256}

@@ -13,6 +13,7 @@
 # splits and the same artifacts serve both stores), and stops everything at the end.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+source scripts/lib/toolchain.sh
 source scripts/lib/serve.sh
 source scripts/lib/postgres.sh
 jobs_n=${JOBS:-20}

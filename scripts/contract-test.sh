@@ -8,6 +8,7 @@
 # The Python tools are pinned in scripts/requirements-test.txt (installed by scripts/test.sh).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+source scripts/lib/toolchain.sh
 source scripts/lib/serve.sh
 root=$PWD
 py=.cache/venv/bin

@@ -7,6 +7,7 @@
 # Arguments go to every cyclesafe call, e.g. `scripts/run.sh --profile quick`.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+source scripts/lib/toolchain.sh
 bash scripts/setup.sh
 cargo build --release --locked
 bin=target/release/cyclesafe

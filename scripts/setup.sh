@@ -14,6 +14,8 @@
 # Nothing is downloaded from anywhere but PyPI; a second run does nothing.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+source scripts/lib/toolchain.sh
 
 install=false
 for arg in "$@"; do
@@ -26,14 +28,17 @@ done
 # Debian packages: what is missing, by package.
 debian=()
 command -v cc >/dev/null || debian+=(build-essential)
-command -v python3 >/dev/null || debian+=(python3)
-if command -v python3 >/dev/null && ! python3 -c 'import ensurepip, venv' 2>/dev/null; then
+if ! command -v python3 >/dev/null; then
+  debian+=(python3 python3-venv)
+elif ! python3 -c 'import ensurepip, venv' 2>/dev/null; then
   debian+=(python3-venv)
 fi
 if [ ${#debian[@]} -gt 0 ]; then
   if $install && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "setup: installing ${debian[*]} (apt-get install -y ${debian[*]})" >&2
-    apt-get install -y "${debian[@]}" >/dev/null
+    # A fresh machine (or image) may have no package lists yet.
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${debian[@]}" >/dev/null ||
+      { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${debian[@]}" >/dev/null; }
   else
     echo "setup: missing Debian packages: sudo apt-get install -y ${debian[*]}" >&2
     echo "       (or, as root: bash scripts/setup.sh --install-prerequisites)" >&2
@@ -43,12 +48,12 @@ fi
 # Rust: the locked ort release needs rustc 1.92 or newer (Cargo.toml's rust-version).
 min_rust=1.92
 if ! command -v cargo >/dev/null || ! command -v rustc >/dev/null; then
-  echo "setup: no Rust toolchain: install rustup (https://rustup.rs), then: rustup toolchain install stable --component rustfmt clippy" >&2
+  echo "setup: no Rust toolchain: install rustup (https://rustup.rs), then: rustup toolchain install 1.95.0 --component rustfmt clippy (the release rust-toolchain.toml pins)" >&2
   exit 1
 fi
 have_rust="$(rustc --version | awk '{print $2}')"
 if [ "$(printf '%s\n%s\n' "$min_rust" "$have_rust" | sort -V | head -n1)" != "$min_rust" ]; then
-  echo "setup: rustc $have_rust is older than $min_rust (Debian's rustc is): rustup toolchain install stable && rustup default stable" >&2
+  echo "setup: rustc $have_rust is older than $min_rust (Debian's rustc is): install rustup (https://rustup.rs), then: rustup toolchain install 1.95.0 --component rustfmt clippy" >&2
   exit 1
 fi
 for component in rustfmt clippy; do

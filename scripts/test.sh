@@ -2,6 +2,7 @@
 # The whole test suite, from a fresh clone: set-up, formatting, lints, tests.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+source scripts/lib/toolchain.sh
 bash scripts/setup.sh
 # The test suite's Python tools (the OpenAPI validator, schemathesis, the client generator).
 req=scripts/requirements-test.txt
@@ -12,14 +13,19 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   .cache/venv/bin/pip install --quiet --disable-pip-version-check -r "$req"
   echo "$want" > "$stamp"
 fi
-# The browser test (tests/browser.rs) drives Debian's chromium through chromedriver.
-if ! command -v chromedriver >/dev/null || ! command -v chromium >/dev/null; then
+# The browser test (tests/browser.rs) drives Debian's chromium through chromedriver, and
+# stops what is left of the browser with pkill (procps, missing from minimal images).
+packages=()
+command -v chromium >/dev/null || packages+=(chromium)
+command -v chromedriver >/dev/null || packages+=(chromium-driver)
+command -v pkill >/dev/null || packages+=(procps)
+if [ ${#packages[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-    echo "test: installing chromium and chromium-driver (apt-get install -y chromium chromium-driver)" >&2
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver >/dev/null ||
-      { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver >/dev/null; }
+    echo "test: installing ${packages[*]} (apt-get install -y ${packages[*]})" >&2
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${packages[@]}" >/dev/null ||
+      { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${packages[@]}" >/dev/null; }
   else
-    echo "test: chromium is missing: sudo apt-get install -y chromium chromium-driver" >&2
+    echo "test: missing Debian packages: sudo apt-get install -y ${packages[*]}" >&2
     exit 1
   fi
 fi

@@ -209,8 +209,7 @@ impl Replica {
 
     fn kill_9(&mut self) {
         let mut child = self.child.take().unwrap();
-        let status = Command::new("kill").args(["-9", &child.id().to_string()]).status().unwrap();
-        assert!(status.success());
+        child.kill().expect("SIGKILL the replica");
         let _ = child.wait();
     }
 }
@@ -361,7 +360,7 @@ async fn an_import_into_postgres_is_all_or_nothing_under_kill_9() {
             .unwrap();
         std::thread::sleep(Duration::from_millis(delay_ms));
         let finished = child.try_wait().unwrap().is_some();
-        Command::new("kill").args(["-9", &child.id().to_string()]).status().unwrap();
+        let _ = child.kill(); // it may have finished already
         let _ = child.wait();
         let datasets = consistent(&format!("killed after {delay_ms} ms")).await;
         if datasets == 0 {

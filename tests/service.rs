@@ -302,8 +302,9 @@ fn spawn_server_logging(overrides: &[String], cwd: &Path, global: &[&str], log: 
 /// SIGTERM: graceful shutdown, exit code 0.
 fn stop(mut server: Server) {
     let mut child = server.0.take().expect("running");
-    let status = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status().unwrap();
-    assert!(status.success());
+    let pid = libc::pid_t::try_from(child.id()).expect("a pid");
+    // SAFETY: kill(2) with a live child's pid and a valid signal has no memory effects.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0, "SIGTERM the server");
     let exit = child.wait().unwrap();
     assert!(exit.success(), "{exit:?}");
 }
