@@ -6,7 +6,8 @@
 # Rust toolchain at hand and passes them here:
 #   docker build --build-arg BUILD_IMAGE=... --build-arg RUNTIME_IMAGE=... .
 # BUILD_IMAGE needs Debian 12 with Rust 1.92 or newer (cargo on PATH), a C compiler and
-# python3-venv; RUNTIME_IMAGE needs Debian 12 with apt.
+# python3-venv; RUNTIME_IMAGE needs Debian 12 with apt. In an image with rustup (the public
+# rust image), rust-toolchain.toml applies: rustup fetches the pinned release on first use.
 ARG BUILD_IMAGE=rust:1.95-bookworm
 ARG RUNTIME_IMAGE=debian:bookworm-slim
 
@@ -19,10 +20,13 @@ RUN if ! python3 -c 'import ensurepip' 2>/dev/null; then \
     fi
 WORKDIR /src
 COPY . .
+# The release profile keeps line tables for profiling; the image drops them (117 MB to 31 MB).
+# Its symbols stay, so a backtrace still names the functions.
 RUN bash scripts/setup.sh \
  && cargo build --release --locked \
  && mkdir -p /out \
  && cp target/release/cyclesafe /out/ \
+ && strip --strip-debug /out/cyclesafe \
  && cp -L .cache/onnxruntime/libonnxruntime.so /out/libonnxruntime.so
 
 FROM ${RUNTIME_IMAGE}
@@ -32,13 +36,13 @@ RUN apt-get update \
  && useradd --system --create-home --home-dir /var/lib/cyclesafe cyclesafe
 COPY --from=build /out/cyclesafe /usr/local/bin/cyclesafe
 COPY --from=build /out/libonnxruntime.so /opt/onnxruntime/lib/libonnxruntime.so
-ENV ORT_DYLIB_PATH=/opt/onnxruntime/lib/libonnxruntime.so \
-    CYCLESAFE_STORE_URL=sqlite:///var/lib/cyclesafe/data/cyclesafe.sqlite
+ENV ORT_DYLIB_PATH=/opt/onnxruntime/lib/libonnxruntime.so
 USER cyclesafe
 WORKDIR /var/lib/cyclesafe
 # The synthetic events and the artifacts are built into the image. The store (events, jobs,
-# evaluation runs) lives on the volume below: a new named volume starts as a copy of the
-# image's store, and what is written to it outlives the container. Mount a volume on
+# evaluation runs) lives on the volume below, where the default store.url
+# (sqlite://data/cyclesafe.sqlite) puts it: a new named volume starts as a copy of the image's
+# store, and what is written to it outlives the container. Mount a volume on
 # /var/lib/cyclesafe/artifacts to serve other artifacts.
 RUN mkdir -p data && cyclesafe data ensure && cyclesafe precompute
 VOLUME ["/var/lib/cyclesafe/data"]
@@ -48,5 +52,5 @@ ENV CYCLESAFE_BIND=0.0.0.0:8080
 EXPOSE 8080
 # The check follows CYCLESAFE_BIND's port, so a container started on another port stays healthy.
 HEALTHCHECK --interval=30s --timeout=3s --start-period=10s \
-  CMD curl -fsS "http://127.0.0.1:${CYCLESAFE_BIND##*:}/healthz" || exit 1
+  CMD bind="${CYCLESAFE_BIND:-0.0.0.0:8080}"; curl -fsS "http://127.0.0.1:${bind##*:}/healthz" || exit 1
 CMD ["cyclesafe", "serve"]

@@ -19,7 +19,12 @@ services:
   # Imports the events into PostgreSQL once (the same synthetic events the image's artifacts
   # were trained on, hence the same splits), then exits.
   import:
-    build: ..
+    # The Dockerfile's base images are build arguments (scripts/docker-smoke.sh makes local ones).
+    build: &build
+      context: ..
+      args:
+        BUILD_IMAGE: "${BUILD_IMAGE:-rust:1.95-bookworm}"
+        RUNTIME_IMAGE: "${RUNTIME_IMAGE:-debian:bookworm-slim}"
     environment: &store
       CYCLESAFE_STORE_URL: postgres://cyclesafe:cyclesafe@postgres:5432/cyclesafe
     command: ["cyclesafe", "data", "ensure"]
@@ -27,7 +32,7 @@ services:
       postgres: { condition: service_healthy }
 
   replica-1: &replica
-    build: ..
+    build: *build
     environment:
       <<: *store
       CYCLESAFE_REPLICA: replica-1

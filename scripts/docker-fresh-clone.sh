@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The README's two commands on a fresh Debian 12 machine: a container from a bare Debian 12
-# minbase (debootstrap, as scripts/docker-smoke.sh makes it), given a clone of this repository
-# and nothing else installed. Not part of CI (two cold builds take half an hour).
+# The README's two commands on a fresh Debian 12 machine: a container from a Debian 12
+# minbase (debootstrap with ca-certificates and this machine's certificate authorities, as
+# scripts/docker-smoke.sh makes it), given a clone of this repository's HEAD and nothing else
+# installed. Not part of CI (two cold builds take half an hour).
 #
 #   sudo bash scripts/docker-fresh-clone.sh [--serve-only]
 #
@@ -34,14 +35,14 @@ die() { docker_die "$@"; }
 name=cyclesafe-fresh-clone
 docker_containers=("$name")
 docker_start
-docker_base_images
+docker_runtime_base
 
 home=$(mktemp -d /var/tmp/cyclesafe-fresh.XXXXXX)
 docker_paths+=("$home")
 git clone --quiet . "$home/cyclesafe"
 say "a clone of $(git rev-parse --short HEAD) in $home/cyclesafe"
 shared=$(cd .. && pwd)/shared
-mounts=(-v "$home:/work" -v "$(rustc --print sysroot):/opt/rust:ro")
+mounts=(-v "$home:/work" -v "$rust_sysroot:/opt/rust:ro")
 [[ -d $shared ]] && mounts+=(-v "$shared:/work/shared:ro")
 
 port=$(docker_free_port)
@@ -54,7 +55,9 @@ start=$EPOCHREALTIME
 
 say "waiting for bash scripts/run.sh to serve on $base (set-up, a cold build, the artifacts)"
 last=
+deadline=$((SECONDS + 5400))
 while [[ $(curl -s -o /dev/null -w '%{http_code}' "$base/readyz") != 200 ]]; do
+  ((SECONDS < deadline)) || die "bash scripts/run.sh did not serve within 90 minutes"
   if [[ $("$docker" inspect -f '{{.State.Running}}' "$name") != true ]]; then
     "$docker" logs --tail 40 "$name" >&2
     die "bash scripts/run.sh stopped before it served"
@@ -84,7 +87,7 @@ if ! $serve_only; then
   grep -E '^test result:' "$docker_run/test.log" | awk '{ p += $4; f += $6 } END { printf "docker-fresh-clone: cargo test: %d passed, %d failed\n", p, f }'
 fi
 
-echo "docker-fresh-clone: Debian 12 minbase, rustc $(rustc --version | awk '{print $2}'), $(nproc) CPUs"
+echo "docker-fresh-clone: Debian 12 minbase, rustc $rust_version, $(nproc) CPUs"
 echo "docker-fresh-clone: bash scripts/run.sh from a fresh clone to /readyz 200: $ready_s s"
 if $serve_only; then
   echo "docker-fresh-clone: bash scripts/test.sh: not run (--serve-only)"

@@ -5,14 +5,15 @@
 #   sudo bash scripts/docker-smoke.sh [--rebuild-base]
 #
 # 1. Starts a Docker daemon of its own (Debian's docker.io, installed when missing) with
-#    `--bridge=none --iptables=false`: no bridge network exists, and every build and
-#    container uses `--network host`.
+#    `--bridge=none --iptables=false`: no bridge network exists; the build and the
+#    containers use `--network host` (one check runs with no network at all).
 # 2. Makes local base images when they are missing (or with --rebuild-base): a Debian 12
 #    minbase from debootstrap with the mirror apt uses (runtime), and the same plus
 #    build-essential, python3-venv and this machine's Rust toolchain (build). Both trust the
 #    certificate authorities this machine adds in /usr/local/share/ca-certificates.
 # 3. Builds the image with those as BUILD_IMAGE and RUNTIME_IMAGE.
-# 4. Checks that a non-loopback bind without a token is refused. Starts the image on
+# 4. Checks that a non-loopback bind without a token is refused (in a container without a
+#    network, so that nothing could listen off loopback if it were not). Starts the image on
 #    127.0.0.1 with a token and a named volume for the store, waits for /readyz, asks a value
 #    query, a recommendation and an evaluation job, waits for Docker's health check, then
 #    starts a second container on the same volume and finds the job there.
@@ -43,7 +44,8 @@ volume=cyclesafe-smoke-store
 docker_containers=(cyclesafe-smoke-open cyclesafe-smoke cyclesafe-smoke-again)
 docker_volumes=("$volume")
 docker_start
-docker_base_images $rebuild
+docker_runtime_base $rebuild
+docker_build_base $rebuild
 
 say "building $image from $build_base and $runtime_base"
 build_start=$EPOCHREALTIME
@@ -54,8 +56,9 @@ DOCKER_BUILDKIT=0 "$docker" build --network host \
 build_s=$(docker_since "$build_start")
 size=$("$docker" image inspect -f '{{.Size}}' "$image")
 
-# A non-loopback bind without a token stops before it binds anything.
-if "$docker" run --name cyclesafe-smoke-open --network host "$image" >"$docker_run/open.log" 2>&1; then
+# A non-loopback bind without a token stops before it binds anything; without a network, in
+# case it ever did not.
+if timeout 60 "$docker" run --rm --name cyclesafe-smoke-open --network none "$image" >"$docker_run/open.log" 2>&1; then
   die "the image served 0.0.0.0 without a token"
 fi
 refusal=$(grep -o 'refusing to serve on [^ ]* (not loopback) without a token' "$docker_run/open.log" | head -1) ||
@@ -126,7 +129,7 @@ again=$(get "/v1/jobs/$job_id" | field status)
 say "a new container on the same volume finds job $job_id $again"
 "$docker" stop -t 10 cyclesafe-smoke-again >/dev/null
 
-echo "docker-smoke: rustc $(rustc --version | awk '{print $2}'), docker $("$docker" version -f '{{.Server.Version}}'), $(nproc) CPUs"
+echo "docker-smoke: rustc $rust_version, docker $("$docker" version -f '{{.Server.Version}}'), $(nproc) CPUs"
 echo "docker-smoke: image $image: $(awk -v b="$size" 'BEGIN { printf "%.0f", b / 1e6 }') MB; built in $build_s s"
 echo "docker-smoke: start-up to ready: $ready_s s from docker run to /readyz 200"
 echo "docker-smoke: value query, recommendation, evaluation job, health check, store on a volume, runs as $user: all passed"

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # One-time, idempotent set-up of everything the project needs besides the Rust toolchain.
 #
-# - First, every prerequisite is checked (Rust 1.92 or newer with rustfmt and clippy, a C
-#   compiler, python3 with venv); each missing one is named with the command that installs
+# - First, every prerequisite is checked (Rust 1.92 or newer, a C compiler, python3 with
+#   venv; scripts/test.sh also checks rustfmt and clippy); each missing one is named with the command that installs
 #   it. `bash scripts/setup.sh --install-prerequisites`, as root on Debian, installs the
 #   Debian packages itself (Rust comes from rustup, https://rustup.rs, not from Debian: its
 #   rustc is too old).
@@ -56,12 +56,6 @@ if [ "$(printf '%s\n%s\n' "$min_rust" "$have_rust" | sort -V | head -n1)" != "$m
   echo "setup: rustc $have_rust is older than $min_rust (Debian's rustc is): install rustup (https://rustup.rs), then: rustup toolchain install 1.95.0 --component rustfmt clippy" >&2
   exit 1
 fi
-for component in rustfmt clippy; do
-  if ! cargo "${component/rustfmt/fmt}" --version >/dev/null 2>&1; then
-    echo "setup: the Rust component $component is missing: rustup component add $component" >&2
-    exit 1
-  fi
-done
 cache="$root/.cache"
 venv="$cache/venv"
 stamp="$venv/.requirements.sha256"

@@ -4,6 +4,13 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 source scripts/lib/toolchain.sh
 bash scripts/setup.sh
+# The test command also needs rustfmt and clippy (a release build does not).
+for component in rustfmt clippy; do
+  if ! cargo "${component/rustfmt/fmt}" --version >/dev/null 2>&1; then
+    echo "test: the Rust component $component is missing: rustup component add $component" >&2
+    exit 1
+  fi
+done
 # The test suite's Python tools (the OpenAPI validator, schemathesis, the client generator).
 req=scripts/requirements-test.txt
 stamp=.cache/venv/.requirements-test.sha256

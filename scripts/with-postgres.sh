@@ -4,6 +4,7 @@
 #   bash scripts/with-postgres.sh cargo test --test postgres
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+source scripts/lib/toolchain.sh
 source scripts/lib/postgres.sh
 pg_throwaway_start
 trap pg_throwaway_stop EXIT

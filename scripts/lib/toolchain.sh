@@ -8,7 +8,7 @@
 if [ -z "${RUSTUP_TOOLCHAIN:-}" ] && command -v rustup >/dev/null && [ -f rust-toolchain.toml ]; then
   pinned="$(sed -n 's/^channel *= *"\([^"]*\)".*/\1/p' rust-toolchain.toml)"
   if [ -n "$pinned" ] && ! rustup toolchain list | grep -q "^$pinned-"; then
-    default_toolchain="$(rustup default 2>/dev/null | awk '{print $1}')"
+    default_toolchain="$(rustup default 2>/dev/null | awk '{print $1}' || true)" # none configured: ""
     if [ -n "$default_toolchain" ] &&
       [ "$(RUSTUP_TOOLCHAIN="$default_toolchain" rustc --version 2>/dev/null | awk '{print $2}')" = "$pinned" ]; then
       export RUSTUP_TOOLCHAIN="$default_toolchain"
