@@ -330,6 +330,17 @@ fn real_server_on_port_0_answers_and_shuts_down_on_sigterm() {
 }
 
 #[test]
+fn sigterm_the_moment_the_server_says_listening_still_shuts_down_gracefully() {
+    // An orchestrator may stop a replica as soon as it is up; the signal handlers must be in
+    // place by then, or SIGTERM's default action kills the process (exit by signal, not 0).
+    let root = &fixture().root;
+    for _ in 0..5 {
+        let (child, _port) = spawn_server(&overrides(root), root);
+        stop(child);
+    }
+}
+
+#[test]
 fn an_interrupted_evaluation_job_runs_after_a_real_restart_and_its_result_survives_the_next() {
     // A store of its own, with the quick profile's events.
     let dir = tempfile::tempdir().unwrap();

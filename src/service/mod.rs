@@ -149,13 +149,14 @@ pub fn check_exposure(bind: &str, has_token: bool, allow_unauthenticated: bool) 
 /// Loads everything, binds `bind`, logs "ready", serves until SIGINT or SIGTERM.
 pub async fn serve(config: Config, bind: &str) -> Result<()> {
     let state = Arc::new(AppState::load(config).await?);
+    let shutdown = shutdown_signal()?;
     let listener = tokio::net::TcpListener::bind(bind).await.with_context(|| format!("binding {bind}"))?;
     let addr: SocketAddr = listener.local_addr()?;
     tracing::info!("ready: listening on http://{addr}");
     println!("listening on http://{addr}");
     let runner = start_background(state.clone(), &addr.to_string());
     let app = router(state.clone());
-    axum::serve(listener, app).with_graceful_shutdown(shutdown_signal()).await?;
+    axum::serve(listener, app).with_graceful_shutdown(shutdown).await?;
     // A job still running is left `processing`: queued again at the next start (SQLite) or
     // taken over by another replica when its lease expires (PostgreSQL); imports and
     // evaluation runs write in one transaction, so stopping mid-way loses nothing.
@@ -177,21 +178,27 @@ pub fn start_background(state: Shared, address: &str) -> tokio::task::JoinHandle
     tokio::spawn(jobs::run(state, wake, address.to_owned()))
 }
 
-async fn shutdown_signal() {
-    let ctrl_c = async {
-        let _ = tokio::signal::ctrl_c().await;
-    };
+/// Resolves at SIGINT or SIGTERM. The handlers are installed when this is called, not when
+/// the future is first polled (axum polls it on a task of its own, later): called before
+/// "listening" is printed, a signal that arrives the moment after still shuts down
+/// gracefully instead of killing the process.
+fn shutdown_signal() -> Result<impl std::future::Future<Output = ()>> {
     #[cfg(unix)]
-    let terminate = async {
-        if let Ok(mut s) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            s.recv().await;
-        }
-    };
-    #[cfg(not(unix))]
-    let terminate = std::future::pending::<()>();
-    tokio::select! {
-        _ = ctrl_c => {},
-        _ = terminate => {},
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        let mut interrupt = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+        let mut terminate = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+        Ok(async move {
+            tokio::select! {
+                _ = interrupt.recv() => {},
+                _ = terminate.recv() => {},
+            }
+            tracing::info!("shutdown signal received");
+        })
     }
-    tracing::info!("shutdown signal received");
+    #[cfg(not(unix))]
+    Ok(async {
+        let _ = tokio::signal::ctrl_c().await;
+        tracing::info!("shutdown signal received");
+    })
 }
