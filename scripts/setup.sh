@@ -37,8 +37,9 @@ if [ ${#debian[@]} -gt 0 ]; then
   if $install && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "setup: installing ${debian[*]} (apt-get install -y ${debian[*]})" >&2
     # A fresh machine (or image) may have no package lists yet.
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${debian[@]}" >/dev/null ||
-      { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${debian[@]}" >/dev/null; }
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${debian[@]}" >/dev/null 2>&1 ||
+      { echo "setup: apt-get install failed; updating the package lists (apt-get update) and trying once more" >&2 &&
+        apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${debian[@]}" >/dev/null; }
   else
     echo "setup: missing Debian packages: sudo apt-get install -y ${debian[*]}" >&2
     echo "       (or, as root: bash scripts/setup.sh --install-prerequisites)" >&2

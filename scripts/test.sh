@@ -29,8 +29,9 @@ command -v pkill >/dev/null || packages+=(procps)
 if [ ${#packages[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "test: installing ${packages[*]} (apt-get install -y ${packages[*]})" >&2
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${packages[@]}" >/dev/null ||
-      { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${packages[@]}" >/dev/null; }
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${packages[@]}" >/dev/null 2>&1 ||
+      { echo "test: apt-get install failed; updating the package lists (apt-get update) and trying once more" >&2 &&
+        apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${packages[@]}" >/dev/null; }
   else
     echo "test: missing Debian packages: sudo apt-get install -y ${packages[*]}" >&2
     exit 1
