@@ -49,18 +49,20 @@ docker_build_base $rebuild
 
 say "building $image from $build_base and $runtime_base"
 build_start=$EPOCHREALTIME
-DOCKER_BUILDKIT=0 "$docker" build --network host \
+DOCKER_BUILDKIT=0 "$docker" build --network host --force-rm \
   --build-arg BUILD_IMAGE="$build_base" --build-arg RUNTIME_IMAGE="$runtime_base" \
   -t "$image" . >"$docker_run/build.log" 2>&1 ||
   { tail -40 "$docker_run/build.log" >&2; die "docker build failed"; }
 build_s=$(docker_since "$build_start")
+"$docker" image prune -f >/dev/null # the previous run's image, now untagged
 size=$("$docker" image inspect -f '{{.Size}}' "$image")
 
 # A non-loopback bind without a token stops before it binds anything; without a network, in
 # case it ever did not.
-if timeout 60 "$docker" run --rm --name cyclesafe-smoke-open --network none "$image" >"$docker_run/open.log" 2>&1; then
-  die "the image served 0.0.0.0 without a token"
-fi
+open_rc=0
+timeout 60 "$docker" run --rm --name cyclesafe-smoke-open --network none "$image" >"$docker_run/open.log" 2>&1 || open_rc=$?
+((open_rc != 0)) || die "the image served 0.0.0.0 without a token"
+((open_rc != 124)) || die "the image bound to 0.0.0.0 without a token did not stop within 60 s"
 refusal=$(grep -o 'refusing to serve on [^ ]* (not loopback) without a token' "$docker_run/open.log" | head -1) ||
   { cat "$docker_run/open.log" >&2; die "the image stopped without saying that it needs a token"; }
 say "0.0.0.0 without a token: $refusal"

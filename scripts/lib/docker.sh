@@ -18,74 +18,20 @@ docker_die() { docker_say "$*"; exit 1; }
 
 [[ $(id -u) == 0 ]] || docker_die "needs root (it starts dockerd and runs debootstrap); run it with sudo"
 
-source scripts/lib/toolchain.sh
-
-# The Rust toolchain to copy: sudo resets PATH and HOME, so look in the invoking user's too.
-rust_sysroot=${CYCLESAFE_RUST_SYSROOT:-}
-if [[ -z $rust_sysroot ]] && command -v rustc >/dev/null; then
-  rust_sysroot=$(rustc --print sysroot 2>/dev/null || true)
-fi
-if [[ -z $rust_sysroot && -n ${SUDO_USER:-} ]]; then
-  user_home=$(getent passwd "$SUDO_USER" | cut -d: -f6)
-  if [[ -x $user_home/.cargo/bin/rustc ]]; then
-    # From /, away from rust-toolchain.toml: the user's default toolchain, nothing to download.
-    rust_sysroot=$(cd / && runuser -u "$SUDO_USER" -- env HOME="$user_home" \
-      "$user_home/.cargo/bin/rustc" --print sysroot 2>/dev/null || true)
-  fi
-fi
-[[ -n $rust_sysroot && -x $rust_sysroot/bin/rustc && -x $rust_sysroot/bin/cargo ]] ||
-  docker_die "no Rust toolchain found (rustc on PATH, or ~$SUDO_USER/.cargo/bin under sudo); set CYCLESAFE_RUST_SYSROOT to one (the output of rustc --print sysroot)"
-rust_version=$("$rust_sysroot/bin/rustc" --version | awk '{print $2}')
-
-docker_missing=()
-command -v dockerd >/dev/null || docker_missing+=(docker.io)
-command -v debootstrap >/dev/null || docker_missing+=(debootstrap)
-command -v curl >/dev/null || docker_missing+=(curl)
-command -v python3 >/dev/null || docker_missing+=(python3)
-command -v flock >/dev/null || docker_missing+=(util-linux)
-if ((${#docker_missing[@]})); then
-  docker_say "installing ${docker_missing[*]} from Debian's packages (services not started)"
-  # Installing docker.io would start the system's own daemon, with its bridge network:
-  # policy-rc.d tells the package scripts (invoke-rc.d, deb-systemd-invoke) not to.
-  policy=
-  if [[ ! -e /usr/sbin/policy-rc.d ]]; then
-    policy=/usr/sbin/policy-rc.d
-    printf '#!/bin/sh\nexit 101\n' >"$policy"
-    chmod 755 "$policy"
-  fi
-  DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${docker_missing[@]}" >&2 ||
-    { apt-get update -q >&2 && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${docker_missing[@]}" >&2; } ||
-    { rm -f ${policy:+"$policy"}; docker_die "could not install ${docker_missing[*]}"; }
-  rm -f ${policy:+"$policy"}
-fi
-
-docker_suite=bookworm
-docker_find_mirror() {
-  apt-get indextargets --format '$(CODENAME) $(ORIGIN) $(REPO_URI)' 'Identifier: Packages' |
-    awk -v s="$docker_suite" '$1 == s && $2 == "Debian" { print $3; exit }'
-}
-docker_mirror=$(docker_find_mirror)
-if [[ -z $docker_mirror ]]; then
-  apt-get update -q >&2 || true
-  docker_mirror=$(docker_find_mirror)
-fi
-[[ -n $docker_mirror ]] ||
-  docker_die "apt knows no Debian $docker_suite mirror to debootstrap from (none in /etc/apt/sources.list*, or its lists failed to download)"
-
 docker_work=${CYCLESAFE_DOCKER_DIR:-/var/tmp/cyclesafe-docker}
 mkdir -p "$docker_work"
-# One run at a time: the daemon's data folder is shared.
+# One run at a time: the daemon's data folder (and policy-rc.d below) are shared.
 exec {docker_lock}>"$docker_work/lock"
-flock -n "$docker_lock" || docker_die "another run holds $docker_work/lock (a second daemon cannot share its data)"
+flock -n "$docker_lock" ||
+  docker_die "another run holds $docker_work/lock (a second daemon cannot share its data; fuser -v $docker_work/lock names it)"
 
 docker_run=$(mktemp -d /tmp/cyclesafe-docker.XXXXXX)
 export DOCKER_HOST="unix://$docker_run/docker.sock"
-docker=/usr/bin/docker # Debian's client, the daemon's own version
-[[ -x $docker ]] || docker=docker
 docker_pid=
 docker_containers=()
 docker_volumes=()
 docker_paths=()
+docker_policy= # a policy-rc.d this run wrote, removed on exit
 
 # Unmounts everything below a folder, deepest first.
 docker_unmount_below() { # DIR
@@ -94,13 +40,17 @@ docker_unmount_below() { # DIR
 
 docker_remove_leftovers() {
   local c v
-  for c in "${docker_containers[@]}"; do "$docker" rm -f -v "$c" >/dev/null 2>&1 || true; done
-  for v in "${docker_volumes[@]}"; do "$docker" volume rm -f "$v" >/dev/null 2>&1 || true; done
+  # Bounded: a wedged daemon must not hold up its own stop.
+  for c in "${docker_containers[@]}"; do timeout 20 "$docker" rm -f -v "$c" >/dev/null 2>&1 || true; done
+  for v in "${docker_volumes[@]}"; do timeout 20 "$docker" volume rm -f "$v" >/dev/null 2>&1 || true; done
 }
 
 docker_cleanup() { # [EXIT-STATUS]
   local rc=${1:-$?}
-  trap - EXIT INT TERM
+  set +e                    # clean up all there is, whatever fails
+  trap '' INT TERM HUP      # and do not stop half-way for a second Ctrl-C
+  trap - EXIT
+  rm -f ${docker_policy:+"$docker_policy"}
   if [[ -n $docker_pid ]]; then
     docker_remove_leftovers
     kill "$docker_pid" 2>/dev/null || true
@@ -114,12 +64,80 @@ docker_cleanup() { # [EXIT-STATUS]
   # dockerd leaves its default network namespace mounted under its exec root.
   local p
   for p in "$docker_run" "${docker_paths[@]}"; do docker_unmount_below "$p"; done
-  rm -rf --one-file-system "$docker_run" "${docker_paths[@]}"
+  rm -rf --one-file-system "$docker_run" "${docker_paths[@]}" 2>/dev/null
   exit "$rc"
 }
 trap docker_cleanup EXIT
 trap 'docker_cleanup 130' INT
 trap 'docker_cleanup 143' TERM
+trap 'docker_cleanup 129' HUP
+
+source scripts/lib/toolchain.sh
+
+# The Rust toolchain to copy: sudo resets PATH and HOME, so look in the invoking user's too.
+rust_sysroot=${CYCLESAFE_RUST_SYSROOT:-}
+if [[ -z $rust_sysroot ]] && command -v rustc >/dev/null; then
+  rust_sysroot=$(rustc --print sysroot 2>/dev/null || true)
+fi
+if [[ -z $rust_sysroot && -n ${SUDO_USER:-} ]]; then
+  user_home=$(getent passwd "$SUDO_USER" | cut -d: -f6 || true)
+  if [[ -x $user_home/.cargo/bin/rustc ]]; then
+    # From /, away from rust-toolchain.toml: the user's default toolchain, nothing to download.
+    rust_sysroot=$(cd / && runuser -u "$SUDO_USER" -- env HOME="$user_home" \
+      "$user_home/.cargo/bin/rustc" --print sysroot 2>/dev/null || true)
+  fi
+fi
+[[ -n $rust_sysroot && -x $rust_sysroot/bin/rustc && -x $rust_sysroot/bin/cargo ]] ||
+  docker_die "no Rust toolchain found (rustc on PATH, or ~${SUDO_USER:-USER}/.cargo/bin under sudo); name one with sudo CYCLESAFE_RUST_SYSROOT=\$(rustc --print sysroot) bash $0"
+rust_version=$("$rust_sysroot/bin/rustc" --version | awk '{print $2}')
+rust_min=$(sed -n 's/^rust-version *= *"\([^"]*\)".*/\1/p' Cargo.toml)
+[[ $(printf '%s\n%s\n' "$rust_min" "$rust_version" | sort -V | head -n1) == "$rust_min" ]] ||
+  docker_die "the Rust toolchain at $rust_sysroot is $rust_version, older than $rust_min (Cargo.toml's rust-version)"
+rust_pinned=$(sed -n 's/^channel *= *"\([^"]*\)".*/\1/p' rust-toolchain.toml)
+[[ $rust_version == "$rust_pinned" ]] ||
+  docker_say "note: the image gets Rust $rust_version from $rust_sysroot; the project is tested with $rust_pinned (rust-toolchain.toml)"
+
+docker_missing=()
+command -v dockerd >/dev/null || docker_missing+=(docker.io)
+command -v debootstrap >/dev/null || docker_missing+=(debootstrap)
+command -v curl >/dev/null || docker_missing+=(curl)
+command -v python3 >/dev/null || docker_missing+=(python3)
+if ((${#docker_missing[@]})); then
+  docker_say "installing ${docker_missing[*]} from Debian's packages (services not started)"
+  # Installing docker.io would start the system's own daemon, with its bridge network:
+  # policy-rc.d tells the package scripts (invoke-rc.d, deb-systemd-invoke) not to.
+  if [[ ! -e /usr/sbin/policy-rc.d ]]; then
+    docker_policy=/usr/sbin/policy-rc.d # removed on exit, however the run ends
+    printf '#!/bin/sh\nexit 101\n' >"$docker_policy"
+    chmod 755 "$docker_policy"
+  fi
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${docker_missing[@]}" >&2 ||
+    { apt-get update -q >&2 && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${docker_missing[@]}" >&2; } ||
+    docker_die "could not install ${docker_missing[*]}"
+  rm -f ${docker_policy:+"$docker_policy"}
+  docker_policy=
+  # Nor at the next boot, where systemd would otherwise start it.
+  if [[ " ${docker_missing[*]} " == *" docker.io "* ]] && command -v systemctl >/dev/null; then
+    systemctl disable docker.service docker.socket containerd.service >/dev/null 2>&1 || true
+  fi
+fi
+
+docker=/usr/bin/docker # Debian's client, the daemon's own version
+[[ -x $docker ]] || docker=docker
+
+docker_suite=bookworm
+docker_find_mirror() {
+  apt-get indextargets --format '$(CODENAME) $(ORIGIN) $(REPO_URI)' 'Identifier: Packages' |
+    awk -v s="$docker_suite" '$1 == s && $2 == "Debian" && !found { print $3; found = 1 }'
+}
+docker_mirror=$(docker_find_mirror)
+if [[ -z $docker_mirror ]]; then
+  apt-get update -q >&2 || true
+  docker_mirror=$(docker_find_mirror)
+fi
+[[ -n $docker_mirror ]] ||
+  docker_die "apt knows no Debian $docker_suite mirror to debootstrap from (none in /etc/apt/sources.list*, or its lists failed to download)"
+
 
 docker_start() {
   docker_say "starting dockerd (no bridge, no iptables; data in $docker_work/docker)"
@@ -130,8 +148,8 @@ docker_start() {
     --host "$DOCKER_HOST" --data-root "$docker_work/docker" --exec-root "$docker_run/exec" \
     --pidfile "$docker_run/docker.pid" \
     --containerd-namespace cyclesafe --containerd-plugins-namespace cyclesafe-plugins \
-    >"$docker_run/dockerd.log" 2>&1 &
-  docker_pid=$!
+    >"$docker_run/dockerd.log" 2>&1 {docker_lock}>&- &
+  docker_pid=$! # (without the lock's descriptor: an orphaned daemon would hold it)
   for _ in $(seq 1 100); do
     if "$docker" info >/dev/null 2>&1; then
       docker_remove_leftovers # of a run that was killed

@@ -148,8 +148,9 @@ pub fn check_exposure(bind: &str, has_token: bool, allow_unauthenticated: bool) 
 
 /// Loads everything, binds `bind`, logs "ready", serves until SIGINT or SIGTERM.
 pub async fn serve(config: Config, bind: &str) -> Result<()> {
-    let state = Arc::new(AppState::load(config).await?);
+    // First: as PID 1 in a container, a SIGTERM without a handler would be ignored.
     let shutdown = shutdown_signal()?;
+    let state = Arc::new(AppState::load(config).await?);
     let listener = tokio::net::TcpListener::bind(bind).await.with_context(|| format!("binding {bind}"))?;
     let addr: SocketAddr = listener.local_addr()?;
     tracing::info!("ready: listening on http://{addr}");
@@ -178,10 +179,10 @@ pub fn start_background(state: Shared, address: &str) -> tokio::task::JoinHandle
     tokio::spawn(jobs::run(state, wake, address.to_owned()))
 }
 
-/// Resolves at SIGINT or SIGTERM. The handlers are installed when this is called, not when
-/// the future is first polled (axum polls it on a task of its own, later): called before
-/// "listening" is printed, a signal that arrives the moment after still shuts down
-/// gracefully instead of killing the process.
+/// Resolves at SIGINT or SIGTERM. On unix the handlers are installed when this is called,
+/// not when the future is first polled (axum polls it on a task of its own, later): called
+/// before "listening" is printed, a signal that arrives the moment after still shuts down
+/// gracefully instead of killing the process. (Elsewhere, Ctrl-C registers at first poll.)
 fn shutdown_signal() -> Result<impl std::future::Future<Output = ()>> {
     #[cfg(unix)]
     {
@@ -201,4 +202,18 @@ fn shutdown_signal() -> Result<impl std::future::Future<Output = ()>> {
         let _ = tokio::signal::ctrl_c().await;
         tracing::info!("shutdown signal received");
     })
+}
+
+#[cfg(all(test, unix))]
+mod tests {
+    use std::time::Duration;
+
+    #[tokio::test]
+    async fn a_sigterm_between_registration_and_the_first_poll_is_not_lost() {
+        let shutdown = super::shutdown_signal().expect("handlers installed");
+        // SAFETY: raise(3) with a valid signal number; the handler installed above takes it
+        // (without one, SIGTERM's default action would end this test process).
+        assert_eq!(unsafe { libc::raise(libc::SIGTERM) }, 0);
+        tokio::time::timeout(Duration::from_secs(10), shutdown).await.expect("the signal was seen");
+    }
 }
