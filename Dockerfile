@@ -20,7 +20,7 @@ RUN if ! python3 -c 'import ensurepip' 2>/dev/null; then \
     fi
 WORKDIR /src
 COPY . .
-# The release profile keeps line tables for profiling; the image drops them (117 MB to 31 MB).
+# The release profile keeps line tables for profiling; the image drops them (most of the binary).
 # Its symbols stay, so a backtrace still names the functions.
 RUN bash scripts/setup.sh \
  && cargo build --release --locked \
