@@ -121,6 +121,9 @@ pub struct ReachabilityConfig {
     pub time_scheme: TimeScheme,
     /// CFL number.
     pub cfl: f64,
+    /// The solve keeps `V_tau` at every multiple of this horizon [s] (the tube behind the
+    /// time to unsafe and the value at other horizons).
+    pub tube_step: f64,
     /// The state grid.
     pub grid: GridConfig,
 }
@@ -291,8 +294,9 @@ pub struct RewardConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FilterConfig {
-    /// Replace actions leading to `V <= epsilon` [m].
-    pub epsilon: f64,
+    /// The policy's action stands while its predicted value (one step ahead, against the
+    /// worst-case cyclist) exceeds this [m]; it covers one step of worst-case change of `V`.
+    pub margin: f64,
 }
 
 /// The TD loss.
@@ -615,6 +619,12 @@ impl ReachabilityConfig {
         if !(r.cfl > 0.0 && r.cfl <= 1.0) {
             return Err(invalid("reachability.cfl", r.cfl, "must be in (0, 1]"));
         }
+        if !(r.tube_step.is_finite() && r.tube_step > 0.0 && r.tube_step <= r.horizon) {
+            return Err(invalid("reachability.tube_step", r.tube_step, "must be in (0, reachability.horizon] s"));
+        }
+        if r.horizon / r.tube_step > 1000.0 {
+            return Err(invalid("reachability.tube_step", r.tube_step, "keeps more than 1000 horizons"));
+        }
         for (name, axis) in [("dx", r.grid.dx), ("dv", r.grid.dv), ("dy", r.grid.dy)] {
             let key = format!("reachability.grid.{name}");
             if !(axis.min.is_finite() && axis.max.is_finite() && axis.min < axis.max) {
@@ -789,9 +799,7 @@ impl NavigationConfig {
         }
         non_negative("navigation.reward.safety_weight", rw.safety_weight)?;
         positive("navigation.reward.safety_clip", rw.safety_clip)?;
-        if !n.filter.epsilon.is_finite() {
-            return Err(invalid("navigation.filter.epsilon", n.filter.epsilon, "must be a finite number"));
-        }
+        non_negative("navigation.filter.margin", n.filter.margin)?;
         Ok(())
     }
 }

@@ -23,9 +23,51 @@ fn write_nominal(config: &Config) -> artifact::ValueFunctionMeta {
         config,
         &problem.grid,
         &solution,
+        &problem.nominal_game().cyclist,
         artifact::FieldOrigin::default(),
     )
     .expect("writes")
+}
+
+#[test]
+fn a_box_per_node_round_trips_and_a_corrupt_box_file_is_refused() {
+    use cyclesafe::reach::sets::{Interval, Region};
+    let dir = tempfile::tempdir().unwrap();
+    let config = quick_in(dir.path(), &[]);
+    let problem = cyclesafe::app::reach_problem(&config);
+    let zone = Region { bounds: [Some(Interval::new(-5.0, 5.0)), None, Some(Interval::new(-2.0, 2.0))] };
+    let game = problem.game(problem.field_of_regions(&[zone]));
+    let solution = problem.solve(&game, |_| ControlFlow::Continue(())).expect("solves");
+    let name = ValueFunctionName::Comfort;
+    let write = || {
+        let origin = artifact::FieldOrigin::default();
+        artifact::write_value_function(dir.path(), name, &config, &problem.grid, &solution, &game.cyclist, origin)
+    };
+    let meta = write().expect("writes");
+    assert_eq!(meta.cyclist_boxes, vec![problem.nominal, problem.startled]);
+    let (vf, _) = artifact::load_value_function(dir.path(), name, &config).unwrap();
+    assert_eq!(vf.cyclist(), Some(&game.cyclist), "the boxes come back node for node");
+    assert_eq!(vf.cyclist_box([0.0, 0.0, 0.0]), Some(&problem.startled));
+    assert_eq!(vf.cyclist_box([30.0, 0.0, 0.0]), Some(&problem.nominal));
+    let boxes = artifact::value_artifact::cyclist_path(dir.path(), name);
+    let mut bytes = std::fs::read(&boxes).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(&boxes, &bytes).unwrap();
+    let err = artifact::load_value_function(dir.path(), name, &config).unwrap_err();
+    assert!(matches!(err, ArtifactError::HashMismatch { .. }), "{err}");
+    std::fs::remove_file(&boxes).unwrap();
+    let err = artifact::load_value_function(dir.path(), name, &config).unwrap_err();
+    assert!(matches!(err, ArtifactError::Missing { .. }), "{err}");
+    // A nominal game written over it leaves no stale box file behind.
+    write().unwrap();
+    let nominal = problem.nominal_game();
+    let origin = artifact::FieldOrigin::default();
+    artifact::write_value_function(dir.path(), name, &config, &problem.grid, &solution, &nominal.cyclist, origin)
+        .unwrap();
+    assert!(!boxes.exists());
+    let (vf, _) = artifact::load_value_function(dir.path(), name, &config).unwrap();
+    assert_eq!(vf.cyclist(), Some(&nominal.cyclist));
 }
 
 #[test]

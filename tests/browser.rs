@@ -262,7 +262,7 @@ async fn the_dashboard_works_in_a_real_browser() {
         wait_for(&client, "const t = document.querySelector('#table1-body table'); return t ? t.innerText : null;", 30)
             .await;
     let table = table.as_str().unwrap();
-    for policy in ["human", "fisac19", "ours", "ours+filter"] {
+    for policy in ["human", "fisac19", "fisac19+filter", "ours", "ours+filter"] {
         assert!(table.contains(policy), "{table}");
     }
     // The event viewer shows Figure 2 of an evaluated event.

@@ -100,7 +100,9 @@ fn precompute_query_and_plot_with_the_quick_profile() {
         "| fisac19 |",
         "| ours |",
         "| ours+filter |",
+        "| fisac19+filter |",
         "| fisac19 seed 22 |",
+        "| fisac19+filter - fisac19 |",
         "| ours - fisac19 |",
         "| ours+filter - ours |",
         "evaluation run 1",
@@ -108,8 +110,9 @@ fn precompute_query_and_plot_with_the_quick_profile() {
         assert!(text.contains(want), "{want}: {text}");
     }
     let rows = std::fs::read_to_string(d.join("rows.csv")).unwrap();
-    // The human once, each learned row once per seed.
-    assert_eq!(rows.lines().count(), 1 + (1 + 3 * 2) * 10, "{rows}");
+    // The human once; per seed each policy alone once and through the filter once per
+    // yardstick.
+    assert_eq!(rows.lines().count(), 1 + (1 + (1 + 2 + 1 + 2) * 2) * 10, "{rows}");
     let out = run(&["evaluate", "--export", "1"]);
     assert_eq!(stdout(&out).lines().count(), rows.lines().count());
     let event: i64 = rows.lines().nth(1).unwrap().split(',').next().unwrap().parse().unwrap();

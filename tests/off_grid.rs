@@ -20,6 +20,7 @@ use ndarray::{Array2, ArrayView2};
 fn small_value() -> ValueFunction {
     let grid = Grid::new([Axis::new(-6.0, 6.0, 25), Axis::new(-3.0, 3.0, 13), Axis::new(-2.0, 2.0, 9)]);
     ValueFunction::new(grid, grid.map_states(|s| (0.5 * (s[0].hypot(s[2]) - 1.0) + 0.3 * s[1]) as f32), 1.0)
+        .with_cyclist(cyclesafe::reach::DisturbanceField::Uniform(Config::defaults().dynamics.cyclist_nominal))
 }
 
 /// The cyclist at 4 m/s from 20 m ahead, 0.5 m to the left; the human at 12 m/s.
@@ -82,16 +83,17 @@ fn reward_filter_and_evaluation_use_the_value_functions_rule() {
     }
     assert!(off_grid_steps > 10, "the episode runs off the grid ({off_grid_steps} steps)");
 
-    // The filter: its predicted value is `at` of its predicted state.
-    let vehicle = config.dynamics.vehicle;
-    let filter = SafetyFilter::new(&vf, vehicle, 0.5, nav.dt, nav.max_speed);
+    // The filter: its predicted value is `at` of its predicted state, and says it is off the grid.
+    let settings = cyclesafe::app::recommend::filter_settings(&config, &nav);
+    let filter = SafetyFilter::new(&vf, settings).unwrap();
     let ep = Episode::new(&scenario, &nav, &vf);
     let obs = ep.raw_observation();
     for action in nav.actions.all() {
         let d = filter.decide(&obs, action, &nav.actions);
-        let predicted = filter.predict(&obs, action);
+        let predicted = filter.predict(&obs, action, d.cyclist);
         assert_eq!(vf.at(predicted).unwrap().rule, ValueRule::Extrapolated);
         assert_eq!(d.predicted_value, vf.at(predicted).unwrap().value);
+        assert_eq!(d.predicted_rule, Some(ValueRule::Extrapolated));
     }
 
     // The evaluation: the human's trajectory is scored with `at`, and its off-grid states
@@ -102,7 +104,7 @@ fn reward_filter_and_evaluation_use_the_value_functions_rule() {
         nav: &nav,
         yardsticks: vec![(ValueFunctionName::Nominal, &vf)],
         policies: vec![(PolicyId { name: PolicyName::Fisac19, seed: 1 }, &q, &vf)],
-        filter: (vehicle, 0.5),
+        filter: settings,
         passes: PassSettings::from_config(&config.evaluation),
     };
     let e = evaluate(&inputs, |_, _| ControlFlow::Continue(())).unwrap();

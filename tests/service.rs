@@ -552,8 +552,9 @@ async fn action_recommendations_with_and_without_the_filter() {
     let body = format!(r#"{{"policy": "ours", "seed": 9999, "observation": {OBSERVATION}}}"#);
     let (s, v) = call(&app, "POST", "/v1/actions/recommend", Some(&body)).await;
     assert_eq!((s, &v["field"]), (StatusCode::NOT_FOUND, &json!("seed")), "{v}");
-    // A cyclist 1.5 m ahead, closing at 8 m/s: any action the policy picks is replaced unless
-    // it is already the closest to the HJ optimal safe control.
+    // A cyclist 1.6 m ahead, closing at 8 m/s: the policy's action falls below the margin,
+    // and the filter takes the action whose predicted next state (against the worst-case
+    // cyclist it reports) the value endpoint values highest.
     let close = r#"{"dx": 1.6, "dv": -8.0, "dy": 0.0, "speed": 12.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 40.0}"#;
     let body = format!(r#"{{"policy": "fisac19", "filter": true, "observations": [{OBSERVATION}, {close}]}}"#);
     let (s, v) = call(&app, "POST", "/v1/actions/recommendations", Some(&body)).await;
@@ -561,14 +562,27 @@ async fn action_recommendations_with_and_without_the_filter() {
     let results = v["results"].as_array().unwrap();
     assert_eq!(results.len(), 2);
     let unsafe_one = &results[1];
-    assert!(unsafe_one["predicted_value"].as_f64().unwrap() <= config.navigation.filter.epsilon, "{unsafe_one}");
-    // The replacement is the discrete action closest to the HJ optimal safe control there.
-    let (_, q) = call(&app, "POST", "/v1/safety/value", Some(r#"{"state": {"dx": 1.6, "dv": -8.0, "dy": 0.0}}"#)).await;
-    let u = &q["optimal_control"];
+    assert!(unsafe_one["predicted_value"].as_f64().unwrap() <= config.navigation.filter.margin, "{unsafe_one}");
+    assert_eq!(unsafe_one["filtered_with"], "nominal", "fisac19's filter decides by V_nominal");
     let nav = cyclesafe::nav::NavSettings::from_config(&config);
-    let want =
-        nav.actions.closest(u["accel"].as_f64().unwrap(), u["lateral_velocity"].as_f64().unwrap(), 12.0, [6.0, 2.0]);
-    assert_eq!(unsafe_one["action"]["index"], want.index, "{unsafe_one} vs u* {u}");
+    let loaded = cyclesafe::app::LoadedValue::load(&config, cyclesafe::reach::ValueFunctionName::Nominal).unwrap();
+    let filter =
+        cyclesafe::nav::SafetyFilter::new(&loaded.value, cyclesafe::app::recommend::filter_settings(&config, &nav))
+            .unwrap();
+    let obs: cyclesafe::nav::RawObservation = serde_json::from_str(close).unwrap();
+    let cyclist: [f64; 2] = serde_json::from_value(unsafe_one["worst_cyclist"].clone()).unwrap();
+    let mut served = Vec::new();
+    for a in nav.actions.all() {
+        let [dx, dv, dy] = filter.predict(&obs, a, cyclist);
+        let one = json!({"function": "nominal", "state": {"dx": dx, "dv": dv, "dy": dy}}).to_string();
+        let (_, answer) = call(&app, "POST", "/v1/safety/value", Some(&one)).await;
+        served.push(answer["value"].as_f64().unwrap());
+    }
+    let best = served.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let taken = unsafe_one["action"]["index"].as_u64().unwrap() as usize;
+    assert_eq!(served[taken], best, "{unsafe_one}: {served:?}");
+    assert_eq!(unsafe_one["action_value"].as_f64().unwrap(), best);
+    assert_eq!(unsafe_one["action_rule"], "interpolated");
     assert_eq!(
         unsafe_one["filtered"].as_bool().unwrap(),
         unsafe_one["action"]["index"] != unsafe_one["policy_action"]["index"]
@@ -739,16 +753,17 @@ async fn evaluation_job_results_and_event_picture() {
     for t in tables {
         let policies: Vec<&str> =
             t["rows"].as_array().unwrap().iter().map(|row| row["policy"].as_str().unwrap()).collect();
-        assert_eq!(policies, ["human", "fisac19", "ours", "ours+filter"]);
-        assert_eq!(t["per_seed"].as_array().unwrap().len(), 3 * 2);
-        assert_eq!(t["differences"].as_array().unwrap().len(), 5);
+        assert_eq!(policies, ["human", "fisac19", "fisac19+filter", "ours", "ours+filter"]);
+        assert_eq!(t["per_seed"].as_array().unwrap().len(), 4 * 2);
+        assert_eq!(t["differences"].as_array().unwrap().len(), 7);
         for row in t["rows"].as_array().unwrap() {
             let sf = &row["safety_factor"];
             assert!(sf["lo"].as_f64().unwrap() <= sf["estimate"].as_f64().unwrap(), "{row}");
         }
     }
     let events = config().evaluation.test_events;
-    assert_eq!(r["rows"].as_array().unwrap().len(), (1 + 3 * 2) * events);
+    // The human once; per seed each policy alone and through the filter once per yardstick.
+    assert_eq!(r["rows"].as_array().unwrap().len(), (1 + (1 + 2 + 1 + 2) * 2) * events);
     assert_eq!(r["scored_by"], "comfort");
     assert!(r["summary"]["markdown"].as_str().unwrap().contains("| ours+filter seed 22 |"));
     // Job states and finished jobs are metrics.
@@ -1073,7 +1088,7 @@ async fn a_planned_trajectory_is_checked_state_by_state() {
     let app = app().await;
     // Closing in on the cyclist from behind, in its lane: safe at first, then unsafe.
     let states: Vec<Value> = (0..40).map(|k| json!({"dx": 18.0 - 0.5 * k as f64, "dv": -5.0, "dy": 0.3})).collect();
-    let body = json!({"function": "comfort", "dt": 0.1, "states": states, "epsilon": 0.5}).to_string();
+    let body = json!({"function": "comfort", "dt": 0.1, "states": states, "margin": 0.5}).to_string();
     let (s, v) = call(&app, "POST", "/v1/safety/trajectory", Some(&body)).await;
     assert_eq!(s, StatusCode::OK, "{v}");
     let results = v["results"].as_array().unwrap();
@@ -1091,7 +1106,7 @@ async fn a_planned_trajectory_is_checked_state_by_state() {
     assert_eq!(v["min_at"], json!({"index": k_min, "t": k_min as f64 * 0.1}));
     let first_unsafe = values.iter().position(|&x| x <= 0.0).expect("the trajectory enters the unsafe set");
     assert_eq!(v["first_unsafe"]["index"], first_unsafe);
-    // The filter steps in at each step whose next state has V <= epsilon.
+    // The filter steps in at each step whose next state has V <= margin.
     let steps: Vec<usize> = (1..40).filter(|&k| values[k] <= 0.5).map(|k| k - 1).collect();
     let got: Vec<usize> =
         v["filter_steps"].as_array().unwrap().iter().map(|m| m["index"].as_u64().unwrap() as usize).collect();

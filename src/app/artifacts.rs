@@ -48,11 +48,14 @@ impl ArtifactSet {
 impl Artifacts {
     /// The set these artifacts make.
     pub fn set(&self) -> ArtifactSet {
-        let mut parts: Vec<(String, String)> = self
-            .values
-            .iter()
-            .map(|v| (format!("value_{}", v.meta.name.as_str()), v.meta.npy_sha256.clone()))
-            .collect();
+        let mut parts: Vec<(String, String)> = Vec::new();
+        for v in self.values.iter() {
+            let name = v.meta.name.as_str();
+            parts.push((format!("value_{name}"), v.meta.npy_sha256.clone()));
+            if let Some(sha) = &v.meta.cyclist_npy_sha256 {
+                parts.push((format!("value_{name}_cyclist"), sha.clone()));
+            }
+        }
         if let Some((_, meta)) = &self.comfort_model {
             parts.push(("comfort_model".into(), meta.onnx_sha256.clone()));
         }

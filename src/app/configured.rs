@@ -16,7 +16,7 @@ pub fn reach_problem(config: &Config) -> ReachProblem {
         d.collision_radius,
         [d.vehicle, d.cyclist_nominal, d.cyclist_startled],
         r.horizon,
-        SolverSettings { spatial: r.spatial_scheme, time: r.time_scheme, cfl: r.cfl },
+        SolverSettings { spatial: r.spatial_scheme, time: r.time_scheme, cfl: r.cfl, tube_step: Some(r.tube_step) },
     )
 }
 

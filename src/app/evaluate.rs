@@ -46,7 +46,7 @@ pub fn evaluate_test_events<'a>(
         yardsticks: yardsticks(scored_by, &values.nominal.value, values.comfort.as_ref().map(|c| &c.value))
             .context("evaluation.scored_by")?,
         policies,
-        filter: (config.dynamics.vehicle, config.navigation.filter.epsilon),
+        filter: super::recommend::filter_settings(config, nav),
         passes: PassSettings::from_config(&config.evaluation),
     };
     evaluate_with_table(&inputs, &TableSettings::from_config(&config.evaluation), progress)

@@ -8,6 +8,7 @@ mod artifacts;
 mod comfort_model;
 mod configured;
 mod evaluate;
+pub mod filter_check;
 mod import;
 mod policies;
 mod precompute;

@@ -5,13 +5,13 @@ use std::ops::ControlFlow;
 
 use anyhow::{Context, Result};
 
-use super::progress::{ExtraUnsafeReport, Progress, Report};
+use super::progress::{ExtraUnsafeReport, Progress, Report, SliceReport};
 use super::{comfort_model, policies};
 use crate::artifact::{self, ArtifactError, FieldOrigin, ValueFunctionMeta};
 use crate::comfort::dataset::danger_share;
 use crate::config::{ComfortMapSource, Config};
 use crate::nav::PolicyName;
-use crate::plot::value_slice::FIGURE_DY;
+use crate::plot::value_slice::FIGURE_DYS;
 use crate::reach::compare::{extra_unsafe, extra_unsafe_where};
 use crate::reach::{CyclistVehicleGame, ReachProblem, ValueFunction, ValueFunctionName};
 
@@ -103,8 +103,9 @@ fn solve_and_write(
     report(Progress::Solved(name));
     let solution = solution.with_context(|| format!("solving the {} value function", name.as_str()))?;
     origin.startled_fraction = game.cyclist.non_first_fraction();
-    let meta = artifact::write_value_function(config.artifacts_dir(), name, config, &problem.grid, &solution, origin)?;
-    Ok((problem.value_function(solution.values), meta))
+    let dir = config.artifacts_dir();
+    let meta = artifact::write_value_function(dir, name, config, &problem.grid, &solution, &game.cyclist, origin)?;
+    Ok((problem.solved(&solution, game), meta))
 }
 
 /// Loads artifact `name` if it is present, intact and made with this configuration.
@@ -156,10 +157,23 @@ fn extra_unsafe_report(
 ) -> ExtraUnsafeReport {
     let zone = config.comfort.zone;
     let in_zone = extra_unsafe_where(nominal, comfort, |s| zone.contains(s)).nodes;
-    // The node layer nearest the figure's lateral range.
+    // The node layer nearest each of the figure's lateral ranges.
     let axis = problem.grid.axes[2];
-    let k = (((FIGURE_DY - axis.min) / axis.spacing()).round().max(0.0) as usize).min(axis.nodes - 1);
-    let slice_dy = axis.coordinate(k);
-    let slice = extra_unsafe_where(nominal, comfort, |s| (s[2] - slice_dy).abs() < 0.5 * axis.spacing());
-    ExtraUnsafeReport { whole: extra_unsafe(nominal, comfort), in_zone, slice_dy, slice }
+    let slices = FIGURE_DYS
+        .iter()
+        .map(|&dy| {
+            let k = (((dy - axis.min) / axis.spacing()).round().max(0.0) as usize).min(axis.nodes - 1);
+            let dy = axis.coordinate(k);
+            let layer = |v: &ValueFunction| v.values().index_axis(ndarray::Axis(2), k).to_owned();
+            let unsafe_nodes = |v: &ValueFunction| layer(v).iter().filter(|&&x| x <= 0.0).count();
+            SliceReport {
+                dy,
+                nodes: layer(nominal).len(),
+                nominal_unsafe: unsafe_nodes(nominal),
+                comfort_unsafe: unsafe_nodes(comfort),
+                extra: extra_unsafe_where(nominal, comfort, |s| (s[2] - dy).abs() < 0.5 * axis.spacing()),
+            }
+        })
+        .collect();
+    ExtraUnsafeReport { whole: extra_unsafe(nominal, comfort), in_zone, slices }
 }

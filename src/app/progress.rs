@@ -20,10 +20,23 @@ pub struct ExtraUnsafeReport {
     pub whole: ExtraUnsafe,
     /// How many of those nodes lie in the interaction zone.
     pub in_zone: usize,
-    /// The lateral offset of Figure 1's slice (the node layer nearest it).
-    pub slice_dy: f64,
-    /// On that slice.
-    pub slice: ExtraUnsafe,
+    /// Figure 1's slices (the node layer nearest each of its lateral ranges).
+    pub slices: Vec<SliceReport>,
+}
+
+/// What one slice of Figure 1 shows.
+#[derive(Clone, Debug)]
+pub struct SliceReport {
+    /// The lateral range of the node layer [m].
+    pub dy: f64,
+    /// Its nodes.
+    pub nodes: usize,
+    /// Its nodes unsafe under the nominal value function.
+    pub nominal_unsafe: usize,
+    /// Its nodes unsafe under the comfort-aware one.
+    pub comfort_unsafe: usize,
+    /// The extra unsafe region on it.
+    pub extra: ExtraUnsafe,
 }
 
 /// A plan of policy training runs.

@@ -4,8 +4,9 @@
 use crate::config::Config;
 use crate::nav::actions::Action;
 use crate::nav::env::RawObservation;
+use crate::nav::filter::{FilterDecision, NoGame};
 use crate::nav::policy::greedy;
-use crate::nav::{NavSettings, SafetyFilter};
+use crate::nav::{FilterSettings, NavSettings, SafetyFilter};
 use crate::reach::ValueFunction;
 
 /// What to do for one observation.
@@ -19,13 +20,27 @@ pub struct Decision {
     pub policy_action: Action,
     /// Whether the filter replaced the policy's choice.
     pub filtered: bool,
-    /// With the filter: the predicted `V` one step after the policy's choice [m].
-    pub predicted_value: Option<f64>,
+    /// With the filter: what it predicted and decided.
+    pub filter: Option<FilterDecision>,
 }
 
-/// The safety filter of the configuration over `value`.
-pub fn safety_filter<'a>(config: &Config, nav: &NavSettings, value: &'a ValueFunction) -> SafetyFilter<'a> {
-    SafetyFilter::new(value, config.dynamics.vehicle, config.navigation.filter.epsilon, nav.dt, nav.max_speed)
+/// The filter settings of the configuration.
+pub fn filter_settings(config: &Config, nav: &NavSettings) -> FilterSettings {
+    FilterSettings {
+        margin: config.navigation.filter.margin,
+        dt: nav.dt,
+        max_speed: nav.max_speed,
+        overtaking_width: nav.overtaking_width,
+    }
+}
+
+/// The safety filter of the configuration over `value` (which must know its game).
+pub fn safety_filter<'a>(
+    config: &Config,
+    nav: &NavSettings,
+    value: &'a ValueFunction,
+) -> Result<SafetyFilter<'a>, NoGame> {
+    SafetyFilter::new(value, filter_settings(config, nav))
 }
 
 /// The decision for each observation from its Q-values (same order), through `filter` when
@@ -41,19 +56,14 @@ pub fn decide(
         .zip(q)
         .map(|(o, q_values)| {
             let chosen = nav.actions.get(greedy(q_values));
-            let (action, filtered, predicted_value) = match filter {
-                Some(f) => {
-                    let d = f.decide(o, chosen, &nav.actions);
-                    (d.action, d.replaced, Some(d.predicted_value))
-                }
-                None => (chosen, false, None),
-            };
+            let decision = filter.map(|f| f.decide(o, chosen, &nav.actions));
+            let (action, filtered) = decision.map_or((chosen, false), |d| (d.action, d.replaced));
             Decision {
                 action,
                 lateral_velocity: o.speed * action.yaw.sin(),
                 policy_action: chosen,
                 filtered,
-                predicted_value,
+                filter: decision,
             }
         })
         .collect()

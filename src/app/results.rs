@@ -16,6 +16,7 @@ fn record(r: &EventRow) -> Result<ResultRecord, StoreError> {
         event_id: r.event_id,
         policy: r.policy.as_str().to_owned(),
         seed: r.seed,
+        filtered_by: r.filtered_by.map(|f| f.as_str().to_owned()),
         scores: json(&r.scores)?,
         steps: r.steps as i64,
         time_to_goal_s: r.time_to_goal_s,
@@ -42,6 +43,10 @@ fn row(r: ResultRecord) -> Result<EventRow, StoreError> {
         event_id: r.event_id,
         policy: EvalPolicy::parse(&r.policy).ok_or_else(|| corrupt(&format!("unknown policy `{}`", r.policy)))?,
         seed: r.seed,
+        filtered_by: match r.filtered_by.as_deref() {
+            None => None,
+            Some(f) => Some(f.parse().map_err(|e: String| corrupt(&e))?),
+        },
         scores: parse(&r.scores, corrupt)?,
         steps: r.steps as usize,
         time_to_goal_s: r.time_to_goal_s,
@@ -86,6 +91,8 @@ pub async fn run_rows(
 ) -> Result<Vec<EventRow>, StoreError> {
     let records = evaluations::results(store, run_id, event_id, with_trajectories).await?;
     let mut out = records.into_iter().map(row).collect::<Result<Vec<_>, _>>()?;
-    out.sort_by_key(|r| (r.event_id, EvalPolicy::ALL.iter().position(|p| *p == r.policy), r.seed));
+    out.sort_by_key(|r| {
+        (r.event_id, EvalPolicy::ALL.iter().position(|p| *p == r.policy), r.seed, r.filtered_by.map(|f| f.as_str()))
+    });
     Ok(out)
 }

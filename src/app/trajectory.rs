@@ -1,6 +1,6 @@
 //! Checking a planned trajectory: the value along it, its minimum, the first time it enters
 //! the unsafe set, and where the HJ safety filter would have stepped in (the filter replaces
-//! an action whose next state has `V <= epsilon`), what a planner asks before it commits.
+//! an action whose next state has `V <= margin`), what a planner asks before it commits.
 
 use crate::reach::sets::InputBox;
 use crate::reach::{StateQuery, ValueFunction};
@@ -23,7 +23,7 @@ pub struct TrajectoryCheck {
     pub minimum: (f64, Moment),
     /// The first state with `V <= 0`, if any.
     pub first_unsafe: Option<Moment>,
-    /// The steps whose next state has `V <= epsilon`: the filter would have replaced the
+    /// The steps whose next state has `V <= margin`: the filter would have replaced the
     /// action taken at each (by the moment the action starts).
     pub filter_steps: Vec<Moment>,
 }
@@ -35,7 +35,7 @@ pub fn check_trajectory(
     vehicle: &InputBox,
     states: &[[f64; 3]],
     dt: f64,
-    epsilon: f64,
+    margin: f64,
 ) -> Option<TrajectoryCheck> {
     let queries: Vec<StateQuery> = states.iter().map(|s| value.query(*s, vehicle)).collect::<Option<_>>()?;
     let moment = |index: usize| Moment { index, t: index as f64 * dt };
@@ -45,6 +45,6 @@ pub fn check_trajectory(
         .map(|(k, q)| (k, q.value))
         .fold((0, f64::INFINITY), |best, (k, v)| if v < best.1 { (k, v) } else { best });
     let first_unsafe = queries.iter().position(|q| q.unsafe_).map(moment);
-    let filter_steps = (1..queries.len()).filter(|&k| queries[k].value <= epsilon).map(|k| moment(k - 1)).collect();
+    let filter_steps = (1..queries.len()).filter(|&k| queries[k].value <= margin).map(|k| moment(k - 1)).collect();
     Some(TrajectoryCheck { minimum: (min, moment(k)), first_unsafe, filter_steps, queries })
 }

@@ -69,17 +69,22 @@ pub fn policy_paths(dir: &Path, id: PolicyId) -> [PathBuf; 3] {
     ]
 }
 
-/// What a run's network depends on: the dynamics, the navigation settings and the DQN
-/// settings with the run's own seed (how many seeds there are does not matter to one run).
+/// What a run's network depends on: the dynamics, the navigation settings but the safety
+/// filter's (training never filters) and the DQN settings with the run's own seed (how many
+/// seeds there are does not matter to one run).
 fn relevant(config: &serde_json::Value, seed: u64) -> serde_json::Value {
     let mut dqn = config["dqn"].clone();
     if let Some(d) = dqn.as_object_mut() {
         d.remove("seeds");
         d.insert("seed".into(), seed.into());
     }
+    let mut navigation = config["navigation"].clone();
+    if let Some(n) = navigation.as_object_mut() {
+        n.remove("filter");
+    }
     serde_json::json!({
         "dynamics": config["dynamics"],
-        "navigation": config["navigation"],
+        "navigation": navigation,
         "dqn": dqn,
     })
 }

@@ -1,7 +1,12 @@
 //! Value functions on disk: `value_<name>.npy` (float32, C order, axes `(dx, dv, dy)`, loads
 //! with `numpy.load`) and `value_<name>.json`, a sidecar with the grid, the full
 //! configuration, the scheme, the solver version, timings, the unsafe volume and the sha256
-//! of the `.npy` file. Loading checks the hash, the shape and the configuration.
+//! of the `.npy` file. The game's cyclist boxes go with it: listed in the sidecar, and for a
+//! box per node `value_<name>_cyclist.npy` (uint8, the box of each node, shaped like the
+//! grid), hashed the same way; the safety filter predicts the worst-case cyclist from them.
+//! The tube goes with it too: `value_<name>_tube.npy` (float32, axes `(tau, dx, dv, dy)`,
+//! `V` at each horizon the sidecar lists), behind the time to unsafe. Loading checks the
+//! hashes, the shapes and the configuration.
 
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
@@ -13,12 +18,13 @@ use sha2::{Digest, Sha256};
 
 use crate::comfort::ComfortMapReport;
 use crate::config::Config;
-use crate::reach::ValueFunctionName;
 use crate::reach::grid::{AXIS_NAMES, Grid};
+use crate::reach::sets::InputBox;
+use crate::reach::{DisturbanceField, ValueFunctionName};
 use crate::reach::{Solution, ValueFunction};
 
-/// Version of the sidecar format.
-pub const FORMAT_VERSION: u32 = 1;
+/// Version of the sidecar format (3: the game's cyclist boxes and the tube are stored).
+pub const FORMAT_VERSION: u32 = 3;
 
 /// The sidecar of a value-function artifact.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -43,8 +49,12 @@ pub struct ValueFunctionMeta {
     pub horizon: f64,
     /// Time steps taken.
     pub time_steps: usize,
-    /// Step length [s].
+    /// The longest step [s].
     pub dt: f64,
+    /// The horizons of the tube's slices [s], ascending, the last `horizon`.
+    pub tube_horizons: Vec<f64>,
+    /// sha256 of `value_<name>_tube.npy`, hex.
+    pub tube_npy_sha256: String,
     /// Wall time of the solve [s].
     pub wall_time_s: f64,
     /// Fraction of grid nodes with `V <= 0`.
@@ -60,6 +70,11 @@ pub struct ValueFunctionMeta {
     /// For a comfort value function from the learned map: what the map does.
     #[serde(default)]
     pub comfort_map: Option<ComfortMapReport>,
+    /// The cyclist's disturbance boxes of the game: one (the same at every node), or those
+    /// that `value_<name>_cyclist.npy` indexes per node.
+    pub cyclist_boxes: Vec<InputBox>,
+    /// sha256 of `value_<name>_cyclist.npy`, hex, when the box varies per node.
+    pub cyclist_npy_sha256: Option<String>,
     /// The full configuration the artifact was computed with (as JSON, so that keys added
     /// to the configuration later do not make old artifacts unreadable).
     pub config: serde_json::Value,
@@ -135,6 +150,16 @@ pub enum ArtifactError {
 pub fn value_paths(dir: &Path, name: ValueFunctionName) -> (PathBuf, PathBuf) {
     let stem = format!("value_{}", name.as_str());
     (dir.join(format!("{stem}.npy")), dir.join(format!("{stem}.json")))
+}
+
+/// Path of the per-node cyclist boxes of a named value function in `dir`.
+pub fn cyclist_path(dir: &Path, name: ValueFunctionName) -> PathBuf {
+    dir.join(format!("value_{}_cyclist.npy", name.as_str()))
+}
+
+/// Path of the tube of a named value function in `dir`.
+pub fn tube_path(dir: &Path, name: ValueFunctionName) -> PathBuf {
+    dir.join(format!("value_{}_tube.npy", name.as_str()))
 }
 
 fn sha256_hex(bytes: &[u8]) -> String {
@@ -218,13 +243,15 @@ pub struct FieldOrigin {
     pub comfort_map: Option<ComfortMapReport>,
 }
 
-/// Writes a solved value function and its sidecar; returns the sidecar.
+/// Writes a solved value function of a game with the cyclist's disturbance field `cyclist`,
+/// and its sidecar; returns the sidecar.
 pub fn write_value_function(
     dir: &Path,
     name: ValueFunctionName,
     config: &Config,
     grid: &Grid,
     solution: &Solution,
+    cyclist: &DisturbanceField,
     origin: FieldOrigin,
 ) -> Result<ValueFunctionMeta, ArtifactError> {
     std::fs::create_dir_all(dir).map_err(io_error(dir))?;
@@ -234,6 +261,23 @@ pub fn write_value_function(
         .values
         .write_npy(&mut bytes)
         .map_err(|e| ArtifactError::Invalid { path: npy_path.clone(), message: e.to_string() })?;
+    let tube_file = tube_path(dir, name);
+    let mut tube_bytes = Vec::with_capacity(solution.tube.len() * 4 + 128);
+    solution
+        .tube
+        .write_npy(&mut tube_bytes)
+        .map_err(|e| ArtifactError::Invalid { path: tube_file.clone(), message: e.to_string() })?;
+    let cyclist_file = cyclist_path(dir, name);
+    let (cyclist_boxes, cyclist_bytes) = match cyclist {
+        DisturbanceField::Uniform(b) => (vec![*b], None),
+        DisturbanceField::PerNode { boxes, index } => {
+            let mut b = Vec::with_capacity(index.len() + 128);
+            index
+                .write_npy(&mut b)
+                .map_err(|e| ArtifactError::Invalid { path: cyclist_file.clone(), message: e.to_string() })?;
+            (boxes.clone(), Some(b))
+        }
+    };
     let unsafe_nodes = solution.values.iter().filter(|&&v| v <= 0.0).count();
     let r = &config.reachability;
     let meta = ValueFunctionMeta {
@@ -255,16 +299,30 @@ pub fn write_value_function(
         horizon: r.horizon,
         time_steps: solution.steps,
         dt: solution.dt,
+        tube_horizons: solution.horizons.clone(),
+        tube_npy_sha256: sha256_hex(&tube_bytes),
         wall_time_s: solution.wall_time.as_secs_f64(),
         unsafe_volume_fraction: unsafe_nodes as f64 / solution.values.len() as f64,
         startled_fraction: origin.startled_fraction,
         npy_sha256: sha256_hex(&bytes),
         comfort_model_sha256: origin.comfort_model_sha256,
         comfort_map: origin.comfort_map,
+        cyclist_boxes,
+        cyclist_npy_sha256: cyclist_bytes.as_deref().map(sha256_hex),
         config: config_json(config),
     };
     let json = serde_json::to_vec_pretty(&meta).expect("the sidecar always serialises");
     write_atomically(&npy_path, &bytes)?;
+    write_atomically(&tube_file, &tube_bytes)?;
+    match &cyclist_bytes {
+        Some(b) => write_atomically(&cyclist_file, b)?,
+        None => match std::fs::remove_file(&cyclist_file) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(io_error(&cyclist_file)(e)),
+        },
+    }
+    // The sidecar last: it names the hashes of what was written before it.
     write_atomically(&json_path, &json)?;
     Ok(meta)
 }
@@ -324,5 +382,63 @@ pub fn load_value_function(
             message: format!("array shape {:?} differs from the grid {:?}", values.shape(), meta.grid.shape()),
         });
     }
-    Ok((ValueFunction::new(meta.grid, values, config.dynamics.collision_radius), meta))
+    let cyclist = load_cyclist(dir, &meta)?;
+    let (horizons, tube) = load_tube(dir, &meta)?;
+    let vf = ValueFunction::new(meta.grid, values, config.dynamics.collision_radius)
+        .with_cyclist(cyclist)
+        .with_tube(horizons, tube);
+    Ok((vf, meta))
+}
+
+/// The tube a sidecar describes, verified against its hash and the grid.
+fn load_tube(dir: &Path, meta: &ValueFunctionMeta) -> Result<(Vec<f64>, ndarray::Array4<f32>), ArtifactError> {
+    let path = tube_path(dir, meta.name);
+    let invalid = |message: String| ArtifactError::Invalid { path: path.clone(), message };
+    let bytes = std::fs::read(&path).map_err(io_error(&path))?;
+    let actual = sha256_hex(&bytes);
+    if actual != meta.tube_npy_sha256 {
+        return Err(ArtifactError::HashMismatch { path, actual, recorded: meta.tube_npy_sha256.clone() });
+    }
+    let tube = ndarray::Array4::<f32>::read_npy(Cursor::new(&bytes)).map_err(|e| invalid(e.to_string()))?;
+    let h = &meta.tube_horizons;
+    let [n0, n1, n2] = meta.grid.shape();
+    if tube.shape() != [h.len(), n0, n1, n2] {
+        return Err(invalid(format!(
+            "shape {:?} differs from {} horizons of the grid {:?}",
+            tube.shape(),
+            h.len(),
+            meta.grid.shape()
+        )));
+    }
+    let ascending = !h.is_empty() && h[0] > 0.0 && h.windows(2).all(|w| w[0] < w[1]);
+    if !ascending || (h[h.len() - 1] - meta.horizon).abs() > 1e-9 {
+        return Err(invalid(format!("horizons {h:?} are not ascending up to the horizon {}", meta.horizon)));
+    }
+    Ok((h.clone(), tube))
+}
+
+/// The cyclist's disturbance field a sidecar describes, verified against its hash.
+fn load_cyclist(dir: &Path, meta: &ValueFunctionMeta) -> Result<DisturbanceField, ArtifactError> {
+    let path = cyclist_path(dir, meta.name);
+    let invalid = |message: String| ArtifactError::Invalid { path: path.clone(), message };
+    let Some(recorded) = &meta.cyclist_npy_sha256 else {
+        return match meta.cyclist_boxes.as_slice() {
+            [b] => Ok(DisturbanceField::Uniform(*b)),
+            other => Err(invalid(format!("{} cyclist boxes recorded without a per-node file", other.len()))),
+        };
+    };
+    let bytes = std::fs::read(&path).map_err(io_error(&path))?;
+    let actual = sha256_hex(&bytes);
+    if actual != *recorded {
+        return Err(ArtifactError::HashMismatch { path, actual, recorded: recorded.clone() });
+    }
+    let index = Array3::<u8>::read_npy(Cursor::new(&bytes)).map_err(|e| invalid(e.to_string()))?;
+    if index.shape() != meta.grid.shape() {
+        return Err(invalid(format!("shape {:?} differs from the grid {:?}", index.shape(), meta.grid.shape())));
+    }
+    let boxes = meta.cyclist_boxes.len();
+    if boxes == 0 || boxes > 256 || index.iter().any(|&i| usize::from(i) >= boxes) {
+        return Err(invalid(format!("indexes boxes beyond the {boxes} recorded")));
+    }
+    Ok(DisturbanceField::PerNode { boxes: meta.cyclist_boxes.clone(), index })
 }

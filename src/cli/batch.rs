@@ -16,7 +16,7 @@ use crate::app::{Artifacts, LoadedValue};
 use crate::config::Config;
 use crate::nav::env::RawObservation;
 use crate::nav::{NavSettings, OBSERVATION, PolicyName, QFunction};
-use crate::reach::ValueFunctionName;
+use crate::reach::{ValueFunctionName, ValueRule};
 
 /// Rows are handed to the models this many at a time.
 const CHUNK: usize = 1024;
@@ -222,7 +222,7 @@ pub fn recommend(config: &Config, args: &RecommendArgs) -> Result<()> {
     let nav = NavSettings::from_config(config);
     let value = artifacts.values.get(args.policy.value_function()).map(|v| &v.value);
     let filter = match (args.filter, value) {
-        (true, Some(v)) => Some(safety_filter(config, &nav, v)),
+        (true, Some(v)) => Some(safety_filter(config, &nav, v)?),
         (true, None) => bail!("no value function is loaded for the filter"),
         (false, _) => None,
     };
@@ -240,6 +240,8 @@ pub fn recommend(config: &Config, args: &RecommendArgs) -> Result<()> {
             "policy_action",
             "filtered",
             "predicted_value",
+            "predicted_inside",
+            "action_value",
             "seed",
         ],
         |rows: &[(u64, RawObservation)]| {
@@ -276,7 +278,12 @@ pub fn recommend(config: &Config, args: &RecommendArgs) -> Result<()> {
                     d.lateral_velocity.to_string(),
                     d.policy_action.index.to_string(),
                     d.filtered.to_string(),
-                    d.predicted_value.map(|v| v.to_string()).unwrap_or_default(),
+                    d.filter.map(|f| f.predicted_value.to_string()).unwrap_or_default(),
+                    d.filter
+                        .and_then(|f| f.predicted_rule)
+                        .map(|r| (r == ValueRule::Interpolated).to_string())
+                        .unwrap_or_default(),
+                    d.filter.map(|f| f.action_value.to_string()).unwrap_or_default(),
                     policy.meta.seed.to_string(),
                 ]);
             }

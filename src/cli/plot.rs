@@ -11,13 +11,14 @@ use crate::plot::value_slice::{SlicePanel, render_value_slice};
 /// Plots.
 #[derive(Debug, Subcommand)]
 pub enum PlotCommand {
-    /// V over (dx, dv) at one lateral range with the zero level set, one panel per value
-    /// function (the paper's Figure 1).
+    /// V over (dx, dv) at one or more lateral ranges with the zero level set, one panel per
+    /// value function and a row per lateral range (the paper's Figure 1).
     ValueSlice {
-        /// Lateral range of the slice [m] (default: the cyclist 1.5 m to the right, where the data are).
-        #[arg(long, default_value_t = crate::plot::value_slice::FIGURE_DY, allow_negative_numbers = true)]
-        dy: f64,
-        /// Output file (.png or .svg); default `<artifacts>/plots/value_slice_dy<dy>.png`.
+        /// Lateral ranges of the slices [m], comma-separated (default: the paper's 1.25 m to
+        /// the right, and 0.5 m to the right where both zero levels show).
+        #[arg(long, value_delimiter = ',', default_values_t = crate::plot::value_slice::FIGURE_DYS, allow_negative_numbers = true)]
+        dy: Vec<f64>,
+        /// Output file (.png or .svg); default `<artifacts>/plots/value_slice_dy<dy>[_<dy>...].png`.
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -61,9 +62,10 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
             if let Some(c) = &values.comfort {
                 panels.push(SlicePanel { title: "comfort-aware".into(), value: &c.value, baseline: Some(nominal) });
             }
-            let path = out.clone().unwrap_or_else(|| dir.join("plots").join(format!("value_slice_dy{dy}.png")));
+            let name = dy.iter().map(|d| d.to_string()).collect::<Vec<_>>().join("_");
+            let path = out.clone().unwrap_or_else(|| dir.join("plots").join(format!("value_slice_dy{name}.png")));
             ensure_parent(&path)?;
-            render_value_slice(&path, *dy, &panels)?;
+            render_value_slice(&path, dy, &panels)?;
             println!("wrote {}", path.display());
             Ok(())
         }

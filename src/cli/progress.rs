@@ -275,7 +275,17 @@ fn extra_unsafe_lines(r: &ExtraUnsafeReport) {
         _ => "none".to_owned(),
     };
     println!("  {}", describe(&r.whole));
-    println!("  on Figure 1's slice dy = {} m: {} nodes, {}", r.slice_dy, r.slice.nodes, describe(&r.slice));
+    for s in &r.slices {
+        println!(
+            "  on Figure 1's slice dy = {} m: unsafe nodes {} of {} nominal, {} comfort-aware; extra: {} nodes, {}",
+            s.dy,
+            s.nominal_unsafe,
+            s.nodes,
+            s.comfort_unsafe,
+            s.extra.nodes,
+            describe(&s.extra)
+        );
+    }
 }
 
 fn training_line(plan: &TrainingPlan) {

@@ -37,6 +37,19 @@ pub enum StudyCommand {
         #[arg(long, value_delimiter = ',')]
         only: Vec<String>,
     },
+    /// The HJ safety filter's promise: how far `V` falls in one step under the best action,
+    /// then, for each value function, the filtered AV over a random policy and over the
+    /// learned policy rewarded with it, driven for the horizon against the worst-case cyclist
+    /// from states across the grid with `V > margin` and against the recorded cyclists of the
+    /// test events: how many runs reach `V <= 0`, and why. Needs the artifacts.
+    Filter {
+        /// Runs against the worst-case cyclist per value function and policy.
+        #[arg(long, default_value_t = 1000)]
+        runs: usize,
+        /// Seed of the starting states and of the random policy.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
 }
 
 /// The learner the project started with: MSE, the target copied every 1000 updates, one-step
@@ -111,7 +124,98 @@ pub fn run(config: &Config, cmd: &StudyCommand) -> Result<()> {
     match cmd {
         StudyCommand::Comfort { only, seeds } => study_comfort(config, only, *seeds),
         StudyCommand::Learners { only } => study_learners(config, only),
+        StudyCommand::Filter { runs, seed } => study_filter(config, *runs, *seed),
     }
+}
+
+fn study_filter(config: &Config, runs: usize, seed: u64) -> Result<()> {
+    use crate::app::filter_check::{FilterCheck, check_filter};
+    use crate::nav::invariance::Cause;
+    let artifacts = crate::app::Artifacts::load(config, None)?;
+    let splits = load_splits(config)?;
+    let nav = crate::nav::NavSettings::from_config(config);
+    let test = crate::app::scenarios(&splits[2], &nav);
+    let check = FilterCheck { runs, seed, ..FilterCheck::default() };
+    let report = check_filter(config, &artifacts, &test, check)?;
+    println!(
+        "HJ safety filter, margin {} m, runs of {} steps ({} s); worst-case runs start across the grid with V > margin, \
+         the AV at {}-{} m/s",
+        report.margin,
+        report.steps,
+        report.steps as f64 * nav.dt,
+        check.speed.lo,
+        check.speed.hi
+    );
+    for (name, d) in &report.drops {
+        println!(
+            "one-step drop of V_{} under the best action against the worst-case cyclist ({} nodes x speeds with 0 < V <= 1 m): \
+             max {:.3} m (at dx {:.1}, dv {:.1}, dy {:.2}, speed {:.0} m/s), 99th percentile {:.3} m",
+            name.as_str(),
+            d.measured,
+            d.max,
+            d.at.0[0],
+            d.at.0[1],
+            d.at.0[2],
+            d.at.1,
+            d.p99
+        );
+    }
+    println!();
+    println!(
+        "| filter by | policy underneath | cyclist | runs | start's promise broken (V_(T-t) <= 0) | reached V_T <= 0 | share [%] | unexplained | interventions per run | smallest V_T [m] |"
+    );
+    println!("|---|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    for row in &report.rows {
+        for (cyclist, s) in [("worst case", &row.worst_case), ("test events", &row.events)] {
+            println!(
+                "| {} | {} | {cyclist} | {} | {} | {} | {:.2} | {} | {:.1} | {:.3} |",
+                if row.filtered {
+                    format!("V_{}", row.value_function.as_str())
+                } else {
+                    format!("none (V_{} scores)", row.value_function.as_str())
+                },
+                row.underneath,
+                s.runs,
+                s.broken_promises,
+                s.unsafe_runs,
+                s.unsafe_percent(),
+                s.unexplained(),
+                s.interventions_per_run,
+                s.min_value
+            );
+        }
+    }
+    let failures: Vec<_> =
+        report.rows.iter().filter(|r| r.filtered).flat_map(|r| r.failures.iter().map(move |f| (r, f))).collect();
+    if failures.is_empty() {
+        println!("\nno run reached V <= 0");
+        return Ok(());
+    }
+    println!("\nfiltered runs that reached V_T <= 0, by cause:");
+    for cause in Cause::ALL {
+        let n = failures.iter().filter(|(_, f)| f.cause == Some(cause)).count();
+        if n > 0 {
+            println!("  {n} x {}", cause.describe());
+        }
+    }
+    let broken: Vec<_> = failures.iter().filter(|(_, f)| f.min_promise <= 0.0).collect();
+    println!("the {} runs that broke their start's promise (V_(T-t) <= 0 at some time t):", broken.len());
+    for (row, f) in broken {
+        println!(
+            "  V_{} / {}: from (dx {:.2}, dv {:.2}, dy {:.2}) at {:.1} m/s, V_T <= 0 after step {}, smallest V_T {:.3} m, smallest V_(T-t) {:.3} m: {:?}",
+            row.value_function.as_str(),
+            row.underneath,
+            f.start[0],
+            f.start[1],
+            f.start[2],
+            f.speed,
+            f.first_unsafe.unwrap_or(0),
+            f.min_value,
+            f.min_promise,
+            f.cause.unwrap_or(Cause::Discretisation)
+        );
+    }
+    Ok(())
 }
 
 fn study_comfort(config: &Config, only: &[String], seeds: u64) -> Result<()> {
@@ -190,7 +294,6 @@ fn study_learners(config: &Config, only: &[String]) -> Result<()> {
     let splits = load_splits(config)?;
     let nav = NavSettings::from_config(config);
     let [train, validation, test] = [0, 1, 2].map(|i| crate::app::scenarios(&splits[i], &nav));
-    let vehicle = config.dynamics.vehicle;
     println!(
         "DQN learners over {} seeds from {} per policy: validation return of the kept network and of the last \
          evaluation, and the kept networks' unsafe share on the {} test events scored by V_nominal; mean +- standard \
@@ -241,7 +344,7 @@ fn study_learners(config: &Config, only: &[String]) -> Result<()> {
                     nav: &nav,
                     yardsticks: vec![(ValueFunctionName::Nominal, &values.nominal.value)],
                     policies: vec![(*id, &t.net as &dyn QFunction, *value)],
-                    filter: (vehicle, c.navigation.filter.epsilon),
+                    filter: crate::app::recommend::filter_settings(&c, &nav),
                     passes: PassSettings::from_config(&c.evaluation),
                 };
                 let e = evaluate(&inputs, |_, _| std::ops::ControlFlow::Continue(()))?;

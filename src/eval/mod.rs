@@ -1,7 +1,9 @@
-//! The evaluation of MODEL.md section 6 (the paper's Table I): the human driver and every
-//! training run of `fisac19`, `ours` and `ours` with the HJ safety filter on held-out
-//! events, every trajectory scored by every value function (`V_nominal` and `V_comfort`),
-//! with 95 % bootstrap intervals over events and seeds.
+//! The evaluation of docs/model.md, "The evaluation" (the paper's Table I): the human driver
+//! and every training run of `fisac19` and `ours`, each also through the HJ safety filter,
+//! on held-out events, every trajectory scored by every value function (`V_nominal` and
+//! `V_comfort`), with 95 % bootstrap intervals over events and seeds. A filtered row is run
+//! once per yardstick, with the filter deciding by that yardstick's value function: the
+//! table scored by `V` shows the filter that keeps `V` up.
 //!
 //! Conventions (stated with every table):
 //! - a trajectory's states are its initial state and the state after every step (for the
@@ -21,7 +23,7 @@ use std::ops::ControlFlow;
 use serde::{Deserialize, Serialize};
 
 use crate::nav::rollout::{EpisodeResult, run_greedy};
-use crate::nav::{Ending, NavSettings, PolicyId, PolicyName, QFunction, SafetyFilter, Scenario};
+use crate::nav::{Ending, FilterSettings, NavSettings, PolicyId, PolicyName, QFunction, SafetyFilter, Scenario};
 use crate::reach::ValueFunction;
 use crate::reach::ValueFunctionName;
 pub use table::{Difference, Estimate, TableRow, TableSettings, Tables, bootstrap_table, markdown_table};
@@ -35,25 +37,44 @@ pub enum EvalPolicy {
     /// DQN with `V_nominal`.
     #[serde(rename = "fisac19")]
     Fisac19,
+    /// `fisac19` through the HJ safety filter (deciding by the yardstick's value function).
+    #[serde(rename = "fisac19+filter")]
+    Fisac19Filtered,
     /// DQN with `V_comfort`.
     #[serde(rename = "ours")]
     Ours,
-    /// `ours` through the HJ safety filter (with `V_comfort`).
+    /// `ours` through the HJ safety filter (deciding by the yardstick's value function).
     #[serde(rename = "ours+filter")]
     OursFiltered,
 }
 
 impl EvalPolicy {
     /// Every row, in the table's order.
-    pub const ALL: [EvalPolicy; 4] = [Self::Human, Self::Fisac19, Self::Ours, Self::OursFiltered];
+    pub const ALL: [EvalPolicy; 5] =
+        [Self::Human, Self::Fisac19, Self::Fisac19Filtered, Self::Ours, Self::OursFiltered];
 
     /// The name in tables, files and the store.
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Human => "human",
             Self::Fisac19 => "fisac19",
+            Self::Fisac19Filtered => "fisac19+filter",
             Self::Ours => "ours",
             Self::OursFiltered => "ours+filter",
+        }
+    }
+
+    /// Whether the row runs through the safety filter.
+    pub fn is_filtered(self) -> bool {
+        matches!(self, Self::Fisac19Filtered | Self::OursFiltered)
+    }
+
+    /// The same policy without the filter (itself for an unfiltered row).
+    pub fn unfiltered(self) -> Self {
+        match self {
+            Self::Fisac19Filtered => Self::Fisac19,
+            Self::OursFiltered => Self::Ours,
+            other => other,
         }
     }
 
@@ -74,7 +95,7 @@ impl EvalPolicy {
     pub fn policy(self) -> Option<PolicyName> {
         match self {
             Self::Human => None,
-            Self::Fisac19 => Some(PolicyName::Fisac19),
+            Self::Fisac19 | Self::Fisac19Filtered => Some(PolicyName::Fisac19),
             Self::Ours | Self::OursFiltered => Some(PolicyName::Ours),
         }
     }
@@ -123,6 +144,10 @@ pub struct EventRow {
     pub policy: EvalPolicy,
     /// The training run (seed) of a learned policy; none for the human driver.
     pub seed: Option<u64>,
+    /// For a filtered row: the value function the filter decided by (the yardstick whose
+    /// table the row belongs to).
+    #[serde(default)]
+    pub filtered_by: Option<ValueFunctionName>,
     /// The trajectory scored by each value function.
     pub scores: Vec<Score>,
     /// States scored.
@@ -202,7 +227,7 @@ pub fn yardsticks<'a>(
     Ok(all)
 }
 
-/// A training run to evaluate: its id, Q-function and own value function (reward, filter).
+/// A training run to evaluate: its id, Q-function and own value function (its reward).
 pub type TrainedRun<'a> = (PolicyId, &'a dyn QFunction, &'a ValueFunction);
 
 /// What the evaluation needs.
@@ -213,10 +238,10 @@ pub struct EvalInputs<'a> {
     pub nav: &'a NavSettings,
     /// The value functions that score every row, the first drawn along trajectories.
     pub yardsticks: Vec<(ValueFunctionName, &'a ValueFunction)>,
-    /// Each trained run with its Q-function and its own value function (reward, filter).
+    /// Each trained run with its Q-function and its own value function (its reward).
     pub policies: Vec<TrainedRun<'a>>,
-    /// The filter's settings: the vehicle's control box and epsilon.
-    pub filter: (crate::reach::sets::InputBox, f64),
+    /// The safety filter's settings.
+    pub filter: FilterSettings,
     /// How passes are measured.
     pub passes: PassSettings,
 }
@@ -237,6 +262,7 @@ struct RowHead {
     event_id: i64,
     policy: EvalPolicy,
     seed: Option<u64>,
+    filtered_by: Option<ValueFunctionName>,
     ending: Ending,
     time_limit: f64,
     interventions: usize,
@@ -281,7 +307,7 @@ fn pass_of(points: &Points, settings: PassSettings) -> Option<Pass> {
 }
 
 fn row(head: RowHead, points: Points, inputs: &EvalInputs<'_>) -> EventRow {
-    let RowHead { event_id, policy, seed, ending, time_limit, interventions } = head;
+    let RowHead { event_id, policy, seed, filtered_by, ending, time_limit, interventions } = head;
     let radius = inputs.nav.collision_radius;
     let mut scores = Vec::with_capacity(inputs.yardsticks.len());
     let mut drawn = Vec::new();
@@ -304,6 +330,7 @@ fn row(head: RowHead, points: Points, inputs: &EvalInputs<'_>) -> EventRow {
         event_id,
         policy,
         seed,
+        filtered_by,
         scores,
         steps: points.len(),
         time_to_goal_s: goal_reached.then_some(end_time),
@@ -330,6 +357,7 @@ fn human_row(scenario: &Scenario, inputs: &EvalInputs<'_>) -> EventRow {
         event_id: scenario.event_id.unwrap_or(-1),
         policy: EvalPolicy::Human,
         seed: None,
+        filtered_by: None,
         ending: Ending::Goal,
         time_limit: scenario.time_limit,
         interventions: 0,
@@ -339,8 +367,7 @@ fn human_row(scenario: &Scenario, inputs: &EvalInputs<'_>) -> EventRow {
 
 fn policy_row(
     scenario: &Scenario,
-    policy: EvalPolicy,
-    seed: u64,
+    (policy, seed, filtered_by): (EvalPolicy, u64, Option<ValueFunctionName>),
     result: &EpisodeResult,
     inputs: &EvalInputs<'_>,
 ) -> EventRow {
@@ -356,6 +383,7 @@ fn policy_row(
         event_id: scenario.event_id.unwrap_or(-1),
         policy,
         seed: Some(seed),
+        filtered_by,
         ending: result.ending,
         time_limit: scenario.time_limit,
         interventions: result.interventions,
@@ -364,8 +392,9 @@ fn policy_row(
 }
 
 /// Runs every row of Table I on every scenario: the human driver once, each learned policy
-/// once per training run. `progress` sees the fraction done and may stop the evaluation
-/// (between runs) by returning `Break`.
+/// once per training run, and each filtered one once per training run and yardstick (the
+/// filter deciding by that yardstick's value function). `progress` sees the fraction done
+/// and may stop the evaluation (between runs) by returning `Break`.
 pub fn evaluate(
     inputs: &EvalInputs<'_>,
     mut progress: impl FnMut(f64, &str) -> ControlFlow<()>,
@@ -374,28 +403,35 @@ pub fn evaluate(
     let refs: Vec<&Scenario> = inputs.scenarios.iter().collect();
     let mut rows: Vec<EventRow> = inputs.scenarios.iter().map(|s| human_row(s, inputs)).collect();
     let mut missing = Vec::new();
-    let runs: Vec<(EvalPolicy, &TrainedRun<'_>)> = EvalPolicy::ALL
-        .into_iter()
-        .skip(1)
-        .flat_map(|policy| {
-            let name = policy.policy().expect("trained policies after the human row");
-            inputs.policies.iter().filter(move |(id, _, _)| id.name == name).map(move |p| (policy, p))
-        })
-        .collect();
+    // Each run: the row, the training run, and for a filtered row the yardstick it filters by.
+    type Yardstick<'a> = (ValueFunctionName, &'a ValueFunction);
+    let mut runs: Vec<(EvalPolicy, &TrainedRun<'_>, Option<Yardstick<'_>>)> = Vec::new();
     for policy in EvalPolicy::ALL.into_iter().skip(1) {
-        if !runs.iter().any(|(p, _)| *p == policy) {
+        let name = policy.policy().expect("trained policies after the human row");
+        let before = runs.len();
+        for p in inputs.policies.iter().filter(|(id, _, _)| id.name == name) {
+            if policy.is_filtered() {
+                runs.extend(inputs.yardsticks.iter().map(|&(n, v)| (policy, p, Some((n, v)))));
+            } else {
+                runs.push((policy, p, None));
+            }
+        }
+        if runs.len() == before {
             missing.push(policy);
         }
     }
-    for (k, (policy, (id, q, own))) in runs.iter().enumerate() {
-        let what = format!("{} seed {}", policy.as_str(), id.seed);
+    for (k, (policy, (id, q, own), by)) in runs.iter().enumerate() {
+        let what = match by {
+            Some((name, _)) => format!("{} seed {} (filtered by V_{})", policy.as_str(), id.seed, name.as_str()),
+            None => format!("{} seed {}", policy.as_str(), id.seed),
+        };
         if progress(k as f64 / runs.len().max(1) as f64, &what).is_break() {
             return Err(Cancelled(what).into());
         }
-        let filter = (*policy == EvalPolicy::OursFiltered)
-            .then(|| SafetyFilter::new(own, inputs.filter.0, inputs.filter.1, inputs.nav.dt, inputs.nav.max_speed));
+        let filter = by.map(|(_, v)| SafetyFilter::new(v, inputs.filter)).transpose()?;
         let results = run_greedy(*q, &refs, inputs.nav, own, filter.as_ref(), true, |_| {})?;
-        rows.extend(refs.iter().zip(&results).map(|(s, r)| policy_row(s, *policy, id.seed, r, inputs)));
+        let head = (*policy, id.seed, by.map(|(n, _)| n));
+        rows.extend(refs.iter().zip(&results).map(|(s, r)| policy_row(s, head, r, inputs)));
     }
     let _ = progress(1.0, "done");
     Ok(Evaluation { yardsticks: inputs.yardsticks.iter().map(|(n, _)| *n).collect(), rows, missing })
@@ -489,7 +525,7 @@ pub fn to_csv(rows: &[EventRow]) -> Result<String, csv::Error> {
     yardsticks.sort_by_key(|y| y.as_str());
     yardsticks.dedup();
     let mut w = csv::Writer::from_writer(Vec::new());
-    let mut header: Vec<String> = ["event_id", "policy", "seed"].map(String::from).to_vec();
+    let mut header: Vec<String> = ["event_id", "policy", "seed", "filtered_by"].map(String::from).to_vec();
     for y in &yardsticks {
         for what in ["safety_factor", "shortfall", "unsafe_steps", "outside_steps"] {
             header.push(format!("{what}_{}", y.as_str()));
@@ -511,8 +547,12 @@ pub fn to_csv(rows: &[EventRow]) -> Result<String, csv::Error> {
     );
     w.write_record(&header)?;
     for r in rows {
-        let mut line =
-            vec![r.event_id.to_string(), r.policy.as_str().to_owned(), r.seed.map_or(String::new(), |s| s.to_string())];
+        let mut line = vec![
+            r.event_id.to_string(),
+            r.policy.as_str().to_owned(),
+            r.seed.map_or(String::new(), |s| s.to_string()),
+            r.filtered_by.map_or(String::new(), |f| f.as_str().to_owned()),
+        ];
         for y in &yardsticks {
             match r.score(*y) {
                 Some(s) => line.extend([
@@ -562,6 +602,7 @@ mod tests {
     fn clearance() -> ValueFunction {
         let grid = Grid::new([Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 17)]);
         ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32), 1.0)
+            .with_cyclist(crate::reach::DisturbanceField::Uniform(Config::defaults().dynamics.cyclist_nominal))
     }
 
     /// A cyclist at 3 m/s 20 m ahead on a narrow lane; the human slows behind it and stops
@@ -586,7 +627,8 @@ mod tests {
         // The policies' own value function: a headway rule, V = dx + 2 dv - 1 (braking raises
         // it), so that u* brakes.
         let grid = *vf.grid();
-        let headway = ValueFunction::new(grid, grid.map_states(|s| (s[0] + 2.0 * s[1] - 1.0) as f32), 1.0);
+        let headway = ValueFunction::new(grid, grid.map_states(|s| (s[0] + 2.0 * s[1] - 1.0) as f32), 1.0)
+            .with_cyclist(crate::reach::DisturbanceField::Uniform(config.dynamics.cyclist_nominal));
         let scenarios = [scenario(1), scenario(2)];
         let id = |name, seed| PolicyId { name, seed };
         let inputs = EvalInputs {
@@ -598,13 +640,21 @@ mod tests {
                 (id(PolicyName::Ours, 5), &reckless, &headway),
                 (id(PolicyName::Ours, 6), &reckless, &headway),
             ],
-            filter: (config.dynamics.vehicle, 0.5),
+            filter: crate::app::recommend::filter_settings(&config, &nav),
             passes: PassSettings { alongside: (-4.5, 0.5), width_offset: 1.2 },
         };
         let e = evaluate(&inputs, |_, _| ControlFlow::Continue(())).unwrap();
         assert!(e.missing.is_empty());
-        // The human once per event; fisac19 once per event and seed; ours and ours+filter twice.
-        assert_eq!(e.rows.len(), 2 * (1 + 1 + 2 + 2));
+        // The human once per event; fisac19 once per event and seed, fisac19+filter once per
+        // event, seed and yardstick; ours twice (two seeds) and ours+filter four times.
+        assert_eq!(e.rows.len(), 2 * (1 + 1 + 2 + 2 + 4));
+        for policy in [EvalPolicy::Fisac19Filtered, EvalPolicy::OursFiltered] {
+            for by in ValueFunctionName::ALL {
+                let n = e.rows.iter().filter(|r| r.policy == policy && r.filtered_by == Some(by)).count();
+                assert_eq!(n, if policy == EvalPolicy::OursFiltered { 4 } else { 2 }, "{policy:?} by {by:?}");
+            }
+        }
+        assert!(e.rows.iter().all(|r| r.policy.is_filtered() == r.filtered_by.is_some()));
         assert!(e.rows.iter().all(|r| r.scores.len() == 2 && (r.seed.is_none() == (r.policy == EvalPolicy::Human))));
         let human = &e.rows[0];
         assert_eq!((human.policy, human.steps, human.goal_reached), (EvalPolicy::Human, 31, true));
@@ -617,14 +667,17 @@ mod tests {
         assert_eq!(fisac.ending, Ending::Collision);
         assert!(fisac.collisions >= 1 && !fisac.goal_reached);
         assert_eq!(fisac.time_counted_s, 16.0, "a missed goal counts the time limit");
-        let filtered = e.rows.iter().find(|r| r.policy == EvalPolicy::OursFiltered).unwrap();
+        // Filtered by the headway rule (under which braking is safe), nothing collides.
+        let by_headway =
+            |r: &&EventRow| r.policy == EvalPolicy::OursFiltered && r.filtered_by == Some(ValueFunctionName::Comfort);
+        let filtered = e.rows.iter().find(by_headway).unwrap();
         assert!(filtered.filter_interventions > 0);
         assert_eq!(filtered.collisions, 0, "{filtered:?}");
         // The safety factor is the mean of the trajectory's values (drawn by the first
         // yardstick), the shortfall the mean of their negative parts.
         let mean = filtered.trajectory.iter().map(|p| p[5]).sum::<f64>() / filtered.steps as f64;
         let first = &filtered.scores[0];
-        assert_eq!(first.scored_by, ValueFunctionName::Nominal);
+        assert_eq!(first.scored_by, ValueFunctionName::Nominal, "every row is scored by every yardstick");
         assert!((first.safety_factor - mean).abs() < 1e-12);
         let shortfall = filtered.trajectory.iter().map(|p| p[5].min(0.0)).sum::<f64>() / filtered.steps as f64;
         assert!((first.shortfall.unwrap() - shortfall).abs() < 1e-12);
@@ -639,10 +692,19 @@ mod tests {
             if calls > 1 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
         })
         .unwrap_err();
-        assert!(err.to_string().contains("cancelled before ours seed 5"), "{err}");
+        assert!(err.to_string().contains("cancelled before fisac19+filter seed 5 (filtered by V_nominal)"), "{err}");
         let settings = TableSettings { resamples: 100, seed: 1, close_pass: 1.5, alongside: (-4.5, 0.5) };
         let table = bootstrap_table(&e.rows, ValueFunctionName::Nominal, &settings).rows;
-        assert_eq!(table.len(), 4);
+        assert_eq!(table.len(), 5);
         assert_eq!(table[1].collisions.estimate, (fisac.collisions * 2) as f64);
+        // Each yardstick's table holds the rows its own filter made.
+        for by in ValueFunctionName::ALL {
+            let t = bootstrap_table(&e.rows, by, &settings);
+            let row = t.rows.iter().find(|r| r.policy == EvalPolicy::OursFiltered).unwrap();
+            let mine: Vec<&EventRow> =
+                e.rows.iter().filter(|r| r.policy == EvalPolicy::OursFiltered && r.filtered_by == Some(by)).collect();
+            let interventions = mine.iter().map(|r| r.filter_interventions).sum::<usize>() as f64 / 2.0;
+            assert_eq!(row.filter_interventions, interventions, "per run, by {by:?}");
+        }
     }
 }

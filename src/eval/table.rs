@@ -5,8 +5,9 @@
 //! A learned policy's statistic is the mean over its training runs (seeds) of the statistic
 //! of each run on the events. Every bootstrap resample draws the events with replacement
 //! (the same draw for every policy, so that rows and differences stay paired by event) and,
-//! for each learned policy, its seeds with replacement (`ours` with the filter shares the
-//! draw of `ours`: the same networks with and without it). The human driver has no seeds.
+//! for each learned policy, its seeds with replacement (a filtered row shares the draw of
+//! its policy: the same networks with and without the filter). The human driver has no
+//! seeds. A filtered row counts only the rows its filter ran with this table's yardstick.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -61,7 +62,7 @@ pub struct TableRow {
     pub close_pass_percent: Option<Estimate>,
     /// Trajectories with a pass (the vehicle alongside the cyclist), per run.
     pub passes: f64,
-    /// Safety-filter interventions (steps), per run.
+    /// Safety-filter interventions (steps), per run (divide by `events` for per event).
     pub filter_interventions: f64,
     /// States off the grid (valued by extrapolation) [%].
     pub outside_percent: f64,
@@ -87,11 +88,13 @@ pub struct Difference {
 }
 
 /// The differences reported: each change the paper (and this project) argues for.
-pub const PAIRS: [(EvalPolicy, EvalPolicy); 5] = [
+pub const PAIRS: [(EvalPolicy, EvalPolicy); 7] = [
     (EvalPolicy::Ours, EvalPolicy::Fisac19),
+    (EvalPolicy::Fisac19Filtered, EvalPolicy::Fisac19),
     (EvalPolicy::OursFiltered, EvalPolicy::Ours),
     (EvalPolicy::Fisac19, EvalPolicy::Human),
     (EvalPolicy::Ours, EvalPolicy::Human),
+    (EvalPolicy::Fisac19Filtered, EvalPolicy::Human),
     (EvalPolicy::OursFiltered, EvalPolicy::Human),
 ];
 
@@ -241,9 +244,12 @@ pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings
     let mut events: Vec<i64> = rows.iter().map(|r| r.event_id).collect();
     events.sort_unstable();
     events.dedup();
+    // A filtered row of this table: filtered by its yardstick (runs stored before the filter
+    // had a yardstick of its own have none, and belong to every table).
+    let belongs = |r: &EventRow, policy: EvalPolicy| r.policy == policy && r.filtered_by.is_none_or(|f| f == scored_by);
     let mut per_policy: Vec<PolicyRows> = Vec::new();
     for policy in EvalPolicy::ALL {
-        let mut seeds: Vec<Option<u64>> = rows.iter().filter(|r| r.policy == policy).map(|r| r.seed).collect();
+        let mut seeds: Vec<Option<u64>> = rows.iter().filter(|r| belongs(r, policy)).map(|r| r.seed).collect();
         seeds.sort_unstable();
         seeds.dedup();
         if seeds.is_empty() {
@@ -252,7 +258,7 @@ pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings
         let index = |seed: Option<u64>| -> Vec<Option<usize>> {
             events
                 .iter()
-                .map(|id| rows.iter().position(|r| r.policy == policy && r.seed == seed && r.event_id == *id))
+                .map(|id| rows.iter().position(|r| belongs(r, policy) && r.seed == seed && r.event_id == *id))
                 .collect()
         };
         let idx: Vec<Vec<Option<usize>>> = seeds.iter().map(|&s| index(s)).collect();
@@ -264,7 +270,7 @@ pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings
     }
     let all_events: Vec<usize> = (0..events.len()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
-    // Per resample: the events, and each policy's runs (ours+filter shares ours' draw).
+    // Per resample: the events, and each policy's runs (a filtered row shares its policy's draw).
     struct Draw {
         events: Vec<usize>,
         runs: Vec<Vec<usize>>,
@@ -274,8 +280,10 @@ pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings
             let events = (0..events.len()).map(|_| rng.random_range(0..events.len())).collect();
             let mut runs: Vec<Vec<usize>> = Vec::new();
             for (k, p) in per_policy.iter().enumerate() {
-                let shared = (p.policy == EvalPolicy::OursFiltered)
-                    .then(|| per_policy.iter().position(|q| q.policy == EvalPolicy::Ours))
+                let shared = p
+                    .policy
+                    .is_filtered()
+                    .then(|| per_policy.iter().position(|q| q.policy == p.policy.unfiltered()))
                     .flatten()
                     .filter(|&o| o < k && per_policy[o].seeds == p.seeds);
                 let draw = match shared {
@@ -380,7 +388,7 @@ fn fmt(i: &Estimate, digits: usize) -> String {
 
 fn markdown_rows(out: &mut String, rows: &[TableRow], first: &str) {
     out.push_str(&format!(
-        "| {first} | seeds | events | safety factor [m] | shortfall [m] | unsafe states [%] | time [s] | collisions | goal reached | close passes [%] of passes | filter interventions | off grid [%] |\n"
+        "| {first} | seeds | events | safety factor [m] | shortfall [m] | unsafe states [%] | time [s] | collisions | goal reached | close passes [%] of passes | filter interventions per event | off grid [%] |\n"
     ));
     out.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in rows {
@@ -402,7 +410,11 @@ fn markdown_rows(out: &mut String, rows: &[TableRow], first: &str) {
                 Some(i) => format!("{} of {:.0}", fmt(i, 0), r.passes),
                 None => "no pass".into(),
             },
-            if r.policy == EvalPolicy::OursFiltered { format!("{:.0}", r.filter_interventions) } else { "-".into() },
+            if r.policy.is_filtered() {
+                format!("{:.2}", r.filter_interventions / r.events.max(1) as f64)
+            } else {
+                "-".into()
+            },
             r.outside_percent
         ));
     }
@@ -413,9 +425,11 @@ fn markdown_rows(out: &mut String, rows: &[TableRow], first: &str) {
 pub fn markdown_table(tables: &Tables, settings: &TableSettings) -> String {
     let mut out = String::new();
     out.push_str(&format!(
-        "Scored by V_{}; learned policies: the mean over their training runs (seeds); 95 % bootstrap intervals over \
-         events and seeds ({} resamples); a pass: the vehicle alongside the cyclist (dx in [{}, {}] m), close when \
-         the clearance is under {} m edge to edge.\n\n",
+        "Scored by V_{}, and the safety filter of the +filter rows decides by V_{} too; learned policies: the mean \
+         over their training runs (seeds); 95 % bootstrap intervals over events and seeds ({} resamples); a pass: \
+         the vehicle alongside the cyclist (dx in [{}, {}] m), close when the clearance is under {} m edge to \
+         edge.\n\n",
+        tables.scored_by.as_str(),
         tables.scored_by.as_str(),
         settings.resamples,
         settings.alongside.0,
@@ -475,6 +489,7 @@ mod tests {
             event_id,
             policy,
             seed,
+            filtered_by: None,
             scores: vec![Score {
                 scored_by: BY,
                 safety_factor: safety,

@@ -78,6 +78,47 @@ pub struct AvState {
     pub yaw: f64,
 }
 
+impl AvState {
+    /// The state one step of `dt` [s] after `action`: kinematic unicycle motion at the speed
+    /// before the step along the action's yaw, the speed changed by the action's acceleration
+    /// and kept in `[0, max_speed]` (the simulator's one step, which the safety filter's
+    /// prediction shares).
+    pub fn advanced(&self, action: Action, dt: f64, max_speed: f64) -> Self {
+        Self {
+            x: self.x + self.v * action.yaw.cos() * dt,
+            y: self.y + self.v * action.yaw.sin() * dt,
+            v: (self.v + action.accel * dt).clamp(0.0, max_speed),
+            yaw: action.yaw,
+        }
+    }
+}
+
+/// A cyclist moved by inputs rather than replaying a track: the game's worst case (the HJ
+/// optimal disturbance), or any other. A point in the road frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CyclistState {
+    /// Along the road [m].
+    pub x: f64,
+    /// Left of the lane centre [m].
+    pub y: f64,
+    /// Longitudinal speed [m/s].
+    pub v: f64,
+}
+
+impl CyclistState {
+    /// The state one step of `dt` [s] after holding the disturbance `(a_c [m/s^2], w_c [m/s])`:
+    /// the game's dynamics integrated exactly over the step (no bound on the speed: the game
+    /// has none).
+    pub fn advanced(&self, [accel, lateral]: [f64; 2], dt: f64) -> Self {
+        Self { x: self.x + self.v * dt + 0.5 * accel * dt * dt, y: self.y + lateral * dt, v: self.v + accel * dt }
+    }
+}
+
+/// The relative state `(x_c - x, v_c - v cos(yaw), y_c - y)` of a cyclist and the AV.
+pub fn relative_state(av: &AvState, cyclist: [f64; 3]) -> [f64; 3] {
+    [cyclist[0] - av.x, cyclist[2] - av.v * av.yaw.cos(), cyclist[1] - av.y]
+}
+
 /// A cyclist event prepared for simulation.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
@@ -314,6 +355,8 @@ pub struct Episode<'a> {
     nav: &'a NavSettings,
     value: &'a ValueFunction,
     av: AvState,
+    /// A cyclist moved by inputs ([`Episode::step_against`]) instead of the scenario's track.
+    driven: Option<CyclistState>,
     t: f64,
     steps: usize,
     ending: Option<Ending>,
@@ -322,7 +365,19 @@ pub struct Episode<'a> {
 impl<'a> Episode<'a> {
     /// Starts `scenario` with the reward's safety term from `value`.
     pub fn new(scenario: &'a Scenario, nav: &'a NavSettings, value: &'a ValueFunction) -> Self {
-        Self { scenario, nav, value, av: scenario.start(), t: 0.0, steps: 0, ending: None }
+        Self { scenario, nav, value, av: scenario.start(), driven: None, t: 0.0, steps: 0, ending: None }
+    }
+
+    /// Starts `scenario`'s road, goal and time limit with the AV at `av` and a cyclist moved
+    /// by the disturbances [`Episode::step_against`] is given (its track is not replayed).
+    pub fn against(
+        scenario: &'a Scenario,
+        nav: &'a NavSettings,
+        value: &'a ValueFunction,
+        av: AvState,
+        cyclist: CyclistState,
+    ) -> Self {
+        Self { scenario, nav, value, av, driven: Some(cyclist), t: 0.0, steps: 0, ending: None }
     }
 
     /// The scenario.
@@ -350,14 +405,17 @@ impl<'a> Episode<'a> {
         self.ending
     }
 
-    fn relative_at(&self, av: AvState, t: f64) -> [f64; 3] {
-        let c = self.scenario.cyclist_at(t);
-        [c[0] - av.x, c[2] - av.v * av.yaw.cos(), c[1] - av.y]
+    /// The cyclist's `(x, y, speed)` now.
+    pub fn cyclist(&self) -> [f64; 3] {
+        match self.driven {
+            Some(c) => [c.x, c.y, c.v],
+            None => self.scenario.cyclist_at(self.t),
+        }
     }
 
     /// The relative state now.
     pub fn relative(&self) -> [f64; 3] {
-        self.relative_at(self.av, self.t)
+        relative_state(&self.av, self.cyclist())
     }
 
     /// The observation now, in physical units.
@@ -376,23 +434,29 @@ impl<'a> Episode<'a> {
         }
     }
 
-    /// Takes `action`; panics if the episode has ended.
+    /// Takes `action` (a driven cyclist holds its speed and line); panics if the episode
+    /// has ended.
     pub fn step(&mut self, action: Action) -> StepRecord {
+        self.step_against(action, [0.0, 0.0])
+    }
+
+    /// Takes `action` while a driven cyclist holds the disturbance `(a_c [m/s^2], w_c [m/s])`
+    /// over the step (a replayed cyclist follows its track whatever `disturbance` says);
+    /// panics if the episode has ended.
+    pub fn step_against(&mut self, action: Action, disturbance: [f64; 2]) -> StepRecord {
         assert!(self.ending.is_none(), "step after the episode ended");
         let nav = self.nav;
         let w = &nav.reward;
         let dt = nav.dt;
         let before = self.av;
-        let av = AvState {
-            x: before.x + before.v * action.yaw.cos() * dt,
-            y: before.y + before.v * action.yaw.sin() * dt,
-            v: (before.v + action.accel * dt).clamp(0.0, nav.max_speed),
-            yaw: action.yaw,
-        };
+        let av = before.advanced(action, dt, nav.max_speed);
         self.t += dt;
         self.steps += 1;
         self.av = av;
-        let s = self.relative_at(av, self.t);
+        if let Some(c) = &mut self.driven {
+            *c = c.advanced(disturbance, dt);
+        }
+        let s = self.relative();
         let g = s[0].hypot(s[2]) - nav.collision_radius;
         let road = &self.scenario.road;
         let goal_x = self.scenario.goal_x;

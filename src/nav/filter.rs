@@ -1,26 +1,46 @@
-//! The least-restrictive HJ safety filter (MODEL.md section 4, beyond the paper): the
-//! policy's action stands unless it would take the AV to a state with `V <= epsilon`; then
-//! it is replaced by the discrete action closest to the HJ optimal safe control `u*(s)`.
+//! The least-restrictive HJ safety filter (docs/model.md, "The safety filter"; beyond the
+//! paper).
 //!
-//! The next state is predicted one step ahead from the observation alone (nothing of the
-//! cyclist's future is used): the cyclist keeps its speed and line, the AV moves as in the
-//! simulator.
+//! For every discrete action the filter predicts the relative state one simulator step
+//! ahead against the worst-case cyclist: the HJ optimal disturbance `d*(s)` at the current
+//! state, from the gradient's sign and the cyclist's box there (the startled box where the
+//! game's comfort map says so), held over the step. It reads `V` at each prediction, with
+//! the value function it was built over. The policy's action stands when its predicted
+//! value is above the margin; otherwise the action with the highest predicted value among
+//! those that keep the AV on the road is taken (the game has no road: when no action on the
+//! road keeps `V > 0`, among all, since leaving the road beats a collision). So when every
+//! action keeps the margin, the policy's own action is kept.
+//!
+//! The prediction is the simulator's own step ([`AvState::advanced`] and
+//! [`CyclistState::advanced`]): against a cyclist that plays `d*`, the predicted state is
+//! the next state exactly. The margin covers the rest: how much `V` can fall over one step
+//! under the best action (the discrete actions, the time step, the interpolation), measured
+//! by [`super::invariance::one_step_drop`].
 
 use serde::Serialize;
 
 use super::actions::{Action, ActionSet};
-use super::env::RawObservation;
-use crate::reach::ValueFunction;
-use crate::reach::sets::InputBox;
+use super::env::{AvState, CyclistState, RawObservation, relative_state};
+use crate::reach::{ValueFunction, ValueRule};
 
-/// The filter around a value function.
+/// How the filter decides.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FilterSettings {
+    /// The policy's action stands while its predicted value exceeds this [m].
+    pub margin: f64,
+    /// The simulator's step [s].
+    pub dt: f64,
+    /// The AV's largest speed [m/s].
+    pub max_speed: f64,
+    /// Road left of the left lane line [m] (the road's left edge beyond `lane_left`).
+    pub overtaking_width: f64,
+}
+
+/// The filter around a value function whose game (the cyclist's boxes) is known.
 #[derive(Clone, Copy, Debug)]
 pub struct SafetyFilter<'a> {
     value: &'a ValueFunction,
-    vehicle: InputBox,
-    epsilon: f64,
-    dt: f64,
-    max_speed: f64,
+    settings: FilterSettings,
 }
 
 /// What the filter decided for one observation.
@@ -30,50 +50,113 @@ pub struct FilterDecision {
     pub action: Action,
     /// Whether the policy's action was replaced.
     pub replaced: bool,
-    /// The predicted `V` after the policy's action.
+    /// The predicted `V` one step after the policy's action [m] (`-inf` if it cannot be
+    /// predicted: a state that is not finite).
     pub predicted_value: f64,
+    /// The rule that valued that prediction (off the grid: extrapolated).
+    pub predicted_rule: Option<ValueRule>,
+    /// The predicted `V` one step after the action taken [m].
+    pub action_value: f64,
+    /// The rule that valued it.
+    pub action_rule: Option<ValueRule>,
+    /// The worst-case cyclist assumed over the step: `(a_c [m/s^2], w_c [m/s])`.
+    pub cyclist: [f64; 2],
 }
 
+/// The value function has no cyclist boxes to predict the worst case from.
+#[derive(Clone, Copy, Debug, thiserror::Error)]
+#[error("the safety filter needs the value function's game (its cyclist boxes); rerun `cyclesafe precompute`")]
+pub struct NoGame;
+
 impl<'a> SafetyFilter<'a> {
-    /// A filter replacing actions that lead to `V <= epsilon`, with `vehicle` the control box
-    /// of `u*`, for steps of `dt` and speeds up to `max_speed`.
-    pub fn new(value: &'a ValueFunction, vehicle: InputBox, epsilon: f64, dt: f64, max_speed: f64) -> Self {
-        Self { value, vehicle, epsilon, dt, max_speed }
+    /// The filter over `value`, which must know its game's cyclist boxes.
+    pub fn new(value: &'a ValueFunction, settings: FilterSettings) -> Result<Self, NoGame> {
+        value.cyclist().ok_or(NoGame)?;
+        Ok(Self { value, settings })
     }
 
-    /// The relative state one step after `action`.
-    pub fn predict(&self, obs: &RawObservation, action: Action) -> [f64; 3] {
-        let dt = self.dt;
-        let cyclist_speed = obs.dv + obs.speed * obs.yaw.cos();
-        let v_next = (obs.speed + action.accel * dt).clamp(0.0, self.max_speed);
-        [
-            obs.dx + (cyclist_speed - obs.speed * action.yaw.cos()) * dt,
-            cyclist_speed - v_next * action.yaw.cos(),
-            obs.dy - obs.speed * action.yaw.sin() * dt,
-        ]
+    /// The value function it decides with.
+    pub fn value(&self) -> &'a ValueFunction {
+        self.value
     }
 
-    /// The HJ optimal safe control `(a_v, w_v)` at the observation's state (from the
-    /// gradient at the nearest grid point off the grid; hardest braking, straight, for a
-    /// state that is not finite).
-    pub fn optimal_control(&self, obs: &RawObservation) -> [f64; 2] {
-        self.value.query(obs.relative(), &self.vehicle).map_or([self.vehicle.accel.lo, 0.0], |q| q.optimal_control)
+    /// Its settings.
+    pub fn settings(&self) -> &FilterSettings {
+        &self.settings
     }
 
-    /// Keeps `chosen` or replaces it.
+    /// The worst-case cyclist at the observation's state, `d*(s)`; none moving for a state
+    /// that is not finite (whose every prediction is unsafe anyway).
+    pub fn worst_cyclist(&self, obs: &RawObservation) -> [f64; 2] {
+        self.value.worst_disturbance(obs.relative()).unwrap_or([0.0, 0.0])
+    }
+
+    /// The relative state one step after `action` while the cyclist holds the disturbance
+    /// `cyclist` (`(a_c, w_c)`), from the observation alone: the AV at the origin of its road
+    /// frame, the cyclist where the relative state puts it.
+    pub fn predict(&self, obs: &RawObservation, action: Action, cyclist: [f64; 2]) -> [f64; 3] {
+        let av = AvState { x: 0.0, y: 0.0, v: obs.speed, yaw: obs.yaw };
+        let c = CyclistState { x: obs.dx, y: obs.dy, v: obs.dv + obs.speed * obs.yaw.cos() };
+        let (av, c) =
+            (av.advanced(action, self.settings.dt, self.settings.max_speed), c.advanced(cyclist, self.settings.dt));
+        relative_state(&av, [c.x, c.y, c.v])
+    }
+
+    /// The predicted value after `action` against `cyclist`, and its rule (`-inf` and none
+    /// when the prediction is not finite).
+    fn predicted(&self, obs: &RawObservation, action: Action, cyclist: [f64; 2]) -> (f64, Option<ValueRule>) {
+        self.value.at(self.predict(obs, action, cyclist)).map_or((f64::NEG_INFINITY, None), |v| (v.value, Some(v.rule)))
+    }
+
+    /// Whether the AV stays on the road one step after `action`: right of the left edge
+    /// (`lane_left + overtaking_width` from it) and left of the right lane line.
+    pub fn keeps_on_road(&self, obs: &RawObservation, action: Action) -> bool {
+        let sideways = obs.speed * action.yaw.sin() * self.settings.dt;
+        obs.lane_right + sideways >= 0.0 && obs.lane_left + self.settings.overtaking_width - sideways >= 0.0
+    }
+
+    /// Keeps `chosen` when its predicted value exceeds the margin, else takes the action
+    /// with the highest predicted value among those that keep the AV on the road (among all
+    /// when none on the road keeps `V > 0`; the policy's among equals, then the first).
     pub fn decide(&self, obs: &RawObservation, chosen: Action, actions: &ActionSet) -> FilterDecision {
-        // A prediction that is not finite counts as unsafe.
-        let predicted_value = self.value.at(self.predict(obs, chosen)).map_or(f64::NEG_INFINITY, |v| v.value);
-        if predicted_value > self.epsilon {
-            return FilterDecision { action: chosen, replaced: false, predicted_value };
+        let cyclist = self.worst_cyclist(obs);
+        let (predicted_value, predicted_rule) = self.predicted(obs, chosen, cyclist);
+        let mut decision = FilterDecision {
+            action: chosen,
+            replaced: false,
+            predicted_value,
+            predicted_rule,
+            action_value: predicted_value,
+            action_rule: predicted_rule,
+            cyclist,
+        };
+        if predicted_value > self.settings.margin {
+            return decision;
         }
-        let [a, w] = self.optimal_control(obs);
-        let spans = [
-            self.vehicle.accel.hi - self.vehicle.accel.lo,
-            self.vehicle.lateral_velocity.hi - self.vehicle.lateral_velocity.lo,
-        ];
-        let safe = actions.closest(a, w, obs.speed, spans);
-        FilterDecision { action: safe, replaced: safe.index != chosen.index, predicted_value }
+        // The best of `candidates`, the policy's action first so that it wins among equals.
+        let best_of = |candidates: &dyn Fn(Action) -> bool| {
+            let mut best = (chosen, f64::NEG_INFINITY, None);
+            if candidates(chosen) {
+                best = (chosen, predicted_value, predicted_rule);
+            }
+            for a in actions.all().filter(|&a| candidates(a)) {
+                let (v, rule) = self.predicted(obs, a, cyclist);
+                if v > best.1 {
+                    best = (a, v, rule);
+                }
+            }
+            best
+        };
+        let mut best = best_of(&|a| self.keeps_on_road(obs, a));
+        if best.1 <= 0.0 {
+            let anywhere = best_of(&|_| true);
+            if anywhere.1 > best.1 {
+                best = anywhere;
+            }
+        }
+        (decision.action, decision.action_value, decision.action_rule) = best;
+        decision.replaced = decision.action.index != chosen.index;
+        decision
     }
 }
 
@@ -81,14 +164,20 @@ impl<'a> SafetyFilter<'a> {
 mod tests {
     use super::*;
     use crate::config::Config;
-    use crate::nav::env::{AvState, Ending, Episode, NavSettings, Road, Scenario};
+    use crate::nav::env::{Ending, Episode, NavSettings, Road, Scenario};
+    use crate::reach::DisturbanceField;
+
+    fn settings(nav: &NavSettings, margin: f64) -> FilterSettings {
+        FilterSettings { margin, dt: nav.dt, max_speed: nav.max_speed, overtaking_width: nav.overtaking_width }
+    }
 
     #[test]
     fn the_filter_makes_a_reckless_policy_brake_behind_a_slow_cyclist() {
         let config = Config::defaults();
         let problem = crate::app::reach_problem(&config);
-        let solution = problem.solve(&problem.nominal_game(), |_| std::ops::ControlFlow::Continue(())).unwrap();
-        let vf = problem.value_function(solution.values);
+        let game = problem.nominal_game();
+        let solution = problem.solve(&game, |_| std::ops::ControlFlow::Continue(())).unwrap();
+        let vf = problem.solved(&solution, &game);
         let nav = NavSettings::from_config(&config);
         // A cyclist at 3 m/s 30 m ahead on a lane too narrow to pass; the AV starts at
         // 14 m/s (the human then drives at 8 m/s to a goal beyond the cyclist) and the reckless policy floors it.
@@ -101,7 +190,7 @@ mod tests {
         let road = Road { left_line: 0.9, right_line: -0.9, left_limit: 0.9 };
         let fast = Scenario::from_tracks(times, cyclist, human, road, 20.0);
         let floor = nav.actions.all().find(|a| a.accel == 2.0 && a.yaw == 0.0).unwrap();
-        let filter = SafetyFilter::new(&vf, problem.vehicle, 0.5, nav.dt, nav.max_speed);
+        let filter = SafetyFilter::new(&vf, settings(&nav, 0.5)).unwrap();
         let run = |filtered: bool| {
             let mut ep = Episode::new(&fast, &nav, &vf);
             let mut interventions = 0;
@@ -120,7 +209,7 @@ mod tests {
         let (ending, interventions) = run(true);
         assert_ne!(ending, Ending::Collision, "the filter avoids the collision");
         assert!(interventions > 0);
-        // A harmless observation is left alone.
+        // A harmless observation is left alone: every action keeps the margin.
         let far = RawObservation {
             dx: 35.0,
             dv: 0.0,
@@ -131,11 +220,75 @@ mod tests {
             goal_distance: 50.0,
             yaw: 0.0,
         };
-        assert!(!filter.decide(&far, floor, &nav.actions).replaced);
+        let d = filter.decide(&far, floor, &nav.actions);
+        assert!(!d.replaced && d.action == floor && d.predicted_value > 0.5);
+        // Without the game's boxes there is no filter.
+        assert!(SafetyFilter::new(&problem.value_function(vf.values().to_owned()), settings(&nav, 0.5)).is_err());
+    }
+
+    /// When the policy's action falls below the margin, the filter takes the action with the
+    /// best predicted value among those that stay on the road, whatever the policy preferred;
+    /// above it, it never interferes.
+    #[test]
+    fn a_replacement_is_the_best_predicted_action_and_a_safe_choice_is_kept() {
+        let config = Config::defaults();
+        let nav = NavSettings::from_config(&config);
+        let grid = crate::reach::grid::Grid::new([
+            crate::reach::grid::Axis::new(-20.0, 40.0, 61),
+            crate::reach::grid::Axis::new(-10.0, 10.0, 21),
+            crate::reach::grid::Axis::new(-4.0, 4.0, 17),
+        ]);
+        // A headway rule: V grows with the gap and the range rate.
+        let vf = ValueFunction::new(grid, grid.map_states(|s| (s[0] + 2.0 * s[1] - 1.0) as f32), 1.0)
+            .with_cyclist(DisturbanceField::Uniform(config.dynamics.cyclist_nominal));
+        let filter = SafetyFilter::new(&vf, settings(&nav, 0.5)).unwrap();
+        let obs = |dx: f64| RawObservation {
+            dx,
+            dv: -2.0,
+            dy: 0.0,
+            speed: 12.0,
+            lane_left: 1.7,
+            lane_right: 1.7,
+            goal_distance: 80.0,
+            yaw: 0.0,
+        };
+        // V grows with dv, so the worst cyclist brakes hardest.
+        assert_eq!(filter.worst_cyclist(&obs(6.0))[0], config.dynamics.cyclist_nominal.accel.lo);
+        for chosen in nav.actions.all() {
+            for dx in [3.0, 6.0, 30.0] {
+                let o = obs(dx);
+                let d = filter.decide(&o, chosen, &nav.actions);
+                let value_of = |a: Action| vf.at(filter.predict(&o, a, d.cyclist)).unwrap().value;
+                if value_of(chosen) > 0.5 {
+                    assert_eq!((d.action, d.replaced), (chosen, false), "least restrictive at dx {dx}");
+                } else {
+                    let best = nav.actions.all().map(value_of).fold(f64::NEG_INFINITY, f64::max);
+                    assert_eq!(d.action_value, best, "dx {dx}, {chosen:?}");
+                    assert_eq!(value_of(d.action), best);
+                    // Braking hardest raises dv most: the best action brakes hardest.
+                    assert_eq!(d.action.accel, -4.0, "dx {dx}, {chosen:?}: {d:?}");
+                }
+                assert_eq!(d.predicted_value, value_of(chosen));
+                // On the road's right edge, no replacement steers off it while an action on
+                // the road keeps V > 0.
+                let edge = RawObservation { lane_right: 0.0, ..o };
+                let d = filter.decide(&edge, chosen, &nav.actions);
+                let on_road = nav
+                    .actions
+                    .all()
+                    .filter(|&a| filter.keeps_on_road(&edge, a))
+                    .map(value_of)
+                    .fold(f64::NEG_INFINITY, f64::max);
+                if d.replaced && on_road > 0.0 {
+                    assert!(d.action.yaw >= 0.0 && filter.keeps_on_road(&edge, d.action), "{d:?}");
+                    assert_eq!(d.action_value, on_road);
+                }
+            }
+        }
     }
 
     #[test]
-    fn prediction_matches_the_simulator_for_a_cyclist_at_constant_speed() {
+    fn prediction_is_the_simulators_step_against_a_driven_cyclist() {
         let config = Config::defaults();
         let nav = NavSettings::from_config(&config);
         let grid = crate::reach::grid::Grid::new([
@@ -143,30 +296,44 @@ mod tests {
             crate::reach::grid::Axis::new(-10.0, 10.0, 5),
             crate::reach::grid::Axis::new(-4.0, 4.0, 5),
         ]);
-        let vf = ValueFunction::new(grid, grid.map_states(|s| s[0] as f32), 1.0);
+        let vf = ValueFunction::new(grid, grid.map_states(|s| s[0] as f32), 1.0)
+            .with_cyclist(DisturbanceField::Uniform(config.dynamics.cyclist_startled));
         let times: Vec<f64> = (0..=30).map(|i| i as f64 * 0.1).collect();
         let cyclist = times.iter().map(|&t| [12.0 + 4.0 * t, 0.5, 4.0]).collect();
         let human = times.iter().map(|&t| AvState { x: 9.0 * t, y: 0.0, v: 9.0, yaw: 0.0 }).collect();
         let road = Road { left_line: 1.75, right_line: -1.75, left_limit: 5.0 };
         let scenario = Scenario::from_tracks(times, cyclist, human, road, 20.0);
-        let filter = SafetyFilter::new(&vf, config.dynamics.vehicle, 0.5, nav.dt, nav.max_speed);
-        // From a straight start and from a yawed one (after a step steering left).
+        let filter = SafetyFilter::new(&vf, settings(&nav, 0.5)).unwrap();
         let left = nav.actions.all().find(|a| a.accel == 0.0 && a.yaw > 0.09).unwrap();
+        let start = AvState { x: 0.0, y: 0.0, v: 9.0, yaw: 0.0 };
+        let rider = CyclistState { x: 12.0, y: 0.5, v: 4.0 };
+        // From a straight start and from a yawed one (after a step steering left), against
+        // each corner of the startled box and a cyclist holding its speed and line.
         for first in [None, Some(left)] {
-            for action in nav.actions.all() {
-                let mut ep = Episode::new(&scenario, &nav, &vf);
-                if let Some(a) = first {
-                    ep.step(a);
-                }
-                let predicted = filter.predict(&ep.raw_observation(), action);
-                let actual = ep.step(action).relative;
-                for d in 0..3 {
-                    assert!(
-                        (predicted[d] - actual[d]).abs() < 1e-9,
-                        "{first:?} {action:?}: {predicted:?} vs {actual:?}"
-                    );
+            for d in [[-5.0, -1.2], [1.5, 1.2], [-5.0, 1.2], [0.0, 0.0]] {
+                for action in nav.actions.all() {
+                    let mut ep = Episode::against(&scenario, &nav, &vf, start, rider);
+                    if let Some(a) = first {
+                        ep.step_against(a, [-1.0, 0.3]);
+                    }
+                    let predicted = filter.predict(&ep.raw_observation(), action, d);
+                    let actual = ep.step_against(action, d).relative;
+                    for k in 0..3 {
+                        assert!(
+                            (predicted[k] - actual[k]).abs() < 1e-9,
+                            "{first:?} {d:?} {action:?}: {predicted:?} vs {actual:?}"
+                        );
+                    }
                 }
             }
+        }
+        // A replayed cyclist at constant speed on a straight line is the same as one that
+        // holds no disturbance.
+        for action in nav.actions.all() {
+            let mut ep = Episode::new(&scenario, &nav, &vf);
+            let predicted = filter.predict(&ep.raw_observation(), action, [0.0, 0.0]);
+            let actual = ep.step(action).relative;
+            assert!((0..3).all(|k| (predicted[k] - actual[k]).abs() < 1e-9), "{action:?}");
         }
     }
 }

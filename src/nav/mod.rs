@@ -18,10 +18,13 @@ pub mod actions;
 pub mod dqn;
 pub mod env;
 pub mod filter;
+pub mod invariance;
 pub mod policy;
 pub mod rollout;
 
 pub use actions::{Action, ActionSet};
-pub use env::{Ending, Episode, NavSettings, OBSERVATION, RawObservation, RewardTerms, Scenario};
-pub use filter::SafetyFilter;
+pub use env::{
+    AvState, CyclistState, Ending, Episode, NavSettings, OBSERVATION, RawObservation, RewardTerms, Scenario,
+};
+pub use filter::{FilterSettings, SafetyFilter};
 pub use policy::{PolicyId, PolicyName, QFunction, training_seeds};

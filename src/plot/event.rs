@@ -27,11 +27,15 @@ pub struct EventPicture<'a> {
 
 /// Draws `picture` to `path` (PNG or SVG).
 /// The human's row and, for each learned policy, the row of the run `seed(policy)` (when it
-/// has one; otherwise its lowest seed): the picture draws one trajectory per policy.
+/// has one; otherwise its lowest seed): the picture draws one trajectory per policy. A
+/// filtered policy's row is the one filtered by the value function the trajectories are
+/// drawn with (the rows' first yardstick).
 pub fn one_run_per_policy(rows: Vec<EventRow>, seed: impl Fn(EvalPolicy) -> Option<u64>) -> Vec<EventRow> {
+    let drawn_by = rows.first().and_then(|r| r.scores.first()).map(|s| s.scored_by);
     let mut out: Vec<EventRow> = Vec::new();
     for policy in EvalPolicy::ALL {
-        let runs: Vec<&EventRow> = rows.iter().filter(|r| r.policy == policy).collect();
+        let runs: Vec<&EventRow> =
+            rows.iter().filter(|r| r.policy == policy && r.filtered_by.is_none_or(|f| Some(f) == drawn_by)).collect();
         let wanted = seed(policy);
         let pick =
             runs.iter().find(|r| wanted.is_some() && r.seed == wanted).or_else(|| runs.iter().min_by_key(|r| r.seed));
@@ -58,6 +62,7 @@ fn style(policy: Option<EvalPolicy>) -> (RGBColor, &'static str) {
         None => (RGBColor(230, 120, 0), "cyclist"),
         Some(EvalPolicy::Human) => (RGBColor(60, 60, 60), "human driver"),
         Some(EvalPolicy::Fisac19) => (RGBColor(33, 102, 172), "Fisac '19 (DQN, V_nominal)"),
+        Some(EvalPolicy::Fisac19Filtered) => (RGBColor(118, 42, 131), "Fisac '19 + HJ safety filter"),
         Some(EvalPolicy::Ours) => (RGBColor(178, 24, 43), "ours (DQN, V_comfort)"),
         Some(EvalPolicy::OursFiltered) => (RGBColor(27, 120, 55), "ours + HJ safety filter"),
     }

@@ -1,7 +1,7 @@
-//! The paper's Figure 1: `V` over `(dx, dv)` at one lateral range, one panel per value
-//! function, with the zero level set (the boundary of the unsafe set) drawn and, on a panel
-//! compared with a baseline, the baseline's zero level dashed and the extra unsafe region
-//! shaded.
+//! The paper's Figure 1: `V` over `(dx, dv)` at one or more lateral ranges (a row each), one
+//! panel per value function, with the zero level set (the boundary of the unsafe set) drawn
+//! and, on a panel compared with a baseline, the baseline's zero level dashed and the extra
+//! unsafe region shaded.
 
 use std::path::Path;
 
@@ -13,9 +13,13 @@ use plotters::prelude::*;
 use super::{FAMILY, ImageFormat, diverging, ensure_font};
 use crate::reach::ValueFunction;
 
-/// The lateral range of Figure 1 by default [m]: the cyclist 1.5 m to the right of the
-/// vehicle, where the data are (the paper draws its slice at 1.25 m).
-pub const FIGURE_DY: f64 = -1.5;
+/// The lateral range of the paper's Figure 1 [m]: the cyclist 1.25 m to the right of the
+/// vehicle. Under this model the nominal unsafe set is empty there (the vehicle out-swerves
+/// a nominal cyclist at `|dy| >= 1 m`), so the figure shows [`FIGURE_DYS`].
+pub const FIGURE_DY: f64 = -1.25;
+
+/// The slices of the default Figure 1 [m]: the paper's, and one where both zero levels show.
+pub const FIGURE_DYS: [f64; 2] = [FIGURE_DY, -0.5];
 
 /// One panel of the figure.
 pub struct SlicePanel<'a> {
@@ -79,29 +83,33 @@ fn zero_level(value: &ValueFunction, values: &[f64]) -> Result<Vec<Vec<(f64, f64
     Ok(out)
 }
 
-/// Draws the figure to `path` (`.png` or `.svg`).
-pub fn render_value_slice(path: &Path, dy: f64, panels: &[SlicePanel<'_>]) -> Result<()> {
+/// Draws the figure to `path` (`.png` or `.svg`): a row of `panels` per lateral range of `dys`.
+pub fn render_value_slice(path: &Path, dys: &[f64], panels: &[SlicePanel<'_>]) -> Result<()> {
     if panels.is_empty() {
         bail!("no value function to plot");
     }
+    if dys.is_empty() {
+        bail!("no lateral range to slice at");
+    }
     ensure_font();
-    let size = (620 * panels.len() as u32 + 110, 560);
+    let size = (620 * panels.len() as u32 + 110, 560 * dys.len() as u32);
     match ImageFormat::from_path(path) {
-        Some(ImageFormat::Png) => draw(BitMapBackend::new(path, size).into_drawing_area(), dy, panels),
-        Some(ImageFormat::Svg) => draw(SVGBackend::new(path, size).into_drawing_area(), dy, panels),
+        Some(ImageFormat::Png) => draw(BitMapBackend::new(path, size).into_drawing_area(), dys, panels),
+        Some(ImageFormat::Svg) => draw(SVGBackend::new(path, size).into_drawing_area(), dys, panels),
         None => bail!("{}: the file name must end in .png or .svg", path.display()),
     }
     .with_context(|| format!("drawing {}", path.display()))
 }
 
-fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, dy: f64, panels: &[SlicePanel<'_>]) -> Result<()>
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, dys: &[f64], panels: &[SlicePanel<'_>]) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e:?}");
     root.fill(&WHITE).map_err(err)?;
     let (body, bar) = root.split_horizontally(root.dim_in_pixel().0 - 110);
-    let slices: Vec<Vec<f64>> = panels.iter().map(|p| slice(p.value, dy)).collect::<Result<_>>()?;
+    let cells: Vec<(f64, &SlicePanel<'_>)> = dys.iter().flat_map(|&dy| panels.iter().map(move |p| (dy, p))).collect();
+    let slices: Vec<Vec<f64>> = cells.iter().map(|(dy, p)| slice(p.value, *dy)).collect::<Result<_>>()?;
     // One colour scale for all panels, with zero white: the unsafe side scaled to the
     // deepest value (about -r), the safe side to at most 10 m so that the region near the
     // zero level keeps its contrast.
@@ -109,8 +117,9 @@ where
         unsafe_depth: slices.iter().flatten().fold(0.0f64, |m, &v| m.max(-v)).max(0.1),
         safe_height: slices.iter().flatten().fold(0.0f64, |m, &v| m.max(v)).clamp(0.1, 10.0),
     };
-    let areas = body.split_evenly((1, panels.len()));
-    for ((panel, values), area) in panels.iter().zip(&slices).zip(&areas) {
+    let areas = body.split_evenly((dys.len(), panels.len()));
+    for (((dy, panel), values), area) in cells.iter().zip(&slices).zip(&areas) {
+        let dy = *dy;
         let g = panel.value.grid();
         let [a0, a1, _] = g.axes;
         let (h0, h1) = (a0.spacing(), a1.spacing());

@@ -59,6 +59,13 @@ impl PaddedField {
         Array3::from_shape_fn((n0, n1, n2), |(i, j, k)| self.data[self.index(i, j, k)])
     }
 
+    /// Copies the interior nodes into `out` (shaped like the interior).
+    pub fn copy_interior_into(&self, mut out: ndarray::ArrayViewMut3<'_, f32>) {
+        for ((i, j, k), o) in out.indexed_iter_mut() {
+            *o = self.data[self.index(i, j, k)];
+        }
+    }
+
     /// Fills every ghost node by linear extrapolation along each axis in turn (last axis
     /// first, so that edges and corners extrapolate already-extrapolated values).
     pub fn fill_ghosts(&mut self) {

@@ -116,6 +116,12 @@ impl Grid {
     /// Exact at nodes and for any function that is affine along each axis.
     pub fn interpolate(&self, values: ArrayView3<'_, f32>, s: [f64; 3]) -> Option<f64> {
         debug_assert_eq!(values.shape(), &self.shape());
+        self.interpolate_with(s, |n| f64::from(values[n]))
+    }
+
+    /// Multilinear interpolation at `s` of the node values `node` gives, or `None` outside
+    /// the grid (only the nodes of the cell holding `s` with a non-zero weight are asked).
+    pub fn interpolate_with(&self, s: [f64; 3], node: impl Fn([usize; 3]) -> f64) -> Option<f64> {
         let (i, ti) = self.axes[0].locate(s[0])?;
         let (j, tj) = self.axes[1].locate(s[1])?;
         let (k, tk) = self.axes[2].locate(s[2])?;
@@ -125,7 +131,7 @@ impl Grid {
                 for (dk, wk) in [(0, 1.0 - tk), (1, tk)] {
                     let w = wi * wj * wk;
                     if w != 0.0 {
-                        acc += w * f64::from(values[[i + di, j + dj, k + dk]]);
+                        acc += w * node([i + di, j + dj, k + dk]);
                     }
                 }
             }

@@ -22,5 +22,7 @@ pub mod value;
 pub use dynamics::{CyclistVehicleGame, DisturbanceField};
 pub use grid::{Axis, Grid};
 pub use problem::ReachProblem;
-pub use solver::{Progress, Solution, SolveError, SolverSettings};
-pub use value::{StateQuery, ValueFunction, ValueFunctionName, ValueRule, Valued, optimal_safe_control};
+pub use solver::{Progress, Solution, SolveError, SolverSettings, tube_horizons};
+pub use value::{
+    StateQuery, TimeToUnsafe, Tube, ValueFunction, ValueFunctionName, ValueRule, Valued, optimal_safe_control,
+};

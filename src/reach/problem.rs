@@ -73,9 +73,16 @@ impl ReachProblem {
         DisturbanceField::from_regions(&self.grid, self.nominal, self.startled, regions)
     }
 
-    /// The value function of a solution of this problem.
+    /// The value function of solved values of this problem (without its game or tube).
     pub fn value_function(&self, values: Array3<f32>) -> super::ValueFunction {
         super::ValueFunction::new(self.grid, values, self.collision_radius)
+    }
+
+    /// The value function of `game`'s solution, with the game's cyclist boxes and the tube.
+    pub fn solved(&self, solution: &Solution, game: &CyclistVehicleGame) -> super::ValueFunction {
+        self.value_function(solution.values.clone())
+            .with_cyclist(game.cyclist.clone())
+            .with_tube(solution.horizons.clone(), solution.tube.clone())
     }
 
     /// Solves the avoid tube of `game`.

@@ -10,8 +10,10 @@
 //! `H(s, (p- + p+)/2) + sum_i alpha_i(s) (p+_i - p-_i) / 2`, where `alpha_i = max |f_i|` over
 //! the input boxes (the dissipation has the sign that makes the backward equation stable).
 //! Because `alpha` depends on neither time nor `V`, the CFL step
-//! `cfl / max_s sum_i alpha_i / h_i` is computed once, and the horizon is split into equal
-//! steps no longer than it.
+//! `cfl / max_s sum_i alpha_i / h_i` is computed once. With a tube step, the horizon is cut
+//! at `tau = step, 2 step, ..., T` and `V_tau` is kept at each cut (the tube, docs/model.md
+//! "Time to unsafe"); each piece is split into equal steps no longer than the CFL step, so
+//! the solve lands on every stored horizon exactly.
 //!
 //! The inner loop runs along the contiguous last axis with all 19 stencil reads taken from
 //! row slices, so it vectorises; rows are spread over rayon's pool by planes of the first
@@ -20,7 +22,7 @@
 use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
-use ndarray::{Array3, ArrayView3};
+use ndarray::{Array3, Array4, ArrayView3, Axis as NdAxis};
 use rayon::prelude::*;
 
 use super::boundary::{GHOSTS, PaddedField};
@@ -52,11 +54,22 @@ pub struct SolverSettings {
     pub time: TimeScheme,
     /// CFL number in (0, 1].
     pub cfl: f64,
+    /// Keep `V_tau` at every multiple of this horizon step [s] (and at `T`); none: only `V_T`.
+    pub tube_step: Option<f64>,
 }
 
 impl SolverSettings {
-    /// WENO5, TVD-RK3, CFL 0.75: the highest-accuracy scheme, the default.
-    pub const ACCURATE: Self = Self { spatial: SpatialScheme::Weno5, time: TimeScheme::TvdRk3, cfl: 0.75 };
+    /// WENO5, TVD-RK3, CFL 0.75, no tube: the highest-accuracy scheme.
+    pub const ACCURATE: Self =
+        Self { spatial: SpatialScheme::Weno5, time: TimeScheme::TvdRk3, cfl: 0.75, tube_step: None };
+}
+
+/// The stored horizons of a solve over `horizon` with tube step `step`: `step, 2 step, ...`
+/// below `horizon`, then `horizon` itself (only `horizon` without a step).
+pub fn tube_horizons(horizon: f64, step: Option<f64>) -> Vec<f64> {
+    let Some(step) = step.filter(|s| s.is_finite() && *s > 0.0 && *s < horizon) else { return vec![horizon] };
+    let n = (horizon / step - 1e-9).ceil() as usize;
+    (1..n).map(|k| k as f64 * step).chain(std::iter::once(horizon)).collect()
 }
 
 /// Progress reported to the observer after each time step.
@@ -77,9 +90,13 @@ pub struct Progress {
 pub struct Solution {
     /// `V(s, -T)` on the grid, axes `(dx, dv, dy)`.
     pub values: Array3<f32>,
+    /// The stored horizons `tau_k` [s], ascending, the last `T`.
+    pub horizons: Vec<f64>,
+    /// `V_tau_k` on the grid, axes `(tau, dx, dv, dy)` (the last slice is `values`).
+    pub tube: Array4<f32>,
     /// Time steps taken.
     pub steps: usize,
-    /// Step length [s].
+    /// The longest step [s].
     pub dt: f64,
     /// Wall time of the solve.
     pub wall_time: Duration,
@@ -173,25 +190,50 @@ pub fn solve_avoid_tube<D: Dynamics>(
         return Err(SolveError::GridTooSmall { needed });
     }
     let dt_max = max_time_step(grid, dynamics, settings.cfl);
-    let steps = if dt_max.is_finite() { (horizon / dt_max).ceil().max(1.0) as usize } else { 1 };
-    let dt = horizon / steps as f64;
+    let horizons = tube_horizons(horizon, settings.tube_step);
+    // Each piece between stored horizons in equal steps no longer than the CFL step.
+    let pieces: Vec<(usize, f64)> = horizons
+        .iter()
+        .scan(0.0, |from, &to| {
+            let length = to - *from;
+            *from = to;
+            let n = if dt_max.is_finite() { (length / dt_max).ceil().max(1.0) as usize } else { 1 };
+            Some((n, length / n as f64))
+        })
+        .collect();
+    let steps: usize = pieces.iter().map(|p| p.0).sum();
+    let dt = pieces.iter().map(|p| p.1).fold(0.0, f64::max);
 
     let target = PaddedField::from_interior(target);
     let mut buffers = [target.clone(), target.clone(), target.clone()];
-    let kernel = Kernel::new(grid, dt as f32);
-    for step in 1..=steps {
-        match settings.spatial {
-            SpatialScheme::Upwind1 => time_step::<Upwind1, D>(&kernel, dynamics, settings.time, &mut buffers, &target),
-            SpatialScheme::Eno2 => time_step::<Eno2, D>(&kernel, dynamics, settings.time, &mut buffers, &target),
-            SpatialScheme::Weno5 => time_step::<Weno5, D>(&kernel, dynamics, settings.time, &mut buffers, &target),
+    let [n0, n1, n2] = grid.shape();
+    let mut tube = Array4::<f32>::zeros((horizons.len(), n0, n1, n2));
+    let (mut step, mut time) = (0, 0.0);
+    let mut kernel: Option<Kernel> = None;
+    for (k, &(n, piece_dt)) in pieces.iter().enumerate() {
+        if kernel.as_ref().is_none_or(|kn| kn.dt != piece_dt as f32) {
+            kernel = Some(Kernel::new(grid, piece_dt as f32));
         }
-        let progress = Progress { step, steps, time: step as f64 * dt, elapsed: start.elapsed() };
-        if observer(progress).is_break() && step < steps {
-            return Err(SolveError::Cancelled { step, steps });
+        let kernel = kernel.as_ref().expect("set above");
+        for _ in 0..n {
+            match settings.spatial {
+                SpatialScheme::Upwind1 => {
+                    time_step::<Upwind1, D>(kernel, dynamics, settings.time, &mut buffers, &target)
+                }
+                SpatialScheme::Eno2 => time_step::<Eno2, D>(kernel, dynamics, settings.time, &mut buffers, &target),
+                SpatialScheme::Weno5 => time_step::<Weno5, D>(kernel, dynamics, settings.time, &mut buffers, &target),
+            }
+            step += 1;
+            time += piece_dt;
+            let progress = Progress { step, steps, time, elapsed: start.elapsed() };
+            if observer(progress).is_break() && step < steps {
+                return Err(SolveError::Cancelled { step, steps });
+            }
         }
+        buffers[0].copy_interior_into(tube.index_axis_mut(NdAxis(0), k));
     }
-    let [values, ..] = buffers;
-    Ok(Solution { values: values.to_interior(), steps, dt, wall_time: start.elapsed() })
+    let values = tube.index_axis(NdAxis(0), horizons.len() - 1).to_owned();
+    Ok(Solution { values, horizons, tube, steps, dt, wall_time: start.elapsed() })
 }
 
 /// One time step: `buffers[0]` holds `V` before and after; the others are scratch.

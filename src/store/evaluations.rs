@@ -32,6 +32,8 @@ pub struct ResultRecord {
     pub policy: String,
     /// The training run (seed); none for the human driver.
     pub seed: Option<u64>,
+    /// The value function a filtered row's safety filter decided by; none without the filter.
+    pub filtered_by: Option<String>,
     /// The scores by value function (JSON).
     pub scores: String,
     /// States scored.
@@ -100,14 +102,16 @@ pub async fn save(
     .await?;
     for r in rows {
         sqlx::query(
-            "INSERT INTO evaluation_results (run_id, event_id, policy, seed, scores, steps, time_to_goal_s, \
+            "INSERT INTO evaluation_results (run_id, event_id, policy, seed, filtered_by, scores, steps, time_to_goal_s, \
              time_counted_s, collisions, goal_reached, ending, filter_interventions, pass_clearance, \
-             pass_speed_difference, trajectory) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15)",
+             pass_speed_difference, trajectory) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16)",
         )
         .bind(id)
         .bind(r.event_id)
         .bind(&r.policy)
         .bind(r.seed.map_or(-1, |s| s as i64))
+        .bind(r.filtered_by.as_deref().unwrap_or(""))
         .bind(&r.scores)
         .bind(r.steps)
         .bind(r.time_to_goal_s)
@@ -195,7 +199,7 @@ pub async fn results(
     with_trajectories: bool,
 ) -> Result<Vec<ResultRecord>, StoreError> {
     let rows = sqlx::query(
-        "SELECT event_id, policy, seed, scores, steps, time_to_goal_s, time_counted_s, collisions, goal_reached, \
+        "SELECT event_id, policy, seed, filtered_by, scores, steps, time_to_goal_s, time_counted_s, collisions, goal_reached, \
          ending, filter_interventions, pass_clearance, pass_speed_difference, \
          CASE WHEN $1 THEN trajectory END AS trajectory FROM evaluation_results \
          WHERE run_id = $2 AND (CAST($3 AS BIGINT) IS NULL OR event_id = $4) ORDER BY event_id",
@@ -213,6 +217,7 @@ pub async fn results(
                 event_id: row.try_get("event_id")?,
                 policy: row.try_get("policy")?,
                 seed: u64::try_from(seed).ok(),
+                filtered_by: Some(row.try_get::<String, _>("filtered_by")?).filter(|f| !f.is_empty()),
                 scores: row.try_get("scores")?,
                 steps: row.try_get("steps")?,
                 time_to_goal_s: row.try_get("time_to_goal_s")?,

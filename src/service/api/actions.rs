@@ -12,6 +12,7 @@ use crate::app::recommend::{decide, safety_filter};
 use crate::nav::PolicyName;
 use crate::nav::actions::Action;
 use crate::nav::env::RawObservation;
+use crate::reach::{ValueFunctionName, ValueRule};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::{AppState, Shared, batch_error};
 
@@ -56,7 +57,7 @@ pub struct BatchRecommendRequest {
 
 /// The recommendation for one observation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "lateral_velocity": 0.0, "policy_action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "filtered": false, "predicted_value": 3.2, "q_values": [1.0, 1.2], "seed": 21}))]
+#[schema(example = json!({"action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "lateral_velocity": 0.0, "policy_action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "filtered": false, "filtered_with": "comfort", "predicted_value": 3.2, "predicted_rule": "interpolated", "action_value": 3.2, "action_rule": "interpolated", "worst_cyclist": [-5.0, 1.2], "q_values": [1.0, 1.2], "seed": 21}))]
 pub struct Recommendation {
     /// The action to take: acceleration [m/s^2] and yaw angle to the road [rad].
     pub action: Action,
@@ -66,9 +67,28 @@ pub struct Recommendation {
     pub policy_action: Action,
     /// Whether the safety filter replaced the policy's choice.
     pub filtered: bool,
-    /// With the filter: the predicted `V` one step after the policy's choice [m].
+    /// With the filter: the value function it decided with (the policy's own: `nominal` for
+    /// fisac19, `comfort` for ours).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub filtered_with: Option<ValueFunctionName>,
+    /// With the filter: the predicted `V` one step after the policy's choice, against the
+    /// worst-case cyclist [m].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub predicted_value: Option<f64>,
+    /// With the filter: the rule that gave `predicted_value` (`extrapolated`: the predicted
+    /// state lies off the grid).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub predicted_rule: Option<ValueRule>,
+    /// With the filter: the predicted `V` one step after the action taken [m].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub action_value: Option<f64>,
+    /// With the filter: the rule that gave `action_value`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub action_rule: Option<ValueRule>,
+    /// With the filter: the worst-case cyclist it assumed over the step, `[a_c, w_c]`
+    /// ([m/s^2], [m/s]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub worst_cyclist: Option<[f64; 2]>,
     /// The Q-values of every action, by index.
     pub q_values: Vec<f32>,
     /// The training run (seed) of the policy that answered.
@@ -145,10 +165,11 @@ fn decide_all(
     observations: &[RawObservation],
     q: Vec<Vec<f32>>,
 ) -> Vec<Recommendation> {
+    // Loaded value functions always know their game (the artifact stores it).
     let safety = state
         .value(policy.value_function())
         .filter(|_| filter)
-        .map(|v| safety_filter(&state.config, &state.nav, &v.value));
+        .and_then(|v| safety_filter(&state.config, &state.nav, &v.value).ok());
     let decisions = decide(&state.nav, safety.as_ref(), observations, &q);
     decisions
         .into_iter()
@@ -158,7 +179,12 @@ fn decide_all(
             lateral_velocity: d.lateral_velocity,
             policy_action: d.policy_action,
             filtered: d.filtered,
-            predicted_value: d.predicted_value,
+            filtered_with: d.filter.map(|_| policy.value_function()),
+            predicted_value: d.filter.map(|f| f.predicted_value).filter(|v| v.is_finite()),
+            predicted_rule: d.filter.and_then(|f| f.predicted_rule),
+            action_value: d.filter.map(|f| f.action_value).filter(|v| v.is_finite()),
+            action_rule: d.filter.and_then(|f| f.action_rule),
+            worst_cyclist: d.filter.map(|f| f.cyclist),
             q_values,
             seed,
         })

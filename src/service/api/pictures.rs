@@ -92,7 +92,7 @@ pub async fn value_slice(
                 baseline: Some(&shared.values.nominal.value),
             });
         }
-        render_value_slice(path, dy, &panels)
+        render_value_slice(path, &[dy], &panels)
     })
     .await
 }

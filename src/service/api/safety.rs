@@ -194,10 +194,10 @@ pub struct TrajectoryRequest {
     #[schema(min_items = 1, max_items = 10000)]
     pub states: Vec<RelativeState>,
     /// The filter's margin: it steps in when the next state's `V` is at most this [m]
-    /// (default `navigation.filter.epsilon`).
+    /// (default `navigation.filter.margin`).
     #[serde(default, deserialize_with = "present_number")]
     #[schema(value_type = f64, minimum = -1000.0, maximum = 1000.0)]
-    pub epsilon: Option<f64>,
+    pub margin: Option<f64>,
 }
 
 /// A number when the key is given (absent: `None`; `null` is refused like any other non-number).
@@ -219,9 +219,9 @@ pub struct TrajectoryAnswer {
     /// The first state in the unsafe set (`V <= 0`); null: none.
     pub first_unsafe: Option<Moment>,
     /// The margin the filter used [m].
-    pub epsilon: f64,
+    pub margin: f64,
     /// The first step at which the HJ safety filter would have stepped in (its next state
-    /// has `V <= epsilon`); null: never.
+    /// has `V <= margin`); null: never.
     pub filter_first_step_in: Option<Moment>,
     /// Every step at which it would have.
     pub filter_steps: Vec<Moment>,
@@ -244,9 +244,9 @@ pub async fn trajectory(
     if !(req.dt > 0.0 && req.dt <= 10.0) {
         return Err(ApiError::invalid("dt", "must be in (0, 10] s"));
     }
-    let epsilon = req.epsilon.unwrap_or(state.config.navigation.filter.epsilon);
-    if epsilon.abs() > 1e3 {
-        return Err(ApiError::invalid("epsilon", "must be in [-1000, 1000] m"));
+    let margin = req.margin.unwrap_or(state.config.navigation.filter.margin);
+    if margin.abs() > 1e3 {
+        return Err(ApiError::invalid("margin", "must be in [-1000, 1000] m"));
     }
     let name = ValueFunctionName::from(req.function);
     if state.value(name).is_none() {
@@ -263,7 +263,7 @@ pub async fn trajectory(
         .cpu
         .run("trajectory check", move || {
             let loaded = shared.value(name).expect("checked above");
-            check_trajectory(&loaded.value, &shared.config.dynamics.vehicle, &states, dt, epsilon)
+            check_trajectory(&loaded.value, &shared.config.dynamics.vehicle, &states, dt, margin)
         })
         .await?
         .ok_or_else(|| ApiError::invalid("states", "must be finite"))?;
@@ -274,7 +274,7 @@ pub async fn trajectory(
         min_value: checked.minimum.0,
         min_at: checked.minimum.1,
         first_unsafe: checked.first_unsafe,
-        epsilon,
+        margin,
         filter_first_step_in: checked.filter_steps.first().copied(),
         filter_steps: checked.filter_steps,
     }))
