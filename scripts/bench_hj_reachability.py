@@ -48,7 +48,7 @@ def main():
     )
     target = jnp.sqrt(grid.states[..., 0] ** 2 + grid.states[..., 2] ** 2) - 1.0
     # WENO5 + TVD-RK3, local Lax-Friedrichs, and V = min(V, g) after every step: the
-    # scheme of MODEL.md section 2 (hj_reachability's defaults are global Lax-Friedrichs
+    # scheme of docs/model.md section 2 (hj_reachability's defaults are global Lax-Friedrichs
     # and no tube post-processing).
     settings = hj.SolverSettings.with_accuracy(
         "very_high",

@@ -31,23 +31,23 @@ pub const PROFILES: &[&str] = &["default", "quick"];
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
-    /// The cyclist-vehicle game (MODEL.md section 1).
+    /// The cyclist-vehicle game (docs/model.md section 1).
     pub dynamics: DynamicsConfig,
-    /// The reachability solver (MODEL.md section 2).
+    /// The reachability solver (docs/model.md section 2).
     pub reachability: ReachabilityConfig,
-    /// Where the cyclist is uncomfortable (MODEL.md section 3).
+    /// Where the cyclist is uncomfortable (docs/model.md section 3).
     pub comfort: ComfortConfig,
-    /// Cyclist events (MODEL.md section 5).
+    /// Cyclist events (docs/model.md section 6).
     pub data: DataConfig,
     /// The SQLite store.
     pub store: StoreConfig,
     /// The synthetic generator.
     pub generator: GeneratorConfig,
-    /// Navigation episodes (MODEL.md section 4).
+    /// Navigation episodes (docs/model.md section 4).
     pub navigation: NavigationConfig,
-    /// Deep Q-learning (MODEL.md section 4).
+    /// Deep Q-learning (docs/model.md section 4).
     pub dqn: DqnConfig,
-    /// Evaluation (MODEL.md section 6).
+    /// Evaluation (docs/model.md section 7).
     pub evaluation: EvaluationConfig,
     /// The HTTP service.
     pub service: ServiceConfig,
@@ -80,6 +80,15 @@ pub struct ServiceConfig {
     /// Origins (`https://dash.example.org`) whose browser pages may call the API (CORS);
     /// empty: none, and no CORS headers are sent.
     pub cors_origins: Vec<String>,
+    /// Without a token, the host names (beyond the loopback ones) requests may address the
+    /// server by (`Host`); `"*"`: any. Guards against DNS rebinding.
+    pub allowed_hosts: Vec<String>,
+    /// Connections served at once; more wait in the kernel's backlog.
+    pub max_connections: usize,
+    /// Time a client has to send a request's headers [s]; then the connection is closed.
+    pub header_read_timeout: f64,
+    /// Jobs of one kind that may wait in the queue; more get 429 with `Retry-After`.
+    pub max_queued_jobs: usize,
 }
 
 /// The queue and batcher in front of each model (`service.batching`).
@@ -728,6 +737,12 @@ impl DataConfig {
         if !(0.0..1.0).contains(&data.validation_fraction) {
             return Err(invalid("data.validation_fraction", data.validation_fraction, "must be in [0, 1)"));
         }
+        if !(256..=1 << 30).contains(&data.max_line_bytes) {
+            return Err(invalid("data.max_line_bytes", data.max_line_bytes, "must be in [256, 1073741824]"));
+        }
+        if !(16..=data.max_line_bytes).contains(&data.max_field_bytes) {
+            return Err(invalid("data.max_field_bytes", data.max_field_bytes, "must be in [16, data.max_line_bytes]"));
+        }
         Ok(())
     }
 }
@@ -892,6 +907,28 @@ impl ServiceConfig {
                     "each must be an origin such as https://dash.example.org (scheme, host, optional port; no path)",
                 ));
             }
+        }
+        for host in &sv.allowed_hosts {
+            let plain = host == "*"
+                || (!host.is_empty()
+                    && host.len() <= 253
+                    && host.chars().all(|c| c.is_ascii_alphanumeric() || "-.:".contains(c)));
+            if !plain {
+                return Err(invalid(
+                    "service.allowed_hosts",
+                    host,
+                    "each must be a host name or address without a port (cyclesafe.example.org, 10.0.0.5), or \"*\"",
+                ));
+            }
+        }
+        if !(1..=1_000_000).contains(&sv.max_connections) {
+            return Err(invalid("service.max_connections", sv.max_connections, "must be in [1, 1000000]"));
+        }
+        if !(sv.header_read_timeout.is_finite() && (0.1..=3600.0).contains(&sv.header_read_timeout)) {
+            return Err(invalid("service.header_read_timeout", sv.header_read_timeout, "must be in [0.1, 3600] s"));
+        }
+        if !(1..=1_000_000).contains(&sv.max_queued_jobs) {
+            return Err(invalid("service.max_queued_jobs", sv.max_queued_jobs, "must be in [1, 1000000]"));
         }
         if !(0.3..=86_400.0).contains(&sv.job_lease_s) {
             return Err(invalid("service.job_lease_s", sv.job_lease_s, "must be in [0.3, 86400]"));

@@ -9,7 +9,7 @@
 //! - [`comfort`]: the cyclist-comfort autoencoder and the comfort map (ONNX).
 //! - [`nn`]: the MLP (forward, backward, Adam on `ndarray`) of the autoencoder and the Q-networks.
 //! - [`nav`]: navigation episodes, the DQN policies and the HJ safety filter.
-//! - [`eval`]: the evaluation of MODEL.md section 6 (Table I).
+//! - [`eval`]: the evaluation of docs/model.md section 7 (Table I).
 //! - [`onnx`]: ONNX export and ONNX Runtime inference.
 //! - [`artifact`]: value functions on disk (NumPy `.npy` + JSON sidecar, hashed and checked).
 //! - [`plot`]: pictures (value-function slices).

@@ -116,6 +116,7 @@ fn precompute_query_and_plot_with_the_quick_profile() {
     let out = run(&["evaluate", "--export", "1"]);
     assert_eq!(stdout(&out).lines().count(), rows.lines().count());
     let event: i64 = rows.lines().nth(1).unwrap().split(',').next().unwrap().parse().unwrap();
+    std::fs::create_dir(d.join("fig")).unwrap();
     let out = run(&["plot", "event", &event.to_string(), "--out", "fig/event.svg"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let svg = std::fs::read_to_string(d.join("fig/event.svg")).unwrap();
@@ -319,6 +320,94 @@ fn batch_queries_from_csv(d: &Path, run: &dyn Fn(&[&str]) -> Output) {
         assert_eq!(f[col("filtered")] == "true", f[col("action")] != f[col("policy_action")]);
         assert!(f[col("predicted_value")].parse::<f64>().is_ok());
     }
+    bad_batch_inputs_stop_the_run_naming_file_line_column_and_range(d, run);
+}
+
+/// The batch commands check every row as the API does (issue: a NaN read as comfortable).
+fn bad_batch_inputs_stop_the_run_naming_file_line_column_and_range(d: &Path, run: &dyn Fn(&[&str]) -> Output) {
+    let fails = |args: &[&str], csv: &str, says: &[&str]| {
+        std::fs::write(d.join("bad.csv"), csv).unwrap();
+        let mut all: Vec<&str> = args.to_vec();
+        all.extend(["--csv", "bad.csv"]);
+        let out = run(&all);
+        assert!(!out.status.success(), "{args:?} {csv:?} succeeded: {}", stdout(&out));
+        for s in says {
+            assert!(stderr(&out).contains(s), "{args:?} {csv:?}: {s}: {}", stderr(&out));
+        }
+    };
+    // Out of bounds: the line, the column and the allowed range.
+    fails(
+        &["classify"],
+        "dx,dv,dy,da\n10,-2,1,0\n1e30,0,0,0\n",
+        &["bad.csv line 3 column dx", "[-1000, 1000]", "1e30"],
+    );
+    let obs = "dx,dv,dy,speed,lane_left,lane_right,goal_distance";
+    fails(&["recommend"], &format!("{obs}\n12,-6,0.4,-3,1.7,1.7,60\n"), &["line 2 column speed", "[0, 100]"]);
+    fails(&["recommend"], &format!("{obs}\n12,-6,0.4,1e300,1.7,1.7,60\n"), &["line 2 column speed"]);
+    fails(&["value"], "dx,dv,dy\n1,2,nan\n", &["line 2 column dy", "finite"]);
+    fails(&["value"], "dx,dv,dy\n1,2,x\n", &["line 2 column dy", "`x` is not a number"]);
+    // An empty input, a header without the columns, a header and no row.
+    fails(&["value"], "", &["bad.csv is empty", "dx, dv, dy"]);
+    fails(&["classify"], "dx,dv,dy\n1,2,3\n", &["lacks the column(s) da"]);
+    fails(&["value"], "dx,dv,dy\n", &["no row"]);
+    // Headers in any case.
+    std::fs::write(d.join("upper.csv"), "DY,Dx,dV\n0.5,10,-3\n").unwrap();
+    let out = run(&["value", "--csv", "upper.csv"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(csv_rows(&stdout(&out)).1[0][..3], ["10", "-3", "0.5"]);
+    // Flags too.
+    let out = run(&["value", "--dx", "1e308", "--dv", "0", "--dy", "0"]);
+    assert!(!out.status.success(), "{}", stdout(&out));
+    assert!(stderr(&out).contains("--dx: must be a finite number in [-1000, 1000]"), "{}", stderr(&out));
+}
+
+#[test]
+fn outputs_are_written_as_cp_would() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let base = ["--profile", "quick", "--set", "artifacts.dir=\"art\"", "--set", "comfort.map=\"none\""];
+    let run = |extra: &[&str]| {
+        let args: Vec<&str> = base.iter().chain(extra).copied().collect();
+        cyclesafe(d, &args)
+    };
+    assert!(run(&["precompute", "--values-only"]).status.success());
+    // A missing folder is an error, and nothing is made.
+    for args in [
+        &["export", "value", "--format", "csv", "--out", "no/such/v.csv"][..],
+        &["plot", "value-slice", "--out", "no/such/v.png"][..],
+    ] {
+        let out = run(args);
+        assert!(!out.status.success(), "{args:?}: {}", stdout(&out));
+        assert!(stderr(&out).contains("does not exist"), "{args:?}: {}", stderr(&out));
+        assert!(!d.join("no").exists());
+    }
+    // A FIFO is written through (a reader gets the export) and stays a FIFO.
+    let fifo = d.join("pipe.csv");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+    };
+    let out = run(&["export", "value", "--format", "csv", "--out", "pipe.csv"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = reader.join().unwrap();
+    assert!(text.starts_with("dx,dv,dy,value\n") && text.lines().count() == 1 + 31 * 31 * 9, "{}", text.len());
+    use std::os::unix::fs::FileTypeExt;
+    assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+    // A link is followed: the picture lands in its target, the link stays.
+    std::fs::write(d.join("target.svg"), "old").unwrap();
+    std::os::unix::fs::symlink("target.svg", d.join("link.svg")).unwrap();
+    let out = run(&["plot", "value-slice", "--dy", "0", "--out", "link.svg"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(std::fs::symlink_metadata(d.join("link.svg")).unwrap().file_type().is_symlink());
+    assert!(std::fs::read_to_string(d.join("target.svg")).unwrap().starts_with("<svg"));
+    // A device is written through, not replaced (and its error reported).
+    let out = run(&["export", "value", "--out", "/dev/null"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(!std::fs::metadata("/dev/null").unwrap().is_file());
+    let out = run(&["export", "value", "--format", "csv", "--out", "/dev/full"]);
+    assert!(!out.status.success() && stderr(&out).contains("/dev/full"), "{}", stderr(&out));
+    assert!(!std::fs::metadata("/dev/full").unwrap().is_file());
 }
 
 /// The project's Python (numpy, scipy), made by `scripts/setup.sh`.

@@ -354,3 +354,58 @@ async fn evaluation_rows_stored_before_the_seeds_migration_keep_their_numbers() 
     let parsed: Vec<cyclesafe::eval::Score> = serde_json::from_value(scores).unwrap();
     assert_eq!(parsed[0].shortfall, None);
 }
+
+/// A crafted table (one 200 MB line in an 870 KB `.csv.gz`) stops the import at its line,
+/// naming the file and the line, with the importer's memory far below the line's size; a
+/// field over `data.max_field_bytes` stops it too.
+#[test]
+fn a_crafted_long_line_or_field_stops_the_import_with_bounded_memory() {
+    let dir = generated(5, 3);
+    let front = dir.path().join("DataFrontTargets.csv");
+    let header = std::fs::read_to_string(&front).unwrap().split("\r\n").next().unwrap().to_owned();
+    std::fs::remove_file(&front).unwrap();
+    let gz = dir.path().join("DataFrontTargets.csv.gz");
+    {
+        let mut enc = flate2::write::GzEncoder::new(std::fs::File::create(&gz).unwrap(), flate2::Compression::best());
+        write!(enc, "{header}\r\n10101,21,").unwrap();
+        let chunk = vec![b'7'; 1 << 20];
+        for _ in 0..200 {
+            enc.write_all(&chunk).unwrap();
+        }
+        enc.write_all(b",1,3,10.0,0.0,0.0,4,3,0\r\n").unwrap();
+        enc.finish().unwrap();
+    }
+    assert!(std::fs::metadata(&gz).unwrap().len() < 2 << 20, "the file is small; its line is not");
+    let store = dir.path().join("s.sqlite");
+    // The child is reaped by wait4 below, which also reports its peak resident memory.
+    #[allow(clippy::zombie_processes)]
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_cyclesafe"))
+        .args(["--profile", "quick", "--store-url"])
+        .arg(format!("sqlite://{}", store.display()))
+        .args(["data", "import-spmd"])
+        .arg(dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    let pid = libc::pid_t::try_from(child.id()).unwrap();
+    let mut status = 0;
+    // SAFETY: an all-zero rusage is a valid value for wait4 to fill.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: wait4 on our own child's pid, with valid pointers to locals.
+    let waited = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    assert_eq!(waited, pid);
+    assert!(libc::WIFEXITED(status) && libc::WEXITSTATUS(status) != 0, "the import failed: {err}");
+    assert!(err.contains("DataFrontTargets.csv.gz") && err.contains("line 2 is longer than 65536 bytes"), "{err}");
+    let peak_mib = usage.ru_maxrss as f64 / 1024.0;
+    assert!(peak_mib < 120.0, "peak memory {peak_mib:.0} MiB for a 200 MB line");
+
+    // A field over the field bound, on a line within the line bound.
+    std::fs::remove_file(&gz).unwrap();
+    let long = "9".repeat(5000);
+    std::fs::write(&front, format!("{header}\r\n10101,21,{long},1,3,10.0,0.0,0.0,4,3,0\r\n")).unwrap();
+    let err = read(dir.path(), &config()).unwrap_err().to_string();
+    assert!(err.contains("DataFrontTargets.csv") && err.contains("line 2: field 3 is longer than 4096 bytes"), "{err}");
+}

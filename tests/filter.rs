@@ -7,43 +7,18 @@
 //! with no collision.
 
 use std::ops::ControlFlow;
-use std::path::{Path, PathBuf};
-use std::process::Command;
+
+mod common;
 
 use cyclesafe::app::filter_check::{FilterCheck, check_filter};
-use cyclesafe::config::Config;
 use cyclesafe::eval::EvalPolicy;
 use cyclesafe::nav::NavSettings;
 use cyclesafe::nav::invariance::Cause;
 use cyclesafe::reach::ValueFunctionName;
 
-fn overrides(root: &Path) -> Vec<String> {
-    vec![
-        format!("artifacts.dir={:?}", root.join("artifacts").display().to_string()),
-        format!("store.url={:?}", format!("sqlite://{}", root.join("store.sqlite").display())),
-    ]
-}
-
-/// Quick-profile data and artifacts made by the binary in a temporary directory.
-fn quick_artifacts() -> (tempfile::TempDir, Config) {
-    let dir = tempfile::tempdir().unwrap();
-    let root: PathBuf = dir.path().to_owned();
-    for cmd in [&["data", "ensure"][..], &["precompute"][..]] {
-        let mut args: Vec<String> = vec!["--profile".into(), "quick".into()];
-        for o in overrides(&root) {
-            args.extend(["--set".into(), o]);
-        }
-        args.extend(cmd.iter().map(|s| s.to_string()));
-        let out = Command::new(env!("CARGO_BIN_EXE_cyclesafe")).args(&args).current_dir(&root).output().unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    }
-    let config = Config::load(Some("quick"), None, &overrides(&root)).unwrap();
-    (dir, config)
-}
-
 #[test]
 fn the_filter_keeps_its_promise_and_earns_its_rows() {
-    let (_dir, config) = quick_artifacts();
+    let config = common::config();
     let artifacts = cyclesafe::app::Artifacts::load(&config, None).unwrap();
     let splits = cyclesafe::app::load_splits(&config).unwrap();
     let nav = NavSettings::from_config(&config);

@@ -1,4 +1,4 @@
-//! One off-grid rule (MODEL.md section 2): the reward, the safety filter and the evaluation
+//! One off-grid rule (docs/model.md section 2): the reward, the safety filter and the evaluation
 //! value off-grid states exactly as `ValueFunction::at` does (first-order extrapolation from
 //! the nearest grid point, clamped to `[-r, g(s)]`). The API's answer is checked against the
 //! same function in `tests/service.rs`.

@@ -220,7 +220,7 @@ fn cancelled_solve_says_where_it_stopped() {
     assert!(matches!(err, cyclesafe::reach::SolveError::Cancelled { step: 3, .. }), "{err}");
 }
 
-/// A discomfort zone around the cyclist (MODEL.md 3.7, the paper's Figure 1 finding) adds
+/// A discomfort zone around the cyclist (docs/model.md section 3, the paper's Figure 1 finding) adds
 /// unsafe states next to it and none where the zone cannot be reached within the horizon.
 ///
 /// Known answer: outside the zone the cyclist has the nominal box, so a state from which no

@@ -1,11 +1,12 @@
 //! The HTTP service: handlers in process (tower `oneshot`) and a real server on 127.0.0.1
 //! port 0, with quick-profile artifacts computed in a temporary directory.
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::sync::{Arc, OnceLock};
+use std::path::Path;
+use std::process::Command;
+use std::sync::Arc;
+
+mod common;
+use common::{config, fixture, get, http, overrides, spawn_server, spawn_server_with, stop};
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
@@ -18,42 +19,6 @@ use tower::ServiceExt;
 /// Claims jobs as a replica that died would have.
 const TEST_CLAIMANT: cyclesafe::store::jobs::Claimant<'static> =
     cyclesafe::store::jobs::Claimant { replica: "dead-replica", artifact_set: "none", lease_s: 600.0 };
-
-struct Fixture {
-    _dir: tempfile::TempDir,
-    root: PathBuf,
-}
-
-fn overrides(root: &Path) -> Vec<String> {
-    vec![
-        format!("artifacts.dir={:?}", root.join("artifacts").display().to_string()),
-        format!("store.path={:?}", root.join("store.sqlite").display().to_string()),
-    ]
-}
-
-/// Quick-profile data and artifacts, made once by the real binary.
-fn fixture() -> &'static Fixture {
-    static F: OnceLock<Fixture> = OnceLock::new();
-    F.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().to_owned();
-        for cmd in [&["data", "ensure"][..], &["precompute"][..]] {
-            let mut args: Vec<String> = vec!["--profile".into(), "quick".into()];
-            for o in overrides(&root) {
-                args.push("--set".into());
-                args.push(o);
-            }
-            args.extend(cmd.iter().map(|s| s.to_string()));
-            let out = Command::new(env!("CARGO_BIN_EXE_cyclesafe")).args(&args).current_dir(&root).output().unwrap();
-            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        }
-        Fixture { _dir: dir, root }
-    })
-}
-
-fn config() -> Config {
-    Config::load(Some("quick"), None, &overrides(&fixture().root)).unwrap()
-}
 
 async fn app() -> axum::Router {
     let state = AppState::load(config()).await.expect("artifacts load");
@@ -251,68 +216,6 @@ async fn checked_in_openapi_matches_what_is_served() {
     );
 }
 
-fn http(port: u16, request: &str) -> String {
-    let mut stream = TcpStream::connect(("127.0.0.1", port)).unwrap();
-    stream.write_all(request.as_bytes()).unwrap();
-    let mut out = String::new();
-    stream.read_to_string(&mut out).unwrap();
-    out
-}
-
-/// A running server, killed when dropped (a failing test leaves none behind).
-struct Server(Option<std::process::Child>);
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        if let Some(mut child) = self.0.take() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
-    }
-}
-
-/// Starts the real binary on 127.0.0.1 port 0 with the quick profile and `overrides`;
-/// returns the server and its port.
-fn spawn_server(overrides: &[String], cwd: &Path) -> (Server, u16) {
-    spawn_server_logging(overrides, cwd, &[], Stdio::null())
-}
-
-/// [`spawn_server`] with extra global arguments before `serve` and its standard error to `log`.
-fn spawn_server_logging(overrides: &[String], cwd: &Path, global: &[&str], log: Stdio) -> (Server, u16) {
-    let mut args: Vec<String> = global.iter().map(|s| s.to_string()).collect();
-    args.extend(["--profile".into(), "quick".into()]);
-    for o in overrides {
-        args.push("--set".into());
-        args.push(o.clone());
-    }
-    args.extend(["serve".into(), "--bind".into(), "127.0.0.1:0".into()]);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_cyclesafe"))
-        .args(&args)
-        .current_dir(cwd)
-        .stdout(Stdio::piped())
-        .stderr(log)
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-    let port: u16 = line.trim().rsplit(':').next().unwrap().parse().unwrap_or_else(|_| panic!("{line}"));
-    (Server(Some(child)), port)
-}
-
-/// SIGTERM: graceful shutdown, exit code 0.
-fn stop(mut server: Server) {
-    let mut child = server.0.take().expect("running");
-    let pid = libc::pid_t::try_from(child.id()).expect("a pid");
-    // SAFETY: kill(2) with a live child's pid and a valid signal has no memory effects.
-    assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0, "SIGTERM the server");
-    let exit = child.wait().unwrap();
-    assert!(exit.success(), "{exit:?}");
-}
-
-fn get(port: u16, path: &str) -> String {
-    http(port, &format!("GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"))
-}
-
 #[test]
 fn real_server_on_port_0_answers_and_shuts_down_on_sigterm() {
     let root = &fixture().root;
@@ -321,7 +224,7 @@ fn real_server_on_port_0_answers_and_shuts_down_on_sigterm() {
     assert!(health.starts_with("HTTP/1.1 200") && health.contains("x-request-id"), "{health}");
     let body = r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5}}"#;
     let req = format!(
-        "POST /v1/safety/value HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        "POST /v1/safety/value HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
         body.len()
     );
     let resp = http(port, &req);
@@ -447,7 +350,7 @@ async fn import_job_runs_in_the_background_and_reports() {
     assert_eq!(s, StatusCode::CONFLICT);
     let (_, jobs) = call(&app, "GET", "/v1/jobs", None).await;
     assert_eq!(jobs["total"], 1);
-    assert_eq!(call(&app, "GET", "/v1/jobs/nope", None).await.0, StatusCode::NOT_FOUND);
+    assert_eq!(call(&app, "GET", &format!("/v1/jobs/{}", uuid::Uuid::new_v4()), None).await.0, StatusCode::NOT_FOUND);
     // Not there and not allowed get the same answer: a client learns nothing of the files.
     let outside = tempfile::tempdir().unwrap();
     cyclesafe::data::synthetic::generate(outside.path(), 5, 3, |_| {}).unwrap();
@@ -783,8 +686,10 @@ async fn evaluation_job_results_and_event_picture() {
     let (s, v) = call(&app, "GET", &format!("/v1/pictures/event/{event}?format=svg&run=999999"), None).await;
     assert_eq!(s, StatusCode::NOT_FOUND, "{v}");
     // Results of a job that is not an evaluation, of an unknown job; a queued job cancelled.
-    let (s, _) = call(&app, "GET", "/v1/jobs/nope/results", None).await;
+    let (s, _) = call(&app, "GET", &format!("/v1/jobs/{}/results", uuid::Uuid::new_v4()), None).await;
     assert_eq!(s, StatusCode::NOT_FOUND);
+    let (s, _) = call(&app, "GET", "/v1/jobs/nope/results", None).await;
+    assert_eq!(s, StatusCode::BAD_REQUEST, "not a job id");
     runner.abort();
     let _ = runner.await;
     let (_, v, location) =
@@ -881,7 +786,8 @@ async fn the_contract_holds_where_it_once_did_not() {
             .header("authorization", format!("{scheme} t0ken"))
             .body(Body::empty())
             .unwrap();
-        assert_eq!(app.clone().oneshot(req).await.unwrap().status(), StatusCode::NOT_FOUND, "{scheme}");
+        // Past the token check: `none` is then not a job id.
+        assert_eq!(app.clone().oneshot(req).await.unwrap().status(), StatusCode::BAD_REQUEST, "{scheme}");
     }
 }
 
@@ -1011,9 +917,11 @@ fn access_log_lines_as_json_or_as_plain_text_without_colour_codes() {
         let path = dir.path().join(format!("{format}.log"));
         let log = std::fs::File::create(&path).unwrap();
         let (server, port) =
-            spawn_server_logging(&overrides(&fixture().root), &fixture().root, &["--log-format", format], log.into());
-        let answer =
-            http(port, "GET /healthz HTTP/1.1\r\nHost: x\r\nx-request-id: probe-17\r\nConnection: close\r\n\r\n");
+            spawn_server_with(&overrides(&fixture().root), &fixture().root, &["--log-format", format], log.into(), &[]);
+        let answer = http(
+            port,
+            "GET /healthz HTTP/1.1\r\nHost: localhost\r\nx-request-id: probe-17\r\nConnection: close\r\n\r\n",
+        );
         assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
         // The line is written once the answer is sent; give the writer a moment.
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);

@@ -10,6 +10,7 @@ mod configured;
 mod evaluate;
 pub mod filter_check;
 mod import;
+pub mod inputs;
 mod policies;
 mod precompute;
 pub mod progress;

@@ -38,7 +38,7 @@ fn axes(grid: &Grid) -> [Vec<f64>; 3] {
 }
 
 /// Writes `vf` in `format` to `out`.
-pub fn export(vf: &ValueFunction, format: ExportFormat, out: &mut impl Write) -> std::io::Result<()> {
+pub fn export(vf: &ValueFunction, format: ExportFormat, out: &mut dyn Write) -> std::io::Result<()> {
     match format {
         ExportFormat::Npz => write_npz(vf, out),
         ExportFormat::Mat => write_mat(vf, out),
@@ -52,7 +52,7 @@ fn npy_bytes(write: impl FnOnce(&mut Vec<u8>) -> Result<(), ndarray_npy::WriteNp
     Ok(bytes)
 }
 
-fn write_npz(vf: &ValueFunction, out: &mut impl Write) -> std::io::Result<()> {
+fn write_npz(vf: &ValueFunction, out: &mut dyn Write) -> std::io::Result<()> {
     let mut buffer = std::io::Cursor::new(Vec::new());
     {
         let mut zip = zip::ZipWriter::new(&mut buffer);
@@ -70,7 +70,7 @@ fn write_npz(vf: &ValueFunction, out: &mut impl Write) -> std::io::Result<()> {
     out.write_all(&buffer.into_inner())
 }
 
-fn write_csv(vf: &ValueFunction, out: &mut impl Write) -> std::io::Result<()> {
+fn write_csv(vf: &ValueFunction, out: &mut dyn Write) -> std::io::Result<()> {
     let [xs, vs, ys] = axes(vf.grid());
     let values = vf.values();
     let mut w = std::io::BufWriter::new(out);
@@ -112,7 +112,7 @@ fn mat_variable(name: &str, dims: &[usize], data: &[f64]) -> Vec<u8> {
     element(MI_MATRIX, &body)
 }
 
-fn write_mat(vf: &ValueFunction, out: &mut impl Write) -> std::io::Result<()> {
+fn write_mat(vf: &ValueFunction, out: &mut dyn Write) -> std::io::Result<()> {
     let mut header = format!(
         "MATLAB 5.0 MAT-file, Platform: cyclesafe {}, Created by: cyclesafe export value",
         env!("CARGO_PKG_VERSION")

@@ -1,16 +1,19 @@
 //! Batch queries from CSV: `cyclesafe value --csv`, `cyclesafe classify --csv` and
 //! `cyclesafe recommend --csv` read one state, sample or observation per row (a header names
-//! the columns, in any order), from a file or `-` (standard input), and write one output row
-//! per input row to standard output as they go. A bad row stops the run with an error naming
-//! its line (the rows of earlier chunks of 1024 are already written).
+//! the columns, in any order and any case; other columns are ignored), from a file or `-`
+//! (standard input), and write one output row per input row to standard output as they go.
+//! Every row goes through the checked input types the API uses ([`crate::app::inputs`]): a
+//! bad row stops the run with an error naming the file, the line, the column and the allowed
+//! range (the rows of earlier chunks of 1024 are already written). An empty input, or a
+//! header without the required columns, is an error too.
 
 use std::io::{BufReader, Read};
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
-use serde::de::DeserializeOwned;
 
+use crate::app::inputs::{ComfortSample, Observation, Quantity, RelativeState};
 use crate::app::recommend::{decide, safety_filter};
 use crate::app::{Artifacts, LoadedValue};
 use crate::config::Config;
@@ -21,34 +24,76 @@ use crate::reach::{ValueFunctionName, ValueRule};
 /// Rows are handed to the models this many at a time.
 const CHUNK: usize = 1024;
 
-/// Reads `path` (`-`: standard input) as CSV rows of `T`, calling `each` with chunks of
-/// `(line, row)`; a row that does not parse is an error naming its line and what is wrong.
-fn read_rows<T: DeserializeOwned>(path: &Path, mut each: impl FnMut(&[(u64, T)]) -> Result<()>) -> Result<()> {
+/// A checked row: its line, the quantity as read and what checking it gave.
+type Checked<Q> = (u64, Q, <Q as Quantity>::Checked);
+
+/// Reads `path` (`-`: standard input) as CSV rows of the quantity `Q`, calling `each` with
+/// chunks of checked rows. The header must name every column `Q` needs (in any case and
+/// order); a field that is not a number, or out of its bounds, stops the read with an error
+/// naming the file, the line, the column and what is allowed.
+fn read_rows<Q: Quantity>(path: &Path, mut each: impl FnMut(&[Checked<Q>]) -> Result<()>) -> Result<()> {
     let input: Box<dyn Read> = if path == Path::new("-") {
         Box::new(std::io::stdin().lock())
     } else {
         Box::new(std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?)
     };
     let name = if path == Path::new("-") { "standard input".to_owned() } else { path.display().to_string() };
-    let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(BufReader::new(input));
-    let headers = reader.headers().with_context(|| format!("{name}: reading the header"))?.clone();
+    let mut reader =
+        csv::ReaderBuilder::new().trim(csv::Trim::All).has_headers(false).from_reader(BufReader::new(input));
     let mut record = csv::StringRecord::new();
+    let header_read = reader.read_record(&mut record).map_err(|e| anyhow!("{name} line 1: {e}"))?;
+    if !header_read {
+        bail!("{name} is empty: it needs a header naming the columns {}", Q::FIELDS.join(", "));
+    }
+    let header: Vec<String> =
+        record.iter().map(|h| h.trim_start_matches('\u{feff}').trim().to_ascii_lowercase()).collect();
+    let columns: Vec<Option<usize>> = Q::FIELDS.iter().map(|f| header.iter().position(|h| h == f)).collect();
+    let missing: Vec<&str> = Q::FIELDS
+        .iter()
+        .zip(&columns)
+        .filter(|(f, c)| c.is_none() && !Q::OPTIONAL.contains(f))
+        .map(|(f, _)| *f)
+        .collect();
+    if !missing.is_empty() {
+        bail!(
+            "{name} line 1: the header lacks the column(s) {} (it has {}; columns are matched case-insensitively)",
+            missing.join(", "),
+            if header.iter().all(String::is_empty) { "none".to_owned() } else { header.join(", ") }
+        );
+    }
     let mut chunk = Vec::with_capacity(CHUNK);
+    let mut line = 1u64;
     loop {
         let more = reader.read_record(&mut record).map_err(|e| {
-            let line = e.position().map_or(0, |p| p.line());
-            anyhow!("{name} line {line}: {e}")
+            let at = e.position().map_or(line + 1, |p| p.line());
+            anyhow!("{name} line {at}: {e}")
         })?;
         if !more {
             break;
         }
-        let line = record.position().map_or(0, |p| p.line());
-        let row: T = record.deserialize(Some(&headers)).map_err(|e| anyhow!("{name} line {line}: {e}"))?;
-        chunk.push((line, row));
+        line = record.position().map_or(line + 1, |p| p.line());
+        let mut values = Vec::with_capacity(columns.len());
+        for (field, column) in Q::FIELDS.iter().zip(&columns) {
+            let Some(c) = column else {
+                values.push(None);
+                continue;
+            };
+            let text = record.get(*c).unwrap_or("");
+            let v: f64 =
+                text.parse().map_err(|_| anyhow!("{name} line {line} column {field}: `{text}` is not a number"))?;
+            values.push(Some(v));
+        }
+        let quantity = Q::from_fields(&values);
+        let checked =
+            quantity.check("").map_err(|e| anyhow!("{name} line {line} column {}: {}", e.field, e.message))?;
+        chunk.push((line, quantity, checked));
         if chunk.len() == CHUNK {
             each(&chunk)?;
             chunk.clear();
         }
+    }
+    if line == 1 {
+        bail!("{name} holds a header and no row");
     }
     if !chunk.is_empty() {
         each(&chunk)?;
@@ -58,10 +103,10 @@ fn read_rows<T: DeserializeOwned>(path: &Path, mut each: impl FnMut(&[(u64, T)])
 
 /// [`read_rows`] of `path`, writing `header` and then, chunk by chunk, the records `each`
 /// makes of the rows, as CSV to standard output.
-fn transform<T: DeserializeOwned>(
+fn transform<Q: Quantity>(
     path: &Path,
     header: &[&str],
-    mut each: impl FnMut(&[(u64, T)]) -> Result<Vec<Vec<String>>>,
+    mut each: impl FnMut(&[Checked<Q>]) -> Result<Vec<Vec<String>>>,
 ) -> Result<()> {
     let mut out = csv::Writer::from_writer(std::io::stdout().lock());
     out.write_record(header)?;
@@ -73,21 +118,6 @@ fn transform<T: DeserializeOwned>(
         Ok(out.flush()?)
     })?;
     Ok(out.flush()?)
-}
-
-fn finite(line: u64, values: &[(&str, f64)]) -> Result<()> {
-    match values.iter().find(|(_, v)| !v.is_finite()) {
-        Some((name, v)) => bail!("line {line}: {name} = {v} is not a finite number"),
-        None => Ok(()),
-    }
-}
-
-/// One state.
-#[derive(serde::Deserialize)]
-struct StateRow {
-    dx: f64,
-    dv: f64,
-    dy: f64,
 }
 
 /// `cyclesafe value --csv`: V, unsafe, inside, the rule, the gradient and the optimal safe
@@ -111,12 +141,10 @@ pub fn values(config: &Config, name: ValueFunctionName, path: &Path) -> Result<(
             "accel",
             "lateral_velocity",
         ],
-        |rows: &[(u64, StateRow)]| {
+        |rows: &[Checked<RelativeState>]| {
             let mut out = Vec::new();
-            for (line, r) in rows {
-                finite(*line, &[("dx", r.dx), ("dv", r.dv), ("dy", r.dy)])?;
-                let q =
-                    vf.query([r.dx, r.dv, r.dy], &vehicle).ok_or_else(|| anyhow!("line {line}: not a finite state"))?;
+            for (line, r, state) in rows {
+                let q = vf.query(*state, &vehicle).ok_or_else(|| anyhow!("line {line}: not a finite state"))?;
                 let rule = serde_json::to_value(q.rule)?.as_str().unwrap_or_default().to_owned();
                 out.push(vec![
                     r.dx.to_string(),
@@ -146,27 +174,15 @@ pub struct ClassifyArgs {
     pub csv: std::path::PathBuf,
 }
 
-/// One comfort sample.
-#[derive(serde::Deserialize)]
-struct SampleRow {
-    dx: f64,
-    dv: f64,
-    dy: f64,
-    da: f64,
-}
-
 /// `cyclesafe classify --csv`: the comfort model's reconstruction error and label per sample.
 pub fn classify(config: &Config, args: &ClassifyArgs) -> Result<()> {
     let (model, _) = crate::artifact::load_comfort_model(config.artifacts_dir(), config)
         .context("classifying needs the comfort model (comfort.map = \"learned\"; run `cyclesafe precompute`)")?;
-    transform(&args.csv, &["dx", "dv", "dy", "da", "error", "label"], |rows: &[(u64, SampleRow)]| {
+    transform(&args.csv, &["dx", "dv", "dy", "da", "error", "label"], |rows: &[Checked<ComfortSample>]| {
         let mut out = Vec::new();
-        for (line, r) in rows {
-            finite(*line, &[("dx", r.dx), ("dv", r.dv), ("dy", r.dy), ("da", r.da)])?;
-        }
-        let samples: Vec<[f32; 4]> = rows.iter().map(|(_, r)| [r.dx, r.dv, r.dy, r.da].map(|v| v as f32)).collect();
+        let samples: Vec<[f32; 4]> = rows.iter().map(|(_, _, s)| *s).collect();
         let classified = model.classify(&samples).context("the comfort model")?;
-        for ((_, r), c) in rows.iter().zip(classified) {
+        for ((_, r, _), c) in rows.iter().zip(classified) {
             let label = serde_json::to_value(c.label)?.as_str().unwrap_or_default().to_owned();
             out.push(vec![
                 r.dx.to_string(),
@@ -244,24 +260,9 @@ pub fn recommend(config: &Config, args: &RecommendArgs) -> Result<()> {
             "action_value",
             "seed",
         ],
-        |rows: &[(u64, RawObservation)]| {
+        |rows: &[Checked<Observation>]| {
             let mut out = Vec::new();
-            for (line, o) in rows {
-                finite(
-                    *line,
-                    &[
-                        ("dx", o.dx),
-                        ("dv", o.dv),
-                        ("dy", o.dy),
-                        ("speed", o.speed),
-                        ("lane_left", o.lane_left),
-                        ("lane_right", o.lane_right),
-                        ("goal_distance", o.goal_distance),
-                        ("yaw", o.yaw),
-                    ],
-                )?;
-            }
-            let observations: Vec<RawObservation> = rows.iter().map(|(_, o)| *o).collect();
+            let observations: Vec<RawObservation> = rows.iter().map(|(_, _, o)| *o).collect();
             let x: Vec<[f32; OBSERVATION]> = observations.iter().map(RawObservation::normalised).collect();
             let x = ndarray::ArrayView2::from_shape((x.len(), OBSERVATION), x.as_flattened())?;
             let q = policy.q.q_values(x).context("the policy")?;

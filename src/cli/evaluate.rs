@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -50,8 +50,8 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
         let csv = crate::eval::to_csv(&rows)?;
         match &args.csv {
             Some(path) => {
-                std::fs::write(path, csv).with_context(|| format!("writing {}", path.display()))?;
-                println!("wrote {} rows of run {run_id} to {}", rows.len(), path.display());
+                let written = super::output::write_output(path, |out| Ok(out.write_all(csv.as_bytes())?))?;
+                println!("wrote {} rows of run {run_id} to {written}", rows.len());
             }
             None => print!("{csv}"),
         }
@@ -98,9 +98,9 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
         })?)
     };
     if let Some(path) = &args.csv {
-        std::fs::write(path, crate::eval::to_csv(&evaluation.rows)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-        println!("\nper-event rows: {}", path.display());
+        let csv = crate::eval::to_csv(&evaluation.rows)?;
+        let written = super::output::write_output(path, |out| Ok(out.write_all(csv.as_bytes())?))?;
+        println!("\nper-event rows: {written}");
     }
     if let Some(id) = stored {
         println!(

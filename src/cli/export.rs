@@ -38,22 +38,14 @@ pub fn run(config: &Config, cmd: &ExportCommand) -> Result<()> {
     let path = args.out.clone().unwrap_or_else(|| {
         config.artifacts_dir().join("exports").join(format!("value_{}.{}", args.function, args.format.extension()))
     });
-    if path.as_os_str() == "-" {
-        export(&vf, args.format, &mut std::io::stdout().lock())?;
-        return Ok(());
+    if args.out.is_none() {
+        // The default place is the project's own: its folder is made.
+        let dir = path.parent().unwrap_or(config.artifacts_dir());
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    let written = super::output::write_output(&path, |out| Ok(export(&vf, args.format, out)?))?;
+    if written != super::output::Written::Stdout {
+        println!("wrote {written} ({} value function, {:?})", args.function, args.format);
     }
-    // Written beside and renamed: a reader never sees half a file.
-    let partial = path.with_extension(format!("{}.partial", args.format.extension()));
-    let mut file = std::io::BufWriter::new(
-        std::fs::File::create(&partial).with_context(|| format!("creating {}", partial.display()))?,
-    );
-    export(&vf, args.format, &mut file).with_context(|| format!("writing {}", partial.display()))?;
-    std::io::Write::flush(&mut file)?;
-    drop(file);
-    std::fs::rename(&partial, &path).with_context(|| format!("writing {}", path.display()))?;
-    println!("wrote {} ({} value function, {:?})", path.display(), args.function, args.format);
     Ok(())
 }

@@ -5,6 +5,7 @@ mod bench;
 mod data;
 mod evaluate;
 mod export;
+mod output;
 mod plot;
 mod precompute;
 mod progress;
@@ -148,7 +149,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Recommend(args) => batch::recommend(&config, &args),
         Command::Serve { bind, allow_unauthenticated } => {
             let bind = bind.unwrap_or_else(|| config.service.bind.clone());
-            let token = std::env::var("CYCLESAFE_TOKEN").ok().filter(|t| !t.is_empty());
+            let token = crate::service::auth::token_from_env()?;
             crate::service::check_exposure(&bind, token.is_some(), allow_unauthenticated)?;
             let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
             let served = runtime.block_on(crate::service::serve(config, &bind));

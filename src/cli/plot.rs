@@ -44,11 +44,33 @@ pub enum PlotCommand {
     },
 }
 
-fn ensure_parent(path: &std::path::Path) -> Result<()> {
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+/// Draws a picture with `draw` (which writes to the path it is given) to `out`, or to
+/// `default` (whose folder, the project's own, is made) without one. The picture is drawn to
+/// a temporary file first and then written by the command line's output rules
+/// ([`super::output`]): a pipe or a device is written through, a link followed, a regular
+/// file replaced whole, a missing folder an error.
+fn draw_to(
+    out: Option<&std::path::Path>,
+    default: std::path::PathBuf,
+    draw: impl FnOnce(&std::path::Path) -> Result<()>,
+) -> Result<super::output::Written> {
+    let path = match out {
+        Some(p) => p.to_owned(),
+        None => {
+            if let Some(parent) = default.parent() {
+                std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+            }
+            default
+        }
+    };
+    let extension = path.extension().and_then(|e| e.to_str()).unwrap_or_default().to_ascii_lowercase();
+    if !matches!(extension.as_str(), "png" | "svg") {
+        anyhow::bail!("{}: the file name must end in .png or .svg", path.display());
     }
-    Ok(())
+    let scratch = tempfile::tempdir().context("making a temporary folder")?;
+    let drawn = scratch.path().join(format!("picture.{extension}"));
+    draw(&drawn)?;
+    super::output::copy_to_output(&drawn, &path)
 }
 
 /// Runs `cyclesafe plot ...`.
@@ -63,10 +85,9 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
                 panels.push(SlicePanel { title: "comfort-aware".into(), value: &c.value, baseline: Some(nominal) });
             }
             let name = dy.iter().map(|d| d.to_string()).collect::<Vec<_>>().join("_");
-            let path = out.clone().unwrap_or_else(|| dir.join("plots").join(format!("value_slice_dy{name}.png")));
-            ensure_parent(&path)?;
-            render_value_slice(&path, dy, &panels)?;
-            println!("wrote {}", path.display());
+            let default = dir.join("plots").join(format!("value_slice_dy{name}.png"));
+            let written = draw_to(out.as_deref(), default, |p| render_value_slice(p, dy, &panels))?;
+            println!("wrote {written}");
             Ok(())
         }
         PlotCommand::Event { id, run, out } => {
@@ -74,11 +95,13 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
                 Some(id) => (*id, *run),
                 None => most_unsafe_human_event(config, *run)?,
             };
-            let path =
-                out.clone().unwrap_or_else(|| config.artifacts_dir().join("plots").join(format!("event_{id}.png")));
-            ensure_parent(&path)?;
-            let run_id = plot_event(config, id, run, &path)?;
-            println!("wrote {} (event {id} of evaluation run {run_id})", path.display());
+            let default = config.artifacts_dir().join("plots").join(format!("event_{id}.png"));
+            let mut run_id = 0;
+            let written = draw_to(out.as_deref(), default, |p| {
+                run_id = plot_event(config, id, run, p)?;
+                Ok(())
+            })?;
+            println!("wrote {written} (event {id} of evaluation run {run_id})");
             Ok(())
         }
         PlotCommand::ComfortErrors { out } => {
@@ -88,10 +111,11 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
             }
             let dir = config.artifacts_dir();
             let meta = crate::artifact::comfort_artifact::read_comfort_meta(dir)?;
-            let path = out.clone().unwrap_or_else(|| dir.join("plots").join("comfort_errors.png"));
-            ensure_parent(&path)?;
-            crate::plot::comfort_errors::render_comfort_errors(&path, &meta.report.test_errors, meta.threshold)?;
-            println!("wrote {}", path.display());
+            let default = dir.join("plots").join("comfort_errors.png");
+            let written = draw_to(out.as_deref(), default, |p| {
+                crate::plot::comfort_errors::render_comfort_errors(p, &meta.report.test_errors, meta.threshold)
+            })?;
+            println!("wrote {written}");
             Ok(())
         }
     }

@@ -170,7 +170,7 @@ fn value_line(dir: &Path, meta: &ValueFunctionMeta, fresh: bool) {
     );
 }
 
-/// The share of dangerous observed states (MODEL.md 5: 5-10 % in real SPMD data).
+/// The share of dangerous observed states (docs/model.md section 6: 5-10 % in real SPMD data).
 fn observed_line(share: &DangerShare, events: usize) {
     println!(
         "observed states: {} in {events} events, {:.2} % dangerous (V_nominal <= 0; {:.2} % off the grid, valued by extrapolation)",
@@ -224,7 +224,7 @@ fn comfort_lines(dir: &Path, meta: &ComfortModelMeta, fresh: bool) {
     }
 }
 
-/// The comfort map's figures (MODEL.md 3.5).
+/// The comfort map's figures (docs/model.md section 3).
 fn map_lines(zone: &Region, r: &ComfortMapReport) {
     println!(
         " comfort map: interaction zone {} = {:.2} % of the grid, {:.1} % of it within the training data's support",
@@ -269,7 +269,7 @@ fn extra_unsafe_lines(r: &ExtraUnsafeReport) {
     );
     let describe = |e: &ExtraUnsafe| match (e.bounds, e.centroid) {
         (Some(b), Some(c)) => format!(
-            "within dx [{:.1}, {:.1}] m, dv [{:.1}, {:.1}] m/s, dy [{:.1}, {:.1}] m; centroid ({:.1} m, {:.1} m/s, {:.1} m)",
+            "within dx [{:.2}, {:.2}] m, dv [{:.2}, {:.2}] m/s, dy [{:.2}, {:.2}] m (grid nodes); centroid ({:.1} m, {:.1} m/s, {:.2} m)",
             b[0].lo, b[0].hi, b[1].lo, b[1].hi, b[2].lo, b[2].hi, c[0], c[1], c[2]
         ),
         _ => "none".to_owned(),

@@ -5,6 +5,7 @@ use clap::Args;
 use serde_json::json;
 
 use crate::app::LoadedValue;
+use crate::app::inputs::{Quantity, RelativeState};
 use crate::config::Config;
 use crate::reach::ValueFunctionName;
 
@@ -38,9 +39,10 @@ pub fn run(config: &Config, args: &ValueArgs) -> Result<()> {
     let (Some(dx), Some(dv), Some(dy)) = (args.dx, args.dv, args.dy) else {
         anyhow::bail!("give --dx, --dv and --dy, or --csv FILE");
     };
+    // The same checked state as the API's.
+    let state = RelativeState { dx, dv, dy }.check("").map_err(|e| anyhow::anyhow!("--{}: {}", e.field, e.message))?;
     let vf = LoadedValue::load(config, name)?.value;
     let vehicle = config.dynamics.vehicle;
-    let state = [dx, dv, dy];
     let q = vf.query(state, &vehicle).ok_or_else(|| anyhow::anyhow!("the state ({dx}, {dv}, {dy}) is not finite"))?;
     let out = json!({
         "function": name.as_str(),

@@ -1,4 +1,4 @@
-//! Training data of the comfort model (MODEL.md section 3): states `(dx, dv, dy, da)` from
+//! Training data of the comfort model (docs/model.md section 3): states `(dx, dv, dy, da)` from
 //! events, labelled by the nominal value (`V > 0` safe, `V <= 0` dangerous; off the grid by
 //! the value function's extrapolation rule, so that every observed state counts), augmented
 //! with synthetic states whose time to collision and cyclist acceleration are changed, and
@@ -82,7 +82,7 @@ pub fn observed_states<'a>(
     out
 }
 
-/// Synthetic states (MODEL.md 3.3): for each observed closing state (`dx > 0`, `dv < 0`),
+/// Synthetic states (docs/model.md section 3): for each observed closing state (`dx > 0`, `dv < 0`),
 /// `copies` states with the time to collision `dx / -dv` scaled by a uniform factor (the
 /// range rate changes, the range and lateral range stay) and a uniform cyclist
 /// acceleration, labelled the same way. Seeded.

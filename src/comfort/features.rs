@@ -1,5 +1,5 @@
 //! The comfort model's inputs: features computed from a sample `(dx, dv, dy, da)`, and the
-//! z-score that normalises them (MODEL.md 3.1).
+//! z-score that normalises them (docs/model.md section 3).
 //!
 //! The paper feeds the four raw quantities. Derived kinematic features (the lateral range's
 //! magnitude, the range, the closing rate) can be added or swapped in by configuration, which

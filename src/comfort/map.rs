@@ -1,4 +1,4 @@
-//! What a comfort map does (MODEL.md 3.5): the startled share of the interaction zone, of
+//! What a comfort map does (docs/model.md section 3): the startled share of the interaction zone, of
 //! the grid and of the observed states, and how much of the zone the training data support.
 
 use ndarray::{Array3, ArrayView3};

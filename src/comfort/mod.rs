@@ -1,4 +1,4 @@
-//! The cyclist-comfort model (MODEL.md section 3): training data, features, the autoencoder,
+//! The cyclist-comfort model (docs/model.md section 3): training data, features, the autoencoder,
 //! reference detectors, metrics, the served ONNX model and the comfort map it induces.
 
 pub mod autoencoder;

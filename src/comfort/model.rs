@@ -1,6 +1,6 @@
 //! The comfort model as it is served: the exported autoencoder run through ONNX Runtime,
 //! with the inputs, normalisation and threshold of its sidecar; and the comfort map it
-//! induces (MODEL.md 3.5).
+//! induces (docs/model.md section 3).
 
 use ndarray::Array3;
 use serde::{Deserialize, Serialize};
@@ -78,7 +78,7 @@ impl ComfortModel {
             .collect())
     }
 
-    /// The comfort map on `grid` (MODEL.md 3.5): a node is uncomfortable when it lies in the
+    /// The comfort map on `grid` (docs/model.md section 3): a node is uncomfortable when it lies in the
     /// interaction `zone` and the classifier says `outlier` for at least half of `da_samples`
     /// cyclist accelerations spanning the nominal range; there the cyclist gets the `startled`
     /// box, everywhere else `nominal`.

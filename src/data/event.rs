@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// One time step of an event in the model's frame (MODEL.md section 1).
+/// One time step of an event in the model's frame (docs/model.md section 1).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Sample {
     /// Time since the event's first detection [s].
@@ -29,7 +29,7 @@ pub struct Sample {
     pub host_y: f64,
 }
 
-/// Why an event is not used (MODEL.md section 5), in the order the filters apply.
+/// Why an event is not used (docs/model.md section 6), in the order the filters apply.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DropReason {

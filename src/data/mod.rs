@@ -40,4 +40,8 @@ pub struct DataConfig {
     pub split_seed: u64,
     /// Fraction of the non-test kept events assigned to validation.
     pub validation_fraction: f64,
+    /// Longest line an imported table may hold [bytes]; a longer one stops the import.
+    pub max_line_bytes: usize,
+    /// Longest field an imported table may hold [bytes]; a longer one stops the import.
+    pub max_field_bytes: usize,
 }

@@ -1,4 +1,4 @@
-//! Deep Q-learning (MODEL.md section 4): experience replay, a target network copied every
+//! Deep Q-learning (docs/model.md section 4): experience replay, a target network copied every
 //! `target_update` updates (or averaged after every update), Adam, MSE (or Huber) loss on
 //! `R + gamma * max_u' Q_target(s', u')` (or the Double DQN target, or `n`-step returns),
 //! linear epsilon decay, all seeded.

@@ -1,5 +1,5 @@
 //! The navigation episode: a recorded cyclist event replayed around an AV driven by the
-//! discrete actions, with the observation, reward and endings of MODEL.md section 4.
+//! discrete actions, with the observation, reward and endings of docs/model.md section 4.
 
 use serde::{Deserialize, Serialize};
 

@@ -1,4 +1,4 @@
-//! Navigation (MODEL.md section 4): episodes that replay a recorded cyclist event, the
+//! Navigation (docs/model.md section 4): episodes that replay a recorded cyclist event, the
 //! discrete action set, deep Q-learning with the safety value in the reward, and the
 //! least-restrictive HJ safety filter.
 //!

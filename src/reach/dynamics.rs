@@ -2,7 +2,7 @@
 //!
 //! The solver only sees [`Dynamics`]: per row of nodes, the Hamiltonian
 //! `H(s, p) = max_u min_d p . f(s, u, d)` and the per-axis maximum speeds `max |f_i|` that set
-//! the Lax-Friedrichs dissipation and the CFL step. The cyclist-vehicle game of MODEL.md
+//! the Lax-Friedrichs dissipation and the CFL step. The cyclist-vehicle game of docs/model.md
 //! section 1 implements it with a disturbance box that may differ per node; where the boxes
 //! come from (a uniform box, configured regions, a learned comfort map) is decided by the
 //! caller.

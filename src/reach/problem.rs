@@ -1,4 +1,4 @@
-//! The reachability problem of MODEL.md: grid, failure target, input boxes, horizon and
+//! The reachability problem of docs/model.md: grid, failure target, input boxes, horizon and
 //! scheme. The solver receives all of it as data (`app::reach_problem` builds it from the
 //! configuration).
 

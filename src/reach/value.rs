@@ -1,6 +1,6 @@
 //! A solved value function and the queries made of it: value, gradient, unsafe or not, the
 //! HJ optimal safe control, anywhere in the state space, with one explicit rule for states
-//! outside the grid (MODEL.md section 2).
+//! outside the grid (docs/model.md section 2).
 //!
 //! On the grid the value is the multilinear interpolation of the nodes. Off the grid it is
 //! the first-order extrapolation from the nearest grid point `c`, bounded by what a value can

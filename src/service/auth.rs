@@ -9,6 +9,35 @@ use axum::response::{IntoResponse, Response};
 use super::error::ApiError;
 use super::state::Shared;
 
+/// The shortest token accepted [bytes].
+pub const TOKEN_MIN_BYTES: usize = 16;
+
+/// The token of `CYCLESAFE_TOKEN`: none when unset or empty; an error (naming the variable,
+/// never the value) when it is shorter than [`TOKEN_MIN_BYTES`] or holds whitespace, which a
+/// guessable or mistyped secret does.
+pub fn token_from_env() -> anyhow::Result<Option<String>> {
+    let Ok(token) = std::env::var("CYCLESAFE_TOKEN") else { return Ok(None) };
+    check_token(&token)
+}
+
+fn check_token(token: &str) -> anyhow::Result<Option<String>> {
+    if token.is_empty() {
+        return Ok(None);
+    }
+    if token.chars().any(char::is_whitespace) {
+        anyhow::bail!(
+            "CYCLESAFE_TOKEN holds whitespace: use a random token, e.g. `head -c 16 /dev/urandom | od -An -tx1 | tr -d ' \\n'`"
+        );
+    }
+    if token.len() < TOKEN_MIN_BYTES {
+        anyhow::bail!(
+            "CYCLESAFE_TOKEN is {} bytes long, shorter than {TOKEN_MIN_BYTES}: use a random token, e.g. `head -c 16 /dev/urandom | od -An -tx1 | tr -d ' \\n'`",
+            token.len()
+        );
+    }
+    Ok(Some(token.to_owned()))
+}
+
 /// Equality whose time depends on the lengths only.
 fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     let mut diff = a.len() ^ b.len();
@@ -43,7 +72,20 @@ fn bearer_token(value: &str) -> Option<&str> {
 
 #[cfg(test)]
 mod tests {
-    use super::{bearer_token, constant_time_eq};
+    use super::{bearer_token, check_token, constant_time_eq};
+
+    #[test]
+    fn short_or_blank_tokens_are_refused_without_showing_them() {
+        assert_eq!(check_token("").unwrap(), None, "empty: no token");
+        for bad in ["xyzzy", "                    ", "qwertyuiop asdfghjkl", "0123456789abcde"] {
+            let err = check_token(bad).unwrap_err().to_string();
+            assert!(err.contains("CYCLESAFE_TOKEN"), "{err}");
+            for word in bad.split_whitespace() {
+                assert!(!err.contains(word), "the token is not shown: {err}");
+            }
+        }
+        assert_eq!(check_token("0123456789abcdef").unwrap().as_deref(), Some("0123456789abcdef"));
+    }
 
     #[test]
     fn scheme_names_are_case_insensitive() {

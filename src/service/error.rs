@@ -65,6 +65,8 @@ pub enum ErrorCode {
     Conflict,
     /// A bearer token is needed (401).
     Unauthorized,
+    /// The request is not one this server answers: a foreign `Host` without a token (403).
+    Forbidden,
     /// Too much work queued; retry after `Retry-After` seconds (429).
     Overloaded,
     /// The server lacks something right now (503).
@@ -90,6 +92,7 @@ impl ErrorCode {
             Self::MethodNotAllowed => "method_not_allowed",
             Self::Conflict => "conflict",
             Self::Unauthorized => "unauthorized",
+            Self::Forbidden => "forbidden",
             Self::Overloaded => "overloaded",
             Self::Unavailable => "unavailable",
             Self::Timeout => "timeout",
@@ -201,6 +204,13 @@ impl IntoResponse for ApiError {
 impl From<crate::store::StoreError> for ApiError {
     fn from(e: crate::store::StoreError) -> Self {
         Self::internal("reading or writing the store", e)
+    }
+}
+
+/// A checked input out of its bounds is a 422 naming the field.
+impl From<crate::app::inputs::InputError> for ApiError {
+    fn from(e: crate::app::inputs::InputError) -> Self {
+        Self::invalid(&e.field, e.message)
     }
 }
 

@@ -1,14 +1,17 @@
-//! The HTTP service (SERVICE.md): axum on tokio, artifacts verified before the port is bound,
+//! The HTTP service (docs/architecture.md): axum on tokio, artifacts verified before the port is bound,
 //! one error body, Prometheus metrics, an OpenAPI document generated from the handlers and
 //! interactive docs that need no internet access.
 
 pub mod api;
 pub mod auth;
 pub mod batcher;
+pub mod edge;
 pub mod error;
+pub mod extract;
 pub mod jobs;
 pub mod metrics;
 pub mod openapi;
+pub mod server;
 pub mod state;
 
 use std::net::SocketAddr;
@@ -98,16 +101,25 @@ pub fn router(state: Shared) -> Router {
         .merge(docs)
         .fallback(fallback)
         .method_not_allowed_fallback(method_not_allowed)
-        .layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))
+        // Around each handler: panics caught, the request timeout, the body limit.
         .layer(
             ServiceBuilder::new()
-                .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
-                .layer(TraceLayer::new_for_http())
-                .layer(PropagateRequestIdLayer::x_request_id())
                 .layer(CatchPanicLayer::custom(panic_response))
                 .layer(HandleErrorLayer::new(timeout_error))
                 .timeout(Duration::from_secs_f64(s.request_timeout))
                 .layer(DefaultBodyLimit::max(s.max_body_bytes)),
+        )
+        // The edge's refusals (an oversized Content-Length, a foreign Host) before anything.
+        .layer(axum::middleware::from_fn_with_state(state.clone(), edge::check_request))
+        // Outside all of those: every answer, timeouts and refusals included, is counted and
+        // logged.
+        .layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))
+        .layer(
+            ServiceBuilder::new()
+                .layer(axum::middleware::from_fn(edge::sanitize_request_id))
+                .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
+                .layer(TraceLayer::new_for_http())
+                .layer(PropagateRequestIdLayer::x_request_id()),
         )
         .layer(tower::util::option_layer(cors(&s.cors_origins)))
         .with_state(state)
@@ -157,7 +169,12 @@ pub async fn serve(config: Config, bind: &str) -> Result<()> {
     println!("listening on http://{addr}");
     let runner = start_background(state.clone(), &addr.to_string());
     let app = router(state.clone());
-    axum::serve(listener, app).with_graceful_shutdown(shutdown).await?;
+    let s = &state.config.service;
+    let limits = server::ConnectionLimits {
+        max_connections: s.max_connections,
+        header_read_timeout: Duration::from_secs_f64(s.header_read_timeout),
+    };
+    server::serve(listener, app, limits, shutdown).await?;
     // A job still running is left `processing`: queued again at the next start (SQLite) or
     // taken over by another replica when its lease expires (PostgreSQL); imports and
     // evaluation runs write in one transaction, so stopping mid-way loses nothing.

@@ -202,7 +202,7 @@ impl AppState {
             }
             None => None,
         };
-        let token = std::env::var("CYCLESAFE_TOKEN").ok().filter(|t| !t.is_empty());
+        let token = super::auth::token_from_env()?;
         let import_roots = import_roots(&config);
         Ok(Self {
             config,

@@ -238,15 +238,31 @@ pub async fn count_by_replica(store: &Store) -> Result<Vec<(String, JobState, i6
 
 /// Stores a new job; returns its id. `artifact_set`: the set it must run with (none: any).
 pub async fn create(store: &Store, spec: &JobSpec, artifact_set: Option<&str>) -> Result<String, StoreError> {
+    create_bounded(store, spec, artifact_set, i64::MAX).await?.ok_or_else(|| StoreError::Corrupt("no room".into()))
+}
+
+/// Stores a new job unless `max_queued` jobs of its kind already wait (one statement, so
+/// that concurrent submissions cannot overshoot); its id, or `None` when the queue is full.
+pub async fn create_bounded(
+    store: &Store,
+    spec: &JobSpec,
+    artifact_set: Option<&str>,
+    max_queued: i64,
+) -> Result<Option<String>, StoreError> {
     let id = uuid::Uuid::new_v4().to_string();
-    sqlx::query("INSERT INTO jobs (id, kind, status, parameters, artifact_set) VALUES ($1, $2, 'enqueued', $3, $4)")
-        .bind(&id)
-        .bind(spec.kind().as_str())
-        .bind(spec.parameters().to_string())
-        .bind(artifact_set)
-        .execute(store.pool())
-        .await?;
-    Ok(id)
+    let done = sqlx::query(
+        "INSERT INTO jobs (id, kind, status, parameters, artifact_set) SELECT $1, $2, 'enqueued', $3, $4 \
+         WHERE (SELECT COUNT(*) FROM jobs WHERE kind = $5 AND status = 'enqueued') < $6",
+    )
+    .bind(&id)
+    .bind(spec.kind().as_str())
+    .bind(spec.parameters().to_string())
+    .bind(artifact_set)
+    .bind(spec.kind().as_str())
+    .bind(max_queued)
+    .execute(store.pool())
+    .await?;
+    Ok((done.rows_affected() == 1).then_some(id))
 }
 
 /// One job.

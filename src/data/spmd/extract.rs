@@ -12,7 +12,7 @@ use serde::Serialize;
 
 use sha2::{Digest, Sha256};
 
-use super::table::{Malformed, Row, Table, TableError, TableKind, find_table, open_table};
+use super::table::{Malformed, Row, RowLimits, Table, TableError, TableKind, find_table, open_table};
 use crate::data::event::{CyclistEvent, DropReason, Sample};
 use crate::data::smoothing::smooth_with_derivative;
 use crate::data::{DataConfig, TransversalSign};
@@ -159,16 +159,20 @@ pub fn read_spmd_dir(
     ];
     // Open all three first, so that a file that is not an SPMD table is rejected before
     // anything is read.
+    let limits = RowLimits { line_bytes: data.max_line_bytes, field_bytes: data.max_field_bytes };
     let front = open_table(
         &paths[0],
         TableKind::FrontTargets,
         &["Device", "Trip", "Time", "ObstacleId", "Range", "Rangerate", "Transversal", "TargetType"],
+        limits,
     )?;
-    let wsu = open_table(&paths[1], TableKind::Wsu, &["Device", "Trip", "Time", "ValidCanWsu", "SpeedWsu", "AxWsu"])?;
+    let wsu_columns = ["Device", "Trip", "Time", "ValidCanWsu", "SpeedWsu", "AxWsu"];
+    let wsu = open_table(&paths[1], TableKind::Wsu, &wsu_columns, limits)?;
     let lane = open_table(
         &paths[2],
         TableKind::Lane,
         &["Device", "Trip", "Time", "LaneDistanceLeft", "LaneDistanceRight", "LaneQualityLeft", "LaneQualityRight"],
+        limits,
     )?;
     let mut report = ImportReport { files: paths.to_vec(), ..Default::default() };
     let mut hashes = Vec::new();
@@ -341,7 +345,7 @@ fn build_event(track: &Track, host: &[HostRow], lane: &[LaneRow], data: &DataCon
     if rows.is_empty() {
         return (None, missing);
     }
-    // Smoothing differentiator over about one second (SPMD.md): the host's acceleration
+    // Smoothing differentiator over about one second (docs/model.md section 6): the host's acceleration
     // (refreshed at 5 Hz) and the range rate's derivative.
     let half = data.smoothing_window / 2.0;
     let t: Vec<f64> = rows.iter().map(|(b, _, _)| (b.time - start) as f64 / 100.0).collect();
@@ -400,7 +404,7 @@ fn build_event(track: &Track, host: &[HostRow], lane: &[LaneRow], data: &DataCon
     (Some(event), missing)
 }
 
-/// The first filter of MODEL.md section 5 that drops `event`.
+/// The first filter of docs/model.md section 6 that drops `event`.
 pub fn apply_filters(event: &CyclistEvent, data: &DataConfig) -> Option<DropReason> {
     let s = event.summary();
     if s.max_range_m > data.max_range {

@@ -1,4 +1,4 @@
-//! The SPMD importer (SPMD.md): streaming table reads and event extraction.
+//! The SPMD importer (docs/model.md section 6): streaming table reads and event extraction.
 
 pub mod extract;
 pub mod table;

@@ -1,5 +1,7 @@
 //! Streaming reads of SPMD tables: plain CSV, `.csv.gz` or `.csv.zip`; byte-order mark,
-//! CRLF, Java-style exponents; columns found by name, case-insensitively.
+//! CRLF, Java-style exponents; columns found by name, case-insensitively. Lines and fields
+//! are bounded (`data.max_line_bytes`, `data.max_field_bytes`), so that a crafted file cannot
+//! take memory without bound: a longer one stops the read, naming the file and the line.
 
 use std::fs::File;
 use std::io::{self, BufReader, Read};
@@ -119,6 +121,47 @@ impl<R: Read> Read for Counting<R> {
     }
 }
 
+/// Bounds on what one row of a table may hold.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RowLimits {
+    /// Longest line [bytes] (its line end excluded).
+    pub line_bytes: usize,
+    /// Longest field [bytes].
+    pub field_bytes: usize,
+}
+
+/// Passes text through while no line is longer than `max` bytes; a longer one is an error
+/// naming its line, before the CSV reader buffers it.
+struct LineBounded<R> {
+    inner: R,
+    max: usize,
+    /// 1-based number of the line being read.
+    line: u64,
+    /// Bytes of it so far.
+    length: usize,
+}
+
+impl<R: Read> Read for LineBounded<R> {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        for &b in &buf[..n] {
+            if b == b'\n' {
+                self.line += 1;
+                self.length = 0;
+            } else if b != b'\r' {
+                self.length += 1;
+                if self.length > self.max {
+                    return Err(io::Error::new(
+                        io::ErrorKind::InvalidData,
+                        format!("line {} is longer than {} bytes (data.max_line_bytes)", self.line, self.max),
+                    ));
+                }
+            }
+        }
+        Ok(n)
+    }
+}
+
 /// Hashes the bytes that pass through (the decompressed CSV text).
 struct Hashing<R> {
     inner: R,
@@ -143,14 +186,15 @@ pub struct Table {
     pub file_bytes: u64,
     /// Bytes of the file read so far (compressed bytes for compressed files).
     pub bytes_read: Arc<AtomicU64>,
-    reader: csv::Reader<Hashing<Box<dyn Read + Send>>>,
+    reader: csv::Reader<Hashing<LineBounded<Box<dyn Read + Send>>>>,
     columns: Vec<usize>,
     required: Vec<String>,
+    limits: RowLimits,
 }
 
 /// Opens `path` as a table of `kind` whose `required` columns must all be present; the
-/// returned table yields their values in the order of `required`.
-pub fn open_table(path: &Path, kind: TableKind, required: &[&str]) -> Result<Table, TableError> {
+/// returned table yields their values in the order of `required`, each row within `limits`.
+pub fn open_table(path: &Path, kind: TableKind, required: &[&str], limits: RowLimits) -> Result<Table, TableError> {
     let io_err = |e: &dyn std::fmt::Display| TableError::Io { path: path.to_owned(), message: e.to_string() };
     let file = File::open(path).map_err(|e| io_err(&e))?;
     let file_bytes = file.metadata().map_err(|e| io_err(&e))?.len();
@@ -164,10 +208,14 @@ pub fn open_table(path: &Path, kind: TableKind, required: &[&str]) -> Result<Tab
     } else {
         Box::new(counted)
     };
+    // SPMD tables hold no quoted fields: without quoting, every line is one record, so the
+    // line bound bounds every record and field.
+    let bounded = LineBounded { inner: text, max: limits.line_bytes, line: 1, length: 0 };
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(true)
-        .buffer_capacity(1 << 20)
-        .from_reader(Hashing { inner: text, hasher: Sha256::new() });
+        .quoting(false)
+        .buffer_capacity(64 << 10)
+        .from_reader(Hashing { inner: bounded, hasher: Sha256::new() });
     let header = reader.byte_headers().map_err(|e| io_err(&e))?.clone();
     let names: Vec<String> = header
         .iter()
@@ -189,7 +237,7 @@ pub fn open_table(path: &Path, kind: TableKind, required: &[&str]) -> Result<Tab
         });
     }
     let required = required.iter().map(|r| r.to_string()).collect();
-    Ok(Table { path: path.to_owned(), kind, file_bytes, bytes_read, reader, columns, required })
+    Ok(Table { path: path.to_owned(), kind, file_bytes, bytes_read, reader, columns, required, limits })
 }
 
 /// The first CSV entry of a zip archive as a stream. The `zip` crate's entry reader borrows
@@ -335,6 +383,16 @@ impl Table {
                     // One row per line (SPMD has no quoted line breaks) after the header.
                     // The csv crate's own line count is off by one with CRLF line ends.
                     let line = rows + 1;
+                    if let Some(long) = record.iter().position(|f| f.len() > self.limits.field_bytes) {
+                        return Err(TableError::Io {
+                            path: self.path.clone(),
+                            message: format!(
+                                "line {line}: field {} is longer than {} bytes (data.max_field_bytes)",
+                                long + 1,
+                                self.limits.field_bytes
+                            ),
+                        });
+                    }
                     if record.len() <= *self.columns.iter().max().unwrap_or(&0) {
                         malformed(Malformed {
                             path: self.path.clone(),

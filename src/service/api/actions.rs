@@ -3,17 +3,17 @@
 
 use axum::Json;
 use axum::extract::State;
-use axum_extra::extract::WithRejection;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::inputs::Observation;
+use crate::app::inputs::{Observation, Quantity};
 use crate::app::recommend::{decide, safety_filter};
 use crate::nav::PolicyName;
 use crate::nav::actions::Action;
 use crate::nav::env::RawObservation;
 use crate::reach::{ValueFunctionName, ValueRule};
 use crate::service::error::{ApiError, ErrorBody};
+use crate::service::extract::JsonObject;
 use crate::service::state::{AppState, Shared, batch_error};
 
 /// One observation to act on.
@@ -29,7 +29,7 @@ pub struct RecommendRequest {
     pub filter: bool,
     /// The training run (seed) of the policy to use; default: the run with the best
     /// validation return.
-    #[serde(default, deserialize_with = "super::inputs::optional_integer")]
+    #[serde(default, deserialize_with = "crate::app::inputs::optional_integer")]
     pub seed: Option<u64>,
     /// The observation.
     pub observation: Observation,
@@ -48,7 +48,7 @@ pub struct BatchRecommendRequest {
     pub filter: bool,
     /// The training run (seed) of the policy to use; default: the run with the best
     /// validation return.
-    #[serde(default, deserialize_with = "super::inputs::optional_integer")]
+    #[serde(default, deserialize_with = "crate::app::inputs::optional_integer")]
     pub seed: Option<u64>,
     /// 1 to `service.max_batch` (default 10000) observations.
     #[schema(min_items = 1, max_items = 10000)]
@@ -112,7 +112,7 @@ fn check(observations: &[Observation], single: bool) -> Result<Vec<RawObservatio
     observations
         .iter()
         .enumerate()
-        .map(|(i, o)| o.check(&if single { "observation".to_owned() } else { format!("observations[{i}]") }))
+        .map(|(i, o)| Ok(o.check(&if single { "observation".to_owned() } else { format!("observations[{i}]") })?))
         .collect()
 }
 
@@ -200,7 +200,7 @@ fn decide_all(
     ))]
 pub async fn recommend(
     State(state): State<Shared>,
-    WithRejection(Json(req), _): WithRejection<Json<RecommendRequest>, ApiError>,
+    JsonObject(req): JsonObject<RecommendRequest>,
 ) -> Result<Json<Recommendation>, ApiError> {
     let (_, mut out) = recommend_all(&state, req.policy, req.seed, req.filter, vec![req.observation], true).await?;
     Ok(Json(out.remove(0)))
@@ -215,7 +215,7 @@ pub async fn recommend(
     ))]
 pub async fn recommendations(
     State(state): State<Shared>,
-    WithRejection(Json(req), _): WithRejection<Json<BatchRecommendRequest>, ApiError>,
+    JsonObject(req): JsonObject<BatchRecommendRequest>,
 ) -> Result<Json<BatchRecommendation>, ApiError> {
     super::batch("observations", req.observations.len(), state.config.service.max_batch)?;
     let (seed, results) = recommend_all(&state, req.policy, req.seed, req.filter, req.observations, false).await?;

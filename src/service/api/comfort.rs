@@ -2,13 +2,13 @@
 
 use axum::Json;
 use axum::extract::State;
-use axum_extra::extract::WithRejection;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::inputs::ComfortSample;
+use crate::app::inputs::{ComfortSample, Quantity};
 use crate::comfort::ComfortLabel;
 use crate::service::error::{ApiError, ErrorBody};
+use crate::service::extract::JsonObject;
 use crate::service::state::{Shared, batch_error};
 
 /// States to classify.
@@ -55,14 +55,14 @@ pub struct ClassifyAnswer {
     ))]
 pub async fn classify(
     State(state): State<Shared>,
-    WithRejection(Json(req), _): WithRejection<Json<ClassifyRequest>, ApiError>,
+    JsonObject(req): JsonObject<ClassifyRequest>,
 ) -> Result<Json<ClassifyAnswer>, ApiError> {
     super::batch("samples", req.samples.len(), state.config.service.max_batch)?;
     let rows = req
         .samples
         .iter()
         .enumerate()
-        .map(|(i, s)| s.check(&format!("samples[{i}]")))
+        .map(|(i, s)| Ok(s.check(&format!("samples[{i}]"))?))
         .collect::<Result<Vec<[f32; 4]>, ApiError>>()?;
     let (Some(model), Some(queue)) = (&state.comfort_model, &state.comfort_queue) else {
         return Err(ApiError::unavailable("no comfort model is loaded: comfort.map is not \"learned\""));

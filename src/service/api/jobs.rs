@@ -13,6 +13,7 @@ use crate::eval::RunSummary;
 use crate::eval::TableSettings;
 use crate::reach::ValueFunctionName;
 use crate::service::error::{ApiError, ErrorBody};
+use crate::service::extract::JsonObject;
 use crate::service::state::Shared;
 use crate::store::evaluations;
 use crate::store::jobs::{self, Job, JobKind, JobSpec, JobState};
@@ -107,11 +108,9 @@ pub struct JobListQuery {
             headers(("Location" = String, description = "The job's URL, `/v1/jobs/{id}`"))),
         (status = 401, description = "A bearer token is required", body = ErrorBody),
         (status = 404, description = "No importable directory `dir` (it must exist below an import root; both cases answer the same)", body = ErrorBody),
+        (status = 429, description = "`service.max_queued_jobs` jobs of this kind are already queued", body = ErrorBody),
     ))]
-pub async fn submit(
-    State(state): State<Shared>,
-    WithRejection(Json(spec), _): WithRejection<Json<JobSpec>, ApiError>,
-) -> Result<Response, ApiError> {
+pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<JobSpec>) -> Result<Response, ApiError> {
     let spec = match spec {
         JobSpec::Evaluate { scored_by } => {
             if let Some(name) = scored_by.filter(|n| state.value(*n).is_none()) {
@@ -141,12 +140,36 @@ pub async fn submit(
     // An evaluation runs with the artifacts of the replica it was submitted to; an import
     // needs none.
     let artifact_set = matches!(spec, JobSpec::Evaluate { .. }).then_some(state.artifact_set.id.as_str());
-    let id = jobs::create(&state.store, &spec, artifact_set).await?;
+    let max = state.config.service.max_queued_jobs as i64;
+    let Some(id) = jobs::create_bounded(&state.store, &spec, artifact_set, max).await? else {
+        return Err(ApiError::new(
+            StatusCode::TOO_MANY_REQUESTS,
+            crate::service::error::ErrorCode::Overloaded,
+            format!(
+                "{max} {} jobs are already queued (service.max_queued_jobs); retry once some have run",
+                spec.kind().as_str()
+            ),
+            None,
+        ));
+    };
     state.job_wake.notify_one();
     let job = jobs::get(&state.store, &id).await?;
     let job = job.ok_or_else(|| ApiError::internal("reading a job", "vanished"))?;
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, format!("/v1/jobs/{id}"))], Json(JobStatus::from(job)))
         .into_response())
+}
+
+/// A job id from a path: a UUID in any case, as the store keeps it (lowercase, hyphenated);
+/// anything else is a malformed path (400), not an unknown job.
+fn job_id(id: &str) -> Result<String, ApiError> {
+    uuid::Uuid::parse_str(id).map(|u| u.hyphenated().to_string()).map_err(|_| {
+        ApiError::new(
+            StatusCode::BAD_REQUEST,
+            crate::service::error::ErrorCode::InvalidPath,
+            format!("`{}` is not a job id (a UUID such as 0b3f4c2e-5d6a-4f7b-8c9d-0e1f2a3b4c5d)", id.escape_debug()),
+            Some("id"),
+        )
+    })
 }
 
 /// Lists jobs, newest first.
@@ -162,21 +185,23 @@ pub async fn list(
 }
 
 /// A job's status, progress and result.
-#[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs", operation_id = "get_job", params(("id" = String, Path, description = "Job id")),
-    responses((status = 200, description = "The job", body = JobStatus), (status = 404, description = "No such job", body = ErrorBody)))]
+#[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs", operation_id = "get_job", params(("id" = uuid::Uuid, Path, description = "Job id (a UUID, any case)")),
+    responses((status = 200, description = "The job", body = JobStatus), (status = 400, description = "Not a job id (a UUID)", body = ErrorBody), (status = 404, description = "No such job", body = ErrorBody)))]
 pub async fn get(
     State(state): State<Shared>,
     WithRejection(Path(id), _): WithRejection<Path<String>, ApiError>,
 ) -> Result<Json<JobStatus>, ApiError> {
+    let id = job_id(&id)?;
     let job = jobs::get(&state.store, &id).await?;
     job.map(|j| Json(j.into())).ok_or_else(|| ApiError::not_found(format!("no job {id}")))
 }
 
 /// Cancels a job: at once when queued, at its next safe point when running.
-#[utoipa::path(post, path = "/v1/jobs/{id}/cancel", tag = "jobs", operation_id = "cancel_job", params(("id" = String, Path, description = "Job id")),
+#[utoipa::path(post, path = "/v1/jobs/{id}/cancel", tag = "jobs", operation_id = "cancel_job", params(("id" = uuid::Uuid, Path, description = "Job id (a UUID, any case)")),
     responses(
         (status = 202, description = "Cancellation recorded", body = JobStatus,
             headers(("Location" = String, description = "The job's URL, `/v1/jobs/{id}`"))),
+        (status = 400, description = "Not a job id (a UUID)", body = ErrorBody),
         (status = 401, description = "A bearer token is required", body = ErrorBody),
         (status = 404, description = "No such job", body = ErrorBody),
         (status = 409, description = "The job has already finished", body = ErrorBody),
@@ -185,6 +210,7 @@ pub async fn cancel(
     State(state): State<Shared>,
     WithRejection(Path(id), _): WithRejection<Path<String>, ApiError>,
 ) -> Result<Response, ApiError> {
+    let id = job_id(&id)?;
     let before = jobs::get(&state.store, &id).await?;
     let before = before.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
     if before.state.is_finished() {
@@ -213,9 +239,10 @@ pub struct EvaluationResults {
 }
 
 /// Table I and the per-event rows of a succeeded evaluation job.
-#[utoipa::path(get, path = "/v1/jobs/{id}/results", tag = "jobs", operation_id = "job_results", params(("id" = String, Path, description = "Job id")),
+#[utoipa::path(get, path = "/v1/jobs/{id}/results", tag = "jobs", operation_id = "job_results", params(("id" = uuid::Uuid, Path, description = "Job id (a UUID, any case)")),
     responses(
         (status = 200, description = "Table I and the per-event rows", body = EvaluationResults),
+        (status = 400, description = "Not a job id (a UUID)", body = ErrorBody),
         (status = 404, description = "No such job", body = ErrorBody),
         (status = 409, description = "Not an evaluation job, or not (yet) succeeded", body = ErrorBody),
     ))]
@@ -223,6 +250,7 @@ pub async fn results(
     State(state): State<Shared>,
     WithRejection(Path(id), _): WithRejection<Path<String>, ApiError>,
 ) -> Result<Json<EvaluationResults>, ApiError> {
+    let id = job_id(&id)?;
     let job = jobs::get(&state.store, &id).await?;
     let job = job.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
     if job.spec.kind() != JobKind::Evaluate {

@@ -4,7 +4,6 @@ pub mod actions;
 pub mod comfort;
 pub mod dashboard;
 pub mod events;
-pub mod inputs;
 pub mod jobs;
 pub mod ops;
 pub mod pictures;

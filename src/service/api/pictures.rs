@@ -54,7 +54,7 @@ async fn render(
 #[into_params(parameter_in = Query)]
 pub struct SliceQuery {
     /// Lateral range of the slice [m], within the grid (the default grid's `[-4, 4]`;
-    /// default -1.5: the cyclist to the right, where the data are).
+    /// default -1.25: the cyclist to the right, the paper's slice).
     #[param(minimum = -4.0, maximum = 4.0)]
     pub dy: Option<f64>,
     /// `png` (default) or `svg`.

@@ -5,15 +5,15 @@ use std::time::Instant;
 
 use axum::Json;
 use axum::extract::State;
-use axum_extra::extract::WithRejection;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::inputs::RelativeState;
+use crate::app::inputs::{Quantity, RelativeState};
 use crate::app::trajectory::{Moment, check_trajectory};
 use crate::reach::ValueFunctionName;
 use crate::reach::{StateQuery, ValueRule};
 use crate::service::error::{ApiError, ErrorBody};
+use crate::service::extract::JsonObject;
 use crate::service::state::Shared;
 
 /// Which value function.
@@ -156,7 +156,7 @@ fn query(
     ))]
 pub async fn value(
     State(state): State<Shared>,
-    WithRejection(Json(req), _): WithRejection<Json<ValueRequest>, ApiError>,
+    JsonObject(req): JsonObject<ValueRequest>,
 ) -> Result<Json<ValueAnswer>, ApiError> {
     let mut out = query(&state, req.function, &[req.state], true)?;
     Ok(Json(out.remove(0)))
@@ -170,7 +170,7 @@ pub async fn value(
     ))]
 pub async fn values(
     State(state): State<Shared>,
-    WithRejection(Json(req), _): WithRejection<Json<BatchValueRequest>, ApiError>,
+    JsonObject(req): JsonObject<BatchValueRequest>,
 ) -> Result<Json<BatchValueAnswer>, ApiError> {
     super::batch("states", req.states.len(), state.config.service.max_batch)?;
     let shared = state.clone();
@@ -238,7 +238,7 @@ pub struct TrajectoryAnswer {
     ))]
 pub async fn trajectory(
     State(state): State<Shared>,
-    WithRejection(Json(req), _): WithRejection<Json<TrajectoryRequest>, ApiError>,
+    JsonObject(req): JsonObject<TrajectoryRequest>,
 ) -> Result<Json<TrajectoryAnswer>, ApiError> {
     super::batch("states", req.states.len(), state.config.service.max_batch)?;
     if !(req.dt > 0.0 && req.dt <= 10.0) {

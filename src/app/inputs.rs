@@ -1,10 +1,12 @@
-//! The API's inputs: one type per quantity (a relative state, a comfort sample, an
-//! observation), read from a JSON object only (an array in its place, an unknown or a
-//! repeated key is an error), each number finite and within documented bounds, checked in
-//! one place and answered with 422 naming the field otherwise.
+//! The checked inputs of every interface: one type per quantity (a relative state, a comfort
+//! sample, an observation), each number finite and within documented bounds, checked in one
+//! place. HTTP reads them from a JSON object only (an array in its place, an unknown or a
+//! repeated key is an error) and answers 422 naming the field; the command line reads them
+//! from CSV rows (columns by name, case-insensitively) and flags, and stops naming the file,
+//! the line and the column.
 //!
-//! The bounds are wide (far beyond any grid or any road) and exist so that no endpoint
-//! answers a number it could not compute: `da = 1e39` would otherwise be classified.
+//! The bounds are wide (far beyond any grid or any road) and exist so that nothing answers a
+//! number it could not compute: `da = 1e39` would otherwise be classified.
 
 use std::fmt;
 
@@ -13,7 +15,36 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::nav::env::RawObservation;
-use crate::service::error::ApiError;
+
+/// A quantity's value outside what it may be.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{field}: {message}")]
+pub struct InputError {
+    /// The field, with the caller's prefix (`states[3].dx`, `dx`).
+    pub field: String,
+    /// What is wrong, with the allowed range.
+    pub message: String,
+}
+
+/// A quantity read field by field (from a JSON object, a CSV row or flags) and checked.
+pub trait Quantity: Sized {
+    /// Its fields (CSV columns), in order.
+    const FIELDS: &'static [&'static str];
+    /// Which of them may be absent (default 0).
+    const OPTIONAL: &'static [&'static str] = &[];
+    /// What checking gives.
+    type Checked;
+    /// The quantity of the fields' values in [`Quantity::FIELDS`]'s order (absent optional
+    /// ones `None`).
+    fn from_fields(values: &[Option<f64>]) -> Self;
+    /// Checks the bounds; `at` prefixes the field in errors (`state`, `states[3]`, or empty).
+    fn check(&self, at: &str) -> Result<Self::Checked, InputError>;
+}
+
+/// `at.field`, or `field` without a prefix.
+fn field_name(at: &str, field: &str) -> String {
+    if at.is_empty() { field.to_owned() } else { format!("{at}.{field}") }
+}
 
 /// Bounds of the longitudinal and lateral ranges [m].
 pub const RANGE_BOUND: f64 = 1000.0;
@@ -79,12 +110,20 @@ pub fn optional_integer<'de, D: Deserializer<'de>>(d: D) -> Result<Option<u64>, 
     }
 }
 
-/// `value` finite and in `[lo, hi]`, or 422 naming `field`.
-fn within(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), ApiError> {
+/// A number as people read it: `1e30` rather than thirty-one digits.
+fn readable(v: f64) -> String {
+    if v.is_finite() && v != 0.0 && !(1e-4..1e7).contains(&v.abs()) { format!("{v:e}") } else { v.to_string() }
+}
+
+/// `value` finite and in `[lo, hi]`, or an error naming `at.field`.
+fn within(at: &str, field: &str, value: f64, lo: f64, hi: f64) -> Result<(), InputError> {
     if value.is_finite() && (lo..=hi).contains(&value) {
         Ok(())
     } else {
-        Err(ApiError::invalid(field, format!("must be a finite number in [{lo}, {hi}], got {value}")))
+        Err(InputError {
+            field: field_name(at, field),
+            message: format!("must be a finite number in [{lo}, {hi}], got {}", readable(value)),
+        })
     }
 }
 
@@ -106,17 +145,24 @@ pub struct RelativeState {
 
 impl<'de> Deserialize<'de> for RelativeState {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let [dx, dv, dy] = object_of_numbers(d, "a state", &["dx", "dv", "dy"], [false; 3])?;
-        Ok(Self { dx: dx.unwrap_or_default(), dv: dv.unwrap_or_default(), dy: dy.unwrap_or_default() })
+        let v = object_of_numbers(d, "a state", &["dx", "dv", "dy"], [false; 3])?;
+        Ok(Self::from_fields(&v))
     }
 }
 
-impl RelativeState {
-    /// Checks the bounds; `at` names the state in errors (`state`, `states[3]`).
-    pub fn check(&self, at: &str) -> Result<[f64; 3], ApiError> {
-        within(&format!("{at}.dx"), self.dx, -RANGE_BOUND, RANGE_BOUND)?;
-        within(&format!("{at}.dv"), self.dv, -SPEED_BOUND, SPEED_BOUND)?;
-        within(&format!("{at}.dy"), self.dy, -RANGE_BOUND, RANGE_BOUND)?;
+impl Quantity for RelativeState {
+    const FIELDS: &'static [&'static str] = &["dx", "dv", "dy"];
+    type Checked = [f64; 3];
+
+    fn from_fields(v: &[Option<f64>]) -> Self {
+        let v = |i: usize| v.get(i).copied().flatten().unwrap_or_default();
+        Self { dx: v(0), dv: v(1), dy: v(2) }
+    }
+
+    fn check(&self, at: &str) -> Result<[f64; 3], InputError> {
+        within(at, "dx", self.dx, -RANGE_BOUND, RANGE_BOUND)?;
+        within(at, "dv", self.dv, -SPEED_BOUND, SPEED_BOUND)?;
+        within(at, "dy", self.dy, -RANGE_BOUND, RANGE_BOUND)?;
         Ok([self.dx, self.dv, self.dy])
     }
 }
@@ -142,17 +188,23 @@ pub struct ComfortSample {
 
 impl<'de> Deserialize<'de> for ComfortSample {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let [dx, dv, dy, da] = object_of_numbers(d, "a comfort sample", &["dx", "dv", "dy", "da"], [false; 4])?;
-        let v = |x: Option<f64>| x.unwrap_or_default();
-        Ok(Self { dx: v(dx), dv: v(dv), dy: v(dy), da: v(da) })
+        let v = object_of_numbers(d, "a comfort sample", &["dx", "dv", "dy", "da"], [false; 4])?;
+        Ok(Self::from_fields(&v))
     }
 }
 
-impl ComfortSample {
-    /// Checks the bounds; `at` names the sample in errors.
-    pub fn check(&self, at: &str) -> Result<[f32; 4], ApiError> {
+impl Quantity for ComfortSample {
+    const FIELDS: &'static [&'static str] = &["dx", "dv", "dy", "da"];
+    type Checked = [f32; 4];
+
+    fn from_fields(v: &[Option<f64>]) -> Self {
+        let v = |i: usize| v.get(i).copied().flatten().unwrap_or_default();
+        Self { dx: v(0), dv: v(1), dy: v(2), da: v(3) }
+    }
+
+    fn check(&self, at: &str) -> Result<[f32; 4], InputError> {
         let [dx, dv, dy] = RelativeState { dx: self.dx, dv: self.dv, dy: self.dy }.check(at)?;
-        within(&format!("{at}.da"), self.da, -ACCEL_BOUND, ACCEL_BOUND)?;
+        within(at, "da", self.da, -ACCEL_BOUND, ACCEL_BOUND)?;
         Ok([dx as f32, dv as f32, dy as f32, self.da as f32])
     }
 }
@@ -196,33 +248,41 @@ impl<'de> Deserialize<'de> for Observation {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         let mut optional = [false; 8];
         optional[7] = true;
-        let v = object_of_numbers(d, "an observation", &OBSERVATION_FIELDS, optional)?.map(Option::unwrap_or_default);
-        Ok(Self {
-            dx: v[0],
-            dv: v[1],
-            dy: v[2],
-            speed: v[3],
-            lane_left: v[4],
-            lane_right: v[5],
-            goal_distance: v[6],
-            yaw: v[7],
-        })
+        let v = object_of_numbers(d, "an observation", &OBSERVATION_FIELDS, optional)?;
+        Ok(Self::from_fields(&v))
     }
 }
 
-impl Observation {
-    /// Checks the bounds; `at` names the observation in errors.
-    pub fn check(&self, at: &str) -> Result<RawObservation, ApiError> {
+impl Quantity for Observation {
+    const FIELDS: &'static [&'static str] = &OBSERVATION_FIELDS;
+    const OPTIONAL: &'static [&'static str] = &["yaw"];
+    type Checked = RawObservation;
+
+    fn from_fields(v: &[Option<f64>]) -> Self {
+        let v = |i: usize| v.get(i).copied().flatten().unwrap_or_default();
+        Self {
+            dx: v(0),
+            dv: v(1),
+            dy: v(2),
+            speed: v(3),
+            lane_left: v(4),
+            lane_right: v(5),
+            goal_distance: v(6),
+            yaw: v(7),
+        }
+    }
+
+    fn check(&self, at: &str) -> Result<RawObservation, InputError> {
         let [dx, dv, dy] = RelativeState { dx: self.dx, dv: self.dv, dy: self.dy }.check(at)?;
-        within(&format!("{at}.speed"), self.speed, 0.0, SPEED_BOUND)?;
-        within(&format!("{at}.lane_left"), self.lane_left, -RANGE_BOUND, RANGE_BOUND)?;
-        within(&format!("{at}.lane_right"), self.lane_right, -RANGE_BOUND, RANGE_BOUND)?;
-        within(&format!("{at}.goal_distance"), self.goal_distance, -GOAL_BOUND, GOAL_BOUND)?;
+        within(at, "speed", self.speed, 0.0, SPEED_BOUND)?;
+        within(at, "lane_left", self.lane_left, -RANGE_BOUND, RANGE_BOUND)?;
+        within(at, "lane_right", self.lane_right, -RANGE_BOUND, RANGE_BOUND)?;
+        within(at, "goal_distance", self.goal_distance, -GOAL_BOUND, GOAL_BOUND)?;
         if !(self.yaw.is_finite() && self.yaw.abs() < YAW_BOUND) {
-            return Err(ApiError::invalid(
-                &format!("{at}.yaw"),
-                format!("must be an angle in (-{YAW_BOUND}, {YAW_BOUND}) rad"),
-            ));
+            return Err(InputError {
+                field: field_name(at, "yaw"),
+                message: format!("must be an angle in (-{YAW_BOUND}, {YAW_BOUND}) rad, got {}", readable(self.yaw)),
+            });
         }
         Ok(RawObservation {
             dx,
@@ -266,7 +326,9 @@ mod tests {
     fn bounds_name_the_field() {
         let s = ComfortSample { dx: 1.0, dv: -5.0, dy: 0.2, da: 1e39 };
         let err = s.check("samples[0]").unwrap_err();
-        assert_eq!(err.body.field.as_deref(), Some("samples[0].da"));
+        assert_eq!(err.field, "samples[0].da");
+        assert!(err.message.contains("[-50, 50]"), "{err}");
+        assert_eq!(s.check("").unwrap_err().field, "da", "no prefix: the column's name");
         assert!(RelativeState { dx: 1e300, dv: 0.0, dy: 0.0 }.check("state").is_err());
         assert!(RelativeState { dx: 1000.0, dv: -100.0, dy: -1000.0 }.check("state").is_ok());
         let mut o = Observation {
@@ -281,9 +343,9 @@ mod tests {
         };
         assert!(o.check("observation").is_ok());
         o.speed = -1.0;
-        assert_eq!(o.check("observation").unwrap_err().body.field.as_deref(), Some("observation.speed"));
+        assert_eq!(o.check("observation").unwrap_err().field, "observation.speed");
         o.speed = 1.0;
         o.yaw = 1.6;
-        assert_eq!(o.check("observations[2]").unwrap_err().body.field.as_deref(), Some("observations[2].yaw"));
+        assert_eq!(o.check("observations[2]").unwrap_err().field, "observations[2].yaw");
     }
 }
