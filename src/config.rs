@@ -4,20 +4,23 @@
 //! the built-in defaults, a named profile (`default` or `quick`), an optional user file and
 //! optional `key=value` overrides. The merged document is deserialised strictly (unknown keys
 //! are errors that name their path) and then validated (out-of-range values are errors that
-//! name the key and the allowed range).
+//! name the key and the allowed range). Each section is the settings type of the module that
+//! reads it, which checks it (docs/architecture.md, "Settings"); this module only layers the
+//! sources, assembles the sections and names the full key of an error.
 
-use std::fmt;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-pub use crate::data::{DataConfig, TransversalSign};
-use crate::reach::ValueFunctionName;
-pub use crate::reach::grid::Axis;
-pub use crate::reach::sets::{InputBox, Interval, Region};
-pub use crate::reach::solver::SpatialScheme;
-pub use crate::reach::time::TimeScheme;
-use crate::store::StoreUrl;
+use crate::artifact::ArtifactsConfig;
+use crate::comfort::ComfortConfig;
+use crate::data::{DataConfig, GeneratorConfig};
+use crate::eval::EvaluationConfig;
+use crate::nav::{DqnConfig, NavigationConfig};
+use crate::reach::{DynamicsConfig, ReachabilityConfig};
+use crate::service::ServiceConfig;
+use crate::settings::SettingError;
+use crate::store::StoreConfig;
 
 /// The built-in defaults (the single home of the model's numbers).
 pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
@@ -53,351 +56,6 @@ pub struct Config {
     pub service: ServiceConfig,
     /// Artifact locations.
     pub artifacts: ArtifactsConfig,
-}
-
-/// The HTTP service.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ServiceConfig {
-    /// Address to bind.
-    pub bind: String,
-    /// Largest request body [bytes].
-    pub max_body_bytes: usize,
-    /// Most states or samples per batch request.
-    pub max_batch: usize,
-    /// Request timeout [s].
-    pub request_timeout: f64,
-    /// Batch value queries and pictures computed at once (more wait in a queue).
-    pub max_inflight_cpu: usize,
-    /// The model queues and their batching.
-    pub batching: BatchingConfig,
-    /// Directories below which `import-spmd` jobs may read (after resolving symlinks);
-    /// empty: the store's directory only.
-    pub import_roots: Vec<String>,
-    /// How long a claimed job's lease holds [s]; its replica renews it every third of that,
-    /// and a job whose lease expired (its replica died) is claimed again by another.
-    pub job_lease_s: f64,
-    /// Origins (`https://dash.example.org`) whose browser pages may call the API (CORS);
-    /// empty: none, and no CORS headers are sent.
-    pub cors_origins: Vec<String>,
-    /// Without a token, the host names (beyond the loopback ones) requests may address the
-    /// server by (`Host`); `"*"`: any. Guards against DNS rebinding.
-    pub allowed_hosts: Vec<String>,
-    /// Connections served at once; more wait in the kernel's backlog.
-    pub max_connections: usize,
-    /// Time a client has to send a request's headers [s]; then the connection is closed.
-    pub header_read_timeout: f64,
-    /// Jobs of one kind that may wait in the queue; more get 429 with `Retry-After`.
-    pub max_queued_jobs: usize,
-}
-
-/// The queue and batcher in front of each model (`service.batching`).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct BatchingConfig {
-    /// Requests that may wait per model (and for the CPU beyond `max_inflight_cpu`); more get
-    /// 429.
-    pub queue: usize,
-    /// Most rows per model call.
-    pub max_rows: usize,
-    /// How long a model's worker waits for more requests once it holds some [us].
-    pub max_wait_us: u64,
-}
-
-/// Input bounds of the game and the collision disc.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DynamicsConfig {
-    /// Radius `r` of the collision disc [m].
-    pub collision_radius: f64,
-    /// The vehicle's control box.
-    pub vehicle: InputBox,
-    /// The comfortable cyclist's disturbance box.
-    pub cyclist_nominal: InputBox,
-    /// The startled cyclist's disturbance box.
-    pub cyclist_startled: InputBox,
-}
-
-/// Solver settings and the grid.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ReachabilityConfig {
-    /// Horizon `T` of the avoid tube [s].
-    pub horizon: f64,
-    /// Spatial derivative scheme.
-    pub spatial_scheme: SpatialScheme,
-    /// Time integrator.
-    pub time_scheme: TimeScheme,
-    /// CFL number.
-    pub cfl: f64,
-    /// The solve keeps `V_tau` at every multiple of this horizon [s] (the tube behind the
-    /// time to unsafe and the value at other horizons).
-    pub tube_step: f64,
-    /// The state grid.
-    pub grid: GridConfig,
-}
-
-/// The 3-D state grid `(dx, dv, dy)`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GridConfig {
-    /// Longitudinal range axis [m].
-    pub dx: Axis,
-    /// Range-rate axis [m/s].
-    pub dv: Axis,
-    /// Lateral range axis [m].
-    pub dy: Axis,
-}
-
-/// Source of the comfort map.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ComfortMapSource {
-    /// No comfort map: only the nominal value function.
-    None,
-    /// Explicit discomfort boxes from the configuration.
-    Boxes,
-    /// The learned comfort model.
-    Learned,
-}
-
-/// The comfort map.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ComfortConfig {
-    /// Where the map comes from.
-    pub map: ComfortMapSource,
-    /// Cyclist accelerations sampled per node for the learned map.
-    pub da_samples: usize,
-    /// The interaction zone: only here can the learned map startle the cyclist.
-    pub zone: Region,
-    /// Regions where the cyclist is uncomfortable (used when `map = "boxes"`).
-    pub discomfort_boxes: Vec<Region>,
-    /// The model's inputs, computed from `(dx, dv, dy, da)`.
-    pub features: Vec<crate::comfort::Feature>,
-    /// Train on the data and its mirror image in `dy`, and score a state as the mean of its
-    /// and its mirror's errors, so that the map is symmetric.
-    pub mirror: bool,
-    /// How the outlier threshold is chosen on the validation split.
-    pub threshold: ThresholdConfig,
-    /// The autoencoder.
-    pub autoencoder: AutoencoderConfig,
-    /// Synthetic training states.
-    pub augmentation: AugmentationConfig,
-}
-
-/// How the outlier threshold is chosen.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ThresholdConfig {
-    /// The rule.
-    pub rule: crate::comfort::ThresholdRule,
-    /// For `rule = "false-positive-rate"`: the share of safe validation states called outliers.
-    pub false_positive_rate: f64,
-    /// Which validation states the rule sees.
-    pub states: crate::comfort::ThresholdStates,
-}
-
-/// The comfort autoencoder.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AutoencoderConfig {
-    /// Encoder widths after the input; the decoder mirrors them.
-    pub encoder: Vec<usize>,
-    /// Passes over the training data.
-    pub epochs: usize,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Adam learning rate.
-    pub learning_rate: f64,
-    /// Networks trained from consecutive seeds; the best on the validation split is kept.
-    pub restarts: usize,
-    /// Seed of the first network.
-    pub seed: u64,
-}
-
-/// Synthetic comfort-training states.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AugmentationConfig {
-    /// Synthetic states per observed closing state.
-    pub copies: usize,
-    /// Range of the factor on the time to collision.
-    pub ttc_scale: Interval,
-    /// Range of the synthetic cyclist acceleration [m/s^2].
-    pub accel: Interval,
-    /// Seed of the synthetic states (of the training split; the validation and test splits
-    /// use the next two), apart from the networks' seeds so that every detector sees the
-    /// same states.
-    pub seed: u64,
-}
-
-/// The store: SQLite (embedded) or PostgreSQL (shared).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StoreConfig {
-    /// `sqlite://PATH` or `postgres://...` (`path`, the key of earlier versions, is read as
-    /// this key while the layers merge: a plain path is an SQLite file).
-    pub url: StoreUrl,
-}
-
-/// The synthetic event generator.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GeneratorConfig {
-    /// Cyclist tracks to generate.
-    pub events: usize,
-    /// Seed.
-    pub seed: u64,
-}
-
-/// Navigation episodes.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct NavigationConfig {
-    /// Simulation step [s].
-    pub dt: f64,
-    /// Time limit as a multiple of the human driver's duration.
-    pub time_limit_factor: f64,
-    /// Time added to the time limit [s].
-    pub time_limit_extra: f64,
-    /// Number of discrete accelerations (over `dynamics.vehicle.accel`).
-    pub accel_levels: usize,
-    /// Number of discrete yaw angles (over `[-max_yaw, max_yaw]`).
-    pub yaw_levels: usize,
-    /// Largest yaw angle [rad].
-    pub max_yaw: f64,
-    /// Largest AV speed [m/s].
-    pub max_speed: f64,
-    /// Road left of the left lane line usable for overtaking [m].
-    pub overtaking_width: f64,
-    /// Lane width when no lane line is usable [m].
-    pub default_lane_width: f64,
-    /// Reward weights.
-    pub reward: RewardConfig,
-    /// The HJ safety filter.
-    pub filter: FilterConfig,
-}
-
-/// The reward of one step.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RewardConfig {
-    /// Every step.
-    pub time: f64,
-    /// Per metre of distance to the goal gained.
-    pub progress: f64,
-    /// On reaching the goal.
-    pub goal: f64,
-    /// On a collision.
-    pub collision: f64,
-    /// On leaving the road.
-    pub off_road: f64,
-    /// `w_s`.
-    pub safety_weight: f64,
-    /// `c` [m].
-    pub safety_clip: f64,
-}
-
-/// The HJ safety filter.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FilterConfig {
-    /// The policy's action stands while its predicted value (one step ahead, against the
-    /// worst-case cyclist) exceeds this [m]; it covers one step of worst-case change of `V`.
-    pub margin: f64,
-}
-
-/// The TD loss.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum TdLoss {
-    /// Mean squared error (the paper's).
-    Mse,
-    /// Huber (smooth L1, delta 1).
-    Huber,
-}
-
-/// Deep Q-learning.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DqnConfig {
-    /// Adam learning rate.
-    pub learning_rate: f64,
-    /// Hidden layer widths.
-    pub hidden: Vec<usize>,
-    /// Discount per step.
-    pub gamma: f64,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Replay buffer capacity [transitions].
-    pub replay_capacity: usize,
-    /// Environment steps before the first update.
-    pub learning_starts: usize,
-    /// Environment steps per gradient update.
-    pub train_every: usize,
-    /// Gradient updates between target-network copies (with `target_tau = 0`).
-    pub target_update: usize,
-    /// Target-network averaging: after every update `target += tau (online - target)`;
-    /// 0 copies the online network every `target_update` updates instead.
-    pub target_tau: f64,
-    /// Steps of the return before bootstrapping (`n`-step targets; 1 is plain DQN).
-    pub n_step: usize,
-    /// Exploration at the start.
-    pub epsilon_start: f64,
-    /// Exploration after the decay.
-    pub epsilon_end: f64,
-    /// Environment steps of the linear decay.
-    pub epsilon_decay_steps: usize,
-    /// TD loss.
-    pub loss: TdLoss,
-    /// Double DQN targets.
-    pub double: bool,
-    /// Budget of environment steps.
-    pub max_steps: usize,
-    /// Environment steps between validation evaluations.
-    pub eval_every: usize,
-    /// Validation events per evaluation.
-    pub validation_events: usize,
-    /// Evaluations without improvement that make a plateau.
-    pub patience: usize,
-    /// Improvement of the mean validation return that counts.
-    pub plateau_tolerance: f64,
-    /// Seed of weights, exploration, replay sampling and event order (of the first run).
-    pub seed: u64,
-    /// Training runs per policy, from seeds `seed, seed + 1, ...`.
-    pub seeds: usize,
-}
-
-/// Evaluation settings.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EvaluationConfig {
-    /// Number of held-out events.
-    pub test_events: usize,
-    /// The value function listed first and drawn along trajectories (every configured value
-    /// function scores every row).
-    pub scored_by: ValueFunctionName,
-    /// The vehicle is alongside the cyclist while `dx` lies in this range [m] (the range is
-    /// measured from the vehicle's front: from its rear to just ahead of it).
-    pub alongside: Interval,
-    /// Centre-to-centre lateral range minus edge-to-edge clearance: half the car's and half
-    /// the bicycle's width [m].
-    pub width_offset: f64,
-    /// A pass closer than this clearance is a close pass (the common legal minimum) [m].
-    pub close_pass: f64,
-    /// Bootstrap resamples for the confidence intervals.
-    pub bootstrap: usize,
-    /// Seed of the resampling.
-    pub seed: u64,
-}
-
-/// Artifact locations.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ArtifactsConfig {
-    /// Directory of artifacts, relative to the working directory unless absolute.
-    pub dir: String,
 }
 
 /// Why a configuration could not be loaded.
@@ -581,19 +239,24 @@ impl Config {
         toml::to_string(self).expect("a configuration always serialises")
     }
 
-    /// Checks every value against its allowed range.
+    /// Checks every value against its allowed range: each section by its own module.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        self.dynamics.validate()?;
-        self.reachability.validate()?;
-        self.comfort.validate()?;
-        self.data.validate()?;
-        self.evaluation.validate()?;
-        self.store.validate()?;
-        self.generator.validate()?;
-        self.navigation.validate()?;
-        self.dqn.validate()?;
-        self.service.validate()?;
-        self.artifacts.validate()?;
+        let sections: [(&str, Result<(), SettingError>); 11] = [
+            ("dynamics", self.dynamics.validate()),
+            ("reachability", self.reachability.validate()),
+            ("comfort", self.comfort.validate()),
+            ("data", self.data.validate()),
+            ("evaluation", self.evaluation.validate()),
+            ("store", self.store.validate()),
+            ("generator", self.generator.validate()),
+            ("navigation", self.navigation.validate()),
+            ("dqn", self.dqn.validate()),
+            ("service", self.service.validate()),
+            ("artifacts", self.artifacts.validate()),
+        ];
+        for (section, checked) in sections {
+            checked.map_err(|e| ConfigError::from(e.within(section)))?;
+        }
         Ok(())
     }
 
@@ -603,383 +266,30 @@ impl Config {
     }
 }
 
-impl DynamicsConfig {
-    /// Checks the `[dynamics]` section; errors name the key.
-    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        let d = self;
-        positive("dynamics.collision_radius", d.collision_radius)?;
-        for (name, b) in [
-            ("dynamics.vehicle", &d.vehicle),
-            ("dynamics.cyclist_nominal", &d.cyclist_nominal),
-            ("dynamics.cyclist_startled", &d.cyclist_startled),
-        ] {
-            ordered(&format!("{name}.accel"), b.accel)?;
-            ordered(&format!("{name}.lateral_velocity"), b.lateral_velocity)?;
-        }
-        Ok(())
+impl crate::artifact::Configuration for Config {
+    fn recorded(&self) -> serde_json::Value {
+        serde_json::to_value(self).expect("a configuration always serialises")
+    }
+
+    fn dynamics(&self) -> &DynamicsConfig {
+        &self.dynamics
+    }
+
+    fn reachability(&self) -> &ReachabilityConfig {
+        &self.reachability
     }
 }
 
-impl ReachabilityConfig {
-    /// Checks the `[reachability]` section; errors name the key.
-    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        let r = self;
-        positive("reachability.horizon", r.horizon)?;
-        if !(r.cfl > 0.0 && r.cfl <= 1.0) {
-            return Err(invalid("reachability.cfl", r.cfl, "must be in (0, 1]"));
-        }
-        if !(r.tube_step.is_finite() && r.tube_step > 0.0 && r.tube_step <= r.horizon) {
-            return Err(invalid("reachability.tube_step", r.tube_step, "must be in (0, reachability.horizon] s"));
-        }
-        if r.horizon / r.tube_step > 1000.0 {
-            return Err(invalid("reachability.tube_step", r.tube_step, "keeps more than 1000 horizons"));
-        }
-        for (name, axis) in [("dx", r.grid.dx), ("dv", r.grid.dv), ("dy", r.grid.dy)] {
-            let key = format!("reachability.grid.{name}");
-            if !(axis.min.is_finite() && axis.max.is_finite() && axis.min < axis.max) {
-                return Err(invalid(
-                    &key,
-                    format!("{{ min = {}, max = {} }}", axis.min, axis.max),
-                    "needs finite min < max",
-                ));
-            }
-            if !(5..=2049).contains(&axis.nodes) {
-                return Err(invalid(&format!("{key}.nodes"), axis.nodes, "must be in [5, 2049]"));
-            }
-        }
-        let cells = r.grid.dx.nodes * r.grid.dv.nodes * r.grid.dy.nodes;
-        if cells > 200_000_000 {
-            return Err(invalid(
-                "reachability.grid",
-                cells,
-                "has more than 200,000,000 nodes (about 0.8 GB per array)",
-            ));
-        }
-        Ok(())
-    }
-}
-
-impl ComfortConfig {
-    /// Checks the `[comfort]` section; errors name the key.
-    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        let c = self;
-        if c.map == ComfortMapSource::Boxes && c.discomfort_boxes.is_empty() {
-            return Err(invalid(
-                "comfort.discomfort_boxes",
-                "[]",
-                "must hold at least one box when comfort.map = \"boxes\"",
-            ));
-        }
-        if !(1..=64).contains(&c.da_samples) {
-            return Err(invalid("comfort.da_samples", c.da_samples, "must be in [1, 64]"));
-        }
-        region_ordered("comfort.zone", &c.zone)?;
-        let mut seen = std::collections::HashSet::new();
-        if c.features.is_empty() || c.features.len() > 16 || !c.features.iter().all(|f| seen.insert(*f)) {
-            return Err(invalid(
-                "comfort.features",
-                format!("{:?}", c.features.iter().map(|f| f.as_str()).collect::<Vec<_>>()),
-                "needs 1 to 16 distinct features among dx, dv, dy, abs-dy, da, range, closing-rate",
-            ));
-        }
-        let fpr = c.threshold.false_positive_rate;
-        if !(fpr > 0.0 && fpr < 1.0) {
-            return Err(invalid("comfort.threshold.false_positive_rate", fpr, "must be in (0, 1)"));
-        }
-        let ae = &c.autoencoder;
-        if ae.encoder.is_empty() || ae.encoder.iter().any(|&w| !(1..=1024).contains(&w)) {
-            return Err(invalid(
-                "comfort.autoencoder.encoder",
-                format!("{:?}", ae.encoder),
-                "needs 1 to n widths in [1, 1024]",
-            ));
-        }
-        if !(1..=100_000).contains(&ae.batch_size) {
-            return Err(invalid("comfort.autoencoder.batch_size", ae.batch_size, "must be in [1, 100000]"));
-        }
-        if !(ae.learning_rate > 0.0 && ae.learning_rate < 1.0) {
-            return Err(invalid("comfort.autoencoder.learning_rate", ae.learning_rate, "must be in (0, 1)"));
-        }
-        if !(1..=100).contains(&ae.restarts) {
-            return Err(invalid("comfort.autoencoder.restarts", ae.restarts, "must be in [1, 100]"));
-        }
-        if ae.epochs > 100_000 {
-            return Err(invalid("comfort.autoencoder.epochs", ae.epochs, "must be at most 100000"));
-        }
-        let aug = &c.augmentation;
-        ordered("comfort.augmentation.ttc_scale", aug.ttc_scale)?;
-        ordered("comfort.augmentation.accel", aug.accel)?;
-        if !(aug.ttc_scale.lo > 0.0 && aug.ttc_scale.lo < aug.ttc_scale.hi) {
-            return Err(invalid("comfort.augmentation.ttc_scale", aug.ttc_scale, "needs 0 < lo < hi"));
-        }
-        if aug.accel.lo >= aug.accel.hi {
-            return Err(invalid("comfort.augmentation.accel", aug.accel, "needs lo < hi"));
-        }
-        for (i, b) in c.discomfort_boxes.iter().enumerate() {
-            region_ordered(&format!("comfort.discomfort_boxes[{i}]"), b)?;
-        }
-        Ok(())
-    }
-}
-
-impl DataConfig {
-    /// Checks the `[data]` section; errors name the key.
-    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        let data = self;
-        positive("data.max_range", data.max_range)?;
-        non_negative("data.min_duration", data.min_duration)?;
-        positive("data.track_gap", data.track_gap)?;
-        non_negative("data.right_side_margin", data.right_side_margin)?;
-        positive("data.smoothing_window", data.smoothing_window)?;
-        if data.usable_lane_quality > 3 {
-            return Err(invalid("data.usable_lane_quality", data.usable_lane_quality, "must be in [0, 3]"));
-        }
-        if !(0.0..1.0).contains(&data.validation_fraction) {
-            return Err(invalid("data.validation_fraction", data.validation_fraction, "must be in [0, 1)"));
-        }
-        if !(256..=1 << 30).contains(&data.max_line_bytes) {
-            return Err(invalid("data.max_line_bytes", data.max_line_bytes, "must be in [256, 1073741824]"));
-        }
-        if !(16..=data.max_line_bytes).contains(&data.max_field_bytes) {
-            return Err(invalid("data.max_field_bytes", data.max_field_bytes, "must be in [16, data.max_line_bytes]"));
-        }
-        Ok(())
-    }
-}
-
-impl EvaluationConfig {
-    /// Checks the `[evaluation]` section; errors name the key.
-    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        let e = self;
-        ordered("evaluation.alongside", e.alongside)?;
-        non_negative("evaluation.width_offset", e.width_offset)?;
-        positive("evaluation.close_pass", e.close_pass)?;
-        if e.test_events == 0 {
-            return Err(invalid("evaluation.test_events", 0, "must be at least 1"));
-        }
-        if !(10..=1_000_000).contains(&e.bootstrap) {
-            return Err(invalid("evaluation.bootstrap", e.bootstrap, "must be in [10, 1000000]"));
-        }
-        Ok(())
-    }
-}
-
-impl StoreConfig {
-    /// Checks the `[store]` section; errors name the key.
-    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        // The URL was checked as it was read (`StoreUrl`'s parser names what is wrong).
-        Ok(())
-    }
-}
-
-impl GeneratorConfig {
-    /// Checks the `[generator]` section; errors name the key.
-    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        if !(1..=10_000_000).contains(&self.events) {
-            return Err(invalid("generator.events", self.events, "must be in [1, 10000000]"));
-        }
-        Ok(())
-    }
-}
-
-impl NavigationConfig {
-    /// Checks the `[navigation]` section; errors name the key.
-    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        let n = self;
-        positive("navigation.dt", n.dt)?;
-        positive("navigation.time_limit_factor", n.time_limit_factor)?;
-        non_negative("navigation.time_limit_extra", n.time_limit_extra)?;
-        for (key, levels) in [("navigation.accel_levels", n.accel_levels), ("navigation.yaw_levels", n.yaw_levels)] {
-            if !(1..=21).contains(&levels) {
-                return Err(invalid(key, levels, "must be in [1, 21]"));
-            }
-        }
-        if !(n.max_yaw.is_finite() && (0.0..1.5).contains(&n.max_yaw)) {
-            return Err(invalid("navigation.max_yaw", n.max_yaw, "must be in [0, 1.5) rad"));
-        }
-        positive("navigation.max_speed", n.max_speed)?;
-        non_negative("navigation.overtaking_width", n.overtaking_width)?;
-        positive("navigation.default_lane_width", n.default_lane_width)?;
-        let rw = &n.reward;
-        for (key, v) in [
-            ("navigation.reward.time", rw.time),
-            ("navigation.reward.progress", rw.progress),
-            ("navigation.reward.goal", rw.goal),
-            ("navigation.reward.collision", rw.collision),
-            ("navigation.reward.off_road", rw.off_road),
-        ] {
-            if !v.is_finite() {
-                return Err(invalid(key, v, "must be a finite number"));
-            }
-        }
-        non_negative("navigation.reward.safety_weight", rw.safety_weight)?;
-        positive("navigation.reward.safety_clip", rw.safety_clip)?;
-        non_negative("navigation.filter.margin", n.filter.margin)?;
-        Ok(())
-    }
-}
-
-impl DqnConfig {
-    /// Checks the `[dqn]` section; errors name the key.
-    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        let q = self;
-        if !(q.learning_rate > 0.0 && q.learning_rate < 1.0) {
-            return Err(invalid("dqn.learning_rate", q.learning_rate, "must be in (0, 1)"));
-        }
-        if q.hidden.is_empty() || q.hidden.iter().any(|&w| !(1..=4096).contains(&w)) {
-            return Err(invalid("dqn.hidden", format!("{:?}", q.hidden), "needs 1 to n widths in [1, 4096]"));
-        }
-        if !(q.gamma > 0.0 && q.gamma < 1.0) {
-            return Err(invalid("dqn.gamma", q.gamma, "must be in (0, 1)"));
-        }
-        if !(1..=65_536).contains(&q.batch_size) {
-            return Err(invalid("dqn.batch_size", q.batch_size, "must be in [1, 65536]"));
-        }
-        if q.replay_capacity < q.batch_size || q.replay_capacity > 100_000_000 {
-            return Err(invalid("dqn.replay_capacity", q.replay_capacity, "must be in [dqn.batch_size, 100000000]"));
-        }
-        for (key, v) in [
-            ("dqn.train_every", q.train_every),
-            ("dqn.target_update", q.target_update),
-            ("dqn.eval_every", q.eval_every),
-            ("dqn.validation_events", q.validation_events),
-            ("dqn.patience", q.patience),
-            ("dqn.max_steps", q.max_steps),
-        ] {
-            if v == 0 {
-                return Err(invalid(key, v, "must be at least 1"));
-            }
-        }
-        if !(0.0..=1.0).contains(&q.target_tau) {
-            return Err(invalid("dqn.target_tau", q.target_tau, "must be in [0, 1]"));
-        }
-        if !(1..=64).contains(&q.n_step) {
-            return Err(invalid("dqn.n_step", q.n_step, "must be in [1, 64]"));
-        }
-        if !(1..=64).contains(&q.seeds) {
-            return Err(invalid("dqn.seeds", q.seeds, "must be in [1, 64]"));
-        }
-        for (key, v) in [("dqn.epsilon_start", q.epsilon_start), ("dqn.epsilon_end", q.epsilon_end)] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(invalid(key, v, "must be in [0, 1]"));
-            }
-        }
-        non_negative("dqn.plateau_tolerance", q.plateau_tolerance)?;
-        Ok(())
-    }
-}
-
-impl ServiceConfig {
-    /// Checks the `[service]` section; errors name the key.
-    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        let sv = self;
-        if sv.bind.parse::<std::net::SocketAddr>().is_err() {
-            return Err(invalid("service.bind", &sv.bind, "must be an address such as 127.0.0.1:8080"));
-        }
-        if !(1024..=1 << 30).contains(&sv.max_body_bytes) {
-            return Err(invalid("service.max_body_bytes", sv.max_body_bytes, "must be in [1024, 1073741824]"));
-        }
-        if !(1..=1_000_000).contains(&sv.max_batch) {
-            return Err(invalid("service.max_batch", sv.max_batch, "must be in [1, 1000000]"));
-        }
-        positive("service.request_timeout", sv.request_timeout)?;
-        if !(1..=4096).contains(&sv.max_inflight_cpu) {
-            return Err(invalid("service.max_inflight_cpu", sv.max_inflight_cpu, "must be in [1, 4096]"));
-        }
-        let b = &sv.batching;
-        if !(1..=1_000_000).contains(&b.queue) {
-            return Err(invalid("service.batching.queue", b.queue, "must be in [1, 1000000]"));
-        }
-        if !(1..=1_000_000).contains(&b.max_rows) {
-            return Err(invalid("service.batching.max_rows", b.max_rows, "must be in [1, 1000000]"));
-        }
-        if b.max_wait_us > 1_000_000 {
-            return Err(invalid("service.batching.max_wait_us", b.max_wait_us, "must be in [0, 1000000]"));
-        }
-        for origin in &sv.cors_origins {
-            // As a browser sends it: scheme, host and port, nothing else.
-            let exact = url::Url::parse(origin)
-                .is_ok_and(|u| matches!(u.scheme(), "http" | "https") && u.origin().ascii_serialization() == *origin);
-            if !exact {
-                return Err(invalid(
-                    "service.cors_origins",
-                    origin,
-                    "each must be an origin such as https://dash.example.org (scheme, host, optional port; no path)",
-                ));
-            }
-        }
-        for host in &sv.allowed_hosts {
-            let plain = host == "*"
-                || (!host.is_empty()
-                    && host.len() <= 253
-                    && host.chars().all(|c| c.is_ascii_alphanumeric() || "-.:".contains(c)));
-            if !plain {
-                return Err(invalid(
-                    "service.allowed_hosts",
-                    host,
-                    "each must be a host name or address without a port (cyclesafe.example.org, 10.0.0.5), or \"*\"",
-                ));
-            }
-        }
-        if !(1..=1_000_000).contains(&sv.max_connections) {
-            return Err(invalid("service.max_connections", sv.max_connections, "must be in [1, 1000000]"));
-        }
-        if !(sv.header_read_timeout.is_finite() && (0.1..=3600.0).contains(&sv.header_read_timeout)) {
-            return Err(invalid("service.header_read_timeout", sv.header_read_timeout, "must be in [0.1, 3600] s"));
-        }
-        if !(1..=1_000_000).contains(&sv.max_queued_jobs) {
-            return Err(invalid("service.max_queued_jobs", sv.max_queued_jobs, "must be in [1, 1000000]"));
-        }
-        if !(0.3..=86_400.0).contains(&sv.job_lease_s) {
-            return Err(invalid("service.job_lease_s", sv.job_lease_s, "must be in [0.3, 86400]"));
-        }
-        Ok(())
-    }
-}
-
-impl ArtifactsConfig {
-    /// Checks the `[artifacts]` section; errors name the key.
-    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        if self.dir.trim().is_empty() {
-            return Err(invalid("artifacts.dir", "\"\"", "must not be empty"));
-        }
-
-        Ok(())
-    }
-}
-
-fn invalid(key: &str, value: impl fmt::Display, message: &str) -> ConfigError {
-    ConfigError::Invalid { key: key.to_owned(), value: value.to_string(), message: message.to_owned() }
-}
-
-fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
-    if v.is_finite() && v > 0.0 { Ok(()) } else { Err(invalid(key, v, "must be a finite number > 0")) }
-}
-
-fn non_negative(key: &str, v: f64) -> Result<(), ConfigError> {
-    if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(invalid(key, v, "must be a finite number >= 0")) }
-}
-
-fn region_ordered(key: &str, r: &Region) -> Result<(), ConfigError> {
-    for (axis, range) in crate::reach::sets::REGION_AXES.iter().zip(r.bounds) {
-        if let Some(range) = range {
-            ordered(&format!("{key}.{axis}"), range)?;
-        }
-    }
-    Ok(())
-}
-
-fn ordered(key: &str, r: Interval) -> Result<(), ConfigError> {
-    if r.lo.is_finite() && r.hi.is_finite() && r.lo <= r.hi {
-        Ok(())
-    } else {
-        Err(invalid(key, r, "must be [lo, hi] with finite lo <= hi"))
+impl From<SettingError> for ConfigError {
+    fn from(e: SettingError) -> Self {
+        Self::Invalid { key: e.key, value: e.value, message: e.message }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::reach::sets::Interval;
 
     #[test]
     fn defaults_are_the_numbers_of_model_md() {

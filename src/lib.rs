@@ -30,4 +30,5 @@ pub mod onnx;
 pub mod plot;
 pub mod reach;
 pub mod service;
+pub mod settings;
 pub mod store;

@@ -49,7 +49,7 @@ fn train(config: Config) -> Fixture {
     let problem = cyclesafe::app::reach_problem(&config);
     let values = problem.solve(&problem.nominal_game(), |_| ControlFlow::Continue(())).unwrap().values;
     let nominal = problem.value_function(values);
-    let trained = train_comfort(&config, &nominal, train, val, test, |_, _, _| {}).unwrap();
+    let trained = train_comfort(&config.comfort, &nominal, train, val, test, |_, _, _| {}).unwrap();
     Fixture { config, nominal, trained }
 }
 

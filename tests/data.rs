@@ -4,7 +4,8 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use cyclesafe::config::{Config, TransversalSign};
+use cyclesafe::config::Config;
+use cyclesafe::data::TransversalSign;
 use cyclesafe::data::event::DropReason;
 use cyclesafe::data::spmd::{self, ImportReport, TableError};
 use cyclesafe::data::synthetic;

@@ -20,7 +20,7 @@ use cyclesafe::reach::ValueFunctionName;
 fn the_filter_keeps_its_promise_and_earns_its_rows() {
     let config = common::config();
     let artifacts = cyclesafe::app::Artifacts::load(&config, None).unwrap();
-    let splits = cyclesafe::app::load_splits(&config).unwrap();
+    let splits = cyclesafe::app::Context::new(config.clone()).unwrap().splits().unwrap();
     let nav = NavSettings::from_config(&config);
     let test = cyclesafe::app::scenarios(&splits[2], &nav);
 

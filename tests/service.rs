@@ -711,7 +711,7 @@ async fn the_contract_holds_where_it_once_did_not() {
     let (_store_dir, mut state) = state_with_fresh_store().await;
     state.token = Some("t0ken".into());
     // One batch query at a time, one more waiting.
-    state.cpu = cyclesafe::service::state::CpuGate::new(1, 1);
+    state.cpu = cyclesafe::service::infer::CpuGate::new(1, 1);
     let state = Arc::new(state);
     let app = service::router(state.clone());
     // A number the model cannot have been trained on is an error, not a verdict.

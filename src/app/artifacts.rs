@@ -7,8 +7,9 @@ use anyhow::{Context, Result};
 use super::ValueFunctions;
 use crate::artifact::policy_artifact::{LoadedPolicy, load_policy};
 use crate::artifact::{self, ComfortModelMeta};
+use crate::comfort::ComfortMapSource;
 use crate::comfort::ComfortModel;
-use crate::config::{ComfortMapSource, Config};
+use crate::config::Config;
 use crate::nav::{OBSERVATION, PolicyId, PolicyName, training_seeds};
 
 /// What `cyclesafe precompute` made for a configuration, each part checked against its

@@ -43,11 +43,15 @@ pub fn ensure_comfort_model(
     }
     let ae = &config.comfort.autoencoder;
     let epochs = ae.epochs * ae.restarts.max(1);
-    let trained =
-        train_comfort(config, nominal, &refs(&splits[0]), &refs(&splits[1]), &refs(&splits[2]), |epoch, _, loss| {
-            report(Progress::ComfortEpoch { epoch, epochs, loss })
-        })
-        .context("training the comfort model")?;
+    let trained = train_comfort(
+        &config.comfort,
+        nominal,
+        &refs(&splits[0]),
+        &refs(&splits[1]),
+        &refs(&splits[2]),
+        |epoch, _, loss| report(Progress::ComfortEpoch { epoch, epochs, loss }),
+    )
+    .context("training the comfort model")?;
     artifact::write_comfort_model(dir, config, &trained, &fp)?;
     let (model, meta) = artifact::load_comfort_model(dir, config)?;
     report(Progress::ComfortModel { dir, meta: &meta, fresh: true });

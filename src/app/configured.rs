@@ -1,7 +1,8 @@
 //! What the configuration builds: the reachability problem, the comfort map of configured
 //! boxes, the split settings.
 
-use crate::config::{ComfortMapSource, Config};
+use crate::comfort::ComfortMapSource;
+use crate::config::Config;
 use crate::reach::{Axis, DisturbanceField, Grid, ReachProblem, SolverSettings};
 use crate::store::events::SplitSettings;
 
@@ -36,5 +37,19 @@ pub fn configured_comfort_field(config: &Config, problem: &ReachProblem) -> Opti
     match config.comfort.map {
         ComfortMapSource::None | ComfortMapSource::Learned => None,
         ComfortMapSource::Boxes => Some(problem.field_of_regions(&config.comfort.discomfort_boxes)),
+    }
+}
+
+impl crate::nav::NavSettings {
+    /// The navigation settings of `config` (its `[navigation]` section in its game).
+    pub fn from_config(config: &Config) -> Self {
+        Self::new(&config.navigation, &config.dynamics)
+    }
+}
+
+impl crate::nav::ActionSet {
+    /// The discrete actions of `config`.
+    pub fn from_config(config: &Config) -> Self {
+        Self::new(&config.navigation, config.dynamics.vehicle.accel)
     }
 }

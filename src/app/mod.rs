@@ -7,9 +7,10 @@
 mod artifacts;
 mod comfort_model;
 mod configured;
+pub mod context;
 mod evaluate;
 pub mod filter_check;
-mod import;
+pub mod import;
 pub mod inputs;
 mod policies;
 mod precompute;
@@ -22,10 +23,11 @@ mod values;
 
 pub use artifacts::{ArtifactSet, Artifacts};
 pub use configured::{configured_comfort_field, reach_problem, split_settings};
+pub use context::Context;
 pub use evaluate::evaluate_test_events;
 pub use import::store_import;
 pub use policies::{ensure_policies, train_runs};
 pub use precompute::{PrecomputeOptions, precompute};
 pub use results::{run_rows, save_run};
-pub use stored::{best_seed, fingerprint, load_splits, scenarios, value_sha};
+pub use stored::{best_seed, fingerprint, scenarios, value_sha};
 pub use values::{LoadedValue, ValueFunctions};

@@ -7,13 +7,15 @@ use std::ops::ControlFlow;
 use anyhow::{Context, Result, bail};
 
 use super::progress::{Progress, Report, TrainingPlan};
-use super::{fingerprint, load_splits, scenarios, value_sha};
+use super::{fingerprint, scenarios, value_sha};
 use crate::artifact::policy_artifact::{self, INPUT, OUTPUT, PolicyToWrite, check_policy_meta, read_policy_meta};
-use crate::config::{Config, DqnConfig};
+use crate::config::Config;
+use crate::nav::DqnConfig;
 use crate::nav::dqn::{self, CurvePoint, TrainedQ, TrainingInput};
 use crate::nav::{NavSettings, PolicyId, PolicyName, Scenario, training_seeds};
 use crate::onnx::export_mlp;
 use crate::reach::ValueFunction;
+use crate::store::events::StoredEvent;
 
 /// One training run to do.
 struct Run<'a> {
@@ -27,13 +29,13 @@ struct Run<'a> {
 /// the others train on as many threads as there are cores (one run per thread).
 pub fn ensure_policies(
     config: &Config,
+    splits: &[Vec<StoredEvent>; 3],
     values: &[(PolicyName, &ValueFunction)],
     force: bool,
     report: Report<'_>,
 ) -> Result<()> {
     let dir = config.artifacts_dir();
-    let splits = load_splits(config)?;
-    let fp = fingerprint(&splits);
+    let fp = fingerprint(splits);
     let nav = NavSettings::from_config(config);
     let train_set = scenarios(&splits[0], &nav);
     let validation_set = scenarios(&splits[1], &nav);

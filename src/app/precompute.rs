@@ -8,8 +8,9 @@ use anyhow::{Context, Result};
 use super::progress::{ExtraUnsafeReport, Progress, Report, SliceReport};
 use super::{comfort_model, policies};
 use crate::artifact::{self, ArtifactError, FieldOrigin, ValueFunctionMeta};
+use crate::comfort::ComfortMapSource;
 use crate::comfort::dataset::danger_share;
-use crate::config::{ComfortMapSource, Config};
+use crate::config::Config;
 use crate::nav::PolicyName;
 use crate::plot::value_slice::FIGURE_DYS;
 use crate::reach::compare::{extra_unsafe, extra_unsafe_where};
@@ -24,14 +25,16 @@ pub struct PrecomputeOptions {
     pub values_only: bool,
 }
 
-/// Runs the precompute of `config`, reporting as it goes.
-pub fn precompute(config: &Config, options: PrecomputeOptions, report: Report<'_>) -> Result<()> {
+/// Runs the precompute of the context's configuration over its store's events, reporting
+/// as it goes.
+pub fn precompute(ctx: &super::Context, options: PrecomputeOptions, report: Report<'_>) -> Result<()> {
+    let config = ctx.config();
     let problem = super::reach_problem(config);
     report(Progress::Started(&problem));
     let force = options.force;
     let nominal_game = || Ok((problem.nominal_game(), FieldOrigin::default()));
     let (nominal, _) = ensure_value(config, &problem, ValueFunctionName::Nominal, nominal_game, None, force, report)?;
-    let splits = super::load_splits(config)?;
+    let splits = ctx.splits()?;
     let share = danger_share(splits.iter().flatten().map(|e| &e.event), &nominal);
     report(Progress::Observed { share: &share, events: splits.iter().map(Vec::len).sum() });
     let comfort = match config.comfort.map {
@@ -84,7 +87,7 @@ pub fn precompute(config: &Config, options: PrecomputeOptions, report: Report<'_
         Some(comfort) => values.push((PolicyName::Ours, comfort)),
         None => report(Progress::OursSkipped),
     }
-    policies::ensure_policies(config, &values, force, report)
+    policies::ensure_policies(config, &splits, &values, force, report)
 }
 
 /// Solves `game` and writes it as artifact `name`.

@@ -7,24 +7,8 @@ use crate::artifact::policy_artifact::{self, PolicyMeta, read_policy_meta};
 use crate::artifact::{self};
 use crate::config::Config;
 use crate::nav::{NavSettings, PolicyId, PolicyName, Scenario, training_seeds};
-use crate::store::Store;
 use crate::store::events::{self, StoredEvent};
 use crate::store::splits::Split;
-
-/// The train, validation and test events of the store.
-pub fn load_splits(config: &Config) -> Result<[Vec<StoredEvent>; 3]> {
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    runtime.block_on(async {
-        let store = Store::open(&config.store.url).await?;
-        let out = [
-            events::load_split(&store, Split::Train).await?,
-            events::load_split(&store, Split::Validation).await?,
-            events::load_split(&store, Split::Test).await?,
-        ];
-        store.close().await;
-        Ok(out)
-    })
-}
 
 /// sha256 over the splits' natural keys: which events a model was trained on.
 pub fn fingerprint(splits: &[Vec<StoredEvent>; 3]) -> String {

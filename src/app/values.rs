@@ -3,7 +3,8 @@
 use anyhow::{Context, Result};
 
 use crate::artifact::{self, ValueFunctionMeta};
-use crate::config::{ComfortMapSource, Config};
+use crate::comfort::ComfortMapSource;
+use crate::config::Config;
 use crate::reach::{ValueFunction, ValueFunctionName};
 
 /// A loaded value function with its sidecar.

@@ -8,9 +8,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use super::value_artifact::{ArtifactError, config_json, differences, io_error, mismatch, write_atomically};
+use super::Configuration;
+use super::value_artifact::{ArtifactError, differences, io_error, mismatch, write_atomically};
 use crate::comfort::{ComfortModel, InputMap, TrainedComfort, TrainingReport};
-use crate::config::Config;
 
 /// Sidecar format version.
 pub const COMFORT_FORMAT_VERSION: u32 = 2;
@@ -69,7 +69,7 @@ fn relevant(config: &serde_json::Value) -> serde_json::Value {
 /// Writes the model and its sidecar.
 pub fn write_comfort_model(
     dir: &Path,
-    config: &Config,
+    config: &impl Configuration,
     trained: &TrainedComfort,
     data_fingerprint: &str,
 ) -> Result<ComfortModelMeta, ArtifactError> {
@@ -95,7 +95,7 @@ pub fn write_comfort_model(
         threshold: trained.threshold,
         report,
         data_fingerprint: data_fingerprint.to_owned(),
-        config: config_json(config),
+        config: config.recorded(),
     };
     write_atomically(&onnx_path, &trained.onnx)?;
     write_atomically(&json_path, &serde_json::to_vec_pretty(&meta).expect("the sidecar serialises"))?;
@@ -112,18 +112,21 @@ pub fn read_comfort_meta(dir: &Path) -> Result<ComfortModelMeta, ArtifactError> 
 /// Checks the sidecar against the configuration and, when given, the training data.
 pub fn check_comfort_meta(
     meta: &ComfortModelMeta,
-    config: &Config,
+    config: &impl Configuration,
     data_fingerprint: Option<&str>,
     dir: &Path,
 ) -> Result<(), ArtifactError> {
     let (_, json_path) = comfort_paths(dir);
     let mut diffs = Vec::new();
-    differences("", &relevant(&meta.config), &relevant(&config_json(config)), &mut diffs);
+    differences("", &relevant(&meta.config), &relevant(&config.recorded()), &mut diffs);
     mismatch(json_path, diffs, &meta.data_fingerprint, data_fingerprint)
 }
 
 /// Loads the model for ONNX Runtime inference, verifying the hash and the configuration.
-pub fn load_comfort_model(dir: &Path, config: &Config) -> Result<(ComfortModel, ComfortModelMeta), ArtifactError> {
+pub fn load_comfort_model(
+    dir: &Path,
+    config: &impl Configuration,
+) -> Result<(ComfortModel, ComfortModelMeta), ArtifactError> {
     let (onnx_path, json_path) = comfort_paths(dir);
     let meta = read_comfort_meta(dir)?;
     if meta.format_version != COMFORT_FORMAT_VERSION {

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use super::value_artifact::{ArtifactError, config_json, differences, io_error, mismatch, write_atomically};
-use crate::config::Config;
+use super::Configuration;
+use super::value_artifact::{ArtifactError, differences, io_error, mismatch, write_atomically};
 use crate::nav::actions::Action;
 use crate::nav::dqn::{CurvePoint, TrainingSummary};
 use crate::nav::env::{OBSERVATION, OBSERVATION_SCALE};
@@ -108,7 +108,11 @@ pub struct PolicyToWrite<'a> {
 }
 
 /// Writes the model, its sidecar and its curves.
-pub fn write_policy(dir: &Path, config: &Config, p: &PolicyToWrite<'_>) -> Result<PolicyMeta, ArtifactError> {
+pub fn write_policy(
+    dir: &Path,
+    config: &impl Configuration,
+    p: &PolicyToWrite<'_>,
+) -> Result<PolicyMeta, ArtifactError> {
     std::fs::create_dir_all(dir).map_err(io_error(dir))?;
     let [onnx_path, json_path, csv_path] = policy_paths(dir, p.id);
     let meta = PolicyMeta {
@@ -128,7 +132,7 @@ pub fn write_policy(dir: &Path, config: &Config, p: &PolicyToWrite<'_>) -> Resul
         value_sha256: p.value_sha256.to_owned(),
         data_fingerprint: p.data_fingerprint.to_owned(),
         training: p.training.clone(),
-        config: config_json(config),
+        config: config.recorded(),
     };
     let mut csv = csv::Writer::from_writer(Vec::new());
     for point in p.curve {
@@ -172,14 +176,14 @@ pub fn read_policy_meta(dir: &Path, id: PolicyId) -> Result<PolicyMeta, Artifact
 /// given, the events.
 pub fn check_policy_meta(
     meta: &PolicyMeta,
-    config: &Config,
+    config: &impl Configuration,
     value_sha256: &str,
     data_fingerprint: Option<&str>,
     dir: &Path,
 ) -> Result<(), ArtifactError> {
     let [_, json_path, _] = policy_paths(dir, PolicyId { name: meta.name, seed: meta.seed });
     let mut diffs = Vec::new();
-    differences("", &relevant(&meta.config, meta.seed), &relevant(&config_json(config), meta.seed), &mut diffs);
+    differences("", &relevant(&meta.config, meta.seed), &relevant(&config.recorded(), meta.seed), &mut diffs);
     if meta.value_sha256 != value_sha256 {
         diffs.push(format!("{} value function: {} -> {value_sha256}", meta.value_function.as_str(), meta.value_sha256));
     }
@@ -211,7 +215,7 @@ pub fn best_run<'a>(runs: impl IntoIterator<Item = &'a PolicyMeta>) -> Option<&'
 pub fn load_policy(
     dir: &Path,
     id: PolicyId,
-    config: &Config,
+    config: &impl Configuration,
     value_sha256: &str,
     data_fingerprint: Option<&str>,
 ) -> Result<LoadedPolicy, ArtifactError> {

@@ -16,8 +16,8 @@ use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use super::Configuration;
 use crate::comfort::ComfortMapReport;
-use crate::config::Config;
 use crate::reach::grid::{AXIS_NAMES, Grid};
 use crate::reach::sets::InputBox;
 use crate::reach::{DisturbanceField, ValueFunctionName};
@@ -84,9 +84,9 @@ pub struct ValueFunctionMeta {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SchemeMeta {
     /// Spatial derivatives.
-    pub spatial: crate::config::SpatialScheme,
+    pub spatial: crate::reach::solver::SpatialScheme,
     /// Time integrator.
-    pub time: crate::config::TimeScheme,
+    pub time: crate::reach::time::TimeScheme,
     /// CFL number.
     pub cfl: f64,
     /// Numerical Hamiltonian.
@@ -196,10 +196,6 @@ fn relevant_config(config: &serde_json::Value, name: ValueFunctionName) -> serde
     v
 }
 
-pub(crate) fn config_json(config: &Config) -> serde_json::Value {
-    serde_json::to_value(config).expect("a configuration always serialises")
-}
-
 /// Leaf paths where `a` and `b` differ, as `key: a -> b`.
 /// The differences of a sidecar from the current state, with the training events' fingerprint
 /// when both are known, as a `ConfigMismatch` naming `path` (none: `Ok`).
@@ -248,7 +244,7 @@ pub struct FieldOrigin {
 pub fn write_value_function(
     dir: &Path,
     name: ValueFunctionName,
-    config: &Config,
+    config: &impl Configuration,
     grid: &Grid,
     solution: &Solution,
     cyclist: &DisturbanceField,
@@ -279,7 +275,7 @@ pub fn write_value_function(
         }
     };
     let unsafe_nodes = solution.values.iter().filter(|&&v| v <= 0.0).count();
-    let r = &config.reachability;
+    let r = &config.reachability();
     let meta = ValueFunctionMeta {
         format_version: FORMAT_VERSION,
         kind: "value-function".into(),
@@ -309,7 +305,7 @@ pub fn write_value_function(
         comfort_map: origin.comfort_map,
         cyclist_boxes,
         cyclist_npy_sha256: cyclist_bytes.as_deref().map(sha256_hex),
-        config: config_json(config),
+        config: config.recorded(),
     };
     let json = serde_json::to_vec_pretty(&meta).expect("the sidecar always serialises");
     write_atomically(&npy_path, &bytes)?;
@@ -337,9 +333,13 @@ pub fn read_meta(dir: &Path, name: ValueFunctionName) -> Result<ValueFunctionMet
 
 /// Checks that an artifact was computed with `config`'s dynamics, reachability settings and
 /// (for `comfort`) comfort map.
-pub fn check_config(meta: &ValueFunctionMeta, config: &Config, json_path: &Path) -> Result<(), ArtifactError> {
+pub fn check_config(
+    meta: &ValueFunctionMeta,
+    config: &impl Configuration,
+    json_path: &Path,
+) -> Result<(), ArtifactError> {
     let (recorded, current) =
-        (relevant_config(&meta.config, meta.name), relevant_config(&config_json(config), meta.name));
+        (relevant_config(&meta.config, meta.name), relevant_config(&config.recorded(), meta.name));
     let mut diffs = Vec::new();
     differences("", &recorded, &current, &mut diffs);
     if diffs.is_empty() {
@@ -353,7 +353,7 @@ pub fn check_config(meta: &ValueFunctionMeta, config: &Config, json_path: &Path)
 pub fn load_value_function(
     dir: &Path,
     name: ValueFunctionName,
-    config: &Config,
+    config: &impl Configuration,
 ) -> Result<(ValueFunction, ValueFunctionMeta), ArtifactError> {
     let (npy_path, json_path) = value_paths(dir, name);
     let meta = read_meta(dir, name)?;
@@ -384,7 +384,7 @@ pub fn load_value_function(
     }
     let cyclist = load_cyclist(dir, &meta)?;
     let (horizons, tube) = load_tube(dir, &meta)?;
-    let vf = ValueFunction::new(meta.grid, values, config.dynamics.collision_radius)
+    let vf = ValueFunction::new(meta.grid, values, config.dynamics().collision_radius)
         .with_cyclist(cyclist)
         .with_tube(horizons, tube);
     Ok((vf, meta))

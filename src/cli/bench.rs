@@ -6,7 +6,10 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Subcommand;
 
-use crate::config::{Axis, ComfortMapSource, Config, Interval, Region};
+use crate::comfort::ComfortMapSource;
+use crate::config::Config;
+use crate::reach::Axis;
+use crate::reach::sets::{Interval, Region};
 
 /// Benchmarks.
 #[derive(Debug, Subcommand)]
@@ -105,13 +108,12 @@ fn grid_for(name: &str, base: &Config) -> Result<Config> {
 }
 
 /// Runs `cyclesafe bench ...`.
-pub fn run(config: &Config, cmd: &BenchCommand) -> Result<()> {
+pub fn run(ctx: &crate::app::Context, cmd: &BenchCommand) -> Result<()> {
+    let config = ctx.config();
     match cmd {
-        BenchCommand::Import { rows, encounters, scratch } => {
-            bench_import(config, rows, *encounters, scratch.as_deref())
-        }
+        BenchCommand::Import { rows, encounters, scratch } => bench_import(ctx, rows, *encounters, scratch.as_deref()),
         BenchCommand::Comfort { batches, seconds } => bench_comfort(config, batches, *seconds),
-        BenchCommand::Policy { steps, batches, seconds } => bench_policy(config, *steps, batches, *seconds),
+        BenchCommand::Policy { steps, batches, seconds } => bench_policy(ctx, *steps, batches, *seconds),
         BenchCommand::Solver { grids, threads, repeat, per_node } => {
             let cpu = std::fs::read_to_string("/proc/cpuinfo")
                 .ok()
@@ -178,11 +180,16 @@ pub fn run(config: &Config, cmd: &BenchCommand) -> Result<()> {
     }
 }
 
-fn bench_import(config: &Config, sizes: &[u64], encounters: usize, scratch: Option<&std::path::Path>) -> Result<()> {
+fn bench_import(
+    ctx: &crate::app::Context,
+    sizes: &[u64],
+    encounters: usize,
+    scratch: Option<&std::path::Path>,
+) -> Result<()> {
+    let config = ctx.config();
     use crate::data::{spmd, synthetic};
     use crate::store::{Store, events};
     let base = scratch.map_or_else(|| std::env::temp_dir().join("cyclesafe-bench-import"), |p| p.to_owned());
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     println!("import benchmark: {encounters} cyclist encounters per case, the rest rows without cyclists");
     println!();
     println!(
@@ -206,7 +213,8 @@ fn bench_import(config: &Config, sizes: &[u64], encounters: usize, scratch: Opti
         let (found, imported) = spmd::read_spmd_dir(&dir, &config.data, &|_, _, _, _| {})?;
         let read = start.elapsed();
         let store_path = dir.join("bench.sqlite");
-        runtime.block_on(async {
+        // A fresh store per case (what is measured), not the context's.
+        ctx.block_on(async {
             let store = Store::open(&crate::store::StoreUrl::Sqlite(store_path.clone())).await?;
             let dataset = events::NewDataset::from_report("synthetic", &dir, &imported, serde_json::json!({}));
             let split = events::SplitSettings { seed: 1, test_events: 60, validation_fraction: 0.15 };
@@ -280,14 +288,15 @@ fn batch_throughput(
     Ok(())
 }
 
-fn bench_policy(config: &Config, steps: usize, batches: &[usize], seconds: f64) -> Result<()> {
+fn bench_policy(ctx: &crate::app::Context, steps: usize, batches: &[usize], seconds: f64) -> Result<()> {
+    let config = ctx.config();
     use ndarray::Array2;
     use rand::{Rng, SeedableRng};
 
     use crate::nav::dqn::{TrainingInput, train};
     use crate::nav::{Episode, NavSettings, OBSERVATION, QFunction};
     let nominal = crate::app::ValueFunctions::load(config)?.nominal.value;
-    let splits = crate::app::load_splits(config)?;
+    let splits = ctx.splits()?;
     let nav = NavSettings::from_config(config);
     let train_set = crate::app::scenarios(&splits[0], &nav);
     let validation = crate::app::scenarios(&splits[1], &nav);

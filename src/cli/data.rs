@@ -49,31 +49,21 @@ pub enum DataCommand {
     Ensure,
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    Ok(tokio::runtime::Builder::new_current_thread().enable_all().build()?)
-}
-
 /// Runs `cyclesafe data ...`.
-pub fn run(config: &Config, cmd: &DataCommand) -> Result<()> {
+pub fn run(ctx: &crate::app::Context, cmd: &DataCommand) -> Result<()> {
+    let config = ctx.config();
     match cmd {
         DataCommand::Generate { events, seed, out } => {
             generate(out, events.unwrap_or(config.generator.events), seed.unwrap_or(config.generator.seed))
         }
-        DataCommand::ImportSpmd { dir } => runtime()?.block_on(async {
-            let store = Store::open(&config.store.url).await?;
-            import(config, &store, dir, "spmd", json!({})).await?;
-            store.close().await;
+        DataCommand::ImportSpmd { dir } => ctx.block_on(async {
+            import(config, ctx.store().await?, dir, "spmd", json!({})).await?;
             Ok(())
         }),
         DataCommand::Stats { json } => {
-            let s = runtime()?.block_on(async {
-                let store = Store::open(&config.store.url).await?;
-                let s = stats::stats(&store).await?;
-                store.close().await;
-                anyhow::Ok(s)
-            })?;
+            let s = ctx.block_on(async { anyhow::Ok(stats::stats(ctx.store().await?).await?) })?;
             let (nominal, how) = nominal_value(config)?;
-            let splits = crate::app::load_splits(config)?;
+            let splits = ctx.splits()?;
             let observed = danger_share(splits.iter().flatten().map(|e| &e.event), &nominal);
             if *json {
                 #[derive(serde::Serialize)]
@@ -94,9 +84,9 @@ pub fn run(config: &Config, cmd: &DataCommand) -> Result<()> {
             }
             Ok(())
         }
-        DataCommand::Ensure => runtime()?.block_on(async {
-            let store = Store::open(&config.store.url).await?;
-            let n = events::count(&store).await?;
+        DataCommand::Ensure => ctx.block_on(async {
+            let store = ctx.store().await?;
+            let n = events::count(store).await?;
             if n > 0 {
                 println!("store {}: {n} events, nothing to generate", config.store.url);
             } else {
@@ -110,9 +100,8 @@ pub fn run(config: &Config, cmd: &DataCommand) -> Result<()> {
                     .unwrap_or(Path::new("data"))
                     .join(format!("synthetic-{events}-seed{seed}"));
                 generate(&dir, events, seed)?;
-                import(config, &store, &dir, "synthetic", json!({ "events": events, "seed": seed })).await?;
+                import(config, store, &dir, "synthetic", json!({ "events": events, "seed": seed })).await?;
             }
-            store.close().await;
             Ok(())
         }),
     }

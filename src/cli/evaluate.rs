@@ -7,11 +7,9 @@ use anyhow::{Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::app::fingerprint;
 use crate::app::{Artifacts, evaluate_test_events};
-use crate::app::{fingerprint, load_splits};
-use crate::config::Config;
 use crate::nav::NavSettings;
-use crate::store::Store;
 use crate::store::evaluations;
 use crate::store::evaluations::RunOrigin;
 
@@ -29,19 +27,15 @@ pub struct EvaluateArgs {
     pub no_store: bool,
 }
 
-fn block_on<T>(f: impl std::future::Future<Output = Result<T>>) -> Result<T> {
-    tokio::runtime::Builder::new_current_thread().enable_all().build()?.block_on(f)
-}
-
 /// Runs `cyclesafe evaluate`.
-pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
+pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
+    let config = ctx.config();
     let store_url = &config.store.url;
     if let Some(run_id) = args.export {
-        let rows = block_on(async {
-            let store = Store::open(store_url).await?;
-            let run = evaluations::get_run(&store, run_id).await?;
-            let rows = crate::app::run_rows(&store, run_id, None, false).await?;
-            store.close().await;
+        let rows = ctx.block_on(async {
+            let store = ctx.store().await?;
+            let run = evaluations::get_run(store, run_id).await?;
+            let rows = crate::app::run_rows(store, run_id, None, false).await?;
             if run.is_none() {
                 bail!("no evaluation run {run_id} in {}", store_url);
             }
@@ -59,7 +53,7 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
     }
     let started = Instant::now();
 
-    let splits = load_splits(config)?;
+    let splits = ctx.splits()?;
     let artifacts = Artifacts::load(config, Some(&fingerprint(&splits)))?;
     let artifact_set = artifacts.set();
     let Artifacts { values, policies, .. } = artifacts;
@@ -90,11 +84,9 @@ pub fn run(config: &Config, args: &EvaluateArgs) -> Result<()> {
     } else {
         let config_json = serde_json::to_value(config)?;
         let origin = RunOrigin { artifact_set: Some(&artifact_set.id), job: None };
-        Some(block_on(async {
-            let store = Store::open(store_url).await?;
-            let id = crate::app::save_run(&store, &config_json, scored_by, &summary, &evaluation.rows, origin).await?;
-            store.close().await;
-            Ok(id)
+        Some(ctx.block_on(async {
+            let store = ctx.store().await?;
+            anyhow::Ok(crate::app::save_run(store, &config_json, scored_by, &summary, &evaluation.rows, origin).await?)
         })?)
     };
     if let Some(path) = &args.csv {

@@ -128,43 +128,49 @@ pub enum ConfigCommand {
     Check,
 }
 
-/// Runs a parsed command line.
+/// Runs a parsed command line, with one context (configuration, runtime, store) for the
+/// whole process.
 pub fn run(cli: Cli) -> Result<()> {
     let config = cli.global.load_config()?;
-    match cli.command {
-        Command::Config(ConfigCommand::Show) => {
-            print!("{}", config.to_toml());
-            Ok(())
+    if let Command::Config(c) = &cli.command {
+        match c {
+            ConfigCommand::Show => print!("{}", config.to_toml()),
+            ConfigCommand::Check => println!("configuration is valid"),
         }
-        Command::Config(ConfigCommand::Check) => {
-            println!("configuration is valid");
-            Ok(())
-        }
-        Command::Precompute(args) => precompute::run(&config, &args),
-        Command::Data(cmd) => data::run(&config, &cmd),
-        Command::Evaluate(args) => evaluate::run(&config, &args),
-        Command::Value(args) => query::run(&config, &args),
-        Command::Export(cmd) => export::run(&config, &cmd),
-        Command::Classify(args) => batch::classify(&config, &args),
-        Command::Recommend(args) => batch::recommend(&config, &args),
+        return Ok(());
+    }
+    if let Command::Openapi = &cli.command {
+        println!("{}", crate::service::openapi_json());
+        return Ok(());
+    }
+    let ctx = crate::app::Context::new(config)?;
+    let ran = run_in(&ctx, cli.command);
+    // A job still running on the blocking pool is not waited for: it left its job
+    // `processing`, to be queued again (SQLite) or taken over once its lease expires.
+    ctx.close(std::time::Duration::from_secs(1));
+    ran
+}
+
+fn run_in(ctx: &crate::app::Context, command: Command) -> Result<()> {
+    let config = ctx.config();
+    match command {
+        Command::Config(_) | Command::Openapi => unreachable!("answered without a context"),
+        Command::Precompute(args) => precompute::run(ctx, &args),
+        Command::Data(cmd) => data::run(ctx, &cmd),
+        Command::Evaluate(args) => evaluate::run(ctx, &args),
+        Command::Value(args) => query::run(config, &args),
+        Command::Export(cmd) => export::run(config, &cmd),
+        Command::Classify(args) => batch::classify(config, &args),
+        Command::Recommend(args) => batch::recommend(config, &args),
         Command::Serve { bind, allow_unauthenticated } => {
             let bind = bind.unwrap_or_else(|| config.service.bind.clone());
             let token = crate::service::auth::token_from_env()?;
             crate::service::check_exposure(&bind, token.is_some(), allow_unauthenticated)?;
-            let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-            let served = runtime.block_on(crate::service::serve(config, &bind));
-            // A job still running on the blocking pool is not waited for: it left its job
-            // `processing`, to be queued again (SQLite) or taken over once its lease expires.
-            runtime.shutdown_timeout(std::time::Duration::from_secs(1));
-            served
+            ctx.block_on(crate::service::serve(config.clone(), &bind))
         }
-        Command::Openapi => {
-            println!("{}", crate::service::openapi_json());
-            Ok(())
-        }
-        Command::Plot(cmd) => plot::run(&config, &cmd),
-        Command::Bench(cmd) => bench::run(&config, &cmd),
-        Command::Study(cmd) => study::run(&config, &cmd),
+        Command::Plot(cmd) => plot::run(ctx, &cmd),
+        Command::Bench(cmd) => bench::run(ctx, &cmd),
+        Command::Study(cmd) => study::run(ctx, &cmd),
     }
 }
 

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Subcommand;
 
-use crate::config::{ComfortMapSource, Config};
+use crate::comfort::ComfortMapSource;
 use crate::plot::value_slice::{SlicePanel, render_value_slice};
 
 /// Plots.
@@ -74,7 +74,8 @@ fn draw_to(
 }
 
 /// Runs `cyclesafe plot ...`.
-pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
+pub fn run(ctx: &crate::app::Context, cmd: &PlotCommand) -> Result<()> {
+    let config = ctx.config();
     match cmd {
         PlotCommand::ValueSlice { dy, out } => {
             let dir = config.artifacts_dir();
@@ -93,12 +94,12 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
         PlotCommand::Event { id, run, out } => {
             let (id, run) = match id {
                 Some(id) => (*id, *run),
-                None => most_unsafe_human_event(config, *run)?,
+                None => most_unsafe_human_event(ctx, *run)?,
             };
             let default = config.artifacts_dir().join("plots").join(format!("event_{id}.png"));
             let mut run_id = 0;
             let written = draw_to(out.as_deref(), default, |p| {
-                run_id = plot_event(config, id, run, p)?;
+                run_id = plot_event(ctx, id, run, p)?;
                 Ok(())
             })?;
             println!("wrote {written} (event {id} of evaluation run {run_id})");
@@ -123,21 +124,20 @@ pub fn run(config: &Config, cmd: &PlotCommand) -> Result<()> {
 
 /// The event of run `run` (default: the newest) where the human driver spent the most states
 /// in the unsafe set, and the run.
-fn most_unsafe_human_event(config: &Config, run: Option<i64>) -> Result<(i64, Option<i64>)> {
-    use crate::store::{Store, evaluations};
+fn most_unsafe_human_event(ctx: &crate::app::Context, run: Option<i64>) -> Result<(i64, Option<i64>)> {
+    let config = ctx.config();
+    use crate::store::evaluations;
     let store_url = &config.store.url;
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    runtime.block_on(async {
-        let store = Store::open(store_url).await?;
+    ctx.block_on(async {
+        let store = ctx.store().await?;
         let run = match run {
             Some(r) => Some(r),
-            None => evaluations::list_runs(&store, 1, 0).await?.1.first().map(|r| r.id),
+            None => evaluations::list_runs(store, 1, 0).await?.1.first().map(|r| r.id),
         };
         let rows = match run {
-            Some(r) => crate::app::run_rows(&store, r, None, false).await?,
+            Some(r) => crate::app::run_rows(store, r, None, false).await?,
             None => Vec::new(),
         };
-        store.close().await;
         let human = rows.iter().filter(|r| r.policy == crate::eval::EvalPolicy::Human);
         let best = human.max_by_key(|r| (r.scores.first().map_or(0, |s| s.unsafe_steps), -r.event_id));
         let best =
@@ -147,22 +147,21 @@ fn most_unsafe_human_event(config: &Config, run: Option<i64>) -> Result<(i64, Op
 }
 
 /// Draws event `id` of run `run` (default: the newest holding it) to `path`; returns the run.
-fn plot_event(config: &Config, id: i64, run: Option<i64>, path: &std::path::Path) -> Result<i64> {
-    use crate::store::{Store, evaluations, events};
+fn plot_event(ctx: &crate::app::Context, id: i64, run: Option<i64>, path: &std::path::Path) -> Result<i64> {
+    let config = ctx.config();
+    use crate::store::{evaluations, events};
     let store_url = &config.store.url;
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let (run_id, rows, event) = runtime.block_on(async {
-        let store = Store::open(store_url).await?;
-        let event = events::get(&store, id).await?;
+    let (run_id, rows, event) = ctx.block_on(async {
+        let store = ctx.store().await?;
+        let event = events::get(store, id).await?;
         let run_id = match run {
             Some(r) => Some(r),
-            None => evaluations::latest_run_with_event(&store, id).await?,
+            None => evaluations::latest_run_with_event(store, id).await?,
         };
         let rows = match run_id {
-            Some(r) => crate::app::run_rows(&store, r, Some(id), true).await?,
+            Some(r) => crate::app::run_rows(store, r, Some(id), true).await?,
             None => Vec::new(),
         };
-        store.close().await;
         anyhow::Ok((run_id, rows, event))
     })?;
     let event = event.with_context(|| format!("no event {id} in {}", store_url))?;

@@ -8,7 +8,6 @@ use clap::Args;
 
 use super::progress::Terminal;
 use crate::app::{PrecomputeOptions, precompute};
-use crate::config::Config;
 
 /// Options of `cyclesafe precompute`.
 #[derive(Debug, Args)]
@@ -22,11 +21,12 @@ pub struct PrecomputeArgs {
 }
 
 /// Runs `cyclesafe precompute`.
-pub fn run(config: &Config, args: &PrecomputeArgs) -> Result<()> {
+pub fn run(ctx: &crate::app::Context, args: &PrecomputeArgs) -> Result<()> {
+    let config = ctx.config();
     let started = Instant::now();
     let terminal = Terminal::new(config);
     let options = PrecomputeOptions { force: args.force, values_only: args.values_only };
-    precompute(config, options, &|p| terminal.show(p))?;
+    precompute(ctx, options, &|p| terminal.show(p))?;
     let what = if args.values_only { " (value functions only)" } else { "" };
     println!("precompute{what} finished in {:.1} s", started.elapsed().as_secs_f64());
     Ok(())

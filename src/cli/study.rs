@@ -4,9 +4,7 @@
 use anyhow::{Context, Result};
 use clap::Subcommand;
 
-use crate::app::load_splits;
 use crate::comfort::train_comfort;
-use crate::config::Config;
 use crate::data::event::CyclistEvent;
 use crate::reach::ValueFunctionName;
 
@@ -120,19 +118,20 @@ const COMFORT_VARIANTS: &[Variant] = &[
 ];
 
 /// Runs `cyclesafe study ...`.
-pub fn run(config: &Config, cmd: &StudyCommand) -> Result<()> {
+pub fn run(ctx: &crate::app::Context, cmd: &StudyCommand) -> Result<()> {
     match cmd {
-        StudyCommand::Comfort { only, seeds } => study_comfort(config, only, *seeds),
-        StudyCommand::Learners { only } => study_learners(config, only),
-        StudyCommand::Filter { runs, seed } => study_filter(config, *runs, *seed),
+        StudyCommand::Comfort { only, seeds } => study_comfort(ctx, only, *seeds),
+        StudyCommand::Learners { only } => study_learners(ctx, only),
+        StudyCommand::Filter { runs, seed } => study_filter(ctx, *runs, *seed),
     }
 }
 
-fn study_filter(config: &Config, runs: usize, seed: u64) -> Result<()> {
+fn study_filter(ctx: &crate::app::Context, runs: usize, seed: u64) -> Result<()> {
+    let config = ctx.config();
     use crate::app::filter_check::{FilterCheck, check_filter};
     use crate::nav::invariance::Cause;
     let artifacts = crate::app::Artifacts::load(config, None)?;
-    let splits = load_splits(config)?;
+    let splits = ctx.splits()?;
     let nav = crate::nav::NavSettings::from_config(config);
     let test = crate::app::scenarios(&splits[2], &nav);
     let check = FilterCheck { runs, seed, ..FilterCheck::default() };
@@ -218,11 +217,12 @@ fn study_filter(config: &Config, runs: usize, seed: u64) -> Result<()> {
     Ok(())
 }
 
-fn study_comfort(config: &Config, only: &[String], seeds: u64) -> Result<()> {
+fn study_comfort(ctx: &crate::app::Context, only: &[String], seeds: u64) -> Result<()> {
+    let config = ctx.config();
     let nominal = crate::app::LoadedValue::load(config, ValueFunctionName::Nominal)
         .map(|v| v.value)
         .context("the study needs the nominal value function; run `cyclesafe precompute` first")?;
-    let splits = load_splits(config)?;
+    let splits = ctx.splits()?;
     let refs = |i: usize| -> Vec<&CyclistEvent> { splits[i].iter().map(|e| &e.event).collect() };
     let (train, validation, test) = (refs(0), refs(1), refs(2));
     let seed0 = config.comfort.autoencoder.seed;
@@ -245,7 +245,7 @@ fn study_comfort(config: &Config, only: &[String], seeds: u64) -> Result<()> {
         for k in 0..seeds.max(1) {
             let seed = format!("comfort.autoencoder.seed={}", seed0 + k * stride);
             let c = base.with_overrides(&[&seed])?;
-            let trained = train_comfort(&c, &nominal, &train, &validation, &test, |_, _, _| {})?;
+            let trained = train_comfort(&c.comfort, &nominal, &train, &validation, &test, |_, _, _| {})?;
             let r = &trained.report;
             ae.push(r.detectors[0].test_observed);
             if k == 0 {
@@ -286,12 +286,13 @@ fn mean_sd(x: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
-fn study_learners(config: &Config, only: &[String]) -> Result<()> {
+fn study_learners(ctx: &crate::app::Context, only: &[String]) -> Result<()> {
+    let config = ctx.config();
     use crate::eval::{EvalInputs, EvalPolicy, PassSettings, evaluate};
     use crate::nav::{NavSettings, PolicyId, PolicyName, QFunction, training_seeds};
     let values = crate::app::ValueFunctions::load(config)
         .context("the study needs the value functions; run `cyclesafe precompute --values-only` first")?;
-    let splits = load_splits(config)?;
+    let splits = ctx.splits()?;
     let nav = NavSettings::from_config(config);
     let [train, validation, test] = [0, 1, 2].map(|i| crate::app::scenarios(&splits[i], &nav));
     println!(

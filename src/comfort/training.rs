@@ -12,7 +12,7 @@ use super::dataset::{Augmentation, ClassBalance, LabelledState, augment, observe
 use super::features::{InputMap, Normalisation, Sample, feature_rows};
 use super::metrics::{ClassifierMetrics, best_f1_threshold, evaluate, false_positive_rate_threshold};
 use super::reference::{IsolationForest, knn_distance};
-use crate::config::Config;
+use super::settings::{ComfortConfig, ThresholdConfig};
 use crate::data::event::CyclistEvent;
 use crate::onnx::export_mlp;
 use crate::reach::ValueFunction;
@@ -132,8 +132,7 @@ fn labels(states: &[LabelledState]) -> Vec<bool> {
 }
 
 /// The threshold chosen by `rule` on validation `scores`.
-fn choose_threshold(config: &Config, scores: &[f64], actual: &[bool]) -> f64 {
-    let t = &config.comfort.threshold;
+fn choose_threshold(t: &ThresholdConfig, scores: &[f64], actual: &[bool]) -> f64 {
     match t.rule {
         ThresholdRule::BestF1 => best_f1_threshold(scores, actual),
         ThresholdRule::FalsePositiveRate => false_positive_rate_threshold(scores, actual, t.false_positive_rate),
@@ -143,10 +142,49 @@ fn choose_threshold(config: &Config, scores: &[f64], actual: &[bool]) -> f64 {
 /// A score over samples (larger: more anomalous).
 type Scorer<'a> = Box<dyn Fn(&[Sample]) -> Vec<f64> + 'a>;
 
+/// Trains `restarts` autoencoders from consecutive seeds on `train_rows` and keeps the one
+/// whose threshold does best (F1) on the validation states `val`; returns its seed, the
+/// network and its loss curve.
+fn best_of_restarts(
+    c: &ComfortConfig,
+    inputs: &InputMap,
+    train_rows: &ndarray::Array2<f32>,
+    val_safe_rows: &ndarray::Array2<f32>,
+    val: &[LabelledState],
+    val_actual: &[bool],
+    progress: &mut impl FnMut(usize, usize, f64),
+) -> (u64, Autoencoder, LossCurve) {
+    let seed = c.autoencoder.seed;
+    let mut best: Option<(f64, u64, Autoencoder, LossCurve)> = None;
+    let restarts = c.autoencoder.restarts.max(1);
+    for r in 0..restarts {
+        let seed = seed + r as u64;
+        let settings = TrainSettings {
+            encoder: c.autoencoder.encoder.clone(),
+            epochs: c.autoencoder.epochs,
+            batch_size: c.autoencoder.batch_size,
+            learning_rate: c.autoencoder.learning_rate,
+            seed,
+        };
+        let mut ae = Autoencoder::new(c.features.len(), &settings.encoder, seed);
+        let epochs = settings.epochs;
+        let loss = ae.train(train_rows.view(), val_safe_rows.view(), &settings, |e, l| {
+            progress(r * epochs + e, restarts * epochs, l)
+        });
+        let scores = inputs.score(&samples(val), |rows| ae.errors(rows));
+        let f1 = evaluate(&scores, val_actual, choose_threshold(&c.threshold, &scores, val_actual)).f1;
+        if best.as_ref().is_none_or(|b| f1 > b.0) {
+            best = Some((f1, seed, ae, loss));
+        }
+    }
+    let (_, chosen_seed, ae, loss) = best.expect("at least one restart");
+    (chosen_seed, ae, loss)
+}
+
 /// Trains, thresholds, evaluates and exports. `progress` sees (epoch, epochs, loss), the
 /// epochs of every restart counted together.
 pub fn train_comfort(
-    config: &Config,
+    config: &ComfortConfig,
     nominal: &ValueFunction,
     train: &[&CyclistEvent],
     validation: &[&CyclistEvent],
@@ -154,13 +192,12 @@ pub fn train_comfort(
     mut progress: impl FnMut(usize, usize, f64),
 ) -> anyhow::Result<TrainedComfort> {
     let started = Instant::now();
-    let c = &config.comfort;
+    let c = config;
     let aug = Augmentation {
         copies: c.augmentation.copies,
         ttc_scale: (c.augmentation.ttc_scale.lo, c.augmentation.ttc_scale.hi),
         accel: (c.augmentation.accel.lo, c.augmentation.accel.hi),
     };
-    let seed = c.autoencoder.seed;
     let data_seed = c.augmentation.seed;
     let train_split = Split::of(train, nominal, &aug, data_seed);
     anyhow::ensure!(!train_split.observed.is_empty(), "no observed training states");
@@ -188,29 +225,8 @@ pub fn train_comfort(
     // initial weights, and the validation split is there to choose).
     let val_actual = labels(&val);
     let val_safe_rows = inputs.rows(&val_safe);
-    let mut best: Option<(f64, u64, Autoencoder, LossCurve)> = None;
-    let restarts = c.autoencoder.restarts.max(1);
-    for r in 0..restarts {
-        let seed = seed + r as u64;
-        let settings = TrainSettings {
-            encoder: c.autoencoder.encoder.clone(),
-            epochs: c.autoencoder.epochs,
-            batch_size: c.autoencoder.batch_size,
-            learning_rate: c.autoencoder.learning_rate,
-            seed,
-        };
-        let mut ae = Autoencoder::new(c.features.len(), &settings.encoder, seed);
-        let epochs = settings.epochs;
-        let loss = ae.train(train_rows.view(), val_safe_rows.view(), &settings, |e, l| {
-            progress(r * epochs + e, restarts * epochs, l)
-        });
-        let scores = inputs.score(&samples(&val), |rows| ae.errors(rows));
-        let f1 = evaluate(&scores, &val_actual, choose_threshold(config, &scores, &val_actual)).f1;
-        if best.as_ref().is_none_or(|b| f1 > b.0) {
-            best = Some((f1, seed, ae, loss));
-        }
-    }
-    let (_, chosen_seed, ae, loss) = best.expect("at least one restart");
+    let (chosen_seed, ae, loss) =
+        best_of_restarts(c, &inputs, &train_rows, &val_safe_rows, &val, &val_actual, &mut progress);
 
     let test_split = Split::of(test, nominal, &aug, data_seed + 2);
     anyhow::ensure!(!test_split.observed.is_empty(), "no observed test states");
@@ -227,7 +243,7 @@ pub fn train_comfort(
     for (name, scorer) in
         [("autoencoder", &ae_scorer), ("knn-distance (k = 5)", &knn_scorer), ("isolation-forest", &forest_scorer)]
     {
-        let threshold = choose_threshold(config, &scorer(&samples(&val)), &val_actual);
+        let threshold = choose_threshold(&c.threshold, &scorer(&samples(&val)), &val_actual);
         if name == "autoencoder" {
             ae_threshold = threshold;
         }

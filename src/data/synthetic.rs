@@ -108,127 +108,207 @@ fn quantise(x: f64, grid: f64) -> f64 {
     (x / grid).round() * grid
 }
 
+/// What a simulated encounter's drivers and cyclist will do, drawn before it starts.
+struct Plan {
+    scenario: EncounterKind,
+    lane_width: f64,
+    cyc_speed: f64,
+    cyc_y0: f64,
+    sway: (f64, f64, f64),
+    host_v0: f64,
+    dx0: f64,
+    clearance: f64,
+    follows: bool,
+    follow_gap: f64,
+    brake: f64,
+    follow_time: f64,
+    hold_time: f64,
+    track_life: f64,
+    pass_lateral_speed: f64,
+    pass_accel: f64,
+    pass_speed: f64,
+    start_shift_at: f64,
+    end_at_range: f64,
+    cyclist_brakes: bool,
+    cyclist_brake_at: f64,
+    short_len: f64,
+    far_len: f64,
+}
+
+impl Plan {
+    /// Draws the plan of an encounter of `scenario` (the draws' order is the dataset's: a
+    /// seed gives the same events).
+    fn draw(rng: &mut impl Rng, scenario: EncounterKind) -> Self {
+        let lane_width = rng.random_range(3.3..3.7);
+        // Cyclist cruise speed: median 16 km/h, 85th percentile 22 km/h.
+        let cyc_speed = LogNormal::new((16.0f64 / 3.6).ln(), 0.307).map_or(4.4, |d| d.sample(rng)).clamp(2.0, 9.0);
+        // Some cyclists keep right; most ride further into the lane (narrow roads, parked
+        // cars, debris at the edge), more in front of the car. The share (65 %) is calibrated
+        // so that 5-10 % of the observed states are dangerous, the figure the paper gives for
+        // SPMD.
+        let cyc_y0 = match scenario {
+            EncounterKind::BikePath => -lane_width / 2.0 - rng.random_range(0.9..2.5),
+            _ if rng.random_bool(0.65) => -lane_width / 2.0 + rng.random_range(1.1..2.0),
+            _ => -lane_width / 2.0 + rng.random_range(0.4..1.0),
+        };
+        let sway =
+            (rng.random_range(0.1..0.3), rng.random_range(0.3..0.7), rng.random_range(0.0..std::f64::consts::TAU));
+        // Host speed on an arterial, faster than the cyclist so that it closes in.
+        let host_v0 = match scenario {
+            // A far cyclist is seen briefly while the gap barely changes.
+            EncounterKind::Far => cyc_speed + rng.random_range(0.0..1.0),
+            _ => rng.random_range(8.0f64..20.0).max(cyc_speed + 2.0),
+        };
+        let dx0: f64 = match scenario {
+            EncounterKind::Far => rng.random_range(54.0..75.0),
+            _ => rng.random_range(12.0..35.0),
+        };
+        // Passing clearance, edge to edge: gamma with mean 1.5 m (18 % at or under 0.9 m), or
+        // mean 2.3 m on wider roads; centre to centre adds 1.2 m.
+        let clearance = if rng.random_bool(0.3) { Gamma::new(5.0, 0.46) } else { Gamma::new(5.0, 0.3) }
+            .map_or(1.5, |g| g.sample(rng));
+        let follows = scenario == EncounterKind::HoldBack || (scenario == EncounterKind::Pass && rng.random_bool(0.6));
+        let harsh = follows && rng.random_bool(0.1);
+        let follow_gap = rng.random_range(2.0..10.0);
+        // A follower brakes at least as hard as it must to reach the cyclist's speed at the gap.
+        let needed = (host_v0 - cyc_speed).powi(2) / (2.0 * (dx0 - follow_gap - 2.0).max(1.0));
+        let brake: f64 = if harsh { rng.random_range(3.0..4.0) } else { rng.random_range(0.3..2.0) };
+        Self {
+            scenario,
+            lane_width,
+            cyc_speed,
+            cyc_y0,
+            sway,
+            host_v0,
+            dx0,
+            clearance,
+            follows,
+            follow_gap,
+            // ... up to an emergency stop's 4.5 m/s^2 (the track ends if the gap closes anyway).
+            brake: brake.max(1.3 * needed).min(4.5),
+            follow_time: rng.random_range(0.5..4.0),
+            hold_time: rng.random_range(1.0..8.0),
+            // The camera keeps a track for a while only (occlusion, field of view): median 3 s,
+            // with a tail to 20 s.
+            track_life: LogNormal::new(3.0f64.ln(), 0.7).map_or(3.0, |d| d.sample(rng)).min(20.0),
+            pass_lateral_speed: rng.random_range(0.4..0.9),
+            pass_accel: rng.random_range(0.8..2.0),
+            pass_speed: cyc_speed + rng.random_range(2.0..6.0),
+            // A driver who does not slow down first moves over 8-25 m behind the cyclist,
+            // about 1-3 s ahead at the closing speeds here (part of the same calibration).
+            start_shift_at: rng.random_range(8.0..25.0),
+            end_at_range: rng.random_range(0.5..2.0),
+            cyclist_brakes: rng.random_bool(0.08),
+            cyclist_brake_at: rng.random_range(1.0..4.0),
+            short_len: rng.random_range(0.3..0.9),
+            far_len: rng.random_range(1.5..4.0),
+        }
+    }
+
+    /// The cyclist's planned lateral position at `t`.
+    fn cyclist_y(&self, t: f64) -> f64 {
+        cx_y(self.cyc_y0, self.sway.0, self.sway.1, self.sway.2, t)
+    }
+}
+
+/// The host driver's state as it plays its plan.
+#[derive(Default)]
+struct Driver {
+    following_since: Option<f64>,
+    braking: bool,
+    passing: bool,
+}
+
+impl Driver {
+    /// The host's acceleration and lateral speed at `t`, the host at `(hy, hv)`, the cyclist
+    /// `dx` ahead at speed `cv`.
+    fn control(
+        &mut self,
+        plan: &Plan,
+        rng: &mut impl Rng,
+        t: f64,
+        dx: f64,
+        (hy, hv): (f64, f64),
+        cv: f64,
+    ) -> (f64, f64) {
+        let p = plan;
+        match p.scenario {
+            EncounterKind::Pass | EncounterKind::HoldBack => {
+                let can_pass = p.scenario == EncounterKind::Pass
+                    && (self.passing
+                        || self.following_since.is_some_and(|s| t - s > p.follow_time)
+                        || (!p.follows && dx < p.start_shift_at));
+                if can_pass {
+                    self.passing = true;
+                    let target_y = p.cyclist_y(t) + p.clearance + 1.2;
+                    let hw = ((target_y - hy) * 1.5).clamp(-p.pass_lateral_speed, p.pass_lateral_speed);
+                    (if hv < p.pass_speed { p.pass_accel } else { 0.0 }, hw)
+                } else if p.follows {
+                    // Keep speed until braking at `brake` just reaches the cyclist's speed at
+                    // the following gap (drivers brake late), then follow.
+                    let closing = hv - cv;
+                    let braking_distance = closing.max(0.0).powi(2) / (2.0 * p.brake);
+                    if !self.braking && dx - p.follow_gap <= braking_distance + 0.5 {
+                        self.braking = true;
+                    }
+                    let ha = if self.braking && closing > 0.3 {
+                        -p.brake
+                    } else if self.braking {
+                        (0.8 * (cv - hv) + 0.25 * (dx - p.follow_gap)).clamp(-p.brake, 1.0)
+                    } else {
+                        0.0
+                    };
+                    if (hv - cv).abs() < 0.7 && dx < p.follow_gap + 4.0 && self.following_since.is_none() {
+                        self.following_since = Some(t);
+                    }
+                    (ha, 0.0)
+                } else {
+                    (0.0, 0.0)
+                }
+            }
+            EncounterKind::BikePath | EncounterKind::Far | EncounterKind::Short => (0.2 * gaussian(rng, 1.0), 0.0),
+        }
+    }
+
+    /// Whether the camera loses the cyclist at `t` (every track ends when the cyclist leaves
+    /// the front camera's view alongside the car).
+    fn track_ends(&self, plan: &Plan, t: f64, dx: f64) -> bool {
+        (match plan.scenario {
+            EncounterKind::Pass | EncounterKind::BikePath => false,
+            EncounterKind::HoldBack => self.following_since.is_some_and(|s| t - s > plan.hold_time),
+            EncounterKind::Far => t > plan.far_len,
+            EncounterKind::Short => t > plan.short_len,
+        }) || dx < plan.end_at_range
+            || (plan.scenario != EncounterKind::Short && t > plan.track_life.max(1.2))
+    }
+}
+
 /// Simulates one encounter at 10 Hz.
 fn simulate(rng: &mut impl Rng, scenario: EncounterKind) -> Encounter {
     let dt = 1.0 / HZ;
-    let lane_width = rng.random_range(3.3..3.7);
-    // Cyclist cruise speed: median 16 km/h, 85th percentile 22 km/h.
-    let cyc_speed = LogNormal::new((16.0f64 / 3.6).ln(), 0.307).map_or(4.4, |d| d.sample(rng)).clamp(2.0, 9.0);
-    // Some cyclists keep right; most ride further into the lane (narrow roads, parked cars,
-    // debris at the edge), more in front of the car. The share (65 %) is calibrated so that
-    // 5-10 % of the observed states are dangerous, the figure the paper gives for SPMD.
-    let cyc_y0 = match scenario {
-        EncounterKind::BikePath => -lane_width / 2.0 - rng.random_range(0.9..2.5),
-        _ if rng.random_bool(0.65) => -lane_width / 2.0 + rng.random_range(1.1..2.0),
-        _ => -lane_width / 2.0 + rng.random_range(0.4..1.0),
-    };
-    let sway_amp = rng.random_range(0.1..0.3);
-    let sway_freq = rng.random_range(0.3..0.7);
-    let sway_phase = rng.random_range(0.0..std::f64::consts::TAU);
-    // Host speed on an arterial, faster than the cyclist so that it closes in.
-    let host_v0 = match scenario {
-        // A far cyclist is seen briefly while the gap barely changes.
-        EncounterKind::Far => cyc_speed + rng.random_range(0.0..1.0),
-        _ => rng.random_range(8.0f64..20.0).max(cyc_speed + 2.0),
-    };
-    let dx0: f64 = match scenario {
-        EncounterKind::Far => rng.random_range(54.0..75.0),
-        _ => rng.random_range(12.0..35.0),
-    };
-    // Passing clearance, edge to edge: gamma with mean 1.5 m (18 % at or under 0.9 m), or
-    // mean 2.3 m on wider roads; centre to centre adds 1.2 m.
-    let clearance =
-        if rng.random_bool(0.3) { Gamma::new(5.0, 0.46) } else { Gamma::new(5.0, 0.3) }.map_or(1.5, |g| g.sample(rng));
-    let follows = scenario == EncounterKind::HoldBack || (scenario == EncounterKind::Pass && rng.random_bool(0.6));
-    let harsh = follows && rng.random_bool(0.1);
-    let follow_gap = rng.random_range(2.0..10.0);
-    // A follower brakes at least as hard as it must to reach the cyclist's speed at the gap.
-    let needed = (host_v0 - cyc_speed).powi(2) / (2.0 * (dx0 - follow_gap - 2.0).max(1.0));
-    let brake: f64 = if harsh { rng.random_range(3.0..4.0) } else { rng.random_range(0.3..2.0) };
-    // ... up to an emergency stop's 4.5 m/s^2 (the track ends if the gap closes anyway).
-    let brake = brake.max(1.3 * needed).min(4.5);
-    let follow_time = rng.random_range(0.5..4.0);
-    let hold_time = rng.random_range(1.0..8.0);
-    // The camera keeps a track for a while only (occlusion, field of view): median 3 s,
-    // with a tail to 20 s.
-    let track_life = LogNormal::new(3.0f64.ln(), 0.7).map_or(3.0, |d| d.sample(rng)).min(20.0);
-    let pass_lateral_speed = rng.random_range(0.4..0.9);
-    let pass_accel = rng.random_range(0.8..2.0);
-    let pass_speed = cyc_speed + rng.random_range(2.0..6.0);
-    // A driver who does not slow down first moves over 8-25 m behind the cyclist, about 1-3 s
-    // ahead at the closing speeds here (part of the same calibration).
-    let start_shift_at = rng.random_range(8.0..25.0);
-    let end_at_range = rng.random_range(0.5..2.0);
-    let cyclist_brakes = rng.random_bool(0.08);
-    let cyclist_brake_at = rng.random_range(1.0..4.0);
-    let short_len = rng.random_range(0.3..0.9);
-    let far_len = rng.random_range(1.5..4.0);
-
+    let plan = Plan::draw(rng, scenario);
     let margin = (HOST_MARGIN * HZ) as usize;
     let mut frames = Vec::new();
-    let (mut hx, mut hy, mut hv) = (0.0, rng.random_range(-0.2..0.2), host_v0);
-    let (mut cx, mut cv, mut ca) = (dx0, cyc_speed, 0.0f64);
-    let mut following_since: Option<f64> = None;
-    let mut braking = false;
-    let mut passing = false;
+    let (mut hx, mut hy, mut hv) = (0.0, rng.random_range(-0.2..0.2), plan.host_v0);
+    let (mut cx, mut cv, mut ca) = (plan.dx0, plan.cyc_speed, 0.0f64);
+    let mut driver = Driver::default();
     // Host frames before the track starts: cruising, rewound from the first detection.
-    hx -= host_v0 * HOST_MARGIN;
-    cx -= cyc_speed * HOST_MARGIN;
+    hx -= plan.host_v0 * HOST_MARGIN;
+    cx -= plan.cyc_speed * HOST_MARGIN;
     let mut t = -HOST_MARGIN;
     let mut track_started = false;
     let mut track_done_at: Option<usize> = None;
     for n in 0.. {
         let dx = cx - hx;
         let tracked_time = t >= -1e-9;
-        let mut ha = 0.0;
-        let mut hw = 0.0;
-        if tracked_time {
+        let (ha, hw) = if tracked_time {
             track_started = true;
-            match scenario {
-                EncounterKind::Pass | EncounterKind::HoldBack => {
-                    let can_pass = scenario == EncounterKind::Pass
-                        && (passing
-                            || following_since.is_some_and(|s| t - s > follow_time)
-                            || (!follows && dx < start_shift_at));
-                    if can_pass {
-                        passing = true;
-                        let target_y = cx_y(cyc_y0, sway_amp, sway_freq, sway_phase, t) + clearance + 1.2;
-                        hw = ((target_y - hy) * 1.5).clamp(-pass_lateral_speed, pass_lateral_speed);
-                        ha = if hv < pass_speed { pass_accel } else { 0.0 };
-                    } else if follows {
-                        // Keep speed until braking at `brake` just reaches the cyclist's speed
-                        // at the following gap (drivers brake late), then follow.
-                        let closing = hv - cv;
-                        let braking_distance = closing.max(0.0).powi(2) / (2.0 * brake);
-                        if !braking && dx - follow_gap <= braking_distance + 0.5 {
-                            braking = true;
-                        }
-                        ha = if braking && closing > 0.3 {
-                            -brake
-                        } else if braking {
-                            (0.8 * (cv - hv) + 0.25 * (dx - follow_gap)).clamp(-brake, 1.0)
-                        } else {
-                            0.0
-                        };
-                        if (hv - cv).abs() < 0.7 && dx < follow_gap + 4.0 && following_since.is_none() {
-                            following_since = Some(t);
-                        }
-                    }
-                }
-                EncounterKind::BikePath | EncounterKind::Far | EncounterKind::Short => {
-                    ha = 0.2 * gaussian(rng, 1.0);
-                }
-            }
-        }
-        let cyc_y = cx_y(cyc_y0, sway_amp, sway_freq, sway_phase, t) + gaussian(rng, 0.02);
-        // Every track ends when the cyclist leaves the front camera's view alongside the car.
-        let ends = match scenario {
-            EncounterKind::Pass | EncounterKind::BikePath => false,
-            EncounterKind::HoldBack => following_since.is_some_and(|s| t - s > hold_time),
-            EncounterKind::Far => t > far_len,
-            EncounterKind::Short => t > short_len,
-        } || dx < end_at_range
-            || (scenario != EncounterKind::Short && t > track_life.max(1.2));
+            driver.control(&plan, rng, t, dx, (hy, hv), cv)
+        } else {
+            (0.0, 0.0)
+        };
+        let cyc_y = plan.cyclist_y(t) + gaussian(rng, 0.02);
+        let ends = driver.track_ends(&plan, t, dx);
         let tracked = tracked_time && track_done_at.is_none() && !ends;
         if track_started && !tracked && track_done_at.is_none() {
             track_done_at = Some(n);
@@ -250,7 +330,7 @@ fn simulate(rng: &mut impl Rng, scenario: EncounterKind) -> Encounter {
         // Cyclist: slowly varying acceleration (about 0.25 m/s^2), sometimes a 2.5 m/s^2 stop.
         ca += -ca * dt / 2.0 + gaussian(rng, 0.25 * (dt / 1.0f64).sqrt());
         let mut a_c = ca;
-        if cyclist_brakes && t > cyclist_brake_at && t < cyclist_brake_at + 1.2 {
+        if plan.cyclist_brakes && t > plan.cyclist_brake_at && t < plan.cyclist_brake_at + 1.2 {
             a_c = -2.5;
         }
         cv = (cv + a_c * dt).max(1.0);
@@ -260,7 +340,7 @@ fn simulate(rng: &mut impl Rng, scenario: EncounterKind) -> Encounter {
         hy += hw * dt;
         t += dt;
     }
-    Encounter { lane_width, frames }
+    Encounter { lane_width: plan.lane_width, frames }
 }
 
 /// The cyclist's lateral position with its sway.
@@ -550,24 +630,7 @@ fn write_encounter(
         let [device, trip, time] = id(n);
         // Mobileye targets: the cyclist while tracked, and the other targets.
         if fr.tracked {
-            let dx = fr.cyc_x - fr.host_x;
-            let range = quantise(dx + gaussian(rng, 0.08 + 0.004 * dx.abs()), MOBILEYE_GRID);
-            let rate = quantise(fr.cyc_v - fr.host_v + gaussian(rng, 0.12), MOBILEYE_GRID);
-            // Transversal in Mobileye's right-positive frame, centre to centre.
-            let transversal = quantise(-(fr.cyc_y - fr.host_y) + gaussian(rng, 0.04), MOBILEYE_GRID);
-            front.row(&[
-                device.clone(),
-                trip.clone(),
-                time.clone(),
-                "1".into(),
-                ids.obstacle.to_string(),
-                f(range),
-                f(rate),
-                f(transversal),
-                "4".into(),
-                "3".into(),
-                "0".into(),
-            ])?;
+            front.row(&cyclist_row(rng, fr, ids.obstacle, [&device, &trip, &time]))?;
         }
         if fr.tracked || n % 3 == 0 {
             for (k, &(oid, kind, r0, y, dv)) in others.iter().enumerate() {
@@ -589,36 +652,8 @@ fn write_encounter(
         let step = fr.host_v / HZ;
         lat += step * ids.heading.to_radians().cos() / 111_320.0;
         lon += step * ids.heading.to_radians().sin() / (111_320.0 * lat.to_radians().cos());
-        let speed_kmh = (fr.host_v * 3.6 + gaussian(rng, 0.1)).max(0.0);
-        wsu.row(&[
-            device.clone(),
-            trip.clone(),
-            time.clone(),
-            "1".into(),
-            (ids.gps_epoch_ms + 100 * n as i64).to_string(),
-            format!("{lat:.6}"),
-            format!("{lon:.6}"),
-            "183.78".into(),
-            f(ids.heading),
-            f(fr.host_v + gaussian(rng, 0.05)),
-            "1.0".into(),
-            "1.7".into(),
-            "1".into(),
-            "0".into(),
-            "1".into(),
-            f(held_yaw),
-            f(speed_kmh),
-            "0.0".into(),
-            "0.0".into(),
-            "0".into(),
-            f(held_ax),
-            "5".into(),
-            "0".into(),
-            "0".into(),
-            "0".into(),
-            f((fr.host_a.max(0.0) * 12.0).min(60.0)),
-            f(fr.host_w * 20.0),
-        ])?;
+        let gps = HostGps { epoch_ms: ids.gps_epoch_ms + 100 * n as i64, lat, lon, heading: ids.heading };
+        wsu.row(&host_row(rng, fr, gps, (held_ax, held_yaw), [&device, &trip, &time]))?;
         // Lane model: distances from the host's centre line, left negative, right positive.
         let left = quantise(fr.host_y - enc.lane_width / 2.0 + gaussian(rng, 0.02), LANE_GRID);
         let right = quantise(fr.host_y + enc.lane_width / 2.0 + gaussian(rng, 0.02), LANE_GRID);
@@ -634,6 +669,80 @@ fn write_encounter(
         ])?;
     }
     Ok(())
+}
+
+/// The cyclist's `DataFrontTargets` row in frame `fr` (range, range rate and transversal
+/// with the camera's noise and quantisation).
+fn cyclist_row(rng: &mut impl Rng, fr: &Frame, obstacle: i64, [device, trip, time]: [&String; 3]) -> [String; 11] {
+    let f = java_float;
+    let dx = fr.cyc_x - fr.host_x;
+    let range = quantise(dx + gaussian(rng, 0.08 + 0.004 * dx.abs()), MOBILEYE_GRID);
+    let rate = quantise(fr.cyc_v - fr.host_v + gaussian(rng, 0.12), MOBILEYE_GRID);
+    // Transversal in Mobileye's right-positive frame, centre to centre.
+    let transversal = quantise(-(fr.cyc_y - fr.host_y) + gaussian(rng, 0.04), MOBILEYE_GRID);
+    [
+        device.clone(),
+        trip.clone(),
+        time.clone(),
+        "1".into(),
+        obstacle.to_string(),
+        f(range),
+        f(rate),
+        f(transversal),
+        "4".into(),
+        "3".into(),
+        "0".into(),
+    ]
+}
+
+/// Where the host is by GPS.
+#[derive(Clone, Copy)]
+struct HostGps {
+    epoch_ms: i64,
+    lat: f64,
+    lon: f64,
+    heading: f64,
+}
+
+/// The host's `DataWsu` row in frame `fr`, with the 5 Hz acceleration and yaw rate `held`.
+fn host_row(
+    rng: &mut impl Rng,
+    fr: &Frame,
+    gps: HostGps,
+    (held_ax, held_yaw): (f64, f64),
+    [device, trip, time]: [&String; 3],
+) -> Vec<String> {
+    let f = java_float;
+    let speed_kmh = (fr.host_v * 3.6 + gaussian(rng, 0.1)).max(0.0);
+    vec![
+        device.clone(),
+        trip.clone(),
+        time.clone(),
+        "1".into(),
+        gps.epoch_ms.to_string(),
+        format!("{:.6}", gps.lat),
+        format!("{:.6}", gps.lon),
+        "183.78".into(),
+        f(gps.heading),
+        f(fr.host_v + gaussian(rng, 0.05)),
+        "1.0".into(),
+        "1.7".into(),
+        "1".into(),
+        "0".into(),
+        "1".into(),
+        f(held_yaw),
+        f(speed_kmh),
+        "0.0".into(),
+        "0.0".into(),
+        "0".into(),
+        f(held_ax),
+        "5".into(),
+        "0".into(),
+        "0".into(),
+        "0".into(),
+        f((fr.host_a.max(0.0) * 12.0).min(60.0)),
+        f(fr.host_w * 20.0),
+    ]
 }
 
 #[cfg(test)]

@@ -16,6 +16,7 @@
 //! - collisions: states within the collision disc; a policy's episode ends at its first,
 //!   the logged human trajectory goes on (so a human event may count several).
 
+pub mod settings;
 pub mod table;
 
 use std::ops::ControlFlow;
@@ -26,6 +27,7 @@ use crate::nav::rollout::{EpisodeResult, run_greedy};
 use crate::nav::{Ending, FilterSettings, NavSettings, PolicyId, PolicyName, QFunction, SafetyFilter, Scenario};
 use crate::reach::ValueFunction;
 use crate::reach::ValueFunctionName;
+pub use settings::EvaluationConfig;
 pub use table::{Difference, Estimate, TableRow, TableSettings, Tables, bootstrap_table, markdown_table};
 
 /// The rows of Table I.
@@ -189,14 +191,14 @@ pub struct PassSettings {
 
 impl PassSettings {
     /// From the configuration.
-    pub fn from_config(e: &crate::config::EvaluationConfig) -> Self {
+    pub fn from_config(e: &settings::EvaluationConfig) -> Self {
         Self { alongside: (e.alongside.lo, e.alongside.hi), width_offset: e.width_offset }
     }
 }
 
 impl TableSettings {
     /// From the configuration.
-    pub fn from_config(e: &crate::config::EvaluationConfig) -> Self {
+    pub fn from_config(e: &settings::EvaluationConfig) -> Self {
         Self {
             resamples: e.bootstrap,
             seed: e.seed,

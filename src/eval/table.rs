@@ -239,11 +239,14 @@ fn interval(estimate: f64, samples: impl Iterator<Item = f64>) -> Estimate {
     Estimate { estimate, lo: percentile(&s, 0.025), hi: percentile(&s, 0.975) }
 }
 
-/// Table I of `rows` scored by `scored_by`, with bootstrap intervals over events and seeds.
-pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings: &TableSettings) -> Tables {
-    let mut events: Vec<i64> = rows.iter().map(|r| r.event_id).collect();
-    events.sort_unstable();
-    events.dedup();
+/// Each policy's rows of the table scored by `scored_by`: its runs (seeds) and, per run, the
+/// row of each of `events` (sorted ids) with its sums.
+fn policy_rows(
+    rows: &[EventRow],
+    events: &[i64],
+    scored_by: ValueFunctionName,
+    settings: &TableSettings,
+) -> Vec<PolicyRows> {
     // A filtered row of this table: filtered by its yardstick (runs stored before the filter
     // had a yardstick of its own have none, and belong to every table).
     let belongs = |r: &EventRow, policy: EvalPolicy| r.policy == policy && r.filtered_by.is_none_or(|f| f == scored_by);
@@ -268,16 +271,22 @@ pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings
             .collect();
         per_policy.push(PolicyRows { policy, seeds, sums, rows: idx });
     }
-    let all_events: Vec<usize> = (0..events.len()).collect();
+    per_policy
+}
+
+/// One bootstrap resample: the events, and each policy's runs.
+struct Draw {
+    events: Vec<usize>,
+    runs: Vec<Vec<usize>>,
+}
+
+/// `settings.resamples` draws of `n_events` events and of each policy's runs, from
+/// `settings.seed`; a filtered row shares its policy's draw.
+fn resample(per_policy: &[PolicyRows], n_events: usize, settings: &TableSettings) -> Vec<Draw> {
     let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
-    // Per resample: the events, and each policy's runs (a filtered row shares its policy's draw).
-    struct Draw {
-        events: Vec<usize>,
-        runs: Vec<Vec<usize>>,
-    }
-    let draws: Vec<Draw> = (0..settings.resamples)
+    (0..settings.resamples)
         .map(|_| {
-            let events = (0..events.len()).map(|_| rng.random_range(0..events.len())).collect();
+            let events = (0..n_events).map(|_| rng.random_range(0..n_events)).collect();
             let mut runs: Vec<Vec<usize>> = Vec::new();
             for (k, p) in per_policy.iter().enumerate() {
                 let shared = p
@@ -294,7 +303,17 @@ pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings
             }
             Draw { events, runs }
         })
-        .collect();
+        .collect()
+}
+
+/// Table I of `rows` scored by `scored_by`, with bootstrap intervals over events and seeds.
+pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings: &TableSettings) -> Tables {
+    let mut events: Vec<i64> = rows.iter().map(|r| r.event_id).collect();
+    events.sort_unstable();
+    events.dedup();
+    let per_policy = policy_rows(rows, &events, scored_by, settings);
+    let all_events: Vec<usize> = (0..events.len()).collect();
+    let draws = resample(&per_policy, events.len(), settings);
     let samples: Vec<Vec<[f64; STATS]>> = per_policy
         .iter()
         .enumerate()

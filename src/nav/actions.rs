@@ -3,7 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::Config;
+use super::settings::NavigationConfig;
+use crate::reach::sets::Interval;
 
 /// One discrete action.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -34,10 +35,9 @@ fn levels(lo: f64, hi: f64, n: usize) -> Vec<f64> {
 }
 
 impl ActionSet {
-    /// The set of the configuration.
-    pub fn from_config(config: &Config) -> Self {
-        let n = &config.navigation;
-        let a = config.dynamics.vehicle.accel;
+    /// The set of `navigation`'s levels over the vehicle's accelerations `accel`.
+    pub fn new(navigation: &NavigationConfig, accel: Interval) -> Self {
+        let (n, a) = (navigation, accel);
         Self { accels: levels(a.lo, a.hi, n.accel_levels), yaws: levels(-n.max_yaw, n.max_yaw, n.yaw_levels) }
     }
 
@@ -77,6 +77,7 @@ impl ActionSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Config;
 
     #[test]
     fn default_set_is_the_grid_of_levels() {

@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use super::env::{Ending, Episode, NavSettings, OBSERVATION, Scenario};
 use super::policy::greedy;
 use super::rollout::run_greedy;
-use crate::config::{DqnConfig, TdLoss};
+use super::settings::{DqnConfig, TdLoss};
 use crate::nn::{Adam, Gradients, Mlp, Workspace};
 use crate::reach::ValueFunction;
 
@@ -254,6 +254,18 @@ impl Learner {
         greedy(q.as_slice().expect("contiguous"))
     }
 
+    /// One gradient update (the `updates`-th), then the target network follows: averaged
+    /// toward the online one, or copied every `dqn.target_update` updates. Returns the loss.
+    fn update_and_follow(&mut self, replay: &Replay, dqn: &DqnConfig, rng: &mut ChaCha8Rng, updates: usize) -> f32 {
+        let loss = self.update(replay, dqn, rng);
+        if dqn.target_tau > 0.0 {
+            self.target.blend_from(&self.online, dqn.target_tau as f32);
+        } else if updates.is_multiple_of(dqn.target_update) {
+            self.target.copy_from(&self.online);
+        }
+        loss
+    }
+
     /// One gradient step on a sampled minibatch; returns the loss.
     fn update(&mut self, replay: &Replay, dqn: &DqnConfig, rng: &mut ChaCha8Rng) -> f32 {
         let b = dqn.batch_size;
@@ -298,6 +310,35 @@ impl Learner {
     }
 }
 
+/// When training stops, and which network it keeps: the plateau rule measures against the
+/// last significant improvement (`reference`); the kept network is simply the best evaluated
+/// one.
+#[derive(Default)]
+struct Stopping {
+    best: Option<(f64, usize, Mlp)>,
+    reference: Option<f64>,
+    since_improvement: usize,
+}
+
+impl Stopping {
+    /// Takes the validation return `val` of `net` at `steps`; whether training has reached a
+    /// plateau.
+    fn observe(&mut self, val: f64, steps: usize, net: &Mlp, dqn: &DqnConfig) -> bool {
+        if self.best.as_ref().is_none_or(|(b, _, _)| val > *b) {
+            self.best = Some((val, steps, net.clone()));
+        }
+        if self.reference.is_none_or(|r| val > r + dqn.plateau_tolerance) {
+            self.reference = Some(val);
+            self.since_improvement = 0;
+            false
+        } else {
+            self.since_improvement += 1;
+            // Exploration must have decayed before a plateau counts.
+            self.since_improvement >= dqn.patience && steps >= dqn.epsilon_decay_steps
+        }
+    }
+}
+
 /// Trains a Q-network. `progress` is called every 1000 steps and at every evaluation;
 /// returning `Break` cancels training.
 ///
@@ -321,9 +362,7 @@ pub fn train(
     let validation: Vec<&Scenario> = input.validation.iter().take(dqn.validation_events).collect();
 
     let mut curve = Vec::new();
-    let mut best: Option<(f64, usize, Mlp)> = None;
-    let mut reference: Option<f64> = None;
-    let mut since_improvement = 0;
+    let mut stopping = Stopping::default();
     let (mut updates, mut episodes) = (0usize, 0usize);
     let (mut loss_sum, mut loss_n, mut ret_sum, mut ret_n) = (0.0f64, 0usize, 0.0f64, 0usize);
     let mut stop = StopReason::Budget;
@@ -348,15 +387,9 @@ pub fn train(
             episode = Episode::new(input.train.choose(&mut rng).expect("not empty"), nav, input.value);
         }
         if steps >= dqn.learning_starts && replay.len >= dqn.batch_size && steps % dqn.train_every == 0 {
-            loss_sum += f64::from(learner.update(&replay, dqn, &mut rng));
-            loss_n += 1;
             updates += 1;
-            let Learner { online, target, .. } = &mut learner;
-            if dqn.target_tau > 0.0 {
-                target.blend_from(online, dqn.target_tau as f32);
-            } else if updates % dqn.target_update == 0 {
-                target.copy_from(online);
-            }
+            loss_sum += f64::from(learner.update_and_follow(&replay, dqn, &mut rng, updates));
+            loss_n += 1;
         }
         let evaluate = steps % dqn.eval_every == 0 || steps == dqn.max_steps;
         if evaluate {
@@ -374,20 +407,8 @@ pub fn train(
                 off_road_rate,
             });
             (loss_sum, loss_n, ret_sum, ret_n) = (0.0, 0, 0.0, 0);
-            // The plateau rule measures against the last significant improvement
-            // (`reference`); the kept network is simply the best evaluated one.
-            if best.as_ref().is_none_or(|(b, _, _)| val > *b) {
-                best = Some((val, steps, learner.online.clone()));
-            }
-            if reference.is_none_or(|r| val > r + dqn.plateau_tolerance) {
-                reference = Some(val);
-                since_improvement = 0;
-            } else {
-                since_improvement += 1;
-                // Exploration must have decayed before a plateau counts.
-                if since_improvement >= dqn.patience && steps >= dqn.epsilon_decay_steps {
-                    stop = StopReason::Plateau;
-                }
+            if stopping.observe(val, steps, &learner.online, dqn) {
+                stop = StopReason::Plateau;
             }
         }
         if (steps % 1000 == 0 || evaluate)
@@ -404,7 +425,8 @@ pub fn train(
             break;
         }
     }
-    let (best_val, best_step, net) = best.ok_or_else(|| anyhow::anyhow!("training ended before any evaluation"))?;
+    let (best_val, best_step, net) =
+        stopping.best.ok_or_else(|| anyhow::anyhow!("training ended before any evaluation"))?;
     let wall = started.elapsed().as_secs_f64();
     Ok(TrainedQ {
         net,

@@ -4,8 +4,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::actions::{Action, ActionSet};
-use crate::config::{Config, RewardConfig};
+use super::settings::{NavigationConfig, RewardConfig};
 use crate::data::event::CyclistEvent;
+use crate::reach::DynamicsConfig;
 use crate::reach::ValueFunction;
 
 /// Width of the observation vector.
@@ -38,14 +39,14 @@ pub struct NavSettings {
 }
 
 impl NavSettings {
-    /// The settings of `config`.
-    pub fn from_config(config: &Config) -> Self {
-        let n = &config.navigation;
+    /// The settings of `navigation` in the game `dynamics`.
+    pub fn new(navigation: &NavigationConfig, dynamics: &DynamicsConfig) -> Self {
+        let n = navigation;
         Self {
             dt: n.dt,
-            actions: ActionSet::from_config(config),
+            actions: ActionSet::new(n, dynamics.vehicle.accel),
             reward: n.reward.clone(),
-            collision_radius: config.dynamics.collision_radius,
+            collision_radius: dynamics.collision_radius,
             max_speed: n.max_speed,
             time_limit: (n.time_limit_factor, n.time_limit_extra),
             overtaking_width: n.overtaking_width,
@@ -490,6 +491,7 @@ impl<'a> Episode<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Config;
     use crate::reach::grid::{Axis, Grid};
 
     /// A value function equal to `g` on a small grid (the reward's safety term is then the

@@ -21,6 +21,7 @@ pub mod filter;
 pub mod invariance;
 pub mod policy;
 pub mod rollout;
+pub mod settings;
 
 pub use actions::{Action, ActionSet};
 pub use env::{
@@ -28,3 +29,4 @@ pub use env::{
 };
 pub use filter::{FilterSettings, SafetyFilter};
 pub use policy::{PolicyId, PolicyName, QFunction, training_seeds};
+pub use settings::{DqnConfig, FilterConfig, NavigationConfig, RewardConfig, TdLoss};

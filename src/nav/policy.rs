@@ -50,7 +50,7 @@ pub struct PolicyId {
 }
 
 /// The seeds of a policy's training runs: `dqn.seeds` of them from `dqn.seed` on.
-pub fn training_seeds(dqn: &crate::config::DqnConfig) -> impl Iterator<Item = u64> + use<> {
+pub fn training_seeds(dqn: &super::settings::DqnConfig) -> impl Iterator<Item = u64> + use<> {
     let first = dqn.seed;
     (0..dqn.seeds as u64).map(move |k| first + k)
 }

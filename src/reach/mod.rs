@@ -14,6 +14,7 @@ pub mod dynamics;
 pub mod grid;
 pub mod problem;
 pub mod sets;
+pub mod settings;
 pub mod solver;
 pub mod time;
 pub mod upwind;
@@ -22,6 +23,7 @@ pub mod value;
 pub use dynamics::{CyclistVehicleGame, DisturbanceField};
 pub use grid::{Axis, Grid};
 pub use problem::ReachProblem;
+pub use settings::{DynamicsConfig, GridConfig, ReachabilityConfig};
 pub use solver::{Progress, Solution, SolveError, SolverSettings, tube_horizons};
 pub use value::{
     StateQuery, TimeToUnsafe, Tube, ValueFunction, ValueFunctionName, ValueRule, Valued, optimal_safe_control,

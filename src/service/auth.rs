@@ -7,7 +7,6 @@ use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
 use super::error::ApiError;
-use super::state::Shared;
 
 /// The shortest token accepted [bytes].
 pub const TOKEN_MIN_BYTES: usize = 16;
@@ -47,9 +46,12 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     diff == 0
 }
 
+/// The token writes need, if any (shared, cheap to clone per request).
+pub type Token = Option<std::sync::Arc<str>>;
+
 /// Rejects writes (POST, PUT, PATCH, DELETE) without the configured bearer token.
-pub async fn require_token(State(state): State<Shared>, request: Request, next: Next) -> Response {
-    let Some(token) = state.token.as_deref() else { return next.run(request).await };
+pub async fn require_token(State(token): State<Token>, request: Request, next: Next) -> Response {
+    let Some(token) = token.as_deref() else { return next.run(request).await };
     let writes = !matches!(*request.method(), Method::GET | Method::HEAD | Method::OPTIONS);
     if !writes {
         return next.run(request).await;

@@ -198,7 +198,7 @@ enum JobEnd {
 async fn evaluate(state: &Shared, lease: &Lease, scored_by: Option<ValueFunctionName>) -> Result<JobEnd, String> {
     let job_id = lease.id.as_str();
     let scored_by = scored_by.unwrap_or(state.config.evaluation.scored_by);
-    if state.value(scored_by).is_none() {
+    if state.models.value(scored_by).is_none() {
         return Err(format!("the {} value function is not configured", scored_by.as_str()));
     }
     if lease.progress(0.0, "loading the test events").await? != Standing::Held {
@@ -207,7 +207,7 @@ async fn evaluate(state: &Shared, lease: &Lease, scored_by: Option<ValueFunction
     // No policy is scored on events it may have been trained on: the splits must be the
     // ones it was trained with (an import since then reassigns them).
     let fp = events::current_fingerprint(&state.store).await.map_err(|e| e.to_string())?;
-    if let Some(p) = state.policies.iter().find(|p| p.meta.data_fingerprint != fp) {
+    if let Some(p) = state.models.policies.iter().find(|p| p.meta.data_fingerprint != fp) {
         return Err(format!(
             "the store's events changed since the {} policy was trained (an import reassigns the splits); \
              run `cyclesafe precompute` and restart the service",
@@ -229,9 +229,9 @@ async fn evaluate(state: &Shared, lease: &Lease, scored_by: Option<ValueFunction
                 Standing::CancelRequested | Standing::Lost => ControlFlow::Break(()),
             }
         };
-        let policies = shared.policies.iter().map(|p| &**p);
+        let policies = shared.models.policies.iter().map(|p| &**p);
         let s = &shared;
-        match evaluate_test_events(&s.config, &s.nav, &s.values, policies, &test, scored_by, progress) {
+        match evaluate_test_events(&s.config, &s.nav, &s.models.values, policies, &test, scored_by, progress) {
             Ok(done) => Ok(Some(done)),
             Err(err) if err.is::<crate::eval::Cancelled>() => Ok(None),
             Err(err) => Err(format!("{err:#}")),
@@ -275,7 +275,7 @@ async fn import(state: &Shared, lease: &Lease, dir: &Path) -> Result<JobEnd, Str
     // directory may point anywhere).
     for kind in [spmd::TableKind::FrontTargets, spmd::TableKind::Wsu, spmd::TableKind::Lane] {
         let path = spmd::table::find_table(dir, kind).map_err(|e| e.to_string())?;
-        if crate::service::state::below_roots(&path, &state.import_roots).is_none() {
+        if crate::app::import::below_roots(&path, &state.import_roots).is_none() {
             return Err(format!("{} resolves outside the import roots (service.import_roots)", kind.name()));
         }
     }

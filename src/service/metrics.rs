@@ -10,9 +10,8 @@ use axum::middleware::Next;
 use axum::response::Response;
 use prometheus::{Encoder, HistogramOpts, HistogramVec, IntCounterVec, IntGaugeVec, Opts, Registry, TextEncoder};
 
-use super::state::Shared;
-
-/// The service's metrics.
+/// The service's metrics (a handle: clones share the same series).
+#[derive(Clone)]
 pub struct Metrics {
     registry: Registry,
     /// The conventional `process_*` metrics (CPU, memory, open files, start time), without
@@ -48,105 +47,86 @@ impl Default for Metrics {
     }
 }
 
+fn counters(name: &str, help: &str, labels: &[&str]) -> IntCounterVec {
+    IntCounterVec::new(Opts::new(name, help), labels).expect("valid metric")
+}
+
+fn gauges(name: &str, help: &str, labels: &[&str]) -> IntGaugeVec {
+    IntGaugeVec::new(Opts::new(name, help), labels).expect("valid metric")
+}
+
+fn histograms(name: &str, help: &str, buckets: &[f64], labels: &[&str]) -> HistogramVec {
+    HistogramVec::new(HistogramOpts::new(name, help).buckets(buckets.to_vec()), labels).expect("valid metric")
+}
+
 impl Metrics {
     /// Registers every metric.
     pub fn new() -> Self {
-        let registry = Registry::new_custom(Some("cyclesafe".into()), None).expect("a valid prefix");
-        let requests = IntCounterVec::new(
-            Opts::new("http_requests_total", "HTTP requests by method, route and status"),
+        let requests = counters(
+            "http_requests_total",
+            "HTTP requests by method, route and status",
             &["method", "route", "status"],
-        )
-        .expect("valid metric");
-        let latency = HistogramVec::new(
-            HistogramOpts::new("http_request_duration_seconds", "HTTP request latency by method and route")
-                .buckets(vec![0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0, 5.0]),
+        );
+        let latency = histograms(
+            "http_request_duration_seconds",
+            "HTTP request latency by method and route",
+            &[0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0, 5.0],
             &["method", "route"],
-        )
-        .expect("valid metric");
-        let inference = HistogramVec::new(
-            HistogramOpts::new("inference_duration_seconds", "Model work per request by model")
-                .buckets(vec![0.00001, 0.00005, 0.0001, 0.0005, 0.001, 0.005, 0.01, 0.05, 0.1, 0.5]),
+        );
+        let inference = histograms(
+            "inference_duration_seconds",
+            "Model work per request by model",
+            &[0.00001, 0.00005, 0.0001, 0.0005, 0.001, 0.005, 0.01, 0.05, 0.1, 0.5],
             &["model"],
-        )
-        .expect("valid metric");
-        let jobs =
-            IntGaugeVec::new(Opts::new("jobs", "Jobs in the store by status"), &["status"]).expect("valid metric");
-        let jobs_finished = IntCounterVec::new(
-            Opts::new("jobs_finished_total", "Jobs finished by this process, by kind and status"),
-            &["kind", "status"],
-        )
-        .expect("valid metric");
-        let jobs_by_replica = IntGaugeVec::new(
-            Opts::new("jobs_by_replica", "Jobs in the store by the replica that holds or last held them, and status"),
+        );
+        let jobs = gauges("jobs", "Jobs in the store by status", &["status"]);
+        let jobs_finished =
+            counters("jobs_finished_total", "Jobs finished by this process, by kind and status", &["kind", "status"]);
+        let jobs_by_replica = gauges(
+            "jobs_by_replica",
+            "Jobs in the store by the replica that holds or last held them, and status",
             &["replica", "status"],
-        )
-        .expect("valid metric");
+        );
         let jobs_claimed =
             prometheus::IntCounter::new("jobs_claimed_total", "Jobs this process claimed").expect("valid metric");
-        let replica_info = IntGaugeVec::new(
-            Opts::new("replica_info", "This replica: its id, store backend and artifact set"),
+        let replica_info = gauges(
+            "replica_info",
+            "This replica: its id, store backend and artifact set",
             &["replica", "store", "artifact_set"],
-        )
-        .expect("valid metric");
-        let batch_queue_depth =
-            IntGaugeVec::new(Opts::new("batch_queue_depth", "Requests waiting in a model's queue"), &["model"])
-                .expect("valid metric");
-        let batch_rows = HistogramVec::new(
-            HistogramOpts::new("batch_rows", "Rows per model call (requests batched together)")
-                .buckets(vec![1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 1024.0, 4096.0]),
+        );
+        let batch_queue_depth = gauges("batch_queue_depth", "Requests waiting in a model's queue", &["model"]);
+        let batch_rows = histograms(
+            "batch_rows",
+            "Rows per model call (requests batched together)",
+            &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 1024.0, 4096.0],
             &["model"],
-        )
-        .expect("valid metric");
-        let batch_queue_seconds = HistogramVec::new(
-            HistogramOpts::new("batch_queue_seconds", "Time a request waited in its model's queue")
-                .buckets(vec![0.00001, 0.00005, 0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.05, 0.25]),
+        );
+        let batch_queue_seconds = histograms(
+            "batch_queue_seconds",
+            "Time a request waited in its model's queue",
+            &[0.00001, 0.00005, 0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.05, 0.25],
             &["model"],
-        )
-        .expect("valid metric");
-        let batch_rejected = IntCounterVec::new(
-            Opts::new("batch_rejected_total", "Requests refused (429) because a model's queue was full"),
-            &["model"],
-        )
-        .expect("valid metric");
-        let build_info = IntGaugeVec::new(
-            Opts::new("build_info", "This build: version, target architecture and the vector kernels in use (value 1)"),
+        );
+        let batch_rejected =
+            counters("batch_rejected_total", "Requests refused (429) because a model's queue was full", &["model"]);
+        let build_info = gauges(
+            "build_info",
+            "This build: version, target architecture and the vector kernels in use (value 1)",
             &["version", "arch", "kernels"],
-        )
-        .expect("valid metric");
+        );
         build_info
             .with_label_values(&[env!("CARGO_PKG_VERSION"), std::env::consts::ARCH, crate::cpu::kernels().name()])
             .set(1);
         // Every kind and end shows from the start (0 until one happens), so that alerts on
         // them have a series to read.
-        for kind in [crate::store::jobs::JobKind::Evaluate, crate::store::jobs::JobKind::ImportSpmd] {
+        for kind in crate::store::jobs::JobKind::ALL {
             for end in ["succeeded", "failed", "canceled"] {
                 jobs_finished.with_label_values(&[kind.as_str(), end]);
             }
         }
-        let process = Registry::new();
-        process
-            .register(Box::new(prometheus::process_collector::ProcessCollector::for_self()))
-            .expect("one process collector");
-        for c in [
-            Box::new(build_info) as Box<dyn prometheus::core::Collector>,
-            Box::new(requests.clone()),
-            Box::new(latency.clone()),
-            Box::new(inference.clone()),
-            Box::new(jobs.clone()),
-            Box::new(jobs_finished.clone()),
-            Box::new(jobs_by_replica.clone()),
-            Box::new(jobs_claimed.clone()),
-            Box::new(replica_info.clone()),
-            Box::new(batch_queue_depth.clone()),
-            Box::new(batch_rows.clone()),
-            Box::new(batch_queue_seconds.clone()),
-            Box::new(batch_rejected.clone()),
-        ] {
-            registry.register(c).expect("metric names are unique");
-        }
-        Self {
-            registry,
-            process,
+        let metrics = Self {
+            registry: Registry::new_custom(Some("cyclesafe".into()), None).expect("a valid prefix"),
+            process: Registry::new(),
             requests,
             latency,
             inference,
@@ -159,6 +139,32 @@ impl Metrics {
             batch_rows,
             batch_queue_seconds,
             batch_rejected,
+        };
+        metrics.register(build_info);
+        metrics
+    }
+
+    /// Registers every collector: the process's own, and ours with `build_info`.
+    fn register(&self, build_info: IntGaugeVec) {
+        self.process
+            .register(Box::new(prometheus::process_collector::ProcessCollector::for_self()))
+            .expect("one process collector");
+        for c in [
+            Box::new(build_info) as Box<dyn prometheus::core::Collector>,
+            Box::new(self.requests.clone()),
+            Box::new(self.latency.clone()),
+            Box::new(self.inference.clone()),
+            Box::new(self.jobs.clone()),
+            Box::new(self.jobs_finished.clone()),
+            Box::new(self.jobs_by_replica.clone()),
+            Box::new(self.jobs_claimed.clone()),
+            Box::new(self.replica_info.clone()),
+            Box::new(self.batch_queue_depth.clone()),
+            Box::new(self.batch_rows.clone()),
+            Box::new(self.batch_queue_seconds.clone()),
+            Box::new(self.batch_rejected.clone()),
+        ] {
+            self.registry.register(c).expect("metric names are unique");
         }
     }
 
@@ -173,7 +179,7 @@ impl Metrics {
 }
 
 /// Middleware counting and timing every request.
-pub async fn track(State(state): State<Shared>, request: Request, next: Next) -> Response {
+pub async fn track(State(metrics): State<Metrics>, request: Request, next: Next) -> Response {
     let started = Instant::now();
     // Labels stay bounded whatever clients send: a method the API knows or `other`, a route
     // template or `unmatched`.
@@ -183,8 +189,8 @@ pub async fn track(State(state): State<Shared>, request: Request, next: Next) ->
     let response = next.run(request).await;
     let status = response.status().as_u16();
     let elapsed = started.elapsed().as_secs_f64();
-    state.metrics.requests.with_label_values(&[method, &route, &status.to_string()]).inc();
-    state.metrics.latency.with_label_values(&[method, &route]).observe(elapsed);
+    metrics.requests.with_label_values(&[method, &route, &status.to_string()]).inc();
+    metrics.latency.with_label_values(&[method, &route]).observe(elapsed);
     // The access log: one line per request.
     tracing::info!(
         target: "cyclesafe::access",

@@ -8,11 +8,14 @@ pub mod batcher;
 pub mod edge;
 pub mod error;
 pub mod extract;
+pub mod infer;
 pub mod jobs;
 pub mod metrics;
 pub mod openapi;
 pub mod server;
+pub mod settings;
 pub mod state;
+pub use settings::{BatchingConfig, ServiceConfig};
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -24,11 +27,13 @@ use axum::error_handling::HandleErrorLayer;
 use axum::extract::DefaultBodyLimit;
 use axum::http::StatusCode;
 use axum::response::IntoResponse;
-use axum::routing::{get, post};
+use axum::routing::get;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::TraceLayer;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 use utoipa_swagger_ui::SwaggerUi;
 
 use self::error::{ApiError, ErrorCode};
@@ -60,44 +65,57 @@ fn panic_response(_: Box<dyn std::any::Any + Send + 'static>) -> axum::response:
     ApiError::internal("request handler", "panicked").into_response()
 }
 
+/// Every documented endpoint, each served and documented from this one list: the
+/// endpoints anyone may call, and those behind the token check (the jobs; the check passes
+/// their reads through). An endpoint cannot be served undocumented, nor documented unserved.
+pub(crate) fn endpoints() -> (OpenApiRouter<Shared>, OpenApiRouter<Shared>) {
+    let open = OpenApiRouter::new()
+        .routes(routes!(api::safety::value))
+        .routes(routes!(api::safety::values))
+        .routes(routes!(api::safety::trajectory))
+        .routes(routes!(api::value_functions::index))
+        .routes(routes!(api::value_functions::npy))
+        .routes(routes!(api::comfort::classify))
+        .routes(routes!(api::actions::recommend))
+        .routes(routes!(api::actions::recommendations))
+        .routes(routes!(api::events::list))
+        .routes(routes!(api::events::get))
+        .routes(routes!(api::ops::artifacts))
+        .routes(routes!(api::pictures::value_slice))
+        .routes(routes!(api::pictures::event))
+        .routes(routes!(api::ops::healthz))
+        .routes(routes!(api::ops::readyz))
+        .routes(routes!(api::ops::metrics));
+    let guarded = OpenApiRouter::new()
+        .routes(routes!(api::jobs::submit, api::jobs::list))
+        .routes(routes!(api::jobs::get))
+        .routes(routes!(api::jobs::results))
+        .routes(routes!(api::jobs::cancel));
+    (open, guarded)
+}
+
 /// The router with every endpoint and middleware.
 pub fn router(state: Shared) -> Router {
     let s = &state.config.service;
-    let api = Router::new()
-        .route("/v1/safety/value", post(api::safety::value))
-        .route("/v1/safety/values", post(api::safety::values))
-        .route("/v1/safety/trajectory", post(api::safety::trajectory))
-        .route("/v1/value-functions", get(api::value_functions::index))
-        .route("/v1/value-functions/{name}", get(api::value_functions::npy))
-        .route("/v1/comfort/classify", post(api::comfort::classify))
-        .route("/v1/actions/recommend", post(api::actions::recommend))
-        .route("/v1/actions/recommendations", post(api::actions::recommendations))
-        .route("/v1/events", get(api::events::list))
-        .route("/v1/events/{id}", get(api::events::get))
-        .route("/v1/artifacts", get(api::ops::artifacts))
-        .route("/v1/pictures/value-slice", get(api::pictures::value_slice))
-        .route("/v1/pictures/event/{id}", get(api::pictures::event))
+    let (open, guarded) = endpoints();
+    let guarded = guarded.route_layer(axum::middleware::from_fn_with_state(
+        state.token.as_deref().map(std::sync::Arc::<str>::from),
+        auth::require_token,
+    ));
+    let (api, _) = open.merge(guarded).split_for_parts();
+    // Beside the API: the dashboard, the document itself and its interactive docs.
+    let pages = Router::new()
         .route("/", get(api::dashboard::page))
         .route("/dashboard.js", get(api::dashboard::script))
         .route("/dashboard-errors.js", get(api::dashboard::errors))
-        .route("/healthz", get(api::ops::healthz))
-        .route("/readyz", get(api::ops::readyz))
-        .route("/metrics", get(api::ops::metrics))
         .route(
             "/openapi.json",
             get(|| async { ([(axum::http::header::CONTENT_TYPE, "application/json")], openapi_json()) }),
         );
-    // State-changing endpoints; the token check passes reads through.
-    let writes = Router::new()
-        .route("/v1/jobs", post(api::jobs::submit).get(api::jobs::list))
-        .route("/v1/jobs/{id}", get(api::jobs::get))
-        .route("/v1/jobs/{id}/results", get(api::jobs::results))
-        .route("/v1/jobs/{id}/cancel", post(api::jobs::cancel))
-        .route_layer(axum::middleware::from_fn_with_state(state.clone(), auth::require_token));
     let docs = SwaggerUi::new("/docs").url("/docs/openapi.json", openapi::typed());
     Router::new()
         .merge(api)
-        .merge(writes)
+        .merge(pages)
         .merge(docs)
         .fallback(fallback)
         .method_not_allowed_fallback(method_not_allowed)
@@ -113,7 +131,7 @@ pub fn router(state: Shared) -> Router {
         .layer(axum::middleware::from_fn_with_state(state.clone(), edge::check_request))
         // Outside all of those: every answer, timeouts and refusals included, is counted and
         // logged.
-        .layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))
+        .layer(axum::middleware::from_fn_with_state(state.metrics.clone(), metrics::track))
         .layer(
             ServiceBuilder::new()
                 .layer(axum::middleware::from_fn(edge::sanitize_request_id))

@@ -9,18 +9,10 @@ use utoipa::OpenApi;
 use super::api;
 use super::error::{ErrorBody, ErrorCode, PROBLEM_JSON};
 
-/// The document as the annotations give it.
+/// The document's frame; the paths come from the endpoints' list (`service::endpoints`).
 #[derive(OpenApi)]
 #[openapi(
     info(title = "cyclesafe", description = "Safety values, comfort classification, action recommendations, evaluations and cyclist events for automated vehicles passing and following cyclists. Every error is an RFC 9457 problem (`application/problem+json`) with the extension members `code` and `field`."),
-    paths(
-        api::safety::value, api::safety::values, api::safety::trajectory, api::value_functions::index,
-        api::value_functions::npy, api::comfort::classify, api::actions::recommend,
-        api::actions::recommendations, api::events::list, api::events::get,
-        api::jobs::submit, api::jobs::list, api::jobs::get, api::jobs::results, api::jobs::cancel,
-        api::ops::artifacts, api::pictures::value_slice, api::pictures::event, api::ops::healthz, api::ops::readyz,
-        api::ops::metrics
-    ),
     components(schemas(ErrorBody, ErrorCode, api::pictures::PictureFormat, crate::store::splits::Split)),
     tags(
         (name = "safety", description = "HJ safety values"),
@@ -115,7 +107,10 @@ fn complete(path: &str, method: &str, op: &mut Value) {
 
 /// The document the server serves and `openapi/openapi.json` holds.
 pub fn document() -> Value {
-    let mut doc = serde_json::to_value(Annotated::openapi()).expect("the OpenAPI document serialises");
+    let (open, guarded) = super::endpoints();
+    let paths = open.merge(guarded).into_openapi();
+    let annotated = Annotated::openapi().merge_from(paths);
+    let mut doc = serde_json::to_value(annotated).expect("the OpenAPI document serialises");
     for (path, item) in doc["paths"].as_object_mut().expect("paths").iter_mut() {
         for (method, op) in item.as_object_mut().expect("a path item").iter_mut() {
             if op.get("responses").is_some() {

@@ -71,6 +71,9 @@ pub enum JobKind {
 }
 
 impl JobKind {
+    /// Every kind (what metrics show from the start and the API accepts).
+    pub const ALL: [Self; 2] = [Self::Evaluate, Self::ImportSpmd];
+
     /// The name in the store, the API and metrics.
     pub fn as_str(self) -> &'static str {
         match self {

@@ -11,8 +11,11 @@ pub mod evaluations;
 pub mod events;
 pub mod jobs;
 pub mod replicas;
+pub mod settings;
 pub mod splits;
 pub mod stats;
+
+pub use settings::StoreConfig;
 
 use std::fmt;
 use std::path::{Path, PathBuf};

@@ -52,6 +52,9 @@ pub struct ImportReport {
 /// Progress of one table: rows read, bytes read, bytes in all.
 pub type ProgressFn<'a> = dyn Fn(TableKind, u64, u64, u64) + 'a;
 
+/// Bicycle detections by (device, trip, obstacle id).
+type Bikes = HashMap<(i64, i64, i64), Vec<BikeRow>>;
+
 #[derive(Clone, Copy, Debug)]
 struct BikeRow {
     time: i64,
@@ -178,35 +181,64 @@ pub fn read_spmd_dir(
     let mut hashes = Vec::new();
 
     // 1. Bicycle detections, grouped by (device, trip, obstacle id).
-    let mut bikes: HashMap<(i64, i64, i64), Vec<BikeRow>> = HashMap::new();
-    let mut bicycle_rows = 0u64;
-    {
-        let mut log = MalformedLog { report: &mut report };
-        let (rows, hash) = stream(front, progress, &mut log, |path, row| {
-            let target_type = row.int(7).ok_or_else(|| bad_field(path, row, "TargetType"))?;
-            if target_type != BICYCLE {
-                return Ok(());
-            }
-            let int = |i: usize, name: &str| row.int(i).ok_or_else(|| bad_field(path, row, name));
-            let float = |i: usize, name: &str| row.float(i).ok_or_else(|| bad_field(path, row, name));
-            let key = (int(0, "Device")?, int(1, "Trip")?, int(3, "ObstacleId")?);
-            let r = BikeRow {
-                time: int(2, "Time")?,
-                range: float(4, "Range")?,
-                range_rate: float(5, "Rangerate")?,
-                transversal: float(6, "Transversal")?,
-            };
-            bicycle_rows += 1;
-            bikes.entry(key).or_default().push(r);
-            Ok(())
-        })?;
-        log.report.rows[0] = rows;
-        hashes.push(hash);
-    }
-    report.bicycle_rows = bicycle_rows;
-
+    let bikes = read_bicycles(front, progress, &mut report, &mut hashes)?;
     // 2. Tracks: split at time gaps; the camera reuses obstacle ids.
-    let gap_cs = (data.track_gap * 100.0).round() as i64;
+    let tracks = split_tracks(bikes, (data.track_gap * 100.0).round() as i64);
+    // Times of host and lane rows needed: each track plus a smoothing margin.
+    let wanted = wanted_times(&tracks, (data.smoothing_window * 100.0).ceil() as i64);
+    let needed =
+        |device: i64, trip: i64, time: i64| wanted.get(&(device, trip)).is_some_and(|iv| in_intervals(iv, time));
+    // 3. Host rows at those times (valid CAN only).
+    let hosts = read_hosts(wsu, progress, &mut report, &mut hashes, &needed)?;
+    // 4. Lane rows at those times; a side is usable at quality >= data.usable_lane_quality.
+    let lanes = read_lanes(lane, progress, &mut report, &mut hashes, &needed, data.usable_lane_quality)?;
+    // 5. Events.
+    let events = assemble_events(tracks, &hosts, &lanes, data, &mut report);
+    let mut all = Sha256::new();
+    for h in &hashes {
+        all.update(h.as_bytes());
+    }
+    report.content_sha256 = format!("{:x}", all.finalize());
+    Ok((events, report))
+}
+
+/// The bicycle detections of `DataFrontTargets`, grouped by (device, trip, obstacle id).
+fn read_bicycles(
+    front: Table,
+    progress: &ProgressFn<'_>,
+    report: &mut ImportReport,
+    hashes: &mut Vec<String>,
+) -> Result<Bikes, TableError> {
+    let mut bikes: Bikes = HashMap::new();
+    let mut bicycle_rows = 0u64;
+    let mut log = MalformedLog { report };
+    let (rows, hash) = stream(front, progress, &mut log, |path, row| {
+        let target_type = row.int(7).ok_or_else(|| bad_field(path, row, "TargetType"))?;
+        if target_type != BICYCLE {
+            return Ok(());
+        }
+        let int = |i: usize, name: &str| row.int(i).ok_or_else(|| bad_field(path, row, name));
+        let float = |i: usize, name: &str| row.float(i).ok_or_else(|| bad_field(path, row, name));
+        let key = (int(0, "Device")?, int(1, "Trip")?, int(3, "ObstacleId")?);
+        let r = BikeRow {
+            time: int(2, "Time")?,
+            range: float(4, "Range")?,
+            range_rate: float(5, "Rangerate")?,
+            transversal: float(6, "Transversal")?,
+        };
+        bicycle_rows += 1;
+        bikes.entry(key).or_default().push(r);
+        Ok(())
+    })?;
+    log.report.rows[0] = rows;
+    log.report.bicycle_rows = bicycle_rows;
+    hashes.push(hash);
+    Ok(bikes)
+}
+
+/// Each obstacle's detections in time order, split where they are more than `gap_cs`
+/// centiseconds apart.
+fn split_tracks(mut bikes: Bikes, gap_cs: i64) -> Vec<Track> {
     let mut tracks: Vec<Track> = Vec::new();
     let mut keys: Vec<_> = bikes.keys().copied().collect();
     keys.sort_unstable();
@@ -225,11 +257,13 @@ pub fn read_spmd_dir(
             tracks.push(Track { device: key.0, trip: key.1, obstacle: key.2, rows: current });
         }
     }
+    tracks
+}
 
-    // Times of host and lane rows needed: each track plus a smoothing margin.
-    let margin_cs = (data.smoothing_window * 100.0).ceil() as i64;
+/// Per trip, the sorted, merged time intervals the tracks cover, widened by `margin_cs`.
+fn wanted_times(tracks: &[Track], margin_cs: i64) -> HashMap<TripKey, Vec<(i64, i64)>> {
     let mut wanted: HashMap<TripKey, Vec<(i64, i64)>> = HashMap::new();
-    for t in &tracks {
+    for t in tracks {
         let (lo, hi) = (t.rows[0].time - margin_cs, t.rows[t.rows.len() - 1].time + margin_cs);
         wanted.entry((t.device, t.trip)).or_default().push((lo, hi));
     }
@@ -244,63 +278,86 @@ pub fn read_spmd_dir(
         }
         *intervals = merged;
     }
-    let needed =
-        |device: i64, trip: i64, time: i64| wanted.get(&(device, trip)).is_some_and(|iv| in_intervals(iv, time));
+    wanted
+}
 
-    // 3. Host rows at those times (valid CAN only).
+/// The host rows (`DataWsu`, valid CAN only) at the times `needed`, per trip in time order.
+fn read_hosts(
+    wsu: Table,
+    progress: &ProgressFn<'_>,
+    report: &mut ImportReport,
+    hashes: &mut Vec<String>,
+    needed: &dyn Fn(i64, i64, i64) -> bool,
+) -> Result<HashMap<TripKey, Vec<HostRow>>, TableError> {
     let mut hosts: HashMap<TripKey, Vec<HostRow>> = HashMap::new();
-    {
-        let mut log = MalformedLog { report: &mut report };
-        let (rows, hash) = stream(wsu, progress, &mut log, |path, row| {
-            let int = |i: usize, name: &str| row.int(i).ok_or_else(|| bad_field(path, row, name));
-            let (device, trip, time) = (int(0, "Device")?, int(1, "Trip")?, int(2, "Time")?);
-            if !needed(device, trip, time) {
-                return Ok(());
-            }
-            if int(3, "ValidCanWsu")? != 1 {
-                return Ok(());
-            }
-            let speed = row.float(4).ok_or_else(|| bad_field(path, row, "SpeedWsu"))? / 3.6;
-            let ax = row.float(5).ok_or_else(|| bad_field(path, row, "AxWsu"))?;
-            hosts.entry((device, trip)).or_default().push(HostRow { time, speed, ax });
-            Ok(())
-        })?;
-        log.report.rows[1] = rows;
-        hashes.push(hash);
-    }
-
-    // 4. Lane rows at those times; a side is usable at quality >= data.usable_lane_quality.
-    let mut lanes: HashMap<TripKey, Vec<LaneRow>> = HashMap::new();
-    {
-        let mut log = MalformedLog { report: &mut report };
-        let q_min = i64::from(data.usable_lane_quality);
-        let (rows, hash) = stream(lane, progress, &mut log, |path, row| {
-            let int = |i: usize, name: &str| row.int(i).ok_or_else(|| bad_field(path, row, name));
-            let (device, trip, time) = (int(0, "Device")?, int(1, "Trip")?, int(2, "Time")?);
-            if !needed(device, trip, time) {
-                return Ok(());
-            }
-            let float = |i: usize, name: &str| row.float(i).ok_or_else(|| bad_field(path, row, name));
-            let (left, right) = (float(3, "LaneDistanceLeft")?, float(4, "LaneDistanceRight")?);
-            let (ql, qr) = (int(5, "LaneQualityLeft")?, int(6, "LaneQualityRight")?);
-            lanes.entry((device, trip)).or_default().push(LaneRow {
-                time,
-                left: (ql >= q_min).then_some(left),
-                right: (qr >= q_min).then_some(right),
-            });
-            Ok(())
-        })?;
-        log.report.rows[2] = rows;
-        hashes.push(hash);
-    }
+    let mut log = MalformedLog { report };
+    let (rows, hash) = stream(wsu, progress, &mut log, |path, row| {
+        let int = |i: usize, name: &str| row.int(i).ok_or_else(|| bad_field(path, row, name));
+        let (device, trip, time) = (int(0, "Device")?, int(1, "Trip")?, int(2, "Time")?);
+        if !needed(device, trip, time) {
+            return Ok(());
+        }
+        if int(3, "ValidCanWsu")? != 1 {
+            return Ok(());
+        }
+        let speed = row.float(4).ok_or_else(|| bad_field(path, row, "SpeedWsu"))? / 3.6;
+        let ax = row.float(5).ok_or_else(|| bad_field(path, row, "AxWsu"))?;
+        hosts.entry((device, trip)).or_default().push(HostRow { time, speed, ax });
+        Ok(())
+    })?;
+    log.report.rows[1] = rows;
+    hashes.push(hash);
     for v in hosts.values_mut() {
         v.sort_by_key(|r| r.time);
     }
+    Ok(hosts)
+}
+
+/// The lane rows (`DataLane`) at the times `needed`, per trip in time order; a side is
+/// usable at quality >= `usable_quality`.
+fn read_lanes(
+    lane: Table,
+    progress: &ProgressFn<'_>,
+    report: &mut ImportReport,
+    hashes: &mut Vec<String>,
+    needed: &dyn Fn(i64, i64, i64) -> bool,
+    usable_quality: u8,
+) -> Result<HashMap<TripKey, Vec<LaneRow>>, TableError> {
+    let mut lanes: HashMap<TripKey, Vec<LaneRow>> = HashMap::new();
+    let mut log = MalformedLog { report };
+    let q_min = i64::from(usable_quality);
+    let (rows, hash) = stream(lane, progress, &mut log, |path, row| {
+        let int = |i: usize, name: &str| row.int(i).ok_or_else(|| bad_field(path, row, name));
+        let (device, trip, time) = (int(0, "Device")?, int(1, "Trip")?, int(2, "Time")?);
+        if !needed(device, trip, time) {
+            return Ok(());
+        }
+        let float = |i: usize, name: &str| row.float(i).ok_or_else(|| bad_field(path, row, name));
+        let (left, right) = (float(3, "LaneDistanceLeft")?, float(4, "LaneDistanceRight")?);
+        let (ql, qr) = (int(5, "LaneQualityLeft")?, int(6, "LaneQualityRight")?);
+        lanes.entry((device, trip)).or_default().push(LaneRow {
+            time,
+            left: (ql >= q_min).then_some(left),
+            right: (qr >= q_min).then_some(right),
+        });
+        Ok(())
+    })?;
+    log.report.rows[2] = rows;
+    hashes.push(hash);
     for v in lanes.values_mut() {
         v.sort_by_key(|r| r.time);
     }
+    Ok(lanes)
+}
 
-    // 5. Events.
+/// The events of `tracks`, with what became of them counted in `report`.
+fn assemble_events(
+    tracks: Vec<Track>,
+    hosts: &HashMap<TripKey, Vec<HostRow>>,
+    lanes: &HashMap<TripKey, Vec<LaneRow>>,
+    data: &DataConfig,
+    report: &mut ImportReport,
+) -> Vec<CyclistEvent> {
     let mut events = Vec::with_capacity(tracks.len());
     for track in tracks {
         let host = hosts.get(&(track.device, track.trip)).map_or(&[][..], |v| &v[..]);
@@ -319,12 +376,7 @@ pub fn read_spmd_dir(
             Some(r) => report.dropped[DropReason::ALL.iter().position(|x| *x == r).unwrap_or(0)] += 1,
         }
     }
-    let mut all = Sha256::new();
-    for h in &hashes {
-        all.update(h.as_bytes());
-    }
-    report.content_sha256 = format!("{:x}", all.finalize());
-    Ok((events, report))
+    events
 }
 
 /// The event of one track (`None` if no detection has a host row); also returns how many

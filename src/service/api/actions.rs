@@ -14,7 +14,7 @@ use crate::nav::env::RawObservation;
 use crate::reach::{ValueFunctionName, ValueRule};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::extract::JsonObject;
-use crate::service::state::{AppState, Shared, batch_error};
+use crate::service::state::{AppState, Shared};
 
 /// One observation to act on.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
@@ -125,7 +125,7 @@ async fn recommend_all(
     single: bool,
 ) -> Result<(u64, Vec<Recommendation>), ApiError> {
     let observations = check(&observations, single)?;
-    let Some(index) = state.policy_index(policy, seed) else {
+    let Some(index) = state.models.policy_index(policy, seed) else {
         return Err(match seed {
             Some(s) => ApiError::new(
                 axum::http::StatusCode::NOT_FOUND,
@@ -136,13 +136,13 @@ async fn recommend_all(
             None => ApiError::invalid("policy", format!("the {} policy is not loaded", policy.as_str())),
         });
     };
-    let seed = state.policies[index].meta.seed;
-    if filter && state.value(policy.value_function()).is_none() {
+    let seed = state.models.policies[index].meta.seed;
+    if filter && state.models.value(policy.value_function()).is_none() {
         return Err(ApiError::unavailable("no value function is loaded for the filter"));
     }
     // One model call for this and whatever else is queued for the same run.
     let rows = observations.iter().map(RawObservation::normalised).collect();
-    let q = state.policy_queues[index].submit(rows).await.map_err(|e| batch_error("recommending actions", e))?;
+    let q = state.models.q_values(index, rows).await?;
     // As for the model call: small requests decide on the runtime, large ones on the pool.
     let inline = observations.len() <= crate::service::batcher::INLINE_ROWS;
     let shared = state.clone();
@@ -167,6 +167,7 @@ fn decide_all(
 ) -> Vec<Recommendation> {
     // Loaded value functions always know their game (the artifact stores it).
     let safety = state
+        .models
         .value(policy.value_function())
         .filter(|_| filter)
         .and_then(|v| safety_filter(&state.config, &state.nav, &v.value).ok());

@@ -9,7 +9,7 @@ use crate::app::inputs::{ComfortSample, Quantity};
 use crate::comfort::ComfortLabel;
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::extract::JsonObject;
-use crate::service::state::{Shared, batch_error};
+use crate::service::state::Shared;
 
 /// States to classify.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
@@ -64,11 +64,10 @@ pub async fn classify(
         .enumerate()
         .map(|(i, s)| Ok(s.check(&format!("samples[{i}]"))?))
         .collect::<Result<Vec<[f32; 4]>, ApiError>>()?;
-    let (Some(model), Some(queue)) = (&state.comfort_model, &state.comfort_queue) else {
+    let Some(classified) = state.models.classify(rows).await else {
         return Err(ApiError::unavailable("no comfort model is loaded: comfort.map is not \"learned\""));
     };
-    // One model call for this and whatever else is queued.
-    let out = queue.submit(rows).await.map_err(|e| batch_error("comfort classification", e))?;
+    let (model, out) = classified?;
     let zone = state.config.comfort.zone;
     let results = out
         .into_iter()

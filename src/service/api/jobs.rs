@@ -113,7 +113,7 @@ pub struct JobListQuery {
 pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<JobSpec>) -> Result<Response, ApiError> {
     let spec = match spec {
         JobSpec::Evaluate { scored_by } => {
-            if let Some(name) = scored_by.filter(|n| state.value(*n).is_none()) {
+            if let Some(name) = scored_by.filter(|n| state.models.value(*n).is_none()) {
                 return Err(ApiError::invalid(
                     "scored_by",
                     format!("the {} value function is not configured", name.as_str()),
@@ -124,7 +124,7 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
         JobSpec::ImportSpmd { dir } => {
             // One answer for "not there" and "not allowed": a client learns nothing of the
             // server's files outside the import roots.
-            let resolved = crate::service::state::below_roots(std::path::Path::new(&dir), &state.import_roots)
+            let resolved = crate::app::import::below_roots(std::path::Path::new(&dir), &state.import_roots)
                 .filter(|p| p.is_dir())
                 .ok_or_else(|| {
                     ApiError::new(

@@ -108,7 +108,7 @@ pub struct ArtifactsAnswer {
 #[utoipa::path(get, path = "/v1/artifacts", tag = "artifacts", operation_id = "artifacts", responses((status = 200, description = "Loaded artifacts", body = ArtifactsAnswer)))]
 pub async fn artifacts(State(state): State<Shared>) -> Result<Json<ArtifactsAnswer>, ApiError> {
     let mut out = Vec::new();
-    for v in state.values.iter() {
+    for v in state.models.values.iter() {
         let mut sidecar = serde_json::to_value(&v.meta).unwrap_or_default();
         sidecar.as_object_mut().map(|o| o.remove("config"));
         out.push(ArtifactInfo {
@@ -117,7 +117,7 @@ pub async fn artifacts(State(state): State<Shared>) -> Result<Json<ArtifactsAnsw
             sidecar,
         });
     }
-    if let Some(model) = &state.comfort_model {
+    if let Some(model) = &state.models.comfort_model {
         let meta = &model.1;
         let mut sidecar = serde_json::to_value(meta).unwrap_or_default();
         if let Some(o) = sidecar.as_object_mut() {
@@ -128,7 +128,7 @@ pub async fn artifacts(State(state): State<Shared>) -> Result<Json<ArtifactsAnsw
         }
         out.push(ArtifactInfo { name: "comfort_model".into(), sha256: meta.onnx_sha256.clone(), sidecar });
     }
-    for p in &state.policies {
+    for p in &state.models.policies {
         let mut sidecar = serde_json::to_value(&p.meta).unwrap_or_default();
         sidecar.as_object_mut().map(|o| o.remove("config"));
         out.push(ArtifactInfo {

@@ -128,7 +128,7 @@ fn query(
     single: bool,
 ) -> Result<Vec<ValueAnswer>, ApiError> {
     let name = ValueFunctionName::from(function);
-    let loaded = state.value(name).ok_or_else(|| {
+    let loaded = state.models.value(name).ok_or_else(|| {
         ApiError::invalid("function", "the comfort value function is not configured (comfort.map = \"none\")")
     })?;
     let started = Instant::now();
@@ -249,7 +249,7 @@ pub async fn trajectory(
         return Err(ApiError::invalid("margin", "must be in [-1000, 1000] m"));
     }
     let name = ValueFunctionName::from(req.function);
-    if state.value(name).is_none() {
+    if state.models.value(name).is_none() {
         return Err(ApiError::invalid(
             "function",
             "the comfort value function is not configured (comfort.map = \"none\")",
@@ -262,7 +262,7 @@ pub async fn trajectory(
     let checked = state
         .cpu
         .run("trajectory check", move || {
-            let loaded = shared.value(name).expect("checked above");
+            let loaded = shared.models.value(name).expect("checked above");
             check_trajectory(&loaded.value, &shared.config.dynamics.vehicle, &states, dt, margin)
         })
         .await?

@@ -57,6 +57,7 @@ pub struct ValueFunctionIndex {
     responses((status = 200, description = "The loaded value functions, their grids and hashes", body = ValueFunctionIndex)))]
 pub async fn index(State(state): State<Shared>) -> Json<ValueFunctionIndex> {
     let value_functions = state
+        .models
         .values
         .iter()
         .map(|v| {
@@ -98,7 +99,7 @@ pub async fn npy(State(state): State<Shared>, Path(name): Path<String>) -> Resul
     let loaded = name
         .parse::<ValueFunctionName>()
         .ok()
-        .and_then(|n| state.value(n))
+        .and_then(|n| state.models.value(n))
         .ok_or_else(|| ApiError::not_found(format!("no value function `{name}` is loaded")))?;
     let mut bytes = Vec::new();
     loaded.value.values().write_npy(&mut bytes).map_err(|e| ApiError::internal("encoding the array", e))?;

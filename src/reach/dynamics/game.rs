@@ -1,139 +1,11 @@
-//! Dynamics handed to the solver, and the cyclist-vehicle game.
-//!
-//! The solver only sees [`Dynamics`]: per row of nodes, the Hamiltonian
-//! `H(s, p) = max_u min_d p . f(s, u, d)` and the per-axis maximum speeds `max |f_i|` that set
-//! the Lax-Friedrichs dissipation and the CFL step. The cyclist-vehicle game of docs/model.md
-//! section 1 implements it with a disturbance box that may differ per node; where the boxes
-//! come from (a uniform box, configured regions, a learned comfort map) is decided by the
-//! caller.
-//!
-//! Relative state `s = (dx, dv, dy)`, control `u = (a_v, w_v)`, disturbance `d = (a_c, w_c)`:
-//!
-//! ```text
-//! d/dt (dx, dv, dy) = (dv, a_c - a_v, w_c - w_v)
-//! ```
+//! The cyclist-vehicle game as the solver sees it: one disturbance box everywhere, or a box
+//! per node (docs/model.md section 1).
 
-use ndarray::Array3;
-
-use super::boundary::GHOSTS;
-use super::grid::Grid;
-use super::sets::{InputBox, Region};
-
-/// What the solver needs of a problem's dynamics, one plane of nodes `(i, ., .)` at a time.
-pub trait Dynamics: Sync {
-    /// The dynamics on one plane of nodes.
-    type Plane<'a>: PlaneDynamics
-    where
-        Self: 'a;
-
-    /// The plane of nodes `(i, j, k)` for all `j`, `k`.
-    fn plane(&self, i: usize) -> Self::Plane<'_>;
-}
-
-/// Dynamics on one plane of nodes.
-///
-/// Positions are numbered along the plane's padded rows,
-/// `q = j * (n_dy + 2 * GHOSTS) + GHOSTS + k` (see [`plane_position`]); the solver also asks
-/// at ghost positions (`k` outside the grid) and discards those answers, which must merely
-/// be finite.
-pub trait PlaneDynamics {
-    /// `H(s, p) = max_u min_d p . f(s, u, d)` at position `q` with state `x`.
-    fn hamiltonian(&self, q: usize, x: [f32; 3], p: [f32; 3]) -> f32;
-    /// `max_{u, d} |f_i(s, u, d)|` for each axis `i` at position `q` with state `x`.
-    fn max_speeds(&self, q: usize, x: [f32; 3]) -> [f32; 3];
-}
-
-/// The position of node `(., j, k)` in a plane of [`PlaneDynamics`] for a grid whose last
-/// axis has `n2` nodes.
-#[inline(always)]
-pub fn plane_position(j: usize, k: usize, n2: usize) -> usize {
-    j * (n2 + 2 * GHOSTS) + GHOSTS + k
-}
-
-/// The game's constants for one disturbance box, in the form the inner loop uses.
-///
-/// Along `dv` the Hamiltonian term is `max_{a_v} min_{a_c} p1 (a_c - a_v)`, which is
-/// `p1 (a_c_lo - a_v_lo)` when `p1 >= 0` and `p1 (a_c_hi - a_v_hi)` otherwise; likewise
-/// along `dy` with the lateral velocities.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct BoxCoefficients {
-    dv_pos: f32,
-    dv_neg: f32,
-    dy_pos: f32,
-    dy_neg: f32,
-    dv_speed: f32,
-    dy_speed: f32,
-}
-
-impl BoxCoefficients {
-    /// The coefficients of the game with vehicle box `u` and cyclist box `d`.
-    pub fn new(u: &InputBox, d: &InputBox) -> Self {
-        let (a_v, w_v, a_c, w_c) = (u.accel, u.lateral_velocity, d.accel, d.lateral_velocity);
-        Self {
-            dv_pos: (a_c.lo - a_v.lo) as f32,
-            dv_neg: (a_c.hi - a_v.hi) as f32,
-            dy_pos: (w_c.lo - w_v.lo) as f32,
-            dy_neg: (w_c.hi - w_v.hi) as f32,
-            dv_speed: (a_c.hi - a_v.lo).abs().max((a_c.lo - a_v.hi).abs()) as f32,
-            dy_speed: (w_c.hi - w_v.lo).abs().max((w_c.lo - w_v.hi).abs()) as f32,
-        }
-    }
-
-    #[inline(always)]
-    fn hamiltonian(&self, x: [f32; 3], p: [f32; 3]) -> f32 {
-        let dv_term = p[1] * if p[1] >= 0.0 { self.dv_pos } else { self.dv_neg };
-        let dy_term = p[2] * if p[2] >= 0.0 { self.dy_pos } else { self.dy_neg };
-        p[0] * x[1] + dv_term + dy_term
-    }
-
-    #[inline(always)]
-    fn max_speeds(&self, x: [f32; 3]) -> [f32; 3] {
-        [x[1].abs(), self.dv_speed, self.dy_speed]
-    }
-}
-
-/// Where the cyclist's disturbance box varies over the grid.
-#[derive(Clone, Debug, PartialEq)]
-pub enum DisturbanceField {
-    /// The same box at every node.
-    Uniform(InputBox),
-    /// Box `boxes[index[node]]` at each node (at most 256 boxes).
-    PerNode {
-        /// The distinct boxes.
-        boxes: Vec<InputBox>,
-        /// Index into `boxes` per node, shaped like the grid.
-        index: Array3<u8>,
-    },
-}
-
-impl DisturbanceField {
-    /// `startled` inside any of `regions` (judged at the node), `nominal` elsewhere.
-    pub fn from_regions(grid: &Grid, nominal: InputBox, startled: InputBox, regions: &[Region]) -> Self {
-        let [n0, n1, n2] = grid.shape();
-        let index = Array3::from_shape_fn((n0, n1, n2), |(i, j, k)| {
-            let s = grid.state([i, j, k]);
-            u8::from(regions.iter().any(|r| r.contains(s)))
-        });
-        Self::PerNode { boxes: vec![nominal, startled], index }
-    }
-
-    /// The box at node `(i, j, k)`.
-    pub fn at(&self, node: [usize; 3]) -> &InputBox {
-        match self {
-            Self::Uniform(b) => b,
-            Self::PerNode { boxes, index } => &boxes[usize::from(index[node])],
-        }
-    }
-
-    /// Fraction of nodes whose box is not the first box (for the per-node field: the
-    /// startled fraction when built by [`DisturbanceField::from_regions`]).
-    pub fn non_first_fraction(&self) -> f64 {
-        match self {
-            Self::Uniform(_) => 0.0,
-            Self::PerNode { index, .. } => index.iter().filter(|&&i| i != 0).count() as f64 / index.len().max(1) as f64,
-        }
-    }
-}
+use super::boxes::{BoxCoefficients, DisturbanceField};
+use super::{Dynamics, PlaneDynamics, plane_position};
+use crate::reach::boundary::GHOSTS;
+use crate::reach::grid::Grid;
+use crate::reach::sets::InputBox;
 
 /// The cyclist-vehicle pursuit-evasion game: the vehicle's control box and the cyclist's
 /// disturbance field.
@@ -266,6 +138,7 @@ impl CyclistVehicleGame {
 mod tests {
     use super::*;
     use crate::reach::sets::Interval;
+    use crate::reach::sets::Region;
 
     fn boxes() -> (InputBox, InputBox) {
         (

@@ -1,0 +1,93 @@
+//! Event extraction's and the synthetic generator's settings (the configuration's `[data]`
+//! and `[generator]` sections; docs/model.md section 6).
+
+use serde::{Deserialize, Serialize};
+
+use crate::settings::{SettingError, non_negative, positive};
+
+/// Sign convention of SPMD's `Transversal` column.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TransversalSign {
+    /// Positive to the right (Mobileye's native frame).
+    RightPositive,
+    /// Positive to the left (the model's frame).
+    LeftPositive,
+}
+
+/// Event extraction and filters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// Drop events whose maximum longitudinal range exceeds this [m].
+    pub max_range: f64,
+    /// Drop events shorter than this [s].
+    pub min_duration: f64,
+    /// Split a track at time gaps longer than this [s].
+    pub track_gap: f64,
+    /// Sign of `Transversal`.
+    pub transversal_sign: TransversalSign,
+    /// Margin beyond the right lane line [m].
+    pub right_side_margin: f64,
+    /// Savitzky-Golay window for derived accelerations [s].
+    pub smoothing_window: f64,
+    /// Lane lines of at least this quality (0-3) are used.
+    pub usable_lane_quality: u8,
+    /// Seed of the train / validation / test assignment.
+    pub split_seed: u64,
+    /// Fraction of the non-test kept events assigned to validation.
+    pub validation_fraction: f64,
+    /// Longest line an imported table may hold [bytes]; a longer one stops the import.
+    pub max_line_bytes: usize,
+    /// Longest field an imported table may hold [bytes]; a longer one stops the import.
+    pub max_field_bytes: usize,
+}
+
+/// The synthetic event generator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeneratorConfig {
+    /// Cyclist tracks to generate.
+    pub events: usize,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl DataConfig {
+    /// Checks every value against its allowed range; errors name the key within `[data]`.
+    pub fn validate(&self) -> Result<(), SettingError> {
+        let data = self;
+        positive("max_range", data.max_range)?;
+        non_negative("min_duration", data.min_duration)?;
+        positive("track_gap", data.track_gap)?;
+        non_negative("right_side_margin", data.right_side_margin)?;
+        positive("smoothing_window", data.smoothing_window)?;
+        if data.usable_lane_quality > 3 {
+            return Err(SettingError::new("usable_lane_quality", data.usable_lane_quality, "must be in [0, 3]"));
+        }
+        if !(0.0..1.0).contains(&data.validation_fraction) {
+            return Err(SettingError::new("validation_fraction", data.validation_fraction, "must be in [0, 1)"));
+        }
+        if !(256..=1 << 30).contains(&data.max_line_bytes) {
+            return Err(SettingError::new("max_line_bytes", data.max_line_bytes, "must be in [256, 1073741824]"));
+        }
+        if !(16..=data.max_line_bytes).contains(&data.max_field_bytes) {
+            return Err(SettingError::new(
+                "max_field_bytes",
+                data.max_field_bytes,
+                "must be in [16, data.max_line_bytes]",
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl GeneratorConfig {
+    /// Checks every value against its allowed range; errors name the key within `[generator]`.
+    pub fn validate(&self) -> Result<(), SettingError> {
+        if !(1..=10_000_000).contains(&self.events) {
+            return Err(SettingError::new("events", self.events, "must be in [1, 10000000]"));
+        }
+        Ok(())
+    }
+}
