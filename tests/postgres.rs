@@ -13,8 +13,9 @@ use std::time::{Duration, Instant};
 
 use cyclesafe::data::spmd::read_spmd_dir;
 use cyclesafe::data::synthetic;
+use cyclesafe::jobs::{Claimant, JobSpec, JobState, Standing};
 use cyclesafe::store::events::{self, ImportOutcome, NewDataset, SplitSettings};
-use cyclesafe::store::jobs::{self, Claimant, JobSpec, JobState, Standing};
+use cyclesafe::store::jobs;
 use cyclesafe::store::splits::Split;
 use cyclesafe::store::{Store, StoreUrl};
 use serde_json::Value;
@@ -104,7 +105,7 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
     assert_eq!(jobs::renew(store, &any, short, None).await.unwrap(), Standing::Lost, "the first holder lost it");
     // A job whose replicas keep dying is failed after MAX_ATTEMPTS claims, not handed on.
     let doomed = jobs::create(store, &JobSpec::ImportSpmd { dir: "/crashes".into() }, None).await.unwrap();
-    for attempt in 1..=jobs::MAX_ATTEMPTS {
+    for attempt in 1..=cyclesafe::jobs::MAX_ATTEMPTS {
         let job = jobs::claim_next(store, short).await.unwrap().unwrap();
         assert_eq!((job.id.as_str(), job.attempts), (doomed.as_str(), attempt));
         tokio::time::sleep(Duration::from_millis(400)).await;

@@ -11,14 +11,14 @@ use common::{config, fixture, get, http, overrides, spawn_server, spawn_server_w
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use cyclesafe::config::Config;
+use cyclesafe::jobs::{JobSpec, JobState};
 use cyclesafe::service::{self, state::AppState};
-use cyclesafe::store::jobs::{JobSpec, JobState};
 use serde_json::{Value, json};
 use tower::ServiceExt;
 
 /// Claims jobs as a replica that died would have.
-const TEST_CLAIMANT: cyclesafe::store::jobs::Claimant<'static> =
-    cyclesafe::store::jobs::Claimant { replica: "dead-replica", artifact_set: "none", lease_s: 600.0 };
+const TEST_CLAIMANT: cyclesafe::jobs::Claimant<'static> =
+    cyclesafe::jobs::Claimant { replica: "dead-replica", artifact_set: "none", lease_s: 600.0 };
 
 async fn app() -> axum::Router {
     let state = AppState::load(config()).await.expect("artifacts load");

@@ -14,10 +14,11 @@ use std::ops::ControlFlow;
 
 use crate::app::evaluate_test_events;
 use crate::data::spmd;
+use crate::jobs::{Job, JobSpec, JobState, Standing};
 use crate::reach::ValueFunctionName;
 use crate::store::evaluations::{JobCompletion, RunOrigin};
 use crate::store::events::{self, ImportOutcome};
-use crate::store::jobs::{self, Job, JobSpec, JobState, Standing};
+use crate::store::jobs;
 use crate::store::replicas::{self, Replica};
 use crate::store::splits::Split;
 use crate::store::{Backend, StoreError};

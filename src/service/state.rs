@@ -11,9 +11,9 @@ use super::infer::{CpuGate, Models};
 use super::metrics::Metrics;
 use crate::app::{ArtifactSet, Artifacts};
 use crate::config::Config;
+use crate::jobs::Claimant;
 use crate::nav::NavSettings;
 use crate::store::Store;
-use crate::store::jobs::Claimant;
 
 /// Shared state of every handler.
 pub struct AppState {

@@ -3,168 +3,10 @@
 //! lease expired (its replica died) is claimed again by another. On SQLite (one process), a
 //! job left `processing` by a dead process is also queued again at start-up.
 
-use serde::{Deserialize, Serialize};
 use sqlx::FromRow;
-use utoipa::ToSchema;
 
 use super::{Backend, Store, StoreError};
-use crate::reach::ValueFunctionName;
-
-/// What a job does, as submitted through the API and kept in the store (the `kind` column
-/// and the other fields as the `parameters` JSON).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
-#[schema(as = JobRequest, example = json!({"kind": "evaluate"}))]
-pub enum JobSpec {
-    /// Table I on the held-out test events (human, fisac19, ours, ours + filter), stored as
-    /// an evaluation run; `GET /v1/jobs/{id}/results` gives the table and per-event rows.
-    Evaluate {
-        /// The value function listed first (default: `evaluation.scored_by`); every configured
-        /// one scores every row.
-        #[serde(default)]
-        #[schema(example = "comfort")]
-        scored_by: Option<ValueFunctionName>,
-    },
-    /// Import the SPMD tables in a directory on the server, below one of the configured
-    /// import roots (`service.import_roots`).
-    ImportSpmd {
-        /// Directory holding DataFrontTargets, DataWsu and DataLane.
-        #[schema(min_length = 1, max_length = 4096)]
-        dir: String,
-    },
-}
-
-impl JobSpec {
-    /// Its kind.
-    pub fn kind(&self) -> JobKind {
-        match self {
-            Self::Evaluate { .. } => JobKind::Evaluate,
-            Self::ImportSpmd { .. } => JobKind::ImportSpmd,
-        }
-    }
-
-    /// Its fields other than the kind, as stored in `parameters`.
-    fn parameters(&self) -> serde_json::Value {
-        let mut v = serde_json::to_value(self).expect("a job spec serialises");
-        v.as_object_mut().map(|o| o.remove("kind"));
-        v
-    }
-
-    /// From the `kind` column and the `parameters` JSON.
-    fn from_columns(kind: &str, parameters: &str) -> Result<Self, StoreError> {
-        let bad = |e: String| StoreError::Corrupt(format!("job of kind `{kind}` with parameters {parameters}: {e}"));
-        let mut v: serde_json::Value = serde_json::from_str(parameters).map_err(|e| bad(e.to_string()))?;
-        let o = v.as_object_mut().ok_or_else(|| bad("not an object".into()))?;
-        o.insert("kind".into(), kind.into());
-        serde_json::from_value(v).map_err(|e| bad(e.to_string()))
-    }
-}
-
-/// The kinds of job.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "kebab-case")]
-pub enum JobKind {
-    /// Table I on the test events.
-    Evaluate,
-    /// An SPMD import.
-    ImportSpmd,
-}
-
-impl JobKind {
-    /// Every kind (what metrics show from the start and the API accepts).
-    pub const ALL: [Self; 2] = [Self::Evaluate, Self::ImportSpmd];
-
-    /// The name in the store, the API and metrics.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Evaluate => "evaluate",
-            Self::ImportSpmd => "import-spmd",
-        }
-    }
-}
-
-/// The states of a job.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "kebab-case")]
-pub enum JobState {
-    /// Waiting to run.
-    Enqueued,
-    /// Running.
-    Processing,
-    /// Finished with a result.
-    Succeeded,
-    /// Finished with an error (see the message).
-    Failed,
-    /// Stopped on request.
-    Canceled,
-    /// Left running by a process that died (queued again at the next start).
-    Interrupted,
-}
-
-impl JobState {
-    /// Every state.
-    pub const ALL: [Self; 6] =
-        [Self::Enqueued, Self::Processing, Self::Succeeded, Self::Failed, Self::Canceled, Self::Interrupted];
-
-    /// The name in the store, the API and metrics.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Enqueued => "enqueued",
-            Self::Processing => "processing",
-            Self::Succeeded => "succeeded",
-            Self::Failed => "failed",
-            Self::Canceled => "canceled",
-            Self::Interrupted => "interrupted",
-        }
-    }
-
-    /// Whether the job has ended.
-    pub fn is_finished(self) -> bool {
-        matches!(self, Self::Succeeded | Self::Failed | Self::Canceled)
-    }
-
-    fn parse(s: &str) -> Result<Self, StoreError> {
-        Self::ALL.into_iter().find(|j| j.as_str() == s).ok_or_else(|| StoreError::Corrupt(format!("job state `{s}`")))
-    }
-}
-
-/// A job.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Job {
-    /// Job id (UUID).
-    pub id: String,
-    /// What it does.
-    pub spec: JobSpec,
-    /// Where it is.
-    pub state: JobState,
-    /// Progress in [0, 1].
-    pub progress: f64,
-    /// The latest message (progress step, error, reason).
-    pub message: Option<String>,
-    /// Whether cancellation was asked for.
-    pub cancel_requested: bool,
-    /// The replica that holds (or last held) it.
-    pub replica: Option<String>,
-    /// The artifact set it must run with (evaluations: the submitting replica's).
-    pub artifact_set: Option<String>,
-    /// How many times it was claimed.
-    pub attempts: i64,
-    /// The result of a succeeded job.
-    pub result: Option<serde_json::Value>,
-    /// Submission time.
-    pub created_at: String,
-    /// Start of the (latest) run.
-    pub started_at: Option<String>,
-    /// End.
-    pub finished_at: Option<String>,
-}
-
-impl Job {
-    /// Its fields other than the kind (what `parameters` shows).
-    pub fn parameters(&self) -> serde_json::Value {
-        self.spec.parameters()
-    }
-}
+use crate::jobs::{Claimant, Job, JobSpec, JobState, MAX_ATTEMPTS, Standing};
 
 /// A job as stored.
 #[derive(FromRow)]
@@ -190,8 +32,8 @@ impl TryFrom<JobRow> for Job {
 
     fn try_from(j: JobRow) -> Result<Self, StoreError> {
         Ok(Self {
-            spec: JobSpec::from_columns(&j.kind, &j.parameters)?,
-            state: JobState::parse(&j.status)?,
+            spec: JobSpec::from_columns(&j.kind, &j.parameters).map_err(StoreError::Corrupt)?,
+            state: JobState::parse(&j.status).map_err(StoreError::Corrupt)?,
             result: j
                 .result
                 .as_deref()
@@ -236,7 +78,7 @@ pub async fn count_by_replica(store: &Store) -> Result<Vec<(String, JobState, i6
     )
     .fetch_all(store.pool())
     .await?;
-    rows.into_iter().map(|(r, s, n)| Ok((r, JobState::parse(&s)?, n))).collect()
+    rows.into_iter().map(|(r, s, n)| Ok((r, JobState::parse(&s).map_err(StoreError::Corrupt)?, n))).collect()
 }
 
 /// Stores a new job; returns its id. `artifact_set`: the set it must run with (none: any).
@@ -286,21 +128,6 @@ pub async fn list(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<Jo
             .fetch_all(store.pool())
             .await?;
     Ok((total, rows.into_iter().map(Job::try_from).collect::<Result<_, _>>()?))
-}
-
-/// Claims of one job after which a job whose replica stopped again is failed.
-pub const MAX_ATTEMPTS: i64 = 3;
-
-/// Who claims, with what, for how long.
-#[derive(Clone, Copy, Debug)]
-pub struct Claimant<'a> {
-    /// The replica.
-    pub replica: &'a str,
-    /// The artifact set it serves: on a shared (PostgreSQL) store it takes only jobs for that
-    /// set (or for any).
-    pub artifact_set: &'a str,
-    /// How long a claim or renewal holds [s].
-    pub lease_s: f64,
 }
 
 /// Claims the oldest job that is queued, or whose lease expired (its replica died), for
@@ -356,18 +183,6 @@ pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, 
             }
         }
     }
-}
-
-/// Where a running job stands for the replica that runs it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Standing {
-    /// Still its own; go on.
-    Held,
-    /// Its own, and someone asked to cancel it (on any replica).
-    CancelRequested,
-    /// No longer its own: the lease expired and another replica took the job. Stop, and
-    /// record nothing.
-    Lost,
 }
 
 /// Renews the lease of job `id` held by `by` (and, with `report`, records its progress and

@@ -11,12 +11,13 @@ use utoipa::{IntoParams, ToSchema};
 use crate::eval::EventRow;
 use crate::eval::RunSummary;
 use crate::eval::TableSettings;
+use crate::jobs::{Job, JobKind, JobSpec, JobState};
 use crate::reach::ValueFunctionName;
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::extract::JsonObject;
 use crate::service::state::Shared;
 use crate::store::evaluations;
-use crate::store::jobs::{self, Job, JobKind, JobSpec, JobState};
+use crate::store::jobs;
 
 /// A job's state.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -138,8 +139,8 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
         }
     };
     // An evaluation runs with the artifacts of the replica it was submitted to; an import
-    // needs none.
-    let artifact_set = matches!(spec, JobSpec::Evaluate { .. }).then_some(state.artifact_set.id.as_str());
+    // needs none (the kind's entry in the registry says which).
+    let artifact_set = spec.kind().info().pinned_to_artifact_set.then_some(state.artifact_set.id.as_str());
     let max = state.config.service.max_queued_jobs as i64;
     let Some(id) = jobs::create_bounded(&state.store, &spec, artifact_set, max).await? else {
         return Err(ApiError::new(
@@ -253,7 +254,7 @@ pub async fn results(
     let id = job_id(&id)?;
     let job = jobs::get(&state.store, &id).await?;
     let job = job.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
-    if job.spec.kind() != JobKind::Evaluate {
+    if !job.spec.kind().info().has_results {
         return Err(ApiError::conflict(format!(
             "job {id} is a {} job; only evaluate jobs have results",
             job.spec.kind().as_str()
