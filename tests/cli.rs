@@ -331,6 +331,8 @@ fn bad_batch_inputs_stop_the_run_naming_file_line_column_and_range(d: &Path, run
         all.extend(["--csv", "bad.csv"]);
         let out = run(&all);
         assert!(!out.status.success(), "{args:?} {csv:?} succeeded: {}", stdout(&out));
+        // No partial answer: a run that fails at its header or first rows writes nothing.
+        assert_eq!(stdout(&out), "", "{args:?} {csv:?}");
         for s in says {
             assert!(stderr(&out).contains(s), "{args:?} {csv:?}: {s}: {}", stderr(&out));
         }

@@ -102,16 +102,22 @@ fn read_rows<Q: Quantity>(path: &Path, mut each: impl FnMut(&[Checked<Q>]) -> Re
 }
 
 /// [`read_rows`] of `path`, writing `header` and then, chunk by chunk, the records `each`
-/// makes of the rows, as CSV to standard output.
+/// makes of the rows, as CSV to standard output. Nothing is written before the first chunk
+/// of rows is checked: an input that fails at its header or first rows writes no output.
 fn transform<Q: Quantity>(
     path: &Path,
     header: &[&str],
     mut each: impl FnMut(&[Checked<Q>]) -> Result<Vec<Vec<String>>>,
 ) -> Result<()> {
     let mut out = csv::Writer::from_writer(std::io::stdout().lock());
-    out.write_record(header)?;
+    let mut started = false;
     read_rows(path, |rows| {
-        for record in each(rows)? {
+        let records = each(rows)?;
+        if !started {
+            out.write_record(header)?;
+            started = true;
+        }
+        for record in records {
             out.write_record(&record)?;
         }
         // What is written is out as each chunk is done.

@@ -10,8 +10,7 @@ use axum::middleware::Next;
 use axum::response::Response;
 use prometheus::{Encoder, HistogramOpts, HistogramVec, IntCounterVec, IntGaugeVec, Opts, Registry, TextEncoder};
 
-/// The service's metrics (a handle: clones share the same series).
-#[derive(Clone)]
+/// The service's metrics.
 pub struct Metrics {
     registry: Registry,
     /// The conventional `process_*` metrics (CPU, memory, open files, start time), without
@@ -179,7 +178,7 @@ impl Metrics {
 }
 
 /// Middleware counting and timing every request.
-pub async fn track(State(metrics): State<Metrics>, request: Request, next: Next) -> Response {
+pub async fn track(State(metrics): State<std::sync::Arc<Metrics>>, request: Request, next: Next) -> Response {
     let started = Instant::now();
     // Labels stay bounded whatever clients send: a method the API knows or `other`, a route
     // template or `unmatched`.

@@ -27,8 +27,8 @@ pub struct AppState {
     pub store: Store,
     /// Bounds CPU-heavy work (batch value queries, pictures, jobs) in flight.
     pub cpu: CpuGate,
-    /// Prometheus metrics.
-    pub metrics: Metrics,
+    /// Prometheus metrics (shared with the request-tracking layer).
+    pub metrics: Arc<Metrics>,
     /// The bearer token state-changing endpoints require (`CYCLESAFE_TOKEN`), if any.
     pub token: Option<String>,
     /// Wakes the job runner when a job is submitted.
@@ -71,7 +71,7 @@ impl AppState {
             max_rows: batching.max_rows,
             max_wait: std::time::Duration::from_micros(batching.max_wait_us),
         };
-        let metrics = Metrics::new();
+        let metrics = Arc::new(Metrics::new());
         let models = Models::start(artifacts, settings, &metrics);
         let token = super::auth::token_from_env()?;
         let import_roots = crate::app::import::import_roots(&config);
