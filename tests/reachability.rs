@@ -264,3 +264,60 @@ fn a_discomfort_zone_adds_unsafe_states_near_it_and_none_far_away() {
     // Away from the zone the values agree up to the scheme's numerical domain of dependence.
     assert!(far_diff < 0.05, "largest change far from the zone: {far_diff} m");
 }
+
+#[test]
+fn the_tube_lands_on_every_step_and_time_to_unsafe_agrees_with_it() {
+    use cyclesafe::reach::TimeToUnsafe;
+    let c = config(&[]);
+    let problem = cyclesafe::app::reach_problem(&c);
+    let game = problem.nominal_game();
+    let solution = problem.solve(&game, |_| ControlFlow::Continue(())).expect("solve succeeds");
+    let (step, horizon) = (c.reachability.tube_step, c.reachability.horizon);
+    // The solve lands on every multiple of the step, the last one the horizon.
+    assert_eq!(solution.horizons.len(), (horizon / step).round() as usize);
+    for (k, tau) in solution.horizons.iter().enumerate() {
+        assert!((tau - step * (k + 1) as f64).abs() < 1e-9, "horizon {k}: {tau}");
+    }
+    assert_eq!(solution.tube.index_axis(Axis(0), solution.horizons.len() - 1), solution.values);
+    // The exact V_tau never rises with tau (the avoid tube only grows). The scheme's V_tau,
+    // made with `V = min(V, g)` after every step as hj_reachability makes it, rises in places
+    // (the dissipation smooths the cone of g inside the unsafe set): measured and printed
+    // here, not yet a property the solver keeps (docs/model.md section 2).
+    let mut previous = problem.target.clone();
+    let (mut rise, mut risen) = (0.0f32, 0usize);
+    for slice in solution.tube.axis_iter(Axis(0)) {
+        Zip::from(&slice).and(&previous).for_each(|&v, &p| {
+            rise = rise.max(v - p);
+            risen += usize::from(v > p + 1e-4);
+        });
+        previous = slice.to_owned();
+    }
+    println!("V_tau rose at {risen} node-horizons by more than 1e-4 m, at most by {rise:.3} m");
+    // At every node the time to unsafe lies between the last stored horizon with V > 0 and
+    // the first with V <= 0; none where V_T > 0; 0 where g <= 0.
+    let vf = problem.solved(&solution, &game);
+    let grid = problem.grid;
+    let (mut within, mut beyond) = (0, 0);
+    for ((i, j, k), &v_t) in solution.values.indexed_iter() {
+        let s = grid.state([i, j, k]);
+        let column: Vec<f32> = solution.tube.slice(ndarray::s![.., i, j, k]).to_vec();
+        match vf.time_to_unsafe(s).expect("the function has its tube") {
+            TimeToUnsafe::Beyond => {
+                assert!(v_t > 0.0, "{s:?}: beyond the horizon but V_T = {v_t}");
+                beyond += 1;
+            }
+            TimeToUnsafe::Within(t) => {
+                within += 1;
+                if vf.target(s) <= 0.0 {
+                    assert_eq!(t, 0.0, "{s:?}");
+                    continue;
+                }
+                let first = column.iter().position(|&v| v <= 0.0).expect("some stored horizon is unsafe");
+                let after = solution.horizons[first];
+                let before = if first == 0 { 0.0 } else { solution.horizons[first - 1] };
+                assert!(before < t && t <= after + 1e-12, "{s:?}: {t} not in ({before}, {after}]");
+            }
+        }
+    }
+    assert!(within > 0 && beyond > 0, "both kinds of state occur: {within} within, {beyond} beyond");
+}
