@@ -284,15 +284,18 @@ fn the_tube_lands_on_every_step_and_time_to_unsafe_agrees_with_it() {
     // (the dissipation smooths the cone of g inside the unsafe set): measured and printed
     // here, not yet a property the solver keeps (docs/model.md section 2).
     let mut previous = problem.target.clone();
-    let (mut rise, mut risen) = (0.0f32, 0usize);
+    let (mut rise, mut risen, mut crossed) = (0.0f32, 0usize, 0usize);
     for slice in solution.tube.axis_iter(Axis(0)) {
         Zip::from(&slice).and(&previous).for_each(|&v, &p| {
             rise = rise.max(v - p);
             risen += usize::from(v > p + 1e-4);
+            crossed += usize::from(p <= 0.0 && v > 0.0);
         });
         previous = slice.to_owned();
     }
-    println!("V_tau rose at {risen} node-horizons by more than 1e-4 m, at most by {rise:.3} m");
+    println!(
+        "V_tau rose at {risen} node-horizons by more than 1e-4 m, at most by {rise:.3} m; {crossed} of them from unsafe to safe"
+    );
     // At every node the time to unsafe lies between the last stored horizon with V > 0 and
     // the first with V <= 0; none where V_T > 0; 0 where g <= 0.
     let vf = problem.solved(&solution, &game);

@@ -127,6 +127,11 @@ fn within(at: &str, field: &str, value: f64, lo: f64, hi: f64) -> Result<(), Inp
     }
 }
 
+/// Field `i` of the values `from_fields` is given (0 where it is absent).
+fn field(v: &[Option<f64>], i: usize) -> f64 {
+    v.get(i).copied().flatten().unwrap_or_default()
+}
+
 /// A relative state.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -145,17 +150,19 @@ pub struct RelativeState {
 
 impl<'de> Deserialize<'de> for RelativeState {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let v = object_of_numbers(d, "a state", &["dx", "dv", "dy"], [false; 3])?;
+        let v = object_of_numbers(d, "a state", &STATE_FIELDS, [false; 3])?;
         Ok(Self::from_fields(&v))
     }
 }
 
+const STATE_FIELDS: [&str; 3] = ["dx", "dv", "dy"];
+
 impl Quantity for RelativeState {
-    const FIELDS: &'static [&'static str] = &["dx", "dv", "dy"];
+    const FIELDS: &'static [&'static str] = &STATE_FIELDS;
     type Checked = [f64; 3];
 
     fn from_fields(v: &[Option<f64>]) -> Self {
-        let v = |i: usize| v.get(i).copied().flatten().unwrap_or_default();
+        let v = |i: usize| field(v, i);
         Self { dx: v(0), dv: v(1), dy: v(2) }
     }
 
@@ -188,17 +195,19 @@ pub struct ComfortSample {
 
 impl<'de> Deserialize<'de> for ComfortSample {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let v = object_of_numbers(d, "a comfort sample", &["dx", "dv", "dy", "da"], [false; 4])?;
+        let v = object_of_numbers(d, "a comfort sample", &SAMPLE_FIELDS, [false; 4])?;
         Ok(Self::from_fields(&v))
     }
 }
 
+const SAMPLE_FIELDS: [&str; 4] = ["dx", "dv", "dy", "da"];
+
 impl Quantity for ComfortSample {
-    const FIELDS: &'static [&'static str] = &["dx", "dv", "dy", "da"];
+    const FIELDS: &'static [&'static str] = &SAMPLE_FIELDS;
     type Checked = [f32; 4];
 
     fn from_fields(v: &[Option<f64>]) -> Self {
-        let v = |i: usize| v.get(i).copied().flatten().unwrap_or_default();
+        let v = |i: usize| field(v, i);
         Self { dx: v(0), dv: v(1), dy: v(2), da: v(3) }
     }
 
@@ -259,7 +268,7 @@ impl Quantity for Observation {
     type Checked = RawObservation;
 
     fn from_fields(v: &[Option<f64>]) -> Self {
-        let v = |i: usize| v.get(i).copied().flatten().unwrap_or_default();
+        let v = |i: usize| field(v, i);
         Self {
             dx: v(0),
             dv: v(1),

@@ -142,6 +142,12 @@ pub struct StateQuery {
 }
 
 impl StateQuery {
+    /// The query of a value given by `rule` with its `gradient`, the optimal control within
+    /// the control box `vehicle`.
+    fn of(value: f64, rule: ValueRule, gradient: [f64; 3], vehicle: &InputBox) -> Self {
+        Self { value, rule, gradient, unsafe_: value <= 0.0, optimal_control: optimal_safe_control(vehicle, gradient) }
+    }
+
     /// Whether the state lies on the grid.
     pub fn inside(&self) -> bool {
         self.rule == ValueRule::Interpolated
@@ -290,13 +296,7 @@ impl ValueFunction {
         let value = (1.0 - w) * a.value + w * b.value;
         let gradient = std::array::from_fn(|d| (1.0 - w) * ga[d] + w * gb[d]);
         let rule = if self.grid.contains(s) { ValueRule::Interpolated } else { ValueRule::Extrapolated };
-        Some(StateQuery {
-            value,
-            rule,
-            gradient,
-            unsafe_: value <= 0.0,
-            optimal_control: optimal_safe_control(vehicle, gradient),
-        })
+        Some(StateQuery::of(value, rule, gradient, vehicle))
     }
 
     /// The time to unsafe of `s`: the smallest horizon with `V_tau(s) <= 0`, refined between
@@ -406,13 +406,7 @@ impl ValueFunction {
     pub fn query(&self, s: [f64; 3], vehicle: &InputBox) -> Option<StateQuery> {
         let Valued { value, rule } = self.at(s)?;
         let gradient = self.gradient(self.grid.clamp(s))?;
-        Some(StateQuery {
-            value,
-            rule,
-            gradient,
-            unsafe_: value <= 0.0,
-            optimal_control: optimal_safe_control(vehicle, gradient),
-        })
+        Some(StateQuery::of(value, rule, gradient, vehicle))
     }
 
     /// Fraction of grid nodes with `V <= 0`.
