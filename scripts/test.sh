@@ -39,6 +39,9 @@ if [ ${#packages[@]} -gt 0 ]; then
 fi
 cargo fmt --check
 cargo clippy --all-targets --locked -- -D warnings
-# The PostgreSQL tests (tests/postgres.rs) run against a throwaway cluster on loopback.
-bash scripts/with-postgres.sh cargo test --locked
+# The PostgreSQL tests (tests/postgres.rs) run against a throwaway cluster on loopback, the
+# worker tests (tests/workers.rs) against it and a throwaway S3 object store (SeaweedFS).
+bash scripts/with-postgres.sh bash scripts/with-object-store.sh cargo test --locked
 bash scripts/contract-test.sh
+# The Kubernetes manifests, checked offline against the binary the tests built.
+bash scripts/check-manifests.sh target/debug/cyclesafe

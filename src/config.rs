@@ -267,8 +267,12 @@ impl Config {
 }
 
 impl crate::artifact::Configuration for Config {
+    /// The store's URL with its password redacted: sidecars travel (to a shared bucket, to
+    /// people), and no artifact depends on where the events are stored.
     fn recorded(&self) -> serde_json::Value {
-        serde_json::to_value(self).expect("a configuration always serialises")
+        let mut v = serde_json::to_value(self).expect("a configuration always serialises");
+        v["store"]["url"] = self.store.url.to_string().into();
+        v
     }
 
     fn dynamics(&self) -> &DynamicsConfig {

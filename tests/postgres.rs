@@ -77,9 +77,10 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
     let stats = cyclesafe::store::stats::stats(store).await.unwrap();
     seen.push(format!("splits {:?} status {:?}", stats.per_split, stats.by_status));
     // Jobs: create, claim under a lease, renew, cancel across callers, finish.
-    let a = Claimant { replica: "a", artifact_set: "set-1", lease_s: 60.0 };
-    let b = Claimant { replica: "b", artifact_set: "set-2", lease_s: 60.0 };
-    let for_set_1 = jobs::create(store, &JobSpec::Evaluate { scored_by: None }, Some("set-1")).await.unwrap();
+    let a = Claimant { replica: "a", artifact_set: "set-1", lease_s: 60.0, kinds: &cyclesafe::jobs::JobKind::ALL };
+    let b = Claimant { replica: "b", artifact_set: "set-2", lease_s: 60.0, kinds: &cyclesafe::jobs::JobKind::ALL };
+    let for_set_1 =
+        jobs::create(store, &JobSpec::Evaluate { scored_by: None, sweep: None }, Some("set-1")).await.unwrap();
     if store.backend() == cyclesafe::store::Backend::Postgres {
         // Replicas of a shared store take only their set's jobs; SQLite's one process takes all.
         assert!(jobs::claim_next(store, b).await.unwrap().is_none(), "a job for set-1 is not taken by set-2");
@@ -95,7 +96,7 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
     let done = jobs::get(store, &for_set_1).await.unwrap().unwrap();
     seen.push(format!("job {:?} {:?} {} {:?}", done.state, done.message, done.progress, done.replica));
     // An expired lease: another replica takes the job over.
-    let short = Claimant { replica: "c", artifact_set: "set-2", lease_s: 0.3 };
+    let short = Claimant { replica: "c", artifact_set: "set-2", lease_s: 0.3, kinds: &cyclesafe::jobs::JobKind::ALL };
     let any = jobs::create(store, &JobSpec::ImportSpmd { dir: "/nowhere".into() }, None).await.unwrap();
     assert_eq!(jobs::claim_next(store, short).await.unwrap().unwrap().id, any);
     assert!(jobs::claim_next(store, b).await.unwrap().is_none(), "held under a live lease");

@@ -17,8 +17,12 @@ use serde_json::{Value, json};
 use tower::ServiceExt;
 
 /// Claims jobs as a replica that died would have.
-const TEST_CLAIMANT: cyclesafe::jobs::Claimant<'static> =
-    cyclesafe::jobs::Claimant { replica: "dead-replica", artifact_set: "none", lease_s: 600.0 };
+const TEST_CLAIMANT: cyclesafe::jobs::Claimant<'static> = cyclesafe::jobs::Claimant {
+    replica: "dead-replica",
+    artifact_set: "none",
+    lease_s: 600.0,
+    kinds: &cyclesafe::jobs::JobKind::ALL,
+};
 
 async fn app() -> axum::Router {
     let state = AppState::load(config()).await.expect("artifacts load");
@@ -261,7 +265,9 @@ fn an_interrupted_evaluation_job_runs_after_a_real_restart_and_its_result_surviv
         let store = cyclesafe::store::Store::open(&cyclesafe::store::StoreUrl::Sqlite(dir.path().join("s.sqlite")))
             .await
             .unwrap();
-        let id = cyclesafe::store::jobs::create(&store, &JobSpec::Evaluate { scored_by: None }, None).await.unwrap();
+        let id = cyclesafe::store::jobs::create(&store, &JobSpec::Evaluate { scored_by: None, sweep: None }, None)
+            .await
+            .unwrap();
         let claimed = cyclesafe::store::jobs::claim_next(&store, TEST_CLAIMANT).await.unwrap().unwrap();
         assert_eq!(claimed.state, JobState::Processing);
         store.close().await;
@@ -330,7 +336,7 @@ async fn wait_for(app: &axum::Router, location: &str) -> Value {
 async fn import_job_runs_in_the_background_and_reports() {
     let (store_dir, state) = state_with_fresh_store().await;
     let state = Arc::new(state);
-    let runner = service::start_background(state.clone(), "in-process");
+    let runner = service::start_background(state.clone(), "in-process", tokio::sync::watch::channel(false).1);
     let app = service::router(state.clone());
     // Below the store's directory, the default import root.
     let tables = store_dir.path().join("tables");
@@ -391,7 +397,7 @@ async fn a_job_left_processing_by_a_dead_process_runs_again_after_restart() {
     assert_eq!((claimed.id.as_str(), claimed.state), (id.as_str(), JobState::Processing));
     // The next start queues it again and runs it.
     let state = Arc::new(state);
-    let runner = service::start_background(state.clone(), "in-process");
+    let runner = service::start_background(state.clone(), "in-process", tokio::sync::watch::channel(false).1);
     let app = service::router(state.clone());
     let done = wait_for(&app, &format!("/v1/jobs/{id}")).await;
     assert_eq!(done["status"], "succeeded", "{done}");
@@ -640,7 +646,7 @@ async fn batched_recommendations_and_classifications_equal_single_ones_exactly()
 #[tokio::test]
 async fn evaluation_job_results_and_event_picture() {
     let state = Arc::new(AppState::load(config()).await.unwrap());
-    let runner = service::start_background(state.clone(), "in-process");
+    let runner = service::start_background(state.clone(), "in-process", tokio::sync::watch::channel(false).1);
     let app = service::router(state.clone());
     let (s, v, location) = call_with(&app, "POST", "/v1/jobs", r#"{"kind": "evaluate"}"#, None).await;
     assert_eq!(s, StatusCode::ACCEPTED, "{v}");
@@ -813,7 +819,8 @@ async fn a_job_row_that_cannot_be_read_fails_and_does_not_block_the_queue() {
     .execute(store.pool())
     .await
     .unwrap();
-    let id = cyclesafe::store::jobs::create(store, &JobSpec::Evaluate { scored_by: None }, None).await.unwrap();
+    let id =
+        cyclesafe::store::jobs::create(store, &JobSpec::Evaluate { scored_by: None, sweep: None }, None).await.unwrap();
     let claimed = cyclesafe::store::jobs::claim_next(store, TEST_CLAIMANT).await.unwrap().unwrap();
     assert_eq!(claimed.id, id, "the readable job is claimed");
     let (status, message): (String, String) =

@@ -71,6 +71,13 @@ impl Artifacts {
     /// that no policy is scored on events it may have seen. A missing, corrupt or mismatched
     /// artifact is an error that says how to fix it.
     pub fn load(config: &Config, fingerprint: Option<&str>) -> Result<Self> {
+        let seeds: Vec<u64> = training_seeds(&config.dqn).collect();
+        Self::load_runs(config, fingerprint, &PolicyName::ALL, &seeds)
+    }
+
+    /// [`Artifacts::load`] with the runs of `names` and `seeds` instead of the configured ones
+    /// (a sweep's).
+    pub fn load_runs(config: &Config, fingerprint: Option<&str>, names: &[PolicyName], seeds: &[u64]) -> Result<Self> {
         let dir = config.artifacts_dir();
         let values = ValueFunctions::load(config)?;
         let comfort_model = if config.comfort.map == ComfortMapSource::Learned {
@@ -86,9 +93,9 @@ impl Artifacts {
             None
         };
         let mut policies = Vec::new();
-        for name in PolicyName::ALL {
+        for &name in names {
             let Some(value) = values.get(name.value_function()) else { continue };
-            for seed in training_seeds(&config.dqn) {
+            for &seed in seeds {
                 let policy = load_policy(dir, PolicyId { name, seed }, config, &value.meta.npy_sha256, fingerprint)
                     .with_context(|| format!("loading the {} policy, seed {seed}", name.as_str()))?;
                 policies.push(policy);

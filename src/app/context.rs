@@ -9,8 +9,7 @@ use anyhow::{Context as _, Result};
 
 use crate::config::Config;
 use crate::store::Store;
-use crate::store::events::{self, StoredEvent};
-use crate::store::splits::Split;
+use crate::store::events::StoredEvent;
 
 /// What a process's use cases share.
 pub struct Context {
@@ -48,14 +47,7 @@ impl Context {
 
     /// The train, validation and test events of the store.
     pub fn splits(&self) -> Result<[Vec<StoredEvent>; 3]> {
-        self.block_on(async {
-            let store = self.store().await?;
-            Ok([
-                events::load_split(store, Split::Train).await?,
-                events::load_split(store, Split::Validation).await?,
-                events::load_split(store, Split::Test).await?,
-            ])
-        })
+        self.block_on(async { super::jobs::load_splits(self.store().await?).await })
     }
 
     /// Closes the store (if it was opened) and stops the runtime, giving work still on its

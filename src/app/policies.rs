@@ -6,6 +6,7 @@ use std::ops::ControlFlow;
 
 use anyhow::{Context, Result, bail};
 
+use super::precompute::Stop;
 use super::progress::{Progress, Report, TrainingPlan};
 use super::{fingerprint, scenarios, value_sha};
 use crate::artifact::policy_artifact::{self, INPUT, OUTPUT, PolicyToWrite, check_policy_meta, read_policy_meta};
@@ -25,14 +26,17 @@ struct Run<'a> {
 }
 
 /// Ensures the policies: `values` pairs each policy with its reward's value function. Every
-/// policy is trained with `dqn.seeds` seeds; runs whose artifacts are up to date are kept,
-/// the others train on as many threads as there are cores (one run per thread).
+/// policy is trained with each of `seeds`; runs whose artifacts are up to date are kept,
+/// the others train on as many threads as there are cores (one run per thread). A
+/// `train-policy` job is this with one policy and one seed.
 pub fn ensure_policies(
     config: &Config,
     splits: &[Vec<StoredEvent>; 3],
     values: &[(PolicyName, &ValueFunction)],
+    seeds: &[u64],
     force: bool,
     report: Report<'_>,
+    stop: Stop<'_>,
 ) -> Result<()> {
     let dir = config.artifacts_dir();
     let fp = fingerprint(splits);
@@ -48,7 +52,7 @@ pub fn ensure_policies(
     let mut todo = Vec::new();
     for &(name, vf) in values {
         let sha = value_sha(config, name)?;
-        for seed in training_seeds(&config.dqn) {
+        for &seed in seeds {
             let id = PolicyId { name, seed };
             let fresh = !force
                 && read_policy_meta(dir, id).is_ok_and(|m| check_policy_meta(&m, config, &sha, Some(&fp), dir).is_ok())
@@ -61,11 +65,11 @@ pub fn ensure_policies(
         }
     }
     if todo.is_empty() {
-        return draw_curves(config, report);
+        return Ok(());
     }
     report(Progress::Training(&TrainingPlan {
         runs: todo.len(),
-        seeds: config.dqn.seeds,
+        seeds: seeds.len(),
         policies: values.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(" and "),
         train_events: train_set.len(),
         validation_events: validation_set.len().min(config.dqn.validation_events),
@@ -94,9 +98,8 @@ pub fn ensure_policies(
         report(Progress::Policy { dir, meta: &meta, last: trained.curve.last(), fresh: true });
         Ok(())
     };
-    let results = train_runs(config, &runs, &train_set, &validation_set, &nav, &write, report);
+    let results = train_runs(config, &runs, &train_set, &validation_set, &nav, &write, report, stop);
     let failures: Vec<String> = results.iter().filter_map(|r| r.as_ref().err()).map(|e| format!("{e:#}")).collect();
-    let drawn = draw_curves(config, report);
     if !failures.is_empty() {
         bail!(
             "{} of {} training runs failed (the others are written): {}",
@@ -105,12 +108,14 @@ pub fn ensure_policies(
             failures.join("; ")
         );
     }
-    drawn
+    Ok(())
 }
 
 /// Trains `runs` (each a policy and seed with its reward's value function), one per core at a
 /// time, handing each trained run to `finished` (with its index) as soon as it is done; the
-/// results in the order of `runs` (a run whose `finished` failed is that error).
+/// results in the order of `runs` (a run whose `finished` failed is that error). A run
+/// stops at its next evaluation once `stop` says so (an error).
+#[allow(clippy::too_many_arguments)]
 pub fn train_runs(
     config: &Config,
     runs: &[(PolicyId, &ValueFunction)],
@@ -119,6 +124,7 @@ pub fn train_runs(
     nav: &NavSettings,
     finished: &(dyn Fn(usize, &TrainedQ) -> Result<()> + Sync),
     report: Report<'_>,
+    stop: Stop<'_>,
 ) -> Vec<Result<TrainedQ>> {
     let threads = std::thread::available_parallelism().map_or(1, usize::from).min(runs.len()).max(1);
     let next = std::sync::atomic::AtomicUsize::new(0);
@@ -135,7 +141,7 @@ pub fn train_runs(
                     let out = dqn::train(&input, |p| {
                         let validation_return = p.validation_return;
                         report(Progress::TrainingStep { run, id, step: p.step, steps, validation_return });
-                        ControlFlow::Continue(())
+                        if stop() { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
                     })
                     .with_context(|| format!("training the {} policy with seed {}", id.name.as_str(), id.seed));
                     report(Progress::TrainingEnded(run));
@@ -150,8 +156,8 @@ pub fn train_runs(
     results.into_iter().map(|(_, r)| r).collect()
 }
 
-/// Draws the curves of every run on disk to `plots/training_curves.png`.
-fn draw_curves(config: &Config, report: Report<'_>) -> Result<()> {
+/// Draws the curves of every configured run on disk to `plots/training_curves.png`.
+pub fn draw_curves(config: &Config, report: Report<'_>) -> Result<()> {
     let dir = config.artifacts_dir();
     let mut curves: Vec<(String, Vec<CurvePoint>)> = Vec::new();
     for name in PolicyName::ALL {

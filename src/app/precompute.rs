@@ -15,6 +15,7 @@ use crate::nav::PolicyName;
 use crate::plot::value_slice::FIGURE_DYS;
 use crate::reach::compare::{extra_unsafe, extra_unsafe_where};
 use crate::reach::{CyclistVehicleGame, ReachProblem, ValueFunction, ValueFunctionName};
+use crate::store::events::StoredEvent;
 
 /// What to precompute.
 #[derive(Clone, Copy, Debug, Default)]
@@ -25,29 +26,104 @@ pub struct PrecomputeOptions {
     pub values_only: bool,
 }
 
+/// Whether long work should stop at its next safe point (a job canceled, handed back or
+/// lost); the command line never stops.
+pub type Stop<'s> = &'s (dyn Fn() -> bool + Sync);
+
+/// How far [`ensure_values`] goes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Upto {
+    /// The nominal value function.
+    Nominal,
+    /// And the comfort model (for a learned map).
+    ComfortModel,
+    /// And the comfort value function.
+    Comfort,
+}
+
+/// The value functions made so far.
+pub struct Values {
+    /// `V_nominal`.
+    pub nominal: ValueFunction,
+    /// `V_comfort`, when configured and asked for.
+    pub comfort: Option<ValueFunction>,
+}
+
 /// Runs the precompute of the context's configuration over its store's events, reporting
-/// as it goes.
+/// as it goes: the same steps the `solve-value`, `train-comfort` and `train-policy` jobs
+/// take, one after the other on this machine.
 pub fn precompute(ctx: &super::Context, options: PrecomputeOptions, report: Report<'_>) -> Result<()> {
     let config = ctx.config();
+    let splits = ctx.splits()?;
+    let never = &|| false;
+    // With a shared artifact store, the local folder is its cache: brought up to date
+    // before, and what was made shared after (also when a later step fails).
+    let storage = crate::artifact::storage::ArtifactStorage::open(config.artifacts.url.as_deref())?;
+    let root = std::path::Path::new("");
+    ctx.block_on(storage.pull(config.artifacts_dir(), root))?;
+    let made = make(config, &splits, options, report, never);
+    ctx.block_on(storage.push(config.artifacts_dir(), root))?;
+    made
+}
+
+/// The steps of [`precompute`] between the download and the upload.
+fn make(
+    config: &Config,
+    splits: &[Vec<StoredEvent>; 3],
+    options: PrecomputeOptions,
+    report: Report<'_>,
+    never: Stop<'_>,
+) -> Result<()> {
+    let values = ensure_values(config, splits, Upto::Comfort, options.force, report, never)?;
+    if options.values_only {
+        return Ok(());
+    }
+    let mut runs = vec![(PolicyName::Fisac19, &values.nominal)];
+    match &values.comfort {
+        Some(comfort) => runs.push((PolicyName::Ours, comfort)),
+        None => report(Progress::OursSkipped),
+    }
+    let seeds: Vec<u64> = crate::nav::training_seeds(&config.dqn).collect();
+    let trained = policies::ensure_policies(config, splits, &runs, &seeds, options.force, report, never);
+    let drawn = policies::draw_curves(config, report);
+    trained.and(drawn)
+}
+
+/// The value functions up to `upto` (and the comfort model a learned map needs): each
+/// loaded when up to date, made and written otherwise.
+pub fn ensure_values(
+    config: &Config,
+    splits: &[Vec<StoredEvent>; 3],
+    upto: Upto,
+    force: bool,
+    report: Report<'_>,
+    stop: Stop<'_>,
+) -> Result<Values> {
     let problem = super::reach_problem(config);
     report(Progress::Started(&problem));
-    let force = options.force;
     let nominal_game = || Ok((problem.nominal_game(), FieldOrigin::default()));
-    let (nominal, _) = ensure_value(config, &problem, ValueFunctionName::Nominal, nominal_game, None, force, report)?;
-    let splits = ctx.splits()?;
+    let nominal_name = ValueFunctionName::Nominal;
+    let (nominal, _) = ensure_value(config, &problem, nominal_name, nominal_game, None, force, report, stop)?;
     let share = danger_share(splits.iter().flatten().map(|e| &e.event), &nominal);
     report(Progress::Observed { share: &share, events: splits.iter().map(Vec::len).sum() });
+    if upto == Upto::Nominal {
+        return Ok(Values { nominal, comfort: None });
+    }
     let comfort = match config.comfort.map {
         ComfortMapSource::None => None,
+        ComfortMapSource::Boxes if upto == Upto::ComfortModel => None,
         ComfortMapSource::Boxes => {
             let game = || {
                 let field = super::configured_comfort_field(config, &problem).context("comfort boxes configured")?;
                 Ok((problem.game(field), FieldOrigin::default()))
             };
-            Some(ensure_value(config, &problem, ValueFunctionName::Comfort, game, None, force, report)?.0)
+            Some(ensure_value(config, &problem, ValueFunctionName::Comfort, game, None, force, report, stop)?.0)
         }
         ComfortMapSource::Learned => {
-            let (model, meta) = comfort_model::ensure_comfort_model(config, &nominal, &splits, force, report)?;
+            let (model, meta) = comfort_model::ensure_comfort_model(config, &nominal, splits, force, report)?;
+            if upto == Upto::ComfortModel {
+                return Ok(Values { nominal, comfort: None });
+            }
             let zone = config.comfort.zone;
             let game = || {
                 report(Progress::ClassifyingZone(true));
@@ -60,7 +136,7 @@ pub fn precompute(ctx: &super::Context, options: PrecomputeOptions, report: Repo
                 );
                 report(Progress::ClassifyingZone(false));
                 let field = field?;
-                let map = comfort_model::measure_map(&problem.grid, &field, &zone, &splits);
+                let map = comfort_model::measure_map(&problem.grid, &field, &zone, splits);
                 let origin = FieldOrigin {
                     comfort_model_sha256: Some(meta.onnx_sha256.clone()),
                     comfort_map: Some(map),
@@ -69,7 +145,8 @@ pub fn precompute(ctx: &super::Context, options: PrecomputeOptions, report: Repo
                 Ok((problem.game(field), origin))
             };
             let sha = Some(meta.onnx_sha256.as_str());
-            let (vf, vmeta) = ensure_value(config, &problem, ValueFunctionName::Comfort, game, sha, force, report)?;
+            let comfort_name = ValueFunctionName::Comfort;
+            let (vf, vmeta) = ensure_value(config, &problem, comfort_name, game, sha, force, report, stop)?;
             if let Some(map) = &vmeta.comfort_map {
                 report(Progress::ComfortMap { zone: &zone, report: map });
             }
@@ -79,15 +156,7 @@ pub fn precompute(ctx: &super::Context, options: PrecomputeOptions, report: Repo
     if let Some(comfort) = &comfort {
         report(Progress::ExtraUnsafe(&extra_unsafe_report(config, &problem, &nominal, comfort)));
     }
-    if options.values_only {
-        return Ok(());
-    }
-    let mut values = vec![(PolicyName::Fisac19, &nominal)];
-    match &comfort {
-        Some(comfort) => values.push((PolicyName::Ours, comfort)),
-        None => report(Progress::OursSkipped),
-    }
-    policies::ensure_policies(config, &splits, &values, force, report)
+    Ok(Values { nominal, comfort })
 }
 
 /// Solves `game` and writes it as artifact `name`.
@@ -98,10 +167,11 @@ fn solve_and_write(
     game: &CyclistVehicleGame,
     mut origin: FieldOrigin,
     report: Report<'_>,
+    stop: Stop<'_>,
 ) -> Result<(ValueFunction, ValueFunctionMeta)> {
     let solution = problem.solve(game, |p| {
         report(Progress::Solving { name, step: p.step, steps: p.steps });
-        ControlFlow::Continue(())
+        if stop() { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
     });
     report(Progress::Solved(name));
     let solution = solution.with_context(|| format!("solving the {} value function", name.as_str()))?;
@@ -127,6 +197,7 @@ fn up_to_date(config: &Config, name: ValueFunctionName) -> Result<Option<(ValueF
 /// The value function `name` of `game`: loaded when up to date (and, for a learned map,
 /// made from the same comfort model), solved and written otherwise. `game` gives the game
 /// and where its disturbance field came from.
+#[allow(clippy::too_many_arguments)]
 fn ensure_value(
     config: &Config,
     problem: &ReachProblem,
@@ -135,6 +206,7 @@ fn ensure_value(
     comfort_model_sha256: Option<&str>,
     force: bool,
     report: Report<'_>,
+    stop: Stop<'_>,
 ) -> Result<(ValueFunction, ValueFunctionMeta)> {
     let cached = if force { None } else { up_to_date(config, name)? }
         .filter(|(_, meta)| meta.comfort_model_sha256.as_deref() == comfort_model_sha256);
@@ -142,7 +214,7 @@ fn ensure_value(
         Some((vf, meta)) => (vf, meta, false),
         None => {
             let (game, origin) = game()?;
-            let (vf, meta) = solve_and_write(config, problem, name, &game, origin, report)?;
+            let (vf, meta) = solve_and_write(config, problem, name, &game, origin, report, stop)?;
             (vf, meta, true)
         }
     };

@@ -4,10 +4,12 @@ pub mod comfort_artifact;
 pub mod export;
 pub mod policy_artifact;
 pub mod settings;
+pub mod storage;
 pub mod value_artifact;
 
 pub use comfort_artifact::{ComfortModelMeta, comfort_paths, load_comfort_model, write_comfort_model};
 pub use settings::{ArtifactsConfig, Configuration};
 pub use value_artifact::{
-    ArtifactError, FieldOrigin, ValueFunctionMeta, load_value_function, read_meta, value_paths, write_value_function,
+    ArtifactError, FieldOrigin, ValueFunctionMeta, load_value_function, read_meta, sha256_hex, value_paths,
+    write_value_function,
 };

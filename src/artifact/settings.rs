@@ -9,8 +9,14 @@ use crate::settings::SettingError;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ArtifactsConfig {
-    /// Directory of artifacts, relative to the working directory unless absolute.
+    /// Directory of artifacts, relative to the working directory unless absolute; with
+    /// `url`, the local cache of the shared store.
     pub dir: String,
+    /// Where artifacts are shared (`CYCLESAFE_ARTIFACTS_URL`): unset for `dir` alone,
+    /// `s3://bucket/prefix` (endpoint and credentials from the `AWS_*` variables) or
+    /// `file:///absolute/path`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub url: Option<String>,
 }
 
 impl ArtifactsConfig {
@@ -18,6 +24,16 @@ impl ArtifactsConfig {
     pub fn validate(&self) -> Result<(), SettingError> {
         if self.dir.trim().is_empty() {
             return Err(SettingError::new("dir", "\"\"", "must not be empty"));
+        }
+        if let Some(url) = &self.url
+            && !url.trim().is_empty()
+            && !(url.starts_with("s3://") || url.starts_with("file:///"))
+        {
+            return Err(SettingError::new(
+                "url",
+                format!("{url:?}"),
+                "must be s3://bucket/prefix or file:///absolute/path",
+            ));
         }
 
         Ok(())

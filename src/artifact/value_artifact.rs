@@ -162,7 +162,8 @@ pub fn tube_path(dir: &Path, name: ValueFunctionName) -> PathBuf {
     dir.join(format!("value_{}_tube.npy", name.as_str()))
 }
 
-fn sha256_hex(bytes: &[u8]) -> String {
+/// The sha256 of `bytes`, as lowercase hex (how every sidecar records a file).
+pub fn sha256_hex(bytes: &[u8]) -> String {
     format!("{:x}", Sha256::digest(bytes))
 }
 

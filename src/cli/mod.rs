@@ -5,12 +5,14 @@ mod bench;
 mod data;
 mod evaluate;
 mod export;
+mod jobs;
 mod output;
 mod plot;
 mod precompute;
 mod progress;
 mod query;
 mod study;
+mod worker;
 
 use std::path::PathBuf;
 
@@ -50,6 +52,10 @@ pub struct GlobalArgs {
     /// The store (`store.url`): sqlite://PATH or postgres://USER:PASSWORD@HOST:PORT/DATABASE.
     #[arg(long, global = true, env = "CYCLESAFE_STORE_URL", value_name = "URL", hide_env_values = true)]
     pub store_url: Option<String>,
+    /// Where artifacts are shared (`artifacts.url`): s3://BUCKET/PREFIX (endpoint and
+    /// credentials from the AWS_* variables) or file:///PATH; unset: the local folder alone.
+    #[arg(long, global = true, env = "CYCLESAFE_ARTIFACTS_URL", value_name = "URL")]
+    pub artifacts_url: Option<String>,
 }
 
 impl GlobalArgs {
@@ -58,6 +64,9 @@ impl GlobalArgs {
         let mut overrides = self.overrides.clone();
         if let Some(url) = &self.store_url {
             overrides.push(format!("store.url={}", toml::Value::String(url.clone())));
+        }
+        if let Some(url) = self.artifacts_url.as_ref().filter(|u| !u.trim().is_empty()) {
+            overrides.push(format!("artifacts.url={}", toml::Value::String(url.clone())));
         }
         Ok(Config::load(self.profile.as_deref(), self.config.as_deref(), &overrides)?)
     }
@@ -97,6 +106,11 @@ pub enum Command {
         #[arg(long, env = "CYCLESAFE_ALLOW_UNAUTHENTICATED")]
         allow_unauthenticated: bool,
     },
+    /// Run jobs from the store (training, solves, sweeps, evaluations) without serving HTTP.
+    Worker(worker::WorkerArgs),
+    /// Queue jobs in the store and follow them.
+    #[command(subcommand)]
+    Jobs(jobs::JobsCommand),
     /// Print the OpenAPI document.
     Openapi,
     /// Query a value function at one state (prints JSON), or at every state of a CSV.
@@ -171,6 +185,8 @@ fn run_in(ctx: &crate::app::Context, command: Command) -> Result<()> {
         Command::Plot(cmd) => plot::run(ctx, &cmd),
         Command::Bench(cmd) => bench::run(ctx, &cmd),
         Command::Study(cmd) => study::run(ctx, &cmd),
+        Command::Worker(args) => worker::run(ctx, &args),
+        Command::Jobs(cmd) => jobs::run(ctx, &cmd),
     }
 }
 

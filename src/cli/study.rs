@@ -321,7 +321,7 @@ fn study_learners(ctx: &crate::app::Context, only: &[String]) -> Result<()> {
         let started = std::time::Instant::now();
         let terminal = super::progress::Terminal::new(&c);
         let report = |p: crate::app::progress::Progress<'_>| terminal.show(p);
-        let trained = crate::app::train_runs(&c, &runs, &train, &validation, &nav, &|_, _| Ok(()), &report);
+        let trained = crate::app::train_runs(&c, &runs, &train, &validation, &nav, &|_, _| Ok(()), &report, &|| false);
         let wall = started.elapsed().as_secs_f64();
         for name in PolicyName::ALL {
             let mut kept = Vec::new();

@@ -164,8 +164,9 @@ impl CpuGate {
         .map_err(|e| ApiError::internal(what, e))
     }
 
-    /// Waits for a turn however long the queue (background jobs, which nobody waits on).
-    pub async fn wait(&self) -> Result<CpuPermit, tokio::sync::AcquireError> {
-        Ok(CpuPermit { _running: self.running.clone().acquire_owned().await?, _admitted: None })
+    /// The turns themselves, for background jobs (which nobody waits on: they wait however
+    /// long the queue).
+    pub fn running(&self) -> Arc<Semaphore> {
+        self.running.clone()
     }
 }

@@ -185,7 +185,8 @@ pub async fn serve(config: Config, bind: &str) -> Result<()> {
     let addr: SocketAddr = listener.local_addr()?;
     tracing::info!("ready: listening on http://{addr}");
     println!("listening on http://{addr}");
-    let runner = start_background(state.clone(), &addr.to_string());
+    let (stop_jobs, jobs_stopped) = tokio::sync::watch::channel(false);
+    let runner = start_background(state.clone(), &addr.to_string(), jobs_stopped);
     let app = router(state.clone());
     let s = &state.config.service;
     let limits = server::ConnectionLimits {
@@ -193,11 +194,16 @@ pub async fn serve(config: Config, bind: &str) -> Result<()> {
         header_read_timeout: Duration::from_secs_f64(s.header_read_timeout),
     };
     server::serve(listener, app, limits, shutdown).await?;
-    // A job still running is left `processing`: queued again at the next start (SQLite) or
-    // taken over by another replica when its lease expires (PostgreSQL); imports and
+    // A running job is handed back to the queue at its next safe point; one that does not
+    // reach it within the grace is left `processing`: queued again at the next start (SQLite)
+    // or taken over by another replica when its lease expires (PostgreSQL). Imports and
     // evaluation runs write in one transaction, so stopping mid-way loses nothing.
-    runner.abort();
-    let _ = runner.await;
+    let _ = stop_jobs.send(true);
+    let mut runner = runner;
+    if tokio::time::timeout(Duration::from_secs(10), &mut runner).await.is_err() {
+        runner.abort();
+        let _ = runner.await;
+    }
     if let Err(e) = crate::store::replicas::deregister(&state.store, &state.replica).await {
         tracing::warn!("cannot remove this replica's record: {e}");
     }
@@ -208,17 +214,21 @@ pub async fn serve(config: Config, bind: &str) -> Result<()> {
     Ok(())
 }
 
-/// Starts the job runner, recording this replica (serving on `address`) in the store.
-pub fn start_background(state: Shared, address: &str) -> tokio::task::JoinHandle<()> {
-    let wake = state.job_wake.clone();
-    tokio::spawn(jobs::run(state, wake, address.to_owned()))
+/// Starts the job runner, recording this replica (serving on `address`) in the store; it
+/// stops once `shutdown` turns true.
+pub fn start_background(
+    state: Shared,
+    address: &str,
+    shutdown: tokio::sync::watch::Receiver<bool>,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(jobs::run(state, address.to_owned(), shutdown))
 }
 
 /// Resolves at SIGINT or SIGTERM. On unix the handlers are installed when this is called,
 /// not when the future is first polled (axum polls it on a task of its own, later): called
 /// before "listening" is printed, a signal that arrives the moment after still shuts down
 /// gracefully instead of killing the process. (Elsewhere, Ctrl-C registers at first poll.)
-fn shutdown_signal() -> Result<impl std::future::Future<Output = ()>> {
+pub(crate) fn shutdown_signal() -> Result<impl std::future::Future<Output = ()>> {
     #[cfg(unix)]
     {
         use tokio::signal::unix::{SignalKind, signal};

@@ -118,6 +118,9 @@ pub fn document() -> Value {
             }
         }
     }
+    // A map of any values (a sweep configuration's settings) comes out as an empty schema,
+    // which the typed document cannot read back: `true` says the same.
+    any_values(&mut doc);
     // The job kinds are a tagged union the server reads strictly: no other field in either.
     if let Some(kinds) = doc["components"]["schemas"]["JobRequest"]["oneOf"].as_array_mut() {
         for kind in kinds {
@@ -130,6 +133,20 @@ pub fn document() -> Value {
         "description": "Writes (submitting and canceling jobs) need `Authorization: Bearer <token>` when the server runs with CYCLESAFE_TOKEN; reads never do."
     }});
     doc
+}
+
+/// Replaces every `"additionalProperties": {}` with `true` (both allow any value).
+fn any_values(v: &mut Value) {
+    match v {
+        Value::Object(o) => {
+            if o.get("additionalProperties").is_some_and(|a| a.as_object().is_some_and(|m| m.is_empty())) {
+                o.insert("additionalProperties".into(), Value::Bool(true));
+            }
+            o.values_mut().for_each(any_values);
+        }
+        Value::Array(a) => a.iter_mut().for_each(any_values),
+        _ => {}
+    }
 }
 
 /// The document as a typed value, for the interactive docs.

@@ -38,6 +38,9 @@ pub struct ServiceConfig {
     pub header_read_timeout: f64,
     /// Jobs of one kind that may wait in the queue; more get 429 with `Retry-After`.
     pub max_queued_jobs: usize,
+    /// The kinds of job `serve` runs itself (`[]`: none, workers run them all).
+    #[serde(default = "every_kind")]
+    pub job_kinds: Vec<String>,
 }
 
 /// The queue and batcher in front of each model (`service.batching`).
@@ -114,9 +117,16 @@ impl ServiceConfig {
         if !(1..=1_000_000).contains(&sv.max_queued_jobs) {
             return Err(SettingError::new("max_queued_jobs", sv.max_queued_jobs, "must be in [1, 1000000]"));
         }
+        for name in &sv.job_kinds {
+            crate::jobs::JobKind::parse(name).map_err(|e| SettingError::new("job_kinds", format!("{name:?}"), &e))?;
+        }
         if !(0.3..=86_400.0).contains(&sv.job_lease_s) {
             return Err(SettingError::new("job_lease_s", sv.job_lease_s, "must be in [0.3, 86400]"));
         }
         Ok(())
     }
+}
+
+fn every_kind() -> Vec<String> {
+    crate::jobs::KINDS.iter().map(|k| k.name.to_owned()).collect()
 }

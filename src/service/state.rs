@@ -10,8 +10,8 @@ use super::batcher::BatchSettings;
 use super::infer::{CpuGate, Models};
 use super::metrics::Metrics;
 use crate::app::{ArtifactSet, Artifacts};
+use crate::artifact::storage::ArtifactStorage;
 use crate::config::Config;
-use crate::jobs::Claimant;
 use crate::nav::NavSettings;
 use crate::store::Store;
 
@@ -39,10 +39,12 @@ pub struct AppState {
     pub replica: String,
     /// The artifact set it serves.
     pub artifact_set: ArtifactSet,
+    /// Where artifacts are shared (`artifacts.url`).
+    pub storage: ArtifactStorage,
 }
 
 /// `CYCLESAFE_REPLICA`, or `replica-` and 8 random hex digits.
-fn replica_id() -> String {
+pub fn replica_id() -> String {
     match std::env::var("CYCLESAFE_REPLICA") {
         Ok(id) if !id.trim().is_empty() => id.trim().to_owned(),
         _ => format!("replica-{}", &uuid::Uuid::new_v4().simple().to_string()[..8]),
@@ -56,6 +58,12 @@ impl AppState {
     /// Loads and verifies every artifact the configuration calls for and opens the store;
     /// any missing, corrupt or mismatched artifact is an error that says how to fix it.
     pub async fn load(config: Config) -> Result<Self> {
+        // With a shared store, the local folder is its cache: brought up to date first.
+        let storage = ArtifactStorage::open(config.artifacts.url.as_deref())?;
+        let fetched = storage.pull(config.artifacts_dir(), std::path::Path::new("")).await?;
+        if storage.is_shared() {
+            tracing::info!("{fetched} artifact file(s) fetched from {storage:?}");
+        }
         let (artifacts, artifact_set) = {
             let artifacts = Artifacts::load(&config, None)?;
             artifacts.warm()?;
@@ -87,15 +95,7 @@ impl AppState {
             import_roots,
             replica: replica_id(),
             artifact_set,
+            storage,
         })
-    }
-
-    /// How this replica claims jobs.
-    pub fn claimant(&self) -> Claimant<'_> {
-        Claimant {
-            replica: &self.replica,
-            artifact_set: &self.artifact_set.id,
-            lease_s: self.config.service.job_lease_s,
-        }
     }
 }

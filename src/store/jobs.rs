@@ -6,7 +6,7 @@
 use sqlx::FromRow;
 
 use super::{Backend, Store, StoreError};
-use crate::jobs::{Claimant, Job, JobSpec, JobState, MAX_ATTEMPTS, Standing};
+use crate::jobs::{Claimant, Job, JobKind, JobSpec, JobState, MAX_ATTEMPTS, Standing};
 
 /// A job as stored.
 #[derive(FromRow)]
@@ -20,6 +20,7 @@ struct JobRow {
     cancel_requested: i64,
     lease_owner: Option<String>,
     artifact_set: Option<String>,
+    parent: Option<String>,
     attempts: i64,
     result: Option<String>,
     created_at: String,
@@ -46,6 +47,7 @@ impl TryFrom<JobRow> for Job {
             cancel_requested: j.cancel_requested != 0,
             replica: j.lease_owner,
             artifact_set: j.artifact_set,
+            parent: j.parent,
             attempts: j.attempts,
             created_at: j.created_at,
             started_at: j.started_at,
@@ -59,7 +61,7 @@ fn job(row: Option<JobRow>) -> Result<Option<Job>, StoreError> {
 }
 
 const COLUMNS: &str = "id, kind, status, parameters, progress, message, cancel_requested, lease_owner, artifact_set, \
-                       attempts, result, created_at, started_at, finished_at";
+                       parent, attempts, result, created_at, started_at, finished_at";
 
 /// The number of jobs in each state (every state, zero included).
 pub async fn count_by_state(store: &Store) -> Result<Vec<(JobState, i64)>, StoreError> {
@@ -84,6 +86,46 @@ pub async fn count_by_replica(store: &Store) -> Result<Vec<(String, JobState, i6
 /// Stores a new job; returns its id. `artifact_set`: the set it must run with (none: any).
 pub async fn create(store: &Store, spec: &JobSpec, artifact_set: Option<&str>) -> Result<String, StoreError> {
     create_bounded(store, spec, artifact_set, i64::MAX).await?.ok_or_else(|| StoreError::Corrupt("no room".into()))
+}
+
+/// Stores a new job enqueued by job `parent` (a sweep's child); returns its id.
+pub async fn create_child(store: &Store, spec: &JobSpec, parent: &str) -> Result<String, StoreError> {
+    let id = uuid::Uuid::new_v4().to_string();
+    sqlx::query("INSERT INTO jobs (id, kind, status, parameters, parent) VALUES ($1, $2, 'enqueued', $3, $4)")
+        .bind(&id)
+        .bind(spec.kind().as_str())
+        .bind(spec.parameters().to_string())
+        .bind(parent)
+        .execute(store.pool())
+        .await?;
+    Ok(id)
+}
+
+/// The jobs `parent` enqueued, oldest first.
+pub async fn children(store: &Store, parent: &str) -> Result<Vec<Job>, StoreError> {
+    let rows: Vec<JobRow> =
+        sqlx::query_as(&format!("SELECT {COLUMNS} FROM jobs WHERE parent = $1 ORDER BY created_at, id"))
+            .bind(parent)
+            .fetch_all(store.pool())
+            .await?;
+    rows.into_iter().map(Job::try_from).collect()
+}
+
+/// Hands job `id`, held by `by`, back to the queue (its process is stopping): queued again
+/// with its progress kept, the claim not counted against it; `false` if `by` no longer held it.
+pub async fn release(store: &Store, id: &str, by: &str, message: &str) -> Result<bool, StoreError> {
+    let now = store.backend().now();
+    let done = sqlx::query(&format!(
+        "UPDATE jobs SET status = 'enqueued', lease_owner = NULL, lease_until = NULL, updated_at = {now}, \
+         attempts = CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END, message = $1 \
+         WHERE id = $2 AND status = 'processing' AND lease_owner = $3"
+    ))
+    .bind(message)
+    .bind(id)
+    .bind(by)
+    .execute(store.pool())
+    .await?;
+    Ok(done.rows_affected() == 1)
 }
 
 /// Stores a new job unless `max_queued` jobs of its kind already wait (one statement, so
@@ -134,7 +176,9 @@ pub async fn list(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<Jo
 /// `by` under a fresh lease; PostgreSQL skips rows another replica is claiming at that
 /// moment, so each job goes to exactly one. A row that cannot be read as a job (written by
 /// another version, or damaged) is marked `failed` with the reason and the next one is
-/// taken, so that it neither blocks the queue nor runs again at every restart.
+/// taken, so that it neither blocks the queue nor runs again at every restart. Only jobs of
+/// the claimant's kinds are claimed, and rows of a kind this version does not know (which
+/// every claimant fails, so that they do not wait forever).
 pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, StoreError> {
     let b = store.backend();
     let (now, until) = (b.now(), b.now_plus(by.lease_s));
@@ -159,7 +203,9 @@ pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, 
             "UPDATE jobs SET status = 'processing', started_at = {now}, updated_at = {now}, lease_owner = $1, \
              lease_until = {until}, attempts = attempts + 1 WHERE id = \
              (SELECT id FROM jobs WHERE (status = 'enqueued' OR (status = 'processing' AND lease_until < {now})){set_filter} \
-             ORDER BY created_at, id LIMIT 1{}) RETURNING {COLUMNS}",
+             AND (kind IN ({}) OR kind NOT IN ({})) ORDER BY created_at, id LIMIT 1{}) RETURNING {COLUMNS}",
+            kind_list(by.kinds),
+            kind_list(&JobKind::ALL),
             b.skip_locked()
         );
         let mut query = sqlx::query_as(&sql).bind(by.replica);
@@ -183,6 +229,12 @@ pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, 
             }
         }
     }
+}
+
+/// The kinds as an SQL list of literals: the registry's names, which need no escaping.
+fn kind_list(kinds: &[JobKind]) -> String {
+    let names: Vec<String> = kinds.iter().map(|k| format!("'{}'", k.as_str())).collect();
+    if names.is_empty() { "NULL".into() } else { names.join(", ") }
 }
 
 /// Renews the lease of job `id` held by `by` (and, with `report`, records its progress and
@@ -268,7 +320,15 @@ pub async fn request_cancel(store: &Store, id: &str) -> Result<Option<Job>, Stor
         .bind(id)
         .execute(store.pool())
         .await?;
-    get(store, id).await
+    let job = get(store, id).await?;
+    // A sweep canceled at once (queued, or its process gone) cannot cancel its children
+    // itself: they are asked here (a running sweep asks them when it sees the request).
+    if job.as_ref().is_some_and(|j| j.state == JobState::Canceled) {
+        for child in children(store, id).await?.into_iter().filter(|c| !c.state.is_finished()) {
+            Box::pin(request_cancel(store, &child.id)).await?;
+        }
+    }
+    Ok(job)
 }
 
 /// Queues again the jobs a dead process left `processing`; returns how many. Only for a

@@ -108,19 +108,47 @@ pub struct JobListQuery {
         (status = 202, description = "Accepted", body = JobStatus,
             headers(("Location" = String, description = "The job's URL, `/v1/jobs/{id}`"))),
         (status = 401, description = "A bearer token is required", body = ErrorBody),
-        (status = 404, description = "No importable directory `dir` (it must exist below an import root; both cases answer the same)", body = ErrorBody),
+        (status = 404, description = "No importable directory `dir` (it must exist below an import root; both cases answer the same), or no job `sweep`", body = ErrorBody),
+        (status = 409, description = "`sweep` names a job that is not a sweep", body = ErrorBody),
         (status = 429, description = "`service.max_queued_jobs` jobs of this kind are already queued", body = ErrorBody),
     ))]
 pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<JobSpec>) -> Result<Response, ApiError> {
+    let spec = spec.normalized();
+    if let Err((field, message)) = crate::app::jobs::check(&state.config, &spec) {
+        return Err(ApiError::invalid(field, message));
+    }
     let spec = match spec {
-        JobSpec::Evaluate { scored_by } => {
-            if let Some(name) = scored_by.filter(|n| state.models.value(*n).is_none()) {
+        JobSpec::Evaluate { scored_by, sweep } => {
+            if let Some(name) = scored_by.filter(|n| sweep.is_none() && state.models.value(*n).is_none()) {
                 return Err(ApiError::invalid(
                     "scored_by",
                     format!("the {} value function is not configured", name.as_str()),
                 ));
             }
-            JobSpec::Evaluate { scored_by }
+            let sweep = match sweep {
+                None => None,
+                Some(id) => {
+                    let id = job_id(&id).map_err(|_| ApiError::invalid("sweep", "not a job id (a UUID)"))?;
+                    match jobs::get(&state.store, &id).await? {
+                        Some(j) if j.spec.kind() == crate::jobs::JobKind::Sweep => Some(id),
+                        Some(j) => {
+                            return Err(ApiError::conflict(format!(
+                                "sweep: job {id} is a {} job, not a sweep",
+                                j.spec.kind().as_str()
+                            )));
+                        }
+                        None => {
+                            return Err(ApiError::new(
+                                StatusCode::NOT_FOUND,
+                                crate::service::error::ErrorCode::NotFound,
+                                format!("sweep: no job {id}"),
+                                Some("sweep"),
+                            ));
+                        }
+                    }
+                }
+            };
+            JobSpec::Evaluate { scored_by, sweep }
         }
         JobSpec::ImportSpmd { dir } => {
             // One answer for "not there" and "not allowed": a client learns nothing of the
@@ -137,10 +165,11 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
                 })?;
             JobSpec::ImportSpmd { dir: resolved.display().to_string() }
         }
+        other => other,
     };
-    // An evaluation runs with the artifacts of the replica it was submitted to; an import
-    // needs none (the kind's entry in the registry says which).
-    let artifact_set = spec.kind().info().pinned_to_artifact_set.then_some(state.artifact_set.id.as_str());
+    // An evaluation of what is served runs with the artifacts of the replica it was
+    // submitted to; the other kinds need none (the kind's entry in the registry says which).
+    let artifact_set = spec.pinned_to_artifact_set().then_some(state.artifact_set.id.as_str());
     let max = state.config.service.max_queued_jobs as i64;
     let Some(id) = jobs::create_bounded(&state.store, &spec, artifact_set, max).await? else {
         return Err(ApiError::new(

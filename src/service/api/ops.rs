@@ -44,10 +44,14 @@ fn short(set: &str) -> &str {
     &set[..set.len().min(12)]
 }
 
-/// The live replicas of the store whose artifact set is not this one's.
+/// The live serving replicas of the store whose artifact set is not this one's (workers
+/// serve no set: they are not compared).
 async fn other_sets(state: &Shared) -> Result<Vec<Replica>, crate::store::StoreError> {
     let live = replicas::live(&state.store, 3.0 * state.config.service.job_lease_s).await?;
-    Ok(live.into_iter().filter(|r| r.id != state.replica && r.artifact_set != state.artifact_set.id).collect())
+    Ok(live
+        .into_iter()
+        .filter(|r| r.id != state.replica && !r.artifact_set.is_empty() && r.artifact_set != state.artifact_set.id)
+        .collect())
 }
 
 /// Prometheus metrics (text exposition format).

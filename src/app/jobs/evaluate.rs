@@ -1,0 +1,236 @@
+//! The `evaluate` body: Table I on the test split, stored as an evaluation run. Of what a
+//! serving replica serves (the default), or of exactly the runs of a sweep, one run per
+//! configuration. The safe points for cancellation are between policies; nothing is stored
+//! until the end, in one transaction per run.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use super::{JobEnv, Throttled, configured};
+use crate::app::{Artifacts, ValueFunctions, evaluate_test_events};
+use crate::artifact::Configuration as _;
+use crate::artifact::policy_artifact::LoadedPolicy;
+use crate::config::Config;
+use crate::eval::{EvalPolicy, RunSummary};
+use crate::jobs::runner::{JobEnd, Lease, Outcome};
+use crate::jobs::{JobSpec, JobState, Standing};
+use crate::nav::NavSettings;
+use crate::reach::ValueFunctionName;
+use crate::store::StoreError;
+use crate::store::evaluations::{JobCompletion, RunOrigin};
+use crate::store::events::{self, StoredEvent};
+use crate::store::jobs;
+use crate::store::splits::Split;
+
+/// What one evaluation scores: value functions, policy runs and the settings they drive with.
+struct Scored<'a> {
+    config: &'a Config,
+    nav: &'a NavSettings,
+    values: &'a ValueFunctions,
+    policies: Vec<&'a LoadedPolicy>,
+}
+
+/// Table I of `scored` on `test`, on the blocking pool; `None` when stopped.
+async fn table(
+    lease: &Lease,
+    scored: impl FnOnce() -> Result<(Arc<dyn ScoredSource>, Option<tokio::sync::OwnedSemaphorePermit>), String>
+    + Send
+    + 'static,
+    test: Vec<StoredEvent>,
+    scored_by: ValueFunctionName,
+    share: (f64, f64),
+) -> Result<Option<(crate::eval::Evaluation, RunSummary)>, String> {
+    let throttled = Throttled::every(lease, std::time::Duration::ZERO);
+    tokio::task::spawn_blocking(move || {
+        let (source, _permit) = scored()?;
+        let s = source.scored();
+        if s.values.get(scored_by).is_none() {
+            return Err(format!("the {} value function is not configured", scored_by.as_str()));
+        }
+        let progress = |f: f64, what: &str| {
+            throttled.report(share.0 + share.1 * f, || format!("running {what}"));
+            if throttled.stop() { std::ops::ControlFlow::Break(()) } else { std::ops::ControlFlow::Continue(()) }
+        };
+        match evaluate_test_events(s.config, s.nav, s.values, s.policies, &test, scored_by, progress) {
+            Ok(done) => Ok(Some(done)),
+            Err(err) if err.is::<crate::eval::Cancelled>() => Ok(None),
+            Err(err) => Err(format!("{err:#}")),
+        }
+    })
+    .await
+    .map_err(|e| format!("the evaluation panicked: {e}"))?
+}
+
+/// Whatever holds the models an evaluation scores.
+trait ScoredSource: Send + Sync {
+    fn scored(&self) -> Scored<'_>;
+}
+
+struct Served(Arc<dyn super::Serving>, Config);
+
+impl ScoredSource for Served {
+    fn scored(&self) -> Scored<'_> {
+        Scored { config: &self.1, nav: self.0.nav(), values: self.0.values(), policies: self.0.policies() }
+    }
+}
+
+struct Loaded(Artifacts, NavSettings, Config);
+
+impl ScoredSource for Loaded {
+    fn scored(&self) -> Scored<'_> {
+        Scored { config: &self.2, nav: &self.1, values: &self.0.values, policies: self.0.policies.iter().collect() }
+    }
+}
+
+/// The test events, once the store's splits are those the policies were trained on (an
+/// import since then reassigns them).
+async fn test_events(env: &JobEnv, fingerprints: &[(String, String)]) -> Result<Vec<StoredEvent>, String> {
+    let fp = events::current_fingerprint(&env.store).await.map_err(|e| e.to_string())?;
+    if let Some((name, _)) = fingerprints.iter().find(|(_, f)| *f != fp) {
+        return Err(format!(
+            "the store's events changed since the {name} policy was trained (an import reassigns the splits); \
+             run `cyclesafe precompute` and restart the service"
+        ));
+    }
+    events::load_split(&env.store, Split::Test).await.map_err(|e| e.to_string())
+}
+
+fn message_of(summary: &RunSummary) -> String {
+    format!(
+        "{} events x {} rows of Table I ({} seeds each) in {:.2} s",
+        summary.events,
+        summary.tables.first().map_or(0, |t| t.rows.len()),
+        summary.seeds,
+        summary.wall_time_s
+    )
+}
+
+/// Table I of the artifacts the replica serves (a worker loads the configured ones).
+pub async fn serving(env: &JobEnv, lease: &Lease, scored_by: Option<ValueFunctionName>) -> Outcome {
+    let scored_by = scored_by.unwrap_or(env.config.evaluation.scored_by);
+    if lease.progress(0.0, "loading the test events").await != Standing::Held {
+        return Ok(JobEnd::Canceled("canceled before it started; nothing was stored".into()));
+    }
+    let config = env.config.clone();
+    let (source, artifact_set, permit): (Arc<dyn ScoredSource>, String, _) = match &env.serving {
+        Some(s) => {
+            // The evaluation is CPU work like any other: it waits for a slot.
+            let permit = s.cpu().acquire_owned().await.map_err(|e| e.to_string())?;
+            (Arc::new(Served(s.clone(), config.clone())), s.artifact_set().to_owned(), Some(permit))
+        }
+        None => {
+            // A worker evaluates the configured artifacts, fetched from the shared storage.
+            let root = std::path::Path::new("");
+            env.storage.pull(config.artifacts_dir(), root).await.map_err(|e| e.to_string())?;
+            let loaded = tokio::task::spawn_blocking(move || Artifacts::load(&config, None))
+                .await
+                .map_err(|e| e.to_string())?
+                .map_err(|e| format!("{e:#}"))?;
+            let set = loaded.set().id;
+            let nav = NavSettings::from_config(&env.config);
+            (Arc::new(Loaded(loaded, nav, env.config.clone())), set, None)
+        }
+    };
+    let fingerprints: Vec<(String, String)> = source
+        .scored()
+        .policies
+        .iter()
+        .map(|p| (p.meta.name.as_str().to_owned(), p.meta.data_fingerprint.clone()))
+        .collect();
+    let test = test_events(env, &fingerprints).await?;
+    let Some((evaluation, summary)) = table(lease, move || Ok((source, permit)), test, scored_by, (0.0, 0.95)).await?
+    else {
+        return Ok(JobEnd::Canceled("canceled between policies; nothing was stored".into()));
+    };
+    let config = env.config.recorded();
+    // The run, its rows and the job's end in one transaction: a crash leaves either nothing
+    // (the job runs again) or everything.
+    let message = message_of(&summary);
+    let origin = RunOrigin {
+        artifact_set: Some(&artifact_set),
+        job: Some(JobCompletion { id: lease.id(), owner: lease.replica(), message: &message }),
+    };
+    match crate::app::save_run(&env.store, &config, scored_by, &summary, &evaluation.rows, origin).await {
+        Ok(id) => Ok(JobEnd::Recorded(format!("evaluation run {id}: {message}"))),
+        Err(StoreError::LeaseLost(_)) => {
+            lease.note(Standing::Lost);
+            Ok(JobEnd::Canceled("lease lost; nothing was stored".into()))
+        }
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// Table I over exactly the runs of a succeeded sweep: one stored run per configuration,
+/// and `ours - fisac19` of each side by side in the result. Each run is stored when made (a
+/// sweep evaluation stopped part-way keeps the runs it stored; run again, it stores them again).
+pub async fn sweep(env: &JobEnv, lease: &Lease, scored_by: Option<ValueFunctionName>, sweep_id: &str) -> Outcome {
+    let scored_by = scored_by.unwrap_or(env.config.evaluation.scored_by);
+    let sweep = jobs::get(&env.store, sweep_id).await.map_err(|e| e.to_string())?;
+    let sweep = sweep.ok_or_else(|| format!("no job {sweep_id}"))?;
+    let JobSpec::Sweep { policies, seeds, configurations } = &sweep.spec else {
+        return Err(format!("job {sweep_id} is a {} job, not a sweep", sweep.spec.kind().as_str()));
+    };
+    if sweep.state != JobState::Succeeded {
+        return Err(format!("sweep {sweep_id} is {}; it can be evaluated once it has succeeded", sweep.state.as_str()));
+    }
+    let configs = super::sweep::configurations(configurations);
+    let mut runs = BTreeMap::new();
+    let mut first_run = None;
+    for (k, named) in configs.iter().enumerate() {
+        let share = (k as f64 / configs.len() as f64, 0.95 / configs.len() as f64);
+        let (config, relative) = configured(&env.config, Some(named), None)?;
+        env.storage.pull(config.artifacts_dir(), &relative).await.map_err(|e| e.to_string())?;
+        let (policies, seeds, c) = (policies.clone(), seeds.clone(), config.clone());
+        let loaded = tokio::task::spawn_blocking(move || Artifacts::load_runs(&c, None, &policies, &seeds))
+            .await
+            .map_err(|e| e.to_string())?
+            .map_err(|e| format!("configuration {}: {e:#}", named.name))?;
+        let fingerprints: Vec<(String, String)> = loaded
+            .policies
+            .iter()
+            .map(|p| (p.meta.name.as_str().to_owned(), p.meta.data_fingerprint.clone()))
+            .collect();
+        let test = test_events(env, &fingerprints).await?;
+        let set = loaded.set().id;
+        let nav = NavSettings::from_config(&config);
+        let source: Arc<dyn ScoredSource> = Arc::new(Loaded(loaded, nav, config.clone()));
+        let Some((evaluation, summary)) = table(lease, move || Ok((source, None)), test, scored_by, share).await?
+        else {
+            return Ok(JobEnd::Canceled("canceled between policies; nothing more was stored".into()));
+        };
+        // Each configuration's run is stored as soon as it is made, while the job is still
+        // this process's.
+        if lease.standing() != Standing::Held {
+            return Ok(JobEnd::Canceled(format!("stopped after {k} of {} configurations", configs.len())));
+        }
+        let recorded = config.recorded();
+        let origin = RunOrigin { artifact_set: Some(&set), job: None };
+        let id = crate::app::save_run(&env.store, &recorded, scored_by, &summary, &evaluation.rows, origin)
+            .await
+            .map_err(|e| e.to_string())?;
+        first_run.get_or_insert(id);
+        runs.insert(named.name.clone(), configuration_result(id, named, &summary));
+    }
+    let lines: Vec<String> = runs
+        .iter()
+        .map(|(name, r)| format!("{name}: ours - fisac19 unsafe {}", r["ours_minus_fisac19"]["unsafe_percent"]))
+        .collect();
+    let result = serde_json::json!({ "run_id": first_run, "sweep": sweep_id, "configurations": runs });
+    Ok(JobEnd::Done(format!("{} configuration(s) evaluated; {}", configs.len(), lines.join("; ")), result))
+}
+
+/// A configuration's part of a sweep evaluation's result: its run, its overrides, and
+/// `ours - fisac19` under the first yardstick.
+fn configuration_result(run: i64, named: &crate::jobs::NamedConfiguration, summary: &RunSummary) -> serde_json::Value {
+    let difference = summary
+        .tables
+        .first()
+        .and_then(|t| t.differences.iter().find(|d| d.a == EvalPolicy::Ours && d.b == EvalPolicy::Fisac19));
+    serde_json::json!({
+        "run_id": run,
+        "set": named.set,
+        "message": message_of(summary),
+        "ours_minus_fisac19": difference,
+        "markdown": summary.markdown,
+    })
+}

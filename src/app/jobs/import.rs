@@ -1,0 +1,61 @@
+//! The `import-spmd` body: reads SPMD tables below an import root and stores their events;
+//! the safe point for cancellation is after reading, before storing (the store write is
+//! one transaction).
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use super::JobEnv;
+use crate::data::spmd;
+use crate::jobs::Standing;
+use crate::jobs::runner::{JobEnd, Lease, Outcome};
+use crate::store::events::ImportOutcome;
+
+pub async fn run(env: &JobEnv, lease: &Lease, dir: &Path) -> Outcome {
+    // The tables themselves must resolve below the roots too (a symlink in an allowed
+    // directory may point anywhere).
+    for kind in [spmd::TableKind::FrontTargets, spmd::TableKind::Wsu, spmd::TableKind::Lane] {
+        let path = spmd::table::find_table(dir, kind).map_err(|e| e.to_string())?;
+        if crate::app::import::below_roots(&path, &env.import_roots).is_none() {
+            return Err(format!("{} resolves outside the import roots (service.import_roots)", kind.name()));
+        }
+    }
+    let held = lease.clone();
+    let handle = tokio::runtime::Handle::current();
+    let (owned, data) = (dir.to_owned(), env.config.data.clone());
+    let (found, report) = tokio::task::spawn_blocking(move || {
+        let last = std::cell::Cell::new(Instant::now());
+        let progress = |kind: spmd::TableKind, rows: u64, read: u64, total: u64| {
+            if last.get().elapsed() < Duration::from_millis(500) {
+                return;
+            }
+            last.set(Instant::now());
+            // Three tables, a third of the progress each.
+            let table = match kind {
+                spmd::TableKind::FrontTargets => 0.0,
+                spmd::TableKind::Wsu => 1.0,
+                spmd::TableKind::Lane => 2.0,
+            };
+            let p = (table + read as f64 / total.max(1) as f64) / 3.0 * 0.95;
+            let _ = handle.block_on(held.progress(p, &format!("reading {}: {rows} rows", kind.name())));
+        };
+        spmd::read_spmd_dir(&owned, &data, &progress)
+    })
+    .await
+    .map_err(|e| format!("the import panicked: {e}"))?
+    .map_err(|e| e.to_string())?;
+    if lease.progress(0.95, "storing the events").await != Standing::Held {
+        return Ok(JobEnd::Canceled("canceled after reading, before storing; the store is unchanged".into()));
+    }
+    let outcome =
+        crate::app::store_import(&env.config, &env.store, "spmd", dir, &found, &report, serde_json::json!({}))
+            .await
+            .map_err(|e| e.to_string())?;
+    let message = match &outcome {
+        ImportOutcome::Imported { dataset_id, inserted, duplicates } => {
+            format!("stored as dataset {dataset_id}: {inserted} events inserted, {duplicates} already present")
+        }
+        ImportOutcome::AlreadyImported { dataset_id } => format!("imported before as dataset {dataset_id}; unchanged"),
+    };
+    Ok(JobEnd::Done(message, serde_json::json!({ "report": report, "outcome": outcome })))
+}

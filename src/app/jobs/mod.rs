@@ -1,0 +1,290 @@
+//! What jobs do (docs/architecture.md, "Jobs"): one body per kind, run by the runner of
+//! `jobs::runner` in a server or a worker. The training bodies call the same functions as
+//! `cyclesafe precompute`, and each shares what it made through the artifact storage.
+
+mod evaluate;
+mod import;
+mod sweep;
+mod training;
+
+use std::future::Future;
+use std::path::{Path, PathBuf};
+use std::pin::Pin;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use tokio::sync::Semaphore;
+
+use super::ValueFunctions;
+use crate::artifact::policy_artifact::LoadedPolicy;
+use crate::artifact::storage::ArtifactStorage;
+use crate::config::Config;
+use crate::jobs::runner::{Bodies, Lease, Outcome};
+use crate::jobs::{Job, JobSpec, NamedConfiguration, Standing};
+use crate::nav::NavSettings;
+use crate::reach::ValueFunctionName;
+use crate::store::Store;
+use crate::store::events::{self, StoredEvent};
+use crate::store::splits::Split;
+
+/// What a serving replica lends its jobs: the artifacts it serves and its CPU budget, so
+/// that an evaluation scores exactly what the replica answers with.
+pub trait Serving: Send + Sync + 'static {
+    /// The value functions.
+    fn values(&self) -> &ValueFunctions;
+    /// The policy runs.
+    fn policies(&self) -> Vec<&LoadedPolicy>;
+    /// The navigation settings.
+    fn nav(&self) -> &NavSettings;
+    /// The id of the artifact set.
+    fn artifact_set(&self) -> &str;
+    /// The CPU budget shared with the requests.
+    fn cpu(&self) -> Arc<Semaphore>;
+}
+
+/// What the bodies share: the configuration, the store, the artifact storage, and in a
+/// server, what it serves.
+pub struct JobEnv {
+    /// The process's configuration (a job's configuration overrides are laid over it).
+    pub config: Config,
+    /// The store the queue and the events are in.
+    pub store: Store,
+    /// Where artifacts are shared.
+    pub storage: ArtifactStorage,
+    /// The import roots, resolved (`service.import_roots`).
+    pub import_roots: Vec<PathBuf>,
+    /// What a serving replica serves (none in a worker).
+    pub serving: Option<Arc<dyn Serving>>,
+}
+
+/// The bodies of every kind over one environment.
+pub struct JobBodies(pub Arc<JobEnv>);
+
+impl Bodies for JobBodies {
+    fn run(&self, job: Job, lease: Lease) -> Pin<Box<dyn Future<Output = Outcome> + Send>> {
+        let env = self.0.clone();
+        Box::pin(async move {
+            match job.spec {
+                JobSpec::Evaluate { scored_by, sweep: None } => evaluate::serving(&env, &lease, scored_by).await,
+                JobSpec::Evaluate { scored_by, sweep: Some(sweep) } => {
+                    evaluate::sweep(&env, &lease, scored_by, &sweep).await
+                }
+                JobSpec::ImportSpmd { dir } => import::run(&env, &lease, Path::new(&dir)).await,
+                JobSpec::SolveValue { function, configuration } => {
+                    let upto = match function {
+                        ValueFunctionName::Nominal => super::precompute::Upto::Nominal,
+                        ValueFunctionName::Comfort => super::precompute::Upto::Comfort,
+                    };
+                    training::values(&env, &lease, upto, configuration.as_ref()).await
+                }
+                JobSpec::TrainComfort { configuration } => {
+                    training::values(&env, &lease, super::precompute::Upto::ComfortModel, configuration.as_ref()).await
+                }
+                JobSpec::TrainPolicy { policy, seed, budget, configuration } => {
+                    training::policy(&env, &lease, policy, seed, budget, configuration.as_ref()).await
+                }
+                JobSpec::Sweep { policies, seeds, configurations } => {
+                    sweep::run(&env, &lease, &policies, &seeds, &configurations).await
+                }
+            }
+        })
+    }
+}
+
+/// The configuration of a job: the process's with the job's overrides (and training
+/// budget) laid over it, its artifacts in a folder of their own below the process's,
+/// `configurations/<first 12 hex digits of the sha256 of the overrides>`; and that folder
+/// relative to the root of the artifacts.
+pub fn configured(
+    base: &Config,
+    configuration: Option<&NamedConfiguration>,
+    budget: Option<u64>,
+) -> Result<(Config, PathBuf), String> {
+    let mut set = configuration.map(|c| c.set.clone()).unwrap_or_default();
+    if let Some(steps) = budget {
+        set.insert("dqn.max_steps".into(), steps.into());
+    }
+    if set.is_empty() {
+        return Ok((base.clone(), PathBuf::new()));
+    }
+    let named = NamedConfiguration { name: String::new(), set };
+    let key = serde_json::to_string(&named.set).expect("overrides serialise");
+    let hash = crate::artifact::sha256_hex(key.as_bytes());
+    let relative = Path::new("configurations").join(&hash[..12]);
+    let mut overrides = named.overrides();
+    let dir = base.artifacts_dir().join(&relative);
+    overrides.push(format!("artifacts.dir={}", toml::Value::String(dir.display().to_string())));
+    let refs: Vec<&str> = overrides.iter().map(String::as_str).collect();
+    let config = base.with_overrides(&refs).map_err(|e| format!("configuration {key}: {e}"))?;
+    Ok((config, relative))
+}
+
+/// The train, validation and test events of the store.
+pub async fn load_splits(store: &Store) -> anyhow::Result<[Vec<StoredEvent>; 3]> {
+    Ok([
+        events::load_split(store, Split::Train).await?,
+        events::load_split(store, Split::Validation).await?,
+        events::load_split(store, Split::Test).await?,
+    ])
+}
+
+/// Reports a job's progress from blocking work at most every `every`, and says whether to
+/// stop (the lease's standing, current as of the last report or renewal).
+struct Throttled {
+    lease: Lease,
+    handle: tokio::runtime::Handle,
+    every: Duration,
+    last: Mutex<Option<Instant>>,
+}
+
+impl Throttled {
+    /// For work that reports often (a training step): at most every half second.
+    fn new(lease: &Lease) -> Self {
+        Self::every(lease, Duration::from_millis(500))
+    }
+
+    /// For work whose reports are its safe points (between policies): every one asks the
+    /// store, so that a cancellation is seen at the next safe point.
+    fn every(lease: &Lease, every: Duration) -> Self {
+        Self { lease: lease.clone(), handle: tokio::runtime::Handle::current(), every, last: Mutex::new(None) }
+    }
+
+    fn report(&self, progress: f64, message: impl FnOnce() -> String) {
+        let mut last = self.last.lock().expect("no panic while holding the lock");
+        if last.is_some_and(|t| t.elapsed() < self.every) {
+            return;
+        }
+        *last = Some(Instant::now());
+        drop(last);
+        let _ = self.handle.block_on(self.lease.progress(progress.clamp(0.0, 0.99), &message()));
+    }
+
+    fn stop(&self) -> bool {
+        self.lease.standing() != Standing::Held
+    }
+}
+
+/// The largest training budget a job may ask for [environment steps] (the default profile's
+/// runs take 200 000).
+pub const MAX_BUDGET: u64 = 100_000_000;
+
+/// Checks a submitted job against the configuration, as `--set` checks its keys: the
+/// field at fault and what is wrong.
+pub fn check(base: &Config, spec: &JobSpec) -> Result<(), (&'static str, String)> {
+    use crate::comfort::ComfortMapSource;
+    let needs_comfort = |config: &Config, what: &str| {
+        if config.comfort.map == ComfortMapSource::None {
+            Err(format!("{what} needs the comfort value function, and comfort.map is \"none\""))
+        } else {
+            Ok(())
+        }
+    };
+    match spec {
+        JobSpec::Evaluate { .. } | JobSpec::ImportSpmd { .. } => Ok(()),
+        JobSpec::SolveValue { function, configuration } => {
+            let (config, _) = configured(base, configuration.as_ref(), None).map_err(|e| ("configuration", e))?;
+            match function {
+                ValueFunctionName::Comfort => needs_comfort(&config, "solving it").map_err(|e| ("function", e)),
+                ValueFunctionName::Nominal => Ok(()),
+            }
+        }
+        JobSpec::TrainComfort { configuration } => {
+            let (config, _) = configured(base, configuration.as_ref(), None).map_err(|e| ("configuration", e))?;
+            if config.comfort.map == ComfortMapSource::Learned {
+                Ok(())
+            } else {
+                Err(("configuration", "the comfort model is trained only when comfort.map is \"learned\"".into()))
+            }
+        }
+        JobSpec::TrainPolicy { policy, budget, configuration, .. } => {
+            if budget.is_some_and(|b| !(1..=MAX_BUDGET).contains(&b)) {
+                return Err(("budget", format!("must be in [1, {MAX_BUDGET}] environment steps")));
+            }
+            let (config, _) = configured(base, configuration.as_ref(), *budget).map_err(|e| ("configuration", e))?;
+            match policy {
+                crate::nav::PolicyName::Ours => needs_comfort(&config, "the ours policy").map_err(|e| ("policy", e)),
+                crate::nav::PolicyName::Fisac19 => Ok(()),
+            }
+        }
+        JobSpec::Sweep { policies, seeds, configurations } => {
+            if policies.is_empty() {
+                return Err(("policies", "name at least one policy".into()));
+            }
+            if seeds.is_empty() || seeds.len() > 1000 {
+                return Err(("seeds", "give 1 to 1000 seeds".into()));
+            }
+            for named in sweep::configurations(configurations) {
+                let (config, _) = configured(base, Some(&named), None)
+                    .map_err(|e| ("configurations", format!("{}: {e}", named.name)))?;
+                if policies.contains(&crate::nav::PolicyName::Ours) {
+                    needs_comfort(&config, "the ours policy")
+                        .map_err(|e| ("configurations", format!("{}: {e}", named.name)))?;
+                }
+            }
+            Ok(())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+    use crate::nav::PolicyName;
+
+    fn named(pairs: &[(&str, serde_json::Value)]) -> NamedConfiguration {
+        let set: BTreeMap<String, serde_json::Value> =
+            pairs.iter().map(|(k, v)| ((*k).to_owned(), v.clone())).collect();
+        NamedConfiguration { name: "x".into(), set }
+    }
+
+    #[test]
+    fn a_configuration_gets_its_own_folder_named_by_its_overrides() {
+        let base = Config::quick();
+        let (same, relative) = configured(&base, None, None).unwrap();
+        assert_eq!((same, relative), (base.clone(), PathBuf::new()), "no overrides: the process's configuration");
+        let wide = named(&[("dynamics.cyclist_startled.lateral_velocity", serde_json::json!([-2.0, 2.0]))]);
+        let (config, relative) = configured(&base, Some(&wide), None).unwrap();
+        assert_eq!(config.dynamics.cyclist_startled.lateral_velocity, crate::reach::sets::Interval::from([-2.0, 2.0]));
+        assert!(relative.starts_with("configurations") && relative.iter().count() == 2, "{relative:?}");
+        assert_eq!(config.artifacts_dir(), base.artifacts_dir().join(&relative));
+        // The folder depends on the overrides only: the same set under another name shares it.
+        let renamed = NamedConfiguration { name: "other".into(), ..wide.clone() };
+        assert_eq!(configured(&base, Some(&renamed), None).unwrap().1, relative);
+        let narrow = named(&[("dynamics.cyclist_startled.lateral_velocity", serde_json::json!([-1.5, 1.5]))]);
+        assert_ne!(configured(&base, Some(&narrow), None).unwrap().1, relative);
+        // A budget is part of the configuration.
+        let (budgeted, other) = configured(&base, Some(&wide), Some(1234)).unwrap();
+        assert_eq!(budgeted.dqn.max_steps, 1234);
+        assert_ne!(other, relative);
+    }
+
+    #[test]
+    fn jobs_are_checked_like_the_command_line_checks_its_settings() {
+        let base = Config::quick();
+        let bad = named(&[("dqn.gamma", serde_json::json!(1.5))]);
+        let sweep = |seeds: Vec<u64>, configurations: BTreeMap<String, BTreeMap<String, serde_json::Value>>| {
+            JobSpec::Sweep { policies: vec![PolicyName::Fisac19, PolicyName::Ours], seeds, configurations }
+        };
+        let (field, message) = check(&base, &sweep(vec![1], [("bad".into(), bad.set.clone())].into())).unwrap_err();
+        assert_eq!(field, "configurations");
+        assert!(message.contains("bad") && message.contains("dqn.gamma"), "{message}");
+        // Repeats count once.
+        let repeated = sweep(vec![3, 1, 3], BTreeMap::new()).normalized();
+        assert!(matches!(repeated, JobSpec::Sweep { ref seeds, .. } if seeds == &[3, 1]));
+        assert_eq!(check(&base, &sweep(vec![], BTreeMap::new())).unwrap_err().0, "seeds");
+        assert!(check(&base, &sweep(vec![1, 2], BTreeMap::new())).is_ok());
+        let train = |budget| JobSpec::TrainPolicy { policy: PolicyName::Ours, seed: 1, budget, configuration: None };
+        assert_eq!(check(&base, &train(Some(0))).unwrap_err().0, "budget");
+        assert_eq!(check(&base, &train(Some(MAX_BUDGET + 1))).unwrap_err().0, "budget");
+        assert!(check(&base, &train(Some(10))).is_ok());
+        // Without a comfort map there is no comfort value function to reward `ours` with.
+        let no_map = base.with_overrides(&["comfort.map=\"none\""]).unwrap();
+        let (field, message) = check(&no_map, &train(None)).unwrap_err();
+        assert_eq!(field, "policy");
+        assert!(message.contains("comfort.map"), "{message}");
+        let solve = JobSpec::SolveValue { function: ValueFunctionName::Comfort, configuration: None };
+        assert_eq!(check(&no_map, &solve).unwrap_err().0, "function");
+    }
+}

@@ -1,0 +1,185 @@
+//! The `sweep` body: a coordinator. For each configuration it enqueues, as children, first
+//! the value functions (and comfort model) the policies need, then one `train-policy` per
+//! policy and seed; it waits for each stage, reports progress as children done, cancels
+//! its children when canceled, and fails when one fails. Taken over after its process
+//! died, it finds the children already enqueued and enqueues only the missing ones.
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use super::JobEnv;
+use crate::jobs::runner::{JobEnd, Lease, Outcome};
+use crate::jobs::{Job, JobSpec, JobState, NamedConfiguration, Standing};
+use crate::nav::PolicyName;
+use crate::reach::ValueFunctionName;
+use crate::store::jobs;
+
+/// The configurations of a sweep: its named ones, or the process's own (`default`).
+pub fn configurations(named: &BTreeMap<String, BTreeMap<String, serde_json::Value>>) -> Vec<NamedConfiguration> {
+    if named.is_empty() {
+        return vec![NamedConfiguration { name: "default".into(), set: BTreeMap::new() }];
+    }
+    named.iter().map(|(name, set)| NamedConfiguration { name: name.clone(), set: set.clone() }).collect()
+}
+
+/// A configuration as a child carries it (none for the default).
+fn carried(c: &NamedConfiguration) -> Option<NamedConfiguration> {
+    (!c.is_default()).then(|| c.clone())
+}
+
+/// The children of the first stage: per configuration, the value function the policies
+/// need (the comfort one makes the nominal one and the comfort model on its way).
+fn value_stage(policies: &[PolicyName], configs: &[NamedConfiguration]) -> Vec<JobSpec> {
+    let function =
+        if policies.contains(&PolicyName::Ours) { ValueFunctionName::Comfort } else { ValueFunctionName::Nominal };
+    configs.iter().map(|c| JobSpec::SolveValue { function, configuration: carried(c) }).collect()
+}
+
+/// The children of the second stage: one run per configuration, policy and seed.
+fn training_stage(policies: &[PolicyName], seeds: &[u64], configs: &[NamedConfiguration]) -> Vec<JobSpec> {
+    let mut specs = Vec::new();
+    for c in configs {
+        for &policy in policies {
+            for &seed in seeds {
+                specs.push(JobSpec::TrainPolicy { policy, seed, budget: None, configuration: carried(c) });
+            }
+        }
+    }
+    specs
+}
+
+pub async fn run(
+    env: &JobEnv,
+    lease: &Lease,
+    policies: &[PolicyName],
+    seeds: &[u64],
+    named: &BTreeMap<String, BTreeMap<String, serde_json::Value>>,
+) -> Outcome {
+    if policies.is_empty() || seeds.is_empty() {
+        return Err("a sweep needs at least one policy and one seed".into());
+    }
+    let configs = configurations(named);
+    let stages = [value_stage(policies, &configs), training_stage(policies, seeds, &configs)];
+    let total: usize = stages.iter().map(Vec::len).sum();
+    let mut done_before = 0;
+    for (k, stage) in stages.iter().enumerate() {
+        // Only the sweep's holder enqueues (one whose lease lapsed might otherwise enqueue
+        // beside the process that took the sweep over).
+        if lease.standing() != Standing::Held {
+            return Ok(JobEnd::Canceled(format!("stopped before stage {} of 2", k + 1)));
+        }
+        let children = enqueue_missing(env, lease.id(), stage).await?;
+        match follow(env, lease, &children, done_before, total).await? {
+            Followed::Succeeded => done_before += children.len(),
+            Followed::Stopped(end) => return Ok(end),
+            Followed::Failed(failed) => {
+                cancel_all(env, &children).await;
+                return Err(format!(
+                    "stage {} of 2: child job {} ({}) failed: {}",
+                    k + 1,
+                    failed.id,
+                    failed.spec.kind().as_str(),
+                    failed.message.unwrap_or_default()
+                ));
+            }
+        }
+    }
+    let result = serde_json::json!({
+        "children": total,
+        "configurations": configs.iter().map(|c| (c.name.clone(), serde_json::json!(c.set))).collect::<BTreeMap<_, _>>(),
+        "policies": policies,
+        "seeds": seeds,
+    });
+    let message = format!(
+        "{} runs trained ({} configuration(s) x {} polic(ies) x {} seed(s)), {} children in all",
+        total - stages[0].len(),
+        configs.len(),
+        policies.len(),
+        seeds.len(),
+        total
+    );
+    Ok(JobEnd::Done(message, result))
+}
+
+/// The ids of this stage's children: those already enqueued (a sweep taken over) and the
+/// ones created now.
+async fn enqueue_missing(env: &JobEnv, parent: &str, stage: &[JobSpec]) -> Result<Vec<String>, String> {
+    let existing = jobs::children(&env.store, parent).await.map_err(|e| e.to_string())?;
+    let mut ids = Vec::with_capacity(stage.len());
+    for spec in stage {
+        // A child that was canceled or failed with an earlier attempt of the sweep is not
+        // reused: the stage runs it again.
+        let reusable =
+            existing.iter().find(|j| &j.spec == spec && !matches!(j.state, JobState::Failed | JobState::Canceled));
+        match reusable {
+            Some(j) => ids.push(j.id.clone()),
+            None => ids.push(jobs::create_child(&env.store, spec, parent).await.map_err(|e| e.to_string())?),
+        }
+    }
+    Ok(ids)
+}
+
+enum Followed {
+    Succeeded,
+    Stopped(JobEnd),
+    Failed(Box<Job>),
+}
+
+/// Waits until every child of a stage has ended, reporting progress as children done.
+async fn follow(
+    env: &JobEnv,
+    lease: &Lease,
+    ids: &[String],
+    done_before: usize,
+    total: usize,
+) -> Result<Followed, String> {
+    loop {
+        // One query per look, however many children. A store that does not answer (a
+        // restart) is asked again at the next look; the lease's renewal says when to give up.
+        let mut children = match jobs::children(&env.store, lease.id()).await {
+            Ok(children) => children,
+            Err(e) => {
+                tracing::warn!(job = %lease.id(), "cannot read the sweep's children: {e}; looking again");
+                if lease.standing() == Standing::Held {
+                    tokio::time::sleep(Duration::from_secs(1)).await;
+                    continue;
+                }
+                return Ok(Followed::Stopped(JobEnd::Canceled("stopped following: its lease was lost".into())));
+            }
+        };
+        let mut done = 0;
+        for id in ids {
+            let k = children.iter().position(|j| &j.id == id);
+            let job = children.swap_remove(k.ok_or_else(|| format!("child job {id} vanished from the store"))?);
+            match job.state {
+                JobState::Succeeded => done += 1,
+                JobState::Failed | JobState::Canceled => return Ok(Followed::Failed(Box::new(job))),
+                _ => {}
+            }
+        }
+        if done == ids.len() {
+            return Ok(Followed::Succeeded);
+        }
+        let message = format!("{} of {total} children done", done_before + done);
+        match lease.progress((done_before + done) as f64 / total as f64, &message).await {
+            Standing::Held => {}
+            Standing::CancelRequested => {
+                cancel_all(env, ids).await;
+                return Ok(Followed::Stopped(JobEnd::Canceled(format!("canceled with {message}; children canceled"))));
+            }
+            // Handed back or taken over: the children go on; whoever holds the sweep follows them.
+            Standing::Releasing | Standing::Lost => {
+                return Ok(Followed::Stopped(JobEnd::Canceled(format!("stopped following at {message}"))));
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+}
+
+async fn cancel_all(env: &JobEnv, ids: &[String]) {
+    for id in ids {
+        if let Err(e) = jobs::request_cancel(&env.store, id).await {
+            tracing::warn!("cannot cancel child job {id}: {e}");
+        }
+    }
+}

@@ -1,0 +1,79 @@
+//! `cyclesafe jobs`: submit a job to the store's queue (checked as the API checks it) and
+//! follow it, for scripts and operators without an HTTP client.
+
+use std::time::Duration;
+
+use anyhow::{Context as _, Result, bail};
+use clap::Subcommand;
+
+use crate::jobs::{JobSpec, JobState};
+use crate::store::jobs;
+
+/// `cyclesafe jobs ...`.
+#[derive(Debug, Subcommand)]
+pub enum JobsCommand {
+    /// Queue a job given as JSON (the body `POST /v1/jobs` takes); prints its id.
+    Submit {
+        /// The job, e.g. '{"kind": "sweep", "policies": ["fisac19", "ours"], "seeds": [31, 32]}'.
+        json: String,
+        /// Wait until it ends, printing its progress; fail unless it succeeded.
+        #[arg(long)]
+        wait: bool,
+    },
+    /// Follow a job until it ends, printing its progress; fail unless it succeeded.
+    Wait {
+        /// The job's id.
+        id: String,
+    },
+}
+
+/// Runs `cyclesafe jobs ...`.
+pub fn run(ctx: &crate::app::Context, command: &JobsCommand) -> Result<()> {
+    ctx.block_on(async {
+        let store = ctx.store().await?;
+        match command {
+            JobsCommand::Submit { json, wait: follow } => {
+                let spec: JobSpec = serde_json::from_str(json).context("the job is not a valid job request")?;
+                let spec = spec.normalized();
+                if let Err((field, message)) = crate::app::jobs::check(ctx.config(), &spec) {
+                    bail!("the job's `{field}`: {message}");
+                }
+                if matches!(spec, JobSpec::ImportSpmd { .. }) {
+                    bail!("import with `cyclesafe data import-spmd DIR`, or submit it to a server (it checks the import roots)");
+                }
+                let id = jobs::create(store, &spec, None).await?;
+                println!("{id}");
+                if *follow { wait(store, &id).await } else { Ok(()) }
+            }
+            JobsCommand::Wait { id } => wait(store, id).await,
+        }
+    })
+}
+
+async fn wait(store: &crate::store::Store, id: &str) -> Result<()> {
+    let mut last = String::new();
+    loop {
+        let job = match jobs::get(store, id).await {
+            Ok(Some(job)) => job,
+            Ok(None) => bail!("no job {id}"),
+            Err(e) => {
+                eprintln!("jobs: cannot read job {id} ({e}); trying again");
+                tokio::time::sleep(Duration::from_secs(1)).await;
+                continue;
+            }
+        };
+        let line =
+            format!("{} {:>3.0} % {}", job.state.as_str(), 100.0 * job.progress, job.message.as_deref().unwrap_or(""));
+        if line != last {
+            eprintln!("{line}");
+            last = line;
+        }
+        if job.state.is_finished() {
+            return match job.state {
+                JobState::Succeeded => Ok(()),
+                other => bail!("job {id} {}: {}", other.as_str(), job.message.unwrap_or_default()),
+            };
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+}

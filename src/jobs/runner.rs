@@ -1,0 +1,329 @@
+//! The job runner (docs/architecture.md, "Jobs"): claims queued jobs of the kinds it runs
+//! under a lease it renews, runs as many at once as its slots allow (one slot per
+//! CPU-bound job; coordinators such as a sweep take none), records progress, honours
+//! cancellation (asked on any replica) at safe points, stores the result only while it
+//! still holds the lease, and at shutdown hands its jobs back to the queue at their next
+//! safe point. What a job does is a body ([`Bodies`]), written in `app/`.
+
+use std::future::Future;
+use std::ops::ControlFlow;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::time::Duration;
+
+use tokio::sync::{Notify, watch};
+use tokio::task::JoinSet;
+
+use super::{Claimant, Job, JobKind, JobState, Standing};
+use crate::store::jobs;
+use crate::store::replicas::{self, Replica};
+use crate::store::{Backend, Store};
+
+/// How a body ended.
+pub enum JobEnd {
+    /// Succeeded, and its end was recorded with its result (in one transaction).
+    Recorded(String),
+    /// Succeeded with this message and result.
+    Done(String, serde_json::Value),
+    /// Stopped at a safe point (cancellation, a lost lease or a shutdown); the message
+    /// says what was kept.
+    Canceled(String),
+}
+
+/// A body's outcome: its end, or the error that failed it.
+pub type Outcome = Result<JobEnd, String>;
+
+/// What jobs do: one body per kind, chosen by the job's spec.
+pub trait Bodies: Send + Sync + 'static {
+    /// Runs `job`, checking `lease` at its safe points.
+    fn run(&self, job: Job, lease: Lease) -> Pin<Box<dyn Future<Output = Outcome> + Send>>;
+}
+
+/// What the runner tells whoever watches it (metrics, logs).
+#[derive(Clone, Copy, Debug)]
+pub enum RunnerEvent {
+    /// A job of this kind was claimed.
+    Claimed(JobKind),
+    /// A job of this kind ended in this state.
+    Finished(JobKind, JobState),
+}
+
+/// Who runs jobs, with what, and how many at once.
+pub struct Runner {
+    /// The store the queue is in.
+    pub store: Store,
+    /// This process as the replicas table shows it.
+    pub me: Replica,
+    /// The artifacts it serves (recorded beside it), as JSON.
+    pub parts: serde_json::Value,
+    /// How long a claim or renewal holds [s].
+    pub lease_s: f64,
+    /// The kinds it claims.
+    pub kinds: Vec<JobKind>,
+    /// How many CPU-bound jobs it runs at once.
+    pub slots: usize,
+    /// Told of claims and ends.
+    pub observe: Arc<dyn Fn(RunnerEvent) + Send + Sync>,
+}
+
+/// Coordinating jobs (a sweep waiting on its children) a runner holds at once beside its
+/// slots.
+const MAX_COORDINATORS: usize = 8;
+
+/// Who a lease belongs to.
+struct Holder {
+    replica: String,
+    artifact_set: String,
+    lease_s: f64,
+}
+
+impl Holder {
+    fn claimant<'a>(&'a self, kinds: &'a [JobKind]) -> Claimant<'a> {
+        Claimant { replica: &self.replica, artifact_set: &self.artifact_set, lease_s: self.lease_s, kinds }
+    }
+}
+
+impl Runner {
+    /// Runs jobs until `shutdown` turns true; then asks the running ones to stop at their
+    /// next safe point (each goes back to the queue) and returns once they have. `wake` is
+    /// notified when a job is submitted here.
+    pub async fn run(self, bodies: Arc<dyn Bodies>, wake: Arc<Notify>, mut shutdown: watch::Receiver<bool>) {
+        if let Err(e) = replicas::register(&self.store, &self.me, &self.parts).await {
+            tracing::error!("cannot record this process in the store's replicas: {e}");
+        }
+        let every = Duration::from_secs_f64(self.lease_s / 3.0);
+        let _heartbeat = {
+            let (store, id) = (self.store.clone(), self.me.id.clone());
+            AbortOnDrop(tokio::spawn(async move {
+                loop {
+                    tokio::time::sleep(every).await;
+                    if let Err(e) = replicas::heartbeat(&store, &id).await {
+                        tracing::warn!("cannot renew this process's record: {e}");
+                    }
+                }
+            }))
+        };
+        // One process per SQLite store runs jobs: whatever it left running died with it. (A
+        // runner of no kinds, a server whose jobs workers run, leaves the queue alone.)
+        if self.store.backend() == Backend::Sqlite && !self.kinds.is_empty() {
+            match jobs::requeue_interrupted(&self.store).await {
+                Ok(0) => {}
+                Ok(n) => tracing::info!("{n} job(s) interrupted by the last shutdown queued again"),
+                Err(e) => tracing::error!("cannot requeue interrupted jobs: {e}"),
+            }
+        }
+        let holder = Arc::new(Holder {
+            replica: self.me.id.clone(),
+            artifact_set: self.me.artifact_set.clone(),
+            lease_s: self.lease_s,
+        });
+        // Poll at least every third of a lease: jobs submitted elsewhere and jobs of a dead
+        // replica are taken up in time.
+        let poll = every.min(Duration::from_secs(2));
+        let mut running: JoinSet<()> = JoinSet::new();
+        // Each running job's task, whether it holds a CPU slot, and its stop flag.
+        let mut stops: Vec<(tokio::task::Id, bool, Arc<AtomicU8>)> = Vec::new();
+        let (mut cpu, mut coordinators) = (0usize, 0usize);
+        while !*shutdown.borrow() {
+            let kinds: Vec<JobKind> = self
+                .kinds
+                .iter()
+                .copied()
+                .filter(|k| if k.info().uses_cpu { cpu < self.slots } else { coordinators < MAX_COORDINATORS })
+                .collect();
+            let claimed =
+                if kinds.is_empty() { Ok(None) } else { jobs::claim_next(&self.store, holder.claimant(&kinds)).await };
+            match claimed {
+                Ok(Some(job)) => {
+                    let uses_cpu = job.spec.kind().info().uses_cpu;
+                    *(if uses_cpu { &mut cpu } else { &mut coordinators }) += 1;
+                    let stop = Arc::new(AtomicU8::new(GO_ON));
+                    let lease = Lease {
+                        store: self.store.clone(),
+                        id: job.id.clone(),
+                        holder: holder.clone(),
+                        stop: stop.clone(),
+                    };
+                    let (bodies, observe) = (bodies.clone(), self.observe.clone());
+                    let handle = running.spawn(async move { run_one(&*bodies, &*observe, job, lease).await });
+                    stops.push((handle.id(), uses_cpu, stop));
+                    continue;
+                }
+                Ok(None) => {}
+                Err(e) => tracing::error!("job runner: {e}"),
+            }
+            tokio::select! {
+                Some(done) = running.join_next_with_id() => {
+                    let id = match done {
+                        Ok((id, ())) => id,
+                        Err(e) => {
+                            // Its lease lapses and another process takes the job over.
+                            tracing::error!("a job's task ended abnormally: {e}");
+                            e.id()
+                        }
+                    };
+                    if let Some(k) = stops.iter().position(|(t, _, _)| *t == id) {
+                        let (_, uses_cpu, _) = stops.swap_remove(k);
+                        *(if uses_cpu { &mut cpu } else { &mut coordinators }) -= 1;
+                    }
+                }
+                _ = tokio::time::timeout(poll, wake.notified()) => {}
+                // A dropped sender means no shutdown will ever be asked for.
+                _ = async { if shutdown.changed().await.is_err() { std::future::pending::<()>().await } } => {}
+            }
+        }
+        if !running.is_empty() {
+            tracing::info!("stopping: {} running job(s) go back to the queue at their next safe point", running.len());
+        }
+        for (_, _, stop) in &stops {
+            stop.fetch_max(RELEASE, Ordering::Relaxed);
+        }
+        while running.join_next().await.is_some() {}
+    }
+}
+
+/// Aborts a task when dropped.
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
+/// A running job's link to the store: renews its lease in the background and tells the
+/// body whether to go on.
+#[derive(Clone)]
+pub struct Lease {
+    store: Store,
+    id: String,
+    holder: Arc<Holder>,
+    /// Raised once this process stops, cancellation was asked for or the lease was lost.
+    stop: Arc<AtomicU8>,
+}
+
+const GO_ON: u8 = 0;
+const RELEASE: u8 = 1;
+const CANCEL: u8 = 2;
+const LOST: u8 = 3;
+
+impl Lease {
+    /// The job's id.
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    /// The process that holds it.
+    pub fn replica(&self) -> &str {
+        &self.holder.replica
+    }
+
+    /// Where the job stands, as last heard.
+    pub fn standing(&self) -> Standing {
+        match self.stop.load(Ordering::Relaxed) {
+            GO_ON => Standing::Held,
+            RELEASE => Standing::Releasing,
+            CANCEL => Standing::CancelRequested,
+            _ => Standing::Lost,
+        }
+    }
+
+    /// Records what the store said (a standing only ever worsens); the standing now.
+    pub fn note(&self, standing: Standing) -> Standing {
+        let code = match standing {
+            Standing::Held => GO_ON,
+            Standing::Releasing => RELEASE,
+            Standing::CancelRequested => CANCEL,
+            Standing::Lost => LOST,
+        };
+        self.stop.fetch_max(code, Ordering::Relaxed);
+        self.standing()
+    }
+
+    /// Records progress and renews the lease; where the job stands. A store that does not
+    /// answer this once is no reason to fail the job: the background renewal tries again,
+    /// and the standing known so far holds.
+    pub async fn progress(&self, progress: f64, message: &str) -> Standing {
+        let by = self.holder.claimant(&[]);
+        match jobs::renew(&self.store, &self.id, by, Some((progress, message))).await {
+            Ok(standing) => self.note(standing),
+            Err(e) => {
+                tracing::warn!(job = %self.id, "cannot record the job's progress: {e}");
+                self.standing()
+            }
+        }
+    }
+
+    /// [`Lease::progress`] from blocking work (on the blocking pool, with a handle of the
+    /// runtime): whether to go on.
+    pub fn progress_blocking(&self, handle: &tokio::runtime::Handle, progress: f64, message: &str) -> ControlFlow<()> {
+        match handle.block_on(self.progress(progress, message)) {
+            Standing::Held => ControlFlow::Continue(()),
+            _ => ControlFlow::Break(()),
+        }
+    }
+
+    /// Renews the lease every third of it until dropped.
+    fn keep(&self) -> AbortOnDrop {
+        let lease = self.clone();
+        AbortOnDrop(tokio::spawn(async move {
+            let every = Duration::from_secs_f64(lease.holder.lease_s / 3.0);
+            loop {
+                tokio::time::sleep(every).await;
+                match jobs::renew(&lease.store, &lease.id, lease.holder.claimant(&[]), None).await {
+                    Ok(standing) => {
+                        lease.note(standing);
+                    }
+                    Err(e) => tracing::warn!(job = %lease.id, "cannot renew the job's lease: {e}"),
+                }
+            }
+        }))
+    }
+}
+
+async fn run_one(bodies: &dyn Bodies, observe: &(dyn Fn(RunnerEvent) + Send + Sync), job: Job, lease: Lease) {
+    let kind = job.spec.kind();
+    let (id, replica) = (job.id.clone(), lease.replica().to_owned());
+    tracing::info!(job = %id, kind = kind.as_str(), attempt = job.attempts, %replica, "job started");
+    observe(RunnerEvent::Claimed(kind));
+    let _renewing = lease.keep();
+    let outcome = bodies.run(job, lease.clone()).await;
+    // Recorded in the body's own transaction while the lease was held: done, whatever a
+    // renewal after the commit says.
+    if let Ok(JobEnd::Recorded(message)) = &outcome {
+        tracing::info!(job = %id, status = "succeeded", "job finished: {message}");
+        observe(RunnerEvent::Finished(kind, JobState::Succeeded));
+        return;
+    }
+    match lease.standing() {
+        Standing::Lost => {
+            tracing::warn!(job = %id, "job given up: its lease expired and another replica took it over");
+            return;
+        }
+        Standing::Releasing if matches!(outcome, Ok(JobEnd::Canceled(_))) => {
+            let message = format!("handed back by {replica}, which stopped; queued again");
+            match jobs::release(&lease.store, &id, &replica, &message).await {
+                Ok(true) => tracing::info!(job = %id, "job handed back to the queue"),
+                Ok(false) => tracing::warn!(job = %id, "job not handed back: another replica holds it now"),
+                Err(e) => tracing::error!(job = %id, "cannot hand the job back (its lease will expire): {e}"),
+            }
+            return;
+        }
+        _ => {}
+    }
+    let (end, message, result) = match outcome {
+        Ok(JobEnd::Recorded(_)) => unreachable!("handled above"),
+        Ok(JobEnd::Done(message, result)) => (JobState::Succeeded, message, Some(result)),
+        Ok(JobEnd::Canceled(message)) => (JobState::Canceled, message, None),
+        Err(message) => (JobState::Failed, message, None),
+    };
+    match jobs::finish(&lease.store, &id, &replica, end, &message, result.as_ref()).await {
+        Ok(true) => {
+            tracing::info!(job = %id, status = end.as_str(), "job finished: {message}");
+            observe(RunnerEvent::Finished(kind, end));
+        }
+        Ok(false) => tracing::warn!(job = %id, "job's end not recorded: another replica holds it now"),
+        Err(e) => tracing::error!(job = %id, "cannot record the job's end: {e}"),
+    }
+}
