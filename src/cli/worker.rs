@@ -33,10 +33,7 @@ pub fn run(ctx: &crate::app::Context, args: &WorkerArgs) -> Result<()> {
     ctx.block_on(async {
         let shutdown = crate::service::shutdown_signal()?;
         let store = ctx.store().await?.clone();
-        let id = std::env::var("CYCLESAFE_REPLICA")
-            .ok()
-            .filter(|s| !s.trim().is_empty())
-            .unwrap_or_else(|| format!("worker-{}", &uuid::Uuid::new_v4().simple().to_string()[..8]));
+        let id = crate::service::state::replica_id("worker");
         let names: Vec<&str> = kinds.iter().map(|k| k.as_str()).collect();
         let me = Replica {
             id: id.clone(),

@@ -6,7 +6,6 @@
 //! safe point. What a job does is a body ([`Bodies`]), written in `app/`.
 
 use std::future::Future;
-use std::ops::ControlFlow;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, Ordering};
@@ -252,15 +251,6 @@ impl Lease {
                 tracing::warn!(job = %self.id, "cannot record the job's progress: {e}");
                 self.standing()
             }
-        }
-    }
-
-    /// [`Lease::progress`] from blocking work (on the blocking pool, with a handle of the
-    /// runtime): whether to go on.
-    pub fn progress_blocking(&self, handle: &tokio::runtime::Handle, progress: f64, message: &str) -> ControlFlow<()> {
-        match handle.block_on(self.progress(progress, message)) {
-            Standing::Held => ControlFlow::Continue(()),
-            _ => ControlFlow::Break(()),
         }
     }
 

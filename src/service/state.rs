@@ -43,11 +43,11 @@ pub struct AppState {
     pub storage: ArtifactStorage,
 }
 
-/// `CYCLESAFE_REPLICA`, or `replica-` and 8 random hex digits.
-pub fn replica_id() -> String {
+/// `CYCLESAFE_REPLICA`, or `kind` (`replica`, `worker`), a hyphen and 8 random hex digits.
+pub fn replica_id(kind: &str) -> String {
     match std::env::var("CYCLESAFE_REPLICA") {
         Ok(id) if !id.trim().is_empty() => id.trim().to_owned(),
-        _ => format!("replica-{}", &uuid::Uuid::new_v4().simple().to_string()[..8]),
+        _ => format!("{kind}-{}", &uuid::Uuid::new_v4().simple().to_string()[..8]),
     }
 }
 
@@ -93,7 +93,7 @@ impl AppState {
             token,
             job_wake: Arc::new(Notify::new()),
             import_roots,
-            replica: replica_id(),
+            replica: replica_id("replica"),
             artifact_set,
             storage,
         })
