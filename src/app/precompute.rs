@@ -3,15 +3,16 @@
 
 use std::ops::ControlFlow;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 
-use super::progress::{ExtraUnsafeReport, Progress, Report, SliceReport};
+use super::progress::{ExtraUnsafeReport, Progress, Report, SliceReport, TrainingPlan};
 use super::{comfort_model, policies};
 use crate::artifact::{self, ArtifactError, FieldOrigin, ValueFunctionMeta};
 use crate::comfort::ComfortMapSource;
 use crate::comfort::dataset::danger_share;
 use crate::config::Config;
-use crate::nav::PolicyName;
+use crate::jobs::{JobSpec, NamedConfiguration};
+use crate::nav::{PolicyId, PolicyName};
 use crate::plot::value_slice::FIGURE_DYS;
 use crate::reach::compare::{extra_unsafe, extra_unsafe_where};
 use crate::reach::{CyclistVehicleGame, ReachProblem, ValueFunction, ValueFunctionName};
@@ -41,6 +42,21 @@ pub enum Upto {
     Comfort,
 }
 
+impl Upto {
+    /// Up to the value function `name`.
+    pub fn of(name: ValueFunctionName) -> Self {
+        match name {
+            ValueFunctionName::Nominal => Self::Nominal,
+            ValueFunctionName::Comfort => Self::Comfort,
+        }
+    }
+
+    /// Up to the value function the reward of `policy` uses.
+    pub fn for_policy(policy: PolicyName) -> Self {
+        Self::of(policy.value_function())
+    }
+}
+
 /// The value functions made so far.
 pub struct Values {
     /// `V_nominal`.
@@ -49,9 +65,21 @@ pub struct Values {
     pub comfort: Option<ValueFunction>,
 }
 
+impl Values {
+    /// The value function the reward of `policy` uses.
+    pub fn for_policy(&self, policy: PolicyName) -> Result<&ValueFunction> {
+        match policy {
+            PolicyName::Fisac19 => Ok(&self.nominal),
+            PolicyName::Ours => self.comfort.as_ref().ok_or_else(|| {
+                anyhow::anyhow!("the ours policy needs the comfort value function, and comfort.map is \"none\"")
+            }),
+        }
+    }
+}
+
 /// Runs the precompute of the context's configuration over its store's events, reporting
-/// as it goes: the same steps the `solve-value`, `train-comfort` and `train-policy` jobs
-/// take, one after the other on this machine.
+/// as it goes: the jobs a sweep of the configured policies and seeds would enqueue, run here
+/// in-process by the same functions as their bodies (see `make`).
 pub fn precompute(ctx: &super::Context, options: PrecomputeOptions, report: Report<'_>) -> Result<()> {
     let config = ctx.config();
     let splits = ctx.splits()?;
@@ -66,7 +94,10 @@ pub fn precompute(ctx: &super::Context, options: PrecomputeOptions, report: Repo
     made
 }
 
-/// The steps of [`precompute`] between the download and the upload.
+/// The steps of [`precompute`] between the download and the upload: the plan a sweep of
+/// this configuration's policies and seeds makes (`app::jobs::stages`), each job run here by
+/// the functions its body runs in a worker: the value stage by [`ensure_values`], then every
+/// `train-policy` by [`policies::ensure_policy`], one per core at a time.
 fn make(
     config: &Config,
     splits: &[Vec<StoredEvent>; 3],
@@ -74,19 +105,65 @@ fn make(
     report: Report<'_>,
     never: Stop<'_>,
 ) -> Result<()> {
-    let values = ensure_values(config, splits, Upto::Comfort, options.force, report, never)?;
+    let mut names = vec![PolicyName::Fisac19];
+    if config.comfort.map != ComfortMapSource::None {
+        names.push(PolicyName::Ours);
+    }
+    let seeds: Vec<u64> = crate::nav::training_seeds(&config.dqn).collect();
+    let [value_stage, training_stage] = super::jobs::stages(&names, &seeds, &[NamedConfiguration::default()]);
+    let mut values = None;
+    for spec in &value_stage {
+        let JobSpec::SolveValue { function, .. } = spec else { unreachable!("the value stage solves values") };
+        values = Some(ensure_values(config, splits, Upto::of(*function), options.force, report, never)?);
+    }
+    let values = values.context("the plan has a value stage")?;
+    if values.comfort.is_none() {
+        report(Progress::OursSkipped);
+    }
     if options.values_only {
         return Ok(());
     }
-    let mut runs = vec![(PolicyName::Fisac19, &values.nominal)];
-    match &values.comfort {
-        Some(comfort) => runs.push((PolicyName::Ours, comfort)),
-        None => report(Progress::OursSkipped),
+    let sets = policies::TrainingSets::new(config, splits)?;
+    let mut runs = Vec::new();
+    for spec in &training_stage {
+        let JobSpec::TrainPolicy { policy, seed, .. } = spec else { unreachable!("the training stage trains") };
+        runs.push((PolicyId { name: *policy, seed: *seed }, values.for_policy(*policy)?));
     }
-    let seeds: Vec<u64> = crate::nav::training_seeds(&config.dqn).collect();
-    let trained = policies::ensure_policies(config, splits, &runs, &seeds, options.force, report, never);
+    let fresh = |id: PolicyId| {
+        let sha = super::value_sha(config, id.name);
+        !options.force && sha.is_ok_and(|sha| policies::up_to_date_policy(config, &sets, id, &sha).is_some())
+    };
+    let (kept, todo): (Vec<_>, Vec<_>) = runs.into_iter().partition(|(id, _)| fresh(*id));
+    // The runs kept, in order (each says so), then the others, one per core at a time.
+    for (slot, &(id, value)) in kept.iter().enumerate() {
+        policies::ensure_policy(config, &sets, policies::RunToTrain { id, value, slot }, false, report, never)?;
+    }
+    if !todo.is_empty() {
+        report(Progress::Training(&TrainingPlan {
+            runs: todo.len(),
+            seeds: seeds.len(),
+            policies: names.iter().map(|n| n.as_str()).collect::<Vec<_>>().join(" and "),
+            train_events: sets.train.len(),
+            validation_events: sets.validation.len().min(config.dqn.validation_events),
+            max_steps: config.dqn.max_steps,
+        }));
+    }
+    // Each run is written as soon as it is trained: a failure later keeps it.
+    let results = policies::on_cores(todo.len(), |slot| {
+        let (id, value) = todo[slot];
+        policies::ensure_policy(config, &sets, policies::RunToTrain { id, value, slot }, options.force, report, never)
+    });
+    let failures: Vec<String> = results.iter().filter_map(|r| r.as_ref().err()).map(|e| format!("{e:#}")).collect();
     let drawn = policies::draw_curves(config, report);
-    trained.and(drawn)
+    if !failures.is_empty() {
+        bail!(
+            "{} of {} training runs failed (the others are written): {}",
+            failures.len(),
+            todo.len(),
+            failures.join("; ")
+        );
+    }
+    drawn
 }
 
 /// The value functions up to `upto` (and the comfort model a learned map needs): each

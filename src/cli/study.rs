@@ -294,7 +294,8 @@ fn study_learners(ctx: &crate::app::Context, only: &[String]) -> Result<()> {
         .context("the study needs the value functions; run `cyclesafe precompute --values-only` first")?;
     let splits = ctx.splits()?;
     let nav = NavSettings::from_config(config);
-    let [train, validation, test] = [0, 1, 2].map(|i| crate::app::scenarios(&splits[i], &nav));
+    let sets = crate::app::policies::TrainingSets::new(config, &splits)?;
+    let test = crate::app::scenarios(&splits[2], &nav);
     println!(
         "DQN learners over {} seeds from {} per policy: validation return of the kept network and of the last \
          evaluation, and the kept networks' unsafe share on the {} test events scored by V_nominal; mean +- standard \
@@ -321,7 +322,7 @@ fn study_learners(ctx: &crate::app::Context, only: &[String]) -> Result<()> {
         let started = std::time::Instant::now();
         let terminal = super::progress::Terminal::new(&c);
         let report = |p: crate::app::progress::Progress<'_>| terminal.show(p);
-        let trained = crate::app::train_runs(&c, &runs, &train, &validation, &nav, &|_, _| Ok(()), &report, &|| false);
+        let trained = crate::app::policies::train_runs(&c, &sets, &runs, &report);
         let wall = started.elapsed().as_secs_f64();
         for name in PolicyName::ALL {
             let mut kept = Vec::new();

@@ -272,6 +272,9 @@ impl Lease {
     }
 }
 
+/// How long a runner waits for a store that is away (a restart) to record a job's end.
+const STORE_PATIENCE: Duration = Duration::from_secs(60);
+
 async fn run_one(bodies: &dyn Bodies, observe: &(dyn Fn(RunnerEvent) + Send + Sync), job: Job, lease: Lease) {
     let kind = job.spec.kind();
     let (id, replica) = (job.id.clone(), lease.replica().to_owned());
@@ -293,7 +296,8 @@ async fn run_one(bodies: &dyn Bodies, observe: &(dyn Fn(RunnerEvent) + Send + Sy
         }
         Standing::Releasing if matches!(outcome, Ok(JobEnd::Canceled(_))) => {
             let message = format!("handed back by {replica}, which stopped; queued again");
-            match jobs::release(&lease.store, &id, &replica, &message).await {
+            let release = || jobs::release(&lease.store, &id, &replica, &message);
+            match crate::store::retrying("handing a job back", STORE_PATIENCE, release).await {
                 Ok(true) => tracing::info!(job = %id, "job handed back to the queue"),
                 Ok(false) => tracing::warn!(job = %id, "job not handed back: another replica holds it now"),
                 Err(e) => tracing::error!(job = %id, "cannot hand the job back (its lease will expire): {e}"),
@@ -308,7 +312,8 @@ async fn run_one(bodies: &dyn Bodies, observe: &(dyn Fn(RunnerEvent) + Send + Sy
         Ok(JobEnd::Canceled(message)) => (JobState::Canceled, message, None),
         Err(message) => (JobState::Failed, message, None),
     };
-    match jobs::finish(&lease.store, &id, &replica, end, &message, result.as_ref()).await {
+    let finish = || jobs::finish(&lease.store, &id, &replica, end, &message, result.as_ref());
+    match crate::store::retrying("recording a job's end", STORE_PATIENCE, finish).await {
         Ok(true) => {
             tracing::info!(job = %id, status = end.as_str(), "job finished: {message}");
             observe(RunnerEvent::Finished(kind, end));

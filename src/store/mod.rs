@@ -226,6 +226,43 @@ pub enum StoreError {
     Corrupt(String),
 }
 
+impl StoreError {
+    /// Whether another try may succeed: the database was away (restarting, a connection
+    /// lost, the pool waiting for one), not the query or the data wrong.
+    pub fn is_transient(&self) -> bool {
+        let Self::Query(e) = self else { return false };
+        match e {
+            sqlx::Error::Io(_) | sqlx::Error::PoolTimedOut => true,
+            // SQLSTATE class 08 (connection exception) and 57P (the server shutting down or
+            // starting up).
+            sqlx::Error::Database(d) => d.code().is_some_and(|c| c.starts_with("08") || c.starts_with("57P")),
+            _ => false,
+        }
+    }
+}
+
+/// Runs `attempt` until it succeeds or fails for good, retrying transient errors
+/// ([`StoreError::is_transient`]) with waits of 0.25 s, 0.5 s, ... (at most 4 s) for at most
+/// `patience`: what the background work of a replica does while its database restarts.
+pub async fn retrying<T, F, Fut>(what: &str, patience: std::time::Duration, mut attempt: F) -> Result<T, StoreError>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Result<T, StoreError>>,
+{
+    let started = std::time::Instant::now();
+    let mut wait = std::time::Duration::from_millis(250);
+    loop {
+        match attempt().await {
+            Err(e) if e.is_transient() && started.elapsed() < patience => {
+                tracing::warn!("store, {what}: {e}; retrying in {wait:?}");
+                tokio::time::sleep(wait).await;
+                wait = (wait * 2).min(std::time::Duration::from_secs(4));
+            }
+            other => return other,
+        }
+    }
+}
+
 /// An open, migrated store.
 #[derive(Clone, Debug)]
 pub struct Store {
@@ -329,4 +366,42 @@ pub(crate) fn placeholders(rows: usize, columns: usize) -> String {
         })
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::time::Duration;
+
+    use super::*;
+
+    /// A database that is away is waited for; a wrong query fails at once.
+    #[tokio::test]
+    async fn only_transient_errors_are_retried() {
+        assert!(StoreError::Query(sqlx::Error::PoolTimedOut).is_transient());
+        assert!(!StoreError::Query(sqlx::Error::RowNotFound).is_transient());
+        assert!(!StoreError::Corrupt("x".into()).is_transient());
+        let tries = AtomicUsize::new(0);
+        let away_twice = retrying("test", Duration::from_secs(10), || async {
+            match tries.fetch_add(1, Ordering::SeqCst) {
+                0 | 1 => Err(StoreError::Query(sqlx::Error::PoolTimedOut)),
+                n => Ok(n),
+            }
+        })
+        .await;
+        assert_eq!(away_twice.unwrap(), 2, "third try succeeds");
+        tries.store(0, Ordering::SeqCst);
+        let wrong = retrying("test", Duration::from_secs(10), || async {
+            tries.fetch_add(1, Ordering::SeqCst);
+            Err::<(), _>(StoreError::Query(sqlx::Error::RowNotFound))
+        })
+        .await;
+        assert!(matches!(wrong, Err(StoreError::Query(sqlx::Error::RowNotFound))));
+        assert_eq!(tries.load(Ordering::SeqCst), 1, "not retried");
+        let patience = retrying("test", Duration::from_millis(300), || async {
+            Err::<(), _>(StoreError::Query(sqlx::Error::PoolTimedOut))
+        })
+        .await;
+        assert!(patience.is_err(), "gives up after its patience");
+    }
 }

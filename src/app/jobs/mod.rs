@@ -7,6 +7,8 @@ mod import;
 mod sweep;
 mod training;
 
+pub use sweep::stages;
+
 use std::future::Future;
 use std::path::{Path, PathBuf};
 use std::pin::Pin;
@@ -71,10 +73,7 @@ impl Bodies for JobBodies {
                 }
                 JobSpec::ImportSpmd { dir } => import::run(&env, &lease, Path::new(&dir)).await,
                 JobSpec::SolveValue { function, configuration } => {
-                    let upto = match function {
-                        ValueFunctionName::Nominal => super::precompute::Upto::Nominal,
-                        ValueFunctionName::Comfort => super::precompute::Upto::Comfort,
-                    };
+                    let upto = super::precompute::Upto::of(function);
                     training::values(&env, &lease, upto, configuration.as_ref()).await
                 }
                 JobSpec::TrainComfort { configuration } => {
@@ -119,13 +118,14 @@ pub fn configured(
     Ok((config, relative))
 }
 
-/// The train, validation and test events of the store.
+/// How long a job body waits for a store that is away (a restart) before it fails.
+pub const STORE_PATIENCE: Duration = Duration::from_secs(60);
+
+/// The train, validation and test events of the store (waiting out a restart of it).
 pub async fn load_splits(store: &Store) -> anyhow::Result<[Vec<StoredEvent>; 3]> {
-    Ok([
-        events::load_split(store, Split::Train).await?,
-        events::load_split(store, Split::Validation).await?,
-        events::load_split(store, Split::Test).await?,
-    ])
+    let load =
+        |split| crate::store::retrying("loading the events", STORE_PATIENCE, move || events::load_split(store, split));
+    Ok([load(Split::Train).await?, load(Split::Validation).await?, load(Split::Test).await?])
 }
 
 /// Reports a job's progress from blocking work at most every `every`, and says whether to

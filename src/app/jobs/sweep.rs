@@ -12,7 +12,7 @@ use crate::jobs::runner::{JobEnd, Lease, Outcome};
 use crate::jobs::{Job, JobSpec, JobState, NamedConfiguration, Standing};
 use crate::nav::PolicyName;
 use crate::reach::ValueFunctionName;
-use crate::store::jobs;
+use crate::store::{StoreError, jobs};
 
 /// The configurations of a sweep: its named ones, or the process's own (`default`).
 pub fn configurations(named: &BTreeMap<String, BTreeMap<String, serde_json::Value>>) -> Vec<NamedConfiguration> {
@@ -25,6 +25,12 @@ pub fn configurations(named: &BTreeMap<String, BTreeMap<String, serde_json::Valu
 /// A configuration as a child carries it (none for the default).
 fn carried(c: &NamedConfiguration) -> Option<NamedConfiguration> {
     (!c.is_default()).then(|| c.clone())
+}
+
+/// A sweep's plan (also what `cyclesafe precompute` runs, in-process): first the value
+/// stage, then the training stage; every job of a stage may run at once.
+pub fn stages(policies: &[PolicyName], seeds: &[u64], configs: &[NamedConfiguration]) -> [Vec<JobSpec>; 2] {
+    [value_stage(policies, configs), training_stage(policies, seeds, configs)]
 }
 
 /// The children of the first stage: per configuration, the value function the policies
@@ -59,7 +65,7 @@ pub async fn run(
         return Err("a sweep needs at least one policy and one seed".into());
     }
     let configs = configurations(named);
-    let stages = [value_stage(policies, &configs), training_stage(policies, seeds, &configs)];
+    let stages = stages(policies, seeds, &configs);
     let total: usize = stages.iter().map(Vec::len).sum();
     let mut done_before = 0;
     for (k, stage) in stages.iter().enumerate() {
@@ -68,7 +74,12 @@ pub async fn run(
         if lease.standing() != Standing::Held {
             return Ok(JobEnd::Canceled(format!("stopped before stage {} of 2", k + 1)));
         }
-        let children = enqueue_missing(env, lease.id(), stage).await?;
+        // Retried whole while the store is away: it enqueues only what is missing.
+        let children = crate::store::retrying("enqueuing children", super::STORE_PATIENCE, || {
+            enqueue_missing(env, lease.id(), stage)
+        })
+        .await
+        .map_err(|e| e.to_string())?;
         match follow(env, lease, &children, done_before, total).await? {
             Followed::Succeeded => done_before += children.len(),
             Followed::Stopped(end) => return Ok(end),
@@ -103,8 +114,8 @@ pub async fn run(
 
 /// The ids of this stage's children: those already enqueued (a sweep taken over) and the
 /// ones created now.
-async fn enqueue_missing(env: &JobEnv, parent: &str, stage: &[JobSpec]) -> Result<Vec<String>, String> {
-    let existing = jobs::children(&env.store, parent).await.map_err(|e| e.to_string())?;
+async fn enqueue_missing(env: &JobEnv, parent: &str, stage: &[JobSpec]) -> Result<Vec<String>, StoreError> {
+    let existing = jobs::children(&env.store, parent).await?;
     let mut ids = Vec::with_capacity(stage.len());
     for spec in stage {
         // A child that was canceled or failed with an earlier attempt of the sweep is not
@@ -113,7 +124,7 @@ async fn enqueue_missing(env: &JobEnv, parent: &str, stage: &[JobSpec]) -> Resul
             existing.iter().find(|j| &j.spec == spec && !matches!(j.state, JobState::Failed | JobState::Canceled));
         match reusable {
             Some(j) => ids.push(j.id.clone()),
-            None => ids.push(jobs::create_child(&env.store, spec, parent).await.map_err(|e| e.to_string())?),
+            None => ids.push(jobs::create_child(&env.store, spec, parent).await?),
         }
     }
     Ok(ids)

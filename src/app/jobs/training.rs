@@ -1,14 +1,14 @@
 //! The training bodies: `solve-value`, `train-comfort` and `train-policy`. Each fetches
 //! its configuration's artifacts from the shared storage, makes what is missing or out of
-//! date with the functions `cyclesafe precompute` uses (what is up to date is kept: the job
-//! is then done at once), and shares what it made. Stopping (cancellation, a lost lease, a
+//! date (what is up to date is kept: the job is then done at once) with the functions that
+//! `cyclesafe precompute` runs for the same jobs in-process, and shares what it made. Stopping (cancellation, a lost lease, a
 //! shutdown) happens at the solver's and the trainer's safe points; nothing half-made is
 //! written.
 
 use super::{JobEnv, Throttled, configured, load_splits};
+use crate::app::policies::{RunToTrain, TrainingSets, ensure_policy};
 use crate::app::precompute::{Upto, ensure_values};
 use crate::app::progress::Progress;
-use crate::artifact::policy_artifact::read_policy_meta;
 use crate::config::Config;
 use crate::jobs::NamedConfiguration;
 use crate::jobs::runner::{JobEnd, Lease, Outcome};
@@ -121,19 +121,10 @@ pub async fn policy(
             }
         };
         let stop = || t.stop();
-        let upto = match policy {
-            PolicyName::Fisac19 => Upto::Nominal,
-            PolicyName::Ours => Upto::Comfort,
-        };
-        let values = ensure_values(config, splits, upto, false, &report, &stop)?;
-        let vf = match policy {
-            PolicyName::Fisac19 => &values.nominal,
-            PolicyName::Ours => values.comfort.as_ref().ok_or_else(|| {
-                anyhow::anyhow!("the ours policy needs the comfort value function, and comfort.map is \"none\"")
-            })?,
-        };
-        crate::app::ensure_policies(config, splits, &[(policy, vf)], &[seed], false, &report, &stop)?;
-        Ok(read_policy_meta(config.artifacts_dir(), PolicyId { name: policy, seed })?)
+        let values = ensure_values(config, splits, Upto::for_policy(policy), false, &report, &stop)?;
+        let sets = TrainingSets::new(config, splits)?;
+        let run = RunToTrain { id: PolicyId { name: policy, seed }, value: values.for_policy(policy)?, slot: 0 };
+        ensure_policy(config, &sets, run, false, &report, &stop)
     })
     .await?;
     let Some((meta, config)) = made else {
