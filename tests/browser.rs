@@ -197,11 +197,11 @@ async fn the_dashboard_works_in_a_real_browser() {
     // Status, artifacts and the explorer's map load.
     let ready = wait_for(
         &client,
-        "const s = document.getElementById('status').textContent; return s === 'ready' ? s : null;",
+        "const s = document.getElementById('status').textContent; return s.startsWith('ready') ? s : null;",
         30,
     )
     .await;
-    assert_eq!(ready, "ready");
+    assert!(ready.as_str().is_some_and(|r| r.starts_with("ready; serving artifact set ")), "{ready}");
     let artifacts = wait_for(
         &client,
         "const n = document.querySelectorAll('#artifact-rows tr').length; return n > 0 ? n : null;",

@@ -267,7 +267,8 @@ async fn two_replicas_finish_ten_jobs_each_exactly_once_and_cancel_across_replic
     assert_eq!(seen["store"], "postgres");
     assert_eq!(ids, ["replica-a", "replica-b"]);
     assert_eq!(b.json("GET", "/v1/artifacts", "")["artifact_set"], seen["artifact_set"]);
-    assert_eq!(a.call("GET", "/readyz", ""), (200, "ready".to_owned()));
+    let set = seen["artifact_set"].as_str().unwrap();
+    assert_eq!(a.call("GET", "/readyz", ""), (200, format!("ready; serving artifact set {}", &set[..12])));
     let jobs: Vec<String> = (0..10)
         .map(|_| a.json("POST", "/v1/jobs", r#"{"kind": "evaluate"}"#)["id"].as_str().unwrap().to_owned())
         .collect();

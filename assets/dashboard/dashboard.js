@@ -50,6 +50,39 @@ async function loadStatus() {
     cell(tr, x.sha256.slice(0, 16) + "…", "muted");
     rows.appendChild(tr);
   }
+  await loadSets();
+}
+
+// The published sets; "serve" switches this replica to one (a rollback is a switch to an
+// older one).
+async function loadSets() {
+  const page = await json("/v1/artifact-sets");
+  const rows = $("set-rows");
+  rows.replaceChildren();
+  for (const s of page.sets) {
+    const tr = document.createElement("tr");
+    tr.dataset.set = s.id;
+    cell(tr, s.id.slice(0, 12), s.serving ? "ok" : "");
+    cell(tr, s.produced_by, "muted");
+    cell(tr, s.published_at, "muted");
+    const actions = cell(tr, s.serving ? "serving" : "", "muted");
+    if (!s.serving) {
+      const b = document.createElement("button");
+      b.className = "secondary";
+      b.textContent = "serve";
+      b.addEventListener("click", guard(() => switchTo(s.id)));
+      actions.appendChild(b);
+    }
+    rows.appendChild(tr);
+  }
+}
+
+async function switchTo(id) {
+  $("reload-answer").textContent = `switching to ${id.slice(0, 12)}…`;
+  const r = await json("/v1/artifacts/reload", { method: "POST", body: JSON.stringify({ artifact_set: id }) });
+  $("reload-answer").textContent = `serving ${r.artifact_set.slice(0, 12)} (loaded in ${r.load_s.toFixed(1)} s)`;
+  await loadStatus();
+  await loadFunction();
 }
 
 // --- the value-function explorer ------------------------------------------------------

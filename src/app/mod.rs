@@ -18,6 +18,7 @@ pub mod precompute;
 pub mod progress;
 pub mod recommend;
 mod results;
+pub mod sets;
 mod stored;
 pub mod trajectory;
 mod values;

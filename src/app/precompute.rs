@@ -91,7 +91,14 @@ pub fn precompute(ctx: &super::Context, options: PrecomputeOptions, report: Repo
     ctx.block_on(storage.pull(config.artifacts_dir(), root))?;
     let made = make(config, &splits, options, report, never);
     ctx.block_on(storage.push(config.artifacts_dir(), root))?;
-    made
+    made?;
+    if !options.values_only {
+        // What a replica may now switch to without a restart.
+        let store = ctx.block_on(ctx.store())?;
+        let (set, new) = ctx.block_on(super::sets::publish(config, &storage, store, "precompute"))?;
+        report(Progress::Published { id: &set.id, new });
+    }
+    Ok(())
 }
 
 /// The steps of [`precompute`] between the download and the upload: the plan a sweep of

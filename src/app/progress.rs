@@ -59,6 +59,13 @@ pub struct TrainingPlan {
 /// One thing a running use case has to say.
 #[derive(Clone, Copy, Debug)]
 pub enum Progress<'a> {
+    /// The artifacts were published as set `id` (`new`: not published before).
+    Published {
+        /// The set's id.
+        id: &'a str,
+        /// Whether it was published now for the first time.
+        new: bool,
+    },
     /// The precompute starts on this problem.
     Started(&'a ReachProblem),
     /// A solver step of value function `name` is done.

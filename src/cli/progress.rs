@@ -112,6 +112,12 @@ impl Terminal {
             }
             Progress::Policy { dir, meta, last, fresh } => self.multi.suspend(|| policy_lines(dir, meta, last, fresh)),
             Progress::Curves(path) => println!("  training curves: {}", path.display()),
+            Progress::Published { id, new } => {
+                let what = if new { "published" } else { "already published" };
+                println!(
+                    "  artifact set {id}: {what} (GET /v1/artifact-sets; POST /v1/artifacts/reload switches to it)"
+                );
+            }
         }
     }
 

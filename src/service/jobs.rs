@@ -6,16 +6,16 @@ use std::sync::Arc;
 
 use tokio::sync::{Semaphore, watch};
 
-use super::state::{AppState, Shared};
+use super::state::{AppState, ServedSet, Shared};
 use crate::app::ValueFunctions;
-use crate::app::jobs::{JobBodies, JobEnv, Serving};
+use crate::app::jobs::{JobBodies, JobEnv, ServedArtifacts, Serving};
 use crate::artifact::policy_artifact::LoadedPolicy;
 use crate::jobs::JobKind;
 use crate::jobs::runner::{Runner, RunnerEvent};
 use crate::nav::NavSettings;
 use crate::store::replicas::Replica;
 
-impl Serving for AppState {
+impl ServedArtifacts for ServedSet {
     fn values(&self) -> &ValueFunctions {
         &self.models.values
     }
@@ -24,12 +24,18 @@ impl Serving for AppState {
         self.models.policies.iter().map(|p| &**p).collect()
     }
 
-    fn nav(&self) -> &NavSettings {
-        &self.nav
+    fn artifact_set(&self) -> &str {
+        &self.set.id
+    }
+}
+
+impl Serving for AppState {
+    fn current(&self) -> Arc<dyn ServedArtifacts> {
+        self.current()
     }
 
-    fn artifact_set(&self) -> &str {
-        &self.artifact_set.id
+    fn nav(&self) -> &NavSettings {
+        &self.nav
     }
 
     fn cpu(&self) -> Arc<Semaphore> {
@@ -44,7 +50,7 @@ impl Serving for AppState {
 pub async fn run(state: Shared, address: String, shutdown: watch::Receiver<bool>) {
     let me = Replica {
         id: state.replica.clone(),
-        artifact_set: state.artifact_set.id.clone(),
+        artifact_set: state.current().set.id.clone(),
         address,
         version: env!("CARGO_PKG_VERSION").into(),
         started_at: String::new(),
@@ -62,7 +68,7 @@ pub async fn run(state: Shared, address: String, shutdown: watch::Receiver<bool>
     let runner = Runner {
         store: state.store.clone(),
         me,
-        parts: serde_json::to_value(&state.artifact_set.parts).unwrap_or_default(),
+        parts: serde_json::to_value(&state.current().set.parts).unwrap_or_default(),
         lease_s: state.config.service.job_lease_s,
         kinds,
         slots: 1,

@@ -30,6 +30,10 @@ pub struct Metrics {
     pub jobs_claimed: prometheus::IntCounter,
     /// This replica: its id, store backend and artifact set (value 1).
     pub replica_info: IntGaugeVec,
+    /// The artifact set served (value 1).
+    pub artifact_set_info: IntGaugeVec,
+    /// Artifact-set reloads by outcome (`switched`, `unchanged`, `refused`).
+    pub reloads: prometheus::IntCounterVec,
     /// Requests waiting in each model's queue.
     pub batch_queue_depth: IntGaugeVec,
     /// Rows per model call.
@@ -93,6 +97,8 @@ impl Metrics {
             "This replica: its id, store backend and artifact set",
             &["replica", "store", "artifact_set"],
         );
+        let artifact_set_info = gauges("artifact_set_info", "The artifact set this replica serves", &["set"]);
+        let reloads = counters("artifact_reloads_total", "Artifact-set reloads by outcome", &["outcome"]);
         let batch_queue_depth = gauges("batch_queue_depth", "Requests waiting in a model's queue", &["model"]);
         let batch_rows = histograms(
             "batch_rows",
@@ -134,6 +140,8 @@ impl Metrics {
             jobs_by_replica,
             jobs_claimed,
             replica_info,
+            artifact_set_info,
+            reloads,
             batch_queue_depth,
             batch_rows,
             batch_queue_seconds,
@@ -158,6 +166,8 @@ impl Metrics {
             Box::new(self.jobs_by_replica.clone()),
             Box::new(self.jobs_claimed.clone()),
             Box::new(self.replica_info.clone()),
+            Box::new(self.artifact_set_info.clone()),
+            Box::new(self.reloads.clone()),
             Box::new(self.batch_queue_depth.clone()),
             Box::new(self.batch_rows.clone()),
             Box::new(self.batch_queue_seconds.clone()),

@@ -12,6 +12,7 @@ pub mod infer;
 pub mod jobs;
 pub mod metrics;
 pub mod openapi;
+pub mod reload;
 pub mod server;
 pub mod settings;
 pub mod state;
@@ -81,6 +82,7 @@ pub(crate) fn endpoints() -> (OpenApiRouter<Shared>, OpenApiRouter<Shared>) {
         .routes(routes!(api::events::list))
         .routes(routes!(api::events::get))
         .routes(routes!(api::ops::artifacts))
+        .routes(routes!(api::sets::list))
         .routes(routes!(api::pictures::value_slice))
         .routes(routes!(api::pictures::event))
         .routes(routes!(api::ops::healthz))
@@ -90,7 +92,8 @@ pub(crate) fn endpoints() -> (OpenApiRouter<Shared>, OpenApiRouter<Shared>) {
         .routes(routes!(api::jobs::submit, api::jobs::list))
         .routes(routes!(api::jobs::get))
         .routes(routes!(api::jobs::results))
-        .routes(routes!(api::jobs::cancel));
+        .routes(routes!(api::jobs::cancel))
+        .routes(routes!(api::sets::reload));
     (open, guarded)
 }
 
@@ -214,14 +217,23 @@ pub async fn serve(config: Config, bind: &str) -> Result<()> {
     Ok(())
 }
 
-/// Starts the job runner, recording this replica (serving on `address`) in the store; it
-/// stops once `shutdown` turns true.
+/// Starts the job runner, recording this replica (serving on `address`) in the store, and
+/// with `service.follow_artifacts` the follower of published sets; both stop once
+/// `shutdown` turns true.
 pub fn start_background(
     state: Shared,
     address: &str,
     shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> tokio::task::JoinHandle<()> {
-    tokio::spawn(jobs::run(state, address.to_owned(), shutdown))
+    let follower =
+        state.config.service.follow_artifacts.then(|| tokio::spawn(reload::follow(state.clone(), shutdown.clone())));
+    let runner = jobs::run(state, address.to_owned(), shutdown);
+    tokio::spawn(async move {
+        runner.await;
+        if let Some(follower) = follower {
+            let _ = follower.await;
+        }
+    })
 }
 
 /// Resolves at SIGINT or SIGTERM. On unix the handlers are installed when this is called,

@@ -41,6 +41,12 @@ pub struct ServiceConfig {
     /// The kinds of job `serve` runs itself (`[]`: none, workers run them all).
     #[serde(default = "every_kind")]
     pub job_kinds: Vec<String>,
+    /// Switch by itself to each newly published artifact set (polling the store).
+    #[serde(default)]
+    pub follow_artifacts: bool,
+    /// How often a replica that follows looks for a newer set [s].
+    #[serde(default = "follow_interval")]
+    pub follow_interval_s: f64,
 }
 
 /// The queue and batcher in front of each model (`service.batching`).
@@ -120,11 +126,18 @@ impl ServiceConfig {
         for name in &sv.job_kinds {
             crate::jobs::JobKind::parse(name).map_err(|e| SettingError::new("job_kinds", format!("{name:?}"), &e))?;
         }
+        if !(0.1..=86_400.0).contains(&sv.follow_interval_s) {
+            return Err(SettingError::new("follow_interval_s", sv.follow_interval_s, "must be in [0.1, 86400] s"));
+        }
         if !(0.3..=86_400.0).contains(&sv.job_lease_s) {
             return Err(SettingError::new("job_lease_s", sv.job_lease_s, "must be in [0.3, 86400]"));
         }
         Ok(())
     }
+}
+
+fn follow_interval() -> f64 {
+    5.0
 }
 
 fn every_kind() -> Vec<String> {

@@ -4,6 +4,7 @@
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
+use arc_swap::ArcSwap;
 use tokio::sync::Notify;
 
 use super::batcher::BatchSettings;
@@ -19,8 +20,13 @@ use crate::store::Store;
 pub struct AppState {
     /// The configuration the artifacts were verified against.
     pub config: Config,
-    /// The value functions, the comfort model and the policies, with their queues.
-    pub models: Models,
+    /// The artifact set served now (swapped whole by a reload; a request keeps the set it
+    /// started with).
+    pub served: ArcSwap<ServedSet>,
+    /// One reload at a time.
+    pub reloading: tokio::sync::Mutex<()>,
+    /// The model queues' settings (a reloaded set gets the same).
+    pub batching: BatchSettings,
     /// Navigation settings (actions, step, speeds) of the policies and the filter.
     pub nav: NavSettings,
     /// The event store.
@@ -37,10 +43,49 @@ pub struct AppState {
     pub import_roots: Vec<std::path::PathBuf>,
     /// This replica's id in the store (`CYCLESAFE_REPLICA`, or made up at start).
     pub replica: String,
-    /// The artifact set it serves.
-    pub artifact_set: ArtifactSet,
     /// Where artifacts are shared (`artifacts.url`).
     pub storage: ArtifactStorage,
+}
+
+/// One loaded artifact set: its models behind their queues, and what it is.
+pub struct ServedSet {
+    /// The value functions, the comfort model and the policies, with their queues.
+    pub models: Models,
+    /// The set's id and members.
+    pub set: ArtifactSet,
+}
+
+impl ServedSet {
+    /// The verified `artifacts`, each model behind a queue.
+    pub fn start(artifacts: Artifacts, settings: BatchSettings, metrics: &Metrics) -> Self {
+        let set = artifacts.set();
+        Self { models: Models::start(artifacts, settings, metrics), set }
+    }
+
+    /// The response header that says an answer came from this set.
+    pub fn tag(&self) -> ServedBy {
+        ServedBy(self.set.id.clone())
+    }
+}
+
+/// The `x-artifact-set` header of an answer: the id of the set that gave it.
+pub struct ServedBy(pub String);
+
+/// The header's name.
+pub const ARTIFACT_SET_HEADER: &str = "x-artifact-set";
+
+impl axum::response::IntoResponseParts for ServedBy {
+    type Error = std::convert::Infallible;
+
+    fn into_response_parts(
+        self,
+        mut res: axum::response::ResponseParts,
+    ) -> Result<axum::response::ResponseParts, Self::Error> {
+        if let Ok(value) = axum::http::HeaderValue::from_str(&self.0) {
+            res.headers_mut().insert(ARTIFACT_SET_HEADER, value);
+        }
+        Ok(res)
+    }
 }
 
 /// `CYCLESAFE_REPLICA`, or `kind` (`replica`, `worker`), a hyphen and 8 random hex digits.
@@ -55,6 +100,12 @@ pub fn replica_id(kind: &str) -> String {
 pub type Shared = Arc<AppState>;
 
 impl AppState {
+    /// The artifact set served now: a request holds it to its end, whatever a reload swaps
+    /// in meanwhile.
+    pub fn current(&self) -> Arc<ServedSet> {
+        self.served.load_full()
+    }
+
     /// Loads and verifies every artifact the configuration calls for and opens the store;
     /// any missing, corrupt or mismatched artifact is an error that says how to fix it.
     pub async fn load(config: Config) -> Result<Self> {
@@ -64,12 +115,8 @@ impl AppState {
         if storage.is_shared() {
             tracing::info!("{fetched} artifact file(s) fetched from {storage:?}");
         }
-        let (artifacts, artifact_set) = {
-            let artifacts = Artifacts::load(&config, None)?;
-            artifacts.warm()?;
-            let set = artifacts.set();
-            (artifacts, set)
-        };
+        let artifacts = Artifacts::load(&config, None)?;
+        artifacts.warm()?;
         let nav = NavSettings::from_config(&config);
         let store = Store::open(&config.store.url).await.context("opening the store")?;
         let batching = &config.service.batching;
@@ -80,12 +127,14 @@ impl AppState {
             max_wait: std::time::Duration::from_micros(batching.max_wait_us),
         };
         let metrics = Arc::new(Metrics::new());
-        let models = Models::start(artifacts, settings, &metrics);
+        let served = ArcSwap::from_pointee(ServedSet::start(artifacts, settings, &metrics));
         let token = super::auth::token_from_env()?;
         let import_roots = crate::app::import::import_roots(&config);
         Ok(Self {
             config,
-            models,
+            served,
+            reloading: tokio::sync::Mutex::new(()),
+            batching: settings,
             nav,
             store,
             cpu,
@@ -94,7 +143,6 @@ impl AppState {
             job_wake: Arc::new(Notify::new()),
             import_roots,
             replica: replica_id("replica"),
-            artifact_set,
             storage,
         })
     }

@@ -7,6 +7,7 @@
 //! fragment comes from [`Backend`]. Repository functions take the store or a connection so
 //! that they compose inside transactions.
 
+pub mod artifact_sets;
 pub mod evaluations;
 pub mod events;
 pub mod jobs;

@@ -41,6 +41,22 @@ pub async fn register(store: &Store, replica: &Replica, artifacts: &serde_json::
     Ok(())
 }
 
+/// Records that replica `id` now serves set `artifact_set` (made of `artifacts`).
+pub async fn set_artifact_set(
+    store: &Store,
+    id: &str,
+    artifact_set: &str,
+    artifacts: &serde_json::Value,
+) -> Result<(), StoreError> {
+    sqlx::query("UPDATE replicas SET artifact_set = $2, artifacts = $3 WHERE id = $1")
+        .bind(id)
+        .bind(artifact_set)
+        .bind(artifacts.to_string())
+        .execute(store.pool())
+        .await?;
+    Ok(())
+}
+
 /// Renews replica `id`'s `seen_at`.
 pub async fn heartbeat(store: &Store, id: &str) -> Result<(), StoreError> {
     let now = store.backend().now();

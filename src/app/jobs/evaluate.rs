@@ -66,11 +66,11 @@ trait ScoredSource: Send + Sync {
     fn scored(&self) -> Scored<'_>;
 }
 
-struct Served(Arc<dyn super::Serving>, Config);
+struct Served(Arc<dyn super::ServedArtifacts>, NavSettings, Config);
 
 impl ScoredSource for Served {
     fn scored(&self) -> Scored<'_> {
-        Scored { config: &self.1, nav: self.0.nav(), values: self.0.values(), policies: self.0.policies() }
+        Scored { config: &self.2, nav: &self.1, values: self.0.values(), policies: self.0.policies() }
     }
 }
 
@@ -116,7 +116,9 @@ pub async fn serving(env: &JobEnv, lease: &Lease, scored_by: Option<ValueFunctio
         Some(s) => {
             // The evaluation is CPU work like any other: it waits for a slot.
             let permit = s.cpu().acquire_owned().await.map_err(|e| e.to_string())?;
-            (Arc::new(Served(s.clone(), config.clone())), s.artifact_set().to_owned(), Some(permit))
+            let set = s.current();
+            let id = set.artifact_set().to_owned();
+            (Arc::new(Served(set, s.nav().clone(), config.clone())), id, Some(permit))
         }
         None => {
             // A worker evaluates the configured artifacts, fetched from the shared storage.

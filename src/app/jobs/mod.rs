@@ -29,19 +29,25 @@ use crate::store::Store;
 use crate::store::events::{self, StoredEvent};
 use crate::store::splits::Split;
 
-/// What a serving replica lends its jobs: the artifacts it serves and its CPU budget, so
-/// that an evaluation scores exactly what the replica answers with.
+/// What a serving replica lends its jobs: the artifact set it serves now and its CPU
+/// budget, so that an evaluation scores exactly what the replica answers with.
 pub trait Serving: Send + Sync + 'static {
+    /// The set served now, held by the job to its end whatever a reload swaps in.
+    fn current(&self) -> Arc<dyn ServedArtifacts>;
+    /// The navigation settings.
+    fn nav(&self) -> &NavSettings;
+    /// The CPU budget shared with the requests.
+    fn cpu(&self) -> Arc<Semaphore>;
+}
+
+/// One artifact set as a replica serves it.
+pub trait ServedArtifacts: Send + Sync + 'static {
     /// The value functions.
     fn values(&self) -> &ValueFunctions;
     /// The policy runs.
     fn policies(&self) -> Vec<&LoadedPolicy>;
-    /// The navigation settings.
-    fn nav(&self) -> &NavSettings;
     /// The id of the artifact set.
     fn artifact_set(&self) -> &str;
-    /// The CPU budget shared with the requests.
-    fn cpu(&self) -> Arc<Semaphore>;
 }
 
 /// What the bodies share: the configuration, the store, the artifact storage, and in a

@@ -95,7 +95,23 @@ pub async fn run(
             }
         }
     }
+    // The process's own configuration makes a set a replica may switch to.
+    let published = if configs.iter().any(NamedConfiguration::is_default) {
+        let root = std::path::Path::new("");
+        let by = format!("sweep {}", lease.id());
+        let made = async {
+            env.storage.pull(env.config.artifacts_dir(), root).await?;
+            crate::app::sets::publish(&env.config, &env.storage, &env.store, &by).await
+        };
+        match made.await {
+            Ok((set, new)) => serde_json::json!({"artifact_set": set.id, "new": new}),
+            Err(e) => serde_json::json!({"artifact_set": null, "why": format!("{e:#}")}),
+        }
+    } else {
+        serde_json::json!({"artifact_set": null, "why": "no configuration of the sweep is the process's own"})
+    };
     let result = serde_json::json!({
+        "published": published,
         "children": total,
         "configurations": configs.iter().map(|c| (c.name.clone(), serde_json::json!(c.set))).collect::<BTreeMap<_, _>>(),
         "policies": policies,

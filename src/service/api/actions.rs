@@ -14,7 +14,7 @@ use crate::nav::env::RawObservation;
 use crate::reach::{ValueFunctionName, ValueRule};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::extract::JsonObject;
-use crate::service::state::{AppState, Shared};
+use crate::service::state::{AppState, ServedBy, ServedSet, Shared};
 
 /// One observation to act on.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
@@ -123,9 +123,10 @@ async fn recommend_all(
     filter: bool,
     observations: Vec<Observation>,
     single: bool,
-) -> Result<(u64, Vec<Recommendation>), ApiError> {
+) -> Result<(ServedBy, u64, Vec<Recommendation>), ApiError> {
     let observations = check(&observations, single)?;
-    let Some(index) = state.models.policy_index(policy, seed) else {
+    let served = state.current();
+    let Some(index) = served.models.policy_index(policy, seed) else {
         return Err(match seed {
             Some(s) => ApiError::new(
                 axum::http::StatusCode::NOT_FOUND,
@@ -136,29 +137,30 @@ async fn recommend_all(
             None => ApiError::invalid("policy", format!("the {} policy is not loaded", policy.as_str())),
         });
     };
-    let seed = state.models.policies[index].meta.seed;
-    if filter && state.models.value(policy.value_function()).is_none() {
+    let seed = served.models.policies[index].meta.seed;
+    if filter && served.models.value(policy.value_function()).is_none() {
         return Err(ApiError::unavailable("no value function is loaded for the filter"));
     }
     // One model call for this and whatever else is queued for the same run.
     let rows = observations.iter().map(RawObservation::normalised).collect();
-    let q = state.models.q_values(index, rows).await?;
+    let q = served.models.q_values(index, rows).await?;
     // As for the model call: small requests decide on the runtime, large ones on the pool.
     let inline = observations.len() <= crate::service::batcher::INLINE_ROWS;
-    let shared = state.clone();
-    let decide = move || decide_all(&shared, policy, seed, filter, &observations, q);
+    let (shared, tag) = (state.clone(), served.tag());
+    let decide = move || decide_all(&shared, &served, policy, seed, filter, &observations, q);
     let out = if inline {
         decide()
     } else {
         tokio::task::spawn_blocking(decide).await.map_err(|e| ApiError::internal("recommending actions", e))?
     };
-    Ok((seed, out))
+    Ok((tag, seed, out))
 }
 
 /// The greedy choice for each observation from its Q-values and, with `filter`, the safety
 /// filter's decision.
 fn decide_all(
     state: &AppState,
+    served: &ServedSet,
     policy: PolicyName,
     seed: u64,
     filter: bool,
@@ -166,7 +168,7 @@ fn decide_all(
     q: Vec<Vec<f32>>,
 ) -> Vec<Recommendation> {
     // Loaded value functions always know their game (the artifact stores it).
-    let safety = state
+    let safety = served
         .models
         .value(policy.value_function())
         .filter(|_| filter)
@@ -195,30 +197,31 @@ fn decide_all(
 /// The recommended action for one observation.
 #[utoipa::path(post, path = "/v1/actions/recommend", tag = "actions", operation_id = "recommend_action", request_body = RecommendRequest,
     responses(
-        (status = 200, description = "The action, its meaning, the Q-values and whether the filter replaced it", body = Recommendation),
+        (status = 200, description = "The action, its meaning, the Q-values and whether the filter replaced it", body = Recommendation, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"))),
         (status = 404, description = "The policy has no training run with that seed", body = ErrorBody),
         (status = 429, description = "Overloaded", body = ErrorBody),
     ))]
 pub async fn recommend(
     State(state): State<Shared>,
     JsonObject(req): JsonObject<RecommendRequest>,
-) -> Result<Json<Recommendation>, ApiError> {
-    let (_, mut out) = recommend_all(&state, req.policy, req.seed, req.filter, vec![req.observation], true).await?;
-    Ok(Json(out.remove(0)))
+) -> Result<(ServedBy, Json<Recommendation>), ApiError> {
+    let (tag, _, mut out) =
+        recommend_all(&state, req.policy, req.seed, req.filter, vec![req.observation], true).await?;
+    Ok((tag, Json(out.remove(0))))
 }
 
 /// The recommended actions for a batch of observations.
 #[utoipa::path(post, path = "/v1/actions/recommendations", tag = "actions", operation_id = "recommend_actions", request_body = BatchRecommendRequest,
     responses(
-        (status = 200, description = "One recommendation per observation", body = BatchRecommendation),
+        (status = 200, description = "One recommendation per observation", body = BatchRecommendation, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"))),
         (status = 404, description = "The policy has no training run with that seed", body = ErrorBody),
         (status = 429, description = "Overloaded", body = ErrorBody),
     ))]
 pub async fn recommendations(
     State(state): State<Shared>,
     JsonObject(req): JsonObject<BatchRecommendRequest>,
-) -> Result<Json<BatchRecommendation>, ApiError> {
+) -> Result<(ServedBy, Json<BatchRecommendation>), ApiError> {
     super::batch("observations", req.observations.len(), state.config.service.max_batch)?;
-    let (seed, results) = recommend_all(&state, req.policy, req.seed, req.filter, req.observations, false).await?;
-    Ok(Json(BatchRecommendation { policy: req.policy, filter: req.filter, seed, results }))
+    let (tag, seed, results) = recommend_all(&state, req.policy, req.seed, req.filter, req.observations, false).await?;
+    Ok((tag, Json(BatchRecommendation { policy: req.policy, filter: req.filter, seed, results })))
 }

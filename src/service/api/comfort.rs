@@ -9,7 +9,7 @@ use crate::app::inputs::{ComfortSample, Quantity};
 use crate::comfort::ComfortLabel;
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::extract::JsonObject;
-use crate::service::state::Shared;
+use crate::service::state::{ServedBy, Shared};
 
 /// States to classify.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
@@ -49,22 +49,23 @@ pub struct ClassifyAnswer {
 /// Classifies states as comfortable (`target`) or not (`outlier`).
 #[utoipa::path(post, path = "/v1/comfort/classify", tag = "comfort", operation_id = "classify_comfort", request_body = ClassifyRequest,
     responses(
-        (status = 200, description = "Reconstruction error, threshold and label per sample", body = ClassifyAnswer),
+        (status = 200, description = "Reconstruction error, threshold and label per sample", body = ClassifyAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"))),
         (status = 429, description = "Overloaded", body = ErrorBody),
         (status = 503, description = "No comfort model loaded (comfort.map is not learned)", body = ErrorBody),
     ))]
 pub async fn classify(
     State(state): State<Shared>,
     JsonObject(req): JsonObject<ClassifyRequest>,
-) -> Result<Json<ClassifyAnswer>, ApiError> {
+) -> Result<(ServedBy, Json<ClassifyAnswer>), ApiError> {
     super::batch("samples", req.samples.len(), state.config.service.max_batch)?;
+    let served = state.current();
     let rows = req
         .samples
         .iter()
         .enumerate()
         .map(|(i, s)| Ok(s.check(&format!("samples[{i}]"))?))
         .collect::<Result<Vec<[f32; 4]>, ApiError>>()?;
-    let Some(classified) = state.models.classify(rows).await else {
+    let Some(classified) = served.models.classify(rows).await else {
         return Err(ApiError::unavailable("no comfort model is loaded: comfort.map is not \"learned\""));
     };
     let (model, out) = classified?;
@@ -83,5 +84,5 @@ pub async fn classify(
             }
         })
         .collect();
-    Ok(Json(ClassifyAnswer { results }))
+    Ok((served.tag(), Json(ClassifyAnswer { results })))
 }

@@ -119,7 +119,7 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
     }
     let spec = match spec {
         JobSpec::Evaluate { scored_by, sweep } => {
-            if let Some(name) = scored_by.filter(|n| sweep.is_none() && state.models.value(*n).is_none()) {
+            if let Some(name) = scored_by.filter(|n| sweep.is_none() && state.current().models.value(*n).is_none()) {
                 return Err(ApiError::invalid(
                     "scored_by",
                     format!("the {} value function is not configured", name.as_str()),
@@ -169,7 +169,8 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
     };
     // An evaluation of what is served runs with the artifacts of the replica it was
     // submitted to; the other kinds need none (the kind's entry in the registry says which).
-    let artifact_set = spec.pinned_to_artifact_set().then_some(state.artifact_set.id.as_str());
+    let served = state.current();
+    let artifact_set = spec.pinned_to_artifact_set().then_some(served.set.id.as_str());
     let max = state.config.service.max_queued_jobs as i64;
     let Some(id) = jobs::create_bounded(&state.store, &spec, artifact_set, max).await? else {
         return Err(ApiError::new(

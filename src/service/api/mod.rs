@@ -8,6 +8,7 @@ pub mod jobs;
 pub mod ops;
 pub mod pictures;
 pub mod safety;
+pub mod sets;
 pub mod value_functions;
 
 use crate::service::error::ApiError;

@@ -26,13 +26,14 @@ pub async fn readyz(State(state): State<Shared>) -> Response {
     if let Err(e) = state.store.ping().await {
         return crate::service::error::ApiError::unavailable(format!("the store does not answer: {e}")).into_response();
     }
+    let serving = state.current().set.id.clone();
     match other_sets(&state).await {
-        Ok(others) if others.is_empty() => "ready".into_response(),
+        Ok(others) if others.is_empty() => format!("ready; serving artifact set {}", short(&serving)).into_response(),
         Ok(others) => format!(
             "ready; artifacts differ: this replica {} serves set {}, {}; each evaluation runs only on replicas of the set \
              it was submitted to",
             state.replica,
-            short(&state.artifact_set.id),
+            short(&serving),
             others.iter().map(|r| format!("{} serves {}", r.id, short(&r.artifact_set))).collect::<Vec<_>>().join(", ")
         )
         .into_response(),
@@ -50,7 +51,7 @@ async fn other_sets(state: &Shared) -> Result<Vec<Replica>, crate::store::StoreE
     let live = replicas::live(&state.store, 3.0 * state.config.service.job_lease_s).await?;
     Ok(live
         .into_iter()
-        .filter(|r| r.id != state.replica && !r.artifact_set.is_empty() && r.artifact_set != state.artifact_set.id)
+        .filter(|r| r.id != state.replica && !r.artifact_set.is_empty() && r.artifact_set != state.current().set.id)
         .collect())
 }
 
@@ -75,7 +76,11 @@ pub async fn metrics(State(state): State<Shared>) -> Response {
         Err(e) => tracing::warn!("metrics: cannot count jobs by replica: {e}"),
     }
     let backend = state.store.backend().as_str();
-    state.metrics.replica_info.with_label_values(&[&state.replica, backend, &state.artifact_set.id]).set(1);
+    let serving = state.current().set.id.clone();
+    state.metrics.replica_info.reset();
+    state.metrics.replica_info.with_label_values(&[&state.replica, backend, &serving]).set(1);
+    state.metrics.artifact_set_info.reset();
+    state.metrics.artifact_set_info.with_label_values(&[&serving]).set(1);
     (StatusCode::OK, [(header::CONTENT_TYPE, "text/plain; version=0.0.4")], state.metrics.render()).into_response()
 }
 
@@ -111,8 +116,9 @@ pub struct ArtifactsAnswer {
 /// The loaded artifacts with hashes, configuration and training metrics.
 #[utoipa::path(get, path = "/v1/artifacts", tag = "artifacts", operation_id = "artifacts", responses((status = 200, description = "Loaded artifacts", body = ArtifactsAnswer)))]
 pub async fn artifacts(State(state): State<Shared>) -> Result<Json<ArtifactsAnswer>, ApiError> {
+    let served = state.current();
     let mut out = Vec::new();
-    for v in state.models.values.iter() {
+    for v in served.models.values.iter() {
         let mut sidecar = serde_json::to_value(&v.meta).unwrap_or_default();
         sidecar.as_object_mut().map(|o| o.remove("config"));
         out.push(ArtifactInfo {
@@ -121,7 +127,7 @@ pub async fn artifacts(State(state): State<Shared>) -> Result<Json<ArtifactsAnsw
             sidecar,
         });
     }
-    if let Some(model) = &state.models.comfort_model {
+    if let Some(model) = &served.models.comfort_model {
         let meta = &model.1;
         let mut sidecar = serde_json::to_value(meta).unwrap_or_default();
         if let Some(o) = sidecar.as_object_mut() {
@@ -132,7 +138,7 @@ pub async fn artifacts(State(state): State<Shared>) -> Result<Json<ArtifactsAnsw
         }
         out.push(ArtifactInfo { name: "comfort_model".into(), sha256: meta.onnx_sha256.clone(), sidecar });
     }
-    for p in &state.models.policies {
+    for p in &served.models.policies {
         let mut sidecar = serde_json::to_value(&p.meta).unwrap_or_default();
         sidecar.as_object_mut().map(|o| o.remove("config"));
         out.push(ArtifactInfo {
@@ -146,7 +152,7 @@ pub async fn artifacts(State(state): State<Shared>) -> Result<Json<ArtifactsAnsw
         version: env!("CARGO_PKG_VERSION").into(),
         replica: state.replica.clone(),
         store: state.store.backend().as_str().into(),
-        artifact_set: state.artifact_set.id.clone(),
+        artifact_set: served.set.id.clone(),
         artifacts: out,
         replicas,
     }))

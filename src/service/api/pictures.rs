@@ -74,22 +74,22 @@ pub async fn value_slice(
     WithRejection(Query(q), _): WithRejection<Query<SliceQuery>, ApiError>,
 ) -> Result<Response, ApiError> {
     let dy = q.dy.unwrap_or(crate::plot::value_slice::FIGURE_DY);
-    let axis = state.models.values.nominal.value.grid().axes[2];
+    let served = state.current();
+    let axis = served.models.values.nominal.value.grid().axes[2];
     if !(dy.is_finite() && dy >= axis.min && dy <= axis.max) {
         return Err(ApiError::invalid("dy", format!("must lie in the grid's dy range [{}, {}]", axis.min, axis.max)));
     }
-    let shared = state.clone();
     render(&state, q.format.unwrap_or_default(), "drawing a value slice", move |path| {
         let mut panels = vec![SlicePanel {
             title: "nominal (Fisac '19)".into(),
-            value: &shared.models.values.nominal.value,
+            value: &served.models.values.nominal.value,
             baseline: None,
         }];
-        if let Some(c) = &shared.models.values.comfort {
+        if let Some(c) = &served.models.values.comfort {
             panels.push(SlicePanel {
                 title: "comfort-aware".into(),
                 value: &c.value,
-                baseline: Some(&shared.models.values.nominal.value),
+                baseline: Some(&served.models.values.nominal.value),
             });
         }
         render_value_slice(path, &[dy], &panels)
@@ -142,8 +142,9 @@ pub async fn event(
     let scenario = Scenario::from_event(&stored.event, Some(id), &state.nav)
         .ok_or_else(|| ApiError::not_found(format!("event {id} has too few samples")))?;
     // One run per learned policy: the one the recommendation endpoint answers with.
+    let served = state.current();
     let rows =
-        one_run_per_policy(rows, |p| p.policy().and_then(|name| state.models.policy(name, None)).map(|l| l.meta.seed));
+        one_run_per_policy(rows, |p| p.policy().and_then(|name| served.models.policy(name, None)).map(|l| l.meta.seed));
     render(&state, q.format.unwrap_or_default(), "drawing an event", move |path| {
         let picture = EventPicture {
             title: format!("Event {id} (evaluation run {run}): cyclist, human driver and policies"),

@@ -14,7 +14,7 @@ use crate::reach::ValueFunctionName;
 use crate::reach::{StateQuery, ValueRule};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::extract::JsonObject;
-use crate::service::state::Shared;
+use crate::service::state::{ServedBy, ServedSet, Shared};
 
 /// Which value function.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
@@ -123,12 +123,13 @@ fn answer(q: StateQuery) -> ValueAnswer {
 
 fn query(
     state: &Shared,
+    served: &ServedSet,
     function: FunctionName,
     states: &[RelativeState],
     single: bool,
 ) -> Result<Vec<ValueAnswer>, ApiError> {
     let name = ValueFunctionName::from(function);
-    let loaded = state.models.value(name).ok_or_else(|| {
+    let loaded = served.models.value(name).ok_or_else(|| {
         ApiError::invalid("function", "the comfort value function is not configured (comfort.map = \"none\")")
     })?;
     let started = Instant::now();
@@ -152,31 +153,33 @@ fn query(
 /// The safety value of one state.
 #[utoipa::path(post, path = "/v1/safety/value", tag = "safety", operation_id = "safety_value", request_body = ValueRequest,
     responses(
-        (status = 200, description = "The value, unsafe flag, gradient and optimal safe control", body = ValueAnswer),
+        (status = 200, description = "The value, unsafe flag, gradient and optimal safe control", body = ValueAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"))),
     ))]
 pub async fn value(
     State(state): State<Shared>,
     JsonObject(req): JsonObject<ValueRequest>,
-) -> Result<Json<ValueAnswer>, ApiError> {
-    let mut out = query(&state, req.function, &[req.state], true)?;
-    Ok(Json(out.remove(0)))
+) -> Result<(ServedBy, Json<ValueAnswer>), ApiError> {
+    let served = state.current();
+    let mut out = query(&state, &served, req.function, &[req.state], true)?;
+    Ok((served.tag(), Json(out.remove(0))))
 }
 
 /// The safety values of a batch of states.
 #[utoipa::path(post, path = "/v1/safety/values", tag = "safety", operation_id = "safety_values", request_body = BatchValueRequest,
     responses(
-        (status = 200, description = "One answer per state", body = BatchValueAnswer),
+        (status = 200, description = "One answer per state", body = BatchValueAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"))),
         (status = 429, description = "Overloaded", body = ErrorBody),
     ))]
 pub async fn values(
     State(state): State<Shared>,
     JsonObject(req): JsonObject<BatchValueRequest>,
-) -> Result<Json<BatchValueAnswer>, ApiError> {
+) -> Result<(ServedBy, Json<BatchValueAnswer>), ApiError> {
     super::batch("states", req.states.len(), state.config.service.max_batch)?;
-    let shared = state.clone();
+    let (shared, served) = (state.clone(), state.current());
+    let tag = served.tag();
     let results =
-        state.cpu.run("batch value query", move || query(&shared, req.function, &req.states, false)).await??;
-    Ok(Json(BatchValueAnswer { function: req.function, results }))
+        state.cpu.run("batch value query", move || query(&shared, &served, req.function, &req.states, false)).await??;
+    Ok((tag, Json(BatchValueAnswer { function: req.function, results })))
 }
 
 /// A planned trajectory to check.
@@ -233,14 +236,16 @@ pub struct TrajectoryAnswer {
 /// unsafe set, and where the HJ safety filter would have stepped in.
 #[utoipa::path(post, path = "/v1/safety/trajectory", tag = "safety", operation_id = "safety_trajectory", request_body = TrajectoryRequest,
     responses(
-        (status = 200, description = "The value along the trajectory and what it implies", body = TrajectoryAnswer),
+        (status = 200, description = "The value along the trajectory and what it implies", body = TrajectoryAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"))),
         (status = 429, description = "Overloaded", body = ErrorBody),
     ))]
 pub async fn trajectory(
     State(state): State<Shared>,
     JsonObject(req): JsonObject<TrajectoryRequest>,
-) -> Result<Json<TrajectoryAnswer>, ApiError> {
+) -> Result<(ServedBy, Json<TrajectoryAnswer>), ApiError> {
     super::batch("states", req.states.len(), state.config.service.max_batch)?;
+    let served = state.current();
+    let tag = served.tag();
     if !(req.dt > 0.0 && req.dt <= 10.0) {
         return Err(ApiError::invalid("dt", "must be in (0, 10] s"));
     }
@@ -249,7 +254,7 @@ pub async fn trajectory(
         return Err(ApiError::invalid("margin", "must be in [-1000, 1000] m"));
     }
     let name = ValueFunctionName::from(req.function);
-    if state.models.value(name).is_none() {
+    if served.models.value(name).is_none() {
         return Err(ApiError::invalid(
             "function",
             "the comfort value function is not configured (comfort.map = \"none\")",
@@ -262,20 +267,23 @@ pub async fn trajectory(
     let checked = state
         .cpu
         .run("trajectory check", move || {
-            let loaded = shared.models.value(name).expect("checked above");
+            let loaded = served.models.value(name).expect("checked above");
             check_trajectory(&loaded.value, &shared.config.dynamics.vehicle, &states, dt, margin)
         })
         .await?
         .ok_or_else(|| ApiError::invalid("states", "must be finite"))?;
-    Ok(Json(TrajectoryAnswer {
-        function: req.function,
-        off_grid: checked.queries.iter().filter(|q| !q.inside()).count(),
-        results: checked.queries.into_iter().map(answer).collect(),
-        min_value: checked.minimum.0,
-        min_at: checked.minimum.1,
-        first_unsafe: checked.first_unsafe,
-        margin,
-        filter_first_step_in: checked.filter_steps.first().copied(),
-        filter_steps: checked.filter_steps,
-    }))
+    Ok((
+        tag,
+        Json(TrajectoryAnswer {
+            function: req.function,
+            off_grid: checked.queries.iter().filter(|q| !q.inside()).count(),
+            results: checked.queries.into_iter().map(answer).collect(),
+            min_value: checked.minimum.0,
+            min_at: checked.minimum.1,
+            first_unsafe: checked.first_unsafe,
+            margin,
+            filter_first_step_in: checked.filter_steps.first().copied(),
+            filter_steps: checked.filter_steps,
+        }),
+    ))
 }

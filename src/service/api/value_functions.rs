@@ -56,7 +56,8 @@ pub struct ValueFunctionIndex {
 #[utoipa::path(get, path = "/v1/value-functions", tag = "safety", operation_id = "value_functions",
     responses((status = 200, description = "The loaded value functions, their grids and hashes", body = ValueFunctionIndex)))]
 pub async fn index(State(state): State<Shared>) -> Json<ValueFunctionIndex> {
-    let value_functions = state
+    let served = state.current();
+    let value_functions = served
         .models
         .values
         .iter()
@@ -96,10 +97,11 @@ pub async fn index(State(state): State<Shared>) -> Json<ValueFunctionIndex> {
         (status = 404, description = "No such value function is loaded", body = ErrorBody),
     ))]
 pub async fn npy(State(state): State<Shared>, Path(name): Path<String>) -> Result<Response, ApiError> {
+    let served = state.current();
     let loaded = name
         .parse::<ValueFunctionName>()
         .ok()
-        .and_then(|n| state.models.value(n))
+        .and_then(|n| served.models.value(n))
         .ok_or_else(|| ApiError::not_found(format!("no value function `{name}` is loaded")))?;
     let mut bytes = Vec::new();
     loaded.value.values().write_npy(&mut bytes).map_err(|e| ApiError::internal("encoding the array", e))?;

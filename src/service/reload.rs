@@ -1,0 +1,124 @@
+//! Switching the artifact set a replica serves without a restart (docs/architecture.md,
+//! "Artifact sets"): the set is fetched, loaded and checked beside the one in use, its ONNX
+//! sessions warmed, then swapped in at once; requests already running finish on the set they
+//! started with, and the old set is freed when the last of them ends. A set that fails its
+//! checks is refused and the old one keeps serving. With `service.follow_artifacts` a
+//! replica does this by itself for each newly published set.
+
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::error::ApiError;
+use super::state::{ServedSet, Shared};
+use crate::app::{Artifacts, sets};
+use crate::store::{artifact_sets, replicas};
+
+/// What a reload did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Reloaded {
+    /// The set served now.
+    pub artifact_set: String,
+    /// The set served before.
+    pub previous: String,
+    /// Whether the set changed (false: the asked-for set was already served).
+    pub switched: bool,
+    /// Time to fetch, load, check and warm the new set [s] (0 when unchanged).
+    pub load_s: f64,
+}
+
+/// Switches to published set `wanted` (default: the newest).
+pub async fn reload(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiError> {
+    let outcome = switch(state, wanted).await;
+    let label = match &outcome {
+        Ok(r) if r.switched => "switched",
+        Ok(_) => "unchanged",
+        Err(_) => "refused",
+    };
+    state.metrics.reloads.with_label_values(&[label]).inc();
+    outcome
+}
+
+async fn switch(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiError> {
+    let _one_at_a_time = state.reloading.lock().await;
+    let previous = state.current().set.id.clone();
+    let id = match wanted {
+        Some(id) => {
+            artifact_sets::get(&state.store, id)
+                .await?
+                .ok_or_else(|| ApiError::not_found(format!("artifact_set: no set {id} is published")))?
+                .id
+        }
+        None => {
+            artifact_sets::newest(&state.store)
+                .await?
+                .ok_or_else(|| ApiError::not_found("no artifact set is published yet (precompute publishes one)"))?
+                .id
+        }
+    };
+    if id == previous {
+        return Ok(Reloaded { artifact_set: id, previous, switched: false, load_s: 0.0 });
+    }
+    let started = Instant::now();
+    let refused = |e: anyhow::Error| {
+        tracing::warn!(set = %id, "artifact set refused; the old one keeps serving: {e:#}");
+        ApiError::conflict(format!("artifact set {id} refused (set {previous} keeps serving): {e:#}"))
+    };
+    let config = sets::fetch(&state.config, &state.storage, &id).await.map_err(refused)?;
+    let artifacts = tokio::task::spawn_blocking(move || -> anyhow::Result<Artifacts> {
+        let artifacts = Artifacts::load(&config, None)?;
+        artifacts.warm()?;
+        Ok(artifacts)
+    })
+    .await
+    .map_err(|e| ApiError::internal("loading an artifact set", e))?
+    .map_err(refused)?;
+    let loaded = artifacts.set();
+    if loaded.id != id {
+        return Err(refused(anyhow::anyhow!("its files make set {} instead", loaded.id)));
+    }
+    let next = ServedSet::start(artifacts, state.batching, &state.metrics);
+    let parts = serde_json::to_value(&next.set.parts).unwrap_or_default();
+    state.served.store(std::sync::Arc::new(next));
+    tracing::info!(from = %previous, to = %id, "artifact set switched");
+    if let Err(e) = replicas::set_artifact_set(&state.store, &state.replica, &id, &parts).await {
+        tracing::warn!("cannot record the new artifact set in the replicas table: {e}");
+    }
+    Ok(Reloaded { artifact_set: id, previous, switched: true, load_s: started.elapsed().as_secs_f64() })
+}
+
+/// With `service.follow_artifacts`: looks for a newer published set every
+/// `service.follow_interval_s` and switches to it, until `shutdown` turns true. Each
+/// publication is followed once: a refused set is not tried again, and a set chosen by hand
+/// stays until another is published.
+pub async fn follow(state: Shared, mut shutdown: tokio::sync::watch::Receiver<bool>) {
+    let every = Duration::from_secs_f64(state.config.service.follow_interval_s);
+    // The publication order seen at the last look: a set published since is followed, once
+    // (a hand reload to an older set stays until a newer one is published).
+    let mut seen = 0;
+    loop {
+        tokio::select! {
+            () = tokio::time::sleep(every) => {}
+            _ = shutdown.changed() => return,
+        }
+        let newest = match artifact_sets::newest(&state.store).await {
+            Ok(Some(set)) => set,
+            Ok(None) => continue,
+            Err(e) => {
+                tracing::warn!("following artifact sets: {e}");
+                continue;
+            }
+        };
+        if newest.seq <= seen {
+            continue;
+        }
+        seen = newest.seq;
+        if newest.id == state.current().set.id {
+            continue;
+        }
+        if let Err(e) = reload(&state, Some(&newest.id)).await {
+            tracing::warn!(set = %newest.id, "following artifact sets: {e:?}");
+        }
+    }
+}

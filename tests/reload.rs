@@ -1,0 +1,273 @@
+//! Artifact sets without a restart: a reload swaps in a published set (answers that depend
+//! on what changed change, the others do not; every answer names the set that gave it and
+//! equals that set's answer exactly, also while the swap happens), a corrupt set is refused
+//! while the old one keeps serving, a rollback returns to the first set's answers, and
+//! replicas that follow the store converge on the newest set.
+
+use std::path::Path;
+use std::process::Command;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+mod common;
+use common::config;
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use cyclesafe::artifact::storage::ArtifactStorage;
+use cyclesafe::config::Config;
+use cyclesafe::service::{self, state::AppState};
+use cyclesafe::store::Store;
+use serde_json::{Value, json};
+use tower::ServiceExt;
+
+/// Status, the `x-artifact-set` header and the body.
+async fn call(app: &axum::Router, method: &str, uri: &str, body: Option<&str>) -> (StatusCode, String, Value) {
+    let req = Request::builder()
+        .method(method)
+        .uri(uri)
+        .header("content-type", "application/json")
+        .body(body.map_or_else(Body::empty, |b| Body::from(b.to_owned())))
+        .unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    let status = resp.status();
+    let set = resp.headers().get("x-artifact-set").map(|v| v.to_str().unwrap().to_owned()).unwrap_or_default();
+    let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+    let v =
+        serde_json::from_slice(&bytes).unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&bytes).into_owned()));
+    (status, set, v)
+}
+
+/// The questions whose answers are compared across sets: (path, body, depends on the comfort
+/// model).
+fn questions() -> Vec<(&'static str, String, bool)> {
+    let states: Vec<Value> = (0..120)
+        .map(|i| json!({"dx": -14.0 + 0.25 * f64::from(i), "dv": -6.0 + 0.1 * f64::from(i % 40), "dy": -1.0 + 0.02 * f64::from(i % 90)}))
+        .collect();
+    let samples: Vec<Value> = (0..40)
+        .map(|i| json!({"dx": -10.0 + 0.5 * f64::from(i), "dv": -3.0 + 0.1 * f64::from(i), "dy": 1.5, "da": -0.2}))
+        .collect();
+    let observation = json!({"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0});
+    vec![
+        ("/v1/safety/values", json!({"function": "nominal", "states": states}).to_string(), false),
+        ("/v1/safety/values", json!({"function": "comfort", "states": states}).to_string(), true),
+        ("/v1/comfort/classify", json!({"samples": samples}).to_string(), true),
+        ("/v1/actions/recommend", json!({"policy": "fisac19", "observation": observation}).to_string(), false),
+        ("/v1/actions/recommend", json!({"policy": "ours", "observation": observation}).to_string(), true),
+    ]
+}
+
+/// Every question's answer, all from one set (whose id is returned).
+async fn answers(app: &axum::Router) -> (String, Vec<Value>) {
+    let mut sets = Vec::new();
+    let mut out = Vec::new();
+    for (path, body, _) in questions() {
+        let (s, set, v) = call(app, "POST", path, Some(&body)).await;
+        assert_eq!(s, StatusCode::OK, "{path}: {v}");
+        sets.push(set);
+        out.push(v);
+    }
+    sets.dedup();
+    assert_eq!(sets.len(), 1, "one set answered: {sets:?}");
+    (sets.remove(0), out)
+}
+
+fn cli(root: &Path, args: &[&str], overrides: &[String]) {
+    let mut all: Vec<String> = vec!["--profile".into(), "quick".into()];
+    for o in overrides {
+        all.extend(["--set".into(), o.clone()]);
+    }
+    all.extend(args.iter().map(|s| s.to_string()));
+    let out = Command::new(env!("CARGO_BIN_EXE_cyclesafe")).args(&all).current_dir(root).output().unwrap();
+    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn with(config: &Config, extra: &[&str]) -> Config {
+    config.with_overrides(extra).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
+    let config = config();
+    let live = config.artifacts_dir().to_owned();
+    let store = Store::open(&config.store.url).await.unwrap();
+    let storage = ArtifactStorage::local();
+
+    // Set A: what precompute published (and what the live folder holds).
+    let state = Arc::new(AppState::load(config.clone()).await.unwrap());
+    let app = service::router(state.clone());
+    let (s, _, listed) = call(&app, "GET", "/v1/artifact-sets", None).await;
+    assert_eq!(s, StatusCode::OK, "{listed}");
+    let a = listed["serving"].as_str().unwrap().to_owned();
+    assert_eq!(listed["sets"][0]["id"], a, "precompute published the set served: {listed}");
+    assert_eq!(listed["sets"][0]["produced_by"], "precompute");
+    assert_eq!(listed["sets"][0]["serving"], true);
+    let (set_a, answers_a) = answers(&app).await;
+    assert_eq!(set_a, a, "answers carry the set's id");
+
+    // Set B: the same configuration with a comfort model trained on other events (another
+    // generator seed), hence another comfort value function and other `ours` runs; the
+    // nominal value function and the fisac19 runs stay A's.
+    let other = tempfile::tempdir().unwrap();
+    let elsewhere = [
+        format!("artifacts.dir={:?}", other.path().join("artifacts").display().to_string()),
+        format!("store.path={:?}", other.path().join("store.sqlite").display().to_string()),
+        "generator.seed=99".to_owned(),
+    ];
+    cli(other.path(), &["data", "ensure"], &elsewhere);
+    cli(other.path(), &["precompute"], &elsewhere);
+    for entry in std::fs::read_dir(other.path().join("artifacts")).unwrap() {
+        let name = entry.as_ref().unwrap().file_name().to_string_lossy().into_owned();
+        if name.starts_with("comfort_model.") || name.starts_with("value_comfort") || name.starts_with("policy_ours_") {
+            std::fs::copy(entry.unwrap().path(), live.join(&name)).unwrap();
+        }
+    }
+    let (published, new) =
+        cyclesafe::app::sets::publish(&config, &storage, &store, "test: other events").await.unwrap();
+    assert!(new);
+    let b = published.id;
+    assert_ne!(a, b);
+
+    // Reload to B while requests go on: every answer names A or B and equals that set's
+    // answer exactly.
+    let questions = questions();
+    let hammering = {
+        let app = app.clone();
+        let questions = questions.clone();
+        tokio::spawn(async move {
+            let mut seen = Vec::new();
+            let until = Instant::now() + Duration::from_secs(4);
+            while Instant::now() < until {
+                for (k, (path, body, _)) in questions.iter().enumerate() {
+                    let (s, set, v) = call(&app, "POST", path, Some(body)).await;
+                    assert_eq!(s, StatusCode::OK, "{path} during the swap: {v}");
+                    seen.push((k, set, v));
+                }
+            }
+            seen
+        })
+    };
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let reload = format!(r#"{{"artifact_set": "{b}"}}"#);
+    let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(&reload)).await;
+    assert_eq!(s, StatusCode::OK, "{r}");
+    assert_eq!(
+        (r["artifact_set"].as_str(), r["previous"].as_str(), &r["switched"]),
+        (Some(&*b), Some(&*a), &json!(true))
+    );
+    let seen = hammering.await.unwrap();
+    let (set_b, answers_b) = answers(&app).await;
+    assert_eq!(set_b, b);
+    let (mut from_a, mut from_b) = (0, 0);
+    for (k, set, v) in &seen {
+        if *set == a {
+            from_a += 1;
+            assert_eq!(v, &answers_a[*k], "question {k}: an answer from A is A's");
+        } else {
+            from_b += 1;
+            assert_eq!(set, &b, "question {k}: answered by A or B");
+            assert_eq!(v, &answers_b[*k], "question {k}: an answer from B is B's");
+        }
+    }
+    assert!(from_a > 0 && from_b > 0, "the swap happened during the requests ({from_a} from A, {from_b} from B)");
+    // What depends on the comfort model changed; nothing else did.
+    for (k, (path, _, depends)) in questions.iter().enumerate() {
+        if *depends {
+            assert_ne!(answers_a[k], answers_b[k], "{path} depends on the comfort model");
+        } else {
+            assert_eq!(answers_a[k], answers_b[k], "{path} does not depend on the comfort model");
+        }
+    }
+    let (_, _, artifacts) = call(&app, "GET", "/v1/artifacts", None).await;
+    assert_eq!(artifacts["artifact_set"], b);
+    let (_, _, metrics) = call(&app, "GET", "/metrics", None).await;
+    let metrics = metrics.as_str().unwrap();
+    assert!(metrics.contains(&format!("cyclesafe_artifact_set_info{{set=\"{b}\"}} 1")), "{metrics}");
+    assert!(metrics.contains("cyclesafe_artifact_reloads_total{outcome=\"switched\"} 1"), "{metrics}");
+
+    // A corrupt set: refused, and B keeps serving.
+    let c = "c".repeat(64);
+    let frozen_b = live.join("sets").join(&b);
+    let frozen_c = live.join("sets").join(&c);
+    std::fs::create_dir_all(&frozen_c).unwrap();
+    for entry in std::fs::read_dir(&frozen_b).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), frozen_c.join(entry.file_name())).unwrap();
+    }
+    let onnx = frozen_c.join("comfort_model.onnx");
+    let mut bytes = std::fs::read(&onnx).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0xff;
+    std::fs::write(&onnx, bytes).unwrap();
+    cyclesafe::store::artifact_sets::publish(&store, &c, &[("comfort_model".into(), "x".into())], "test: corrupt")
+        .await
+        .unwrap();
+    let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(&format!(r#"{{"artifact_set": "{c}"}}"#))).await;
+    assert_eq!(s, StatusCode::CONFLICT, "{r}");
+    let detail = r["detail"].as_str().unwrap();
+    assert!(detail.contains("refused") && detail.contains(&b) && detail.contains("comfort"), "{detail}");
+    assert_eq!(answers(&app).await, (b.clone(), answers_b.clone()), "B keeps serving");
+    let (s, _, r) =
+        call(&app, "POST", "/v1/artifacts/reload", Some(&format!(r#"{{"artifact_set": "{}"}}"#, "d".repeat(64)))).await;
+    assert_eq!(s, StatusCode::NOT_FOUND, "{r}");
+    let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(r#"{"artifact_set": "../x"}"#)).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{r}");
+
+    // Rolling back is a reload of A.
+    let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(&format!(r#"{{"artifact_set": "{a}"}}"#))).await;
+    assert_eq!(s, StatusCode::OK, "{r}");
+    assert_eq!(answers(&app).await, (a.clone(), answers_a.clone()), "A's answers again");
+
+    // Two replicas that follow the store converge on each newly published set: the live
+    // folder (B's files) with the fisac19 runs of the other events too, published now.
+    let following =
+        with(&config, &["service.follow_artifacts=true", "service.follow_interval_s=0.2", "service.job_kinds=[]"]);
+    let (stop, stopped) = tokio::sync::watch::channel(false);
+    let mut replicas = Vec::new();
+    for _ in 0..2 {
+        let state = Arc::new(AppState::load(following.clone()).await.unwrap());
+        let background = service::start_background(state.clone(), "127.0.0.1:0", stopped.clone());
+        replicas.push((service::router(state), background));
+    }
+    // Each first meets the newest set at its first look: the corrupt one, refused once.
+    let refused = "cyclesafe_artifact_reloads_total{outcome=\"refused\"} 1";
+    let deadline = Instant::now() + Duration::from_secs(30);
+    for (app, _) in &replicas {
+        while !call(app, "GET", "/metrics", None).await.2.as_str().unwrap().contains(refused) {
+            assert!(Instant::now() < deadline, "a follower never tried the corrupt set");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        assert_eq!(answers(app).await, (b.clone(), answers_b.clone()), "it serves what it started with");
+    }
+    for entry in std::fs::read_dir(other.path().join("artifacts")).unwrap() {
+        let name = entry.as_ref().unwrap().file_name().to_string_lossy().into_owned();
+        if name.starts_with("policy_fisac19_") {
+            std::fs::copy(entry.unwrap().path(), live.join(&name)).unwrap();
+        }
+    }
+    let (newest, new) = cyclesafe::app::sets::publish(&config, &storage, &store, "test: newest").await.unwrap();
+    assert!(new);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    for (app, _) in &replicas {
+        loop {
+            let (_, set, _) = call(app, "POST", "/v1/safety/values", Some(&questions[0].1)).await;
+            if set == newest.id {
+                break;
+            }
+            assert!(Instant::now() < deadline, "a follower still serves {set}, not {}", newest.id);
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+    for (app, _) in &replicas {
+        let (_, _, ready) = call(app, "GET", "/readyz", None).await;
+        assert_eq!(ready, json!(format!("ready; serving artifact set {}", &newest.id[..12])));
+        let (_, _, r) = call(app, "GET", "/metrics", None).await;
+        assert!(r.as_str().unwrap().contains(refused), "the corrupt set was tried once: {r}");
+    }
+    // A replica that does not follow keeps the set it was given.
+    assert_eq!(answers(&app).await.0, a);
+    let _ = stop.send(true);
+    for (_, background) in replicas {
+        background.await.unwrap();
+    }
+}
