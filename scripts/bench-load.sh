@@ -19,15 +19,8 @@ source scripts/lib/toolchain.sh
 source scripts/lib/serve.sh
 seconds=${SECONDS_PER_RUN:-5}
 connections=${CONNECTIONS:-1 32 256}
-if ! command -v wrk >/dev/null; then
-  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-    echo "bench-load: installing wrk (apt-get install -y wrk)" >&2
-    apt-get install -y wrk >/dev/null
-  else
-    echo "bench-load: wrk is missing: sudo apt-get install -y wrk" >&2
-    exit 1
-  fi
-fi
+source scripts/lib/wrk.sh
+ensure_wrk bench-load
 # The access log (one info line per request) costs throughput at these rates; measure the
 # service itself unless RUST_LOG says otherwise (RUST_LOG=info includes the access log).
 export RUST_LOG=${RUST_LOG:-info,cyclesafe::access=off}
@@ -57,35 +50,6 @@ scenarios=(
   "recommendation (ours)|/v1/actions/recommend|{\"policy\": \"ours\", \"observation\": $observation}"
   "recommendation (ours + filter)|/v1/actions/recommend|{\"policy\": \"ours\", \"filter\": true, \"observation\": $observation}"
 )
-
-lua_for() {
-  python3 - "$1" "$2" <<'EOF'
-import json, sys
-path, body = sys.argv[1], sys.argv[2]
-print('wrk.method = "POST"')
-print('wrk.path = %s' % json.dumps(path))
-print('wrk.headers["Content-Type"] = "application/json"')
-print('wrk.body = %s' % json.dumps(body))
-EOF
-}
-
-# Counts by status of one route from /metrics: "<2xx> <429> <other>".
-statuses() {
-  curl -s "$url/metrics" | python3 -c '
-import re, sys
-route = sys.argv[1]
-ok = busy = other = 0
-for line in sys.stdin:
-    m = re.match(r"cyclesafe_http_requests_total\{(.*)\} (\S+)", line)
-    if not m: continue
-    labels = dict(re.findall(r"(\w+)=\"([^\"]*)\"", m.group(1)))
-    if labels.get("route") != route: continue
-    n, s = int(float(m.group(2))), labels["status"]
-    if s.startswith("2"): ok += n
-    elif s == "429": busy += n
-    else: other += n
-print(ok, busy, other)' "$1"
-}
 
 rss_mib() { awk '/^VmRSS/ {printf "%.0f", $2 / 1024}' "/proc/$server/status"; }
 hwm_mib() { awk '/^VmHWM/ {printf "%.0f", $2 / 1024}' "/proc/$server/status"; }

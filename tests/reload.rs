@@ -96,6 +96,23 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
     // Set A: what precompute published (and what the live folder holds).
     let state = Arc::new(AppState::load(config.clone()).await.unwrap());
     let app = service::router(state.clone());
+
+    // A run stored by `cyclesafe evaluate` is served like a job's.
+    let root = config.artifacts_dir().parent().unwrap().to_owned();
+    cli(&root, &["evaluate"], &common::overrides(&root));
+    let (s, _, page) = call(&app, "GET", "/v1/evaluations", None).await;
+    assert_eq!(s, StatusCode::OK, "{page}");
+    assert_eq!(page["total"], 1, "{page}");
+    let run = &page["runs"][0];
+    assert_eq!(run["produced_by"], "cyclesafe evaluate", "{run}");
+    assert_eq!(run["artifact_set"], state.current().set.id.as_str(), "{run}");
+    let (s, _, one) = call(&app, "GET", run["href"].as_str().unwrap(), None).await;
+    assert_eq!(s, StatusCode::OK, "{one}");
+    assert_eq!(one["id"], run["id"]);
+    assert!(one["summary"]["markdown"].as_str().unwrap().contains("fisac19"), "{one}");
+    assert!(!one["rows"].as_array().unwrap().is_empty());
+    assert_eq!(call(&app, "GET", "/v1/evaluations/999", None).await.0, StatusCode::NOT_FOUND);
+    assert_eq!(call(&app, "GET", "/v1/evaluations/x", None).await.0, StatusCode::BAD_REQUEST);
     let (s, _, listed) = call(&app, "GET", "/v1/artifact-sets", None).await;
     assert_eq!(s, StatusCode::OK, "{listed}");
     let a = listed["serving"].as_str().unwrap().to_owned();

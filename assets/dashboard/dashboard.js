@@ -2,7 +2,7 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const state = { grid: null, values: null, function: "nominal", dyIndex: 0, latestJob: null };
+const state = { grid: null, values: null, function: "nominal", dyIndex: 0, latestJob: null, runs: null };
 
 function showError(message) {
   window.__errors.push(message);
@@ -255,11 +255,31 @@ async function refreshJobs() {
     }
     rows.appendChild(tr);
   }
+  // A newly finished evaluation: the stored runs again, the newest shown.
   const latest = page.jobs.find((j) => j.kind === "evaluate" && j.status === "succeeded");
   if (latest && latest.id !== state.latestJob) {
     state.latestJob = latest.id;
-    await showResults(latest.id);
+    await loadRuns(true);
   }
+}
+
+// Every stored run (from `cyclesafe evaluate` or a job), newest first; `newest` shows the
+// newest, otherwise the one picked stays.
+async function loadRuns(newest) {
+  const page = await json("/v1/evaluations?limit=100");
+  const select = $("run");
+  const picked = select.value;
+  select.replaceChildren();
+  for (const r of page.runs) {
+    const option = document.createElement("option");
+    option.value = String(r.id);
+    option.textContent = `run ${r.id} · ${r.created_at.slice(0, 19)} · ${r.produced_by || "unknown"}`;
+    select.appendChild(option);
+  }
+  state.runs = page.runs;
+  if (!page.runs.length) return;
+  select.value = newest || !picked ? String(page.runs[0].id) : picked;
+  await showRun();
 }
 
 // Markdown of Table I (pipe tables and text) as HTML.
@@ -290,8 +310,13 @@ function renderMarkdown(markdown) {
   return out;
 }
 
-async function showResults(jobId) {
-  const r = await json(`/v1/jobs/${jobId}/results`);
+async function showRun() {
+  const id = $("run").value;
+  if (!id) return;
+  const r = await json(`/v1/evaluations/${id}`);
+  r.run_id = r.id;
+  const set = r.artifact_set ? `artifact set ${r.artifact_set.slice(0, 12)}` : "artifact set not recorded";
+  $("run-origin").textContent = `${r.produced_by || "stored before producers were recorded"} · ${set}`;
   const body = $("table1-body");
   body.classList.remove("muted");
   body.replaceChildren(renderMarkdown(r.summary.markdown));
@@ -324,6 +349,8 @@ window.addEventListener("DOMContentLoaded", () => {
   $("slice").addEventListener("click", guard(explore));
   $("submit").addEventListener("click", guard(submitEvaluation));
   $("event").addEventListener("change", guard(showEvent));
+  $("run").addEventListener("change", guard(showRun));
+  guard(() => loadRuns(false))();
   guard(loadStatus)();
   guard(loadFunction)();
   guard(refreshJobs)();

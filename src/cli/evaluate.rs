@@ -83,7 +83,7 @@ pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
         None
     } else {
         let config_json = serde_json::to_value(config)?;
-        let origin = RunOrigin { artifact_set: Some(&artifact_set.id), job: None };
+        let origin = RunOrigin { artifact_set: Some(&artifact_set.id), job: None, produced_by: "cyclesafe evaluate" };
         Some(ctx.block_on(async {
             let store = ctx.store().await?;
             anyhow::Ok(crate::app::save_run(store, &config_json, scored_by, &summary, &evaluation.rows, origin).await?)

@@ -11,6 +11,7 @@ mod plot;
 mod precompute;
 mod progress;
 mod query;
+mod sets;
 mod study;
 mod worker;
 
@@ -111,6 +112,9 @@ pub enum Command {
     /// Queue jobs in the store and follow them.
     #[command(subcommand)]
     Jobs(jobs::JobsCommand),
+    /// The published artifact sets: list them, or publish the artifacts folder.
+    #[command(subcommand)]
+    Sets(sets::SetsCommand),
     /// Print the OpenAPI document.
     Openapi,
     /// Query a value function at one state (prints JSON), or at every state of a CSV.
@@ -187,6 +191,7 @@ fn run_in(ctx: &crate::app::Context, command: Command) -> Result<()> {
         Command::Study(cmd) => study::run(ctx, &cmd),
         Command::Worker(args) => worker::run(ctx, &args),
         Command::Jobs(cmd) => jobs::run(ctx, &cmd),
+        Command::Sets(cmd) => sets::run(ctx, &cmd),
     }
 }
 

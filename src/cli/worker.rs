@@ -52,6 +52,7 @@ pub fn run(ctx: &crate::app::Context, args: &WorkerArgs) -> Result<()> {
             kinds,
             slots,
             observe: Arc::new(|_: RunnerEvent| {}),
+            serving: Arc::new(String::new),
         };
         let env = JobEnv {
             config: config.clone(),

@@ -64,6 +64,9 @@ pub struct Runner {
     pub slots: usize,
     /// Told of claims and ends.
     pub observe: Arc<dyn Fn(RunnerEvent) + Send + Sync>,
+    /// The artifact set it serves at the moment of a claim (a server's changes with a
+    /// reload; a worker serves none): jobs pinned to another set are left to others.
+    pub serving: Arc<dyn Fn() -> String + Send + Sync>,
 }
 
 /// Coordinating jobs (a sweep waiting on its children) a runner holds at once beside its
@@ -73,13 +76,12 @@ const MAX_COORDINATORS: usize = 8;
 /// Who a lease belongs to.
 struct Holder {
     replica: String,
-    artifact_set: String,
     lease_s: f64,
 }
 
 impl Holder {
-    fn claimant<'a>(&'a self, kinds: &'a [JobKind]) -> Claimant<'a> {
-        Claimant { replica: &self.replica, artifact_set: &self.artifact_set, lease_s: self.lease_s, kinds }
+    fn claimant<'a>(&'a self, artifact_set: &'a str, kinds: &'a [JobKind]) -> Claimant<'a> {
+        Claimant { replica: &self.replica, artifact_set, lease_s: self.lease_s, kinds }
     }
 }
 
@@ -112,11 +114,7 @@ impl Runner {
                 Err(e) => tracing::error!("cannot requeue interrupted jobs: {e}"),
             }
         }
-        let holder = Arc::new(Holder {
-            replica: self.me.id.clone(),
-            artifact_set: self.me.artifact_set.clone(),
-            lease_s: self.lease_s,
-        });
+        let holder = Arc::new(Holder { replica: self.me.id.clone(), lease_s: self.lease_s });
         // Poll at least every third of a lease: jobs submitted elsewhere and jobs of a dead
         // replica are taken up in time.
         let poll = every.min(Duration::from_secs(2));
@@ -131,8 +129,12 @@ impl Runner {
                 .copied()
                 .filter(|k| if k.info().uses_cpu { cpu < self.slots } else { coordinators < MAX_COORDINATORS })
                 .collect();
-            let claimed =
-                if kinds.is_empty() { Ok(None) } else { jobs::claim_next(&self.store, holder.claimant(&kinds)).await };
+            let serving = (self.serving)();
+            let claimed = if kinds.is_empty() {
+                Ok(None)
+            } else {
+                jobs::claim_next(&self.store, holder.claimant(&serving, &kinds)).await
+            };
             match claimed {
                 Ok(Some(job)) => {
                     let uses_cpu = job.spec.kind().info().uses_cpu;
@@ -244,7 +246,7 @@ impl Lease {
     /// answer this once is no reason to fail the job: the background renewal tries again,
     /// and the standing known so far holds.
     pub async fn progress(&self, progress: f64, message: &str) -> Standing {
-        let by = self.holder.claimant(&[]);
+        let by = self.holder.claimant("", &[]);
         match jobs::renew(&self.store, &self.id, by, Some((progress, message))).await {
             Ok(standing) => self.note(standing),
             Err(e) => {
@@ -261,7 +263,7 @@ impl Lease {
             let every = Duration::from_secs_f64(lease.holder.lease_s / 3.0);
             loop {
                 tokio::time::sleep(every).await;
-                match jobs::renew(&lease.store, &lease.id, lease.holder.claimant(&[]), None).await {
+                match jobs::renew(&lease.store, &lease.id, lease.holder.claimant("", &[]), None).await {
                     Ok(standing) => {
                         lease.note(standing);
                     }

@@ -73,6 +73,10 @@ pub async fn run(state: Shared, address: String, shutdown: watch::Receiver<bool>
         kinds,
         slots: 1,
         observe,
+        serving: {
+            let state = state.clone();
+            Arc::new(move || state.current().set.id.clone())
+        },
     };
     let env = JobEnv {
         config: state.config.clone(),

@@ -83,6 +83,8 @@ pub(crate) fn endpoints() -> (OpenApiRouter<Shared>, OpenApiRouter<Shared>) {
         .routes(routes!(api::events::get))
         .routes(routes!(api::ops::artifacts))
         .routes(routes!(api::sets::list))
+        .routes(routes!(api::evaluations::list))
+        .routes(routes!(api::evaluations::get))
         .routes(routes!(api::pictures::value_slice))
         .routes(routes!(api::pictures::event))
         .routes(routes!(api::ops::healthz))

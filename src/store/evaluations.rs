@@ -20,6 +20,11 @@ pub struct RunRecord {
     /// Table I, the policies that could not be run, the timing.
     #[schema(value_type = Object)]
     pub summary: serde_json::Value,
+    /// The artifact set it scored (none for runs stored before sets were recorded).
+    pub artifact_set: Option<String>,
+    /// What stored it: `cyclesafe evaluate`, `job <id>` (none for runs stored before this
+    /// was recorded).
+    pub produced_by: Option<String>,
 }
 
 /// One stored row of a run, as columns: the evaluation's own types are converted to and from
@@ -76,6 +81,8 @@ pub struct RunOrigin<'a> {
     pub artifact_set: Option<&'a str>,
     /// The job, when a job ran it.
     pub job: Option<JobCompletion<'a>>,
+    /// What stored the run: `cyclesafe evaluate`, `job <id>`.
+    pub produced_by: &'a str,
 }
 
 /// Stores a run and its rows in one transaction; returns the run id. With a job, the same
@@ -92,12 +99,14 @@ pub async fn save(
 ) -> Result<i64, StoreError> {
     let mut tx = store.pool().begin().await?;
     let id: i64 = sqlx::query_scalar(
-        "INSERT INTO evaluation_runs (config, scored_by, summary, artifact_set) VALUES ($1, $2, $3, $4) RETURNING id",
+        "INSERT INTO evaluation_runs (config, scored_by, summary, artifact_set, produced_by) \
+         VALUES ($1, $2, $3, $4, $5) RETURNING id",
     )
     .bind(config.to_string())
     .bind(scored_by.as_str())
     .bind(summary.to_string())
     .bind(origin.artifact_set)
+    .bind(origin.produced_by)
     .fetch_one(&mut *tx)
     .await?;
     for r in rows {
@@ -165,12 +174,16 @@ fn run_record(row: &sqlx::any::AnyRow) -> Result<RunRecord, StoreError> {
             Some(s) => serde_json::from_str(&s).map_err(|e| StoreError::Corrupt(e.to_string()))?,
             None => serde_json::Value::Null,
         },
+        artifact_set: row.try_get("artifact_set")?,
+        produced_by: row.try_get("produced_by")?,
     })
 }
 
+const RUN_COLUMNS: &str = "id, created_at, scored_by, summary, artifact_set, produced_by";
+
 /// One run.
 pub async fn get_run(store: &Store, id: i64) -> Result<Option<RunRecord>, StoreError> {
-    let row = sqlx::query("SELECT id, created_at, scored_by, summary FROM evaluation_runs WHERE id = $1")
+    let row = sqlx::query(&format!("SELECT {RUN_COLUMNS} FROM evaluation_runs WHERE id = $1"))
         .bind(id)
         .fetch_optional(store.pool())
         .await?;
@@ -180,13 +193,11 @@ pub async fn get_run(store: &Store, id: i64) -> Result<Option<RunRecord>, StoreE
 /// Runs, newest first: the total and one page.
 pub async fn list_runs(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<RunRecord>), StoreError> {
     let total: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM evaluation_runs").fetch_one(store.pool()).await?;
-    let rows = sqlx::query(
-        "SELECT id, created_at, scored_by, summary FROM evaluation_runs ORDER BY id DESC LIMIT $1 OFFSET $2",
-    )
-    .bind(limit)
-    .bind(offset)
-    .fetch_all(store.pool())
-    .await?;
+    let rows = sqlx::query(&format!("SELECT {RUN_COLUMNS} FROM evaluation_runs ORDER BY id DESC LIMIT $1 OFFSET $2"))
+        .bind(limit)
+        .bind(offset)
+        .fetch_all(store.pool())
+        .await?;
     Ok((total, rows.iter().map(run_record).collect::<Result<_, _>>()?))
 }
 

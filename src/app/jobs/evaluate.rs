@@ -106,7 +106,12 @@ fn message_of(summary: &RunSummary) -> String {
 }
 
 /// Table I of the artifacts the replica serves (a worker loads the configured ones).
-pub async fn serving(env: &JobEnv, lease: &Lease, scored_by: Option<ValueFunctionName>) -> Outcome {
+pub async fn serving(
+    env: &JobEnv,
+    lease: &Lease,
+    scored_by: Option<ValueFunctionName>,
+    pinned: Option<&str>,
+) -> Outcome {
     let scored_by = scored_by.unwrap_or(env.config.evaluation.scored_by);
     if lease.progress(0.0, "loading the test events").await != Standing::Held {
         return Ok(JobEnd::Canceled("canceled before it started; nothing was stored".into()));
@@ -118,6 +123,14 @@ pub async fn serving(env: &JobEnv, lease: &Lease, scored_by: Option<ValueFunctio
             let permit = s.cpu().acquire_owned().await.map_err(|e| e.to_string())?;
             let set = s.current();
             let id = set.artifact_set().to_owned();
+            // Claimed for the set it was submitted with; a reload between the claim and now
+            // would score another.
+            if let Some(pinned) = pinned.filter(|p| *p != id) {
+                return Err(format!(
+                    "this replica switched to artifact set {id} after it claimed the job (submitted for set {pinned}); \
+                     submit it again"
+                ));
+            }
             (Arc::new(Served(set, s.nav().clone(), config.clone())), id, Some(permit))
         }
         None => {
@@ -148,7 +161,9 @@ pub async fn serving(env: &JobEnv, lease: &Lease, scored_by: Option<ValueFunctio
     // The run, its rows and the job's end in one transaction: a crash leaves either nothing
     // (the job runs again) or everything.
     let message = message_of(&summary);
+    let by = format!("job {}", lease.id());
     let origin = RunOrigin {
+        produced_by: &by,
         artifact_set: Some(&artifact_set),
         job: Some(JobCompletion { id: lease.id(), owner: lease.replica(), message: &message }),
     };
@@ -206,7 +221,8 @@ pub async fn sweep(env: &JobEnv, lease: &Lease, scored_by: Option<ValueFunctionN
             return Ok(JobEnd::Canceled(format!("stopped after {k} of {} configurations", configs.len())));
         }
         let recorded = config.recorded();
-        let origin = RunOrigin { artifact_set: Some(&set), job: None };
+        let by = format!("job {} (sweep {sweep_id}, configuration {})", lease.id(), named.name);
+        let origin = RunOrigin { artifact_set: Some(&set), job: None, produced_by: &by };
         let id = crate::app::save_run(&env.store, &recorded, scored_by, &summary, &evaluation.rows, origin)
             .await
             .map_err(|e| e.to_string())?;

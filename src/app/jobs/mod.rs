@@ -73,7 +73,9 @@ impl Bodies for JobBodies {
         let env = self.0.clone();
         Box::pin(async move {
             match job.spec {
-                JobSpec::Evaluate { scored_by, sweep: None } => evaluate::serving(&env, &lease, scored_by).await,
+                JobSpec::Evaluate { scored_by, sweep: None } => {
+                    evaluate::serving(&env, &lease, scored_by, job.artifact_set.as_deref()).await
+                }
                 JobSpec::Evaluate { scored_by, sweep: Some(sweep) } => {
                     evaluate::sweep(&env, &lease, scored_by, &sweep).await
                 }

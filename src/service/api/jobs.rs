@@ -10,7 +10,6 @@ use utoipa::{IntoParams, ToSchema};
 
 use crate::eval::EventRow;
 use crate::eval::RunSummary;
-use crate::eval::TableSettings;
 use crate::jobs::{Job, JobKind, JobSpec, JobState};
 use crate::reach::ValueFunctionName;
 use crate::service::error::{ApiError, ErrorBody};
@@ -301,12 +300,6 @@ pub async fn results(
         result["run_id"].as_i64().ok_or_else(|| ApiError::internal("reading a job", "no run id in its result"))?;
     let run = evaluations::get_run(&state.store, run_id).await?;
     let run = run.ok_or_else(|| ApiError::internal("reading a run", format!("run {run_id} is missing")))?;
-    let rows = crate::app::run_rows(&state.store, run_id, None, false).await?;
-    // A run stored before the summary had today's shape: its tables are made again from its
-    // stored rows (which migrations keep), with today's table settings.
-    let summary: RunSummary = match serde_json::from_value(run.summary) {
-        Ok(s) => s,
-        Err(_) => crate::eval::summary_of_rows(&rows, &TableSettings::from_config(&state.config.evaluation), 0.0),
-    };
+    let (summary, rows) = super::evaluations::of_run(&state, &run).await?;
     Ok(Json(EvaluationResults { job_id: id, run_id, summary, scored_by: run.scored_by, rows }))
 }

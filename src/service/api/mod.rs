@@ -3,6 +3,7 @@
 pub mod actions;
 pub mod comfort;
 pub mod dashboard;
+pub mod evaluations;
 pub mod events;
 pub mod jobs;
 pub mod ops;
