@@ -235,18 +235,34 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
     assert_eq!(s, StatusCode::OK, "{r}");
     assert_eq!(answers(&app).await, (a.clone(), answers_a.clone()), "A's answers again");
 
-    // Two replicas that follow the store converge on each newly published set: the live
-    // folder (B's files) with the fisac19 runs of the other events too, published now.
-    let following =
-        with(&config, &["service.follow_artifacts=true", "service.follow_interval_s=0.2", "service.job_kinds=[]"]);
+    // Two replicas that follow the store, each with its own cache of an artifact store
+    // (`file://`, the object-store code path), converge on each newly published set: the
+    // live folder (B's files) with the fisac19 runs of the other events too, published now.
+    let shared = tempfile::tempdir().unwrap();
+    let url = format!("file://{}", shared.path().display());
+    let shared_storage = ArtifactStorage::open(Some(&url)).unwrap();
+    shared_storage.push(&live, Path::new("")).await.unwrap();
+    let caches = tempfile::tempdir().unwrap();
     let (stop, stopped) = tokio::sync::watch::channel(false);
     let mut replicas = Vec::new();
-    for _ in 0..2 {
-        let state = Arc::new(AppState::load(following.clone()).await.unwrap());
+    for k in 0..2 {
+        let cache = caches.path().join(format!("cache-{k}")).display().to_string();
+        let following = with(
+            &config,
+            &[
+                "service.follow_artifacts=true",
+                "service.follow_interval_s=0.2",
+                "service.job_kinds=[]",
+                &format!("artifacts.url={url:?}"),
+                &format!("artifacts.dir={cache:?}"),
+            ],
+        );
+        let state = Arc::new(AppState::load(following).await.unwrap());
         let background = service::start_background(state.clone(), "127.0.0.1:0", stopped.clone());
         replicas.push((service::router(state), background));
     }
-    // Each first meets the newest set at its first look: the corrupt one, refused once.
+    // Each first meets the newest set at its first look: the corrupt one (not even in the
+    // artifact store), refused once.
     let refused = "cyclesafe_artifact_reloads_total{outcome=\"refused\"} 1";
     let deadline = Instant::now() + Duration::from_secs(30);
     for (app, _) in &replicas {
@@ -262,7 +278,7 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
             std::fs::copy(entry.unwrap().path(), live.join(&name)).unwrap();
         }
     }
-    let (newest, new) = cyclesafe::app::sets::publish(&config, &storage, &store, "test: newest").await.unwrap();
+    let (newest, new) = cyclesafe::app::sets::publish(&config, &shared_storage, &store, "test: newest").await.unwrap();
     assert!(new);
     let deadline = Instant::now() + Duration::from_secs(60);
     for (app, _) in &replicas {
