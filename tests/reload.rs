@@ -148,13 +148,17 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
     // Reload to B while requests go on: every answer names A or B and equals that set's
     // answer exactly.
     let questions = questions();
+    let swapped = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let hammering = {
-        let app = app.clone();
-        let questions = questions.clone();
+        let (app, questions, swapped) = (app.clone(), questions.clone(), swapped.clone());
         tokio::spawn(async move {
             let mut seen = Vec::new();
-            let until = Instant::now() + Duration::from_secs(4);
-            while Instant::now() < until {
+            // Until half a second after the reload returned, however long it takes.
+            let mut until = None;
+            while until.is_none_or(|t| Instant::now() < t) {
+                if until.is_none() && swapped.load(std::sync::atomic::Ordering::SeqCst) {
+                    until = Some(Instant::now() + Duration::from_millis(500));
+                }
                 for (k, (path, body, _)) in questions.iter().enumerate() {
                     let (s, set, v) = call(&app, "POST", path, Some(body)).await;
                     assert_eq!(s, StatusCode::OK, "{path} during the swap: {v}");
@@ -167,6 +171,7 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     let reload = format!(r#"{{"artifact_set": "{b}"}}"#);
     let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(&reload)).await;
+    swapped.store(true, std::sync::atomic::Ordering::SeqCst);
     assert_eq!(s, StatusCode::OK, "{r}");
     assert_eq!(
         (r["artifact_set"].as_str(), r["previous"].as_str(), &r["switched"]),

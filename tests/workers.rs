@@ -260,6 +260,9 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
     let want = [(PolicyName::Fisac19, 31), (PolicyName::Fisac19, 32), (PolicyName::Ours, 31), (PolicyName::Ours, 32)];
     assert_eq!(runs, want);
     assert!(kids.iter().all(|j| j.state == JobState::Succeeded), "{kids:?}");
+    // The sweep trained the configured seeds: it published their set through the object store.
+    let published = done.result.as_ref().and_then(|r| r["published"]["artifact_set"].as_str()).map(str::to_owned);
+    let published = published.unwrap_or_else(|| panic!("the sweep published no set: {:?}", done.result));
     assert!(w2.log().contains("retrying"), "w2 met the object store stopped (and went on):\n{}", w2.log());
 
     // What the store holds equals the reference: a fresh cache fetches it all.
@@ -276,6 +279,18 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
     // A server reads the same artifacts from the object store; restart PostgreSQL during a
     // second sweep while value queries go on.
     let (server, port) = serve(&settings, &root.join("cache-server"), &artifacts_url);
+    let sets: serde_json::Value =
+        serde_json::from_str(common::get(port, "/v1/artifact-sets").split("\r\n\r\n").nth(1).unwrap()).unwrap();
+    assert_eq!(
+        (&sets["serving"], &sets["sets"][0]["id"]),
+        (&serde_json::json!(published), &serde_json::json!(published)),
+        "{sets}"
+    );
+    // Its frozen folder, manifest included, is in the object store.
+    let storage = cyclesafe::artifact::storage::ArtifactStorage::open(Some(&artifacts_url)).unwrap();
+    let fetched = root.join("fetched-set");
+    let files = storage.pull(&fetched, &cyclesafe::app::sets::relative(&published)).await.unwrap();
+    assert!(files > 4 && fetched.join(cyclesafe::app::sets::MANIFEST).exists(), "{files} files of set {published}");
     let second = cyclesafe::store::jobs::create(&store, &sweep(vec![33]), None).await.unwrap();
     tokio::time::sleep(Duration::from_secs(2)).await;
     let querying = std::thread::spawn(move || {

@@ -45,7 +45,10 @@ pub fn config_of(config: &Config, id: &str) -> Result<Config> {
         !id.is_empty() && id.len() <= 64 && id.bytes().all(|b| b.is_ascii_hexdigit()),
         "`{id}` is not an artifact set id (64 hex digits)"
     );
-    let dir = config.artifacts_dir().join(relative(id));
+    with_dir(config, &config.artifacts_dir().join(relative(id)))
+}
+
+fn with_dir(config: &Config, dir: &Path) -> Result<Config> {
     let dir = toml::Value::String(dir.display().to_string());
     Ok(config.with_overrides(&[&format!("artifacts.dir={dir}")])?)
 }
@@ -55,47 +58,66 @@ fn belongs(name: &str, part: &str) -> bool {
     name.strip_prefix(part).is_some_and(|rest| rest.starts_with('.') || rest.starts_with('_'))
 }
 
-/// Freezes the member files of `set` from `dir` into `<dir>/sets/<id>/` (copies), manifest last, through a temporary folder and a rename:
-/// a frozen folder is whole or absent. Nothing is done when it exists.
-fn freeze(dir: &Path, set: &ArtifactSet, produced_by: &str) -> Result<PathBuf> {
-    let target = dir.join(relative(&set.id));
-    if target.join(MANIFEST).exists() {
-        return Ok(target);
-    }
+/// Whether file `name` of an artifacts folder may belong to a set: a value function, the
+/// comfort model or a policy run, not one being written.
+fn candidate(name: &str) -> bool {
+    let artifact = ["value_", "comfort_model", "policy_"].iter().any(|p| name.starts_with(p));
+    artifact && !name.ends_with(".partial") && !name.contains(".tmp")
+}
+
+/// Freezes what the artifacts folder of `config` holds: copies its artifact files into a
+/// temporary folder below `sets/`, loads and checks the copy as a server would (so the set is
+/// what the copied files make, whatever happens to the live folder meanwhile), keeps its
+/// members' files, writes the manifest and renames the folder to `sets/<id>/`: a frozen
+/// folder is whole or absent, and never changes behind its id (copies, not links). A set
+/// frozen before is kept as it is.
+fn freeze(config: &Config, produced_by: &str) -> Result<(ArtifactSet, PathBuf)> {
+    let dir = config.artifacts_dir();
     let sets = dir.join(SETS);
     std::fs::create_dir_all(&sets).with_context(|| format!("creating {}", sets.display()))?;
     let tmp = tempfile::Builder::new().prefix(".freezing").tempdir_in(&sets)?;
-    let mut files = Vec::new();
     for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
         let entry = entry?;
         let name = entry.file_name().to_string_lossy().into_owned();
-        if !entry.file_type()?.is_file() || !set.parts.iter().any(|(part, _)| belongs(&name, part)) {
-            continue;
+        if entry.file_type()?.is_file() && candidate(&name) {
+            let to = tmp.path().join(&name);
+            std::fs::copy(entry.path(), &to).with_context(|| format!("copying {}", entry.path().display()))?;
         }
-        // Copies, not hard links: a file overwritten in place in the live folder (by hand)
-        // would change a linked set behind its id.
-        let to = tmp.path().join(&name);
-        std::fs::copy(entry.path(), &to).with_context(|| format!("copying {}", entry.path().display()))?;
-        files.push(name);
+    }
+    let copy = with_dir(config, tmp.path())?;
+    let set = Artifacts::load(&copy, None).context("the artifacts do not make a set")?.set();
+    let mut files = Vec::new();
+    for entry in std::fs::read_dir(tmp.path())? {
+        let entry = entry?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if set.parts.iter().any(|(part, _)| belongs(&name, part)) {
+            files.push(name);
+        } else {
+            std::fs::remove_file(entry.path())?;
+        }
     }
     files.sort();
     let manifest = Manifest { id: set.id.clone(), parts: set.parts.clone(), files, produced_by: produced_by.into() };
     std::fs::write(tmp.path().join(MANIFEST), serde_json::to_vec_pretty(&manifest)?)?;
+    let target = dir.join(relative(&set.id));
+    if target.join(MANIFEST).exists() {
+        return Ok((set, target));
+    }
     let tmp = tmp.keep();
     match std::fs::rename(&tmp, &target) {
-        Ok(()) => Ok(target),
+        Ok(()) => Ok((set, target)),
         // Another process froze the same set meanwhile: the same bytes.
         Err(_) if target.join(MANIFEST).exists() => {
             let _ = std::fs::remove_dir_all(&tmp);
-            Ok(target)
+            Ok((set, target))
         }
         Err(e) => Err(e).with_context(|| format!("renaming into {}", target.display())),
     }
 }
 
-/// Publishes what the artifacts folder of `config` holds: loads and checks it as a server
-/// would (an error if it does not load), freezes it, shares it and records it as the newest
-/// set (a set published before keeps its record). The record, and whether it is new.
+/// Publishes what the artifacts folder of `config` holds: freezes it (an error if it does
+/// not make a set), shares the frozen folder and records it as the newest set (a set
+/// published before keeps its record). The record, and whether it is new.
 pub async fn publish(
     config: &Config,
     storage: &ArtifactStorage,
@@ -103,31 +125,13 @@ pub async fn publish(
     produced_by: &str,
 ) -> Result<(PublishedSet, bool)> {
     let (c, by) = (config.clone(), produced_by.to_owned());
-    let (set, frozen) = tokio::task::spawn_blocking(move || -> Result<(ArtifactSet, PathBuf)> {
-        let set = Artifacts::load(&c, None).context("the artifacts do not make a set")?.set();
-        let frozen = freeze(c.artifacts_dir(), &set, &by)?;
-        Ok((set, frozen))
-    })
-    .await??;
+    let (set, frozen) = tokio::task::spawn_blocking(move || freeze(&c, &by)).await??;
     storage.push(&frozen, &relative(&set.id)).await?;
     let (published, new) = artifact_sets::publish(store, &set.id, &set.parts, produced_by).await?;
     if new {
         tracing::info!(set = %set.id, %produced_by, "artifact set published");
     }
     Ok((published, new))
-}
-
-/// Brings set `id`'s frozen folder up to date from the storage; the configuration that
-/// loads it.
-pub async fn fetch(config: &Config, storage: &ArtifactStorage, id: &str) -> Result<Config> {
-    let of = config_of(config, id)?;
-    storage.pull(of.artifacts_dir(), &relative(id)).await?;
-    anyhow::ensure!(
-        of.artifacts_dir().join(MANIFEST).exists(),
-        "artifact set {id} is not frozen in {} (nor in the artifact store)",
-        of.artifacts_dir().display()
-    );
-    Ok(of)
 }
 
 #[cfg(test)]
@@ -141,6 +145,8 @@ mod tests {
         assert!(!belongs("policy_ours_seed21.onnx", "policy_ours_seed2"));
         assert!(belongs("value_nominal_cyclist.npy", "value_nominal"));
         assert!(!belongs("value_nominalx.npy", "value_nominal"));
+        assert!(candidate("value_nominal_tube.npy") && candidate("policy_ours_seed21_curve.csv"));
+        assert!(!candidate("value_nominal.npy.partial") && !candidate("plots") && !candidate(".synced.json"));
     }
 
     #[test]

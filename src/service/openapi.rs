@@ -19,7 +19,8 @@ use super::error::{ErrorBody, ErrorCode, PROBLEM_JSON};
         (name = "comfort", description = "Cyclist comfort"),
         (name = "actions", description = "Navigation policies (DQN) and the HJ safety filter"),
         (name = "events", description = "Cyclist events"),
-        (name = "artifacts", description = "Loaded artifacts"),
+        (name = "artifacts", description = "Loaded artifacts and the published artifact sets"),
+        (name = "evaluations", description = "Stored evaluation runs (Table I)"),
         (name = "pictures", description = "Figures"),
         (name = "jobs", description = "Background jobs (persisted)"),
         (name = "operations", description = "Health and metrics"),
@@ -28,7 +29,8 @@ use super::error::{ErrorBody, ErrorCode, PROBLEM_JSON};
 struct Annotated;
 
 /// Operations that change state: they need the bearer token when the server has one.
-const WRITES: [(&str, &str); 2] = [("/v1/jobs", "post"), ("/v1/jobs/{id}/cancel", "post")];
+const WRITES: [(&str, &str); 3] =
+    [("/v1/jobs", "post"), ("/v1/jobs/{id}/cancel", "post"), ("/v1/artifacts/reload", "post")];
 
 /// Operations answering a picture.
 const PICTURES: [&str; 2] = ["/v1/pictures/value-slice", "/v1/pictures/event/{id}"];
@@ -130,7 +132,7 @@ pub fn document() -> Value {
     doc["components"]["securitySchemes"] = json!({ "bearer": {
         "type": "http",
         "scheme": "bearer",
-        "description": "Writes (submitting and canceling jobs) need `Authorization: Bearer <token>` when the server runs with CYCLESAFE_TOKEN; reads never do."
+        "description": "Writes (submitting and canceling jobs, switching the artifact set) need `Authorization: Bearer <token>` when the server runs with CYCLESAFE_TOKEN; reads never do."
     }});
     doc
 }

@@ -28,16 +28,25 @@ pub struct Reloaded {
     pub load_s: f64,
 }
 
-/// Switches to published set `wanted` (default: the newest).
+/// Switches to published set `wanted` (default: the newest). The switch runs as a task of
+/// its own: a client that goes away, or the request timeout, cannot stop it half-way.
 pub async fn reload(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiError> {
-    let outcome = switch(state, wanted).await;
-    let label = match &outcome {
-        Ok(r) if r.switched => "switched",
-        Ok(_) => "unchanged",
-        Err(_) => "refused",
-    };
-    state.metrics.reloads.with_label_values(&[label]).inc();
-    outcome
+    let (state, wanted) = (state.clone(), wanted.map(str::to_owned));
+    tokio::spawn(async move {
+        let outcome = switch(&state, wanted.as_deref()).await;
+        // Refused: the set failed its checks (409); failed: it could not be had (a store
+        // away, an unknown id).
+        let label = match &outcome {
+            Ok(r) if r.switched => "switched",
+            Ok(_) => "unchanged",
+            Err(e) if e.status == axum::http::StatusCode::CONFLICT => "refused",
+            Err(_) => "failed",
+        };
+        state.metrics.reloads.with_label_values(&[label]).inc();
+        outcome
+    })
+    .await
+    .map_err(|e| ApiError::internal("switching the artifact set", e))?
 }
 
 async fn switch(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiError> {
@@ -65,7 +74,18 @@ async fn switch(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiErr
         tracing::warn!(set = %id, "artifact set refused; the old one keeps serving: {e:#}");
         ApiError::conflict(format!("artifact set {id} refused (set {previous} keeps serving): {e:#}"))
     };
-    let config = sets::fetch(&state.config, &state.storage, &id).await.map_err(refused)?;
+    // A store that does not answer is worth another try (503); a set that is not there, or
+    // does not pass its checks, is not (409).
+    let config = sets::config_of(&state.config, &id).map_err(refused)?;
+    state.storage.pull(config.artifacts_dir(), &sets::relative(&id)).await.map_err(|e| {
+        ApiError::unavailable(format!("cannot fetch artifact set {id} (set {previous} keeps serving): {e}"))
+    })?;
+    if !config.artifacts_dir().join(sets::MANIFEST).exists() {
+        return Err(refused(anyhow::anyhow!(
+            "it is not frozen in {} (nor in the artifact store)",
+            config.artifacts_dir().display()
+        )));
+    }
     let artifacts = tokio::task::spawn_blocking(move || -> anyhow::Result<Artifacts> {
         let artifacts = Artifacts::load(&config, None)?;
         artifacts.warm()?;
@@ -90,8 +110,9 @@ async fn switch(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiErr
 
 /// With `service.follow_artifacts`: looks for a newer published set every
 /// `service.follow_interval_s` and switches to it, until `shutdown` turns true. Each
-/// publication is followed once: a refused set is not tried again, and a set chosen by hand
-/// stays until another is published.
+/// publication is followed once: a refused set (409) is not tried again, one that could not
+/// be fetched is tried at the next look, and a set chosen by hand stays until another is
+/// published.
 pub async fn follow(state: Shared, mut shutdown: tokio::sync::watch::Receiver<bool>) {
     let every = Duration::from_secs_f64(state.config.service.follow_interval_s);
     // The publication order seen at the last look: a set published since is followed, once
@@ -113,12 +134,17 @@ pub async fn follow(state: Shared, mut shutdown: tokio::sync::watch::Receiver<bo
         if newest.seq <= seen {
             continue;
         }
-        seen = newest.seq;
         if newest.id == state.current().set.id {
+            seen = newest.seq;
             continue;
         }
-        if let Err(e) = reload(&state, Some(&newest.id)).await {
-            tracing::warn!(set = %newest.id, "following artifact sets: {e:?}");
+        match reload(&state, Some(&newest.id)).await {
+            Ok(_) => seen = newest.seq,
+            Err(e) if e.status == axum::http::StatusCode::CONFLICT => {
+                tracing::warn!(set = %newest.id, "following artifact sets: refused: {}", e.body.detail);
+                seen = newest.seq;
+            }
+            Err(e) => tracing::warn!(set = %newest.id, "following artifact sets: {}; trying again", e.body.detail),
         }
     }
 }

@@ -16,7 +16,7 @@ pub struct PublishedSet {
     pub parts: String,
     /// What published it: `precompute`, or `sweep <job id>`.
     pub produced_by: String,
-    /// When it was (last) published.
+    /// When it was first published.
     pub published_at: String,
     /// Publication order: the newest has the highest.
     pub seq: i64,
@@ -41,6 +41,9 @@ pub async fn publish(
 ) -> Result<(PublishedSet, bool), StoreError> {
     let now = store.backend().now();
     let parts = serde_json::to_string(parts).expect("pairs of strings serialise");
+    // One publisher at a time (PostgreSQL's advisory lock, SQLite's write lock): two sets
+    // published at once get distinct places.
+    let mut tx = store.backend().begin_write(store.pool()).await?;
     let inserted = sqlx::query(&format!(
         "INSERT INTO artifact_sets (id, parts, produced_by, published_at, seq) \
          VALUES ($1, $2, $3, {now}, (SELECT COALESCE(MAX(seq), 0) + 1 FROM artifact_sets)) \
@@ -49,10 +52,11 @@ pub async fn publish(
     .bind(id)
     .bind(&parts)
     .bind(produced_by)
-    .execute(store.pool())
+    .execute(&mut *tx)
     .await?
     .rows_affected()
         == 1;
+    tx.commit().await?;
     let set = get(store, id).await?;
     Ok((set.ok_or_else(|| StoreError::Corrupt(format!("artifact set {id} vanished as it was published")))?, inserted))
 }

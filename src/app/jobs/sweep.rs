@@ -95,8 +95,20 @@ pub async fn run(
             }
         }
     }
-    // The process's own configuration makes a set a replica may switch to.
-    let published = if configs.iter().any(NamedConfiguration::is_default) {
+    // The process's own configuration makes a set a replica may switch to, when the sweep
+    // trained the runs that set is made of (the configured seeds of every policy served).
+    let served: Vec<PolicyName> = if env.config.comfort.map == crate::comfort::ComfortMapSource::None {
+        vec![PolicyName::Fisac19]
+    } else {
+        PolicyName::ALL.to_vec()
+    };
+    let covers = served.iter().all(|p| policies.contains(p))
+        && crate::nav::training_seeds(&env.config.dqn).all(|s| seeds.contains(&s));
+    let published = if !configs.iter().any(NamedConfiguration::is_default) {
+        serde_json::json!({"artifact_set": null, "why": "no configuration of the sweep is the process's own"})
+    } else if !covers {
+        serde_json::json!({"artifact_set": null, "why": "the sweep's runs are not the configured ones (dqn.seed, dqn.seeds)"})
+    } else {
         let root = std::path::Path::new("");
         let by = format!("sweep {}", lease.id());
         let made = async {
@@ -107,8 +119,6 @@ pub async fn run(
             Ok((set, new)) => serde_json::json!({"artifact_set": set.id, "new": new}),
             Err(e) => serde_json::json!({"artifact_set": null, "why": format!("{e:#}")}),
         }
-    } else {
-        serde_json::json!({"artifact_set": null, "why": "no configuration of the sweep is the process's own"})
     };
     let result = serde_json::json!({
         "published": published,

@@ -18,7 +18,7 @@ pub struct ArtifactSetInfo {
     pub id: String,
     /// What published it: `precompute`, or `sweep <job id>`.
     pub produced_by: String,
-    /// When it was (last) published.
+    /// When it was first published.
     pub published_at: String,
     /// Whether this replica serves it now.
     pub serving: bool,
