@@ -113,12 +113,14 @@ pub struct JobListQuery {
     ))]
 pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<JobSpec>) -> Result<Response, ApiError> {
     let spec = spec.normalized();
+    // One set for the checks and the pin, whatever a reload swaps in meanwhile.
+    let served = state.current();
     if let Err((field, message)) = crate::app::jobs::check(&state.config, &spec) {
         return Err(ApiError::invalid(field, message));
     }
     let spec = match spec {
         JobSpec::Evaluate { scored_by, sweep } => {
-            if let Some(name) = scored_by.filter(|n| sweep.is_none() && state.current().models.value(*n).is_none()) {
+            if let Some(name) = scored_by.filter(|n| sweep.is_none() && served.models.value(*n).is_none()) {
                 return Err(ApiError::invalid(
                     "scored_by",
                     format!("the {} value function is not configured", name.as_str()),
@@ -168,7 +170,6 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
     };
     // An evaluation of what is served runs with the artifacts of the replica it was
     // submitted to; the other kinds need none (the kind's entry in the registry says which).
-    let served = state.current();
     let artifact_set = spec.pinned_to_artifact_set().then_some(served.set.id.as_str());
     let max = state.config.service.max_queued_jobs as i64;
     let Some(id) = jobs::create_bounded(&state.store, &spec, artifact_set, max).await? else {

@@ -27,7 +27,7 @@ pub async fn readyz(State(state): State<Shared>) -> Response {
         return crate::service::error::ApiError::unavailable(format!("the store does not answer: {e}")).into_response();
     }
     let serving = state.current().set.id.clone();
-    match other_sets(&state).await {
+    match other_sets(&state, &serving).await {
         Ok(others) if others.is_empty() => format!("ready; serving artifact set {}", short(&serving)).into_response(),
         Ok(others) => format!(
             "ready; artifacts differ: this replica {} serves set {}, {}; each evaluation runs only on replicas of the set \
@@ -47,11 +47,11 @@ fn short(set: &str) -> &str {
 
 /// The live serving replicas of the store whose artifact set is not this one's (workers
 /// serve no set: they are not compared).
-async fn other_sets(state: &Shared) -> Result<Vec<Replica>, crate::store::StoreError> {
+async fn other_sets(state: &Shared, serving: &str) -> Result<Vec<Replica>, crate::store::StoreError> {
     let live = replicas::live(&state.store, 3.0 * state.config.service.job_lease_s).await?;
     Ok(live
         .into_iter()
-        .filter(|r| r.id != state.replica && !r.artifact_set.is_empty() && r.artifact_set != state.current().set.id)
+        .filter(|r| r.id != state.replica && !r.artifact_set.is_empty() && r.artifact_set != serving)
         .collect())
 }
 
