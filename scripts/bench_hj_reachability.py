@@ -1,12 +1,14 @@
 """The reference point of the solver benchmark: hj_reachability 0.7.0 (JAX on CPU) on the
 same problem, grid and scheme as `cyclesafe bench solver` (WENO5 + TVD-RK3 + local
 Lax-Friedrichs, CFL 0.75, T = 3 s, the reference grid 121 x 81 x 33 with dv in [-10, 10]),
-and a cross-check of the values.
+and a cross-check of the values and of the tube.
 
 Run through scripts/bench-hj-reachability.sh, which installs the packages and computes
 cyclesafe's value function on the reference grid (artifacts/reference-grid/). Prints the wall
 time of a first call (with JIT compilation) and of a second call, and how far cyclesafe's
-values are from hj_reachability's.
+values are from hj_reachability's: at T = 3 s against hj_reachability's single solve, and at
+1, 2 and 3 s against hj_reachability solved in 0.1 s pieces with the minimum over time kept
+after each (the tube of docs/model.md section 2, as cyclesafe solves it).
 """
 
 import sys
@@ -18,6 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 
 ARTIFACT = "artifacts/reference-grid/value_nominal.npy"
+TUBE = "artifacts/reference-grid/value_nominal_tube.npy"
+STEP = 0.1
 
 
 class CyclistVehicle(hj.ControlAndDisturbanceAffineDynamics):
@@ -72,13 +76,34 @@ def main():
     if ours.shape != values.shape:
         print(f"{ARTIFACT} has shape {ours.shape}, not {values.shape}: not compared")
         return 0
-    diff = np.abs(ours - values)
+    compare("V_T, single solve", ours, values)
+    # The tube: 0.1 s pieces, the minimum over time after each, as cyclesafe keeps it.
+    try:
+        tube = np.load(TUBE)
+    except FileNotFoundError:
+        print(f"no {TUBE}: the tube is not compared")
+        return 0
+    start = time.perf_counter()
+    v = target
+    slices = {}
+    for k in range(1, round(3.0 / STEP) + 1):
+        nxt = hj.step(settings, dynamics, grid, -(k - 1) * STEP, v, -k * STEP, progress_bar=False)
+        v = jnp.minimum(nxt, v)
+        if k % 10 == 0:
+            slices[k // 10] = np.asarray(v)
+    print(f"tube in 0.1 s pieces with the minimum over time: {time.perf_counter() - start:.2f} s")
+    for seconds, theirs in slices.items():
+        compare(f"V_tau at tau = {seconds} s", tube[round(seconds / STEP) - 1], theirs)
+    return 0
+
+
+def compare(what, ours, theirs):
+    diff = np.abs(ours - theirs)
     # Away from the grid's edges the two boundary extrapolations do not matter.
     inner = diff[5:-5, 5:-5, 5:-5]
-    agree = ((ours <= 0) == (values <= 0)).mean()
-    print(f"cyclesafe vs hj_reachability: max |dV| {diff.max():.4f} m (interior {inner.max():.4f} m), "
+    agree = ((ours <= 0) == (theirs <= 0)).mean()
+    print(f"{what}: cyclesafe vs hj_reachability max |dV| {diff.max():.4f} m (interior {inner.max():.4f} m), "
           f"mean {diff.mean():.5f} m; unsafe/safe labels agree on {100.0 * agree:.3f} % of nodes")
-    return 0
 
 
 if __name__ == "__main__":

@@ -241,6 +241,13 @@ async fn the_dashboard_works_in_a_real_browser() {
     assert_eq!(shown, api, "page and API for {clicked}");
     let unsafe_text = client.find(Locator::Id("point-unsafe")).await.unwrap().text().await.unwrap();
     assert_eq!(unsafe_text.starts_with("yes"), answer["unsafe"].as_bool().unwrap(), "{unsafe_text}");
+    // The time to unsafe shown is the API's (empty: safe for the whole horizon).
+    let time = client.execute("return document.getElementById('point-time').dataset.time;", vec![]).await.unwrap();
+    let api_time = answer["time_to_unsafe"].as_f64().map_or(String::new(), |t| t.to_string());
+    assert_eq!(time.as_str().map(|t| t.parse::<f64>().ok()), Some(api_time.parse::<f64>().ok()), "{answer}");
+    // The time-to-unsafe map of the slice is drawn.
+    let width = wait_for(&client, "const i = document.getElementById('time-map'); return i.complete && i.naturalWidth > 0 ? i.naturalWidth : null;", 30).await;
+    assert!(width.as_u64().unwrap() > 100, "{width}");
     // The point lies where the click was: right of the centre and above it.
     let [dx, dv] = ["dx", "dv"].map(|k| clicked[k].as_f64().unwrap());
     assert!(dx > 10.0 && dv > -5.0, "{clicked}");

@@ -141,6 +141,12 @@ fn precompute_query_and_plot_with_the_quick_profile() {
     let value = v["value"].as_f64().unwrap();
     assert!(value > 30.0 && value <= 99.0, "{v}");
 
+    let out = run(&["plot", "time-to-unsafe", "--dy", "-0.5", "--out", "fig/time.svg"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let svg = std::fs::read_to_string(d.join("fig/time.svg")).unwrap();
+    assert!(svg.contains("time to unsafe [s]") && svg.contains("comfort-aware"), "both panels and the scale");
+    let out = run(&["plot", "time-to-unsafe", "--dy", "9", "--out", "fig/time.png"]);
+    assert!(!out.status.success() && stderr(&out).contains("outside the grid's dy axis"), "{}", stderr(&out));
     let out = run(&["plot", "value-slice", "--dy", "0.5", "--out", "fig/slice.png"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let png = std::fs::read(d.join("fig/slice.png")).unwrap();
@@ -271,17 +277,37 @@ fn batch_queries_from_csv(d: &Path, run: &dyn Fn(&[&str]) -> Output) {
     let out = run(&["value", "--function", "comfort", "--csv", "states.csv"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let (header, rows) = csv_rows(&stdout(&out));
-    assert_eq!(header[..5], ["dx", "dv", "dy", "value", "unsafe"]);
+    assert_eq!(header[..7], ["dx", "dv", "dy", "horizon", "value", "unsafe", "time_to_unsafe"]);
     assert_eq!(rows.len(), states.len(), "one output row per input row");
-    // Each row is what the single query answers for that state (spot checks, and the order).
-    for k in [0, 1023, 1024, 2499] {
+    let out = run(&["value", "--function", "comfort", "--csv", "states.csv", "--horizon", "1.2"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let (_, at_horizon) = csv_rows(&stdout(&out));
+    // Each row is what the single query answers for that state (spot checks, and the order),
+    // at the full horizon and at 1.2 s.
+    let mut times = 0;
+    // (State 950 lies within the collision disc: its time to unsafe is 0.)
+    for k in [0, 950, 1023, 1024, 1500, 2499] {
         let [dx, dv, dy] = states[k].map(|v| v.to_string());
-        let single = run(&["value", "--function", "comfort", "--dx", &dx, "--dv", &dv, "--dy", &dy]);
-        let v: serde_json::Value = serde_json::from_str(&stdout(&single)).unwrap();
-        assert_eq!(rows[k][..3], [dx.clone(), dv.clone(), dy.clone()], "row {k} keeps its state");
-        assert_eq!(rows[k][3].parse::<f64>().unwrap(), v["value"].as_f64().unwrap(), "row {k}");
-        assert_eq!(rows[k][4], v["unsafe"].to_string(), "row {k}");
+        for (rows, extra) in [(&rows, &[][..]), (&at_horizon, &["--horizon", "1.2"][..])] {
+            let mut args = vec!["value", "--function", "comfort", "--dx", &dx, "--dv", &dv, "--dy", &dy];
+            args.extend(extra);
+            let single = run(&args);
+            assert!(single.status.success(), "{}", stderr(&single));
+            let v: serde_json::Value = serde_json::from_str(&stdout(&single)).unwrap();
+            assert_eq!(rows[k][..3], [dx.clone(), dv.clone(), dy.clone()], "row {k} keeps its state");
+            assert_eq!(rows[k][3].parse::<f64>().unwrap(), v["horizon"].as_f64().unwrap(), "row {k}");
+            assert_eq!(rows[k][4].parse::<f64>().unwrap(), v["value"].as_f64().unwrap(), "row {k}");
+            assert_eq!(rows[k][5], v["unsafe"].to_string(), "row {k}");
+            // The time to unsafe: empty in CSV where JSON says null.
+            assert_eq!(rows[k][6].parse::<f64>().ok(), v["time_to_unsafe"].as_f64(), "row {k}: {v}");
+            times += usize::from(v["time_to_unsafe"].is_number());
+        }
     }
+    assert!(times > 0, "some spot-checked state comes within reach");
+    let out = run(&["value", "--csv", "states.csv", "--horizon", "9"]);
+    assert!(!out.status.success() && stderr(&out).contains("--horizon: must be in (0,"), "{}", stderr(&out));
+    let out = run(&["value", "--dx", "1", "--dv", "0", "--dy", "0", "--horizon", "0"]);
+    assert!(!out.status.success() && stderr(&out).contains("--horizon: must be in (0,"), "{}", stderr(&out));
     // Standard input, and a bad row named by its line (the header is line 1).
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_cyclesafe"))
         .current_dir(d)
@@ -393,7 +419,11 @@ fn outputs_are_written_as_cp_would() {
     let out = run(&["export", "value", "--format", "csv", "--out", "pipe.csv"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = reader.join().unwrap();
-    assert!(text.starts_with("dx,dv,dy,value\n") && text.lines().count() == 1 + 31 * 31 * 9, "{}", text.len());
+    assert!(
+        text.starts_with("dx,dv,dy,value,time_to_unsafe\n") && text.lines().count() == 1 + 31 * 31 * 9,
+        "{}",
+        text.len()
+    );
     use std::os::unix::fs::FileTypeExt;
     assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
     // A link is followed: the picture lands in its target, the link stays.

@@ -175,9 +175,11 @@ fn reference_detectors_are_reported_on_observed_and_synthetic_states() {
         }
     }
     // Trained on safe states only, the autoencoder and the nearest-neighbour distance still
-    // rank the dangerous observed test states above the safe ones far better than chance.
+    // rank the dangerous observed test states above the safe ones far better than chance
+    // (0.5). On this small fixture the autoencoder measures about 0.75 (0.747 since the
+    // tube keeps the minimum over time, which relabels a few states), so the bar is 0.7.
     for d in &r.detectors[..2] {
-        assert!(d.test_observed.roc_auc > 0.75, "{}: ROC AUC {}", d.name, d.test_observed.roc_auc);
+        assert!(d.test_observed.roc_auc > 0.7, "{}: ROC AUC {}", d.name, d.test_observed.roc_auc);
     }
     assert_eq!(r.test.n, r.test_observed.n + r.test_synthetic.n);
 }

@@ -48,8 +48,9 @@ fn the_filter_keeps_its_promise_and_earns_its_rows() {
             continue;
         }
         // With it, at most 2 % of the worst-case runs break the start's promise, each where
-        // the simulator's vehicle lacks what the game gives it (or, for at most one in 500,
-        // the one-step decision and the discrete actions).
+        // the simulator's vehicle lacks what the game gives it (or, for at most two in 500,
+        // the one-step decision and the discrete actions: one before the tube kept the
+        // minimum over time, two since, its V_(T-t) being no larger).
         assert!(
             w.broken_promises <= 10,
             "{:?}: {} of {} runs broke the promise",
@@ -59,7 +60,7 @@ fn the_filter_keeps_its_promise_and_earns_its_rows() {
         );
         let unexplained =
             row.failures.iter().filter(|r| r.min_promise <= 0.0 && r.cause == Some(Cause::Discretisation)).count();
-        assert!(unexplained <= 1, "{row:?}");
+        assert!(unexplained <= 2, "{row:?}");
         // Against the recorded cyclists, no run breaks it.
         assert_eq!(e.broken_promises, 0, "{row:?}");
         assert!(e.runs > 0);

@@ -83,6 +83,71 @@ fn longitudinal_closed_form_converges_under_refinement() {
 }
 
 #[test]
+fn time_to_unsafe_agrees_with_the_longitudinal_closed_form() {
+    use cyclesafe::reach::TimeToUnsafe;
+    let c = config(&[
+        "reachability.grid.dx={ min = -20.0, max = 40.0, nodes = 121 }",
+        "reachability.grid.dv={ min = -10.0, max = 10.0, nodes = 81 }",
+        "reachability.grid.dy={ min = -1.0, max = 1.0, nodes = 5 }",
+        "dynamics.vehicle.lateral_velocity=[0.0, 0.0]",
+        "dynamics.cyclist_nominal.lateral_velocity=[0.0, 0.0]",
+    ]);
+    let problem = cyclesafe::app::reach_problem(&c);
+    let game = problem.nominal_game();
+    let solution = problem.solve(&game, |_| ControlFlow::Continue(())).expect("solve succeeds");
+    let vf = problem.solved(&solution, &game);
+    let d = &c.dynamics;
+    let exact = |horizon: f64| LongitudinalGame {
+        accel_ahead: d.cyclist_nominal.accel.lo - d.vehicle.accel.lo,
+        accel_behind: d.cyclist_nominal.accel.hi - d.vehicle.accel.hi,
+        radius: d.collision_radius,
+        horizon,
+    };
+    let (step, horizon) = (c.reachability.tube_step, c.reachability.horizon);
+    let grid = problem.grid;
+    let k0 = grid.axes[2].nodes / 2;
+    let nodes: Vec<([usize; 2], [f64; 3])> = (0..grid.axes[0].nodes)
+        .flat_map(|i| (0..grid.axes[1].nodes).map(move |j| ([i, j], grid.state([i, j, k0]))))
+        .filter(|(_, s)| (-15.0..=35.0).contains(&s[0]) && (-8.0..=8.0).contains(&s[1]))
+        .collect();
+    // The discretisation error: the largest |V_tau - exact V_tau| at these nodes over the
+    // stored horizons.
+    let mut band = 0.0f64;
+    for (k, &tau) in solution.horizons.iter().enumerate() {
+        for ([i, j], s) in &nodes {
+            let (i, j) = (*i, *j);
+            let v = f64::from(solution.tube[[k, i, j, k0]]);
+            band = band.max((v - exact(tau).value(s[0], s[1])).abs());
+        }
+    }
+    let (mut crossing, mut beyond) = (0usize, 0usize);
+    for (_, s) in &nodes {
+        let numeric = vf.time_to_unsafe(*s).expect("the function has its tube");
+        match exact(horizon).time_to_unsafe(s[0], s[1]) {
+            // Safe for the whole horizon by more than the error: so numerically.
+            None if exact(horizon).value(s[0], s[1]) > band => {
+                assert_eq!(numeric, TimeToUnsafe::Beyond, "{s:?}");
+                beyond += 1;
+            }
+            // A crossing where the exact value is clear of zero a step either side: the
+            // numerical time lies within a step of the exact one.
+            Some(t)
+                if t > step
+                    && exact(t - step).value(s[0], s[1]) > band
+                    && exact((t + step).min(horizon)).value(s[0], s[1]) < -band =>
+            {
+                let TimeToUnsafe::Within(n) = numeric else { panic!("{s:?}: exact {t} s, numerically beyond") };
+                assert!((n - t).abs() <= step, "{s:?}: exact {t} s, numerically {n} s");
+                crossing += 1;
+            }
+            _ => {}
+        }
+    }
+    eprintln!("discretisation error {band:.3} m; {crossing} crossings within a step, {beyond} beyond the horizon");
+    assert!(crossing > 50 && beyond > 50, "{crossing} crossings and {beyond} beyond checked");
+}
+
+#[test]
 fn lower_order_schemes_also_converge_and_weno5_is_most_accurate() {
     let weno = longitudinal_errors(121, 81, "weno5");
     for scheme in ["upwind1", "eno2"] {
@@ -279,23 +344,16 @@ fn the_tube_lands_on_every_step_and_time_to_unsafe_agrees_with_it() {
         assert!((tau - step * (k + 1) as f64).abs() < 1e-9, "horizon {k}: {tau}");
     }
     assert_eq!(solution.tube.index_axis(Axis(0), solution.horizons.len() - 1), solution.values);
-    // The exact V_tau never rises with tau (the avoid tube only grows). The scheme's V_tau,
-    // made with `V = min(V, g)` after every step as hj_reachability makes it, rises in places
-    // (the dissipation smooths the cone of g inside the unsafe set): measured and printed
-    // here, not yet a property the solver keeps (docs/model.md section 2).
+    // The exact V_tau never rises with tau (the avoid tube only grows); the solver keeps
+    // the minimum over time at every stored horizon, so neither does the stored tube, at any
+    // node (docs/model.md section 2).
     let mut previous = problem.target.clone();
-    let (mut rise, mut risen, mut crossed) = (0.0f32, 0usize, 0usize);
+    let mut risen = 0usize;
     for slice in solution.tube.axis_iter(Axis(0)) {
-        Zip::from(&slice).and(&previous).for_each(|&v, &p| {
-            rise = rise.max(v - p);
-            risen += usize::from(v > p + 1e-4);
-            crossed += usize::from(p <= 0.0 && v > 0.0);
-        });
+        Zip::from(&slice).and(&previous).for_each(|&v, &p| risen += usize::from(v > p));
         previous = slice.to_owned();
     }
-    println!(
-        "V_tau rose at {risen} node-horizons by more than 1e-4 m, at most by {rise:.3} m; {crossed} of them from unsafe to safe"
-    );
+    assert_eq!(risen, 0, "V_tau rose with tau at {risen} node-horizons");
     // At every node the time to unsafe lies between the last stored horizon with V > 0 and
     // the first with V <= 0; none where V_T > 0; 0 where g <= 0.
     let vf = problem.solved(&solution, &game);
@@ -323,4 +381,28 @@ fn the_tube_lands_on_every_step_and_time_to_unsafe_agrees_with_it() {
         }
     }
     assert!(within > 0 && beyond > 0, "both kinds of state occur: {within} within, {beyond} beyond");
+    // Between the nodes too: the time lies between the last stored horizon at which the
+    // state's V (by the query at that horizon) is positive and the first at which it is not.
+    let vehicle = c.dynamics.vehicle;
+    let mut between = 0;
+    for m in 0..3000u32 {
+        // Spread over dx in [-8, 8] m, dv over the grid, dy in [-1, 1] m: near the unsafe set.
+        // (Three coprime periods: 3000 distinct states, not one curve.)
+        let f = |p: u32, lo: f64, hi: f64| lo + (hi - lo) * f64::from((m * 7919) % p) / f64::from(p);
+        let a1 = grid.axes[1];
+        let s = [f(997, -8.0, 8.0), f(991, a1.min, a1.max), f(983, -1.0, 1.0)];
+        let at = |tau: f64| vf.query_at_horizon(s, tau, &vehicle).unwrap().value;
+        match vf.time_to_unsafe(s).unwrap() {
+            TimeToUnsafe::Beyond => assert!(at(horizon) > 0.0, "{s:?}"),
+            TimeToUnsafe::Within(t) if vf.target(s) > 0.0 => {
+                let first = solution.horizons.iter().position(|&h| at(h) <= 0.0).expect("unsafe somewhere");
+                let before = if first == 0 { 0.0 } else { solution.horizons[first - 1] };
+                assert!(before < t && t <= solution.horizons[first] + 1e-12, "{s:?}: {t}");
+                assert!(solution.horizons[..first].iter().all(|&h| at(h) > 0.0), "{s:?}");
+                between += 1;
+            }
+            TimeToUnsafe::Within(t) => assert_eq!(t, 0.0),
+        }
+    }
+    assert!(between > 100, "{between} states between the nodes come within reach");
 }

@@ -1032,3 +1032,163 @@ async fn a_planned_trajectory_is_checked_state_by_state() {
     let (s, v) = call(&app, "POST", "/v1/safety/trajectory", Some(&bad)).await;
     assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("dt")), "{v}");
 }
+
+#[tokio::test]
+async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon() {
+    use cyclesafe::reach::{TimeToUnsafe, ValueFunctionName};
+    let app = app().await;
+    let c = config();
+    let (vf, meta) =
+        cyclesafe::artifact::load_value_function(c.artifacts_dir(), ValueFunctionName::Nominal, &c).unwrap();
+    let horizon = meta.horizon;
+    let states: Vec<[f64; 3]> =
+        (0..60).map(|i| [-6.0 + 0.4 * i as f64, -6.0 + 0.2 * (i % 30) as f64, -1.0 + 0.05 * (i % 40) as f64]).collect();
+    let body = |s: [f64; 3], h: Option<f64>| {
+        let mut b = json!({"state": {"dx": s[0], "dv": s[1], "dy": s[2]}});
+        if let Some(h) = h {
+            b["horizon"] = json!(h);
+        }
+        b.to_string()
+    };
+    let (mut within, mut beyond) = (0, 0);
+    for s in &states {
+        let (st, full) = call(&app, "POST", "/v1/safety/value", Some(&body(*s, None))).await;
+        assert_eq!(st, StatusCode::OK, "{full}");
+        assert_eq!(full["horizon"], json!(horizon));
+        // The solver module's one function gives the time.
+        let want = vf.time_to_unsafe(*s).unwrap();
+        match want {
+            TimeToUnsafe::Within(t) => {
+                within += 1;
+                assert_eq!(full["time_to_unsafe"].as_f64(), Some(t), "{s:?}");
+            }
+            TimeToUnsafe::Beyond => {
+                beyond += 1;
+                assert_eq!(full["time_to_unsafe"], Value::Null, "{s:?}");
+            }
+        }
+        // Inside the collision disc the time is 0 (the value interpolated between nodes
+        // may be slightly positive near the disc's edge); elsewhere the state is unsafe over
+        // the whole horizon exactly when there is a time to unsafe.
+        let in_disc = vf.target(*s) <= 0.0;
+        if in_disc {
+            assert_eq!(want, TimeToUnsafe::Within(0.0), "{s:?}");
+        } else {
+            assert_eq!(full["unsafe"].as_bool(), Some(want != TimeToUnsafe::Beyond), "{s:?}: {full}");
+        }
+        // Asking for T is not asking.
+        let (_, at_t) = call(&app, "POST", "/v1/safety/value", Some(&body(*s, Some(horizon)))).await;
+        assert_eq!(at_t, full, "{s:?}");
+        for h in [0.35, 1.0, 2.25] {
+            let (st, at_h) = call(&app, "POST", "/v1/safety/value", Some(&body(*s, Some(h)))).await;
+            assert_eq!(st, StatusCode::OK, "{at_h}");
+            assert_eq!(at_h["horizon"], json!(h));
+            assert_eq!(at_h["time_to_unsafe"], full["time_to_unsafe"], "the time is over the whole horizon");
+            // The avoid tube only grows: V at a shorter horizon is no smaller.
+            assert!(at_h["value"].as_f64().unwrap() >= full["value"].as_f64().unwrap() - 1e-9, "{s:?} at {h}");
+            // Unsafe within h exactly when the time to unsafe is at most h.
+            let soon = want.seconds().is_some_and(|t| t <= h);
+            assert!(in_disc || at_h["unsafe"].as_bool() == Some(soon), "{s:?} at {h}: {at_h}");
+            let q = vf.query_at_horizon(*s, h, &c.dynamics.vehicle).unwrap();
+            assert_eq!(at_h["value"].as_f64(), Some(q.value));
+            assert_eq!(at_h["optimal_control"]["accel"].as_f64(), Some(q.optimal_control[0]));
+        }
+        // GET answers the same as POST.
+        let uri = format!("/v1/safety/value?dx={}&dv={}&dy={}&horizon=1", s[0], s[1], s[2]);
+        let (st, got) = call(&app, "GET", &uri, None).await;
+        let (_, posted) = call(&app, "POST", "/v1/safety/value", Some(&body(*s, Some(1.0)))).await;
+        assert_eq!((st, &got), (StatusCode::OK, &posted), "{uri}");
+    }
+    assert!(within > 5 && beyond > 5, "{within} within, {beyond} beyond");
+    // The batch answers each state as alone, at the asked horizon.
+    let batch = json!({"horizon": 1.5, "states": states.iter().map(|s| json!({"dx": s[0], "dv": s[1], "dy": s[2]})).collect::<Vec<_>>()});
+    let (st, v) = call(&app, "POST", "/v1/safety/values", Some(&batch.to_string())).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    for (k, s) in states.iter().enumerate() {
+        let (_, one) = call(&app, "POST", "/v1/safety/value", Some(&body(*s, Some(1.5)))).await;
+        assert_eq!(v["results"][k], one, "{s:?}");
+    }
+    // Horizons outside (0, T], or not numbers, are refused naming the field.
+    for h in [json!(0.0), json!(-1.0), json!(horizon + 0.5)] {
+        let b = json!({"state": {"dx": 5.0, "dv": -1.0, "dy": 0.0}, "horizon": h}).to_string();
+        let (st, v) = call(&app, "POST", "/v1/safety/value", Some(&b)).await;
+        assert_eq!((st, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("horizon")), "{h}: {v}");
+    }
+    for h in [json!(null), json!("1.0")] {
+        let b = json!({"state": {"dx": 5.0, "dv": -1.0, "dy": 0.0}, "horizon": h}).to_string();
+        let (st, v) = call(&app, "POST", "/v1/safety/value", Some(&b)).await;
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{h}: {v}");
+        assert!(v["detail"].as_str().is_some_and(|d| d.contains("horizon") || d.contains("f64")), "{v}");
+    }
+    for uri in ["/v1/safety/value?dx=1&dv=0&dy=0&horizon=9", "/v1/safety/value?dx=1&dv=0&dy=0&horizon=NaN"] {
+        let (st, v) = call(&app, "GET", uri, None).await;
+        assert_eq!((st, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("horizon")), "{uri}: {v}");
+    }
+    for uri in ["/v1/safety/value?dx=1&dv=0", "/v1/safety/value?dx=a&dv=0&dy=0", "/v1/safety/value?dx=1&dv=0&dy=0&x=1"]
+    {
+        let (st, v) = call(&app, "GET", uri, None).await;
+        assert!(st.is_client_error(), "{uri}: {st} {v}");
+    }
+    // A field out of range is named as in the query string.
+    let (st, v) = call(&app, "GET", "/v1/safety/value?dx=1e9&dv=0&dy=0", None).await;
+    assert_eq!((st, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("dx")), "{v}");
+    // HTTP caches: the artifact set is the ETag, and a match is 304 without a body.
+    let get_at = |uri: &str, tag: Option<String>| {
+        let mut req = Request::builder().uri(uri);
+        if let Some(t) = tag {
+            req = req.header("if-none-match", t);
+        }
+        app.clone().oneshot(req.body(Body::empty()).unwrap())
+    };
+    let get = |tag: Option<String>| get_at("/v1/safety/value?dx=8&dv=-4&dy=0.3", tag);
+    let first = get(None).await.unwrap();
+    assert_eq!(first.status(), StatusCode::OK);
+    let etag = first.headers()["etag"].to_str().unwrap().to_owned();
+    let set = first.headers()["x-artifact-set"].to_str().unwrap().to_owned();
+    assert_eq!(etag, format!("\"{set}-{}\"", env!("CARGO_PKG_VERSION")));
+    for tag in [etag.clone(), format!("W/{etag}"), format!("\"x\", {etag}"), "*".into()] {
+        let again = get(Some(tag.clone())).await.unwrap();
+        assert_eq!(again.status(), StatusCode::NOT_MODIFIED, "{tag}");
+        assert_eq!(again.headers()["etag"].to_str().unwrap(), etag);
+        assert!(axum::body::to_bytes(again.into_body(), usize::MAX).await.unwrap().is_empty());
+    }
+    assert_eq!(get(Some("\"other\"".into())).await.unwrap().status(), StatusCode::OK);
+    // A request that cannot be answered is refused whatever the precondition says.
+    let bad = get_at("/v1/safety/value?dx=8&dv=-4&dy=0.3&horizon=9", Some(etag)).await.unwrap();
+    assert_eq!(bad.status(), StatusCode::UNPROCESSABLE_ENTITY);
+}
+
+#[tokio::test]
+async fn a_trajectory_reports_its_shortest_time_to_unsafe_and_the_map_is_drawn() {
+    let app = app().await;
+    let states: Vec<Value> = (0..30).map(|k| json!({"dx": 14.0 - 0.4 * k as f64, "dv": -4.0, "dy": 0.3})).collect();
+    let body = json!({"dt": 0.1, "states": states}).to_string();
+    let (s, v) = call(&app, "POST", "/v1/safety/trajectory", Some(&body)).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let times: Vec<Option<f64>> =
+        v["results"].as_array().unwrap().iter().map(|r| r["time_to_unsafe"].as_f64()).collect();
+    let (k, t) = times
+        .iter()
+        .enumerate()
+        .filter_map(|(k, t)| t.map(|t| (k, t)))
+        .fold((0, f64::INFINITY), |b, (k, t)| if t < b.1 { (k, t) } else { b });
+    assert!(t.is_finite(), "the trajectory comes within reach: {times:?}");
+    assert_eq!(v["min_time_to_unsafe"].as_f64(), Some(t));
+    assert_eq!(v["min_time_to_unsafe_at"]["index"], k);
+    // A trajectory that stays clear has none.
+    let far = json!({"dt": 0.1, "states": [{"dx": 30.0, "dv": 2.0, "dy": 3.0}]}).to_string();
+    let (_, v) = call(&app, "POST", "/v1/safety/trajectory", Some(&far)).await;
+    assert_eq!((&v["min_time_to_unsafe"], &v["min_time_to_unsafe_at"]), (&Value::Null, &Value::Null), "{v}");
+    // The picture of the time to unsafe of a slice.
+    let req = Request::builder().uri("/v1/pictures/time-to-unsafe?dy=-0.5").body(Body::empty()).unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    assert_eq!((resp.status(), &resp.headers()["content-type"]), (StatusCode::OK, &"image/png".parse().unwrap()));
+    let png = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let (s, v) = call(&app, "GET", "/v1/pictures/time-to-unsafe?format=svg", None).await;
+    assert_eq!(s, StatusCode::OK);
+    let svg = v.as_str().unwrap();
+    assert!(svg.contains("<svg") && svg.contains("time to unsafe [s]") && svg.contains("0.5 s"), "contours labelled");
+    let (s, v) = call(&app, "GET", "/v1/pictures/time-to-unsafe?dy=9", None).await;
+    assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("dy")));
+}

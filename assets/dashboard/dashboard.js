@@ -174,7 +174,9 @@ async function loadFunction() {
   }
   state.dyIndex = Number(dy.value);
   drawSlice();
-  await showPicture($("figure1"), `/v1/pictures/value-slice?dy=${coordinate(info.axes[2], state.dyIndex)}`);
+  const dyValue = coordinate(info.axes[2], state.dyIndex);
+  await showPicture($("figure1"), `/v1/pictures/value-slice?dy=${dyValue}`);
+  await showPicture($("time-map"), `/v1/pictures/time-to-unsafe?dy=${dyValue}`);
 }
 
 async function showPicture(img, path) {
@@ -205,6 +207,9 @@ async function explore(event) {
   $("point-value").dataset.value = String(answer.value);
   $("point-unsafe").textContent = answer.unsafe ? "yes: the cyclist can force a collision" : "no";
   $("point-unsafe").className = answer.unsafe ? "bad" : "ok";
+  const t = answer.time_to_unsafe;
+  $("point-time").textContent = t === null ? `safe for the whole ${answer.horizon} s horizon` : `${t.toFixed(2)} s`;
+  $("point-time").dataset.time = t === null ? "" : String(t);
   const u = answer.optimal_control;
   $("point-control").textContent = `accel ${u.accel.toFixed(2)} m/s², lateral velocity ${u.lateral_velocity.toFixed(2)} m/s`;
 }

@@ -31,7 +31,12 @@ pub fn ensure_comfort_model(
             config.store.url
         );
     }
-    let fp = fingerprint(splits);
+    // The model learns from states labelled by the nominal value function: a new one (even
+    // on the same configuration, say from a changed solver) makes a new model.
+    let labels = artifact::read_meta(dir, crate::reach::ValueFunctionName::Nominal)
+        .context("reading the nominal value function's sidecar, whose values label the comfort model's states")?
+        .npy_sha256;
+    let fp = format!("{}; labelled by V_nominal {labels}", fingerprint(splits));
     let reusable =
         !force && read_comfort_meta(dir).is_ok_and(|meta| check_comfort_meta(&meta, config, Some(&fp), dir).is_ok());
     if reusable && let Ok((model, meta)) = artifact::load_comfort_model(dir, config) {

@@ -57,6 +57,19 @@ pub const GOAL_BOUND: f64 = 100_000.0;
 /// Bound of the yaw angle [rad] (exclusive).
 pub const YAW_BOUND: f64 = 1.6;
 
+/// Checks a requested horizon [s] against the value function's `full` horizon `T`: absent
+/// is `T`; given, it must be finite and in `(0, T]`.
+pub fn check_horizon(horizon: Option<f64>, full: Option<f64>, field: &str) -> Result<Option<f64>, InputError> {
+    let Some(tau) = horizon else { return Ok(None) };
+    let Some(t) = full else {
+        return Err(InputError { field: field.into(), message: "this value function keeps no tube".into() });
+    };
+    if !(tau.is_finite() && tau > 0.0 && tau <= t + 1e-9) {
+        return Err(InputError { field: field.into(), message: format!("must be in (0, {t}] s, got {tau}") });
+    }
+    Ok(Some(tau.min(t)))
+}
+
 /// Reads a JSON object whose values are numbers, by field name: only an object (no array),
 /// no unknown and no repeated key, every field not in `optional` present.
 fn object_of_numbers<'de, D: Deserializer<'de>, const N: usize>(

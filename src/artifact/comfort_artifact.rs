@@ -1,6 +1,6 @@
 //! The comfort model on disk: `comfort_model.onnx` and its sidecar `comfort_model.json`
 //! (features, normalisation, threshold, metrics with the reference detectors, loss curve, class balance, the configuration, the
-//! fingerprint of the events it was trained on, and the sha256 of the `.onnx` file), so that
+//! fingerprint of the events it was trained on and of the nominal value that labelled them, and the sha256 of the `.onnx` file), so that
 //! ONNX Runtime inference needs nothing else.
 
 use std::path::{Path, PathBuf};
@@ -37,7 +37,8 @@ pub struct ComfortModelMeta {
     pub threshold: f32,
     /// What training measured.
     pub report: TrainingReport,
-    /// sha256 over the natural keys of the train, validation and test events.
+    /// sha256 over the natural keys of the train, validation and test events, and the
+    /// sha256 of the nominal value function whose values labelled their states.
     pub data_fingerprint: String,
     /// The configuration (JSON).
     pub config: serde_json::Value,

@@ -1,23 +1,28 @@
-//! A value function in the formats other tools read: NumPy `.npz` (the values beside the
-//! grid's axes), MATLAB `.mat` (level 5, as the level set toolbox and helperOC users load
-//! it), and long CSV (one row per grid node).
+//! A value function in the formats other tools read: NumPy `.npz` (the values and the tube
+//! beside the grid's axes and the tube's horizons), MATLAB `.mat` (level 5, as the level set
+//! toolbox and helperOC users load it, the tube as helperOC's `data(:,:,:,k)`), and long CSV
+//! (one row per grid node, with its time to unsafe).
 
 use std::io::Write;
 
 use ndarray::Array1;
 use ndarray_npy::WriteNpyExt;
 
-use crate::reach::{Grid, ValueFunction};
+use crate::reach::{Grid, TimeToUnsafe, ValueFunction};
 
 /// An export format.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ExportFormat {
-    /// NumPy `.npz`: `V` (float32, shape dx x dv x dy), and the axes `dx`, `dv`, `dy`.
+    /// NumPy `.npz`: `V` (float32, shape dx x dv x dy), the axes `dx`, `dv`, `dy`, and the
+    /// tube: `V_tube` (float32, tau x dx x dv x dy) at the horizons `tau` [s].
     Npz,
-    /// MATLAB level 5 `.mat`: `V` (double, dx x dv x dy) and the grid vectors `dx`, `dv`,
-    /// `dy` (columns).
+    /// MATLAB level 5 `.mat`: `V` (double, dx x dv x dy), the grid vectors `dx`, `dv`, `dy`
+    /// (columns), and the tube: `V_tube` (single, dx x dv x dy x tau, helperOC's layout:
+    /// `data(:,:,:,k)` is `V` at `tau(k)`, the first at one tube step, `V_0 = g` not stored)
+    /// at the horizons `tau` (a column) [s].
     Mat,
-    /// CSV: `dx,dv,dy,value`, one row per node, dx slowest.
+    /// CSV: `dx,dv,dy,value,time_to_unsafe`, one row per node, dx slowest; the time to unsafe
+    /// [s] is empty where the node stays safe for the whole horizon.
     Csv,
 }
 
@@ -61,6 +66,10 @@ fn write_npz(vf: &ValueFunction, out: &mut dyn Write) -> std::io::Result<()> {
         for (name, coords) in ["dx", "dv", "dy"].into_iter().zip(axes(vf.grid())) {
             entries.push((format!("{name}.npy"), npy_bytes(|b| Array1::from(coords).write_npy(b))?));
         }
+        if let Some(tube) = vf.tube() {
+            entries.push(("V_tube.npy".to_owned(), npy_bytes(|b| tube.slices.write_npy(b))?));
+            entries.push(("tau.npy".to_owned(), npy_bytes(|b| Array1::from(tube.horizons.clone()).write_npy(b))?));
+        }
         for (name, bytes) in entries {
             zip.start_file(name, options).map_err(std::io::Error::other)?;
             zip.write_all(&bytes)?;
@@ -74,11 +83,13 @@ fn write_csv(vf: &ValueFunction, out: &mut dyn Write) -> std::io::Result<()> {
     let [xs, vs, ys] = axes(vf.grid());
     let values = vf.values();
     let mut w = std::io::BufWriter::new(out);
-    writeln!(w, "dx,dv,dy,value")?;
+    writeln!(w, "dx,dv,dy,value,time_to_unsafe")?;
     for (i, x) in xs.iter().enumerate() {
         for (j, v) in vs.iter().enumerate() {
             for (k, y) in ys.iter().enumerate() {
-                writeln!(w, "{x},{v},{y},{}", values[[i, j, k]])?;
+                let time = vf.time_to_unsafe([*x, *v, *y]).and_then(TimeToUnsafe::seconds);
+                let time = time.map_or(String::new(), |t| t.to_string());
+                writeln!(w, "{x},{v},{y},{},{time}", values[[i, j, k]])?;
             }
         }
     }
@@ -90,9 +101,11 @@ fn write_csv(vf: &ValueFunction, out: &mut dyn Write) -> std::io::Result<()> {
 const MI_INT8: u32 = 1;
 const MI_INT32: u32 = 5;
 const MI_UINT32: u32 = 6;
+const MI_SINGLE: u32 = 7;
 const MI_DOUBLE: u32 = 9;
 const MI_MATRIX: u32 = 14;
 const MX_DOUBLE_CLASS: u32 = 6;
+const MX_SINGLE_CLASS: u32 = 7;
 
 fn element(kind: u32, data: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(8 + data.len() + 7);
@@ -105,10 +118,17 @@ fn element(kind: u32, data: &[u8]) -> Vec<u8> {
 
 /// One double matrix of `dims` with `data` in column-major order.
 fn mat_variable(name: &str, dims: &[usize], data: &[f64]) -> Vec<u8> {
-    let mut body = element(MI_UINT32, &[MX_DOUBLE_CLASS.to_le_bytes(), 0u32.to_le_bytes()].concat());
+    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+    mat_matrix(name, dims, MX_DOUBLE_CLASS, MI_DOUBLE, &bytes)
+}
+
+/// One matrix of class `class` and `dims` with the bytes of its `kind` elements in
+/// column-major order.
+fn mat_matrix(name: &str, dims: &[usize], class: u32, kind: u32, data: &[u8]) -> Vec<u8> {
+    let mut body = element(MI_UINT32, &[class.to_le_bytes(), 0u32.to_le_bytes()].concat());
     body.extend(element(MI_INT32, &dims.iter().flat_map(|d| (*d as i32).to_le_bytes()).collect::<Vec<u8>>()));
     body.extend(element(MI_INT8, name.as_bytes()));
-    body.extend(element(MI_DOUBLE, &data.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()));
+    body.extend(element(kind, data));
     element(MI_MATRIX, &body)
 }
 
@@ -130,6 +150,19 @@ fn write_mat(vf: &ValueFunction, out: &mut dyn Write) -> std::io::Result<()> {
     out.write_all(&mat_variable("V", &shape, &column_major))?;
     for (name, coords) in ["dx", "dv", "dy"].into_iter().zip(axes(vf.grid())) {
         out.write_all(&mat_variable(name, &[coords.len(), 1], &coords))?;
+    }
+    if let Some(tube) = vf.tube() {
+        // (tau, dx, dv, dy) in row-major order is (dy, dv, dx, tau) in column-major order;
+        // MATLAB wants (dx, dv, dy, tau) column-major, so dx runs fastest and tau slowest.
+        let mut dims = shape.clone();
+        dims.push(tube.horizons.len());
+        let bytes: Vec<u8> = tube
+            .slices
+            .outer_iter()
+            .flat_map(|slice| slice.t().iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>())
+            .collect();
+        out.write_all(&mat_matrix("V_tube", &dims, MX_SINGLE_CLASS, MI_SINGLE, &bytes))?;
+        out.write_all(&mat_variable("tau", &[tube.horizons.len(), 1], &tube.horizons))?;
     }
     Ok(())
 }

@@ -23,8 +23,9 @@ use crate::reach::sets::InputBox;
 use crate::reach::{DisturbanceField, ValueFunctionName};
 use crate::reach::{Solution, ValueFunction};
 
-/// Version of the sidecar format (3: the game's cyclist boxes and the tube are stored).
-pub const FORMAT_VERSION: u32 = 3;
+/// Version of the sidecar format (3: the game's cyclist boxes and the tube are stored; 4:
+/// the tube keeps the minimum over time, so it never rises with the horizon).
+pub const FORMAT_VERSION: u32 = 4;
 
 /// The sidecar of a value-function artifact.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -385,6 +386,12 @@ pub fn load_value_function(
     }
     let cyclist = load_cyclist(dir, &meta)?;
     let (horizons, tube) = load_tube(dir, &meta)?;
+    if tube.index_axis(ndarray::Axis(0), horizons.len() - 1) != values {
+        return Err(ArtifactError::Invalid {
+            path: tube_path(dir, meta.name),
+            message: "its last slice differs from the value function at the horizon".into(),
+        });
+    }
     let vf = ValueFunction::new(meta.grid, values, config.dynamics().collision_radius)
         .with_cyclist(cyclist)
         .with_tube(horizons, tube);
@@ -414,6 +421,19 @@ fn load_tube(dir: &Path, meta: &ValueFunctionMeta) -> Result<(Vec<f64>, ndarray:
     let ascending = !h.is_empty() && h[0] > 0.0 && h.windows(2).all(|w| w[0] < w[1]);
     if !ascending || (h[h.len() - 1] - meta.horizon).abs() > 1e-9 {
         return Err(invalid(format!("horizons {h:?} are not ascending up to the horizon {}", meta.horizon)));
+    }
+    let bad = tube.iter().filter(|v| !v.is_finite()).count();
+    if bad > 0 {
+        return Err(invalid(format!("{bad} values are not finite")));
+    }
+    // The stored tube never rises with the horizon (docs/model.md section 2).
+    let risen: usize = tube
+        .axis_iter(ndarray::Axis(0))
+        .zip(tube.axis_iter(ndarray::Axis(0)).skip(1))
+        .map(|(a, b)| ndarray::Zip::from(&a).and(&b).fold(0usize, |n, &x, &y| n + usize::from(y > x)))
+        .sum();
+    if risen > 0 {
+        return Err(invalid(format!("the tube rises with the horizon at {risen} node-horizons (it may only fall)")));
     }
     Ok((h.clone(), tube))
 }

@@ -13,13 +13,13 @@ use std::path::Path;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 
-use crate::app::inputs::{ComfortSample, Observation, Quantity, RelativeState};
+use crate::app::inputs::{ComfortSample, Observation, Quantity, RelativeState, check_horizon};
 use crate::app::recommend::{decide, safety_filter};
 use crate::app::{Artifacts, LoadedValue};
 use crate::config::Config;
 use crate::nav::env::RawObservation;
 use crate::nav::{NavSettings, OBSERVATION, PolicyName, QFunction};
-use crate::reach::{ValueFunctionName, ValueRule};
+use crate::reach::{TimeToUnsafe, ValueFunctionName, ValueRule};
 
 /// Rows are handed to the models this many at a time.
 const CHUNK: usize = 1024;
@@ -126,10 +126,12 @@ fn transform<Q: Quantity>(
     Ok(out.flush()?)
 }
 
-/// `cyclesafe value --csv`: V, unsafe, inside, the rule, the gradient and the optimal safe
-/// control for each state.
-pub fn values(config: &Config, name: ValueFunctionName, path: &Path) -> Result<()> {
+/// `cyclesafe value --csv`: V at the horizon, unsafe, the time to unsafe (empty: safe for
+/// the whole horizon), inside, the rule, the gradient and the optimal safe control for each
+/// state.
+pub fn values(config: &Config, name: ValueFunctionName, horizon: Option<f64>, path: &Path) -> Result<()> {
     let vf = LoadedValue::load(config, name)?.value;
+    let horizon = check_horizon(horizon, vf.horizon(), "--horizon")?;
     let vehicle = config.dynamics.vehicle;
     transform(
         path,
@@ -137,8 +139,10 @@ pub fn values(config: &Config, name: ValueFunctionName, path: &Path) -> Result<(
             "dx",
             "dv",
             "dy",
+            "horizon",
             "value",
             "unsafe",
+            "time_to_unsafe",
             "inside",
             "rule",
             "grad_dx",
@@ -150,14 +154,19 @@ pub fn values(config: &Config, name: ValueFunctionName, path: &Path) -> Result<(
         |rows: &[Checked<RelativeState>]| {
             let mut out = Vec::new();
             for (line, r, state) in rows {
-                let q = vf.query(*state, &vehicle).ok_or_else(|| anyhow!("line {line}: not a finite state"))?;
+                let t = vf
+                    .query_timed(*state, horizon, &vehicle)
+                    .ok_or_else(|| anyhow!("line {line}: not a finite state"))?;
+                let q = t.query;
                 let rule = serde_json::to_value(q.rule)?.as_str().unwrap_or_default().to_owned();
                 out.push(vec![
                     r.dx.to_string(),
                     r.dv.to_string(),
                     r.dy.to_string(),
+                    t.horizon.map_or(String::new(), |h| h.to_string()),
                     q.value.to_string(),
                     q.unsafe_.to_string(),
+                    t.time_to_unsafe.and_then(TimeToUnsafe::seconds).map_or(String::new(), |v| v.to_string()),
                     q.inside().to_string(),
                     rule,
                     q.gradient[0].to_string(),

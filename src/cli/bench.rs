@@ -31,6 +31,10 @@ pub enum BenchCommand {
         /// the configured comfort map or, without one, a startled box within 8 m x 2 m.
         #[arg(long)]
         per_node: bool,
+        /// Tube cases to run (comma-separated): `kept` (every `reachability.tube_step`, as
+        /// `precompute` solves) and `none` (only `V_T`), to measure what keeping it costs.
+        #[arg(long, value_delimiter = ',', default_value = "kept")]
+        tubes: Vec<String>,
     },
     /// Comfort classifications per second through ONNX Runtime (the precomputed comfort
     /// model) for several batch sizes.
@@ -114,7 +118,12 @@ pub fn run(ctx: &crate::app::Context, cmd: &BenchCommand) -> Result<()> {
         BenchCommand::Import { rows, encounters, scratch } => bench_import(ctx, rows, *encounters, scratch.as_deref()),
         BenchCommand::Comfort { batches, seconds } => bench_comfort(config, batches, *seconds),
         BenchCommand::Policy { steps, batches, seconds } => bench_policy(ctx, *steps, batches, *seconds),
-        BenchCommand::Solver { grids, threads, repeat, per_node } => {
+        BenchCommand::Solver { grids, threads, repeat, per_node, tubes } => {
+            for t in tubes {
+                if !matches!(t.as_str(), "kept" | "none") {
+                    anyhow::bail!("--tubes: unknown case `{t}`; use kept or none");
+                }
+            }
             let cpu = std::fs::read_to_string("/proc/cpuinfo")
                 .ok()
                 .and_then(|s| {
@@ -137,8 +146,10 @@ pub fn run(ctx: &crate::app::Context, cmd: &BenchCommand) -> Result<()> {
                 crate::cpu::kernel_instruction_set()
             );
             println!();
-            println!("| grid | nodes | steps | threads | wall time [s] | node updates/s | peak RSS [MiB] |");
-            println!("|---|---:|---:|---:|---:|---:|---:|");
+            println!(
+                "| grid | nodes | tube | steps | threads | wall time [s] | node updates/s | peak RSS [MiB] | stored V [MiB] |"
+            );
+            println!("|---|---:|---|---:|---:|---:|---:|---:|---:|");
             for name in grids {
                 let mut c = grid_for(name, config)?;
                 if *per_node && c.comfort.map == ComfortMapSource::None {
@@ -146,7 +157,7 @@ pub fn run(ctx: &crate::app::Context, cmd: &BenchCommand) -> Result<()> {
                     c.comfort.discomfort_boxes =
                         vec![Region { bounds: [Some(Interval::new(-8.0, 8.0)), None, Some(Interval::new(-2.0, 2.0))] }];
                 }
-                let problem = crate::app::reach_problem(&c);
+                let mut problem = crate::app::reach_problem(&c);
                 let game = if *per_node {
                     problem
                         .game(crate::app::configured_comfort_field(&c, &problem).context("no comfort map configured")?)
@@ -154,25 +165,33 @@ pub fn run(ctx: &crate::app::Context, cmd: &BenchCommand) -> Result<()> {
                     problem.nominal_game()
                 };
                 let [n0, n1, n2] = problem.grid.shape();
-                for &t in threads {
-                    let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build()?;
-                    let mut best: Option<(Duration, usize)> = None;
-                    reset_peak_rss();
-                    for _ in 0..(*repeat).max(1) {
-                        let solution = pool.install(|| problem.solve(&game, |_| ControlFlow::Continue(())))?;
-                        if best.is_none_or(|(w, _)| solution.wall_time < w) {
-                            best = Some((solution.wall_time, solution.steps));
+                for tube in tubes {
+                    problem.settings.tube_step = (tube == "kept").then_some(c.reachability.tube_step);
+                    for &t in threads {
+                        let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build()?;
+                        let mut best: Option<(Duration, usize, usize)> = None;
+                        reset_peak_rss();
+                        for _ in 0..(*repeat).max(1) {
+                            let solution = pool.install(|| problem.solve(&game, |_| ControlFlow::Continue(())))?;
+                            if best.is_none_or(|(w, ..)| solution.wall_time < w) {
+                                best = Some((solution.wall_time, solution.steps, solution.horizons.len()));
+                            }
                         }
+                        let (wall, steps, slices) = best.expect("at least one run");
+                        let updates = problem.grid.len() as f64 * steps as f64 / wall.as_secs_f64();
+                        let peak = peak_rss_bytes().map_or("n/a".into(), |b| format!("{:.0}", b as f64 / 1048576.0));
+                        // The value function's arrays as stored: V_T, and the tube's slices
+                        // (V_T is the tube's last, stored in both files), float32.
+                        let stored =
+                            problem.grid.len() as f64 * 4.0 * (1 + usize::from(tube == "kept") * slices) as f64;
+                        println!(
+                            "| {name} {n0}x{n1}x{n2} | {} | {tube} ({slices} slices) | {steps} | {t} | {:.3} | {:.3e} | {peak} | {:.1} |",
+                            problem.grid.len(),
+                            wall.as_secs_f64(),
+                            updates,
+                            stored / 1048576.0
+                        );
                     }
-                    let (wall, steps) = best.expect("at least one run");
-                    let updates = problem.grid.len() as f64 * steps as f64 / wall.as_secs_f64();
-                    let peak = peak_rss_bytes().map_or("n/a".into(), |b| format!("{:.0}", b as f64 / 1048576.0));
-                    println!(
-                        "| {name} {n0}x{n1}x{n2} | {} | {steps} | {t} | {:.3} | {:.3e} | {peak} |",
-                        problem.grid.len(),
-                        wall.as_secs_f64(),
-                        updates
-                    );
                 }
             }
             Ok(())

@@ -22,6 +22,16 @@ pub enum PlotCommand {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The time to unsafe over (dx, dv) at one lateral range, one panel per value function,
+    /// with contours every 0.5 s (white: safe for the whole horizon).
+    TimeToUnsafe {
+        /// Lateral range of the slice [m] (default: the cyclist 0.5 m to the right).
+        #[arg(long, default_value_t = crate::plot::time_to_unsafe::DEFAULT_DY, allow_negative_numbers = true)]
+        dy: f64,
+        /// Output file (.png or .svg); default `<artifacts>/plots/time_to_unsafe_dy<dy>.png`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// One evaluated event (the paper's Figure 2): the cyclist, the human driver, fisac19,
     /// ours and ours with the filter, from the newest evaluation run holding the event.
     Event {
@@ -88,6 +98,16 @@ pub fn run(ctx: &crate::app::Context, cmd: &PlotCommand) -> Result<()> {
             let name = dy.iter().map(|d| d.to_string()).collect::<Vec<_>>().join("_");
             let default = dir.join("plots").join(format!("value_slice_dy{name}.png"));
             let written = draw_to(out.as_deref(), default, |p| render_value_slice(p, dy, &panels))?;
+            println!("wrote {written}");
+            Ok(())
+        }
+        PlotCommand::TimeToUnsafe { dy, out } => {
+            let values = crate::app::ValueFunctions::load(config)?;
+            let panels = crate::plot::time_to_unsafe::time_panels(&values);
+            let default = config.artifacts_dir().join("plots").join(format!("time_to_unsafe_dy{dy}.png"));
+            let written = draw_to(out.as_deref(), default, |p| {
+                crate::plot::time_to_unsafe::render_time_to_unsafe(p, *dy, &panels)
+            })?;
             println!("wrote {written}");
             Ok(())
         }

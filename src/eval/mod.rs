@@ -25,8 +25,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::nav::rollout::{EpisodeResult, run_greedy};
 use crate::nav::{Ending, FilterSettings, NavSettings, PolicyId, PolicyName, QFunction, SafetyFilter, Scenario};
-use crate::reach::ValueFunction;
 use crate::reach::ValueFunctionName;
+use crate::reach::{TimeToUnsafe, ValueFunction};
 pub use settings::EvaluationConfig;
 pub use table::{Difference, Estimate, TableRow, TableSettings, Tables, bootstrap_table, markdown_table};
 
@@ -124,6 +124,10 @@ pub struct Score {
     pub shortfall: Option<f64>,
     /// States with `V <= 0`.
     pub unsafe_steps: usize,
+    /// States whose time to unsafe is under [`URGENT`] (docs/model.md section 2); absent in
+    /// runs stored before it was measured.
+    #[serde(default)]
+    pub urgent_steps: Option<usize>,
     /// States off the grid (valued by the extrapolation rule).
     pub outside_steps: usize,
 }
@@ -273,9 +277,14 @@ struct RowHead {
 /// A trajectory's states: time, AV position, cyclist position, relative state.
 type Points = Vec<(f64, [f64; 2], [f64; 2], [f64; 3])>;
 
+/// A state is urgent when the cyclist can force a collision within this time [s]: Table I's
+/// "time to unsafe under 1 s".
+pub const URGENT: f64 = 1.0;
+
 /// The trajectory scored by `value`.
 fn score_by(name: ValueFunctionName, value: &ValueFunction, points: &Points) -> (Score, Vec<f64>) {
     let (mut sum, mut shortfall, mut unsafe_steps, mut outside) = (0.0, 0.0, 0, 0);
+    let mut urgent = value.tube().map(|_| 0usize);
     let mut values = Vec::with_capacity(points.len());
     for (_, _, _, s) in points {
         // Trajectory states are finite (simulated, or imported through a parser that
@@ -286,6 +295,9 @@ fn score_by(name: ValueFunctionName, value: &ValueFunction, points: &Points) -> 
         sum += v;
         shortfall += v.min(0.0);
         unsafe_steps += usize::from(v <= 0.0);
+        if let (Some(n), Some(TimeToUnsafe::Within(t))) = (urgent.as_mut(), value.time_to_unsafe(*s)) {
+            *n += usize::from(t < URGENT);
+        }
         values.push(v);
     }
     let n = points.len().max(1) as f64;
@@ -294,6 +306,7 @@ fn score_by(name: ValueFunctionName, value: &ValueFunction, points: &Points) -> 
         safety_factor: sum / n,
         shortfall: Some(shortfall / n),
         unsafe_steps,
+        urgent_steps: urgent,
         outside_steps: outside,
     };
     (score, values)
@@ -519,7 +532,8 @@ pub struct RunSummary {
 }
 
 /// The rows as CSV (no trajectories): one line per event, policy and seed, with a
-/// safety factor, shortfall, unsafe and off-grid count per value function.
+/// safety factor, shortfall, unsafe, urgent (time to unsafe under [`URGENT`]) and off-grid
+/// count per value function.
 pub fn to_csv(rows: &[EventRow]) -> Result<String, csv::Error> {
     let mut yardsticks: Vec<ValueFunctionName> =
         rows.iter().flat_map(|r| r.scores.iter().map(|s| s.scored_by)).collect();
@@ -529,7 +543,7 @@ pub fn to_csv(rows: &[EventRow]) -> Result<String, csv::Error> {
     let mut w = csv::Writer::from_writer(Vec::new());
     let mut header: Vec<String> = ["event_id", "policy", "seed", "filtered_by"].map(String::from).to_vec();
     for y in &yardsticks {
-        for what in ["safety_factor", "shortfall", "unsafe_steps", "outside_steps"] {
+        for what in ["safety_factor", "shortfall", "unsafe_steps", "urgent_steps", "outside_steps"] {
             header.push(format!("{what}_{}", y.as_str()));
         }
     }
@@ -561,9 +575,10 @@ pub fn to_csv(rows: &[EventRow]) -> Result<String, csv::Error> {
                     format!("{:.6}", s.safety_factor),
                     s.shortfall.map_or(String::new(), |v| format!("{v:.6}")),
                     s.unsafe_steps.to_string(),
+                    s.urgent_steps.map_or(String::new(), |n| n.to_string()),
                     s.outside_steps.to_string(),
                 ]),
-                None => line.extend(std::iter::repeat_n(String::new(), 4)),
+                None => line.extend(std::iter::repeat_n(String::new(), 5)),
             }
         }
         line.extend([
@@ -601,10 +616,19 @@ mod tests {
         }
     }
 
+    /// `V = g`, with a tube in which the clearance falls at 2 m/s: `V_tau = g - 2 tau` at
+    /// `tau = 0.5, 1, ..., 3 s`, so the time to unsafe is `g / 2` (under 1 s where `g < 2`).
     fn clearance() -> ValueFunction {
         let grid = Grid::new([Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 17)]);
-        ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32), 1.0)
+        let g = grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32);
+        let horizons: Vec<f64> = (1..=6).map(|k| 0.5 * f64::from(k)).collect();
+        let [n0, n1, n2] = grid.shape();
+        let tube = ndarray::Array4::from_shape_fn((horizons.len(), n0, n1, n2), |(k, i, j, l)| {
+            g[[i, j, l]] - 2.0 * horizons[k] as f32
+        });
+        ValueFunction::new(grid, g, 1.0)
             .with_cyclist(crate::reach::DisturbanceField::Uniform(Config::defaults().dynamics.cyclist_nominal))
+            .with_tube(horizons, tube)
     }
 
     /// A cyclist at 3 m/s 20 m ahead on a narrow lane; the human slows behind it and stops
@@ -660,6 +684,12 @@ mod tests {
         assert!(e.rows.iter().all(|r| r.scores.len() == 2 && (r.seed.is_none() == (r.policy == EvalPolicy::Human))));
         let human = &e.rows[0];
         assert_eq!((human.policy, human.steps, human.goal_reached), (EvalPolicy::Human, 31, true));
+        // Urgent states (time to unsafe under 1 s): by the tube, those with V = g < 2 m; the
+        // yardstick without a tube counts none (absent, not zero).
+        let urgent = human.trajectory.iter().filter(|p| p[5] < 2.0).count();
+        assert!(urgent > 0 && urgent < human.steps, "{urgent}");
+        assert_eq!(human.scores[0].urgent_steps, Some(urgent));
+        assert_eq!(human.scores[1].urgent_steps, None);
         assert_eq!(human.time_to_goal_s, Some(3.0));
         // In this made-up event the human's gap shrinks from 20 m to -1 m (it drives through
         // the cyclist), so its last states are collisions.

@@ -51,6 +51,10 @@ pub struct TableRow {
     pub shortfall: Estimate,
     /// States with `V <= 0` over all states [%].
     pub unsafe_percent: Estimate,
+    /// States whose time to unsafe is under 1 s over all states [%]; none for runs stored
+    /// before it was measured.
+    #[serde(default)]
+    pub urgent_percent: Option<Estimate>,
     /// Sum over trajectories of the time to the goal [s].
     pub time_s: Estimate,
     /// States within the collision disc.
@@ -81,6 +85,9 @@ pub struct Difference {
     pub shortfall: Estimate,
     /// Unsafe-state share difference [percentage points].
     pub unsafe_percent: Estimate,
+    /// Difference of the share of states with time to unsafe under 1 s [percentage points].
+    #[serde(default)]
+    pub urgent_percent: Option<Estimate>,
     /// Time difference [s].
     pub time_s: Estimate,
     /// Close-pass share difference [percentage points]; none when a side has no pass.
@@ -126,8 +133,8 @@ pub struct TableSettings {
 }
 
 /// Statistics of one sample of rows: safety factor, shortfall, unsafe %, time, collisions,
-/// goal rate, close-pass %.
-const STATS: usize = 7;
+/// goal rate, close-pass %, urgent % (time to unsafe under 1 s).
+const STATS: usize = 8;
 
 /// The sums one row contributes, from which every statistic of a sample follows.
 #[derive(Clone, Copy, Debug, Default)]
@@ -136,6 +143,7 @@ struct Sums {
     safety: f64,
     shortfall: f64,
     unsafe_steps: f64,
+    urgent_steps: f64,
     steps: f64,
     time: f64,
     collisions: f64,
@@ -152,6 +160,7 @@ impl Sums {
             safety: score.map_or(f64::NAN, |s| s.safety_factor),
             shortfall: score.and_then(|s| s.shortfall).unwrap_or(f64::NAN),
             unsafe_steps: score.map_or(f64::NAN, |s| s.unsafe_steps as f64),
+            urgent_steps: score.and_then(|s| s.urgent_steps).map_or(f64::NAN, |n| n as f64),
             steps: r.steps as f64,
             time: r.time_counted_s,
             collisions: r.collisions as f64,
@@ -166,6 +175,7 @@ impl Sums {
         self.safety += o.safety;
         self.shortfall += o.shortfall;
         self.unsafe_steps += o.unsafe_steps;
+        self.urgent_steps += o.urgent_steps;
         self.steps += o.steps;
         self.time += o.time;
         self.collisions += o.collisions;
@@ -184,6 +194,7 @@ impl Sums {
             self.collisions,
             self.goals / n,
             if self.passes > 0.0 { 100.0 * self.close / self.passes } else { f64::NAN },
+            100.0 * self.urgent_steps / self.steps.max(1.0),
         ]
     }
 }
@@ -334,6 +345,7 @@ pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings
             safety_factor: column(0),
             shortfall: column(1),
             unsafe_percent: column(2),
+            urgent_percent: Some(column(7)).filter(|i| i.estimate.is_finite()),
             time_s: column(3),
             collisions: column(4),
             goal_reached: column(5),
@@ -375,12 +387,16 @@ pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings
             safety_factor: column(0),
             shortfall: column(1),
             unsafe_percent: column(2),
+            urgent_percent: Some(column(7)).filter(|i| i.estimate.is_finite()),
             time_s: column(3),
             close_pass_percent: Some(column(6)).filter(|i| i.estimate.is_finite()),
         });
     }
     Tables { scored_by, rows: table, per_seed, differences }
 }
+
+/// No estimate.
+const NONE: Estimate = Estimate { estimate: f64::NAN, lo: f64::NAN, hi: f64::NAN };
 
 impl TableRow {
     /// Statistic `j` of [`STATS`]'s order.
@@ -392,7 +408,8 @@ impl TableRow {
             self.time_s,
             self.collisions,
             self.goal_reached,
-            self.close_pass_percent.unwrap_or(Estimate { estimate: f64::NAN, lo: f64::NAN, hi: f64::NAN }),
+            self.close_pass_percent.unwrap_or(NONE),
+            self.urgent_percent.unwrap_or(NONE),
         ][j]
             .estimate
     }
@@ -407,21 +424,22 @@ fn fmt(i: &Estimate, digits: usize) -> String {
 
 fn markdown_rows(out: &mut String, rows: &[TableRow], first: &str) {
     out.push_str(&format!(
-        "| {first} | seeds | events | safety factor [m] | shortfall [m] | unsafe states [%] | time [s] | collisions | goal reached | close passes [%] of passes | filter interventions per event | off grid [%] |\n"
+        "| {first} | seeds | events | safety factor [m] | shortfall [m] | unsafe states [%] | time to unsafe < 1 s [%] | time [s] | collisions | goal reached | close passes [%] of passes | filter interventions per event | off grid [%] |\n"
     ));
-    out.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    out.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in rows {
         let name = match r.seed {
             Some(s) => format!("{} seed {s}", r.policy.as_str()),
             None => r.policy.as_str().to_owned(),
         };
         out.push_str(&format!(
-            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
+            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
             r.seeds,
             r.events,
             fmt(&r.safety_factor, 2),
             fmt(&r.shortfall, 3),
             fmt(&r.unsafe_percent, 1),
+            fmt(&r.urgent_percent.unwrap_or(NONE), 1),
             fmt(&r.time_s, 0),
             fmt(&r.collisions, 1),
             fmt(&r.goal_reached, 2),
@@ -466,16 +484,17 @@ pub fn markdown_table(tables: &Tables, settings: &TableSettings) -> String {
              events and seeds support):\n\n",
             tables.scored_by.as_str()
         ));
-        out.push_str("| difference | safety factor [m] | shortfall [m] | unsafe states [points] | time [s] | close passes [points] |\n");
-        out.push_str("|---|---:|---:|---:|---:|---:|\n");
+        out.push_str("| difference | safety factor [m] | shortfall [m] | unsafe states [points] | time to unsafe < 1 s [points] | time [s] | close passes [points] |\n");
+        out.push_str("|---|---:|---:|---:|---:|---:|---:|\n");
         for d in &tables.differences {
             out.push_str(&format!(
-                "| {} - {} | {} | {} | {} | {} | {} |\n",
+                "| {} - {} | {} | {} | {} | {} | {} | {} |\n",
                 d.a.as_str(),
                 d.b.as_str(),
                 fmt(&d.safety_factor, 2),
                 fmt(&d.shortfall, 3),
                 fmt(&d.unsafe_percent, 1),
+                fmt(&d.urgent_percent.unwrap_or(NONE), 1),
                 fmt(&d.time_s, 0),
                 d.close_pass_percent.as_ref().map_or("-".into(), |i| fmt(i, 0))
             ));
@@ -514,6 +533,8 @@ mod tests {
                 safety_factor: safety,
                 shortfall: Some(-0.1 * unsafe_steps as f64),
                 unsafe_steps,
+                // Half of the unsafe states (rounded down) are within 1 s of unsafe.
+                urgent_steps: Some(unsafe_steps / 2),
                 outside_steps: 0,
             }],
             steps: 10,
@@ -549,6 +570,10 @@ mod tests {
         let unsafe_steps: usize = (0..40).map(|i| i % 3).sum();
         assert!((human.unsafe_percent.estimate - 100.0 * unsafe_steps as f64 / 400.0).abs() < 1e-12);
         assert!((human.shortfall.estimate + 0.1 * unsafe_steps as f64 / 40.0).abs() < 1e-12);
+        let urgent_steps: usize = (0..40).map(|i| (i % 3) / 2).sum();
+        let urgent = human.urgent_percent.expect("measured");
+        assert!((urgent.estimate - 100.0 * urgent_steps as f64 / 400.0).abs() < 1e-12, "{urgent:?}");
+        assert!(urgent.lo <= urgent.estimate && urgent.estimate <= urgent.hi && urgent.hi > urgent.lo, "{urgent:?}");
         assert_eq!(human.time_s.estimate, 160.0);
         for r in t {
             for i in [r.safety_factor, r.shortfall, r.unsafe_percent, r.time_s, r.goal_reached] {

@@ -49,8 +49,14 @@ fn slice(value: &ValueFunction, dy: f64) -> Result<Vec<f64>> {
 /// Polylines of the zero level set in `(dx, dv)` coordinates, cut where the marching-squares
 /// rings run along the outside of the grid.
 fn zero_level(value: &ValueFunction, values: &[f64]) -> Result<Vec<Vec<(f64, f64)>>> {
-    let g = value.grid();
-    let [a0, a1, _] = g.axes;
+    level_lines(value.grid(), values, 0.0)
+}
+
+/// Polylines of the level set `values = level` of a `(dx, dv)` slice of `grid` (row-major,
+/// `dx` fastest) in `(dx, dv)` coordinates, cut where the marching-squares rings run along
+/// the outside of the grid.
+pub(super) fn level_lines(grid: &crate::reach::Grid, values: &[f64], level: f64) -> Result<Vec<Vec<(f64, f64)>>> {
+    let [a0, a1, _] = grid.axes;
     let (h0, h1) = (a0.spacing(), a1.spacing());
     // Marching squares puts node m at m + 0.5 in its own units.
     let builder = ContourBuilder::new(a0.nodes, a1.nodes, false)
@@ -58,7 +64,7 @@ fn zero_level(value: &ValueFunction, values: &[f64]) -> Result<Vec<Vec<(f64, f64
         .x_step(h0)
         .y_origin(a1.min - 0.5 * h1)
         .y_step(h1);
-    let lines = builder.lines(values, &[0.0]).map_err(|e| anyhow::anyhow!("contouring failed: {e:?}"))?;
+    let lines = builder.lines(values, &[level]).map_err(|e| anyhow::anyhow!("contouring failed: {e:?}"))?;
     let inside = |x: f64, y: f64| {
         x >= a0.min - 0.25 * h0 && x <= a0.max + 0.25 * h0 && y >= a1.min - 0.25 * h1 && y <= a1.max + 0.25 * h1
     };

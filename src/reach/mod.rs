@@ -26,5 +26,6 @@ pub use problem::ReachProblem;
 pub use settings::{DynamicsConfig, GridConfig, ReachabilityConfig};
 pub use solver::{Progress, Solution, SolveError, SolverSettings, tube_horizons};
 pub use value::{
-    StateQuery, TimeToUnsafe, Tube, ValueFunction, ValueFunctionName, ValueRule, Valued, optimal_safe_control,
+    StateQuery, TimeToUnsafe, TimedQuery, Tube, ValueFunction, ValueFunctionName, ValueRule, Valued,
+    optimal_safe_control,
 };

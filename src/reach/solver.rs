@@ -6,6 +6,9 @@
 //! dV/dtau = H(s, grad V),   then V = min(V, g) after every step,   V(s, 0) = g(s)
 //! ```
 //!
+//! and, at every stored horizon, `V_tau = min(V_tau, V_tau_prev)` (the minimum over time,
+//! applied in the last step of each piece in place of `min(V, g)`, as `V_tau_prev <= g`).
+//!
 //! with the local Lax-Friedrichs numerical Hamiltonian
 //! `H(s, (p- + p+)/2) + sum_i alpha_i(s) (p+_i - p-_i) / 2`, where `alpha_i = max |f_i|` over
 //! the input boxes (the dissipation has the sign that makes the backward equation stable).
@@ -210,18 +213,21 @@ pub fn solve_avoid_tube<D: Dynamics>(
     let mut tube = Array4::<f32>::zeros((horizons.len(), n0, n1, n2));
     let (mut step, mut time) = (0, 0.0);
     let mut kernel: Option<Kernel> = None;
+    // The value at the last stored horizon (padded), once there is one: the last step of each
+    // piece bounds `V` by it instead of by `g` (it is below `g`), which keeps the minimum over
+    // time at every stored horizon at the cost of one copy per horizon.
+    let mut previous: Option<PaddedField> = None;
     for (k, &(n, piece_dt)) in pieces.iter().enumerate() {
         if kernel.as_ref().is_none_or(|kn| kn.dt != piece_dt as f32) {
             kernel = Some(Kernel::new(grid, piece_dt as f32));
         }
         let kernel = kernel.as_ref().expect("set above");
-        for _ in 0..n {
+        for m in 0..n {
+            let bound = if m + 1 == n { previous.as_ref().unwrap_or(&target) } else { &target };
             match settings.spatial {
-                SpatialScheme::Upwind1 => {
-                    time_step::<Upwind1, D>(kernel, dynamics, settings.time, &mut buffers, &target)
-                }
-                SpatialScheme::Eno2 => time_step::<Eno2, D>(kernel, dynamics, settings.time, &mut buffers, &target),
-                SpatialScheme::Weno5 => time_step::<Weno5, D>(kernel, dynamics, settings.time, &mut buffers, &target),
+                SpatialScheme::Upwind1 => time_step::<Upwind1, D>(kernel, dynamics, settings.time, &mut buffers, bound),
+                SpatialScheme::Eno2 => time_step::<Eno2, D>(kernel, dynamics, settings.time, &mut buffers, bound),
+                SpatialScheme::Weno5 => time_step::<Weno5, D>(kernel, dynamics, settings.time, &mut buffers, bound),
             }
             step += 1;
             time += piece_dt;
@@ -231,6 +237,12 @@ pub fn solve_avoid_tube<D: Dynamics>(
             }
         }
         buffers[0].copy_interior_into(tube.index_axis_mut(NdAxis(0), k));
+        if k + 1 < pieces.len() {
+            match previous.as_mut() {
+                Some(p) => p.data.copy_from_slice(&buffers[0].data),
+                None => previous = Some(buffers[0].clone()),
+            }
+        }
     }
     let values = tube.index_axis(NdAxis(0), horizons.len() - 1).to_owned();
     Ok(Solution { values, horizons, tube, steps, dt, wall_time: start.elapsed() })

@@ -141,6 +141,17 @@ pub struct StateQuery {
     pub optimal_control: [f64; 2],
 }
 
+/// A value answer: the query at a horizon and the time to unsafe.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TimedQuery {
+    /// Everything about the state at `horizon`.
+    pub query: StateQuery,
+    /// The horizon of `query` [s] (`None`: a function without a tube, at its own horizon).
+    pub horizon: Option<f64>,
+    /// How long the state stays safe (`None`: no tube to tell).
+    pub time_to_unsafe: Option<TimeToUnsafe>,
+}
+
 impl StateQuery {
     /// The query of a value given by `rule` with its `gradient`, the optimal control within
     /// the control box `vehicle`.
@@ -301,13 +312,38 @@ impl ValueFunction {
 
     /// The time to unsafe of `s`: the smallest horizon with `V_tau(s) <= 0`, refined between
     /// stored horizons by interpolating `V` linearly in `tau` (0 where `g(s) <= 0`;
-    /// [`TimeToUnsafe::Beyond`] when `V_T(s) > 0`). `None` without a tube or when `s` is not
-    /// finite. Values off the grid follow the one off-grid rule on every slice.
+    /// otherwise [`TimeToUnsafe::Beyond`] exactly when `V_T(s) > 0`). `None` without a tube
+    /// or when `s` is not finite. Values off the grid follow the one off-grid rule on every
+    /// slice. The tube must not rise with the horizon (the solver's does not; loading checks).
     pub fn time_to_unsafe(&self, s: [f64; 3]) -> Option<TimeToUnsafe> {
         let tube = self.tube.as_ref()?;
         let mut before = (0.0, self.slice_at(None, s)?.value);
         if before.1 <= 0.0 {
             return Some(TimeToUnsafe::Within(0.0));
+        }
+        if self.grid.contains(s) {
+            // On the grid `V_tau(s)` is a convex combination of the nodes' non-increasing
+            // columns, hence non-increasing in `k` (rounding is monotone too): the first
+            // slice with `V <= 0` is found by bisection, as the scan below would find it.
+            let v = |k: usize| self.grid.interpolate(tube.slices.index_axis(NdAxis(0), k), s);
+            let n = tube.horizons.len();
+            let (mut lo, mut hi) = (0, n);
+            while lo < hi {
+                let mid = (lo + hi) / 2;
+                if v(mid)? > 0.0 { lo = mid + 1 } else { hi = mid }
+            }
+            if lo == n {
+                return Some(TimeToUnsafe::Beyond);
+            }
+            let (t0, v0) = if lo == 0 { before } else { (tube.horizons[lo - 1], v(lo - 1)?) };
+            let (t1, v1) = (tube.horizons[lo], v(lo)?);
+            return Some(TimeToUnsafe::Within(t0 + (t1 - t0) * v0 / (v0 - v1)));
+        }
+        // Off the grid each slice is extrapolated from its own gradient, which need not fall
+        // with the horizon: the answer agrees with `V_T(s)`'s sign (as `unsafe` does), and a
+        // state unsafe at `T` gets its first crossing.
+        if self.slice_at(Some(tube.horizons.len() - 1), s)?.value > 0.0 {
+            return Some(TimeToUnsafe::Beyond);
         }
         for (k, &tau) in tube.horizons.iter().enumerate() {
             let v = self.slice_at(Some(k), s)?.value;
@@ -407,6 +443,25 @@ impl ValueFunction {
         let Valued { value, rule } = self.at(s)?;
         let gradient = self.gradient(self.grid.clamp(s))?;
         Some(StateQuery::of(value, rule, gradient, vehicle))
+    }
+
+    /// The horizon `T` [s] of the stored tube; `None` without a tube.
+    pub fn horizon(&self) -> Option<f64> {
+        self.tube.as_ref().and_then(|t| t.horizons.last().copied())
+    }
+
+    /// What every value answer gives (docs/model.md section 2): everything about `s` at
+    /// `horizon` (`None`: `T`, the same answer as [`ValueFunction::query`]), and the time
+    /// to unsafe of `s` over the whole horizon (`None` in the answer without a tube).
+    /// `None` when `s` is not finite or `horizon` lies outside `[0, T]` (or is given
+    /// without a tube).
+    pub fn query_timed(&self, s: [f64; 3], horizon: Option<f64>, vehicle: &InputBox) -> Option<TimedQuery> {
+        let full = self.horizon();
+        let query = match horizon {
+            Some(tau) if full.is_none_or(|t| (tau - t).abs() > 1e-12) => self.query_at_horizon(s, tau, vehicle)?,
+            _ => self.query(s, vehicle)?,
+        };
+        Some(TimedQuery { query, horizon: horizon.or(full), time_to_unsafe: self.time_to_unsafe(s) })
     }
 
     /// Fraction of grid nodes with `V <= 0`.

@@ -71,7 +71,7 @@ fn panic_response(_: Box<dyn std::any::Any + Send + 'static>) -> axum::response:
 /// their reads through). An endpoint cannot be served undocumented, nor documented unserved.
 pub(crate) fn endpoints() -> (OpenApiRouter<Shared>, OpenApiRouter<Shared>) {
     let open = OpenApiRouter::new()
-        .routes(routes!(api::safety::value))
+        .routes(routes!(api::safety::value, api::safety::value_get))
         .routes(routes!(api::safety::values))
         .routes(routes!(api::safety::trajectory))
         .routes(routes!(api::value_functions::index))
@@ -86,6 +86,7 @@ pub(crate) fn endpoints() -> (OpenApiRouter<Shared>, OpenApiRouter<Shared>) {
         .routes(routes!(api::evaluations::list))
         .routes(routes!(api::evaluations::get))
         .routes(routes!(api::pictures::value_slice))
+        .routes(routes!(api::pictures::time_to_unsafe))
         .routes(routes!(api::pictures::event))
         .routes(routes!(api::ops::healthz))
         .routes(routes!(api::ops::readyz))

@@ -10,6 +10,7 @@ use utoipa::{IntoParams, ToSchema};
 
 use crate::nav::Scenario;
 use crate::plot::event::{EventPicture, one_run_per_policy, render_event};
+use crate::plot::time_to_unsafe::{render_time_to_unsafe, time_panels};
 use crate::plot::value_slice::{SlicePanel, render_value_slice};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
@@ -93,6 +94,44 @@ pub async fn value_slice(
             });
         }
         render_value_slice(path, &[dy], &panels)
+    })
+    .await
+}
+
+/// Which slice of the time-to-unsafe map.
+#[derive(Clone, Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct TimeSliceQuery {
+    /// Lateral range of the slice [m], within the grid (default -0.5: the cyclist 0.5 m to
+    /// the right).
+    #[param(minimum = -4.0, maximum = 4.0)]
+    pub dy: Option<f64>,
+    /// `png` (default) or `svg`.
+    pub format: Option<PictureFormat>,
+}
+
+/// The time to unsafe over (dx, dv) at one lateral range, nominal and (when configured)
+/// comfort-aware side by side, with contours every 0.5 s.
+#[utoipa::path(get, path = "/v1/pictures/time-to-unsafe", tag = "pictures", operation_id = "time_to_unsafe_picture", params(TimeSliceQuery),
+    responses(
+        (status = 200, description = "The picture (PNG or SVG by `format`)"),
+        (status = 422, description = "dy outside the configured grid", body = ErrorBody),
+        (status = 429, description = "Overloaded", body = ErrorBody),
+    ))]
+pub async fn time_to_unsafe(
+    State(state): State<Shared>,
+    WithRejection(Query(q), _): WithRejection<Query<TimeSliceQuery>, ApiError>,
+) -> Result<Response, ApiError> {
+    let dy = q.dy.unwrap_or(crate::plot::time_to_unsafe::DEFAULT_DY);
+    let served = state.current();
+    let axis = served.models.values.nominal.value.grid().axes[2];
+    if !(dy.is_finite() && dy >= axis.min && dy <= axis.max) {
+        return Err(ApiError::invalid("dy", format!("must lie in the grid's dy range [{}, {}]", axis.min, axis.max)));
+    }
+    render(&state, q.format.unwrap_or_default(), "drawing a time-to-unsafe map", move |path| {
+        let values = &served.models.values;
+        render_time_to_unsafe(path, dy, &time_panels(values))
     })
     .await
 }

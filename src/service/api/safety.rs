@@ -4,14 +4,18 @@
 use std::time::Instant;
 
 use axum::Json;
+use axum::extract::Query;
 use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum_extra::extract::WithRejection;
 use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
+use utoipa::{IntoParams, ToSchema};
 
-use crate::app::inputs::{Quantity, RelativeState};
+use crate::app::inputs::{Quantity, RelativeState, check_horizon};
 use crate::app::trajectory::{Moment, check_trajectory};
 use crate::reach::ValueFunctionName;
-use crate::reach::{StateQuery, ValueRule};
+use crate::reach::{TimeToUnsafe, TimedQuery, ValueRule};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::extract::JsonObject;
 use crate::service::state::{ServedBy, ServedSet, Shared};
@@ -39,13 +43,18 @@ impl From<FunctionName> for ValueFunctionName {
 /// One state to query.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-#[schema(example = json!({"function": "nominal", "state": {"dx": 10.0, "dv": -3.0, "dy": 1.5}}))]
+#[schema(example = json!({"function": "nominal", "state": {"dx": 10.0, "dv": -3.0, "dy": 1.5}, "horizon": 1.5}))]
 pub struct ValueRequest {
     /// Which value function (default `nominal`).
     #[serde(default)]
     pub function: FunctionName,
     /// The state.
     pub state: RelativeState,
+    /// The horizon of the value, gradient and optimal control [s], in `(0, T]` (default
+    /// `T`, `reachability.horizon`).
+    #[serde(default, deserialize_with = "present_number")]
+    #[schema(value_type = f64, exclusive_minimum = 0.0)]
+    pub horizon: Option<f64>,
 }
 
 /// Several states to query.
@@ -59,6 +68,31 @@ pub struct BatchValueRequest {
     /// The states (1 to `service.max_batch`, default 10000).
     #[schema(min_items = 1, max_items = 10000)]
     pub states: Vec<RelativeState>,
+    /// The horizon of the values [s], in `(0, T]` (default `T`).
+    #[serde(default, deserialize_with = "present_number")]
+    #[schema(value_type = f64, exclusive_minimum = 0.0)]
+    pub horizon: Option<f64>,
+}
+
+/// One state to query by the query string (`GET /v1/safety/value`).
+#[derive(Clone, Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct ValueParams {
+    /// Longitudinal range [m], cyclist ahead > 0.
+    #[param(minimum = -1000.0, maximum = 1000.0)]
+    pub dx: f64,
+    /// Range rate [m/s], closing < 0.
+    #[param(minimum = -100.0, maximum = 100.0)]
+    pub dv: f64,
+    /// Lateral range [m], cyclist to the left > 0.
+    #[param(minimum = -1000.0, maximum = 1000.0)]
+    pub dy: f64,
+    /// Which value function (default `nominal`).
+    pub function: Option<FunctionName>,
+    /// The horizon [s], in `(0, T]` (default `T`).
+    #[param(exclusive_minimum = 0.0)]
+    pub horizon: Option<f64>,
 }
 
 /// A 3-vector over `(dx, dv, dy)`.
@@ -83,18 +117,24 @@ pub struct Control {
 
 /// The answer for one state.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"inside": true, "rule": "interpolated", "value": 6.99, "unsafe": false, "gradient": {"dx": 0.96, "dv": 1.39, "dy": 0.27}, "optimal_control": {"accel": -4.0, "lateral_velocity": -1.0}}))]
+#[schema(example = json!({"inside": true, "rule": "interpolated", "horizon": 3.0, "value": 6.99, "unsafe": false, "time_to_unsafe": null, "gradient": {"dx": 0.96, "dv": 1.39, "dy": 0.27}, "optimal_control": {"accel": -4.0, "lateral_velocity": -1.0}}))]
 pub struct ValueAnswer {
     /// Whether the state lies on the grid.
     pub inside: bool,
     /// The rule that gave the value: `interpolated` on the grid; off it `extrapolated`
     /// (first order from the nearest grid point, clamped to `[-r, g(s)]`).
     pub rule: ValueRule,
+    /// The horizon of `value`, `gradient` and `optimal_control` [s].
+    pub horizon: f64,
     /// `V(s)` [m], the worst-case clearance over the horizon.
     pub value: f64,
-    /// `V(s) <= 0`: the cyclist can force a collision.
+    /// `V(s) <= 0`: the cyclist can force a collision within the horizon.
     #[serde(rename = "unsafe")]
     pub unsafe_: bool,
+    /// The time to unsafe [s]: the shortest horizon within which the cyclist can force a
+    /// collision, over the whole `T` whatever the `horizon` asked (0: already in collision);
+    /// null: not within `T`.
+    pub time_to_unsafe: Option<f64>,
     /// `D_s V(s)` (off the grid: at the nearest grid point).
     pub gradient: Gradient,
     /// The HJ optimal safe control `u*(s)` (off the grid: from the nearest grid point's gradient).
@@ -110,15 +150,27 @@ pub struct BatchValueAnswer {
     pub results: Vec<ValueAnswer>,
 }
 
-fn answer(q: StateQuery) -> ValueAnswer {
+fn answer(t: TimedQuery) -> ValueAnswer {
+    let q = t.query;
     ValueAnswer {
         inside: q.inside(),
         rule: q.rule,
+        horizon: t.horizon.unwrap_or(f64::NAN),
         value: q.value,
         unsafe_: q.unsafe_,
+        time_to_unsafe: t.time_to_unsafe.and_then(TimeToUnsafe::seconds),
         gradient: Gradient { dx: q.gradient[0], dv: q.gradient[1], dy: q.gradient[2] },
         optimal_control: Control { accel: q.optimal_control[0], lateral_velocity: q.optimal_control[1] },
     }
+}
+
+/// Where a state's fields are named in errors: `state` (one state in a body), `states[i]` (a
+/// batch), or nothing (the query string of a GET).
+#[derive(Clone, Copy)]
+enum StatesAt {
+    Body,
+    Batch,
+    Query,
 }
 
 fn query(
@@ -126,24 +178,30 @@ fn query(
     served: &ServedSet,
     function: FunctionName,
     states: &[RelativeState],
-    single: bool,
+    horizon: Option<f64>,
+    at: StatesAt,
 ) -> Result<Vec<ValueAnswer>, ApiError> {
     let name = ValueFunctionName::from(function);
     let loaded = served.models.value(name).ok_or_else(|| {
         ApiError::invalid("function", "the comfort value function is not configured (comfort.map = \"none\")")
     })?;
+    let horizon = check_horizon(horizon, loaded.value.horizon(), "horizon").map_err(ApiError::from)?;
     let started = Instant::now();
     let out = states
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            let at = if single { "state".to_owned() } else { format!("states[{i}]") };
+            let at = match at {
+                StatesAt::Body => "state".to_owned(),
+                StatesAt::Batch => format!("states[{i}]"),
+                StatesAt::Query => String::new(),
+            };
             let s = s.check(&at)?;
             loaded
                 .value
-                .query(s, &state.config.dynamics.vehicle)
+                .query_timed(s, horizon, &state.config.dynamics.vehicle)
                 .map(answer)
-                .ok_or_else(|| ApiError::invalid(&at, "must be finite"))
+                .ok_or_else(|| ApiError::invalid(if at.is_empty() { "state" } else { &at }, "must be finite"))
         })
         .collect::<Result<_, _>>()?;
     state.metrics.inference.with_label_values(&[name.as_str()]).observe(started.elapsed().as_secs_f64());
@@ -160,8 +218,41 @@ pub async fn value(
     JsonObject(req): JsonObject<ValueRequest>,
 ) -> Result<(ServedBy, Json<ValueAnswer>), ApiError> {
     let served = state.current();
-    let mut out = query(&state, &served, req.function, &[req.state], true)?;
+    let mut out = query(&state, &served, req.function, &[req.state], req.horizon, StatesAt::Body)?;
     Ok((served.tag(), Json(out.remove(0))))
+}
+
+/// The safety value of one state given in the query string: the same answer as the POST,
+/// for curl users and HTTP caches. The answer to a URL depends only on the artifact set that
+/// gives it and on this server's version, so the two make its ETag, and a matching
+/// `If-None-Match` (or `*`) gets 304 once the request is known to be answerable.
+#[utoipa::path(get, path = "/v1/safety/value", tag = "safety", operation_id = "safety_value_get", params(ValueParams),
+    responses(
+        (status = 200, description = "The value, unsafe flag, time to unsafe, gradient and optimal safe control", body = ValueAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"), ("etag" = String, description = "The artifact set's id and the server's version, quoted"))),
+        (status = 304, description = "Not modified: the set and version named by `If-None-Match` still serve"),
+        (status = 400, description = "A parameter missing, not a number, or unknown", body = ErrorBody),
+        (status = 422, description = "A parameter out of range (the field named as in the query string)", body = ErrorBody),
+    ))]
+pub async fn value_get(
+    State(state): State<Shared>,
+    headers: HeaderMap,
+    WithRejection(Query(q), _): WithRejection<Query<ValueParams>, ApiError>,
+) -> Result<Response, ApiError> {
+    let served = state.current();
+    let s = RelativeState { dx: q.dx, dv: q.dv, dy: q.dy };
+    let mut out = query(&state, &served, q.function.unwrap_or_default(), &[s], q.horizon, StatesAt::Query)?;
+    let etag = format!("\"{}-{}\"", served.set.id, env!("CARGO_PKG_VERSION"));
+    let cached = headers
+        .get_all(header::IF_NONE_MATCH)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .map(|t| t.trim())
+        .any(|t| t == "*" || t.trim_start_matches("W/") == etag);
+    if cached {
+        return Ok((StatusCode::NOT_MODIFIED, served.tag(), [(header::ETAG, etag)]).into_response());
+    }
+    Ok((served.tag(), [(header::ETAG, etag)], Json(out.remove(0))).into_response())
 }
 
 /// The safety values of a batch of states.
@@ -177,8 +268,12 @@ pub async fn values(
     super::batch("states", req.states.len(), state.config.service.max_batch)?;
     let (shared, served) = (state.clone(), state.current());
     let tag = served.tag();
-    let results =
-        state.cpu.run("batch value query", move || query(&shared, &served, req.function, &req.states, false)).await??;
+    let results = state
+        .cpu
+        .run("batch value query", move || {
+            query(&shared, &served, req.function, &req.states, req.horizon, StatesAt::Batch)
+        })
+        .await??;
     Ok((tag, Json(BatchValueAnswer { function: req.function, results })))
 }
 
@@ -221,6 +316,11 @@ pub struct TrajectoryAnswer {
     pub min_at: Moment,
     /// The first state in the unsafe set (`V <= 0`); null: none.
     pub first_unsafe: Option<Moment>,
+    /// The shortest time to unsafe along the trajectory [s]; null: every state stays safe
+    /// for the whole horizon.
+    pub min_time_to_unsafe: Option<f64>,
+    /// Where it is reached (the first such state); null with it.
+    pub min_time_to_unsafe_at: Option<Moment>,
     /// The margin the filter used [m].
     pub margin: f64,
     /// The first step at which the HJ safety filter would have stepped in (its next state
@@ -276,7 +376,9 @@ pub async fn trajectory(
         tag,
         Json(TrajectoryAnswer {
             function: req.function,
-            off_grid: checked.queries.iter().filter(|q| !q.inside()).count(),
+            off_grid: checked.queries.iter().filter(|q| !q.query.inside()).count(),
+            min_time_to_unsafe: checked.min_time_to_unsafe.map(|m| m.0),
+            min_time_to_unsafe_at: checked.min_time_to_unsafe.map(|m| m.1),
             results: checked.queries.into_iter().map(answer).collect(),
             min_value: checked.minimum.0,
             min_at: checked.minimum.1,

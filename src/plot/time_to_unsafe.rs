@@ -1,0 +1,185 @@
+//! The time-to-unsafe map of a slice: over `(dx, dv)` at one lateral range, how long the
+//! cyclist needs at worst to force a collision (docs/model.md section 2), one panel per value
+//! function, with contours every 0.5 s; states that stay safe for the whole horizon are
+//! left white, and the outermost contour (at `T`) is the zero level of `V_T`.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::value_slice::level_lines;
+use super::{FAMILY, ImageFormat, ensure_font};
+use crate::reach::{TimeToUnsafe, ValueFunction};
+
+/// The default slice [m]: the cyclist 0.5 m to the right, where both unsafe sets show.
+pub const DEFAULT_DY: f64 = -0.5;
+
+/// The contours' spacing [s].
+pub const CONTOUR_STEP: f64 = 0.5;
+
+/// One panel: a title and the value function whose tube it draws.
+pub struct TimePanel<'a> {
+    /// Panel title, e.g. "nominal (Fisac '19)".
+    pub title: String,
+    /// The value function (with its tube).
+    pub value: &'a ValueFunction,
+}
+
+/// A panel per loaded value function: nominal, then comfort-aware when configured.
+pub fn time_panels(values: &crate::app::ValueFunctions) -> Vec<TimePanel<'_>> {
+    let mut panels = vec![TimePanel { title: "nominal (Fisac '19)".into(), value: &values.nominal.value }];
+    if let Some(c) = &values.comfort {
+        panels.push(TimePanel { title: "comfort-aware".into(), value: &c.value });
+    }
+    panels
+}
+
+/// The time to unsafe at the grid's `(dx, dv)` nodes at `dy` (row-major, `dx` fastest),
+/// `None` where the node stays safe for the whole horizon, and the horizon `T`.
+pub fn time_slice(value: &ValueFunction, dy: f64) -> Result<(Vec<Option<f64>>, f64)> {
+    let horizon = value.horizon().context("the value function keeps no tube")?;
+    let g = value.grid();
+    let [a0, a1, a2] = g.axes;
+    if !(dy >= a2.min && dy <= a2.max) {
+        bail!("dy = {dy} m is outside the grid's dy axis [{}, {}]", a2.min, a2.max);
+    }
+    let mut out = Vec::with_capacity(a0.nodes * a1.nodes);
+    for j in 0..a1.nodes {
+        for i in 0..a0.nodes {
+            let s = [a0.coordinate(i), a1.coordinate(j), dy];
+            let t = value.time_to_unsafe(s).context("a grid state is finite")?;
+            out.push(match t {
+                TimeToUnsafe::Within(t) => Some(t),
+                TimeToUnsafe::Beyond => None,
+            });
+        }
+    }
+    Ok((out, horizon))
+}
+
+/// Draws the map to `path` (`.png` or `.svg`): one panel per value function at `dy`.
+pub fn render_time_to_unsafe(path: &Path, dy: f64, panels: &[TimePanel<'_>]) -> Result<()> {
+    if panels.is_empty() {
+        bail!("no value function to plot");
+    }
+    ensure_font();
+    let size = (620 * panels.len() as u32 + 110, 560);
+    match ImageFormat::from_path(path) {
+        Some(ImageFormat::Png) => draw(BitMapBackend::new(path, size).into_drawing_area(), dy, panels),
+        Some(ImageFormat::Svg) => draw(SVGBackend::new(path, size).into_drawing_area(), dy, panels),
+        None => bail!("{}: the file name must end in .png or .svg", path.display()),
+    }
+    .with_context(|| format!("drawing {}", path.display()))
+}
+
+/// Dark red at 0 s through orange to pale yellow at `T`.
+fn colour(t: f64, horizon: f64) -> RGBColor {
+    let s = (t / horizon).clamp(0.0, 1.0);
+    let stops = [(103.0, 0.0, 13.0), (239.0, 101.0, 72.0), (255.0, 237.0, 160.0)];
+    let (a, b, f) = if s < 0.5 { (stops[0], stops[1], 2.0 * s) } else { (stops[1], stops[2], 2.0 * s - 1.0) };
+    let mix = |x: f64, y: f64| (x + (y - x) * f).round() as u8;
+    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, dy: f64, panels: &[TimePanel<'_>]) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e:?}");
+    root.fill(&WHITE).map_err(err)?;
+    let (body, bar) = root.split_horizontally(root.dim_in_pixel().0 - 110);
+    let slices: Vec<(Vec<Option<f64>>, f64)> = panels.iter().map(|p| time_slice(p.value, dy)).collect::<Result<_>>()?;
+    let horizon = slices.iter().map(|s| s.1).fold(0.0, f64::max);
+    let areas = body.split_evenly((1, panels.len()));
+    for ((panel, (times, panel_horizon)), area) in panels.iter().zip(&slices).zip(&areas) {
+        let g = panel.value.grid();
+        let [a0, a1, _] = g.axes;
+        let (h0, h1) = (a0.spacing(), a1.spacing());
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("{}  (dy = {dy} m)", panel.title), (FAMILY, 20))
+            .margin(12)
+            .x_label_area_size(45)
+            .y_label_area_size(55)
+            .build_cartesian_2d(a0.min - 0.5 * h0..a0.max + 0.5 * h0, a1.min - 0.5 * h1..a1.max + 0.5 * h1)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("dx: longitudinal range [m] (cyclist ahead > 0)")
+            .y_desc("dv: range rate [m/s] (closing < 0)")
+            .label_style((FAMILY, 14))
+            .draw()
+            .map_err(err)?;
+        let n0 = a0.nodes;
+        chart
+            .draw_series(times.iter().enumerate().filter_map(|(m, t)| t.map(|t| (m, t))).map(|(m, t)| {
+                let (x, y) = (a0.coordinate(m % n0), a1.coordinate(m / n0));
+                Rectangle::new(
+                    [(x - 0.5 * h0, y - 0.5 * h1), (x + 0.5 * h0, y + 0.5 * h1)],
+                    colour(t, horizon).filled(),
+                )
+            }))
+            .map_err(err)?;
+        // Contours of the time field, the states safe for the whole horizon a step beyond it.
+        let field: Vec<f64> = times.iter().map(|t| t.unwrap_or(*panel_horizon + CONTOUR_STEP)).collect();
+        let mut levels: Vec<f64> =
+            (1..).map(|k| k as f64 * CONTOUR_STEP).take_while(|l| *l < panel_horizon - 1e-9).collect();
+        levels.push(*panel_horizon);
+        for level in levels {
+            let outer = (level - *panel_horizon).abs() < 1e-9;
+            let style = ShapeStyle::from(&BLACK).stroke_width(if outer { 3 } else { 1 });
+            let lines = level_lines(g, &field, level)?;
+            for run in &lines {
+                chart.draw_series(LineSeries::new(run.iter().copied(), style)).map_err(err)?;
+            }
+            // The level's label at the middle of its longest line.
+            if let Some(longest) = lines.iter().max_by_key(|r| r.len()) {
+                let at = longest[longest.len() / 2];
+                let text = format!("{level:.1} s");
+                chart
+                    .draw_series(std::iter::once(Text::new(text, at, (FAMILY, 12).into_font().color(&BLACK))))
+                    .map_err(err)?;
+            }
+        }
+    }
+    draw_time_bar(&bar, horizon).map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+fn draw_time_bar<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    horizon: f64,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let mut chart = ChartBuilder::on(area)
+        .caption("time to unsafe [s]", (FAMILY, 13))
+        .margin_top(40)
+        .margin_bottom(57)
+        .margin_right(10)
+        .y_label_area_size(45)
+        .build_cartesian_2d(0.0..1.0, 0.0..horizon)?;
+    chart.configure_mesh().disable_mesh().disable_x_axis().label_style((FAMILY, 13)).draw()?;
+    let steps = 200;
+    chart.draw_series((0..steps).map(|s| {
+        let a = horizon * s as f64 / steps as f64;
+        let b = a + horizon / steps as f64;
+        Rectangle::new([(0.0, a), (1.0, b)], colour((a + b) / 2.0, horizon).filled())
+    }))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn colours_run_from_dark_to_pale_and_saturate() {
+        assert_eq!(colour(0.0, 3.0), RGBColor(103, 0, 13));
+        assert_eq!(colour(3.0, 3.0), RGBColor(255, 237, 160));
+        assert_eq!(colour(9.0, 3.0), colour(3.0, 3.0));
+        let brightness = |c: RGBColor| u32::from(c.0) + u32::from(c.1) + u32::from(c.2);
+        assert!(brightness(colour(1.0, 3.0)) < brightness(colour(2.0, 3.0)));
+    }
+}
