@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::value_slice::level_lines;
+use super::value_slice::{level_lines, slice_chart};
 use super::{FAMILY, ImageFormat, ensure_font};
 use crate::reach::{TimeToUnsafe, ValueFunction};
 
@@ -97,21 +97,7 @@ where
         let g = panel.value.grid();
         let [a0, a1, _] = g.axes;
         let (h0, h1) = (a0.spacing(), a1.spacing());
-        let mut chart = ChartBuilder::on(area)
-            .caption(format!("{}  (dy = {dy} m)", panel.title), (FAMILY, 20))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(55)
-            .build_cartesian_2d(a0.min - 0.5 * h0..a0.max + 0.5 * h0, a1.min - 0.5 * h1..a1.max + 0.5 * h1)
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_desc("dx: longitudinal range [m] (cyclist ahead > 0)")
-            .y_desc("dv: range rate [m/s] (closing < 0)")
-            .label_style((FAMILY, 14))
-            .draw()
-            .map_err(err)?;
+        let mut chart = slice_chart(area, g, &format!("{}  (dy = {dy} m)", panel.title)).map_err(err)?;
         let n0 = a0.nodes;
         chart
             .draw_series(times.iter().enumerate().filter_map(|(m, t)| t.map(|t| (m, t))).map(|(m, t)| {
@@ -134,9 +120,14 @@ where
             for run in &lines {
                 chart.draw_series(LineSeries::new(run.iter().copied(), style)).map_err(err)?;
             }
-            // The level's label at the middle of its longest line.
+            // The level's label on its longest line, a tenth of the chart's height above the
+            // bottom: the levels run side by side there, where the labels do not overlap.
             if let Some(longest) = lines.iter().max_by_key(|r| r.len()) {
-                let at = longest[longest.len() / 2];
+                let low = a1.min + 0.1 * (a1.max - a1.min);
+                let at = longest
+                    .iter()
+                    .copied()
+                    .fold(longest[0], |a, b| if (b.1 - low).abs() < (a.1 - low).abs() { b } else { a });
                 let text = format!("{level:.1} s");
                 chart
                     .draw_series(std::iter::once(Text::new(text, at, (FAMILY, 12).into_font().color(&BLACK))))

@@ -89,6 +89,35 @@ pub(super) fn level_lines(grid: &crate::reach::Grid, values: &[f64], level: f64)
     Ok(out)
 }
 
+/// A chart over the `(dx, dv)` plane in metres and metres per second.
+pub(super) type SliceChart<'a, DB> =
+    ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
+
+/// A panel's chart over the `(dx, dv)` plane of `grid`, each node a cell, with its axes
+/// described.
+pub(super) fn slice_chart<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, Shift>,
+    grid: &crate::reach::Grid,
+    caption: &str,
+) -> Result<SliceChart<'a, DB>, DrawingAreaErrorKind<DB::ErrorType>> {
+    let [a0, a1, _] = grid.axes;
+    let (h0, h1) = (a0.spacing(), a1.spacing());
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, (FAMILY, 20))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(55)
+        .build_cartesian_2d(a0.min - 0.5 * h0..a0.max + 0.5 * h0, a1.min - 0.5 * h1..a1.max + 0.5 * h1)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("dx: longitudinal range [m] (cyclist ahead > 0)")
+        .y_desc("dv: range rate [m/s] (closing < 0)")
+        .label_style((FAMILY, 14))
+        .draw()?;
+    Ok(chart)
+}
+
 /// Draws the figure to `path` (`.png` or `.svg`): a row of `panels` per lateral range of `dys`.
 pub fn render_value_slice(path: &Path, dys: &[f64], panels: &[SlicePanel<'_>]) -> Result<()> {
     if panels.is_empty() {
@@ -129,21 +158,7 @@ where
         let g = panel.value.grid();
         let [a0, a1, _] = g.axes;
         let (h0, h1) = (a0.spacing(), a1.spacing());
-        let mut chart = ChartBuilder::on(area)
-            .caption(format!("{}  (dy = {dy} m)", panel.title), (FAMILY, 20))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(55)
-            .build_cartesian_2d(a0.min - 0.5 * h0..a0.max + 0.5 * h0, a1.min - 0.5 * h1..a1.max + 0.5 * h1)
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_desc("dx: longitudinal range [m] (cyclist ahead > 0)")
-            .y_desc("dv: range rate [m/s] (closing < 0)")
-            .label_style((FAMILY, 14))
-            .draw()
-            .map_err(err)?;
+        let mut chart = slice_chart(area, g, &format!("{}  (dy = {dy} m)", panel.title)).map_err(err)?;
         let n0 = a0.nodes;
         chart
             .draw_series(values.iter().enumerate().map(|(m, v)| {
