@@ -1127,7 +1127,7 @@ async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon
     for uri in ["/v1/safety/value?dx=1&dv=0", "/v1/safety/value?dx=a&dv=0&dy=0", "/v1/safety/value?dx=1&dv=0&dy=0&x=1"]
     {
         let (st, v) = call(&app, "GET", uri, None).await;
-        assert!(st.is_client_error(), "{uri}: {st} {v}");
+        assert_eq!(st, StatusCode::BAD_REQUEST, "{uri}: {v}");
     }
     // A field out of range is named as in the query string.
     let (st, v) = call(&app, "GET", "/v1/safety/value?dx=1e9&dv=0&dy=0", None).await;
@@ -1145,7 +1145,12 @@ async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon
     assert_eq!(first.status(), StatusCode::OK);
     let etag = first.headers()["etag"].to_str().unwrap().to_owned();
     let set = first.headers()["x-artifact-set"].to_str().unwrap().to_owned();
-    assert_eq!(etag, format!("\"{set}-{}\"", env!("CARGO_PKG_VERSION")));
+    let tube = &meta.tube_npy_sha256[..16];
+    assert_eq!(etag, format!("\"{set}-{tube}-{}\"", env!("CARGO_PKG_VERSION")));
+    // Another function's answer has another tag.
+    let comfort = get_at("/v1/safety/value?dx=8&dv=-4&dy=0.3&function=comfort", Some(etag.clone())).await.unwrap();
+    assert_eq!(comfort.status(), StatusCode::OK);
+    assert_ne!(comfort.headers()["etag"].to_str().unwrap(), etag);
     for tag in [etag.clone(), format!("W/{etag}"), format!("\"x\", {etag}"), "*".into()] {
         let again = get(Some(tag.clone())).await.unwrap();
         assert_eq!(again.status(), StatusCode::NOT_MODIFIED, "{tag}");

@@ -292,7 +292,7 @@ pub fn write_value_function(
             cfl: r.cfl,
             hamiltonian: "local Lax-Friedrichs".into(),
             boundary: "linear extrapolation".into(),
-            postprocess: "V = min(V, g) after every step (avoid tube)".into(),
+            postprocess: "V = min(V, g) after every step (avoid tube); V_tau = min(V_tau, V_tau_prev) at every stored horizon (minimum over time)".into(),
         },
         horizon: r.horizon,
         time_steps: solution.steps,

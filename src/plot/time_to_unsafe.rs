@@ -128,7 +128,7 @@ where
                     .iter()
                     .copied()
                     .fold(longest[0], |a, b| if (b.1 - low).abs() < (a.1 - low).abs() { b } else { a });
-                let text = format!("{level:.1} s");
+                let text = format!("{} s", (level * 1000.0).round() / 1000.0);
                 chart
                     .draw_series(std::iter::once(Text::new(text, at, (FAMILY, 12).into_font().color(&BLACK))))
                     .map_err(err)?;

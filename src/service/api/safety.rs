@@ -224,11 +224,12 @@ pub async fn value(
 
 /// The safety value of one state given in the query string: the same answer as the POST,
 /// for curl users and HTTP caches. The answer to a URL depends only on the artifact set that
-/// gives it and on this server's version, so the two make its ETag, and a matching
-/// `If-None-Match` (or `*`) gets 304 once the request is known to be answerable.
+/// gives it (its value function and that function's tube) and on this server's version, so
+/// they make its ETag, and a matching `If-None-Match` (or `*`) gets 304 once the request is
+/// known to be answerable.
 #[utoipa::path(get, path = "/v1/safety/value", tag = "safety", operation_id = "safety_value_get", params(ValueParams),
     responses(
-        (status = 200, description = "The value, unsafe flag, time to unsafe, gradient and optimal safe control", body = ValueAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"), ("etag" = String, description = "The artifact set's id and the server's version, quoted"))),
+        (status = 200, description = "The value, unsafe flag, time to unsafe, gradient and optimal safe control", body = ValueAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"), ("etag" = String, description = "The artifact set's id, the tube's sha256 (first 16 hex digits) and the server's version, quoted"))),
         (status = 304, description = "Not modified: the set and version named by `If-None-Match` still serve"),
         (status = 400, description = "A parameter missing, not a number, or unknown", body = ErrorBody),
         (status = 422, description = "A parameter out of range (the field named as in the query string)", body = ErrorBody),
@@ -240,8 +241,12 @@ pub async fn value_get(
 ) -> Result<Response, ApiError> {
     let served = state.current();
     let s = RelativeState { dx: q.dx, dv: q.dv, dy: q.dy };
-    let mut out = query(&state, &served, q.function.unwrap_or_default(), &[s], q.horizon, StatesAt::Query)?;
-    let etag = format!("\"{}-{}\"", served.set.id, env!("CARGO_PKG_VERSION"));
+    let function = q.function.unwrap_or_default();
+    let mut out = query(&state, &served, function, &[s], q.horizon, StatesAt::Query)?;
+    // The set's id covers each value function's V; the tube behind the time and the other
+    // horizons is named too.
+    let tube = served.models.value(function.into()).map_or("", |l| l.meta.tube_npy_sha256.get(..16).unwrap_or(""));
+    let etag = format!("\"{}-{tube}-{}\"", served.set.id, env!("CARGO_PKG_VERSION"));
     let cached = headers
         .get_all(header::IF_NONE_MATCH)
         .iter()
