@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::value_slice::{level_lines, slice_chart};
+use super::value_slice::{level_lines, node_cell, slice_chart};
 use super::{FAMILY, ImageFormat, ensure_font};
 use crate::reach::{TimeToUnsafe, ValueFunction};
 
@@ -95,18 +95,16 @@ where
     let areas = body.split_evenly((1, panels.len()));
     for ((panel, (times, panel_horizon)), area) in panels.iter().zip(&slices).zip(&areas) {
         let g = panel.value.grid();
-        let [a0, a1, _] = g.axes;
-        let (h0, h1) = (a0.spacing(), a1.spacing());
+        let a1 = g.axes[1];
         let mut chart = slice_chart(area, g, &format!("{}  (dy = {dy} m)", panel.title)).map_err(err)?;
-        let n0 = a0.nodes;
         chart
-            .draw_series(times.iter().enumerate().filter_map(|(m, t)| t.map(|t| (m, t))).map(|(m, t)| {
-                let (x, y) = (a0.coordinate(m % n0), a1.coordinate(m / n0));
-                Rectangle::new(
-                    [(x - 0.5 * h0, y - 0.5 * h1), (x + 0.5 * h0, y + 0.5 * h1)],
-                    colour(t, horizon).filled(),
-                )
-            }))
+            .draw_series(
+                times
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(m, t)| t.map(|t| (m, t)))
+                    .map(|(m, t)| Rectangle::new(node_cell(g, m), colour(t, horizon).filled())),
+            )
             .map_err(err)?;
         // Contours of the time field, the states safe for the whole horizon a step beyond it.
         let field: Vec<f64> = times.iter().map(|t| t.unwrap_or(*panel_horizon + CONTOUR_STEP)).collect();

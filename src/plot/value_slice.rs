@@ -89,6 +89,15 @@ pub(super) fn level_lines(grid: &crate::reach::Grid, values: &[f64], level: f64)
     Ok(out)
 }
 
+/// The cell of node `m` of a `(dx, dv)` slice of `grid` (row-major, `dx` fastest): its
+/// corners in `(dx, dv)`, half a spacing to each side.
+pub(super) fn node_cell(grid: &crate::reach::Grid, m: usize) -> [(f64, f64); 2] {
+    let [a0, a1, _] = grid.axes;
+    let (x, y) = (a0.coordinate(m % a0.nodes), a1.coordinate(m / a0.nodes));
+    let (h0, h1) = (0.5 * a0.spacing(), 0.5 * a1.spacing());
+    [(x - h0, y - h1), (x + h0, y + h1)]
+}
+
 /// A chart over the `(dx, dv)` plane in metres and metres per second.
 pub(super) type SliceChart<'a, DB> =
     ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
@@ -156,27 +165,23 @@ where
     for (((dy, panel), values), area) in cells.iter().zip(&slices).zip(&areas) {
         let dy = *dy;
         let g = panel.value.grid();
-        let [a0, a1, _] = g.axes;
-        let (h0, h1) = (a0.spacing(), a1.spacing());
         let mut chart = slice_chart(area, g, &format!("{}  (dy = {dy} m)", panel.title)).map_err(err)?;
-        let n0 = a0.nodes;
         chart
-            .draw_series(values.iter().enumerate().map(|(m, v)| {
-                let (x, y) = (a0.coordinate(m % n0), a1.coordinate(m / n0));
-                Rectangle::new([(x - 0.5 * h0, y - 0.5 * h1), (x + 0.5 * h0, y + 0.5 * h1)], scale.colour(*v).filled())
-            }))
+            .draw_series(
+                values.iter().enumerate().map(|(m, v)| Rectangle::new(node_cell(g, m), scale.colour(*v).filled())),
+            )
             .map_err(err)?;
         if let Some(base) = panel.baseline {
             let base_values = slice(base, dy)?;
             let extra = ShapeStyle::from(&RGBAColor(110, 0, 150, 0.55)).filled();
             chart
                 .draw_series(
-                    values.iter().zip(&base_values).enumerate().filter(|(_, (v, b))| **v <= 0.0 && **b > 0.0).map(
-                        |(m, _)| {
-                            let (x, y) = (a0.coordinate(m % n0), a1.coordinate(m / n0));
-                            Rectangle::new([(x - 0.5 * h0, y - 0.5 * h1), (x + 0.5 * h0, y + 0.5 * h1)], extra)
-                        },
-                    ),
+                    values
+                        .iter()
+                        .zip(&base_values)
+                        .enumerate()
+                        .filter(|(_, (v, b))| **v <= 0.0 && **b > 0.0)
+                        .map(|(m, _)| Rectangle::new(node_cell(g, m), extra)),
                 )
                 .map_err(err)?
                 .label("unsafe here, safe for the baseline")

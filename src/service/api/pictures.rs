@@ -49,6 +49,15 @@ async fn render(
     Ok(([(header::CONTENT_TYPE, content_type)], bytes).into_response())
 }
 
+/// A slice's lateral range must lie on the served grid's `dy` axis.
+fn check_dy(served: &crate::service::state::ServedSet, dy: f64) -> Result<(), ApiError> {
+    let axis = served.models.values.nominal.value.grid().axes[2];
+    if !(dy.is_finite() && dy >= axis.min && dy <= axis.max) {
+        return Err(ApiError::invalid("dy", format!("must lie in the grid's dy range [{}, {}]", axis.min, axis.max)));
+    }
+    Ok(())
+}
+
 /// Which slice.
 #[derive(Clone, Debug, Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
@@ -76,10 +85,7 @@ pub async fn value_slice(
 ) -> Result<Response, ApiError> {
     let dy = q.dy.unwrap_or(crate::plot::value_slice::FIGURE_DY);
     let served = state.current();
-    let axis = served.models.values.nominal.value.grid().axes[2];
-    if !(dy.is_finite() && dy >= axis.min && dy <= axis.max) {
-        return Err(ApiError::invalid("dy", format!("must lie in the grid's dy range [{}, {}]", axis.min, axis.max)));
-    }
+    check_dy(&served, dy)?;
     render(&state, q.format.unwrap_or_default(), "drawing a value slice", move |path| {
         let mut panels = vec![SlicePanel {
             title: "nominal (Fisac '19)".into(),
@@ -125,10 +131,7 @@ pub async fn time_to_unsafe(
 ) -> Result<Response, ApiError> {
     let dy = q.dy.unwrap_or(crate::plot::time_to_unsafe::DEFAULT_DY);
     let served = state.current();
-    let axis = served.models.values.nominal.value.grid().axes[2];
-    if !(dy.is_finite() && dy >= axis.min && dy <= axis.max) {
-        return Err(ApiError::invalid("dy", format!("must lie in the grid's dy range [{}, {}]", axis.min, axis.max)));
-    }
+    check_dy(&served, dy)?;
     render(&state, q.format.unwrap_or_default(), "drawing a time-to-unsafe map", move |path| {
         let values = &served.models.values;
         render_time_to_unsafe(path, dy, &time_panels(values))
