@@ -42,6 +42,11 @@ cargo clippy --all-targets --locked -- -D warnings
 # The PostgreSQL tests (tests/postgres.rs) run against a throwaway cluster on loopback, the
 # worker tests (tests/workers.rs) against it and a throwaway S3 object store (SeaweedFS).
 bash scripts/with-postgres.sh bash scripts/with-object-store.sh cargo test --locked
+# The Python package (python/): lints, the wheel (dev profile: it shares the tests' build),
+# installed into .cache/venv, and its tests against the binary the tests built.
+cargo clippy -p cyclesafe-python --locked -- -D warnings
+bash scripts/python-wheel.sh --dev
+CYCLESAFE_BIN="$PWD/target/debug/cyclesafe" .cache/venv/bin/python -m pytest -q -p no:cacheprovider python/tests
 bash scripts/contract-test.sh
 # The Kubernetes manifests, checked offline against the binary the tests built.
 bash scripts/check-manifests.sh target/debug/cyclesafe

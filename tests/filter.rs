@@ -82,7 +82,7 @@ fn the_filter_keeps_its_promise_and_earns_its_rows() {
         &config,
         &nav,
         values,
-        artifacts.policies.iter(),
+        cyclesafe::app::Contestants { trained: artifacts.policies.iter().collect(), custom: &[] },
         &splits[2],
         ValueFunctionName::Comfort,
         |_, _| ControlFlow::Continue(()),

@@ -104,6 +104,7 @@ fn reward_filter_and_evaluation_use_the_value_functions_rule() {
         nav: &nav,
         yardsticks: vec![(ValueFunctionName::Nominal, &vf)],
         policies: vec![(PolicyId { name: PolicyName::Fisac19, seed: 1 }, &q, &vf)],
+        custom: Vec::new(),
         filter: settings,
         passes: PassSettings::from_config(&config.evaluation),
     };

@@ -79,8 +79,13 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
     // Jobs: create, claim under a lease, renew, cancel across callers, finish.
     let a = Claimant { replica: "a", artifact_set: "set-1", lease_s: 60.0, kinds: &cyclesafe::jobs::JobKind::ALL };
     let b = Claimant { replica: "b", artifact_set: "set-2", lease_s: 60.0, kinds: &cyclesafe::jobs::JobKind::ALL };
-    let for_set_1 =
-        jobs::create(store, &JobSpec::Evaluate { scored_by: None, sweep: None }, Some("set-1")).await.unwrap();
+    let for_set_1 = jobs::create(
+        store,
+        &JobSpec::Evaluate { scored_by: None, sweep: None, policies: Default::default() },
+        Some("set-1"),
+    )
+    .await
+    .unwrap();
     if store.backend() == cyclesafe::store::Backend::Postgres {
         // Replicas of a shared store take only their set's jobs; SQLite's one process takes all.
         assert!(jobs::claim_next(store, b).await.unwrap().is_none(), "a job for set-1 is not taken by set-2");

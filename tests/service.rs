@@ -265,9 +265,13 @@ fn an_interrupted_evaluation_job_runs_after_a_real_restart_and_its_result_surviv
         let store = cyclesafe::store::Store::open(&cyclesafe::store::StoreUrl::Sqlite(dir.path().join("s.sqlite")))
             .await
             .unwrap();
-        let id = cyclesafe::store::jobs::create(&store, &JobSpec::Evaluate { scored_by: None, sweep: None }, None)
-            .await
-            .unwrap();
+        let id = cyclesafe::store::jobs::create(
+            &store,
+            &JobSpec::Evaluate { scored_by: None, sweep: None, policies: Default::default() },
+            None,
+        )
+        .await
+        .unwrap();
         let claimed = cyclesafe::store::jobs::claim_next(&store, TEST_CLAIMANT).await.unwrap().unwrap();
         assert_eq!(claimed.state, JobState::Processing);
         store.close().await;
@@ -711,6 +715,67 @@ async fn evaluation_job_results_and_event_picture() {
     assert!(s.is_client_error(), "{v}");
 }
 
+/// A one-layer ONNX policy `scores = W x + b` with `inputs` inputs, preferring action 0.
+fn linear_policy(path: &Path, inputs: usize) {
+    use cyclesafe::onnx::{Activation, DenseLayer, export_mlp};
+    let outputs = 35;
+    let weight = (0..inputs * outputs).map(|k| 0.01 * ((k % 7) as f32 - 3.0)).collect();
+    let mut bias = vec![0.0; outputs];
+    bias[0] = 1.0;
+    let layer = DenseLayer { weight, bias, inputs, outputs, activation: Activation::Identity };
+    std::fs::write(path, export_mlp(&[layer], "observation", "scores", "test")).unwrap();
+}
+
+#[tokio::test]
+async fn users_policies_are_scored_by_the_evaluation_job_and_bad_files_refused() {
+    let state = Arc::new(AppState::load(config()).await.unwrap());
+    let runner = service::start_background(state.clone(), "in-process", tokio::sync::watch::channel(false).1);
+    let app = service::router(state.clone());
+    // The import roots default to the store's folder, the fixture's root.
+    let root = fixture().root.clone();
+    let (good, narrow, garbage) = (root.join("mine.onnx"), root.join("narrow.onnx"), root.join("garbage.onnx"));
+    linear_policy(&good, 7);
+    linear_policy(&narrow, 5);
+    std::fs::write(&garbage, b"not a model").unwrap();
+    let submit = |name: &str, path: &Path| json!({"kind": "evaluate", "policies": {name: path}}).to_string();
+    for (path, status, says) in [
+        (narrow.as_path(), StatusCode::UNPROCESSABLE_ENTITY, "input `observation` has shape [batch, 5]"),
+        (garbage.as_path(), StatusCode::UNPROCESSABLE_ENTITY, "not a model ONNX Runtime can load"),
+        (Path::new("/etc/hostname"), StatusCode::NOT_FOUND, "below one of the import roots"),
+        (&root.join("absent.onnx"), StatusCode::NOT_FOUND, "below one of the import roots"),
+    ] {
+        let (s, v, _) = call_with(&app, "POST", "/v1/jobs", &submit("bad", path), None).await;
+        assert_eq!(s, status, "{path:?}: {v}");
+        assert!(v["detail"].as_str().unwrap().contains(says), "{path:?}: {v}");
+        assert_eq!(v["field"], "policies", "{v}");
+    }
+    let (s, v, _) = call_with(&app, "POST", "/v1/jobs", &submit("fisac19", &good), None).await;
+    assert_eq!((s, &v["field"]), (StatusCode::UNPROCESSABLE_ENTITY, &json!("policies")), "a built-in name: {v}");
+    let (s, v, location) = call_with(&app, "POST", "/v1/jobs", &submit("mine", &good), None).await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{v}");
+    let location = location.unwrap();
+    let done = wait_for(&app, &location).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let (_, r) = call(&app, "GET", &format!("{location}/results"), None).await;
+    for t in r["summary"]["tables"].as_array().unwrap() {
+        let rows: Vec<&str> = t["rows"].as_array().unwrap().iter().map(|row| row["policy"].as_str().unwrap()).collect();
+        assert_eq!(rows, ["human", "fisac19", "fisac19+filter", "ours", "ours+filter", "mine"]);
+        let mine: Vec<&str> = t["differences"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|d| d["a"] == "mine")
+            .map(|d| d["b"].as_str().unwrap())
+            .collect();
+        assert_eq!(mine, ["human", "fisac19", "ours"]);
+    }
+    let events = config().evaluation.test_events;
+    let rows = r["rows"].as_array().unwrap();
+    assert_eq!(rows.iter().filter(|row| row["policy"] == "mine" && row["seed"].is_null()).count(), events);
+    runner.abort();
+    let _ = runner.await;
+}
+
 /// Defects a contract fuzzer found: each answer is now what the document says.
 #[tokio::test]
 async fn the_contract_holds_where_it_once_did_not() {
@@ -819,8 +884,13 @@ async fn a_job_row_that_cannot_be_read_fails_and_does_not_block_the_queue() {
     .execute(store.pool())
     .await
     .unwrap();
-    let id =
-        cyclesafe::store::jobs::create(store, &JobSpec::Evaluate { scored_by: None, sweep: None }, None).await.unwrap();
+    let id = cyclesafe::store::jobs::create(
+        store,
+        &JobSpec::Evaluate { scored_by: None, sweep: None, policies: Default::default() },
+        None,
+    )
+    .await
+    .unwrap();
     let claimed = cyclesafe::store::jobs::claim_next(store, TEST_CLAIMANT).await.unwrap().unwrap();
     assert_eq!(claimed.id, id, "the readable job is claimed");
     let (status, message): (String, String) =

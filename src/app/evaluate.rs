@@ -13,15 +13,23 @@ use crate::nav::{NavSettings, PolicyId, QFunction};
 use crate::reach::ValueFunctionName;
 use crate::store::events::StoredEvent;
 
-/// Runs the human driver and every loaded policy run on `test`, scores every trajectory by
-/// every loaded value function (`scored_by` first) and makes Table I. `progress` gets the
+/// The policies an evaluation runs besides the human driver.
+pub struct Contestants<'a> {
+    /// Training runs of the built-in policies.
+    pub trained: Vec<&'a LoadedPolicy>,
+    /// Users' policies.
+    pub custom: &'a [super::CustomPolicy],
+}
+
+/// Runs the human driver, every training run and each of the users' policies of `runs` on
+/// `test`, scores every trajectory by every loaded value function (`scored_by` first) and makes Table I. `progress` gets the
 /// fraction done and what runs next; returning `Break` stops the evaluation with
 /// [`crate::eval::Cancelled`].
 pub fn evaluate_test_events<'a>(
     config: &Config,
     nav: &NavSettings,
     values: &ValueFunctions,
-    policies: impl IntoIterator<Item = &'a LoadedPolicy>,
+    runs: Contestants<'a>,
     test: &[StoredEvent],
     scored_by: ValueFunctionName,
     progress: impl FnMut(f64, &str) -> ControlFlow<()>,
@@ -30,7 +38,9 @@ pub fn evaluate_test_events<'a>(
     if scenarios.is_empty() {
         bail!("the store holds no test events; run `cyclesafe data ensure` first");
     }
-    let policies: Vec<(PolicyId, &dyn QFunction, &crate::reach::ValueFunction)> = policies
+    let custom = runs.custom;
+    let policies: Vec<(PolicyId, &dyn QFunction, &crate::reach::ValueFunction)> = runs
+        .trained
         .into_iter()
         .filter_map(|p| {
             let own = &values.get(p.meta.value_function)?.value;
@@ -46,6 +56,7 @@ pub fn evaluate_test_events<'a>(
         yardsticks: yardsticks(scored_by, &values.nominal.value, values.comfort.as_ref().map(|c| &c.value))
             .context("evaluation.scored_by")?,
         policies,
+        custom: custom.iter().map(|p| (p.label, &p.q as &dyn QFunction)).collect(),
         filter: super::recommend::filter_settings(config, nav),
         passes: PassSettings::from_config(&config.evaluation),
     };

@@ -41,7 +41,7 @@ fn row(r: ResultRecord) -> Result<EventRow, StoreError> {
     }
     Ok(EventRow {
         event_id: r.event_id,
-        policy: EvalPolicy::parse(&r.policy).ok_or_else(|| corrupt(&format!("unknown policy `{}`", r.policy)))?,
+        policy: EvalPolicy::parse(&r.policy).map_err(|e| corrupt(&format!("policy `{}`: {e}", r.policy)))?,
         seed: r.seed,
         filtered_by: match r.filtered_by.as_deref() {
             None => None,
@@ -91,8 +91,10 @@ pub async fn run_rows(
 ) -> Result<Vec<EventRow>, StoreError> {
     let records = evaluations::results(store, run_id, event_id, with_trajectories).await?;
     let mut out = records.into_iter().map(row).collect::<Result<Vec<_>, _>>()?;
-    out.sort_by_key(|r| {
-        (r.event_id, EvalPolicy::ALL.iter().position(|p| *p == r.policy), r.seed, r.filtered_by.map(|f| f.as_str()))
+    out.sort_by(|a, b| {
+        let key = |r: &EventRow| (r.event_id, r.policy, r.seed, r.filtered_by.map(|f| f.as_str()));
+        let ((ea, pa, sa, fa), (eb, pb, sb, fb)) = (key(a), key(b));
+        (ea, pa.order(), sa, fa).cmp(&(eb, pb.order(), sb, fb))
     });
     Ok(out)
 }

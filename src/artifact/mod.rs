@@ -7,7 +7,9 @@ pub mod settings;
 pub mod storage;
 pub mod value_artifact;
 
-pub use comfort_artifact::{ComfortModelMeta, comfort_paths, load_comfort_model, write_comfort_model};
+pub use comfort_artifact::{
+    ComfortModelMeta, comfort_paths, load_comfort_model, read_comfort_meta, write_comfort_model,
+};
 pub use settings::{ArtifactsConfig, Configuration};
 pub use value_artifact::{
     ArtifactError, FieldOrigin, ValueFunctionMeta, load_value_function, read_meta, sha256_hex, value_paths,

@@ -8,7 +8,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::app::fingerprint;
-use crate::app::{Artifacts, evaluate_test_events};
+use crate::app::{Artifacts, Contestants, evaluate_test_events};
 use crate::nav::NavSettings;
 use crate::store::evaluations;
 use crate::store::evaluations::RunOrigin;
@@ -25,6 +25,12 @@ pub struct EvaluateArgs {
     /// Run and print without storing the run.
     #[arg(long)]
     pub no_store: bool,
+    /// Also score a policy of your own: NAME=FILE, an ONNX file with input `observation`
+    /// [batch, 7] (the normalised observation) and output [batch, 35] (a score per action,
+    /// the largest taken); repeatable. It gets a row of Table I and its differences against
+    /// human, fisac19 and ours.
+    #[arg(long = "policy", value_name = "NAME=FILE", value_parser = crate::app::custom_policy::parse_named_file)]
+    pub policies: Vec<(String, PathBuf)>,
 }
 
 /// Runs `cyclesafe evaluate`.
@@ -52,26 +58,39 @@ pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
         return Ok(());
     }
     let started = Instant::now();
+    let nav = NavSettings::from_config(config);
+    let custom =
+        crate::app::CustomPolicy::load_all(args.policies.iter().map(|(n, p)| (n.as_str(), p.as_path())), &nav)?;
 
     let splits = ctx.splits()?;
     let artifacts = Artifacts::load(config, Some(&fingerprint(&splits)))?;
     let artifact_set = artifacts.set();
     let Artifacts { values, policies, .. } = artifacts;
     let [_, _, test] = splits;
-    let nav = NavSettings::from_config(config);
     let scored_by = config.evaluation.scored_by;
     let loaded = started.elapsed().as_secs_f64();
     let bar = ProgressBar::new(100);
     bar.set_style(ProgressStyle::with_template("evaluate [{bar:40.cyan/blue}] {pos}% {msg}").expect("valid template"));
-    let (evaluation, summary) = evaluate_test_events(config, &nav, &values, &policies, &test, scored_by, |f, what| {
+    let progress = |f: f64, what: &str| {
         bar.set_position((100.0 * f) as u64);
         bar.set_message(what.to_owned());
         std::ops::ControlFlow::Continue(())
-    })?;
+    };
+    let (evaluation, summary) = evaluate_test_events(
+        config,
+        &nav,
+        &values,
+        Contestants { trained: policies.iter().collect(), custom: &custom },
+        &test,
+        scored_by,
+        progress,
+    )?;
     bar.finish_and_clear();
+    let yours: Vec<&str> = custom.iter().map(|p| p.label.as_str()).collect();
     println!(
-        "Table I on {} held-out test events: the human driver and {} training runs of each learned policy, scored by {}:\n",
+        "Table I on {} held-out test events: the human driver{}, {} training runs of each learned policy, scored by {}:\n",
         summary.events,
+        if yours.is_empty() { String::new() } else { format!(", your {}", yours.join(", ")) },
         summary.seeds,
         summary.tables.iter().map(|t| format!("V_{}", t.scored_by.as_str())).collect::<Vec<_>>().join(" and ")
     );
@@ -82,7 +101,12 @@ pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
     let stored = if args.no_store {
         None
     } else {
-        let config_json = serde_json::to_value(config)?;
+        let mut config_json = serde_json::to_value(config)?;
+        if !custom.is_empty()
+            && let Some(o) = config_json.as_object_mut()
+        {
+            o.insert("custom_policies".into(), crate::app::CustomPolicy::recorded(&custom));
+        }
         let origin = RunOrigin { artifact_set: Some(&artifact_set.id), job: None, produced_by: "cyclesafe evaluate" };
         Some(ctx.block_on(async {
             let store = ctx.store().await?;

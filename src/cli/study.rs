@@ -346,6 +346,7 @@ fn study_learners(ctx: &crate::app::Context, only: &[String]) -> Result<()> {
                     nav: &nav,
                     yardsticks: vec![(ValueFunctionName::Nominal, &values.nominal.value)],
                     policies: vec![(*id, &t.net as &dyn QFunction, *value)],
+                    custom: Vec::new(),
                     filter: crate::app::recommend::filter_settings(&c, &nav),
                     passes: PassSettings::from_config(&c.evaluation),
                 };

@@ -21,6 +21,7 @@ pub mod table;
 
 use std::ops::ControlFlow;
 
+use anyhow::Context as _;
 use serde::{Deserialize, Serialize};
 
 use crate::nav::rollout::{EpisodeResult, run_greedy};
@@ -30,39 +31,114 @@ use crate::reach::{TimeToUnsafe, ValueFunction};
 pub use settings::EvaluationConfig;
 pub use table::{Difference, Estimate, TableRow, TableSettings, Tables, bootstrap_table, markdown_table};
 
-/// The rows of Table I.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
-pub enum EvalPolicy {
-    /// The logged trajectory.
-    #[serde(rename = "human")]
-    Human,
-    /// DQN with `V_nominal`.
-    #[serde(rename = "fisac19")]
-    Fisac19,
-    /// `fisac19` through the HJ safety filter (deciding by the yardstick's value function).
-    #[serde(rename = "fisac19+filter")]
-    Fisac19Filtered,
-    /// DQN with `V_comfort`.
-    #[serde(rename = "ours")]
-    Ours,
-    /// `ours` through the HJ safety filter (deciding by the yardstick's value function).
-    #[serde(rename = "ours+filter")]
-    OursFiltered,
+/// The name of a policy brought by a user (docs/model.md, "Anyone's policy"): 1 to 32
+/// characters of `a-z`, `0-9`, `_` and `-`, starting with a letter, and none of the
+/// built-in rows' names. Kept inline so that [`EvalPolicy`] stays `Copy`.
+#[derive(Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct PolicyLabel {
+    len: u8,
+    bytes: [u8; PolicyLabel::MAX],
 }
 
+impl PolicyLabel {
+    /// The longest name.
+    pub const MAX: usize = 32;
+
+    /// The label `name`, or what is wrong with it.
+    pub fn new(name: &str) -> Result<Self, String> {
+        let ok = |c: char| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_' || c == '-';
+        if name.is_empty() || name.len() > Self::MAX {
+            return Err(format!("a policy name has 1 to {} characters, not {} ({name:?})", Self::MAX, name.len()));
+        }
+        if !name.starts_with(|c: char| c.is_ascii_lowercase()) || !name.chars().all(ok) {
+            return Err(format!(
+                "policy name {name:?}: use a-z, 0-9, `_` and `-`, starting with a letter (for example `my-dqn`)"
+            ));
+        }
+        if EvalPolicy::BUILT_IN.iter().any(|p| p.as_str() == name) {
+            return Err(format!("policy name {name:?} is taken by a built-in row of Table I; choose another"));
+        }
+        let mut bytes = [0; Self::MAX];
+        bytes[..name.len()].copy_from_slice(name.as_bytes());
+        Ok(Self { len: name.len() as u8, bytes })
+    }
+
+    /// The name.
+    pub fn as_str(&self) -> &str {
+        std::str::from_utf8(&self.bytes[..usize::from(self.len)]).expect("built from a str of ASCII")
+    }
+}
+
+impl std::fmt::Debug for PolicyLabel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+/// The rows of Table I: the built-in ones and any policy a user brings.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum EvalPolicy {
+    /// The logged trajectory (`human`).
+    Human,
+    /// DQN with `V_nominal` (`fisac19`).
+    Fisac19,
+    /// `fisac19` through the HJ safety filter (deciding by the yardstick's value function;
+    /// `fisac19+filter`).
+    Fisac19Filtered,
+    /// DQN with `V_comfort` (`ours`).
+    Ours,
+    /// `ours` through the HJ safety filter (deciding by the yardstick's value function;
+    /// `ours+filter`).
+    OursFiltered,
+    /// A user's ONNX policy, by its name (run without the filter).
+    Custom(PolicyLabel),
+}
+
+impl TryFrom<String> for EvalPolicy {
+    type Error = String;
+
+    fn try_from(s: String) -> Result<Self, String> {
+        Self::parse(&s)
+    }
+}
+
+impl From<EvalPolicy> for String {
+    fn from(p: EvalPolicy) -> String {
+        p.as_str().to_owned()
+    }
+}
+
+impl utoipa::PartialSchema for EvalPolicy {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        utoipa::openapi::ObjectBuilder::new()
+            .schema_type(utoipa::openapi::schema::Type::String)
+            .description(Some(
+                "A row of Table I: `human`, `fisac19`, `fisac19+filter`, `ours`, `ours+filter`, or the name of a \
+                 policy the evaluation was given (1 to 32 of a-z, 0-9, `_`, `-`, starting with a letter)",
+            ))
+            .pattern(Some("^(fisac19\\+filter|ours\\+filter|[a-z][a-z0-9_-]{0,31})$"))
+            .examples([serde_json::json!("ours")])
+            .into()
+    }
+}
+
+impl utoipa::ToSchema for EvalPolicy {}
+
 impl EvalPolicy {
-    /// Every row, in the table's order.
-    pub const ALL: [EvalPolicy; 5] =
+    /// Every built-in row, in the table's order (a user's policies follow them).
+    pub const BUILT_IN: [EvalPolicy; 5] =
         [Self::Human, Self::Fisac19, Self::Fisac19Filtered, Self::Ours, Self::OursFiltered];
 
     /// The name in tables, files and the store.
-    pub fn as_str(self) -> &'static str {
+    pub fn as_str(&self) -> &str {
         match self {
             Self::Human => "human",
             Self::Fisac19 => "fisac19",
             Self::Fisac19Filtered => "fisac19+filter",
             Self::Ours => "ours",
             Self::OursFiltered => "ours+filter",
+            Self::Custom(label) => label.as_str(),
         }
     }
 
@@ -80,9 +156,12 @@ impl EvalPolicy {
         }
     }
 
-    /// The name as stored.
-    pub fn parse(s: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|p| p.as_str() == s)
+    /// A built-in row by name, or a user's policy by a valid name.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match Self::BUILT_IN.into_iter().find(|p| p.as_str() == s) {
+            Some(p) => Ok(p),
+            None => PolicyLabel::new(s).map(Self::Custom),
+        }
     }
 
     /// The row of a trained policy run without the filter.
@@ -96,10 +175,30 @@ impl EvalPolicy {
     /// The trained policy it runs, if any.
     pub fn policy(self) -> Option<PolicyName> {
         match self {
-            Self::Human => None,
+            Self::Human | Self::Custom(_) => None,
             Self::Fisac19 | Self::Fisac19Filtered => Some(PolicyName::Fisac19),
             Self::Ours | Self::OursFiltered => Some(PolicyName::Ours),
         }
+    }
+
+    /// Its place in the table: the built-in rows in order, then a user's policies by name.
+    pub fn order(&self) -> (usize, &str) {
+        match Self::BUILT_IN.iter().position(|p| p == self) {
+            Some(k) => (k, ""),
+            None => (Self::BUILT_IN.len(), self.as_str()),
+        }
+    }
+
+    /// The policies of `rows`, in the table's order.
+    pub fn present_in(rows: &[EventRow]) -> Vec<EvalPolicy> {
+        let mut present: Vec<EvalPolicy> = Vec::new();
+        for r in rows {
+            if !present.contains(&r.policy) {
+                present.push(r.policy);
+            }
+        }
+        present.sort_by(|a, b| a.order().cmp(&b.order()));
+        present
     }
 }
 
@@ -236,6 +335,10 @@ pub fn yardsticks<'a>(
 /// A training run to evaluate: its id, Q-function and own value function (its reward).
 pub type TrainedRun<'a> = (PolicyId, &'a dyn QFunction, &'a ValueFunction);
 
+/// A user's policy to evaluate: its name and Q-function (scores per action; the greedy
+/// action is taken).
+pub type CustomRun<'a> = (PolicyLabel, &'a dyn QFunction);
+
 /// What the evaluation needs.
 pub struct EvalInputs<'a> {
     /// The held-out scenarios.
@@ -246,6 +349,8 @@ pub struct EvalInputs<'a> {
     pub yardsticks: Vec<(ValueFunctionName, &'a ValueFunction)>,
     /// Each trained run with its Q-function and its own value function (its reward).
     pub policies: Vec<TrainedRun<'a>>,
+    /// Users' policies, each run once without the filter.
+    pub custom: Vec<CustomRun<'a>>,
     /// The safety filter's settings.
     pub filter: FilterSettings,
     /// How passes are measured.
@@ -257,7 +362,8 @@ pub struct EvalInputs<'a> {
 pub struct Evaluation {
     /// The value functions that scored it, in order.
     pub yardsticks: Vec<ValueFunctionName>,
-    /// Rows, policy by policy (in the order of [`EvalPolicy::ALL`]), run by run, event by event.
+    /// Rows, policy by policy (in the order of [`EvalPolicy::BUILT_IN`], then the users'
+    /// policies), run by run, event by event.
     pub rows: Vec<EventRow>,
     /// Rows of Table I that could not be run (a policy that is not trained).
     pub missing: Vec<EvalPolicy>,
@@ -382,7 +488,7 @@ fn human_row(scenario: &Scenario, inputs: &EvalInputs<'_>) -> EventRow {
 
 fn policy_row(
     scenario: &Scenario,
-    (policy, seed, filtered_by): (EvalPolicy, u64, Option<ValueFunctionName>),
+    (policy, seed, filtered_by): (EvalPolicy, Option<u64>, Option<ValueFunctionName>),
     result: &EpisodeResult,
     inputs: &EvalInputs<'_>,
 ) -> EventRow {
@@ -397,7 +503,7 @@ fn policy_row(
     let head = RowHead {
         event_id: scenario.event_id.unwrap_or(-1),
         policy,
-        seed: Some(seed),
+        seed,
         filtered_by,
         ending: result.ending,
         time_limit: scenario.time_limit,
@@ -407,9 +513,10 @@ fn policy_row(
 }
 
 /// Runs every row of Table I on every scenario: the human driver once, each learned policy
-/// once per training run, and each filtered one once per training run and yardstick (the
-/// filter deciding by that yardstick's value function). `progress` sees the fraction done
-/// and may stop the evaluation (between runs) by returning `Break`.
+/// once per training run, each filtered one once per training run and yardstick (the
+/// filter deciding by that yardstick's value function), and each user's policy once.
+/// `progress` sees the fraction done and may stop the evaluation (between runs) by
+/// returning `Break`.
 pub fn evaluate(
     inputs: &EvalInputs<'_>,
     mut progress: impl FnMut(f64, &str) -> ControlFlow<()>,
@@ -421,7 +528,7 @@ pub fn evaluate(
     // Each run: the row, the training run, and for a filtered row the yardstick it filters by.
     type Yardstick<'a> = (ValueFunctionName, &'a ValueFunction);
     let mut runs: Vec<(EvalPolicy, &TrainedRun<'_>, Option<Yardstick<'_>>)> = Vec::new();
-    for policy in EvalPolicy::ALL.into_iter().skip(1) {
+    for policy in EvalPolicy::BUILT_IN.into_iter().skip(1) {
         let name = policy.policy().expect("trained policies after the human row");
         let before = runs.len();
         for p in inputs.policies.iter().filter(|(id, _, _)| id.name == name) {
@@ -435,18 +542,31 @@ pub fn evaluate(
             missing.push(policy);
         }
     }
+    let total = (runs.len() + inputs.custom.len()).max(1) as f64;
     for (k, (policy, (id, q, own), by)) in runs.iter().enumerate() {
         let what = match by {
             Some((name, _)) => format!("{} seed {} (filtered by V_{})", policy.as_str(), id.seed, name.as_str()),
             None => format!("{} seed {}", policy.as_str(), id.seed),
         };
-        if progress(k as f64 / runs.len().max(1) as f64, &what).is_break() {
+        if progress(k as f64 / total, &what).is_break() {
             return Err(Cancelled(what).into());
         }
         let filter = by.map(|(_, v)| SafetyFilter::new(v, inputs.filter)).transpose()?;
         let results = run_greedy(*q, &refs, inputs.nav, own, filter.as_ref(), true, |_| {})?;
-        let head = (*policy, id.seed, by.map(|(n, _)| n));
+        let head = (*policy, Some(id.seed), by.map(|(n, _)| n));
         rows.extend(refs.iter().zip(&results).map(|(s, r)| policy_row(s, head, r, inputs)));
+    }
+    // A user's policy has no reward of its own here; the episode's reward terms (not part
+    // of any score) use the first yardstick.
+    let own = inputs.yardsticks[0].1;
+    for (k, (label, q)) in inputs.custom.iter().enumerate() {
+        let policy = EvalPolicy::Custom(*label);
+        if progress((runs.len() + k) as f64 / total, policy.as_str()).is_break() {
+            return Err(Cancelled(policy.as_str().to_owned()).into());
+        }
+        let results = run_greedy(*q, &refs, inputs.nav, own, None, true, |_| {})
+            .with_context(|| format!("running the policy {}", policy.as_str()))?;
+        rows.extend(refs.iter().zip(&results).map(|(s, r)| policy_row(s, (policy, None, None), r, inputs)));
     }
     let _ = progress(1.0, "done");
     Ok(Evaluation { yardsticks: inputs.yardsticks.iter().map(|(n, _)| *n).collect(), rows, missing })
@@ -502,7 +622,7 @@ fn summary_of_rows_until(
     };
     Some(RunSummary {
         tables,
-        missing: EvalPolicy::ALL.into_iter().filter(|p| !present(*p)).collect(),
+        missing: EvalPolicy::BUILT_IN.into_iter().filter(|p| !present(*p)).collect(),
         bootstrap: settings.resamples,
         events: count(&|r| Some(r.event_id)),
         seeds: count(&|r| r.seed.map(|s| s as i64)),
@@ -666,14 +786,16 @@ mod tests {
                 (id(PolicyName::Ours, 5), &reckless, &headway),
                 (id(PolicyName::Ours, 6), &reckless, &headway),
             ],
+            custom: vec![(PolicyLabel::new("mine").unwrap(), &reckless)],
             filter: crate::app::recommend::filter_settings(&config, &nav),
             passes: PassSettings { alongside: (-4.5, 0.5), width_offset: 1.2 },
         };
         let e = evaluate(&inputs, |_, _| ControlFlow::Continue(())).unwrap();
         assert!(e.missing.is_empty());
         // The human once per event; fisac19 once per event and seed, fisac19+filter once per
-        // event, seed and yardstick; ours twice (two seeds) and ours+filter four times.
-        assert_eq!(e.rows.len(), 2 * (1 + 1 + 2 + 2 + 4));
+        // event, seed and yardstick; ours twice (two seeds) and ours+filter four times; the
+        // user's policy once per event.
+        assert_eq!(e.rows.len(), 2 * (1 + 1 + 2 + 2 + 4 + 1));
         for policy in [EvalPolicy::Fisac19Filtered, EvalPolicy::OursFiltered] {
             for by in ValueFunctionName::ALL {
                 let n = e.rows.iter().filter(|r| r.policy == policy && r.filtered_by == Some(by)).count();
@@ -681,7 +803,16 @@ mod tests {
             }
         }
         assert!(e.rows.iter().all(|r| r.policy.is_filtered() == r.filtered_by.is_some()));
-        assert!(e.rows.iter().all(|r| r.scores.len() == 2 && (r.seed.is_none() == (r.policy == EvalPolicy::Human))));
+        let seedless = |p: EvalPolicy| matches!(p, EvalPolicy::Human | EvalPolicy::Custom(_));
+        assert!(e.rows.iter().all(|r| r.scores.len() == 2 && (r.seed.is_none() == seedless(r.policy))));
+        // The user's policy drives like the same network under a built-in name.
+        let mine = EvalPolicy::parse("mine").unwrap();
+        let custom: Vec<&EventRow> = e.rows.iter().filter(|r| r.policy == mine).collect();
+        let same: Vec<&EventRow> = e.rows.iter().filter(|r| r.policy == EvalPolicy::Fisac19).collect();
+        assert_eq!(custom.len(), 2);
+        for (c, f) in custom.iter().zip(&same) {
+            assert_eq!((c.trajectory.clone(), c.collisions, c.ending), (f.trajectory.clone(), f.collisions, f.ending));
+        }
         let human = &e.rows[0];
         assert_eq!((human.policy, human.steps, human.goal_reached), (EvalPolicy::Human, 31, true));
         // Urgent states (time to unsafe under 1 s): by the tube, those with V = g < 2 m; the
@@ -726,8 +857,19 @@ mod tests {
         .unwrap_err();
         assert!(err.to_string().contains("cancelled before fisac19+filter seed 5 (filtered by V_nominal)"), "{err}");
         let settings = TableSettings { resamples: 100, seed: 1, close_pass: 1.5, alongside: (-4.5, 0.5) };
-        let table = bootstrap_table(&e.rows, ValueFunctionName::Nominal, &settings).rows;
-        assert_eq!(table.len(), 5);
+        let tables = bootstrap_table(&e.rows, ValueFunctionName::Nominal, &settings);
+        let table = tables.rows;
+        assert_eq!(table.len(), 6);
+        assert_eq!((table[5].policy, table[5].seeds), (mine, 0), "a user's policy follows the built-in rows");
+        // It is compared with the human driver and both learned policies; it drives like
+        // fisac19, so that difference is zero.
+        let against: Vec<EvalPolicy> = tables.differences.iter().filter(|d| d.a == mine).map(|d| d.b).collect();
+        assert_eq!(against, [EvalPolicy::Human, EvalPolicy::Fisac19, EvalPolicy::Ours]);
+        let d = tables.differences.iter().find(|d| d.a == mine && d.b == EvalPolicy::Fisac19).unwrap();
+        assert_eq!((d.unsafe_percent.estimate, d.time_s.estimate), (0.0, 0.0));
+        // Adding a user's policy leaves the built-in rows and their intervals as they were.
+        let built_in: Vec<EventRow> = e.rows.iter().filter(|r| r.policy != mine).cloned().collect();
+        assert_eq!(bootstrap_table(&built_in, ValueFunctionName::Nominal, &settings).rows, table[..5]);
         assert_eq!(table[1].collisions.estimate, (fisac.collisions * 2) as f64);
         // Each yardstick's table holds the rows its own filter made.
         for by in ValueFunctionName::ALL {

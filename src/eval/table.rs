@@ -94,7 +94,8 @@ pub struct Difference {
     pub close_pass_percent: Option<Estimate>,
 }
 
-/// The differences reported: each change the paper (and this project) argues for.
+/// The differences reported: each change the paper (and this project) argues for; a user's
+/// policy is also compared with `human`, `fisac19` and `ours` ([`pairs`]).
 pub const PAIRS: [(EvalPolicy, EvalPolicy); 7] = [
     (EvalPolicy::Ours, EvalPolicy::Fisac19),
     (EvalPolicy::Fisac19Filtered, EvalPolicy::Fisac19),
@@ -104,6 +105,16 @@ pub const PAIRS: [(EvalPolicy, EvalPolicy); 7] = [
     (EvalPolicy::Fisac19Filtered, EvalPolicy::Human),
     (EvalPolicy::OursFiltered, EvalPolicy::Human),
 ];
+
+/// The differences of a table of `policies`: [`PAIRS`], then each user's policy minus
+/// `human`, `fisac19` and `ours`.
+pub fn pairs(policies: &[EvalPolicy]) -> Vec<(EvalPolicy, EvalPolicy)> {
+    let mut out = PAIRS.to_vec();
+    for &p in policies.iter().filter(|p| matches!(p, EvalPolicy::Custom(_))) {
+        out.extend([EvalPolicy::Human, EvalPolicy::Fisac19, EvalPolicy::Ours].map(|b| (p, b)));
+    }
+    out
+}
 
 /// Table I under one yardstick: the policies' rows over all seeds, the per-seed rows and the
 /// paired differences.
@@ -115,7 +126,7 @@ pub struct Tables {
     pub rows: Vec<TableRow>,
     /// One row per learned policy and seed (intervals over events only).
     pub per_seed: Vec<TableRow>,
-    /// The differences of [`PAIRS`] (those whose policies both ran).
+    /// The differences of [`pairs`] (those whose policies both ran).
     pub differences: Vec<Difference>,
 }
 
@@ -262,7 +273,7 @@ fn policy_rows(
     // had a yardstick of its own have none, and belong to every table).
     let belongs = |r: &EventRow, policy: EvalPolicy| r.policy == policy && r.filtered_by.is_none_or(|f| f == scored_by);
     let mut per_policy: Vec<PolicyRows> = Vec::new();
-    for policy in EvalPolicy::ALL {
+    for policy in EvalPolicy::present_in(rows) {
         let mut seeds: Vec<Option<u64>> = rows.iter().filter(|r| belongs(r, policy)).map(|r| r.seed).collect();
         seeds.sort_unstable();
         seeds.dedup();
@@ -308,6 +319,9 @@ fn resample(per_policy: &[PolicyRows], n_events: usize, settings: &TableSettings
                     .filter(|&o| o < k && per_policy[o].seeds == p.seeds);
                 let draw = match shared {
                     Some(o) => runs[o].clone(),
+                    // A user's policy has one run: nothing to draw, and drawing nothing keeps
+                    // the other rows' intervals what they are without it.
+                    None if matches!(p.policy, EvalPolicy::Custom(_)) => vec![0; p.seeds.len()],
                     None => (0..p.seeds.len()).map(|_| rng.random_range(0..p.seeds.len())).collect(),
                 };
                 runs.push(draw);
@@ -373,7 +387,8 @@ pub fn bootstrap_table(rows: &[EventRow], scored_by: ValueFunctionName, settings
     }
     let find = |policy: EvalPolicy| per_policy.iter().position(|p| p.policy == policy);
     let mut differences = Vec::new();
-    for (a, b) in PAIRS {
+    let policies: Vec<EvalPolicy> = per_policy.iter().map(|p| p.policy).collect();
+    for (a, b) in pairs(&policies) {
         let (Some(ia), Some(ib)) = (find(a), find(b)) else { continue };
         let column = |j: usize| {
             interval(

@@ -83,6 +83,13 @@ pub enum JobSpec {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         #[schema(format = Uuid)]
         sweep: Option<String>,
+        /// Also score users' policies (not with `sweep`): name -> ONNX file on the server,
+        /// below one of the import roots (`service.import_roots`), with input `observation`
+        /// `[batch, 7]` and output `[batch, 35]` (a score per action). Each gets a row of
+        /// Table I and its differences against human, fisac19 and ours.
+        #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+        #[schema(example = json!({"mine": "policies/mine.onnx"}))]
+        policies: std::collections::BTreeMap<String, String>,
     },
     /// Import the SPMD tables in a directory on the server, below one of the configured
     /// import roots (`service.import_roots`).

@@ -349,6 +349,24 @@ pub struct StepRecord {
     pub reward: RewardTerms,
 }
 
+/// What changes as an episode runs, apart from what it borrows: for a caller that owns the
+/// scenario and settings and keeps the state between steps (the Python simulator).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeState {
+    av: AvState,
+    driven: Option<CyclistState>,
+    t: f64,
+    steps: usize,
+    ending: Option<Ending>,
+}
+
+impl EpisodeState {
+    /// How the episode ended, once it has.
+    pub fn ending(&self) -> Option<Ending> {
+        self.ending
+    }
+}
+
 /// A running episode.
 #[derive(Clone, Debug)]
 pub struct Episode<'a> {
@@ -379,6 +397,18 @@ impl<'a> Episode<'a> {
         cyclist: CyclistState,
     ) -> Self {
         Self { scenario, nav, value, av, driven: Some(cyclist), t: 0.0, steps: 0, ending: None }
+    }
+
+    /// Its state, to [`Episode::resume`] it later.
+    pub fn state(&self) -> EpisodeState {
+        EpisodeState { av: self.av, driven: self.driven, t: self.t, steps: self.steps, ending: self.ending }
+    }
+
+    /// The episode of `scenario` in `state` (taken from an episode of the same scenario and
+    /// settings).
+    pub fn resume(scenario: &'a Scenario, nav: &'a NavSettings, value: &'a ValueFunction, state: EpisodeState) -> Self {
+        let EpisodeState { av, driven, t, steps, ending } = state;
+        Self { scenario, nav, value, av, driven, t, steps, ending }
     }
 
     /// The scenario.

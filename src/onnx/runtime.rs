@@ -23,6 +23,9 @@ pub enum OrtError {
     /// The library or a model failed to load or run.
     #[error("ONNX Runtime: {0}")]
     Runtime(String),
+    /// A model that does not meet the contract it was loaded for.
+    #[error("{0}")]
+    Contract(String),
     /// Input of the wrong width.
     #[error("expected {expected} input columns, got {got}")]
     Width {
@@ -100,17 +103,87 @@ impl std::fmt::Debug for OnnxMlp {
     }
 }
 
+/// A session of a serialised model with one intra-op thread; `load_err` says why the model
+/// did not load.
+fn session(bytes: &[u8], load_err: impl FnOnce(ort::Error) -> OrtError) -> Result<Session, OrtError> {
+    let env = environment()?;
+    Session::builder(env)
+        .map_err(runtime_err)?
+        .with_intra_threads(1)
+        .map_err(runtime_err)?
+        .commit_from_memory(bytes)
+        .map_err(load_err)
+}
+
 impl OnnxMlp {
     /// Loads a serialised model whose input has `inputs` columns.
     pub fn from_bytes(bytes: &[u8], inputs: usize) -> Result<Self, OrtError> {
-        let env = environment()?;
-        let session = Session::builder(env)
-            .map_err(runtime_err)?
-            .with_intra_threads(1)
-            .map_err(runtime_err)?
-            .commit_from_memory(bytes)
-            .map_err(runtime_err)?;
-        Ok(Self { session: Mutex::new(session), inputs })
+        Ok(Self { session: Mutex::new(session(bytes, runtime_err)?), inputs })
+    }
+
+    /// Loads a serialised model that must meet this contract: one input, named `input`, of
+    /// 32-bit floats shaped `[batch, inputs]` with a free batch dimension, and a first output
+    /// of 32-bit floats shaped `[batch, outputs]`; a probe batch of zeros must give finite
+    /// numbers of that shape. What is wrong is said in [`OrtError::Contract`].
+    pub fn with_contract(bytes: &[u8], input: &str, inputs: usize, outputs: usize) -> Result<Self, OrtError> {
+        use ort::value::{TensorElementType, ValueType};
+        let session = session(bytes, |e| OrtError::Contract(format!("not a model ONNX Runtime can load: {e}")))?;
+        let contract = |m: String| Err(OrtError::Contract(m));
+        let shape = |t: &ValueType| match t {
+            ValueType::Tensor { ty: TensorElementType::Float32, shape, .. } => Some(shape.to_vec()),
+            _ => None,
+        };
+        let dims = |d: &[i64]| {
+            let each: Vec<String> = d.iter().map(|&n| if n < 0 { "batch".into() } else { n.to_string() }).collect();
+            format!("[{}]", each.join(", "))
+        };
+        let ins = session.inputs();
+        if ins.len() != 1 {
+            let names: Vec<&str> = ins.iter().map(|i| i.name()).collect();
+            return contract(format!("it has {} inputs ({names:?}); the contract is one, `{input}`", ins.len()));
+        }
+        if ins[0].name() != input {
+            return contract(format!("its input is named `{}`; the contract names it `{input}`", ins[0].name()));
+        }
+        match shape(ins[0].dtype()) {
+            None => return contract(format!("input `{input}` is {}, not a tensor of float32", ins[0].dtype())),
+            Some(d) if d.len() != 2 || (d[1] >= 0 && d[1] != inputs as i64) => {
+                return contract(format!("input `{input}` has shape {}; the contract is [batch, {inputs}]", dims(&d)));
+            }
+            Some(d) if d[0] >= 0 => {
+                return contract(format!(
+                    "input `{input}` has a fixed batch of {}; export it with a free (symbolic) batch dimension",
+                    d[0]
+                ));
+            }
+            Some(_) => {}
+        }
+        let Some(out) = session.outputs().first() else { return contract("it has no output".into()) };
+        match shape(out.dtype()) {
+            None => return contract(format!("output `{}` is {}, not a tensor of float32", out.name(), out.dtype())),
+            Some(d) if d.len() != 2 || (d[1] >= 0 && d[1] != outputs as i64) => {
+                return contract(format!(
+                    "output `{}` has shape {}; the contract is [batch, {outputs}] (one score per action)",
+                    out.name(),
+                    dims(&d)
+                ));
+            }
+            Some(_) => {}
+        }
+        let model = Self { session: Mutex::new(session), inputs };
+        let probe = model
+            .run(Array2::<f32>::zeros((2, inputs)).view())
+            .map_err(|e| OrtError::Contract(format!("it fails on a batch of two zero observations: {e}")))?;
+        if probe.dim() != (2, outputs) {
+            return contract(format!(
+                "on a batch of two observations it answers shape {:?}; the contract is [2, {outputs}]",
+                probe.shape()
+            ));
+        }
+        if probe.iter().any(|v| !v.is_finite()) {
+            return contract("it answers non-finite scores on a batch of zero observations".into());
+        }
+        Ok(model)
     }
 
     /// Runs the model on a batch.

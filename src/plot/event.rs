@@ -33,7 +33,7 @@ pub struct EventPicture<'a> {
 pub fn one_run_per_policy(rows: Vec<EventRow>, seed: impl Fn(EvalPolicy) -> Option<u64>) -> Vec<EventRow> {
     let drawn_by = rows.first().and_then(|r| r.scores.first()).map(|s| s.scored_by);
     let mut out: Vec<EventRow> = Vec::new();
-    for policy in EvalPolicy::ALL {
+    for policy in EvalPolicy::present_in(&rows) {
         let runs: Vec<&EventRow> =
             rows.iter().filter(|r| r.policy == policy && r.filtered_by.is_none_or(|f| Some(f) == drawn_by)).collect();
         let wanted = seed(policy);
@@ -57,15 +57,23 @@ const SIZE: (u32, u32) = (1100, 520);
 /// A track: whose (a policy, or the cyclist for `None`) and its points `(t, x, y)`.
 type Track = (Option<EvalPolicy>, Vec<(f64, f64, f64)>);
 
-fn style(policy: Option<EvalPolicy>) -> (RGBColor, &'static str) {
-    match policy {
+fn style(policy: Option<EvalPolicy>) -> (RGBColor, String) {
+    let (colour, name) = match policy {
         None => (RGBColor(230, 120, 0), "cyclist"),
         Some(EvalPolicy::Human) => (RGBColor(60, 60, 60), "human driver"),
         Some(EvalPolicy::Fisac19) => (RGBColor(33, 102, 172), "Fisac '19 (DQN, V_nominal)"),
         Some(EvalPolicy::Fisac19Filtered) => (RGBColor(118, 42, 131), "Fisac '19 + HJ safety filter"),
         Some(EvalPolicy::Ours) => (RGBColor(178, 24, 43), "ours (DQN, V_comfort)"),
         Some(EvalPolicy::OursFiltered) => (RGBColor(27, 120, 55), "ours + HJ safety filter"),
-    }
+        Some(EvalPolicy::Custom(label)) => {
+            // Users' policies: one of four colours, by name.
+            const PALETTE: [RGBColor; 4] =
+                [RGBColor(140, 81, 10), RGBColor(1, 133, 113), RGBColor(197, 27, 125), RGBColor(90, 90, 160)];
+            let name = label.as_str();
+            return (PALETTE[name.bytes().map(usize::from).sum::<usize>() % PALETTE.len()], name.to_owned());
+        }
+    };
+    (colour, name.to_owned())
 }
 
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, p: &EventPicture<'_>) -> Result<()>

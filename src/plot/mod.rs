@@ -3,6 +3,7 @@
 
 pub mod comfort_errors;
 pub mod event;
+pub mod scene;
 pub mod time_to_unsafe;
 pub mod training_curves;
 pub mod value_slice;

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use super::{JobEnv, Throttled, configured};
-use crate::app::{Artifacts, ValueFunctions, evaluate_test_events};
+use crate::app::{Artifacts, Contestants, CustomPolicy, ValueFunctions, evaluate_test_events};
 use crate::artifact::Configuration as _;
 use crate::artifact::policy_artifact::LoadedPolicy;
 use crate::config::Config;
@@ -36,6 +36,7 @@ async fn table(
     scored: impl FnOnce() -> Result<(Arc<dyn ScoredSource>, Option<tokio::sync::OwnedSemaphorePermit>), String>
     + Send
     + 'static,
+    custom: Vec<CustomPolicy>,
     test: Vec<StoredEvent>,
     scored_by: ValueFunctionName,
     share: (f64, f64),
@@ -51,7 +52,8 @@ async fn table(
             throttled.report(share.0 + share.1 * f, || format!("running {what}"));
             if throttled.stop() { std::ops::ControlFlow::Break(()) } else { std::ops::ControlFlow::Continue(()) }
         };
-        match evaluate_test_events(s.config, s.nav, s.values, s.policies, &test, scored_by, progress) {
+        let runs = Contestants { trained: s.policies, custom: &custom };
+        match evaluate_test_events(s.config, s.nav, s.values, runs, &test, scored_by, progress) {
             Ok(done) => Ok(Some(done)),
             Err(err) if err.is::<crate::eval::Cancelled>() => Ok(None),
             Err(err) => Err(format!("{err:#}")),
@@ -105,17 +107,37 @@ fn message_of(summary: &RunSummary) -> String {
     )
 }
 
+/// The users' policies of an evaluation job, each file below an import root (resolved
+/// again here: a worker has its own roots) and meeting the policy contract.
+async fn custom_policies(env: &JobEnv, policies: &BTreeMap<String, String>) -> Result<Vec<CustomPolicy>, String> {
+    let mut files = Vec::with_capacity(policies.len());
+    for (name, path) in policies {
+        let resolved = crate::app::import::below_roots(std::path::Path::new(path), &env.import_roots)
+            .filter(|p| p.is_file())
+            .ok_or_else(|| format!("policies.{name}: no file {path} below the import roots (service.import_roots)"))?;
+        files.push((name.clone(), resolved));
+    }
+    let nav = NavSettings::from_config(&env.config);
+    tokio::task::spawn_blocking(move || {
+        CustomPolicy::load_all(files.iter().map(|(n, p)| (n.as_str(), p.as_path())), &nav).map_err(|e| format!("{e:#}"))
+    })
+    .await
+    .map_err(|e| format!("loading the policies panicked: {e}"))?
+}
+
 /// Table I of the artifacts the replica serves (a worker loads the configured ones).
 pub async fn serving(
     env: &JobEnv,
     lease: &Lease,
     scored_by: Option<ValueFunctionName>,
     pinned: Option<&str>,
+    policies: &BTreeMap<String, String>,
 ) -> Outcome {
     let scored_by = scored_by.unwrap_or(env.config.evaluation.scored_by);
     if lease.progress(0.0, "loading the test events").await != Standing::Held {
         return Ok(JobEnd::Canceled("canceled before it started; nothing was stored".into()));
     }
+    let custom = custom_policies(env, policies).await?;
     let config = env.config.clone();
     let (source, artifact_set, permit): (Arc<dyn ScoredSource>, String, _) = match &env.serving {
         Some(s) => {
@@ -153,11 +175,18 @@ pub async fn serving(
         .map(|p| (p.meta.name.as_str().to_owned(), p.meta.data_fingerprint.clone()))
         .collect();
     let test = test_events(env, &fingerprints).await?;
-    let Some((evaluation, summary)) = table(lease, move || Ok((source, permit)), test, scored_by, (0.0, 0.95)).await?
+    let recorded = CustomPolicy::recorded(&custom);
+    let Some((evaluation, summary)) =
+        table(lease, move || Ok((source, permit)), custom, test, scored_by, (0.0, 0.95)).await?
     else {
         return Ok(JobEnd::Canceled("canceled between policies; nothing was stored".into()));
     };
-    let config = env.config.recorded();
+    let mut config = env.config.recorded();
+    if !policies.is_empty()
+        && let Some(o) = config.as_object_mut()
+    {
+        o.insert("custom_policies".into(), recorded);
+    }
     // The run, its rows and the job's end in one transaction: a crash leaves either nothing
     // (the job runs again) or everything.
     let message = message_of(&summary);
@@ -211,7 +240,8 @@ pub async fn sweep(env: &JobEnv, lease: &Lease, scored_by: Option<ValueFunctionN
         let set = loaded.set().id;
         let nav = NavSettings::from_config(&config);
         let source: Arc<dyn ScoredSource> = Arc::new(Loaded(loaded, nav, config.clone()));
-        let Some((evaluation, summary)) = table(lease, move || Ok((source, None)), test, scored_by, share).await?
+        let Some((evaluation, summary)) =
+            table(lease, move || Ok((source, None)), Vec::new(), test, scored_by, share).await?
         else {
             return Ok(JobEnd::Canceled("canceled between policies; nothing more was stored".into()));
         };

@@ -73,10 +73,10 @@ impl Bodies for JobBodies {
         let env = self.0.clone();
         Box::pin(async move {
             match job.spec {
-                JobSpec::Evaluate { scored_by, sweep: None } => {
-                    evaluate::serving(&env, &lease, scored_by, job.artifact_set.as_deref()).await
+                JobSpec::Evaluate { scored_by, sweep: None, policies } => {
+                    evaluate::serving(&env, &lease, scored_by, job.artifact_set.as_deref(), &policies).await
                 }
-                JobSpec::Evaluate { scored_by, sweep: Some(sweep) } => {
+                JobSpec::Evaluate { scored_by, sweep: Some(sweep), .. } => {
                     evaluate::sweep(&env, &lease, scored_by, &sweep).await
                 }
                 JobSpec::ImportSpmd { dir } => import::run(&env, &lease, Path::new(&dir)).await,
@@ -188,7 +188,19 @@ pub fn check(base: &Config, spec: &JobSpec) -> Result<(), (&'static str, String)
         }
     };
     match spec {
-        JobSpec::Evaluate { .. } | JobSpec::ImportSpmd { .. } => Ok(()),
+        JobSpec::Evaluate { sweep, policies, .. } => {
+            if sweep.is_some() && !policies.is_empty() {
+                return Err((
+                    "policies",
+                    "a sweep's evaluation scores the sweep's runs only; submit policies without sweep".into(),
+                ));
+            }
+            for name in policies.keys() {
+                crate::eval::PolicyLabel::new(name).map_err(|e| ("policies", e))?;
+            }
+            Ok(())
+        }
+        JobSpec::ImportSpmd { .. } => Ok(()),
         JobSpec::SolveValue { function, configuration } => {
             let (config, _) = configured(base, configuration.as_ref(), None).map_err(|e| ("configuration", e))?;
             match function {
@@ -294,5 +306,20 @@ mod tests {
         assert!(message.contains("comfort.map"), "{message}");
         let solve = JobSpec::SolveValue { function: ValueFunctionName::Comfort, configuration: None };
         assert_eq!(check(&no_map, &solve).unwrap_err().0, "function");
+        // Users' policies: valid names, and not with a sweep (whose runs alone are scored).
+        let evaluate = |sweep: Option<&str>, name: &str| JobSpec::Evaluate {
+            scored_by: None,
+            sweep: sweep.map(str::to_owned),
+            policies: [(name.to_owned(), "p.onnx".to_owned())].into(),
+        };
+        assert!(check(&base, &evaluate(None, "mine")).is_ok());
+        let (field, message) = check(&base, &evaluate(None, "ours")).unwrap_err();
+        assert_eq!(field, "policies");
+        assert!(message.contains("built-in"), "{message}");
+        assert_eq!(check(&base, &evaluate(None, "Not A Name")).unwrap_err().0, "policies");
+        assert_eq!(
+            check(&base, &evaluate(Some("0b8f6c1e-0000-4000-8000-000000000000"), "mine")).unwrap_err().0,
+            "policies"
+        );
     }
 }

@@ -101,13 +101,46 @@ pub struct JobListQuery {
     pub offset: Option<i64>,
 }
 
+/// The users' policies of an evaluation, each resolved below an import root (one answer for
+/// "not there" and "not allowed", as for imports) and checked against the policy contract
+/// now, so that a bad file is refused at once rather than failing the job.
+async fn checked_policies(
+    state: &Shared,
+    policies: std::collections::BTreeMap<String, String>,
+) -> Result<std::collections::BTreeMap<String, String>, ApiError> {
+    let mut resolved = std::collections::BTreeMap::new();
+    for (name, path) in policies {
+        let file = crate::app::import::below_roots(std::path::Path::new(&path), &state.import_roots)
+            .filter(|p| p.is_file())
+            .ok_or_else(|| {
+                ApiError::new(
+                    StatusCode::NOT_FOUND,
+                    crate::service::error::ErrorCode::NotFound,
+                    format!("policies.{name}: no file there: it must exist below one of the import roots (service.import_roots)"),
+                    Some("policies"),
+                )
+            })?;
+        resolved.insert(name, file);
+    }
+    let nav = crate::nav::NavSettings::from_config(&state.config);
+    let files: Vec<(String, std::path::PathBuf)> = resolved.into_iter().collect();
+    tokio::task::spawn_blocking(move || {
+        crate::app::CustomPolicy::load_all(files.iter().map(|(n, p)| (n.as_str(), p.as_path())), &nav)
+            .map(|_| files.into_iter().map(|(n, p)| (n, p.display().to_string())).collect())
+            .map_err(|e| ApiError::invalid("policies", format!("{e:#}")))
+    })
+    .await
+    .map_err(|e| ApiError::internal("checking the policies", e))?
+}
+
 /// Submits a job; it runs in the background and survives restarts.
 #[utoipa::path(post, path = "/v1/jobs", tag = "jobs", operation_id = "submit_job", request_body = JobSpec,
     responses(
         (status = 202, description = "Accepted", body = JobStatus,
             headers(("Location" = String, description = "The job's URL, `/v1/jobs/{id}`"))),
         (status = 401, description = "A bearer token is required", body = ErrorBody),
-        (status = 404, description = "No importable directory `dir` (it must exist below an import root; both cases answer the same), or no job `sweep`", body = ErrorBody),
+        (status = 404, description = "No importable directory `dir` (it must exist below an import root; both cases answer the same), no job `sweep`, or no policy file below an import root", body = ErrorBody),
+        (status = 422, description = "The body has the wrong shape (a wrong type, a missing, unknown or repeated field) or a field a bad value, or a policy file does not meet the policy contract (the message says what is wrong)", body = ErrorBody),
         (status = 409, description = "`sweep` names a job that is not a sweep", body = ErrorBody),
         (status = 429, description = "`service.max_queued_jobs` jobs of this kind are already queued", body = ErrorBody),
     ))]
@@ -119,7 +152,7 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
         return Err(ApiError::invalid(field, message));
     }
     let spec = match spec {
-        JobSpec::Evaluate { scored_by, sweep } => {
+        JobSpec::Evaluate { scored_by, sweep, policies } => {
             if let Some(name) = scored_by.filter(|n| sweep.is_none() && served.models.value(*n).is_none()) {
                 return Err(ApiError::invalid(
                     "scored_by",
@@ -149,7 +182,7 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
                     }
                 }
             };
-            JobSpec::Evaluate { scored_by, sweep }
+            JobSpec::Evaluate { scored_by, sweep, policies: checked_policies(&state, policies).await? }
         }
         JobSpec::ImportSpmd { dir } => {
             // One answer for "not there" and "not allowed": a client learns nothing of the

@@ -1,0 +1,104 @@
+"""Type stubs of cyclesafe's native module (the Rust core). Units in brackets."""
+
+from os import PathLike
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+#: How an episode can end, in the order of the simulator's ending codes (code = index + 1).
+ENDINGS: list[str]
+
+_States = npt.ArrayLike  # shape (n, 3): dx [m], dv [m/s], dy [m]
+
+class ValueFunction:
+    """A safety value function V(dx, dv, dy) [m] of the cyclist-vehicle game; V <= 0 is unsafe."""
+
+    @staticmethod
+    def load(path: str | PathLike[str], name: str | None = None) -> ValueFunction:
+        """An artifacts folder (with name "nominal" or "comfort", default nominal) or its
+        value_<name>.npy, checked as the server checks it."""
+    def value(self, states: _States, horizon: float | None = None) -> npt.NDArray[np.float64]:
+        """V [m] of each state at horizon [s] (default: the full horizon T); shape (n,)."""
+    def gradient(self, states: _States, horizon: float | None = None) -> npt.NDArray[np.float64]:
+        """D_s V per unit of (dx [m], dv [m/s], dy [m]); shape (n, 3)."""
+    def optimal_control(self, states: _States, horizon: float | None = None) -> npt.NDArray[np.float64]:
+        """The HJ optimal safe control (acceleration [m/s^2], lateral velocity [m/s]); shape (n, 2)."""
+    def time_to_unsafe(self, states: _States) -> npt.NDArray[np.float64]:
+        """Time to unsafe [s] (0 inside the collision disc, inf: safe for the whole horizon); shape (n,)."""
+    def query(self, states: _States, horizon: float | None = None) -> dict[str, npt.NDArray[Any]]:
+        """value, gradient, optimal_control, unsafe, inside, time_to_unsafe, as arrays."""
+    @property
+    def name(self) -> str: ...
+    @property
+    def horizon(self) -> float | None:
+        """T [s]."""
+    @property
+    def horizons(self) -> list[float]:
+        """The tube's stored horizons [s]."""
+    @property
+    def collision_radius(self) -> float:
+        """r [m]."""
+    @property
+    def grid(self) -> list[tuple[float, float, int]]:
+        """(min, max, nodes) of dx [m], dv [m/s], dy [m]."""
+    @property
+    def values(self) -> npt.NDArray[np.float32]:
+        """Node values [m], shape (nodes dx, nodes dv, nodes dy)."""
+
+class ComfortModel:
+    """The cyclist-comfort autoencoder: a sample is "target" (comfortable) when its
+    reconstruction error is at most the threshold, else "outlier"."""
+
+    @staticmethod
+    def load(path: str | PathLike[str]) -> ComfortModel:
+        """comfort_model.onnx of an artifacts folder (needs the onnxruntime wheel)."""
+    def classify(self, samples: npt.ArrayLike) -> tuple[npt.NDArray[np.float32], list[str]]:
+        """Errors and labels of samples shaped (n, 4): dx [m], dv [m/s], dy [m], da [m/s^2]."""
+    @property
+    def threshold(self) -> float: ...
+
+class Simulator:
+    """num_envs navigation episodes of the recorded events of a split (see cyclesafe.envs)."""
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        split: str = "train",
+        reward: str = "ours",
+        profile: str | None = None,
+        config: str | PathLike[str] | None = None,
+        overrides: list[str] = ...,
+    ) -> None: ...
+    @property
+    def dt(self) -> float:
+        """The step [s]."""
+    @property
+    def num_envs(self) -> int: ...
+    @property
+    def event_ids(self) -> list[int]:
+        """The store's ids of the split's events."""
+    @property
+    def actions(self) -> list[tuple[float, float]]:
+        """(acceleration [m/s^2], yaw rate [rad/s]) of each discrete action."""
+    @property
+    def observation_scale(self) -> list[float]:
+        """What each of the 7 observation entries is divided by."""
+    def reset(self, i: int, event: int) -> npt.NDArray[np.float32]:
+        """Starts environment i on the event at index `event` of event_ids."""
+    def step(
+        self, actions: npt.ArrayLike, next_events: npt.ArrayLike
+    ) -> tuple[
+        npt.NDArray[np.float32],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.bool_],
+        npt.NDArray[np.bool_],
+        npt.NDArray[np.uint8],
+        npt.NDArray[np.bool_],
+    ]:
+        """observations, rewards, terminated, truncated, ending codes, reset (next-step autoreset)."""
+    def info(self, i: int) -> dict[str, Any]:
+        """event_id, time [s], steps, ending, relative_state, value [m]."""
+    def render(self, i: int, width: int = 640, height: int = 240) -> npt.NDArray[np.uint8]:
+        """A (height, width, 3) view from above."""
