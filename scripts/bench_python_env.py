@@ -3,7 +3,7 @@ form stepping many in one call) beside highway-env's highway-fast-v0, on this ma
 random actions and resets as episodes end. Prints steps/s of each round and the medians.
 
 Run by scripts/bench-python-env.sh (which builds the wheel, installs highway-env and makes
-quick-profile data and artifacts in a temporary folder, the working directory)."""
+the profile's data and artifacts; the working directory is where they are)."""
 
 import argparse
 import statistics
@@ -44,12 +44,14 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=20000, help="cyclesafe steps per round")
     p.add_argument("--highway-steps", type=int, default=1000, help="highway-env steps per round")
     p.add_argument("--num-envs", type=int, default=64)
+    p.add_argument("--profile", default=None, help="the configuration profile (default: the default one)")
     a = p.parse_args()
     import highway_env  # noqa: F401  (registers highway-fast-v0)
 
-    ours = gym.make("cyclesafe/CyclistPassing-v0", profile="quick")
+    profile = None if a.profile in (None, "default") else a.profile
+    ours = gym.make("cyclesafe/CyclistPassing-v0", profile=profile)
     vec = gym.make_vec(
-        "cyclesafe/CyclistPassing-v0", num_envs=a.num_envs, vectorization_mode="vector_entry_point", profile="quick"
+        "cyclesafe/CyclistPassing-v0", num_envs=a.num_envs, vectorization_mode="vector_entry_point", profile=profile
     )
     highway = gym.make("highway-fast-v0")
     rates: dict[str, list[float]] = {"cyclesafe": [], f"cyclesafe vector x{a.num_envs}": [], "highway-fast-v0": []}
