@@ -737,11 +737,18 @@ async fn users_policies_are_scored_by_the_evaluation_job_and_bad_files_refused()
     linear_policy(&good, 7);
     linear_policy(&narrow, 5);
     std::fs::write(&garbage, b"not a model").unwrap();
+    // A link inside the root to a file outside it, and a (sparse) file over the size limit.
+    let (escape, huge) = (root.join("escape.onnx"), root.join("huge.onnx"));
+    let _ = std::fs::remove_file(&escape);
+    std::os::unix::fs::symlink("/etc/hostname", &escape).unwrap();
+    std::fs::File::create(&huge).unwrap().set_len(cyclesafe::app::custom_policy::MAX_BYTES + 1).unwrap();
     let submit = |name: &str, path: &Path| json!({"kind": "evaluate", "policies": {name: path}}).to_string();
     for (path, status, says) in [
         (narrow.as_path(), StatusCode::UNPROCESSABLE_ENTITY, "input `observation` has shape [batch, 5]"),
         (garbage.as_path(), StatusCode::UNPROCESSABLE_ENTITY, "not a model ONNX Runtime can load"),
+        (huge.as_path(), StatusCode::UNPROCESSABLE_ENTITY, "the most a policy file may have"),
         (Path::new("/etc/hostname"), StatusCode::NOT_FOUND, "below one of the import roots"),
+        (escape.as_path(), StatusCode::NOT_FOUND, "below one of the import roots"),
         (&root.join("absent.onnx"), StatusCode::NOT_FOUND, "below one of the import roots"),
     ] {
         let (s, v, _) = call_with(&app, "POST", "/v1/jobs", &submit("bad", path), None).await;
@@ -751,7 +758,8 @@ async fn users_policies_are_scored_by_the_evaluation_job_and_bad_files_refused()
     }
     let (s, v, _) = call_with(&app, "POST", "/v1/jobs", &submit("fisac19", &good), None).await;
     assert_eq!((s, &v["field"]), (StatusCode::UNPROCESSABLE_ENTITY, &json!("policies")), "a built-in name: {v}");
-    let (s, v, location) = call_with(&app, "POST", "/v1/jobs", &submit("mine", &good), None).await;
+    // A relative path is relative to an import root.
+    let (s, v, location) = call_with(&app, "POST", "/v1/jobs", &submit("mine", Path::new("mine.onnx")), None).await;
     assert_eq!(s, StatusCode::ACCEPTED, "{v}");
     let location = location.unwrap();
     let done = wait_for(&app, &location).await;

@@ -145,8 +145,9 @@ class CyclistPassingVector(VectorEnv):
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
         self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self._sim.dt)}
         self._events = len(self._sim.event_ids)
-        self._np_random, _ = seeding.np_random(None)
+        self._np_random, self._np_random_seed = seeding.np_random(None)
 
     @property
     def simulator(self) -> Simulator:
@@ -154,9 +155,16 @@ class CyclistPassingVector(VectorEnv):
         return self._sim
 
     def reset(self, *, seed: int | Sequence[int] | None = None, options: dict[str, Any] | None = None):
+        """Starts every environment: on ``options["event_id"]``, or on events drawn by the
+        environment's generator, which ``seed`` seeds (an int, or a sequence of ints that
+        together seed it)."""
         if seed is not None:
-            first = seed if isinstance(seed, int) else int(seed[0])
-            self._np_random, _ = seeding.np_random(first)
+            if isinstance(seed, (int, np.integer)):
+                self._np_random, self._np_random_seed = seeding.np_random(int(seed))
+            else:
+                entropy = [int(s) for s in seed]
+                self._np_random = np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy)))
+                self._np_random_seed = -1
         event = _event_index(self._sim, options)
         obs = np.empty((self.num_envs, 7), dtype=np.float32)
         for i in range(self.num_envs):

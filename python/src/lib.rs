@@ -117,8 +117,10 @@ struct ValueFunction {
 }
 
 impl ValueFunction {
+    /// The value answer of every row, the GIL released while they are computed.
     fn queries(
         &self,
+        py: Python<'_>,
         states: &PyArrayLike2<'_, f64, AllowTypeChange>,
         horizon: Option<f64>,
     ) -> PyResult<Vec<cyclesafe::reach::TimedQuery>> {
@@ -132,12 +134,11 @@ impl ValueFunction {
             }
         }
         let rows = rows_of(states)?;
+        let answers: Vec<Option<cyclesafe::reach::TimedQuery>> =
+            py.detach(|| rows.iter().map(|s| self.inner.query_timed(*s, horizon, &self.vehicle)).collect());
         rows.iter()
-            .map(|s| {
-                self.inner
-                    .query_timed(*s, horizon, &self.vehicle)
-                    .ok_or_else(|| PyValueError::new_err(format!("no value at {s:?} (horizon {horizon:?})")))
-            })
+            .zip(answers)
+            .map(|(s, a)| a.ok_or_else(|| PyValueError::new_err(format!("no value at {s:?} (horizon {horizon:?})"))))
             .collect()
     }
 }
@@ -170,7 +171,7 @@ impl ValueFunction {
         states: PyArrayLike2<'py, f64, AllowTypeChange>,
         horizon: Option<f64>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        Ok(column(py, &self.queries(&states, horizon)?, |t| t.query.value))
+        Ok(column(py, &self.queries(py, &states, horizon)?, |t| t.query.value))
     }
 
     /// `D_s V(s)` of each row, shape `(n, 3)`, per unit of (dx [m], dv [m/s], dy [m]), at
@@ -182,7 +183,7 @@ impl ValueFunction {
         states: PyArrayLike2<'py, f64, AllowTypeChange>,
         horizon: Option<f64>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        Ok(matrix(py, &self.queries(&states, horizon)?, |t| t.query.gradient))
+        Ok(matrix(py, &self.queries(py, &states, horizon)?, |t| t.query.gradient))
     }
 
     /// The HJ optimal safe control of each row, shape `(n, 2)`: acceleration [m/s^2] and
@@ -194,7 +195,7 @@ impl ValueFunction {
         states: PyArrayLike2<'py, f64, AllowTypeChange>,
         horizon: Option<f64>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        Ok(matrix(py, &self.queries(&states, horizon)?, |t| t.query.optimal_control))
+        Ok(matrix(py, &self.queries(py, &states, horizon)?, |t| t.query.optimal_control))
     }
 
     /// Time to unsafe [s] of each row: the smallest horizon at which the cyclist can force a
@@ -209,7 +210,8 @@ impl ValueFunction {
             return Err(PyValueError::new_err("this value function has no tube of horizons"));
         }
         let rows = rows_of(&states)?;
-        Ok(Array1::from_iter(rows.iter().map(|s| seconds(self.inner.time_to_unsafe(*s)))).into_pyarray(py))
+        let t: Vec<f64> = py.detach(|| rows.iter().map(|s| seconds(self.inner.time_to_unsafe(*s))).collect());
+        Ok(Array1::from(t).into_pyarray(py))
     }
 
     /// Everything a value answer holds, for each row at `horizon` [s] (default T), as a dict
@@ -223,7 +225,7 @@ impl ValueFunction {
         states: PyArrayLike2<'py, f64, AllowTypeChange>,
         horizon: Option<f64>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let q = self.queries(&states, horizon)?;
+        let q = self.queries(py, &states, horizon)?;
         let out = PyDict::new(py);
         out.set_item("value", column(py, &q, |t| t.query.value))?;
         out.set_item("gradient", matrix(py, &q, |t| t.query.gradient))?;
@@ -365,7 +367,9 @@ impl Simulator {
     }
 
     fn episode(&self, slot: &Slot) -> PyResult<Episode<'_>> {
-        let state = slot.state.ok_or_else(|| PyRuntimeError::new_err("reset the environment before stepping it"))?;
+        let state = slot
+            .state
+            .ok_or_else(|| PyRuntimeError::new_err("the environment has not been reset yet: reset it first"))?;
         Ok(Episode::resume(&self.scenarios[slot.scenario], &self.nav, &self.value, state))
     }
 
@@ -500,7 +504,7 @@ impl Simulator {
         Bound<'py, PyArray1<u8>>,
         Bound<'py, PyArray1<bool>>,
     )> {
-        let (actions, next) = (actions.as_array(), next_events.as_array());
+        let (actions, next) = (actions.as_array().to_vec(), next_events.as_array().to_vec());
         let n = self.slots.len();
         if actions.len() != n || next.len() != n {
             return Err(PyValueError::new_err(format!(
@@ -509,37 +513,47 @@ impl Simulator {
                 next.len()
             )));
         }
+        // Everything is checked before any environment moves: an error changes nothing.
+        if let Some(i) = self.slots.iter().position(|s| s.state.is_none()) {
+            return Err(PyRuntimeError::new_err(format!("environment {i} has not been reset yet: reset first")));
+        }
         let count = self.nav.actions.len();
         if let Some(a) = actions.iter().find(|a| !(0..count as i64).contains(a)) {
             return Err(PyValueError::new_err(format!("action {a}: actions are 0 to {}", count - 1)));
         }
+        let events = self.scenarios.len() as i64;
+        if let Some(e) = next.iter().find(|e| !(0..events).contains(e)) {
+            return Err(PyValueError::new_err(format!("next event {e}: event indices are 0 to {}", events - 1)));
+        }
         let mut obs = Array2::<f32>::zeros((n, 7));
         let (mut reward, mut terminated, mut truncated, mut ending, mut reset) =
             (vec![0.0; n], vec![false; n], vec![false; n], vec![0u8; n], vec![false; n]);
-        for i in 0..n {
-            let slot = self.slots[i];
-            let o = if slot.state.is_none_or(|s| s.ending().is_some()) {
-                reset[i] = true;
-                let event =
-                    usize::try_from(next[i]).map_err(|_| PyValueError::new_err(format!("next event {}", next[i])))?;
-                self.start(i, event)?
-            } else {
-                let mut e = self.episode(&slot)?;
-                let record = e.step(self.nav.actions.get(actions[i] as usize));
-                reward[i] = record.reward.total();
-                match e.ending() {
-                    Some(Ending::TimeLimit) => truncated[i] = true,
-                    Some(_) => terminated[i] = true,
-                    None => {}
-                }
-                ending[i] =
-                    e.ending().map_or(0, |end| 1 + Ending::ALL.iter().position(|x| *x == end).unwrap_or(0) as u8);
-                let o = e.raw_observation().normalised();
-                self.slots[i].state = Some(e.state());
-                o
-            };
-            obs.row_mut(i).assign(&Array1::from_iter(o));
-        }
+        py.detach(|| {
+            for i in 0..n {
+                let slot = self.slots[i];
+                let state = slot.state.expect("checked above");
+                let o = if state.ending().is_some() {
+                    reset[i] = true;
+                    let e = Episode::new(&self.scenarios[next[i] as usize], &self.nav, &self.value);
+                    self.slots[i] = Slot { scenario: next[i] as usize, state: Some(e.state()) };
+                    e.raw_observation().normalised()
+                } else {
+                    let mut e = Episode::resume(&self.scenarios[slot.scenario], &self.nav, &self.value, state);
+                    let record = e.step(self.nav.actions.get(actions[i] as usize));
+                    reward[i] = record.reward.total();
+                    match e.ending() {
+                        Some(Ending::TimeLimit) => truncated[i] = true,
+                        Some(_) => terminated[i] = true,
+                        None => {}
+                    }
+                    ending[i] =
+                        e.ending().map_or(0, |end| 1 + Ending::ALL.iter().position(|x| *x == end).unwrap_or(0) as u8);
+                    self.slots[i].state = Some(e.state());
+                    e.raw_observation().normalised()
+                };
+                obs.row_mut(i).assign(&Array1::from_iter(o));
+            }
+        });
         Ok((
             obs.into_pyarray(py),
             Array1::from(reward).into_pyarray(py),

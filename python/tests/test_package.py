@@ -168,12 +168,12 @@ def test_the_vector_form_steps_like_single_environments(fixture):
         np.testing.assert_array_equal(first, o)
     rng = np.random.default_rng(0)
     live = [True] * n
-    saw_reset = False
     for _ in range(300):
+        ended = [not x for x in live]
         actions = rng.integers(35, size=n)
         obs, rewards, terminated, truncated, infos = vec.step(actions)
         for i, env in enumerate(singles):
-            if not live[i]:
+            if ended[i]:
                 continue
             o, r, term, trunc, _ = env.step(int(actions[i]))
             np.testing.assert_array_equal(obs[i], o)
@@ -182,11 +182,35 @@ def test_the_vector_form_steps_like_single_environments(fixture):
                 live[i] = False
                 assert infos["_ending"][i]
         if not any(live):
-            # Next-step autoreset: the following step starts new events with reward 0.
-            obs, rewards, terminated, truncated, _ = vec.step(rng.integers(35, size=n))
-            saw_reset = bool((rewards == 0).any())
             break
-    assert saw_reset, "every slot's episode ended within 300 steps and was reset"
+    assert not any(live), "every slot's episode ended within 300 steps"
+    # Next-step autoreset: the step after the last ending starts each such slot on a new
+    # event, with reward 0, neither flag, and the event's first observation.
+    obs, rewards, terminated, truncated, _ = vec.step(rng.integers(35, size=n))
+    fresh = [i for i in range(n) if sim.info(i)["steps"] == 0]
+    assert fresh, "the slots whose episodes ended at the last step start again"
+    for i in fresh:
+        assert (rewards[i], terminated[i], truncated[i]) == (0.0, False, False)
+        first, _ = singles[i].reset(options={"event_id": sim.info(i)["event_id"]})
+        np.testing.assert_array_equal(obs[i], first)
+
+
+def test_seeds_make_the_vector_form_reproducible(fixture):
+    def run(seed):
+        vec = CyclistPassingVector(num_envs=4, profile="quick")
+        obs, _ = vec.reset(seed=seed)
+        rng = np.random.default_rng(1)
+        out = [obs.copy()]
+        for _ in range(150):
+            obs, rewards, terminated, truncated, _ = vec.step(rng.integers(35, size=4))
+            out.append(np.concatenate([obs.ravel(), rewards, terminated, truncated]))
+        return np.concatenate([x.ravel() for x in out]), vec.np_random_seed
+
+    (a, seed_a), (b, _), (c, _) = run(5), run(np.int64(5)), run(6)
+    np.testing.assert_array_equal(a, b)
+    assert seed_a == 5 and not np.array_equal(a, c)
+    with pytest.raises(RuntimeError, match="not been reset"):
+        CyclistPassingVector(num_envs=2, profile="quick").step([0, 0])
 
 
 def linear_policy(path: pathlib.Path, inputs: int = 7, outputs: int = 35, name: str = "observation", prefer: int = 0):

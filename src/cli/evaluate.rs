@@ -26,10 +26,15 @@ pub struct EvaluateArgs {
     #[arg(long)]
     pub no_store: bool,
     /// Also score a policy of your own: NAME=FILE, an ONNX file with input `observation`
-    /// [batch, 7] (the normalised observation) and output [batch, 35] (a score per action,
-    /// the largest taken); repeatable. It gets a row of Table I and its differences against
-    /// human, fisac19 and ours.
-    #[arg(long = "policy", value_name = "NAME=FILE", value_parser = crate::app::custom_policy::parse_named_file)]
+    /// [batch, 7] (the normalised observation) and output [batch, 35] with the default
+    /// actions (a score per action, the largest taken); repeatable, up to 8. It gets a row
+    /// of Table I and its differences against human, fisac19 and ours.
+    #[arg(
+        long = "policy",
+        value_name = "NAME=FILE",
+        value_parser = crate::app::custom_policy::parse_named_file,
+        conflicts_with = "export"
+    )]
     pub policies: Vec<(String, PathBuf)>,
 }
 
@@ -87,11 +92,15 @@ pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
     )?;
     bar.finish_and_clear();
     let yours: Vec<&str> = custom.iter().map(|p| p.label.as_str()).collect();
+    let runs = format!("{} training runs of each learned policy", summary.seeds);
+    let who = if yours.is_empty() {
+        format!("the human driver and {runs}")
+    } else {
+        format!("the human driver, {runs} and your {}", yours.join(", "))
+    };
     println!(
-        "Table I on {} held-out test events: the human driver{}, {} training runs of each learned policy, scored by {}:\n",
+        "Table I on {} held-out test events: {who}, scored by {}:\n",
         summary.events,
-        if yours.is_empty() { String::new() } else { format!(", your {}", yours.join(", ")) },
-        summary.seeds,
         summary.tables.iter().map(|t| format!("V_{}", t.scored_by.as_str())).collect::<Vec<_>>().join(" and ")
     );
     print!("{}", summary.markdown);

@@ -83,9 +83,10 @@ pub enum JobSpec {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         #[schema(format = Uuid)]
         sweep: Option<String>,
-        /// Also score users' policies (not with `sweep`): name -> ONNX file on the server,
-        /// below one of the import roots (`service.import_roots`), with input `observation`
-        /// `[batch, 7]` and output `[batch, 35]` (a score per action). Each gets a row of
+        /// Also score users' policies (not with `sweep`; at most 8): name -> ONNX file on the
+        /// server below one of the import roots (`service.import_roots`; a relative path is
+        /// taken relative to each root), with input `observation` `[batch, 7]` and output
+        /// `[batch, 35]` with the default actions (a score per action). Each gets a row of
         /// Table I and its differences against human, fisac19 and ours.
         #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
         #[schema(example = json!({"mine": "policies/mine.onnx"}))]

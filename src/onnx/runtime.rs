@@ -123,8 +123,9 @@ impl OnnxMlp {
 
     /// Loads a serialised model that must meet this contract: one input, named `input`, of
     /// 32-bit floats shaped `[batch, inputs]` with a free batch dimension, and a first output
-    /// of 32-bit floats shaped `[batch, outputs]`; a probe batch of zeros must give finite
-    /// numbers of that shape. What is wrong is said in [`OrtError::Contract`].
+    /// of 32-bit floats shaped `[batch, outputs]`, also with a free batch; probe batches of
+    /// one and three observations must give finite numbers of that shape. What is wrong is
+    /// said in [`OrtError::Contract`].
     pub fn with_contract(bytes: &[u8], input: &str, inputs: usize, outputs: usize) -> Result<Self, OrtError> {
         use ort::value::{TensorElementType, ValueType};
         let session = session(bytes, |e| OrtError::Contract(format!("not a model ONNX Runtime can load: {e}")))?;
@@ -161,9 +162,10 @@ impl OnnxMlp {
         let Some(out) = session.outputs().first() else { return contract("it has no output".into()) };
         match shape(out.dtype()) {
             None => return contract(format!("output `{}` is {}, not a tensor of float32", out.name(), out.dtype())),
-            Some(d) if d.len() != 2 || (d[1] >= 0 && d[1] != outputs as i64) => {
+            Some(d) if d.len() != 2 || (d[1] >= 0 && d[1] != outputs as i64) || d[0] >= 0 => {
                 return contract(format!(
-                    "output `{}` has shape {}; the contract is [batch, {outputs}] (one score per action)",
+                    "output `{}` has shape {}; the contract is [batch, {outputs}] (one score per action, a free batch \
+                     dimension)",
                     out.name(),
                     dims(&d)
                 ));
@@ -171,17 +173,22 @@ impl OnnxMlp {
             Some(_) => {}
         }
         let model = Self { session: Mutex::new(session), inputs };
-        let probe = model
-            .run(Array2::<f32>::zeros((2, inputs)).view())
-            .map_err(|e| OrtError::Contract(format!("it fails on a batch of two zero observations: {e}")))?;
-        if probe.dim() != (2, outputs) {
-            return contract(format!(
-                "on a batch of two observations it answers shape {:?}; the contract is [2, {outputs}]",
-                probe.shape()
-            ));
-        }
-        if probe.iter().any(|v| !v.is_finite()) {
-            return contract("it answers non-finite scores on a batch of zero observations".into());
+        // Probes of one and three observations, answered in shape and finite: a model whose
+        // batch is stuck, or that fails to run, is refused here.
+        for n in [1, 3] {
+            let x = Array2::from_shape_fn((n, inputs), |(i, j)| 0.1 * (i as f32 + 1.0) * (j as f32 - 3.0));
+            let probe = model
+                .run(x.view())
+                .map_err(|e| OrtError::Contract(format!("it fails on a batch of {n} observations: {e}")))?;
+            if probe.dim() != (n, outputs) {
+                return contract(format!(
+                    "on a batch of {n} observations it answers shape {:?}; the contract is [{n}, {outputs}]",
+                    probe.shape()
+                ));
+            }
+            if probe.iter().any(|v| !v.is_finite()) {
+                return contract(format!("it answers non-finite scores on a batch of {n} observations"));
+            }
         }
         Ok(model)
     }

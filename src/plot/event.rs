@@ -26,8 +26,9 @@ pub struct EventPicture<'a> {
 }
 
 /// Draws `picture` to `path` (PNG or SVG).
-/// The human's row and, for each learned policy, the row of the run `seed(policy)` (when it
-/// has one; otherwise its lowest seed): the picture draws one trajectory per policy. A
+/// The human's row, for each learned policy the row of the run `seed(policy)` (when it has
+/// one; otherwise its lowest seed), and each user's policy's row: the picture draws one
+/// trajectory per policy. A
 /// filtered policy's row is the one filtered by the value function the trajectories are
 /// drawn with (the rows' first yardstick).
 pub fn one_run_per_policy(rows: Vec<EventRow>, seed: impl Fn(EvalPolicy) -> Option<u64>) -> Vec<EventRow> {
@@ -57,7 +58,9 @@ const SIZE: (u32, u32) = (1100, 520);
 /// A track: whose (a policy, or the cyclist for `None`) and its points `(t, x, y)`.
 type Track = (Option<EvalPolicy>, Vec<(f64, f64, f64)>);
 
-fn style(policy: Option<EvalPolicy>) -> (RGBColor, String) {
+/// The colour and legend of a track; `k`: a user's policy's place among the users' policies
+/// drawn (each gets its own colour, up to four).
+fn style(policy: Option<EvalPolicy>, k: usize) -> (RGBColor, String) {
     let (colour, name) = match policy {
         None => (RGBColor(230, 120, 0), "cyclist"),
         Some(EvalPolicy::Human) => (RGBColor(60, 60, 60), "human driver"),
@@ -66,11 +69,9 @@ fn style(policy: Option<EvalPolicy>) -> (RGBColor, String) {
         Some(EvalPolicy::Ours) => (RGBColor(178, 24, 43), "ours (DQN, V_comfort)"),
         Some(EvalPolicy::OursFiltered) => (RGBColor(27, 120, 55), "ours + HJ safety filter"),
         Some(EvalPolicy::Custom(label)) => {
-            // Users' policies: one of four colours, by name.
             const PALETTE: [RGBColor; 4] =
                 [RGBColor(140, 81, 10), RGBColor(1, 133, 113), RGBColor(197, 27, 125), RGBColor(90, 90, 160)];
-            let name = label.as_str();
-            return (PALETTE[name.bytes().map(usize::from).sum::<usize>() % PALETTE.len()], name.to_owned());
+            return (PALETTE[k % PALETTE.len()], label.as_str().to_owned());
         }
     };
     (colour, name.to_owned())
@@ -117,8 +118,11 @@ where
             line.label(label).legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], RGBColor(150, 150, 150)));
         }
     }
+    let users: Vec<EvalPolicy> =
+        tracks.iter().filter_map(|(p, _)| *p).filter(|p| matches!(p, EvalPolicy::Custom(_))).collect();
     for (policy, pts) in &tracks {
-        let (colour, name) = style(*policy);
+        let k = policy.and_then(|p| users.iter().position(|u| *u == p)).unwrap_or(0);
+        let (colour, name) = style(*policy, k);
         let line: Vec<(f64, f64)> = pts.iter().map(|q| (q.1, q.2)).collect();
         chart
             .draw_series(LineSeries::new(line, colour.stroke_width(2)))

@@ -110,16 +110,9 @@ fn message_of(summary: &RunSummary) -> String {
 /// The users' policies of an evaluation job, each file below an import root (resolved
 /// again here: a worker has its own roots) and meeting the policy contract.
 async fn custom_policies(env: &JobEnv, policies: &BTreeMap<String, String>) -> Result<Vec<CustomPolicy>, String> {
-    let mut files = Vec::with_capacity(policies.len());
-    for (name, path) in policies {
-        let resolved = crate::app::import::below_roots(std::path::Path::new(path), &env.import_roots)
-            .filter(|p| p.is_file())
-            .ok_or_else(|| format!("policies.{name}: no file {path} below the import roots (service.import_roots)"))?;
-        files.push((name.clone(), resolved));
-    }
-    let nav = NavSettings::from_config(&env.config);
+    let (policies, roots, nav) = (policies.clone(), env.import_roots.clone(), NavSettings::from_config(&env.config));
     tokio::task::spawn_blocking(move || {
-        CustomPolicy::load_all(files.iter().map(|(n, p)| (n.as_str(), p.as_path())), &nav).map_err(|e| format!("{e:#}"))
+        CustomPolicy::load_below_roots(&policies, &roots, &nav).map_err(|e| e.to_string())
     })
     .await
     .map_err(|e| format!("loading the policies panicked: {e}"))?

@@ -195,6 +195,10 @@ pub fn check(base: &Config, spec: &JobSpec) -> Result<(), (&'static str, String)
                     "a sweep's evaluation scores the sweep's runs only; submit policies without sweep".into(),
                 ));
             }
+            let most = crate::app::custom_policy::MAX_POLICIES;
+            if policies.len() > most {
+                return Err(("policies", format!("at most {most} policies per evaluation, not {}", policies.len())));
+            }
             for name in policies.keys() {
                 crate::eval::PolicyLabel::new(name).map_err(|e| ("policies", e))?;
             }

@@ -101,36 +101,29 @@ pub struct JobListQuery {
     pub offset: Option<i64>,
 }
 
-/// The users' policies of an evaluation, each resolved below an import root (one answer for
-/// "not there" and "not allowed", as for imports) and checked against the policy contract
-/// now, so that a bad file is refused at once rather than failing the job.
+/// The users' policies of an evaluation, checked now (each file below an import root, one
+/// answer for "not there" and "not allowed" as for imports, and meeting the policy
+/// contract) so that a bad file is refused at once rather than failing the job. The job
+/// keeps the paths as given: whoever runs it resolves them below its own roots.
 async fn checked_policies(
     state: &Shared,
     policies: std::collections::BTreeMap<String, String>,
 ) -> Result<std::collections::BTreeMap<String, String>, ApiError> {
-    let mut resolved = std::collections::BTreeMap::new();
-    for (name, path) in policies {
-        let file = crate::app::import::below_roots(std::path::Path::new(&path), &state.import_roots)
-            .filter(|p| p.is_file())
-            .ok_or_else(|| {
-                ApiError::new(
-                    StatusCode::NOT_FOUND,
-                    crate::service::error::ErrorCode::NotFound,
-                    format!("policies.{name}: no file there: it must exist below one of the import roots (service.import_roots)"),
-                    Some("policies"),
-                )
-            })?;
-        resolved.insert(name, file);
-    }
-    let nav = crate::nav::NavSettings::from_config(&state.config);
-    let files: Vec<(String, std::path::PathBuf)> = resolved.into_iter().collect();
-    tokio::task::spawn_blocking(move || {
-        crate::app::CustomPolicy::load_all(files.iter().map(|(n, p)| (n.as_str(), p.as_path())), &nav)
-            .map(|_| files.into_iter().map(|(n, p)| (n, p.display().to_string())).collect())
-            .map_err(|e| ApiError::invalid("policies", format!("{e:#}")))
+    use crate::app::custom_policy::{CustomPolicy, PolicyError};
+    let (roots, nav) = (state.import_roots.clone(), crate::nav::NavSettings::from_config(&state.config));
+    let checked =
+        tokio::task::spawn_blocking(move || CustomPolicy::load_below_roots(&policies, &roots, &nav).map(|_| policies))
+            .await
+            .map_err(|e| ApiError::internal("checking the policies", e))?;
+    checked.map_err(|e| match e {
+        PolicyError::NotFound(_) => ApiError::new(
+            StatusCode::NOT_FOUND,
+            crate::service::error::ErrorCode::NotFound,
+            e.to_string(),
+            Some("policies"),
+        ),
+        PolicyError::Invalid(m) => ApiError::invalid("policies", m),
     })
-    .await
-    .map_err(|e| ApiError::internal("checking the policies", e))?
 }
 
 /// Submits a job; it runs in the background and survives restarts.
