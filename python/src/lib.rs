@@ -276,10 +276,10 @@ impl ValueFunction {
     fn __repr__(&self) -> String {
         let [a, b, c] = self.inner.grid().shape();
         format!(
-            "ValueFunction(name={:?}, path={:?}, grid={a}x{b}x{c}, horizon={:?})",
+            "ValueFunction(name={:?}, path={:?}, grid={a}x{b}x{c}, horizon={})",
             self.name.as_str(),
             self.path.display().to_string(),
-            self.inner.horizon()
+            self.inner.horizon().map_or("None".to_owned(), |t| t.to_string())
         )
     }
 }

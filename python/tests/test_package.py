@@ -277,3 +277,12 @@ def test_the_example_learner_trains_on_the_environment_and_exports_a_scorable_po
     assert "generation 2:" in done.stdout
     table = fixture.run("evaluate", "--policy", f"cem={out}", "--no-store").stdout
     assert "| cem | 0 |" in table and "| cem - ours |" in table
+
+
+def test_the_frame_example_writes_a_png_of_the_scene(fixture):
+    script = pathlib.Path(__file__).resolve().parents[1] / "examples" / "render_frame.py"
+    out = fixture.root / "frame.png"
+    args = ["--profile", "quick", "--steps", "3", "--out", str(out)]
+    done = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 1000
