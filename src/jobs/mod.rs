@@ -46,6 +46,12 @@ impl NamedConfiguration {
 #[schema(value_type = Object, example = json!({"dynamics.cyclist_startled.lateral_velocity": [-2.0, 2.0]}))]
 pub struct Settings(pub BTreeMap<String, serde_json::Value>);
 
+/// Users' policies of an evaluation: name -> ONNX file below an import root (the schema of
+/// its `policies`).
+#[derive(ToSchema)]
+#[schema(example = json!({"mine": "policies/mine.onnx"}))]
+pub struct PolicyFiles(pub BTreeMap<String, String>);
+
 /// Named configurations of a sweep (the schema of its `configurations`).
 #[derive(ToSchema)]
 pub struct Configurations(pub BTreeMap<String, Settings>);
@@ -88,9 +94,9 @@ pub enum JobSpec {
         /// taken relative to each root), with input `observation` `[batch, 7]` and output
         /// `[batch, 35]` with the default actions (a score per action). Each gets a row of
         /// Table I and its differences against human, fisac19 and ours.
-        #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
-        #[schema(example = json!({"mine": "policies/mine.onnx"}))]
-        policies: std::collections::BTreeMap<String, String>,
+        #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+        #[schema(value_type = PolicyFiles)]
+        policies: BTreeMap<String, String>,
     },
     /// Import the SPMD tables in a directory on the server, below one of the configured
     /// import roots (`service.import_roots`).

@@ -80,7 +80,7 @@ check(status.status == JobState.SUCCEEDED, f"job: {status}")
 results = job_results.sync(client=client, id=job.parsed.id)
 tables = results.summary.tables
 check([t.scored_by.value for t in tables] == ["comfort", "nominal"], f"yardsticks: {tables}")
-rows = [row.policy.value for row in tables[0].rows]
+rows = [row.policy for row in tables[0].rows]  # a string: the built-in names or a user's policy
 check(rows == ["human", "fisac19", "fisac19+filter", "ours", "ours+filter"], f"Table I rows: {rows}")
 check(all(row.safety_factor.lo <= row.safety_factor.estimate <= row.safety_factor.hi for row in tables[0].rows), "intervals")
 print(f"client test passed: {len(results.rows)} per-event rows, Table I of {len(rows)} rows under 2 yardsticks")
