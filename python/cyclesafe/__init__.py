@@ -9,8 +9,8 @@ call, so the answers are the server's, bit for bit. See docs/python.md in the re
     >>> vf.value(np.array([[10.0, -2.0, 0.5]]))                  # V [m]; <= 0 is unsafe
     >>> vf.time_to_unsafe(np.array([[10.0, -2.0, 0.5]]))         # [s]; inf: safe for T
 
-The Gymnasium environment ``cyclesafe/CyclistPassing-v0`` is registered when
-``cyclesafe.envs`` is imported (``import cyclesafe.envs``).
+The Gymnasium environment ``cyclesafe/CyclistPassing-v0`` (``cyclesafe.envs``) is
+registered on ``import cyclesafe`` when Gymnasium is installed.
 """
 
 import glob
@@ -20,7 +20,7 @@ import os
 
 def _find_onnxruntime() -> None:
     """Points the native module at the ``onnxruntime`` wheel's shared library (the comfort
-    model and users' policies run in ONNX Runtime), unless ORT_DYLIB_PATH says where it is."""
+    model runs in ONNX Runtime), unless ORT_DYLIB_PATH says where it is."""
     if os.environ.get("ORT_DYLIB_PATH"):
         return
     spec = importlib.util.find_spec("onnxruntime")

@@ -81,7 +81,7 @@ class Simulator:
         """The store's ids of the split's events."""
     @property
     def actions(self) -> list[tuple[float, float]]:
-        """(acceleration [m/s^2], yaw rate [rad/s]) of each discrete action."""
+        """(acceleration [m/s^2], yaw angle to the road [rad]) of each discrete action."""
     @property
     def observation_scale(self) -> list[float]:
         """What each of the 7 observation entries is divided by."""

@@ -174,8 +174,14 @@ class CyclistPassingVector(VectorEnv):
 
     def step(self, actions):
         actions = np.asarray(actions, dtype=np.int64)
+        # A refused step changes nothing, the generator included.
+        before = self._np_random.bit_generator.state
         following = self._np_random.integers(self._events, size=self.num_envs)
-        obs, rewards, terminated, truncated, ending, _ = self._sim.step(actions, following)
+        try:
+            obs, rewards, terminated, truncated, ending, _ = self._sim.step(actions, following)
+        except Exception:
+            self._np_random.bit_generator.state = before
+            raise
         ended = ending > 0
         infos: dict[str, Any] = {}
         if ended.any():

@@ -254,7 +254,7 @@ impl ValueFunction {
         self.inner.tube().map(|t| t.horizons.clone()).unwrap_or_default()
     }
 
-    /// The collision radius r [m] (V = -r inside the cyclist).
+    /// The collision radius r [m] (V >= -r; V = -r at the cyclist's centre).
     #[getter]
     fn collision_radius(&self) -> f64 {
         self.inner.collision_radius()
@@ -462,7 +462,7 @@ impl Simulator {
         self.scenarios.iter().map(|s| s.event_id.unwrap_or(-1)).collect()
     }
 
-    /// The discrete actions, by index: `(acceleration [m/s^2], yaw rate [rad/s])`.
+    /// The discrete actions, by index: `(acceleration [m/s^2], yaw angle to the road [rad])`.
     #[getter]
     fn actions(&self) -> Vec<(f64, f64)> {
         self.nav.actions.all().map(|a| (a.accel, a.yaw)).collect()

@@ -211,6 +211,17 @@ def test_seeds_make_the_vector_form_reproducible(fixture):
     assert seed_a == 5 and not np.array_equal(a, c)
     with pytest.raises(RuntimeError, match="not been reset"):
         CyclistPassingVector(num_envs=2, profile="quick").step([0, 0])
+    # A refused step changes nothing: the run goes on as if it had not been asked.
+    vec = CyclistPassingVector(num_envs=4, profile="quick")
+    obs, _ = vec.reset(seed=5)
+    with pytest.raises(ValueError, match="action 99"):
+        vec.step([0, 99, 0, 0])
+    rng = np.random.default_rng(1)
+    out = [obs.copy()]
+    for _ in range(150):
+        obs, rewards, terminated, truncated, _ = vec.step(rng.integers(35, size=4))
+        out.append(np.concatenate([obs.ravel(), rewards, terminated, truncated]))
+    np.testing.assert_array_equal(np.concatenate([x.ravel() for x in out]), a)
 
 
 def linear_policy(path: pathlib.Path, inputs: int = 7, outputs: int = 35, name: str = "observation", prefer: int = 0):
