@@ -11,6 +11,8 @@ use cyclesafe::nav::env::{EpisodeState, Scenario, scenarios};
 use cyclesafe::nav::{Ending, Episode, NavSettings, PolicyName};
 use cyclesafe::reach::sets::InputBox;
 use cyclesafe::reach::{TimeToUnsafe, ValueFunctionName};
+use cyclesafe::store::events;
+use cyclesafe::store::splits::Split;
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayLike1, PyArrayLike2};
 use pyo3::exceptions::{PyFileNotFoundError, PyIndexError, PyRuntimeError, PyValueError};
@@ -384,13 +386,11 @@ impl Simulator {
     }
 }
 
-fn split_of(name: &str) -> PyResult<usize> {
-    match name {
-        "train" => Ok(0),
-        "validation" => Ok(1),
-        "test" => Ok(2),
-        other => Err(PyValueError::new_err(format!("split {other:?}: train, validation or test"))),
-    }
+fn split_of(name: &str) -> PyResult<Split> {
+    Split::ALL
+        .into_iter()
+        .find(|s| s.as_str() == name)
+        .ok_or_else(|| PyValueError::new_err(format!("split {name:?}: train, validation or test")))
 }
 
 #[pymethods]
@@ -426,9 +426,10 @@ impl Simulator {
             let value = LoadedValue::load(&config, reward.value_function()).map_err(anyhow_error)?.value;
             let url = config.store.url.to_string();
             let ctx = Context::new(config).map_err(anyhow_error)?;
-            let splits = ctx.splits();
+            // The one split asked for, not all three.
+            let loaded = ctx.block_on(async { anyhow::Ok(events::load_split(ctx.store().await?, split).await?) });
             ctx.close(std::time::Duration::from_secs(5));
-            let events = &splits.map_err(anyhow_error)?[split];
+            let events = loaded.map_err(anyhow_error)?;
             let scenarios = scenarios(events.iter().map(|e| (&e.event, e.id)), &nav);
             if scenarios.is_empty() {
                 return Err(PyRuntimeError::new_err(format!(
