@@ -22,7 +22,7 @@ fn sample_dir() -> PathBuf {
 }
 
 fn read(dir: &Path, config: &Config) -> Result<(Vec<cyclesafe::data::event::CyclistEvent>, ImportReport), TableError> {
-    spmd::read_spmd_dir(dir, &config.data, &|_, _, _, _| {})
+    spmd::read_spmd_dir(dir, &config.data, &cyclesafe::data::spmd::plain_open, &|_, _, _, _| {})
 }
 
 fn generated(events: usize, seed: u64) -> tempfile::TempDir {
@@ -409,4 +409,87 @@ fn a_crafted_long_line_or_field_stops_the_import_with_bounded_memory() {
     std::fs::write(&front, format!("{header}\r\n10101,21,{long},1,3,10.0,0.0,0.0,4,3,0\r\n")).unwrap();
     let err = read(dir.path(), &config()).unwrap_err().to_string();
     assert!(err.contains("DataFrontTargets.csv") && err.contains("line 2: field 3 is longer than 4096 bytes"), "{err}");
+}
+
+/// The first bicycle row of a generated `DataFrontTargets.csv`, split into its fields.
+fn first_bicycle_row(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("DataFrontTargets.csv")).unwrap();
+    let header: Vec<String> = text
+        .lines()
+        .next()
+        .unwrap()
+        .split(',')
+        .map(|h| h.trim_start_matches('\u{feff}').to_ascii_lowercase())
+        .collect();
+    let kind = header.iter().position(|h| h == "targettype").unwrap();
+    let row = text.lines().skip(1).find(|l| l.split(',').nth(kind) == Some("4")).unwrap();
+    row.split(',').map(str::to_owned).collect()
+}
+
+fn column(dir: &Path, name: &str) -> usize {
+    let text = std::fs::read_to_string(dir.join("DataFrontTargets.csv")).unwrap();
+    text.lines()
+        .next()
+        .unwrap()
+        .split(',')
+        .position(|h| h.trim_start_matches('\u{feff}').eq_ignore_ascii_case(name))
+        .unwrap()
+}
+
+#[test]
+fn poisoned_values_are_counted_as_malformed_and_never_become_states() {
+    let dir = generated(30, 5);
+    let (clean, clean_report) = read(dir.path(), &config()).unwrap();
+    // The same bicycle row, at later times, with a transversal distance of 1e308, a negative
+    // range, and a closing speed no road has.
+    let row = first_bicycle_row(dir.path());
+    let (time, range, transversal, rate) = (
+        column(dir.path(), "Time"),
+        column(dir.path(), "Range"),
+        column(dir.path(), "Transversal"),
+        column(dir.path(), "Rangerate"),
+    );
+    let mut file = std::fs::OpenOptions::new().append(true).open(dir.path().join("DataFrontTargets.csv")).unwrap();
+    for (k, (col, value)) in
+        [(transversal, "1e308"), (range, "-5.0"), (rate, "-400"), (transversal, "NaN")].into_iter().enumerate()
+    {
+        let mut poisoned = row.clone();
+        poisoned[col] = value.into();
+        poisoned[time] = (900_000 + 10 * k).to_string();
+        write!(file, "{}\r\n", poisoned.join(",")).unwrap();
+    }
+    drop(file);
+    let (events, report) = read(dir.path(), &config()).unwrap();
+    assert_eq!(report.malformed_rows, clean_report.malformed_rows + 4, "{:?}", report.malformed_examples);
+    let said: Vec<&str> = report.malformed_examples.iter().map(|(_, _, m)| m.as_str()).collect();
+    assert!(
+        said.iter().any(|m| m.contains("Transversal: 1e308 is outside [-50, 50] (data.bounds.transversal)")),
+        "{said:?}"
+    );
+    assert!(said.iter().any(|m| m.contains("Range: -5.0 is outside [0, 250]")), "{said:?}");
+    // Nothing of them reached the events: the same events as without them.
+    assert_eq!(events.len(), clean.len());
+    for e in &events {
+        assert!(e.samples.iter().all(|s| s.dy.abs() <= 50.0 && s.dx >= 0.0 && s.dv.abs() <= 70.0));
+    }
+}
+
+#[test]
+fn junk_rows_are_counted_and_only_the_first_few_kept() {
+    let dir = generated(5, 6);
+    let path = dir.path().join("DataFrontTargets.csv");
+    let fields = std::fs::read_to_string(&path).unwrap().lines().next().unwrap().split(',').count();
+    let junk = format!("{}\r\n", vec!["junk"; fields].join(","));
+    let mut file = std::io::BufWriter::new(std::fs::OpenOptions::new().append(true).open(&path).unwrap());
+    const JUNK: u64 = 1_000_000;
+    for _ in 0..JUNK {
+        file.write_all(junk.as_bytes()).unwrap();
+    }
+    drop(file);
+    let (_, report) = read(dir.path(), &config()).unwrap();
+    assert_eq!(report.malformed_rows, JUNK);
+    // The report keeps a bounded number of examples, the first ones by line.
+    assert_eq!(report.malformed_examples.len(), spmd::extract::MALFORMED_EXAMPLES);
+    let lines: Vec<u64> = report.malformed_examples.iter().map(|(_, l, _)| *l).collect();
+    assert!(lines.windows(2).all(|w| w[0] < w[1]), "{lines:?}");
 }

@@ -53,7 +53,8 @@ fn split() -> SplitSettings {
 /// What a sequence of store calls answers, as text that must be the same on both backends.
 async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
     let mut seen = Vec::new();
-    let (found, report) = read_spmd_dir(tables, &config().data, &|_, _, _, _| {}).unwrap();
+    let (found, report) =
+        read_spmd_dir(tables, &config().data, &cyclesafe::data::spmd::plain_open, &|_, _, _, _| {}).unwrap();
     let dataset = NewDataset::from_report("synthetic", tables, &report, serde_json::json!({"n": 1}));
     let first = events::import(store, &dataset, &found, split()).await.unwrap();
     let ImportOutcome::Imported { inserted, duplicates, .. } = first else { panic!("{first:?}") };

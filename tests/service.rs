@@ -342,8 +342,8 @@ async fn import_job_runs_in_the_background_and_reports() {
     let state = Arc::new(state);
     let runner = service::start_background(state.clone(), "in-process", tokio::sync::watch::channel(false).1);
     let app = service::router(state.clone());
-    // Below the store's directory, the default import root.
-    let tables = store_dir.path().join("tables");
+    // Below `imports` beside the store, the default import root.
+    let tables = store_dir.path().join("imports/tables");
     cyclesafe::data::synthetic::generate(&tables, 20, 3, |_| {}).unwrap();
     let body = json!({"kind": "import-spmd", "dir": tables}).to_string();
     let (s, v, location) = call_with(&app, "POST", "/v1/jobs", &body, None).await;
@@ -373,7 +373,7 @@ async fn import_job_runs_in_the_background_and_reports() {
     }
     assert!(answers.windows(2).all(|w| w[0] == w[1]), "{answers:?}");
     // A table in an allowed directory that links outside is not read.
-    let linked = store_dir.path().join("linked");
+    let linked = store_dir.path().join("imports/linked");
     std::fs::create_dir(&linked).unwrap();
     for name in ["DataFrontTargets.csv", "DataWsu.csv", "DataLane.csv"] {
         std::os::unix::fs::symlink(outside.path().join(name), linked.join(name)).unwrap();
@@ -392,7 +392,7 @@ async fn import_job_runs_in_the_background_and_reports() {
 #[tokio::test]
 async fn a_job_left_processing_by_a_dead_process_runs_again_after_restart() {
     let (store_dir, state) = state_with_fresh_store().await;
-    let tables = store_dir.path().join("tables");
+    let tables = store_dir.path().join("imports/tables");
     cyclesafe::data::synthetic::generate(&tables, 12, 4, |_| {}).unwrap();
     // What a crash leaves behind: a job marked processing that nobody runs.
     let spec = JobSpec::ImportSpmd { dir: tables.display().to_string() };
@@ -414,8 +414,8 @@ async fn bearer_token_guards_writes_and_leaves_reads_open() {
     let (store_dir, mut state) = state_with_fresh_store().await;
     state.token = Some("s3cret-token".into());
     let app = service::router(Arc::new(state));
-    // Below the import root (the store's directory).
-    let tables = tempfile::tempdir_in(store_dir.path()).unwrap();
+    // Below the import root (`imports` beside the store).
+    let tables = tempfile::tempdir_in(store_dir.path().join("imports")).unwrap();
     let body = json!({"kind": "import-spmd", "dir": tables.path()}).to_string();
     let (s, v, _) = call_with(&app, "POST", "/v1/jobs", &body, None).await;
     assert_eq!((s, v["code"].as_str()), (StatusCode::UNAUTHORIZED, Some("unauthorized")));
@@ -731,8 +731,9 @@ async fn users_policies_are_scored_by_the_evaluation_job_and_bad_files_refused()
     let state = Arc::new(AppState::load(config()).await.unwrap());
     let runner = service::start_background(state.clone(), "in-process", tokio::sync::watch::channel(false).1);
     let app = service::router(state.clone());
-    // The import roots default to the store's folder, the fixture's root.
-    let root = fixture().root.clone();
+    // The import roots default to `imports` beside the store, in the fixture's root.
+    let root = fixture().root.join("imports");
+    std::fs::create_dir_all(&root).unwrap();
     let (good, narrow, garbage) = (root.join("mine.onnx"), root.join("narrow.onnx"), root.join("garbage.onnx"));
     linear_policy(&good, 7);
     linear_policy(&narrow, 5);
@@ -745,7 +746,7 @@ async fn users_policies_are_scored_by_the_evaluation_job_and_bad_files_refused()
     let submit = |name: &str, path: &Path| json!({"kind": "evaluate", "policies": {name: path}}).to_string();
     for (path, status, says) in [
         (narrow.as_path(), StatusCode::UNPROCESSABLE_ENTITY, "input `observation` has shape [batch, 5]"),
-        (garbage.as_path(), StatusCode::UNPROCESSABLE_ENTITY, "not a model ONNX Runtime can load"),
+        (garbage.as_path(), StatusCode::UNPROCESSABLE_ENTITY, "not an ONNX model"),
         (huge.as_path(), StatusCode::UNPROCESSABLE_ENTITY, "the most a policy file may have"),
         (Path::new("/etc/hostname"), StatusCode::NOT_FOUND, "below one of the import roots"),
         (escape.as_path(), StatusCode::NOT_FOUND, "below one of the import roots"),

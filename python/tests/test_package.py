@@ -263,7 +263,7 @@ def garbage(path: pathlib.Path) -> pathlib.Path:
 @pytest.mark.parametrize(
     "make, message",
     [
-        (lambda p: garbage(p), "not a model ONNX Runtime can load"),
+        (lambda p: garbage(p), "not an ONNX model"),
         (lambda p: linear_policy(p, inputs=5), r"input `observation` has shape \[batch, 5\]; the contract is \[batch, 7\]"),
         (lambda p: linear_policy(p, outputs=9), r"has shape \[batch, 9\]; the contract is \[batch, 35\]"),
         (lambda p: linear_policy(p, name="x"), "its input is named `x`"),

@@ -1,13 +1,18 @@
 //! A user's policy for Table I (docs/model.md, "Anyone's policy"): an ONNX file with the
 //! contract of the trained policies' exports, input `observation` `[batch, 7]` (the
 //! normalised observation) and output `[batch, actions]` (a score per action; the greedy
-//! action is taken), checked when it is loaded.
+//! action is taken), checked when it is loaded: first from its bytes alone (`onnx::check`:
+//! a plain MLP of that shape, no external data), then by ONNX Runtime in a child process
+//! within `service.policy_probe`, and only then loaded here (docs/security.md).
 
-use std::path::{Path, PathBuf};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
 
 use anyhow::{Context as _, Result, bail};
 use ndarray::{Array2, ArrayView2};
 
+use super::child::Limits;
+use super::user_files::{ImportRoots, UserFileError};
 use crate::eval::PolicyLabel;
 use crate::nav::env::OBSERVATION;
 use crate::nav::{NavSettings, QFunction};
@@ -54,8 +59,8 @@ impl QFunction for CheckedQ {
 pub struct CustomPolicy {
     /// Its name in the table.
     pub label: PolicyLabel,
-    /// The file it was read from.
-    pub path: PathBuf,
+    /// The file as the user named it.
+    pub path: String,
     /// sha256 of the file, hex.
     pub sha256: String,
     /// The model.
@@ -79,86 +84,119 @@ pub enum PolicyError {
     Invalid(String),
 }
 
-/// The file `path` names below one of `roots` (symlinks resolved): a relative path is taken
-/// relative to each root in turn, an absolute one as it is.
-pub fn below_import_roots(path: &str, roots: &[PathBuf]) -> Option<PathBuf> {
-    let given = Path::new(path);
-    let candidates: Vec<PathBuf> =
-        if given.is_absolute() { vec![given.to_owned()] } else { roots.iter().map(|r| r.join(given)).collect() };
-    candidates.iter().find_map(|c| super::import::below_roots(c, roots).filter(|p| p.is_file()))
+/// A user's policy file, read and checked from its bytes alone (nothing runs it): its name,
+/// the path as given, and its bytes.
+pub struct PolicyFile {
+    label: PolicyLabel,
+    given: String,
+    bytes: Vec<u8>,
 }
 
-impl CustomPolicy {
-    /// Reads `path` as the policy `name`; an error says what is wrong with the name, the
-    /// file or the model (which part of the contract it breaks).
-    pub fn load(name: &str, path: &Path, nav: &NavSettings) -> Result<Self> {
+impl PolicyFile {
+    /// Reads `file` (opened by [`ImportRoots`], so that it is none of the store's files),
+    /// named `given` by the user, as the policy `name`: at most [`MAX_BYTES`], and a plain
+    /// MLP of the contract's shape (`onnx::check`). The error names the path as given.
+    pub fn read(name: &str, given: &str, file: std::fs::File, actions: usize) -> Result<Self, String> {
         use std::io::Read as _;
-        let label = PolicyLabel::new(name).map_err(anyhow::Error::msg)?;
-        let reading = || format!("policy {name}: reading {}", path.display());
-        let file = std::fs::File::open(path).with_context(reading)?;
-        if !file.metadata().with_context(reading)?.is_file() {
-            bail!("policy {name}: {} is not a regular file", path.display());
-        }
-        // Read at most one byte past the limit from the file opened, whatever its size says.
+        let label = PolicyLabel::new(name)?;
         let mut bytes = Vec::new();
-        file.take(MAX_BYTES + 1).read_to_end(&mut bytes).with_context(reading)?;
+        // At most one byte past the limit from the file opened, whatever its size says.
+        file.take(MAX_BYTES + 1)
+            .read_to_end(&mut bytes)
+            .map_err(|e| format!("policy {name}: reading {given}: {}", e.kind()))?;
         if bytes.len() as u64 > MAX_BYTES {
-            bail!("policy {name}: {} has more than {MAX_BYTES} bytes, the most a policy file may have", path.display());
+            return Err(format!(
+                "policy {name}: {given} has more than {MAX_BYTES} bytes, the most a policy file may have"
+            ));
         }
-        let actions = nav.actions.len();
-        let model = OnnxMlp::with_contract(&bytes, INPUT, OBSERVATION, actions).map_err(|e| {
-            anyhow::anyhow!(
-                "policy {name}: {} does not meet the policy contract (input `{INPUT}` [batch, {OBSERVATION}] float32, \
-                 output [batch, {actions}] float32): {e}",
-                path.display(),
+        crate::onnx::check::check_mlp(&bytes, INPUT, OBSERVATION, actions).map_err(|e| {
+            format!(
+                "policy {name}: {given} does not meet the policy contract (input `{INPUT}` [batch, {OBSERVATION}] float32, \
+                 output [batch, {actions}] float32, an MLP of Gemm, MatMul, elementwise operators and activations): {e}"
             )
         })?;
-        let q = CheckedQ { name: name.to_owned(), model, actions };
-        Ok(Self { label, path: path.to_owned(), sha256: crate::artifact::sha256_hex(&bytes), q })
+        Ok(Self { label, given: given.to_owned(), bytes })
     }
 
-    /// Loads every `(name, path)`; a name given twice, or more than [`MAX_POLICIES`], is an
-    /// error.
-    pub fn load_all<'a>(named: impl IntoIterator<Item = (&'a str, &'a Path)>, nav: &NavSettings) -> Result<Vec<Self>> {
-        let mut out: Vec<Self> = Vec::new();
-        for (name, path) in named {
-            if out.iter().any(|p| p.label.as_str() == name) {
-                bail!("policy {name} is given twice");
-            }
-            if out.len() == MAX_POLICIES {
-                bail!("at most {MAX_POLICIES} policies per evaluation");
-            }
-            out.push(Self::load(name, path, nav)?);
-        }
-        Ok(out)
-    }
-
-    /// The policies of an evaluation job (name -> path, below one of `roots`), each file
-    /// resolved there and checked against the contract: what the service checks when the
-    /// job is submitted and the job's body (on its own machine's roots) when it runs.
-    pub fn load_below_roots(
-        policies: &std::collections::BTreeMap<String, String>,
-        roots: &[PathBuf],
-        nav: &NavSettings,
+    /// The files an evaluation job names (name -> path below one of `roots`), each resolved
+    /// there, opened by `roots` and read (what the service checks when the job is
+    /// submitted, and the job's body on its own machine's roots when it runs).
+    pub fn read_below_roots(
+        policies: &BTreeMap<String, String>,
+        roots: &ImportRoots,
+        actions: usize,
     ) -> Result<Vec<Self>, PolicyError> {
         if policies.len() > MAX_POLICIES {
             return Err(PolicyError::Invalid(format!("at most {MAX_POLICIES} policies per evaluation")));
         }
-        let mut files = Vec::with_capacity(policies.len());
-        for (name, path) in policies {
-            let file = below_import_roots(path, roots).ok_or_else(|| PolicyError::NotFound(name.clone()))?;
-            files.push((name.as_str(), file));
+        let mut out = Vec::with_capacity(policies.len());
+        for (name, given) in policies {
+            let not_found = |_| PolicyError::NotFound(name.clone());
+            let path = roots.file(given).map_err(not_found)?;
+            let file = roots.open(&path, given).map_err(|e| match e {
+                UserFileError::NotFound(_) => PolicyError::NotFound(name.clone()),
+                other => PolicyError::Invalid(format!("policy {name}: {other}")),
+            })?;
+            out.push(Self::read(name, given, file, actions).map_err(PolicyError::Invalid)?);
         }
-        Self::load_all(files.iter().map(|(n, p)| (*n, p.as_path())), nav)
-            .map_err(|e| PolicyError::Invalid(format!("{e:#}")))
+        Ok(out)
     }
 
-    /// What a stored run records of the users' policies: name -> file and sha256.
+    /// Probes the model in a child process within `limits` (ONNX Runtime loads it and runs
+    /// the contract's probe batches), then loads it here: a model that fails, spins or
+    /// allocates past the limits fails only its job.
+    pub async fn load(self, nav: &NavSettings, bounds: Limits) -> Result<CustomPolicy, String> {
+        let actions = nav.actions.len();
+        let name = self.label.as_str().to_owned();
+        let given = self.given.clone();
+        let broke = move |e: String| {
+            format!(
+                "policy {name}: {given} does not meet the policy contract (input `{INPUT}` [batch, {OBSERVATION}] float32, \
+                 output [batch, {actions}] float32): {e}"
+            )
+        };
+        let name = self.label.as_str().to_owned();
+        match crate::app::child::probe_policy(&self.bytes, actions, bounds).await {
+            Ok(Ok(())) => {}
+            Ok(Err(reason)) => return Err(broke(reason)),
+            Err(e) => return Err(format!("policy {name}: {}: probing the model failed: {e}", self.given)),
+        }
+        let (bytes, given, label) = (self.bytes, self.given, self.label);
+        let model = tokio::task::spawn_blocking(move || {
+            OnnxMlp::with_contract(&bytes, INPUT, OBSERVATION, actions).map(|m| (m, bytes))
+        })
+        .await
+        .map_err(|e| format!("policy {name}: loading panicked: {e}"))?
+        .map_err(|e| broke(e.to_string()))?;
+        let (model, bytes) = model;
+        let q = CheckedQ { name: name.clone(), model, actions };
+        Ok(CustomPolicy { label, path: given, sha256: crate::artifact::sha256_hex(&bytes), q })
+    }
+}
+
+impl CustomPolicy {
+    /// Loads every file (read and checked), probing each in a child first; a name given
+    /// twice is an error.
+    pub async fn load_all(files: Vec<PolicyFile>, nav: &NavSettings, limits: Limits) -> Result<Vec<Self>, String> {
+        if files.len() > MAX_POLICIES {
+            return Err(format!("at most {MAX_POLICIES} policies per evaluation"));
+        }
+        let mut out: Vec<Self> = Vec::with_capacity(files.len());
+        for file in files {
+            if out.iter().any(|p| p.label == file.label) {
+                return Err(format!("policy {} is given twice", file.label.as_str()));
+            }
+            out.push(file.load(nav, limits).await?);
+        }
+        Ok(out)
+    }
+
+    /// What a stored run records of the users' policies: name -> file (as named) and sha256.
     pub fn recorded(policies: &[Self]) -> serde_json::Value {
         policies
             .iter()
             .map(|p| {
-                let entry = serde_json::json!({ "file": p.path.display().to_string(), "sha256": p.sha256 });
+                let entry = serde_json::json!({ "file": p.path, "sha256": p.sha256 });
                 (p.label.as_str().to_owned(), entry)
             })
             .collect::<serde_json::Map<_, _>>()

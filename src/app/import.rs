@@ -28,30 +28,3 @@ pub async fn store_import(
     let dataset = NewDataset::from_report(source, dir, report, parameters);
     events::import(store, &dataset, found, super::split_settings(config)).await
 }
-
-/// The configured import roots with symlinks resolved (those that exist), or the store's
-/// directory.
-pub fn import_roots(config: &Config) -> Vec<std::path::PathBuf> {
-    let store_dir = config.store.url.sqlite_path().and_then(Path::parent).map(Path::to_path_buf).unwrap_or_default();
-    let configured: Vec<std::path::PathBuf> = if config.service.import_roots.is_empty() {
-        vec![if store_dir.as_os_str().is_empty() { ".".into() } else { store_dir }]
-    } else {
-        config.service.import_roots.iter().map(Into::into).collect()
-    };
-    configured
-        .iter()
-        .filter_map(|r| match r.canonicalize() {
-            Ok(c) => Some(c),
-            Err(e) => {
-                tracing::warn!("import root {} is not usable: {e}", r.display());
-                None
-            }
-        })
-        .collect()
-}
-
-/// `path` with symlinks resolved, if it lies below one of `roots`.
-pub fn below_roots(path: &Path, roots: &[std::path::PathBuf]) -> Option<std::path::PathBuf> {
-    let resolved = path.canonicalize().ok()?;
-    roots.iter().any(|r| resolved.starts_with(r)).then_some(resolved)
-}

@@ -5,6 +5,7 @@
 //! call these.
 
 mod artifacts;
+pub mod child;
 mod comfort_model;
 mod configured;
 pub mod context;
@@ -22,6 +23,7 @@ mod results;
 pub mod sets;
 mod stored;
 pub mod trajectory;
+pub mod user_files;
 mod values;
 
 pub use artifacts::{ArtifactSet, Artifacts};

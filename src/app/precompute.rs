@@ -32,7 +32,8 @@ pub struct PrecomputeOptions {
 pub type Stop<'s> = &'s (dyn Fn() -> bool + Sync);
 
 /// How far [`ensure_values`] goes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Upto {
     /// The nominal value function.
     Nominal,

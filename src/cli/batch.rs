@@ -24,6 +24,21 @@ use crate::reach::{TimeToUnsafe, ValueFunctionName, ValueRule};
 /// Rows are handed to the models this many at a time.
 const CHUNK: usize = 1024;
 
+/// The longest line read [bytes]: a longer one stops the read before it is buffered.
+pub const MAX_LINE_BYTES: usize = 1 << 20;
+
+/// The most of a field or header an error message shows [characters].
+const ECHO: usize = 200;
+
+/// At most [`ECHO`] characters of `text`, marked when cut.
+fn echo(text: &str) -> String {
+    let mut out: String = text.chars().take(ECHO).collect();
+    if out.len() < text.len() {
+        out.push_str("...");
+    }
+    out
+}
+
 /// A checked row: its line, the quantity as read and what checking it gave.
 type Checked<Q> = (u64, Q, <Q as Quantity>::Checked);
 
@@ -38,8 +53,12 @@ fn read_rows<Q: Quantity>(path: &Path, mut each: impl FnMut(&[Checked<Q>]) -> Re
         Box::new(std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?)
     };
     let name = if path == Path::new("-") { "standard input".to_owned() } else { path.display().to_string() };
-    let mut reader =
-        csv::ReaderBuilder::new().trim(csv::Trim::All).has_headers(false).from_reader(BufReader::new(input));
+    let bounded = crate::data::spmd::table::LineBounded::new(
+        BufReader::new(input),
+        MAX_LINE_BYTES,
+        "1 MiB, the most a line may hold",
+    );
+    let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).has_headers(false).from_reader(bounded);
     let mut record = csv::StringRecord::new();
     let header_read = reader.read_record(&mut record).map_err(|e| anyhow!("{name} line 1: {e}"))?;
     if !header_read {
@@ -47,6 +66,11 @@ fn read_rows<Q: Quantity>(path: &Path, mut each: impl FnMut(&[Checked<Q>]) -> Re
     }
     let header: Vec<String> =
         record.iter().map(|h| h.trim_start_matches('\u{feff}').trim().to_ascii_lowercase()).collect();
+    if let Some(twice) = Q::FIELDS.iter().find(|f| header.iter().filter(|h| h == f).count() > 1) {
+        bail!(
+            "{name} line 1: the header names the column {twice} more than once (columns are matched case-insensitively)"
+        );
+    }
     let columns: Vec<Option<usize>> = Q::FIELDS.iter().map(|f| header.iter().position(|h| h == f)).collect();
     let missing: Vec<&str> = Q::FIELDS
         .iter()
@@ -58,7 +82,7 @@ fn read_rows<Q: Quantity>(path: &Path, mut each: impl FnMut(&[Checked<Q>]) -> Re
         bail!(
             "{name} line 1: the header lacks the column(s) {} (it has {}; columns are matched case-insensitively)",
             missing.join(", "),
-            if header.iter().all(String::is_empty) { "none".to_owned() } else { header.join(", ") }
+            if header.iter().all(String::is_empty) { "none".to_owned() } else { echo(&header.join(", ")) }
         );
     }
     let mut chunk = Vec::with_capacity(CHUNK);
@@ -79,8 +103,9 @@ fn read_rows<Q: Quantity>(path: &Path, mut each: impl FnMut(&[Checked<Q>]) -> Re
                 continue;
             };
             let text = record.get(*c).unwrap_or("");
-            let v: f64 =
-                text.parse().map_err(|_| anyhow!("{name} line {line} column {field}: `{text}` is not a number"))?;
+            let v: f64 = text
+                .parse()
+                .map_err(|_| anyhow!("{name} line {line} column {field}: `{}` is not a number", echo(text)))?;
             values.push(Some(v));
         }
         let quantity = Q::from_fields(&values);

@@ -73,6 +73,10 @@ pub enum BenchCommand {
         /// Scratch directory for the generated tables (removed afterwards).
         #[arg(long)]
         scratch: Option<std::path::PathBuf>,
+        /// Also cases of this many malformed DataFrontTargets rows beside the encounters
+        /// (comma-separated; e.g. 10000000): what memory junk takes.
+        #[arg(long, value_delimiter = ',')]
+        junk: Vec<u64>,
     },
 }
 
@@ -115,7 +119,9 @@ fn grid_for(name: &str, base: &Config) -> Result<Config> {
 pub fn run(ctx: &crate::app::Context, cmd: &BenchCommand) -> Result<()> {
     let config = ctx.config();
     match cmd {
-        BenchCommand::Import { rows, encounters, scratch } => bench_import(ctx, rows, *encounters, scratch.as_deref()),
+        BenchCommand::Import { rows, encounters, scratch, junk } => {
+            bench_import(ctx, rows, junk, *encounters, scratch.as_deref())
+        }
         BenchCommand::Comfort { batches, seconds } => bench_comfort(config, batches, *seconds),
         BenchCommand::Policy { steps, batches, seconds } => bench_policy(ctx, *steps, batches, *seconds),
         BenchCommand::Solver { grids, threads, repeat, per_node, tubes } => {
@@ -202,6 +208,7 @@ pub fn run(ctx: &crate::app::Context, cmd: &BenchCommand) -> Result<()> {
 fn bench_import(
     ctx: &crate::app::Context,
     sizes: &[u64],
+    junk: &[u64],
     encounters: usize,
     scratch: Option<&std::path::Path>,
 ) -> Result<()> {
@@ -212,16 +219,21 @@ fn bench_import(
     println!("import benchmark: {encounters} cyclist encounters per case, the rest rows without cyclists");
     println!();
     println!(
-        "| DataFrontTargets rows | all rows | input [MiB] | read + extract [s] | store [s] | rows/s end to end | peak RSS [MiB] |"
+        "| DataFrontTargets rows | malformed | all rows | input [MiB] | read + extract [s] | store [s] | rows/s end to end | peak RSS [MiB] |"
     );
-    println!("|---:|---:|---:|---:|---:|---:|---:|");
-    for &target in sizes {
-        let dir = base.join(format!("rows-{target}"));
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let cases = sizes.iter().map(|&n| (n, 0)).chain(junk.iter().map(|&n| (0, n)));
+    for (target, junk) in cases {
+        let dir = base.join(format!("rows-{target}-junk-{junk}"));
         let _ = std::fs::remove_dir_all(&dir);
         // Two other targets per background frame.
         let background = (target as f64 / 2.0 / 10.0 / encounters as f64).max(0.0);
-        let report = synthetic::generate_with_background(&dir, encounters, 1, background, |_| {})
+        let mut report = synthetic::generate_with_background(&dir, encounters, 1, background, |_| {})
             .with_context(|| format!("generating {}", dir.display()))?;
+        if junk > 0 {
+            append_junk(&dir.join("DataFrontTargets.csv"), junk)?;
+            report.rows[0] += junk;
+        }
         let bytes: u64 = ["DataFrontTargets.csv", "DataWsu.csv", "DataLane.csv"]
             .iter()
             .filter_map(|f| std::fs::metadata(dir.join(f)).ok())
@@ -229,7 +241,7 @@ fn bench_import(
             .sum();
         reset_peak_rss();
         let start = std::time::Instant::now();
-        let (found, imported) = spmd::read_spmd_dir(&dir, &config.data, &|_, _, _, _| {})?;
+        let (found, imported) = spmd::read_spmd_dir(&dir, &config.data, &spmd::plain_open, &|_, _, _, _| {})?;
         let read = start.elapsed();
         let store_path = dir.join("bench.sqlite");
         // A fresh store per case (what is measured), not the context's.
@@ -245,8 +257,9 @@ fn bench_import(
         let all_rows: u64 = imported.rows.iter().sum();
         let peak = peak_rss_bytes().map_or("n/a".into(), |b| format!("{:.0}", b as f64 / 1048576.0));
         println!(
-            "| {} | {all_rows} | {:.0} | {:.2} | {:.2} | {:.3e} | {peak} |",
+            "| {} | {} | {all_rows} | {:.0} | {:.2} | {:.2} | {:.3e} | {peak} |",
             report.rows[0],
+            imported.malformed_rows,
             bytes as f64 / 1048576.0,
             read.as_secs_f64(),
             (total - read).as_secs_f64(),
@@ -255,6 +268,19 @@ fn bench_import(
         let _ = std::fs::remove_dir_all(&dir);
     }
     Ok(())
+}
+
+/// Appends `rows` rows of the header's width whose every field is junk.
+fn append_junk(path: &std::path::Path, rows: u64) -> Result<()> {
+    use std::io::{BufRead as _, Write as _};
+    let mut header = String::new();
+    std::io::BufReader::new(std::fs::File::open(path)?).read_line(&mut header)?;
+    let line = format!("{}\r\n", vec!["junk"; header.split(',').count()].join(","));
+    let mut out = std::io::BufWriter::new(std::fs::OpenOptions::new().append(true).open(path)?);
+    for _ in 0..rows {
+        out.write_all(line.as_bytes())?;
+    }
+    Ok(out.flush()?)
 }
 
 fn bench_comfort(config: &Config, batches: &[usize], seconds: f64) -> Result<()> {

@@ -163,8 +163,11 @@ async fn import(
         let secs = b.elapsed().as_secs_f64().max(1e-3);
         b.set_message(format!("{rows} rows, {:.0} rows/s", rows as f64 / secs));
     };
-    let (found, report) =
-        spmd::read_spmd_dir(dir, &config.data, &progress).with_context(|| format!("importing {}", dir.display()))?;
+    // The operator may name any folder; none of its files may be the store's own.
+    let guard = crate::app::user_files::ImportRoots::store_only(config);
+    let open = |path: &Path| guard.open_anywhere(path).map_err(|e| e.to_string());
+    let (found, report) = spmd::read_spmd_dir(dir, &config.data, &open, &progress)
+        .with_context(|| format!("importing {}", dir.display()))?;
     for (_, b) in bars.borrow().iter() {
         b.finish_and_clear();
     }

@@ -38,6 +38,27 @@ pub struct EvaluateArgs {
     pub policies: Vec<(String, PathBuf)>,
 }
 
+/// The users' policies `--policy` names, read (never the store's own files), checked and
+/// probed in a child as a job's are.
+fn load_policies(
+    ctx: &crate::app::Context,
+    named: &[(String, PathBuf)],
+    nav: &NavSettings,
+) -> Result<Vec<crate::app::CustomPolicy>> {
+    let guard = crate::app::user_files::ImportRoots::store_only(ctx.config());
+    let mut files = Vec::with_capacity(named.len());
+    for (name, path) in named {
+        let given = path.display().to_string();
+        let file = guard.open_anywhere(path).map_err(|e| anyhow::anyhow!("policy {name}: {e}"))?;
+        files.push(
+            crate::app::custom_policy::PolicyFile::read(name, &given, file, nav.actions.len())
+                .map_err(anyhow::Error::msg)?,
+        );
+    }
+    let limits = crate::app::child::Limits::probe(ctx.config());
+    ctx.block_on(crate::app::CustomPolicy::load_all(files, nav, limits)).map_err(anyhow::Error::msg)
+}
+
 /// Runs `cyclesafe evaluate`.
 pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
     let config = ctx.config();
@@ -64,8 +85,7 @@ pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
     }
     let started = Instant::now();
     let nav = NavSettings::from_config(config);
-    let custom =
-        crate::app::CustomPolicy::load_all(args.policies.iter().map(|(n, p)| (n.as_str(), p.as_path())), &nav)?;
+    let custom = load_policies(ctx, &args.policies, &nav)?;
 
     let splits = ctx.splits()?;
     let artifacts = Artifacts::load(config, Some(&fingerprint(&splits)))?;

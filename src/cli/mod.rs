@@ -135,6 +135,18 @@ pub enum Command {
     /// Comparisons that retrain models under several settings and print a table.
     #[command(subcommand)]
     Study(study::StudyCommand),
+    /// (Internal: a child of a server or worker.) Probe a user's policy model read from
+    /// standard input; answer on standard output.
+    #[command(hide = true)]
+    ProbePolicy {
+        /// The actions the contract's output has.
+        #[arg(long)]
+        actions: usize,
+    },
+    /// (Internal: a child of a server or worker.) Do a training job's work, the request read
+    /// from standard input, progress and the end written to standard output.
+    #[command(hide = true)]
+    JobChild,
 }
 
 /// `cyclesafe config ...`.
@@ -157,9 +169,15 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         return Ok(());
     }
-    if let Command::Openapi = &cli.command {
-        println!("{}", crate::service::openapi_json());
-        return Ok(());
+    match &cli.command {
+        Command::Openapi => {
+            println!("{}", crate::service::openapi_json());
+            return Ok(());
+        }
+        Command::ProbePolicy { actions } => return crate::app::child::probe_policy_child(*actions),
+        // Its configuration comes with its request.
+        Command::JobChild => return crate::app::jobs::job_child(),
+        _ => {}
     }
     let ctx = crate::app::Context::new(config)?;
     let ran = run_in(&ctx, cli.command);
@@ -172,7 +190,9 @@ pub fn run(cli: Cli) -> Result<()> {
 fn run_in(ctx: &crate::app::Context, command: Command) -> Result<()> {
     let config = ctx.config();
     match command {
-        Command::Config(_) | Command::Openapi => unreachable!("answered without a context"),
+        Command::Config(_) | Command::Openapi | Command::ProbePolicy { .. } | Command::JobChild => {
+            unreachable!("answered without a context")
+        }
         Command::Precompute(args) => precompute::run(ctx, &args),
         Command::Data(cmd) => data::run(ctx, &cmd),
         Command::Evaluate(args) => evaluate::run(ctx, &args),

@@ -58,7 +58,7 @@ pub fn run(ctx: &crate::app::Context, args: &WorkerArgs) -> Result<()> {
             config: config.clone(),
             store: store.clone(),
             storage,
-            import_roots: crate::app::import::import_roots(config),
+            import_roots: crate::app::user_files::ImportRoots::from_config(config),
             serving: None,
         };
         let (stop, stopped) = tokio::sync::watch::channel(false);

@@ -44,7 +44,7 @@ pub fn roc_auc(scores: &[f64], actual: &[bool]) -> f64 {
     let (mut rank_sum, mut i) = (0.0, 0);
     while i < order.len() {
         let mut j = i;
-        while j + 1 < order.len() && scores[order[j + 1]] == scores[order[i]] {
+        while j + 1 < order.len() && scores[order[j + 1]].total_cmp(&scores[order[i]]).is_eq() {
             j += 1;
         }
         let mid_rank = (i + j) as f64 / 2.0 + 1.0;
@@ -93,9 +93,10 @@ pub fn best_f1(scores: &[f64], actual: &[bool]) -> (f64, f64) {
     let (mut best, mut tp, mut called) = ((0.0, top), 0.0, 0.0);
     let mut i = 0;
     while i < order.len() {
-        // Ties move together.
+        // Ties move together, compared as the sort compared them (so that a NaN, equal to
+        // nothing, still moves: the loop always advances).
         let t = scores[order[i]];
-        while i < order.len() && scores[order[i]] == t {
+        while i < order.len() && scores[order[i]].total_cmp(&t).is_eq() {
             tp += f64::from(u8::from(actual[order[i]]));
             called += 1.0;
             i += 1;
@@ -156,6 +157,16 @@ mod tests {
         assert!((f1 - brute).abs() < 1e-12, "{f1} vs {brute}");
         assert!((evaluate(&scores, &actual, t).f1 - f1).abs() < 1e-12);
         assert_eq!(evaluate(&scores, &actual, t).best_f1, f1);
+    }
+
+    #[test]
+    fn scores_with_nan_end_in_bounded_time() {
+        // A NaN equals nothing, itself included: ties must not be compared with `==`.
+        let scores = [f64::NAN, 0.2, f64::NAN, 0.9, f64::NAN];
+        let actual = [true, false, true, true, false];
+        let (f1, _) = best_f1(&scores, &actual);
+        assert!((0.0..=1.0).contains(&f1), "{f1}");
+        assert!((0.0..=1.0).contains(&roc_auc(&scores, &actual)));
     }
 
     #[test]

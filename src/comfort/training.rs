@@ -209,6 +209,15 @@ pub fn train_comfort(
     let safe: Vec<Sample> = fit_on.iter().filter(|s| !s.dangerous).map(|s| s.sample).collect();
     anyhow::ensure!(!safe.is_empty(), "no safe training states");
     let raw = feature_rows(&c.features, &safe);
+    // A state a feature cannot be computed at (far outside any road) would turn every
+    // weight into NaN: refused, with where it came from.
+    if let Some(row) = raw.rows().into_iter().position(|r| r.iter().any(|v| !v.is_finite())) {
+        anyhow::bail!(
+            "a training state's features are not finite: (dx, dv, dy, da) = {:?}; the store holds a state no import \
+             should have let through (data.bounds)",
+            safe[row]
+        );
+    }
     let inputs = InputMap::new(c.features.clone(), Normalisation::fit(raw.view()), c.mirror);
     let train_rows = inputs.rows(&safe);
 

@@ -7,4 +7,4 @@ pub mod smoothing;
 pub mod spmd;
 pub mod synthetic;
 
-pub use settings::{DataConfig, GeneratorConfig, TransversalSign};
+pub use settings::{DataConfig, GeneratorConfig, ImportBounds, TransversalSign};

@@ -41,6 +41,46 @@ pub struct DataConfig {
     pub max_line_bytes: usize,
     /// Longest field an imported table may hold [bytes]; a longer one stops the import.
     pub max_field_bytes: usize,
+    /// What an imported value may be: a row with a value outside its bounds is counted as
+    /// malformed and left out.
+    pub bounds: ImportBounds,
+}
+
+/// Physical bounds on imported values (`data.bounds`), each `[lo, hi]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImportBounds {
+    /// `Range` [m].
+    pub range: [f64; 2],
+    /// `Rangerate` [m/s].
+    pub range_rate: [f64; 2],
+    /// `Transversal` [m].
+    pub transversal: [f64; 2],
+    /// The host's speed, `SpeedWsu / 3.6` [m/s].
+    pub speed: [f64; 2],
+    /// The host's acceleration `AxWsu` [m/s^2].
+    pub accel: [f64; 2],
+    /// `LaneDistanceLeft` and `LaneDistanceRight` [m].
+    pub lane_distance: [f64; 2],
+}
+
+impl ImportBounds {
+    /// Each bound with its key.
+    pub fn named(&self) -> [(&'static str, [f64; 2]); 6] {
+        [
+            ("range", self.range),
+            ("range_rate", self.range_rate),
+            ("transversal", self.transversal),
+            ("speed", self.speed),
+            ("accel", self.accel),
+            ("lane_distance", self.lane_distance),
+        ]
+    }
+}
+
+/// Whether `v` lies in `[lo, hi]`.
+pub fn within(v: f64, [lo, hi]: [f64; 2]) -> bool {
+    (lo..=hi).contains(&v)
 }
 
 /// The synthetic event generator.
@@ -77,6 +117,15 @@ impl DataConfig {
                 data.max_field_bytes,
                 "must be in [16, data.max_line_bytes]",
             ));
+        }
+        for (key, [lo, hi]) in data.bounds.named() {
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(SettingError::new(
+                    &format!("bounds.{key}"),
+                    format!("[{lo}, {hi}]"),
+                    "must be finite with lo < hi",
+                ));
+            }
         }
         Ok(())
     }

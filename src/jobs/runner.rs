@@ -28,6 +28,9 @@ pub enum JobEnd {
     /// Stopped at a safe point (cancellation, a lost lease or a shutdown); the message
     /// says what was kept.
     Canceled(String),
+    /// Its process died under it (a child killed, say by the kernel's OOM killer): queued
+    /// again while it has attempts left ([`super::MAX_ATTEMPTS`]), failed after that.
+    Crashed(String),
 }
 
 /// A body's outcome: its end, or the error that failed it.
@@ -279,7 +282,7 @@ const STORE_PATIENCE: Duration = Duration::from_secs(60);
 
 async fn run_one(bodies: &dyn Bodies, observe: &(dyn Fn(RunnerEvent) + Send + Sync), job: Job, lease: Lease) {
     let kind = job.spec.kind();
-    let (id, replica) = (job.id.clone(), lease.replica().to_owned());
+    let (id, replica, attempts) = (job.id.clone(), lease.replica().to_owned(), job.attempts);
     tracing::info!(job = %id, kind = kind.as_str(), attempt = job.attempts, %replica, "job started");
     observe(RunnerEvent::Claimed(kind));
     let _renewing = lease.keep();
@@ -308,8 +311,22 @@ async fn run_one(bodies: &dyn Bodies, observe: &(dyn Fn(RunnerEvent) + Send + Sy
         }
         _ => {}
     }
+    let outcome = match outcome {
+        Ok(JobEnd::Crashed(why)) if attempts < super::MAX_ATTEMPTS => {
+            let message = format!("{why}; queued again (attempt {attempts} of {})", super::MAX_ATTEMPTS);
+            let retry = || jobs::retry(&lease.store, &id, &replica, &message);
+            match crate::store::retrying("queueing a job again", STORE_PATIENCE, retry).await {
+                Ok(true) => tracing::warn!(job = %id, "{message}"),
+                Ok(false) => tracing::warn!(job = %id, "job not queued again: another replica holds it now"),
+                Err(e) => tracing::error!(job = %id, "cannot queue the job again (its lease will expire): {e}"),
+            }
+            return;
+        }
+        Ok(JobEnd::Crashed(why)) => Err(format!("given up after {attempts} attempts: {why}")),
+        other => other,
+    };
     let (end, message, result) = match outcome {
-        Ok(JobEnd::Recorded(_)) => unreachable!("handled above"),
+        Ok(JobEnd::Recorded(_) | JobEnd::Crashed(_)) => unreachable!("handled above"),
         Ok(JobEnd::Done(message, result)) => (JobState::Succeeded, message, Some(result)),
         Ok(JobEnd::Canceled(message)) => (JobState::Canceled, message, None),
         Err(message) => (JobState::Failed, message, None),

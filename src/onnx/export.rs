@@ -55,7 +55,7 @@ fn tensor_type(dims: &[Option<i64>], batch: &str) -> MessageField<TypeProto> {
     MessageField::some(t)
 }
 
-fn value_info(name: &str, width: usize) -> ValueInfoProto {
+pub(crate) fn value_info(name: &str, width: usize) -> ValueInfoProto {
     let mut v = ValueInfoProto::new();
     v.name = name.to_owned();
     v.type_ = tensor_type(&[None, Some(width as i64)], "batch");

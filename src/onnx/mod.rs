@@ -3,6 +3,7 @@
 //! ONNX Runtime is loaded dynamically (`ort`'s `load-dynamic`), from `ORT_DYLIB_PATH` or from
 //! the project-local copy that `scripts/setup.sh` installs in `.cache/onnxruntime/`.
 
+pub mod check;
 pub mod export;
 pub mod runtime;
 

@@ -433,3 +433,13 @@ struct PlaneArgs<'a> {
     advance: f32,
     i: usize,
 }
+
+/// What [`solve_avoid_tube`] holds at once on a grid of `shape` keeping `horizons` slices
+/// [bytes]: three padded work buffers, the padded target and the padded value at the last
+/// stored horizon (f32 each), the per-node box index of a disturbance field (u8, padded and
+/// not), the tube and the final slice (f32).
+pub fn memory_bytes(shape: &[usize], horizons: usize) -> u64 {
+    let nodes: u64 = shape.iter().map(|&n| n as u64).product();
+    let padded: u64 = shape.iter().map(|&n| (n + 2 * GHOSTS) as u64).product();
+    4 * (5 * padded + (horizons as u64 + 1) * nodes) + padded + nodes
+}

@@ -16,7 +16,7 @@ pub mod reload;
 pub mod server;
 pub mod settings;
 pub mod state;
-pub use settings::{BatchingConfig, ServiceConfig};
+pub use settings::{BatchingConfig, ProbeLimits, ServiceConfig};
 
 use std::net::SocketAddr;
 use std::sync::Arc;

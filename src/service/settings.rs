@@ -20,9 +20,15 @@ pub struct ServiceConfig {
     pub max_inflight_cpu: usize,
     /// The model queues and their batching.
     pub batching: BatchingConfig,
-    /// Directories below which `import-spmd` jobs may read (after resolving symlinks);
-    /// empty: the store's directory only.
+    /// Directories below which the files a request names (an `import-spmd` folder, a user's
+    /// policy) must lie, symlinks resolved; empty: the folder `imports` beside an SQLite
+    /// store's file (`./imports` with PostgreSQL).
     pub import_roots: Vec<String>,
+    /// The memory a training job's process may use [MiB]: a job estimated to need more is
+    /// refused at submission, and one that needs more than estimated fails alone.
+    pub job_memory_mib: u64,
+    /// Bounds on the probe of a user's policy model (run in a child process).
+    pub policy_probe: ProbeLimits,
     /// How long a claimed job's lease holds [s]; its replica renews it every third of that,
     /// and a job whose lease expired (its replica died) is claimed again by another.
     pub job_lease_s: f64,
@@ -47,6 +53,16 @@ pub struct ServiceConfig {
     /// How often a replica that follows looks for a newer set [s].
     #[serde(default = "follow_interval")]
     pub follow_interval_s: f64,
+}
+
+/// Bounds on one probe of a user's model (`service.policy_probe`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProbeLimits {
+    /// CPU time [s].
+    pub cpu_s: u64,
+    /// Memory [MiB].
+    pub memory_mib: u64,
 }
 
 /// The queue and batcher in front of each model (`service.batching`).
@@ -128,6 +144,19 @@ impl ServiceConfig {
         }
         if !(0.1..=86_400.0).contains(&sv.follow_interval_s) {
             return Err(SettingError::new("follow_interval_s", sv.follow_interval_s, "must be in [0.1, 86400] s"));
+        }
+        if !(256..=1 << 24).contains(&sv.job_memory_mib) {
+            return Err(SettingError::new("job_memory_mib", sv.job_memory_mib, "must be in [256, 16777216] MiB"));
+        }
+        if !(1..=3600).contains(&sv.policy_probe.cpu_s) {
+            return Err(SettingError::new("policy_probe.cpu_s", sv.policy_probe.cpu_s, "must be in [1, 3600] s"));
+        }
+        if !(64..=1 << 20).contains(&sv.policy_probe.memory_mib) {
+            return Err(SettingError::new(
+                "policy_probe.memory_mib",
+                sv.policy_probe.memory_mib,
+                "must be in [64, 1048576] MiB",
+            ));
         }
         if !(0.3..=86_400.0).contains(&sv.job_lease_s) {
             return Err(SettingError::new("job_lease_s", sv.job_lease_s, "must be in [0.3, 86400]"));

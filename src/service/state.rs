@@ -39,8 +39,8 @@ pub struct AppState {
     pub token: Option<String>,
     /// Wakes the job runner when a job is submitted.
     pub job_wake: Arc<Notify>,
-    /// The import roots, resolved (`service.import_roots`, or the store's directory).
-    pub import_roots: Vec<std::path::PathBuf>,
+    /// The import roots, resolved (`service.import_roots`, or `imports` beside the store).
+    pub import_roots: crate::app::user_files::ImportRoots,
     /// This replica's id in the store (`CYCLESAFE_REPLICA`, or made up at start).
     pub replica: String,
     /// Where artifacts are shared (`artifacts.url`).
@@ -129,7 +129,7 @@ impl AppState {
         let metrics = Arc::new(Metrics::new());
         let served = ArcSwap::from_pointee(ServedSet::start(artifacts, settings, &metrics));
         let token = super::auth::token_from_env()?;
-        let import_roots = crate::app::import::import_roots(&config);
+        let import_roots = crate::app::user_files::ImportRoots::from_config(&config);
         Ok(Self {
             config,
             served,

@@ -114,11 +114,23 @@ pub async fn children(store: &Store, parent: &str) -> Result<Vec<Job>, StoreErro
 /// Hands job `id`, held by `by`, back to the queue (its process is stopping): queued again
 /// with its progress kept, the claim not counted against it; `false` if `by` no longer held it.
 pub async fn release(store: &Store, id: &str, by: &str, message: &str) -> Result<bool, StoreError> {
+    back_to_queue(store, id, by, message, "CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END").await
+}
+
+/// Queues job `id`, held by `by`, again after its process died under it: the claim counts
+/// (unlike [`release`]), so that a job that keeps killing its process ends failed; `false`
+/// if `by` no longer held it.
+pub async fn retry(store: &Store, id: &str, by: &str, message: &str) -> Result<bool, StoreError> {
+    back_to_queue(store, id, by, message, "attempts").await
+}
+
+/// Queues job `id`, held by `by`, again with `message`, its attempts set to `attempts` (an
+/// SQL expression of the column).
+async fn back_to_queue(store: &Store, id: &str, by: &str, message: &str, attempts: &str) -> Result<bool, StoreError> {
     let now = store.backend().now();
     let done = sqlx::query(&format!(
         "UPDATE jobs SET status = 'enqueued', lease_owner = NULL, lease_until = NULL, updated_at = {now}, \
-         attempts = CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END, message = $1 \
-         WHERE id = $2 AND status = 'processing' AND lease_owner = $3"
+         attempts = {attempts}, message = $1 WHERE id = $2 AND status = 'processing' AND lease_owner = $3"
     ))
     .bind(message)
     .bind(id)
@@ -340,6 +352,15 @@ pub async fn requeue_interrupted(store: &Store) -> Result<u64, StoreError> {
     sqlx::query(&format!(
         "UPDATE jobs SET status = 'canceled', lease_until = NULL, finished_at = {now}, \
          message = 'canceled; interrupted by a restart' WHERE status = 'processing' AND cancel_requested = 1"
+    ))
+    .execute(store.pool())
+    .await?;
+    // One that was running at every one of its attempts (it takes its process down, say
+    // by exhausting memory) is given up, as on a shared store when its lease expires.
+    sqlx::query(&format!(
+        "UPDATE jobs SET status = 'failed', lease_until = NULL, finished_at = {now}, updated_at = {now}, \
+         message = 'given up: its process stopped while running it ' || attempts || ' times' \
+         WHERE status = 'processing' AND attempts >= {MAX_ATTEMPTS}"
     ))
     .execute(store.pool())
     .await?;

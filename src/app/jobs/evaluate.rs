@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use super::{JobEnv, Throttled, configured};
+use crate::app::custom_policy::PolicyFile;
 use crate::app::{Artifacts, Contestants, CustomPolicy, ValueFunctions, evaluate_test_events};
 use crate::artifact::Configuration as _;
 use crate::artifact::policy_artifact::LoadedPolicy;
@@ -108,14 +109,15 @@ fn message_of(summary: &RunSummary) -> String {
 }
 
 /// The users' policies of an evaluation job, each file below an import root (resolved
-/// again here: a worker has its own roots) and meeting the policy contract.
+/// again here: a worker has its own roots), meeting the policy contract, probed in a child.
 async fn custom_policies(env: &JobEnv, policies: &BTreeMap<String, String>) -> Result<Vec<CustomPolicy>, String> {
-    let (policies, roots, nav) = (policies.clone(), env.import_roots.clone(), NavSettings::from_config(&env.config));
-    tokio::task::spawn_blocking(move || {
-        CustomPolicy::load_below_roots(&policies, &roots, &nav).map_err(|e| e.to_string())
-    })
-    .await
-    .map_err(|e| format!("loading the policies panicked: {e}"))?
+    let nav = NavSettings::from_config(&env.config);
+    let (policies, roots, actions) = (policies.clone(), env.import_roots.clone(), nav.actions.len());
+    let files = tokio::task::spawn_blocking(move || PolicyFile::read_below_roots(&policies, &roots, actions))
+        .await
+        .map_err(|e| format!("reading the policies panicked: {e}"))?
+        .map_err(|e| e.to_string())?;
+    CustomPolicy::load_all(files, &nav, crate::app::child::Limits::probe(&env.config)).await
 }
 
 /// Table I of the artifacts the replica serves (a worker loads the configured ones).

@@ -16,10 +16,11 @@ pub async fn run(env: &JobEnv, lease: &Lease, dir: &Path) -> Outcome {
     // directory may point anywhere).
     for kind in [spmd::TableKind::FrontTargets, spmd::TableKind::Wsu, spmd::TableKind::Lane] {
         let path = spmd::table::find_table(dir, kind).map_err(|e| e.to_string())?;
-        if crate::app::import::below_roots(&path, &env.import_roots).is_none() {
+        if env.import_roots.below(&path).is_none() {
             return Err(format!("{} resolves outside the import roots (service.import_roots)", kind.name()));
         }
     }
+    let roots = env.import_roots.clone();
     let held = lease.clone();
     let handle = tokio::runtime::Handle::current();
     let (owned, data) = (dir.to_owned(), env.config.data.clone());
@@ -39,7 +40,13 @@ pub async fn run(env: &JobEnv, lease: &Lease, dir: &Path) -> Outcome {
             let p = (table + read as f64 / total.max(1) as f64) / 3.0 * 0.95;
             let _ = handle.block_on(held.progress(p, &format!("reading {}: {rows} rows", kind.name())));
         };
-        spmd::read_spmd_dir(&owned, &data, &progress)
+        // Each table through the roots' opener: below a root, and none of the store's files.
+        let open = |path: &Path| {
+            let given = path.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+            let resolved = roots.below(path).ok_or_else(|| format!("{given} resolves outside the import roots"))?;
+            roots.open(&resolved, &given).map_err(|e| e.to_string())
+        };
+        spmd::read_spmd_dir(&owned, &data, &open, &progress)
     })
     .await
     .map_err(|e| format!("the import panicked: {e}"))?

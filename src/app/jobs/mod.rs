@@ -4,10 +4,12 @@
 
 mod evaluate;
 mod import;
+pub mod memory;
 mod sweep;
 mod training;
 
 pub use sweep::stages;
+pub use training::{TrainingWork, job_child};
 
 use std::future::Future;
 use std::path::{Path, PathBuf};
@@ -59,8 +61,8 @@ pub struct JobEnv {
     pub store: Store,
     /// Where artifacts are shared.
     pub storage: ArtifactStorage,
-    /// The import roots, resolved (`service.import_roots`).
-    pub import_roots: Vec<PathBuf>,
+    /// The import roots, resolved (`service.import_roots`), which open the files jobs name.
+    pub import_roots: crate::app::user_files::ImportRoots,
     /// What a serving replica serves (none in a worker).
     pub serving: Option<Arc<dyn Serving>>,
 }
@@ -98,6 +100,10 @@ impl Bodies for JobBodies {
     }
 }
 
+/// The sections a job's configuration may set: the model's. The process's own (`service`,
+/// `store`, `artifacts`, `data`, `generator`) are the operator's, not a request's.
+pub const JOB_SECTIONS: [&str; 6] = ["dynamics", "reachability", "comfort", "navigation", "dqn", "evaluation"];
+
 /// The configuration of a job: the process's with the job's overrides (and training
 /// budget) laid over it, its artifacts in a folder of their own below the process's,
 /// `configurations/<first 12 hex digits of the sha256 of the overrides>`; and that folder
@@ -108,6 +114,12 @@ pub fn configured(
     budget: Option<u64>,
 ) -> Result<(Config, PathBuf), String> {
     let mut set = configuration.map(|c| c.set.clone()).unwrap_or_default();
+    if let Some(key) = set.keys().find(|k| !JOB_SECTIONS.contains(&k.split('.').next().unwrap_or(""))) {
+        return Err(format!(
+            "key `{key}`: a job's configuration may set keys of the model's sections only ({})",
+            JOB_SECTIONS.join(", ")
+        ));
+    }
     if let Some(steps) = budget {
         set.insert("dqn.max_steps".into(), steps.into());
     }
@@ -146,11 +158,6 @@ struct Throttled {
 }
 
 impl Throttled {
-    /// For work that reports often (a training step): at most every half second.
-    fn new(lease: &Lease) -> Self {
-        Self::every(lease, Duration::from_millis(500))
-    }
-
     /// For work whose reports are its safe points (between policies): every one asks the
     /// store, so that a cancellation is seen at the next safe point.
     fn every(lease: &Lease, every: Duration) -> Self {
@@ -179,7 +186,12 @@ pub const MAX_BUDGET: u64 = 100_000_000;
 /// Checks a submitted job against the configuration, as `--set` checks its keys: the
 /// field at fault and what is wrong.
 pub fn check(base: &Config, spec: &JobSpec) -> Result<(), (&'static str, String)> {
+    use crate::app::precompute::Upto;
     use crate::comfort::ComfortMapSource;
+    // What a training job needs in memory, against the process's budget.
+    let fits = |config: &Config, work: TrainingWork, field: &'static str| {
+        memory::within_budget(base, "the job", work.memory_bytes(config)).map_err(|e| (field, e))
+    };
     let needs_comfort = |config: &Config, what: &str| {
         if config.comfort.map == ComfortMapSource::None {
             Err(format!("{what} needs the comfort value function, and comfort.map is \"none\""))
@@ -207,28 +219,30 @@ pub fn check(base: &Config, spec: &JobSpec) -> Result<(), (&'static str, String)
         JobSpec::ImportSpmd { .. } => Ok(()),
         JobSpec::SolveValue { function, configuration } => {
             let (config, _) = configured(base, configuration.as_ref(), None).map_err(|e| ("configuration", e))?;
-            match function {
-                ValueFunctionName::Comfort => needs_comfort(&config, "solving it").map_err(|e| ("function", e)),
-                ValueFunctionName::Nominal => Ok(()),
+            if *function == ValueFunctionName::Comfort {
+                needs_comfort(&config, "solving it").map_err(|e| ("function", e))?;
             }
+            fits(&config, TrainingWork::Values(Upto::of(*function)), "configuration")
         }
         JobSpec::TrainComfort { configuration } => {
             let (config, _) = configured(base, configuration.as_ref(), None).map_err(|e| ("configuration", e))?;
-            if config.comfort.map == ComfortMapSource::Learned {
-                Ok(())
-            } else {
-                Err(("configuration", "the comfort model is trained only when comfort.map is \"learned\"".into()))
+            if config.comfort.map != ComfortMapSource::Learned {
+                return Err((
+                    "configuration",
+                    "the comfort model is trained only when comfort.map is \"learned\"".into(),
+                ));
             }
+            fits(&config, TrainingWork::Values(Upto::ComfortModel), "configuration")
         }
         JobSpec::TrainPolicy { policy, budget, configuration, .. } => {
             if budget.is_some_and(|b| !(1..=MAX_BUDGET).contains(&b)) {
                 return Err(("budget", format!("must be in [1, {MAX_BUDGET}] environment steps")));
             }
             let (config, _) = configured(base, configuration.as_ref(), *budget).map_err(|e| ("configuration", e))?;
-            match policy {
-                crate::nav::PolicyName::Ours => needs_comfort(&config, "the ours policy").map_err(|e| ("policy", e)),
-                crate::nav::PolicyName::Fisac19 => Ok(()),
+            if *policy == crate::nav::PolicyName::Ours {
+                needs_comfort(&config, "the ours policy").map_err(|e| ("policy", e))?;
             }
+            fits(&config, TrainingWork::Policy(*policy, 0), "configuration")
         }
         JobSpec::Sweep { policies, seeds, configurations } => {
             if policies.is_empty() {
@@ -243,6 +257,11 @@ pub fn check(base: &Config, spec: &JobSpec) -> Result<(), (&'static str, String)
                 if policies.contains(&crate::nav::PolicyName::Ours) {
                     needs_comfort(&config, "the ours policy")
                         .map_err(|e| ("configurations", format!("{}: {e}", named.name)))?;
+                }
+                for policy in policies {
+                    let bytes = TrainingWork::Policy(*policy, 0).memory_bytes(&config);
+                    memory::within_budget(base, &format!("{}: training {}", named.name, policy.as_str()), bytes)
+                        .map_err(|e| ("configurations", e))?;
                 }
             }
             Ok(())

@@ -15,7 +15,7 @@ use sha2::{Digest, Sha256};
 use super::table::{Malformed, Row, RowLimits, Table, TableError, TableKind, find_table, open_table};
 use crate::data::event::{CyclistEvent, DropReason, Sample};
 use crate::data::smoothing::smooth_with_derivative;
-use crate::data::{DataConfig, TransversalSign};
+use crate::data::{DataConfig, ImportBounds, TransversalSign};
 
 /// Mobileye's `TargetType` of a bicycle.
 pub const BICYCLE: i64 = 4;
@@ -86,29 +86,51 @@ struct Track {
     rows: Vec<BikeRow>,
 }
 
-/// Collects malformed rows: counts all, keeps the first few.
+/// Where malformed rows are counted, and the first few kept.
 struct MalformedLog<'r> {
     report: &'r mut ImportReport,
-}
-
-impl MalformedLog<'_> {
-    fn push(&mut self, m: Malformed) {
-        self.report.malformed_rows += 1;
-        if self.report.malformed_examples.len() < MALFORMED_EXAMPLES {
-            self.report.malformed_examples.push((m.path.display().to_string(), m.line, m.message));
-        }
-    }
 }
 
 fn bad_field(path: &Path, row: &Row<'_>, column: &str) -> Malformed {
     Malformed {
         path: path.to_owned(),
         line: row.line,
-        message: format!("column {column}: `{}` is not a number", row.text_of(column)),
+        message: format!("column {column}: `{}` is not a number", cut(row.text_of(column))),
     }
 }
 
-/// Streams `table`, calling `f` with each row; reports progress every 65,536 rows.
+/// At most 40 characters of a field, for messages.
+fn cut(text: &str) -> String {
+    let mut out: String = text.chars().take(40).collect();
+    if out.len() < text.len() {
+        out.push_str("...");
+    }
+    out
+}
+
+/// Field `i` of `row`, named `column`, as a number within `bounds` (`data.bounds.<key>`);
+/// a row with anything else is malformed.
+fn bounded(path: &Path, row: &Row<'_>, i: usize, column: &str, key: &str, bounds: [f64; 2]) -> Result<f64, Malformed> {
+    let v = row.float(i).ok_or_else(|| bad_field(path, row, column))?;
+    if crate::data::settings::within(v, bounds) {
+        Ok(v)
+    } else {
+        Err(Malformed {
+            path: path.to_owned(),
+            line: row.line,
+            message: format!(
+                "column {column}: {} is outside [{}, {}] (data.bounds.{key})",
+                cut(row.text(i)),
+                bounds[0],
+                bounds[1]
+            ),
+        })
+    }
+}
+
+/// Streams `table`, calling `f` with each row; reports progress every 65,536 rows. Bad rows
+/// are counted and the first [`MALFORMED_EXAMPLES`] kept, in line order: memory stays
+/// bounded however many junk rows a file holds.
 fn stream(
     table: Table,
     progress: &ProgressFn<'_>,
@@ -120,8 +142,9 @@ fn stream(
     let counter = table.bytes_read.clone();
     let path = table.path.clone();
     let mut rows = 0u64;
-    let mut bad_values = Vec::new();
-    let mut bad_rows = Vec::new();
+    // Bad values (found here) and bad rows (found by the CSV layer) come in line order each;
+    // the first few of both hold the first few of all.
+    let (mut bad_values, mut bad_rows) = (FirstFew::default(), FirstFew::default());
     let result = table.for_each_row(
         |row| {
             rows += 1;
@@ -134,13 +157,34 @@ fn stream(
         },
         |m| bad_rows.push(m),
     );
-    bad_values.append(&mut bad_rows);
-    bad_values.sort_by_key(|m| m.line);
-    for m in bad_values {
-        log.push(m);
+    let mut first = bad_values.kept;
+    first.append(&mut bad_rows.kept);
+    first.sort_by_key(|m| m.line);
+    first.truncate(MALFORMED_EXAMPLES);
+    log.report.malformed_rows += bad_values.count + bad_rows.count;
+    for m in first {
+        if log.report.malformed_examples.len() < MALFORMED_EXAMPLES {
+            log.report.malformed_examples.push((m.path.display().to_string(), m.line, m.message));
+        }
     }
     progress(kind, rows, counter.load(Ordering::Relaxed), total);
     result
+}
+
+/// A count of bad rows and the first [`MALFORMED_EXAMPLES`] of them.
+#[derive(Default)]
+struct FirstFew {
+    count: u64,
+    kept: Vec<Malformed>,
+}
+
+impl FirstFew {
+    fn push(&mut self, m: Malformed) {
+        self.count += 1;
+        if self.kept.len() < MALFORMED_EXAMPLES {
+            self.kept.push(m);
+        }
+    }
 }
 
 /// Whether `time` lies in one of the sorted, merged `intervals`.
@@ -149,10 +193,20 @@ fn in_intervals(intervals: &[(i64, i64)], time: i64) -> bool {
     i > 0 && time <= intervals[i - 1].1
 }
 
-/// Reads the three tables in `dir` and extracts the cyclist events.
+/// How an import opens a table's file (an import job's opener refuses the store's own files,
+/// `app::user_files`).
+pub type Opener<'a> = dyn Fn(&Path) -> Result<std::fs::File, String> + 'a;
+
+/// Opens files as `std::fs::File::open` does.
+pub fn plain_open(path: &Path) -> Result<std::fs::File, String> {
+    std::fs::File::open(path).map_err(|e| e.to_string())
+}
+
+/// Reads the three tables in `dir`, each opened by `open`, and extracts the cyclist events.
 pub fn read_spmd_dir(
     dir: &Path,
     data: &DataConfig,
+    open: &Opener<'_>,
     progress: &ProgressFn<'_>,
 ) -> Result<(Vec<CyclistEvent>, ImportReport), TableError> {
     let paths = [
@@ -163,15 +217,18 @@ pub fn read_spmd_dir(
     // Open all three first, so that a file that is not an SPMD table is rejected before
     // anything is read.
     let limits = RowLimits { line_bytes: data.max_line_bytes, field_bytes: data.max_field_bytes };
+    let file = |path: &Path| open(path).map_err(|message| TableError::Io { path: path.to_owned(), message });
     let front = open_table(
+        file(&paths[0])?,
         &paths[0],
         TableKind::FrontTargets,
         &["Device", "Trip", "Time", "ObstacleId", "Range", "Rangerate", "Transversal", "TargetType"],
         limits,
     )?;
     let wsu_columns = ["Device", "Trip", "Time", "ValidCanWsu", "SpeedWsu", "AxWsu"];
-    let wsu = open_table(&paths[1], TableKind::Wsu, &wsu_columns, limits)?;
+    let wsu = open_table(file(&paths[1])?, &paths[1], TableKind::Wsu, &wsu_columns, limits)?;
     let lane = open_table(
+        file(&paths[2])?,
         &paths[2],
         TableKind::Lane,
         &["Device", "Trip", "Time", "LaneDistanceLeft", "LaneDistanceRight", "LaneQualityLeft", "LaneQualityRight"],
@@ -181,7 +238,7 @@ pub fn read_spmd_dir(
     let mut hashes = Vec::new();
 
     // 1. Bicycle detections, grouped by (device, trip, obstacle id).
-    let bikes = read_bicycles(front, progress, &mut report, &mut hashes)?;
+    let bikes = read_bicycles(front, progress, &mut report, &mut hashes, &data.bounds)?;
     // 2. Tracks: split at time gaps; the camera reuses obstacle ids.
     let tracks = split_tracks(bikes, (data.track_gap * 100.0).round() as i64);
     // Times of host and lane rows needed: each track plus a smoothing margin.
@@ -189,9 +246,9 @@ pub fn read_spmd_dir(
     let needed =
         |device: i64, trip: i64, time: i64| wanted.get(&(device, trip)).is_some_and(|iv| in_intervals(iv, time));
     // 3. Host rows at those times (valid CAN only).
-    let hosts = read_hosts(wsu, progress, &mut report, &mut hashes, &needed)?;
+    let hosts = read_hosts(wsu, progress, &mut report, &mut hashes, &needed, &data.bounds)?;
     // 4. Lane rows at those times; a side is usable at quality >= data.usable_lane_quality.
-    let lanes = read_lanes(lane, progress, &mut report, &mut hashes, &needed, data.usable_lane_quality)?;
+    let lanes = read_lanes(lane, progress, &mut report, &mut hashes, &needed, data)?;
     // 5. Events.
     let events = assemble_events(tracks, &hosts, &lanes, data, &mut report);
     let mut all = Sha256::new();
@@ -208,6 +265,7 @@ fn read_bicycles(
     progress: &ProgressFn<'_>,
     report: &mut ImportReport,
     hashes: &mut Vec<String>,
+    bounds: &ImportBounds,
 ) -> Result<Bikes, TableError> {
     let mut bikes: Bikes = HashMap::new();
     let mut bicycle_rows = 0u64;
@@ -218,13 +276,12 @@ fn read_bicycles(
             return Ok(());
         }
         let int = |i: usize, name: &str| row.int(i).ok_or_else(|| bad_field(path, row, name));
-        let float = |i: usize, name: &str| row.float(i).ok_or_else(|| bad_field(path, row, name));
         let key = (int(0, "Device")?, int(1, "Trip")?, int(3, "ObstacleId")?);
         let r = BikeRow {
             time: int(2, "Time")?,
-            range: float(4, "Range")?,
-            range_rate: float(5, "Rangerate")?,
-            transversal: float(6, "Transversal")?,
+            range: bounded(path, row, 4, "Range", "range", bounds.range)?,
+            range_rate: bounded(path, row, 5, "Rangerate", "range_rate", bounds.range_rate)?,
+            transversal: bounded(path, row, 6, "Transversal", "transversal", bounds.transversal)?,
         };
         bicycle_rows += 1;
         bikes.entry(key).or_default().push(r);
@@ -288,6 +345,7 @@ fn read_hosts(
     report: &mut ImportReport,
     hashes: &mut Vec<String>,
     needed: &dyn Fn(i64, i64, i64) -> bool,
+    bounds: &ImportBounds,
 ) -> Result<HashMap<TripKey, Vec<HostRow>>, TableError> {
     let mut hosts: HashMap<TripKey, Vec<HostRow>> = HashMap::new();
     let mut log = MalformedLog { report };
@@ -300,8 +358,9 @@ fn read_hosts(
         if int(3, "ValidCanWsu")? != 1 {
             return Ok(());
         }
-        let speed = row.float(4).ok_or_else(|| bad_field(path, row, "SpeedWsu"))? / 3.6;
-        let ax = row.float(5).ok_or_else(|| bad_field(path, row, "AxWsu"))?;
+        let kmh = [bounds.speed[0] * 3.6, bounds.speed[1] * 3.6];
+        let speed = bounded(path, row, 4, "SpeedWsu", "speed", kmh)? / 3.6;
+        let ax = bounded(path, row, 5, "AxWsu", "accel", bounds.accel)?;
         hosts.entry((device, trip)).or_default().push(HostRow { time, speed, ax });
         Ok(())
     })?;
@@ -321,19 +380,20 @@ fn read_lanes(
     report: &mut ImportReport,
     hashes: &mut Vec<String>,
     needed: &dyn Fn(i64, i64, i64) -> bool,
-    usable_quality: u8,
+    data: &DataConfig,
 ) -> Result<HashMap<TripKey, Vec<LaneRow>>, TableError> {
     let mut lanes: HashMap<TripKey, Vec<LaneRow>> = HashMap::new();
     let mut log = MalformedLog { report };
-    let q_min = i64::from(usable_quality);
+    let q_min = i64::from(data.usable_lane_quality);
+    let bounds = data.bounds.lane_distance;
     let (rows, hash) = stream(lane, progress, &mut log, |path, row| {
         let int = |i: usize, name: &str| row.int(i).ok_or_else(|| bad_field(path, row, name));
         let (device, trip, time) = (int(0, "Device")?, int(1, "Trip")?, int(2, "Time")?);
         if !needed(device, trip, time) {
             return Ok(());
         }
-        let float = |i: usize, name: &str| row.float(i).ok_or_else(|| bad_field(path, row, name));
-        let (left, right) = (float(3, "LaneDistanceLeft")?, float(4, "LaneDistanceRight")?);
+        let left = bounded(path, row, 3, "LaneDistanceLeft", "lane_distance", bounds)?;
+        let right = bounded(path, row, 4, "LaneDistanceRight", "lane_distance", bounds)?;
         let (ql, qr) = (int(5, "LaneQualityLeft")?, int(6, "LaneQualityRight")?);
         lanes.entry((device, trip)).or_default().push(LaneRow {
             time,

@@ -3,5 +3,5 @@
 pub mod extract;
 pub mod table;
 
-pub use extract::{ImportReport, apply_filters, read_spmd_dir};
+pub use extract::{ImportReport, Opener, apply_filters, plain_open, read_spmd_dir};
 pub use table::{TableError, TableKind};

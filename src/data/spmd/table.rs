@@ -131,14 +131,23 @@ pub struct RowLimits {
 }
 
 /// Passes text through while no line is longer than `max` bytes; a longer one is an error
-/// naming its line, before the CSV reader buffers it.
-struct LineBounded<R> {
+/// naming its line and the setting that bounds it, before a CSV reader buffers it.
+pub struct LineBounded<R> {
     inner: R,
     max: usize,
     /// 1-based number of the line being read.
     line: u64,
     /// Bytes of it so far.
     length: usize,
+    /// What bounds it, for the message.
+    setting: &'static str,
+}
+
+impl<R> LineBounded<R> {
+    /// `inner` with lines of at most `max` bytes, the bound named `setting` in errors.
+    pub fn new(inner: R, max: usize, setting: &'static str) -> Self {
+        Self { inner, max, line: 1, length: 0, setting }
+    }
 }
 
 impl<R: Read> Read for LineBounded<R> {
@@ -153,7 +162,7 @@ impl<R: Read> Read for LineBounded<R> {
                 if self.length > self.max {
                     return Err(io::Error::new(
                         io::ErrorKind::InvalidData,
-                        format!("line {} is longer than {} bytes (data.max_line_bytes)", self.line, self.max),
+                        format!("line {} is longer than {} bytes ({})", self.line, self.max, self.setting),
                     ));
                 }
             }
@@ -192,25 +201,30 @@ pub struct Table {
     limits: RowLimits,
 }
 
-/// Opens `path` as a table of `kind` whose `required` columns must all be present; the
-/// returned table yields their values in the order of `required`, each row within `limits`.
-pub fn open_table(path: &Path, kind: TableKind, required: &[&str], limits: RowLimits) -> Result<Table, TableError> {
+/// Reads `file`, opened from `path`, as a table of `kind` whose `required` columns must all
+/// be present; the returned table yields their values in the order of `required`, each row
+/// within `limits`. (The caller opens the file: an import job's files are opened so that
+/// none is the store's own, `app::user_files`.)
+pub fn open_table(
+    file: File,
+    path: &Path,
+    kind: TableKind,
+    required: &[&str],
+    limits: RowLimits,
+) -> Result<Table, TableError> {
     let io_err = |e: &dyn std::fmt::Display| TableError::Io { path: path.to_owned(), message: e.to_string() };
-    let file = File::open(path).map_err(|e| io_err(&e))?;
     let file_bytes = file.metadata().map_err(|e| io_err(&e))?.len();
     let bytes_read = Arc::new(AtomicU64::new(0));
-    let counted = Counting { inner: BufReader::with_capacity(1 << 20, file), count: bytes_read.clone() };
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("").to_ascii_lowercase();
-    let text: Box<dyn Read + Send> = if name.ends_with(".gz") {
-        Box::new(flate2::read::MultiGzDecoder::new(counted))
-    } else if name.ends_with(".zip") {
-        Box::new(open_zip_entry(path, bytes_read.clone()).map_err(|e| io_err(&e))?)
+    let text: Box<dyn Read + Send> = if name.ends_with(".zip") {
+        Box::new(open_zip_entry(file, bytes_read.clone()).map_err(|e| io_err(&e))?)
     } else {
-        Box::new(counted)
+        let counted = Counting { inner: BufReader::with_capacity(1 << 20, file), count: bytes_read.clone() };
+        if name.ends_with(".gz") { Box::new(flate2::read::MultiGzDecoder::new(counted)) } else { Box::new(counted) }
     };
     // SPMD tables hold no quoted fields: without quoting, every line is one record, so the
     // line bound bounds every record and field.
-    let bounded = LineBounded { inner: text, max: limits.line_bytes, line: 1, length: 0 };
+    let bounded = LineBounded::new(text, limits.line_bytes, "data.max_line_bytes");
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(true)
         .quoting(false)
@@ -243,8 +257,7 @@ pub fn open_table(path: &Path, kind: TableKind, required: &[&str], limits: RowLi
 /// The first CSV entry of a zip archive as a stream. The `zip` crate's entry reader borrows
 /// its archive, so a thread decompresses into a bounded channel of chunks: memory stays
 /// bounded whatever the entry's size. Compressed bytes are counted as they are read.
-fn open_zip_entry(path: &Path, count: Arc<AtomicU64>) -> io::Result<ChannelReader> {
-    let file = File::open(path)?;
+fn open_zip_entry(file: File, count: Arc<AtomicU64>) -> io::Result<ChannelReader> {
     let counted = Counting { inner: BufReader::with_capacity(1 << 20, file), count };
     let mut archive = zip::ZipArchive::new(SeekCounting(counted)).map_err(io::Error::other)?;
     let index = (0..archive.len())

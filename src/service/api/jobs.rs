@@ -101,18 +101,19 @@ pub struct JobListQuery {
     pub offset: Option<i64>,
 }
 
-/// The users' policies of an evaluation, checked now (each file below an import root, one
-/// answer for "not there" and "not allowed" as for imports, and meeting the policy
-/// contract) so that a bad file is refused at once rather than failing the job. The job
-/// keeps the paths as given: whoever runs it resolves them below its own roots.
+/// The users' policies of an evaluation, checked now from their bytes alone (each file
+/// below an import root, one answer for "not there" and "not allowed" as for imports, and a
+/// plain MLP of the contract's shape) so that a bad file is refused at once rather than
+/// failing the job. Nothing runs a user's model here: the job probes it in a child process.
+/// The job keeps the paths as given: whoever runs it resolves them below its own roots.
 async fn checked_policies(
     state: &Shared,
     policies: std::collections::BTreeMap<String, String>,
 ) -> Result<std::collections::BTreeMap<String, String>, ApiError> {
-    use crate::app::custom_policy::{CustomPolicy, PolicyError};
-    let (roots, nav) = (state.import_roots.clone(), crate::nav::NavSettings::from_config(&state.config));
+    use crate::app::custom_policy::{PolicyError, PolicyFile};
+    let (roots, actions) = (state.import_roots.clone(), state.nav.actions.len());
     let checked =
-        tokio::task::spawn_blocking(move || CustomPolicy::load_below_roots(&policies, &roots, &nav).map(|_| policies))
+        tokio::task::spawn_blocking(move || PolicyFile::read_below_roots(&policies, &roots, actions).map(|_| policies))
             .await
             .map_err(|e| ApiError::internal("checking the policies", e))?;
     checked.map_err(|e| match e {
@@ -133,7 +134,7 @@ async fn checked_policies(
             headers(("Location" = String, description = "The job's URL, `/v1/jobs/{id}`"))),
         (status = 401, description = "A bearer token is required", body = ErrorBody),
         (status = 404, description = "No importable directory `dir` (it must exist below an import root; both cases answer the same), no job `sweep`, or no policy file below an import root", body = ErrorBody),
-        (status = 422, description = "The body has the wrong shape (a wrong type, a missing, unknown or repeated field) or a field a bad value, or a policy file does not meet the policy contract (the message says what is wrong)", body = ErrorBody),
+        (status = 422, description = "The body has the wrong shape (a wrong type, a missing, unknown or repeated field) or a field a bad value (a configuration key outside the model's sections), a policy file does not meet the policy contract (the message says what is wrong), or a training job is estimated to need more memory than `service.job_memory_mib`", body = ErrorBody),
         (status = 409, description = "`sweep` names a job that is not a sweep", body = ErrorBody),
         (status = 429, description = "`service.max_queued_jobs` jobs of this kind are already queued", body = ErrorBody),
     ))]
@@ -180,9 +181,7 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
         JobSpec::ImportSpmd { dir } => {
             // One answer for "not there" and "not allowed": a client learns nothing of the
             // server's files outside the import roots.
-            let resolved = crate::app::import::below_roots(std::path::Path::new(&dir), &state.import_roots)
-                .filter(|p| p.is_dir())
-                .ok_or_else(|| {
+            let resolved = state.import_roots.folder(&dir).ok_or_else(|| {
                     ApiError::new(
                         StatusCode::NOT_FOUND,
                         crate::service::error::ErrorCode::NotFound,
