@@ -4,8 +4,8 @@
 //!
 //! The networks are small (at most a few hundred units, batches of tens to thousands of
 //! rows), so a general tensor library mostly adds overhead per operation: here a forward
-//! and a backward pass are a handful of matrix products (the `gemm` crate's kernels, which
-//! pick AVX2/FMA or AVX-512 at run time) into buffers that are reused between calls.
+//! and a backward pass are a handful of matrix products ([`matmul`], the same bits on every
+//! CPU) into buffers that are reused between calls.
 //! A gradient check against finite differences keeps the backward pass honest.
 
 use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut2, Axis, Zip, s};
@@ -75,6 +75,31 @@ impl Mlp {
             })
             .collect();
         Self { layers }
+    }
+
+    /// The network of `layers` (ReLU after every hidden layer, identity at the output, as
+    /// [`Mlp::dense_layers`] gives them); an error when they do not chain or their activations
+    /// are not this network's.
+    pub fn from_dense_layers(layers: &[DenseLayer]) -> Result<Self, String> {
+        let last = layers.len().checked_sub(1).ok_or("no layers")?;
+        let mut out = Vec::with_capacity(layers.len());
+        for (i, l) in layers.iter().enumerate() {
+            let want = if i < last { Activation::Relu } else { Activation::Identity };
+            if l.activation != want || l.weight.len() != l.inputs * l.outputs || l.bias.len() != l.outputs {
+                return Err(format!("layer {i} is not a dense layer of this network's form"));
+            }
+            if i > 0 && layers[i - 1].outputs != l.inputs {
+                return Err(format!("layer {i} takes {} inputs after {} outputs", l.inputs, layers[i - 1].outputs));
+            }
+            let weight = Array2::from_shape_vec((l.outputs, l.inputs), l.weight.clone()).map_err(|e| e.to_string())?;
+            out.push(Dense { weight, bias: Array1::from(l.bias.clone()) });
+        }
+        Ok(Self { layers: out })
+    }
+
+    /// The network the project's own ONNX export of it holds (`onnx::export::read_mlp`).
+    pub fn from_onnx(bytes: &[u8]) -> Result<Self, String> {
+        Self::from_dense_layers(&crate::onnx::export::read_mlp(bytes)?)
     }
 
     /// Input width.
@@ -345,37 +370,63 @@ impl AdamRule {
     }
 }
 
-/// `c = a b`, or `c += a b` with `accumulate`, for views of any strides, on this thread
-/// (the `gemm` crate's kernels, AVX-512 where the CPU has it).
+/// `c = a b`, or `c += a b` with `accumulate`, for views of any strides, on this thread.
+///
+/// The same bits on every CPU (docs/architecture.md, "Results that do not depend on the
+/// CPU"): each `c[i][j]` is summed over `k` in order, one product and one addition at a time
+/// (no fused multiply-add), and the vector units work across `j` only, so the baseline,
+/// AVX2 and AVX-512 builds of the loop compute every element identically.
 pub fn matmul(a: ArrayView2<'_, f32>, b: ArrayView2<'_, f32>, mut c: ArrayViewMut2<'_, f32>, accumulate: bool) {
     let ((m, k), (k2, n)) = (a.dim(), b.dim());
     assert!(k == k2 && c.dim() == (m, n), "matmul shapes {:?} x {:?} -> {:?}", a.dim(), b.dim(), c.dim());
-    let (sa, sb, sc) = (a.strides(), b.strides(), c.strides());
-    let (sc0, sc1) = (sc[0], sc[1]);
-    // SAFETY: the pointers and strides come from live ndarray views of the stated shapes, and
-    // `c` is borrowed mutably, so it aliases neither input.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            sc1,
-            sc0,
-            accumulate,
-            a.as_ptr(),
-            sa[1],
-            sa[0],
-            b.as_ptr(),
-            sb[1],
-            sb[0],
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
+    let b = b.as_standard_layout();
+    let b = b.as_slice().expect("standard layout is contiguous");
+    if !accumulate {
+        c.fill(0.0);
+    }
+    for (i, mut row) in c.rows_mut().into_iter().enumerate() {
+        let a_row = a.row(i);
+        match row.as_slice_mut() {
+            Some(out) => rows_times(a_row, b, out),
+            None => {
+                let mut out = row.to_vec();
+                rows_times(a_row, b, &mut out);
+                row.iter_mut().zip(out).for_each(|(c, v)| *c = v);
+            }
+        }
+    }
+}
+
+/// `out += a_row b` for `b` of `a_row.len()` contiguous rows of `out.len()`, in the build for
+/// this CPU.
+fn rows_times(a_row: ndarray::ArrayView1<'_, f32>, b: &[f32], out: &mut [f32]) {
+    #[inline(always)]
+    fn here(a_row: ndarray::ArrayView1<'_, f32>, b: &[f32], out: &mut [f32]) {
+        let n = out.len();
+        for (k, &aik) in a_row.iter().enumerate() {
+            for (o, &bkj) in out.iter_mut().zip(&b[k * n..(k + 1) * n]) {
+                *o += aik * bkj;
+            }
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn avx2(a_row: ndarray::ArrayView1<'_, f32>, b: &[f32], out: &mut [f32]) {
+        here(a_row, b, out);
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+    fn avx512(a_row: ndarray::ArrayView1<'_, f32>, b: &[f32], out: &mut [f32]) {
+        here(a_row, b, out);
+    }
+    match crate::cpu::kernels() {
+        // SAFETY: `cpu::kernels` checked at run time that this CPU has the features each
+        // build uses.
+        #[cfg(target_arch = "x86_64")]
+        crate::cpu::Kernels::Avx512 => unsafe { avx512(a_row, b, out) },
+        #[cfg(target_arch = "x86_64")]
+        crate::cpu::Kernels::Avx2 => unsafe { avx2(a_row, b, out) },
+        _ => here(a_row, b, out),
     }
 }
 
@@ -477,6 +528,13 @@ mod tests {
         let d = &net.layers[0];
         assert!((d.weight[[0, 0]] - 1.5).abs() < 1e-3 && (d.weight[[0, 1]] + 0.5).abs() < 1e-3, "{:?}", d.weight);
         assert!((d.bias[0] - 0.25).abs() < 1e-3, "{}", d.bias[0]);
+    }
+
+    #[test]
+    fn the_onnx_export_reads_back_as_the_same_network() {
+        let net = Mlp::new(&[7, 16, 16, 35], 3);
+        let onnx = crate::onnx::export_mlp(&net.dense_layers(), "observation", "scores", "test");
+        assert_eq!(Mlp::from_onnx(&onnx).unwrap(), net);
     }
 
     #[test]

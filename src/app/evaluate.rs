@@ -44,7 +44,7 @@ pub fn evaluate_test_events<'a>(
         .into_iter()
         .filter_map(|p| {
             let own = &values.get(p.meta.value_function)?.value;
-            Some((PolicyId { name: p.meta.name, seed: p.meta.seed }, &p.q as &dyn QFunction, own))
+            Some((PolicyId { name: p.meta.name, seed: p.meta.seed }, &p.native as &dyn QFunction, own))
         })
         .collect();
     if policies.is_empty() {

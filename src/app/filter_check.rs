@@ -95,7 +95,7 @@ pub fn check_filter(
         let mut under: Vec<(String, Underneath<'_>, bool)> = vec![("random".into(), random, true)];
         if let Some(p) = learned {
             let label = format!("{} seed {}", p.meta.name.as_str(), p.meta.seed);
-            under.push((label, Underneath::Greedy(&p.q as &dyn QFunction), true));
+            under.push((label, Underneath::Greedy(&p.native as &dyn QFunction), true));
         }
         // The same random runs without the filter: what it changes.
         under.push(("random".into(), random, false));

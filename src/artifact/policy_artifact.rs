@@ -190,11 +190,14 @@ pub fn check_policy_meta(
     mismatch(json_path, diffs, &meta.data_fingerprint, data_fingerprint)
 }
 
-/// A policy loaded for ONNX Runtime inference.
+/// A policy loaded for ONNX Runtime inference, and as `nn::Mlp`.
 #[derive(Debug)]
 pub struct LoadedPolicy {
-    /// The Q-network.
+    /// The Q-network through ONNX Runtime (the service's answers).
     pub q: OnnxMlp,
+    /// The same network run by `nn::Mlp`, whose results do not depend on the CPU (what Table
+    /// I and the studies score).
+    pub native: crate::nn::Mlp,
     /// Its sidecar.
     pub meta: PolicyMeta,
 }
@@ -227,9 +230,11 @@ pub fn load_policy(
     if actual != meta.onnx_sha256 {
         return Err(ArtifactError::HashMismatch { path: onnx_path, actual, recorded: meta.onnx_sha256 });
     }
+    let native = crate::nn::Mlp::from_onnx(&bytes)
+        .map_err(|message| ArtifactError::Invalid { path: onnx_path.clone(), message })?;
     let q = OnnxMlp::from_bytes(&bytes, OBSERVATION)
         .map_err(|e| ArtifactError::Invalid { path: onnx_path, message: e.to_string() })?;
-    Ok(LoadedPolicy { q, meta })
+    Ok(LoadedPolicy { q, native, meta })
 }
 
 /// Reads the training curves.

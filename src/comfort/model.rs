@@ -31,10 +31,13 @@ pub struct Classification {
     pub label: ComfortLabel,
 }
 
-/// The served comfort model.
+/// The served comfort model: the exported autoencoder through ONNX Runtime (what the
+/// service answers with), and the same network run by `nn::Mlp`, whose results do not depend
+/// on the CPU (what the comfort map, an artifact, is made with).
 #[derive(Debug)]
 pub struct ComfortModel {
     mlp: OnnxMlp,
+    native: crate::nn::Mlp,
     /// How samples become the network's rows.
     pub inputs: InputMap,
     /// Errors above this are outliers.
@@ -44,16 +47,23 @@ pub struct ComfortModel {
 impl ComfortModel {
     /// From the ONNX bytes and the sidecar's inputs and threshold.
     pub fn new(onnx: &[u8], inputs: InputMap, threshold: f32) -> Result<Self, OrtError> {
-        Ok(Self { mlp: OnnxMlp::from_bytes(onnx, inputs.width())?, inputs, threshold })
+        let native = crate::nn::Mlp::from_onnx(onnx).map_err(|e| {
+            OrtError::Contract(format!("the comfort model is not an MLP of this project's export: {e}"))
+        })?;
+        Ok(Self { mlp: OnnxMlp::from_bytes(onnx, inputs.width())?, native, inputs, threshold })
     }
 
-    /// Reconstruction errors of raw `(dx, dv, dy, da)` samples.
-    pub fn errors(&self, samples: &[Sample]) -> Result<Vec<f32>, OrtError> {
+    /// Reconstruction errors of raw `(dx, dv, dy, da)` samples, the network run by `run`.
+    fn errors_by(
+        &self,
+        samples: &[Sample],
+        run: impl Fn(ndarray::ArrayView2<'_, f32>) -> Result<ndarray::Array2<f32>, OrtError>,
+    ) -> Result<Vec<f32>, OrtError> {
         let mut out = Vec::with_capacity(samples.len());
         let width = self.inputs.width() as f32;
         for chunk in samples.chunks(4096) {
             let scores = self.inputs.try_score(chunk, |rows| {
-                let y = self.mlp.run(rows)?;
+                let y = run(rows)?;
                 Ok(rows
                     .rows()
                     .into_iter()
@@ -66,16 +76,35 @@ impl ComfortModel {
         Ok(out)
     }
 
-    /// Classifies raw `(dx, dv, dy, da)` samples.
-    pub fn classify(&self, samples: &[Sample]) -> Result<Vec<Classification>, OrtError> {
-        Ok(self
-            .errors(samples)?
+    /// Reconstruction errors of raw `(dx, dv, dy, da)` samples (ONNX Runtime).
+    pub fn errors(&self, samples: &[Sample]) -> Result<Vec<f32>, OrtError> {
+        self.errors_by(samples, |rows| self.mlp.run(rows))
+    }
+
+    /// The same through `nn::Mlp`: the same bits on every CPU.
+    pub fn errors_native(&self, samples: &[Sample]) -> Vec<f32> {
+        self.errors_by(samples, |rows| Ok(self.native.forward(rows))).expect("the native network does not fail")
+    }
+
+    /// The verdicts of `errors`.
+    fn labelled(&self, errors: Vec<f32>) -> Vec<Classification> {
+        errors
             .into_iter()
             .map(|error| Classification {
                 error,
                 label: if error > self.threshold { ComfortLabel::Outlier } else { ComfortLabel::Target },
             })
-            .collect())
+            .collect()
+    }
+
+    /// Classifies raw `(dx, dv, dy, da)` samples (ONNX Runtime: the service's answers).
+    pub fn classify(&self, samples: &[Sample]) -> Result<Vec<Classification>, OrtError> {
+        Ok(self.labelled(self.errors(samples)?))
+    }
+
+    /// Classifies through `nn::Mlp` (the comfort map's, an artifact's: the same on every CPU).
+    pub fn classify_native(&self, samples: &[Sample]) -> Vec<Classification> {
+        self.labelled(self.errors_native(samples))
     }
 
     /// The comfort map on `grid` (docs/model.md section 3): a node is uncomfortable when it lies in the
@@ -108,7 +137,7 @@ impl ComfortModel {
                     das.iter().map(move |&da| [s[0] as f32, s[1] as f32, s[2] as f32, da])
                 })
                 .collect();
-            let labels = self.classify(&rows)?;
+            let labels = self.classify_native(&rows);
             for (node, verdicts) in chunk.iter().zip(labels.chunks(da_samples)) {
                 let outliers = verdicts.iter().filter(|c| c.label == ComfortLabel::Outlier).count();
                 index[*node] = u8::from(2 * outliers >= da_samples);

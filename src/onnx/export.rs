@@ -126,3 +126,69 @@ pub fn export_mlp(layers: &[DenseLayer], input: &str, output: &str, producer: &s
     model.graph = MessageField::some(graph);
     model.write_to_bytes().expect("an in-memory ONNX model always serialises")
 }
+
+/// The layers of an MLP as [`export_mlp`] writes it (`Gemm` with `transB = 1`, each maybe
+/// followed by `Relu`), read back from its bytes: what lets the project's own networks run on
+/// the same bits on every CPU (`nn::Mlp`), where ONNX Runtime's kernels depend on the CPU.
+/// An error says where the model departs from that form.
+pub fn read_mlp(bytes: &[u8]) -> Result<Vec<DenseLayer>, String> {
+    let model = ModelProto::parse_from_bytes(bytes).map_err(|e| format!("not an ONNX model: {e}"))?;
+    let graph = model.graph.as_ref().ok_or("no graph")?;
+    let weights: std::collections::HashMap<&str, &TensorProto> =
+        graph.initializer.iter().map(|t| (t.name.as_str(), t)).collect();
+    let values = |name: &str| -> Result<(Vec<i64>, Vec<f32>), String> {
+        let t = weights.get(name).ok_or_else(|| format!("`{name}` is not an initializer"))?;
+        let data = if t.raw_data.is_empty() {
+            t.float_data.clone()
+        } else {
+            t.raw_data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+        };
+        Ok((t.dims.clone(), data))
+    };
+    let mut layers: Vec<DenseLayer> = Vec::new();
+    for node in &graph.node {
+        match node.op_type.as_str() {
+            "Gemm" => {
+                let trans_b = node.attribute.iter().any(|a| a.name == "transB" && a.i == 1);
+                let (Some(w), Some(b)) = (node.input.get(1), node.input.get(2)) else {
+                    return Err("a Gemm without weights and bias".into());
+                };
+                let ((wd, weight), (_, bias)) = (values(w)?, values(b)?);
+                let [outputs, inputs] = wd[..] else { return Err(format!("weights of dimensions {wd:?}")) };
+                let (outputs, inputs) = (outputs as usize, inputs as usize);
+                if !trans_b || weight.len() != outputs * inputs || bias.len() != outputs {
+                    return Err("a Gemm not of the form y = x W^T + b".into());
+                }
+                layers.push(DenseLayer { weight, bias, inputs, outputs, activation: Activation::Identity });
+            }
+            "Relu" => match layers.last_mut() {
+                Some(l) if l.activation == Activation::Identity => l.activation = Activation::Relu,
+                _ => return Err("a Relu not after a Gemm".into()),
+            },
+            other => return Err(format!("operator {other}, not of an MLP as this project writes it")),
+        }
+    }
+    if layers.is_empty() || layers.windows(2).any(|w| w[0].outputs != w[1].inputs) {
+        return Err("layers that do not chain".into());
+    }
+    Ok(layers)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_exported_mlp_reads_back_as_its_layers() {
+        let layer = |inputs: usize, outputs: usize, activation| DenseLayer {
+            weight: (0..inputs * outputs).map(|k| k as f32 * 0.5 - 3.0).collect(),
+            bias: (0..outputs).map(|k| k as f32).collect(),
+            inputs,
+            outputs,
+            activation,
+        };
+        let layers = vec![layer(3, 4, Activation::Relu), layer(4, 2, Activation::Identity)];
+        assert_eq!(read_mlp(&export_mlp(&layers, "x", "y", "test")).unwrap(), layers);
+        assert!(read_mlp(b"junk").is_err());
+    }
+}
