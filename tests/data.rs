@@ -356,6 +356,34 @@ async fn evaluation_rows_stored_before_the_seeds_migration_keep_their_numbers() 
     assert_eq!(parsed[0].shortfall, None);
 }
 
+/// `cyclesafe data import-spmd dir` into a scratch store in a child: whether it succeeded,
+/// its standard error and its peak resident memory [MiB].
+fn import_in_a_child(dir: &Path) -> (bool, String, f64) {
+    let store = dir.join("s.sqlite");
+    // The child is reaped by wait4 below, which also reports its peak resident memory.
+    #[allow(clippy::zombie_processes)]
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_cyclesafe"))
+        .args(["--profile", "quick", "--store-url"])
+        .arg(format!("sqlite://{}", store.display()))
+        .args(["data", "import-spmd"])
+        .arg(dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    let pid = libc::pid_t::try_from(child.id()).unwrap();
+    let mut status = 0;
+    // SAFETY: an all-zero rusage is a valid value for wait4 to fill.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: wait4 on our own child's pid, with valid pointers to locals.
+    let waited = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    assert_eq!(waited, pid);
+    let ok = libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0;
+    (ok, err, usage.ru_maxrss as f64 / 1024.0)
+}
+
 /// A crafted table (one 200 MB line in an 870 KB `.csv.gz`) stops the import at its line,
 /// naming the file and the line, with the importer's memory far below the line's size; a
 /// field over `data.max_field_bytes` stops it too.
@@ -377,30 +405,9 @@ fn a_crafted_long_line_or_field_stops_the_import_with_bounded_memory() {
         enc.finish().unwrap();
     }
     assert!(std::fs::metadata(&gz).unwrap().len() < 2 << 20, "the file is small; its line is not");
-    let store = dir.path().join("s.sqlite");
-    // The child is reaped by wait4 below, which also reports its peak resident memory.
-    #[allow(clippy::zombie_processes)]
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_cyclesafe"))
-        .args(["--profile", "quick", "--store-url"])
-        .arg(format!("sqlite://{}", store.display()))
-        .args(["data", "import-spmd"])
-        .arg(dir.path())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut err = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
-    let pid = libc::pid_t::try_from(child.id()).unwrap();
-    let mut status = 0;
-    // SAFETY: an all-zero rusage is a valid value for wait4 to fill.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: wait4 on our own child's pid, with valid pointers to locals.
-    let waited = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
-    assert_eq!(waited, pid);
-    assert!(libc::WIFEXITED(status) && libc::WEXITSTATUS(status) != 0, "the import failed: {err}");
+    let (ok, err, peak_mib) = import_in_a_child(dir.path());
+    assert!(!ok, "the import failed: {err}");
     assert!(err.contains("DataFrontTargets.csv.gz") && err.contains("line 2 is longer than 65536 bytes"), "{err}");
-    let peak_mib = usage.ru_maxrss as f64 / 1024.0;
     assert!(peak_mib < 120.0, "peak memory {peak_mib:.0} MiB for a 200 MB line");
 
     // A field over the field bound, on a line within the line bound.
@@ -492,4 +499,8 @@ fn junk_rows_are_counted_and_only_the_first_few_kept() {
     assert_eq!(report.malformed_examples.len(), spmd::extract::MALFORMED_EXAMPLES);
     let lines: Vec<u64> = report.malformed_examples.iter().map(|(_, l, _)| *l).collect();
     assert!(lines.windows(2).all(|w| w[0] < w[1]), "{lines:?}");
+    // And the importer's memory does not grow with them (it once held every one: 342 MB).
+    let (ok, err, peak_mib) = import_in_a_child(dir.path());
+    assert!(ok, "{err}");
+    assert!(peak_mib < 100.0, "peak memory {peak_mib:.0} MiB for {JUNK} junk rows");
 }

@@ -145,14 +145,9 @@ fn requests_that_name_the_store_leave_its_locks_held() {
     assert_eq!(lock_holder(&shm), Some(pid), "the server holds the shared memory's lock");
     let links = root.join("store-links");
     std::fs::create_dir_all(&links).unwrap();
-    for (name, target) in [
-        ("store.onnx", "store.sqlite"),
-        ("wal.onnx", "store.sqlite-wal"),
-        ("shm.onnx", "store.sqlite-shm"),
-        ("DataFrontTargets.csv", "store.sqlite"),
-        ("DataWsu.csv", "store.sqlite-wal"),
-        ("DataLane.csv", "store.sqlite-shm"),
-    ] {
+    for (name, target) in
+        [("store.onnx", "store.sqlite"), ("wal.onnx", "store.sqlite-wal"), ("shm.onnx", "store.sqlite-shm")]
+    {
         std::os::unix::fs::symlink(root.join(target), links.join(name)).unwrap();
     }
     for given in [
@@ -160,6 +155,7 @@ fn requests_that_name_the_store_leave_its_locks_held() {
         "store-links/wal.onnx",
         "store-links/shm.onnx",
         "store.sqlite",
+        "store.sqlite-wal",
         "store.sqlite-shm",
         &db.display().to_string(),
     ] {
@@ -167,12 +163,21 @@ fn requests_that_name_the_store_leave_its_locks_held() {
         assert_eq!(status, 404, "{given}: {v}");
         assert!(!v["detail"].as_str().unwrap().contains(&root.display().to_string()), "{v}");
     }
-    // The import job finds the tables, below the root, and refuses to open them.
-    let (status, job) = submit(port, &json!({"kind": "import-spmd", "dir": links}));
-    assert_eq!(status, 202, "{job}");
-    let done = wait_for_job(port, job["id"].as_str().unwrap(), Duration::from_secs(30));
-    assert_eq!(done["status"], "failed", "{done}");
-    assert!(done["message"].as_str().unwrap().contains("no file there"), "{done}");
+    // Import jobs find the tables, below the root, and refuse to open them: a folder whose
+    // DataFrontTargets is each of the store's files in turn.
+    for target in ["store.sqlite", "store.sqlite-wal", "store.sqlite-shm"] {
+        let folder = root.join(format!("tables-{target}"));
+        std::fs::create_dir_all(&folder).unwrap();
+        std::os::unix::fs::symlink(root.join(target), folder.join("DataFrontTargets.csv")).unwrap();
+        for table in ["DataWsu.csv", "DataLane.csv"] {
+            std::fs::write(folder.join(table), "Device,Trip,Time\n").unwrap();
+        }
+        let (status, job) = submit(port, &json!({"kind": "import-spmd", "dir": folder}));
+        assert_eq!(status, 202, "{job}");
+        let done = wait_for_job(port, job["id"].as_str().unwrap(), Duration::from_secs(30));
+        assert_eq!(done["status"], "failed", "{done}");
+        assert!(done["message"].as_str().unwrap().contains("no file there"), "{target}: {done}");
+    }
     // The locks are where they were: nothing this process did dropped them.
     assert_eq!(lock_holder(&db), Some(pid), "the database's lock survived");
     assert_eq!(lock_holder(&shm), Some(pid), "the shared memory's lock survived");
@@ -258,7 +263,7 @@ fn wait_for_child(parent: u32, word: &str, before: &[i32], within: Duration) -> 
 fn users_models_that_read_files_loop_or_allocate_are_refused_and_probes_are_bounded() {
     let (own, mut o) = own_store();
     let root = own.path();
-    o.push("service.policy_probe.memory_mib=64".into());
+    o.push("service.policy_probe.memory_mib=16".into());
     let (server, port) = spawn_server(&o, root);
     let dir = root.join("imports/models");
     std::fs::create_dir_all(&dir).unwrap();
@@ -298,9 +303,14 @@ fn users_models_that_read_files_loop_or_allocate_are_refused_and_probes_are_boun
     let (status, v) = submit(port, &json!({"kind": "evaluate", "policies": {"mine": "models/absent.onnx"}}));
     assert_eq!(status, 404, "{v}");
     assert!(!v["detail"].as_str().unwrap().contains(&root.display().to_string()), "{v}");
-    // A plain MLP with 100 MB of weights passes the static checks; its probe needs more than
-    // the 64 MiB the probe may have, and fails the job, not the server.
-    std::fs::write(dir.join("heavy.onnx"), policy_bytes(7, Some(600_000))).unwrap();
+    // 5 M weights (21 MB) are refused from the file alone: what a row costs is bounded.
+    std::fs::write(dir.join("huge.onnx"), policy_bytes(7, Some(125_000))).unwrap();
+    let (status, v) = submit(port, &json!({"kind": "evaluate", "policies": {"huge": "models/huge.onnx"}}));
+    assert_eq!(status, 422, "{v}");
+    assert!(v["detail"].as_str().unwrap().contains("weights; at most 4194304"), "{v}");
+    // A plain MLP of 2.75 M weights (11 MB) passes the static checks; its probe needs more than
+    // the 16 MiB the probe may have here, and fails the job, not the server.
+    std::fs::write(dir.join("heavy.onnx"), policy_bytes(7, Some(65_536))).unwrap();
     let (status, job) = submit(port, &json!({"kind": "evaluate", "policies": {"heavy": "models/heavy.onnx"}}));
     assert_eq!(status, 202, "{job}");
     let done = wait_for_job(port, job["id"].as_str().unwrap(), Duration::from_secs(120));
@@ -309,7 +319,7 @@ fn users_models_that_read_files_loop_or_allocate_are_refused_and_probes_are_boun
         done["message"]
             .as_str()
             .unwrap()
-            .contains("more memory than its limit of 64 MiB (service.policy_probe.memory_mib)"),
+            .contains("more memory than its limit of 16 MiB (service.policy_probe.memory_mib)"),
         "{done}"
     );
     assert_eq!(send(port, "GET", "/healthz", &[], "").0, 200);
@@ -376,6 +386,16 @@ fn csv_input_is_bounded_its_echoes_cut_and_duplicate_columns_refused() {
     let out = value(&wide);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("is not a number") && err.len() < 1000, "{err}");
+    // A quoted field cannot carry a record past the line bound.
+    let quoted = dir.path().join("quoted.csv");
+    std::fs::write(&quoted, format!("dx,dv,dy\n\"1{}\",2,3\n", "\n5".repeat(600_000))).unwrap();
+    let out = value(&quoted);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.len() < 1000, "{}", &err[..err.len().min(2000)]);
+    // Quotes around plain fields are fine.
+    let plain = dir.path().join("plain.csv");
+    std::fs::write(&plain, "\"dx\",\"dv\",\"dy\"\n\"12\",\"-3\",\"1.5\"\n").unwrap();
+    assert!(value(&plain).status.success(), "{}", String::from_utf8_lossy(&value(&plain).stderr));
     let twice = dir.path().join("twice.csv");
     std::fs::write(&twice, "dx,DX,dv,dy\n1,5,2,3\n").unwrap();
     let out = value(&twice);

@@ -14,7 +14,7 @@ use std::process::Stdio;
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
-use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
+use tokio::io::{AsyncBufRead, AsyncBufReadExt, AsyncWriteExt, BufReader};
 
 /// Bounds on a child process.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -77,6 +77,12 @@ pub enum ChildError {
     /// It ran past its CPU time or wall-clock limit.
     #[error("it ran past its time limit ({0})")]
     OutOfTime(String),
+    /// It panicked: a failure of the work itself, which another try repeats.
+    #[error("its process panicked{tail}")]
+    Panicked {
+        /// The last lines it wrote to standard error.
+        tail: String,
+    },
     /// It ended otherwise without an answer (killed, crashed).
     #[error("its process ended without an answer ({status}){tail}")]
     Died {
@@ -101,8 +107,11 @@ fn spawn(args: &[&str], limits: Limits) -> Result<tokio::process::Child, ChildEr
     let mut command = tokio::process::Command::new(&binary);
     command.args(args).stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::piped()).kill_on_drop(true);
     let (memory, cpu) = (limits.memory_bytes, limits.cpu_seconds);
-    // SAFETY: between fork and exec the closure calls only setrlimit(2) and signal(2), which
-    // are async-signal-safe, on values computed before the fork; it allocates nothing.
+    // Made before the fork: the closure below may not allocate.
+    let oom_path = c"/proc/self/oom_score_adj";
+    // SAFETY: between fork and exec the closure calls only setrlimit(2), prctl(2), open(2),
+    // write(2), close(2) and signal(2), which are async-signal-safe, on values made before the
+    // fork; it allocates nothing.
     unsafe {
         command.pre_exec(move || {
             let set = |resource, soft: u64, hard: u64| {
@@ -110,6 +119,16 @@ fn spawn(args: &[&str], limits: Limits) -> Result<tokio::process::Child, ChildEr
                 if libc::setrlimit(resource, &limit) == 0 { Ok(()) } else { Err(std::io::Error::last_os_error()) }
             };
             set(libc::RLIMIT_DATA, memory, memory)?;
+            // No core dump the size of its memory, however it ends.
+            set(libc::RLIMIT_CORE, 0, 0)?;
+            // Dies with its parent (a server killed outright leaves no job running), and is
+            // the one the kernel's OOM killer takes first.
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0, 0, 0);
+            let fd = libc::open(oom_path.as_ptr(), libc::O_WRONLY);
+            if fd >= 0 {
+                libc::write(fd, b"1000".as_ptr().cast(), 4);
+                libc::close(fd);
+            }
             // The parent tells it when to stop: a Ctrl-C or a SIGTERM sent to the whole
             // process group (a terminal, systemd) is the parent's to handle.
             libc::signal(libc::SIGINT, libc::SIG_IGN);
@@ -143,14 +162,43 @@ impl Tail {
     }
 }
 
-/// Forwards a child's standard error to this process's, keeping its tail.
+/// The longest line read from a child [bytes]; the rest of a longer one is dropped.
+const MAX_LINE: usize = 1 << 20;
+
+/// The next line of `reader` without its line end, at most `max` bytes of it kept (the rest
+/// read and dropped); `None` at the end.
+async fn bounded_line<R: AsyncBufRead + Unpin>(reader: &mut R, max: usize) -> std::io::Result<Option<String>> {
+    let mut line = Vec::new();
+    let mut any = false;
+    loop {
+        let buf = reader.fill_buf().await?;
+        if buf.is_empty() {
+            return Ok(any.then(|| String::from_utf8_lossy(&line).into_owned()));
+        }
+        any = true;
+        let (part, done) = match buf.iter().position(|&b| b == b'\n') {
+            Some(i) => (&buf[..i], Some(i + 1)),
+            None => (buf, None),
+        };
+        let room = max.saturating_sub(line.len());
+        line.extend_from_slice(&part[..part.len().min(room)]);
+        let used = done.unwrap_or(buf.len());
+        reader.consume(used);
+        if done.is_some() {
+            return Ok(Some(String::from_utf8_lossy(&line).into_owned()));
+        }
+    }
+}
+
+/// Forwards a child's standard error to this process's (each line cut to 2000 characters),
+/// keeping its tail.
 fn forward_stderr(stderr: tokio::process::ChildStderr) -> tokio::task::JoinHandle<Tail> {
     tokio::spawn(async move {
-        let mut lines = BufReader::new(stderr).lines();
+        let mut reader = BufReader::new(stderr);
         let mut tail = Tail::default();
-        while let Ok(Some(line)) = lines.next_line().await {
+        while let Ok(Some(line)) = bounded_line(&mut reader, 8192).await {
+            let line: String = line.chars().take(2000).collect();
             eprintln!("{line}");
-            // Cut what one line may keep (a child echoing a huge input).
             tail.push(line.chars().take(400).collect());
         }
         tail
@@ -164,6 +212,10 @@ fn ended(status: std::process::ExitStatus, tail: &Tail, limits: Limits, hint: &s
     // What Rust says when an allocation fails (an abort), or a fallible one (an error).
     if text.contains("memory allocation of") || text.contains("out of memory") {
         return ChildError::OutOfMemory { limit: limits.memory_bytes, hint: hint.to_owned() };
+    }
+    // Rust's exit code for a panic that ended the process.
+    if status.code() == Some(101) {
+        return ChildError::Panicked { tail: if text.is_empty() { String::new() } else { format!(": {text}") } };
     }
     match status.signal() {
         Some(libc::SIGXCPU) => ChildError::OutOfTime(format!("{} s of CPU time", limits.cpu_seconds.unwrap_or(0))),
@@ -286,7 +338,7 @@ where
     let mut child = spawn(&["job-child"], limits)?;
     let stderr = forward_stderr(child.stderr.take().expect("piped"));
     let mut stdin = child.stdin.take().expect("piped");
-    let mut lines = BufReader::new(child.stdout.take().expect("piped")).lines();
+    let mut lines = BufReader::new(child.stdout.take().expect("piped"));
     let mut line = request.to_string();
     line.push('\n');
     let _ = stdin.write_all(line.as_bytes()).await;
@@ -294,7 +346,7 @@ where
     let mut tick = tokio::time::interval(Duration::from_millis(100));
     loop {
         let text = tokio::select! {
-            next = lines.next_line() => match next {
+            next = bounded_line(&mut lines, MAX_LINE) => match next {
                 Ok(Some(text)) => Some(text),
                 _ => None,
             },

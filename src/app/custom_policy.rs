@@ -21,8 +21,13 @@ use crate::onnx::OnnxMlp;
 /// The input's name in the contract: the trained policies' exports'.
 pub use crate::artifact::policy_artifact::INPUT;
 
-/// The largest policy file read [bytes].
-pub const MAX_BYTES: u64 = 256 << 20;
+/// The largest policy file read [bytes] (room for `onnx::check::MAX_WEIGHTS` float32 weights
+/// and their names).
+pub const MAX_BYTES: u64 = 32 << 20;
+
+/// The most observations a user's model is run on at once: with `onnx::check::MAX_WIDTH`,
+/// what one of its tensors may take (64 MiB).
+pub const MAX_ROWS: usize = 256;
 
 /// The most users' policies one evaluation takes.
 pub const MAX_POLICIES: usize = 8;
@@ -37,6 +42,14 @@ pub struct CheckedQ {
 
 impl QFunction for CheckedQ {
     fn q_values(&self, observations: ArrayView2<'_, f32>) -> Result<Array2<f32>> {
+        if observations.nrows() > MAX_ROWS {
+            let parts: Vec<Array2<f32>> = observations
+                .axis_chunks_iter(ndarray::Axis(0), MAX_ROWS)
+                .map(|chunk| self.q_values(chunk))
+                .collect::<Result<_>>()?;
+            let views: Vec<ArrayView2<'_, f32>> = parts.iter().map(|p| p.view()).collect();
+            return Ok(ndarray::concatenate(ndarray::Axis(0), &views)?);
+        }
         let q = self.model.run(observations).with_context(|| format!("policy {}", self.name))?;
         if q.dim() != (observations.nrows(), self.actions) {
             bail!(

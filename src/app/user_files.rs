@@ -130,15 +130,19 @@ impl ImportRoots {
         self.roots.iter().any(|r| resolved.starts_with(r)).then_some(resolved)
     }
 
-    /// The path `given` names below a root: a relative one is taken relative to each root in
-    /// turn, an absolute one as it is; `keep` says which kind of entry will do.
+    /// The path `given` names below a root: an absolute one as it is; a relative one from the
+    /// working directory first (as the process would open it), then relative to each root in
+    /// turn; `keep` says which kind of entry will do.
     fn resolve(&self, given: &str, keep: impl Fn(&Path) -> bool) -> Option<PathBuf> {
         if given.is_empty() {
             return None;
         }
         let path = Path::new(given);
-        let candidates: Vec<PathBuf> =
-            if path.is_absolute() { vec![path.to_owned()] } else { self.roots.iter().map(|r| r.join(path)).collect() };
+        let candidates: Vec<PathBuf> = if path.is_absolute() {
+            vec![path.to_owned()]
+        } else {
+            std::iter::once(path.to_owned()).chain(self.roots.iter().map(|r| r.join(path))).collect()
+        };
         candidates.iter().find_map(|c| self.below(c).filter(|p| keep(p)))
     }
 

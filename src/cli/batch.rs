@@ -30,6 +30,11 @@ pub const MAX_LINE_BYTES: usize = 1 << 20;
 /// The most of a field or header an error message shows [characters].
 const ECHO: usize = 200;
 
+/// `text` without the double quotes around it, if it has them.
+fn unquoted(text: &str) -> &str {
+    text.strip_prefix('"').and_then(|t| t.strip_suffix('"')).unwrap_or(text)
+}
+
 /// At most [`ECHO`] characters of `text`, marked when cut.
 fn echo(text: &str) -> String {
     let mut out: String = text.chars().take(ECHO).collect();
@@ -58,14 +63,17 @@ fn read_rows<Q: Quantity>(path: &Path, mut each: impl FnMut(&[Checked<Q>]) -> Re
         MAX_LINE_BYTES,
         "1 MiB, the most a line may hold",
     );
-    let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).has_headers(false).from_reader(bounded);
+    // No quoting: a quoted field could span lines past the line bound (numbers and column names
+    // need no quotes; a field written in quotes has them removed below).
+    let mut reader =
+        csv::ReaderBuilder::new().trim(csv::Trim::All).quoting(false).has_headers(false).from_reader(bounded);
     let mut record = csv::StringRecord::new();
     let header_read = reader.read_record(&mut record).map_err(|e| anyhow!("{name} line 1: {e}"))?;
     if !header_read {
         bail!("{name} is empty: it needs a header naming the columns {}", Q::FIELDS.join(", "));
     }
     let header: Vec<String> =
-        record.iter().map(|h| h.trim_start_matches('\u{feff}').trim().to_ascii_lowercase()).collect();
+        record.iter().map(|h| unquoted(h.trim_start_matches('\u{feff}').trim()).to_ascii_lowercase()).collect();
     if let Some(twice) = Q::FIELDS.iter().find(|f| header.iter().filter(|h| h == f).count() > 1) {
         bail!(
             "{name} line 1: the header names the column {twice} more than once (columns are matched case-insensitively)"
@@ -102,7 +110,7 @@ fn read_rows<Q: Quantity>(path: &Path, mut each: impl FnMut(&[Checked<Q>]) -> Re
                 values.push(None);
                 continue;
             };
-            let text = record.get(*c).unwrap_or("");
+            let text = unquoted(record.get(*c).unwrap_or(""));
             let v: f64 = text
                 .parse()
                 .map_err(|_| anyhow!("{name} line {line} column {field}: `{}` is not a number", echo(text)))?;

@@ -294,6 +294,14 @@ async fn run_one(bodies: &dyn Bodies, observe: &(dyn Fn(RunnerEvent) + Send + Sy
         observe(RunnerEvent::Finished(kind, JobState::Succeeded));
         return;
     }
+    // A process that died under a job being canceled or handed back: what was asked of it
+    // stands (it is not an attempt that failed).
+    let outcome = match (outcome, lease.standing()) {
+        (Ok(JobEnd::Crashed(why)), Standing::Releasing | Standing::CancelRequested) => {
+            Ok(JobEnd::Canceled(format!("stopped: {why}")))
+        }
+        (outcome, _) => outcome,
+    };
     match lease.standing() {
         Standing::Lost => {
             tracing::warn!(job = %id, "job given up: its lease expired and another replica took it over");

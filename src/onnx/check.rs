@@ -26,6 +26,26 @@ pub const OPSETS: std::ops::RangeInclusive<i64> = 7..=22;
 /// IR versions accepted.
 pub const IR_VERSIONS: std::ops::RangeInclusive<i64> = 3..=11;
 
+/// The most weights (initializer values) a model may hold: the trained policies hold about
+/// 22 000; this bounds what one row costs to run.
+pub const MAX_WEIGHTS: u64 = 1 << 22;
+
+/// The most nodes a graph may hold.
+pub const MAX_NODES: usize = 1024;
+
+/// The widest tensor a model may compute, per row [values]: with the batch, what a run may
+/// allocate.
+pub const MAX_WIDTH: i64 = 1 << 16;
+
+/// At most 100 characters of a name from the model, for messages.
+fn cut(name: &str) -> String {
+    let mut out: String = name.chars().take(100).collect();
+    if out.len() < name.len() {
+        out.push_str("...");
+    }
+    out
+}
+
 /// Operators accepted, with the attributes each may carry.
 pub const OPERATORS: &[(&str, &[&str])] = &[
     ("Gemm", &["alpha", "beta", "transA", "transB"]),
@@ -74,10 +94,12 @@ pub fn check_mlp(bytes: &[u8], input: &str, inputs: usize, outputs: usize) -> Re
     }
     let mut default_opset = None;
     for o in &model.opset_import {
-        if !matches!(o.domain.as_str(), "" | "ai.onnx") {
-            return Err(format!("operator domain `{}` is not accepted (only the default domain)", o.domain));
+        if unknown_fields(o) || !matches!(o.domain.as_str(), "" | "ai.onnx") {
+            return Err(format!("operator domain `{}` is not accepted (only the default domain)", cut(&o.domain)));
         }
-        default_opset = Some(o.version);
+        if default_opset.replace(o.version).is_some() {
+            return Err("the default domain's opset is imported twice".into());
+        }
     }
     match default_opset {
         Some(v) if OPSETS.contains(&v) => {}
@@ -97,42 +119,70 @@ pub fn check_mlp(bytes: &[u8], input: &str, inputs: usize, outputs: usize) -> Re
     if !graph.sparse_initializer.is_empty() {
         return Err("sparse initializers are not accepted".into());
     }
+    if graph.node.len() > MAX_NODES {
+        return Err(format!("it has {} nodes; at most {MAX_NODES} are accepted", graph.node.len()));
+    }
+    if graph
+        .input
+        .iter()
+        .chain(&graph.output)
+        .chain(&graph.value_info)
+        .any(|v| unknown_fields(v) || v.type_.as_ref().is_some_and(unknown_fields))
+    {
+        return Err("a graph input, output or value info holds fields this reader does not know".into());
+    }
     let mut shapes: HashMap<&str, Shape> = HashMap::new();
+    let mut weights = 0u64;
     for t in &graph.initializer {
-        shapes.insert(&t.name, Shape::Fixed(checked_initializer(t)?));
+        let dims = checked_initializer(t)?;
+        weights += dims.iter().product::<i64>().max(0) as u64;
+        shapes.insert(&t.name, Shape::Fixed(dims));
+    }
+    if weights > MAX_WEIGHTS {
+        return Err(format!("it holds {weights} weights; at most {MAX_WEIGHTS} are accepted"));
     }
     let given: Vec<&ValueInfoProto> = graph.input.iter().filter(|i| !shapes.contains_key(i.name.as_str())).collect();
     let names: Vec<&str> = given.iter().map(|i| i.name.as_str()).collect();
     let [declared] = given[..] else {
+        let names: Vec<String> = names.iter().take(8).map(|n| cut(n)).collect();
         return Err(format!("it has {} inputs ({names:?}); the contract is one, `{input}`", given.len()));
     };
     if declared.name != input {
-        return Err(format!("its input is named `{}`; the contract names it `{input}`", declared.name));
+        return Err(format!("its input is named `{}`; the contract names it `{input}`", cut(&declared.name)));
     }
     check_input_type(declared, inputs)?;
     shapes.insert(input, Shape::Batch(inputs as i64));
     for (k, node) in graph.node.iter().enumerate() {
         let out = node_shape(node, &shapes).map_err(|e| {
-            let name = if node.name.is_empty() { format!("node {k}") } else { format!("node `{}`", node.name) };
-            format!("{name} ({}): {e}", node.op_type)
+            let name = if node.name.is_empty() { format!("node {k}") } else { format!("node `{}`", cut(&node.name)) };
+            format!("{name} ({}): {e}", cut(&node.op_type))
         })?;
+        if let Shape::Batch(n) = out
+            && n > MAX_WIDTH
+        {
+            return Err(format!("node {k} computes [batch, {n}]; at most {MAX_WIDTH} values per row are accepted"));
+        }
         let [output] = node.output.as_slice() else {
-            return Err(format!("node {k} ({}) has {} outputs; one is accepted", node.op_type, node.output.len()));
+            return Err(format!(
+                "node {k} ({}) has {} outputs; one is accepted",
+                cut(&node.op_type),
+                node.output.len()
+            ));
         };
         if shapes.insert(output, out).is_some() {
-            return Err(format!("tensor `{output}` is written twice"));
+            return Err(format!("tensor `{}` is written twice", cut(output)));
         }
     }
     let first = graph.output.first().ok_or("the graph has no output")?;
     match shapes.get(first.name.as_str()) {
         Some(Shape::Batch(n)) if *n == outputs as i64 => Ok(()),
         Some(Shape::Batch(n)) => {
-            Err(format!("output `{}` has shape [batch, {n}]; the contract is [batch, {outputs}]", first.name))
+            Err(format!("output `{}` has shape [batch, {n}]; the contract is [batch, {outputs}]", cut(&first.name)))
         }
         Some(Shape::Fixed(d)) => {
-            Err(format!("output `{}` has the fixed shape {d:?}; the contract is [batch, {outputs}]", first.name))
+            Err(format!("output `{}` has the fixed shape {d:?}; the contract is [batch, {outputs}]", cut(&first.name)))
         }
-        None => Err(format!("output `{}` is not computed by any node", first.name)),
+        None => Err(format!("output `{}` is not computed by any node", cut(&first.name))),
     }
 }
 
@@ -140,7 +190,7 @@ pub fn check_mlp(bytes: &[u8], input: &str, inputs: usize, outputs: usize) -> Re
 fn check_input_type(v: &ValueInfoProto, inputs: usize) -> Result<(), String> {
     use onnx_protobuf::tensor_shape_proto::dimension::Value as Dim;
     use onnx_protobuf::type_proto::Value as Type;
-    let name = &v.name;
+    let name = &cut(&v.name);
     let Some(Type::TensorType(t)) = v.type_.as_ref().and_then(|t| t.value.as_ref()) else {
         return Err(format!("input `{name}` is not a tensor"));
     };
@@ -164,7 +214,7 @@ fn check_input_type(v: &ValueInfoProto, inputs: usize) -> Result<(), String> {
 
 /// An initializer's dimensions, if it is float32 held in the file, whole.
 fn checked_initializer(t: &TensorProto) -> Result<Vec<i64>, String> {
-    let name = &t.name;
+    let name = &cut(&t.name);
     if unknown_fields(t) {
         return Err(format!("initializer `{name}` holds fields this reader does not know"));
     }
@@ -191,11 +241,24 @@ fn checked_initializer(t: &TensorProto) -> Result<Vec<i64>, String> {
 fn attribute_allowed(node: &NodeProto, a: &AttributeProto, allowed: &[&str]) -> Result<(), String> {
     use onnx_protobuf::attribute_proto::AttributeType;
     if unknown_fields(a) || !allowed.contains(&a.name.as_str()) || !a.ref_attr_name.is_empty() {
-        return Err(format!("attribute `{}` is not accepted for {}", a.name, node.op_type));
+        return Err(format!("attribute `{}` is not accepted for {}", cut(&a.name), cut(&node.op_type)));
     }
+    // A number, and nothing else in the attribute: no tensor, graph or string beside it.
+    let payload = !a.s.is_empty()
+        || a.t.is_some()
+        || a.g.is_some()
+        || a.sparse_tensor.is_some()
+        || a.tp.is_some()
+        || !a.floats.is_empty()
+        || !a.ints.is_empty()
+        || !a.strings.is_empty()
+        || !a.tensors.is_empty()
+        || !a.graphs.is_empty()
+        || !a.sparse_tensors.is_empty()
+        || !a.type_protos.is_empty();
     match a.type_.enum_value() {
-        Ok(AttributeType::FLOAT | AttributeType::INT) => Ok(()),
-        _ => Err(format!("attribute `{}` must be a number", a.name)),
+        Ok(AttributeType::FLOAT | AttributeType::INT) if !payload => Ok(()),
+        _ => Err(format!("attribute `{}` must be a number alone", cut(&a.name))),
     }
 }
 
@@ -204,11 +267,10 @@ fn node_shape(node: &NodeProto, shapes: &HashMap<&str, Shape>) -> Result<Shape, 
     if unknown_fields(node) || !matches!(node.domain.as_str(), "" | "ai.onnx") || !node.overload.is_empty() {
         return Err("not an operator of the default domain".into());
     }
-    let allowed = OPERATORS
-        .iter()
-        .find(|(op, _)| *op == node.op_type)
-        .map(|(_, attributes)| *attributes)
-        .ok_or_else(|| format!("operator {} is not accepted (accepted: {})", node.op_type, operator_names()))?;
+    let allowed =
+        OPERATORS.iter().find(|(op, _)| *op == node.op_type).map(|(_, attributes)| *attributes).ok_or_else(|| {
+            format!("operator {} is not accepted (accepted: {})", cut(&node.op_type), operator_names())
+        })?;
     for a in &node.attribute {
         attribute_allowed(node, a, allowed)?;
     }
@@ -216,7 +278,7 @@ fn node_shape(node: &NodeProto, shapes: &HashMap<&str, Shape>) -> Result<Shape, 
     let input = |k: usize| -> Result<Option<&Shape>, String> {
         match node.input.get(k).map(String::as_str) {
             None | Some("") => Ok(None),
-            Some(n) => shapes.get(n).map(Some).ok_or_else(|| format!("input `{n}` is not computed before it")),
+            Some(n) => shapes.get(n).map(Some).ok_or_else(|| format!("input `{}` is not computed before it", cut(n))),
         }
     };
     let need = |k: usize| input(k)?.ok_or_else(|| format!("input {k} is missing"));
@@ -360,6 +422,12 @@ mod tests {
         assert!(check_mlp(&old, "observation", 7, 35).unwrap_err().contains("opset 1"));
         let unknown = edited(&good, |m| m.graph.as_mut().unwrap().mut_unknown_fields().add_varint(999, 1));
         assert!(check_mlp(&unknown, "observation", 7, 35).unwrap_err().contains("does not know"));
+        let wide = check_mlp(&mlp(&[7, 100_000, 35]), "observation", 7, 35).unwrap_err();
+        assert!(wide.contains("computes [batch, 100000]"), "{wide}");
+        let heavy = check_mlp(&mlp(&[7, 40_000, 35]), "observation", 7, 35).unwrap_err();
+        assert!(heavy.contains("weights; at most"), "{heavy}");
+        let twice = edited(&good, |m| m.opset_import.push(m.opset_import[0].clone()));
+        assert!(check_mlp(&twice, "observation", 7, 35).unwrap_err().contains("twice"));
         let double = edited(&good, |m| m.graph.as_mut().unwrap().initializer[0].data_type = 11);
         assert!(check_mlp(&double, "observation", 7, 35).unwrap_err().contains("not float32"));
     }

@@ -151,11 +151,11 @@ impl ServiceConfig {
         if !(1..=3600).contains(&sv.policy_probe.cpu_s) {
             return Err(SettingError::new("policy_probe.cpu_s", sv.policy_probe.cpu_s, "must be in [1, 3600] s"));
         }
-        if !(64..=1 << 20).contains(&sv.policy_probe.memory_mib) {
+        if !(16..=1 << 20).contains(&sv.policy_probe.memory_mib) {
             return Err(SettingError::new(
                 "policy_probe.memory_mib",
                 sv.policy_probe.memory_mib,
-                "must be in [64, 1048576] MiB",
+                "must be in [16, 1048576] MiB",
             ));
         }
         if !(0.3..=86_400.0).contains(&sv.job_lease_s) {

@@ -11,7 +11,27 @@ use crate::jobs::Standing;
 use crate::jobs::runner::{JobEnd, Lease, Outcome};
 use crate::store::events::ImportOutcome;
 
-pub async fn run(env: &JobEnv, lease: &Lease, dir: &Path) -> Outcome {
+/// Imports the folder `given` names below this process's import roots; messages name what
+/// the request named, never where the server keeps it.
+pub async fn run(env: &JobEnv, lease: &Lease, given: &str) -> Outcome {
+    let resolved = env.import_roots.folder(given).ok_or_else(|| {
+        format!(
+            "{given}: no importable directory there: it must exist below one of the import roots (service.import_roots)"
+        )
+    })?;
+    let shown = |m: String| m.replace(&resolved.display().to_string(), given);
+    import_folder(env, lease, &resolved).await.map_err(shown).map(|end| match end {
+        JobEnd::Done(message, mut result) => {
+            // The report's file names, as the request would name them.
+            let text = shown(result.to_string());
+            result = serde_json::from_str(&text).unwrap_or(result);
+            JobEnd::Done(shown(message), result)
+        }
+        other => other,
+    })
+}
+
+async fn import_folder(env: &JobEnv, lease: &Lease, dir: &Path) -> Outcome {
     // The tables themselves must resolve below the roots too (a symlink in an allowed
     // directory may point anywhere).
     for kind in [spmd::TableKind::FrontTargets, spmd::TableKind::Wsu, spmd::TableKind::Lane] {

@@ -50,6 +50,13 @@ pub fn policy(config: &Config, policy: PolicyName) -> u64 {
     training.max(values(config, Upto::for_policy(policy)))
 }
 
+/// An evaluation of a configuration's runs: both value functions loaded beside the process's
+/// own (the policies are small).
+pub fn evaluation(config: &Config) -> u64 {
+    let (shape, horizons) = grid_and_horizons(config);
+    BASE_BYTES + 2 * loaded_value(&shape, horizons)
+}
+
 /// `bytes` in MiB, rounded up.
 pub fn mib(bytes: u64) -> u64 {
     bytes.div_ceil(1 << 20)

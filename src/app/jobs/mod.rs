@@ -81,7 +81,7 @@ impl Bodies for JobBodies {
                 JobSpec::Evaluate { scored_by, sweep: Some(sweep), .. } => {
                     evaluate::sweep(&env, &lease, scored_by, &sweep).await
                 }
-                JobSpec::ImportSpmd { dir } => import::run(&env, &lease, Path::new(&dir)).await,
+                JobSpec::ImportSpmd { dir } => import::run(&env, &lease, &dir).await,
                 JobSpec::SolveValue { function, configuration } => {
                     let upto = super::precompute::Upto::of(function);
                     training::values(&env, &lease, upto, configuration.as_ref()).await
@@ -177,6 +177,18 @@ impl Throttled {
     fn stop(&self) -> bool {
         self.lease.standing() != Standing::Held
     }
+}
+
+/// Checks an evaluation of the runs of `sweep` (a sweep job's spec) against the memory
+/// budget: each of its configurations' value functions is loaded in the process that runs it.
+pub fn check_evaluation_of(base: &Config, sweep: &JobSpec) -> Result<(), (&'static str, String)> {
+    let JobSpec::Sweep { configurations, .. } = sweep else { return Ok(()) };
+    for named in sweep::configurations(configurations) {
+        let (config, _) = configured(base, Some(&named), None).map_err(|e| ("sweep", e))?;
+        memory::within_budget(base, &format!("evaluating configuration {}", named.name), memory::evaluation(&config))
+            .map_err(|e| ("sweep", e))?;
+    }
+    Ok(())
 }
 
 /// The largest training budget a job may ask for [environment steps] (the default profile's

@@ -161,7 +161,9 @@ async fn with_artifacts(
         Ok(ChildEnd::Stopped) => Ok(None),
         Ok(ChildEnd::Failed(e)) => Err(JobFailure::Failed(e)),
         // Deterministic: the same work needs the same memory; another try fails the same way.
-        Err(e @ ChildError::OutOfMemory { .. }) => Err(JobFailure::Failed(format!("the job failed: {e}"))),
+        Err(e @ (ChildError::OutOfMemory { .. } | ChildError::Panicked { .. })) => {
+            Err(JobFailure::Failed(format!("the job failed: {e}")))
+        }
         Err(e) => Err(JobFailure::Crashed(format!("the job's process failed: {e}"))),
     }
 }

@@ -112,10 +112,13 @@ async fn checked_policies(
 ) -> Result<std::collections::BTreeMap<String, String>, ApiError> {
     use crate::app::custom_policy::{PolicyError, PolicyFile};
     let (roots, actions) = (state.import_roots.clone(), state.nav.actions.len());
-    let checked =
-        tokio::task::spawn_blocking(move || PolicyFile::read_below_roots(&policies, &roots, actions).map(|_| policies))
-            .await
-            .map_err(|e| ApiError::internal("checking the policies", e))?;
+    // CPU work with files of up to 32 MiB each: it takes a turn of the CPU gate.
+    let checked = state
+        .cpu
+        .run("checking the policies", move || {
+            PolicyFile::read_below_roots(&policies, &roots, actions).map(|_| policies)
+        })
+        .await?;
     checked.map_err(|e| match e {
         PolicyError::NotFound(_) => ApiError::new(
             StatusCode::NOT_FOUND,
@@ -158,7 +161,11 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
                 Some(id) => {
                     let id = job_id(&id).map_err(|_| ApiError::invalid("sweep", "not a job id (a UUID)"))?;
                     match jobs::get(&state.store, &id).await? {
-                        Some(j) if j.spec.kind() == crate::jobs::JobKind::Sweep => Some(id),
+                        Some(j) if j.spec.kind() == crate::jobs::JobKind::Sweep => {
+                            crate::app::jobs::check_evaluation_of(&state.config, &j.spec)
+                                .map_err(|(field, message)| ApiError::invalid(field, message))?;
+                            Some(id)
+                        }
                         Some(j) => {
                             return Err(ApiError::conflict(format!(
                                 "sweep: job {id} is a {} job, not a sweep",
@@ -181,15 +188,16 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
         JobSpec::ImportSpmd { dir } => {
             // One answer for "not there" and "not allowed": a client learns nothing of the
             // server's files outside the import roots.
-            let resolved = state.import_roots.folder(&dir).ok_or_else(|| {
-                    ApiError::new(
-                        StatusCode::NOT_FOUND,
-                        crate::service::error::ErrorCode::NotFound,
-                        "dir: no importable directory there: it must exist below one of the import roots (service.import_roots)",
-                        Some("dir"),
-                    )
-                })?;
-            JobSpec::ImportSpmd { dir: resolved.display().to_string() }
+            // The job keeps the folder as given: whoever runs it resolves it below its roots.
+            state.import_roots.folder(&dir).ok_or_else(|| {
+                ApiError::new(
+                    StatusCode::NOT_FOUND,
+                    crate::service::error::ErrorCode::NotFound,
+                    "dir: no importable directory there: it must exist below one of the import roots (service.import_roots)",
+                    Some("dir"),
+                )
+            })?;
+            JobSpec::ImportSpmd { dir }
         }
         other => other,
     };
