@@ -18,8 +18,9 @@ use crate::onnx::{Activation, DenseLayer};
 /// One dense layer `y = x W^T + b`.
 #[derive(Clone, Debug, PartialEq)]
 struct Dense {
-    /// `[outputs, inputs]`, as ONNX's `Gemm` with `transB = 1` takes it.
-    weight: Array2<f32>,
+    /// `W^T`, `[inputs, outputs]`: the forward pass reads its rows contiguously (ONNX's
+    /// `Gemm` with `transB = 1` takes `W` itself, which the export writes).
+    weight_t: Array2<f32>,
     /// `[outputs]`.
     bias: Array1<f32>,
 }
@@ -52,7 +53,7 @@ impl Gradients {
             layers: net
                 .layers
                 .iter()
-                .map(|d| (Array2::zeros(d.weight.raw_dim()), Array1::zeros(d.bias.len())))
+                .map(|d| (Array2::zeros(d.weight_t.raw_dim()), Array1::zeros(d.bias.len())))
                 .collect(),
         }
     }
@@ -70,8 +71,12 @@ impl Mlp {
                 let (inputs, outputs) = (w[0], w[1]);
                 let bound = (3.0 / inputs as f64).sqrt();
                 let dist = Uniform::new(-bound, bound).expect("a positive bound");
+                // Drawn row by row of W, `[outputs, inputs]`.
                 let weight = Array2::from_shape_simple_fn((outputs, inputs), || dist.sample(&mut rng) as f32);
-                Dense { weight, bias: Array1::zeros(outputs) }
+                Dense {
+                    weight_t: weight.reversed_axes().as_standard_layout().into_owned(),
+                    bias: Array1::zeros(outputs),
+                }
             })
             .collect();
         Self { layers }
@@ -92,7 +97,8 @@ impl Mlp {
                 return Err(format!("layer {i} takes {} inputs after {} outputs", l.inputs, layers[i - 1].outputs));
             }
             let weight = Array2::from_shape_vec((l.outputs, l.inputs), l.weight.clone()).map_err(|e| e.to_string())?;
-            out.push(Dense { weight, bias: Array1::from(l.bias.clone()) });
+            let weight_t = weight.reversed_axes().as_standard_layout().into_owned();
+            out.push(Dense { weight_t, bias: Array1::from(l.bias.clone()) });
         }
         Ok(Self { layers: out })
     }
@@ -104,17 +110,17 @@ impl Mlp {
 
     /// Input width.
     pub fn inputs(&self) -> usize {
-        self.layers[0].weight.ncols()
+        self.layers[0].weight_t.nrows()
     }
 
     /// Output width.
     pub fn outputs(&self) -> usize {
-        self.layers[self.layers.len() - 1].weight.nrows()
+        self.layers[self.layers.len() - 1].weight_t.ncols()
     }
 
     /// Number of parameters.
     pub fn parameters(&self) -> usize {
-        self.layers.iter().map(|d| d.weight.len() + d.bias.len()).sum()
+        self.layers.iter().map(|d| d.weight_t.len() + d.bias.len()).sum()
     }
 
     /// The output for a `[n, inputs]` batch.
@@ -130,10 +136,10 @@ impl Mlp {
         let shapes_differ = ws.acts.len() != self.layers.len() + 1 || ws.acts[0].nrows() != n;
         if shapes_differ {
             ws.acts = std::iter::once(self.inputs())
-                .chain(self.layers.iter().map(|d| d.weight.nrows()))
+                .chain(self.layers.iter().map(|d| d.weight_t.ncols()))
                 .map(|w| Array2::zeros((n, w)))
                 .collect();
-            ws.deltas = self.layers.iter().map(|d| Array2::zeros((n, d.weight.nrows()))).collect();
+            ws.deltas = self.layers.iter().map(|d| Array2::zeros((n, d.weight_t.ncols()))).collect();
         }
         ws.acts[0].assign(&x);
         let last = self.layers.len() - 1;
@@ -142,7 +148,7 @@ impl Mlp {
             let (input, out) = (&before[l], &mut after[0]);
             // out = b (broadcast), then out += x W^T.
             out.assign(&d.bias.broadcast((n, d.bias.len())).expect("bias broadcasts over rows"));
-            matmul(input.view(), d.weight.t(), out.view_mut(), true);
+            matmul(input.view(), d.weight_t.view(), out.view_mut(), true);
             if l < last {
                 out.mapv_inplace(|v| v.max(0.0));
             }
@@ -184,14 +190,14 @@ impl Mlp {
         for l in (0..=last).rev() {
             let (gw, gb) = &mut grads.layers[l];
             let delta = &ws.deltas[l];
-            // dW = delta^T x, db = sum of delta's rows.
-            matmul(delta.t(), ws.acts[l].view(), gw.view_mut(), false);
+            // dW^T = x^T delta, db = sum of delta's rows.
+            matmul(ws.acts[l].t(), delta.view(), gw.view_mut(), false);
             gb.assign(&delta.sum_axis(Axis(0)));
             if l > 0 {
                 let (lower, upper) = ws.deltas.split_at_mut(l);
                 let below = &mut lower[l - 1];
                 // d(input) = delta W, through the ReLU that made the input: zero where it was.
-                matmul(upper[0].view(), self.layers[l].weight.view(), below.view_mut(), false);
+                matmul(upper[0].view(), self.layers[l].weight_t.t(), below.view_mut(), false);
                 Zip::from(below).and(&ws.acts[l]).for_each(|g, &a| {
                     if a <= 0.0 {
                         *g = 0.0;
@@ -204,7 +210,7 @@ impl Mlp {
     /// Sets every parameter to `other`'s (same widths), as for a target network.
     pub fn copy_from(&mut self, other: &Mlp) {
         for (d, o) in self.layers.iter_mut().zip(&other.layers) {
-            d.weight.assign(&o.weight);
+            d.weight_t.assign(&o.weight_t);
             d.bias.assign(&o.bias);
         }
     }
@@ -212,7 +218,7 @@ impl Mlp {
     /// Moves every parameter a fraction `tau` of the way to `other`'s (Polyak averaging).
     pub fn blend_from(&mut self, other: &Mlp, tau: f32) {
         for (d, o) in self.layers.iter_mut().zip(&other.layers) {
-            blend(flat(d.weight.view_mut()), o.weight.as_slice().expect("standard layout"), tau);
+            blend(flat(d.weight_t.view_mut()), o.weight_t.as_slice().expect("standard layout"), tau);
             blend(flat(d.bias.view_mut()), o.bias.as_slice().expect("standard layout"), tau);
         }
     }
@@ -224,10 +230,10 @@ impl Mlp {
             .iter()
             .enumerate()
             .map(|(i, d)| DenseLayer {
-                weight: d.weight.iter().copied().collect(),
+                weight: d.weight_t.t().iter().copied().collect(),
                 bias: d.bias.to_vec(),
-                inputs: d.weight.ncols(),
-                outputs: d.weight.nrows(),
+                inputs: d.weight_t.nrows(),
+                outputs: d.weight_t.ncols(),
                 activation: if i < last { Activation::Relu } else { Activation::Identity },
             })
             .collect()
@@ -275,7 +281,7 @@ impl Adam {
             let (gw, gb) = &grads.layers[l];
             let ((mw, mb), (vw, vb)) = (&mut self.m.layers[l], &mut self.v.layers[l]);
             rule.apply(
-                flat(d.weight.view_mut()),
+                flat(d.weight_t.view_mut()),
                 flat(mw.view_mut()),
                 flat(vw.view_mut()),
                 gw.as_slice().expect("contiguous"),
@@ -384,49 +390,89 @@ pub fn matmul(a: ArrayView2<'_, f32>, b: ArrayView2<'_, f32>, mut c: ArrayViewMu
     if !accumulate {
         c.fill(0.0);
     }
-    for (i, mut row) in c.rows_mut().into_iter().enumerate() {
-        let a_row = a.row(i);
-        match row.as_slice_mut() {
-            Some(out) => rows_times(a_row, b, out),
-            None => {
-                let mut out = row.to_vec();
-                rows_times(a_row, b, &mut out);
-                row.iter_mut().zip(out).for_each(|(c, v)| *c = v);
-            }
+    match c.as_slice_mut() {
+        Some(out) => tiles(a, b, out, n),
+        None => {
+            let mut out = c.to_owned();
+            tiles(a, b, out.as_slice_mut().expect("owned arrays are contiguous"), n);
+            c.assign(&out);
         }
     }
 }
 
-/// `out += a_row b` for `b` of `a_row.len()` contiguous rows of `out.len()`, in the build for
-/// this CPU.
-fn rows_times(a_row: ndarray::ArrayView1<'_, f32>, b: &[f32], out: &mut [f32]) {
+/// Rows and columns of a tile held in registers.
+const MR: usize = 4;
+const NR: usize = 16;
+
+/// `out += a b` for `b` of `k` contiguous rows of `n` and `out` of `m` contiguous rows of
+/// `n`, in tiles of `MR x NR` held in registers, in the build for this CPU. Every element is
+/// still summed over `k` in order from its value in `out`: the tiles change which loads are
+/// shared, not the arithmetic.
+fn tiles(a: ArrayView2<'_, f32>, b: &[f32], out: &mut [f32], n: usize) {
     #[inline(always)]
-    fn here(a_row: ndarray::ArrayView1<'_, f32>, b: &[f32], out: &mut [f32]) {
-        let n = out.len();
-        for (k, &aik) in a_row.iter().enumerate() {
-            for (o, &bkj) in out.iter_mut().zip(&b[k * n..(k + 1) * n]) {
-                *o += aik * bkj;
+    fn here(a: ArrayView2<'_, f32>, b: &[f32], out: &mut [f32], n: usize) {
+        let (m, k) = a.dim();
+        let a = a.as_standard_layout();
+        let a = a.as_slice().expect("standard layout is contiguous");
+        let full = n - n % NR;
+        let mut i0 = 0;
+        while i0 + MR <= m {
+            for j0 in (0..full).step_by(NR) {
+                let mut acc = [[0.0f32; NR]; MR];
+                for r in 0..MR {
+                    for t in 0..NR {
+                        acc[r][t] = out[(i0 + r) * n + j0 + t];
+                    }
+                }
+                for kk in 0..k {
+                    let mut bv = [0.0f32; NR];
+                    bv.copy_from_slice(&b[kk * n + j0..kk * n + j0 + NR]);
+                    for r in 0..MR {
+                        let ar = a[(i0 + r) * k + kk];
+                        for t in 0..NR {
+                            acc[r][t] += ar * bv[t];
+                        }
+                    }
+                }
+                for r in 0..MR {
+                    out[(i0 + r) * n + j0..(i0 + r) * n + j0 + NR].copy_from_slice(&acc[r]);
+                }
+            }
+            i0 += MR;
+        }
+        // The rest, row by row, in the same order.
+        for i in 0..m {
+            let from = if i < i0 { full } else { 0 };
+            if from == n {
+                continue;
+            }
+            let row = &mut out[i * n + from..(i + 1) * n];
+            for kk in 0..k {
+                let aik = a[i * k + kk];
+                for (o, &bkj) in row.iter_mut().zip(&b[kk * n + from..(kk + 1) * n]) {
+                    *o += aik * bkj;
+                }
             }
         }
     }
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    fn avx2(a_row: ndarray::ArrayView1<'_, f32>, b: &[f32], out: &mut [f32]) {
-        here(a_row, b, out);
+    fn avx2(a: ArrayView2<'_, f32>, b: &[f32], out: &mut [f32], n: usize) {
+        here(a, b, out, n);
     }
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
-    fn avx512(a_row: ndarray::ArrayView1<'_, f32>, b: &[f32], out: &mut [f32]) {
-        here(a_row, b, out);
+    fn avx512(a: ArrayView2<'_, f32>, b: &[f32], out: &mut [f32], n: usize) {
+        here(a, b, out, n);
     }
     match crate::cpu::kernels() {
         // SAFETY: `cpu::kernels` checked at run time that this CPU has the features each
         // build uses.
         #[cfg(target_arch = "x86_64")]
-        crate::cpu::Kernels::Avx512 => unsafe { avx512(a_row, b, out) },
+        crate::cpu::Kernels::Avx512 => unsafe { avx512(a, b, out, n) },
         #[cfg(target_arch = "x86_64")]
-        crate::cpu::Kernels::Avx2 => unsafe { avx2(a_row, b, out) },
-        _ => here(a_row, b, out),
+        crate::cpu::Kernels::Avx2 => unsafe { avx2(a, b, out, n) },
+        _ => here(a, b, out, n),
     }
 }
 
@@ -470,13 +516,13 @@ mod tests {
         let h = 1e-3f32;
         let mut worst = 0.0f64;
         for l in 0..net.layers.len() {
-            for idx in 0..net.layers[l].weight.len() {
+            for idx in 0..net.layers[l].weight_t.len() {
                 let probe = |net: &Mlp| loss(net.forward(x.view()).view()).0;
-                let (r, c) = (idx / net.layers[l].weight.ncols(), idx % net.layers[l].weight.ncols());
+                let (r, c) = (idx / net.layers[l].weight_t.ncols(), idx % net.layers[l].weight_t.ncols());
                 let mut plus = net.clone();
-                plus.layers[l].weight[[r, c]] += h;
+                plus.layers[l].weight_t[[r, c]] += h;
                 let mut minus = net.clone();
-                minus.layers[l].weight[[r, c]] -= h;
+                minus.layers[l].weight_t[[r, c]] -= h;
                 let numeric = (probe(&plus) - probe(&minus)) / (2.0 * f64::from(h));
                 worst = worst.max((numeric - f64::from(grads.layers[l].0[[r, c]])).abs());
             }
@@ -500,8 +546,8 @@ mod tests {
         let y = net.forward(x.view());
         for i in 0..4 {
             let (d0, d1) = (&net.layers[0], &net.layers[1]);
-            let h: Vec<f32> = (0..3).map(|j| (d0.weight.row(j).dot(&x.row(i)) + d0.bias[j]).max(0.0)).collect();
-            let want = d1.weight.row(0).dot(&Array1::from(h)) + d1.bias[0];
+            let h: Vec<f32> = (0..3).map(|j| (d0.weight_t.column(j).dot(&x.row(i)) + d0.bias[j]).max(0.0)).collect();
+            let want = d1.weight_t.column(0).dot(&Array1::from(h)) + d1.bias[0];
             assert!((y[[i, 0]] - want).abs() < 1e-6);
         }
         // The same through a workspace sized for another batch first.
@@ -526,7 +572,7 @@ mod tests {
             opt.step(&mut net, &grads);
         }
         let d = &net.layers[0];
-        assert!((d.weight[[0, 0]] - 1.5).abs() < 1e-3 && (d.weight[[0, 1]] + 0.5).abs() < 1e-3, "{:?}", d.weight);
+        assert!((d.weight_t[[0, 0]] - 1.5).abs() < 1e-3 && (d.weight_t[[1, 0]] + 0.5).abs() < 1e-3, "{:?}", d.weight_t);
         assert!((d.bias[0] - 0.25).abs() < 1e-3, "{}", d.bias[0]);
     }
 
@@ -544,8 +590,8 @@ mod tests {
         assert_ne!(a, b);
         let mut c = b.clone();
         c.blend_from(&a, 0.5);
-        let mid = (&a.layers[0].weight + &b.layers[0].weight) * 0.5;
-        assert!(c.layers[0].weight.iter().zip(&mid).all(|(x, y)| (x - y).abs() < 1e-6));
+        let mid = (&a.layers[0].weight_t + &b.layers[0].weight_t) * 0.5;
+        assert!(c.layers[0].weight_t.iter().zip(&mid).all(|(x, y)| (x - y).abs() < 1e-6));
         b.copy_from(&a);
         assert_eq!(a, b);
         assert_eq!((a.inputs(), a.outputs(), a.parameters()), (3, 2, 3 * 5 + 5 + 5 * 2 + 2));
