@@ -42,9 +42,9 @@ wait_for_server bench-load "$server" "$work/serve.out" "$work/serve.log"
 
 # One wrk script per scenario: name|route|body.
 observation='{"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}'
-states=$(python3 -c 'import json; print(json.dumps([{"dx": -15 + 0.3 * i, "dv": -2.5, "dy": -3 + 0.06 * i} for i in range(100)]))')
+states=$(python3 -c 'import json; print(json.dumps([{"dx": -15 + 0.3 * i, "dv": -2.5, "dy": -3 + 0.06 * i, "speed": 5 + 0.1 * i} for i in range(100)]))')
 scenarios=(
-  "single value|/v1/safety/value|{\"state\": {\"dx\": 12.0, \"dv\": -3.0, \"dy\": 1.5}}"
+  "single value|/v1/safety/value|{\"state\": {\"dx\": 12.0, \"dv\": -3.0, \"dy\": 1.5, \"speed\": 10.0}}"
   "batch of 100 values|/v1/safety/values|{\"function\": \"nominal\", \"states\": $states}"
   "classification (1 sample)|/v1/comfort/classify|{\"samples\": [{\"dx\": 12.0, \"dv\": -3.0, \"dy\": 1.5, \"da\": -0.2}]}"
   "recommendation (ours)|/v1/actions/recommend|{\"policy\": \"ours\", \"observation\": $observation}"

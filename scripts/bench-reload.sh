@@ -64,7 +64,7 @@ rss_first=$(rss_mib)
 
 observation='{"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}'
 scenarios=(
-  "single value|/v1/safety/value|{\"function\": \"comfort\", \"state\": {\"dx\": 12.0, \"dv\": -3.0, \"dy\": 1.5}}"
+  "single value|/v1/safety/value|{\"function\": \"comfort\", \"state\": {\"dx\": 12.0, \"dv\": -3.0, \"dy\": 1.5, \"speed\": 10.0}}"
   "recommendation (ours)|/v1/actions/recommend|{\"policy\": \"ours\", \"observation\": $observation}"
 )
 

@@ -93,7 +93,7 @@ echo "| store | requests/s | p99 [ms] |"
 echo "|---|---:|---:|"
 cat >"$work/value.lua" <<'LUA'
 wrk.method = "POST"
-wrk.body = '{"state": {"dx": 12.0, "dv": -3.0, "dy": 1.5}}'
+wrk.body = '{"state": {"dx": 12.0, "dv": -3.0, "dy": 1.5, "speed": 10.0}}'
 wrk.headers["Content-Type"] = "application/json"
 done = function(summary, latency, requests)
   io.write(string.format("RESULT %.0f %.3f\n", summary.requests / (summary.duration / 1e6), latency:percentile(99) / 1000))

@@ -1,16 +1,28 @@
 """The reference point of the solver benchmark: hj_reachability 0.7.0 (JAX on CPU) on the
-same problem, grid and scheme as `cyclesafe bench solver` (WENO5 + TVD-RK3 + local
-Lax-Friedrichs, CFL 0.75, T = 3 s, the reference grid 121 x 81 x 33 with dv in [-10, 10]),
-and a cross-check of the values and of the tube.
+same problems, grids and scheme as cyclesafe (WENO5 + TVD-RK3 + local Lax-Friedrichs, CFL
+0.75), and a cross-check of the values.
+
+    python bench_hj_reachability.py 3d   # the paper's game, T = 3 s, 121 x 81 x 33
+    python bench_hj_reachability.py 4d   # the game with speed, 12 s, 81 x 41 x 21 x 16
 
 Run through scripts/bench-hj-reachability.sh, which installs the packages and computes
-cyclesafe's value function on the reference grid (artifacts/reference-grid/). Prints the wall
-time of a first call (with JIT compilation) and of a second call, and how far cyclesafe's
-values are from hj_reachability's: at T = 3 s against hj_reachability's single solve, and at
-1, 2 and 3 s against hj_reachability solved in 0.1 s pieces with the minimum over time kept
-after each (the tube of docs/model.md section 2, as cyclesafe solves it).
+cyclesafe's value functions on the reference grids (artifacts/reference-grid/ and
+artifacts/reference-grid-4d/).
+
+3d: prints the wall time of a first call (with JIT compilation) and of a second call, and
+how far cyclesafe's values are from hj_reachability's: at T = 3 s against hj_reachability's
+single solve, and at 1, 2 and 3 s against hj_reachability solved in 0.1 s pieces with the
+minimum over time kept after each (the tube of docs/model.md section 2, as cyclesafe solves
+it).
+
+4d: the game of docs/model.md section 7 over (dx, vc, dy, v), where the yaw angle does not
+enter affinely, so hj_reachability gets custom dynamics (the closed-form optimal yaw and the
+saturated accelerations at the speeds' ends). Both solve 12 s in 0.1 s pieces with the
+minimum over time after each; printed: both wall times (cyclesafe's from its sidecar) and
+their ratio, and the largest difference at the nodes three or more from every edge.
 """
 
+import json
 import sys
 import time
 
@@ -46,6 +58,12 @@ class CyclistVehicle(hj.ControlAndDisturbanceAffineDynamics):
 
 
 def main():
+    game = sys.argv[1] if len(sys.argv) > 1 else "3d"
+    if game == "4d":
+        return main_4d()
+    if game != "3d":
+        print(f"unknown game {game!r}: 3d or 4d")
+        return 2
     shape = (121, 81, 33)
     grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
         hj.sets.Box(np.array([-20.0, -10.0, -4.0]), np.array([40.0, 10.0, 4.0])), shape
@@ -94,6 +112,113 @@ def main():
     print(f"tube in 0.1 s pieces with the minimum over time: {time.perf_counter() - start:.2f} s")
     for seconds, theirs in slices.items():
         compare(f"V_tau at tau = {seconds} s", tube[round(seconds / STEP) - 1], theirs)
+    return 0
+
+
+class SpeedGame(hj.dynamics.Dynamics):
+    """d/dt (dx, vc, dy, v) = (vc - v cos psi, a_c, w_c - v sin psi, a_v); the vehicle
+    (a_v in [-4, 2] m/s^2, |psi| <= 0.1 rad) maximises, the nominal cyclist (a_c in [-2, 1]
+    m/s^2, w_c in [-0.5, 0.5] m/s) minimises; a_v >= 0 at v = 0 and <= 0 at 30 m/s, a_c >= 0
+    at vc = 0 and <= 0 at 15 m/s (docs/model.md section 7)."""
+
+    A_V, MAX_YAW, V_MAX = (-4.0, 2.0), 0.1, 30.0
+    A_C, W_C, VC_MAX = (-2.0, 1.0), (-0.5, 0.5), 15.0
+    AT_END = 1e-3
+
+    def __init__(self):
+        super().__init__(
+            control_mode="max",
+            disturbance_mode="min",
+            control_space=hj.sets.Box(jnp.array([self.A_V[0], -self.MAX_YAW]), jnp.array([self.A_V[1], self.MAX_YAW])),
+            disturbance_space=hj.sets.Box(jnp.array([self.A_C[0], self.W_C[0]]), jnp.array([self.A_C[1], self.W_C[1]])),
+        )
+
+    def accel_bounds(self, speed, bounds, top):
+        lo = jnp.where(speed <= self.AT_END, jnp.maximum(bounds[0], 0.0), bounds[0])
+        hi = jnp.where(speed >= top - self.AT_END, jnp.minimum(bounds[1], 0.0), bounds[1])
+        return lo, hi
+
+    def __call__(self, state, control, disturbance, time):
+        vc, v = state[1], state[3]
+        a_v, psi = control
+        a_c, w_c = disturbance
+        return jnp.array([vc - v * jnp.cos(psi), a_c, w_c - v * jnp.sin(psi), a_v])
+
+    def optimal_control_and_disturbance(self, state, time, grad_value):
+        p_dx, p_vc, p_dy, p_v = grad_value
+        lo, hi = self.accel_bounds(state[3], self.A_V, self.V_MAX)
+        a_v = jnp.where(p_v >= 0.0, hi, lo)
+        # The maximiser of -(p_dx cos psi + p_dy sin psi) over |psi| <= max_yaw: along
+        # -(p_dx, p_dy) when that lies within the cone, else the end away from p_dy.
+        r = jnp.sqrt(p_dx**2 + p_dy**2)
+        inside = (p_dx < 0.0) & (jnp.abs(p_dy) <= r * jnp.sin(self.MAX_YAW))
+        end = jnp.where(p_dy > 0.0, -self.MAX_YAW, self.MAX_YAW)
+        psi = jnp.where(inside, jnp.arctan2(-p_dy, -p_dx), end)
+        c_lo, c_hi = self.accel_bounds(state[1], self.A_C, self.VC_MAX)
+        a_c = jnp.where(p_vc >= 0.0, c_lo, c_hi)
+        w_c = jnp.where(p_dy >= 0.0, self.W_C[0], self.W_C[1])
+        return jnp.array([a_v, psi]), jnp.array([a_c, w_c])
+
+    def partial_max_magnitudes(self, state, time, value, grad_value_box):
+        del value, grad_value_box  # the same per-node bounds as cyclesafe's
+        vc, v = state[1], state[3]
+        lo, hi = self.accel_bounds(v, self.A_V, self.V_MAX)
+        c_lo, c_hi = self.accel_bounds(vc, self.A_C, self.VC_MAX)
+        sin_m, cos_m = np.sin(self.MAX_YAW), np.cos(self.MAX_YAW)
+        return jnp.array([
+            jnp.maximum(jnp.abs(vc - v), jnp.abs(vc - v * cos_m)),
+            jnp.maximum(jnp.abs(c_lo), jnp.abs(c_hi)),
+            jnp.maximum(jnp.abs(self.W_C[1] + v * sin_m), jnp.abs(self.W_C[0] - v * sin_m)),
+            jnp.maximum(jnp.abs(lo), jnp.abs(hi)),
+        ])
+
+
+ARTIFACT_4D = "artifacts/reference-grid-4d/value_nominal.npy"
+HORIZON_4D = 12.0
+
+
+def main_4d():
+    shape = (81, 41, 21, 16)
+    lo, hi = np.array([-20.0, 0.0, -4.0, 0.0]), np.array([40.0, 15.0, 4.0, 30.0])
+    grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(hj.sets.Box(lo, hi), shape)
+    target = jnp.sqrt(grid.states[..., 0] ** 2 + grid.states[..., 2] ** 2) - 1.0
+    settings = hj.SolverSettings.with_accuracy(
+        "very_high",
+        artificial_dissipation_scheme=hj.artificial_dissipation.local_lax_friedrichs,
+        value_postprocessor=lambda t, v: jnp.minimum(v, target),
+    )
+    dynamics = SpeedGame()
+    print(f"hj_reachability {getattr(hj, '__version__', '?')}, jax {jax.__version__}, devices {jax.devices()}")
+    print(f"the game with speed on {' x '.join(map(str, shape))} = {np.prod(shape)} nodes, {HORIZON_4D} s")
+    start = time.perf_counter()
+    v = target
+    for k in range(1, round(HORIZON_4D / STEP) + 1):
+        nxt = hj.step(settings, dynamics, grid, -(k - 1) * STEP, v, -k * STEP, progress_bar=False)
+        v = jnp.minimum(nxt, v)
+    v.block_until_ready()
+    theirs_s = time.perf_counter() - start
+    theirs = np.asarray(v)
+    print(f"hj_reachability: {theirs_s:.1f} s (0.1 s pieces, the minimum over time after each; JIT included)")
+    print(f"unsafe volume: {100.0 * (theirs <= 0).mean():.2f} %")
+    try:
+        ours = np.load(ARTIFACT_4D)
+        meta = json.load(open(ARTIFACT_4D.replace(".npy", ".json")))
+    except FileNotFoundError:
+        print(f"no {ARTIFACT_4D}: run `cyclesafe --config config/reference-grid-4d.toml precompute --values-only`")
+        return 0
+    if ours.shape != theirs.shape or abs(meta["horizon"] - HORIZON_4D) > 1e-9:
+        print(f"{ARTIFACT_4D}: shape {ours.shape} at {meta['horizon']} s, not {theirs.shape} at {HORIZON_4D} s")
+        return 1
+    ours_s = meta["wall_time_s"]
+    print(f"cyclesafe: {ours_s:.2f} s (its solve, from the sidecar): hj_reachability / cyclesafe = {theirs_s / ours_s:.1f}")
+    diff = np.abs(ours - theirs)
+    inner = diff[3:-3, 3:-3, 3:-3, 3:-3]
+    agree = ((ours <= 0) == (theirs <= 0)).mean()
+    print(f"max |dV| at nodes three or more from every edge: {inner.max():.4f} m (mean {inner.mean():.5f} m); "
+          f"everywhere {diff.max():.4f} m; unsafe/safe labels agree on {100.0 * agree:.3f} % of nodes")
+    worst = np.unravel_index(np.argmax(np.pad(inner, 3)), diff.shape)
+    print(f"largest interior difference at node {tuple(int(i) for i in worst)}: "
+          f"(dx, vc, dy, v) = {tuple(round(float(x), 3) for x in np.asarray(grid.states[worst]))}")
     return 0
 
 

@@ -69,7 +69,7 @@ done
 ready_s=$(docker_since "$start")
 say "run.sh served after $ready_s s"
 
-value=$(curl -fsS -H 'content-type: application/json' -d '{"state": {"dx": 10, "dv": -3, "dy": 1.5}}' "$base/v1/safety/value")
+value=$(curl -fsS -H 'content-type: application/json' -d '{"state": {"dx": 10, "dv": -3, "dy": 1.5, "speed": 10}}' "$base/v1/safety/value")
 python3 -c 'import json, math, sys; r = json.loads(sys.argv[1]); assert math.isfinite(r["value"]), r' "$value"
 say "value query: $value"
 rec=$(curl -fsS -H 'content-type: application/json' \

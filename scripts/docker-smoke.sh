@@ -94,7 +94,7 @@ wait_ready cyclesafe-smoke
 ready_s=$(docker_since "$start")
 say "ready $ready_s s after docker run"
 
-value=$(post /v1/safety/value '{"state": {"dx": 10, "dv": -3, "dy": 1.5}}')
+value=$(post /v1/safety/value '{"state": {"dx": 10, "dv": -3, "dy": 1.5, "speed": 10}}')
 say "value query: $value"
 python3 -c 'import json, math, sys; r = json.loads(sys.argv[1]); assert math.isfinite(r["value"]), r' "$value"
 rec=$(post /v1/actions/recommend '{"policy": "ours", "filter": true, "observation": {"dx": 8, "dv": -6, "dy": 0.4, "speed": 11, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60}}')

@@ -26,9 +26,11 @@ use crate::store::StoreConfig;
 pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
 /// The `quick` profile: a coarse grid and tiny budgets for tests and smoke runs.
 pub const QUICK_TOML: &str = include_str!("../config/quick.toml");
+/// The `paper` profile: the paper's 3-D game to its fixed horizon.
+pub const PAPER_TOML: &str = include_str!("../config/paper.toml");
 
 /// Names of the built-in profiles, for error messages and `--help`.
-pub const PROFILES: &[&str] = &["default", "quick"];
+pub const PROFILES: &[&str] = &["default", "quick", "paper"];
 
 /// The whole configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -90,7 +92,7 @@ pub enum ConfigError {
         message: String,
     },
     /// The profile name is not one of [`PROFILES`].
-    #[error("unknown profile `{0}`; known profiles: default, quick")]
+    #[error("unknown profile `{0}`; known profiles: default, quick, paper")]
     UnknownProfile(String),
     /// A `--set` override is not `key=value`.
     #[error("override `{0}` is not of the form key=value (for example reachability.cfl=0.5)")]
@@ -119,6 +121,25 @@ fn merge(base: &mut toml::Table, mut over: toml::Table) {
         && let Some(path) = store.remove("path")
     {
         store.entry("url").or_insert(path);
+    }
+    // The vehicle's yaw and speed bounds moved to [dynamics.vehicle], where the game reads
+    // them too.
+    let moved: Vec<(String, toml::Value)> = match over.get_mut("navigation") {
+        Some(toml::Value::Table(n)) => {
+            ["max_yaw", "max_speed"].iter().filter_map(|k| n.remove(*k).map(|v| ((*k).to_owned(), v))).collect()
+        }
+        _ => Vec::new(),
+    };
+    if !moved.is_empty() {
+        let dynamics = over.entry("dynamics").or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if let toml::Value::Table(d) = dynamics {
+            let vehicle = d.entry("vehicle").or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            if let toml::Value::Table(v) = vehicle {
+                for (k, value) in moved {
+                    v.entry(k).or_insert(value);
+                }
+            }
+        }
     }
     merge_tables(base, over);
 }
@@ -186,6 +207,7 @@ impl Config {
         match profile.unwrap_or("default") {
             "default" => {}
             "quick" => layers.push((QUICK_TOML.to_owned(), "profile `quick`".to_owned())),
+            "paper" => layers.push((PAPER_TOML.to_owned(), "profile `paper`".to_owned())),
             other => return Err(ConfigError::UnknownProfile(other.to_owned())),
         }
         if let (Some(text), Some(p)) = (file_text, path) {
@@ -241,9 +263,10 @@ impl Config {
 
     /// Checks every value against its allowed range: each section by its own module.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let sections: [(&str, Result<(), SettingError>); 11] = [
+        let sections: [(&str, Result<(), SettingError>); 12] = [
             ("dynamics", self.dynamics.validate()),
             ("reachability", self.reachability.validate()),
+            ("reachability", self.reachability.validate_with(&self.dynamics)),
             ("comfort", self.comfort.validate()),
             ("data", self.data.validate()),
             ("evaluation", self.evaluation.validate()),
@@ -300,24 +323,26 @@ mod tests {
         let c = Config::defaults();
         assert_eq!(c.dynamics.vehicle.accel, Interval { lo: -4.0, hi: 2.0 });
         assert_eq!(c.dynamics.cyclist_startled.lateral_velocity, Interval { lo: -1.2, hi: 1.2 });
-        assert_eq!(c.reachability.grid.dx.nodes, 121);
-        assert_eq!(
-            (c.reachability.grid.dv.min, c.reachability.grid.dv.max, c.reachability.grid.dv.nodes),
-            (-20.0, 10.0, 121)
-        );
-        assert_eq!(c.reachability.grid.dy.nodes, 33);
+        let paper = &c.reachability.paper;
+        assert_eq!(paper.grid.dx.nodes, 121);
+        assert_eq!((paper.grid.dv.min, paper.grid.dv.max, paper.grid.dv.nodes), (-20.0, 10.0, 121));
+        assert_eq!(paper.grid.dy.nodes, 33);
+        assert_eq!(c.reachability.game, crate::reach::GameName::Speed4d);
+        assert_eq!((c.reachability.speed.grid.v.max, c.reachability.speed.grid.vc.max), (30.0, 15.0));
         // The interaction zone |dx| <= 10 m, |dy| <= 2.5 m.
         let zone = c.comfort.zone;
         assert_eq!(zone.bounds, [Some(Interval { lo: -10.0, hi: 10.0 }), None, Some(Interval { lo: -2.5, hi: 2.5 })]);
         assert_eq!(c.reachability.cfl, 0.75);
-        assert_eq!(c.reachability.horizon, 3.0);
+        assert_eq!(paper.horizon, 3.0);
+        let p = Config::load(Some("paper"), None, &[]).unwrap();
+        assert_eq!((p.reachability.game, p.reachability.horizon()), (crate::reach::GameName::Paper3d, 3.0));
         assert_eq!(c.evaluation.test_events, 60);
     }
 
     #[test]
     fn quick_profile_is_coarse_and_valid() {
         let q = Config::quick();
-        assert!(q.reachability.grid.dx.nodes < Config::defaults().reachability.grid.dx.nodes);
+        assert!(q.reachability.speed.grid.dx.nodes < Config::defaults().reachability.speed.grid.dx.nodes);
         assert_eq!(q.dynamics, Config::defaults().dynamics);
     }
 
@@ -332,9 +357,15 @@ mod tests {
 
     #[test]
     fn unknown_key_is_named() {
-        let err = Config::load(None, None, &["reachability.grid.dz.nodes=3".into()]).unwrap_err();
+        let err = Config::load(None, None, &["reachability.speed.grid.dz.nodes=3".into()]).unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("reachability.grid") && msg.contains("dz"), "{msg}");
+        assert!(msg.contains("reachability.speed.grid") && msg.contains("dz"), "{msg}");
+        // Keys of earlier versions read as their new names.
+        let old = Config::load(None, None, &["navigation.max_yaw=0.2".into()]).unwrap();
+        assert_eq!(old.dynamics.vehicle.max_yaw, 0.2);
+        // The speed axes run from 0 to the configured speeds.
+        let err = Config::load(None, None, &["dynamics.vehicle.max_speed=25.0".into()]).unwrap_err();
+        assert!(err.to_string().contains("reachability.speed.grid.v"), "{err}");
     }
 
     #[test]
@@ -347,8 +378,8 @@ mod tests {
 
     #[test]
     fn wrong_type_names_key() {
-        let err = Config::load(None, None, &["reachability.grid.dx.nodes=\"many\"".into()]).unwrap_err();
-        assert!(err.to_string().contains("reachability.grid.dx.nodes"), "{err}");
+        let err = Config::load(None, None, &["reachability.paper.grid.dx.nodes=\"many\"".into()]).unwrap_err();
+        assert!(err.to_string().contains("reachability.paper.grid.dx.nodes"), "{err}");
     }
 
     #[test]

@@ -16,14 +16,16 @@ fn quick_in(dir: &Path, extra: &[&str]) -> Config {
 
 fn write_nominal(config: &Config) -> artifact::ValueFunctionMeta {
     let problem = cyclesafe::app::reach_problem(config);
-    let solution = problem.solve(&problem.nominal_game(), |_| ControlFlow::Continue(())).expect("solves");
+    let game = problem.nominal_game();
+    let solution = problem.solve(&game, |_| ControlFlow::Continue(())).expect("solves");
     artifact::write_value_function(
         config.artifacts_dir(),
         ValueFunctionName::Nominal,
         config,
         &problem.grid,
+        &problem.model,
         &solution,
-        &problem.nominal_game().cyclist,
+        &game,
         artifact::FieldOrigin::default(),
     )
     .expect("writes")
@@ -39,16 +41,26 @@ fn a_box_per_node_round_trips_and_a_corrupt_box_file_is_refused() {
     let game = problem.game(problem.field_of_regions(&[zone]));
     let solution = problem.solve(&game, |_| ControlFlow::Continue(())).expect("solves");
     let name = ValueFunctionName::Comfort;
-    let write = || {
+    let write = |game: &cyclesafe::reach::Game| {
         let origin = artifact::FieldOrigin::default();
-        artifact::write_value_function(dir.path(), name, &config, &problem.grid, &solution, &game.cyclist, origin)
+        artifact::write_value_function(
+            dir.path(),
+            name,
+            &config,
+            &problem.grid,
+            &problem.model,
+            &solution,
+            game,
+            origin,
+        )
     };
-    let meta = write().expect("writes");
+    let meta = write(&game).expect("writes");
     assert_eq!(meta.cyclist_boxes, vec![problem.nominal, problem.startled]);
     let (vf, _) = artifact::load_value_function(dir.path(), name, &config).unwrap();
-    assert_eq!(vf.cyclist(), Some(&game.cyclist), "the boxes come back node for node");
-    assert_eq!(vf.cyclist_box([0.0, 0.0, 0.0]), Some(&problem.startled));
-    assert_eq!(vf.cyclist_box([30.0, 0.0, 0.0]), Some(&problem.nominal));
+    assert_eq!(vf.cyclist(), Some(game.cyclist()), "the boxes come back node for node");
+    // (dx, v_c, dy, v): the relative state (0, 0, 0) at 6 m/s, and 30 m ahead.
+    assert_eq!(vf.cyclist_box_at(&[0.0, 6.0, 0.0, 5.0]), Some(&problem.startled));
+    assert_eq!(vf.cyclist_box_at(&[30.0, 6.0, 0.0, 5.0]), Some(&problem.nominal));
     let boxes = artifact::value_artifact::cyclist_path(dir.path(), name);
     let mut bytes = std::fs::read(&boxes).unwrap();
     let last = bytes.len() - 1;
@@ -60,14 +72,12 @@ fn a_box_per_node_round_trips_and_a_corrupt_box_file_is_refused() {
     let err = artifact::load_value_function(dir.path(), name, &config).unwrap_err();
     assert!(matches!(err, ArtifactError::Missing { .. }), "{err}");
     // A nominal game written over it leaves no stale box file behind.
-    write().unwrap();
+    write(&game).unwrap();
     let nominal = problem.nominal_game();
-    let origin = artifact::FieldOrigin::default();
-    artifact::write_value_function(dir.path(), name, &config, &problem.grid, &solution, &nominal.cyclist, origin)
-        .unwrap();
+    write(&nominal).unwrap();
     assert!(!boxes.exists());
     let (vf, _) = artifact::load_value_function(dir.path(), name, &config).unwrap();
-    assert_eq!(vf.cyclist(), Some(&nominal.cyclist));
+    assert_eq!(vf.cyclist(), Some(nominal.cyclist()));
 }
 
 #[test]
@@ -77,7 +87,15 @@ fn round_trip_keeps_values_and_records_the_run() {
     let meta = write_nominal(&config);
     let (vf, loaded) = artifact::load_value_function(dir.path(), ValueFunctionName::Nominal, &config).unwrap();
     assert_eq!(loaded, meta);
-    assert_eq!(vf.grid().shape(), [31, 31, 9]);
+    assert_eq!(vf.grid().shape(), [31, 6, 9, 7]);
+    assert_eq!((meta.game.as_str(), meta.converged), ("speed-4d", Some(true)));
+    assert_eq!(meta.axis_order, ["dx", "vc", "dy", "v"]);
+    assert!(
+        meta.convergence.last().is_some_and(|c| c.1 < config.reachability.speed.tolerance),
+        "{:?}",
+        meta.convergence
+    );
+    assert_eq!(vf.horizon(), meta.horizon);
     assert_eq!(meta.config, serde_json::to_value(&config).unwrap());
     assert_eq!(meta.dtype, "float32");
     assert!(meta.time_steps > 0 && meta.wall_time_s > 0.0);
@@ -156,7 +174,7 @@ fn numpy_loads_the_array_as_it_is() {
     let meta = write_nominal(&config);
     let (npy, json) = artifact::value_paths(dir.path(), ValueFunctionName::Nominal);
     let (vf, _) = artifact::load_value_function(dir.path(), ValueFunctionName::Nominal, &config).unwrap();
-    let probe = vf.values()[[7, 3, 2]];
+    let probe = vf.values()[[7, 3, 2, 4]];
     let script = r#"
 import json, sys, numpy as np
 a = np.load(sys.argv[1])
@@ -164,7 +182,7 @@ meta = json.load(open(sys.argv[2]))
 assert a.dtype == np.float32, a.dtype
 assert a.flags["C_CONTIGUOUS"]
 assert list(a.shape) == [ax["nodes"] for ax in meta["grid"]["axes"]], a.shape
-print(repr(float(a[7, 3, 2])), int((a <= 0).sum()))
+print(repr(float(a[7, 3, 2, 4])), int((a <= 0).sum()))
 "#;
     let out = Command::new(project_python()).arg("-c").arg(script).arg(&npy).arg(&json).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

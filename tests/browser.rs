@@ -251,6 +251,8 @@ async fn the_dashboard_works_in_a_real_browser() {
     // The point lies where the click was: right of the centre and above it.
     let [dx, dv] = ["dx", "dv"].map(|k| clicked[k].as_f64().unwrap());
     assert!(dx > 10.0 && dv > -5.0, "{clicked}");
+    // The game with speed: the slice's speed goes with the state (10 m/s, the default).
+    assert_eq!(clicked["speed"].as_f64(), Some(10.0), "{clicked}");
 
     // An evaluation submitted from the page (with the token) reaches `succeeded` and its
     // Table I appears.

@@ -126,14 +126,14 @@ fn precompute_query_and_plot_with_the_quick_profile() {
     let out = run(&["evaluate", "--export", "7"]);
     assert!(!out.status.success() && stderr(&out).contains("no evaluation run 7"), "{}", stderr(&out));
 
-    let out = run(&["value", "--function", "comfort", "--dx", "12", "--dv", "-3", "--dy", "1.5"]);
+    let out = run(&["value", "--function", "comfort", "--dx", "12", "--dv", "-3", "--dy", "1.5", "--speed", "10"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
     assert_eq!(v["inside"], true);
     assert!(v["value"].as_f64().unwrap().is_finite());
     assert!(v["optimal_control"]["accel"].is_number());
 
-    let out = run(&["value", "--dx", "100", "--dv", "0", "--dy", "0"]);
+    let out = run(&["value", "--dx", "100", "--dv", "0", "--dy", "0", "--speed", "10"]);
     let v: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
     assert_eq!(v["inside"], false);
     assert_eq!(v["rule"], "extrapolated");
@@ -173,11 +173,14 @@ fn loading_with_another_configuration_is_refused_with_the_fix() {
     assert!(cyclesafe(d, &args(&["data", "ensure"])).status.success());
     let out = cyclesafe(d, &args(&["precompute"]));
     assert!(out.status.success(), "{}", stderr(&out));
-    let out =
-        cyclesafe(d, &args(&["--set", "reachability.horizon=2.0", "value", "--dx", "1", "--dv", "0", "--dy", "0"]));
+    let value = ["value", "--dx", "1", "--dv", "0", "--dy", "0", "--speed", "10"];
+    let out = cyclesafe(d, &args(&[&["--set", "reachability.speed.horizon=20.0"][..], &value[..]].concat()));
     assert!(!out.status.success());
     let err = stderr(&out);
-    assert!(err.contains("reachability.horizon: 3.0 -> 2.0") && err.contains("cyclesafe precompute"), "{err}");
+    assert!(err.contains("reachability.speed.horizon: 15.0 -> 20.0") && err.contains("cyclesafe precompute"), "{err}");
+    // The paper game's keys do not concern the game with speed's artifacts.
+    let out = cyclesafe(d, &args(&[&["--set", "reachability.paper.horizon=2.0"][..], &value[..]].concat()));
+    assert!(out.status.success(), "{}", stderr(&out));
 }
 
 #[test]
@@ -269,15 +272,16 @@ fn batch_queries_from_csv(d: &Path, run: &dyn Fn(&[&str]) -> Output) {
     // 2 500 states (more than two chunks of 1 024), in a file with the columns shuffled.
     let states: Vec<[f64; 3]> =
         (0..2500).map(|i| [-20.0 + 0.021 * i as f64, -6.0 + 0.005 * i as f64, ((i % 9) as f64 - 4.0) * 0.5]).collect();
-    let mut text = String::from("dy,dx,dv\n");
+    // At 8 m/s the cyclist's speed 8 + dv stays within the game's [0, 15].
+    let mut text = String::from("dy,dx,dv,speed\n");
     for s in &states {
-        text += &format!("{},{},{}\n", s[2], s[0], s[1]);
+        text += &format!("{},{},{},8\n", s[2], s[0], s[1]);
     }
     std::fs::write(d.join("states.csv"), &text).unwrap();
     let out = run(&["value", "--function", "comfort", "--csv", "states.csv"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let (header, rows) = csv_rows(&stdout(&out));
-    assert_eq!(header[..7], ["dx", "dv", "dy", "horizon", "value", "unsafe", "time_to_unsafe"]);
+    assert_eq!(header[..8], ["dx", "dv", "dy", "speed", "horizon", "value", "unsafe", "time_to_unsafe"]);
     assert_eq!(rows.len(), states.len(), "one output row per input row");
     let out = run(&["value", "--function", "comfort", "--csv", "states.csv", "--horizon", "1.2"]);
     assert!(out.status.success(), "{}", stderr(&out));
@@ -289,24 +293,26 @@ fn batch_queries_from_csv(d: &Path, run: &dyn Fn(&[&str]) -> Output) {
     for k in [0, 950, 1023, 1024, 1500, 2499] {
         let [dx, dv, dy] = states[k].map(|v| v.to_string());
         for (rows, extra) in [(&rows, &[][..]), (&at_horizon, &["--horizon", "1.2"][..])] {
-            let mut args = vec!["value", "--function", "comfort", "--dx", &dx, "--dv", &dv, "--dy", &dy];
+            let mut args =
+                vec!["value", "--function", "comfort", "--dx", &dx, "--dv", &dv, "--dy", &dy, "--speed", "8"];
             args.extend(extra);
             let single = run(&args);
             assert!(single.status.success(), "{}", stderr(&single));
             let v: serde_json::Value = serde_json::from_str(&stdout(&single)).unwrap();
             assert_eq!(rows[k][..3], [dx.clone(), dv.clone(), dy.clone()], "row {k} keeps its state");
-            assert_eq!(rows[k][3].parse::<f64>().unwrap(), v["horizon"].as_f64().unwrap(), "row {k}");
-            assert_eq!(rows[k][4].parse::<f64>().unwrap(), v["value"].as_f64().unwrap(), "row {k}");
-            assert_eq!(rows[k][5], v["unsafe"].to_string(), "row {k}");
+            assert_eq!(rows[k][3], "8", "row {k}");
+            assert_eq!(rows[k][4].parse::<f64>().unwrap(), v["horizon"].as_f64().unwrap(), "row {k}");
+            assert_eq!(rows[k][5].parse::<f64>().unwrap(), v["value"].as_f64().unwrap(), "row {k}");
+            assert_eq!(rows[k][6], v["unsafe"].to_string(), "row {k}");
             // The time to unsafe: empty in CSV where JSON says null.
-            assert_eq!(rows[k][6].parse::<f64>().ok(), v["time_to_unsafe"].as_f64(), "row {k}: {v}");
+            assert_eq!(rows[k][7].parse::<f64>().ok(), v["time_to_unsafe"].as_f64(), "row {k}: {v}");
             times += usize::from(v["time_to_unsafe"].is_number());
         }
     }
     assert!(times > 0, "some spot-checked state comes within reach");
     let out = run(&["value", "--csv", "states.csv", "--horizon", "9"]);
     assert!(!out.status.success() && stderr(&out).contains("--horizon: must be in (0,"), "{}", stderr(&out));
-    let out = run(&["value", "--dx", "1", "--dv", "0", "--dy", "0", "--horizon", "0"]);
+    let out = run(&["value", "--dx", "1", "--dv", "0", "--dy", "0", "--speed", "10", "--horizon", "0"]);
     assert!(!out.status.success() && stderr(&out).contains("--horizon: must be in (0,"), "{}", stderr(&out));
     // Standard input, and a bad row named by its line (the header is line 1).
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_cyclesafe"))
@@ -318,7 +324,7 @@ fn batch_queries_from_csv(d: &Path, run: &dyn Fn(&[&str]) -> Output) {
         .spawn()
         .unwrap();
     use std::io::Write;
-    child.stdin.take().unwrap().write_all(b"dx,dv,dy\n1,2,3\n4,5,6\n7,oops,9\n").unwrap();
+    child.stdin.take().unwrap().write_all(b"dx,dv,dy,speed\n1,2,3,5\n4,5,6,5\n7,oops,9,5\n").unwrap();
     let out = child.wait_with_output().unwrap();
     assert!(!out.status.success());
     assert!(stderr(&out).contains("standard input line 4"), "{}", stderr(&out));
@@ -379,12 +385,12 @@ fn bad_batch_inputs_stop_the_run_naming_file_line_column_and_range(d: &Path, run
     fails(&["classify"], "dx,dv,dy\n1,2,3\n", &["lacks the column(s) da"]);
     fails(&["value"], "dx,dv,dy\n", &["no row"]);
     // Headers in any case.
-    std::fs::write(d.join("upper.csv"), "DY,Dx,dV\n0.5,10,-3\n").unwrap();
+    std::fs::write(d.join("upper.csv"), "DY,Dx,dV,SPEED\n0.5,10,-3,8\n").unwrap();
     let out = run(&["value", "--csv", "upper.csv"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(csv_rows(&stdout(&out)).1[0][..3], ["10", "-3", "0.5"]);
     // Flags too.
-    let out = run(&["value", "--dx", "1e308", "--dv", "0", "--dy", "0"]);
+    let out = run(&["value", "--dx", "1e308", "--dv", "0", "--dy", "0", "--speed", "10"]);
     assert!(!out.status.success(), "{}", stdout(&out));
     assert!(stderr(&out).contains("--dx: must be a finite number in [-1000, 1000]"), "{}", stderr(&out));
 }
@@ -420,7 +426,7 @@ fn outputs_are_written_as_cp_would() {
     assert!(out.status.success(), "{}", stderr(&out));
     let text = reader.join().unwrap();
     assert!(
-        text.starts_with("dx,dv,dy,value,time_to_unsafe\n") && text.lines().count() == 1 + 31 * 31 * 9,
+        text.starts_with("dx,vc,dy,v,value,time_to_unsafe\n") && text.lines().count() == 1 + 31 * 6 * 9 * 7,
         "{}",
         text.len()
     );

@@ -3,6 +3,8 @@
 //! interaction zone and its symmetry) and the comfort-aware value function.
 
 use std::ops::ControlFlow;
+
+use ndarray::Dimension;
 use std::path::Path;
 use std::process::Command;
 use std::sync::OnceLock;
@@ -48,8 +50,8 @@ fn train(config: Config) -> Fixture {
     let (train, rest) = kept.split_at(n * 6 / 10);
     let (val, test) = rest.split_at(rest.len() / 2);
     let problem = cyclesafe::app::reach_problem(&config);
-    let values = problem.solve(&problem.nominal_game(), |_| ControlFlow::Continue(())).unwrap().values;
-    let nominal = problem.value_function(values);
+    let game = problem.nominal_game();
+    let nominal = problem.solved(&problem.solve(&game, |_| ControlFlow::Continue(())).unwrap(), &game);
     let trained = train_comfort(&config.comfort, &nominal, train, val, test, |_, _, _| {}).unwrap();
     Fixture { config, nominal, trained }
 }
@@ -192,15 +194,19 @@ fn comfort_map_startles_only_in_the_zone_symmetrically_and_enlarges_the_unsafe_s
     let problem = cyclesafe::app::reach_problem(&f.config);
     let model = ComfortModel::new(&f.trained.onnx, f.trained.inputs.clone(), f.trained.threshold).unwrap();
     let zone = f.config.comfort.zone;
-    let field = model.comfort_field(&problem.grid, problem.nominal, problem.startled, 5, &zone).unwrap();
+    let field =
+        model.comfort_field(&problem.grid, &problem.model, problem.nominal, problem.startled, 5, &zone).unwrap();
     let startled = field.non_first_fraction();
     assert!(startled > 0.0 && startled < 1.0, "startled fraction {startled}");
     let DisturbanceField::PerNode { index, .. } = &field else { panic!("a map per node") };
     let n2 = problem.grid.axes[2].nodes;
-    for ((i, j, k), &b) in index.indexed_iter() {
-        let s = problem.grid.state([i, j, k]);
+    let dim = problem.grid.dim();
+    for (n, &b) in index.indexed_iter() {
+        let mut n = n.slice().to_vec();
+        let s = problem.model.relative(&problem.grid.state(&n)[..dim]);
         assert!(b == 0 || zone.contains(s), "startled outside the zone at {s:?}");
-        assert_eq!(b, index[[i, j, n2 - 1 - k]], "asymmetric at {s:?}");
+        n[2] = n2 - 1 - n[2];
+        assert_eq!(b, index[&n[..]], "asymmetric at {s:?}");
     }
     let comfort = problem.solve(&problem.game(field), |_| ControlFlow::Continue(())).unwrap().values;
     let nominal = f.nominal.values();

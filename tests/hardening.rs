@@ -188,11 +188,12 @@ fn requests_that_name_the_store_leave_its_locks_held() {
 fn a_job_past_the_memory_budget_is_refused_and_one_that_keeps_dying_fails_after_its_attempts() {
     let (own, o) = own_store();
     let (server, port) = spawn_server(&o, own.path());
-    // 2049 x 2049 x 47 nodes: a tube of about 24 GB.
+    // 1025 x 61 x 65 x 31 nodes: the solver's buffers alone take about 5 GB.
     let huge = json!({"kind": "solve-value", "function": "nominal", "configuration": {"name": "huge", "set": {
-        "reachability.grid.dx": {"min": -20.0, "max": 40.0, "nodes": 2049},
-        "reachability.grid.dv": {"min": -20.0, "max": 10.0, "nodes": 2049},
-        "reachability.grid.dy": {"min": -4.0, "max": 4.0, "nodes": 47},
+        "reachability.speed.grid.dx": {"min": -20.0, "max": 40.0, "nodes": 1025},
+        "reachability.speed.grid.vc": {"min": 0.0, "max": 15.0, "nodes": 61},
+        "reachability.speed.grid.dy": {"min": -4.0, "max": 4.0, "nodes": 65},
+        "reachability.speed.grid.v": {"min": 0.0, "max": 30.0, "nodes": 31},
     }}});
     let (status, v) = submit(port, &huge);
     assert_eq!((status, v["field"].as_str()), (422, Some("configuration")), "{v}");
@@ -394,7 +395,7 @@ fn csv_input_is_bounded_its_echoes_cut_and_duplicate_columns_refused() {
     assert!(!out.status.success() && err.len() < 1000, "{}", &err[..err.len().min(2000)]);
     // Quotes around plain fields are fine.
     let plain = dir.path().join("plain.csv");
-    std::fs::write(&plain, "\"dx\",\"dv\",\"dy\"\n\"12\",\"-3\",\"1.5\"\n").unwrap();
+    std::fs::write(&plain, "\"dx\",\"dv\",\"dy\",\"speed\"\n\"12\",\"-3\",\"1.5\",\"8\"\n").unwrap();
     assert!(value(&plain).status.success(), "{}", String::from_utf8_lossy(&value(&plain).stderr));
     let twice = dir.path().join("twice.csv");
     std::fs::write(&twice, "dx,DX,dv,dy\n1,5,2,3\n").unwrap();

@@ -11,15 +11,17 @@ use cyclesafe::nav::env::{AvState, Road};
 use cyclesafe::nav::{Episode, NavSettings, PolicyId, PolicyName, QFunction, SafetyFilter, Scenario};
 use cyclesafe::reach::ValueFunctionName;
 use cyclesafe::reach::grid::{Axis, Grid};
-use cyclesafe::reach::{ValueFunction, ValueRule};
+use cyclesafe::reach::{Encounter, Model, ValueFunction, ValueRule};
 use ndarray::{Array2, ArrayView2};
 
-/// A value function on a grid far smaller than the episodes: most of their states are off it.
-/// On the grid `V = 0.5 (sqrt(dx^2 + dy^2) - 1) + 0.3 dv`, so that the extrapolation has a
-/// slope in every direction and the clamp to `g` matters.
+/// A value function of the paper's game on a grid far smaller than the episodes: most of
+/// their states are off it. On the grid `V = 0.5 (sqrt(dx^2 + dy^2) - 1) + 0.3 dv`, so that
+/// the extrapolation has a slope in every direction and the clamp to `g` matters.
 fn small_value() -> ValueFunction {
-    let grid = Grid::new([Axis::new(-6.0, 6.0, 25), Axis::new(-3.0, 3.0, 13), Axis::new(-2.0, 2.0, 9)]);
-    ValueFunction::new(grid, grid.map_states(|s| (0.5 * (s[0].hypot(s[2]) - 1.0) + 0.3 * s[1]) as f32), 1.0)
+    let grid = Grid::new(vec![Axis::new(-6.0, 6.0, 25), Axis::new(-3.0, 3.0, 13), Axis::new(-2.0, 2.0, 9)]);
+    let values = grid.map_states(|s| (0.5 * (s[0].hypot(s[2]) - 1.0) + 0.3 * s[1]) as f32);
+    let model = Model::Paper { vehicle: Config::defaults().dynamics.vehicle.input_box() };
+    ValueFunction::new(grid, model, values, 1.0, 3.0)
         .with_cyclist(cyclesafe::reach::DisturbanceField::Uniform(Config::defaults().dynamics.cyclist_nominal))
 }
 
@@ -51,10 +53,10 @@ fn the_rule_is_bounded_by_minus_r_and_the_target() {
         for dv in [-25.0, -4.0, 0.0, 4.0, 25.0] {
             for dy in [-5.0, -2.5, 0.0, 0.7, 2.5, 5.0] {
                 let s = [dx, dv, dy];
-                let v = vf.at(s).unwrap();
+                let v = vf.at(&Encounter::relative(s)).unwrap();
                 if v.rule == ValueRule::Extrapolated {
                     off += 1;
-                    assert!((-1.0..=vf.target(s)).contains(&v.value), "{s:?}: {v:?}");
+                    assert!((-1.0..=vf.target_at(&s)).contains(&v.value), "{s:?}: {v:?}");
                 }
             }
         }
@@ -76,7 +78,7 @@ fn reward_filter_and_evaluation_use_the_value_functions_rule() {
     let mut off_grid_steps = 0;
     while ep.ending().is_none() {
         let record = ep.step(straight);
-        let v = vf.at(record.relative).unwrap();
+        let v = vf.at(&Encounter::relative(record.relative)).unwrap();
         off_grid_steps += usize::from(!v.inside());
         let want = w.safety_weight * v.value.clamp(-w.safety_clip, w.safety_clip);
         assert_eq!(record.reward.safety, want, "{:?}", record.relative);
@@ -91,8 +93,8 @@ fn reward_filter_and_evaluation_use_the_value_functions_rule() {
     for action in nav.actions.all() {
         let d = filter.decide(&obs, action, &nav.actions);
         let predicted = filter.predict(&obs, action, d.cyclist);
-        assert_eq!(vf.at(predicted).unwrap().rule, ValueRule::Extrapolated);
-        assert_eq!(d.predicted_value, vf.at(predicted).unwrap().value);
+        assert_eq!(vf.at(&predicted).unwrap().rule, ValueRule::Extrapolated);
+        assert_eq!(d.predicted_value, vf.at(&predicted).unwrap().value);
         assert_eq!(d.predicted_rule, Some(ValueRule::Extrapolated));
     }
 
@@ -113,12 +115,12 @@ fn reward_filter_and_evaluation_use_the_value_functions_rule() {
     let states: Vec<[f64; 3]> = scenario.human().map(|(_, _, s)| s).collect();
     assert_eq!(human.trajectory.len(), states.len());
     for (p, s) in human.trajectory.iter().zip(&states) {
-        assert_eq!(p[5], vf.at(*s).unwrap().value, "{s:?}");
+        assert_eq!(p[5], vf.at(&Encounter::relative(*s)).unwrap().value, "{s:?}");
     }
-    let off = states.iter().filter(|s| !vf.at(**s).unwrap().inside()).count();
+    let off = states.iter().filter(|s| !vf.at(&Encounter::relative(**s)).unwrap().inside()).count();
     assert!(off > 0);
     let score = human.score(ValueFunctionName::Nominal).unwrap();
     assert_eq!(score.outside_steps, off);
-    let mean = states.iter().map(|s| vf.at(*s).unwrap().value).sum::<f64>() / states.len() as f64;
+    let mean = states.iter().map(|s| vf.at(&Encounter::relative(*s)).unwrap().value).sum::<f64>() / states.len() as f64;
     assert!((score.safety_factor - mean).abs() < 1e-12);
 }

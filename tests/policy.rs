@@ -36,8 +36,10 @@ fn scenarios(n: usize, seed: u64) -> Vec<Scenario> {
 }
 
 fn trained(config: &Config) -> (TrainedQ, NavSettings) {
-    let grid = Grid::new([Axis::new(-20.0, 40.0, 31), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 9)]);
-    let vf = ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32), 1.0);
+    let grid = Grid::new(vec![Axis::new(-20.0, 40.0, 31), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 9)]);
+    let values = grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32);
+    let model = cyclesafe::reach::Model::Paper { vehicle: config.dynamics.vehicle.input_box() };
+    let vf = ValueFunction::new(grid, model, values, 1.0, 3.0);
     let nav = NavSettings::from_config(config);
     let (train_set, validation) = (scenarios(16, 1), scenarios(4, 2));
     let mut dqn = config.dqn.clone();

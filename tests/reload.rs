@@ -42,7 +42,7 @@ async fn call(app: &axum::Router, method: &str, uri: &str, body: Option<&str>) -
 /// model).
 fn questions() -> Vec<(&'static str, String, bool)> {
     let states: Vec<Value> = (0..120)
-        .map(|i| json!({"dx": -14.0 + 0.25 * f64::from(i), "dv": -6.0 + 0.1 * f64::from(i % 40), "dy": -1.0 + 0.02 * f64::from(i % 90)}))
+        .map(|i| json!({"dx": -14.0 + 0.25 * f64::from(i), "dv": -6.0 + 0.1 * f64::from(i % 40), "dy": -1.0 + 0.02 * f64::from(i % 90), "speed": 6.0 + 0.1 * f64::from(i % 80)}))
         .collect();
     let samples: Vec<Value> = (0..40)
         .map(|i| json!({"dx": -10.0 + 0.5 * f64::from(i), "dv": -3.0 + 0.1 * f64::from(i), "dy": 1.5, "da": -0.2}))

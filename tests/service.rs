@@ -47,35 +47,51 @@ async fn call(app: &axum::Router, method: &str, uri: &str, body: Option<&str>) -
 #[tokio::test]
 async fn safety_values_single_batch_and_outside() {
     let app = app().await;
-    let (s, v) = call(&app, "POST", "/v1/safety/value", Some(r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5}}"#)).await;
+    let (s, v) =
+        call(&app, "POST", "/v1/safety/value", Some(r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5, "speed": 10}}"#))
+            .await;
     assert_eq!(s, StatusCode::OK, "{v}");
     assert_eq!(v["inside"], true);
     assert!(v["value"].as_f64().unwrap().is_finite() && v["unsafe"].is_boolean());
-    assert!(v["optimal_control"]["accel"].is_number() && v["gradient"]["dv"].is_number());
+    // The game with speed: its gradient over (dx, vc, dy, v), its control with the yaw.
+    assert!(v["optimal_control"]["accel"].is_number() && v["gradient"]["vc"].is_number(), "{v}");
+    assert!(v["gradient"]["v"].is_number() && v["gradient"].get("dv").is_none(), "{v}");
+    let yaw = v["optimal_control"]["yaw"].as_f64().unwrap();
+    let lateral = v["optimal_control"]["lateral_velocity"].as_f64().unwrap();
+    assert!(yaw.abs() <= 0.1 + 1e-12 && (lateral - 10.0 * yaw.sin()).abs() < 1e-9, "{v}");
     let (s, v) = call(
         &app,
         "POST",
         "/v1/safety/value",
-        Some(r#"{"function": "comfort", "state": {"dx": 0.2, "dv": -5, "dy": 0}}"#),
+        Some(r#"{"function": "comfort", "state": {"dx": 0.2, "dv": -5, "dy": 0, "speed": 8}}"#),
     )
     .await;
     assert_eq!(s, StatusCode::OK, "{v}");
     assert_eq!(v["unsafe"], true);
+    // Without the speed, or beyond the vehicle's, the answer names the field.
+    for (body, detail) in [
+        (r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5}}"#, "give the speed"),
+        (r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5, "speed": 31}}"#, "outside [0, 30]"),
+    ] {
+        let (s, v) = call(&app, "POST", "/v1/safety/value", Some(body)).await;
+        assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("state.speed")), "{v}");
+        assert!(v["detail"].as_str().unwrap().contains(detail), "{v}");
+    }
     // Off the grid: the value function's one rule, saying so.
     let c = config();
     let (vf, _) =
         cyclesafe::artifact::load_value_function(c.artifacts_dir(), cyclesafe::reach::ValueFunctionName::Nominal, &c)
             .unwrap();
     for state in [[100.0, 0.0, 0.0], [6.0, -30.0, 0.3], [-2.0, 3.0, -7.5]] {
-        let body = json!({"state": {"dx": state[0], "dv": state[1], "dy": state[2]}}).to_string();
+        let body = json!({"state": {"dx": state[0], "dv": state[1], "dy": state[2], "speed": 10.0}}).to_string();
         let (s, v) = call(&app, "POST", "/v1/safety/value", Some(&body)).await;
         assert_eq!((s, &v["inside"], &v["rule"]), (StatusCode::OK, &json!(false), &json!("extrapolated")), "{v}");
-        let want = vf.at(state).unwrap();
+        let want = vf.at(&cyclesafe::reach::Encounter::with_speed(state, 10.0)).unwrap();
         // (serde_json's default float parsing is within an ulp or two.)
         assert!((v["value"].as_f64().unwrap() - want.value).abs() < 1e-9, "{state:?}: {v} vs {want:?}");
-        assert!((-1.0..=vf.target(state)).contains(&want.value));
+        assert!((-1.0..=state[0].hypot(state[2]) - 1.0).contains(&want.value));
     }
-    let batch = json!({"states": (0..1000).map(|i| json!({"dx": -15.0 + 0.05 * i as f64, "dv": -2.0, "dy": 0.5})).collect::<Vec<_>>()});
+    let batch = json!({"states": (0..1000).map(|i| json!({"dx": -15.0 + 0.05 * i as f64, "dv": -2.0, "dy": 0.5, "speed": 9.0})).collect::<Vec<_>>()});
     let (s, v) = call(&app, "POST", "/v1/safety/values", Some(&batch.to_string())).await;
     assert_eq!(s, StatusCode::OK);
     assert_eq!(v["results"].as_array().unwrap().len(), 1000);
@@ -204,6 +220,13 @@ async fn value_slice_pictures() {
     assert!(v.as_str().unwrap().contains("<svg"));
     let (s, v) = call(&app, "GET", "/v1/pictures/value-slice?dy=9", None).await;
     assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("dy")));
+    let (s, v) = call(&app, "GET", "/v1/pictures/value-slice?dy=0.5&speed=12&format=svg", None).await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(v.as_str().unwrap().contains("v = 12 m/s"), "the slice's speed is in its caption");
+    let (s, v) = call(&app, "GET", "/v1/pictures/value-slice?speed=40", None).await;
+    assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("speed")), "{v}");
+    let (s, v) = call(&app, "GET", "/v1/pictures/time-to-unsafe?speed=-1", None).await;
+    assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("speed")), "{v}");
     assert_eq!(call(&app, "GET", "/v1/pictures/value-slice?format=gif", None).await.0, StatusCode::BAD_REQUEST);
 }
 
@@ -226,7 +249,7 @@ fn real_server_on_port_0_answers_and_shuts_down_on_sigterm() {
     let (child, port) = spawn_server(&overrides(root), root);
     let health = get(port, "/healthz");
     assert!(health.starts_with("HTTP/1.1 200") && health.contains("x-request-id"), "{health}");
-    let body = r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5}}"#;
+    let body = r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5, "speed": 10}}"#;
     let req = format!(
         "POST /v1/safety/value HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
         body.len()
@@ -423,7 +446,8 @@ async fn bearer_token_guards_writes_and_leaves_reads_open() {
     assert_eq!(call_with(&app, "POST", "/v1/jobs", &body, Some("wrong")).await.0, StatusCode::UNAUTHORIZED);
     assert_eq!(call_with(&app, "POST", "/v1/jobs", &body, Some("s3cret-token")).await.0, StatusCode::ACCEPTED);
     assert_eq!(call(&app, "GET", "/v1/jobs", None).await.0, StatusCode::OK);
-    let (s, _) = call(&app, "POST", "/v1/safety/value", Some(r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5}}"#)).await;
+    let body = r#"{"state": {"dx": 12, "dv": -3, "dy": 1.5, "speed": 10}}"#;
+    let (s, _) = call(&app, "POST", "/v1/safety/value", Some(body)).await;
     assert_eq!(s, StatusCode::OK, "queries stay open");
 }
 
@@ -486,8 +510,11 @@ async fn action_recommendations_with_and_without_the_filter() {
     let cyclist: [f64; 2] = serde_json::from_value(unsafe_one["worst_cyclist"].clone()).unwrap();
     let mut served = Vec::new();
     for a in nav.actions.all() {
-        let [dx, dv, dy] = filter.predict(&obs, a, cyclist);
-        let one = json!({"function": "nominal", "state": {"dx": dx, "dv": dv, "dy": dy}}).to_string();
+        // The API's dv is v_c - v along the road; the prediction's is v_c - v cos(yaw).
+        let e = filter.predict(&obs, a, cyclist);
+        let (speed, vc) = (e.speed.unwrap(), e.cyclist_speed().unwrap());
+        let state = json!({"dx": e.dx, "dv": vc - speed, "dy": e.dy, "speed": speed});
+        let one = json!({"function": "nominal", "state": state}).to_string();
         let (_, answer) = call(&app, "POST", "/v1/safety/value", Some(&one)).await;
         served.push(answer["value"].as_f64().unwrap());
     }
@@ -840,7 +867,7 @@ async fn the_contract_holds_where_it_once_did_not() {
     // The CPU is taken and one request waits for it: the next is refused with Retry-After,
     // and the waiting one is answered once the CPU is free.
     let busy = state.cpu.enter().await.unwrap();
-    let batch = r#"{"states": [{"dx": 1, "dv": 0, "dy": 0}]}"#;
+    let batch = r#"{"states": [{"dx": 1, "dv": 0, "dy": 0, "speed": 5}]}"#;
     let waiting = {
         let app = app.clone();
         tokio::spawn(async move { call(&app, "POST", "/v1/safety/values", Some(batch)).await })
@@ -939,7 +966,7 @@ async fn every_metric_the_grafana_dashboard_and_the_alerts_name_is_on_metrics() 
     assert_eq!(call(&app, "POST", "/v1/actions/recommend", Some(obs)).await.0, StatusCode::OK);
     let sample = r#"{"samples": [{"dx": 10.0, "dv": -2.0, "dy": 1.0, "da": 0.0}]}"#;
     assert_eq!(call(&app, "POST", "/v1/comfort/classify", Some(sample)).await.0, StatusCode::OK);
-    let state = r#"{"state": {"dx": 12.0, "dv": -3.0, "dy": 1.5}}"#;
+    let state = r#"{"state": {"dx": 12.0, "dv": -3.0, "dy": 1.5, "speed": 10.0}}"#;
     assert_eq!(call(&app, "POST", "/v1/safety/value", Some(state)).await.0, StatusCode::OK);
     let (_, m) = call(&app, "GET", "/metrics", None).await;
     let exposed: std::collections::BTreeSet<String> = m
@@ -1059,7 +1086,13 @@ async fn value_functions_are_served_as_npy_with_their_grid() {
     assert_eq!(nominal["sha256"], sha.as_str(), "the index lists the same hash");
     let artifact = config().artifacts_dir().join("value_nominal.npy");
     assert_eq!(sha, format!("{:x}", sha2::Sha256::digest(std::fs::read(&artifact).unwrap())), "the artifact's bytes");
-    assert!(grid.starts_with("dx=") && grid.contains("; dv=") && grid.contains("; dy="), "{grid}");
+    assert!(
+        grid.starts_with("dx=") && grid.contains("; vc=") && grid.contains("; dy=") && grid.contains("; v="),
+        "{grid}"
+    );
+    assert_eq!(nominal["game"], "speed-4d");
+    let axes: Vec<&str> = nominal["axes"].as_array().unwrap().iter().map(|a| a["name"].as_str().unwrap()).collect();
+    assert_eq!(axes, ["dx", "vc", "dy", "v"]);
     // numpy reads it as the artifact, on the grid the headers give.
     let served = tempfile::NamedTempFile::new().unwrap();
     std::fs::write(served.path(), &bytes).unwrap();
@@ -1081,7 +1114,8 @@ async fn value_functions_are_served_as_npy_with_their_grid() {
 async fn a_planned_trajectory_is_checked_state_by_state() {
     let app = app().await;
     // Closing in on the cyclist from behind, in its lane: safe at first, then unsafe.
-    let states: Vec<Value> = (0..40).map(|k| json!({"dx": 18.0 - 0.5 * k as f64, "dv": -5.0, "dy": 0.3})).collect();
+    let states: Vec<Value> =
+        (0..40).map(|k| json!({"dx": 18.0 - 0.5 * k as f64, "dv": -5.0, "dy": 0.3, "speed": 12.0})).collect();
     let body = json!({"function": "comfort", "dt": 0.1, "states": states, "margin": 0.5}).to_string();
     let (s, v) = call(&app, "POST", "/v1/safety/trajectory", Some(&body)).await;
     assert_eq!(s, StatusCode::OK, "{v}");
@@ -1107,35 +1141,53 @@ async fn a_planned_trajectory_is_checked_state_by_state() {
     assert_eq!(got, steps);
     assert_eq!(v["filter_first_step_in"]["index"], steps[0]);
     assert!(steps[0] < first_unsafe, "the filter steps in before the state turns unsafe");
-    let bad = json!({"dt": 0.0, "states": [{"dx": 1.0, "dv": 0.0, "dy": 0.0}]}).to_string();
+    let bad = json!({"dt": 0.0, "states": [{"dx": 1.0, "dv": 0.0, "dy": 0.0, "speed": 5.0}]}).to_string();
     let (s, v) = call(&app, "POST", "/v1/safety/trajectory", Some(&bad)).await;
     assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("dt")), "{v}");
+    // A state without the speed is named.
+    let bad = json!({"dt": 0.1, "states": [{"dx": 1.0, "dv": 0.0, "dy": 0.0, "speed": 5.0}, {"dx": 1.0, "dv": 0.0, "dy": 0.0}]});
+    let (s, v) = call(&app, "POST", "/v1/safety/trajectory", Some(&bad.to_string())).await;
+    assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("states[1].speed")), "{v}");
 }
 
 #[tokio::test]
 async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon() {
-    use cyclesafe::reach::{TimeToUnsafe, ValueFunctionName};
+    use cyclesafe::reach::{Encounter, TimeToUnsafe, ValueFunctionName};
     let app = app().await;
     let c = config();
     let (vf, meta) =
         cyclesafe::artifact::load_value_function(c.artifacts_dir(), ValueFunctionName::Nominal, &c).unwrap();
     let horizon = meta.horizon;
-    let states: Vec<[f64; 3]> =
-        (0..60).map(|i| [-6.0 + 0.4 * i as f64, -6.0 + 0.2 * (i % 30) as f64, -1.0 + 0.05 * (i % 40) as f64]).collect();
+    assert_eq!(meta.converged, Some(true));
+    // States at the grid's nodes near the collision (dx, v_c, dy at nodes, the vehicle at
+    // 10 m/s, a node of its axis), where the value at a slice's horizon and the time to
+    // unsafe are the nodes' own; and states between the nodes.
+    let speed = 10.0;
+    let grid = vf.grid().clone();
+    let node = |i: usize, j: usize, k: usize| {
+        let (x, vc, y) = (grid.axes[0].coordinate(i), grid.axes[1].coordinate(j), grid.axes[2].coordinate(k));
+        [x, vc - speed, y]
+    };
+    let on_nodes: Vec<[f64; 3]> = (0..60).map(|i| node(7 + i % 10, i % 6, 2 + (i / 10) % 5)).collect();
+    let between: Vec<[f64; 3]> =
+        (0..40).map(|i| [-6.0 + 0.4 * i as f64, -6.0 + 0.2 * (i % 30) as f64, -1.0 + 0.05 * (i % 40) as f64]).collect();
     let body = |s: [f64; 3], h: Option<f64>| {
-        let mut b = json!({"state": {"dx": s[0], "dv": s[1], "dy": s[2]}});
+        let mut b = json!({"state": {"dx": s[0], "dv": s[1], "dy": s[2], "speed": speed}});
         if let Some(h) = h {
             b["horizon"] = json!(h);
         }
         b.to_string()
     };
+    let slices = meta.tube_horizons.clone();
+    assert!(slices.len() >= 2 && slices[0] <= 1.0 + 1e-9, "{slices:?}");
     let (mut within, mut beyond) = (0, 0);
-    for s in &states {
+    for (s, at_node) in on_nodes.iter().map(|s| (s, true)).chain(between.iter().map(|s| (s, false))) {
+        let e = Encounter::with_speed(*s, speed);
         let (st, full) = call(&app, "POST", "/v1/safety/value", Some(&body(*s, None))).await;
         assert_eq!(st, StatusCode::OK, "{full}");
         assert_eq!(full["horizon"], json!(horizon));
         // The solver module's one function gives the time.
-        let want = vf.time_to_unsafe(*s).unwrap();
+        let want = vf.time_to_unsafe(&e).unwrap().expect("the artifact keeps the times");
         match want {
             TimeToUnsafe::Within(t) => {
                 within += 1;
@@ -1149,7 +1201,7 @@ async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon
         // Inside the collision disc the time is 0 (the value interpolated between nodes
         // may be slightly positive near the disc's edge); elsewhere the state is unsafe over
         // the whole horizon exactly when there is a time to unsafe.
-        let in_disc = vf.target(*s) <= 0.0;
+        let in_disc = s[0].hypot(s[2]) <= c.dynamics.collision_radius;
         if in_disc {
             assert_eq!(want, TimeToUnsafe::Within(0.0), "{s:?}");
         } else {
@@ -1158,48 +1210,54 @@ async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon
         // Asking for T is not asking.
         let (_, at_t) = call(&app, "POST", "/v1/safety/value", Some(&body(*s, Some(horizon)))).await;
         assert_eq!(at_t, full, "{s:?}");
-        for h in [0.35, 1.0, 2.25] {
+        for h in [0.35, slices[0], slices[1]] {
             let (st, at_h) = call(&app, "POST", "/v1/safety/value", Some(&body(*s, Some(h)))).await;
             assert_eq!(st, StatusCode::OK, "{at_h}");
             assert_eq!(at_h["horizon"], json!(h));
             assert_eq!(at_h["time_to_unsafe"], full["time_to_unsafe"], "the time is over the whole horizon");
-            // The avoid tube only grows: V at a shorter horizon is no smaller.
-            assert!(at_h["value"].as_f64().unwrap() >= full["value"].as_f64().unwrap() - 1e-9, "{s:?} at {h}");
-            // Unsafe within h exactly when the time to unsafe is at most h.
-            let soon = want.seconds().is_some_and(|t| t <= h);
-            assert!(in_disc || at_h["unsafe"].as_bool() == Some(soon), "{s:?} at {h}: {at_h}");
-            let q = vf.query_at_horizon(*s, h, &c.dynamics.vehicle).unwrap();
+            // The avoid tube only grows: V at a shorter horizon is no smaller (up to the
+            // rounding of values kept as f32).
+            let (short, long) = (at_h["value"].as_f64().unwrap(), full["value"].as_f64().unwrap());
+            assert!(short >= long - 1e-6 * (1.0 + long.abs()), "{s:?} at {h}: {at_h} vs {full}");
+            // At a node and a kept slice's horizon: unsafe within h exactly when the time to
+            // unsafe is at most h.
+            if at_node && slices.contains(&h) && !in_disc {
+                let soon = want.seconds().is_some_and(|t| t <= h + 1e-9);
+                assert_eq!(at_h["unsafe"].as_bool(), Some(soon), "{s:?} at {h}: {at_h} ({want:?})");
+            }
+            let q = vf.query_at_horizon(&e, h).unwrap().unwrap();
             assert_eq!(at_h["value"].as_f64(), Some(q.value));
-            assert_eq!(at_h["optimal_control"]["accel"].as_f64(), Some(q.optimal_control[0]));
+            assert_eq!(at_h["optimal_control"]["accel"].as_f64(), Some(q.optimal_control.accel));
         }
         // GET answers the same as POST.
-        let uri = format!("/v1/safety/value?dx={}&dv={}&dy={}&horizon=1", s[0], s[1], s[2]);
+        let uri = format!("/v1/safety/value?dx={}&dv={}&dy={}&speed={speed}&horizon=1", s[0], s[1], s[2]);
         let (st, got) = call(&app, "GET", &uri, None).await;
         let (_, posted) = call(&app, "POST", "/v1/safety/value", Some(&body(*s, Some(1.0)))).await;
         assert_eq!((st, &got), (StatusCode::OK, &posted), "{uri}");
     }
     assert!(within > 5 && beyond > 5, "{within} within, {beyond} beyond");
     // The batch answers each state as alone, at the asked horizon.
-    let batch = json!({"horizon": 1.5, "states": states.iter().map(|s| json!({"dx": s[0], "dv": s[1], "dy": s[2]})).collect::<Vec<_>>()});
+    let batch = json!({"horizon": 1.5, "states": between.iter().map(|s| json!({"dx": s[0], "dv": s[1], "dy": s[2], "speed": speed})).collect::<Vec<_>>()});
     let (st, v) = call(&app, "POST", "/v1/safety/values", Some(&batch.to_string())).await;
     assert_eq!(st, StatusCode::OK, "{v}");
-    for (k, s) in states.iter().enumerate() {
+    for (k, s) in between.iter().enumerate() {
         let (_, one) = call(&app, "POST", "/v1/safety/value", Some(&body(*s, Some(1.5)))).await;
         assert_eq!(v["results"][k], one, "{s:?}");
     }
     // Horizons outside (0, T], or not numbers, are refused naming the field.
     for h in [json!(0.0), json!(-1.0), json!(horizon + 0.5)] {
-        let b = json!({"state": {"dx": 5.0, "dv": -1.0, "dy": 0.0}, "horizon": h}).to_string();
+        let b = json!({"state": {"dx": 5.0, "dv": -1.0, "dy": 0.0, "speed": 5.0}, "horizon": h}).to_string();
         let (st, v) = call(&app, "POST", "/v1/safety/value", Some(&b)).await;
         assert_eq!((st, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("horizon")), "{h}: {v}");
     }
     for h in [json!(null), json!("1.0")] {
-        let b = json!({"state": {"dx": 5.0, "dv": -1.0, "dy": 0.0}, "horizon": h}).to_string();
+        let b = json!({"state": {"dx": 5.0, "dv": -1.0, "dy": 0.0, "speed": 5.0}, "horizon": h}).to_string();
         let (st, v) = call(&app, "POST", "/v1/safety/value", Some(&b)).await;
         assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{h}: {v}");
         assert!(v["detail"].as_str().is_some_and(|d| d.contains("horizon") || d.contains("f64")), "{v}");
     }
-    for uri in ["/v1/safety/value?dx=1&dv=0&dy=0&horizon=9", "/v1/safety/value?dx=1&dv=0&dy=0&horizon=NaN"] {
+    let over = format!("/v1/safety/value?dx=1&dv=0&dy=0&speed=5&horizon={}", horizon + 1.0);
+    for uri in [over.as_str(), "/v1/safety/value?dx=1&dv=0&dy=0&speed=5&horizon=NaN"] {
         let (st, v) = call(&app, "GET", uri, None).await;
         assert_eq!((st, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("horizon")), "{uri}: {v}");
     }
@@ -1208,9 +1266,11 @@ async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon
         let (st, v) = call(&app, "GET", uri, None).await;
         assert_eq!(st, StatusCode::BAD_REQUEST, "{uri}: {v}");
     }
-    // A field out of range is named as in the query string.
-    let (st, v) = call(&app, "GET", "/v1/safety/value?dx=1e9&dv=0&dy=0", None).await;
+    // A field out of range is named as in the query string; so is the missing speed.
+    let (st, v) = call(&app, "GET", "/v1/safety/value?dx=1e9&dv=0&dy=0&speed=5", None).await;
     assert_eq!((st, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("dx")), "{v}");
+    let (st, v) = call(&app, "GET", "/v1/safety/value?dx=1&dv=0&dy=0", None).await;
+    assert_eq!((st, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("speed")), "{v}");
     // HTTP caches: the artifact set is the ETag, and a match is 304 without a body.
     let get_at = |uri: &str, tag: Option<String>| {
         let mut req = Request::builder().uri(uri);
@@ -1219,15 +1279,16 @@ async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon
         }
         app.clone().oneshot(req.body(Body::empty()).unwrap())
     };
-    let get = |tag: Option<String>| get_at("/v1/safety/value?dx=8&dv=-4&dy=0.3", tag);
+    let get = |tag: Option<String>| get_at("/v1/safety/value?dx=8&dv=-4&dy=0.3&speed=10", tag);
     let first = get(None).await.unwrap();
     assert_eq!(first.status(), StatusCode::OK);
     let etag = first.headers()["etag"].to_str().unwrap().to_owned();
     let set = first.headers()["x-artifact-set"].to_str().unwrap().to_owned();
-    let tube = &meta.tube_npy_sha256[..16];
-    assert_eq!(etag, format!("\"{set}-{tube}-{}\"", env!("CARGO_PKG_VERSION")));
+    let (tube, times) = (&meta.tube_npy_sha256[..16], &meta.ttu_npy_sha256[..16]);
+    assert_eq!(etag, format!("\"{set}-{tube}-{times}-{}\"", env!("CARGO_PKG_VERSION")));
     // Another function's answer has another tag.
-    let comfort = get_at("/v1/safety/value?dx=8&dv=-4&dy=0.3&function=comfort", Some(etag.clone())).await.unwrap();
+    let comfort =
+        get_at("/v1/safety/value?dx=8&dv=-4&dy=0.3&speed=10&function=comfort", Some(etag.clone())).await.unwrap();
     assert_eq!(comfort.status(), StatusCode::OK);
     assert_ne!(comfort.headers()["etag"].to_str().unwrap(), etag);
     for tag in [etag.clone(), format!("W/{etag}"), format!("\"x\", {etag}"), "*".into()] {
@@ -1238,14 +1299,15 @@ async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon
     }
     assert_eq!(get(Some("\"other\"".into())).await.unwrap().status(), StatusCode::OK);
     // A request that cannot be answered is refused whatever the precondition says.
-    let bad = get_at("/v1/safety/value?dx=8&dv=-4&dy=0.3&horizon=9", Some(etag)).await.unwrap();
+    let bad = get_at("/v1/safety/value?dx=8&dv=-4&dy=0.3&speed=10&horizon=99", Some(etag)).await.unwrap();
     assert_eq!(bad.status(), StatusCode::UNPROCESSABLE_ENTITY);
 }
 
 #[tokio::test]
 async fn a_trajectory_reports_its_shortest_time_to_unsafe_and_the_map_is_drawn() {
     let app = app().await;
-    let states: Vec<Value> = (0..30).map(|k| json!({"dx": 14.0 - 0.4 * k as f64, "dv": -4.0, "dy": 0.3})).collect();
+    let states: Vec<Value> =
+        (0..30).map(|k| json!({"dx": 14.0 - 0.4 * k as f64, "dv": -4.0, "dy": 0.3, "speed": 10.0})).collect();
     let body = json!({"dt": 0.1, "states": states}).to_string();
     let (s, v) = call(&app, "POST", "/v1/safety/trajectory", Some(&body)).await;
     assert_eq!(s, StatusCode::OK, "{v}");
@@ -1260,7 +1322,7 @@ async fn a_trajectory_reports_its_shortest_time_to_unsafe_and_the_map_is_drawn()
     assert_eq!(v["min_time_to_unsafe"].as_f64(), Some(t));
     assert_eq!(v["min_time_to_unsafe_at"]["index"], k);
     // A trajectory that stays clear has none.
-    let far = json!({"dt": 0.1, "states": [{"dx": 30.0, "dv": 2.0, "dy": 3.0}]}).to_string();
+    let far = json!({"dt": 0.1, "states": [{"dx": 30.0, "dv": 2.0, "dy": 3.0, "speed": 10.0}]}).to_string();
     let (_, v) = call(&app, "POST", "/v1/safety/trajectory", Some(&far)).await;
     assert_eq!((&v["min_time_to_unsafe"], &v["min_time_to_unsafe_at"]), (&Value::Null, &Value::Null), "{v}");
     // The picture of the time to unsafe of a slice.

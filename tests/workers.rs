@@ -169,7 +169,7 @@ fn serve(settings: &[String], cache: &Path, artifacts_url: &str) -> (common::Ser
 }
 
 fn value_status(port: u16) -> u16 {
-    let body = r#"{"state": {"dx": 8.0, "dv": -2.0, "dy": 1.0}}"#;
+    let body = r#"{"state": {"dx": 8.0, "dv": -2.0, "dy": 1.0, "speed": 10.0}}"#;
     let request = format!(
         "POST /v1/safety/value HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\
          Connection: close\r\n\r\n{body}",

@@ -2,7 +2,7 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const state = { grid: null, values: null, function: "nominal", dyIndex: 0, latestJob: null, runs: null };
+const state = { grid: null, values: null, function: "nominal", dyIndex: 0, speedIndex: 0, latestJob: null, runs: null };
 
 function showError(message) {
   window.__errors.push(message);
@@ -103,12 +103,32 @@ const PLOT = { left: 52, right: 12, top: 10, bottom: 36 };
 
 function coordinate(axis, i) { return axis.min + (i * (axis.max - axis.min)) / (axis.nodes - 1); }
 
+// The plane drawn: the grid's dx axis against dv. In the paper's game dv is an axis; in the
+// game with speed the slice is at one vehicle speed v, and dv = vc - v runs over the vc axis
+// shifted by v (the relative speeds that exist there).
+function isSpeedGame() { return state.grid.game === "speed-4d"; }
+
+function sliceSpeed() { return isSpeedGame() ? coordinate(state.grid.axes[3], state.speedIndex) : null; }
+
+function plane() {
+  const [ax, a1] = state.grid.axes;
+  const v = sliceSpeed();
+  const av = v === null ? a1 : { min: a1.min - v, max: a1.max - v, nodes: a1.nodes };
+  return { ax, av };
+}
+
+// V at node (i, j) of the plane at the chosen dy (and speed).
+function planeValue(i, j) {
+  const [n0, n1, n2, n3] = state.grid.shape;
+  const k = state.dyIndex;
+  return isSpeedGame() ? state.values[((i * n1 + j) * n2 + k) * n3 + state.speedIndex] : state.values[(i * n1 + j) * n2 + k];
+}
+
 function drawSlice() {
   const canvas = $("slice");
   const ctx = canvas.getContext("2d");
-  const [ax, av] = state.grid.axes;
-  const [n0, n1, n2] = state.grid.shape;
-  const k = state.dyIndex;
+  const { ax, av } = plane();
+  const [n0, n1] = state.grid.shape;
   const w = canvas.width - PLOT.left - PLOT.right;
   const h = canvas.height - PLOT.top - PLOT.bottom;
   ctx.clearRect(0, 0, canvas.width, canvas.height);
@@ -118,7 +138,7 @@ function drawSlice() {
   const ch = h / n1;
   for (let i = 0; i < n0; i++) {
     for (let j = 0; j < n1; j++) {
-      const v = state.values[(i * n1 + j) * n2 + k];
+      const v = planeValue(i, j);
       if (v <= 0) {
         ctx.fillStyle = "rgb(200, 60, 50)";
       } else {
@@ -149,6 +169,20 @@ function drawSlice() {
   ctx.restore();
 }
 
+// The options of a select over an axis's nodes, once, the one nearest `near` chosen.
+function fillAxis(select, axis, near) {
+  if (select.options.length !== 0) return;
+  let best = 0;
+  for (let k = 0; k < axis.nodes; k++) {
+    const option = document.createElement("option");
+    option.value = String(k);
+    option.textContent = coordinate(axis, k).toFixed(2);
+    select.appendChild(option);
+    if (Math.abs(coordinate(axis, k) - near) < Math.abs(coordinate(axis, best) - near)) best = k;
+  }
+  select.value = String(best);
+}
+
 async function loadFunction() {
   state.function = $("function").value;
   const index = await json("/v1/value-functions");
@@ -156,27 +190,21 @@ async function loadFunction() {
   if (!info) { showError(`the ${state.function} value function is not loaded`); return; }
   const buffer = await (await api(info.href)).arrayBuffer();
   const npy = parseNpy(buffer);
-  state.grid = { shape: npy.shape, axes: info.axes };
+  state.grid = { shape: npy.shape, axes: info.axes, game: info.game };
   state.values = npy.values;
-  const dy = $("dy");
-  if (dy.options.length === 0) {
-    const ay = info.axes[2];
-    for (let k = 0; k < ay.nodes; k++) {
-      const option = document.createElement("option");
-      option.value = String(k);
-      option.textContent = coordinate(ay, k).toFixed(2);
-      dy.appendChild(option);
-    }
-    // Figure 1's lateral range: the layer nearest -1.5 m.
-    let best = 0;
-    for (let k = 0; k < ay.nodes; k++) if (Math.abs(coordinate(ay, k) + 1.5) < Math.abs(coordinate(ay, best) + 1.5)) best = k;
-    dy.value = String(best);
+  // Figure 1's lateral range: the layer nearest -1.5 m; the speed nearest 10 m/s.
+  fillAxis($("dy"), info.axes[2], -1.5);
+  state.dyIndex = Number($("dy").value);
+  $("speed-choice").hidden = !isSpeedGame();
+  if (isSpeedGame()) {
+    fillAxis($("speed"), info.axes[3], 10);
+    state.speedIndex = Number($("speed").value);
   }
-  state.dyIndex = Number(dy.value);
   drawSlice();
   const dyValue = coordinate(info.axes[2], state.dyIndex);
-  await showPicture($("figure1"), `/v1/pictures/value-slice?dy=${dyValue}`);
-  await showPicture($("time-map"), `/v1/pictures/time-to-unsafe?dy=${dyValue}`);
+  const at = isSpeedGame() ? `dy=${dyValue}&speed=${sliceSpeed()}` : `dy=${dyValue}`;
+  await showPicture($("figure1"), `/v1/pictures/value-slice?${at}`);
+  await showPicture($("time-map"), `/v1/pictures/time-to-unsafe?${at}`);
 }
 
 async function showPicture(img, path) {
@@ -196,12 +224,14 @@ async function explore(event) {
   const fx = (px - PLOT.left) / w;
   const fv = 1 - (py - PLOT.top) / h;
   if (fx < 0 || fx > 1 || fv < 0 || fv > 1) return;
-  const [ax, av, ay] = state.grid.axes;
+  const { ax, av } = plane();
+  const ay = state.grid.axes[2];
   const round = (x) => Math.round(x * 1000) / 1000;
   const s = { dx: round(ax.min + fx * (ax.max - ax.min)), dv: round(av.min + fv * (av.max - av.min)), dy: round(coordinate(ay, state.dyIndex)) };
+  if (isSpeedGame()) s.speed = round(sliceSpeed());
   const answer = await json("/v1/safety/value", { method: "POST", body: JSON.stringify({ function: state.function, state: s }) });
   const stateCell = $("point-state");
-  stateCell.textContent = `dx ${s.dx} m, dv ${s.dv} m/s, dy ${s.dy} m`;
+  stateCell.textContent = `dx ${s.dx} m, dv ${s.dv} m/s, dy ${s.dy} m` + (isSpeedGame() ? `, speed ${s.speed} m/s` : "");
   stateCell.dataset.state = JSON.stringify(s);
   $("point-value").textContent = `${answer.value.toFixed(4)} m`;
   $("point-value").dataset.value = String(answer.value);
@@ -211,7 +241,8 @@ async function explore(event) {
   $("point-time").textContent = t === null ? `safe for the whole ${answer.horizon} s horizon` : `${t.toFixed(2)} s`;
   $("point-time").dataset.time = t === null ? "" : String(t);
   const u = answer.optimal_control;
-  $("point-control").textContent = `accel ${u.accel.toFixed(2)} m/s², lateral velocity ${u.lateral_velocity.toFixed(2)} m/s`;
+  const yaw = u.yaw === undefined ? "" : `, yaw ${u.yaw.toFixed(3)} rad`;
+  $("point-control").textContent = `accel ${u.accel.toFixed(2)} m/s², lateral velocity ${u.lateral_velocity.toFixed(2)} m/s${yaw}`;
 }
 
 // --- jobs, Table I and events ---------------------------------------------------------
@@ -351,6 +382,7 @@ window.addEventListener("DOMContentLoaded", () => {
   $("token").addEventListener("change", () => localStorage.setItem("cyclesafe-token", token()));
   $("function").addEventListener("change", guard(loadFunction));
   $("dy").addEventListener("change", guard(loadFunction));
+  $("speed").addEventListener("change", guard(loadFunction));
   $("slice").addEventListener("click", guard(explore));
   $("submit").addEventListener("click", guard(submitEvaluation));
   $("event").addEventListener("change", guard(showEvent));

@@ -10,10 +10,11 @@ __version__: str
 #: How an episode can end, in the order of the simulator's ending codes (code = index + 1).
 ENDINGS: list[str]
 
-_States = npt.ArrayLike  # shape (n, 3): dx [m], dv [m/s], dy [m]
+_States = npt.ArrayLike  # shape (n, 4): dx [m], dv = v_c - v [m/s], dy [m], speed v [m/s]; (n, 3) for the paper's game
 
 class ValueFunction:
-    """A safety value function V(dx, dv, dy) [m] of the cyclist-vehicle game; V <= 0 is unsafe."""
+    """A safety value function [m] of the cyclist-vehicle game, over (dx, vc, dy, v) in the game
+    with the vehicle's speed (the default) or (dx, dv, dy) in the paper's; V <= 0 is unsafe."""
 
     @staticmethod
     def load(path: str | PathLike[str], name: str | None = None) -> ValueFunction:
@@ -22,9 +23,10 @@ class ValueFunction:
     def value(self, states: _States, horizon: float | None = None) -> npt.NDArray[np.float64]:
         """V [m] of each state at horizon [s] (default: the full horizon T); shape (n,)."""
     def gradient(self, states: _States, horizon: float | None = None) -> npt.NDArray[np.float64]:
-        """D_s V per unit of (dx [m], dv [m/s], dy [m]); shape (n, 3)."""
+        """D_s V per unit of each axis of `axes`; shape (n, len(axes))."""
     def optimal_control(self, states: _States, horizon: float | None = None) -> npt.NDArray[np.float64]:
-        """The HJ optimal safe control (acceleration [m/s^2], lateral velocity [m/s]); shape (n, 2)."""
+        """The HJ optimal safe control (acceleration [m/s^2], lateral velocity [m/s], yaw [rad]; the yaw nan in the
+        paper's game); shape (n, 3)."""
     def time_to_unsafe(self, states: _States) -> npt.NDArray[np.float64]:
         """Time to unsafe [s] (0 inside the collision disc, inf: safe for the whole horizon); shape (n,)."""
     def query(self, states: _States, horizon: float | None = None) -> dict[str, npt.NDArray[Any]]:
@@ -32,8 +34,17 @@ class ValueFunction:
     @property
     def name(self) -> str: ...
     @property
-    def horizon(self) -> float | None:
-        """T [s]."""
+    def game(self) -> str:
+        """"speed-4d" or "paper-3d"."""
+    @property
+    def axes(self) -> list[str]:
+        """The grid's axes in the array's order: ["dx", "vc", "dy", "v"] or ["dx", "dv", "dy"]."""
+    @property
+    def horizon(self) -> float:
+        """T [s]: where the solve converged, or the paper's game's fixed horizon."""
+    @property
+    def converged(self) -> bool | None:
+        """Whether the solve converged (None: a fixed horizon)."""
     @property
     def horizons(self) -> list[float]:
         """The tube's stored horizons [s]."""
@@ -42,10 +53,10 @@ class ValueFunction:
         """r [m]."""
     @property
     def grid(self) -> list[tuple[float, float, int]]:
-        """(min, max, nodes) of dx [m], dv [m/s], dy [m]."""
+        """(min, max, nodes) of each axis of `axes`."""
     @property
     def values(self) -> npt.NDArray[np.float32]:
-        """Node values [m], shape (nodes dx, nodes dv, nodes dy)."""
+        """Node values [m], shaped like the grid."""
 
 class ComfortModel:
     """The cyclist-comfort autoencoder: a sample is "target" (comfortable) when its

@@ -9,12 +9,11 @@ use cyclesafe::app::{Context, LoadedValue};
 use cyclesafe::config::Config;
 use cyclesafe::nav::env::{EpisodeState, Scenario, scenarios};
 use cyclesafe::nav::{Ending, Episode, NavSettings, PolicyName};
-use cyclesafe::reach::sets::InputBox;
-use cyclesafe::reach::{TimeToUnsafe, ValueFunctionName};
+use cyclesafe::reach::{Encounter, StateError, TimeToUnsafe, ValueFunctionName};
 use cyclesafe::store::events;
 use cyclesafe::store::splits::Split;
 use numpy::ndarray::{Array1, Array2, Array3};
-use numpy::{AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayLike1, PyArrayLike2};
+use numpy::{AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayLike1, PyArrayLike2};
 use pyo3::exceptions::{PyFileNotFoundError, PyIndexError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -27,13 +26,15 @@ fn anyhow_error(e: anyhow::Error) -> PyErr {
     PyRuntimeError::new_err(format!("{e:#}"))
 }
 
-/// The rows of an `(n, 3)` array of `(dx [m], dv [m/s], dy [m])` states; a row with a
-/// non-finite entry is an error naming it (the server refuses such a state too).
-fn rows_of(a: &PyArrayLike2<'_, f64, AllowTypeChange>) -> PyResult<Vec<[f64; 3]>> {
+/// The rows of an `(n, 3)` array of `(dx [m], dv [m/s], dy [m])` states, or `(n, 4)` with
+/// the vehicle's speed [m/s] last (the game with speed needs it); a row with a non-finite
+/// entry is an error naming it (the server refuses such a state too).
+fn rows_of(a: &PyArrayLike2<'_, f64, AllowTypeChange>) -> PyResult<Vec<Encounter>> {
     let a = a.as_array();
-    if a.ncols() != 3 {
+    if !(a.ncols() == 3 || a.ncols() == 4) {
         return Err(PyValueError::new_err(format!(
-            "states must have shape (n, 3), columns dx [m], dv [m/s], dy [m]; got {:?}",
+            "states must have shape (n, 3), columns dx [m], dv [m/s], dy [m], or (n, 4) with the vehicle's speed [m/s] \
+             last; got {:?}",
             a.shape()
         )));
     }
@@ -41,14 +42,22 @@ fn rows_of(a: &PyArrayLike2<'_, f64, AllowTypeChange>) -> PyResult<Vec<[f64; 3]>
         .into_iter()
         .enumerate()
         .map(|(i, r)| {
-            let s = [r[0], r[1], r[2]];
-            if s.iter().all(|v| v.is_finite()) {
-                Ok(s)
+            if r.iter().all(|v| v.is_finite()) {
+                Ok(Encounter { dx: r[0], dv: r[1], dy: r[2], speed: r.get(3).copied(), yaw: 0.0 })
             } else {
-                Err(PyValueError::new_err(format!("states row {i} is not finite: {s:?}")))
+                Err(PyValueError::new_err(format!("states row {i} is not finite: {:?}", r.to_vec())))
             }
         })
         .collect()
+}
+
+/// The error of row `i` a value function cannot value.
+fn state_error(i: usize, e: StateError) -> PyErr {
+    let hint = match e {
+        StateError::MissingSpeed => " (give states of shape (n, 4): dx, dv, dy, speed)",
+        _ => "",
+    };
+    PyValueError::new_err(format!("states row {i}: {e}{hint}"))
 }
 
 /// One number per query, as a NumPy vector.
@@ -60,16 +69,23 @@ fn column<'py, T: numpy::Element>(
     Array1::from_iter(q.iter().map(f)).into_pyarray(py)
 }
 
-/// `K` numbers per query, as an `(n, K)` NumPy array.
+/// `k` numbers per query (the first `k` of what `f` gives), as an `(n, k)` NumPy array.
 fn matrix<'py, const K: usize>(
     py: Python<'py>,
     q: &[cyclesafe::reach::TimedQuery],
+    k: usize,
     f: impl Fn(&cyclesafe::reach::TimedQuery) -> [f64; K],
 ) -> Bound<'py, PyArray2<f64>> {
-    Array2::from_shape_fn((q.len(), K), |(i, d)| f(&q[i])[d]).into_pyarray(py)
+    Array2::from_shape_fn((q.len(), k), |(i, d)| f(&q[i])[d]).into_pyarray(py)
 }
 
-/// A time to unsafe as a number: `inf` beyond the horizon, `nan` without a tube.
+/// The control as `(accel, lateral velocity, yaw)`, the yaw `nan` in the paper's game.
+fn control(t: &cyclesafe::reach::TimedQuery) -> [f64; 3] {
+    let c = t.query.optimal_control;
+    [c.accel, c.lateral_velocity, c.yaw.unwrap_or(f64::NAN)]
+}
+
+/// A time to unsafe as a number: `inf` beyond the horizon, `nan` without the times.
 fn seconds(t: Option<TimeToUnsafe>) -> f64 {
     match t {
         Some(TimeToUnsafe::Within(s)) => s,
@@ -108,12 +124,12 @@ fn recorded_config(recorded: &serde_json::Value, what: &Path) -> PyResult<Config
     })
 }
 
-/// A safety value function `V(dx, dv, dy)` [m] of the cyclist-vehicle game, with its tube
-/// of horizons when it has one (docs/model.md section 2).
+/// A safety value function [m] of the cyclist-vehicle game: over `(dx, v_c, dy, v)` in the
+/// game with the vehicle's speed (the default), over `(dx, dv, dy)` in the paper's; with its
+/// tube of horizons and its times to unsafe (docs/model.md sections 2 and 7).
 #[pyclass(frozen, module = "cyclesafe._native")]
 struct ValueFunction {
     inner: cyclesafe::reach::ValueFunction,
-    vehicle: InputBox,
     name: ValueFunctionName,
     path: PathBuf,
 }
@@ -128,19 +144,20 @@ impl ValueFunction {
     ) -> PyResult<Vec<cyclesafe::reach::TimedQuery>> {
         if let Some(tau) = horizon {
             let top = self.inner.horizon();
-            if !(tau.is_finite() && tau >= 0.0 && top.is_some_and(|t| tau <= t + 1e-12)) {
-                return Err(PyValueError::new_err(match top {
-                    Some(t) => format!("horizon {tau}: must be in [0, {t}] s"),
-                    None => "horizon: this value function has no tube of horizons".to_owned(),
-                }));
+            if !(tau.is_finite() && tau >= 0.0 && tau <= top + 1e-12) {
+                return Err(PyValueError::new_err(format!("horizon {tau}: must be in [0, {top}] s")));
             }
         }
         let rows = rows_of(states)?;
-        let answers: Vec<Option<cyclesafe::reach::TimedQuery>> =
-            py.detach(|| rows.iter().map(|s| self.inner.query_timed(*s, horizon, &self.vehicle)).collect());
-        rows.iter()
-            .zip(answers)
-            .map(|(s, a)| a.ok_or_else(|| PyValueError::new_err(format!("no value at {s:?} (horizon {horizon:?})"))))
+        let answers: Vec<Result<Option<cyclesafe::reach::TimedQuery>, StateError>> =
+            py.detach(|| rows.iter().map(|s| self.inner.query_timed(s, horizon)).collect());
+        answers
+            .into_iter()
+            .enumerate()
+            .map(|(i, a)| {
+                a.map_err(|e| state_error(i, e))?
+                    .ok_or_else(|| PyValueError::new_err(format!("states row {i}: no value at horizon {horizon:?}")))
+            })
             .collect()
     }
 }
@@ -149,8 +166,8 @@ impl ValueFunction {
 impl ValueFunction {
     /// Loads a value function: `path` is an artifacts folder (then `name` is `"nominal"`
     /// or `"comfort"`, default nominal) or its `value_<name>.npy`. The artifact is checked
-    /// as the server checks it (hashes, sidecar, tube), against the configuration it
-    /// records; the optimal control uses that configuration's vehicle box.
+    /// as the server checks it (hashes, sidecar, tube, times), against the configuration it
+    /// records.
     #[staticmethod]
     #[pyo3(signature = (path, name = None))]
     fn load(py: Python<'_>, path: PathBuf, name: Option<&str>) -> PyResult<Self> {
@@ -159,11 +176,12 @@ impl ValueFunction {
             let meta = cyclesafe::artifact::read_meta(&dir, name).map_err(runtime_error)?;
             let config = recorded_config(&meta.config, &dir)?;
             let (inner, _) = cyclesafe::artifact::load_value_function(&dir, name, &config).map_err(runtime_error)?;
-            Ok(Self { inner, vehicle: config.dynamics.vehicle, name, path: dir })
+            Ok(Self { inner, name, path: dir })
         })
     }
 
-    /// `V(s)` [m] of each row of `states` (shape `(n, 3)`: dx [m], dv [m/s], dy [m]) at
+    /// `V(s)` [m] of each row of `states` (shape `(n, 4)`: dx [m], dv = v_c - v [m/s], dy [m],
+    /// the vehicle's speed v [m/s]; `(n, 3)` without the speed for the paper's game) at
     /// `horizon` [s] (default: the full horizon T); `V <= 0` is unsafe. Off the grid, the one
     /// off-grid rule (first-order extrapolation, clamped).
     #[pyo3(signature = (states, horizon = None))]
@@ -176,8 +194,10 @@ impl ValueFunction {
         Ok(column(py, &self.queries(py, &states, horizon)?, |t| t.query.value))
     }
 
-    /// `D_s V(s)` of each row, shape `(n, 3)`, per unit of (dx [m], dv [m/s], dy [m]), at
-    /// `horizon` [s] (default T). Off the grid, the nearest grid point's.
+    /// `D_s V(s)` of each row over the game's axes ([`ValueFunction::axes`]: shape `(n, 4)`
+    /// per unit of dx [m], v_c [m/s], dy [m], v [m/s] in the game with speed, `(n, 3)` over
+    /// dx, dv, dy in the paper's), at `horizon` [s] (default T). Off the grid, the nearest grid
+    /// point's.
     #[pyo3(signature = (states, horizon = None))]
     fn gradient<'py>(
         &self,
@@ -185,11 +205,12 @@ impl ValueFunction {
         states: PyArrayLike2<'py, f64, AllowTypeChange>,
         horizon: Option<f64>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        Ok(matrix(py, &self.queries(py, &states, horizon)?, |t| t.query.gradient))
+        Ok(matrix(py, &self.queries(py, &states, horizon)?, self.inner.grid().dim(), |t| t.query.gradient))
     }
 
-    /// The HJ optimal safe control of each row, shape `(n, 2)`: acceleration [m/s^2] and
-    /// lateral velocity [m/s] of the vehicle, at `horizon` [s] (default T).
+    /// The HJ optimal safe control of each row, shape `(n, 3)`: acceleration [m/s^2],
+    /// lateral velocity [m/s] and yaw angle [rad] of the vehicle (`nan` in the paper's game,
+    /// whose vehicle has no yaw), at `horizon` [s] (default T).
     #[pyo3(signature = (states, horizon = None))]
     fn optimal_control<'py>(
         &self,
@@ -197,29 +218,32 @@ impl ValueFunction {
         states: PyArrayLike2<'py, f64, AllowTypeChange>,
         horizon: Option<f64>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        Ok(matrix(py, &self.queries(py, &states, horizon)?, |t| t.query.optimal_control))
+        Ok(matrix(py, &self.queries(py, &states, horizon)?, 3, control))
     }
 
     /// Time to unsafe [s] of each row: the smallest horizon at which the cyclist can force a
     /// collision (0 inside the collision disc), `inf` where the state stays safe for the
-    /// whole horizon T. An error for a value function without a tube.
+    /// whole horizon T (for a converged value function: at any time).
     fn time_to_unsafe<'py>(
         &self,
         py: Python<'py>,
         states: PyArrayLike2<'py, f64, AllowTypeChange>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        if self.inner.tube().is_none() {
-            return Err(PyValueError::new_err("this value function has no tube of horizons"));
-        }
         let rows = rows_of(&states)?;
-        let t: Vec<f64> = py.detach(|| rows.iter().map(|s| seconds(self.inner.time_to_unsafe(*s))).collect());
+        let t: Vec<Result<Option<TimeToUnsafe>, StateError>> =
+            py.detach(|| rows.iter().map(|s| self.inner.time_to_unsafe(s)).collect());
+        let t: Vec<f64> = t
+            .into_iter()
+            .enumerate()
+            .map(|(i, t)| t.map(seconds).map_err(|e| state_error(i, e)))
+            .collect::<PyResult<_>>()?;
         Ok(Array1::from(t).into_pyarray(py))
     }
 
     /// Everything a value answer holds, for each row at `horizon` [s] (default T), as a dict
-    /// of arrays: `value` [m], `gradient` (n, 3), `optimal_control` (n, 2), `unsafe` (bool),
-    /// `inside` (bool: on the grid), `time_to_unsafe` [s] (`inf`: safe for the whole
-    /// horizon; `nan` without a tube).
+    /// of arrays: `value` [m], `gradient` (n, axes), `optimal_control` (n, 3), `unsafe`
+    /// (bool), `inside` (bool: on the grid), `time_to_unsafe` [s] (`inf`: safe for the whole
+    /// horizon; `nan` without the times).
     #[pyo3(signature = (states, horizon = None))]
     fn query<'py>(
         &self,
@@ -230,8 +254,8 @@ impl ValueFunction {
         let q = self.queries(py, &states, horizon)?;
         let out = PyDict::new(py);
         out.set_item("value", column(py, &q, |t| t.query.value))?;
-        out.set_item("gradient", matrix(py, &q, |t| t.query.gradient))?;
-        out.set_item("optimal_control", matrix(py, &q, |t| t.query.optimal_control))?;
+        out.set_item("gradient", matrix(py, &q, self.inner.grid().dim(), |t| t.query.gradient))?;
+        out.set_item("optimal_control", matrix(py, &q, 3, control))?;
         out.set_item("unsafe", column(py, &q, |t| t.query.unsafe_))?;
         out.set_item("inside", column(py, &q, |t| t.query.inside()))?;
         out.set_item("time_to_unsafe", column(py, &q, |t| seconds(t.time_to_unsafe)))?;
@@ -244,10 +268,30 @@ impl ValueFunction {
         self.name.as_str()
     }
 
-    /// The full horizon T [s] (None without a tube).
+    /// The horizon T of its values [s]: where the solve converged (the game with speed), or
+    /// the paper's game's fixed one.
     #[getter]
-    fn horizon(&self) -> Option<f64> {
+    fn horizon(&self) -> f64 {
         self.inner.horizon()
+    }
+
+    /// Whether the solve converged (None: solved to a fixed horizon).
+    #[getter]
+    fn converged(&self) -> Option<bool> {
+        self.inner.converged()
+    }
+
+    /// The game: `"speed-4d"` or `"paper-3d"`.
+    #[getter]
+    fn game(&self) -> &'static str {
+        self.inner.model().game_name()
+    }
+
+    /// The grid's axes by name, in the array's order: `("dx", "vc", "dy", "v")` or
+    /// `("dx", "dv", "dy")`.
+    #[getter]
+    fn axes(&self) -> Vec<&'static str> {
+        self.inner.model().axis_names().to_vec()
     }
 
     /// The stored horizons of the tube [s], ascending (empty without a tube).
@@ -262,26 +306,27 @@ impl ValueFunction {
         self.inner.collision_radius()
     }
 
-    /// The grid: per axis (dx, dv, dy), `(min, max, nodes)`.
+    /// The grid: per axis ([`ValueFunction::axes`]), `(min, max, nodes)`.
     #[getter]
     fn grid(&self) -> Vec<(f64, f64, usize)> {
         self.inner.grid().axes.iter().map(|a| (a.min, a.max, a.nodes)).collect()
     }
 
-    /// The node values, shape (nodes dx, nodes dv, nodes dy), float32 [m].
+    /// The node values, shaped like the grid (one dimension per axis), float32 [m].
     #[getter]
-    fn values<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray3<f32>> {
-        let v: Array3<f32> = self.inner.values().to_owned();
-        v.into_pyarray(py)
+    fn values<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<f32>> {
+        self.inner.values().to_owned().into_pyarray(py)
     }
 
     fn __repr__(&self) -> String {
-        let [a, b, c] = self.inner.grid().shape();
+        let shape: Vec<String> = self.inner.grid().shape().iter().map(usize::to_string).collect();
         format!(
-            "ValueFunction(name={:?}, path={:?}, grid={a}x{b}x{c}, horizon={})",
+            "ValueFunction(name={:?}, path={:?}, game={:?}, grid={}, horizon={})",
             self.name.as_str(),
             self.path.display().to_string(),
-            self.inner.horizon().map_or("None".to_owned(), |t| t.to_string())
+            self.inner.model().game_name(),
+            shape.join("x"),
+            self.inner.horizon()
         )
     }
 }
@@ -567,7 +612,8 @@ impl Simulator {
 
     /// What environment `i` is doing: `event_id`, `time` [s], `steps`, `ending` (None while
     /// it runs; `goal`, `collision`, `off-road`, `time-limit`), `relative_state` (dx, dv,
-    /// dy), `value` (V of its reward's value function at that state [m]).
+    /// dy), `speed` (the vehicle's [m/s]), `value` (V of its reward's value function at that
+    /// state [m]).
     fn info<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
         let slot = *self.slot(i)?;
         let e = self.episode(&slot)?;
@@ -576,9 +622,9 @@ impl Simulator {
         out.set_item("time", e.time())?;
         out.set_item("steps", e.steps())?;
         out.set_item("ending", e.ending().map(Ending::as_str))?;
-        let s = e.relative();
-        out.set_item("relative_state", s.to_vec())?;
-        out.set_item("value", self.value.at(s).map(|v| v.value))?;
+        out.set_item("relative_state", e.relative().to_vec())?;
+        out.set_item("speed", e.av().v)?;
+        out.set_item("value", self.value.at(&e.encounter()).ok().map(|v| v.value))?;
         Ok(out)
     }
 
@@ -596,7 +642,7 @@ impl Simulator {
             cyclist: [c[0], c[1]],
             collision_radius: self.nav.collision_radius,
             time: e.time(),
-            value: self.value.at(e.relative()).map(|v| v.value),
+            value: self.value.at(&e.encounter()).ok().map(|v| v.value),
             note: match (scenario.event_id, e.ending()) {
                 (Some(id), Some(end)) => format!("event {id}: {}", end.as_str()),
                 (Some(id), None) => format!("event {id}"),

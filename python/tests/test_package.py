@@ -22,17 +22,20 @@ from cyclesafe.envs import CyclistPassing, CyclistPassingVector
 
 
 def states(seed: int = 3, n: int = 300) -> np.ndarray:
-    """Random states over and beyond the quick grid (dx in [-20, 40], dv in [-20, 10], dy in
-    [-4, 4]), grid nodes among them."""
+    """Random states (dx, dv, dy, speed) over and beyond the quick grid (dx in [-20, 40], the
+    cyclist's speed dv + speed in [0, 15], dy in [-4, 4], speed in [0, 30]), grid nodes among
+    them."""
     rng = np.random.default_rng(seed)
-    s = np.column_stack([rng.uniform(-30, 50, n), rng.uniform(-25, 15, n), rng.uniform(-5, 5, n)])
-    s[:10] = [[-20 + 2 * k, -20 + k, -4 + k] for k in range(10)]
+    speed = rng.uniform(0, 30, n)
+    s = np.column_stack([rng.uniform(-30, 50, n), rng.uniform(-2, 17, n) - speed, rng.uniform(-5, 5, n), speed])
+    # Nodes: dx = -20 + 2 i, v_c = 3 j, dy = -4 + k, v = 5 l.
+    s[:10] = [[-20 + 2 * k, 3 * (k % 6) - 5 * (k % 7), -4 + k % 9, 5 * (k % 7)] for k in range(10)]
     return s
 
 
 def cli_values(fixture, s: np.ndarray, *extra: str) -> list[dict]:
     path = fixture.root / "states.csv"
-    np.savetxt(path, s, delimiter=",", header="dx,dv,dy", comments="", fmt="%.17g")
+    np.savetxt(path, s, delimiter=",", header="dx,dv,dy,speed", comments="", fmt="%.17g")
     out = fixture.run("value", "--csv", str(path), *extra).stdout
     return list(csv.DictReader(io.StringIO(out)))
 
@@ -45,16 +48,17 @@ def number(text: str) -> float:
 @pytest.mark.parametrize("horizon", [None, 1.55])
 def test_value_function_answers_what_the_command_line_answers(fixture, name, horizon):
     vf = cyclesafe.ValueFunction.load(fixture.artifacts, name)
-    assert vf.name == name and vf.horizon == 3.0 and vf.horizons[-1] == 3.0
+    assert vf.name == name and vf.game == "speed-4d" and vf.converged
+    assert vf.axes == ["dx", "vc", "dy", "v"] and 0 < vf.horizons[-1] <= vf.horizon
     s = states()
     extra = ["--function", name] + ([] if horizon is None else ["--horizon", str(horizon)])
     rows = cli_values(fixture, s, *extra)
     assert len(rows) == len(s)
     q = vf.query(s, horizon=horizon)
     np.testing.assert_array_equal(q["value"], [float(r["value"]) for r in rows])
-    np.testing.assert_array_equal(q["gradient"], [[float(r[f"grad_{a}"]) for a in ("dx", "dv", "dy")] for r in rows])
+    np.testing.assert_array_equal(q["gradient"], [[float(r[f"grad_{a}"]) for a in vf.axes] for r in rows])
     np.testing.assert_array_equal(
-        q["optimal_control"], [[float(r["accel"]), float(r["lateral_velocity"])] for r in rows]
+        q["optimal_control"], [[float(r["accel"]), float(r["lateral_velocity"]), float(r["yaw"])] for r in rows]
     )
     np.testing.assert_array_equal(q["time_to_unsafe"], [number(r["time_to_unsafe"]) for r in rows])
     np.testing.assert_array_equal(q["unsafe"], [r["unsafe"] == "true" for r in rows])
@@ -71,21 +75,31 @@ def test_value_function_answers_what_the_command_line_answers(fixture, name, hor
 def test_value_function_known_answers_and_refusals(fixture):
     vf = cyclesafe.ValueFunction.load(fixture.artifacts / "value_nominal.npy")
     # Inside the collision disc: V = -r there and the cyclist needs no time at all.
-    here = np.array([[0.0, 0.0, 0.0]])
+    here = np.array([[0.0, 0.0, 0.0, 10.0]])
     assert vf.value(here)[0] < 0 and vf.time_to_unsafe(here)[0] == 0.0
-    # The node values are the grid's, and V at a node is the node's value.
+    # The node values are the grid's, and V at a node is the node's value: the first node is
+    # (dx, v_c, dy, v) = (-20, 0, -4, 0), the state (dx, dv, dy, speed) = (-20, 0, -4, 0).
     grid = vf.grid
     node = [lo for lo, _, _ in grid]
-    assert vf.value(np.array([node]))[0] == np.float64(vf.values[0, 0, 0])
-    # Lists and float32 arrays are accepted; bad shapes, non-finite rows and horizons are not.
-    assert vf.value([[10.0, -2.0, 0.5]]).shape == (1,)
-    assert vf.value(np.array([[10.0, -2.0, 0.5]], dtype=np.float32)).shape == (1,)
+    assert vf.values.shape == tuple(n for _, _, n in grid)
+    assert vf.value(np.array([node]))[0] == np.float64(vf.values[0, 0, 0, 0])
+    # The lateral velocity of the control is v sin(yaw).
+    u = vf.optimal_control([[10.0, -2.0, 0.5, 12.0]])[0]
+    assert abs(u[1] - 12.0 * math.sin(u[2])) < 1e-12 and abs(u[2]) <= 0.1 + 1e-12
+    # Lists and float32 arrays are accepted; bad shapes, non-finite rows, missing or
+    # impossible speeds and horizons are not.
+    assert vf.value([[10.0, -2.0, 0.5, 12.0]]).shape == (1,)
+    assert vf.value(np.array([[10.0, -2.0, 0.5, 12.0]], dtype=np.float32)).shape == (1,)
     with pytest.raises(ValueError, match=r"shape \(n, 3\)"):
-        vf.value(np.zeros((2, 4)))
+        vf.value(np.zeros((2, 5)))
     with pytest.raises(ValueError, match="row 1 is not finite"):
-        vf.value([[1.0, 2.0, 3.0], [math.nan, 0.0, 0.0]])
-    with pytest.raises(ValueError, match=r"horizon 4.*\[0, 3\]"):
-        vf.value(here, horizon=4.0)
+        vf.value([[1.0, 2.0, 3.0, 4.0], [math.nan, 0.0, 0.0, 4.0]])
+    with pytest.raises(ValueError, match=r"row 0: .*give the speed.*\(n, 4\)"):
+        vf.value([[10.0, -2.0, 0.5]])
+    with pytest.raises(ValueError, match=r"row 1: the speed 31 m/s lies outside \[0, 30\]"):
+        vf.value([[10.0, -2.0, 0.5, 3.0], [10.0, -2.0, 0.5, 31.0]])
+    with pytest.raises(ValueError, match=r"horizon 99.*\[0, "):
+        vf.value(here, horizon=99.0)
     with pytest.raises(FileNotFoundError, match="give an artifacts folder"):
         cyclesafe.ValueFunction.load(fixture.root / "nowhere")
     (fixture.root / "empty").mkdir(exist_ok=True)

@@ -11,7 +11,7 @@ use crate::comfort::{ComfortMapReport, ComfortModel, train_comfort};
 use crate::config::Config;
 use crate::data::event::CyclistEvent;
 use crate::reach::sets::Region;
-use crate::reach::{DisturbanceField, Grid, ValueFunction};
+use crate::reach::{DisturbanceField, Encounter, Grid, Model, Point, ValueFunction};
 use crate::store::events::StoredEvent;
 
 /// The comfort model: reused when its artifact matches the configuration and the events,
@@ -64,26 +64,48 @@ pub fn ensure_comfort_model(
 }
 
 /// The comfort map's figures: startled shares of the zone, the grid and the observed states
-/// of every split, and the zone's support in the training states.
+/// of every split, and the zone's support in the training states (and their mirror images).
 pub fn measure_map(
     grid: &Grid,
+    model: &Model,
     field: &DisturbanceField,
     zone: &Region,
     splits: &[Vec<StoredEvent>; 3],
 ) -> ComfortMapReport {
-    let samples = |events: &[StoredEvent]| -> Vec<[f32; 4]> {
+    let points = |events: &[StoredEvent], mirror: bool| -> Vec<Point> {
         events
             .iter()
-            .flat_map(|e| {
-                e.event.samples.iter().map(|x| [x.dx as f32, x.dv as f32, x.dy as f32, x.cyclist_accel as f32])
+            .flat_map(|e| e.event.samples.iter())
+            .flat_map(|x| {
+                let dys: &[f64] = if mirror { &[1.0, -1.0] } else { &[1.0] };
+                dys.iter().map(move |&m| {
+                    let e = Encounter::with_speed(
+                        [x.dx, x.dv, x.dy * m],
+                        x.host_speed.clamp(0.0, model.max_speed().unwrap_or(f64::MAX)),
+                    );
+                    grid_point(model, &e)
+                })
             })
             .collect()
     };
-    let observed: Vec<[f32; 4]> = splits.iter().flat_map(|s| samples(s)).collect();
-    let training = samples(&splits[0]);
+    let observed: Vec<Point> = splits.iter().flat_map(|s| points(s, false)).collect();
+    let training = points(&splits[0], true);
     let startled = match field {
-        DisturbanceField::Uniform(_) => ndarray::Array3::zeros(grid.shape()),
+        DisturbanceField::Uniform(_) => ndarray::ArrayD::zeros(ndarray::IxDyn(&grid.shape())),
         DisturbanceField::PerNode { index, .. } => index.clone(),
     };
-    ComfortMapReport::measure(grid, startled.view(), zone, &observed, &training)
+    ComfortMapReport::measure(grid, |s| model.relative(s), startled.view(), zone, &observed, &training)
+}
+
+/// The grid coordinates of `e` in `model`'s game (`(dx, v_c, dy, v)` with speed).
+fn grid_point(model: &Model, e: &Encounter) -> Point {
+    let mut p = [0.0; crate::reach::MAX_DIM];
+    match model {
+        Model::Paper { .. } => p[..3].copy_from_slice(&[e.dx, e.dv, e.dy]),
+        Model::Speed { .. } => {
+            let v = e.speed.unwrap_or(0.0);
+            p[..4].copy_from_slice(&[e.dx, e.dv + v, e.dy, v]);
+        }
+    }
+    p
 }

@@ -3,22 +3,35 @@
 
 use crate::comfort::ComfortMapSource;
 use crate::config::Config;
-use crate::reach::{Axis, DisturbanceField, Grid, ReachProblem, SolverSettings};
+use crate::reach::{Axis, DisturbanceField, GameName, Grid, Model, ReachProblem, SolverSettings, SpeedVehicle};
 use crate::store::events::SplitSettings;
 
-/// The problem of a (validated) configuration.
+/// The problem of a (validated) configuration: the game `reachability.game` names, on its
+/// grid, solved as its section says.
 pub fn reach_problem(config: &Config) -> ReachProblem {
     let r = &config.reachability;
-    let g = &r.grid;
-    let grid = Grid::new([g.dx, g.dv, g.dy].map(|a| Axis::new(a.min, a.max, a.nodes)));
+    let grid = Grid::new(r.axes().into_iter().map(|a| Axis::new(a.min, a.max, a.nodes)).collect());
     let d = &config.dynamics;
-    ReachProblem::new(
-        grid,
-        d.collision_radius,
-        [d.vehicle, d.cyclist_nominal, d.cyclist_startled],
-        r.horizon,
-        SolverSettings { spatial: r.spatial_scheme, time: r.time_scheme, cfl: r.cfl, tube_step: Some(r.tube_step) },
-    )
+    let model = match r.game {
+        GameName::Paper3d => Model::Paper { vehicle: d.vehicle.input_box() },
+        GameName::Speed4d => Model::Speed {
+            vehicle: SpeedVehicle {
+                accel: d.vehicle.accel,
+                max_yaw: d.vehicle.max_yaw,
+                max_speed: d.vehicle.max_speed,
+            },
+            cyclist_max_speed: d.cyclist_max_speed,
+        },
+    };
+    let settings = SolverSettings {
+        spatial: r.spatial_scheme,
+        time: r.time_scheme,
+        cfl: r.cfl,
+        checkpoint: r.tube_step,
+        slice_every: Some(r.slice_step()),
+        stop: r.stop(),
+    };
+    ReachProblem::new(grid, model, d.collision_radius, [d.cyclist_nominal, d.cyclist_startled], settings)
 }
 
 /// The configured splits: `data.split_seed`, `evaluation.test_events`,
@@ -50,6 +63,6 @@ impl crate::nav::NavSettings {
 impl crate::nav::ActionSet {
     /// The discrete actions of `config`.
     pub fn from_config(config: &Config) -> Self {
-        Self::new(&config.navigation, config.dynamics.vehicle.accel)
+        Self::new(&config.navigation, config.dynamics.vehicle.accel, config.dynamics.vehicle.max_yaw)
     }
 }

@@ -1,7 +1,8 @@
 //! The safety filter's promise checked on the artifacts (docs/model.md, "The safety
 //! filter"): for each value function, how far `V` can fall in one step, and the runs of the
 //! filtered AV (over a random policy and over the learned policy rewarded with that value
-//! function) against the worst-case cyclist from states across the grid and against the
+//! function) against the worst-case cyclist and against its best reply, from states across the
+//! grid, near the filter's margin and at the speeds' and the grid's edges, and against the
 //! recorded cyclists of the test events. `cyclesafe study filter` prints it; a test keeps it.
 
 use anyhow::{Context, Result};
@@ -12,31 +13,50 @@ use super::recommend::filter_settings;
 use crate::artifact::policy_artifact::best_run;
 use crate::config::Config;
 use crate::nav::invariance::{
-    self, CheckSettings, OneStepDrop, Run, StartSampling, Summary, Underneath, against_events, against_worst_case,
+    self, Adversary, CheckSettings, OneStepDrop, Run, StartSampling, Starts, Summary, Underneath, against_events,
+    against_worst_case,
 };
 use crate::nav::{FilterSettings, NavSettings, PolicyName, QFunction, SafetyFilter, Scenario};
 use crate::reach::ValueFunctionName;
 use crate::reach::sets::Interval;
 
 /// How the check runs.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct FilterCheck {
-    /// Runs against the worst-case cyclist per value function and policy.
+    /// Runs per row against a worst-case cyclist.
     pub runs: usize,
-    /// The AV's speeds at the start of those runs [m/s].
+    /// Length of each run [s] (at least the horizon of a finite-horizon value).
+    pub seconds: f64,
+    /// The AV's speeds at the start of runs of the paper's game [m/s] (the game with speed
+    /// draws them over its grid).
     pub speed: Interval,
+    /// The cyclists played.
+    pub adversaries: Vec<Adversary>,
+    /// Where runs start.
+    pub starts: Vec<Starts>,
     /// Seed of the starting states (and of the random policy).
     pub seed: u64,
+    /// Runs start where `V` exceeds this [m] (the filter's margin; set by [`check_filter`]).
+    pub margin: f64,
 }
 
 impl Default for FilterCheck {
-    /// 1000 runs, speeds 8-20 m/s (the hosts of the data), seed 1.
+    /// 1000 runs of 10 s, both adversaries, every kind of start, speeds 8-20 m/s in the
+    /// paper's game, seed 1.
     fn default() -> Self {
-        Self { runs: 1000, speed: Interval::new(8.0, 20.0), seed: 1 }
+        Self {
+            runs: 1000,
+            seconds: 10.0,
+            speed: Interval::new(8.0, 20.0),
+            adversaries: Adversary::ALL.to_vec(),
+            starts: Starts::ALL.to_vec(),
+            seed: 1,
+            margin: 0.0,
+        }
     }
 }
 
-/// The check of one value function's filter with one policy underneath.
+/// The check of one value function's filter with one policy underneath against one cyclist.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct FilterCheckRow {
     /// The value function the filter decides by.
@@ -45,11 +65,13 @@ pub struct FilterCheckRow {
     pub underneath: String,
     /// Whether the filter was on (off: the same runs with the policy alone, for comparison).
     pub filtered: bool,
-    /// Against the worst-case cyclist from states across the grid.
-    pub worst_case: Summary,
-    /// Against the recorded cyclists of the test events.
-    pub events: Summary,
-    /// The runs of both that reached `V <= 0` (worst case first), each with its cause.
+    /// The cyclist: an adversary, or `None` for the recorded cyclists of the test events.
+    pub adversary: Option<Adversary>,
+    /// Where the worst-case runs started (`None`: the events' own starts).
+    pub starts: Option<Starts>,
+    /// What the runs show.
+    pub summary: Summary,
+    /// The first runs that reached `V <= 0` or collided (at most 20), each with its cause.
     pub failures: Vec<Run>,
 }
 
@@ -58,12 +80,64 @@ pub struct FilterCheckRow {
 pub struct FilterCheckReport {
     /// The margin [m].
     pub margin: f64,
-    /// Steps per run (the horizon).
+    /// Steps per run.
     pub steps: usize,
+    /// For each value function: the game, the horizon it was solved to and whether it
+    /// converged.
+    pub values: Vec<(ValueFunctionName, String, f64, Option<bool>)>,
     /// For each value function: how far `V` falls in one step under the best action.
     pub drops: Vec<(ValueFunctionName, OneStepDrop)>,
     /// The runs.
     pub rows: Vec<FilterCheckRow>,
+}
+
+/// The rows of one filter and one policy underneath: every adversary from every kind of
+/// start, and the recorded cyclists.
+#[allow(clippy::too_many_arguments)]
+fn rows_of(
+    name: ValueFunctionName,
+    label: &str,
+    filter: &SafetyFilter<'_>,
+    filtered: bool,
+    under: Underneath<'_>,
+    nav: &NavSettings,
+    settings: CheckSettings,
+    check: &FilterCheck,
+    scenarios: &[Scenario],
+) -> Result<Vec<FilterCheckRow>> {
+    let margin = check.margin;
+    let mut rows = Vec::new();
+    let failures = |runs: &[Run]| -> Vec<Run> {
+        runs.iter().filter(|r| r.first_unsafe.is_some() || r.collided).take(20).copied().collect()
+    };
+    for &adversary in &check.adversaries {
+        for &starts in &check.starts {
+            let sampling = StartSampling { runs: check.runs, margin, speed: check.speed, starts, seed: check.seed };
+            let runs = against_worst_case(filter, nav, under, settings, sampling, adversary).with_context(|| {
+                format!("the {name} filter's runs {} against the {}", starts.as_str(), adversary.as_str())
+            })?;
+            rows.push(FilterCheckRow {
+                value_function: name,
+                underneath: label.to_owned(),
+                filtered,
+                adversary: Some(adversary),
+                starts: Some(starts),
+                summary: Summary::of(&runs),
+                failures: failures(&runs),
+            });
+        }
+    }
+    let recorded = against_events(filter, nav, under, settings, scenarios, margin)?;
+    rows.push(FilterCheckRow {
+        value_function: name,
+        underneath: label.to_owned(),
+        filtered,
+        adversary: None,
+        starts: None,
+        summary: Summary::of(&recorded),
+        failures: failures(&recorded),
+    });
+    Ok(rows)
 }
 
 /// Runs the check on every loaded value function, with a random policy and the best run of
@@ -72,19 +146,21 @@ pub fn check_filter(
     config: &Config,
     artifacts: &Artifacts,
     scenarios: &[Scenario],
-    check: FilterCheck,
+    check: &FilterCheck,
 ) -> Result<FilterCheckReport> {
     let nav = NavSettings::from_config(config);
     let settings = filter_settings(config, &nav);
-    let steps = (config.reachability.horizon / nav.dt).round() as usize;
-    let check_settings =
-        CheckSettings { steps, vehicle: config.dynamics.vehicle, max_yaw: config.navigation.max_yaw, dt: nav.dt };
-    let sampling = StartSampling { runs: check.runs, speed: check.speed, seed: check.seed, margin: settings.margin };
+    let check = &FilterCheck { margin: settings.margin, ..check.clone() };
+    let steps = (check.seconds / nav.dt).round() as usize;
+    let check_settings = CheckSettings { steps, max_yaw: config.dynamics.vehicle.max_yaw, dt: nav.dt };
     let mut drops = Vec::new();
     let mut rows = Vec::new();
+    let mut values = Vec::new();
     for loaded in artifacts.values.iter() {
         let name = loaded.meta.name;
-        let filter = SafetyFilter::new(&loaded.value, settings)?;
+        let vf = &loaded.value;
+        values.push((name, vf.model().game_name().to_owned(), vf.horizon(), vf.converged()));
+        let filter = SafetyFilter::new(vf, settings)?;
         let speeds: Vec<f64> = [check.speed.lo, 0.5 * (check.speed.lo + check.speed.hi), check.speed.hi].to_vec();
         drops.push((name, invariance::one_step_drop(&filter, &nav, &speeds, 1.0)));
         let learned = PolicyName::ALL.into_iter().find(|p| p.value_function() == name).and_then(|p| {
@@ -92,31 +168,20 @@ pub fn check_filter(
             artifacts.policies.iter().find(|r| std::ptr::eq(&r.meta, best))
         });
         let random = Underneath::Random { seed: check.seed };
-        let mut under: Vec<(String, Underneath<'_>, bool)> = vec![("random".into(), random, true)];
+        rows.extend(rows_of(name, "random", &filter, true, random, &nav, check_settings, check, scenarios)?);
         if let Some(p) = learned {
             let label = format!("{} seed {}", p.meta.name.as_str(), p.meta.seed);
-            under.push((label, Underneath::Greedy(&p.native as &dyn QFunction), true));
+            let greedy = Underneath::Greedy(&p.native as &dyn QFunction);
+            rows.extend(rows_of(name, &label, &filter, true, greedy, &nav, check_settings, check, scenarios)?);
         }
-        // The same random runs without the filter: what it changes.
-        under.push(("random".into(), random, false));
-        // A margin no prediction falls below: the filter never steps in (starts keep the margin).
-        let off = SafetyFilter::new(&loaded.value, FilterSettings { margin: f64::NEG_INFINITY, ..settings })?;
-        for (label, u, filtered) in under {
-            let f = if filtered { &filter } else { &off };
-            let sampling = StartSampling { margin: settings.margin, ..sampling };
-            let worst = against_worst_case(f, &nav, u, check_settings, sampling)
-                .with_context(|| format!("the worst-case runs of the {name} filter"))?;
-            let recorded = against_events(f, &nav, u, check_settings, scenarios, settings.margin)?;
-            let failures = worst.iter().chain(&recorded).filter(|r| r.first_unsafe.is_some()).copied().collect();
-            rows.push(FilterCheckRow {
-                value_function: name,
-                underneath: label,
-                filtered,
-                worst_case: Summary::of(&worst),
-                events: Summary::of(&recorded),
-                failures,
-            });
-        }
+        // The same random runs without the filter, against d* from across the grid: what it
+        // changes. (A margin no prediction falls below: the filter never steps in.)
+        let off = SafetyFilter::new(vf, FilterSettings { margin: f64::NEG_INFINITY, ..settings })?;
+        let only =
+            FilterCheck { adversaries: vec![Adversary::WorstCase], starts: vec![Starts::Uniform], ..check.clone() };
+        let mut unfiltered = rows_of(name, "random", &off, false, random, &nav, check_settings, &only, scenarios)?;
+        unfiltered.retain(|r| r.adversary.is_some());
+        rows.extend(unfiltered);
     }
-    Ok(FilterCheckReport { margin: settings.margin, steps, drops, rows })
+    Ok(FilterCheckReport { margin: settings.margin, steps, values, drops, rows })
 }

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::nav::env::RawObservation;
+use crate::reach::{Encounter, StateError};
 
 /// A quantity's value outside what it may be.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -57,13 +58,10 @@ pub const GOAL_BOUND: f64 = 100_000.0;
 /// Bound of the yaw angle [rad] (exclusive).
 pub const YAW_BOUND: f64 = 1.6;
 
-/// Checks a requested horizon [s] against the value function's `full` horizon `T`: absent
-/// is `T`; given, it must be finite and in `(0, T]`.
-pub fn check_horizon(horizon: Option<f64>, full: Option<f64>, field: &str) -> Result<Option<f64>, InputError> {
+/// Checks a requested horizon [s] against the value function's horizon `t`: absent is `t`;
+/// given, it must be finite and in `(0, t]`.
+pub fn check_horizon(horizon: Option<f64>, t: f64, field: &str) -> Result<Option<f64>, InputError> {
     let Some(tau) = horizon else { return Ok(None) };
-    let Some(t) = full else {
-        return Err(InputError { field: field.into(), message: "this value function keeps no tube".into() });
-    };
     if !(tau.is_finite() && tau > 0.0 && tau <= t + 1e-9) {
         return Err(InputError { field: field.into(), message: format!("must be in (0, {t}] s, got {tau}") });
     }
@@ -145,46 +143,73 @@ fn field(v: &[Option<f64>], i: usize) -> f64 {
     v.get(i).copied().flatten().unwrap_or_default()
 }
 
-/// A relative state.
+/// A state: the relative state and, for the game with the vehicle's speed (the default),
+/// that speed.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-#[schema(example = json!({"dx": 10.0, "dv": -3.0, "dy": 1.5}))]
+#[schema(example = json!({"dx": 10.0, "dv": -3.0, "dy": 1.5, "speed": 12.0}))]
 pub struct RelativeState {
     /// Longitudinal range [m], cyclist ahead > 0.
     #[schema(minimum = -1000.0, maximum = 1000.0)]
     pub dx: f64,
-    /// Range rate [m/s], closing < 0.
+    /// Range rate `v_c - v` [m/s], closing < 0.
     #[schema(minimum = -100.0, maximum = 100.0)]
     pub dv: f64,
     /// Lateral range [m], cyclist to the left > 0.
     #[schema(minimum = -1000.0, maximum = 1000.0)]
     pub dy: f64,
+    /// The vehicle's speed `v` [m/s]: required by value functions of the game with speed
+    /// (`speed-4d`, the default; within `[0, dynamics.vehicle.max_speed]`), ignored by the
+    /// paper's (`paper-3d`).
+    #[schema(minimum = 0.0, maximum = 100.0)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed: Option<f64>,
 }
 
 impl<'de> Deserialize<'de> for RelativeState {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let v = object_of_numbers(d, "a state", &STATE_FIELDS, [false; 3])?;
+        let v = object_of_numbers(d, "a state", &STATE_FIELDS, [false, false, false, true])?;
         Ok(Self::from_fields(&v))
     }
 }
 
-const STATE_FIELDS: [&str; 3] = ["dx", "dv", "dy"];
+const STATE_FIELDS: [&str; 4] = ["dx", "dv", "dy", "speed"];
+
+impl RelativeState {
+    /// The relative state alone.
+    pub fn of([dx, dv, dy]: [f64; 3]) -> Self {
+        Self { dx, dv, dy, speed: None }
+    }
+}
 
 impl Quantity for RelativeState {
     const FIELDS: &'static [&'static str] = &STATE_FIELDS;
-    type Checked = [f64; 3];
+    const OPTIONAL: &'static [&'static str] = &["speed"];
+    type Checked = Encounter;
 
     fn from_fields(v: &[Option<f64>]) -> Self {
-        let v = |i: usize| field(v, i);
-        Self { dx: v(0), dv: v(1), dy: v(2) }
+        Self { dx: field(v, 0), dv: field(v, 1), dy: field(v, 2), speed: v.get(3).copied().flatten() }
     }
 
-    fn check(&self, at: &str) -> Result<[f64; 3], InputError> {
+    fn check(&self, at: &str) -> Result<Encounter, InputError> {
         within(at, "dx", self.dx, -RANGE_BOUND, RANGE_BOUND)?;
         within(at, "dv", self.dv, -SPEED_BOUND, SPEED_BOUND)?;
         within(at, "dy", self.dy, -RANGE_BOUND, RANGE_BOUND)?;
-        Ok([self.dx, self.dv, self.dy])
+        if let Some(speed) = self.speed {
+            within(at, "speed", speed, 0.0, SPEED_BOUND)?;
+        }
+        Ok(Encounter { dx: self.dx, dv: self.dv, dy: self.dy, speed: self.speed, yaw: 0.0 })
     }
+}
+
+/// The error of a state a value function cannot value (the speed missing or beyond its
+/// game's), naming `at.speed`, or `at` for a state that is not finite.
+pub fn state_error(at: &str, e: StateError) -> InputError {
+    let field = match e {
+        StateError::NotFinite => at.to_owned(),
+        StateError::MissingSpeed | StateError::SpeedOutOfRange { .. } => field_name(at, "speed"),
+    };
+    InputError { field, message: e.to_string() }
 }
 
 /// One state with the cyclist's acceleration.
@@ -225,7 +250,7 @@ impl Quantity for ComfortSample {
     }
 
     fn check(&self, at: &str) -> Result<[f32; 4], InputError> {
-        let [dx, dv, dy] = RelativeState { dx: self.dx, dv: self.dv, dy: self.dy }.check(at)?;
+        let [dx, dv, dy] = RelativeState::of([self.dx, self.dv, self.dy]).check(at)?.state();
         within(at, "da", self.da, -ACCEL_BOUND, ACCEL_BOUND)?;
         Ok([dx as f32, dv as f32, dy as f32, self.da as f32])
     }
@@ -295,7 +320,7 @@ impl Quantity for Observation {
     }
 
     fn check(&self, at: &str) -> Result<RawObservation, InputError> {
-        let [dx, dv, dy] = RelativeState { dx: self.dx, dv: self.dv, dy: self.dy }.check(at)?;
+        let [dx, dv, dy] = RelativeState::of([self.dx, self.dv, self.dy]).check(at)?.state();
         within(at, "speed", self.speed, 0.0, SPEED_BOUND)?;
         within(at, "lane_left", self.lane_left, -RANGE_BOUND, RANGE_BOUND)?;
         within(at, "lane_right", self.lane_right, -RANGE_BOUND, RANGE_BOUND)?;
@@ -326,7 +351,10 @@ mod tests {
     #[test]
     fn only_objects_with_the_known_fields_each_once() {
         let ok: RelativeState = serde_json::from_str(r#"{"dx": 1, "dv": -2.5, "dy": 0}"#).unwrap();
-        assert_eq!(ok, RelativeState { dx: 1.0, dv: -2.5, dy: 0.0 });
+        assert_eq!(ok, RelativeState { dx: 1.0, dv: -2.5, dy: 0.0, speed: None });
+        let with: RelativeState = serde_json::from_str(r#"{"dx": 1, "dv": -2.5, "dy": 0, "speed": 12}"#).unwrap();
+        assert_eq!(with.check("state").unwrap().speed, Some(12.0));
+        assert_eq!(RelativeState { speed: Some(-1.0), ..with }.check("state").unwrap_err().field, "state.speed");
         for (bad, says) in [
             ("[10, -3, 1.5]", "object"),
             (r#"{"dx": 1, "dv": 2}"#, "missing field `dy`"),
@@ -351,8 +379,8 @@ mod tests {
         assert_eq!(err.field, "samples[0].da");
         assert!(err.message.contains("[-50, 50]"), "{err}");
         assert_eq!(s.check("").unwrap_err().field, "da", "no prefix: the column's name");
-        assert!(RelativeState { dx: 1e300, dv: 0.0, dy: 0.0 }.check("state").is_err());
-        assert!(RelativeState { dx: 1000.0, dv: -100.0, dy: -1000.0 }.check("state").is_ok());
+        assert!(RelativeState::of([1e300, 0.0, 0.0]).check("state").is_err());
+        assert!(RelativeState::of([1000.0, -100.0, -1000.0]).check("state").is_ok());
         let mut o = Observation {
             dx: 1.0,
             dv: 0.0,

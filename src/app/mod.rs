@@ -4,6 +4,7 @@
 //! and the import of events. `cli/` parses arguments and prints, `service/` maps HTTP; both
 //! call these.
 
+pub mod answers;
 mod artifacts;
 pub mod child;
 mod comfort_model;

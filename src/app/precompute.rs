@@ -15,7 +15,7 @@ use crate::jobs::{JobSpec, NamedConfiguration};
 use crate::nav::{PolicyId, PolicyName};
 use crate::plot::value_slice::FIGURE_DYS;
 use crate::reach::compare::{extra_unsafe, extra_unsafe_where};
-use crate::reach::{CyclistVehicleGame, ReachProblem, ValueFunction, ValueFunctionName};
+use crate::reach::{Game, ReachProblem, ValueFunction, ValueFunctionName};
 use crate::store::events::StoredEvent;
 
 /// What to precompute.
@@ -214,6 +214,7 @@ pub fn ensure_values(
                 report(Progress::ClassifyingZone(true));
                 let field = model.comfort_field(
                     &problem.grid,
+                    &problem.model,
                     problem.nominal,
                     problem.startled,
                     config.comfort.da_samples,
@@ -221,7 +222,7 @@ pub fn ensure_values(
                 );
                 report(Progress::ClassifyingZone(false));
                 let field = field?;
-                let map = comfort_model::measure_map(&problem.grid, &field, &zone, splits);
+                let map = comfort_model::measure_map(&problem.grid, &problem.model, &field, &zone, splits);
                 let origin = FieldOrigin {
                     comfort_model_sha256: Some(meta.onnx_sha256.clone()),
                     comfort_map: Some(map),
@@ -249,20 +250,30 @@ fn solve_and_write(
     config: &Config,
     problem: &ReachProblem,
     name: ValueFunctionName,
-    game: &CyclistVehicleGame,
+    game: &Game,
     mut origin: FieldOrigin,
     report: Report<'_>,
     stop: Stop<'_>,
 ) -> Result<(ValueFunction, ValueFunctionMeta)> {
     let solution = problem.solve(game, |p| {
-        report(Progress::Solving { name, step: p.step, steps: p.steps });
+        report(Progress::Solving { name, step: p.step, steps: p.steps, time: p.time, change: p.change });
         if stop() { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
     });
     report(Progress::Solved(name));
     let solution = solution.with_context(|| format!("solving the {} value function", name.as_str()))?;
-    origin.startled_fraction = game.cyclist.non_first_fraction();
+    origin.startled_fraction = game.cyclist().non_first_fraction();
+    if solution.converged == Some(false) {
+        tracing::warn!(
+            "the {} value function did not converge by the cap of {} s (the last change was {:.4} m; \
+             reachability.speed.horizon): its value is the finite-horizon one, recorded so in its sidecar",
+            name.as_str(),
+            solution.horizon,
+            solution.changes.last().map_or(f64::NAN, |c| c.1)
+        );
+    }
     let dir = config.artifacts_dir();
-    let meta = artifact::write_value_function(dir, name, config, &problem.grid, &solution, &game.cyclist, origin)?;
+    let meta =
+        artifact::write_value_function(dir, name, config, &problem.grid, &problem.model, &solution, game, origin)?;
     Ok((problem.solved(&solution, game), meta))
 }
 
@@ -287,7 +298,7 @@ fn ensure_value(
     config: &Config,
     problem: &ReachProblem,
     name: ValueFunctionName,
-    game: impl FnOnce() -> Result<(CyclistVehicleGame, FieldOrigin)>,
+    game: impl FnOnce() -> Result<(Game, FieldOrigin)>,
     comfort_model_sha256: Option<&str>,
     force: bool,
     report: Report<'_>,

@@ -74,8 +74,12 @@ pub enum Progress<'a> {
         name: ValueFunctionName,
         /// Steps done.
         step: usize,
-        /// Steps in all.
+        /// Steps to the longest horizon (a converging solve may stop earlier).
         steps: usize,
+        /// The horizon reached [s].
+        time: f64,
+        /// The last convergence check's largest change [m], once there is one.
+        change: Option<f64>,
     },
     /// The solve of `name` ended (well or not).
     Solved(ValueFunctionName),

@@ -26,12 +26,7 @@ pub struct Decision {
 
 /// The filter settings of the configuration.
 pub fn filter_settings(config: &Config, nav: &NavSettings) -> FilterSettings {
-    FilterSettings {
-        margin: config.navigation.filter.margin,
-        dt: nav.dt,
-        max_speed: nav.max_speed,
-        overtaking_width: nav.overtaking_width,
-    }
+    FilterSettings::of(nav, config.navigation.filter.margin)
 }
 
 /// The safety filter of the configuration over `value` (which must know its game).

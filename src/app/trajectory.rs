@@ -3,8 +3,7 @@
 //! an action whose next state has `V <= margin`), and the shortest time to unsafe along it:
 //! what a planner asks before it commits.
 
-use crate::reach::sets::InputBox;
-use crate::reach::{TimeToUnsafe, TimedQuery, ValueFunction};
+use crate::reach::{Encounter, StateError, TimeToUnsafe, TimedQuery, ValueFunction};
 
 /// A moment of the trajectory.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
@@ -32,17 +31,19 @@ pub struct TrajectoryCheck {
     pub filter_steps: Vec<Moment>,
 }
 
-/// Checks `states` (a planned trajectory sampled every `dt` seconds) against `value`;
-/// `None` if a state is not finite (the caller checks inputs first).
+/// Checks `states` (a planned trajectory sampled every `dt` seconds) against `value`; the
+/// first state it cannot value, with why (the caller checks inputs first).
 pub fn check_trajectory(
     value: &ValueFunction,
-    vehicle: &InputBox,
-    states: &[[f64; 3]],
+    states: &[Encounter],
     dt: f64,
     margin: f64,
-) -> Option<TrajectoryCheck> {
-    let queries: Vec<TimedQuery> =
-        states.iter().map(|s| value.query_timed(*s, None, vehicle)).collect::<Option<_>>()?;
+) -> Result<TrajectoryCheck, (usize, StateError)> {
+    let queries: Vec<TimedQuery> = states
+        .iter()
+        .enumerate()
+        .map(|(k, s)| value.query_timed(s, None).map(|q| q.expect("at its own horizon")).map_err(|e| (k, e)))
+        .collect::<Result<_, _>>()?;
     let moment = |index: usize| Moment { index, t: index as f64 * dt };
     let (k, min) = queries
         .iter()
@@ -58,5 +59,5 @@ pub fn check_trajectory(
         .map(|(k, t)| (t, moment(k)));
     let filter_steps =
         (1..queries.len()).filter(|&k| queries[k].query.value <= margin).map(|k| moment(k - 1)).collect();
-    Some(TrajectoryCheck { minimum: (min, moment(k)), first_unsafe, min_time_to_unsafe, filter_steps, queries })
+    Ok(TrajectoryCheck { minimum: (min, moment(k)), first_unsafe, min_time_to_unsafe, filter_steps, queries })
 }

@@ -1,7 +1,8 @@
 //! A value function in the formats other tools read: NumPy `.npz` (the values and the tube
 //! beside the grid's axes and the tube's horizons), MATLAB `.mat` (level 5, as the level set
-//! toolbox and helperOC users load it, the tube as helperOC's `data(:,:,:,k)`), and long CSV
-//! (one row per grid node, with its time to unsafe).
+//! toolbox and helperOC users load it, the tube as helperOC's `data(:,...,:,k)`), and long CSV
+//! (one row per grid node, with its time to unsafe). The axes are the game's: `dx, dv, dy` in
+//! the paper's game, `dx, vc, dy, v` in the game with the vehicle's speed (docs/model.md).
 
 use std::io::Write;
 
@@ -13,16 +14,17 @@ use crate::reach::{Grid, TimeToUnsafe, ValueFunction};
 /// An export format.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ExportFormat {
-    /// NumPy `.npz`: `V` (float32, shape dx x dv x dy), the axes `dx`, `dv`, `dy`, and the
-    /// tube: `V_tube` (float32, tau x dx x dv x dy) at the horizons `tau` [s].
+    /// NumPy `.npz`: `V` (float32, shaped like the grid), one vector per axis (`dx`, `dv`,
+    /// `dy`, or `dx`, `vc`, `dy`, `v`), and the tube: `V_tube` (float32, tau x grid) at the
+    /// horizons `tau` [s].
     Npz,
-    /// MATLAB level 5 `.mat`: `V` (double, dx x dv x dy), the grid vectors `dx`, `dv`, `dy`
-    /// (columns), and the tube: `V_tube` (single, dx x dv x dy x tau, helperOC's layout:
-    /// `data(:,:,:,k)` is `V` at `tau(k)`, the first at one tube step, `V_0 = g` not stored)
-    /// at the horizons `tau` (a column) [s].
+    /// MATLAB level 5 `.mat`: `V` (double, shaped like the grid), the grid vectors (columns),
+    /// and the tube: `V_tube` (single, grid x tau, helperOC's layout: `data(:,...,:,k)` is `V`
+    /// at `tau(k)`, the first at one tube step, `V_0 = g` not stored) at the horizons `tau` (a
+    /// column) [s].
     Mat,
-    /// CSV: `dx,dv,dy,value,time_to_unsafe`, one row per node, dx slowest; the time to unsafe
-    /// [s] is empty where the node stays safe for the whole horizon.
+    /// CSV: the axes, then `value,time_to_unsafe`, one row per node, the first axis slowest;
+    /// the time to unsafe [s] is empty where the node stays safe for the whole horizon.
     Csv,
 }
 
@@ -37,9 +39,11 @@ impl ExportFormat {
     }
 }
 
-/// The coordinates of each axis.
-fn axes(grid: &Grid) -> [Vec<f64>; 3] {
-    grid.axes.map(|a| (0..a.nodes).map(|i| a.coordinate(i)).collect())
+/// Each axis by name with its coordinates.
+fn axes(vf: &ValueFunction) -> Vec<(&'static str, Vec<f64>)> {
+    let grid: &Grid = vf.grid();
+    let names = vf.model().axis_names();
+    names.iter().zip(&grid.axes).map(|(&name, a)| (name, (0..a.nodes).map(|i| a.coordinate(i)).collect())).collect()
 }
 
 /// Writes `vf` in `format` to `out`.
@@ -63,7 +67,7 @@ fn write_npz(vf: &ValueFunction, out: &mut dyn Write) -> std::io::Result<()> {
         let mut zip = zip::ZipWriter::new(&mut buffer);
         let options = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);
         let mut entries = vec![("V.npy".to_owned(), npy_bytes(|b| vf.values().write_npy(b))?)];
-        for (name, coords) in ["dx", "dv", "dy"].into_iter().zip(axes(vf.grid())) {
+        for (name, coords) in axes(vf) {
             entries.push((format!("{name}.npy"), npy_bytes(|b| Array1::from(coords).write_npy(b))?));
         }
         if let Some(tube) = vf.tube() {
@@ -80,18 +84,19 @@ fn write_npz(vf: &ValueFunction, out: &mut dyn Write) -> std::io::Result<()> {
 }
 
 fn write_csv(vf: &ValueFunction, out: &mut dyn Write) -> std::io::Result<()> {
-    let [xs, vs, ys] = axes(vf.grid());
+    let grid = vf.grid();
+    let dim = grid.dim();
     let values = vf.values();
     let mut w = std::io::BufWriter::new(out);
-    writeln!(w, "dx,dv,dy,value,time_to_unsafe")?;
-    for (i, x) in xs.iter().enumerate() {
-        for (j, v) in vs.iter().enumerate() {
-            for (k, y) in ys.iter().enumerate() {
-                let time = vf.time_to_unsafe([*x, *v, *y]).and_then(TimeToUnsafe::seconds);
-                let time = time.map_or(String::new(), |t| t.to_string());
-                writeln!(w, "{x},{v},{y},{},{time}", values[[i, j, k]])?;
-            }
+    writeln!(w, "{},value,time_to_unsafe", vf.model().axis_names().join(","))?;
+    for n in grid.nodes() {
+        let s = grid.state(&n[..dim]);
+        for x in &s[..dim] {
+            write!(w, "{x},")?;
         }
+        let time = vf.time_to_unsafe_at(&s[..dim]).and_then(TimeToUnsafe::seconds);
+        let time = time.map_or(String::new(), |t| t.to_string());
+        writeln!(w, "{},{time}", values[&n[..dim]])?;
     }
     w.flush()
 }
@@ -148,12 +153,13 @@ fn write_mat(vf: &ValueFunction, out: &mut dyn Write) -> std::io::Result<()> {
     // Column-major: the first index runs fastest.
     let column_major: Vec<f64> = values.t().iter().map(|&v| f64::from(v)).collect();
     out.write_all(&mat_variable("V", &shape, &column_major))?;
-    for (name, coords) in ["dx", "dv", "dy"].into_iter().zip(axes(vf.grid())) {
+    for (name, coords) in axes(vf) {
         out.write_all(&mat_variable(name, &[coords.len(), 1], &coords))?;
     }
     if let Some(tube) = vf.tube() {
-        // (tau, dx, dv, dy) in row-major order is (dy, dv, dx, tau) in column-major order;
-        // MATLAB wants (dx, dv, dy, tau) column-major, so dx runs fastest and tau slowest.
+        // (tau, grid...) in row-major order is (...grid, tau) reversed in column-major order;
+        // MATLAB wants (grid..., tau) column-major, so the first axis runs fastest and tau
+        // slowest.
         let mut dims = shape.clone();
         dims.push(tube.horizons.len());
         let bytes: Vec<u8> = tube

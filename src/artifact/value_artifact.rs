@@ -1,31 +1,34 @@
-//! Value functions on disk: `value_<name>.npy` (float32, C order, axes `(dx, dv, dy)`, loads
-//! with `numpy.load`) and `value_<name>.json`, a sidecar with the grid, the full
-//! configuration, the scheme, the solver version, timings, the unsafe volume and the sha256
-//! of the `.npy` file. The game's cyclist boxes go with it: listed in the sidecar, and for a
-//! box per node `value_<name>_cyclist.npy` (uint8, the box of each node, shaped like the
-//! grid), hashed the same way; the safety filter predicts the worst-case cyclist from them.
-//! The tube goes with it too: `value_<name>_tube.npy` (float32, axes `(tau, dx, dv, dy)`,
-//! `V` at each horizon the sidecar lists), behind the time to unsafe. Loading checks the
-//! hashes, the shapes and the configuration.
+//! Value functions on disk: `value_<name>.npy` (float32, C order, one axis per grid axis:
+//! `(dx, v_c, dy, v)` for the game with speed, `(dx, dv, dy)` for the paper's; loads with
+//! `numpy.load`) and `value_<name>.json`, a sidecar with the game, the grid, the full
+//! configuration, the scheme, the solver version, the horizon reached and whether the value
+//! converged (with each comparison's change), timings, the unsafe volume and the sha256 of
+//! the `.npy` file. Beside it, each hashed the same way: `value_<name>_ttu.npy` (float32,
+//! each node's time to unsafe, `inf` where it stayed safe), `value_<name>_tube.npy`
+//! (float32, axes `(tau, grid...)`, `V` at each horizon the sidecar lists) and, for a
+//! cyclist's box per node, `value_<name>_cyclist.npy` (uint8, shaped like the grid; the
+//! safety filter predicts the worst-case cyclist from them). Loading checks the hashes, the
+//! shapes and the configuration.
 
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
-use ndarray::Array3;
+use ndarray::ArrayD;
 use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use super::Configuration;
 use crate::comfort::ComfortMapReport;
-use crate::reach::grid::{AXIS_NAMES, Grid};
+use crate::reach::grid::Grid;
 use crate::reach::sets::InputBox;
-use crate::reach::{DisturbanceField, ValueFunctionName};
+use crate::reach::{DisturbanceField, Game, Model, ValueFunctionName};
 use crate::reach::{Solution, ValueFunction};
 
 /// Version of the sidecar format (3: the game's cyclist boxes and the tube are stored; 4:
-/// the tube keeps the minimum over time, so it never rises with the horizon).
-pub const FORMAT_VERSION: u32 = 4;
+/// the tube keeps the minimum over time, so it never rises with the horizon; 5: the game
+/// with speed, 3 or 4 axes, solved to convergence, with each node's time to unsafe).
+pub const FORMAT_VERSION: u32 = 5;
 
 /// The sidecar of a value-function artifact.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -38,24 +41,33 @@ pub struct ValueFunctionMeta {
     pub name: ValueFunctionName,
     /// Version of the cyclesafe solver that wrote it.
     pub solver_version: String,
+    /// The game (`speed-4d` or `paper-3d`).
+    pub game: String,
     /// Axis names in storage order.
-    pub axis_order: [String; 3],
+    pub axis_order: Vec<String>,
     /// Element type of the array (`float32`).
     pub dtype: String,
     /// The grid.
     pub grid: Grid,
     /// Scheme summary, for people: spatial, time, dissipation, boundary, CFL.
     pub scheme: SchemeMeta,
-    /// Horizon [s].
+    /// The horizon solved to [s]: the fixed one, or where the value settled (or the cap).
     pub horizon: f64,
+    /// Whether the value settled before the cap (`null`: a fixed horizon).
+    pub converged: Option<bool>,
+    /// `(tau [s], max |V_tau - V_(tau - every)| [m])` at each comparison of the convergence
+    /// check, over the nodes with `|V| <= band`.
+    pub convergence: Vec<(f64, f64)>,
     /// Time steps taken.
     pub time_steps: usize,
     /// The longest step [s].
     pub dt: f64,
-    /// The horizons of the tube's slices [s], ascending, the last `horizon`.
+    /// The horizons of the tube's slices [s], ascending, at most `horizon`.
     pub tube_horizons: Vec<f64>,
     /// sha256 of `value_<name>_tube.npy`, hex.
     pub tube_npy_sha256: String,
+    /// sha256 of `value_<name>_ttu.npy` (each node's time to unsafe), hex.
+    pub ttu_npy_sha256: String,
     /// Wall time of the solve [s].
     pub wall_time_s: f64,
     /// Fraction of grid nodes with `V <= 0`.
@@ -163,6 +175,11 @@ pub fn tube_path(dir: &Path, name: ValueFunctionName) -> PathBuf {
     dir.join(format!("value_{}_tube.npy", name.as_str()))
 }
 
+/// Path of the nodes' times to unsafe of a named value function in `dir`.
+pub fn ttu_path(dir: &Path, name: ValueFunctionName) -> PathBuf {
+    dir.join(format!("value_{}_ttu.npy", name.as_str()))
+}
+
 /// The sha256 of `bytes`, as lowercase hex (how every sidecar records a file).
 pub fn sha256_hex(bytes: &[u8]) -> String {
     format!("{:x}", Sha256::digest(bytes))
@@ -186,11 +203,19 @@ pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), Artifact
     std::fs::rename(&tmp, path).map_err(io_error(path))
 }
 
-/// The parts of the configuration (as JSON) a value function depends on.
+/// The parts of the configuration (as JSON) a value function depends on: the game's
+/// dynamics and its solver's settings (the active game's section alone).
 fn relevant_config(config: &serde_json::Value, name: ValueFunctionName) -> serde_json::Value {
+    let r = &config["reachability"];
+    let mut reachability = serde_json::json!({});
+    for key in ["game", "spatial_scheme", "time_scheme", "cfl", "tube_step"] {
+        reachability[key] = r[key].clone();
+    }
+    let section = if r["game"] == "paper-3d" { "paper" } else { "speed" };
+    reachability[section] = r[section].clone();
     let mut v = serde_json::json!({
         "dynamics": config["dynamics"],
-        "reachability": config["reachability"],
+        "reachability": reachability,
     });
     if name == ValueFunctionName::Comfort {
         v["comfort"] = config["comfort"].clone();
@@ -241,40 +266,37 @@ pub struct FieldOrigin {
     pub comfort_map: Option<ComfortMapReport>,
 }
 
-/// Writes a solved value function of a game with the cyclist's disturbance field `cyclist`,
-/// and its sidecar; returns the sidecar.
+/// Writes `npy` arrays' bytes.
+fn npy_bytes<T: ndarray_npy::WritableElement>(a: &ArrayD<T>, path: &Path) -> Result<Vec<u8>, ArtifactError> {
+    let mut bytes = Vec::with_capacity(a.len() * std::mem::size_of::<T>() + 128);
+    a.write_npy(&mut bytes).map_err(|e| ArtifactError::Invalid { path: path.to_owned(), message: e.to_string() })?;
+    Ok(bytes)
+}
+
+/// Writes a solved value function of `game` (of `model`) on `grid`, and its sidecar;
+/// returns the sidecar.
+#[allow(clippy::too_many_arguments)]
 pub fn write_value_function(
     dir: &Path,
     name: ValueFunctionName,
     config: &impl Configuration,
     grid: &Grid,
+    model: &Model,
     solution: &Solution,
-    cyclist: &DisturbanceField,
+    game: &Game,
     origin: FieldOrigin,
 ) -> Result<ValueFunctionMeta, ArtifactError> {
     std::fs::create_dir_all(dir).map_err(io_error(dir))?;
     let (npy_path, json_path) = value_paths(dir, name);
-    let mut bytes = Vec::with_capacity(solution.values.len() * 4 + 128);
-    solution
-        .values
-        .write_npy(&mut bytes)
-        .map_err(|e| ArtifactError::Invalid { path: npy_path.clone(), message: e.to_string() })?;
+    let bytes = npy_bytes(&solution.values, &npy_path)?;
     let tube_file = tube_path(dir, name);
-    let mut tube_bytes = Vec::with_capacity(solution.tube.len() * 4 + 128);
-    solution
-        .tube
-        .write_npy(&mut tube_bytes)
-        .map_err(|e| ArtifactError::Invalid { path: tube_file.clone(), message: e.to_string() })?;
+    let tube_bytes = npy_bytes(&solution.tube, &tube_file)?;
+    let ttu_file = ttu_path(dir, name);
+    let ttu_bytes = npy_bytes(&solution.time_to_unsafe, &ttu_file)?;
     let cyclist_file = cyclist_path(dir, name);
-    let (cyclist_boxes, cyclist_bytes) = match cyclist {
+    let (cyclist_boxes, cyclist_bytes) = match game.cyclist() {
         DisturbanceField::Uniform(b) => (vec![*b], None),
-        DisturbanceField::PerNode { boxes, index } => {
-            let mut b = Vec::with_capacity(index.len() + 128);
-            index
-                .write_npy(&mut b)
-                .map_err(|e| ArtifactError::Invalid { path: cyclist_file.clone(), message: e.to_string() })?;
-            (boxes.clone(), Some(b))
-        }
+        DisturbanceField::PerNode { boxes, index } => (boxes.clone(), Some(npy_bytes(index, &cyclist_file)?)),
     };
     let unsafe_nodes = solution.values.iter().filter(|&&v| v <= 0.0).count();
     let r = &config.reachability();
@@ -283,22 +305,26 @@ pub fn write_value_function(
         kind: "value-function".into(),
         name,
         solver_version: env!("CARGO_PKG_VERSION").into(),
-        axis_order: AXIS_NAMES.map(String::from),
+        game: model.game_name().into(),
+        axis_order: model.axis_names().iter().map(|s| (*s).to_owned()).collect(),
         dtype: "float32".into(),
-        grid: *grid,
+        grid: grid.clone(),
         scheme: SchemeMeta {
             spatial: r.spatial_scheme,
             time: r.time_scheme,
             cfl: r.cfl,
             hamiltonian: "local Lax-Friedrichs".into(),
             boundary: "linear extrapolation".into(),
-            postprocess: "V = min(V, g) after every step (avoid tube); V_tau = min(V_tau, V_tau_prev) at every stored horizon (minimum over time)".into(),
+            postprocess: "V = min(V, g) after every step (avoid tube); V_tau = min(V_tau, V_tau_prev) at every checkpoint (minimum over time)".into(),
         },
-        horizon: r.horizon,
+        horizon: solution.horizon,
+        converged: solution.converged,
+        convergence: solution.changes.clone(),
         time_steps: solution.steps,
         dt: solution.dt,
-        tube_horizons: solution.horizons.clone(),
+        tube_horizons: solution.slice_horizons.clone(),
         tube_npy_sha256: sha256_hex(&tube_bytes),
+        ttu_npy_sha256: sha256_hex(&ttu_bytes),
         wall_time_s: solution.wall_time.as_secs_f64(),
         unsafe_volume_fraction: unsafe_nodes as f64 / solution.values.len() as f64,
         startled_fraction: origin.startled_fraction,
@@ -312,6 +338,7 @@ pub fn write_value_function(
     let json = serde_json::to_vec_pretty(&meta).expect("the sidecar always serialises");
     write_atomically(&npy_path, &bytes)?;
     write_atomically(&tube_file, &tube_bytes)?;
+    write_atomically(&ttu_file, &ttu_bytes)?;
     match &cyclist_bytes {
         Some(b) => write_atomically(&cyclist_file, b)?,
         None => match std::fs::remove_file(&cyclist_file) {
@@ -351,7 +378,45 @@ pub fn check_config(
     }
 }
 
-/// Loads a named value function, verifying the hash, the shape and the configuration.
+/// Reads a hashed `.npy` file of `T` that the sidecar describes, shaped `shape`.
+fn read_npy<T: ndarray_npy::ReadableElement>(
+    path: &Path,
+    recorded: &str,
+    shape: &[usize],
+) -> Result<ArrayD<T>, ArtifactError> {
+    let bytes = std::fs::read(path).map_err(io_error(path))?;
+    let actual = sha256_hex(&bytes);
+    if actual != recorded {
+        return Err(ArtifactError::HashMismatch { path: path.to_owned(), actual, recorded: recorded.to_owned() });
+    }
+    let a = ArrayD::<T>::read_npy(Cursor::new(&bytes))
+        .map_err(|e| ArtifactError::Invalid { path: path.to_owned(), message: e.to_string() })?;
+    if a.shape() != shape {
+        return Err(ArtifactError::Invalid {
+            path: path.to_owned(),
+            message: format!("array shape {:?} differs from {shape:?}", a.shape()),
+        });
+    }
+    Ok(a)
+}
+
+/// The game of `config` as a value function's queries need it.
+pub fn model_of(config: &impl Configuration) -> Model {
+    let d = config.dynamics();
+    match config.reachability().game {
+        crate::reach::GameName::Paper3d => Model::Paper { vehicle: d.vehicle.input_box() },
+        crate::reach::GameName::Speed4d => Model::Speed {
+            vehicle: crate::reach::SpeedVehicle {
+                accel: d.vehicle.accel,
+                max_yaw: d.vehicle.max_yaw,
+                max_speed: d.vehicle.max_speed,
+            },
+            cyclist_max_speed: d.cyclist_max_speed,
+        },
+    }
+}
+
+/// Loads a named value function, verifying the hashes, the shapes and the configuration.
 pub fn load_value_function(
     dir: &Path,
     name: ValueFunctionName,
@@ -371,66 +436,70 @@ pub fn load_value_function(
         });
     }
     check_config(&meta, config, &json_path)?;
-    let bytes = std::fs::read(&npy_path).map_err(io_error(&npy_path))?;
-    let actual = sha256_hex(&bytes);
-    if actual != meta.npy_sha256 {
-        return Err(ArtifactError::HashMismatch { path: npy_path, actual, recorded: meta.npy_sha256 });
+    let model = model_of(config);
+    let invalid = |path: &Path, message: String| ArtifactError::Invalid { path: path.to_owned(), message };
+    if meta.game != model.game_name() || meta.grid.dim() != model.dim() {
+        return Err(invalid(
+            &json_path,
+            format!("a value function of the game {}, not {}", meta.game, model.game_name()),
+        ));
     }
-    let values = Array3::<f32>::read_npy(Cursor::new(&bytes))
-        .map_err(|e| ArtifactError::Invalid { path: npy_path.clone(), message: e.to_string() })?;
-    if values.shape() != meta.grid.shape() {
-        return Err(ArtifactError::Invalid {
-            path: npy_path,
-            message: format!("array shape {:?} differs from the grid {:?}", values.shape(), meta.grid.shape()),
-        });
-    }
+    let shape = meta.grid.shape();
+    let values: ArrayD<f32> = read_npy(&npy_path, &meta.npy_sha256, &shape)?;
     let cyclist = load_cyclist(dir, &meta)?;
-    let (horizons, tube) = load_tube(dir, &meta)?;
-    if tube.index_axis(ndarray::Axis(0), horizons.len() - 1) != values {
-        return Err(ArtifactError::Invalid {
-            path: tube_path(dir, meta.name),
-            message: "its last slice differs from the value function at the horizon".into(),
-        });
+    let ttu_file = ttu_path(dir, meta.name);
+    let times: ArrayD<f32> = read_npy(&ttu_file, &meta.ttu_npy_sha256, &shape)?;
+    let h = meta.horizon as f32;
+    let inconsistent = times
+        .iter()
+        .zip(values.iter())
+        .filter(|(t, v)| {
+            t.is_nan() || **t < 0.0 || (t.is_finite() && **t > h + 1e-3) || (t.is_infinite() != (**v > 0.0))
+        })
+        .count();
+    if inconsistent > 0 {
+        return Err(invalid(
+            &ttu_file,
+            format!("{inconsistent} nodes' times disagree with their values (inf exactly where V > 0)"),
+        ));
     }
-    let vf = ValueFunction::new(meta.grid, values, config.dynamics().collision_radius)
+    let (horizons, tube) = load_tube(dir, &meta, &values)?;
+    let vf = ValueFunction::new(meta.grid.clone(), model, values, config.dynamics().collision_radius, meta.horizon)
         .with_cyclist(cyclist)
+        .with_time_to_unsafe(times, meta.converged)
         .with_tube(horizons, tube);
     Ok((vf, meta))
 }
 
-/// The tube a sidecar describes, verified against its hash and the grid.
-fn load_tube(dir: &Path, meta: &ValueFunctionMeta) -> Result<(Vec<f64>, ndarray::Array4<f32>), ArtifactError> {
+/// The tube a sidecar describes, verified against its hash and the grid, never rising with
+/// the horizon and never below the function's own values.
+fn load_tube(
+    dir: &Path,
+    meta: &ValueFunctionMeta,
+    values: &ArrayD<f32>,
+) -> Result<(Vec<f64>, ArrayD<f32>), ArtifactError> {
     let path = tube_path(dir, meta.name);
     let invalid = |message: String| ArtifactError::Invalid { path: path.clone(), message };
-    let bytes = std::fs::read(&path).map_err(io_error(&path))?;
-    let actual = sha256_hex(&bytes);
-    if actual != meta.tube_npy_sha256 {
-        return Err(ArtifactError::HashMismatch { path, actual, recorded: meta.tube_npy_sha256.clone() });
-    }
-    let tube = ndarray::Array4::<f32>::read_npy(Cursor::new(&bytes)).map_err(|e| invalid(e.to_string()))?;
     let h = &meta.tube_horizons;
-    let [n0, n1, n2] = meta.grid.shape();
-    if tube.shape() != [h.len(), n0, n1, n2] {
-        return Err(invalid(format!(
-            "shape {:?} differs from {} horizons of the grid {:?}",
-            tube.shape(),
-            h.len(),
-            meta.grid.shape()
-        )));
-    }
-    let ascending = !h.is_empty() && h[0] > 0.0 && h.windows(2).all(|w| w[0] < w[1]);
-    if !ascending || (h[h.len() - 1] - meta.horizon).abs() > 1e-9 {
+    let mut shape = vec![h.len()];
+    shape.extend(meta.grid.shape());
+    let tube: ArrayD<f32> = read_npy(&path, &meta.tube_npy_sha256, &shape)?;
+    let ascending = h.first().is_none_or(|&first| first > 0.0) && h.windows(2).all(|w| w[0] < w[1]);
+    if !ascending || h.last().is_some_and(|&last| last > meta.horizon + 1e-9) {
         return Err(invalid(format!("horizons {h:?} are not ascending up to the horizon {}", meta.horizon)));
     }
     let bad = tube.iter().filter(|v| !v.is_finite()).count();
     if bad > 0 {
         return Err(invalid(format!("{bad} values are not finite")));
     }
-    // The stored tube never rises with the horizon (docs/model.md section 2).
-    let risen: usize = tube
-        .axis_iter(ndarray::Axis(0))
-        .zip(tube.axis_iter(ndarray::Axis(0)).skip(1))
-        .map(|(a, b)| ndarray::Zip::from(&a).and(&b).fold(0usize, |n, &x, &y| n + usize::from(y > x)))
+    // The stored tube never rises with the horizon (docs/model.md section 2), down to the
+    // function's own values.
+    let last = values.clone().insert_axis(ndarray::Axis(0));
+    let slices: Vec<ndarray::ArrayViewD<'_, f32>> =
+        tube.axis_iter(ndarray::Axis(0)).chain(last.axis_iter(ndarray::Axis(0))).collect();
+    let risen: usize = slices
+        .windows(2)
+        .map(|w| ndarray::Zip::from(&w[0]).and(&w[1]).fold(0usize, |n, &x, &y| n + usize::from(y > x)))
         .sum();
     if risen > 0 {
         return Err(invalid(format!("the tube rises with the horizon at {risen} node-horizons (it may only fall)")));
@@ -448,15 +517,7 @@ fn load_cyclist(dir: &Path, meta: &ValueFunctionMeta) -> Result<DisturbanceField
             other => Err(invalid(format!("{} cyclist boxes recorded without a per-node file", other.len()))),
         };
     };
-    let bytes = std::fs::read(&path).map_err(io_error(&path))?;
-    let actual = sha256_hex(&bytes);
-    if actual != *recorded {
-        return Err(ArtifactError::HashMismatch { path, actual, recorded: recorded.clone() });
-    }
-    let index = Array3::<u8>::read_npy(Cursor::new(&bytes)).map_err(|e| invalid(e.to_string()))?;
-    if index.shape() != meta.grid.shape() {
-        return Err(invalid(format!("shape {:?} differs from the grid {:?}", index.shape(), meta.grid.shape())));
-    }
+    let index: ArrayD<u8> = read_npy(&path, recorded, &meta.grid.shape())?;
     let boxes = meta.cyclist_boxes.len();
     if boxes == 0 || boxes > 256 || index.iter().any(|&i| usize::from(i) >= boxes) {
         return Err(invalid(format!("indexes boxes beyond the {boxes} recorded")));

@@ -160,58 +160,47 @@ fn transform<Q: Quantity>(
 }
 
 /// `cyclesafe value --csv`: V at the horizon, unsafe, the time to unsafe (empty: safe for
-/// the whole horizon), inside, the rule, the gradient and the optimal safe control for each
-/// state.
+/// the whole horizon), inside, the rule, the gradient over the game's axes and the optimal
+/// safe control for each state. The game with speed needs a `speed` column.
 pub fn values(config: &Config, name: ValueFunctionName, horizon: Option<f64>, path: &Path) -> Result<()> {
     let vf = LoadedValue::load(config, name)?.value;
     let horizon = check_horizon(horizon, vf.horizon(), "--horizon")?;
-    let vehicle = config.dynamics.vehicle;
-    transform(
-        path,
-        &[
-            "dx",
-            "dv",
-            "dy",
-            "horizon",
-            "value",
-            "unsafe",
-            "time_to_unsafe",
-            "inside",
-            "rule",
-            "grad_dx",
-            "grad_dv",
-            "grad_dy",
-            "accel",
-            "lateral_velocity",
-        ],
-        |rows: &[Checked<RelativeState>]| {
-            let mut out = Vec::new();
-            for (line, r, state) in rows {
-                let t = vf
-                    .query_timed(*state, horizon, &vehicle)
-                    .ok_or_else(|| anyhow!("line {line}: not a finite state"))?;
-                let q = t.query;
-                let rule = serde_json::to_value(q.rule)?.as_str().unwrap_or_default().to_owned();
-                out.push(vec![
-                    r.dx.to_string(),
-                    r.dv.to_string(),
-                    r.dy.to_string(),
-                    t.horizon.map_or(String::new(), |h| h.to_string()),
-                    q.value.to_string(),
-                    q.unsafe_.to_string(),
-                    t.time_to_unsafe.and_then(TimeToUnsafe::seconds).map_or(String::new(), |v| v.to_string()),
-                    q.inside().to_string(),
-                    rule,
-                    q.gradient[0].to_string(),
-                    q.gradient[1].to_string(),
-                    q.gradient[2].to_string(),
-                    q.optimal_control[0].to_string(),
-                    q.optimal_control[1].to_string(),
-                ]);
-            }
-            Ok(out)
-        },
-    )
+    let model = *vf.model();
+    let dim = model.dim();
+    let gradient_columns: Vec<String> = model.axis_names().iter().map(|a| format!("grad_{a}")).collect();
+    let mut header: Vec<&str> =
+        vec!["dx", "dv", "dy", "speed", "horizon", "value", "unsafe", "time_to_unsafe", "inside", "rule"];
+    header.extend(gradient_columns.iter().map(String::as_str));
+    header.extend(["accel", "lateral_velocity", "yaw"]);
+    let optional = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+    transform(path, &header, |rows: &[Checked<RelativeState>]| {
+        let mut out = Vec::new();
+        for (line, r, state) in rows {
+            let t = vf
+                .query_timed(state, horizon)
+                .map_err(|e| anyhow!("line {line}: {e}"))?
+                .expect("a horizon checked to lie in (0, T]");
+            let q = t.query;
+            let rule = serde_json::to_value(q.rule)?.as_str().unwrap_or_default().to_owned();
+            let mut record = vec![
+                r.dx.to_string(),
+                r.dv.to_string(),
+                r.dy.to_string(),
+                optional(r.speed),
+                t.horizon.to_string(),
+                q.value.to_string(),
+                q.unsafe_.to_string(),
+                optional(t.time_to_unsafe.and_then(TimeToUnsafe::seconds)),
+                q.inside().to_string(),
+                rule,
+            ];
+            record.extend(q.gradient[..dim].iter().map(f64::to_string));
+            let c = q.optimal_control;
+            record.extend([c.accel.to_string(), c.lateral_velocity.to_string(), optional(c.yaw)]);
+            out.push(record);
+        }
+        Ok(out)
+    })
 }
 
 /// Options of `cyclesafe classify`.

@@ -8,18 +8,21 @@ use clap::Subcommand;
 
 use crate::comfort::ComfortMapSource;
 use crate::config::Config;
-use crate::reach::Axis;
 use crate::reach::sets::{Interval, Region};
+use crate::reach::{Axis, GameName};
 
 /// Benchmarks.
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
-    /// Solver wall time, node updates per second and peak memory for the default grid
-    /// (121 x 121 x 33), the reference grid of the hj_reachability comparison (121 x 81 x 33)
-    /// and a large one (241 x 241 x 65, the default refined twice), with 1 and 2 threads.
+    /// Solver wall time, node updates per second and peak memory, with 1 and 2 threads, for
+    /// the game with speed (solved until it converges) on a coarse grid (61 x 16 x 17 x 11),
+    /// the default (121 x 16 x 33 x 21) and a fine one (121 x 31 x 33 x 41), and the paper's
+    /// game (to its 3 s) on its default grid (121 x 121 x 33), the reference grid of the
+    /// hj_reachability comparison (121 x 81 x 33) and a large one (241 x 241 x 65).
     Solver {
-        /// Grids to run: `default`, `reference`, `large` (comma-separated).
-        #[arg(long, value_delimiter = ',', default_value = "default,reference,large")]
+        /// Grids to run (comma-separated): `speed-coarse`, `speed`, `speed-fine`, `paper`,
+        /// `paper-reference`, `paper-large`.
+        #[arg(long, value_delimiter = ',', default_value = "speed-coarse,speed,paper,paper-reference")]
         grids: Vec<String>,
         /// Thread counts to run (comma-separated).
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
@@ -31,8 +34,9 @@ pub enum BenchCommand {
         /// the configured comfort map or, without one, a startled box within 8 m x 2 m.
         #[arg(long)]
         per_node: bool,
-        /// Tube cases to run (comma-separated): `kept` (every `reachability.tube_step`, as
-        /// `precompute` solves) and `none` (only `V_T`), to measure what keeping it costs.
+        /// Tube cases to run (comma-separated): `kept` (a slice every
+        /// `reachability.<game>.slice_step`, as `precompute` solves) and `none` (only `V_T`
+        /// and the times to unsafe), to measure what keeping it costs.
         #[arg(long, value_delimiter = ',', default_value = "kept")]
         tubes: Vec<String>,
     },
@@ -93,23 +97,40 @@ pub(crate) fn reset_peak_rss() -> bool {
     std::fs::write("/proc/self/clear_refs", "5").is_ok()
 }
 
+/// The configuration of benchmark grid `name`: the game and grid it names, the rest of
+/// `base`.
 fn grid_for(name: &str, base: &Config) -> Result<Config> {
     let mut c = base.clone();
-    let g = &mut c.reachability.grid;
+    let defaults = Config::defaults().reachability;
+    let refine = |a: Axis| Axis { nodes: 2 * a.nodes - 1, ..a };
+    let coarsen = |a: Axis| Axis { nodes: a.nodes.div_ceil(2), ..a };
+    let r = &mut c.reachability;
     match name {
-        "default" => {
-            *g = Config::defaults().reachability.grid;
+        "speed-coarse" | "speed" | "speed-fine" => {
+            r.game = GameName::Speed4d;
+            let d = defaults.speed.grid;
+            let g = &mut r.speed.grid;
+            *g = d;
+            if name == "speed-coarse" {
+                (g.dx, g.dy, g.v) = (coarsen(d.dx), coarsen(d.dy), coarsen(d.v));
+            } else if name == "speed-fine" {
+                (g.vc, g.v) = (refine(d.vc), refine(d.v));
+            }
         }
-        "reference" => {
-            *g = Config::defaults().reachability.grid;
-            g.dv = Axis { min: -10.0, max: 10.0, nodes: 81 };
+        "paper" | "paper-reference" | "paper-large" => {
+            r.game = GameName::Paper3d;
+            let d = defaults.paper.grid;
+            let g = &mut r.paper.grid;
+            *g = d;
+            if name == "paper-reference" {
+                g.dv = Axis { min: -10.0, max: 10.0, nodes: 81 };
+            } else if name == "paper-large" {
+                (g.dx, g.dv, g.dy) = (refine(d.dx), refine(d.dv), refine(d.dy));
+            }
         }
-        "large" => {
-            let d = Config::defaults().reachability.grid;
-            let refine = |a: Axis| Axis { nodes: 2 * a.nodes - 1, ..a };
-            (g.dx, g.dv, g.dy) = (refine(d.dx), refine(d.dv), refine(d.dy));
-        }
-        other => anyhow::bail!("unknown grid `{other}`; use default, reference or large"),
+        other => anyhow::bail!(
+            "unknown grid `{other}`; use speed-coarse, speed, speed-fine, paper, paper-reference or paper-large"
+        ),
     }
     c.validate()?;
     Ok(c)
@@ -143,19 +164,24 @@ pub fn run(ctx: &crate::app::Context, cmd: &BenchCommand) -> Result<()> {
                 std::thread::available_parallelism().map_or(0, |n| n.get())
             );
             println!(
-                "scheme {:?} + {:?}, CFL {}, T = {} s, {} game, {} kernel; one update = one node through one full time step",
+                "scheme {:?} + {:?}, CFL {}, {} cyclist, {} kernel; one update = one node through one full time step",
                 config.reachability.spatial_scheme,
                 config.reachability.time_scheme,
                 config.reachability.cfl,
-                config.reachability.horizon,
                 if *per_node { "per-node (comfort) box" } else { "uniform (nominal) box" },
                 crate::cpu::kernel_instruction_set()
             );
+            println!(
+                "the game with speed runs until it converges (tolerance {} m, at most {} s), the paper's to {} s",
+                config.reachability.speed.tolerance,
+                config.reachability.speed.horizon,
+                config.reachability.paper.horizon
+            );
             println!();
             println!(
-                "| grid | nodes | tube | steps | threads | wall time [s] | node updates/s | peak RSS [MiB] | stored V [MiB] |"
+                "| grid | nodes | tube | horizon [s] | steps | threads | wall time [s] | node updates/s | peak RSS [MiB] | stored [MiB] |"
             );
-            println!("|---|---:|---|---:|---:|---:|---:|---:|---:|");
+            println!("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|");
             for name in grids {
                 let mut c = grid_for(name, config)?;
                 if *per_node && c.comfort.map == ComfortMapSource::None {
@@ -170,28 +196,38 @@ pub fn run(ctx: &crate::app::Context, cmd: &BenchCommand) -> Result<()> {
                 } else {
                     problem.nominal_game()
                 };
-                let [n0, n1, n2] = problem.grid.shape();
+                let shape = problem.grid.shape().iter().map(usize::to_string).collect::<Vec<_>>().join("x");
                 for tube in tubes {
-                    problem.settings.tube_step = (tube == "kept").then_some(c.reachability.tube_step);
+                    problem.settings.slice_every = (tube == "kept").then_some(c.reachability.slice_step());
                     for &t in threads {
                         let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build()?;
-                        let mut best: Option<(Duration, usize, usize)> = None;
+                        let mut best: Option<(Duration, usize, usize, f64, Option<bool>)> = None;
                         reset_peak_rss();
                         for _ in 0..(*repeat).max(1) {
                             let solution = pool.install(|| problem.solve(&game, |_| ControlFlow::Continue(())))?;
                             if best.is_none_or(|(w, ..)| solution.wall_time < w) {
-                                best = Some((solution.wall_time, solution.steps, solution.horizons.len()));
+                                best = Some((
+                                    solution.wall_time,
+                                    solution.steps,
+                                    solution.slice_horizons.len(),
+                                    solution.horizon,
+                                    solution.converged,
+                                ));
                             }
                         }
-                        let (wall, steps, slices) = best.expect("at least one run");
+                        let (wall, steps, slices, horizon, converged) = best.expect("at least one run");
                         let updates = problem.grid.len() as f64 * steps as f64 / wall.as_secs_f64();
                         let peak = peak_rss_bytes().map_or("n/a".into(), |b| format!("{:.0}", b as f64 / 1048576.0));
-                        // The value function's arrays as stored: V_T, and the tube's slices
-                        // (V_T is the tube's last, stored in both files), float32.
-                        let stored =
-                            problem.grid.len() as f64 * 4.0 * (1 + usize::from(tube == "kept") * slices) as f64;
+                        // The value function's arrays as stored, float32: V_T, the times to
+                        // unsafe and the tube's slices.
+                        let stored = problem.grid.len() as f64 * 4.0 * (2 + slices) as f64;
+                        let settled = match converged {
+                            Some(true) => " (converged)",
+                            Some(false) => " (NOT converged)",
+                            None => "",
+                        };
                         println!(
-                            "| {name} {n0}x{n1}x{n2} | {} | {tube} ({slices} slices) | {steps} | {t} | {:.3} | {:.3e} | {peak} | {:.1} |",
+                            "| {name} {shape} | {} | {tube} ({slices} slices) | {horizon}{settled} | {steps} | {t} | {:.3} | {:.3e} | {peak} | {:.1} |",
                             problem.grid.len(),
                             wall.as_secs_f64(),
                             updates,

@@ -222,8 +222,9 @@ fn nominal_value(config: &Config) -> Result<(ValueFunction, &'static str)> {
         Ok(loaded) => Ok((loaded.value, "the nominal artifact")),
         Err(_) => {
             let problem = crate::app::reach_problem(config);
-            let solution = problem.solve(&problem.nominal_game(), |_| std::ops::ControlFlow::Continue(()))?;
-            Ok((problem.value_function(solution.values), "nominal value function solved now: no up-to-date artifact"))
+            let game = problem.nominal_game();
+            let solution = problem.solve(&game, |_| std::ops::ControlFlow::Continue(()))?;
+            Ok((problem.solved(&solution, &game), "nominal value function solved now: no up-to-date artifact"))
         }
     }
 }

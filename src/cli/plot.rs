@@ -6,29 +6,55 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 
 use crate::comfort::ComfortMapSource;
-use crate::plot::value_slice::{SlicePanel, render_value_slice};
+use crate::plot::value_slice::{Slice, SlicePanel, figure_slices, render_value_slice};
+
+/// `_dy<dy>[_<dy>...][_v<v>[_<v>...]]`: the slices' distinct lateral ranges and speeds.
+fn slice_name(slices: &[Slice]) -> String {
+    let mut dys: Vec<String> = Vec::new();
+    let mut speeds: Vec<String> = Vec::new();
+    for s in slices {
+        let dy = s.dy.to_string();
+        if !dys.contains(&dy) {
+            dys.push(dy);
+        }
+        if let Some(v) = s.speed.map(|v| v.to_string()).filter(|v| !speeds.contains(v)) {
+            speeds.push(v);
+        }
+    }
+    let speeds = if speeds.is_empty() { String::new() } else { format!("_v{}", speeds.join("_")) };
+    format!("_dy{}{speeds}", dys.join("_"))
+}
 
 /// Plots.
 #[derive(Debug, Subcommand)]
 pub enum PlotCommand {
-    /// V over (dx, dv) at one or more lateral ranges with the zero level set, one panel per
-    /// value function and a row per lateral range (the paper's Figure 1).
+    /// V over (dx, dv) at one or more lateral ranges (and, in the game with speed, vehicle
+    /// speeds) with the zero level set, one panel per value function and a row per slice (the
+    /// paper's Figure 1).
     ValueSlice {
         /// Lateral ranges of the slices [m], comma-separated (default: the paper's 1.25 m to
-        /// the right, and 0.5 m to the right where both zero levels show).
-        #[arg(long, value_delimiter = ',', default_values_t = crate::plot::value_slice::FIGURE_DYS, allow_negative_numbers = true)]
-        dy: Vec<f64>,
-        /// Output file (.png or .svg); default `<artifacts>/plots/value_slice_dy<dy>[_<dy>...].png`.
+        /// the right; in the paper's game also 0.5 m to the right, where both zero levels show).
+        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        dy: Option<Vec<f64>>,
+        /// The vehicle's speeds of the slices [m/s], comma-separated, a row per lateral range
+        /// and speed (the game with speed; default 5,10,15).
+        #[arg(long, value_delimiter = ',')]
+        speed: Option<Vec<f64>>,
+        /// Output file (.png or .svg); default `<artifacts>/plots/value_slice_dy<dy>[_<dy>...][_v<v>...].png`.
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// The time to unsafe over (dx, dv) at one lateral range, one panel per value function,
-    /// with contours every 0.5 s (white: safe for the whole horizon).
+    /// The time to unsafe over (dx, dv) at one lateral range (and, in the game with speed, one
+    /// vehicle speed), one panel per value function, with contours every 0.5 s (white: safe
+    /// for the whole horizon).
     TimeToUnsafe {
         /// Lateral range of the slice [m] (default: the cyclist 0.5 m to the right).
         #[arg(long, default_value_t = crate::plot::time_to_unsafe::DEFAULT_DY, allow_negative_numbers = true)]
         dy: f64,
-        /// Output file (.png or .svg); default `<artifacts>/plots/time_to_unsafe_dy<dy>.png`.
+        /// The vehicle's speed of the slice [m/s] (the game with speed).
+        #[arg(long, default_value_t = crate::plot::time_to_unsafe::DEFAULT_SPEED)]
+        speed: f64,
+        /// Output file (.png or .svg); default `<artifacts>/plots/time_to_unsafe_dy<dy>[_v<v>].png`.
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -87,7 +113,7 @@ fn draw_to(
 pub fn run(ctx: &crate::app::Context, cmd: &PlotCommand) -> Result<()> {
     let config = ctx.config();
     match cmd {
-        PlotCommand::ValueSlice { dy, out } => {
+        PlotCommand::ValueSlice { dy, speed, out } => {
             let dir = config.artifacts_dir();
             let values = crate::app::ValueFunctions::load(config)?;
             let nominal = &values.nominal.value;
@@ -95,18 +121,25 @@ pub fn run(ctx: &crate::app::Context, cmd: &PlotCommand) -> Result<()> {
             if let Some(c) = &values.comfort {
                 panels.push(SlicePanel { title: "comfort-aware".into(), value: &c.value, baseline: Some(nominal) });
             }
-            let name = dy.iter().map(|d| d.to_string()).collect::<Vec<_>>().join("_");
-            let default = dir.join("plots").join(format!("value_slice_dy{name}.png"));
-            let written = draw_to(out.as_deref(), default, |p| render_value_slice(p, dy, &panels))?;
+            let model = nominal.model();
+            if speed.is_some() && model.max_speed().is_none() {
+                eprintln!("note: the paper's game has no speed axis; --speed is ignored");
+            }
+            let slices = figure_slices(model, dy.as_deref(), speed.as_deref());
+            let default = dir.join("plots").join(format!("value_slice{}.png", slice_name(&slices)));
+            let written = draw_to(out.as_deref(), default, |p| render_value_slice(p, &slices, &panels))?;
             println!("wrote {written}");
             Ok(())
         }
-        PlotCommand::TimeToUnsafe { dy, out } => {
+        PlotCommand::TimeToUnsafe { dy, speed, out } => {
             let values = crate::app::ValueFunctions::load(config)?;
             let panels = crate::plot::time_to_unsafe::time_panels(&values);
-            let default = config.artifacts_dir().join("plots").join(format!("time_to_unsafe_dy{dy}.png"));
+            let speed = values.nominal.value.model().max_speed().map(|_| *speed);
+            let slice = Slice { dy: *dy, speed };
+            let name = slice_name(&[slice]);
+            let default = config.artifacts_dir().join("plots").join(format!("time_to_unsafe{name}.png"));
             let written = draw_to(out.as_deref(), default, |p| {
-                crate::plot::time_to_unsafe::render_time_to_unsafe(p, *dy, &panels)
+                crate::plot::time_to_unsafe::render_time_to_unsafe(p, slice, &panels)
             })?;
             println!("wrote {written}");
             Ok(())

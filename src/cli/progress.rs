@@ -51,10 +51,14 @@ impl Terminal {
         let mut bars = self.bars.lock().expect("no panic while drawing");
         match p {
             Progress::Started(problem) => started(problem),
-            Progress::Solving { name, step, steps } => {
+            Progress::Solving { name, step, steps, time, change } => {
                 let bar = bars.solver.get_or_insert_with(|| solver_bar(name));
                 bar.set_length(steps as u64);
                 bar.set_position(step as u64);
+                bar.set_message(format!(
+                    "tau {time:.1} s{}",
+                    change.map_or(String::new(), |c| format!(", change {c:.1e} m"))
+                ));
             }
             Progress::Solved(_) => finish(bars.solver.take()),
             Progress::Value { dir, meta, fresh } => value_line(dir, meta, fresh),
@@ -139,17 +143,30 @@ fn finish(bar: Option<ProgressBar>) {
 
 fn solver_bar(name: ValueFunctionName) -> ProgressBar {
     let bar = ProgressBar::new(0);
-    bar.set_style(style("{prefix:>9} [{bar:40.cyan/blue}] {pos}/{len} steps  {elapsed_precise} (eta {eta})"));
+    bar.set_style(style("{prefix:>9} [{bar:40.cyan/blue}] {pos}/{len} steps {msg} {elapsed_precise}"));
     bar.set_prefix(name.as_str());
     bar
 }
 
 fn started(problem: &ReachProblem) {
-    let [n0, n1, n2] = problem.grid.shape();
+    let axes: Vec<String> = problem
+        .model
+        .axis_names()
+        .iter()
+        .zip(&problem.grid.axes)
+        .map(|(name, a)| format!("{name} {}", a.nodes))
+        .collect();
+    let horizon = match problem.settings.stop {
+        crate::reach::Stop::At(t) => format!("T = {t} s"),
+        crate::reach::Stop::Converged { tolerance, cap, .. } => {
+            format!("until it changes by less than {tolerance} m (at most {cap} s)")
+        }
+    };
     eprintln!(
-        "precompute: grid {n0} x {n1} x {n2} = {} nodes, T = {} s, {:?} + {:?}, CFL {}",
+        "precompute: game {}, grid {} = {} nodes, {horizon}, {:?} + {:?}, CFL {}",
+        problem.model.game_name(),
+        axes.join(" x "),
         problem.grid.len(),
-        problem.horizon,
         problem.settings.spatial,
         problem.settings.time,
         problem.settings.cfl
@@ -158,8 +175,17 @@ fn started(problem: &ReachProblem) {
 
 fn value_line(dir: &Path, meta: &ValueFunctionMeta, fresh: bool) {
     let (npy, _) = artifact::value_paths(dir, meta.name);
+    let horizon = match meta.converged {
+        Some(true) => format!(
+            "converged at {} s, last change {:.1e} m",
+            meta.horizon,
+            meta.convergence.last().map_or(0.0, |c| c.1)
+        ),
+        Some(false) => format!("NOT converged by the cap of {} s", meta.horizon),
+        None => format!("T = {} s", meta.horizon),
+    };
     println!(
-        "{:>8}: {} ({}; {} steps of {:.4} s, solved in {:.2} s{}); unsafe volume {:.2} %{}",
+        "{:>8}: {} ({}; {horizon}; {} steps of {:.4} s, solved in {:.2} s{}); unsafe volume {:.2} %{}",
         meta.name.as_str(),
         npy.display(),
         if fresh { "written" } else { "up to date" },

@@ -37,13 +37,18 @@ pub enum StudyCommand {
     },
     /// The HJ safety filter's promise: how far `V` falls in one step under the best action,
     /// then, for each value function, the filtered AV over a random policy and over the
-    /// learned policy rewarded with it, driven for the horizon against the worst-case cyclist
-    /// from states across the grid with `V > margin` and against the recorded cyclists of the
-    /// test events: how many runs reach `V <= 0`, and why. Needs the artifacts.
+    /// learned policy rewarded with it, driven against the worst-case cyclist the filter
+    /// predicts and against the cyclist's best reply to the chosen action, from states drawn
+    /// across the grid, near the margin and at the edges (speeds near 0, the grid's ends),
+    /// and against the recorded cyclists of the test events: how many runs reach `V <= 0`
+    /// or collide, how many leave the grid, and why. Needs the artifacts.
     Filter {
-        /// Runs against the worst-case cyclist per value function and policy.
+        /// Runs per row against each simulated cyclist.
         #[arg(long, default_value_t = 1000)]
         runs: usize,
+        /// Length of each run [s].
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
         /// Seed of the starting states and of the random policy.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -122,33 +127,41 @@ pub fn run(ctx: &crate::app::Context, cmd: &StudyCommand) -> Result<()> {
     match cmd {
         StudyCommand::Comfort { only, seeds } => study_comfort(ctx, only, *seeds),
         StudyCommand::Learners { only } => study_learners(ctx, only),
-        StudyCommand::Filter { runs, seed } => study_filter(ctx, *runs, *seed),
+        StudyCommand::Filter { runs, seconds, seed } => study_filter(ctx, *runs, *seconds, *seed),
     }
 }
 
-fn study_filter(ctx: &crate::app::Context, runs: usize, seed: u64) -> Result<()> {
+fn study_filter(ctx: &crate::app::Context, runs: usize, seconds: f64, seed: u64) -> Result<()> {
     let config = ctx.config();
     use crate::app::filter_check::{FilterCheck, check_filter};
     use crate::nav::invariance::Cause;
+    if !(seconds.is_finite() && seconds > 0.0 && seconds <= 600.0) {
+        anyhow::bail!("--seconds must be in (0, 600], got {seconds}");
+    }
     let artifacts = crate::app::Artifacts::load(config, None)?;
     let splits = ctx.splits()?;
     let nav = crate::nav::NavSettings::from_config(config);
     let test = crate::app::scenarios(&splits[2], &nav);
-    let check = FilterCheck { runs, seed, ..FilterCheck::default() };
-    let report = check_filter(config, &artifacts, &test, check)?;
+    let check = FilterCheck { runs, seconds, seed, ..FilterCheck::default() };
+    let report = check_filter(config, &artifacts, &test, &check)?;
     println!(
-        "HJ safety filter, margin {} m, runs of {} steps ({} s); worst-case runs start across the grid with V > margin, \
-         the AV at {}-{} m/s",
+        "HJ safety filter, margin {} m, runs of {} steps ({} s); simulated runs start with V > margin",
         report.margin,
         report.steps,
         report.steps as f64 * nav.dt,
-        check.speed.lo,
-        check.speed.hi
     );
+    for (name, game, horizon, converged) in &report.values {
+        let solved = match converged {
+            Some(true) => format!("converged at {horizon} s"),
+            Some(false) => format!("NOT converged by its cap of {horizon} s"),
+            None => format!("to a fixed horizon of {horizon} s"),
+        };
+        println!("V_{}: game {game}, solved {solved}", name.as_str());
+    }
     for (name, d) in &report.drops {
         println!(
-            "one-step drop of V_{} under the best action against the worst-case cyclist ({} nodes x speeds with 0 < V <= 1 m): \
-             max {:.3} m (at dx {:.1}, dv {:.1}, dy {:.2}, speed {:.0} m/s), 99th percentile {:.3} m",
+            "one-step drop of V_{} under the best action against the worst-case cyclist ({} states with 0 < V <= 1 m): \
+             max {:.3} m (at dx {:.1}, dv {:.1}, dy {:.2}, speed {:.1} m/s), 99th percentile {:.3} m",
             name.as_str(),
             d.measured,
             d.max,
@@ -161,56 +174,72 @@ fn study_filter(ctx: &crate::app::Context, runs: usize, seed: u64) -> Result<()>
     }
     println!();
     println!(
-        "| filter by | policy underneath | cyclist | runs | start's promise broken (V_(T-t) <= 0) | reached V_T <= 0 | share [%] | unexplained | interventions per run | smallest V_T [m] |"
+        "| filter by | policy underneath | cyclist | starts | runs | reached V <= 0 | collisions | left the grid | V <= 0 on the grid | promise broken | interventions per run | smallest V [m] |"
     );
-    println!("|---|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|");
     for row in &report.rows {
-        for (cyclist, s) in [("worst case", &row.worst_case), ("test events", &row.events)] {
-            println!(
-                "| {} | {} | {cyclist} | {} | {} | {} | {:.2} | {} | {:.1} | {:.3} |",
-                if row.filtered {
-                    format!("V_{}", row.value_function.as_str())
-                } else {
-                    format!("none (V_{} scores)", row.value_function.as_str())
-                },
-                row.underneath,
-                s.runs,
-                s.broken_promises,
-                s.unsafe_runs,
-                s.unsafe_percent(),
-                s.unexplained(),
-                s.interventions_per_run,
-                s.min_value
-            );
-        }
+        let s = &row.summary;
+        println!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.3} |",
+            if row.filtered {
+                format!("V_{}", row.value_function.as_str())
+            } else {
+                format!("none (V_{} scores)", row.value_function.as_str())
+            },
+            row.underneath,
+            row.adversary.map_or("recorded (test events)", |a| a.as_str()),
+            row.starts.map_or("the events'", |s| s.as_str()),
+            s.runs,
+            s.unsafe_runs,
+            s.collisions,
+            s.left_grid,
+            s.unsafe_on_grid,
+            s.broken_promises,
+            s.interventions_per_run,
+            s.min_value
+        );
+    }
+    println!();
+    for row in report.rows.iter().filter(|r| r.adversary.is_none() && r.filtered) {
+        let s = &row.summary;
+        println!(
+            "V_{} / {} on the recorded cyclists: {} of {} runs keep the cyclist inside the game's boxes throughout, {} of them collided; \
+             {:.2} % of the recorded cyclist states lie outside the boxes (the promise does not cover them)",
+            row.value_function.as_str(),
+            row.underneath,
+            s.within_boxes,
+            s.runs,
+            s.within_boxes_collisions,
+            s.outside_boxes_percent
+        );
     }
     let failures: Vec<_> =
         report.rows.iter().filter(|r| r.filtered).flat_map(|r| r.failures.iter().map(move |f| (r, f))).collect();
     if failures.is_empty() {
-        println!("\nno run reached V <= 0");
+        println!("\nno filtered run reached V <= 0 or collided");
         return Ok(());
     }
-    println!("\nfiltered runs that reached V_T <= 0, by cause:");
+    println!("\nfiltered runs that reached V <= 0 or collided (the first 20 per row), by cause:");
     for cause in Cause::ALL {
         let n = failures.iter().filter(|(_, f)| f.cause == Some(cause)).count();
         if n > 0 {
             println!("  {n} x {}", cause.describe());
         }
     }
-    let broken: Vec<_> = failures.iter().filter(|(_, f)| f.min_promise <= 0.0).collect();
-    println!("the {} runs that broke their start's promise (V_(T-t) <= 0 at some time t):", broken.len());
-    for (row, f) in broken {
+    for (row, f) in failures.iter().take(40) {
         println!(
-            "  V_{} / {}: from (dx {:.2}, dv {:.2}, dy {:.2}) at {:.1} m/s, V_T <= 0 after step {}, smallest V_T {:.3} m, smallest V_(T-t) {:.3} m: {:?}",
+            "  V_{} / {} / {}: from (dx {:.2}, dv {:.2}, dy {:.2}) at {:.1} m/s, V <= 0 after step {}, collided {}, left the grid {}, smallest V {:.3} m: {:?}",
             row.value_function.as_str(),
             row.underneath,
+            row.adversary.map_or("recorded", |a| a.as_str()),
             f.start[0],
             f.start[1],
             f.start[2],
             f.speed,
-            f.first_unsafe.unwrap_or(0),
+            f.first_unsafe.map_or("-".to_owned(), |k| k.to_string()),
+            f.collided,
+            f.left_grid,
             f.min_value,
-            f.min_promise,
             f.cause.unwrap_or(Cause::Discretisation)
         );
     }

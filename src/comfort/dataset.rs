@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::features::{Sample, mirrored};
 use crate::data::event::CyclistEvent;
-use crate::reach::ValueFunction;
+use crate::reach::{Encounter, ValueFunction};
 
 /// One labelled state.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -18,7 +18,9 @@ pub struct LabelledState {
     /// `(dx, dv, dy, da)`: range [m], range rate [m/s], lateral range [m], cyclist
     /// acceleration [m/s^2].
     pub sample: Sample,
-    /// `V_nominal(dx, dv, dy) <= 0`.
+    /// The vehicle's speed [m/s] (the game with speed values the state with it).
+    pub speed: f32,
+    /// `V_nominal <= 0` there.
     pub dangerous: bool,
     /// Made by augmentation rather than observed.
     pub synthetic: bool,
@@ -57,8 +59,8 @@ impl ClassBalance {
     }
 }
 
-fn label(nominal: &ValueFunction, s: [f64; 3]) -> Option<bool> {
-    nominal.at(s).map(|v| v.value <= 0.0)
+fn label(nominal: &ValueFunction, s: [f64; 3], speed: f64) -> Option<bool> {
+    nominal.at(&Encounter::with_speed(s, speed)).ok().map(|v| v.value <= 0.0)
 }
 
 /// Every observed state of `events`, labelled (off the grid by the extrapolation rule).
@@ -70,9 +72,10 @@ pub fn observed_states<'a>(
     for e in events {
         for x in &e.samples {
             let s = [x.dx, x.dv, x.dy];
-            if let Some(dangerous) = label(nominal, s) {
+            if let Some(dangerous) = label(nominal, s, x.host_speed) {
                 out.push(LabelledState {
                     sample: [x.dx as f32, x.dv as f32, x.dy as f32, x.cyclist_accel as f32],
+                    speed: x.host_speed as f32,
                     dangerous,
                     synthetic: false,
                 });
@@ -105,9 +108,11 @@ pub fn augment(
             let new_dv = -dx / new_ttc.max(1e-3);
             let da = rng.random_range(aug.accel.0..aug.accel.1);
             let state = [dx, new_dv, dy];
-            if let Some(dangerous) = label(nominal, state) {
+            // The vehicle's speed as observed, the cyclist's within what it can ride.
+            if let Some(dangerous) = label(nominal, state, f64::from(s.speed)) {
                 out.push(LabelledState {
                     sample: [dx as f32, new_dv as f32, dy as f32, da as f32],
+                    speed: s.speed,
                     dangerous,
                     synthetic: true,
                 });
@@ -145,7 +150,7 @@ pub fn danger_share<'a>(events: impl IntoIterator<Item = &'a CyclistEvent>, nomi
     let mut share = DangerShare::default();
     for e in events {
         for x in &e.samples {
-            if let Some(v) = nominal.at([x.dx, x.dv, x.dy]) {
+            if let Ok(v) = nominal.at(&Encounter::with_speed([x.dx, x.dv, x.dy], x.host_speed)) {
                 share.states += 1;
                 share.dangerous += usize::from(v.value <= 0.0);
                 share.off_grid += usize::from(!v.inside());
@@ -167,14 +172,20 @@ mod tests {
 
     fn linear_value() -> ValueFunction {
         // V = dx - 10: dangerous closer than 10 m.
-        let grid = Grid::new([Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 9)]);
-        ValueFunction::new(grid, grid.map_states(|s| (s[0] - 10.0) as f32), 1.0)
+        let grid = Grid::new(vec![Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 9)]);
+        let values = grid.map_states(|s| (s[0] - 10.0) as f32);
+        let vehicle = crate::reach::sets::InputBox {
+            accel: crate::reach::sets::Interval::new(-4.0, 2.0),
+            lateral_velocity: crate::reach::sets::Interval::new(-1.0, 1.0),
+        };
+        ValueFunction::new(grid, crate::reach::Model::Paper { vehicle }, values, 1.0, 3.0)
     }
 
     #[test]
     fn augmentation_changes_ttc_and_acceleration_only() {
         let vf = linear_value();
-        let observed = vec![LabelledState { sample: [20.0, -4.0, 1.0, 0.1], dangerous: false, synthetic: false }];
+        let observed =
+            vec![LabelledState { sample: [20.0, -4.0, 1.0, 0.1], speed: 10.0, dangerous: false, synthetic: false }];
         let aug = Augmentation { copies: 50, ttc_scale: (0.5, 2.0), accel: (-3.0, 1.0) };
         let out = augment(&observed, &vf, &aug, 1);
         assert!(!out.is_empty());
@@ -187,13 +198,14 @@ mod tests {
             assert!(s.synthetic && !s.dangerous);
         }
         // Opening states are not augmented.
-        let opening = vec![LabelledState { sample: [20.0, 1.0, 1.0, 0.0], dangerous: false, synthetic: false }];
+        let opening =
+            vec![LabelledState { sample: [20.0, 1.0, 1.0, 0.0], speed: 10.0, dangerous: false, synthetic: false }];
         assert!(augment(&opening, &vf, &aug, 1).is_empty());
     }
 
     #[test]
     fn mirrors_flip_dy_and_keep_labels() {
-        let a = LabelledState { sample: [5.0, -2.0, 1.5, 0.3], dangerous: true, synthetic: false };
+        let a = LabelledState { sample: [5.0, -2.0, 1.5, 0.3], speed: 10.0, dangerous: true, synthetic: false };
         let out = with_mirrors(&[a]);
         assert_eq!(out.len(), 2);
         assert_eq!(out[1].sample, [5.0, -2.0, -1.5, 0.3]);

@@ -1,11 +1,10 @@
 //! What a comfort map does (docs/model.md section 3): the startled share of the interaction zone, of
 //! the grid and of the observed states, and how much of the zone the training data support.
 
-use ndarray::{Array3, ArrayView3};
+use ndarray::{ArrayD, ArrayViewD, IxDyn};
 use serde::{Deserialize, Serialize};
 
-use super::features::Sample;
-use crate::reach::grid::Grid;
+use crate::reach::grid::{Grid, Point};
 use crate::reach::sets::Region;
 
 /// The comfort map's figures.
@@ -32,44 +31,44 @@ pub struct ComfortMapReport {
 }
 
 impl ComfortMapReport {
-    /// Measures the map `startled` (1 = startled per node) on `grid`, with the interaction
-    /// `zone`, the `observed` states of every split and the `training` states.
+    /// Measures the map `startled` (1 = startled per node) on `grid`, whose nodes' relative
+    /// states `relative` gives, with the interaction `zone`, the `observed` states of every
+    /// split and the `training` states (both in the grid's coordinates; the training states
+    /// with their mirror images in `dy` already among them).
     pub fn measure(
         grid: &Grid,
-        startled: ArrayView3<'_, u8>,
+        relative: impl Fn(&[f64]) -> [f64; 3],
+        startled: ArrayViewD<'_, u8>,
         zone: &Region,
-        observed: &[Sample],
-        training: &[Sample],
+        observed: &[Point],
+        training: &[Point],
     ) -> Self {
-        let shape = grid.shape();
+        let dim = grid.dim();
         let mut zone_nodes = 0;
         let mut startled_nodes = 0;
         let mut startled_outside_zone = 0;
-        let mut in_zone = Array3::<bool>::from_elem((shape[0], shape[1], shape[2]), false);
-        for ((i, j, k), &b) in startled.indexed_iter() {
-            let z = zone.contains(grid.state([i, j, k]));
-            in_zone[[i, j, k]] = z;
+        let in_zone = grid.map_states(|s| zone.contains(relative(s)));
+        for (&b, &z) in startled.iter().zip(in_zone.iter()) {
             zone_nodes += usize::from(z);
             startled_nodes += usize::from(b != 0);
             startled_outside_zone += usize::from(b != 0 && !z);
         }
-        let observed_startled =
-            observed.iter().filter(|s| nearest_node(grid, s).is_some_and(|n| startled[n] != 0)).count();
-        let observed_off_grid = observed.iter().filter(|s| nearest_node(grid, s).is_none()).count();
-        let mut supported = Array3::<bool>::from_elem((shape[0], shape[1], shape[2]), false);
+        let observed_startled = observed
+            .iter()
+            .filter(|s| grid.contains(&s[..dim]) && startled[&grid.nearest(&s[..dim])[..dim]] != 0)
+            .count();
+        let observed_off_grid = observed.iter().filter(|s| !grid.contains(&s[..dim])).count();
+        let mut supported = ArrayD::<bool>::from_elem(IxDyn(&grid.shape()), false);
         for s in training {
-            for dy in [s[2], -s[2]] {
-                let locs: Option<Vec<(usize, f64)>> =
-                    (0..3).map(|d| grid.axes[d].locate(f64::from([s[0], s[1], dy][d]))).collect();
-                if let Some(l) = locs {
-                    for corner in 0..8 {
-                        let n = [l[0].0 + (corner & 1), l[1].0 + ((corner >> 1) & 1), l[2].0 + ((corner >> 2) & 1)];
-                        supported[n] = true;
-                    }
+            let cells: Option<Vec<(usize, f64)>> = (0..dim).map(|d| grid.axes[d].locate(s[d])).collect();
+            if let Some(cells) = cells {
+                for corner in 0..1usize << dim {
+                    let n: Vec<usize> = (0..dim).map(|d| cells[d].0 + ((corner >> d) & 1)).collect();
+                    supported[&n[..]] = true;
                 }
             }
         }
-        let zone_supported = supported.iter().zip(&in_zone).filter(|(s, z)| **s && **z).count();
+        let zone_supported = supported.iter().zip(in_zone.iter()).filter(|(s, z)| **s && **z).count();
         Self {
             grid_nodes: grid.len(),
             zone_nodes,
@@ -108,16 +107,6 @@ impl ComfortMapReport {
     }
 }
 
-/// The grid node nearest to a sample's `(dx, dv, dy)`, or `None` off the grid.
-fn nearest_node(grid: &Grid, s: &Sample) -> Option<[usize; 3]> {
-    let mut n = [0; 3];
-    for d in 0..3 {
-        let (i, t) = grid.axes[d].locate(f64::from(s[d]))?;
-        n[d] = i + usize::from(t >= 0.5);
-    }
-    Some(n)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -127,17 +116,15 @@ mod tests {
     #[test]
     fn shares_of_zone_grid_observed_and_support() {
         // dx -4..4 (9 nodes), dv -1..1 (3), dy -2..2 (5): 135 nodes.
-        let grid = Grid::new([Axis::new(-4.0, 4.0, 9), Axis::new(-1.0, 1.0, 3), Axis::new(-2.0, 2.0, 5)]);
+        let grid = Grid::new(vec![Axis::new(-4.0, 4.0, 9), Axis::new(-1.0, 1.0, 3), Axis::new(-2.0, 2.0, 5)]);
         let zone = Region { bounds: [Some(Interval::new(-1.0, 1.0)), None, Some(Interval::new(-1.0, 1.0))] };
+        let relative = |s: &[f64]| [s[0], s[1], s[2]];
         // Startled: the zone's nodes with dv = 1 (3 x 1 x 3 = 9 nodes).
-        let startled = Array3::from_shape_fn((9, 3, 5), |(i, j, k)| {
-            let s = grid.state([i, j, k]);
-            u8::from(zone.contains(s) && s[1] == 1.0)
-        });
+        let startled = grid.map_states(|s| u8::from(zone.contains(relative(s)) && s[1] == 1.0));
         let observed = [[0.1, 0.9, 0.2, 0.0], [3.0, 0.0, 0.0, 0.0], [0.0, 1.0, -0.4, 0.0], [9.0, 0.0, 0.0, 0.0]];
-        // One training state at a node: its cell's 8 corners, and its mirror's 8 (4 shared).
-        let training = [[0.0, 0.0, 0.5, 0.0]];
-        let r = ComfortMapReport::measure(&grid, startled.view(), &zone, &observed, &training);
+        // One training state at a node and its mirror: the cells' 8 corners each (4 shared).
+        let training = [[0.0, 0.0, 0.5, 0.0], [0.0, 0.0, -0.5, 0.0]];
+        let r = ComfortMapReport::measure(&grid, relative, startled.view(), &zone, &observed, &training);
         assert_eq!((r.grid_nodes, r.zone_nodes, r.startled_nodes, r.startled_outside_zone), (135, 27, 9, 0));
         assert!((r.startled_share_of_zone() - 9.0 / 27.0).abs() < 1e-12);
         assert!((r.startled_share_of_grid() - 9.0 / 135.0).abs() < 1e-12);

@@ -2,11 +2,12 @@
 //! with the inputs, normalisation and threshold of its sidecar; and the comfort map it
 //! induces (docs/model.md section 3).
 
-use ndarray::Array3;
+use ndarray::{ArrayD, IxDyn};
 use serde::{Deserialize, Serialize};
 
 use super::features::{InputMap, Sample};
 use crate::onnx::{OnnxMlp, OrtError};
+use crate::reach::Model;
 use crate::reach::dynamics::DisturbanceField;
 use crate::reach::grid::Grid;
 use crate::reach::sets::{InputBox, Region};
@@ -107,13 +108,16 @@ impl ComfortModel {
         self.labelled(self.errors_native(samples))
     }
 
-    /// The comfort map on `grid` (docs/model.md section 3): a node is uncomfortable when it lies in the
-    /// interaction `zone` and the classifier says `outlier` for at least half of `da_samples`
-    /// cyclist accelerations spanning the nominal range; there the cyclist gets the `startled`
-    /// box, everywhere else `nominal`.
+    /// The comfort map on `grid` of `model`'s game (docs/model.md section 3): a node is
+    /// uncomfortable when its relative state `(dx, dv, dy)` lies in the interaction `zone`
+    /// and the classifier says `outlier` for at least half of `da_samples` cyclist
+    /// accelerations spanning the nominal range; there the cyclist gets the `startled` box,
+    /// everywhere else `nominal`. Each distinct relative state is classified once (in the game
+    /// with speed many nodes share one: `dv = v_c - v`).
     pub fn comfort_field(
         &self,
         grid: &Grid,
+        model: &Model,
         nominal: InputBox,
         startled: InputBox,
         da_samples: usize,
@@ -123,26 +127,37 @@ impl ComfortModel {
         let das: Vec<f32> = (0..da_samples)
             .map(|m| if da_samples == 1 { (lo + hi) / 2.0 } else { lo + (hi - lo) * m as f64 / (da_samples - 1) as f64 } as f32)
             .collect();
-        let [n0, n1, n2] = grid.shape();
-        let mut index = Array3::<u8>::zeros((n0, n1, n2));
-        let nodes: Vec<[usize; 3]> = (0..n0)
-            .flat_map(|i| (0..n1).flat_map(move |j| (0..n2).map(move |k| [i, j, k])))
-            .filter(|&n| zone.contains(grid.state(n)))
-            .collect();
-        for chunk in nodes.chunks(4096 / da_samples.max(1)) {
-            let rows: Vec<Sample> = chunk
-                .iter()
-                .flat_map(|&n| {
-                    let s = grid.state(n);
-                    das.iter().map(move |&da| [s[0] as f32, s[1] as f32, s[2] as f32, da])
+        let dim = grid.dim();
+        // The distinct relative states in the zone, in the order of their first node.
+        let mut states: Vec<[f32; 3]> = Vec::new();
+        let mut seen: std::collections::HashMap<[u32; 3], usize> = std::collections::HashMap::new();
+        let which: Vec<Option<usize>> = grid
+            .nodes()
+            .map(|n| {
+                let r = model.relative(&grid.state(&n)[..dim]);
+                zone.contains(r).then(|| {
+                    let s = r.map(|x| x as f32);
+                    *seen.entry(s.map(f32::to_bits)).or_insert_with(|| {
+                        states.push(s);
+                        states.len() - 1
+                    })
                 })
-                .collect();
+            })
+            .collect();
+        let mut startled_state = vec![false; states.len()];
+        for (chunk, verdicts_out) in
+            states.chunks(4096 / da_samples.max(1)).zip(startled_state.chunks_mut(4096 / da_samples.max(1)))
+        {
+            let rows: Vec<Sample> =
+                chunk.iter().flat_map(|s| das.iter().map(move |&da| [s[0], s[1], s[2], da])).collect();
             let labels = self.classify_native(&rows);
-            for (node, verdicts) in chunk.iter().zip(labels.chunks(da_samples)) {
+            for (out, verdicts) in verdicts_out.iter_mut().zip(labels.chunks(da_samples)) {
                 let outliers = verdicts.iter().filter(|c| c.label == ComfortLabel::Outlier).count();
-                index[*node] = u8::from(2 * outliers >= da_samples);
+                *out = 2 * outliers >= da_samples;
             }
         }
+        let values: Vec<u8> = which.iter().map(|w| u8::from(w.is_some_and(|k| startled_state[k]))).collect();
+        let index = ArrayD::from_shape_vec(IxDyn(&grid.shape()), values).expect("one box per node");
         Ok(DisturbanceField::PerNode { boxes: vec![nominal, startled], index })
     }
 }

@@ -15,7 +15,7 @@ use super::reference::{IsolationForest, knn_distance};
 use super::settings::{ComfortConfig, ThresholdConfig};
 use crate::data::event::CyclistEvent;
 use crate::onnx::export_mlp;
-use crate::reach::ValueFunction;
+use crate::reach::{Encounter, ValueFunction};
 
 /// Name of the model's input.
 pub const INPUT: &str = "features";
@@ -269,7 +269,10 @@ pub fn train_comfort(
     // The rule's score: -V_nominal, so that larger means more dangerous; threshold 0.
     let rule_scores: Vec<f64> = test_all
         .iter()
-        .map(|s| -nominal.at([s.sample[0], s.sample[1], s.sample[2]].map(f64::from)).map_or(0.0, |v| v.value))
+        .map(|s| {
+            let state = [s.sample[0], s.sample[1], s.sample[2]].map(f64::from);
+            -nominal.at(&Encounter::with_speed(state, f64::from(s.speed))).map_or(0.0, |v| v.value)
+        })
         .collect();
     let report = TrainingReport {
         balance_observed: ClassBalance::of(&train_split.observed),

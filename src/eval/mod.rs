@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use crate::nav::rollout::{EpisodeResult, run_greedy};
 use crate::nav::{Ending, FilterSettings, NavSettings, PolicyId, PolicyName, QFunction, SafetyFilter, Scenario};
 use crate::reach::ValueFunctionName;
-use crate::reach::{TimeToUnsafe, ValueFunction};
+use crate::reach::{Encounter, TimeToUnsafe, ValueFunction};
 pub use settings::EvaluationConfig;
 pub use table::{Difference, Estimate, TableRow, TableSettings, Tables, bootstrap_table, markdown_table};
 
@@ -380,8 +380,9 @@ struct RowHead {
     interventions: usize,
 }
 
-/// A trajectory's states: time, AV position, cyclist position, relative state.
-type Points = Vec<(f64, [f64; 2], [f64; 2], [f64; 3])>;
+/// A trajectory's states: time, AV position, cyclist position, the state as value functions
+/// take it (the relative state with the AV's speed and yaw).
+type Points = Vec<(f64, [f64; 2], [f64; 2], Encounter)>;
 
 /// A state is urgent when the cyclist can force a collision within this time [s]: Table I's
 /// "time to unsafe under 1 s".
@@ -390,18 +391,18 @@ pub const URGENT: f64 = 1.0;
 /// The trajectory scored by `value`.
 fn score_by(name: ValueFunctionName, value: &ValueFunction, points: &Points) -> (Score, Vec<f64>) {
     let (mut sum, mut shortfall, mut unsafe_steps, mut outside) = (0.0, 0.0, 0, 0);
-    let mut urgent = value.tube().map(|_| 0usize);
+    let mut urgent = value.times_to_unsafe().map(|_| 0usize);
     let mut values = Vec::with_capacity(points.len());
     for (_, _, _, s) in points {
         // Trajectory states are finite (simulated, or imported through a parser that
         // rejects non-finite numbers).
-        let Some(valued) = value.at(*s) else { continue };
+        let Ok(valued) = value.at(s) else { continue };
         let v = valued.value;
         outside += usize::from(!valued.inside());
         sum += v;
         shortfall += v.min(0.0);
         unsafe_steps += usize::from(v <= 0.0);
-        if let (Some(n), Some(TimeToUnsafe::Within(t))) = (urgent.as_mut(), value.time_to_unsafe(*s)) {
+        if let (Some(n), Ok(Some(TimeToUnsafe::Within(t)))) = (urgent.as_mut(), value.time_to_unsafe(s)) {
             *n += usize::from(t < URGENT);
         }
         values.push(v);
@@ -422,8 +423,8 @@ fn score_by(name: ValueFunctionName, value: &ValueFunction, points: &Points) -> 
 fn pass_of(points: &Points, settings: PassSettings) -> Option<Pass> {
     points
         .iter()
-        .filter(|(_, _, _, s)| (settings.alongside.0..=settings.alongside.1).contains(&s[0]))
-        .map(|(_, _, _, s)| Pass { clearance: s[2].abs() - settings.width_offset, speed_difference: -s[1] })
+        .filter(|(_, _, _, s)| (settings.alongside.0..=settings.alongside.1).contains(&s.dx))
+        .map(|(_, _, _, s)| Pass { clearance: s.dy.abs() - settings.width_offset, speed_difference: -s.dv })
         .min_by(|a, b| a.clearance.total_cmp(&b.clearance))
 }
 
@@ -439,7 +440,7 @@ fn row(head: RowHead, points: Points, inputs: &EvalInputs<'_>) -> EventRow {
             drawn = values;
         }
     }
-    let collisions = points.iter().filter(|(_, _, _, s)| s[0].hypot(s[2]) - radius <= 0.0).count();
+    let collisions = points.iter().filter(|(_, _, _, s)| s.dx.hypot(s.dy) - radius <= 0.0).count();
     let trajectory = points
         .iter()
         .zip(&drawn)
@@ -470,7 +471,7 @@ fn human_row(scenario: &Scenario, inputs: &EvalInputs<'_>) -> EventRow {
         .human()
         .map(|(t, av, s)| {
             let c = [av.x + s[0], av.y + s[2]];
-            (t, [av.x, av.y], c, s)
+            (t, [av.x, av.y], c, Encounter { speed: Some(av.v), yaw: av.yaw, ..Encounter::relative(s) })
         })
         .collect();
     // The human's last position is the goal: the logged drive reaches it by definition.
@@ -494,11 +495,11 @@ fn policy_row(
 ) -> EventRow {
     let start = scenario.start();
     let c0 = scenario.cyclist_at(0.0);
-    let mut points =
-        vec![(0.0, [start.x, start.y], [c0[0], c0[1]], [c0[0] - start.x, c0[2] - start.v, c0[1] - start.y])];
+    let mut points = vec![(0.0, [start.x, start.y], [c0[0], c0[1]], crate::nav::env::encounter(&start, c0))];
     for r in &result.records {
         let c = scenario.cyclist_at(r.t);
-        points.push((r.t, [r.av.x, r.av.y], [c[0], c[1]], r.relative));
+        let e = Encounter { speed: Some(r.av.v), yaw: r.av.yaw, ..Encounter::relative(r.relative) };
+        points.push((r.t, [r.av.x, r.av.y], [c[0], c[1]], e));
     }
     let head = RowHead {
         event_id: scenario.event_id.unwrap_or(-1),
@@ -736,17 +737,30 @@ mod tests {
         }
     }
 
-    /// `V = g`, with a tube in which the clearance falls at 2 m/s: `V_tau = g - 2 tau` at
-    /// `tau = 0.5, 1, ..., 3 s`, so the time to unsafe is `g / 2` (under 1 s where `g < 2`).
+    /// A tube in which the clearance falls at 2 m/s: `V_tau = g - 2 tau` at
+    /// `tau = 0.5, 1, ..., 3 s` (`V = V_3 = g - 6`), so the time to unsafe is `g / 2` (under
+    /// 1 s where `g < 2`, that is `V < -4`).
     fn clearance() -> ValueFunction {
-        let grid = Grid::new([Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 17)]);
+        let grid = Grid::new(vec![Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 17)]);
         let g = grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32);
         let horizons: Vec<f64> = (1..=6).map(|k| 0.5 * f64::from(k)).collect();
-        let [n0, n1, n2] = grid.shape();
-        let tube = ndarray::Array4::from_shape_fn((horizons.len(), n0, n1, n2), |(k, i, j, l)| {
+        let shape = grid.shape();
+        let tube = ndarray::Array4::from_shape_fn((horizons.len(), shape[0], shape[1], shape[2]), |(k, i, j, l)| {
             g[[i, j, l]] - 2.0 * horizons[k] as f32
+        })
+        .into_dyn();
+        // The time the tube's clearance reaches 0: g / 2, beyond the 3 s horizon: safe.
+        let times = g.mapv(|g| {
+            if g <= 0.0 {
+                0.0
+            } else if g / 2.0 <= 3.0 {
+                g / 2.0
+            } else {
+                f32::INFINITY
+            }
         });
-        ValueFunction::new(grid, g, 1.0)
+        ValueFunction::paper_for_tests(grid, g.mapv(|g| g - 6.0), 1.0)
+            .with_time_to_unsafe(times, None)
             .with_cyclist(crate::reach::DisturbanceField::Uniform(Config::defaults().dynamics.cyclist_nominal))
             .with_tube(horizons, tube)
     }
@@ -772,9 +786,10 @@ mod tests {
         let reckless = Always(floor, nav.actions.len());
         // The policies' own value function: a headway rule, V = dx + 2 dv - 1 (braking raises
         // it), so that u* brakes.
-        let grid = *vf.grid();
-        let headway = ValueFunction::new(grid, grid.map_states(|s| (s[0] + 2.0 * s[1] - 1.0) as f32), 1.0)
-            .with_cyclist(crate::reach::DisturbanceField::Uniform(config.dynamics.cyclist_nominal));
+        let grid = vf.grid().clone();
+        let headway =
+            ValueFunction::paper_for_tests(grid.clone(), grid.map_states(|s| (s[0] + 2.0 * s[1] - 1.0) as f32), 1.0)
+                .with_cyclist(crate::reach::DisturbanceField::Uniform(config.dynamics.cyclist_nominal));
         let scenarios = [scenario(1), scenario(2)];
         let id = |name, seed| PolicyId { name, seed };
         let inputs = EvalInputs {
@@ -817,7 +832,7 @@ mod tests {
         assert_eq!((human.policy, human.steps, human.goal_reached), (EvalPolicy::Human, 31, true));
         // Urgent states (time to unsafe under 1 s): by the tube, those with V = g < 2 m; the
         // yardstick without a tube counts none (absent, not zero).
-        let urgent = human.trajectory.iter().filter(|p| p[5] < 2.0).count();
+        let urgent = human.trajectory.iter().filter(|p| p[5] < -4.0).count();
         assert!(urgent > 0 && urgent < human.steps, "{urgent}");
         assert_eq!(human.scores[0].urgent_steps, Some(urgent));
         assert_eq!(human.scores[1].urgent_steps, None);

@@ -35,10 +35,11 @@ fn levels(lo: f64, hi: f64, n: usize) -> Vec<f64> {
 }
 
 impl ActionSet {
-    /// The set of `navigation`'s levels over the vehicle's accelerations `accel`.
-    pub fn new(navigation: &NavigationConfig, accel: Interval) -> Self {
+    /// The set of `navigation`'s levels over the vehicle's accelerations `accel` and yaw
+    /// angles within `max_yaw` [rad].
+    pub fn new(navigation: &NavigationConfig, accel: Interval, max_yaw: f64) -> Self {
         let (n, a) = (navigation, accel);
-        Self { accels: levels(a.lo, a.hi, n.accel_levels), yaws: levels(-n.max_yaw, n.max_yaw, n.yaw_levels) }
+        Self { accels: levels(a.lo, a.hi, n.accel_levels), yaws: levels(-max_yaw, max_yaw, n.yaw_levels) }
     }
 
     /// Number of actions.

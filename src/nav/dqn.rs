@@ -474,8 +474,9 @@ mod tests {
         config.dqn.patience = 100;
         config.dqn.learning_starts = 200;
         config.dqn.epsilon_decay_steps = 1500;
-        let grid = Grid::new([Axis::new(-20.0, 40.0, 13), Axis::new(-10.0, 10.0, 5), Axis::new(-4.0, 4.0, 5)]);
-        let vf = ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32), 1.0);
+        let grid = Grid::new(vec![Axis::new(-20.0, 40.0, 13), Axis::new(-10.0, 10.0, 5), Axis::new(-4.0, 4.0, 5)]);
+        let vf =
+            ValueFunction::paper_for_tests(grid.clone(), grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32), 1.0);
         (NavSettings::from_config(&config), config.dqn, vf)
     }
 

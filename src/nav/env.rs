@@ -7,7 +7,8 @@ use super::actions::{Action, ActionSet};
 use super::settings::{NavigationConfig, RewardConfig};
 use crate::data::event::CyclistEvent;
 use crate::reach::DynamicsConfig;
-use crate::reach::ValueFunction;
+use crate::reach::dynamics::speed::saturated_step;
+use crate::reach::{Encounter, ValueFunction};
 
 /// Width of the observation vector.
 pub const OBSERVATION: usize = 7;
@@ -30,6 +31,8 @@ pub struct NavSettings {
     pub collision_radius: f64,
     /// Largest AV speed [m/s].
     pub max_speed: f64,
+    /// Largest speed of a driven cyclist [m/s] (the game's: `dynamics.cyclist_max_speed`).
+    pub cyclist_max_speed: f64,
     /// Time limit = factor * human duration + extra.
     pub time_limit: (f64, f64),
     /// Road left of the left lane line [m].
@@ -44,10 +47,11 @@ impl NavSettings {
         let n = navigation;
         Self {
             dt: n.dt,
-            actions: ActionSet::new(n, dynamics.vehicle.accel),
+            actions: ActionSet::new(n, dynamics.vehicle.accel, dynamics.vehicle.max_yaw),
             reward: n.reward.clone(),
             collision_radius: dynamics.collision_radius,
-            max_speed: n.max_speed,
+            max_speed: dynamics.vehicle.max_speed,
+            cyclist_max_speed: dynamics.cyclist_max_speed,
             time_limit: (n.time_limit_factor, n.time_limit_extra),
             overtaking_width: n.overtaking_width,
             default_lane_width: n.default_lane_width,
@@ -80,17 +84,14 @@ pub struct AvState {
 }
 
 impl AvState {
-    /// The state one step of `dt` [s] after `action`: kinematic unicycle motion at the speed
-    /// before the step along the action's yaw, the speed changed by the action's acceleration
-    /// and kept in `[0, max_speed]` (the simulator's one step, which the safety filter's
-    /// prediction shares).
+    /// The state one step of `dt` [s] after `action`: kinematic unicycle motion along the
+    /// action's yaw, the speed changing at the action's acceleration and kept in
+    /// `[0, max_speed]`, integrated exactly over the step, as the game with speed models it
+    /// (the simulator's one step, which the safety filter's prediction shares). So the game's
+    /// vehicle stops, speeds up and moves sideways exactly as this one does: no better.
     pub fn advanced(&self, action: Action, dt: f64, max_speed: f64) -> Self {
-        Self {
-            x: self.x + self.v * action.yaw.cos() * dt,
-            y: self.y + self.v * action.yaw.sin() * dt,
-            v: (self.v + action.accel * dt).clamp(0.0, max_speed),
-            yaw: action.yaw,
-        }
+        let (distance, v) = saturated_step(self.v, action.accel, dt, max_speed);
+        Self { x: self.x + distance * action.yaw.cos(), y: self.y + distance * action.yaw.sin(), v, yaw: action.yaw }
     }
 }
 
@@ -107,17 +108,25 @@ pub struct CyclistState {
 }
 
 impl CyclistState {
-    /// The state one step of `dt` [s] after holding the disturbance `(a_c [m/s^2], w_c [m/s])`:
-    /// the game's dynamics integrated exactly over the step (no bound on the speed: the game
-    /// has none).
-    pub fn advanced(&self, [accel, lateral]: [f64; 2], dt: f64) -> Self {
-        Self { x: self.x + self.v * dt + 0.5 * accel * dt * dt, y: self.y + lateral * dt, v: self.v + accel * dt }
+    /// The state one step of `dt` [s] after holding the disturbance `(a_c [m/s^2], w_c [m/s])`,
+    /// its speed kept in `[0, max_speed]`: the game's dynamics integrated exactly over the
+    /// step (the speed stops at an end of its interval and stays there for the rest of it).
+    pub fn advanced(&self, [accel, lateral]: [f64; 2], dt: f64, max_speed: f64) -> Self {
+        let (distance, v) = saturated_step(self.v, accel, dt, max_speed);
+        Self { x: self.x + distance, y: self.y + lateral * dt, v }
     }
 }
 
 /// The relative state `(x_c - x, v_c - v cos(yaw), y_c - y)` of a cyclist and the AV.
 pub fn relative_state(av: &AvState, cyclist: [f64; 3]) -> [f64; 3] {
     [cyclist[0] - av.x, cyclist[2] - av.v * av.yaw.cos(), cyclist[1] - av.y]
+}
+
+/// The state of a cyclist `(x, y, speed)` and the AV as a value function takes it: the
+/// relative state with the AV's speed and yaw.
+pub fn encounter(av: &AvState, cyclist: [f64; 3]) -> Encounter {
+    let [dx, dv, dy] = relative_state(av, cyclist);
+    Encounter { dx, dv, dy, speed: Some(av.v), yaw: av.yaw }
 }
 
 /// A cyclist event prepared for simulation.
@@ -327,6 +336,11 @@ impl RawObservation {
         [self.dx, self.dv, self.dy]
     }
 
+    /// The state as a value function takes it: the relative state, the speed and the yaw.
+    pub fn encounter(&self) -> Encounter {
+        Encounter { dx: self.dx, dv: self.dv, dy: self.dy, speed: Some(self.speed), yaw: self.yaw }
+    }
+
     /// The network's input: each entry over its [`OBSERVATION_SCALE`].
     pub fn normalised(&self) -> [f32; OBSERVATION] {
         let raw = [self.dx, self.dv, self.dy, self.speed, self.lane_left, self.lane_right, self.goal_distance];
@@ -449,6 +463,11 @@ impl<'a> Episode<'a> {
         relative_state(&self.av, self.cyclist())
     }
 
+    /// The state now as a value function takes it.
+    pub fn encounter(&self) -> Encounter {
+        encounter(&self.av, self.cyclist())
+    }
+
     /// The observation now, in physical units.
     pub fn raw_observation(&self) -> RawObservation {
         let [dx, dv, dy] = self.relative();
@@ -485,7 +504,7 @@ impl<'a> Episode<'a> {
         self.steps += 1;
         self.av = av;
         if let Some(c) = &mut self.driven {
-            *c = c.advanced(disturbance, dt);
+            *c = c.advanced(disturbance, dt, nav.cyclist_max_speed);
         }
         let s = self.relative();
         let g = s[0].hypot(s[2]) - nav.collision_radius;
@@ -497,7 +516,11 @@ impl<'a> Episode<'a> {
             // The simulated state is finite, so the value function answers (off the grid by its
             // one extrapolation rule).
             safety: w.safety_weight
-                * self.value.at(s).map_or(-w.safety_clip, |v| v.value).clamp(-w.safety_clip, w.safety_clip),
+                * self
+                    .value
+                    .at(&self.encounter())
+                    .map_or(-w.safety_clip, |v| v.value)
+                    .clamp(-w.safety_clip, w.safety_clip),
             ..RewardTerms::default()
         };
         self.ending = if g <= 0.0 {
@@ -527,8 +550,54 @@ mod tests {
     /// A value function equal to `g` on a small grid (the reward's safety term is then the
     /// clearance).
     fn clearance_value() -> ValueFunction {
-        let grid = Grid::new([Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 17)]);
-        ValueFunction::new(grid, grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32), 1.0)
+        let grid = Grid::new(vec![Axis::new(-20.0, 40.0, 61), Axis::new(-10.0, 10.0, 21), Axis::new(-4.0, 4.0, 17)]);
+        let values = grid.map_states(|s| (s[0].hypot(s[2]) - 1.0) as f32);
+        ValueFunction::new(
+            grid,
+            crate::reach::Model::Paper { vehicle: Config::defaults().dynamics.vehicle.input_box() },
+            values,
+            1.0,
+            3.0,
+        )
+    }
+
+    #[test]
+    fn the_vehicle_brakes_to_rest_within_a_step_as_the_game_does() {
+        let av = AvState { x: 0.0, y: 0.0, v: 0.3, yaw: 0.0 };
+        let brake = Action { index: 0, accel: -4.0, yaw: 0.1 };
+        // From 0.3 m/s at 4 m/s^2 it stops after 0.075 s of the 0.1 s step, having covered
+        // 0.3^2 / 8 m along its yaw.
+        let next = av.advanced(brake, 0.1, 30.0);
+        let d = 0.3 * 0.3 / 8.0;
+        assert_eq!(next.v, 0.0);
+        assert!((next.x - d * 0.1f64.cos()).abs() < 1e-12 && (next.y - d * 0.1f64.sin()).abs() < 1e-12, "{next:?}");
+        // Braking from 12 m/s for 3 s in steps of 0.1 s covers 12^2 / 8 = 18 m, as the
+        // continuous braking of the game does, and no more.
+        let mut s = AvState { v: 12.0, ..av };
+        for _ in 0..30 {
+            s = s.advanced(Action { yaw: 0.0, ..brake }, 0.1, 30.0);
+        }
+        assert!((s.x - 18.0).abs() < 1e-9 && s.v == 0.0, "{s:?}");
+        // At its top speed it goes no faster.
+        let top = AvState { v: 29.9, ..av }.advanced(Action { index: 0, accel: 2.0, yaw: 0.0 }, 0.1, 30.0);
+        assert!(
+            (top.v - 30.0).abs() < 1e-12 && (top.x - (29.9 * 0.05 + 0.0025 + 30.0 * 0.05)).abs() < 1e-12,
+            "{top:?}"
+        );
+    }
+
+    #[test]
+    fn a_driven_cyclist_stops_at_rest_and_at_its_top_speed_within_a_step() {
+        let c = CyclistState { x: 0.0, y: 0.0, v: 1.0 };
+        // Braking at 5 m/s^2 from 1 m/s stops after 0.2 s of a 0.5 s step, having ridden 0.1 m.
+        let stopped = c.advanced([-5.0, 0.0], 0.5, 15.0);
+        assert!((stopped.v, (stopped.x - 0.1).abs() < 1e-12) == (0.0, true), "{stopped:?}");
+        let top = CyclistState { x: 0.0, y: 0.0, v: 14.9 }.advanced([1.0, 0.5], 0.2, 15.0);
+        assert!((top.v - 15.0).abs() < 1e-12 && (top.x - (14.9 * 0.1 + 0.005 + 15.0 * 0.1)).abs() < 1e-12, "{top:?}");
+        assert!((top.y - 0.1).abs() < 1e-12);
+        // Within the interval: the exact constant-acceleration step.
+        let mid = c.advanced([1.0, 0.0], 0.1, 15.0);
+        assert!((mid.v - 1.1).abs() < 1e-12 && (mid.x - 0.105).abs() < 1e-12);
     }
 
     fn settings() -> NavSettings {

@@ -20,8 +20,8 @@
 use serde::Serialize;
 
 use super::actions::{Action, ActionSet};
-use super::env::{AvState, CyclistState, RawObservation, relative_state};
-use crate::reach::{ValueFunction, ValueRule};
+use super::env::{AvState, CyclistState, RawObservation, encounter};
+use crate::reach::{Encounter, ValueFunction, ValueRule};
 
 /// How the filter decides.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -32,8 +32,23 @@ pub struct FilterSettings {
     pub dt: f64,
     /// The AV's largest speed [m/s].
     pub max_speed: f64,
+    /// The driven cyclist's largest speed [m/s].
+    pub cyclist_max_speed: f64,
     /// Road left of the left lane line [m] (the road's left edge beyond `lane_left`).
     pub overtaking_width: f64,
+}
+
+impl FilterSettings {
+    /// The simulator's step and speeds of `nav`, with `margin` [m].
+    pub fn of(nav: &super::env::NavSettings, margin: f64) -> Self {
+        Self {
+            margin,
+            dt: nav.dt,
+            max_speed: nav.max_speed,
+            cyclist_max_speed: nav.cyclist_max_speed,
+            overtaking_width: nav.overtaking_width,
+        }
+    }
 }
 
 /// The filter around a value function whose game (the cyclist's boxes) is known.
@@ -88,24 +103,26 @@ impl<'a> SafetyFilter<'a> {
     /// The worst-case cyclist at the observation's state, `d*(s)`; none moving for a state
     /// that is not finite (whose every prediction is unsafe anyway).
     pub fn worst_cyclist(&self, obs: &RawObservation) -> [f64; 2] {
-        self.value.worst_disturbance(obs.relative()).unwrap_or([0.0, 0.0])
+        self.value.worst_disturbance(&obs.encounter()).ok().flatten().unwrap_or([0.0, 0.0])
     }
 
-    /// The relative state one step after `action` while the cyclist holds the disturbance
-    /// `cyclist` (`(a_c, w_c)`), from the observation alone: the AV at the origin of its road
-    /// frame, the cyclist where the relative state puts it.
-    pub fn predict(&self, obs: &RawObservation, action: Action, cyclist: [f64; 2]) -> [f64; 3] {
+    /// The state one step after `action` while the cyclist holds the disturbance `cyclist`
+    /// (`(a_c, w_c)`), from the observation alone: the AV at the origin of its road frame, the
+    /// cyclist where the relative state puts it.
+    pub fn predict(&self, obs: &RawObservation, action: Action, cyclist: [f64; 2]) -> Encounter {
+        let s = &self.settings;
         let av = AvState { x: 0.0, y: 0.0, v: obs.speed, yaw: obs.yaw };
         let c = CyclistState { x: obs.dx, y: obs.dy, v: obs.dv + obs.speed * obs.yaw.cos() };
-        let (av, c) =
-            (av.advanced(action, self.settings.dt, self.settings.max_speed), c.advanced(cyclist, self.settings.dt));
-        relative_state(&av, [c.x, c.y, c.v])
+        let (av, c) = (av.advanced(action, s.dt, s.max_speed), c.advanced(cyclist, s.dt, s.cyclist_max_speed));
+        encounter(&av, [c.x, c.y, c.v])
     }
 
     /// The predicted value after `action` against `cyclist`, and its rule (`-inf` and none
     /// when the prediction is not finite).
     fn predicted(&self, obs: &RawObservation, action: Action, cyclist: [f64; 2]) -> (f64, Option<ValueRule>) {
-        self.value.at(self.predict(obs, action, cyclist)).map_or((f64::NEG_INFINITY, None), |v| (v.value, Some(v.rule)))
+        self.value
+            .at(&self.predict(obs, action, cyclist))
+            .map_or((f64::NEG_INFINITY, None), |v| (v.value, Some(v.rule)))
     }
 
     /// Whether the AV stays on the road one step after `action`: right of the left edge
@@ -168,12 +185,12 @@ mod tests {
     use crate::reach::DisturbanceField;
 
     fn settings(nav: &NavSettings, margin: f64) -> FilterSettings {
-        FilterSettings { margin, dt: nav.dt, max_speed: nav.max_speed, overtaking_width: nav.overtaking_width }
+        FilterSettings::of(nav, margin)
     }
 
     #[test]
     fn the_filter_makes_a_reckless_policy_brake_behind_a_slow_cyclist() {
-        let config = Config::defaults();
+        let config = Config::quick();
         let problem = crate::app::reach_problem(&config);
         let game = problem.nominal_game();
         let solution = problem.solve(&game, |_| std::ops::ControlFlow::Continue(())).unwrap();
@@ -223,7 +240,8 @@ mod tests {
         let d = filter.decide(&far, floor, &nav.actions);
         assert!(!d.replaced && d.action == floor && d.predicted_value > 0.5);
         // Without the game's boxes there is no filter.
-        assert!(SafetyFilter::new(&problem.value_function(vf.values().to_owned()), settings(&nav, 0.5)).is_err());
+        let bare = ValueFunction::new(vf.grid().clone(), *vf.model(), vf.values().to_owned(), 1.0, vf.horizon());
+        assert!(SafetyFilter::new(&bare, settings(&nav, 0.5)).is_err());
     }
 
     /// When the policy's action falls below the margin, the filter takes the action with the
@@ -233,14 +251,15 @@ mod tests {
     fn a_replacement_is_the_best_predicted_action_and_a_safe_choice_is_kept() {
         let config = Config::defaults();
         let nav = NavSettings::from_config(&config);
-        let grid = crate::reach::grid::Grid::new([
+        let grid = crate::reach::grid::Grid::new(vec![
             crate::reach::grid::Axis::new(-20.0, 40.0, 61),
             crate::reach::grid::Axis::new(-10.0, 10.0, 21),
             crate::reach::grid::Axis::new(-4.0, 4.0, 17),
         ]);
         // A headway rule: V grows with the gap and the range rate.
-        let vf = ValueFunction::new(grid, grid.map_states(|s| (s[0] + 2.0 * s[1] - 1.0) as f32), 1.0)
-            .with_cyclist(DisturbanceField::Uniform(config.dynamics.cyclist_nominal));
+        let vf =
+            ValueFunction::paper_for_tests(grid.clone(), grid.map_states(|s| (s[0] + 2.0 * s[1] - 1.0) as f32), 1.0)
+                .with_cyclist(DisturbanceField::Uniform(config.dynamics.cyclist_nominal));
         let filter = SafetyFilter::new(&vf, settings(&nav, 0.5)).unwrap();
         let obs = |dx: f64| RawObservation {
             dx,
@@ -258,7 +277,7 @@ mod tests {
             for dx in [3.0, 6.0, 30.0] {
                 let o = obs(dx);
                 let d = filter.decide(&o, chosen, &nav.actions);
-                let value_of = |a: Action| vf.at(filter.predict(&o, a, d.cyclist)).unwrap().value;
+                let value_of = |a: Action| vf.at(&filter.predict(&o, a, d.cyclist)).unwrap().value;
                 if value_of(chosen) > 0.5 {
                     assert_eq!((d.action, d.replaced), (chosen, false), "least restrictive at dx {dx}");
                 } else {
@@ -291,12 +310,12 @@ mod tests {
     fn prediction_is_the_simulators_step_against_a_driven_cyclist() {
         let config = Config::defaults();
         let nav = NavSettings::from_config(&config);
-        let grid = crate::reach::grid::Grid::new([
+        let grid = crate::reach::grid::Grid::new(vec![
             crate::reach::grid::Axis::new(-20.0, 40.0, 7),
             crate::reach::grid::Axis::new(-10.0, 10.0, 5),
             crate::reach::grid::Axis::new(-4.0, 4.0, 5),
         ]);
-        let vf = ValueFunction::new(grid, grid.map_states(|s| s[0] as f32), 1.0)
+        let vf = ValueFunction::paper_for_tests(grid.clone(), grid.map_states(|s| s[0] as f32), 1.0)
             .with_cyclist(DisturbanceField::Uniform(config.dynamics.cyclist_startled));
         let times: Vec<f64> = (0..=30).map(|i| i as f64 * 0.1).collect();
         let cyclist = times.iter().map(|&t| [12.0 + 4.0 * t, 0.5, 4.0]).collect();
@@ -316,7 +335,7 @@ mod tests {
                     if let Some(a) = first {
                         ep.step_against(a, [-1.0, 0.3]);
                     }
-                    let predicted = filter.predict(&ep.raw_observation(), action, d);
+                    let predicted = filter.predict(&ep.raw_observation(), action, d).state();
                     let actual = ep.step_against(action, d).relative;
                     for k in 0..3 {
                         assert!(
@@ -331,7 +350,7 @@ mod tests {
         // holds no disturbance.
         for action in nav.actions.all() {
             let mut ep = Episode::new(&scenario, &nav, &vf);
-            let predicted = filter.predict(&ep.raw_observation(), action, [0.0, 0.0]);
+            let predicted = filter.predict(&ep.raw_observation(), action, [0.0, 0.0]).state();
             let actual = ep.step(action).relative;
             assert!((0..3).all(|k| (predicted[k] - actual[k]).abs() < 1e-9), "{action:?}");
         }

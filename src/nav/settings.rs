@@ -17,12 +17,8 @@ pub struct NavigationConfig {
     pub time_limit_extra: f64,
     /// Number of discrete accelerations (over `dynamics.vehicle.accel`).
     pub accel_levels: usize,
-    /// Number of discrete yaw angles (over `[-max_yaw, max_yaw]`).
+    /// Number of discrete yaw angles (over `[-max_yaw, max_yaw]`, `dynamics.vehicle.max_yaw`).
     pub yaw_levels: usize,
-    /// Largest yaw angle [rad].
-    pub max_yaw: f64,
-    /// Largest AV speed [m/s].
-    pub max_speed: f64,
     /// Road left of the left lane line usable for overtaking [m].
     pub overtaking_width: f64,
     /// Lane width when no lane line is usable [m].
@@ -135,10 +131,6 @@ impl NavigationConfig {
                 return Err(SettingError::new(key, levels, "must be in [1, 21]"));
             }
         }
-        if !(n.max_yaw.is_finite() && (0.0..1.5).contains(&n.max_yaw)) {
-            return Err(SettingError::new("max_yaw", n.max_yaw, "must be in [0, 1.5) rad"));
-        }
-        positive("max_speed", n.max_speed)?;
         non_negative("overtaking_width", n.overtaking_width)?;
         positive("default_lane_width", n.default_lane_width)?;
         let rw = &n.reward;

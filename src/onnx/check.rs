@@ -422,9 +422,9 @@ mod tests {
         assert!(check_mlp(&old, "observation", 7, 35).unwrap_err().contains("opset 1"));
         let unknown = edited(&good, |m| m.graph.as_mut().unwrap().mut_unknown_fields().add_varint(999, 1));
         assert!(check_mlp(&unknown, "observation", 7, 35).unwrap_err().contains("does not know"));
-        let wide = check_mlp(&mlp(&[7, 100_000, 35]), "observation", 7, 35).unwrap_err();
-        assert!(wide.contains("computes [batch, 100000]"), "{wide}");
-        let heavy = check_mlp(&mlp(&[7, 40_000, 35]), "observation", 7, 35).unwrap_err();
+        let wide = check_mlp(&mlp(&[7, 70_000, 35]), "observation", 7, 35).unwrap_err();
+        assert!(wide.contains("computes [batch, 70000]"), "{wide}");
+        let heavy = check_mlp(&mlp(&[7, 2100, 2100, 35]), "observation", 7, 35).unwrap_err();
         assert!(heavy.contains("weights; at most"), "{heavy}");
         let twice = edited(&good, |m| m.opset_import.push(m.opset_import[0].clone()));
         assert!(check_mlp(&twice, "observation", 7, 35).unwrap_err().contains("twice"));

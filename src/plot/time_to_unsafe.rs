@@ -1,7 +1,8 @@
-//! The time-to-unsafe map of a slice: over `(dx, dv)` at one lateral range, how long the
-//! cyclist needs at worst to force a collision (docs/model.md section 2), one panel per value
-//! function, with contours every 0.5 s; states that stay safe for the whole horizon are
-//! left white, and the outermost contour (at `T`) is the zero level of `V_T`.
+//! The time-to-unsafe map of a slice: over `(dx, dv)` at one lateral range (and, in the game
+//! with speed, one vehicle speed), how long the cyclist needs at worst to force a collision
+//! (docs/model.md section 2), one panel per value function, with contours every 0.5 s (every
+//! 2.5 s past 5 s); states that stay safe for the whole horizon are left white, and the
+//! outermost contour (at `T`) is the zero level of `V_T`.
 
 use std::path::Path;
 
@@ -9,15 +10,22 @@ use anyhow::{Context, Result, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::value_slice::{level_lines, node_cell, slice_chart};
+use super::value_slice::{Plane, Slice, level_lines, node_cell, slice_chart};
 use super::{FAMILY, ImageFormat, ensure_font};
 use crate::reach::{TimeToUnsafe, ValueFunction};
 
-/// The default slice [m]: the cyclist 0.5 m to the right, where both unsafe sets show.
+/// The default slice's lateral range [m]: the cyclist 0.5 m to the right, where both unsafe
+/// sets show.
 pub const DEFAULT_DY: f64 = -0.5;
 
-/// The contours' spacing [s].
+/// The default slice's vehicle speed in the game with speed [m/s].
+pub const DEFAULT_SPEED: f64 = 10.0;
+
+/// The contours' spacing [s] up to [`FINE_UNTIL`], and five times it after.
 pub const CONTOUR_STEP: f64 = 0.5;
+
+/// Where the contours thin out [s].
+pub const FINE_UNTIL: f64 = 5.0;
 
 /// One panel: a title and the value function whose tube it draws.
 pub struct TimePanel<'a> {
@@ -36,39 +44,44 @@ pub fn time_panels(values: &crate::app::ValueFunctions) -> Vec<TimePanel<'_>> {
     panels
 }
 
-/// The time to unsafe at the grid's `(dx, dv)` nodes at `dy` (row-major, `dx` fastest),
-/// `None` where the node stays safe for the whole horizon, and the horizon `T`.
-pub fn time_slice(value: &ValueFunction, dy: f64) -> Result<(Vec<Option<f64>>, f64)> {
-    let horizon = value.horizon().context("the value function keeps no tube")?;
-    let g = value.grid();
-    let [a0, a1, a2] = g.axes;
-    if !(dy >= a2.min && dy <= a2.max) {
-        bail!("dy = {dy} m is outside the grid's dy axis [{}, {}]", a2.min, a2.max);
+/// The time to unsafe at the nodes of `value`'s plane at `slice` (row-major, `dx` fastest),
+/// `None` where the node stays safe for the whole horizon, the plane and the horizon `T`.
+pub fn time_slice(value: &ValueFunction, slice: Slice) -> Result<(Vec<Option<f64>>, Plane, f64)> {
+    let plane = Plane::of(value, slice)?;
+    let mut out = Vec::with_capacity(plane.len());
+    for m in 0..plane.len() {
+        let t = value.time_to_unsafe(&plane.encounter(m))?.context("the value function keeps no times to unsafe")?;
+        out.push(match t {
+            TimeToUnsafe::Within(t) => Some(t),
+            TimeToUnsafe::Beyond => None,
+        });
     }
-    let mut out = Vec::with_capacity(a0.nodes * a1.nodes);
-    for j in 0..a1.nodes {
-        for i in 0..a0.nodes {
-            let s = [a0.coordinate(i), a1.coordinate(j), dy];
-            let t = value.time_to_unsafe(s).context("a grid state is finite")?;
-            out.push(match t {
-                TimeToUnsafe::Within(t) => Some(t),
-                TimeToUnsafe::Beyond => None,
-            });
-        }
-    }
-    Ok((out, horizon))
+    Ok((out, plane, value.horizon()))
 }
 
-/// Draws the map to `path` (`.png` or `.svg`): one panel per value function at `dy`.
-pub fn render_time_to_unsafe(path: &Path, dy: f64, panels: &[TimePanel<'_>]) -> Result<()> {
+/// The contour levels up to `horizon` [s], `horizon` itself last.
+fn levels(horizon: f64) -> Vec<f64> {
+    let mut levels: Vec<f64> = (1..)
+        .map(|k| k as f64 * CONTOUR_STEP)
+        .take_while(|l| *l < horizon - 1e-9)
+        .filter(|l| {
+            *l <= FINE_UNTIL + 1e-9 || ((l / (5.0 * CONTOUR_STEP)) - (l / (5.0 * CONTOUR_STEP)).round()).abs() < 1e-9
+        })
+        .collect();
+    levels.push(horizon);
+    levels
+}
+
+/// Draws the map to `path` (`.png` or `.svg`): one panel per value function at `slice`.
+pub fn render_time_to_unsafe(path: &Path, slice: Slice, panels: &[TimePanel<'_>]) -> Result<()> {
     if panels.is_empty() {
         bail!("no value function to plot");
     }
     ensure_font();
     let size = (620 * panels.len() as u32 + 110, 560);
     match ImageFormat::from_path(path) {
-        Some(ImageFormat::Png) => draw(BitMapBackend::new(path, size).into_drawing_area(), dy, panels),
-        Some(ImageFormat::Svg) => draw(SVGBackend::new(path, size).into_drawing_area(), dy, panels),
+        Some(ImageFormat::Png) => draw(BitMapBackend::new(path, size).into_drawing_area(), slice, panels),
+        Some(ImageFormat::Svg) => draw(SVGBackend::new(path, size).into_drawing_area(), slice, panels),
         None => bail!("{}: the file name must end in .png or .svg", path.display()),
     }
     .with_context(|| format!("drawing {}", path.display()))
@@ -83,38 +96,36 @@ fn colour(t: f64, horizon: f64) -> RGBColor {
     RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
 }
 
-fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, dy: f64, panels: &[TimePanel<'_>]) -> Result<()>
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, slice: Slice, panels: &[TimePanel<'_>]) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e:?}");
     root.fill(&WHITE).map_err(err)?;
     let (body, bar) = root.split_horizontally(root.dim_in_pixel().0 - 110);
-    let slices: Vec<(Vec<Option<f64>>, f64)> = panels.iter().map(|p| time_slice(p.value, dy)).collect::<Result<_>>()?;
-    let horizon = slices.iter().map(|s| s.1).fold(0.0, f64::max);
+    let slices: Vec<(Vec<Option<f64>>, Plane, f64)> =
+        panels.iter().map(|p| time_slice(p.value, slice)).collect::<Result<_>>()?;
+    let horizon = slices.iter().map(|s| s.2).fold(0.0, f64::max);
     let areas = body.split_evenly((1, panels.len()));
-    for ((panel, (times, panel_horizon)), area) in panels.iter().zip(&slices).zip(&areas) {
-        let g = panel.value.grid();
-        let a1 = g.axes[1];
-        let mut chart = slice_chart(area, g, &format!("{}  (dy = {dy} m)", panel.title)).map_err(err)?;
+    for ((panel, (times, plane, panel_horizon)), area) in panels.iter().zip(&slices).zip(&areas) {
+        let a1 = plane.dv;
+        let caption = format!("{}  ({})", panel.title, plane.slice.label());
+        let mut chart = slice_chart(area, plane, &caption).map_err(err)?;
         chart
             .draw_series(
                 times
                     .iter()
                     .enumerate()
                     .filter_map(|(m, t)| t.map(|t| (m, t)))
-                    .map(|(m, t)| Rectangle::new(node_cell(g, m), colour(t, horizon).filled())),
+                    .map(|(m, t)| Rectangle::new(node_cell(plane, m), colour(t, horizon).filled())),
             )
             .map_err(err)?;
         // Contours of the time field, the states safe for the whole horizon a step beyond it.
         let field: Vec<f64> = times.iter().map(|t| t.unwrap_or(*panel_horizon + CONTOUR_STEP)).collect();
-        let mut levels: Vec<f64> =
-            (1..).map(|k| k as f64 * CONTOUR_STEP).take_while(|l| *l < panel_horizon - 1e-9).collect();
-        levels.push(*panel_horizon);
-        for level in levels {
+        for level in levels(*panel_horizon) {
             let outer = (level - *panel_horizon).abs() < 1e-9;
             let style = ShapeStyle::from(&BLACK).stroke_width(if outer { 3 } else { 1 });
-            let lines = level_lines(g, &field, level)?;
+            let lines = level_lines(plane, &field, level)?;
             for run in &lines {
                 chart.draw_series(LineSeries::new(run.iter().copied(), style)).map_err(err)?;
             }
@@ -162,6 +173,12 @@ fn draw_time_bar<DB: DrawingBackend>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn levels_thin_out_after_five_seconds_and_end_at_the_horizon() {
+        assert_eq!(levels(3.0), vec![0.5, 1.0, 1.5, 2.0, 2.5, 3.0]);
+        assert_eq!(levels(8.0), vec![0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 7.5, 8.0]);
+    }
 
     #[test]
     fn colours_run_from_dark_to_pale_and_saturate() {

@@ -21,16 +21,19 @@ pub fn extra_unsafe(a: &ValueFunction, b: &ValueFunction) -> ExtraUnsafe {
     extra_unsafe_where(a, b, |_| true)
 }
 
-/// [`extra_unsafe`] among the nodes whose state satisfies `keep` (a slice, a region).
+/// [`extra_unsafe`] among the nodes whose relative state `(dx, dv, dy)` satisfies `keep` (a
+/// slice, a region); bounds and centroid are over the relative state (in the game with
+/// speed, `dv = v_c - v`).
 pub fn extra_unsafe_where(a: &ValueFunction, b: &ValueFunction, keep: impl Fn([f64; 3]) -> bool) -> ExtraUnsafe {
     assert_eq!(a.grid(), b.grid(), "comparing value functions on different grids");
     let grid = a.grid();
+    let (model, dim) = (a.model(), grid.dim());
     let mut nodes = 0usize;
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
     let mut sum = [0.0; 3];
-    for ((idx, &va), &vb) in a.values().indexed_iter().zip(b.values().iter()) {
-        let s = grid.state([idx.0, idx.1, idx.2]);
+    for ((n, &va), &vb) in grid.nodes().zip(a.values().iter()).zip(b.values().iter()) {
+        let s = model.relative(&grid.state(&n)[..dim]);
         if vb <= 0.0 && va > 0.0 && keep(s) {
             nodes += 1;
             for d in 0..3 {
@@ -56,9 +59,16 @@ mod tests {
 
     #[test]
     fn counts_and_bounds_the_difference() {
-        let grid = Grid::new([Axis::new(0.0, 4.0, 5), Axis::new(0.0, 1.0, 2), Axis::new(0.0, 1.0, 2)]);
-        let a = ValueFunction::new(grid, grid.map_states(|s| (s[0] - 1.5) as f32), 1.0);
-        let b = ValueFunction::new(grid, grid.map_states(|s| (s[0] - 2.5) as f32), 1.0);
+        let grid = Grid::new(vec![Axis::new(0.0, 4.0, 5), Axis::new(0.0, 1.0, 2), Axis::new(0.0, 1.0, 2)]);
+        let model = crate::reach::Model::Paper {
+            vehicle: crate::reach::sets::InputBox {
+                accel: Interval::new(-4.0, 2.0),
+                lateral_velocity: Interval::new(-1.0, 1.0),
+            },
+        };
+        let vf =
+            |f: fn(&[f64]) -> f64| ValueFunction::new(grid.clone(), model, grid.map_states(|s| f(s) as f32), 1.0, 3.0);
+        let (a, b) = (vf(|s| s[0] - 1.5), vf(|s| s[0] - 2.5));
         let d = extra_unsafe(&a, &b);
         assert_eq!(d.nodes, 4); // dx = 2 for all (dv, dy)
         assert_eq!(d.bounds.unwrap()[0], Interval::new(2.0, 2.0));

@@ -3,8 +3,8 @@
 //! One idea per file, each tested beside it: [`grid`] (axes, interpolation), [`sets`]
 //! (boxes), [`dynamics`] (what the solver needs of a game, and the cyclist-vehicle game),
 //! [`upwind`] (one-sided derivatives), [`boundary`] (ghost nodes), [`time`] (TVD stages),
-//! [`solver`] (the loop), [`value`] (queries), [`closed_form`] (a known answer) and
-//! [`problem`] (the configured problem). Nothing here knows of HTTP, the database or
+//! [`solver`] (the loop), [`value`]
+//! (queries), [`closed_form`] (a known answer) and [`problem`] (the configured problem). Nothing here knows of HTTP, the database or
 //! learning.
 
 pub mod boundary;
@@ -20,12 +20,13 @@ pub mod time;
 pub mod upwind;
 pub mod value;
 
+pub use dynamics::speed::{SpeedGame, SpeedVehicle};
 pub use dynamics::{CyclistVehicleGame, DisturbanceField};
-pub use grid::{Axis, Grid};
-pub use problem::ReachProblem;
-pub use settings::{DynamicsConfig, GridConfig, ReachabilityConfig};
-pub use solver::{Progress, Solution, SolveError, SolverSettings, tube_horizons};
+pub use grid::{Axis, Grid, MAX_DIM, Point};
+pub use problem::{Game, ReachProblem};
+pub use settings::{DynamicsConfig, GameName, GridConfig, ReachabilityConfig};
+pub use solver::{Progress, Solution, SolveError, SolverSettings, Stop, checkpoints};
 pub use value::{
-    StateQuery, TimeToUnsafe, TimedQuery, Tube, ValueFunction, ValueFunctionName, ValueRule, Valued,
-    optimal_safe_control,
+    Control, Encounter, Model, StateError, StateQuery, TimeToUnsafe, TimedQuery, Tube, ValueFunction,
+    ValueFunctionName, ValueRule, Valued,
 };

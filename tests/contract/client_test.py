@@ -40,14 +40,14 @@ def check(condition, what):
 
 
 # One value, on the grid and off it.
-v = safety_value.sync(client=client, body=ValueRequest(state=RelativeState(dx=10.0, dv=-3.0, dy=1.5)))
+v = safety_value.sync(client=client, body=ValueRequest(state=RelativeState(dx=10.0, dv=-3.0, dy=1.5, speed=10.0)))
 check(not isinstance(v, ErrorBody) and v.inside and v.rule.value == "interpolated", f"value: {v}")
 check(isinstance(v.value, float) and v.unsafe is (v.value <= 0), f"value: {v}")
-off = safety_value.sync(client=client, body=ValueRequest(state=RelativeState(dx=100.0, dv=0.0, dy=0.0)))
+off = safety_value.sync(client=client, body=ValueRequest(state=RelativeState(dx=100.0, dv=0.0, dy=0.0, speed=10.0)))
 check(not off.inside and off.rule.value == "extrapolated", f"off the grid: {off}")
 
 # A batch against the comfort-aware value function.
-states = [RelativeState(dx=10.0, dv=-3.0, dy=1.5), RelativeState(dx=1.0, dv=-5.0, dy=0.2)]
+states = [RelativeState(dx=10.0, dv=-3.0, dy=1.5, speed=10.0), RelativeState(dx=1.0, dv=-5.0, dy=0.2, speed=10.0)]
 b = safety_values.sync(client=client, body=BatchValueRequest(states=states, function=FunctionName.COMFORT))
 check(len(b.results) == 2 and b.function == FunctionName.COMFORT, f"batch: {b}")
 check(b.results[1].unsafe, f"1 m ahead closing at 5 m/s is unsafe: {b.results[1]}")

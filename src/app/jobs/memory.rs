@@ -11,24 +11,24 @@
 use crate::config::Config;
 use crate::nav::PolicyName;
 use crate::nav::env::OBSERVATION;
-use crate::reach::solver::{memory_bytes, tube_horizons};
+use crate::reach::solver::memory_bytes;
 
 use super::super::precompute::Upto;
 
 /// What a job's process holds beside its large arrays [bytes].
 pub const BASE_BYTES: u64 = 256 << 20;
 
-/// The grid's shape and the number of stored horizons of `config`'s value functions.
+/// The grid's shape and the most slices of `config`'s value functions.
 fn grid_and_horizons(config: &Config) -> (Vec<usize>, usize) {
     let r = &config.reachability;
-    let shape = vec![r.grid.dx.nodes, r.grid.dv.nodes, r.grid.dy.nodes];
-    (shape, tube_horizons(r.horizon, Some(r.tube_step)).len())
+    (r.axes().iter().map(|a| a.nodes).collect(), r.slices())
 }
 
-/// A value function as loaded (f32 values, three gradient arrays and the tube) [bytes].
-fn loaded_value(shape: &[usize], horizons: usize) -> u64 {
+/// A value function as loaded (f32 values, a gradient array per axis, the nodes' times to
+/// unsafe and the tube's slices) [bytes].
+fn loaded_value(shape: &[usize], slices: usize) -> u64 {
     let nodes: u64 = shape.iter().map(|&n| n as u64).product();
-    4 * nodes * (4 + horizons as u64)
+    4 * nodes * (2 + shape.len() as u64 + slices as u64)
 }
 
 /// Making the value functions (and comfort model) up to `upto`: a solve, with the nominal
@@ -86,9 +86,10 @@ mod tests {
         let quick = Config::quick();
         let big = quick
             .with_overrides(&[
-                "reachability.grid.dx={ min = -20.0, max = 40.0, nodes = 2049 }",
-                "reachability.grid.dv={ min = -20.0, max = 10.0, nodes = 2049 }",
-                "reachability.grid.dy={ min = -4.0, max = 4.0, nodes = 47 }",
+                "reachability.game=\"paper-3d\"",
+                "reachability.paper.grid.dx={ min = -20.0, max = 40.0, nodes = 2049 }",
+                "reachability.paper.grid.dv={ min = -20.0, max = 10.0, nodes = 2049 }",
+                "reachability.paper.grid.dy={ min = -4.0, max = 4.0, nodes = 47 }",
             ])
             .unwrap();
         // 197 M nodes and their tube: far past any budget this machine has.

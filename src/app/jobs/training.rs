@@ -48,9 +48,14 @@ struct ChildRequest {
 /// the work, when it has one).
 fn describe(p: &Progress<'_>) -> Option<(f64, String)> {
     match p {
-        Progress::Solving { name, step, steps } => {
-            Some((*step as f64 / (*steps).max(1) as f64, format!("solving the {} value function", name.as_str())))
-        }
+        Progress::Solving { name, step, steps, time, change } => Some((
+            *step as f64 / (*steps).max(1) as f64,
+            format!(
+                "solving the {} value function: {time:.1} s of horizon{}",
+                name.as_str(),
+                change.map_or(String::new(), |c| format!(", last change {c:.2e} m"))
+            ),
+        )),
         Progress::ComfortEpoch { epoch, epochs, .. } => {
             Some((*epoch as f64 / (*epochs).max(1) as f64, "training the comfort model".into()))
         }

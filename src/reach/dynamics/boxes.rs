@@ -1,7 +1,7 @@
 //! The cyclist's disturbance boxes: the coefficients one box gives the Hamiltonian, and the
 //! field of boxes over the grid (docs/model.md section 1).
 
-use ndarray::Array3;
+use ndarray::ArrayD;
 
 use crate::reach::grid::Grid;
 use crate::reach::sets::{InputBox, Region};
@@ -58,26 +58,32 @@ pub enum DisturbanceField {
         /// The distinct boxes.
         boxes: Vec<InputBox>,
         /// Index into `boxes` per node, shaped like the grid.
-        index: Array3<u8>,
+        index: ArrayD<u8>,
     },
 }
 
 impl DisturbanceField {
-    /// `startled` inside any of `regions` (judged at the node), `nominal` elsewhere.
-    pub fn from_regions(grid: &Grid, nominal: InputBox, startled: InputBox, regions: &[Region]) -> Self {
-        let [n0, n1, n2] = grid.shape();
-        let index = Array3::from_shape_fn((n0, n1, n2), |(i, j, k)| {
-            let s = grid.state([i, j, k]);
-            u8::from(regions.iter().any(|r| r.contains(s)))
+    /// `startled` inside any of `regions` (judged at the node's relative state, which
+    /// `relative` gives from its coordinates), `nominal` elsewhere.
+    pub fn from_regions(
+        grid: &Grid,
+        relative: impl Fn(&[f64]) -> [f64; 3],
+        nominal: InputBox,
+        startled: InputBox,
+        regions: &[Region],
+    ) -> Self {
+        let index = grid.map_states(|s| {
+            let r = relative(s);
+            u8::from(regions.iter().any(|region| region.contains(r)))
         });
         Self::PerNode { boxes: vec![nominal, startled], index }
     }
 
-    /// The box at node `(i, j, k)`.
-    pub fn at(&self, node: [usize; 3]) -> &InputBox {
+    /// The box at node `node` (its first `dim` entries are read).
+    pub fn at(&self, node: &[usize]) -> &InputBox {
         match self {
             Self::Uniform(b) => b,
-            Self::PerNode { boxes, index } => &boxes[usize::from(index[node])],
+            Self::PerNode { boxes, index } => &boxes[usize::from(index[&node[..index.ndim()]])],
         }
     }
 

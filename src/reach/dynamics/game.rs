@@ -1,9 +1,8 @@
-//! The cyclist-vehicle game as the solver sees it: one disturbance box everywhere, or a box
-//! per node (docs/model.md section 1).
+//! The paper's cyclist-vehicle game over `(dx, dv, dy)` as the solver sees it: one
+//! disturbance box everywhere, or a box per node (docs/model.md section 1).
 
 use super::boxes::{BoxCoefficients, DisturbanceField};
-use super::{Dynamics, PlaneDynamics, plane_position};
-use crate::reach::boundary::GHOSTS;
+use super::{Dynamics, PlaneDynamics, padded_planes};
 use crate::reach::grid::Grid;
 use crate::reach::sets::InputBox;
 
@@ -23,15 +22,15 @@ pub struct UniformGame {
     coefficients: BoxCoefficients,
 }
 
-impl Dynamics for UniformGame {
+impl Dynamics<3> for UniformGame {
     type Plane<'a> = UniformGame;
 
-    fn plane(&self, _i: usize) -> UniformGame {
+    fn plane(&self, _p: usize) -> UniformGame {
         *self
     }
 }
 
-impl PlaneDynamics for UniformGame {
+impl PlaneDynamics<3> for UniformGame {
     #[inline(always)]
     fn hamiltonian(&self, _q: usize, x: [f32; 3], p: [f32; 3]) -> f32 {
         self.coefficients.hamiltonian(x, p)
@@ -59,15 +58,15 @@ pub struct PerNodePlane<'a> {
     index: &'a [u8],
 }
 
-impl Dynamics for PerNodeGame {
+impl Dynamics<3> for PerNodeGame {
     type Plane<'a> = PerNodePlane<'a>;
 
-    fn plane(&self, i: usize) -> PerNodePlane<'_> {
-        PerNodePlane { table: &self.table, index: &self.index[i * self.plane_len..][..self.plane_len] }
+    fn plane(&self, p: usize) -> PerNodePlane<'_> {
+        PerNodePlane { table: &self.table, index: &self.index[p * self.plane_len..][..self.plane_len] }
     }
 }
 
-impl PlaneDynamics for PerNodePlane<'_> {
+impl PlaneDynamics<3> for PerNodePlane<'_> {
     #[inline(always)]
     fn hamiltonian(&self, q: usize, x: [f32; 3], p: [f32; 3]) -> f32 {
         self.table[usize::from(self.index[q])].hamiltonian(x, p)
@@ -97,18 +96,13 @@ impl CyclistVehicleGame {
                 GameView::Uniform(UniformGame { coefficients: BoxCoefficients::new(&self.vehicle, d) })
             }
             DisturbanceField::PerNode { boxes, index } => {
-                assert_eq!(index.shape(), &grid.shape(), "disturbance field shape differs from the grid");
+                assert_eq!(index.shape(), &grid.shape()[..], "disturbance field shape differs from the grid");
                 assert!(boxes.len() <= 256, "at most 256 distinct disturbance boxes");
                 let mut table = Box::new([BoxCoefficients::default(); 256]);
                 for (slot, b) in table.iter_mut().zip(boxes) {
                     *slot = BoxCoefficients::new(&self.vehicle, b);
                 }
-                let [n0, n1, n2] = grid.shape();
-                let plane_len = n1 * (n2 + 2 * GHOSTS);
-                let mut padded = vec![0u8; n0 * plane_len];
-                for ((i, j, k), &b) in index.indexed_iter() {
-                    padded[i * plane_len + plane_position(j, k, n2)] = b;
-                }
+                let (padded, plane_len) = padded_planes(&index.view(), &grid.shape());
                 GameView::PerNode(PerNodeGame { table, index: padded, plane_len })
             }
         }
@@ -116,7 +110,7 @@ impl CyclistVehicleGame {
 
     /// The Hamiltonian at node `node` with state `s` and costate `p`, in f64 (for queries
     /// and tests; the solver uses the f32 row form).
-    pub fn hamiltonian(&self, node: [usize; 3], s: [f64; 3], p: [f64; 3]) -> f64 {
+    pub fn hamiltonian(&self, node: &[usize], s: [f64; 3], p: [f64; 3]) -> f64 {
         let (u, d) = (self.optimal_control(p), self.worst_disturbance(node, p));
         p[0] * s[1] + p[1] * (d[0] - u[0]) + p[2] * (d[1] - u[1])
     }
@@ -128,7 +122,7 @@ impl CyclistVehicleGame {
     }
 
     /// The cyclist's disturbance `(a_c, w_c)` minimising `p . f` at node `node`.
-    pub fn worst_disturbance(&self, node: [usize; 3], p: [f64; 3]) -> [f64; 2] {
+    pub fn worst_disturbance(&self, node: &[usize], p: [f64; 3]) -> [f64; 2] {
         let d = self.cyclist.at(node);
         [d.accel.argmin_linear(p[1]), d.lateral_velocity.argmin_linear(p[2])]
     }
@@ -174,7 +168,7 @@ mod tests {
             let want = brute_force_hamiltonian(&u, &d, s, p);
             let got = c.hamiltonian(s.map(|x| x as f32), p.map(|x| x as f32));
             assert!((f64::from(got) - want).abs() < 1e-5, "p = {p:?}: {got} vs {want}");
-            assert!((game.hamiltonian([0, 0, 0], s, p) - want).abs() < 1e-12);
+            assert!((game.hamiltonian(&[0, 0, 0], s, p) - want).abs() < 1e-12);
         }
     }
 
@@ -197,7 +191,7 @@ mod tests {
         assert_eq!(game.optimal_control([0.0, -1.0, 0.0])[0], 2.0);
         // Safety grows with dy (cyclist further left): move right (negative w_v).
         assert_eq!(game.optimal_control([0.0, 0.0, 1.0])[1], -1.0);
-        assert_eq!(game.worst_disturbance([0, 0, 0], [0.0, 1.0, -1.0]), [-2.0, 0.5]);
+        assert_eq!(game.worst_disturbance(&[0, 0, 0], [0.0, 1.0, -1.0]), [-2.0, 0.5]);
     }
 
     #[test]
@@ -205,11 +199,11 @@ mod tests {
         use crate::reach::grid::Axis;
         let (_, d) = boxes();
         let startled = InputBox { accel: Interval::new(-5.0, 1.5), lateral_velocity: Interval::new(-1.2, 1.2) };
-        let grid = Grid::new([Axis::new(-10.0, 10.0, 21), Axis::new(-1.0, 1.0, 3), Axis::new(-2.0, 2.0, 5)]);
+        let grid = Grid::new(vec![Axis::new(-10.0, 10.0, 21), Axis::new(-1.0, 1.0, 3), Axis::new(-2.0, 2.0, 5)]);
         let region = Region { bounds: [Some(Interval::new(-2.0, 2.0)), None, None] };
-        let field = DisturbanceField::from_regions(&grid, d, startled, &[region]);
-        assert_eq!(field.at([10, 0, 0]), &startled);
-        assert_eq!(field.at([0, 0, 0]), &d);
+        let field = DisturbanceField::from_regions(&grid, |s| [s[0], s[1], s[2]], d, startled, &[region]);
+        assert_eq!(field.at(&[10, 0, 0]), &startled);
+        assert_eq!(field.at(&[0, 0, 0]), &d);
         assert!((field.non_first_fraction() - 5.0 / 21.0).abs() < 1e-12);
     }
 }

@@ -1,53 +1,74 @@
-//! Dynamics handed to the solver, and the cyclist-vehicle game.
+//! Dynamics handed to the solver, and the cyclist-vehicle games.
 //!
-//! The solver only sees [`Dynamics`]: per row of nodes, the Hamiltonian
+//! The solver only sees [`Dynamics`]: per plane of nodes, the Hamiltonian
 //! `H(s, p) = max_u min_d p . f(s, u, d)` and the per-axis maximum speeds `max |f_i|` that set
-//! the Lax-Friedrichs dissipation and the CFL step. The cyclist-vehicle game of docs/model.md
-//! section 1 implements it with a disturbance box that may differ per node; where the boxes
-//! come from (a uniform box, configured regions, a learned comfort map) is decided by the
-//! caller.
+//! the Lax-Friedrichs dissipation and the CFL step. Two games implement it, each with a
+//! disturbance box that may differ per node (where the boxes come from, a uniform box,
+//! configured regions or a learned comfort map, is decided by the caller):
 //!
-//! Relative state `s = (dx, dv, dy)`, control `u = (a_v, w_v)`, disturbance `d = (a_c, w_c)`:
-//!
-//! ```text
-//! d/dt (dx, dv, dy) = (dv, a_c - a_v, w_c - w_v)
-//! ```
+//! - the paper's, over `s = (dx, dv, dy)` (docs/model.md section 1, [`game`]):
+//!   `d/dt (dx, dv, dy) = (dv, a_c - a_v, w_c - w_v)`;
+//! - the one the vehicle can play, over `s = (dx, v_c, dy, v)` with the vehicle's speed and
+//!   yaw angle (docs/model.md section 7, [`speed`]):
+//!   `d/dt (dx, v_c, dy, v) = (v_c - v cos psi, a_c, w_c - v sin psi, a_v)`, both speeds kept
+//!   in their intervals.
 
 mod boxes;
 mod game;
+pub mod speed;
 
 pub use boxes::{BoxCoefficients, DisturbanceField};
 pub use game::{CyclistVehicleGame, GameView, PerNodeGame, PerNodePlane, UniformGame};
+pub use speed::{SpeedGame, SpeedGameView};
 
 use super::boundary::GHOSTS;
 
-/// What the solver needs of a problem's dynamics, one plane of nodes `(i, ., .)` at a time.
-pub trait Dynamics: Sync {
+/// What the solver needs of a problem's dynamics over `N` axes, one plane of nodes at a time
+/// (a plane: fixed interior indices of the first `N - 2` axes, every node of the last two).
+pub trait Dynamics<const N: usize>: Sync {
     /// The dynamics on one plane of nodes.
-    type Plane<'a>: PlaneDynamics
+    type Plane<'a>: PlaneDynamics<N>
     where
         Self: 'a;
 
-    /// The plane of nodes `(i, j, k)` for all `j`, `k`.
-    fn plane(&self, i: usize) -> Self::Plane<'_>;
+    /// Plane `p`: the `p`-th in C order of the first `N - 2` axes' interior indices.
+    fn plane(&self, p: usize) -> Self::Plane<'_>;
 }
 
 /// Dynamics on one plane of nodes.
 ///
-/// Positions are numbered along the plane's padded rows,
-/// `q = j * (n_dy + 2 * GHOSTS) + GHOSTS + k` (see [`plane_position`]); the solver also asks
-/// at ghost positions (`k` outside the grid) and discards those answers, which must merely
-/// be finite.
-pub trait PlaneDynamics {
+/// Positions are numbered along the plane's padded rows of the last axis,
+/// `q = j * (n_last + 2 * GHOSTS) + GHOSTS + k` for node `j` of axis `N - 2` and `k` of the
+/// last (see [`plane_position`]); the solver also asks at ghost positions (`k` outside the
+/// grid) and discards those answers, which must merely be finite.
+pub trait PlaneDynamics<const N: usize> {
     /// `H(s, p) = max_u min_d p . f(s, u, d)` at position `q` with state `x`.
-    fn hamiltonian(&self, q: usize, x: [f32; 3], p: [f32; 3]) -> f32;
+    fn hamiltonian(&self, q: usize, x: [f32; N], p: [f32; N]) -> f32;
     /// `max_{u, d} |f_i(s, u, d)|` for each axis `i` at position `q` with state `x`.
-    fn max_speeds(&self, q: usize, x: [f32; 3]) -> [f32; 3];
+    fn max_speeds(&self, q: usize, x: [f32; N]) -> [f32; N];
 }
 
-/// The position of node `(., j, k)` in a plane of [`PlaneDynamics`] for a grid whose last
-/// axis has `n2` nodes.
+/// The position of node `j` of the second-to-last axis and `k` of the last in a plane of
+/// [`PlaneDynamics`], for a grid whose last axis has `n_last` nodes.
 #[inline(always)]
-pub fn plane_position(j: usize, k: usize, n2: usize) -> usize {
-    j * (n2 + 2 * GHOSTS) + GHOSTS + k
+pub fn plane_position(j: usize, k: usize, n_last: usize) -> usize {
+    j * (n_last + 2 * GHOSTS) + GHOSTS + k
+}
+
+/// A per-node box index laid out plane by plane as [`PlaneDynamics`] numbers positions
+/// (ghost positions hold box 0), for a field of `shape`.
+pub(crate) fn padded_planes(index: &ndarray::ArrayViewD<'_, u8>, shape: &[usize]) -> (Vec<u8>, usize) {
+    let n = shape.len();
+    let (rows, last) = (shape[n - 2], shape[n - 1]);
+    let plane_len = rows * (last + 2 * GHOSTS);
+    let planes: usize = shape[..n - 2].iter().product();
+    let mut padded = vec![0u8; planes * plane_len];
+    for (idx, &b) in index.indexed_iter() {
+        let mut p = 0;
+        for d in 0..n - 2 {
+            p = p * shape[d] + idx[d];
+        }
+        padded[p * plane_len + plane_position(idx[n - 2], idx[n - 1], last)] = b;
+    }
+    (padded, plane_len)
 }

@@ -10,8 +10,10 @@ use utoipa::{IntoParams, ToSchema};
 
 use crate::nav::Scenario;
 use crate::plot::event::{EventPicture, one_run_per_policy, render_event};
-use crate::plot::time_to_unsafe::{render_time_to_unsafe, time_panels};
-use crate::plot::value_slice::{SlicePanel, render_value_slice};
+use crate::plot::time_to_unsafe::{DEFAULT_SPEED, render_time_to_unsafe, time_panels};
+use crate::plot::value_slice::{
+    FIGURE_SPEEDS, Plane, Slice, SliceError, SlicePanel, figure_slices, render_value_slice,
+};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
 use crate::store::{evaluations, events};
@@ -49,13 +51,25 @@ async fn render(
     Ok(([(header::CONTENT_TYPE, content_type)], bytes).into_response())
 }
 
-/// A slice's lateral range must lie on the served grid's `dy` axis.
-fn check_dy(served: &crate::service::state::ServedSet, dy: f64) -> Result<(), ApiError> {
-    let axis = served.models.values.nominal.value.grid().axes[2];
-    if !(dy.is_finite() && dy >= axis.min && dy <= axis.max) {
-        return Err(ApiError::invalid("dy", format!("must lie in the grid's dy range [{}, {}]", axis.min, axis.max)));
+/// The slices, which must lie on the served grid (its `dy` axis, and its `v` axis in the game
+/// with speed): each lateral range of `dys` at `speed` (ignored by the paper's game; default
+/// [`FIGURE_SPEEDS`] for the value slice, [`DEFAULT_SPEED`] for the time map).
+fn slices_on_grid(
+    served: &crate::service::state::ServedSet,
+    dys: Option<&[f64]>,
+    speed: Option<f64>,
+    default_speeds: &[f64],
+) -> Result<Vec<Slice>, ApiError> {
+    let value = &served.models.values.nominal.value;
+    let speeds = speed.map(|v| vec![v]).unwrap_or_else(|| default_speeds.to_vec());
+    let slices = figure_slices(value.model(), dys, Some(&speeds));
+    for slice in &slices {
+        Plane::of(value, *slice).map_err(|e| match e {
+            SliceError::Dy { .. } => ApiError::invalid("dy", e.to_string()),
+            SliceError::MissingSpeed | SliceError::Speed { .. } => ApiError::invalid("speed", e.to_string()),
+        })?;
     }
-    Ok(())
+    Ok(slices)
 }
 
 /// Which slice.
@@ -67,16 +81,20 @@ pub struct SliceQuery {
     /// default -1.25: the cyclist to the right, the paper's slice).
     #[param(minimum = -4.0, maximum = 4.0)]
     pub dy: Option<f64>,
+    /// The vehicle's speed of the slice [m/s], within the grid's `v` axis (the game with
+    /// speed; default: a row each at 5, 10 and 15 m/s; the paper's game ignores it).
+    #[param(minimum = 0.0)]
+    pub speed: Option<f64>,
     /// `png` (default) or `svg`.
     pub format: Option<PictureFormat>,
 }
 
-/// V over (dx, dv) at one lateral range, nominal and (when configured) comfort-aware side by
-/// side, with the zero level sets and the extra unsafe region.
+/// V over (dx, dv) at one lateral range (and vehicle speed), nominal and (when configured)
+/// comfort-aware side by side, with the zero level sets and the extra unsafe region.
 #[utoipa::path(get, path = "/v1/pictures/value-slice", tag = "pictures", operation_id = "value_slice_picture", params(SliceQuery),
     responses(
         (status = 200, description = "The picture (PNG or SVG by `format`)"),
-        (status = 422, description = "dy outside the configured grid", body = ErrorBody),
+        (status = 422, description = "dy or speed outside the configured grid", body = ErrorBody),
         (status = 429, description = "Overloaded", body = ErrorBody),
     ))]
 pub async fn value_slice(
@@ -85,7 +103,7 @@ pub async fn value_slice(
 ) -> Result<Response, ApiError> {
     let dy = q.dy.unwrap_or(crate::plot::value_slice::FIGURE_DY);
     let served = state.current();
-    check_dy(&served, dy)?;
+    let slices = slices_on_grid(&served, Some(&[dy]), q.speed, &FIGURE_SPEEDS)?;
     render(&state, q.format.unwrap_or_default(), "drawing a value slice", move |path| {
         let mut panels = vec![SlicePanel {
             title: "nominal (Fisac '19)".into(),
@@ -99,7 +117,7 @@ pub async fn value_slice(
                 baseline: Some(&served.models.values.nominal.value),
             });
         }
-        render_value_slice(path, &[dy], &panels)
+        render_value_slice(path, &slices, &panels)
     })
     .await
 }
@@ -113,16 +131,20 @@ pub struct TimeSliceQuery {
     /// the right).
     #[param(minimum = -4.0, maximum = 4.0)]
     pub dy: Option<f64>,
+    /// The vehicle's speed of the slice [m/s], within the grid's `v` axis (the game with
+    /// speed; default 10; the paper's game ignores it).
+    #[param(minimum = 0.0)]
+    pub speed: Option<f64>,
     /// `png` (default) or `svg`.
     pub format: Option<PictureFormat>,
 }
 
-/// The time to unsafe over (dx, dv) at one lateral range, nominal and (when configured)
-/// comfort-aware side by side, with contours every 0.5 s.
+/// The time to unsafe over (dx, dv) at one lateral range (and vehicle speed), nominal and
+/// (when configured) comfort-aware side by side, with contours every 0.5 s.
 #[utoipa::path(get, path = "/v1/pictures/time-to-unsafe", tag = "pictures", operation_id = "time_to_unsafe_picture", params(TimeSliceQuery),
     responses(
         (status = 200, description = "The picture (PNG or SVG by `format`)"),
-        (status = 422, description = "dy outside the configured grid", body = ErrorBody),
+        (status = 422, description = "dy or speed outside the configured grid", body = ErrorBody),
         (status = 429, description = "Overloaded", body = ErrorBody),
     ))]
 pub async fn time_to_unsafe(
@@ -131,10 +153,10 @@ pub async fn time_to_unsafe(
 ) -> Result<Response, ApiError> {
     let dy = q.dy.unwrap_or(crate::plot::time_to_unsafe::DEFAULT_DY);
     let served = state.current();
-    check_dy(&served, dy)?;
+    let slice = slices_on_grid(&served, Some(&[dy]), q.speed, &[DEFAULT_SPEED])?[0];
     render(&state, q.format.unwrap_or_default(), "drawing a time-to-unsafe map", move |path| {
         let values = &served.models.values;
-        render_time_to_unsafe(path, dy, &time_panels(values))
+        render_time_to_unsafe(path, slice, &time_panels(values))
     })
     .await
 }

@@ -12,10 +12,11 @@ use axum_extra::extract::WithRejection;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use crate::app::inputs::{Quantity, RelativeState, check_horizon};
+use crate::app::answers::answer;
+pub use crate::app::answers::{Control, Gradient, ValueAnswer};
+use crate::app::inputs::{Quantity, RelativeState, check_horizon, state_error};
 use crate::app::trajectory::{Moment, check_trajectory};
-use crate::reach::ValueFunctionName;
-use crate::reach::{TimeToUnsafe, TimedQuery, ValueRule};
+use crate::reach::{Encounter, ValueFunctionName};
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::extract::JsonObject;
 use crate::service::state::{ServedBy, ServedSet, Shared};
@@ -43,7 +44,7 @@ impl From<FunctionName> for ValueFunctionName {
 /// One state to query.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-#[schema(example = json!({"function": "nominal", "state": {"dx": 10.0, "dv": -3.0, "dy": 1.5}, "horizon": 1.5}))]
+#[schema(example = json!({"function": "nominal", "state": {"dx": 10.0, "dv": -3.0, "dy": 1.5, "speed": 12.0}, "horizon": 1.5}))]
 pub struct ValueRequest {
     /// Which value function (default `nominal`).
     #[serde(default)]
@@ -51,7 +52,7 @@ pub struct ValueRequest {
     /// The state.
     pub state: RelativeState,
     /// The horizon of the value, gradient and optimal control [s], in `(0, T]` (default
-    /// `T`, `reachability.horizon`).
+    /// `T`: the horizon the solve converged at, or the paper's game's fixed one).
     #[serde(default, deserialize_with = "present_number")]
     #[schema(value_type = f64, exclusive_minimum = 0.0)]
     pub horizon: Option<f64>,
@@ -60,7 +61,7 @@ pub struct ValueRequest {
 /// Several states to query.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-#[schema(example = json!({"function": "comfort", "states": [{"dx": 10.0, "dv": -3.0, "dy": 1.5}, {"dx": 2.0, "dv": -6.0, "dy": 0.2}]}))]
+#[schema(example = json!({"function": "comfort", "states": [{"dx": 10.0, "dv": -3.0, "dy": 1.5, "speed": 12.0}, {"dx": 2.0, "dv": -6.0, "dy": 0.2, "speed": 8.0}]}))]
 pub struct BatchValueRequest {
     /// Which value function (default `nominal`).
     #[serde(default)]
@@ -88,57 +89,15 @@ pub struct ValueParams {
     /// Lateral range [m], cyclist to the left > 0.
     #[param(minimum = -1000.0, maximum = 1000.0)]
     pub dy: f64,
+    /// The vehicle's speed [m/s]: required by the game with speed (`speed-4d`, the
+    /// default), ignored by the paper's (`paper-3d`).
+    #[param(minimum = 0.0, maximum = 100.0)]
+    pub speed: Option<f64>,
     /// Which value function (default `nominal`).
     pub function: Option<FunctionName>,
     /// The horizon [s], in `(0, T]` (default `T`).
     #[param(exclusive_minimum = 0.0)]
     pub horizon: Option<f64>,
-}
-
-/// A 3-vector over `(dx, dv, dy)`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-pub struct Gradient {
-    /// dV/d(dx).
-    pub dx: f64,
-    /// dV/d(dv) [s].
-    pub dv: f64,
-    /// dV/d(dy).
-    pub dy: f64,
-}
-
-/// A control of the vehicle.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-pub struct Control {
-    /// Longitudinal acceleration [m/s^2].
-    pub accel: f64,
-    /// Lateral velocity [m/s], left > 0.
-    pub lateral_velocity: f64,
-}
-
-/// The answer for one state.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"inside": true, "rule": "interpolated", "horizon": 3.0, "value": 6.99, "unsafe": false, "time_to_unsafe": null, "gradient": {"dx": 0.96, "dv": 1.39, "dy": 0.27}, "optimal_control": {"accel": -4.0, "lateral_velocity": -1.0}}))]
-pub struct ValueAnswer {
-    /// Whether the state lies on the grid.
-    pub inside: bool,
-    /// The rule that gave the value: `interpolated` on the grid; off it `extrapolated`
-    /// (first order from the nearest grid point, clamped to `[-r, g(s)]`).
-    pub rule: ValueRule,
-    /// The horizon of `value`, `gradient` and `optimal_control` [s].
-    pub horizon: f64,
-    /// `V(s)` [m], the worst-case clearance over the horizon.
-    pub value: f64,
-    /// `V(s) <= 0`: the cyclist can force a collision within the horizon.
-    #[serde(rename = "unsafe")]
-    pub unsafe_: bool,
-    /// The time to unsafe [s]: the shortest horizon within which the cyclist can force a
-    /// collision, over the whole `T` whatever the `horizon` asked (0: already in collision);
-    /// null: not within `T`.
-    pub time_to_unsafe: Option<f64>,
-    /// `D_s V(s)` (off the grid: at the nearest grid point).
-    pub gradient: Gradient,
-    /// The HJ optimal safe control `u*(s)` (off the grid: from the nearest grid point's gradient).
-    pub optimal_control: Control,
 }
 
 /// The answer for a batch.
@@ -148,20 +107,6 @@ pub struct BatchValueAnswer {
     pub function: FunctionName,
     /// One answer per state, in order.
     pub results: Vec<ValueAnswer>,
-}
-
-fn answer(t: TimedQuery) -> ValueAnswer {
-    let q = t.query;
-    ValueAnswer {
-        inside: q.inside(),
-        rule: q.rule,
-        horizon: t.horizon.unwrap_or(f64::NAN),
-        value: q.value,
-        unsafe_: q.unsafe_,
-        time_to_unsafe: t.time_to_unsafe.and_then(TimeToUnsafe::seconds),
-        gradient: Gradient { dx: q.gradient[0], dv: q.gradient[1], dy: q.gradient[2] },
-        optimal_control: Control { accel: q.optimal_control[0], lateral_velocity: q.optimal_control[1] },
-    }
 }
 
 /// Where a state's fields are named in errors: `state` (one state in a body), `states[i]` (a
@@ -186,6 +131,7 @@ fn query(
         ApiError::invalid("function", "the comfort value function is not configured (comfort.map = \"none\")")
     })?;
     let horizon = check_horizon(horizon, loaded.value.horizon(), "horizon").map_err(ApiError::from)?;
+    let model = loaded.value.model();
     let started = Instant::now();
     let out = states
         .iter()
@@ -196,14 +142,11 @@ fn query(
                 StatesAt::Batch => format!("states[{i}]"),
                 StatesAt::Query => String::new(),
             };
-            let s = s.check(&at)?;
-            loaded
-                .value
-                .query_timed(s, horizon, &state.config.dynamics.vehicle)
-                .map(answer)
-                .ok_or_else(|| ApiError::invalid(if at.is_empty() { "state" } else { &at }, "must be finite"))
+            let e = s.check(&at)?;
+            let t = loaded.value.query_timed(&e, horizon).map_err(|err| state_error(&at, err))?;
+            Ok(answer(model, t.expect("a horizon checked to lie in (0, T]")))
         })
-        .collect::<Result<_, _>>()?;
+        .collect::<Result<_, ApiError>>()?;
     state.metrics.inference.with_label_values(&[name.as_str()]).observe(started.elapsed().as_secs_f64());
     Ok(out)
 }
@@ -229,7 +172,7 @@ pub async fn value(
 /// known to be answerable.
 #[utoipa::path(get, path = "/v1/safety/value", tag = "safety", operation_id = "safety_value_get", params(ValueParams),
     responses(
-        (status = 200, description = "The value, unsafe flag, time to unsafe, gradient and optimal safe control", body = ValueAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"), ("etag" = String, description = "The artifact set's id, the tube's sha256 (first 16 hex digits) and the server's version, quoted"))),
+        (status = 200, description = "The value, unsafe flag, time to unsafe, gradient and optimal safe control", body = ValueAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"), ("etag" = String, description = "The artifact set's id, the tube's and the times to unsafe's sha256 (first 16 hex digits each) and the server's version, quoted"))),
         (status = 304, description = "Not modified: the set and version named by `If-None-Match` still serve"),
         (status = 400, description = "A parameter missing, not a number, or unknown", body = ErrorBody),
         (status = 422, description = "A parameter out of range (the field named as in the query string)", body = ErrorBody),
@@ -240,13 +183,17 @@ pub async fn value_get(
     WithRejection(Query(q), _): WithRejection<Query<ValueParams>, ApiError>,
 ) -> Result<Response, ApiError> {
     let served = state.current();
-    let s = RelativeState { dx: q.dx, dv: q.dv, dy: q.dy };
+    let s = RelativeState { dx: q.dx, dv: q.dv, dy: q.dy, speed: q.speed };
     let function = q.function.unwrap_or_default();
     let mut out = query(&state, &served, function, &[s], q.horizon, StatesAt::Query)?;
-    // The set's id covers each value function's V; the tube behind the time and the other
-    // horizons is named too.
-    let tube = served.models.value(function.into()).map_or("", |l| l.meta.tube_npy_sha256.get(..16).unwrap_or(""));
-    let etag = format!("\"{}-{tube}-{}\"", served.set.id, env!("CARGO_PKG_VERSION"));
+    // The set's id covers each value function's V; the tube and the times to unsafe behind
+    // the other horizons and the time are named too.
+    let part = |sha: &str| sha.get(..16).unwrap_or("").to_owned();
+    let (tube, times) = served
+        .models
+        .value(function.into())
+        .map_or_else(Default::default, |l| (part(&l.meta.tube_npy_sha256), part(&l.meta.ttu_npy_sha256)));
+    let etag = format!("\"{}-{tube}-{times}-{}\"", served.set.id, env!("CARGO_PKG_VERSION"));
     let cached = headers
         .get_all(header::IF_NONE_MATCH)
         .iter()
@@ -285,7 +232,7 @@ pub async fn values(
 /// A planned trajectory to check.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-#[schema(example = json!({"function": "comfort", "dt": 0.1, "states": [{"dx": -12.0, "dv": 4.0, "dy": 1.5}, {"dx": -11.6, "dv": 4.0, "dy": 1.4}]}))]
+#[schema(example = json!({"function": "comfort", "dt": 0.1, "states": [{"dx": -12.0, "dv": 4.0, "dy": 1.5, "speed": 10.0}, {"dx": -11.6, "dv": 4.0, "dy": 1.4, "speed": 10.0}]}))]
 pub struct TrajectoryRequest {
     /// Which value function (default `nominal`).
     #[serde(default)]
@@ -365,18 +312,17 @@ pub async fn trajectory(
             "the comfort value function is not configured (comfort.map = \"none\")",
         ));
     }
-    let states: Vec<[f64; 3]> =
+    let states: Vec<Encounter> =
         req.states.iter().enumerate().map(|(i, s)| s.check(&format!("states[{i}]"))).collect::<Result<_, _>>()?;
-    let shared = state.clone();
     let dt = req.dt;
-    let checked = state
+    let (model, checked) = state
         .cpu
         .run("trajectory check", move || {
             let loaded = served.models.value(name).expect("checked above");
-            check_trajectory(&loaded.value, &shared.config.dynamics.vehicle, &states, dt, margin)
+            (*loaded.value.model(), check_trajectory(&loaded.value, &states, dt, margin))
         })
-        .await?
-        .ok_or_else(|| ApiError::invalid("states", "must be finite"))?;
+        .await?;
+    let checked = checked.map_err(|(i, e)| state_error(&format!("states[{i}]"), e))?;
     Ok((
         tag,
         Json(TrajectoryAnswer {
@@ -384,7 +330,7 @@ pub async fn trajectory(
             off_grid: checked.queries.iter().filter(|q| !q.query.inside()).count(),
             min_time_to_unsafe: checked.min_time_to_unsafe.map(|m| m.0),
             min_time_to_unsafe_at: checked.min_time_to_unsafe.map(|m| m.1),
-            results: checked.queries.into_iter().map(answer).collect(),
+            results: checked.queries.into_iter().map(|q| answer(&model, q)).collect(),
             min_value: checked.minimum.0,
             min_at: checked.minimum.1,
             first_unsafe: checked.first_unsafe,

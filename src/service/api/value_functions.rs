@@ -16,7 +16,8 @@ use crate::service::state::Shared;
 /// One axis of a value function's grid.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct GridAxis {
-    /// `dx`, `dv` or `dy`.
+    /// `dx`, `dv`, `dy` (the paper's game) or `dx`, `vc`, `dy`, `v` (the game with the
+    /// vehicle's speed).
     pub name: String,
     /// Its unit.
     pub unit: String,
@@ -33,7 +34,9 @@ pub struct GridAxis {
 pub struct ValueFunctionInfo {
     /// `nominal` or `comfort`.
     pub name: String,
-    /// The array's shape (dx, dv, dy).
+    /// The game it solves: `speed-4d` (axes dx, vc, dy, v) or `paper-3d` (dx, dv, dy).
+    pub game: String,
+    /// The array's shape, axis by axis.
     pub shape: Vec<usize>,
     /// `float32`, C order.
     pub dtype: String,
@@ -63,17 +66,20 @@ pub async fn index(State(state): State<Shared>) -> Json<ValueFunctionIndex> {
         .iter()
         .map(|v| {
             let grid = v.value.grid();
+            let model = v.value.model();
             ValueFunctionInfo {
                 name: v.meta.name.as_str().into(),
+                game: model.game_name().into(),
                 shape: grid.shape().to_vec(),
                 dtype: "float32".into(),
-                axes: ["dx", "dv", "dy"]
-                    .into_iter()
-                    .zip(["m", "m/s", "m"])
-                    .zip(grid.axes)
+                axes: model
+                    .axis_names()
+                    .iter()
+                    .zip(model.axis_units())
+                    .zip(&grid.axes)
                     .map(|((name, unit), a)| GridAxis {
-                        name: name.into(),
-                        unit: unit.into(),
+                        name: (*name).into(),
+                        unit: (*unit).into(),
                         min: a.min,
                         max: a.max,
                         nodes: a.nodes,
@@ -87,9 +93,9 @@ pub async fn index(State(state): State<Shared>) -> Json<ValueFunctionIndex> {
     Json(ValueFunctionIndex { value_functions })
 }
 
-/// One value function as a NumPy `.npy` array (float32, shape dx x dv x dy, C order); the
+/// One value function as a NumPy `.npy` array (float32, shaped like its grid, C order); the
 /// grid is in `GET /v1/value-functions` and in the `X-Grid` header
-/// (`dx=min:max:nodes; dv=...; dy=...`).
+/// (`dx=min:max:nodes; vc=...; dy=...; v=...`, the game's axes in the array's order).
 #[utoipa::path(get, path = "/v1/value-functions/{name}", tag = "safety", operation_id = "value_function_npy",
     params(("name" = String, Path, description = "nominal or comfort")),
     responses(
@@ -105,9 +111,12 @@ pub async fn npy(State(state): State<Shared>, Path(name): Path<String>) -> Resul
         .ok_or_else(|| ApiError::not_found(format!("no value function `{name}` is loaded")))?;
     let mut bytes = Vec::new();
     loaded.value.values().write_npy(&mut bytes).map_err(|e| ApiError::internal("encoding the array", e))?;
-    let grid: Vec<String> = ["dx", "dv", "dy"]
-        .into_iter()
-        .zip(loaded.value.grid().axes)
+    let grid: Vec<String> = loaded
+        .value
+        .model()
+        .axis_names()
+        .iter()
+        .zip(&loaded.value.grid().axes)
         .map(|(n, a)| format!("{n}={}:{}:{}", a.min, a.max, a.nodes))
         .collect();
     let file = format!("attachment; filename=\"value_{}.npy\"", loaded.meta.name.as_str());
