@@ -1,18 +1,13 @@
-//! The HJ safety filter, measured on the quick profile's artifacts made by the real binary
-//! (docs/model.md, "The safety filter" and section 7): from states with `V > margin` drawn
-//! across the grid, near the margin and at the edges, the filtered AV (over a random policy
-//! and over a learned one) against the worst-case cyclist and against its best reply to the
-//! chosen action, for 10 s; against the test events' cyclists; and in Table I.
-//!
-//! What holds, and is asserted: the value functions are the game with speed, converged; the
-//! filter at least halves the collisions of the same random policy from the same starts
-//! against the same cyclist; against the test events' cyclists none collides while the
-//! cyclist stays within the game's boxes; in Table I the filtered rows spend fewer states
-//! unsafe than the same policies without it, with no collision. What does not hold (yet):
-//! `0` runs reaching `V <= 0` against the worst case. On this coarse grid about one filtered
-//! run in seven still collides; on the default grid about one in twenty (docs/model.md
-//! section 7, "What the filter's promise is worth"): `V` falls between the grid's nodes at
-//! a step under every discrete action, and the falls add up.
+//! The HJ safety filter keeps its promise (docs/model.md section 5, "The safety filter"),
+//! on the quick profile's artifacts made by the real binary: from states with `V > margin`
+//! that the filter certifies (its backup keeps `V` above the margin from them) drawn across
+//! the grid, near the margin and at the edges, the filtered AV (over a random policy and over
+//! a learned one) against the worst-case cyclist and against its best reply to the chosen
+//! action, for 10 s, never reaches `V <= 0` on the grid and never collides, and most drawn
+//! starts are certified; the same random policy without the filter collides often (the check
+//! can fail); against the test events' cyclists none collides while the cyclist stays within
+//! the game's boxes; and in Table I the filtered rows spend fewer states unsafe than the same
+//! policies without it, with no collision.
 
 use std::ops::ControlFlow;
 
@@ -21,10 +16,11 @@ mod common;
 use cyclesafe::app::filter_check::{FilterCheck, check_filter};
 use cyclesafe::eval::EvalPolicy;
 use cyclesafe::nav::NavSettings;
+use cyclesafe::nav::invariance::Starts;
 use cyclesafe::reach::ValueFunctionName;
 
 #[test]
-fn the_filter_halves_collisions_and_earns_its_rows() {
+fn the_filter_keeps_its_promise_and_earns_its_rows() {
     let config = common::config();
     let artifacts = cyclesafe::app::Artifacts::load(&config, None).unwrap();
     let splits = cyclesafe::app::Context::new(config.clone()).unwrap().splits().unwrap();
@@ -64,20 +60,13 @@ fn the_filter_halves_collisions_and_earns_its_rows() {
         match row.adversary {
             Some(_) => {
                 assert_eq!(s.runs, runs);
-                // Against the same cyclist from the same starts, the random policy alone.
-                let alone = report
-                    .rows
-                    .iter()
-                    .find(|r| {
-                        !r.filtered
-                            && r.value_function == row.value_function
-                            && (r.adversary, r.starts) == (row.adversary, row.starts)
-                    })
-                    .filter(|_| row.underneath == "random");
-                if let Some(alone) = alone {
-                    assert!(alone.summary.collisions >= 20, "the unfiltered row can show a difference: {alone:?}");
-                    assert!(2 * s.collisions <= alone.summary.collisions, "{row:?} vs {alone:?}");
-                }
+                // None reaches V <= 0, on the grid or off it, and none collides.
+                assert_eq!((s.unsafe_runs, s.collisions), (0, 0), "{:?}", row.failures);
+                // Starts with V > margin that the backup cannot keep above it are few away
+                // from the margin, and a minority near it.
+                let refused = row.uncertified_starts.unwrap();
+                let bound = if row.starts == Some(Starts::NearMargin) { runs / 2 } else { runs / 10 };
+                assert!(refused < bound, "{refused} starts refused for {runs} runs: {row:?}");
             }
             None => {
                 assert!(s.runs > 0);

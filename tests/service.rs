@@ -24,6 +24,9 @@ const TEST_CLAIMANT: cyclesafe::jobs::Claimant<'static> = cyclesafe::jobs::Claim
     kinds: &cyclesafe::jobs::JobKind::ALL,
 };
 
+/// Held by each test that starts a job runner on the tests' shared store.
+static ONE_RUNNER: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 async fn app() -> axum::Router {
     let state = AppState::load(config()).await.expect("artifacts load");
     service::router(Arc::new(state))
@@ -363,6 +366,9 @@ async fn wait_for(app: &axum::Router, location: &str) -> Value {
 async fn import_job_runs_in_the_background_and_reports() {
     let (store_dir, state) = state_with_fresh_store().await;
     let state = Arc::new(state);
+    // One job runner at a time on the shared SQLite store: a runner starting up queues
+    // again whatever the store shows running (one process per SQLite store runs jobs).
+    let _one_runner = ONE_RUNNER.lock().await;
     let runner = service::start_background(state.clone(), "in-process", tokio::sync::watch::channel(false).1);
     let app = service::router(state.clone());
     // Below `imports` beside the store, the default import root.
@@ -424,6 +430,9 @@ async fn a_job_left_processing_by_a_dead_process_runs_again_after_restart() {
     assert_eq!((claimed.id.as_str(), claimed.state), (id.as_str(), JobState::Processing));
     // The next start queues it again and runs it.
     let state = Arc::new(state);
+    // One job runner at a time on the shared SQLite store: a runner starting up queues
+    // again whatever the store shows running (one process per SQLite store runs jobs).
+    let _one_runner = ONE_RUNNER.lock().await;
     let runner = service::start_background(state.clone(), "in-process", tokio::sync::watch::channel(false).1);
     let app = service::router(state.clone());
     let done = wait_for(&app, &format!("/v1/jobs/{id}")).await;
@@ -489,9 +498,11 @@ async fn action_recommendations_with_and_without_the_filter() {
     let body = format!(r#"{{"policy": "ours", "seed": 9999, "observation": {OBSERVATION}}}"#);
     let (s, v) = call(&app, "POST", "/v1/actions/recommend", Some(&body)).await;
     assert_eq!((s, &v["field"]), (StatusCode::NOT_FOUND, &json!("seed")), "{v}");
-    // A cyclist 1.6 m ahead, closing at 8 m/s: the policy's action falls below the margin,
-    // and the filter takes the action whose predicted next state (against the worst-case
-    // cyclist it reports) the value endpoint values highest.
+    // A cyclist 1.6 m ahead, closing at 8 m/s: the policy's action falls below the margin.
+    // What the filter reports is what the value endpoint answers at its predictions: the
+    // policy's action against the cyclist's best reply it reports (the corner of the box
+    // that the endpoint values lowest), and the action taken against its own best reply;
+    // what the backup keeps after it is no more than that.
     let close = r#"{"dx": 1.6, "dv": -8.0, "dy": 0.0, "speed": 12.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 40.0}"#;
     let body = format!(r#"{{"policy": "fisac19", "filter": true, "observations": [{OBSERVATION}, {close}]}}"#);
     let (s, v) = call(&app, "POST", "/v1/actions/recommendations", Some(&body)).await;
@@ -507,21 +518,33 @@ async fn action_recommendations_with_and_without_the_filter() {
         cyclesafe::nav::SafetyFilter::new(&loaded.value, cyclesafe::app::recommend::filter_settings(&config, &nav))
             .unwrap();
     let obs: cyclesafe::nav::RawObservation = serde_json::from_str(close).unwrap();
-    let cyclist: [f64; 2] = serde_json::from_value(unsafe_one["worst_cyclist"].clone()).unwrap();
-    let mut served = Vec::new();
-    for a in nav.actions.all() {
+    let b = config.dynamics.cyclist_nominal;
+    let (a, w) = (b.accel, b.lateral_velocity);
+    let corners = [[a.lo, w.lo], [a.lo, w.hi], [a.hi, w.lo], [a.hi, w.hi]];
+    let served = async |action: cyclesafe::nav::Action, cyclist: [f64; 2]| {
         // The API's dv is v_c - v along the road; the prediction's is v_c - v cos(yaw).
-        let e = filter.predict(&obs, a, cyclist);
+        let e = filter.predict(&obs, action, cyclist);
         let (speed, vc) = (e.speed.unwrap(), e.cyclist_speed().unwrap());
         let state = json!({"dx": e.dx, "dv": vc - speed, "dy": e.dy, "speed": speed});
         let one = json!({"function": "nominal", "state": state}).to_string();
-        let (_, answer) = call(&app, "POST", "/v1/safety/value", Some(&one)).await;
-        served.push(answer["value"].as_f64().unwrap());
-    }
-    let best = served.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let taken = unsafe_one["action"]["index"].as_u64().unwrap() as usize;
-    assert_eq!(served[taken], best, "{unsafe_one}: {served:?}");
-    assert_eq!(unsafe_one["action_value"].as_f64().unwrap(), best);
+        call(&app, "POST", "/v1/safety/value", Some(&one)).await.1["value"].as_f64().unwrap()
+    };
+    let worst = async |action| {
+        let mut m = f64::INFINITY;
+        for d in corners {
+            m = m.min(served(action, d).await);
+        }
+        m
+    };
+    let action_of = |v: &Value| nav.actions.get(v["index"].as_u64().unwrap() as usize);
+    let (chosen, taken) = (action_of(&unsafe_one["policy_action"]), action_of(&unsafe_one["action"]));
+    let reply: [f64; 2] = serde_json::from_value(unsafe_one["worst_cyclist"].clone()).unwrap();
+    let predicted = unsafe_one["predicted_value"].as_f64().unwrap();
+    assert_eq!(served(chosen, reply).await, predicted, "{unsafe_one}");
+    assert_eq!(worst(chosen).await, predicted, "{unsafe_one}");
+    let action_value = unsafe_one["action_value"].as_f64().unwrap();
+    assert_eq!(worst(taken).await, action_value, "{unsafe_one}");
+    assert!(unsafe_one["backup_value"].as_f64().unwrap() <= action_value, "{unsafe_one}");
     assert_eq!(unsafe_one["action_rule"], "interpolated");
     assert_eq!(
         unsafe_one["filtered"].as_bool().unwrap(),
@@ -677,6 +700,9 @@ async fn batched_recommendations_and_classifications_equal_single_ones_exactly()
 #[tokio::test]
 async fn evaluation_job_results_and_event_picture() {
     let state = Arc::new(AppState::load(config()).await.unwrap());
+    // One job runner at a time on the shared SQLite store: a runner starting up queues
+    // again whatever the store shows running (one process per SQLite store runs jobs).
+    let _one_runner = ONE_RUNNER.lock().await;
     let runner = service::start_background(state.clone(), "in-process", tokio::sync::watch::channel(false).1);
     let app = service::router(state.clone());
     let (s, v, location) = call_with(&app, "POST", "/v1/jobs", r#"{"kind": "evaluate"}"#, None).await;
@@ -756,6 +782,9 @@ fn linear_policy(path: &Path, inputs: usize) {
 #[tokio::test]
 async fn users_policies_are_scored_by_the_evaluation_job_and_bad_files_refused() {
     let state = Arc::new(AppState::load(config()).await.unwrap());
+    // One job runner at a time on the shared SQLite store: a runner starting up queues
+    // again whatever the store shows running (one process per SQLite store runs jobs).
+    let _one_runner = ONE_RUNNER.lock().await;
     let runner = service::start_background(state.clone(), "in-process", tokio::sync::watch::channel(false).1);
     let app = service::router(state.clone());
     // The import roots default to `imports` beside the store, in the fixture's root.

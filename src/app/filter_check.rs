@@ -73,6 +73,9 @@ pub struct FilterCheckRow {
     pub summary: Summary,
     /// The first runs that reached `V <= 0` or collided (at most 20), each with its cause.
     pub failures: Vec<Run>,
+    /// Against a worst-case cyclist: the drawn starts with `V > margin` that the filter's
+    /// backup could not keep above the margin, and so were not run.
+    pub uncertified_starts: Option<usize>,
 }
 
 /// The whole check.
@@ -113,7 +116,7 @@ fn rows_of(
     for &adversary in &check.adversaries {
         for &starts in &check.starts {
             let sampling = StartSampling { runs: check.runs, margin, speed: check.speed, starts, seed: check.seed };
-            let runs = against_worst_case(filter, nav, under, settings, sampling, adversary).with_context(|| {
+            let drawn = against_worst_case(filter, nav, under, settings, sampling, adversary).with_context(|| {
                 format!("the {name} filter's runs {} against the {}", starts.as_str(), adversary.as_str())
             })?;
             rows.push(FilterCheckRow {
@@ -122,8 +125,9 @@ fn rows_of(
                 filtered,
                 adversary: Some(adversary),
                 starts: Some(starts),
-                summary: Summary::of(&runs),
-                failures: failures(&runs),
+                summary: Summary::of(&drawn.runs),
+                failures: failures(&drawn.runs),
+                uncertified_starts: Some(drawn.uncertified),
             });
         }
     }
@@ -136,6 +140,7 @@ fn rows_of(
         starts: None,
         summary: Summary::of(&recorded),
         failures: failures(&recorded),
+        uncertified_starts: None,
     });
     Ok(rows)
 }

@@ -26,7 +26,7 @@ pub struct Decision {
 
 /// The filter settings of the configuration.
 pub fn filter_settings(config: &Config, nav: &NavSettings) -> FilterSettings {
-    FilterSettings::of(nav, config.navigation.filter.margin)
+    FilterSettings::of(nav, config.navigation.filter.margin, config.navigation.filter.lookahead)
 }
 
 /// The safety filter of the configuration over `value` (which must know its game).

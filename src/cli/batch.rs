@@ -295,6 +295,7 @@ pub fn recommend(config: &Config, args: &RecommendArgs) -> Result<()> {
             "predicted_value",
             "predicted_inside",
             "action_value",
+            "backup_value",
             "seed",
         ],
         |rows: &[Checked<Observation>]| {
@@ -322,6 +323,7 @@ pub fn recommend(config: &Config, args: &RecommendArgs) -> Result<()> {
                         .map(|r| (r == ValueRule::Interpolated).to_string())
                         .unwrap_or_default(),
                     d.filter.map(|f| f.action_value.to_string()).unwrap_or_default(),
+                    d.filter.map(|f| f.backup_value.to_string()).unwrap_or_default(),
                     policy.meta.seed.to_string(),
                 ]);
             }

@@ -145,8 +145,10 @@ fn study_filter(ctx: &crate::app::Context, runs: usize, seconds: f64, seed: u64)
     let check = FilterCheck { runs, seconds, seed, ..FilterCheck::default() };
     let report = check_filter(config, &artifacts, &test, &check)?;
     println!(
-        "HJ safety filter, margin {} m, runs of {} steps ({} s); simulated runs start with V > margin",
+        "HJ safety filter, margin {} m, backup followed for {} s, runs of {} steps ({} s); simulated runs start with V > margin \
+         where the filter's backup keeps V above the margin (`not certified`: drawn starts with V > margin where it does not)",
         report.margin,
+        config.navigation.filter.lookahead,
         report.steps,
         report.steps as f64 * nav.dt,
     );
@@ -174,13 +176,13 @@ fn study_filter(ctx: &crate::app::Context, runs: usize, seconds: f64, seed: u64)
     }
     println!();
     println!(
-        "| filter by | policy underneath | cyclist | starts | runs | reached V <= 0 | collisions | left the grid | V <= 0 on the grid | promise broken | interventions per run | smallest V [m] |"
+        "| filter by | policy underneath | cyclist | starts | runs | not certified | reached V <= 0 | collisions | left the grid | V <= 0 on the grid | promise broken | interventions per run | smallest V [m] |"
     );
-    println!("|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for row in &report.rows {
         let s = &row.summary;
         println!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.3} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.3} |",
             if row.filtered {
                 format!("V_{}", row.value_function.as_str())
             } else {
@@ -190,6 +192,7 @@ fn study_filter(ctx: &crate::app::Context, runs: usize, seconds: f64, seed: u64)
             row.adversary.map_or("recorded (test events)", |a| a.as_str()),
             row.starts.map_or("the events'", |s| s.as_str()),
             s.runs,
+            row.uncertified_starts.map_or("-".to_owned(), |n| n.to_string()),
             s.unsafe_runs,
             s.collisions,
             s.left_grid,

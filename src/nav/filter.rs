@@ -1,21 +1,25 @@
-//! The least-restrictive HJ safety filter (docs/model.md, "The safety filter"; beyond the
-//! paper).
+//! The least-restrictive HJ safety filter (docs/model.md section 5, "The safety filter";
+//! beyond the paper).
 //!
-//! For every discrete action the filter predicts the relative state one simulator step
-//! ahead against the worst-case cyclist: the HJ optimal disturbance `d*(s)` at the current
-//! state, from the gradient's sign and the cyclist's box there (the startled box where the
-//! game's comfort map says so), held over the step. It reads `V` at each prediction, with
-//! the value function it was built over. The policy's action stands when its predicted
-//! value is above the margin; otherwise the action with the highest predicted value among
-//! those that keep the AV on the road is taken (the game has no road: when no action on the
-//! road keeps `V > 0`, among all, since leaving the road beats a collision). So when every
-//! action keeps the margin, the policy's own action is kept.
+//! The filter looks ahead with a backup: the HJ optimal safe control `u*(s)` of the value
+//! function (from its gradient), mapped onto the closest discrete action, followed for
+//! `lookahead` seconds against the cyclist's best reply at every step (the corner of its box
+//! at the state, the startled box where the game's comfort map says so, whose next state has
+//! the smallest `V`). The policy's action stands when, one step after it (against the best
+//! reply), the backup keeps `V` above the margin for the whole lookahead; otherwise the
+//! filter takes the backup's own action when that keeps the margin and stays on the road,
+//! else the action, among those that keep the AV on the road, whose next state gives the
+//! backup the largest smallest `V` (the game has no road: when no action on the road keeps
+//! `V > 0`, among all, since leaving the road beats a collision). So when every action
+//! keeps the margin, the policy's own action is kept.
 //!
-//! The prediction is the simulator's own step ([`AvState::advanced`] and
-//! [`CyclistState::advanced`]): against a cyclist that plays `d*`, the predicted state is
-//! the next state exactly. The margin covers the rest: how much `V` can fall over one step
-//! under the best action (the discrete actions, the time step, the interpolation), measured
-//! by [`super::invariance::one_step_drop`].
+//! Why the lookahead: a one-step filter (`lookahead = 0`) reads `V` interpolated between
+//! nodes, which the discrete actions cannot always keep from falling a little at a step;
+//! the falls add up over a run (docs/model.md section 5 measures both).
+//!
+//! Every prediction is the simulator's own step ([`AvState::advanced`] and
+//! [`CyclistState::advanced`]): against a cyclist that plays the predicted input, the
+//! predicted state is the next state exactly.
 
 use serde::Serialize;
 
@@ -36,18 +40,53 @@ pub struct FilterSettings {
     pub cyclist_max_speed: f64,
     /// Road left of the left lane line [m] (the road's left edge beyond `lane_left`).
     pub overtaking_width: f64,
+    /// Steps the backup is followed after an action (0: the value one step ahead alone).
+    pub lookahead_steps: usize,
+    /// The control box's spans `(acceleration [m/s^2], lateral velocity [m/s])`: how the
+    /// backup's control is matched to the closest action.
+    pub spans: [f64; 2],
 }
 
 impl FilterSettings {
-    /// The simulator's step and speeds of `nav`, with `margin` [m].
-    pub fn of(nav: &super::env::NavSettings, margin: f64) -> Self {
+    /// The simulator's step and speeds of `nav`, with `margin` [m] and a lookahead of
+    /// `lookahead` [s] (whole steps, rounded).
+    pub fn of(nav: &super::env::NavSettings, margin: f64, lookahead: f64) -> Self {
+        let accels = &nav.actions.accels;
+        let (lo, hi) = accels.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &a| (l.min(a), h.max(a)));
+        let yaw = nav.actions.yaws.iter().fold(0.0f64, |m, y| m.max(y.abs()));
         Self {
             margin,
             dt: nav.dt,
             max_speed: nav.max_speed,
             cyclist_max_speed: nav.cyclist_max_speed,
             overtaking_width: nav.overtaking_width,
+            lookahead_steps: (lookahead / nav.dt).round().max(0.0) as usize,
+            spans: [(hi - lo).max(1e-9), 2.0 * nav.max_speed * yaw.sin()],
         }
+    }
+}
+
+/// One step against the cyclist's best reply: the next pair, its value and rule, the reply.
+type Reply = (Pair, (f64, Option<ValueRule>), [f64; 2]);
+
+/// The AV and the cyclist, in the road frame of an observation (the AV at its origin).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Pair {
+    av: AvState,
+    cyclist: CyclistState,
+}
+
+impl Pair {
+    fn of(obs: &RawObservation) -> Self {
+        Self {
+            av: AvState { x: 0.0, y: 0.0, v: obs.speed, yaw: obs.yaw },
+            cyclist: CyclistState { x: obs.dx, y: obs.dy, v: obs.dv + obs.speed * obs.yaw.cos() },
+        }
+    }
+
+    fn encounter(&self) -> Encounter {
+        let c = &self.cyclist;
+        encounter(&self.av, [c.x, c.y, c.v])
     }
 }
 
@@ -74,7 +113,12 @@ pub struct FilterDecision {
     pub action_value: f64,
     /// The rule that valued it.
     pub action_rule: Option<ValueRule>,
-    /// The worst-case cyclist assumed over the step: `(a_c [m/s^2], w_c [m/s])`.
+    /// The smallest `V` the backup keeps over the lookahead after the action taken (from
+    /// one step after it), against the cyclist's best reply [m]; with no lookahead, the
+    /// action's value.
+    pub backup_value: f64,
+    /// The cyclist's best reply to the policy's action over the step: `(a_c [m/s^2], w_c
+    /// [m/s])`.
     pub cyclist: [f64; 2],
 }
 
@@ -117,27 +161,91 @@ impl<'a> SafetyFilter<'a> {
         encounter(&av, [c.x, c.y, c.v])
     }
 
-    /// The predicted value after `action` against `cyclist`, and its rule (`-inf` and none
-    /// when the prediction is not finite).
-    fn predicted(&self, obs: &RawObservation, action: Action, cyclist: [f64; 2]) -> (f64, Option<ValueRule>) {
-        self.value
-            .at(&self.predict(obs, action, cyclist))
-            .map_or((f64::NEG_INFINITY, None), |v| (v.value, Some(v.rule)))
+    /// `V` at `p`, and its rule (`-inf` and none when it cannot be valued: not finite, or
+    /// the speed outside the game's).
+    fn valued(&self, p: &Pair) -> (f64, Option<ValueRule>) {
+        self.value.at(&p.encounter()).map_or((f64::NEG_INFINITY, None), |v| (v.value, Some(v.rule)))
     }
 
-    /// Whether the AV stays on the road one step after `action`: right of the left edge
-    /// (`lane_left + overtaking_width` from it) and left of the right lane line.
-    pub fn keeps_on_road(&self, obs: &RawObservation, action: Action) -> bool {
-        let sideways = obs.speed * action.yaw.sin() * self.settings.dt;
-        obs.lane_right + sideways >= 0.0 && obs.lane_left + self.settings.overtaking_width - sideways >= 0.0
+    /// One step after `action` from `p` against the cyclist's best reply: the corner of its
+    /// box at `p` whose next state has the smallest `V`. The next pair, its value and rule,
+    /// and the reply.
+    fn reply(&self, p: &Pair, action: Action) -> Reply {
+        let s = &self.settings;
+        let av = p.av.advanced(action, s.dt, s.max_speed);
+        let state = self.value.coordinates(&p.encounter()).ok();
+        let boxed = state.and_then(|c| self.value.cyclist_box_at(&c[..self.value.grid().dim()]).copied());
+        let corners = match boxed {
+            Some(b) => {
+                let (a, w) = (b.accel, b.lateral_velocity);
+                vec![[a.lo, w.lo], [a.lo, w.hi], [a.hi, w.lo], [a.hi, w.hi]]
+            }
+            None => vec![[0.0, 0.0]],
+        };
+        let mut worst: Option<Reply> = None;
+        for d in corners {
+            let next = Pair { av, cyclist: p.cyclist.advanced(d, s.dt, s.cyclist_max_speed) };
+            let v = self.valued(&next);
+            if worst.as_ref().is_none_or(|w| v.0 < w.1.0) {
+                worst = Some((next, v, d));
+            }
+        }
+        worst.expect("a box has corners")
     }
 
-    /// Keeps `chosen` when its predicted value exceeds the margin, else takes the action
-    /// with the highest predicted value among those that keep the AV on the road (among all
-    /// when none on the road keeps `V > 0`; the policy's among equals, then the first).
+    /// The backup's action at `p`: the HJ optimal safe control, matched to the closest
+    /// action (braking hardest, straight, where it cannot be computed).
+    fn backup_action(&self, p: &Pair, actions: &ActionSet) -> Action {
+        let spans = self.settings.spans;
+        let Ok(q) = self.value.query(&p.encounter()) else {
+            let hardest = actions.accels.iter().copied().fold(f64::INFINITY, f64::min);
+            return actions.closest(hardest, 0.0, p.av.v, spans);
+        };
+        let u = q.optimal_control;
+        match u.yaw {
+            // The game with speed gives the yaw angle itself.
+            Some(yaw) => {
+                let widest = actions.yaws.iter().fold(1e-9f64, |m, y| m.max(2.0 * y.abs()));
+                let cost = |a: &Action| ((a.accel - u.accel) / spans[0]).powi(2) + ((a.yaw - yaw) / widest).powi(2);
+                actions.all().min_by(|a, b| cost(a).total_cmp(&cost(b))).expect("the action set is not empty")
+            }
+            None => actions.closest(u.accel, u.lateral_velocity, p.av.v, spans),
+        }
+    }
+
+    /// The smallest `V` from `p` (its own included) while the backup is followed for the
+    /// lookahead against the cyclist's best reply at every step.
+    fn backup_value(&self, mut p: Pair, here: f64, actions: &ActionSet) -> f64 {
+        let mut smallest = here;
+        for _ in 0..self.settings.lookahead_steps {
+            if smallest <= f64::NEG_INFINITY {
+                break;
+            }
+            let (next, (v, _), _) = self.reply(&p, self.backup_action(&p, actions));
+            smallest = smallest.min(v);
+            p = next;
+        }
+        smallest
+    }
+
+    /// Whether the backup, followed from the observation itself, keeps `V` above `margin`
+    /// over the lookahead against the cyclist's best reply: the filter's certificate for a
+    /// start (with no lookahead, `V > margin`).
+    pub fn certifies(&self, obs: &RawObservation, margin: f64, actions: &ActionSet) -> bool {
+        let here = Pair::of(obs);
+        let (v, _) = self.valued(&here);
+        self.backup_value(here, v, actions) > margin
+    }
+
+    /// Keeps `chosen` when, one step after it against the cyclist's best reply, the backup
+    /// keeps `V` above the margin over the lookahead; otherwise takes the backup's action
+    /// when it does so and stays on the road, else the action with the largest such value
+    /// among those that keep the AV on the road (among all when none on the road keeps
+    /// `V > 0`; the policy's among equals, then the first).
     pub fn decide(&self, obs: &RawObservation, chosen: Action, actions: &ActionSet) -> FilterDecision {
-        let cyclist = self.worst_cyclist(obs);
-        let (predicted_value, predicted_rule) = self.predicted(obs, chosen, cyclist);
+        let here = Pair::of(obs);
+        let (next, (predicted_value, predicted_rule), cyclist) = self.reply(&here, chosen);
+        let kept = self.backup_value(next, predicted_value, actions);
         let mut decision = FilterDecision {
             action: chosen,
             replaced: false,
@@ -145,35 +253,58 @@ impl<'a> SafetyFilter<'a> {
             predicted_rule,
             action_value: predicted_value,
             action_rule: predicted_rule,
+            backup_value: kept,
             cyclist,
         };
-        if predicted_value > self.settings.margin {
+        if kept > self.settings.margin {
             return decision;
         }
-        // The best of `candidates`, the policy's action first so that it wins among equals.
-        let best_of = |candidates: &dyn Fn(Action) -> bool| {
-            let mut best = (chosen, f64::NEG_INFINITY, None);
-            if candidates(chosen) {
-                best = (chosen, predicted_value, predicted_rule);
-            }
-            for a in actions.all().filter(|&a| candidates(a)) {
-                let (v, rule) = self.predicted(obs, a, cyclist);
-                if v > best.1 {
-                    best = (a, v, rule);
+        // An action's next state, its value and rule, and what the backup keeps from it.
+        let score = |a: Action| {
+            let (next, (v, rule), _) = self.reply(&here, a);
+            (a, v, rule, self.backup_value(next, v, actions))
+        };
+        // With a lookahead, the backup's own action first: when it keeps the margin on the
+        // road it is taken without weighing the others (they cost a rollout each).
+        let backup = (self.settings.lookahead_steps > 0).then(|| score(self.backup_action(&here, actions)));
+        let best = if let Some(backup) =
+            backup.filter(|b| b.0.index != chosen.index && b.3 > self.settings.margin && self.keeps_on_road(obs, b.0))
+        {
+            backup
+        } else {
+            // The best of `candidates`, the policy's action first so that it wins among equals.
+            let best_of = |candidates: &dyn Fn(Action) -> bool| {
+                let mut best = (chosen, f64::NEG_INFINITY, None, f64::NEG_INFINITY);
+                if candidates(chosen) {
+                    best = (chosen, predicted_value, predicted_rule, kept);
+                }
+                for a in actions.all().filter(|&a| candidates(a) && a.index != chosen.index) {
+                    let s = score(a);
+                    if s.3 > best.3 {
+                        best = s;
+                    }
+                }
+                best
+            };
+            let mut best = best_of(&|a| self.keeps_on_road(obs, a));
+            if best.3 <= 0.0 {
+                let anywhere = best_of(&|_| true);
+                if anywhere.3 > best.3 {
+                    best = anywhere;
                 }
             }
             best
         };
-        let mut best = best_of(&|a| self.keeps_on_road(obs, a));
-        if best.1 <= 0.0 {
-            let anywhere = best_of(&|_| true);
-            if anywhere.1 > best.1 {
-                best = anywhere;
-            }
-        }
-        (decision.action, decision.action_value, decision.action_rule) = best;
+        (decision.action, decision.action_value, decision.action_rule, decision.backup_value) = best;
         decision.replaced = decision.action.index != chosen.index;
         decision
+    }
+
+    /// Whether the AV stays on the road one step after `action`: right of the left edge
+    /// (`lane_left + overtaking_width` from it) and left of the right lane line.
+    pub fn keeps_on_road(&self, obs: &RawObservation, action: Action) -> bool {
+        let sideways = obs.speed * action.yaw.sin() * self.settings.dt;
+        obs.lane_right + sideways >= 0.0 && obs.lane_left + self.settings.overtaking_width - sideways >= 0.0
     }
 }
 
@@ -185,7 +316,7 @@ mod tests {
     use crate::reach::DisturbanceField;
 
     fn settings(nav: &NavSettings, margin: f64) -> FilterSettings {
-        FilterSettings::of(nav, margin)
+        FilterSettings::of(nav, margin, 0.0)
     }
 
     #[test]
@@ -207,9 +338,23 @@ mod tests {
         let road = Road { left_line: 0.9, right_line: -0.9, left_limit: 0.9 };
         let fast = Scenario::from_tracks(times, cyclist, human, road, 20.0);
         let floor = nav.actions.all().find(|a| a.accel == 2.0 && a.yaw == 0.0).unwrap();
-        let filter = SafetyFilter::new(&vf, settings(&nav, 0.5)).unwrap();
+        for lookahead in [0.0, 3.0] {
+            reckless_policy_braked(&vf, &nav, &fast, floor, FilterSettings::of(&nav, 0.5, lookahead));
+        }
+    }
+
+    /// The filter with `settings` keeps the reckless policy `floor` out of a collision in
+    /// `fast` and leaves a harmless observation alone.
+    fn reckless_policy_braked(
+        vf: &ValueFunction,
+        nav: &NavSettings,
+        fast: &Scenario,
+        floor: Action,
+        settings: FilterSettings,
+    ) {
+        let filter = SafetyFilter::new(vf, settings).unwrap();
         let run = |filtered: bool| {
-            let mut ep = Episode::new(&fast, &nav, &vf);
+            let mut ep = Episode::new(fast, nav, vf);
             let mut interventions = 0;
             while ep.ending().is_none() {
                 let mut action = floor;
@@ -238,15 +383,17 @@ mod tests {
             yaw: 0.0,
         };
         let d = filter.decide(&far, floor, &nav.actions);
-        assert!(!d.replaced && d.action == floor && d.predicted_value > 0.5);
+        assert!(!d.replaced && d.action == floor && d.predicted_value > 0.5 && d.backup_value > 0.5, "{d:?}");
+        assert!(d.backup_value <= d.predicted_value);
         // Without the game's boxes there is no filter.
         let bare = ValueFunction::new(vf.grid().clone(), *vf.model(), vf.values().to_owned(), 1.0, vf.horizon());
-        assert!(SafetyFilter::new(&bare, settings(&nav, 0.5)).is_err());
+        assert!(SafetyFilter::new(&bare, settings).is_err());
     }
 
-    /// When the policy's action falls below the margin, the filter takes the action with the
-    /// best predicted value among those that stay on the road, whatever the policy preferred;
-    /// above it, it never interferes.
+    /// Without a lookahead: when the policy's action falls below the margin (one step ahead,
+    /// against the cyclist's best reply), the filter takes the action with the best such
+    /// value among those that stay on the road, whatever the policy preferred; above it, it
+    /// never interferes.
     #[test]
     fn a_replacement_is_the_best_predicted_action_and_a_safe_choice_is_kept() {
         let config = Config::defaults();
@@ -277,7 +424,20 @@ mod tests {
             for dx in [3.0, 6.0, 30.0] {
                 let o = obs(dx);
                 let d = filter.decide(&o, chosen, &nav.actions);
-                let value_of = |a: Action| vf.at(&filter.predict(&o, a, d.cyclist)).unwrap().value;
+                // Against the cyclist's best reply to each action: the box's worst corner.
+                let b = config.dynamics.cyclist_nominal;
+                let corners = [
+                    [b.accel.lo, b.lateral_velocity.lo],
+                    [b.accel.lo, b.lateral_velocity.hi],
+                    [b.accel.hi, b.lateral_velocity.lo],
+                    [b.accel.hi, b.lateral_velocity.hi],
+                ];
+                let value_of = |a: Action| {
+                    corners
+                        .iter()
+                        .map(|&c| vf.at(&filter.predict(&o, a, c)).unwrap().value)
+                        .fold(f64::INFINITY, f64::min)
+                };
                 if value_of(chosen) > 0.5 {
                     assert_eq!((d.action, d.replaced), (chosen, false), "least restrictive at dx {dx}");
                 } else {

@@ -456,12 +456,13 @@ pub fn against_worst_case(
     settings: CheckSettings,
     sampling: StartSampling,
     adversary: Adversary,
-) -> anyhow::Result<Vec<Run>> {
+) -> anyhow::Result<WorstCaseRuns> {
     let value = filter.value();
     let scenario = open_road(settings.steps as f64 * nav.dt);
     let mut rng = ChaCha8Rng::seed_from_u64(sampling.seed);
     let mut starts = Vec::with_capacity(sampling.runs);
     let mut attempts = 0usize;
+    let mut uncertified = 0usize;
     while starts.len() < sampling.runs {
         attempts += 1;
         anyhow::ensure!(
@@ -471,7 +472,12 @@ pub fn against_worst_case(
             sampling.margin
         );
         if let Some(start) = draw_start(value, &sampling, &mut rng) {
-            starts.push(start);
+            // The filter's certificate: from the start itself its backup keeps the margin.
+            if filter.certifies(&start_observation(&start.0), sampling.margin, &nav.actions) {
+                starts.push(start);
+            } else {
+                uncertified += 1;
+            }
         }
     }
     // The runs are independent: on every core, each with its own seed.
@@ -486,7 +492,33 @@ pub fn against_worst_case(
             let mut rng = ChaCha8Rng::seed_from_u64(underneath.seed(k));
             drive(filter, nav, underneath, settings, ep, Some(adversary), &mut rng)
         })
-        .collect()
+        .collect::<anyhow::Result<Vec<_>>>()
+        .map(|runs| WorstCaseRuns { runs, uncertified })
+}
+
+/// Runs against a worst-case cyclist, and how many drawn starts with `V > margin` the
+/// filter could not certify (its backup did not keep the margin from them): those are not
+/// run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WorstCaseRuns {
+    /// The runs.
+    pub runs: Vec<Run>,
+    /// Starts drawn with `V > margin` and refused for want of the certificate.
+    pub uncertified: usize,
+}
+
+/// The observation of a drawn start on the open road (the AV straight at the origin).
+fn start_observation(e: &Encounter) -> RawObservation {
+    RawObservation {
+        dx: e.dx,
+        dv: e.dv,
+        dy: e.dy,
+        speed: e.speed.unwrap_or(0.0),
+        lane_left: 1e6,
+        lane_right: 1e6,
+        goal_distance: 1e9,
+        yaw: 0.0,
+    }
 }
 
 /// Runs from the start of every scenario whose first state has `V > margin`, against its

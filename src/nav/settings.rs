@@ -53,9 +53,11 @@ pub struct RewardConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FilterConfig {
-    /// The policy's action stands while its predicted value (one step ahead, against the
-    /// worst-case cyclist) exceeds this [m]; it covers one step of worst-case change of `V`.
+    /// The policy's action stands while the backup keeps `V` above this after it [m].
     pub margin: f64,
+    /// How long the backup (the HJ optimal control, against the cyclist's best reply) is
+    /// followed after an action [s]; 0: the value one step ahead alone.
+    pub lookahead: f64,
 }
 
 /// The TD loss.
@@ -148,6 +150,9 @@ impl NavigationConfig {
         non_negative("reward.safety_weight", rw.safety_weight)?;
         positive("reward.safety_clip", rw.safety_clip)?;
         non_negative("filter.margin", n.filter.margin)?;
+        if !(0.0..=30.0).contains(&n.filter.lookahead) {
+            return Err(SettingError::new("filter.lookahead", n.filter.lookahead, "must be in [0, 30] s"));
+        }
         Ok(())
     }
 }

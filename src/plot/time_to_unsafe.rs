@@ -87,9 +87,10 @@ pub fn render_time_to_unsafe(path: &Path, slice: Slice, panels: &[TimePanel<'_>]
     .with_context(|| format!("drawing {}", path.display()))
 }
 
-/// Dark red at 0 s through orange to pale yellow at `T`.
+/// Dark red at 0 s through orange to pale yellow at `T`, on a square-root scale so that the
+/// first seconds (where a planner must act) spread over most of it when `T` is long.
 fn colour(t: f64, horizon: f64) -> RGBColor {
-    let s = (t / horizon).clamp(0.0, 1.0);
+    let s = (t / horizon).clamp(0.0, 1.0).sqrt();
     let stops = [(103.0, 0.0, 13.0), (239.0, 101.0, 72.0), (255.0, 237.0, 160.0)];
     let (a, b, f) = if s < 0.5 { (stops[0], stops[1], 2.0 * s) } else { (stops[1], stops[2], 2.0 * s - 1.0) };
     let mix = |x: f64, y: f64| (x + (y - x) * f).round() as u8;

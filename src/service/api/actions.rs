@@ -57,7 +57,7 @@ pub struct BatchRecommendRequest {
 
 /// The recommendation for one observation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "lateral_velocity": 0.0, "policy_action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "filtered": false, "filtered_with": "comfort", "predicted_value": 3.2, "predicted_rule": "interpolated", "action_value": 3.2, "action_rule": "interpolated", "worst_cyclist": [-5.0, 1.2], "q_values": [1.0, 1.2], "seed": 21}))]
+#[schema(example = json!({"action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "lateral_velocity": 0.0, "policy_action": {"index": 17, "accel": -1.0, "yaw": 0.0}, "filtered": false, "filtered_with": "comfort", "predicted_value": 3.2, "predicted_rule": "interpolated", "action_value": 3.2, "action_rule": "interpolated", "backup_value": 2.9, "worst_cyclist": [-5.0, 1.2], "q_values": [1.0, 1.2], "seed": 21}))]
 pub struct Recommendation {
     /// The action to take: acceleration [m/s^2] and yaw angle to the road [rad].
     pub action: Action,
@@ -72,7 +72,7 @@ pub struct Recommendation {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub filtered_with: Option<ValueFunctionName>,
     /// With the filter: the predicted `V` one step after the policy's choice, against the
-    /// worst-case cyclist [m].
+    /// cyclist's best reply to it [m].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub predicted_value: Option<f64>,
     /// With the filter: the rule that gave `predicted_value` (`extrapolated`: the predicted
@@ -85,8 +85,13 @@ pub struct Recommendation {
     /// With the filter: the rule that gave `action_value`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub action_rule: Option<ValueRule>,
-    /// With the filter: the worst-case cyclist it assumed over the step, `[a_c, w_c]`
-    /// ([m/s^2], [m/s]).
+    /// With the filter: the smallest `V` its backup (the HJ optimal control) keeps over the
+    /// lookahead after the action taken, against the cyclist's best reply at every step [m];
+    /// the action stands or is chosen so that this stays above the margin where it can.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub backup_value: Option<f64>,
+    /// With the filter: the cyclist's best reply to the policy's choice over the step,
+    /// `[a_c, w_c]` ([m/s^2], [m/s]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub worst_cyclist: Option<[f64; 2]>,
     /// The Q-values of every action, by index.
@@ -187,6 +192,7 @@ fn decide_all(
             predicted_rule: d.filter.and_then(|f| f.predicted_rule),
             action_value: d.filter.map(|f| f.action_value).filter(|v| v.is_finite()),
             action_rule: d.filter.and_then(|f| f.action_rule),
+            backup_value: d.filter.map(|f| f.backup_value).filter(|v| v.is_finite()),
             worst_cyclist: d.filter.map(|f| f.cyclist),
             q_values,
             seed,
