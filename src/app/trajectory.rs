@@ -1,7 +1,8 @@
 //! Checking a planned trajectory: the value along it, its minimum, the first time it enters
-//! the unsafe set, and where the HJ safety filter would have stepped in (the filter replaces
-//! an action whose next state has `V <= margin`), and the shortest time to unsafe along it:
-//! what a planner asks before it commits.
+//! the unsafe set, and where the one-step HJ safety filter would have stepped in (it replaces
+//! an action whose next state has `V <= margin`; the default filter also looks ahead with its
+//! backup, docs/model.md section 5, and may step in earlier), and the shortest time to unsafe
+//! along it: what a planner asks before it commits.
 
 use crate::reach::{Encounter, StateError, TimeToUnsafe, TimedQuery, ValueFunction};
 
@@ -26,8 +27,8 @@ pub struct TrajectoryCheck {
     /// The shortest time to unsafe along the trajectory [s] and where (the first such
     /// state); `None` when every state stays safe for the whole horizon.
     pub min_time_to_unsafe: Option<(f64, Moment)>,
-    /// The steps whose next state has `V <= margin`: the filter would have replaced the
-    /// action taken at each (by the moment the action starts).
+    /// The steps whose next state has `V <= margin`: the one-step filter would have replaced
+    /// the action taken at each (by the moment the action starts).
     pub filter_steps: Vec<Moment>,
 }
 

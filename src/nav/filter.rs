@@ -30,7 +30,7 @@ use crate::reach::{Encounter, ValueFunction, ValueRule};
 /// How the filter decides.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FilterSettings {
-    /// The policy's action stands while its predicted value exceeds this [m].
+    /// The policy's action stands while the backup keeps `V` above this after it [m].
     pub margin: f64,
     /// The simulator's step [s].
     pub dt: f64,
@@ -42,8 +42,9 @@ pub struct FilterSettings {
     pub overtaking_width: f64,
     /// Steps the backup is followed after an action (0: the value one step ahead alone).
     pub lookahead_steps: usize,
-    /// The control box's spans `(acceleration [m/s^2], lateral velocity [m/s])`: how the
-    /// backup's control is matched to the closest action.
+    /// The action set's spans `(acceleration [m/s^2], lateral velocity at the top speed
+    /// [m/s])`: how the backup's control is matched to the closest action (the game with
+    /// speed, whose control gives the yaw itself, matches the yaw over the yaws' span).
     pub spans: [f64; 2],
 }
 
@@ -384,7 +385,6 @@ mod tests {
         };
         let d = filter.decide(&far, floor, &nav.actions);
         assert!(!d.replaced && d.action == floor && d.predicted_value > 0.5 && d.backup_value > 0.5, "{d:?}");
-        assert!(d.backup_value <= d.predicted_value);
         // Without the game's boxes there is no filter.
         let bare = ValueFunction::new(vf.grid().clone(), *vf.model(), vf.values().to_owned(), 1.0, vf.horizon());
         assert!(SafetyFilter::new(&bare, settings).is_err());

@@ -243,8 +243,8 @@ pub struct TrajectoryRequest {
     /// The planned relative states, one every `dt` (1 to `service.max_batch`).
     #[schema(min_items = 1, max_items = 10000)]
     pub states: Vec<RelativeState>,
-    /// The filter's margin: it steps in when the next state's `V` is at most this [m]
-    /// (default `navigation.filter.margin`).
+    /// The filter's margin: the one-step filter steps in when the next state's `V` is at
+    /// most this [m] (default `navigation.filter.margin`).
     #[serde(default, deserialize_with = "present_number")]
     #[schema(value_type = f64, minimum = -1000.0, maximum = 1000.0)]
     pub margin: Option<f64>,
@@ -275,8 +275,9 @@ pub struct TrajectoryAnswer {
     pub min_time_to_unsafe_at: Option<Moment>,
     /// The margin the filter used [m].
     pub margin: f64,
-    /// The first step at which the HJ safety filter would have stepped in (its next state
-    /// has `V <= margin`); null: never.
+    /// The first step at which the one-step HJ safety filter (`navigation.filter.lookahead =
+    /// 0`) would have stepped in (its next state has `V <= margin`); null: never. The default
+    /// filter also looks ahead with its backup, and may step in earlier.
     pub filter_first_step_in: Option<Moment>,
     /// Every step at which it would have.
     pub filter_steps: Vec<Moment>,
