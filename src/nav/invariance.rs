@@ -467,9 +467,11 @@ pub fn against_worst_case(
         attempts += 1;
         anyhow::ensure!(
             attempts <= 10_000 * sampling.runs.max(1),
-            "too few states of the kind `{}` with V > {} to sample from",
+            "too few states of the kind `{}` with V > {} that the filter certifies to sample from \
+             ({} drawn with V above it were refused for want of the certificate)",
             sampling.starts.as_str(),
-            sampling.margin
+            sampling.margin,
+            uncertified
         );
         if let Some(start) = draw_start(value, &sampling, &mut rng) {
             // The filter's certificate: from the start itself its backup keeps the margin.
