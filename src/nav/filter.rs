@@ -155,11 +155,12 @@ impl<'a> SafetyFilter<'a> {
     /// (`(a_c, w_c)`), from the observation alone: the AV at the origin of its road frame, the
     /// cyclist where the relative state puts it.
     pub fn predict(&self, obs: &RawObservation, action: Action, cyclist: [f64; 2]) -> Encounter {
-        let s = &self.settings;
-        let av = AvState { x: 0.0, y: 0.0, v: obs.speed, yaw: obs.yaw };
-        let c = CyclistState { x: obs.dx, y: obs.dy, v: obs.dv + obs.speed * obs.yaw.cos() };
-        let (av, c) = (av.advanced(action, s.dt, s.max_speed), c.advanced(cyclist, s.dt, s.cyclist_max_speed));
-        encounter(&av, [c.x, c.y, c.v])
+        let (s, here) = (&self.settings, Pair::of(obs));
+        let next = Pair {
+            av: here.av.advanced(action, s.dt, s.max_speed),
+            cyclist: here.cyclist.advanced(cyclist, s.dt, s.cyclist_max_speed),
+        };
+        next.encounter()
     }
 
     /// `V` at `p`, and its rule (`-inf` and none when it cannot be valued: not finite, or
@@ -273,16 +274,24 @@ impl<'a> SafetyFilter<'a> {
         {
             backup
         } else {
+            // Every other action scored once (the backup's already is), for both passes below.
+            let scores: Vec<_> = actions
+                .all()
+                .filter(|a| a.index != chosen.index)
+                .map(|a| match backup {
+                    Some(b) if b.0.index == a.index => b,
+                    _ => score(a),
+                })
+                .collect();
             // The best of `candidates`, the policy's action first so that it wins among equals.
             let best_of = |candidates: &dyn Fn(Action) -> bool| {
                 let mut best = (chosen, f64::NEG_INFINITY, None, f64::NEG_INFINITY);
                 if candidates(chosen) {
                     best = (chosen, predicted_value, predicted_rule, kept);
                 }
-                for a in actions.all().filter(|&a| candidates(a) && a.index != chosen.index) {
-                    let s = score(a);
+                for s in scores.iter().filter(|s| candidates(s.0)) {
                     if s.3 > best.3 {
-                        best = s;
+                        best = *s;
                     }
                 }
                 best
