@@ -4,6 +4,8 @@
 # with the vehicle's speed (`4d`), or both (no argument). Installs into .cache/hj-venv from
 # PyPI.
 #   bash scripts/bench-hj-reachability.sh [3d|4d]
+# The 4-D comparison uses cyclesafe's boundary rule (linear extrapolation); set
+# HJ_BOUNDARY=away-from-zero for hj_reachability's own default.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 source scripts/lib/toolchain.sh
@@ -25,5 +27,5 @@ for game in "${games[@]}"; do
   # cyclesafe's nominal value function on the reference grid, to cross-check (solved anew:
   # its wall time is compared).
   target/release/cyclesafe --config "$grid" --set 'comfort.map="none"' precompute --values-only --force
-  "$venv/bin/python" scripts/bench_hj_reachability.py "$game"
+  "$venv/bin/python" scripts/bench_hj_reachability.py "$game" "${HJ_BOUNDARY:-linear}"
 done

@@ -2,8 +2,9 @@
 # Training that scales out, measured: a sweep of SEEDS seeds of each policy as jobs over a
 # throwaway PostgreSQL store and a throwaway S3 object store (SeaweedFS), both on loopback,
 # run by one `cyclesafe worker` and then by two worker processes (one slot, so one core,
-# each). Prints both wall times and their ratio (the ideal is 2). Then, unless STUDY=0, the
-# sensitivity study as one sweep: today's startled box and lateral speeds of 1.5 and 2.0 m/s,
+# each). Prints both wall times and their ratio (the ideal is 2). Then, unless STUDY=0, Table I
+# over both timed sweeps' runs (2 x SEEDS seeds of each policy), and the sensitivity study as
+# one sweep: today's startled box and lateral speeds of 1.5 and 2.0 m/s,
 # x both policies x SEEDS seeds, evaluated as Table I per configuration with ours - fisac19.
 #
 #   bash scripts/bench-sweep.sh [cyclesafe options, e.g. --profile quick]
@@ -77,6 +78,16 @@ printf 'speed-up with two workers: %.2f (ideal 2); one worker trains %.0f runs p
   "$(echo "$one / $two" | bc -l)" "$(echo "3600 * 2 * $seeds / $one" | bc -l)"
 [ "$study" = 1 ] || exit 0
 
+# Table I over both timed sweeps' runs: 2 x SEEDS seeds of each policy, all up to date.
+all_seeds=$(seq -s, 31 "$((30 + 2 * seeds))")
+table_id=$(submit "{\"kind\": \"sweep\", \"policies\": [\"fisac19\", \"ours\"], \"seeds\": [$all_seeds]}")
+follow "$table_id"
+table_eval=$(submit "{\"kind\": \"evaluate\", \"sweep\": \"$table_id\"}")
+follow "$table_eval"
+echo "Table I over $((2 * seeds)) seeds of each policy (seeds 31 to $((30 + 2 * seeds))):"
+psql -qAt "${PG_THROWAWAY_URL%/postgres}/bench" -c "SELECT result FROM jobs WHERE id = '$table_eval'" |
+  .cache/venv/bin/python -c 'import json, sys; [print(c["markdown"]) for c in json.load(sys.stdin)["configurations"].values()]'
+
 # The sensitivity study: today's box is the first sweep's (its runs are up to date).
 box='dynamics.cyclist_startled.lateral_velocity'
 t5=$(date +%s.%N)
@@ -93,6 +104,9 @@ import json, sys
 r = json.load(open(sys.argv[1]))
 def f(e):
     return "n/a" if e is None else "%+.1f [%+.1f, %+.1f]" % (e["estimate"], e["lo"], e["hi"])
+for name, c in r["configurations"].items():
+    print(f"Table I of configuration {name}:")
+    print(c["markdown"])
 print("ours - fisac19 per startled box, under the first yardstick of Table I; estimate [95 % interval]:")
 print("| configuration | unsafe states [points] | close passes [points] | safety factor [m] |")
 print("|---|---:|---:|---:|")

@@ -3,7 +3,8 @@ same problems, grids and scheme as cyclesafe (WENO5 + TVD-RK3 + local Lax-Friedr
 0.75), and a cross-check of the values.
 
     python bench_hj_reachability.py 3d   # the paper's game, T = 3 s, 121 x 81 x 33
-    python bench_hj_reachability.py 4d   # the game with speed, 12 s, 81 x 41 x 21 x 16
+    python bench_hj_reachability.py 4d [linear|away-from-zero]
+                                         # the game with speed, 12 s, 81 x 41 x 21 x 16
 
 Run through scripts/bench-hj-reachability.sh, which installs the packages and computes
 cyclesafe's value functions on the reference grids (artifacts/reference-grid/ and
@@ -19,7 +20,11 @@ it).
 enter affinely, so hj_reachability gets custom dynamics (the closed-form optimal yaw and the
 saturated accelerations at the speeds' ends). Both solve 12 s in 0.1 s pieces with the
 minimum over time after each; printed: both wall times (cyclesafe's from its sidecar) and
-their ratio, and the largest difference at the nodes three or more from every edge.
+their ratio, and the largest difference at the nodes three or more from every edge. The
+boundary is cyclesafe's linear extrapolation by default, so that the two solve the same
+discrete problem; `away-from-zero` is hj_reachability's own default, whose difference from the
+linear rule enters the interior along the speed axes (there the game's speeds only move
+inward from the edges, so what the edge holds is carried in).
 """
 
 import json
@@ -60,7 +65,7 @@ class CyclistVehicle(hj.ControlAndDisturbanceAffineDynamics):
 def main():
     game = sys.argv[1] if len(sys.argv) > 1 else "3d"
     if game == "4d":
-        return main_4d()
+        return main_4d(sys.argv[2] if len(sys.argv) > 2 else "linear")
     if game != "3d":
         print(f"unknown game {game!r}: 3d or 4d")
         return 2
@@ -175,12 +180,27 @@ class SpeedGame(hj.dynamics.Dynamics):
 
 ARTIFACT_4D = "artifacts/reference-grid-4d/value_nominal.npy"
 HORIZON_4D = 12.0
+THEIRS_4D = "artifacts/reference-grid-4d/hj_reachability_value_nominal_{boundary}.npy"
 
 
-def main_4d():
+# The boundary conditions hj_reachability may use: cyclesafe's (linear extrapolation from the
+# two outermost nodes, src/reach/boundary.rs) and hj_reachability's default, which reflects
+# the slope where the value falls towards an edge.
+BOUNDARIES = {
+    "linear": hj.boundary_conditions.extrapolate,
+    "away-from-zero": hj.boundary_conditions.extrapolate_away_from_zero,
+}
+
+
+def main_4d(boundary):
+    if boundary not in BOUNDARIES:
+        print(f"unknown boundary {boundary!r}: {' or '.join(BOUNDARIES)}")
+        return 2
     shape = (81, 41, 21, 16)
     lo, hi = np.array([-20.0, 0.0, -4.0, 0.0]), np.array([40.0, 15.0, 4.0, 30.0])
-    grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(hj.sets.Box(lo, hi), shape)
+    grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
+        hj.sets.Box(lo, hi), shape, boundary_conditions=(BOUNDARIES[boundary],) * len(shape)
+    )
     target = jnp.sqrt(grid.states[..., 0] ** 2 + grid.states[..., 2] ** 2) - 1.0
     settings = hj.SolverSettings.with_accuracy(
         "very_high",
@@ -189,7 +209,8 @@ def main_4d():
     )
     dynamics = SpeedGame()
     print(f"hj_reachability {getattr(hj, '__version__', '?')}, jax {jax.__version__}, devices {jax.devices()}")
-    print(f"the game with speed on {' x '.join(map(str, shape))} = {np.prod(shape)} nodes, {HORIZON_4D} s")
+    print(f"the game with speed on {' x '.join(map(str, shape))} = {np.prod(shape)} nodes, {HORIZON_4D} s, "
+          f"boundary: {boundary} extrapolation")
     start = time.perf_counter()
     v = target
     for k in range(1, round(HORIZON_4D / STEP) + 1):
@@ -199,6 +220,10 @@ def main_4d():
     theirs_s = time.perf_counter() - start
     theirs = np.asarray(v)
     print(f"hj_reachability: {theirs_s:.1f} s (0.1 s pieces, the minimum over time after each; JIT included)")
+    # Kept beside cyclesafe's, so that differences can be looked at without solving again.
+    kept = THEIRS_4D.format(boundary=boundary)
+    np.save(kept, theirs)
+    print(f"hj_reachability's value written to {kept}")
     print(f"unsafe volume: {100.0 * (theirs <= 0).mean():.2f} %")
     try:
         ours = np.load(ARTIFACT_4D)

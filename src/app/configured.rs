@@ -6,6 +6,17 @@ use crate::config::Config;
 use crate::reach::{Axis, DisturbanceField, GameName, Grid, Model, ReachProblem, SolverSettings, SpeedVehicle};
 use crate::store::events::SplitSettings;
 
+/// The value functions a configuration computes: the nominal one, and the comfort-aware one
+/// unless `comfort.map` is `"none"`.
+pub fn value_function_names(config: &Config) -> Vec<crate::reach::ValueFunctionName> {
+    use crate::reach::ValueFunctionName;
+    if config.comfort.map == ComfortMapSource::None {
+        vec![ValueFunctionName::Nominal]
+    } else {
+        ValueFunctionName::ALL.to_vec()
+    }
+}
+
 /// The problem of a (validated) configuration: the game `reachability.game` names, on its
 /// grid, solved as its section says.
 pub fn reach_problem(config: &Config) -> ReachProblem {

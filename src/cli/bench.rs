@@ -15,8 +15,8 @@ use crate::reach::{Axis, GameName};
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
     /// Solver wall time, node updates per second and peak memory, with 1 and 2 threads, for
-    /// the game with speed (solved until it converges) on a coarse grid (61 x 16 x 17 x 11),
-    /// the default (121 x 16 x 33 x 21) and a fine one (121 x 31 x 33 x 41), and the paper's
+    /// the game with speed (solved until it converges) on a coarse grid (61 x 16 x 25 x 11),
+    /// the default (121 x 16 x 49 x 21) and a fine one (121 x 31 x 49 x 41), and the paper's
     /// game (to its 3 s) on its default grid (121 x 121 x 33), the reference grid of the
     /// hj_reachability comparison (121 x 81 x 33) and a large one (241 x 241 x 65).
     Solver {

@@ -1,5 +1,6 @@
-//! `cyclesafe jobs`: submit a job to the store's queue (checked as the API checks it) and
-//! follow it, for scripts and operators without an HTTP client.
+//! `cyclesafe jobs`: submit a job to the store's queue (through the admission `POST /v1/jobs`
+//! uses: the same checks, bound, pin and words) and follow it, for scripts and operators
+//! without an HTTP client.
 
 use std::time::Duration;
 
@@ -12,7 +13,9 @@ use crate::store::jobs;
 /// `cyclesafe jobs ...`.
 #[derive(Debug, Subcommand)]
 pub enum JobsCommand {
-    /// Queue a job given as JSON (the body `POST /v1/jobs` takes); prints its id.
+    /// Queue a job given as JSON (the body `POST /v1/jobs` takes), checked as the API checks
+    /// it (the same queue bound and the same words); an evaluation of what is served runs
+    /// with the newest published artifact set. Prints its id.
     Submit {
         /// The job, e.g. '{"kind": "sweep", "policies": ["fisac19", "ours"], "seeds": [31, 32]}'.
         json: String,
@@ -33,15 +36,19 @@ pub fn run(ctx: &crate::app::Context, command: &JobsCommand) -> Result<()> {
         let store = ctx.store().await?;
         match command {
             JobsCommand::Submit { json, wait: follow } => {
+                use crate::app::jobs::admission::{Door, Pin, Unbounded};
                 let spec: JobSpec = serde_json::from_str(json).context("the job is not a valid job request")?;
-                let spec = spec.normalized();
-                if let Err((field, message)) = crate::app::jobs::check(ctx.config(), &spec) {
-                    bail!("the job's `{field}`: {message}");
-                }
-                if matches!(spec, JobSpec::ImportSpmd { .. }) {
-                    bail!("import with `cyclesafe data import-spmd DIR`, or submit it to a server (it checks the import roots)");
-                }
-                let id = jobs::create(store, &spec, None).await?;
+                let config = ctx.config();
+                let import_roots = crate::app::user_files::ImportRoots::from_config(config);
+                let door = Door {
+                    config,
+                    store,
+                    import_roots: &import_roots,
+                    actions: crate::nav::NavSettings::from_config(config).actions.len(),
+                    pin: Pin::Newest,
+                    gate: &Unbounded,
+                };
+                let id = door.admit(spec).await?;
                 println!("{id}");
                 if *follow { wait(store, &id).await } else { Ok(()) }
             }

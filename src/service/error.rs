@@ -207,6 +207,21 @@ impl From<crate::store::StoreError> for ApiError {
     }
 }
 
+/// A job the admission refused: the status of its kind, its words, its field.
+impl From<crate::app::jobs::admission::Refusal> for ApiError {
+    fn from(r: crate::app::jobs::admission::Refusal) -> Self {
+        use crate::app::jobs::admission::Refusal;
+        let (status, code) = match r {
+            Refusal::Store(e) => return e.into(),
+            Refusal::Invalid { .. } => (StatusCode::UNPROCESSABLE_ENTITY, ErrorCode::InvalidField),
+            Refusal::NotFound { .. } => (StatusCode::NOT_FOUND, ErrorCode::NotFound),
+            Refusal::Conflict { .. } => (StatusCode::CONFLICT, ErrorCode::Conflict),
+            Refusal::QueueFull(_) | Refusal::Busy(_) => (StatusCode::TOO_MANY_REQUESTS, ErrorCode::Overloaded),
+        };
+        Self::new(status, code, r.to_string(), r.field())
+    }
+}
+
 /// A checked input out of its bounds is a 422 naming the field.
 impl From<crate::app::inputs::InputError> for ApiError {
     fn from(e: crate::app::inputs::InputError) -> Self {

@@ -135,6 +135,17 @@ pub struct CpuPermit {
     _admitted: Option<OwnedSemaphorePermit>,
 }
 
+/// The admission's CPU-bound checks take a turn of the gate, as requests do.
+impl crate::app::jobs::admission::Gate for CpuGate {
+    async fn blocking<T: Send + 'static>(
+        &self,
+        what: &'static str,
+        work: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T, crate::app::jobs::admission::Refusal> {
+        self.run(what, work).await.map_err(|e| crate::app::jobs::admission::Refusal::Busy(e.body.detail.clone()))
+    }
+}
+
 impl CpuGate {
     /// `running` at once, `queue` more waiting.
     pub fn new(running: usize, queue: usize) -> Self {

@@ -164,6 +164,15 @@ pub async fn create_bounded(
     Ok((done.rows_affected() == 1).then_some(id))
 }
 
+/// How many jobs of each kind are queued (the bound `create_bounded` keeps), by kind name.
+pub async fn queued_by_kind(store: &Store) -> Result<std::collections::BTreeMap<String, i64>, StoreError> {
+    let rows: Vec<(String, i64)> =
+        sqlx::query_as("SELECT kind, COUNT(*) FROM jobs WHERE status = 'enqueued' GROUP BY kind")
+            .fetch_all(store.pool())
+            .await?;
+    Ok(rows.into_iter().collect())
+}
+
 /// One job.
 pub async fn get(store: &Store, id: &str) -> Result<Option<Job>, StoreError> {
     job(sqlx::query_as(&format!("SELECT {COLUMNS} FROM jobs WHERE id = $1"))

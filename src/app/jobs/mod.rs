@@ -2,6 +2,7 @@
 //! `jobs::runner` in a server or a worker. The training bodies call the same functions as
 //! `cyclesafe precompute`, and each shares what it made through the artifact storage.
 
+pub mod admission;
 mod evaluate;
 mod import;
 pub mod memory;

@@ -33,6 +33,16 @@ pub fn stages(policies: &[PolicyName], seeds: &[u64], configs: &[NamedConfigurat
     [value_stage(policies, configs), training_stage(policies, seeds, configs)]
 }
 
+/// Every child a sweep of `policies`, `seeds` and `named` configurations enqueues, both
+/// stages (what admission counts against the queue's bound).
+pub fn planned(
+    policies: &[PolicyName],
+    seeds: &[u64],
+    named: &BTreeMap<String, BTreeMap<String, serde_json::Value>>,
+) -> Vec<JobSpec> {
+    stages(policies, seeds, &configurations(named)).into_iter().flatten().collect()
+}
+
 /// The children of the first stage: per configuration, the value function the policies
 /// need (the comfort one makes the nominal one and the comfort model on its way).
 fn value_stage(policies: &[PolicyName], configs: &[NamedConfiguration]) -> Vec<JobSpec> {

@@ -101,35 +101,6 @@ pub struct JobListQuery {
     pub offset: Option<i64>,
 }
 
-/// The users' policies of an evaluation, checked now from their bytes alone (each file
-/// below an import root, one answer for "not there" and "not allowed" as for imports, and a
-/// plain MLP of the contract's shape) so that a bad file is refused at once rather than
-/// failing the job. Nothing runs a user's model here: the job probes it in a child process.
-/// The job keeps the paths as given: whoever runs it resolves them below its own roots.
-async fn checked_policies(
-    state: &Shared,
-    policies: std::collections::BTreeMap<String, String>,
-) -> Result<std::collections::BTreeMap<String, String>, ApiError> {
-    use crate::app::custom_policy::{PolicyError, PolicyFile};
-    let (roots, actions) = (state.import_roots.clone(), state.nav.actions.len());
-    // CPU work with files of up to 32 MiB each: it takes a turn of the CPU gate.
-    let checked = state
-        .cpu
-        .run("checking the policies", move || {
-            PolicyFile::read_below_roots(&policies, &roots, actions).map(|_| policies)
-        })
-        .await?;
-    checked.map_err(|e| match e {
-        PolicyError::NotFound(_) => ApiError::new(
-            StatusCode::NOT_FOUND,
-            crate::service::error::ErrorCode::NotFound,
-            e.to_string(),
-            Some("policies"),
-        ),
-        PolicyError::Invalid(m) => ApiError::invalid("policies", m),
-    })
-}
-
 /// Submits a job; it runs in the background and survives restarts.
 #[utoipa::path(post, path = "/v1/jobs", tag = "jobs", operation_id = "submit_job", request_body = JobSpec,
     responses(
@@ -142,80 +113,19 @@ async fn checked_policies(
         (status = 429, description = "`service.max_queued_jobs` jobs of this kind are already queued", body = ErrorBody),
     ))]
 pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<JobSpec>) -> Result<Response, ApiError> {
-    let spec = spec.normalized();
+    use crate::app::jobs::admission::{Door, Pin};
     // One set for the checks and the pin, whatever a reload swaps in meanwhile.
     let served = state.current();
-    if let Err((field, message)) = crate::app::jobs::check(&state.config, &spec) {
-        return Err(ApiError::invalid(field, message));
-    }
-    let spec = match spec {
-        JobSpec::Evaluate { scored_by, sweep, policies } => {
-            if let Some(name) = scored_by.filter(|n| sweep.is_none() && served.models.value(*n).is_none()) {
-                return Err(ApiError::invalid(
-                    "scored_by",
-                    format!("the {} value function is not configured", name.as_str()),
-                ));
-            }
-            let sweep = match sweep {
-                None => None,
-                Some(id) => {
-                    let id = job_id(&id).map_err(|_| ApiError::invalid("sweep", "not a job id (a UUID)"))?;
-                    match jobs::get(&state.store, &id).await? {
-                        Some(j) if j.spec.kind() == crate::jobs::JobKind::Sweep => {
-                            crate::app::jobs::check_evaluation_of(&state.config, &j.spec)
-                                .map_err(|(field, message)| ApiError::invalid(field, message))?;
-                            Some(id)
-                        }
-                        Some(j) => {
-                            return Err(ApiError::conflict(format!(
-                                "sweep: job {id} is a {} job, not a sweep",
-                                j.spec.kind().as_str()
-                            )));
-                        }
-                        None => {
-                            return Err(ApiError::new(
-                                StatusCode::NOT_FOUND,
-                                crate::service::error::ErrorCode::NotFound,
-                                format!("sweep: no job {id}"),
-                                Some("sweep"),
-                            ));
-                        }
-                    }
-                }
-            };
-            JobSpec::Evaluate { scored_by, sweep, policies: checked_policies(&state, policies).await? }
-        }
-        JobSpec::ImportSpmd { dir } => {
-            // One answer for "not there" and "not allowed": a client learns nothing of the
-            // server's files outside the import roots.
-            // The job keeps the folder as given: whoever runs it resolves it below its roots.
-            state.import_roots.folder(&dir).ok_or_else(|| {
-                ApiError::new(
-                    StatusCode::NOT_FOUND,
-                    crate::service::error::ErrorCode::NotFound,
-                    "dir: no importable directory there: it must exist below one of the import roots (service.import_roots)",
-                    Some("dir"),
-                )
-            })?;
-            JobSpec::ImportSpmd { dir }
-        }
-        other => other,
+    let functions = ValueFunctionName::ALL.into_iter().filter(|n| served.models.value(*n).is_some()).collect();
+    let door = Door {
+        config: &state.config,
+        store: &state.store,
+        import_roots: &state.import_roots,
+        actions: state.nav.actions.len(),
+        pin: Pin::Served { set: &served.set.id, functions },
+        gate: &state.cpu,
     };
-    // An evaluation of what is served runs with the artifacts of the replica it was
-    // submitted to; the other kinds need none (the kind's entry in the registry says which).
-    let artifact_set = spec.pinned_to_artifact_set().then_some(served.set.id.as_str());
-    let max = state.config.service.max_queued_jobs as i64;
-    let Some(id) = jobs::create_bounded(&state.store, &spec, artifact_set, max).await? else {
-        return Err(ApiError::new(
-            StatusCode::TOO_MANY_REQUESTS,
-            crate::service::error::ErrorCode::Overloaded,
-            format!(
-                "{max} {} jobs are already queued (service.max_queued_jobs); retry once some have run",
-                spec.kind().as_str()
-            ),
-            None,
-        ));
-    };
+    let id = door.admit(spec).await.map_err(ApiError::from)?;
     state.job_wake.notify_one();
     let job = jobs::get(&state.store, &id).await?;
     let job = job.ok_or_else(|| ApiError::internal("reading a job", "vanished"))?;

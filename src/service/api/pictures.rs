@@ -77,9 +77,9 @@ fn slices_on_grid(
 #[serde(deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
 pub struct SliceQuery {
-    /// Lateral range of the slice [m], within the grid (the default grid's `[-4, 4]`;
-    /// default -1.25: the cyclist to the right, the paper's slice).
-    #[param(minimum = -4.0, maximum = 4.0)]
+    /// Lateral range of the slice [m], within the grid (the default grid's `[-6, 6]`, the
+    /// paper's `[-4, 4]`; default -1.25: the cyclist to the right, the paper's slice).
+    #[param(minimum = -6.0, maximum = 6.0)]
     pub dy: Option<f64>,
     /// The vehicle's speed of the slice [m/s], within the grid's `v` axis (the game with
     /// speed; default: a row each at 5, 10 and 15 m/s; the paper's game ignores it).

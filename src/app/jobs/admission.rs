@@ -1,0 +1,265 @@
+//! One admission for every door (docs/architecture.md, "Jobs"): `POST /v1/jobs`,
+//! `cyclesafe jobs submit` and anything else that queues a job call [`Door::admit`], so the
+//! same request meets the same checks, the same queue bound, the same artifact-set pin and
+//! the same words everywhere. A sweep's children are planned at admission and counted
+//! against the bound there; the sweep then enqueues them without asking again (they were
+//! admitted with it).
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::future::Future;
+
+use crate::app::user_files::ImportRoots;
+use crate::config::Config;
+use crate::jobs::{JobKind, JobSpec};
+use crate::reach::ValueFunctionName;
+use crate::store::{Store, StoreError, artifact_sets, jobs};
+
+/// Why a job was not queued: the field at fault, where there is one, and what is wrong. Shown
+/// as `field: message` by every door: the HTTP API answers it with the status of its
+/// variant (and the field in the body), the command line prints it.
+#[derive(Debug)]
+pub enum Refusal {
+    /// A field has a bad value (HTTP 422).
+    Invalid { field: &'static str, message: String },
+    /// Something the request names does not exist, or may not be read (HTTP 404).
+    NotFound { field: &'static str, message: String },
+    /// It names a job of another kind (HTTP 409).
+    Conflict { field: &'static str, message: String },
+    /// The queue of its kind is full (HTTP 429).
+    QueueFull(String),
+    /// The checks could not run now: the CPU they take is busy (HTTP 429).
+    Busy(String),
+    /// The store did not answer (HTTP 503 or 500, as any store error).
+    Store(StoreError),
+}
+
+impl Refusal {
+    fn invalid(field: &'static str, message: impl Into<String>) -> Self {
+        Self::Invalid { field, message: message.into() }
+    }
+
+    /// The field at fault, if one is.
+    pub fn field(&self) -> Option<&'static str> {
+        match self {
+            Self::Invalid { field, .. } | Self::NotFound { field, .. } | Self::Conflict { field, .. } => Some(field),
+            Self::QueueFull(_) | Self::Busy(_) | Self::Store(_) => None,
+        }
+    }
+
+    /// What is wrong, in the words every door shows.
+    pub fn message(&self) -> String {
+        match self {
+            Self::Invalid { message, .. } | Self::NotFound { message, .. } | Self::Conflict { message, .. } => {
+                message.clone()
+            }
+            Self::QueueFull(m) | Self::Busy(m) => m.clone(),
+            Self::Store(e) => e.to_string(),
+        }
+    }
+}
+
+impl fmt::Display for Refusal {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.field() {
+            Some(field) => write!(f, "{field}: {}", self.message()),
+            None => f.write_str(&self.message()),
+        }
+    }
+}
+
+impl std::error::Error for Refusal {}
+
+impl From<StoreError> for Refusal {
+    fn from(e: StoreError) -> Self {
+        Self::Store(e)
+    }
+}
+
+/// Where CPU-bound checks run (reading and checking users' policy files): a server's CPU
+/// gate, shared with its requests, or [`Unbounded`] on the command line.
+pub trait Gate: Sync {
+    /// Runs `work` off the async threads; `Busy` when the gate turns it away.
+    fn blocking<T: Send + 'static>(
+        &self,
+        what: &'static str,
+        work: impl FnOnce() -> T + Send + 'static,
+    ) -> impl Future<Output = Result<T, Refusal>> + Send;
+}
+
+/// A gate that never turns work away (one operator's command).
+pub struct Unbounded;
+
+impl Gate for Unbounded {
+    async fn blocking<T: Send + 'static>(
+        &self,
+        what: &'static str,
+        work: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T, Refusal> {
+        tokio::task::spawn_blocking(work).await.map_err(|e| Refusal::Busy(format!("{what}: {e}")))
+    }
+}
+
+/// Which artifact set a job that needs one (an evaluation of what is served) runs with.
+#[derive(Clone, Debug)]
+pub enum Pin<'a> {
+    /// A serving replica's: the set it serves now, with the value functions that set holds.
+    Served { set: &'a str, functions: Vec<ValueFunctionName> },
+    /// No process that serves (the command line): the newest published set, whose value
+    /// functions are the configured ones.
+    Newest,
+}
+
+/// What a door lends the admission.
+pub struct Door<'a, G: Gate> {
+    /// The process's configuration.
+    pub config: &'a Config,
+    /// The store the queue is in.
+    pub store: &'a Store,
+    /// The import roots, which the files a job names must lie below.
+    pub import_roots: &'a ImportRoots,
+    /// The number of discrete actions (users' policies must score each).
+    pub actions: usize,
+    /// The artifact set pinned jobs run with.
+    pub pin: Pin<'a>,
+    /// Where the CPU-bound checks run.
+    pub gate: &'a G,
+}
+
+impl<G: Gate> Door<'_, G> {
+    /// Checks `spec` and queues it: its id, or why not.
+    pub async fn admit(&self, spec: JobSpec) -> Result<String, Refusal> {
+        let spec = spec.normalized();
+        super::check(self.config, &spec).map_err(|(field, message)| Refusal::invalid(field, message))?;
+        let spec = match spec {
+            JobSpec::Evaluate { scored_by, sweep, policies } => {
+                if let Some(name) = scored_by.filter(|n| sweep.is_none() && !self.functions().contains(n)) {
+                    return Err(Refusal::invalid(
+                        "scored_by",
+                        format!("the {} value function is not configured", name.as_str()),
+                    ));
+                }
+                let sweep = match sweep {
+                    Some(id) => Some(self.sweep(&id).await?),
+                    None => None,
+                };
+                JobSpec::Evaluate { scored_by, sweep, policies: self.policies(policies).await? }
+            }
+            JobSpec::ImportSpmd { dir } => {
+                // One answer for "not there" and "not allowed": a client learns nothing of
+                // the server's files outside the import roots. The job keeps the folder as
+                // given: whoever runs it resolves it below its own roots.
+                if self.import_roots.folder(&dir).is_none() {
+                    return Err(Refusal::NotFound {
+                        field: "dir",
+                        message: "no importable directory there: it must exist below one of the import roots \
+                                  (service.import_roots)"
+                            .into(),
+                    });
+                }
+                JobSpec::ImportSpmd { dir }
+            }
+            other => other,
+        };
+        let max = i64::try_from(self.config.service.max_queued_jobs).unwrap_or(i64::MAX);
+        if let JobSpec::Sweep { policies, seeds, configurations } = &spec {
+            self.children_fit(&super::sweep::planned(policies, seeds, configurations), max).await?;
+        }
+        let artifact_set = if spec.pinned_to_artifact_set() { Some(self.pinned().await?) } else { None };
+        jobs::create_bounded(self.store, &spec, artifact_set.as_deref(), max).await?.ok_or_else(|| {
+            Refusal::QueueFull(format!(
+                "{max} {} jobs are already queued (service.max_queued_jobs); retry once some have run",
+                spec.kind().as_str()
+            ))
+        })
+    }
+
+    /// The value functions an evaluation of what is served can be scored by.
+    fn functions(&self) -> Vec<ValueFunctionName> {
+        match &self.pin {
+            Pin::Served { functions, .. } => functions.clone(),
+            Pin::Newest => crate::app::configured::value_function_names(self.config),
+        }
+    }
+
+    /// The artifact set a pinned job runs with.
+    async fn pinned(&self) -> Result<String, Refusal> {
+        match &self.pin {
+            Pin::Served { set, .. } => Ok((*set).to_owned()),
+            Pin::Newest => artifact_sets::newest(self.store).await?.map(|s| s.id).ok_or_else(|| Refusal::NotFound {
+                field: "kind",
+                message: "an evaluation of what is served runs with the newest published artifact set, and none is \
+                          published: run `cyclesafe precompute` (or `cyclesafe sets publish`) first"
+                    .into(),
+            }),
+        }
+    }
+
+    /// The sweep job an evaluation names: a UUID of a sweep in the store, whose
+    /// configurations fit the memory budget.
+    async fn sweep(&self, id: &str) -> Result<String, Refusal> {
+        let id = uuid::Uuid::parse_str(id)
+            .map(|u| u.hyphenated().to_string())
+            .map_err(|_| Refusal::invalid("sweep", "not a job id (a UUID)"))?;
+        match jobs::get(self.store, &id).await? {
+            Some(j) if j.spec.kind() == JobKind::Sweep => {
+                super::check_evaluation_of(self.config, &j.spec)
+                    .map_err(|(field, message)| Refusal::invalid(field, message))?;
+                Ok(id)
+            }
+            Some(j) => Err(Refusal::Conflict {
+                field: "sweep",
+                message: format!("job {id} is a {} job, not a sweep", j.spec.kind().as_str()),
+            }),
+            None => Err(Refusal::NotFound { field: "sweep", message: format!("no job {id}") }),
+        }
+    }
+
+    /// Users' policies of an evaluation, checked now from their bytes alone (each file below
+    /// an import root, one answer for "not there" and "not allowed" as for imports, and a
+    /// plain MLP of the contract's shape) so that a bad file is refused at once rather than
+    /// failing the job. Nothing runs a user's model here: the job probes it in a child
+    /// process. The job keeps the paths as given: whoever runs it resolves them below its
+    /// own roots.
+    async fn policies(&self, policies: BTreeMap<String, String>) -> Result<BTreeMap<String, String>, Refusal> {
+        use crate::app::custom_policy::{PolicyError, PolicyFile};
+        if policies.is_empty() {
+            return Ok(policies);
+        }
+        let (roots, actions) = (self.import_roots.clone(), self.actions);
+        let checked = self
+            .gate
+            .blocking("checking the policies", move || {
+                PolicyFile::read_below_roots(&policies, &roots, actions).map(|_| policies)
+            })
+            .await?;
+        checked.map_err(|e| match e {
+            PolicyError::NotFound(name) => Refusal::NotFound {
+                field: "policies",
+                message: format!(
+                    "{name}: no file there: it must exist below one of the import roots (service.import_roots)"
+                ),
+            },
+            PolicyError::Invalid(m) => Refusal::invalid("policies", m),
+        })
+    }
+
+    /// Refuses a sweep whose children, planned now, would take a queue past its bound.
+    async fn children_fit(&self, planned: &[JobSpec], max: i64) -> Result<(), Refusal> {
+        let mut by_kind: BTreeMap<&'static str, i64> = BTreeMap::new();
+        for child in planned {
+            *by_kind.entry(child.kind().as_str()).or_default() += 1;
+        }
+        let queued = jobs::queued_by_kind(self.store).await?;
+        for (kind, n) in by_kind {
+            let already = queued.get(kind).copied().unwrap_or(0);
+            if already + n > max {
+                return Err(Refusal::QueueFull(format!(
+                    "the sweep plans {n} {kind} jobs and {already} are already queued, past the bound of {max} \
+                     (service.max_queued_jobs); submit fewer seeds or configurations, or retry once some have run"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
