@@ -235,15 +235,28 @@ async fn value_slice_pictures() {
 
 #[tokio::test]
 async fn checked_in_openapi_matches_what_is_served() {
-    let app = app().await;
+    let state = Arc::new(AppState::load(config()).await.expect("artifacts load"));
+    let limits = service::served_limits(&state);
+    let app = service::router(state);
     let (s, served) = call(&app, "GET", "/openapi.json", None).await;
     assert_eq!(s, StatusCode::OK);
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("openapi/openapi.json");
     let checked_in: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     assert_eq!(
-        served, checked_in,
+        checked_in,
+        service::openapi::document(),
         "openapi/openapi.json is stale: regenerate it with `cargo run --release -- openapi > openapi/openapi.json`"
     );
+    // The server's own document is the shared one with the limits of what it serves: the
+    // quick profile's game with speed, whose value functions converge within its 15 s cap.
+    assert_eq!(limits.max_speed, Some(30.0));
+    assert!(limits.horizon > 0.0 && limits.horizon <= 15.0, "{limits:?}");
+    let mut expected = checked_in;
+    service::openapi::tailor(&mut expected, &limits);
+    assert_eq!(served, expected);
+    let state = &served["components"]["schemas"]["RelativeState"];
+    assert!(state["required"].as_array().unwrap().contains(&"speed".into()), "{state}");
+    assert_eq!(served["components"]["schemas"]["ValueRequest"]["properties"]["horizon"]["maximum"], limits.horizon);
 }
 
 #[test]

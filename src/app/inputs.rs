@@ -58,12 +58,25 @@ pub const GOAL_BOUND: f64 = 100_000.0;
 /// Bound of the yaw angle [rad] (exclusive).
 pub const YAW_BOUND: f64 = 1.6;
 
-/// Checks a requested horizon [s] against the value function's horizon `t`: absent is `t`;
-/// given, it must be finite and in `(0, t]`.
-pub fn check_horizon(horizon: Option<f64>, t: f64, field: &str) -> Result<Option<f64>, InputError> {
+/// Checks a requested horizon [s] against value function `vf`, whose horizon `T` is the
+/// fixed one or the one its solve converged at: absent is `T`; given, it must be finite and in
+/// `(0, T]`, or, for a converged value, in `(0, up_to]` (the served set's horizon on a server,
+/// unbounded on the command line), where past `T` the answer is the converged value itself
+/// (it changed by less than the solve's tolerance over its last `converge_every`, and is
+/// what the game's value is at every longer horizon, docs/model.md section 2). The horizon
+/// to query, at most `T`.
+pub fn check_horizon(
+    horizon: Option<f64>,
+    vf: &crate::reach::ValueFunction,
+    up_to: f64,
+    field: &str,
+) -> Result<Option<f64>, InputError> {
     let Some(tau) = horizon else { return Ok(None) };
-    if !(tau.is_finite() && tau > 0.0 && tau <= t + 1e-9) {
-        return Err(InputError { field: field.into(), message: format!("must be in (0, {t}] s, got {tau}") });
+    let t = vf.horizon();
+    let most = if vf.converged() == Some(true) { up_to.max(t) } else { t };
+    if !(tau.is_finite() && tau > 0.0 && tau <= most + 1e-9) {
+        let range = if most.is_finite() { format!("in (0, {most}] s") } else { "positive".to_owned() };
+        return Err(InputError { field: field.into(), message: format!("must be {range}, got {tau}") });
     }
     Ok(Some(tau.min(t)))
 }
@@ -347,6 +360,33 @@ impl Quantity for Observation {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_converged_value_answers_past_its_horizon_with_itself_and_a_finite_one_does_not() {
+        use crate::reach::{Axis, Grid, Model, ValueFunction};
+        let grid = Grid::new(vec![Axis::new(-2.0, 2.0, 5), Axis::new(-1.0, 1.0, 3), Axis::new(-1.0, 1.0, 3)]);
+        use crate::reach::sets::{InputBox, Interval};
+        let vehicle = InputBox { accel: Interval::new(-4.0, 2.0), lateral_velocity: Interval::new(-1.0, 1.0) };
+        let model = Model::Paper { vehicle };
+        let values = grid.map_states(|s| s[0] as f32);
+        let times = values.mapv(|_| f32::NAN);
+        let finite = ValueFunction::new(grid.clone(), model, values.clone(), 1.0, 3.0);
+        let converged = ValueFunction::new(grid, model, values, 1.0, 3.0).with_time_to_unsafe(times, Some(true));
+        // Within its own horizon both answer at the horizon asked; absent is `T`.
+        for vf in [&finite, &converged] {
+            assert_eq!(check_horizon(Some(1.5), vf, 10.0, "horizon").unwrap(), Some(1.5));
+            assert_eq!(check_horizon(None, vf, 10.0, "horizon").unwrap(), None);
+            assert!(check_horizon(Some(0.0), vf, 10.0, "horizon").is_err());
+            assert!(check_horizon(Some(f64::NAN), vf, 10.0, "horizon").is_err());
+        }
+        // Past it, the converged one answers with itself up to the set's horizon; the other
+        // is refused, naming its own range.
+        assert_eq!(check_horizon(Some(8.0), &converged, 10.0, "horizon").unwrap(), Some(3.0));
+        assert!(check_horizon(Some(10.5), &converged, 10.0, "horizon").unwrap_err().message.contains("(0, 10] s"));
+        assert_eq!(check_horizon(Some(1e6), &converged, f64::INFINITY, "h").unwrap(), Some(3.0));
+        let e = check_horizon(Some(3.5), &finite, 10.0, "horizon").unwrap_err();
+        assert!(e.message.contains("(0, 3] s") && e.field == "horizon", "{e:?}");
+    }
 
     #[test]
     fn only_objects_with_the_known_fields_each_once() {

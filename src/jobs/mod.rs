@@ -47,7 +47,7 @@ impl NamedConfiguration {
 pub struct Settings(pub BTreeMap<String, serde_json::Value>);
 
 /// Users' policies of an evaluation: name -> ONNX file below an import root (the schema of
-/// its `policies`).
+/// its `policies`; at least one when given).
 #[derive(ToSchema)]
 #[schema(example = json!({"mine": "policies/mine.onnx"}))]
 pub struct PolicyFiles(pub BTreeMap<String, String>);
@@ -85,16 +85,16 @@ pub enum JobSpec {
         #[schema(example = "comfort")]
         scored_by: Option<ValueFunctionName>,
         /// Score exactly the runs of this sweep job (its policies and seeds, per
-        /// configuration) instead of the artifacts the replica serves.
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        #[schema(format = Uuid)]
+        /// configuration) instead of the artifacts the replica serves (not with `policies`).
+        #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "present::string")]
+        #[schema(value_type = String, format = Uuid)]
         sweep: Option<String>,
         /// Also score users' policies (not with `sweep`; at most 8): name -> ONNX file on the
         /// server below one of the import roots (`service.import_roots`; a relative path is
         /// taken relative to each root), with input `observation` `[batch, 7]` and output
         /// `[batch, 35]` with the default actions (a score per action). Each gets a row of
         /// Table I and its differences against human, fisac19 and ours.
-        #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+        #[serde(default, skip_serializing_if = "BTreeMap::is_empty", deserialize_with = "present::policies")]
         #[schema(value_type = PolicyFiles)]
         policies: BTreeMap<String, String>,
     },
@@ -153,6 +153,27 @@ pub enum JobSpec {
         #[schema(value_type = Configurations)]
         configurations: BTreeMap<String, BTreeMap<String, serde_json::Value>>,
     },
+}
+
+/// Fields that, when given, must say something: a `sweep` is a string (not `null`), and
+/// `policies` name at least one (leave either out for none), so that the request is one of
+/// the schema's two forms of an evaluation.
+mod present {
+    use std::collections::BTreeMap;
+
+    use serde::{Deserialize, Deserializer, de};
+
+    pub fn string<'de, D: Deserializer<'de>>(d: D) -> Result<Option<String>, D::Error> {
+        String::deserialize(d).map(Some)
+    }
+
+    pub fn policies<'de, D: Deserializer<'de>>(d: D) -> Result<BTreeMap<String, String>, D::Error> {
+        let policies = BTreeMap::<String, String>::deserialize(d)?;
+        if policies.is_empty() {
+            return Err(de::Error::custom("`policies` names no policy: name at least one, or leave it out"));
+        }
+        Ok(policies)
+    }
 }
 
 /// Seeds and budgets as JSON may spell them: `31` or `31.0` (JSON Schema counts both as
@@ -486,6 +507,13 @@ mod tests {
         let fraction = r#"{"kind": "train-policy", "policy": "ours", "seed": 1, "budget": 2.5}"#;
         assert!(serde_json::from_str::<JobSpec>(fraction).is_err());
         assert!(JobKind::parse("retrain").unwrap_err().contains("known: evaluate, import-spmd"));
+        // An evaluation's `sweep` and `policies`, when given, say something: the schema's
+        // string and non-empty map, as the server reads them.
+        assert!(serde_json::from_str::<JobSpec>(r#"{"kind": "evaluate", "sweep": null}"#).is_err());
+        let empty = serde_json::from_str::<JobSpec>(r#"{"kind": "evaluate", "policies": {}}"#).unwrap_err();
+        assert!(empty.to_string().contains("names no policy"), "{empty}");
+        let plain: JobSpec = serde_json::from_str(r#"{"kind": "evaluate"}"#).unwrap();
+        assert!(matches!(plain, JobSpec::Evaluate { sweep: None, ref policies, .. } if policies.is_empty()));
     }
 
     #[test]

@@ -127,14 +127,92 @@ pub fn document() -> Value {
     if let Some(kinds) = doc["components"]["schemas"]["JobRequest"]["oneOf"].as_array_mut() {
         for kind in kinds {
             kind["additionalProperties"] = json!(false);
+            // An evaluation scores a sweep's runs or the served set with users' policies,
+            // not both (the server refuses the pair).
+            if kind["properties"]["kind"]["enum"] == json!(["evaluate"]) {
+                kind["not"] = json!({ "required": ["sweep", "policies"] });
+            }
         }
     }
+    // Given, an evaluation's `policies` name at least one (the server refuses an empty map).
+    doc["components"]["schemas"]["PolicyFiles"]["minProperties"] = json!(1);
     doc["components"]["securitySchemes"] = json!({ "bearer": {
         "type": "http",
         "scheme": "bearer",
         "description": "Writes (submitting and canceling jobs, switching the artifact set) need `Authorization: Bearer <token>` when the server runs with CYCLESAFE_TOKEN; reads never do."
     }});
     doc
+}
+
+/// What a server takes beyond what every server shares: the limits of the artifact set it
+/// serves, which its own document (`GET /openapi.json`) states.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Limits {
+    /// The longest horizon a value request may ask for [s] (`ValueFunctions::horizon`).
+    pub horizon: f64,
+    /// The vehicle's top speed [m/s] when the served game needs the speed (the game with
+    /// speed); `None` for the paper's game, which ignores it.
+    pub max_speed: Option<f64>,
+    /// The served grid's `dy` axis [m], which the pictures slice within.
+    pub dy: [f64; 2],
+}
+
+/// Lays `limits` over a document made by [`document`]: a value request's `horizon` at most
+/// the served horizon, for the game with speed a state's `speed` required within the
+/// vehicle's speeds, and the pictures' `dy` and `speed` within the served grid, as the server
+/// checks them (so that every schema-valid request of those operations is answered).
+pub fn tailor(doc: &mut Value, limits: &Limits) {
+    let schemas = &mut doc["components"]["schemas"];
+    for request in ["ValueRequest", "BatchValueRequest"] {
+        schemas[request]["properties"]["horizon"]["maximum"] = json!(limits.horizon);
+    }
+    if let Some(top) = limits.max_speed {
+        let state = &mut schemas["RelativeState"];
+        state["properties"]["speed"]["type"] = json!("number");
+        state["properties"]["speed"]["maximum"] = json!(top);
+        if let Some(required) = state["required"].as_array_mut() {
+            required.push(json!("speed"));
+        }
+    }
+    let get = &mut doc["paths"]["/v1/safety/value"]["get"]["parameters"];
+    for p in get.as_array_mut().into_iter().flatten() {
+        match p["name"].as_str() {
+            Some("horizon") => p["schema"]["maximum"] = json!(limits.horizon),
+            Some("speed") => {
+                if let Some(top) = limits.max_speed {
+                    p["required"] = json!(true);
+                    p["schema"]["maximum"] = json!(top);
+                }
+            }
+            _ => {}
+        }
+    }
+    for picture in ["/v1/pictures/value-slice", "/v1/pictures/time-to-unsafe"] {
+        let params = &mut doc["paths"][picture]["get"]["parameters"];
+        for p in params.as_array_mut().into_iter().flatten() {
+            match p["name"].as_str() {
+                Some("dy") => {
+                    (p["schema"]["minimum"], p["schema"]["maximum"]) = (json!(limits.dy[0]), json!(limits.dy[1]))
+                }
+                Some("speed") => {
+                    if let Some(top) = limits.max_speed {
+                        p["schema"]["maximum"] = json!(top);
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    let info = &mut doc["info"]["description"];
+    let speed = match limits.max_speed {
+        Some(top) => format!("; a state's `speed` is required, in [0, {top}] m/s"),
+        None => String::new(),
+    };
+    *info = json!(format!(
+        "{} This server's document states the limits of the artifact set it serves: value horizons up to {} s{speed}.",
+        info.as_str().unwrap_or(""),
+        limits.horizon
+    ));
 }
 
 /// Replaces every `"additionalProperties": {}` with `true` (both allow any value).

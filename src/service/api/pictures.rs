@@ -127,9 +127,9 @@ pub async fn value_slice(
 #[serde(deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
 pub struct TimeSliceQuery {
-    /// Lateral range of the slice [m], within the grid (default -0.5: the cyclist 0.5 m to
-    /// the right).
-    #[param(minimum = -4.0, maximum = 4.0)]
+    /// Lateral range of the slice [m], within the grid (the default grid's `[-6, 6]`, the
+    /// paper's `[-4, 4]`; default -0.5: the cyclist 0.5 m to the right).
+    #[param(minimum = -6.0, maximum = 6.0)]
     pub dy: Option<f64>,
     /// The vehicle's speed of the slice [m/s], within the grid's `v` axis (the game with
     /// speed; default 10; the paper's game ignores it).

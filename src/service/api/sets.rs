@@ -67,7 +67,8 @@ pub async fn list(State(state): State<Shared>) -> Result<Json<ArtifactSets>, Api
 #[derive(Clone, Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ReloadRequest {
-    /// A published set's id (default: the newest published).
+    /// A published set's id, 64 hex digits (default: the newest published).
+    #[schema(pattern = "^[0-9a-fA-F]{64}$", min_length = 64, max_length = 64)]
     pub artifact_set: Option<String>,
 }
 
