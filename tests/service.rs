@@ -235,28 +235,27 @@ async fn value_slice_pictures() {
 
 #[tokio::test]
 async fn checked_in_openapi_matches_what_is_served() {
-    let state = Arc::new(AppState::load(config()).await.expect("artifacts load"));
-    let limits = service::served_limits(&state);
-    let app = service::router(state);
-    let (s, served) = call(&app, "GET", "/openapi.json", None).await;
+    use cyclesafe::service::openapi::{Limits, document, for_config};
+    let config = config();
+    let (s, served) = call(&app().await, "GET", "/openapi.json", None).await;
     assert_eq!(s, StatusCode::OK);
+    // A server's document states its configuration's limits: here the quick profile's.
+    assert_eq!(served, for_config(&config));
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("openapi/openapi.json");
     let checked_in: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     assert_eq!(
         checked_in,
-        service::openapi::document(),
+        for_config(&Config::defaults()),
         "openapi/openapi.json is stale: regenerate it with `cargo run --release -- openapi > openapi/openapi.json`"
     );
-    // The server's own document is the shared one with the limits of what it serves: the
-    // quick profile's game with speed, whose value functions converge within its 15 s cap.
-    assert_eq!(limits.max_speed, Some(30.0));
-    assert!(limits.horizon > 0.0 && limits.horizon <= 15.0, "{limits:?}");
-    let mut expected = checked_in;
-    service::openapi::tailor(&mut expected, &limits);
-    assert_eq!(served, expected);
+    // The limits as the configurations set them: the game with speed's cap of 30 s by
+    // default, 15 s in the quick profile; the speed required within [0, 30] m/s.
+    assert_eq!(Limits::of(&Config::defaults()), Limits { horizon: 30.0, max_speed: Some(30.0), dy: [-6.0, 6.0] });
+    assert_eq!(Limits::of(&config), Limits { horizon: 15.0, max_speed: Some(30.0), dy: [-4.0, 4.0] });
     let state = &served["components"]["schemas"]["RelativeState"];
     assert!(state["required"].as_array().unwrap().contains(&"speed".into()), "{state}");
-    assert_eq!(served["components"]["schemas"]["ValueRequest"]["properties"]["horizon"]["maximum"], limits.horizon);
+    assert_eq!(served["components"]["schemas"]["ValueRequest"]["properties"]["horizon"]["maximum"], 15.0);
+    assert_ne!(document(), checked_in, "the shared document has no limits");
 }
 
 #[test]

@@ -17,6 +17,16 @@ pub fn value_function_names(config: &Config) -> Vec<crate::reach::ValueFunctionN
     }
 }
 
+/// The longest horizon a value of the configured game answers [s]: the game with speed's cap
+/// (a value converged before it answers up to it with the converged value; one that did not
+/// converge was solved to it), or the paper's game's fixed horizon.
+pub fn value_horizon(config: &Config) -> f64 {
+    match config.reachability.game {
+        GameName::Speed4d => config.reachability.speed.horizon,
+        GameName::Paper3d => config.reachability.paper.horizon,
+    }
+}
+
 /// The problem of a (validated) configuration: the game `reachability.game` names, on its
 /// grid, solved as its section says.
 pub fn reach_problem(config: &Config) -> ReachProblem {

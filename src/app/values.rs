@@ -57,10 +57,4 @@ impl ValueFunctions {
     pub fn iter(&self) -> impl Iterator<Item = &LoadedValue> {
         std::iter::once(&self.nominal).chain(self.comfort.as_ref())
     }
-
-    /// The horizon every one of them answers up to [s]: the longest of their horizons (a
-    /// converged value answers past its own with the converged value; `check_horizon`).
-    pub fn horizon(&self) -> f64 {
-        self.iter().map(|l| l.value.horizon()).fold(0.0, f64::max)
-    }
 }

@@ -171,7 +171,7 @@ pub fn run(cli: Cli) -> Result<()> {
     }
     match &cli.command {
         Command::Openapi => {
-            println!("{}", crate::service::openapi_json());
+            println!("{}", crate::service::openapi_json(&config));
             return Ok(());
         }
         Command::ProbePolicy { actions } => return crate::app::child::probe_policy_child(*actions),

@@ -42,27 +42,8 @@ use self::state::{AppState, Shared};
 use crate::config::Config;
 
 /// The OpenAPI document as pretty JSON (what `openapi/openapi.json` holds).
-pub fn openapi_json() -> String {
-    serde_json::to_string_pretty(&openapi::document()).expect("the OpenAPI document serialises")
-}
-
-/// The limits of what `state` serves now, as its document states them.
-pub fn served_limits(state: &state::AppState) -> openapi::Limits {
-    let served = state.current();
-    let values = &served.models.values;
-    let max_speed = match values.nominal.value.model() {
-        crate::reach::Model::Speed { vehicle, .. } => Some(vehicle.max_speed),
-        crate::reach::Model::Paper { .. } => None,
-    };
-    let dy = &values.nominal.value.grid().axes[2];
-    openapi::Limits { horizon: values.horizon(), max_speed, dy: [dy.min, dy.max] }
-}
-
-/// The document this server serves: the shared one with the limits of the set it serves.
-fn served_openapi_json(state: &state::AppState) -> String {
-    let mut doc = openapi::document();
-    openapi::tailor(&mut doc, &served_limits(state));
-    serde_json::to_string_pretty(&doc).expect("the OpenAPI document serialises")
+pub fn openapi_json(config: &crate::config::Config) -> String {
+    serde_json::to_string_pretty(&openapi::for_config(config)).expect("the OpenAPI document serialises")
 }
 
 async fn fallback() -> ApiError {
@@ -133,17 +114,11 @@ pub fn router(state: Shared) -> Router {
         .route("/", get(api::dashboard::page))
         .route("/dashboard.js", get(api::dashboard::script))
         .route("/dashboard-errors.js", get(api::dashboard::errors))
-        .route(
-            "/openapi.json",
-            get({
-                let state = state.clone();
-                move || {
-                    let doc = served_openapi_json(&state);
-                    async move { ([(axum::http::header::CONTENT_TYPE, "application/json")], doc) }
-                }
-            }),
-        );
-    let docs = SwaggerUi::new("/docs").url("/docs/openapi.json", openapi::typed());
+        .route("/openapi.json", {
+            let doc = openapi_json(&state.config);
+            get(move || async move { ([(axum::http::header::CONTENT_TYPE, "application/json")], doc) })
+        });
+    let docs = SwaggerUi::new("/docs").url("/docs/openapi.json", openapi::typed(&state.config));
     Router::new()
         .merge(api)
         .merge(pages)

@@ -8,6 +8,8 @@ use utoipa::OpenApi;
 
 use super::api;
 use super::error::{ErrorBody, ErrorCode, PROBLEM_JSON};
+use crate::config::Config;
+use crate::reach::GameName;
 
 /// The document's frame; the paths come from the endpoints' list (`service::endpoints`).
 #[derive(OpenApi)]
@@ -107,7 +109,8 @@ fn complete(path: &str, method: &str, op: &mut Value) {
     }
 }
 
-/// The document the server serves and `openapi/openapi.json` holds.
+/// The document every configuration shares (the operations and their types), before
+/// [`tailor`] lays a configuration's limits over it.
 pub fn document() -> Value {
     let (open, guarded) = super::endpoints();
     let paths = open.merge(guarded).into_openapi();
@@ -144,17 +147,38 @@ pub fn document() -> Value {
     doc
 }
 
-/// What a server takes beyond what every server shares: the limits of the artifact set it
-/// serves, which its own document (`GET /openapi.json`) states.
+/// What a server takes beyond what every operation's types say: the limits of the
+/// configuration it runs with, which its document (`GET /openapi.json`, and `cyclesafe
+/// openapi`) states.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Limits {
-    /// The longest horizon a value request may ask for [s] (`ValueFunctions::horizon`).
+    /// The longest horizon a value request may ask for [s] (`configured::value_horizon`).
     pub horizon: f64,
-    /// The vehicle's top speed [m/s] when the served game needs the speed (the game with
-    /// speed); `None` for the paper's game, which ignores it.
+    /// The vehicle's top speed [m/s] when the game needs the speed (the game with speed);
+    /// `None` for the paper's game, which ignores it.
     pub max_speed: Option<f64>,
-    /// The served grid's `dy` axis [m], which the pictures slice within.
+    /// The grid's `dy` axis [m], which the pictures slice within.
     pub dy: [f64; 2],
+}
+
+impl Limits {
+    /// The limits of `config`.
+    pub fn of(config: &Config) -> Self {
+        let r = &config.reachability;
+        let (max_speed, dy) = match r.game {
+            GameName::Speed4d => (Some(config.dynamics.vehicle.max_speed), r.speed.grid.dy),
+            GameName::Paper3d => (None, r.paper.grid.dy),
+        };
+        Self { horizon: crate::app::value_horizon(config), max_speed, dy: [dy.min, dy.max] }
+    }
+}
+
+/// The document of a server running with `config`: [`document`] with [`Limits::of`] it
+/// laid over (`openapi/openapi.json` is the default configuration's).
+pub fn for_config(config: &Config) -> Value {
+    let mut doc = document();
+    tailor(&mut doc, &Limits::of(config));
+    doc
 }
 
 /// Lays `limits` over a document made by [`document`]: a value request's `horizon` at most
@@ -209,7 +233,7 @@ pub fn tailor(doc: &mut Value, limits: &Limits) {
         None => String::new(),
     };
     *info = json!(format!(
-        "{} This server's document states the limits of the artifact set it serves: value horizons up to {} s{speed}.",
+        "{} The limits of the server's configuration: value horizons up to {} s{speed}.",
         info.as_str().unwrap_or(""),
         limits.horizon
     ));
@@ -229,7 +253,7 @@ fn any_values(v: &mut Value) {
     }
 }
 
-/// The document as a typed value, for the interactive docs.
-pub fn typed() -> utoipa::openapi::OpenApi {
-    serde_json::from_value(document()).expect("the completed document is an OpenAPI document")
+/// The document of `config` as a typed value, for the interactive docs.
+pub fn typed(config: &Config) -> utoipa::openapi::OpenApi {
+    serde_json::from_value(for_config(config)).expect("the completed document is an OpenAPI document")
 }

@@ -130,8 +130,8 @@ fn query(
     let loaded = served.models.value(name).ok_or_else(|| {
         ApiError::invalid("function", "the comfort value function is not configured (comfort.map = \"none\")")
     })?;
-    let horizon =
-        check_horizon(horizon, &loaded.value, served.models.values.horizon(), "horizon").map_err(ApiError::from)?;
+    let up_to = crate::app::value_horizon(&state.config);
+    let horizon = check_horizon(horizon, &loaded.value, up_to, "horizon").map_err(ApiError::from)?;
     let model = loaded.value.model();
     let started = Instant::now();
     let out = states
