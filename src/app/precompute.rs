@@ -118,7 +118,7 @@ fn make(
         names.push(PolicyName::Ours);
     }
     let seeds: Vec<u64> = crate::nav::training_seeds(&config.dqn).collect();
-    let [value_stage, training_stage] = super::jobs::stages(&names, &seeds, &[NamedConfiguration::default()]);
+    let [value_stage, training_stage] = super::jobs::stages(config, &names, &seeds, &[NamedConfiguration::default()]);
     let mut values = None;
     for spec in &value_stage {
         let JobSpec::SolveValue { function, .. } = spec else { unreachable!("the value stage solves values") };

@@ -163,7 +163,7 @@ impl<G: Gate> Door<'_, G> {
         };
         let max = i64::try_from(self.config.service.max_queued_jobs).unwrap_or(i64::MAX);
         if let JobSpec::Sweep { policies, seeds, configurations } = &spec {
-            self.children_fit(&super::sweep::planned(policies, seeds, configurations), max).await?;
+            self.children_fit(&super::sweep::planned(self.config, policies, seeds, configurations), max).await?;
         }
         let artifact_set = if spec.pinned_to_artifact_set() { Some(self.pinned().await?) } else { None };
         jobs::create_bounded(self.store, &spec, artifact_set.as_deref(), max).await?.ok_or_else(|| {

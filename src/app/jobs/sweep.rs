@@ -27,28 +27,45 @@ fn carried(c: &NamedConfiguration) -> Option<NamedConfiguration> {
     (!c.is_default()).then(|| c.clone())
 }
 
-/// A sweep's plan (also what `cyclesafe precompute` runs, in-process): first the value
-/// stage, then the training stage; every job of a stage may run at once.
-pub fn stages(policies: &[PolicyName], seeds: &[u64], configs: &[NamedConfiguration]) -> [Vec<JobSpec>; 2] {
-    [value_stage(policies, configs), training_stage(policies, seeds, configs)]
+/// A sweep's plan over `base` (also what `cyclesafe precompute` runs, in-process): first the
+/// value stage, then the training stage; every job of a stage may run at once.
+pub fn stages(
+    base: &crate::config::Config,
+    policies: &[PolicyName],
+    seeds: &[u64],
+    configs: &[NamedConfiguration],
+) -> [Vec<JobSpec>; 2] {
+    [value_stage(base, policies, configs), training_stage(policies, seeds, configs)]
 }
 
-/// Every child a sweep of `policies`, `seeds` and `named` configurations enqueues, both
-/// stages (what admission counts against the queue's bound).
+/// Every child a sweep of `policies`, `seeds` and `named` configurations over `base`
+/// enqueues, both stages (what admission counts against the queue's bound).
 pub fn planned(
+    base: &crate::config::Config,
     policies: &[PolicyName],
     seeds: &[u64],
     named: &BTreeMap<String, BTreeMap<String, serde_json::Value>>,
 ) -> Vec<JobSpec> {
-    stages(policies, seeds, &configurations(named)).into_iter().flatten().collect()
+    stages(base, policies, seeds, &configurations(named)).into_iter().flatten().collect()
 }
 
-/// The children of the first stage: per configuration, the value function the policies
-/// need (the comfort one makes the nominal one and the comfort model on its way).
-fn value_stage(policies: &[PolicyName], configs: &[NamedConfiguration]) -> Vec<JobSpec> {
-    let function =
-        if policies.contains(&PolicyName::Ours) { ValueFunctionName::Comfort } else { ValueFunctionName::Nominal };
-    configs.iter().map(|c| JobSpec::SolveValue { function, configuration: carried(c) }).collect()
+/// The children of the first stage: per configuration, the value functions its runs and
+/// their evaluation need: the comfort-aware one wherever the configuration has a comfort map
+/// (`ours` is rewarded with it, and Table I scores every run, fisac19's too, by both; it
+/// makes the nominal one and the comfort model on its way), else the nominal one.
+fn value_stage(base: &crate::config::Config, policies: &[PolicyName], configs: &[NamedConfiguration]) -> Vec<JobSpec> {
+    configs
+        .iter()
+        .map(|c| {
+            let comfort = match super::configured(base, carried(c).as_ref(), None) {
+                Ok((config, _)) => config.comfort.map != crate::comfort::ComfortMapSource::None,
+                // Admission refuses such a configuration; a plan of one needs what ours needs.
+                Err(_) => policies.contains(&PolicyName::Ours),
+            };
+            let function = if comfort { ValueFunctionName::Comfort } else { ValueFunctionName::Nominal };
+            JobSpec::SolveValue { function, configuration: carried(c) }
+        })
+        .collect()
 }
 
 /// The children of the second stage: one run per configuration, policy and seed.
@@ -75,7 +92,7 @@ pub async fn run(
         return Err("a sweep needs at least one policy and one seed".into());
     }
     let configs = configurations(named);
-    let stages = stages(policies, seeds, &configs);
+    let stages = stages(&env.config, policies, seeds, &configs);
     let total: usize = stages.iter().map(Vec::len).sum();
     let mut done_before = 0;
     for (k, stage) in stages.iter().enumerate() {

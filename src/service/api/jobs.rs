@@ -201,14 +201,36 @@ pub async fn cancel(
 pub struct EvaluationResults {
     /// The job.
     pub job_id: String,
-    /// The stored evaluation run.
+    /// The stored evaluation run (of a sweep's evaluation: its first configuration's).
     pub run_id: i64,
+    /// The name of that run's configuration in the sweep; null for an evaluation of the
+    /// served set.
+    pub configuration: Option<String>,
     /// Table I, the timing and the Markdown table.
     pub summary: RunSummary,
     /// The value function listed first (every configured one scored every row).
     #[schema(example = "comfort")]
     pub scored_by: ValueFunctionName,
     /// The per-event rows (trajectories omitted; see `/v1/pictures/event/{id}`).
+    pub rows: Vec<EventRow>,
+    /// Every configuration of a sweep's evaluation, by name, the first included (empty for
+    /// an evaluation of the served set).
+    pub configurations: Vec<ConfigurationResults>,
+}
+
+/// One configuration of a sweep's evaluation: its stored run, Table I and rows.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ConfigurationResults {
+    /// Its name in the sweep.
+    pub name: String,
+    /// Its configuration keys and values (empty for the process's own).
+    #[schema(value_type = Object)]
+    pub set: serde_json::Value,
+    /// Its stored evaluation run.
+    pub run_id: i64,
+    /// Table I, the timing and the Markdown table.
+    pub summary: RunSummary,
+    /// The per-event rows (trajectories omitted).
     pub rows: Vec<EventRow>,
 }
 
@@ -242,8 +264,40 @@ pub async fn results(
     let result = job.result.unwrap_or(serde_json::Value::Null);
     let run_id =
         result["run_id"].as_i64().ok_or_else(|| ApiError::internal("reading a job", "no run id in its result"))?;
+    let (run, summary, rows) = stored_run(&state, run_id).await?;
+    // A sweep's evaluation stored one run per configuration: each is part of its results.
+    let mut configurations = Vec::new();
+    for (name, c) in result["configurations"].as_object().into_iter().flatten() {
+        let id = c["run_id"].as_i64().ok_or_else(|| ApiError::internal("reading a job", "a run id is missing"))?;
+        let (_, summary, rows) = stored_run(&state, id).await?;
+        configurations.push(ConfigurationResults {
+            name: name.clone(),
+            set: c["set"].clone(),
+            run_id: id,
+            summary,
+            rows,
+        });
+    }
+    let configuration = configurations.iter().find(|c| c.run_id == run_id).map(|c| c.name.clone());
+    Ok(Json(EvaluationResults {
+        job_id: id,
+        run_id,
+        configuration,
+        summary,
+        scored_by: run.scored_by,
+        rows,
+        configurations,
+    }))
+}
+
+/// Stored run `run_id` with its Table I and rows (one a job's result names: missing is a
+/// failure of the server).
+async fn stored_run(
+    state: &Shared,
+    run_id: i64,
+) -> Result<(evaluations::RunRecord, RunSummary, Vec<EventRow>), ApiError> {
     let run = evaluations::get_run(&state.store, run_id).await?;
     let run = run.ok_or_else(|| ApiError::internal("reading a run", format!("run {run_id} is missing")))?;
-    let (summary, rows) = super::evaluations::of_run(&state, &run).await?;
-    Ok(Json(EvaluationResults { job_id: id, run_id, summary, scored_by: run.scored_by, rows }))
+    let (summary, rows) = super::evaluations::of_run(state, &run).await?;
+    Ok((run, summary, rows))
 }
