@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 
 use crate::comfort::ComfortMapSource;
-use crate::plot::value_slice::{Slice, SlicePanel, figure_slices, render_value_slice};
+use crate::plot::value_slice::{Slice, figure_slices, render_value_slice, value_panels};
 
 /// `_dy<dy>[_<dy>...][_v<v>[_<v>...]]`: the slices' distinct lateral ranges and speeds.
 fn slice_name(slices: &[Slice]) -> String {
@@ -117,10 +117,7 @@ pub fn run(ctx: &crate::app::Context, cmd: &PlotCommand) -> Result<()> {
             let dir = config.artifacts_dir();
             let values = crate::app::ValueFunctions::load(config)?;
             let nominal = &values.nominal.value;
-            let mut panels = vec![SlicePanel { title: "nominal (Fisac '19)".into(), value: nominal, baseline: None }];
-            if let Some(c) = &values.comfort {
-                panels.push(SlicePanel { title: "comfort-aware".into(), value: &c.value, baseline: Some(nominal) });
-            }
+            let panels = value_panels(nominal, values.comfort.as_ref().map(|c| &c.value));
             let model = nominal.model();
             if speed.is_some() && model.max_speed().is_none() {
                 eprintln!("note: the paper's game has no speed axis; --speed is ignored");
@@ -133,7 +130,10 @@ pub fn run(ctx: &crate::app::Context, cmd: &PlotCommand) -> Result<()> {
         }
         PlotCommand::TimeToUnsafe { dy, speed, out } => {
             let values = crate::app::ValueFunctions::load(config)?;
-            let panels = crate::plot::time_to_unsafe::time_panels(&values);
+            let panels = crate::plot::time_to_unsafe::time_panels(
+                &values.nominal.value,
+                values.comfort.as_ref().map(|c| &c.value),
+            );
             let speed = values.nominal.value.model().max_speed().map(|_| *speed);
             let slice = Slice { dy: *dy, speed };
             let name = slice_name(&[slice]);

@@ -35,11 +35,11 @@ pub struct TimePanel<'a> {
     pub value: &'a ValueFunction,
 }
 
-/// A panel per loaded value function: nominal, then comfort-aware when configured.
-pub fn time_panels(values: &crate::app::ValueFunctions) -> Vec<TimePanel<'_>> {
-    let mut panels = vec![TimePanel { title: "nominal (Fisac '19)".into(), value: &values.nominal.value }];
-    if let Some(c) = &values.comfort {
-        panels.push(TimePanel { title: "comfort-aware".into(), value: &c.value });
+/// A panel per value function: the nominal one, then the comfort-aware one when there is one.
+pub fn time_panels<'a>(nominal: &'a ValueFunction, comfort: Option<&'a ValueFunction>) -> Vec<TimePanel<'a>> {
+    let mut panels = vec![TimePanel { title: "nominal (Fisac '19)".into(), value: nominal }];
+    if let Some(c) = comfort {
+        panels.push(TimePanel { title: "comfort-aware".into(), value: c });
     }
     panels
 }

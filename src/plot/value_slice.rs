@@ -150,6 +150,16 @@ pub struct SlicePanel<'a> {
     pub baseline: Option<&'a ValueFunction>,
 }
 
+/// The panels of Figure 1: the nominal value function, then the comfort-aware one (with the
+/// nominal one as its baseline) when there is one.
+pub fn value_panels<'a>(nominal: &'a ValueFunction, comfort: Option<&'a ValueFunction>) -> Vec<SlicePanel<'a>> {
+    let mut panels = vec![SlicePanel { title: "nominal (Fisac '19)".into(), value: nominal, baseline: None }];
+    if let Some(c) = comfort {
+        panels.push(SlicePanel { title: "comfort-aware".into(), value: c, baseline: Some(nominal) });
+    }
+    panels
+}
+
 /// `V` at the plane's nodes (row-major, `dx` fastest).
 fn slice(value: &ValueFunction, plane: &Plane) -> Result<Vec<f64>> {
     (0..plane.len()).map(|m| Ok(value.at(&plane.encounter(m)).with_context(|| plane.slice.label())?.value)).collect()

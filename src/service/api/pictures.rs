@@ -12,7 +12,7 @@ use crate::nav::Scenario;
 use crate::plot::event::{EventPicture, one_run_per_policy, render_event};
 use crate::plot::time_to_unsafe::{DEFAULT_SPEED, render_time_to_unsafe, time_panels};
 use crate::plot::value_slice::{
-    FIGURE_SPEEDS, Plane, Slice, SliceError, SlicePanel, figure_slices, render_value_slice,
+    FIGURE_SPEEDS, Plane, Slice, SliceError, figure_slices, render_value_slice, value_panels,
 };
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
@@ -105,19 +105,12 @@ pub async fn value_slice(
     let served = state.current();
     let slices = slices_on_grid(&served, Some(&[dy]), q.speed, &FIGURE_SPEEDS)?;
     render(&state, q.format.unwrap_or_default(), "drawing a value slice", move |path| {
-        let mut panels = vec![SlicePanel {
-            title: "nominal (Fisac '19)".into(),
-            value: &served.models.values.nominal.value,
-            baseline: None,
-        }];
-        if let Some(c) = &served.models.values.comfort {
-            panels.push(SlicePanel {
-                title: "comfort-aware".into(),
-                value: &c.value,
-                baseline: Some(&served.models.values.nominal.value),
-            });
-        }
-        render_value_slice(path, &slices, &panels)
+        let values = &served.models.values;
+        render_value_slice(
+            path,
+            &slices,
+            &value_panels(&values.nominal.value, values.comfort.as_ref().map(|c| &c.value)),
+        )
     })
     .await
 }
@@ -156,7 +149,11 @@ pub async fn time_to_unsafe(
     let slice = slices_on_grid(&served, Some(&[dy]), q.speed, &[DEFAULT_SPEED])?[0];
     render(&state, q.format.unwrap_or_default(), "drawing a time-to-unsafe map", move |path| {
         let values = &served.models.values;
-        render_time_to_unsafe(path, slice, &time_panels(values))
+        render_time_to_unsafe(
+            path,
+            slice,
+            &time_panels(&values.nominal.value, values.comfort.as_ref().map(|c| &c.value)),
+        )
     })
     .await
 }
