@@ -7,7 +7,7 @@ use std::ops::ControlFlow;
 
 use anyhow::{Context, Result, bail};
 
-use super::precompute::Stop;
+use super::progress::Stop;
 use super::progress::{Progress, Report};
 use super::{fingerprint, scenarios, value_sha};
 use crate::artifact::policy_artifact::{

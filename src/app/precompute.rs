@@ -5,7 +5,7 @@ use std::ops::ControlFlow;
 
 use anyhow::{Context, Result, bail};
 
-use super::progress::{ExtraUnsafeReport, Progress, Report, SliceReport, TrainingPlan};
+use super::progress::{ExtraUnsafeReport, Progress, Report, SliceReport, Stop, TrainingPlan};
 use super::{comfort_model, policies};
 use crate::artifact::{self, ArtifactError, FieldOrigin, ValueFunctionMeta};
 use crate::comfort::ComfortMapSource;
@@ -26,10 +26,6 @@ pub struct PrecomputeOptions {
     /// Stop after the value functions (and, for a learned map, the comfort model).
     pub values_only: bool,
 }
-
-/// Whether long work should stop at its next safe point (a job canceled, handed back or
-/// lost); the command line never stops.
-pub type Stop<'s> = &'s (dyn Fn() -> bool + Sync);
 
 /// How far [`ensure_values`] goes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]

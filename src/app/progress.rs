@@ -164,3 +164,7 @@ pub enum Progress<'a> {
 
 /// Where progress goes: called from the training threads too.
 pub type Report<'r> = &'r (dyn Fn(Progress<'_>) + Sync);
+
+/// Whether long work should stop at its next safe point (a job canceled, handed back or
+/// lost); the command line never stops.
+pub type Stop<'s> = &'s (dyn Fn() -> bool + Sync);
