@@ -310,8 +310,9 @@ fn batch_queries_from_csv(d: &Path, run: &dyn Fn(&[&str]) -> Output) {
         }
     }
     assert!(times > 0, "some spot-checked state comes within reach");
-    let out = run(&["value", "--csv", "states.csv", "--horizon", "9"]);
-    assert!(!out.status.success() && stderr(&out).contains("--horizon: must be in (0,"), "{}", stderr(&out));
+    // Past the game's cap (the quick profile's 15 s) no horizon is answered.
+    let out = run(&["value", "--csv", "states.csv", "--horizon", "15.5"]);
+    assert!(!out.status.success() && stderr(&out).contains("--horizon: must be in (0, 15] s"), "{}", stderr(&out));
     let out = run(&["value", "--dx", "1", "--dv", "0", "--dy", "0", "--speed", "10", "--horizon", "0"]);
     assert!(!out.status.success() && stderr(&out).contains("--horizon: must be in (0,"), "{}", stderr(&out));
     // Standard input, and a bad row named by its line (the header is line 1).

@@ -1285,8 +1285,14 @@ async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon
         let (_, one) = call(&app, "POST", "/v1/safety/value", Some(&body(*s, Some(1.5)))).await;
         assert_eq!(v["results"][k], one, "{s:?}");
     }
-    // Horizons outside (0, T], or not numbers, are refused naming the field.
-    for h in [json!(0.0), json!(-1.0), json!(horizon + 0.5)] {
+    // A value that converged at T answers a longer horizon, up to the game's cap (the quick
+    // profile's 15 s), with itself, and says it is the value at T.
+    assert!(horizon < 15.0, "the quick nominal value converges before its cap, at {horizon} s");
+    let (st, past) = call(&app, "POST", "/v1/safety/value", Some(&body([5.0, -1.0, 0.0], Some(horizon + 0.5)))).await;
+    let (_, at_t) = call(&app, "POST", "/v1/safety/value", Some(&body([5.0, -1.0, 0.0], Some(horizon)))).await;
+    assert_eq!((st, &past), (StatusCode::OK, &at_t));
+    // Horizons outside (0, cap], or not numbers, are refused naming the field.
+    for h in [json!(0.0), json!(-1.0), json!(15.5)] {
         let b = json!({"state": {"dx": 5.0, "dv": -1.0, "dy": 0.0, "speed": 5.0}, "horizon": h}).to_string();
         let (st, v) = call(&app, "POST", "/v1/safety/value", Some(&b)).await;
         assert_eq!((st, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("horizon")), "{h}: {v}");
@@ -1297,8 +1303,9 @@ async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon
         assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{h}: {v}");
         assert!(v["detail"].as_str().is_some_and(|d| d.contains("horizon") || d.contains("f64")), "{v}");
     }
-    let over = format!("/v1/safety/value?dx=1&dv=0&dy=0&speed=5&horizon={}", horizon + 1.0);
-    for uri in [over.as_str(), "/v1/safety/value?dx=1&dv=0&dy=0&speed=5&horizon=NaN"] {
+    for uri in
+        ["/v1/safety/value?dx=1&dv=0&dy=0&speed=5&horizon=16", "/v1/safety/value?dx=1&dv=0&dy=0&speed=5&horizon=NaN"]
+    {
         let (st, v) = call(&app, "GET", uri, None).await;
         assert_eq!((st, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("horizon")), "{uri}: {v}");
     }

@@ -60,8 +60,8 @@ pub const YAW_BOUND: f64 = 1.6;
 
 /// Checks a requested horizon [s] against value function `vf`, whose horizon `T` is the
 /// fixed one or the one its solve converged at: absent is `T`; given, it must be finite and in
-/// `(0, T]`, or, for a converged value, in `(0, up_to]` (the served set's horizon on a server,
-/// unbounded on the command line), where past `T` the answer is the converged value itself
+/// `(0, T]`, or, for a converged value, in `(0, up_to]` (the game's cap,
+/// `configured::value_horizon`, at every door), where past `T` the answer is the converged value itself
 /// (it changed by less than the solve's tolerance over its last `converge_every`, and is
 /// what the game's value is at every longer horizon, docs/model.md section 2). The horizon
 /// to query, at most `T`.

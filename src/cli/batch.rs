@@ -164,7 +164,7 @@ fn transform<Q: Quantity>(
 /// safe control for each state. The game with speed needs a `speed` column.
 pub fn values(config: &Config, name: ValueFunctionName, horizon: Option<f64>, path: &Path) -> Result<()> {
     let vf = LoadedValue::load(config, name)?.value;
-    let horizon = check_horizon(horizon, &vf, f64::INFINITY, "--horizon")?;
+    let horizon = check_horizon(horizon, &vf, crate::app::value_horizon(config), "--horizon")?;
     let model = *vf.model();
     let dim = model.dim();
     let gradient_columns: Vec<String> = model.axis_names().iter().map(|a| format!("grad_{a}")).collect();

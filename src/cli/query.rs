@@ -55,7 +55,7 @@ pub fn run(config: &Config, args: &ValueArgs) -> Result<()> {
     let flag = |field: &str| format!("--{}", field.rsplit('.').next().unwrap_or(field));
     let state = given.check("").map_err(|e| anyhow::anyhow!("{}: {}", flag(&e.field), e.message))?;
     let vf = LoadedValue::load(config, name)?.value;
-    let horizon = check_horizon(args.horizon, &vf, f64::INFINITY, "--horizon")?;
+    let horizon = check_horizon(args.horizon, &vf, crate::app::value_horizon(config), "--horizon")?;
     let t = vf.query_timed(&state, horizon).map_err(|e| {
         let e = state_error("", e);
         anyhow::anyhow!("{}: {}", if e.field.is_empty() { "the state".to_owned() } else { flag(&e.field) }, e.message)
