@@ -16,11 +16,11 @@ use tower::ServiceExt;
 mod common;
 use common::{fixture, overrides};
 
-/// The fixture's artifacts with a store of the test's own and a queue bound of 2.
+/// The fixture's artifacts with a store of the test's own and a queue bound of 3.
 fn settings(store: &Path) -> Vec<String> {
     let mut o = overrides(&fixture().root);
     o[1] = format!("store.path={:?}", store.display().to_string());
-    o.push("service.max_queued_jobs=2".into());
+    o.push("service.max_queued_jobs=3".into());
     o
 }
 
@@ -97,9 +97,9 @@ async fn every_door_refuses_the_same_requests_in_the_same_words_and_keeps_one_bo
             StatusCode::NOT_FOUND,
             Some("policies"),
         ),
-        // Three train-policy children planned, past the bound of 2: refused whole.
+        // Four train-policy children planned, past the bound of 3: refused whole.
         (
-            r#"{"kind": "sweep", "policies": ["fisac19"], "seeds": [1, 2, 3]}"#.to_owned(),
+            r#"{"kind": "sweep", "policies": ["fisac19"], "seeds": [1, 2, 3, 4]}"#.to_owned(),
             StatusCode::TOO_MANY_REQUESTS,
             None,
         ),
@@ -112,26 +112,48 @@ async fn every_door_refuses_the_same_requests_in_the_same_words_and_keeps_one_bo
     }
     let (_, page) = call(&app, "GET", "/v1/jobs", "").await;
     assert_eq!(page["total"], 1, "the refusals queued nothing: {page}");
-    // Two evaluations through the command line fill the bound; the third is refused at both
-    // doors in the same words.
-    for _ in 0..2 {
-        let (ok, _, err) = cli(&settings, &["jobs", "submit", r#"{"kind": "evaluate"}"#]);
-        assert!(ok, "{err}");
-    }
+    let pin = |job: &Value| job["artifact_set"].as_str().map(str::to_owned);
+    let job = |id: String| {
+        let app = app.clone();
+        async move { call(&app, "GET", &format!("/v1/jobs/{}", id.trim()), "").await.1 }
+    };
+    // The server pins an evaluation of what is served to the set it serves.
+    let (s, served) = call(&app, "POST", "/v1/jobs", r#"{"kind": "evaluate"}"#).await;
+    assert_eq!((s, pin(&served)), (StatusCode::ACCEPTED, Some(set.clone())), "{served}");
+    // The command line pins to what live servers serve: with none live, to none (whichever
+    // server starts first runs it with its set); with one, to its set.
+    let (ok, id, err) = cli(&settings, &["jobs", "submit", r#"{"kind": "evaluate"}"#]);
+    assert!(ok, "{err}");
+    assert_eq!(pin(&job(id).await), None);
+    let store = cyclesafe::store::Store::open(&cyclesafe::store::StoreUrl::Sqlite(dir.path().join("store.sqlite")))
+        .await
+        .unwrap();
+    let replica = cyclesafe::store::replicas::Replica {
+        id: "replica-test".into(),
+        artifact_set: set.clone(),
+        address: "127.0.0.1:1".into(),
+        version: "test".into(),
+        started_at: String::new(),
+        seen_at: String::new(),
+    };
+    cyclesafe::store::replicas::register(&store, &replica, &serde_json::json!([])).await.unwrap();
+    let (ok, id, err) = cli(&settings, &["jobs", "submit", r#"{"kind": "evaluate"}"#]);
+    assert!(ok, "{err}");
+    assert_eq!(pin(&job(id).await), Some(set.clone()));
+    // Three evaluations fill the bound; the fourth is refused at both doors in the same words.
     let (s, body, err) = both(&app, &settings, r#"{"kind": "evaluate"}"#).await;
     assert_eq!(s, StatusCode::TOO_MANY_REQUESTS, "{body}");
     let detail = body["detail"].as_str().unwrap();
     assert!(detail.contains("max_queued_jobs") && err.contains(detail), "{detail:?} / {err:?}");
-    // Both doors pinned their evaluations to the set served, the newest published.
-    let (_, page) = call(&app, "GET", "/v1/jobs", "").await;
-    let pins: Vec<&str> = page["jobs"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|j| j["kind"] == "evaluate")
-        .map(|j| j["artifact_set"].as_str().unwrap_or("none"))
-        .collect();
-    assert_eq!(pins, [set.as_str(), set.as_str()], "{page}");
+    // A sweep whose three runs just fit is admitted; until it has enqueued them they count
+    // against the bound, so a fourth run is refused.
+    let (s, v) =
+        call(&app, "POST", "/v1/jobs", r#"{"kind": "sweep", "policies": ["fisac19"], "seeds": [1, 2, 3]}"#).await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{v}");
+    let (s, body, err) = both(&app, &settings, r#"{"kind": "train-policy", "policy": "fisac19", "seed": 9}"#).await;
+    assert_eq!(s, StatusCode::TOO_MANY_REQUESTS, "{body}");
+    let detail = body["detail"].as_str().unwrap();
+    assert!(detail.contains("planned by sweeps") && err.contains(detail), "{detail:?} / {err:?}");
     let (s, queued) = call(&app, "POST", "/v1/jobs", r#"{"kind": "solve-value", "function": "comfort"}"#).await;
     assert_eq!((s, queued["artifact_set"].clone()), (StatusCode::ACCEPTED, Value::Null), "only evaluations are pinned");
 }

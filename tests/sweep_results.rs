@@ -57,6 +57,9 @@ fn the_results_of_a_sweeps_evaluation_hold_every_configuration() {
     assert_ne!(runs[0], runs[1], "a stored run per configuration");
     assert_eq!(configurations[1]["set"]["dqn.gamma"], 0.95);
     for c in configurations {
+        // Each is its own stored run, whole: the Table I and rows the run's page answers.
+        let run = body(&get(port, &format!("/v1/evaluations/{}", c["run_id"])));
+        assert_eq!((&c["summary"], &c["rows"]), (&run["summary"], &run["rows"]), "{}", c["name"]);
         // Each holds its own Table I with the sweep's one fisac19 run, and its rows.
         let table = &c["summary"]["tables"][0]["rows"];
         let fisac19 = table.as_array().unwrap().iter().find(|r| r["policy"] == "fisac19").unwrap();

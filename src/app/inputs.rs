@@ -61,10 +61,10 @@ pub const YAW_BOUND: f64 = 1.6;
 /// Checks a requested horizon [s] against value function `vf`, whose horizon `T` is the
 /// fixed one or the one its solve converged at: absent is `T`; given, it must be finite and in
 /// `(0, T]`, or, for a converged value, in `(0, up_to]` (the game's cap,
-/// `configured::value_horizon`, at every door), where past `T` the answer is the converged value itself
-/// (it changed by less than the solve's tolerance over its last `converge_every`, and is
-/// what the game's value is at every longer horizon, docs/model.md section 2). The horizon
-/// to query, at most `T`.
+/// `configured::value_horizon`, at every door), where past `T` the answer is the converged
+/// value itself (the one the filter, the reward and Table I use as the game's value at every
+/// longer horizon; its convergence was checked where `|V| <= reachability.speed.band`,
+/// docs/model.md section 2). The horizon to query, at most `T`.
 pub fn check_horizon(
     horizon: Option<f64>,
     vf: &crate::reach::ValueFunction,

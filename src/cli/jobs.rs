@@ -15,7 +15,7 @@ use crate::store::jobs;
 pub enum JobsCommand {
     /// Queue a job given as JSON (the body `POST /v1/jobs` takes), checked as the API checks
     /// it (the same queue bound and the same words); an evaluation of what is served runs
-    /// with the newest published artifact set. Prints its id.
+    /// with the artifact set the live servers serve. Prints its id.
     Submit {
         /// The job, e.g. '{"kind": "sweep", "policies": ["fisac19", "ours"], "seeds": [31, 32]}'.
         json: String,
@@ -45,7 +45,7 @@ pub fn run(ctx: &crate::app::Context, command: &JobsCommand) -> Result<()> {
                     store,
                     import_roots: &import_roots,
                     actions: crate::nav::NavSettings::from_config(config).actions.len(),
-                    pin: Pin::Newest,
+                    pin: Pin::Live,
                     gate: &Unbounded,
                 };
                 let id = door.admit(spec).await?;

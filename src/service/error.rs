@@ -217,6 +217,7 @@ impl From<crate::app::jobs::admission::Refusal> for ApiError {
             Refusal::NotFound { .. } => (StatusCode::NOT_FOUND, ErrorCode::NotFound),
             Refusal::Conflict { .. } => (StatusCode::CONFLICT, ErrorCode::Conflict),
             Refusal::QueueFull(_) | Refusal::Busy(_) => (StatusCode::TOO_MANY_REQUESTS, ErrorCode::Overloaded),
+            Refusal::Internal(m) => return Self::internal("admitting a job", m),
         };
         Self::new(status, code, r.to_string(), r.field())
     }

@@ -142,7 +142,15 @@ impl crate::app::jobs::admission::Gate for CpuGate {
         what: &'static str,
         work: impl FnOnce() -> T + Send + 'static,
     ) -> Result<T, crate::app::jobs::admission::Refusal> {
-        self.run(what, work).await.map_err(|e| crate::app::jobs::admission::Refusal::Busy(e.body.detail.clone()))
+        use crate::app::jobs::admission::Refusal;
+        // The gate turns work away with 429; anything else is a failure of the work itself.
+        self.run(what, work).await.map_err(|e| {
+            if e.status == axum::http::StatusCode::TOO_MANY_REQUESTS {
+                Refusal::Busy(e.body.detail.clone())
+            } else {
+                Refusal::Internal(e.body.detail.clone())
+            }
+        })
     }
 }
 

@@ -164,6 +164,18 @@ pub async fn create_bounded(
     Ok((done.rows_affected() == 1).then_some(id))
 }
 
+/// The jobs of `kind` that are queued or running, oldest first.
+pub async fn active_of_kind(store: &Store, kind: JobKind) -> Result<Vec<Job>, StoreError> {
+    let rows: Vec<JobRow> = sqlx::query_as(&format!(
+        "SELECT {COLUMNS} FROM jobs WHERE kind = $1 AND status IN ('enqueued', 'processing', 'interrupted') \
+         ORDER BY created_at, id"
+    ))
+    .bind(kind.as_str())
+    .fetch_all(store.pool())
+    .await?;
+    rows.into_iter().map(Job::try_from).collect()
+}
+
 /// How many jobs of each kind are queued (the bound `create_bounded` keeps), by kind name.
 pub async fn queued_by_kind(store: &Store) -> Result<std::collections::BTreeMap<String, i64>, StoreError> {
     let rows: Vec<(String, i64)> =

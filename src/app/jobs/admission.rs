@@ -2,7 +2,8 @@
 //! `cyclesafe jobs submit` and anything else that queues a job call [`Door::admit`], so the
 //! same request meets the same checks, the same queue bound, the same artifact-set pin and
 //! the same words everywhere. A sweep's children are planned at admission and counted
-//! against the bound there; the sweep then enqueues them without asking again (they were
+//! against the bound there, and until the sweep has enqueued them they count against every
+//! later admission too; the sweep then enqueues them without asking again (they were
 //! admitted with it).
 
 use std::collections::BTreeMap;
@@ -30,6 +31,9 @@ pub enum Refusal {
     QueueFull(String),
     /// The checks could not run now: the CPU they take is busy (HTTP 429).
     Busy(String),
+    /// The checks failed (a panic in them): a failure of the process, not of the request
+    /// (HTTP 500).
+    Internal(String),
     /// The store did not answer (HTTP 503 or 500, as any store error).
     Store(StoreError),
 }
@@ -43,7 +47,7 @@ impl Refusal {
     pub fn field(&self) -> Option<&'static str> {
         match self {
             Self::Invalid { field, .. } | Self::NotFound { field, .. } | Self::Conflict { field, .. } => Some(field),
-            Self::QueueFull(_) | Self::Busy(_) | Self::Store(_) => None,
+            Self::QueueFull(_) | Self::Busy(_) | Self::Internal(_) | Self::Store(_) => None,
         }
     }
 
@@ -53,7 +57,7 @@ impl Refusal {
             Self::Invalid { message, .. } | Self::NotFound { message, .. } | Self::Conflict { message, .. } => {
                 message.clone()
             }
-            Self::QueueFull(m) | Self::Busy(m) => m.clone(),
+            Self::QueueFull(m) | Self::Busy(m) | Self::Internal(m) => m.clone(),
             Self::Store(e) => e.to_string(),
         }
     }
@@ -96,7 +100,7 @@ impl Gate for Unbounded {
         what: &'static str,
         work: impl FnOnce() -> T + Send + 'static,
     ) -> Result<T, Refusal> {
-        tokio::task::spawn_blocking(work).await.map_err(|e| Refusal::Busy(format!("{what}: {e}")))
+        tokio::task::spawn_blocking(work).await.map_err(|e| Refusal::Internal(format!("{what}: {e}")))
     }
 }
 
@@ -105,9 +109,11 @@ impl Gate for Unbounded {
 pub enum Pin<'a> {
     /// A serving replica's: the set it serves now, with the value functions that set holds.
     Served { set: &'a str, functions: Vec<ValueFunctionName> },
-    /// No process that serves (the command line): the newest published set, whose value
-    /// functions are the configured ones.
-    Newest,
+    /// No process that serves (the command line): the set live replicas serve (the newest
+    /// published among them when they serve several), so that one of them claims it; none
+    /// when no replica is live (the first to start runs it with the set it serves). Its
+    /// value functions are the configured ones.
+    Live,
 }
 
 /// What a door lends the admission.
@@ -162,10 +168,14 @@ impl<G: Gate> Door<'_, G> {
             other => other,
         };
         let max = i64::try_from(self.config.service.max_queued_jobs).unwrap_or(i64::MAX);
-        if let JobSpec::Sweep { policies, seeds, configurations } = &spec {
-            self.children_fit(&super::sweep::planned(self.config, policies, seeds, configurations), max).await?;
-        }
-        let artifact_set = if spec.pinned_to_artifact_set() { Some(self.pinned().await?) } else { None };
+        let coming = match &spec {
+            JobSpec::Sweep { policies, seeds, configurations } => {
+                super::sweep::planned(self.config, policies, seeds, configurations)
+            }
+            other => vec![other.clone()],
+        };
+        self.fits(&coming, max).await?;
+        let artifact_set = if spec.pinned_to_artifact_set() { self.pinned().await? } else { None };
         jobs::create_bounded(self.store, &spec, artifact_set.as_deref(), max).await?.ok_or_else(|| {
             Refusal::QueueFull(format!(
                 "{max} {} jobs are already queued (service.max_queued_jobs); retry once some have run",
@@ -178,20 +188,30 @@ impl<G: Gate> Door<'_, G> {
     fn functions(&self) -> Vec<ValueFunctionName> {
         match &self.pin {
             Pin::Served { functions, .. } => functions.clone(),
-            Pin::Newest => crate::app::configured::value_function_names(self.config),
+            Pin::Live => crate::app::configured::value_function_names(self.config),
         }
     }
 
-    /// The artifact set a pinned job runs with.
-    async fn pinned(&self) -> Result<String, Refusal> {
+    /// The artifact set a pinned job runs with (none: whichever a replica serves when it
+    /// claims the job).
+    async fn pinned(&self) -> Result<Option<String>, Refusal> {
         match &self.pin {
-            Pin::Served { set, .. } => Ok((*set).to_owned()),
-            Pin::Newest => artifact_sets::newest(self.store).await?.map(|s| s.id).ok_or_else(|| Refusal::NotFound {
-                field: "kind",
-                message: "an evaluation of what is served runs with the newest published artifact set, and none is \
-                          published: run `cyclesafe precompute` (or `cyclesafe sets publish`) first"
-                    .into(),
-            }),
+            Pin::Served { set, .. } => Ok(Some((*set).to_owned())),
+            Pin::Live => {
+                let window = 3.0 * self.config.service.job_lease_s;
+                let served: Vec<String> = crate::store::replicas::live(self.store, window)
+                    .await?
+                    .into_iter()
+                    .map(|r| r.artifact_set)
+                    .collect();
+                if served.is_empty() {
+                    return Ok(None);
+                }
+                // Newest first: the first published set some live replica serves.
+                let published = artifact_sets::list(self.store, 1000).await?;
+                let newest = published.into_iter().map(|s| s.id).find(|id| served.contains(id));
+                Ok(Some(newest.unwrap_or_else(|| served[0].clone())))
+            }
         }
     }
 
@@ -244,22 +264,49 @@ impl<G: Gate> Door<'_, G> {
         })
     }
 
-    /// Refuses a sweep whose children, planned now, would take a queue past its bound.
-    async fn children_fit(&self, planned: &[JobSpec], max: i64) -> Result<(), Refusal> {
+    /// Refuses `coming` (a job, or the children a sweep plans) when, beside the jobs of its
+    /// kinds already queued and the children that admitted sweeps have still to enqueue, it
+    /// would take a queue past its bound. (Two submissions at the same instant can both pass
+    /// this look; the insert itself then keeps the bound on what is queued.)
+    async fn fits(&self, coming: &[JobSpec], max: i64) -> Result<(), Refusal> {
         let mut by_kind: BTreeMap<&'static str, i64> = BTreeMap::new();
-        for child in planned {
-            *by_kind.entry(child.kind().as_str()).or_default() += 1;
+        for job in coming {
+            *by_kind.entry(job.kind().as_str()).or_default() += 1;
         }
         let queued = jobs::queued_by_kind(self.store).await?;
+        let reserved = self.reserved().await?;
         for (kind, n) in by_kind {
-            let already = queued.get(kind).copied().unwrap_or(0);
+            let already = queued.get(kind).copied().unwrap_or(0) + reserved.get(kind).copied().unwrap_or(0);
             if already + n > max {
+                let what = if coming.len() == 1 && n == 1 {
+                    format!("{max} {kind} jobs are already queued or planned by sweeps")
+                } else {
+                    format!("the sweep plans {n} {kind} jobs and {already} are already queued or planned")
+                };
                 return Err(Refusal::QueueFull(format!(
-                    "the sweep plans {n} {kind} jobs and {already} are already queued, past the bound of {max} \
-                     (service.max_queued_jobs); submit fewer seeds or configurations, or retry once some have run"
+                    "{what}, past the bound of {max} (service.max_queued_jobs); retry once some have run"
                 )));
             }
         }
         Ok(())
+    }
+
+    /// The children that admitted sweeps (queued or running) plan and have not enqueued yet,
+    /// by kind: they were admitted with their sweep and count against the bound.
+    async fn reserved(&self) -> Result<BTreeMap<&'static str, i64>, Refusal> {
+        let mut out: BTreeMap<&'static str, i64> = BTreeMap::new();
+        for sweep in jobs::active_of_kind(self.store, JobKind::Sweep).await? {
+            let JobSpec::Sweep { policies, seeds, configurations } = &sweep.spec else { continue };
+            let mut pending = super::sweep::planned(self.config, policies, seeds, configurations);
+            for child in jobs::children(self.store, &sweep.id).await? {
+                if let Some(k) = pending.iter().position(|p| *p == child.spec) {
+                    pending.swap_remove(k);
+                }
+            }
+            for job in pending {
+                *out.entry(job.kind().as_str()).or_default() += 1;
+            }
+        }
+        Ok(out)
     }
 }

@@ -51,8 +51,9 @@ pub struct ValueRequest {
     pub function: FunctionName,
     /// The state.
     pub state: RelativeState,
-    /// The horizon of the value, gradient and optimal control [s], in `(0, T]` (default
-    /// `T`: the horizon the solve converged at, or the paper's game's fixed one).
+    /// The horizon of the value, gradient and optimal control [s], up to the game's cap
+    /// (default `T`: the horizon the solve converged at, or the paper's game's fixed one;
+    /// past a converged value's `T`, the value at `T`, which the answer's `horizon` names).
     #[serde(default, deserialize_with = "present_number")]
     #[schema(value_type = f64, exclusive_minimum = 0.0)]
     pub horizon: Option<f64>,
@@ -69,7 +70,8 @@ pub struct BatchValueRequest {
     /// The states (1 to `service.max_batch`, default 10000).
     #[schema(min_items = 1, max_items = 10000)]
     pub states: Vec<RelativeState>,
-    /// The horizon of the values [s], in `(0, T]` (default `T`).
+    /// The horizon of the values [s], up to the game's cap (default `T`; past a converged
+    /// value's `T`, the value at `T`).
     #[serde(default, deserialize_with = "present_number")]
     #[schema(value_type = f64, exclusive_minimum = 0.0)]
     pub horizon: Option<f64>,
@@ -95,7 +97,8 @@ pub struct ValueParams {
     pub speed: Option<f64>,
     /// Which value function (default `nominal`).
     pub function: Option<FunctionName>,
-    /// The horizon [s], in `(0, T]` (default `T`).
+    /// The horizon [s], up to the game's cap (default `T`; past a converged value's `T`, the
+    /// value at `T`).
     #[param(exclusive_minimum = 0.0)]
     pub horizon: Option<f64>,
 }
