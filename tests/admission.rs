@@ -6,12 +6,10 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use axum::body::Body;
-use axum::http::{Request, StatusCode};
+use axum::http::StatusCode;
 use cyclesafe::config::Config;
 use cyclesafe::service::{self, state::AppState};
 use serde_json::Value;
-use tower::ServiceExt;
 
 mod common;
 use common::{fixture, overrides};
@@ -38,16 +36,8 @@ fn cli(settings: &[String], args: &[&str]) -> (bool, String, String) {
 }
 
 async fn call(app: &axum::Router, method: &str, uri: &str, body: &str) -> (StatusCode, Value) {
-    let req = Request::builder()
-        .method(method)
-        .uri(uri)
-        .header("content-type", "application/json")
-        .body(Body::from(body.to_owned()))
-        .unwrap();
-    let resp = app.clone().oneshot(req).await.unwrap();
-    let status = resp.status();
-    let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
-    (status, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
+    let (status, body, _) = common::call_json(app, method, uri, body).await;
+    (status, body)
 }
 
 /// Submits `job` at both doors: the API's status and body, and the command line's error.

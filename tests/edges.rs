@@ -10,12 +10,10 @@ use std::net::TcpStream;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use axum::body::Body;
-use axum::http::{Request, StatusCode};
+use axum::http::StatusCode;
 use cyclesafe::config::Config;
 use cyclesafe::service::{self, state::AppState};
 use serde_json::Value;
-use tower::ServiceExt;
 
 mod common;
 use common::{fixture, get, http, overrides, spawn_server, spawn_server_with, stop};
@@ -170,16 +168,7 @@ fn a_short_token_is_refused_at_start() {
 }
 
 async fn call(app: &axum::Router, method: &str, uri: &str, body: &str) -> (StatusCode, Value, axum::http::HeaderMap) {
-    let req = Request::builder()
-        .method(method)
-        .uri(uri)
-        .header("content-type", "application/json")
-        .body(Body::from(body.to_owned()))
-        .unwrap();
-    let resp = app.clone().oneshot(req).await.unwrap();
-    let (status, headers) = (resp.status(), resp.headers().clone());
-    let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
-    (status, serde_json::from_slice(&bytes).unwrap_or(Value::Null), headers)
+    common::call_json(app, method, uri, body).await
 }
 
 #[tokio::test]
