@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The paper's 3-D game before and after the dimension-generic solver: builds the last
 # revision whose solver was 3-D only (BASELINE, default 1e12de8) from a git worktree under
-# .cache/ (sharing this tree's compiled dependencies), then runs both binaries'
+# .cache/ (with a copy of this tree's compiled dependencies), then runs both binaries'
 # `bench solver` on the paper's default grid (121 x 121 x 33, T = 3 s), with the tube kept
 # and without it, on 1 and 2 threads, alternately (ROUNDS times, default 3, each the best
 # of REPEAT runs, default 3), and prints every figure, the medians and their ratios. Not
@@ -19,17 +19,27 @@ if [ ! -d "$tree" ]; then
 fi
 old="$tree/cyclesafe"
 if [ ! -x "$old" ]; then
-  # Built in this tree's target folder, so that only the crate itself compiles; the binary
-  # is copied out before this revision's is built again.
-  cargo build --release --locked --manifest-path "$tree/Cargo.toml" --target-dir target
-  cp target/release/cyclesafe "$old"
+  # In a target folder of its own, seeded with a copy of this tree's compiled dependencies
+  # so that only the crate itself compiles: the two trees' crates have the same names and
+  # hashes, so one folder would mix their builds.
+  base_target=.cache/baseline-target
+  if [ ! -d "$base_target/release" ]; then
+    mkdir -p "$base_target"
+    cp -a target/release "$base_target/"
+  fi
+  cargo build --release --locked --manifest-path "$tree/Cargo.toml" --target-dir "$base_target"
+  cp "$base_target/release/cyclesafe" "$old"
 fi
 cargo build --release --locked
 new=target/release/cyclesafe
-# `threads tube seconds` per line, from a `bench solver` table (its wall time column).
+# `threads tube seconds` per line, from a `bench solver` table: the columns are found by
+# their headers (`threads`, `wall time [s]`), which the two builds place differently.
 cases() {
-  awk -F'|' -v tube="$1" 'NF > 8 && $2 ~ /121/ {
-    gsub(/ /, "", $5); gsub(/ /, "", $6); print $5, tube, $6 }'
+  awk -F'|' -v tube="$1" '
+    $0 ~ /threads/ && $0 ~ /wall time/ {
+      for (i = 1; i <= NF; i++) { h = $i; gsub(/^ +| +$/, "", h); if (h == "threads") t = i; if (h == "wall time [s]") w = i }
+      next }
+    t && NF > 8 && $2 ~ /121/ { a = $t; b = $w; gsub(/ /, "", a); gsub(/ /, "", b); print a, tube, b }'
 }
 run_old() {
   for tube in kept none; do

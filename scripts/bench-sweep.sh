@@ -9,6 +9,7 @@
 #
 #   bash scripts/bench-sweep.sh [cyclesafe options, e.g. --profile quick]
 #   SEEDS=2 STUDY=0 bash scripts/bench-sweep.sh --profile quick
+#   STUDY=only bash scripts/bench-sweep.sh      # the sensitivity study alone, by two workers
 #
 # The value functions and the comfort model are made first, by one worker, and shared by
 # both timings (the timed sweeps train policies only). The two timings use different seeds
@@ -57,6 +58,13 @@ follow() {
 seed_list() { seq -s, "$1" "$(($1 + seeds - 1))"; }
 
 echo "bench-sweep: $(nproc) cores; $seeds seeds x 2 policies per timed sweep; profile: ${*:-default}"
+study_only() {
+  start_workers 2
+  t0=$(date +%s.%N)
+  follow "$(submit '{"kind": "solve-value", "function": "comfort"}')"
+  printf 'value functions and comfort model (two workers): %.0f s\n' "$(echo "$(date +%s.%N) - $t0" | bc)"
+}
+if [ "$study" = only ]; then study_only; else
 start_workers 1
 t0=$(date +%s.%N)
 follow "$(submit '{"kind": "solve-value", "function": "comfort"}')"
@@ -87,6 +95,7 @@ follow "$table_eval"
 echo "Table I over $((2 * seeds)) seeds of each policy (seeds 31 to $((30 + 2 * seeds))):"
 psql -qAt "${PG_THROWAWAY_URL%/postgres}/bench" -c "SELECT result FROM jobs WHERE id = '$table_eval'" |
   .cache/venv/bin/python -c 'import json, sys; [print(c["markdown"]) for c in json.load(sys.stdin)["configurations"].values()]'
+fi
 
 # The sensitivity study: today's box is the first sweep's (its runs are up to date).
 box='dynamics.cyclist_startled.lateral_velocity'

@@ -26,7 +26,11 @@
 //! slices, so it vectorises; planes (the last two axes, for fixed indices of the others) are
 //! spread over rayon's pool; three preallocated buffers serve every scheme, so nothing
 //! allocates per step. The dimension `N` is a constant of each build of the loop: the same
-//! WENO5, LLF and TVD-RK3 pieces over 3 or 4 axes.
+//! WENO5, LLF and TVD-RK3 pieces over 3 or 4 axes. The solver runs the grid's axes in the
+//! order its dynamics ask for ([`Dynamics::AXES`]): the game with speed puts its longest
+//! axis last, so that fewer of the positions computed are ghosts. The sums over axes run in
+//! the grid's order whatever that order is, so a solve's bits do not depend on it; the
+//! results come back in the grid's order.
 
 use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
@@ -36,7 +40,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::boundary::{GHOSTS, PaddedField, Planes, plane_starts};
-use super::dynamics::{Dynamics, PlaneDynamics};
+use super::dynamics::{Dynamics, PlaneDynamics, identity, inverse};
 use super::grid::Grid;
 use super::time::TimeScheme;
 use super::upwind::{Eno2, Stencil, Upwind1, Weno5};
@@ -210,11 +214,11 @@ pub enum SolveError {
 /// [bytes]: three padded work buffers, the padded target, the padded value at the last
 /// checkpoint and (converging) at the last comparison (f32 each), the per-node box index of
 /// a disturbance field (u8, padded and not), the tube, the final value and the time to
-/// unsafe (f32).
+/// unsafe, and one of them again while it is put back in the grid's axis order (f32).
 pub fn memory_bytes(shape: &[usize], slices: usize) -> u64 {
     let nodes: u64 = shape.iter().map(|&n| n as u64).product();
     let padded: u64 = shape.iter().map(|&n| (n + 2 * GHOSTS) as u64).product();
-    4 * (6 * padded + (slices as u64 + 2) * nodes) + padded + nodes
+    4 * (6 * padded + (slices as u64 + 3) * nodes) + padded + nodes
 }
 
 /// Grid constants of a solve over `N` axes.
@@ -269,10 +273,20 @@ impl<const N: usize> Layout<N> {
     }
 }
 
+/// `grid` with its axes in the order the solver runs them for `D`.
+fn solver_grid<const N: usize, D: Dynamics<N>>(grid: &Grid) -> Grid {
+    Grid { axes: D::AXES.iter().map(|&a| grid.axes[a]).collect() }
+}
+
 /// The largest stable step: `cfl / max_s sum_i alpha_i(s) / h_i` (infinite if nothing moves).
 pub fn max_time_step<const N: usize, D: Dynamics<N>>(grid: &Grid, dynamics: &D, cfl: f64) -> f64 {
-    let layout = Layout::<N>::new(grid);
+    max_step(&Layout::<N>::new(&solver_grid::<N, D>(grid)), dynamics, cfl)
+}
+
+/// [`max_time_step`] on the solver's layout.
+fn max_step<const N: usize, D: Dynamics<N>>(layout: &Layout<N>, dynamics: &D, cfl: f64) -> f64 {
     let inv_h = layout.h.map(|h| 1.0 / h);
+    let grid_order = inverse(D::AXES);
     let (x_row, x_last) = layout.row_coordinates();
     let (rows, last) = (layout.shape[N - 2], layout.shape[N - 1]);
     let rate = (0..layout.planes.starts.len())
@@ -286,7 +300,7 @@ pub fn max_time_step<const N: usize, D: Dynamics<N>>(grid: &Grid, dynamics: &D, 
                     let q = super::dynamics::plane_position(j, k, last);
                     (x[N - 2], x[N - 1]) = (x_row[q], x_last[q]);
                     let a = plane.max_speeds(q, x);
-                    let r: f64 = (0..N).map(|d| f64::from(a[d]) * inv_h[d]).sum();
+                    let r: f64 = grid_order.iter().map(|&d| f64::from(a[d]) * inv_h[d]).sum();
                     worst = worst.max(r);
                 }
             }
@@ -330,7 +344,10 @@ pub fn solve_avoid_tube<const N: usize, D: Dynamics<N>>(
     if grid.shape().iter().any(|&n| n < needed) {
         return Err(SolveError::GridTooSmall { needed });
     }
-    let dt_max = max_time_step::<N, D>(grid, dynamics, settings.cfl);
+    debug_assert_eq!(inverse(inverse(D::AXES)), D::AXES, "the solver's axes are a permutation");
+    let layout = Layout::<N>::new(&solver_grid::<N, D>(grid));
+    let target = target.permuted_axes(IxDyn(&D::AXES));
+    let dt_max = max_step(&layout, dynamics, settings.cfl);
     let marks = checkpoints(cap, settings.checkpoint);
     // Each piece between checkpoints in equal steps no longer than the CFL step.
     let pieces: Vec<(f64, usize, f64)> = marks
@@ -344,7 +361,6 @@ pub fn solve_avoid_tube<const N: usize, D: Dynamics<N>>(
         .collect();
     let steps: usize = pieces.iter().map(|p| p.1).sum();
 
-    let layout = Layout::<N>::new(grid);
     let target = PaddedField::<N>::from_interior(target);
     let mut buffers = [target.clone(), target.clone(), target.clone()];
     let mut checks = Checkpoints::new(&target, &layout, settings);
@@ -384,7 +400,8 @@ pub fn solve_avoid_tube<const N: usize, D: Dynamics<N>>(
             }
         }
     }
-    Ok(checks.finish(buffers[0].to_interior(), time, converged, step, dt, start.elapsed()))
+    let done = checks.finish::<D>(buffers[0].to_interior(), time, converged, step, dt, start.elapsed());
+    Ok(done)
 }
 
 /// What the solver keeps at its checkpoints: the value there (the minimum over time), the
@@ -477,7 +494,8 @@ impl<const N: usize> Checkpoints<N> {
         settled
     }
 
-    fn finish(
+    /// The solution, its arrays in the grid's order (`values` in the solver's, of `D`).
+    fn finish<D: Dynamics<N>>(
         self,
         values: ArrayD<f32>,
         horizon: f64,
@@ -486,14 +504,18 @@ impl<const N: usize> Checkpoints<N> {
         dt: f64,
         wall_time: Duration,
     ) -> Solution {
-        let shape = values.shape().to_vec();
-        let time_to_unsafe = ArrayD::from_shape_vec(IxDyn(&shape), self.ttu).expect("one time per node");
+        let back = inverse(D::AXES);
+        let in_grid_order = |a: ArrayD<f32>| {
+            if D::AXES == identity() { a } else { a.permuted_axes(IxDyn(&back)).as_standard_layout().into_owned() }
+        };
+        let time_to_unsafe = ArrayD::from_shape_vec(values.raw_dim(), self.ttu).expect("one time per node");
+        let (values, time_to_unsafe) = (in_grid_order(values), in_grid_order(time_to_unsafe));
         let slice_horizons: Vec<f64> = self.slices.iter().map(|(t, _)| *t).collect();
         let mut tube_shape = vec![self.slices.len()];
-        tube_shape.extend_from_slice(&shape);
+        tube_shape.extend_from_slice(values.shape());
         let mut tube = ArrayD::zeros(IxDyn(&tube_shape));
         for (k, (_, slice)) in self.slices.iter().enumerate() {
-            tube.index_axis_mut(NdAxis(0), k).assign(slice);
+            tube.index_axis_mut(NdAxis(0), k).assign(&slice.view().permuted_axes(IxDyn(&back)));
         }
         let converged = match self.settings.stop {
             Stop::At(_) => None,
@@ -656,8 +678,8 @@ impl<const N: usize> Kernel<N> {
     #[inline(always)]
     fn plane<S: Stencil, D: Dynamics<N>>(&self, dynamics: &D, args: &PlaneArgs<'_, N>, plane: &mut [f32]) {
         match args.tube {
-            Some(_) => self.plane_positions::<S, D::Plane<'_>, true>(&dynamics.plane(args.p), args, plane),
-            None => self.plane_positions::<S, D::Plane<'_>, false>(&dynamics.plane(args.p), args, plane),
+            Some(_) => self.plane_positions::<S, D, true>(&dynamics.plane(args.p), args, plane),
+            None => self.plane_positions::<S, D, false>(&dynamics.plane(args.p), args, plane),
         }
         PaddedField::<N>::fill_plane_ghosts(plane, self.shape);
     }
@@ -665,9 +687,9 @@ impl<const N: usize> Kernel<N> {
     /// The update at every position of the plane's padded rows, ghost positions included:
     /// one long contiguous loop that vectorises without a scalar tail per row.
     #[inline(always)]
-    fn plane_positions<S: Stencil, P: PlaneDynamics<N>, const TUBE: bool>(
+    fn plane_positions<S: Stencil, D: Dynamics<N>, const TUBE: bool>(
         &self,
-        dynamics: &P,
+        dynamics: &D::Plane<'_>,
         args: &PlaneArgs<'_, N>,
         plane: &mut [f32],
     ) {
@@ -690,6 +712,8 @@ impl<const N: usize> Kernel<N> {
         let mut x = self.plane_x[args.p];
         let inv_h = self.inv_h;
         let (keep, advance, dt) = (args.keep, args.advance, self.dt);
+        // The solver axis of each grid axis, known when the loop is compiled.
+        let grid_order = const { inverse(D::AXES) };
         for q in 0..len {
             // The axes written out with constant indices (the fourth only when there is one):
             // a loop over them, or the closures of `array::from_fn`, keeps the arrays in memory
@@ -709,10 +733,17 @@ impl<const N: usize> Kernel<N> {
             }
             (x[N - 2], x[N - 1]) = (x_row[q], x_last[q]);
             let alpha = dynamics.max_speeds(q, x);
-            // Summed in the axes' order, as the 3-D solver always has.
-            let mut dissipation = alpha[0] * (r[0] - l[0]) + alpha[1] * (r[1] - l[1]) + alpha[2] * (r[2] - l[2]);
+            // Summed in the grid's axis order, as the 3-D solver always has.
+            let mut t = [0.0f32; N];
+            t[0] = alpha[0] * (r[0] - l[0]);
+            t[1] = alpha[1] * (r[1] - l[1]);
+            t[2] = alpha[2] * (r[2] - l[2]);
             if N == 4 {
-                dissipation += alpha[3] * (r[3] - l[3]);
+                t[3] = alpha[3] * (r[3] - l[3]);
+            }
+            let mut dissipation = t[grid_order[0]] + t[grid_order[1]] + t[grid_order[2]];
+            if N == 4 {
+                dissipation += t[grid_order[3]];
             }
             let rate = dynamics.hamiltonian(q, x, p) + 0.5 * dissipation;
             let mut v = keep * base[q] + advance * (along[N - 1][3][q] + dt * rate);

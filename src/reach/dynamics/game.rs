@@ -2,9 +2,25 @@
 //! disturbance box everywhere, or a box per node (docs/model.md section 1).
 
 use super::boxes::{BoxCoefficients, DisturbanceField};
-use super::{Dynamics, PlaneDynamics, padded_planes};
+use super::{Dynamics, PlaneDynamics, gather, inverse, padded_planes};
 use crate::reach::grid::Grid;
 use crate::reach::sets::InputBox;
+
+/// The order the solver runs the game's axes in: `(dv, dy, dx)`, the longest axis (`dx`)
+/// last, so that fewer of the positions computed are ghosts (as the game with speed does).
+pub const SOLVER_AXES: [usize; 3] = [1, 2, 0];
+
+/// A state or costate in the solver's order, put in the grid's `(dx, dv, dy)`.
+#[inline(always)]
+fn grid_order(x: [f32; 3]) -> [f32; 3] {
+    gather(x, const { inverse(SOLVER_AXES) })
+}
+
+/// Per-axis speeds in the grid's order, put in the solver's.
+#[inline(always)]
+fn solver_order(a: [f32; 3]) -> [f32; 3] {
+    gather(a, SOLVER_AXES)
+}
 
 /// The cyclist-vehicle pursuit-evasion game: the vehicle's control box and the cyclist's
 /// disturbance field.
@@ -16,13 +32,15 @@ pub struct CyclistVehicleGame {
     pub cyclist: DisturbanceField,
 }
 
-/// [`CyclistVehicleGame`] with one disturbance box, as the solver sees it.
+/// [`CyclistVehicleGame`] with one disturbance box, as the solver sees it (in the order
+/// [`SOLVER_AXES`]).
 #[derive(Clone, Copy, Debug)]
 pub struct UniformGame {
     coefficients: BoxCoefficients,
 }
 
 impl Dynamics<3> for UniformGame {
+    const AXES: [usize; 3] = SOLVER_AXES;
     type Plane<'a> = UniformGame;
 
     fn plane(&self, _p: usize) -> UniformGame {
@@ -33,16 +51,17 @@ impl Dynamics<3> for UniformGame {
 impl PlaneDynamics<3> for UniformGame {
     #[inline(always)]
     fn hamiltonian(&self, _q: usize, x: [f32; 3], p: [f32; 3]) -> f32 {
-        self.coefficients.hamiltonian(x, p)
+        self.coefficients.hamiltonian(grid_order(x), grid_order(p))
     }
 
     #[inline(always)]
     fn max_speeds(&self, _q: usize, x: [f32; 3]) -> [f32; 3] {
-        self.coefficients.max_speeds(x)
+        solver_order(self.coefficients.max_speeds(grid_order(x)))
     }
 }
 
-/// [`CyclistVehicleGame`] with a box per node, as the solver sees it.
+/// [`CyclistVehicleGame`] with a box per node, as the solver sees it (in the order
+/// [`SOLVER_AXES`]).
 #[derive(Debug)]
 pub struct PerNodeGame {
     table: Box<[BoxCoefficients; 256]>,
@@ -59,6 +78,7 @@ pub struct PerNodePlane<'a> {
 }
 
 impl Dynamics<3> for PerNodeGame {
+    const AXES: [usize; 3] = SOLVER_AXES;
     type Plane<'a> = PerNodePlane<'a>;
 
     fn plane(&self, p: usize) -> PerNodePlane<'_> {
@@ -69,12 +89,12 @@ impl Dynamics<3> for PerNodeGame {
 impl PlaneDynamics<3> for PerNodePlane<'_> {
     #[inline(always)]
     fn hamiltonian(&self, q: usize, x: [f32; 3], p: [f32; 3]) -> f32 {
-        self.table[usize::from(self.index[q])].hamiltonian(x, p)
+        self.table[usize::from(self.index[q])].hamiltonian(grid_order(x), grid_order(p))
     }
 
     #[inline(always)]
     fn max_speeds(&self, q: usize, x: [f32; 3]) -> [f32; 3] {
-        self.table[usize::from(self.index[q])].max_speeds(x)
+        solver_order(self.table[usize::from(self.index[q])].max_speeds(grid_order(x)))
     }
 }
 
@@ -102,7 +122,9 @@ impl CyclistVehicleGame {
                 for (slot, b) in table.iter_mut().zip(boxes) {
                     *slot = BoxCoefficients::new(&self.vehicle, b);
                 }
-                let (padded, plane_len) = padded_planes(&index.view(), &grid.shape());
+                let shape = grid.shape();
+                let index = index.view().permuted_axes(ndarray::IxDyn(&SOLVER_AXES));
+                let (padded, plane_len) = padded_planes(&index, &SOLVER_AXES.map(|a| shape[a]));
                 GameView::PerNode(PerNodeGame { table, index: padded, plane_len })
             }
         }

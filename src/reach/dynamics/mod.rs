@@ -24,8 +24,18 @@ pub use speed::{SpeedGame, SpeedGameView};
 use super::boundary::GHOSTS;
 
 /// What the solver needs of a problem's dynamics over `N` axes, one plane of nodes at a time
-/// (a plane: fixed interior indices of the first `N - 2` axes, every node of the last two).
+/// (a plane: fixed interior indices of the first `N - 2` solver axes, every node of the last
+/// two).
+///
+/// The solver may run the grid's axes in another order than the grid stores them: solver
+/// axis `i` is grid axis [`Dynamics::AXES`]`[i]`. Planes and positions are numbered in the
+/// solver's order, and states, costates and speeds are handed over in it. A long last axis
+/// wastes less: every row of the last axis carries `2 * GHOSTS` ghost positions that the
+/// inner loop computes and discards (docs/architecture.md, "A new game").
 pub trait Dynamics<const N: usize>: Sync {
+    /// The grid axis of each solver axis (a permutation; the grid's own order by default).
+    const AXES: [usize; N] = identity();
+
     /// The dynamics on one plane of nodes.
     type Plane<'a>: PlaneDynamics<N>
     where
@@ -33,6 +43,44 @@ pub trait Dynamics<const N: usize>: Sync {
 
     /// Plane `p`: the `p`-th in C order of the first `N - 2` axes' interior indices.
     fn plane(&self, p: usize) -> Self::Plane<'_>;
+}
+
+/// `[0, 1, ..., N - 1]`.
+pub const fn identity<const N: usize>() -> [usize; N] {
+    let mut axes = [0; N];
+    let mut i = 0;
+    while i < N {
+        axes[i] = i;
+        i += 1;
+    }
+    axes
+}
+
+/// The inverse of the permutation `axes`: grid axis `k` is solver axis `inverse(axes)[k]`.
+pub const fn inverse<const N: usize>(axes: [usize; N]) -> [usize; N] {
+    let mut inv = [0; N];
+    let mut i = 0;
+    while i < N {
+        inv[axes[i]] = i;
+        i += 1;
+    }
+    inv
+}
+
+/// `[x[at[0]], x[at[1]], ...]`, written out so that with `at` a constant it compiles to
+/// register moves in the solver's vectorised loop: `gather(x, inverse(AXES))` puts a
+/// solver-order state in the grid's order, `gather(a, AXES)` grid-order speeds in the
+/// solver's.
+#[inline(always)]
+pub fn gather<const N: usize>(x: [f32; N], at: [usize; N]) -> [f32; N] {
+    let mut y = [0.0; N];
+    y[0] = x[at[0]];
+    y[1] = x[at[1]];
+    y[2] = x[at[2]];
+    if N == 4 {
+        y[3] = x[at[3]];
+    }
+    y
 }
 
 /// Dynamics on one plane of nodes.
@@ -56,7 +104,8 @@ pub fn plane_position(j: usize, k: usize, n_last: usize) -> usize {
 }
 
 /// A per-node box index laid out plane by plane as [`PlaneDynamics`] numbers positions
-/// (ghost positions hold box 0), for a field of `shape`.
+/// (ghost positions hold box 0), for a field of `shape` (`index` and `shape` in the solver's
+/// axis order).
 pub(crate) fn padded_planes(index: &ndarray::ArrayViewD<'_, u8>, shape: &[usize]) -> (Vec<u8>, usize) {
     let n = shape.len();
     let (rows, last) = (shape[n - 2], shape[n - 1]);

@@ -15,9 +15,27 @@
 //! (then `p_dx < 0`), else its value at the end `psi = -max_yaw sgn(p_dy)`.
 
 use super::boxes::DisturbanceField;
-use super::{Dynamics, PlaneDynamics, padded_planes};
+use super::{Dynamics, PlaneDynamics, gather, inverse, padded_planes};
 use crate::reach::grid::Grid;
 use crate::reach::sets::{InputBox, Interval};
+
+/// The order the solver runs the game's axes in: `(v_c, v, dy, dx)`. The last axis is the
+/// longest (`dx`, 121 nodes on the default grid, against `v`'s 21), so that the ghost
+/// positions of each row are 5 % of those computed rather than 22 %; `v_c` and `v` are fixed
+/// on each plane.
+pub const SOLVER_AXES: [usize; 4] = [1, 3, 2, 0];
+
+/// A state or costate in the solver's order, put in the grid's `(dx, v_c, dy, v)`.
+#[inline(always)]
+fn grid_order(x: [f32; 4]) -> [f32; 4] {
+    gather(x, const { inverse(SOLVER_AXES) })
+}
+
+/// Per-axis speeds in the grid's order, put in the solver's.
+#[inline(always)]
+fn solver_order(a: [f32; 4]) -> [f32; 4] {
+    gather(a, SOLVER_AXES)
+}
 
 /// How close to an end of a speed interval counts as at it [m/s] (the end nodes, up to
 /// rounding).
@@ -177,7 +195,7 @@ impl Vehicle {
     }
 }
 
-/// The game with one cyclist box, as the solver sees it.
+/// The game with one cyclist box, as the solver sees it (in the order [`SOLVER_AXES`]).
 #[derive(Clone, Copy, Debug)]
 pub struct SpeedUniform {
     vehicle: Vehicle,
@@ -185,6 +203,7 @@ pub struct SpeedUniform {
 }
 
 impl Dynamics<4> for SpeedUniform {
+    const AXES: [usize; 4] = SOLVER_AXES;
     type Plane<'a> = SpeedUniform;
 
     fn plane(&self, _p: usize) -> SpeedUniform {
@@ -195,16 +214,17 @@ impl Dynamics<4> for SpeedUniform {
 impl PlaneDynamics<4> for SpeedUniform {
     #[inline(always)]
     fn hamiltonian(&self, _q: usize, x: [f32; 4], p: [f32; 4]) -> f32 {
-        self.vehicle.hamiltonian(&self.cyclist, x, p)
+        self.vehicle.hamiltonian(&self.cyclist, grid_order(x), grid_order(p))
     }
 
     #[inline(always)]
     fn max_speeds(&self, _q: usize, x: [f32; 4]) -> [f32; 4] {
-        self.vehicle.max_speeds(&self.cyclist, x)
+        solver_order(self.vehicle.max_speeds(&self.cyclist, grid_order(x)))
     }
 }
 
-/// The game with a cyclist box per node, as the solver sees it.
+/// The game with a cyclist box per node, as the solver sees it (in the order
+/// [`SOLVER_AXES`]).
 #[derive(Debug)]
 pub struct SpeedPerNode {
     vehicle: Vehicle,
@@ -222,6 +242,7 @@ pub struct SpeedPerNodePlane<'a> {
 }
 
 impl Dynamics<4> for SpeedPerNode {
+    const AXES: [usize; 4] = SOLVER_AXES;
     type Plane<'a> = SpeedPerNodePlane<'a>;
 
     fn plane(&self, p: usize) -> SpeedPerNodePlane<'_> {
@@ -236,12 +257,12 @@ impl Dynamics<4> for SpeedPerNode {
 impl PlaneDynamics<4> for SpeedPerNodePlane<'_> {
     #[inline(always)]
     fn hamiltonian(&self, q: usize, x: [f32; 4], p: [f32; 4]) -> f32 {
-        self.vehicle.hamiltonian(&self.table[usize::from(self.index[q])], x, p)
+        self.vehicle.hamiltonian(&self.table[usize::from(self.index[q])], grid_order(x), grid_order(p))
     }
 
     #[inline(always)]
     fn max_speeds(&self, q: usize, x: [f32; 4]) -> [f32; 4] {
-        self.vehicle.max_speeds(&self.table[usize::from(self.index[q])], x)
+        solver_order(self.vehicle.max_speeds(&self.table[usize::from(self.index[q])], grid_order(x)))
     }
 }
 
@@ -282,7 +303,9 @@ impl SpeedGame {
                 for (slot, b) in table.iter_mut().zip(boxes) {
                     *slot = CyclistCoefficients::new(b);
                 }
-                let (index, plane_len) = padded_planes(&index.view(), &grid.shape());
+                let shape = grid.shape();
+                let index = index.view().permuted_axes(ndarray::IxDyn(&SOLVER_AXES));
+                let (index, plane_len) = padded_planes(&index, &SOLVER_AXES.map(|a| shape[a]));
                 SpeedGameView::PerNode(SpeedPerNode { vehicle, table, index, plane_len })
             }
         }
@@ -380,6 +403,53 @@ mod tests {
             let fast = k.hamiltonian(&c, s.map(|x| x as f32), p.map(|x| x as f32));
             assert!((f64::from(fast) - want).abs() < 1e-4, "{s:?} {p:?}: {fast} vs {want}");
         }
+    }
+
+    /// [`SpeedUniform`] solved in the grid's own axis order.
+    struct InGridOrder(SpeedUniform);
+
+    impl Dynamics<4> for InGridOrder {
+        type Plane<'a> = &'a InGridOrder;
+
+        fn plane(&self, _p: usize) -> &InGridOrder {
+            self
+        }
+    }
+
+    impl PlaneDynamics<4> for &InGridOrder {
+        fn hamiltonian(&self, _q: usize, x: [f32; 4], p: [f32; 4]) -> f32 {
+            self.0.vehicle.hamiltonian(&self.0.cyclist, x, p)
+        }
+
+        fn max_speeds(&self, _q: usize, x: [f32; 4]) -> [f32; 4] {
+            self.0.vehicle.max_speeds(&self.0.cyclist, x)
+        }
+    }
+
+    #[test]
+    fn the_solvers_axis_order_changes_no_bit_of_the_solution() {
+        use crate::reach::grid::Axis;
+        use crate::reach::solver::{SolverSettings, solve_avoid_tube};
+        let grid = Grid::new(vec![
+            Axis::new(-10.0, 20.0, 16),
+            Axis::new(0.0, 15.0, 7),
+            Axis::new(-3.0, 3.0, 9),
+            Axis::new(0.0, 30.0, 8),
+        ]);
+        let target = crate::reach::problem::collision_target(&grid, 1.0);
+        let SpeedGameView::Uniform(fast) = game().view(&grid) else { panic!("a uniform box") };
+        let settings = SolverSettings { slice_every: Some(0.5), ..SolverSettings::accurate(2.0) };
+        let go = |_| std::ops::ControlFlow::Continue(());
+        let permuted = solve_avoid_tube::<4, _>(&grid, &fast, target.view(), settings, go).expect("solves");
+        let plain = InGridOrder(fast);
+        let in_order = solve_avoid_tube::<4, _>(&grid, &plain, target.view(), settings, go).expect("solves");
+        assert_ne!(SOLVER_AXES, crate::reach::dynamics::identity(), "the game runs its axes in another order");
+        let bits = |a: &ndarray::ArrayD<f32>| (a.shape().to_vec(), a.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        assert_eq!(bits(&permuted.values), bits(&in_order.values));
+        assert_eq!(bits(&permuted.time_to_unsafe), bits(&in_order.time_to_unsafe));
+        assert_eq!(bits(&permuted.tube), bits(&in_order.tube));
+        assert_eq!((permuted.steps, permuted.dt), (in_order.steps, in_order.dt));
+        assert!(permuted.values.iter().any(|&v| v <= 0.0) && permuted.tube.shape()[0] == 4, "a solve with content");
     }
 
     #[test]
