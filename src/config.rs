@@ -18,8 +18,8 @@ use crate::data::{DataConfig, GeneratorConfig};
 use crate::eval::EvaluationConfig;
 use crate::nav::{DqnConfig, NavigationConfig};
 use crate::reach::{DynamicsConfig, ReachabilityConfig};
-use crate::service::ServiceConfig;
 use crate::settings::SettingError;
+use crate::settings::service::ServiceConfig;
 use crate::store::StoreConfig;
 
 /// The built-in defaults (the single home of the model's numbers).

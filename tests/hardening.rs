@@ -406,16 +406,19 @@ fn csv_input_is_bounded_its_echoes_cut_and_duplicate_columns_refused() {
 
 #[tokio::test]
 async fn a_job_that_kept_killing_its_process_is_failed_not_queued_again_on_sqlite() {
-    use cyclesafe::jobs::{Claimant, JobKind, JobSpec, JobState, MAX_ATTEMPTS};
+    use cyclesafe::app::jobs::JobSpec;
+    use cyclesafe::app::jobs::import::ImportSpmd;
+    use cyclesafe::jobs::{Claimant, JobState, MAX_ATTEMPTS};
     use cyclesafe::store::{Store, StoreUrl, jobs};
     let dir = tempfile::tempdir().unwrap();
     let store = Store::open(&StoreUrl::Sqlite(dir.path().join("s.sqlite"))).await.unwrap();
-    let spec = JobSpec::ImportSpmd { dir: "x".into() };
-    let fatal = jobs::create(&store, &spec, None).await.unwrap();
+    let spec = JobSpec::from(ImportSpmd { dir: "x".into() });
+    let fatal = common::enqueue(&store, &spec, None).await;
     // Queued later (jobs are claimed oldest first).
     tokio::time::sleep(Duration::from_millis(20)).await;
-    let fresh = jobs::create(&store, &spec, None).await.unwrap();
-    let claimant = Claimant { replica: "dies", artifact_set: "", lease_s: 600.0, kinds: &JobKind::ALL };
+    let fresh = common::enqueue(&store, &spec, None).await;
+    let names = cyclesafe::app::jobs::KIND_NAMES;
+    let claimant = Claimant { replica: "dies", artifact_set: "", lease_s: 600.0, kinds: names, known: names };
     // The first job's process dies at every claim (a restart queues it again), until it has
     // had its attempts; the second job is not held back by it.
     for attempt in 1..=MAX_ATTEMPTS {

@@ -11,9 +11,11 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use cyclesafe::app::jobs::import::ImportSpmd;
+use cyclesafe::app::jobs::{JobSpec, KIND_NAMES};
 use cyclesafe::data::spmd::read_spmd_dir;
 use cyclesafe::data::synthetic;
-use cyclesafe::jobs::{Claimant, JobSpec, JobState, Standing};
+use cyclesafe::jobs::{Claimant, JobState, Standing};
 use cyclesafe::store::events::{self, ImportOutcome, NewDataset, SplitSettings};
 use cyclesafe::store::jobs;
 use cyclesafe::store::splits::Split;
@@ -78,15 +80,11 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
     let stats = cyclesafe::store::stats::stats(store).await.unwrap();
     seen.push(format!("splits {:?} status {:?}", stats.per_split, stats.by_status));
     // Jobs: create, claim under a lease, renew, cancel across callers, finish.
-    let a = Claimant { replica: "a", artifact_set: "set-1", lease_s: 60.0, kinds: &cyclesafe::jobs::JobKind::ALL };
-    let b = Claimant { replica: "b", artifact_set: "set-2", lease_s: 60.0, kinds: &cyclesafe::jobs::JobKind::ALL };
-    let for_set_1 = jobs::create(
-        store,
-        &JobSpec::Evaluate { scored_by: None, sweep: None, policies: Default::default() },
-        Some("set-1"),
-    )
-    .await
-    .unwrap();
+    let a = Claimant { replica: "a", artifact_set: "set-1", lease_s: 60.0, kinds: KIND_NAMES, known: KIND_NAMES };
+    let b = Claimant { replica: "b", artifact_set: "set-2", lease_s: 60.0, kinds: KIND_NAMES, known: KIND_NAMES };
+    let for_set_1 = enqueue(store, &JobSpec::from(cyclesafe::app::jobs::evaluate::Evaluate::default()), Some("set-1"))
+        .await
+        .unwrap();
     if store.backend() == cyclesafe::store::Backend::Postgres {
         // Replicas of a shared store take only their set's jobs; SQLite's one process takes all.
         assert!(jobs::claim_next(store, b).await.unwrap().is_none(), "a job for set-1 is not taken by set-2");
@@ -102,8 +100,8 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
     let done = jobs::get(store, &for_set_1).await.unwrap().unwrap();
     seen.push(format!("job {:?} {:?} {} {:?}", done.state, done.message, done.progress, done.replica));
     // An expired lease: another replica takes the job over.
-    let short = Claimant { replica: "c", artifact_set: "set-2", lease_s: 0.3, kinds: &cyclesafe::jobs::JobKind::ALL };
-    let any = jobs::create(store, &JobSpec::ImportSpmd { dir: "/nowhere".into() }, None).await.unwrap();
+    let short = Claimant { replica: "c", artifact_set: "set-2", lease_s: 0.3, kinds: KIND_NAMES, known: KIND_NAMES };
+    let any = enqueue(store, &JobSpec::from(ImportSpmd { dir: "/nowhere".into() }), None).await.unwrap();
     assert_eq!(jobs::claim_next(store, short).await.unwrap().unwrap().id, any);
     assert!(jobs::claim_next(store, b).await.unwrap().is_none(), "held under a live lease");
     tokio::time::sleep(Duration::from_millis(600)).await;
@@ -111,7 +109,7 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
     assert_eq!((taken.id.as_str(), taken.replica.as_deref(), taken.attempts), (any.as_str(), Some("b"), 2));
     assert_eq!(jobs::renew(store, &any, short, None).await.unwrap(), Standing::Lost, "the first holder lost it");
     // A job whose replicas keep dying is failed after MAX_ATTEMPTS claims, not handed on.
-    let doomed = jobs::create(store, &JobSpec::ImportSpmd { dir: "/crashes".into() }, None).await.unwrap();
+    let doomed = enqueue(store, &JobSpec::from(ImportSpmd { dir: "/crashes".into() }), None).await.unwrap();
     for attempt in 1..=cyclesafe::jobs::MAX_ATTEMPTS {
         let job = jobs::claim_next(store, short).await.unwrap().unwrap();
         assert_eq!((job.id.as_str(), job.attempts), (doomed.as_str(), attempt));
@@ -122,7 +120,7 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
     assert_eq!(failed.state, JobState::Failed);
     assert!(failed.message.unwrap().contains("3 times"));
     // Canceling a job whose replica stopped (its lease expired) ends it at once.
-    let orphan = jobs::create(store, &JobSpec::ImportSpmd { dir: "/orphan".into() }, None).await.unwrap();
+    let orphan = enqueue(store, &JobSpec::from(ImportSpmd { dir: "/orphan".into() }), None).await.unwrap();
     assert_eq!(jobs::claim_next(store, short).await.unwrap().unwrap().id, orphan);
     tokio::time::sleep(Duration::from_millis(400)).await;
     let after = jobs::request_cancel(store, &orphan).await.unwrap().unwrap();
@@ -384,4 +382,14 @@ async fn an_import_into_postgres_is_all_or_nothing_under_kill_9() {
     let out = cyclesafe(&overrides, work.path()).args(["data", "import-spmd"]).arg(&tables).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(consistent("after a complete import").await, 1);
+}
+
+/// Queues `spec` as it is, past the admission (the queue's own tests).
+async fn enqueue(
+    store: &Store,
+    spec: &JobSpec,
+    artifact_set: Option<&str>,
+) -> Result<String, cyclesafe::store::StoreError> {
+    let parameters = spec.parameters();
+    jobs::create(store, spec.new_job(&parameters), artifact_set).await
 }

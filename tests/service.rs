@@ -10,8 +10,9 @@ use common::{config, fixture, get, http, overrides, spawn_server, spawn_server_w
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
+use cyclesafe::app::jobs::JobSpec;
 use cyclesafe::config::Config;
-use cyclesafe::jobs::{JobSpec, JobState};
+use cyclesafe::jobs::JobState;
 use cyclesafe::service::{self, state::AppState};
 use serde_json::{Value, json};
 use tower::ServiceExt;
@@ -21,7 +22,8 @@ const TEST_CLAIMANT: cyclesafe::jobs::Claimant<'static> = cyclesafe::jobs::Claim
     replica: "dead-replica",
     artifact_set: "none",
     lease_s: 600.0,
-    kinds: &cyclesafe::jobs::JobKind::ALL,
+    kinds: cyclesafe::app::jobs::KIND_NAMES,
+    known: cyclesafe::app::jobs::KIND_NAMES,
 };
 
 /// Held by each test that starts a job runner on the tests' shared store.
@@ -303,13 +305,8 @@ fn an_interrupted_evaluation_job_runs_after_a_real_restart_and_its_result_surviv
         let store = cyclesafe::store::Store::open(&cyclesafe::store::StoreUrl::Sqlite(dir.path().join("s.sqlite")))
             .await
             .unwrap();
-        let id = cyclesafe::store::jobs::create(
-            &store,
-            &JobSpec::Evaluate { scored_by: None, sweep: None, policies: Default::default() },
-            None,
-        )
-        .await
-        .unwrap();
+        let id =
+            common::enqueue(&store, &JobSpec::from(cyclesafe::app::jobs::evaluate::Evaluate::default()), None).await;
         let claimed = cyclesafe::store::jobs::claim_next(&store, TEST_CLAIMANT).await.unwrap().unwrap();
         assert_eq!(claimed.state, JobState::Processing);
         store.close().await;
@@ -436,8 +433,8 @@ async fn a_job_left_processing_by_a_dead_process_runs_again_after_restart() {
     let tables = store_dir.path().join("imports/tables");
     cyclesafe::data::synthetic::generate(&tables, 12, 4, |_| {}).unwrap();
     // What a crash leaves behind: a job marked processing that nobody runs.
-    let spec = JobSpec::ImportSpmd { dir: tables.display().to_string() };
-    let id = cyclesafe::store::jobs::create(&state.store, &spec, None).await.unwrap();
+    let spec = JobSpec::from(cyclesafe::app::jobs::import::ImportSpmd { dir: tables.display().to_string() });
+    let id = common::enqueue(&state.store, &spec, None).await;
     let claimed = cyclesafe::store::jobs::claim_next(&state.store, TEST_CLAIMANT).await.unwrap().unwrap();
     assert_eq!((claimed.id.as_str(), claimed.state), (id.as_str(), JobState::Processing));
     // The next start queues it again and runs it.
@@ -961,13 +958,7 @@ async fn a_job_row_that_cannot_be_read_fails_and_does_not_block_the_queue() {
     .execute(store.pool())
     .await
     .unwrap();
-    let id = cyclesafe::store::jobs::create(
-        store,
-        &JobSpec::Evaluate { scored_by: None, sweep: None, policies: Default::default() },
-        None,
-    )
-    .await
-    .unwrap();
+    let id = common::enqueue(store, &JobSpec::from(cyclesafe::app::jobs::evaluate::Evaluate::default()), None).await;
     let claimed = cyclesafe::store::jobs::claim_next(store, TEST_CLAIMANT).await.unwrap().unwrap();
     assert_eq!(claimed.id, id, "the readable job is claimed");
     let (status, message): (String, String) =

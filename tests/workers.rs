@@ -13,7 +13,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use cyclesafe::jobs::{Job, JobKind, JobSpec, JobState};
+use cyclesafe::app::jobs::sweep::Sweep;
+use cyclesafe::app::jobs::train_policy::TrainPolicy;
+use cyclesafe::app::jobs::{JobKind, JobSpec};
+use cyclesafe::jobs::{Job, JobState};
 use cyclesafe::nav::PolicyName;
 use cyclesafe::store::Store;
 use sqlx::migrate::MigrateDatabase;
@@ -139,7 +142,11 @@ async fn wait_finished(store: &Store, id: &str, seconds: u64) -> Job {
 }
 
 fn sweep(seeds: Vec<u64>) -> JobSpec {
-    JobSpec::Sweep { policies: vec![PolicyName::Fisac19, PolicyName::Ours], seeds, configurations: Default::default() }
+    JobSpec::from(Sweep {
+        policies: vec![PolicyName::Fisac19, PolicyName::Ours],
+        seeds,
+        configurations: Default::default(),
+    })
 }
 
 /// The sha256 of each `.onnx` and `.npy` file of a folder, by name.
@@ -211,13 +218,13 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
     let store = Store::open(&store_url.parse().unwrap()).await.unwrap();
     let mut w1 = Worker::start("w1", &settings, root, &artifacts_url);
     let w2 = Worker::start("w2", &settings, root, &artifacts_url);
-    let id = cyclesafe::store::jobs::create(&store, &sweep(vec![31, 32]), None).await.unwrap();
+    let id = common::enqueue(&store, &sweep(vec![31, 32]), None).await;
 
     // Kill w1 in the middle of a training run.
     let deadline = Instant::now() + Duration::from_secs(120);
     let killed = loop {
         let running = children(&store, &id).await.into_iter().find(|j| {
-            j.spec.kind() == JobKind::TrainPolicy
+            j.kind == JobKind::TrainPolicy.as_str()
                 && j.state == JobState::Processing
                 && j.replica.as_deref() == Some("w1")
                 && j.progress > 0.2
@@ -229,7 +236,7 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
     w1.kill_9();
-    phase(&format!("w1 killed at {:.0} % of {:?}", 100.0 * killed.progress, killed.spec));
+    phase(&format!("w1 killed at {:.0} % of {:?}", 100.0 * killed.progress, killed.parameters));
     // Then stop the object store for at least 10 s, until w2 has met it stopped (it finishes
     // its run and uploads, or fetches for the next).
     ctl("CYCLESAFE_TEST_S3_CTL", "pause");
@@ -251,8 +258,8 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
     let kids = children(&store, &id).await;
     let mut runs: Vec<(PolicyName, u64)> = kids
         .iter()
-        .filter_map(|j| match j.spec {
-            JobSpec::TrainPolicy { policy, seed, .. } => Some((policy, seed)),
+        .filter_map(|j| match JobSpec::of(j) {
+            Ok(JobSpec::TrainPolicy(TrainPolicy { policy, seed, .. })) => Some((policy, seed)),
             _ => None,
         })
         .collect();
@@ -291,7 +298,7 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
     let fetched = root.join("fetched-set");
     let files = storage.pull(&fetched, &cyclesafe::app::sets::relative(&published)).await.unwrap();
     assert!(files > 4 && fetched.join(cyclesafe::app::sets::MANIFEST).exists(), "{files} files of set {published}");
-    let second = cyclesafe::store::jobs::create(&store, &sweep(vec![33]), None).await.unwrap();
+    let second = common::enqueue(&store, &sweep(vec![33]), None).await;
     tokio::time::sleep(Duration::from_secs(2)).await;
     let querying = std::thread::spawn(move || {
         let until = Instant::now() + Duration::from_secs(8);
@@ -318,8 +325,8 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
     let mut w2 = w2;
     sigterm(&mut w2);
     let mut w3 = Worker::start("w3", &settings, root, &artifacts_url);
-    let run = JobSpec::TrainPolicy { policy: PolicyName::Fisac19, seed: 36, budget: None, configuration: None };
-    let handed = cyclesafe::store::jobs::create(&store, &run, None).await.unwrap();
+    let run = JobSpec::from(TrainPolicy { policy: PolicyName::Fisac19, seed: 36, budget: None, configuration: None });
+    let handed = common::enqueue(&store, &run, None).await;
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let j = job(&store, &handed).await;
@@ -338,9 +345,9 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
     assert_eq!(done.state, JobState::Succeeded, "the handed-back run: {done:?}\n{}", w4.log());
     assert_eq!((done.replica.as_deref(), done.attempts), (Some("w4"), 1), "the hand-back was not counted");
     // Cancel a running sweep: its children end too.
-    let busy = cyclesafe::store::jobs::create(&store, &sweep(vec![37, 38]), None).await.unwrap();
+    let busy = common::enqueue(&store, &sweep(vec![37, 38]), None).await;
     let deadline = Instant::now() + Duration::from_secs(60);
-    while !children(&store, &busy).await.iter().any(|c| c.spec.kind() == JobKind::TrainPolicy) {
+    while !children(&store, &busy).await.iter().any(|c| c.kind == JobKind::TrainPolicy.as_str()) {
         assert!(Instant::now() < deadline, "the sweep enqueued no run:\n{}", w4.log());
         tokio::time::sleep(Duration::from_millis(100)).await;
     }

@@ -7,11 +7,12 @@ use anyhow::{Context, Result, bail};
 
 use super::progress::{ExtraUnsafeReport, Progress, Report, SliceReport, Stop, TrainingPlan};
 use super::{comfort_model, policies};
+use crate::app::jobs::JobSpec;
 use crate::artifact::{self, ArtifactError, FieldOrigin, ValueFunctionMeta};
 use crate::comfort::ComfortMapSource;
 use crate::comfort::dataset::danger_share;
 use crate::config::Config;
-use crate::jobs::{JobSpec, NamedConfiguration};
+use crate::jobs::NamedConfiguration;
 use crate::nav::{PolicyId, PolicyName};
 use crate::plot::value_slice::FIGURE_DYS;
 use crate::reach::compare::{extra_unsafe, extra_unsafe_where};
@@ -117,7 +118,9 @@ fn make(
     let [value_stage, training_stage] = super::jobs::stages(config, &names, &seeds, &[NamedConfiguration::default()]);
     let mut values = None;
     for spec in &value_stage {
-        let JobSpec::SolveValue { function, .. } = spec else { unreachable!("the value stage solves values") };
+        let JobSpec::SolveValue(crate::app::jobs::solve_value::SolveValue { function, .. }) = spec else {
+            unreachable!("the value stage solves values")
+        };
         values = Some(ensure_values(config, splits, Upto::of(*function), options.force, report, never)?);
     }
     let values = values.context("the plan has a value stage")?;
@@ -130,7 +133,9 @@ fn make(
     let sets = policies::TrainingSets::new(config, splits)?;
     let mut runs = Vec::new();
     for spec in &training_stage {
-        let JobSpec::TrainPolicy { policy, seed, .. } = spec else { unreachable!("the training stage trains") };
+        let JobSpec::TrainPolicy(crate::app::jobs::train_policy::TrainPolicy { policy, seed, .. }) = spec else {
+            unreachable!("the training stage trains")
+        };
         runs.push((PolicyId { name: *policy, seed: *seed }, values.for_policy(*policy)?));
     }
     let fresh = |id: PolicyId| {

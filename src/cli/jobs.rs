@@ -7,7 +7,8 @@ use std::time::Duration;
 use anyhow::{Context as _, Result, bail};
 use clap::Subcommand;
 
-use crate::jobs::{JobSpec, JobState};
+use crate::app::jobs::JobSpec;
+use crate::jobs::JobState;
 use crate::store::jobs;
 
 /// `cyclesafe jobs ...`.

@@ -8,8 +8,8 @@ use anyhow::{Context as _, Result};
 use clap::Args;
 
 use crate::app::jobs::{JobBodies, JobEnv};
+use crate::app::jobs::{JobKind, KINDS};
 use crate::artifact::storage::ArtifactStorage;
-use crate::jobs::JobKind;
 use crate::jobs::runner::{Runner, RunnerEvent};
 use crate::store::replicas::Replica;
 
@@ -49,7 +49,8 @@ pub fn run(ctx: &crate::app::Context, args: &WorkerArgs) -> Result<()> {
             me,
             parts: serde_json::json!([]),
             lease_s: config.service.job_lease_s,
-            kinds,
+            kinds: kinds.into_iter().map(JobKind::info).collect(),
+            known: KINDS.to_vec(),
             slots,
             observe: Arc::new(|_: RunnerEvent| {}),
             serving: Arc::new(String::new),

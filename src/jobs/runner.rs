@@ -14,7 +14,7 @@ use std::time::Duration;
 use tokio::sync::{Notify, watch};
 use tokio::task::JoinSet;
 
-use super::{Claimant, Job, JobKind, JobState, Standing};
+use super::{Claimant, Job, JobState, KindInfo, Standing};
 use crate::store::jobs;
 use crate::store::replicas::{self, Replica};
 use crate::store::{Backend, Store};
@@ -46,9 +46,9 @@ pub trait Bodies: Send + Sync + 'static {
 #[derive(Clone, Copy, Debug)]
 pub enum RunnerEvent {
     /// A job of this kind was claimed.
-    Claimed(JobKind),
+    Claimed(&'static str),
     /// A job of this kind ended in this state.
-    Finished(JobKind, JobState),
+    Finished(&'static str, JobState),
 }
 
 /// Who runs jobs, with what, and how many at once.
@@ -62,7 +62,10 @@ pub struct Runner {
     /// How long a claim or renewal holds [s].
     pub lease_s: f64,
     /// The kinds it claims.
-    pub kinds: Vec<JobKind>,
+    pub kinds: Vec<KindInfo>,
+    /// Every kind this version knows (the registry): a job of another kind is claimed and
+    /// failed, so that it does not wait forever.
+    pub known: Vec<KindInfo>,
     /// How many CPU-bound jobs it runs at once.
     pub slots: usize,
     /// Told of claims and ends.
@@ -83,8 +86,8 @@ struct Holder {
 }
 
 impl Holder {
-    fn claimant<'a>(&'a self, artifact_set: &'a str, kinds: &'a [JobKind]) -> Claimant<'a> {
-        Claimant { replica: &self.replica, artifact_set, lease_s: self.lease_s, kinds }
+    fn claimant<'a>(&'a self, artifact_set: &'a str, kinds: &'a [&'a str], known: &'a [&'a str]) -> Claimant<'a> {
+        Claimant { replica: &self.replica, artifact_set, lease_s: self.lease_s, kinds, known }
     }
 }
 
@@ -125,22 +128,26 @@ impl Runner {
         // Each running job's task, whether it holds a CPU slot, and its stop flag.
         let mut stops: Vec<(tokio::task::Id, bool, Arc<AtomicU8>)> = Vec::new();
         let (mut cpu, mut coordinators) = (0usize, 0usize);
+        let known: Vec<&str> = self.known.iter().map(|k| k.name).collect();
         while !*shutdown.borrow() {
-            let kinds: Vec<JobKind> = self
+            let kinds: Vec<&str> = self
                 .kinds
                 .iter()
-                .copied()
-                .filter(|k| if k.info().uses_cpu { cpu < self.slots } else { coordinators < MAX_COORDINATORS })
+                .filter(|k| if k.uses_cpu { cpu < self.slots } else { coordinators < MAX_COORDINATORS })
+                .map(|k| k.name)
                 .collect();
             let serving = (self.serving)();
             let claimed = if kinds.is_empty() {
                 Ok(None)
             } else {
-                jobs::claim_next(&self.store, holder.claimant(&serving, &kinds)).await
+                jobs::claim_next(&self.store, holder.claimant(&serving, &kinds, &known)).await
             };
             match claimed {
                 Ok(Some(job)) => {
-                    let uses_cpu = job.spec.kind().info().uses_cpu;
+                    // A kind this version does not know runs (and fails at once) as a
+                    // CPU-bound one.
+                    let info = self.known.iter().find(|k| k.name == job.kind).copied().unwrap_or(UNKNOWN);
+                    let uses_cpu = info.uses_cpu;
                     *(if uses_cpu { &mut cpu } else { &mut coordinators }) += 1;
                     let stop = Arc::new(AtomicU8::new(GO_ON));
                     let lease = Lease {
@@ -150,7 +157,7 @@ impl Runner {
                         stop: stop.clone(),
                     };
                     let (bodies, observe) = (bodies.clone(), self.observe.clone());
-                    let handle = running.spawn(async move { run_one(&*bodies, &*observe, job, lease).await });
+                    let handle = running.spawn(async move { run_one(&*bodies, &*observe, info, job, lease).await });
                     stops.push((handle.id(), uses_cpu, stop));
                     continue;
                 }
@@ -249,7 +256,7 @@ impl Lease {
     /// answer this once is no reason to fail the job: the background renewal tries again,
     /// and the standing known so far holds.
     pub async fn progress(&self, progress: f64, message: &str) -> Standing {
-        let by = self.holder.claimant("", &[]);
+        let by = self.holder.claimant("", &[], &[]);
         match jobs::renew(&self.store, &self.id, by, Some((progress, message))).await {
             Ok(standing) => self.note(standing),
             Err(e) => {
@@ -266,7 +273,7 @@ impl Lease {
             let every = Duration::from_secs_f64(lease.holder.lease_s / 3.0);
             loop {
                 tokio::time::sleep(every).await;
-                match jobs::renew(&lease.store, &lease.id, lease.holder.claimant("", &[]), None).await {
+                match jobs::renew(&lease.store, &lease.id, lease.holder.claimant("", &[], &[]), None).await {
                     Ok(standing) => {
                         lease.note(standing);
                     }
@@ -280,10 +287,19 @@ impl Lease {
 /// How long a runner waits for a store that is away (a restart) to record a job's end.
 const STORE_PATIENCE: Duration = Duration::from_secs(60);
 
-async fn run_one(bodies: &dyn Bodies, observe: &(dyn Fn(RunnerEvent) + Send + Sync), job: Job, lease: Lease) {
-    let kind = job.spec.kind();
+/// What the runner and metrics call a job of a kind this version does not know.
+const UNKNOWN: KindInfo = KindInfo { name: "unknown", uses_cpu: true };
+
+async fn run_one(
+    bodies: &dyn Bodies,
+    observe: &(dyn Fn(RunnerEvent) + Send + Sync),
+    info: KindInfo,
+    job: Job,
+    lease: Lease,
+) {
+    let kind = info.name;
     let (id, replica, attempts) = (job.id.clone(), lease.replica().to_owned(), job.attempts);
-    tracing::info!(job = %id, kind = kind.as_str(), attempt = job.attempts, %replica, "job started");
+    tracing::info!(job = %id, kind = job.kind.as_str(), attempt = job.attempts, %replica, "job started");
     observe(RunnerEvent::Claimed(kind));
     let _renewing = lease.keep();
     let outcome = bodies.run(job, lease.clone()).await;

@@ -9,8 +9,8 @@ use tokio::sync::{Semaphore, watch};
 use super::state::{AppState, ServedSet, Shared};
 use crate::app::ValueFunctions;
 use crate::app::jobs::{JobBodies, JobEnv, ServedArtifacts, Serving};
+use crate::app::jobs::{JobKind, KINDS};
 use crate::artifact::policy_artifact::LoadedPolicy;
-use crate::jobs::JobKind;
 use crate::jobs::runner::{Runner, RunnerEvent};
 use crate::nav::NavSettings;
 use crate::store::replicas::Replica;
@@ -59,18 +59,17 @@ pub async fn run(state: Shared, address: String, shutdown: watch::Receiver<bool>
     let metrics = state.metrics.clone();
     let observe = Arc::new(move |event: RunnerEvent| match event {
         RunnerEvent::Claimed(_) => metrics.jobs_claimed.inc(),
-        RunnerEvent::Finished(kind, end) => {
-            metrics.jobs_finished.with_label_values(&[kind.as_str(), end.as_str()]).inc()
-        }
+        RunnerEvent::Finished(kind, end) => metrics.jobs_finished.with_label_values(&[kind, end.as_str()]).inc(),
     });
-    // Checked when the configuration was read.
-    let kinds: Vec<JobKind> = state.config.service.job_kinds.iter().filter_map(|k| JobKind::parse(k).ok()).collect();
+    // Checked when the server started.
+    let kinds = JobKind::named(&state.config.service.job_kinds).unwrap_or_default();
     let runner = Runner {
         store: state.store.clone(),
         me,
         parts: serde_json::to_value(&state.current().set.parts).unwrap_or_default(),
         lease_s: state.config.service.job_lease_s,
-        kinds,
+        kinds: kinds.into_iter().map(JobKind::info).collect(),
+        known: KINDS.to_vec(),
         slots: 1,
         observe,
         serving: {

@@ -124,7 +124,7 @@ impl Metrics {
             .set(1);
         // Every kind and end shows from the start (0 until one happens), so that alerts on
         // them have a series to read.
-        for kind in crate::jobs::JobKind::ALL {
+        for &kind in crate::app::jobs::JobKind::ALL {
             for end in ["succeeded", "failed", "canceled"] {
                 jobs_finished.with_label_values(&[kind.as_str(), end]);
             }

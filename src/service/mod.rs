@@ -14,8 +14,8 @@ pub mod metrics;
 pub mod openapi;
 pub mod reload;
 pub mod server;
-pub mod settings;
 pub mod state;
+pub use crate::settings::service as settings;
 pub use settings::{BatchingConfig, ProbeLimits, ServiceConfig};
 
 use std::net::SocketAddr;
@@ -186,6 +186,8 @@ pub fn check_exposure(bind: &str, has_token: bool, allow_unauthenticated: bool) 
 pub async fn serve(config: Config, bind: &str) -> Result<()> {
     // First: as PID 1 in a container, a SIGTERM without a handler would be ignored.
     let shutdown = shutdown_signal()?;
+    crate::app::jobs::JobKind::named(&config.service.job_kinds)
+        .map_err(|e| anyhow::anyhow!("key `service.job_kinds`: {e}"))?;
     let state = Arc::new(AppState::load(config).await?);
     let listener = tokio::net::TcpListener::bind(bind).await.with_context(|| format!("binding {bind}"))?;
     let addr: SocketAddr = listener.local_addr()?;

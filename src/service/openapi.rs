@@ -126,17 +126,9 @@ pub fn document() -> Value {
     // A map of any values (a sweep configuration's settings) comes out as an empty schema,
     // which the typed document cannot read back: `true` says the same.
     any_values(&mut doc);
-    // The job kinds are a tagged union the server reads strictly: no other field in either.
-    if let Some(kinds) = doc["components"]["schemas"]["JobRequest"]["oneOf"].as_array_mut() {
-        for kind in kinds {
-            kind["additionalProperties"] = json!(false);
-            // An evaluation scores a sweep's runs or the served set with users' policies,
-            // not both (the server refuses the pair).
-            if kind["properties"]["kind"]["enum"] == json!(["evaluate"]) {
-                kind["not"] = json!({ "required": ["sweep", "policies"] });
-            }
-        }
-    }
+    // The job kinds are a tagged union the server reads strictly, composed by the registry
+    // (`app::jobs::kinds`) of each kind's own schema, which each kind refines.
+    crate::app::jobs::kinds::refine_document(&mut doc);
     // Given, an evaluation's `policies` name at least one (the server refuses an empty map).
     doc["components"]["schemas"]["PolicyFiles"]["minProperties"] = json!(1);
     doc["components"]["securitySchemes"] = json!({ "bearer": {

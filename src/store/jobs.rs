@@ -3,10 +3,127 @@
 //! lease expired (its replica died) is claimed again by another. On SQLite (one process), a
 //! job left `processing` by a dead process is also queued again at start-up.
 
+use serde::{Deserialize, Serialize};
 use sqlx::FromRow;
+use utoipa::ToSchema;
 
 use super::{Backend, Store, StoreError};
-use crate::jobs::{Claimant, Job, JobKind, JobSpec, JobState, MAX_ATTEMPTS, Standing};
+
+/// The states of a job.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum JobState {
+    /// Waiting to run.
+    Enqueued,
+    /// Running.
+    Processing,
+    /// Finished with a result.
+    Succeeded,
+    /// Finished with an error (see the message).
+    Failed,
+    /// Stopped on request.
+    Canceled,
+    /// Left running by a process that died (queued again at the next start).
+    Interrupted,
+}
+
+impl JobState {
+    /// Every state.
+    pub const ALL: [Self; 6] =
+        [Self::Enqueued, Self::Processing, Self::Succeeded, Self::Failed, Self::Canceled, Self::Interrupted];
+
+    /// The name in the store, the API and metrics.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Enqueued => "enqueued",
+            Self::Processing => "processing",
+            Self::Succeeded => "succeeded",
+            Self::Failed => "failed",
+            Self::Canceled => "canceled",
+            Self::Interrupted => "interrupted",
+        }
+    }
+
+    /// Whether the job has ended.
+    pub fn is_finished(self) -> bool {
+        matches!(self, Self::Succeeded | Self::Failed | Self::Canceled)
+    }
+
+    /// The state of a stored name.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        Self::ALL.into_iter().find(|j| j.as_str() == s).ok_or_else(|| format!("job state `{s}`"))
+    }
+}
+
+/// A job.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Job {
+    /// Job id (UUID).
+    pub id: String,
+    /// Its kind's name (`app::jobs::JobSpec` reads the kind and the parameters back).
+    pub kind: String,
+    /// Its fields other than the kind, as submitted (JSON).
+    pub parameters: serde_json::Value,
+    /// Where it is.
+    pub state: JobState,
+    /// Progress in [0, 1].
+    pub progress: f64,
+    /// The latest message (progress step, error, reason).
+    pub message: Option<String>,
+    /// Whether cancellation was asked for.
+    pub cancel_requested: bool,
+    /// The replica that holds (or last held) it.
+    pub replica: Option<String>,
+    /// The artifact set it must run with (evaluations: the submitting replica's).
+    pub artifact_set: Option<String>,
+    /// The job that enqueued it (a sweep's children).
+    pub parent: Option<String>,
+    /// How many times it was claimed.
+    pub attempts: i64,
+    /// The result of a succeeded job.
+    pub result: Option<serde_json::Value>,
+    /// Submission time.
+    pub created_at: String,
+    /// Start of the (latest) run.
+    pub started_at: Option<String>,
+    /// End.
+    pub finished_at: Option<String>,
+}
+
+/// Claims of one job after which a job whose replica stopped again is failed.
+pub const MAX_ATTEMPTS: i64 = 3;
+
+/// Who claims, with what, for how long.
+#[derive(Clone, Copy, Debug)]
+pub struct Claimant<'a> {
+    /// The replica.
+    pub replica: &'a str,
+    /// The artifact set it serves: on a shared (PostgreSQL) store it takes only jobs for that
+    /// set (or for any).
+    pub artifact_set: &'a str,
+    /// How long a claim or renewal holds [s].
+    pub lease_s: f64,
+    /// The kinds it takes, by name (for a claim; renewals ignore it).
+    pub kinds: &'a [&'a str],
+    /// Every kind this version knows, by name: rows of other kinds are claimed too, so that
+    /// the claimant fails them rather than leaving them to wait forever.
+    pub known: &'a [&'a str],
+}
+
+/// Where a running job stands for the replica that runs it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Standing {
+    /// Still its own; go on.
+    Held,
+    /// Its own, and this process is stopping: stop at the next safe point; the job goes
+    /// back to the queue.
+    Releasing,
+    /// Its own, and someone asked to cancel it (on any replica).
+    CancelRequested,
+    /// No longer its own: the lease expired and another replica took the job. Stop, and
+    /// record nothing.
+    Lost,
+}
 
 /// A job as stored.
 #[derive(FromRow)]
@@ -33,7 +150,9 @@ impl TryFrom<JobRow> for Job {
 
     fn try_from(j: JobRow) -> Result<Self, StoreError> {
         Ok(Self {
-            spec: JobSpec::from_columns(&j.kind, &j.parameters).map_err(StoreError::Corrupt)?,
+            parameters: serde_json::from_str(&j.parameters)
+                .map_err(|e| StoreError::Corrupt(format!("parameters of job {}: {e}", j.id)))?,
+            kind: j.kind,
             state: JobState::parse(&j.status).map_err(StoreError::Corrupt)?,
             result: j
                 .result
@@ -83,18 +202,27 @@ pub async fn count_by_replica(store: &Store) -> Result<Vec<(String, JobState, i6
     rows.into_iter().map(|(r, s, n)| Ok((r, JobState::parse(&s).map_err(StoreError::Corrupt)?, n))).collect()
 }
 
+/// A job to store: its kind's name and its parameters.
+#[derive(Clone, Copy, Debug)]
+pub struct NewJob<'a> {
+    /// The kind's name.
+    pub kind: &'a str,
+    /// Its fields other than the kind.
+    pub parameters: &'a serde_json::Value,
+}
+
 /// Stores a new job; returns its id. `artifact_set`: the set it must run with (none: any).
-pub async fn create(store: &Store, spec: &JobSpec, artifact_set: Option<&str>) -> Result<String, StoreError> {
-    create_bounded(store, spec, artifact_set, i64::MAX).await?.ok_or_else(|| StoreError::Corrupt("no room".into()))
+pub async fn create(store: &Store, job: NewJob<'_>, artifact_set: Option<&str>) -> Result<String, StoreError> {
+    create_bounded(store, job, artifact_set, i64::MAX).await?.ok_or_else(|| StoreError::Corrupt("no room".into()))
 }
 
 /// Stores a new job enqueued by job `parent` (a sweep's child); returns its id.
-pub async fn create_child(store: &Store, spec: &JobSpec, parent: &str) -> Result<String, StoreError> {
+pub async fn create_child(store: &Store, job: NewJob<'_>, parent: &str) -> Result<String, StoreError> {
     let id = uuid::Uuid::new_v4().to_string();
     sqlx::query("INSERT INTO jobs (id, kind, status, parameters, parent) VALUES ($1, $2, 'enqueued', $3, $4)")
         .bind(&id)
-        .bind(spec.kind().as_str())
-        .bind(spec.parameters().to_string())
+        .bind(job.kind)
+        .bind(job.parameters.to_string())
         .bind(parent)
         .execute(store.pool())
         .await?;
@@ -144,7 +272,7 @@ async fn back_to_queue(store: &Store, id: &str, by: &str, message: &str, attempt
 /// that concurrent submissions cannot overshoot); its id, or `None` when the queue is full.
 pub async fn create_bounded(
     store: &Store,
-    spec: &JobSpec,
+    job: NewJob<'_>,
     artifact_set: Option<&str>,
     max_queued: i64,
 ) -> Result<Option<String>, StoreError> {
@@ -154,10 +282,10 @@ pub async fn create_bounded(
          WHERE (SELECT COUNT(*) FROM jobs WHERE kind = $5 AND status = 'enqueued') < $6",
     )
     .bind(&id)
-    .bind(spec.kind().as_str())
-    .bind(spec.parameters().to_string())
+    .bind(job.kind)
+    .bind(job.parameters.to_string())
     .bind(artifact_set)
-    .bind(spec.kind().as_str())
+    .bind(job.kind)
     .bind(max_queued)
     .execute(store.pool())
     .await?;
@@ -165,12 +293,12 @@ pub async fn create_bounded(
 }
 
 /// The jobs of `kind` that are queued or running, oldest first.
-pub async fn active_of_kind(store: &Store, kind: JobKind) -> Result<Vec<Job>, StoreError> {
+pub async fn active_of_kind(store: &Store, kind: &str) -> Result<Vec<Job>, StoreError> {
     let rows: Vec<JobRow> = sqlx::query_as(&format!(
         "SELECT {COLUMNS} FROM jobs WHERE kind = $1 AND status IN ('enqueued', 'processing', 'interrupted') \
          ORDER BY created_at, id"
     ))
-    .bind(kind.as_str())
+    .bind(kind)
     .fetch_all(store.pool())
     .await?;
     rows.into_iter().map(Job::try_from).collect()
@@ -210,8 +338,8 @@ pub async fn list(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<Jo
 /// moment, so each job goes to exactly one. A row that cannot be read as a job (written by
 /// another version, or damaged) is marked `failed` with the reason and the next one is
 /// taken, so that it neither blocks the queue nor runs again at every restart. Only jobs of
-/// the claimant's kinds are claimed, and rows of a kind this version does not know (which
-/// every claimant fails, so that they do not wait forever).
+/// the claimant's kinds are claimed, and rows of a kind this version does not know (`by.known`:
+/// the runner fails them, so that they do not wait forever).
 pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, StoreError> {
     let b = store.backend();
     let (now, until) = (b.now(), b.now_plus(by.lease_s));
@@ -238,7 +366,7 @@ pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, 
              (SELECT id FROM jobs WHERE (status = 'enqueued' OR (status = 'processing' AND lease_until < {now})){set_filter} \
              AND (kind IN ({}) OR kind NOT IN ({})) ORDER BY created_at, id LIMIT 1{}) RETURNING {COLUMNS}",
             kind_list(by.kinds),
-            kind_list(&JobKind::ALL),
+            kind_list(by.known),
             b.skip_locked()
         );
         let mut query = sqlx::query_as(&sql).bind(by.replica);
@@ -264,9 +392,11 @@ pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, 
     }
 }
 
-/// The kinds as an SQL list of literals: the registry's names, which need no escaping.
-fn kind_list(kinds: &[JobKind]) -> String {
-    let names: Vec<String> = kinds.iter().map(|k| format!("'{}'", k.as_str())).collect();
+/// The kinds as an SQL list of literals (a name with anything but letters, digits and `-`
+/// is left out: the registry's names need no escaping, and nothing else is spliced in).
+fn kind_list(kinds: &[&str]) -> String {
+    let plain = |k: &&&str| !k.is_empty() && k.chars().all(|c| c.is_ascii_alphanumeric() || c == '-');
+    let names: Vec<String> = kinds.iter().filter(plain).map(|k| format!("'{k}'")).collect();
     if names.is_empty() { "NULL".into() } else { names.join(", ") }
 }
 

@@ -143,3 +143,13 @@ pub async fn call_json(
     let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
     (status, serde_json::from_slice(&bytes).unwrap_or(serde_json::Value::Null), headers)
 }
+
+/// Queues `spec` as it is, past the admission (tests of the queue itself).
+pub async fn enqueue(
+    store: &cyclesafe::store::Store,
+    spec: &cyclesafe::app::jobs::JobSpec,
+    artifact_set: Option<&str>,
+) -> String {
+    let parameters = spec.parameters();
+    cyclesafe::store::jobs::create(store, spec.new_job(&parameters), artifact_set).await.expect("queued")
+}

@@ -10,9 +10,10 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::future::Future;
 
+use super::kinds::{JobKind, JobSpec};
+use super::sweep::Sweep;
 use crate::app::user_files::ImportRoots;
 use crate::config::Config;
-use crate::jobs::{JobKind, JobSpec};
 use crate::reach::ValueFunctionName;
 use crate::store::{Store, StoreError, artifact_sets, jobs};
 
@@ -39,7 +40,8 @@ pub enum Refusal {
 }
 
 impl Refusal {
-    fn invalid(field: &'static str, message: impl Into<String>) -> Self {
+    /// A field with a bad value.
+    pub fn invalid(field: &'static str, message: impl Into<String>) -> Self {
         Self::Invalid { field, message: message.into() }
     }
 
@@ -133,59 +135,29 @@ pub struct Door<'a, G: Gate> {
 }
 
 impl<G: Gate> Door<'_, G> {
-    /// Checks `spec` and queues it: its id, or why not.
+    /// Checks `spec` and queues it: its id, or why not. The kind's own checks (against the
+    /// configuration, then its admission's look at the store and files), then the queue's
+    /// bound over what it plans, then the pin.
     pub async fn admit(&self, spec: JobSpec) -> Result<String, Refusal> {
         let spec = spec.normalized();
-        super::check(self.config, &spec).map_err(|(field, message)| Refusal::invalid(field, message))?;
-        let spec = match spec {
-            JobSpec::Evaluate { scored_by, sweep, policies } => {
-                if let Some(name) = scored_by.filter(|n| sweep.is_none() && !self.functions().contains(n)) {
-                    return Err(Refusal::invalid(
-                        "scored_by",
-                        format!("the {} value function is not configured", name.as_str()),
-                    ));
-                }
-                let sweep = match sweep {
-                    Some(id) => Some(self.sweep(&id).await?),
-                    None => None,
-                };
-                JobSpec::Evaluate { scored_by, sweep, policies: self.policies(policies).await? }
-            }
-            JobSpec::ImportSpmd { dir } => {
-                // One answer for "not there" and "not allowed": a client learns nothing of
-                // the server's files outside the import roots. The job keeps the folder as
-                // given: whoever runs it resolves it below its own roots.
-                if self.import_roots.folder(&dir).is_none() {
-                    return Err(Refusal::NotFound {
-                        field: "dir",
-                        message: "no importable directory there: it must exist below one of the import roots \
-                                  (service.import_roots)"
-                            .into(),
-                    });
-                }
-                JobSpec::ImportSpmd { dir }
-            }
-            other => other,
-        };
+        spec.check(self.config).map_err(|(field, message)| Refusal::invalid(field, message))?;
+        let spec = spec.admit(self).await?;
         let max = i64::try_from(self.config.service.max_queued_jobs).unwrap_or(i64::MAX);
-        let coming = match &spec {
-            JobSpec::Sweep { policies, seeds, configurations } => {
-                super::sweep::planned(self.config, policies, seeds, configurations)
-            }
-            other => vec![other.clone()],
-        };
-        self.fits(&coming, max).await?;
+        self.fits(&spec.planned(self.config), max).await?;
         let artifact_set = if spec.pinned_to_artifact_set() { self.pinned().await? } else { None };
-        jobs::create_bounded(self.store, &spec, artifact_set.as_deref(), max).await?.ok_or_else(|| {
-            Refusal::QueueFull(format!(
-                "{max} {} jobs are already queued (service.max_queued_jobs); retry once some have run",
-                spec.kind().as_str()
-            ))
-        })
+        let parameters = spec.parameters();
+        jobs::create_bounded(self.store, spec.new_job(&parameters), artifact_set.as_deref(), max).await?.ok_or_else(
+            || {
+                Refusal::QueueFull(format!(
+                    "{max} {} jobs are already queued (service.max_queued_jobs); retry once some have run",
+                    spec.kind().as_str()
+                ))
+            },
+        )
     }
 
     /// The value functions an evaluation of what is served can be scored by.
-    fn functions(&self) -> Vec<ValueFunctionName> {
+    pub(super) fn functions(&self) -> Vec<ValueFunctionName> {
         match &self.pin {
             Pin::Served { functions, .. } => functions.clone(),
             Pin::Live => crate::app::configured::value_function_names(self.config),
@@ -215,22 +187,20 @@ impl<G: Gate> Door<'_, G> {
         }
     }
 
-    /// The sweep job an evaluation names: a UUID of a sweep in the store, whose
-    /// configurations fit the memory budget.
-    async fn sweep(&self, id: &str) -> Result<String, Refusal> {
+    /// The sweep job an evaluation names: a UUID of a sweep in the store; its id (spelled
+    /// as the store keeps it) and its request.
+    pub(super) async fn sweep(&self, id: &str) -> Result<(String, Sweep), Refusal> {
         let id = uuid::Uuid::parse_str(id)
             .map(|u| u.hyphenated().to_string())
             .map_err(|_| Refusal::invalid("sweep", "not a job id (a UUID)"))?;
         match jobs::get(self.store, &id).await? {
-            Some(j) if j.spec.kind() == JobKind::Sweep => {
-                super::check_evaluation_of(self.config, &j.spec)
-                    .map_err(|(field, message)| Refusal::invalid(field, message))?;
-                Ok(id)
-            }
-            Some(j) => Err(Refusal::Conflict {
-                field: "sweep",
-                message: format!("job {id} is a {} job, not a sweep", j.spec.kind().as_str()),
-            }),
+            Some(j) => match JobSpec::of(&j) {
+                Ok(JobSpec::Sweep(sweep)) => Ok((id, sweep)),
+                _ => Err(Refusal::Conflict {
+                    field: "sweep",
+                    message: format!("job {id} is a {} job, not a sweep", j.kind),
+                }),
+            },
             None => Err(Refusal::NotFound { field: "sweep", message: format!("no job {id}") }),
         }
     }
@@ -241,7 +211,10 @@ impl<G: Gate> Door<'_, G> {
     /// failing the job. Nothing runs a user's model here: the job probes it in a child
     /// process. The job keeps the paths as given: whoever runs it resolves them below its
     /// own roots.
-    async fn policies(&self, policies: BTreeMap<String, String>) -> Result<BTreeMap<String, String>, Refusal> {
+    pub(super) async fn policies(
+        &self,
+        policies: BTreeMap<String, String>,
+    ) -> Result<BTreeMap<String, String>, Refusal> {
         use crate::app::custom_policy::{PolicyError, PolicyFile};
         if policies.is_empty() {
             return Ok(policies);
@@ -295,11 +268,12 @@ impl<G: Gate> Door<'_, G> {
     /// by kind: they were admitted with their sweep and count against the bound.
     async fn reserved(&self) -> Result<BTreeMap<&'static str, i64>, Refusal> {
         let mut out: BTreeMap<&'static str, i64> = BTreeMap::new();
-        for sweep in jobs::active_of_kind(self.store, JobKind::Sweep).await? {
-            let JobSpec::Sweep { policies, seeds, configurations } = &sweep.spec else { continue };
-            let mut pending = super::sweep::planned(self.config, policies, seeds, configurations);
+        for sweep in jobs::active_of_kind(self.store, JobKind::Sweep.as_str()).await? {
+            let Ok(spec @ JobSpec::Sweep(_)) = JobSpec::of(&sweep) else { continue };
+            let mut pending = spec.planned(self.config);
             for child in jobs::children(self.store, &sweep.id).await? {
-                if let Some(k) = pending.iter().position(|p| *p == child.spec) {
+                let child = JobSpec::of(&child);
+                if let Some(k) = pending.iter().position(|p| child.as_ref().is_ok_and(|c| c == p)) {
                     pending.swap_remove(k);
                 }
             }

@@ -1,4 +1,4 @@
-//! The `evaluate` body: Table I on the test split, stored as an evaluation run. Of what a
+//! The `evaluate` kind: Table I on the test split, stored as an evaluation run. Of what a
 //! serving replica serves (the default), or of exactly the runs of a sweep, one run per
 //! configuration. The safe points for cancellation are between policies; nothing is stored
 //! until the end, in one transaction per run.
@@ -6,7 +6,13 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use super::{JobEnv, Throttled, configured};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::admission::{Door, Gate, Refusal};
+use super::kinds::Kind;
+use super::sweep::Sweep;
+use super::{JobEnv, Throttled, configured, memory};
 use crate::app::custom_policy::PolicyFile;
 use crate::app::{Artifacts, Contestants, CustomPolicy, ValueFunctions, evaluate_test_events};
 use crate::artifact::Configuration as _;
@@ -14,7 +20,7 @@ use crate::artifact::policy_artifact::LoadedPolicy;
 use crate::config::Config;
 use crate::eval::{EvalPolicy, RunSummary};
 use crate::jobs::runner::{JobEnd, Lease, Outcome};
-use crate::jobs::{JobSpec, JobState, Standing};
+use crate::jobs::{Job, JobState, Standing};
 use crate::nav::NavSettings;
 use crate::reach::ValueFunctionName;
 use crate::store::StoreError;
@@ -22,6 +28,109 @@ use crate::store::evaluations::{JobCompletion, RunOrigin};
 use crate::store::events::{self, StoredEvent};
 use crate::store::jobs;
 use crate::store::splits::Split;
+
+/// Table I on the held-out test events (human, fisac19, ours, ours + filter), stored as
+/// an evaluation run; `GET /v1/jobs/{id}/results` gives the table and per-event rows.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Evaluate {
+    /// The value function listed first (default: `evaluation.scored_by`); every configured
+    /// one scores every row.
+    #[serde(default)]
+    #[schema(example = "comfort")]
+    pub scored_by: Option<ValueFunctionName>,
+    /// Score exactly the runs of this sweep job (its policies and seeds, per
+    /// configuration) instead of the artifacts the replica serves (not with `policies`).
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "crate::app::jobs::fields::present::string"
+    )]
+    #[schema(value_type = String, format = Uuid)]
+    pub sweep: Option<String>,
+    /// Also score users' policies (not with `sweep`; at most 8): name -> ONNX file on the
+    /// server below one of the import roots (`service.import_roots`; a relative path is
+    /// taken relative to each root), with input `observation` `[batch, 7]` and output
+    /// `[batch, 35]` with the default actions (a score per action). Each gets a row of
+    /// Table I and its differences against human, fisac19 and ours.
+    #[serde(
+        default,
+        skip_serializing_if = "BTreeMap::is_empty",
+        deserialize_with = "crate::app::jobs::fields::present::policies"
+    )]
+    #[schema(value_type = crate::jobs::PolicyFiles)]
+    pub policies: BTreeMap<String, String>,
+}
+
+impl Kind for Evaluate {
+    const NAME: &'static str = "evaluate";
+    const HAS_RESULTS: bool = true;
+
+    /// An evaluation of what is served runs with the submitting replica's set; one of a
+    /// sweep's runs with those runs' artifacts.
+    fn pinned(&self) -> bool {
+        self.sweep.is_none()
+    }
+
+    fn check(&self, _config: &Config) -> Result<(), (&'static str, String)> {
+        if self.sweep.is_some() && !self.policies.is_empty() {
+            return Err((
+                "policies",
+                "a sweep's evaluation scores the sweep's runs only; submit policies without sweep".into(),
+            ));
+        }
+        let most = crate::app::custom_policy::MAX_POLICIES;
+        if self.policies.len() > most {
+            return Err(("policies", format!("at most {most} policies per evaluation, not {}", self.policies.len())));
+        }
+        for name in self.policies.keys() {
+            crate::eval::PolicyLabel::new(name).map_err(|e| ("policies", e))?;
+        }
+        Ok(())
+    }
+
+    async fn admit<G: Gate>(self, door: &Door<'_, G>) -> Result<Self, Refusal> {
+        let Self { scored_by, sweep, policies } = self;
+        if let Some(name) = scored_by.filter(|n| sweep.is_none() && !door.functions().contains(n)) {
+            return Err(Refusal::invalid(
+                "scored_by",
+                format!("the {} value function is not configured", name.as_str()),
+            ));
+        }
+        let sweep = match sweep {
+            Some(id) => {
+                let (id, spec) = door.sweep(&id).await?;
+                check_evaluation_of(door.config, &spec).map_err(|(field, message)| Refusal::invalid(field, message))?;
+                Some(id)
+            }
+            None => None,
+        };
+        Ok(Self { scored_by, sweep, policies: door.policies(policies).await? })
+    }
+
+    /// Scores a sweep's runs or the served set with users' policies, not both.
+    fn refine_schema(schema: &mut serde_json::Value) {
+        schema["not"] = serde_json::json!({ "required": ["sweep", "policies"] });
+    }
+
+    async fn run(self, env: Arc<JobEnv>, lease: Lease, job: Job) -> Outcome {
+        match &self.sweep {
+            None => serving(&env, &lease, self.scored_by, job.artifact_set.as_deref(), &self.policies).await,
+            Some(sweep_id) => sweep(&env, &lease, self.scored_by, sweep_id).await,
+        }
+    }
+}
+
+/// Checks an evaluation of the runs of `sweep` against the memory budget: each of its
+/// configurations' value functions is loaded in the process that runs it.
+pub fn check_evaluation_of(base: &Config, sweep: &Sweep) -> Result<(), (&'static str, String)> {
+    for named in super::sweep::configurations(&sweep.configurations) {
+        let (config, _) = configured(base, Some(&named), None).map_err(|e| ("sweep", e))?;
+        memory::within_budget(base, &format!("evaluating configuration {}", named.name), memory::evaluation(&config))
+            .map_err(|e| ("sweep", e))?;
+    }
+    Ok(())
+}
 
 /// What one evaluation scores: value functions, policy runs and the settings they drive with.
 struct Scored<'a> {
@@ -208,13 +317,13 @@ pub async fn sweep(env: &JobEnv, lease: &Lease, scored_by: Option<ValueFunctionN
     let scored_by = scored_by.unwrap_or(env.config.evaluation.scored_by);
     let sweep = jobs::get(&env.store, sweep_id).await.map_err(|e| e.to_string())?;
     let sweep = sweep.ok_or_else(|| format!("no job {sweep_id}"))?;
-    let JobSpec::Sweep { policies, seeds, configurations } = &sweep.spec else {
-        return Err(format!("job {sweep_id} is a {} job, not a sweep", sweep.spec.kind().as_str()));
+    let Ok(super::JobSpec::Sweep(Sweep { policies, seeds, configurations })) = super::JobSpec::of(&sweep) else {
+        return Err(format!("job {sweep_id} is a {} job, not a sweep", sweep.kind));
     };
     if sweep.state != JobState::Succeeded {
         return Err(format!("sweep {sweep_id} is {}; it can be evaluated once it has succeeded", sweep.state.as_str()));
     }
-    let configs = super::sweep::configurations(configurations);
+    let configs = super::sweep::configurations(&configurations);
     let mut runs = BTreeMap::new();
     let mut first_run = None;
     for (k, named) in configs.iter().enumerate() {

@@ -1,15 +1,54 @@
-//! The `import-spmd` body: reads SPMD tables below an import root and stores their events;
+//! The `import-spmd` kind: reads SPMD tables below an import root and stores their events;
 //! the safe point for cancellation is after reading, before storing (the store write is
 //! one transaction).
 
 use std::path::Path;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
 use super::JobEnv;
+use super::admission::{Door, Gate, Refusal};
+use super::kinds::Kind;
 use crate::data::spmd;
-use crate::jobs::Standing;
 use crate::jobs::runner::{JobEnd, Lease, Outcome};
+use crate::jobs::{Job, Standing};
 use crate::store::events::ImportOutcome;
+
+/// Import the SPMD tables in a directory on the server, below one of the configured
+/// import roots (`service.import_roots`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ImportSpmd {
+    /// Directory holding DataFrontTargets, DataWsu and DataLane.
+    #[schema(min_length = 1, max_length = 4096)]
+    pub dir: String,
+}
+
+impl Kind for ImportSpmd {
+    const NAME: &'static str = "import-spmd";
+
+    async fn admit<G: Gate>(self, door: &Door<'_, G>) -> Result<Self, Refusal> {
+        // One answer for "not there" and "not allowed": a client learns nothing of the
+        // server's files outside the import roots. The job keeps the folder as given:
+        // whoever runs it resolves it below its own roots.
+        if door.import_roots.folder(&self.dir).is_none() {
+            return Err(Refusal::NotFound {
+                field: "dir",
+                message: "no importable directory there: it must exist below one of the import roots \
+                          (service.import_roots)"
+                    .into(),
+            });
+        }
+        Ok(self)
+    }
+
+    async fn run(self, env: Arc<JobEnv>, lease: Lease, _job: Job) -> Outcome {
+        run(&env, &lease, &self.dir).await
+    }
+}
 
 /// Imports the folder `given` names below this process's import roots; messages name what
 /// the request named, never where the server keeps it.

@@ -1,14 +1,21 @@
-//! What jobs do (docs/architecture.md, "Jobs"): one body per kind, run by the runner of
-//! `jobs::runner` in a server or a worker. The training bodies call the same functions as
-//! `cyclesafe precompute`, and each shares what it made through the artifact storage.
+//! What jobs do (docs/architecture.md, "Jobs"): the kinds ([`kinds`], one file each),
+//! admitted by one admission ([`admission`]) and run by the runner of `jobs::runner` in a
+//! server or a worker. The training bodies call the same functions as `cyclesafe
+//! precompute`, and each shares what it made through the artifact storage.
 
 pub mod admission;
-mod evaluate;
-mod import;
+pub mod evaluate;
+mod fields;
+pub mod import;
+pub mod kinds;
 pub mod memory;
-mod sweep;
+pub mod solve_value;
+pub mod sweep;
+pub mod train_comfort;
+pub mod train_policy;
 mod training;
 
+pub use kinds::{JobKind, JobSpec, KIND_NAMES, KINDS, Kind};
 pub use sweep::stages;
 pub use training::{TrainingWork, job_child};
 
@@ -25,9 +32,8 @@ use crate::artifact::policy_artifact::LoadedPolicy;
 use crate::artifact::storage::ArtifactStorage;
 use crate::config::Config;
 use crate::jobs::runner::{Bodies, Lease, Outcome};
-use crate::jobs::{Job, JobSpec, NamedConfiguration, Standing};
+use crate::jobs::{Job, NamedConfiguration, Standing};
 use crate::nav::NavSettings;
-use crate::reach::ValueFunctionName;
 use crate::store::Store;
 use crate::store::events::{self, StoredEvent};
 use crate::store::splits::Split;
@@ -74,30 +80,10 @@ pub struct JobBodies(pub Arc<JobEnv>);
 impl Bodies for JobBodies {
     fn run(&self, job: Job, lease: Lease) -> Pin<Box<dyn Future<Output = Outcome> + Send>> {
         let env = self.0.clone();
-        Box::pin(async move {
-            match job.spec {
-                JobSpec::Evaluate { scored_by, sweep: None, policies } => {
-                    evaluate::serving(&env, &lease, scored_by, job.artifact_set.as_deref(), &policies).await
-                }
-                JobSpec::Evaluate { scored_by, sweep: Some(sweep), .. } => {
-                    evaluate::sweep(&env, &lease, scored_by, &sweep).await
-                }
-                JobSpec::ImportSpmd { dir } => import::run(&env, &lease, &dir).await,
-                JobSpec::SolveValue { function, configuration } => {
-                    let upto = super::precompute::Upto::of(function);
-                    training::values(&env, &lease, upto, configuration.as_ref()).await
-                }
-                JobSpec::TrainComfort { configuration } => {
-                    training::values(&env, &lease, super::precompute::Upto::ComfortModel, configuration.as_ref()).await
-                }
-                JobSpec::TrainPolicy { policy, seed, budget, configuration } => {
-                    training::policy(&env, &lease, policy, seed, budget, configuration.as_ref()).await
-                }
-                JobSpec::Sweep { policies, seeds, configurations } => {
-                    sweep::run(&env, &lease, &policies, &seeds, &configurations).await
-                }
-            }
-        })
+        match JobSpec::of(&job) {
+            Ok(spec) => spec.run(env, lease, job),
+            Err(e) => Box::pin(async move { Err(format!("cannot run: {e}")) }),
+        }
     }
 }
 
@@ -180,105 +166,21 @@ impl Throttled {
     }
 }
 
-/// Checks an evaluation of the runs of `sweep` (a sweep job's spec) against the memory
-/// budget: each of its configurations' value functions is loaded in the process that runs it.
-pub fn check_evaluation_of(base: &Config, sweep: &JobSpec) -> Result<(), (&'static str, String)> {
-    let JobSpec::Sweep { configurations, .. } = sweep else { return Ok(()) };
-    for named in sweep::configurations(configurations) {
-        let (config, _) = configured(base, Some(&named), None).map_err(|e| ("sweep", e))?;
-        memory::within_budget(base, &format!("evaluating configuration {}", named.name), memory::evaluation(&config))
-            .map_err(|e| ("sweep", e))?;
-    }
-    Ok(())
-}
-
 /// The largest training budget a job may ask for [environment steps] (the default profile's
 /// runs take 200 000).
 pub const MAX_BUDGET: u64 = 100_000_000;
 
-/// Checks a submitted job against the configuration, as `--set` checks its keys: the
-/// field at fault and what is wrong.
-pub fn check(base: &Config, spec: &JobSpec) -> Result<(), (&'static str, String)> {
-    use crate::app::precompute::Upto;
-    use crate::comfort::ComfortMapSource;
-    // What a training job needs in memory, against the process's budget.
-    let fits = |config: &Config, work: TrainingWork, field: &'static str| {
-        memory::within_budget(base, "the job", work.memory_bytes(config)).map_err(|e| (field, e))
-    };
-    let needs_comfort = |config: &Config, what: &str| {
-        if config.comfort.map == ComfortMapSource::None {
-            Err(format!("{what} needs the comfort value function, and comfort.map is \"none\""))
-        } else {
-            Ok(())
-        }
-    };
-    match spec {
-        JobSpec::Evaluate { sweep, policies, .. } => {
-            if sweep.is_some() && !policies.is_empty() {
-                return Err((
-                    "policies",
-                    "a sweep's evaluation scores the sweep's runs only; submit policies without sweep".into(),
-                ));
-            }
-            let most = crate::app::custom_policy::MAX_POLICIES;
-            if policies.len() > most {
-                return Err(("policies", format!("at most {most} policies per evaluation, not {}", policies.len())));
-            }
-            for name in policies.keys() {
-                crate::eval::PolicyLabel::new(name).map_err(|e| ("policies", e))?;
-            }
-            Ok(())
-        }
-        JobSpec::ImportSpmd { .. } => Ok(()),
-        JobSpec::SolveValue { function, configuration } => {
-            let (config, _) = configured(base, configuration.as_ref(), None).map_err(|e| ("configuration", e))?;
-            if *function == ValueFunctionName::Comfort {
-                needs_comfort(&config, "solving it").map_err(|e| ("function", e))?;
-            }
-            fits(&config, TrainingWork::Values(Upto::of(*function)), "configuration")
-        }
-        JobSpec::TrainComfort { configuration } => {
-            let (config, _) = configured(base, configuration.as_ref(), None).map_err(|e| ("configuration", e))?;
-            if config.comfort.map != ComfortMapSource::Learned {
-                return Err((
-                    "configuration",
-                    "the comfort model is trained only when comfort.map is \"learned\"".into(),
-                ));
-            }
-            fits(&config, TrainingWork::Values(Upto::ComfortModel), "configuration")
-        }
-        JobSpec::TrainPolicy { policy, budget, configuration, .. } => {
-            if budget.is_some_and(|b| !(1..=MAX_BUDGET).contains(&b)) {
-                return Err(("budget", format!("must be in [1, {MAX_BUDGET}] environment steps")));
-            }
-            let (config, _) = configured(base, configuration.as_ref(), *budget).map_err(|e| ("configuration", e))?;
-            if *policy == crate::nav::PolicyName::Ours {
-                needs_comfort(&config, "the ours policy").map_err(|e| ("policy", e))?;
-            }
-            fits(&config, TrainingWork::Policy(*policy, 0), "configuration")
-        }
-        JobSpec::Sweep { policies, seeds, configurations } => {
-            if policies.is_empty() {
-                return Err(("policies", "name at least one policy".into()));
-            }
-            if seeds.is_empty() || seeds.len() > 1000 {
-                return Err(("seeds", "give 1 to 1000 seeds".into()));
-            }
-            for named in sweep::configurations(configurations) {
-                let (config, _) = configured(base, Some(&named), None)
-                    .map_err(|e| ("configurations", format!("{}: {e}", named.name)))?;
-                if policies.contains(&crate::nav::PolicyName::Ours) {
-                    needs_comfort(&config, "the ours policy")
-                        .map_err(|e| ("configurations", format!("{}: {e}", named.name)))?;
-                }
-                for policy in policies {
-                    let bytes = TrainingWork::Policy(*policy, 0).memory_bytes(&config);
-                    memory::within_budget(base, &format!("{}: training {}", named.name, policy.as_str()), bytes)
-                        .map_err(|e| ("configurations", e))?;
-                }
-            }
-            Ok(())
-        }
+/// Whether what a training job needs in memory fits the process's budget; `field` is blamed.
+fn fits(base: &Config, config: &Config, work: TrainingWork, field: &'static str) -> Result<(), (&'static str, String)> {
+    memory::within_budget(base, "the job", work.memory_bytes(config)).map_err(|e| (field, e))
+}
+
+/// Refuses `what` when `config` has no comfort map (so no comfort value function).
+fn needs_comfort(config: &Config, what: &str) -> Result<(), String> {
+    if config.comfort.map == crate::comfort::ComfortMapSource::None {
+        Err(format!("{what} needs the comfort value function, and comfort.map is \"none\""))
+    } else {
+        Ok(())
     }
 }
 
@@ -288,6 +190,11 @@ mod tests {
 
     use super::*;
     use crate::nav::PolicyName;
+    use crate::reach::ValueFunctionName;
+
+    fn check(base: &Config, spec: &JobSpec) -> Result<(), (&'static str, String)> {
+        spec.check(base)
+    }
 
     fn named(pairs: &[(&str, serde_json::Value)]) -> NamedConfiguration {
         let set: BTreeMap<String, serde_json::Value> =
@@ -321,17 +228,19 @@ mod tests {
         let base = Config::quick();
         let bad = named(&[("dqn.gamma", serde_json::json!(1.5))]);
         let sweep = |seeds: Vec<u64>, configurations: BTreeMap<String, BTreeMap<String, serde_json::Value>>| {
-            JobSpec::Sweep { policies: vec![PolicyName::Fisac19, PolicyName::Ours], seeds, configurations }
+            JobSpec::from(sweep::Sweep { policies: vec![PolicyName::Fisac19, PolicyName::Ours], seeds, configurations })
         };
         let (field, message) = check(&base, &sweep(vec![1], [("bad".into(), bad.set.clone())].into())).unwrap_err();
         assert_eq!(field, "configurations");
         assert!(message.contains("bad") && message.contains("dqn.gamma"), "{message}");
         // Repeats count once.
         let repeated = sweep(vec![3, 1, 3], BTreeMap::new()).normalized();
-        assert!(matches!(repeated, JobSpec::Sweep { ref seeds, .. } if seeds == &[3, 1]));
+        assert!(matches!(repeated, JobSpec::Sweep(sweep::Sweep { ref seeds, .. }) if seeds == &[3, 1]));
         assert_eq!(check(&base, &sweep(vec![], BTreeMap::new())).unwrap_err().0, "seeds");
         assert!(check(&base, &sweep(vec![1, 2], BTreeMap::new())).is_ok());
-        let train = |budget| JobSpec::TrainPolicy { policy: PolicyName::Ours, seed: 1, budget, configuration: None };
+        let train = |budget| {
+            JobSpec::from(train_policy::TrainPolicy { policy: PolicyName::Ours, seed: 1, budget, configuration: None })
+        };
         assert_eq!(check(&base, &train(Some(0))).unwrap_err().0, "budget");
         assert_eq!(check(&base, &train(Some(MAX_BUDGET + 1))).unwrap_err().0, "budget");
         assert!(check(&base, &train(Some(10))).is_ok());
@@ -340,13 +249,16 @@ mod tests {
         let (field, message) = check(&no_map, &train(None)).unwrap_err();
         assert_eq!(field, "policy");
         assert!(message.contains("comfort.map"), "{message}");
-        let solve = JobSpec::SolveValue { function: ValueFunctionName::Comfort, configuration: None };
+        let solve =
+            JobSpec::from(solve_value::SolveValue { function: ValueFunctionName::Comfort, configuration: None });
         assert_eq!(check(&no_map, &solve).unwrap_err().0, "function");
         // Users' policies: valid names, and not with a sweep (whose runs alone are scored).
-        let evaluate = |sweep: Option<&str>, name: &str| JobSpec::Evaluate {
-            scored_by: None,
-            sweep: sweep.map(str::to_owned),
-            policies: [(name.to_owned(), "p.onnx".to_owned())].into(),
+        let evaluate = |sweep: Option<&str>, name: &str| {
+            JobSpec::from(evaluate::Evaluate {
+                scored_by: None,
+                sweep: sweep.map(str::to_owned),
+                policies: [(name.to_owned(), "p.onnx".to_owned())].into(),
+            })
         };
         assert!(check(&base, &evaluate(None, "mine")).is_ok());
         let (field, message) = check(&base, &evaluate(None, "ours")).unwrap_err();

@@ -1,18 +1,100 @@
-//! The `sweep` body: a coordinator. For each configuration it enqueues, as children, first
+//! The `sweep` kind: a coordinator. For each configuration it enqueues, as children, first
 //! the value functions (and comfort model) the policies need, then one `train-policy` per
 //! policy and seed; it waits for each stage, reports progress as children done, cancels
 //! its children when canceled, and fails when one fails. Taken over after its process
 //! died, it finds the children already enqueued and enqueues only the missing ones.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use std::time::Duration;
 
-use super::JobEnv;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::kinds::{JobSpec, Kind};
+use super::solve_value::SolveValue;
+use super::train_policy::TrainPolicy;
+use super::{JobEnv, configured, memory, needs_comfort};
+use crate::config::Config;
 use crate::jobs::runner::{JobEnd, Lease, Outcome};
-use crate::jobs::{Job, JobSpec, JobState, NamedConfiguration, Standing};
+use crate::jobs::{Job, JobState, NamedConfiguration, Standing};
 use crate::nav::PolicyName;
 use crate::reach::ValueFunctionName;
 use crate::store::{StoreError, jobs};
+
+/// A seed sweep: one `train-policy` child per policy, seed and configuration (after the
+/// value functions and comfort model each configuration needs); succeeds when they all
+/// have.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Sweep {
+    /// The policies (one listed twice counts once).
+    #[schema(min_items = 1)]
+    pub policies: Vec<PolicyName>,
+    /// The seeds of each (one listed twice counts once).
+    #[serde(deserialize_with = "crate::app::jobs::fields::whole::many")]
+    #[schema(min_items = 1, max_items = 1000)]
+    pub seeds: Vec<u64>,
+    /// Named configurations (default: the replica's configuration alone).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    #[schema(value_type = crate::jobs::Configurations)]
+    pub configurations: BTreeMap<String, BTreeMap<String, serde_json::Value>>,
+}
+
+impl Kind for Sweep {
+    const NAME: &'static str = "sweep";
+    const USES_CPU: bool = false;
+
+    fn normalized(mut self) -> Self {
+        fn once<T: PartialEq + Copy>(v: &mut Vec<T>) {
+            let mut seen = Vec::with_capacity(v.len());
+            v.retain(|x| {
+                if seen.contains(x) {
+                    false
+                } else {
+                    seen.push(*x);
+                    true
+                }
+            });
+        }
+        once(&mut self.policies);
+        once(&mut self.seeds);
+        self
+    }
+
+    fn check(&self, base: &Config) -> Result<(), (&'static str, String)> {
+        let Self { policies, seeds, configurations } = self;
+        if policies.is_empty() {
+            return Err(("policies", "name at least one policy".into()));
+        }
+        if seeds.is_empty() || seeds.len() > 1000 {
+            return Err(("seeds", "give 1 to 1000 seeds".into()));
+        }
+        for named in self::configurations(configurations) {
+            let (config, _) =
+                configured(base, Some(&named), None).map_err(|e| ("configurations", format!("{}: {e}", named.name)))?;
+            if policies.contains(&PolicyName::Ours) {
+                needs_comfort(&config, "the ours policy")
+                    .map_err(|e| ("configurations", format!("{}: {e}", named.name)))?;
+            }
+            for policy in policies {
+                let bytes = super::TrainingWork::Policy(*policy, 0).memory_bytes(&config);
+                memory::within_budget(base, &format!("{}: training {}", named.name, policy.as_str()), bytes)
+                    .map_err(|e| ("configurations", e))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Its children, both stages: admitted with it, and counted against the queues' bounds.
+    fn planned(&self, config: &Config) -> Vec<JobSpec> {
+        planned(config, &self.policies, &self.seeds, &self.configurations)
+    }
+
+    async fn run(self, env: Arc<JobEnv>, lease: Lease, _job: Job) -> Outcome {
+        run(&env, &lease, &self.policies, &self.seeds, &self.configurations).await
+    }
+}
 
 /// The configurations of a sweep: its named ones, or the process's own (`default`).
 pub fn configurations(named: &BTreeMap<String, BTreeMap<String, serde_json::Value>>) -> Vec<NamedConfiguration> {
@@ -63,7 +145,7 @@ fn value_stage(base: &crate::config::Config, policies: &[PolicyName], configs: &
                 Err(_) => policies.contains(&PolicyName::Ours),
             };
             let function = if comfort { ValueFunctionName::Comfort } else { ValueFunctionName::Nominal };
-            JobSpec::SolveValue { function, configuration: carried(c) }
+            SolveValue { function, configuration: carried(c) }.into()
         })
         .collect()
 }
@@ -74,14 +156,14 @@ fn training_stage(policies: &[PolicyName], seeds: &[u64], configs: &[NamedConfig
     for c in configs {
         for &policy in policies {
             for &seed in seeds {
-                specs.push(JobSpec::TrainPolicy { policy, seed, budget: None, configuration: carried(c) });
+                specs.push(TrainPolicy { policy, seed, budget: None, configuration: carried(c) }.into());
             }
         }
     }
     specs
 }
 
-pub async fn run(
+async fn run(
     env: &JobEnv,
     lease: &Lease,
     policies: &[PolicyName],
@@ -116,7 +198,7 @@ pub async fn run(
                     "stage {} of 2: child job {} ({}) failed: {}",
                     k + 1,
                     failed.id,
-                    failed.spec.kind().as_str(),
+                    failed.kind,
                     failed.message.unwrap_or_default()
                 ));
             }
@@ -173,11 +255,12 @@ async fn enqueue_missing(env: &JobEnv, parent: &str, stage: &[JobSpec]) -> Resul
     for spec in stage {
         // A child that was canceled or failed with an earlier attempt of the sweep is not
         // reused: the stage runs it again.
-        let reusable =
-            existing.iter().find(|j| &j.spec == spec && !matches!(j.state, JobState::Failed | JobState::Canceled));
+        let reusable = existing.iter().find(|j| {
+            JobSpec::of(j).is_ok_and(|s| &s == spec) && !matches!(j.state, JobState::Failed | JobState::Canceled)
+        });
         match reusable {
             Some(j) => ids.push(j.id.clone()),
-            None => ids.push(jobs::create_child(&env.store, spec, parent).await?),
+            None => ids.push(jobs::create_child(&env.store, spec.new_job(&spec.parameters()), parent).await?),
         }
     }
     Ok(ids)

@@ -8,9 +8,10 @@ use axum_extra::extract::WithRejection;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
+use crate::app::jobs::{JobKind, JobSpec};
 use crate::eval::EventRow;
 use crate::eval::RunSummary;
-use crate::jobs::{Job, JobKind, JobSpec, JobState};
+use crate::jobs::{Job, JobState};
 use crate::reach::ValueFunctionName;
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::extract::JsonObject;
@@ -23,8 +24,9 @@ use crate::store::jobs;
 pub struct JobStatus {
     /// Job id.
     pub id: String,
-    /// Kind.
-    pub kind: JobKind,
+    /// Kind (of this version's kinds; a row written by another version may name another).
+    #[schema(value_type = JobKind)]
+    pub kind: String,
     /// State.
     pub status: JobState,
     /// Progress in [0, 1].
@@ -57,8 +59,8 @@ pub struct JobStatus {
 impl From<Job> for JobStatus {
     fn from(j: Job) -> Self {
         Self {
-            parameters: j.parameters(),
-            kind: j.spec.kind(),
+            parameters: j.parameters,
+            kind: j.kind,
             result: j.result,
             id: j.id,
             status: j.state,
@@ -249,11 +251,8 @@ pub async fn results(
     let id = job_id(&id)?;
     let job = jobs::get(&state.store, &id).await?;
     let job = job.ok_or_else(|| ApiError::not_found(format!("no job {id}")))?;
-    if !job.spec.kind().info().has_results {
-        return Err(ApiError::conflict(format!(
-            "job {id} is a {} job; only evaluate jobs have results",
-            job.spec.kind().as_str()
-        )));
+    if !JobKind::parse(&job.kind).is_ok_and(JobKind::has_results) {
+        return Err(ApiError::conflict(format!("job {id} is a {} job; only evaluate jobs have results", job.kind)));
     }
     if job.state != JobState::Succeeded {
         return Err(ApiError::conflict(format!(

@@ -2,6 +2,12 @@
 //! the settings it reads and checks them itself; a broken rule is a [`SettingError`] naming
 //! the key within the module's section, and `config.rs` prefixes the section so that the
 //! message names the full key (`key `dqn.gamma` = 1.5: must be in (0, 1)`).
+//!
+//! The shells' own settings live here too ([`service`], the `[service]` section, which the
+//! server, the worker and the jobs read), so that `config.rs` assembles the sections without
+//! importing a shell.
+
+pub mod service;
 
 use std::fmt;
 

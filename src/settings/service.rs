@@ -1,4 +1,5 @@
-//! The HTTP service's settings (the configuration's `[service]` section).
+//! The HTTP service's settings (the configuration's `[service]` section), read by the
+//! server, the worker and the jobs' admission.
 
 use serde::{Deserialize, Serialize};
 
@@ -44,7 +45,8 @@ pub struct ServiceConfig {
     pub header_read_timeout: f64,
     /// Jobs of one kind that may wait in the queue; more get 429 with `Retry-After`.
     pub max_queued_jobs: usize,
-    /// The kinds of job `serve` runs itself (`[]`: none, workers run them all).
+    /// The kinds of job `serve` runs itself (`["all"]`: every kind; `[]`: none, workers run
+    /// them all).
     #[serde(default = "every_kind")]
     pub job_kinds: Vec<String>,
     /// Switch by itself to each newly published artifact set (polling the store).
@@ -139,8 +141,12 @@ impl ServiceConfig {
         if !(1..=1_000_000).contains(&sv.max_queued_jobs) {
             return Err(SettingError::new("max_queued_jobs", sv.max_queued_jobs, "must be in [1, 1000000]"));
         }
+        // The names are checked against the registry of kinds when the server starts
+        // (`app::jobs::kinds::named`): the settings know no kinds.
         for name in &sv.job_kinds {
-            crate::jobs::JobKind::parse(name).map_err(|e| SettingError::new("job_kinds", format!("{name:?}"), &e))?;
+            if name.is_empty() || !name.chars().all(|c| c.is_ascii_lowercase() || c == '-') {
+                return Err(SettingError::new("job_kinds", format!("{name:?}"), "a kind's name, or \"all\""));
+            }
         }
         if !(0.1..=86_400.0).contains(&sv.follow_interval_s) {
             return Err(SettingError::new("follow_interval_s", sv.follow_interval_s, "must be in [0.1, 86400] s"));
@@ -170,5 +176,5 @@ fn follow_interval() -> f64 {
 }
 
 fn every_kind() -> Vec<String> {
-    crate::jobs::KINDS.iter().map(|k| k.name.to_owned()).collect()
+    vec!["all".into()]
 }
