@@ -235,10 +235,14 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
     let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(r#"{"artifact_set": "../x"}"#)).await;
     assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{r}");
 
-    // Rolling back is a reload of A.
+    // Rolling back is a reload of A; a restart serves A too (the live folder holds B's
+    // files), while no set is published after the switch.
     let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(&format!(r#"{{"artifact_set": "{a}"}}"#))).await;
     assert_eq!(s, StatusCode::OK, "{r}");
     assert_eq!(answers(&app).await, (a.clone(), answers_a.clone()), "A's answers again");
+    let restarted = AppState::load(config.clone()).await.unwrap();
+    assert_eq!(restarted.current().set.id, a, "a restart serves the set switched to");
+    drop(restarted);
 
     // Two replicas that follow the store, each with its own cache of an artifact store
     // (`file://`, the object-store code path), converge on each newly published set: the
@@ -285,6 +289,10 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
     }
     let (newest, new) = cyclesafe::app::sets::publish(&config, &shared_storage, &store, "test: newest").await.unwrap();
     assert!(new);
+    // Published since the switch to A: a restart serves the live folder, which makes it.
+    let restarted = AppState::load(config.clone()).await.unwrap();
+    assert_eq!(restarted.current().set.id, newest.id, "a newer set than the one switched to: the live folder");
+    drop(restarted);
     let deadline = Instant::now() + Duration::from_secs(60);
     for (app, _) in &replicas {
         loop {

@@ -34,6 +34,44 @@ pub struct Manifest {
     pub produced_by: String,
 }
 
+/// The file below the artifacts' root that records the set a replica was switched to.
+pub const SERVED: &str = "served.json";
+
+/// What a switch recorded: the set switched to, and the newest published set then.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Served {
+    /// The set switched to.
+    pub artifact_set: String,
+    /// The newest published set at the switch: the record holds while nothing newer is
+    /// published (a precompute since then makes the live folder what a restart serves).
+    pub newest: Option<String>,
+}
+
+/// Records that this process switched to set `to` while `newest` was the newest published
+/// set (written whole: a temporary file, then a rename).
+pub fn record_served(config: &Config, to: &str, newest: Option<&str>) -> Result<()> {
+    let dir = config.artifacts_dir();
+    let record = Served { artifact_set: to.to_owned(), newest: newest.map(str::to_owned) };
+    let mut file = tempfile::NamedTempFile::new_in(dir).with_context(|| format!("writing in {}", dir.display()))?;
+    serde_json::to_writer_pretty(&mut file, &record)?;
+    file.persist(dir.join(SERVED)).with_context(|| format!("writing {}", dir.join(SERVED).display()))?;
+    Ok(())
+}
+
+/// The set a restart serves instead of the live folder's set `live`: the one this process
+/// was last switched to, while `newest` is still the newest published set; `None` to serve
+/// the live folder (no switch recorded, the switch was to it, or a set was published since).
+pub fn recorded_served(config: &Config, live: &str, newest: Option<&str>) -> Result<Option<String>> {
+    let path = config.artifacts_dir().join(SERVED);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let record: Served = serde_json::from_str(&text).with_context(|| format!("reading {}", path.display()))?;
+    Ok((record.newest.as_deref() == newest && record.artifact_set != live).then_some(record.artifact_set))
+}
+
 /// Where set `id` is frozen, relative to the artifacts' root.
 pub fn relative(id: &str) -> PathBuf {
     Path::new(SETS).join(id)

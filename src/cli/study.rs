@@ -134,7 +134,6 @@ pub fn run(ctx: &crate::app::Context, cmd: &StudyCommand) -> Result<()> {
 fn study_filter(ctx: &crate::app::Context, runs: usize, seconds: f64, seed: u64) -> Result<()> {
     let config = ctx.config();
     use crate::app::filter_check::{FilterCheck, check_filter};
-    use crate::nav::invariance::Cause;
     if !(seconds.is_finite() && seconds > 0.0 && seconds <= 600.0) {
         anyhow::bail!("--seconds must be in (0, 600], got {seconds}");
     }
@@ -174,6 +173,14 @@ fn study_filter(ctx: &crate::app::Context, runs: usize, seconds: f64, seed: u64)
             d.p99
         );
     }
+    print_filter_rows(&report);
+    print_filter_failures(&report);
+    Ok(())
+}
+
+/// The study's table, one row per filter, policy, cyclist and kind of start, and what the
+/// recorded cyclists' rows say of the boxes.
+fn print_filter_rows(report: &crate::app::filter_check::FilterCheckReport) {
     println!();
     println!(
         "| filter by | policy underneath | cyclist | starts | runs | not certified | reached V <= 0 | collisions | left the grid | V <= 0 on the grid | promise broken | interventions per run | smallest V [m] |"
@@ -216,11 +223,16 @@ fn study_filter(ctx: &crate::app::Context, runs: usize, seconds: f64, seed: u64)
             s.outside_boxes_percent
         );
     }
+}
+
+/// The filtered runs that reached `V <= 0` or collided, by cause.
+fn print_filter_failures(report: &crate::app::filter_check::FilterCheckReport) {
+    use crate::nav::invariance::Cause;
     let failures: Vec<_> =
         report.rows.iter().filter(|r| r.filtered).flat_map(|r| r.failures.iter().map(move |f| (r, f))).collect();
     if failures.is_empty() {
         println!("\nno filtered run reached V <= 0 or collided");
-        return Ok(());
+        return;
     }
     println!("\nfiltered runs that reached V <= 0 or collided (the first 20 per row), by cause:");
     for cause in Cause::ALL {
@@ -246,7 +258,6 @@ fn study_filter(ctx: &crate::app::Context, runs: usize, seconds: f64, seed: u64)
             f.cause.unwrap_or(Cause::Discretisation)
         );
     }
-    Ok(())
 }
 
 fn study_comfort(ctx: &crate::app::Context, only: &[String], seeds: u64) -> Result<()> {

@@ -20,6 +20,7 @@ use crate::store::replicas::{self, Replica};
 use crate::store::{Backend, Store};
 
 /// How a body ended.
+#[derive(Debug)]
 pub enum JobEnd {
     /// Succeeded, and its end was recorded with its result (in one transaction).
     Recorded(String),
@@ -31,6 +32,9 @@ pub enum JobEnd {
     /// Its process died under it (a child killed, say by the kernel's OOM killer): queued
     /// again while it has attempts left ([`super::MAX_ATTEMPTS`]), failed after that.
     Crashed(String),
+    /// Not for this process after all (it switched away from the artifact set the job is
+    /// pinned to): back to the queue, the claim not counted, for a replica that serves it.
+    HandBack(String),
 }
 
 /// A body's outcome: its end, or the error that failed it.
@@ -323,7 +327,17 @@ async fn run_one(
             tracing::warn!(job = %id, "job given up: its lease expired and another replica took it over");
             return;
         }
-        Standing::Releasing if matches!(outcome, Ok(JobEnd::Canceled(_))) => {
+        Standing::Held if matches!(outcome, Ok(JobEnd::HandBack(_))) => {
+            let Ok(JobEnd::HandBack(message)) = outcome else { unreachable!("matched above") };
+            let release = || jobs::release(&lease.store, &id, &replica, &message);
+            match crate::store::retrying("handing a job back", STORE_PATIENCE, release).await {
+                Ok(true) => tracing::info!(job = %id, "job handed back to the queue: {message}"),
+                Ok(false) => tracing::warn!(job = %id, "job not handed back: another replica holds it now"),
+                Err(e) => tracing::error!(job = %id, "cannot hand the job back (its lease will expire): {e}"),
+            }
+            return;
+        }
+        Standing::Releasing if matches!(outcome, Ok(JobEnd::Canceled(_) | JobEnd::HandBack(_))) => {
             let message = format!("handed back by {replica}, which stopped; queued again");
             let release = || jobs::release(&lease.store, &id, &replica, &message);
             match crate::store::retrying("handing a job back", STORE_PATIENCE, release).await {
@@ -351,6 +365,8 @@ async fn run_one(
     };
     let (end, message, result) = match outcome {
         Ok(JobEnd::Recorded(_) | JobEnd::Crashed(_)) => unreachable!("handled above"),
+        // Asked to stop or cancel meanwhile: what was asked stands.
+        Ok(JobEnd::HandBack(message)) => (JobState::Canceled, message, None),
         Ok(JobEnd::Done(message, result)) => (JobState::Succeeded, message, Some(result)),
         Ok(JobEnd::Canceled(message)) => (JobState::Canceled, message, None),
         Err(message) => (JobState::Failed, message, None),

@@ -18,7 +18,9 @@
 
 use std::collections::HashMap;
 
-use onnx_protobuf::{AttributeProto, Message, ModelProto, NodeProto, TensorProto, ValueInfoProto, tensor_proto};
+use onnx_protobuf::{
+    AttributeProto, GraphProto, Message, ModelProto, NodeProto, TensorProto, ValueInfoProto, tensor_proto,
+};
 
 /// Default-domain opsets accepted.
 pub const OPSETS: std::ops::RangeInclusive<i64> = 7..=22;
@@ -81,7 +83,26 @@ fn unknown_fields(m: &impl Message) -> bool {
 /// `[batch, outputs]`, float32; the error says what the model holds that is refused.
 pub fn check_mlp(bytes: &[u8], input: &str, inputs: usize, outputs: usize) -> Result<(), String> {
     let model = ModelProto::parse_from_bytes(bytes).map_err(|e| format!("not an ONNX model: {e}"))?;
-    if unknown_fields(&model) {
+    check_header(&model)?;
+    let graph = model.graph.as_ref().ok_or("the model has no graph")?;
+    let shapes = graph_shapes(graph, input, inputs)?;
+    let first = graph.output.first().ok_or("the graph has no output")?;
+    match shapes.get(first.name.as_str()) {
+        Some(Shape::Batch(n)) if *n == outputs as i64 => Ok(()),
+        Some(Shape::Batch(n)) => {
+            Err(format!("output `{}` has shape [batch, {n}]; the contract is [batch, {outputs}]", cut(&first.name)))
+        }
+        Some(Shape::Fixed(d)) => {
+            Err(format!("output `{}` has the fixed shape {d:?}; the contract is [batch, {outputs}]", cut(&first.name)))
+        }
+        None => Err(format!("output `{}` is not computed by any node", cut(&first.name))),
+    }
+}
+
+/// What the model says of itself around its graph: known fields, its IR version and opset,
+/// no local functions and no training information.
+fn check_header(model: &ModelProto) -> Result<(), String> {
+    if unknown_fields(model) {
         return Err("the model holds fields this reader does not know".into());
     }
     if !IR_VERSIONS.contains(&model.ir_version) {
@@ -112,7 +133,12 @@ pub fn check_mlp(bytes: &[u8], input: &str, inputs: usize, outputs: usize) -> Re
     if !model.training_info.is_empty() {
         return Err("training information is not accepted".into());
     }
-    let graph = model.graph.as_ref().ok_or("the model has no graph")?;
+    Ok(())
+}
+
+/// The shape of every tensor of `graph`, its one input `input` taken as `[batch, inputs]`,
+/// each node checked on the way (its operator, its inputs' shapes, its one output).
+fn graph_shapes<'g>(graph: &'g GraphProto, input: &'g str, inputs: usize) -> Result<HashMap<&'g str, Shape>, String> {
     if unknown_fields(graph) {
         return Err("the graph holds fields this reader does not know".into());
     }
@@ -173,17 +199,7 @@ pub fn check_mlp(bytes: &[u8], input: &str, inputs: usize, outputs: usize) -> Re
             return Err(format!("tensor `{}` is written twice", cut(output)));
         }
     }
-    let first = graph.output.first().ok_or("the graph has no output")?;
-    match shapes.get(first.name.as_str()) {
-        Some(Shape::Batch(n)) if *n == outputs as i64 => Ok(()),
-        Some(Shape::Batch(n)) => {
-            Err(format!("output `{}` has shape [batch, {n}]; the contract is [batch, {outputs}]", cut(&first.name)))
-        }
-        Some(Shape::Fixed(d)) => {
-            Err(format!("output `{}` has the fixed shape {d:?}; the contract is [batch, {outputs}]", cut(&first.name)))
-        }
-        None => Err(format!("output `{}` is not computed by any node", cut(&first.name))),
-    }
+    Ok(shapes)
 }
 
 /// The declared type of the input: float32 `[batch, inputs]` with a free batch.

@@ -105,6 +105,11 @@ async fn switch(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiErr
     if let Err(e) = replicas::set_artifact_set(&state.store, &state.replica, &id, &parts).await {
         tracing::warn!("cannot record the new artifact set in the replicas table: {e}");
     }
+    // A restart serves it too, while no newer set is published.
+    let newest = artifact_sets::newest(&state.store).await.ok().flatten().map(|s| s.id);
+    if let Err(e) = sets::record_served(&state.config, &id, newest.as_deref()) {
+        tracing::warn!("cannot record the switch for a restart: {e:#}");
+    }
     Ok(Reloaded { artifact_set: id, previous, switched: true, load_s: started.elapsed().as_secs_f64() })
 }
 

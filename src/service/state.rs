@@ -116,9 +116,10 @@ impl AppState {
             tracing::info!("{fetched} artifact file(s) fetched from {storage:?}");
         }
         let artifacts = Artifacts::load(&config, None)?;
+        let store = Store::open(&config.store.url).await.context("opening the store")?;
+        let artifacts = Self::recorded_switch(&config, &storage, &store, artifacts).await;
         artifacts.warm()?;
         let nav = NavSettings::from_config(&config);
-        let store = Store::open(&config.store.url).await.context("opening the store")?;
         let batching = &config.service.batching;
         let cpu = CpuGate::new(config.service.max_inflight_cpu, batching.queue);
         let settings = BatchSettings {
@@ -145,5 +146,45 @@ impl AppState {
             replica: replica_id("replica"),
             storage,
         })
+    }
+
+    /// The set this process was switched to before it restarted, loaded, while no set was
+    /// published since the switch; else, or when that set cannot be had now (said in the
+    /// log), the live folder's (`live`).
+    async fn recorded_switch(config: &Config, storage: &ArtifactStorage, store: &Store, live: Artifacts) -> Artifacts {
+        use crate::app::sets;
+        let live_id = live.set().id;
+        let newest = match crate::store::artifact_sets::newest(store).await {
+            Ok(newest) => newest.map(|s| s.id),
+            Err(e) => {
+                tracing::warn!("cannot read the published sets; serving the live folder: {e}");
+                return live;
+            }
+        };
+        let id = match sets::recorded_served(config, &live_id, newest.as_deref()) {
+            Ok(Some(id)) => id,
+            Ok(None) => return live,
+            Err(e) => {
+                tracing::warn!("the record of the served set is unreadable; serving the live folder: {e:#}");
+                return live;
+            }
+        };
+        let loaded = async {
+            let set_config = sets::config_of(config, &id)?;
+            storage.pull(set_config.artifacts_dir(), &sets::relative(&id)).await?;
+            let artifacts = tokio::task::spawn_blocking(move || Artifacts::load(&set_config, None)).await??;
+            anyhow::ensure!(artifacts.set().id == id, "its files make set {} instead", artifacts.set().id);
+            anyhow::Ok(artifacts)
+        };
+        match loaded.await {
+            Ok(artifacts) => {
+                tracing::info!(set = %id, live = %live_id, "serving the artifact set this replica was switched to before it restarted");
+                artifacts
+            }
+            Err(e) => {
+                tracing::warn!(set = %id, "cannot serve the set this replica was switched to; serving the live folder's {live_id}: {e:#}");
+                live
+            }
+        }
     }
 }

@@ -250,12 +250,12 @@ pub async fn serving(
             let set = s.current();
             let id = set.artifact_set().to_owned();
             // Claimed for the set it was submitted with; a reload between the claim and now
-            // would score another.
+            // would score another: the job goes to a replica that serves its set, if one does.
             if let Some(pinned) = pinned.filter(|p| *p != id) {
-                return Err(format!(
-                    "this replica switched to artifact set {id} after it claimed the job (submitted for set {pinned}); \
-                     submit it again"
-                ));
+                let window = 3.0 * env.config.service.job_lease_s;
+                let live = crate::store::replicas::live(&env.store, window).await.map_err(|e| e.to_string())?;
+                let sets: Vec<&str> = live.iter().map(|r| r.artifact_set.as_str()).collect();
+                return after_switch(pinned, &id, env.store.backend(), &sets);
             }
             (Arc::new(Served(set, s.nav().clone(), config.clone())), id, Some(permit))
         }
@@ -308,6 +308,24 @@ pub async fn serving(
         }
         Err(e) => Err(e.to_string()),
     }
+}
+
+/// What becomes of an evaluation pinned to set `pinned` that a replica now serving `serving`
+/// claimed before it switched: back to the queue while a live replica of a shared store
+/// serves its set (the claim there filters by set, so one of those takes it), else failed,
+/// saying why (no replica serves it any more; on SQLite the one process takes every job, so
+/// a job handed back would come straight back to it).
+fn after_switch(pinned: &str, serving: &str, backend: crate::store::Backend, live: &[&str]) -> Outcome {
+    if backend == crate::store::Backend::Postgres && live.contains(&pinned) {
+        return Ok(JobEnd::HandBack(format!(
+            "this replica switched to artifact set {serving} after it claimed the job; queued again for a replica \
+             serving set {pinned}"
+        )));
+    }
+    Err(format!(
+        "submitted for artifact set {pinned}, which no live replica serves any more (this one switched to {serving} \
+         after it claimed the job); submit it again to evaluate what is served now"
+    ))
 }
 
 /// Table I over exactly the runs of a succeeded sweep: one stored run per configuration,
@@ -385,4 +403,22 @@ fn configuration_result(run: i64, named: &crate::jobs::NamedConfiguration, summa
         "ours_minus_fisac19": difference,
         "markdown": summary.markdown,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::Backend;
+
+    #[test]
+    fn an_evaluation_caught_by_a_switch_goes_to_a_replica_of_its_set_or_fails_saying_why() {
+        // A shared store with a live replica of the set: back to the queue, for it.
+        let end = after_switch("set-a", "set-b", Backend::Postgres, &["set-b", "set-a"]).unwrap();
+        assert!(matches!(end, JobEnd::HandBack(ref m) if m.contains("set-a") && m.contains("set-b")));
+        // No replica serves it any more: failed, naming both sets.
+        let lost = after_switch("set-a", "set-b", Backend::Postgres, &["set-b"]).unwrap_err();
+        assert!(lost.contains("no live replica serves") && lost.contains("set-a") && lost.contains("set-b"), "{lost}");
+        // One process on SQLite takes every job: a hand-back would come straight back.
+        assert!(after_switch("set-a", "set-b", Backend::Sqlite, &["set-a"]).is_err());
+    }
 }
