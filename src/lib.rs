@@ -33,6 +33,7 @@ pub mod nn;
 pub mod onnx;
 pub mod plot;
 pub mod reach;
+pub mod retry;
 pub mod service;
 pub mod settings;
 pub mod store;

@@ -223,26 +223,19 @@ impl Remote {
 /// Calls `attempt` until it succeeds, waiting 0.5 s, 1 s, 2 s, ... (at most 10 s) between
 /// tries, for at most [`RETRY_FOR`]; what another try cannot change (a missing object,
 /// refused credentials or permissions) is not retried.
-async fn retrying<T, F, Fut>(url: &str, what: &str, mut attempt: F) -> Result<T, StorageError>
+async fn retrying<T, F, Fut>(url: &str, what: &str, attempt: F) -> Result<T, StorageError>
 where
     F: FnMut() -> Fut,
     Fut: std::future::Future<Output = object_store::Result<T>>,
 {
-    let started = std::time::Instant::now();
-    let mut wait = Duration::from_millis(500);
-    loop {
-        match attempt().await {
-            Ok(v) => return Ok(v),
-            Err(e) if is_permanent(&e) || started.elapsed() > RETRY_FOR => {
-                return Err(StorageError::Store { url: url.to_owned(), what: what.to_owned(), source: e });
-            }
-            Err(e) => {
-                tracing::warn!("artifact store {url}, {what}: {e}; retrying in {wait:?}");
-                tokio::time::sleep(wait).await;
-                wait = (wait * 2).min(Duration::from_secs(10));
-            }
-        }
-    }
+    let policy = crate::retry::Policy {
+        first: Duration::from_millis(500),
+        longest: Duration::from_secs(10),
+        patience: RETRY_FOR,
+    };
+    crate::retry::retrying(&format!("artifact store {url}, {what}"), policy, |e| !is_permanent(e), attempt)
+        .await
+        .map_err(|source| StorageError::Store { url: url.to_owned(), what: what.to_owned(), source })
 }
 
 fn is_permanent(e: &object_store::Error) -> bool {

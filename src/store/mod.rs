@@ -243,25 +243,20 @@ impl StoreError {
 }
 
 /// Runs `attempt` until it succeeds or fails for good, retrying transient errors
-/// ([`StoreError::is_transient`]) with waits of 0.25 s, 0.5 s, ... (at most 4 s) for at most
-/// `patience`: what the background work of a replica does while its database restarts.
-pub async fn retrying<T, F, Fut>(what: &str, patience: std::time::Duration, mut attempt: F) -> Result<T, StoreError>
+/// ([`StoreError::is_transient`]) with waits of 0.25 s, 0.5 s, ... (at most 4 s), waiting at
+/// most `patience` in all (the one policy, [`crate::retry`]): what the background work of a
+/// replica does while its database restarts.
+pub async fn retrying<T, F, Fut>(what: &str, patience: std::time::Duration, attempt: F) -> Result<T, StoreError>
 where
     F: FnMut() -> Fut,
     Fut: std::future::Future<Output = Result<T, StoreError>>,
 {
-    let started = std::time::Instant::now();
-    let mut wait = std::time::Duration::from_millis(250);
-    loop {
-        match attempt().await {
-            Err(e) if e.is_transient() && started.elapsed() < patience => {
-                tracing::warn!("store, {what}: {e}; retrying in {wait:?}");
-                tokio::time::sleep(wait).await;
-                wait = (wait * 2).min(std::time::Duration::from_secs(4));
-            }
-            other => return other,
-        }
-    }
+    let policy = crate::retry::Policy {
+        first: std::time::Duration::from_millis(250),
+        longest: std::time::Duration::from_secs(4),
+        patience,
+    };
+    crate::retry::retrying(&format!("store, {what}"), policy, StoreError::is_transient, attempt).await
 }
 
 /// An open, migrated store.
