@@ -338,8 +338,8 @@ pub async fn list(store: &Store, limit: i64, offset: i64) -> Result<(i64, Vec<Jo
 /// moment, so each job goes to exactly one. A row that cannot be read as a job (written by
 /// another version, or damaged) is marked `failed` with the reason and the next one is
 /// taken, so that it neither blocks the queue nor runs again at every restart. Only jobs of
-/// the claimant's kinds are claimed, and rows of a kind this version does not know (`by.known`:
-/// the runner fails them, so that they do not wait forever).
+/// the claimant's kinds are claimed, and rows of a kind this version does not know
+/// (`by.known`), which are failed here too, so that they do not wait forever.
 pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, StoreError> {
     let b = store.backend();
     let (now, until) = (b.now(), b.now_plus(by.lease_s));
@@ -376,7 +376,15 @@ pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, 
         let row: Option<JobRow> = query.fetch_optional(store.pool()).await?;
         let Some(row) = row else { return Ok(None) };
         let id = row.id.clone();
-        match Job::try_from(row) {
+        // A kind this version does not know: failed, saying which it knows (a claimant
+        // that names none knows every kind).
+        let known = by.known.is_empty() || by.known.contains(&row.kind.as_str());
+        let read = if known {
+            Job::try_from(row)
+        } else {
+            Err(StoreError::Corrupt(format!("unknown job kind `{}`; this version runs {}", row.kind, by.known.join(", "))))
+        };
+        match read {
             Ok(job) => return Ok(Some(job)),
             Err(e) => {
                 sqlx::query(&format!(
