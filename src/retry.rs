@@ -16,16 +16,17 @@ pub struct Policy {
     pub first: Duration,
     /// The longest wait.
     pub longest: Duration,
-    /// The most time spent waiting in all; then the last error is returned.
+    /// How long after the first try no other is started (tries and waits together); then
+    /// the last error is returned.
     pub patience: Duration,
 }
 
-/// Calls `attempt` until it succeeds, returns an error `transient` calls permanent, or the
-/// waits would pass `policy.patience`.
+/// Calls `attempt` until it succeeds, returns an error `transient` calls permanent, or
+/// `policy.patience` has passed since the first try.
 pub async fn retrying<T, E, F, Fut>(
     what: &str,
     policy: Policy,
-    transient: impl FnMut(&E) -> bool,
+    mut transient: impl FnMut(&E) -> bool,
     attempt: F,
 ) -> Result<T, E>
 where
@@ -37,12 +38,14 @@ where
         .with_min_delay(policy.first)
         .with_max_delay(policy.longest)
         .with_factor(2.0)
-        .with_total_delay(Some(policy.patience))
         .without_max_times();
+    // Patience is wall time, tries included (a try may itself wait, for a pool's connection
+    // say): backon's own total bounds only the sleeps.
+    let started = std::time::Instant::now();
     attempt
         .retry(backoff)
         .sleep(tokio::time::sleep)
-        .when(transient)
+        .when(move |e| transient(e) && started.elapsed() < policy.patience)
         .notify(|e: &E, wait: Duration| tracing::warn!("{what}: {e}; retrying in {wait:?}"))
         .await
 }
@@ -75,6 +78,22 @@ mod tests {
         };
         assert_eq!(retrying("refused", QUICK, |e: &String| e != "denied", refused).await, Err("denied".into()));
         assert_eq!(calls.load(Ordering::SeqCst), 1, "a permanent error is not retried");
+    }
+
+    #[tokio::test]
+    async fn patience_bounds_the_wall_time_slow_tries_included() {
+        let calls = AtomicUsize::new(0);
+        let started = std::time::Instant::now();
+        let slow = || async {
+            calls.fetch_add(1, Ordering::SeqCst);
+            tokio::time::sleep(Duration::from_millis(30)).await;
+            Err::<(), _>("away".to_owned())
+        };
+        assert!(retrying("slow", QUICK, |_: &String| true, slow).await.is_err());
+        // Tries of 30 ms within a patience of 50 ms: two, not the many that 50 ms of waits
+        // alone would allow.
+        assert_eq!(calls.load(Ordering::SeqCst), 2);
+        assert!(started.elapsed() < Duration::from_secs(5));
     }
 
     #[tokio::test]

@@ -67,9 +67,15 @@ fn imported(text: &str, prefix: &str) -> BTreeSet<String> {
         Some(k) => &text[..k],
         None => text,
     };
+    let ident =
+        |s: &str| -> String { s.trim_start().chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect() };
     let mut out = BTreeSet::new();
     for line in code.lines() {
-        let line = line.split("//").next().unwrap_or("");
+        // A comment starts at a `//` outside a string literal (`"https://..."` is not one).
+        let line = line
+            .match_indices("//")
+            .find(|(k, _)| line[..*k].matches('"').count() % 2 == 0)
+            .map_or(line, |(k, _)| &line[..k]);
         let mut rest = line;
         while let Some(k) = rest.find(prefix) {
             // Not the tail of a longer path (`my_crate::`).
@@ -78,10 +84,17 @@ fn imported(text: &str, prefix: &str) -> BTreeSet<String> {
             if before.is_some_and(|c| c.is_alphanumeric() || c == '_') {
                 continue;
             }
-            let name: String = rest.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
-            if !name.is_empty() {
-                out.insert(name);
-            }
+            let names: Vec<String> = match rest.strip_prefix('{') {
+                // `use crate::{a::x, b};` on one line: each top-level name.
+                Some(group) => group[..group.find('}').expect("a grouped import on one line")]
+                    .split(',')
+                    .map(ident)
+                    .filter(|n| !n.is_empty())
+                    .collect(),
+                None => vec![ident(rest)],
+            };
+            assert!(names.iter().all(|n| !n.is_empty()), "an import this reader cannot read: {line}");
+            out.extend(names);
         }
     }
     out
@@ -148,4 +161,7 @@ fn the_reader_of_imports_sees_use_lines_inline_paths_and_skips_tests_and_comment
                 // crate::eval in a comment\n#[cfg(test)]\nmod tests {\n    use crate::config::Config;\n}\n";
     let names = imported(text, "crate::");
     assert_eq!(names, ["reach", "store"].map(String::from).into_iter().collect());
+    let grouped = "use crate::{nav::Episode, eval};\nlet url = \"https://x\"; crate::data::f(); // crate::plot\n";
+    let names = imported(grouped, "crate::");
+    assert_eq!(names, ["data", "eval", "nav"].map(String::from).into_iter().collect());
 }

@@ -34,8 +34,10 @@ pub struct Manifest {
     pub produced_by: String,
 }
 
-/// The file below the artifacts' root that records the set a replica was switched to.
-pub const SERVED: &str = "served.json";
+/// The file below the artifacts' root that records the set this process was switched to: a
+/// hidden file, which the artifact storage does not share (another replica's switch is not
+/// this one's).
+pub const SERVED: &str = ".served.json";
 
 /// What a switch recorded: the set switched to, and the newest published set then.
 #[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -48,9 +50,16 @@ pub struct Served {
 }
 
 /// Records that this process switched to set `to` while `newest` was the newest published
-/// set (written whole: a temporary file, then a rename).
-pub fn record_served(config: &Config, to: &str, newest: Option<&str>) -> Result<()> {
+/// set (written whole: a temporary file, then a rename); `newest` unknown (the store did
+/// not answer): the record is removed, so that a restart serves the live folder.
+pub fn record_served(config: &Config, to: &str, newest: Option<Option<&str>>) -> Result<()> {
     let dir = config.artifacts_dir();
+    let Some(newest) = newest else {
+        return match std::fs::remove_file(dir.join(SERVED)) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e.into()),
+            _ => Ok(()),
+        };
+    };
     let record = Served { artifact_set: to.to_owned(), newest: newest.map(str::to_owned) };
     let mut file = tempfile::NamedTempFile::new_in(dir).with_context(|| format!("writing in {}", dir.display()))?;
     serde_json::to_writer_pretty(&mut file, &record)?;

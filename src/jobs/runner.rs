@@ -33,7 +33,8 @@ pub enum JobEnd {
     /// again while it has attempts left ([`super::MAX_ATTEMPTS`]), failed after that.
     Crashed(String),
     /// Not for this process after all (it switched away from the artifact set the job is
-    /// pinned to): back to the queue, the claim not counted, for a replica that serves it.
+    /// pinned to): back to the queue for a replica that serves it, the claim counted (so
+    /// that a job no replica takes ends, [`super::MAX_ATTEMPTS`]).
     HandBack(String),
 }
 
@@ -329,7 +330,7 @@ async fn run_one(
         }
         Standing::Held if matches!(outcome, Ok(JobEnd::HandBack(_))) => {
             let Ok(JobEnd::HandBack(message)) = outcome else { unreachable!("matched above") };
-            let release = || jobs::release(&lease.store, &id, &replica, &message);
+            let release = || jobs::retry(&lease.store, &id, &replica, &message);
             match crate::store::retrying("handing a job back", STORE_PATIENCE, release).await {
                 Ok(true) => tracing::info!(job = %id, "job handed back to the queue: {message}"),
                 Ok(false) => tracing::warn!(job = %id, "job not handed back: another replica holds it now"),
@@ -365,8 +366,10 @@ async fn run_one(
     };
     let (end, message, result) = match outcome {
         Ok(JobEnd::Recorded(_) | JobEnd::Crashed(_)) => unreachable!("handled above"),
-        // Asked to stop or cancel meanwhile: what was asked stands.
-        Ok(JobEnd::HandBack(message)) => (JobState::Canceled, message, None),
+        // Asked to cancel meanwhile: that stands.
+        Ok(JobEnd::HandBack(_)) => {
+            (JobState::Canceled, "canceled before it ran (its replica had switched artifact sets)".to_owned(), None)
+        }
         Ok(JobEnd::Done(message, result)) => (JobState::Succeeded, message, Some(result)),
         Ok(JobEnd::Canceled(message)) => (JobState::Canceled, message, None),
         Err(message) => (JobState::Failed, message, None),

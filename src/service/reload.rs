@@ -69,6 +69,15 @@ async fn switch(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiErr
     if id == previous {
         return Ok(Reloaded { artifact_set: id, previous, switched: false, load_s: 0.0 });
     }
+    // The newest published set before the switch: recorded with it, so that a set published
+    // while it loads makes the record stale.
+    let newest_before = match artifact_sets::newest(&state.store).await {
+        Ok(newest) => Some(newest.map(|s| s.id)),
+        Err(e) => {
+            tracing::warn!("cannot read the newest published set; the switch is not recorded for a restart: {e}");
+            None
+        }
+    };
     let started = Instant::now();
     let refused = |e: anyhow::Error| {
         tracing::warn!(set = %id, "artifact set refused; the old one keeps serving: {e:#}");
@@ -106,8 +115,7 @@ async fn switch(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiErr
         tracing::warn!("cannot record the new artifact set in the replicas table: {e}");
     }
     // A restart serves it too, while no newer set is published.
-    let newest = artifact_sets::newest(&state.store).await.ok().flatten().map(|s| s.id);
-    if let Err(e) = sets::record_served(&state.config, &id, newest.as_deref()) {
+    if let Err(e) = sets::record_served(&state.config, &id, newest_before.as_ref().map(Option::as_deref)) {
         tracing::warn!("cannot record the switch for a restart: {e:#}");
     }
     Ok(Reloaded { artifact_set: id, previous, switched: true, load_s: started.elapsed().as_secs_f64() })
@@ -121,8 +129,15 @@ async fn switch(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiErr
 pub async fn follow(state: Shared, mut shutdown: tokio::sync::watch::Receiver<bool>) {
     let every = Duration::from_secs_f64(state.config.service.follow_interval_s);
     // The publication order seen at the last look: a set published since is followed, once
-    // (a hand reload to an older set stays until a newer one is published).
+    // (a hand reload to an older set stays until a newer one is published, also across a
+    // restart that served the set it was switched to).
     let mut seen = 0;
+    if state.restored {
+        match artifact_sets::newest(&state.store).await {
+            Ok(newest) => seen = newest.map_or(0, |s| s.seq),
+            Err(e) => tracing::warn!("following artifact sets: {e}"),
+        }
+    }
     loop {
         tokio::select! {
             () = tokio::time::sleep(every) => {}

@@ -45,6 +45,9 @@ pub struct AppState {
     pub replica: String,
     /// Where artifacts are shared (`artifacts.url`).
     pub storage: ArtifactStorage,
+    /// Whether it started with the set it was switched to before a restart (the record of
+    /// `app::sets::record_served`) rather than the live folder's.
+    pub restored: bool,
 }
 
 /// One loaded artifact set: its models behind their queues, and what it is.
@@ -117,7 +120,9 @@ impl AppState {
         }
         let artifacts = Artifacts::load(&config, None)?;
         let store = Store::open(&config.store.url).await.context("opening the store")?;
+        let live_id = artifacts.set().id;
         let artifacts = Self::recorded_switch(&config, &storage, &store, artifacts).await;
+        let restored = artifacts.set().id != live_id;
         artifacts.warm()?;
         let nav = NavSettings::from_config(&config);
         let batching = &config.service.batching;
@@ -145,6 +150,7 @@ impl AppState {
             import_roots,
             replica: replica_id("replica"),
             storage,
+            restored,
         })
     }
 

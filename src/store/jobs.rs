@@ -382,7 +382,11 @@ pub async fn claim_next(store: &Store, by: Claimant<'_>) -> Result<Option<Job>, 
         let read = if known {
             Job::try_from(row)
         } else {
-            Err(StoreError::Corrupt(format!("unknown job kind `{}`; this version runs {}", row.kind, by.known.join(", "))))
+            Err(StoreError::Corrupt(format!(
+                "unknown job kind `{}`; this version runs {}",
+                row.kind,
+                by.known.join(", ")
+            )))
         };
         match read {
             Ok(job) => return Ok(Some(job)),

@@ -196,10 +196,11 @@ impl<G: Gate> Door<'_, G> {
         match jobs::get(self.store, &id).await? {
             Some(j) => match JobSpec::of(&j) {
                 Ok(JobSpec::Sweep(sweep)) => Ok((id, sweep)),
-                _ => Err(Refusal::Conflict {
+                Ok(_) => Err(Refusal::Conflict {
                     field: "sweep",
                     message: format!("job {id} is a {} job, not a sweep", j.kind),
                 }),
+                Err(e) => Err(Refusal::Conflict { field: "sweep", message: format!("job {id} cannot be read: {e}") }),
             },
             None => Err(Refusal::NotFound { field: "sweep", message: format!("no job {id}") }),
         }

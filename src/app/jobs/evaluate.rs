@@ -115,7 +115,10 @@ impl Kind for Evaluate {
 
     async fn run(self, env: Arc<JobEnv>, lease: Lease, job: Job) -> Outcome {
         match &self.sweep {
-            None => serving(&env, &lease, self.scored_by, job.artifact_set.as_deref(), &self.policies).await,
+            None => {
+                let pinned = (job.artifact_set.as_deref(), job.attempts);
+                serving(&env, &lease, self.scored_by, pinned, &self.policies).await
+            }
             Some(sweep_id) => sweep(&env, &lease, self.scored_by, sweep_id).await,
         }
     }
@@ -234,7 +237,7 @@ pub async fn serving(
     env: &JobEnv,
     lease: &Lease,
     scored_by: Option<ValueFunctionName>,
-    pinned: Option<&str>,
+    (pinned, attempts): (Option<&str>, i64),
     policies: &BTreeMap<String, String>,
 ) -> Outcome {
     let scored_by = scored_by.unwrap_or(env.config.evaluation.scored_by);
@@ -254,8 +257,11 @@ pub async fn serving(
             if let Some(pinned) = pinned.filter(|p| *p != id) {
                 let window = 3.0 * env.config.service.job_lease_s;
                 let live = crate::store::replicas::live(&env.store, window).await.map_err(|e| e.to_string())?;
-                let sets: Vec<&str> = live.iter().map(|r| r.artifact_set.as_str()).collect();
-                return after_switch(pinned, &id, env.store.backend(), &sets);
+                // Not this replica, whose record may still name the set it left.
+                let sets: Vec<&str> =
+                    live.iter().filter(|r| r.id != lease.replica()).map(|r| r.artifact_set.as_str()).collect();
+                let handed = (attempts, crate::jobs::MAX_ATTEMPTS);
+                return after_switch(pinned, &id, env.store.backend(), &sets, handed);
             }
             (Arc::new(Served(set, s.nav().clone(), config.clone())), id, Some(permit))
         }
@@ -311,20 +317,32 @@ pub async fn serving(
 }
 
 /// What becomes of an evaluation pinned to set `pinned` that a replica now serving `serving`
-/// claimed before it switched: back to the queue while a live replica of a shared store
-/// serves its set (the claim there filters by set, so one of those takes it), else failed,
-/// saying why (no replica serves it any more; on SQLite the one process takes every job, so
-/// a job handed back would come straight back to it).
-fn after_switch(pinned: &str, serving: &str, backend: crate::store::Backend, live: &[&str]) -> Outcome {
-    if backend == crate::store::Backend::Postgres && live.contains(&pinned) {
+/// claimed before it switched (its `attempts`th claim of at most `most`): back to the queue
+/// while another live replica of a shared store serves its set (the claim there filters by
+/// set, so one of those takes it) and the claims have not run out (a replica of that set
+/// that runs no evaluations would otherwise leave it waiting), else failed, saying why (on
+/// SQLite the one process takes every job, so a job handed back would come straight back).
+fn after_switch(
+    pinned: &str,
+    serving: &str,
+    backend: crate::store::Backend,
+    live: &[&str],
+    (attempts, most): (i64, i64),
+) -> Outcome {
+    if backend == crate::store::Backend::Postgres && live.contains(&pinned) && attempts < most {
         return Ok(JobEnd::HandBack(format!(
             "this replica switched to artifact set {serving} after it claimed the job; queued again for a replica \
              serving set {pinned}"
         )));
     }
+    let why = if live.contains(&pinned) {
+        format!("no replica serving it took it in {attempts} claims")
+    } else {
+        "no other live replica serves it".to_owned()
+    };
     Err(format!(
-        "submitted for artifact set {pinned}, which no live replica serves any more (this one switched to {serving} \
-         after it claimed the job); submit it again to evaluate what is served now"
+        "submitted for artifact set {pinned}, and {why} (this one switched to {serving} after it claimed the job); \
+         submit it again to evaluate what is served now"
     ))
 }
 
@@ -413,12 +431,15 @@ mod tests {
     #[test]
     fn an_evaluation_caught_by_a_switch_goes_to_a_replica_of_its_set_or_fails_saying_why() {
         // A shared store with a live replica of the set: back to the queue, for it.
-        let end = after_switch("set-a", "set-b", Backend::Postgres, &["set-b", "set-a"]).unwrap();
+        let end = after_switch("set-a", "set-b", Backend::Postgres, &["set-b", "set-a"], (1, 3)).unwrap();
         assert!(matches!(end, JobEnd::HandBack(ref m) if m.contains("set-a") && m.contains("set-b")));
-        // No replica serves it any more: failed, naming both sets.
-        let lost = after_switch("set-a", "set-b", Backend::Postgres, &["set-b"]).unwrap_err();
-        assert!(lost.contains("no live replica serves") && lost.contains("set-a") && lost.contains("set-b"), "{lost}");
+        // No other replica serves it: failed, naming both sets.
+        let lost = after_switch("set-a", "set-b", Backend::Postgres, &["set-b"], (1, 3)).unwrap_err();
+        assert!(lost.contains("no other live replica serves") && lost.contains("set-a") && lost.contains("set-b"));
+        // Claimed and handed back as often as a job may be: failed rather than left waiting.
+        let tired = after_switch("set-a", "set-b", Backend::Postgres, &["set-a"], (3, 3)).unwrap_err();
+        assert!(tired.contains("in 3 claims"), "{tired}");
         // One process on SQLite takes every job: a hand-back would come straight back.
-        assert!(after_switch("set-a", "set-b", Backend::Sqlite, &["set-a"]).is_err());
+        assert!(after_switch("set-a", "set-b", Backend::Sqlite, &["set-a"], (1, 3)).is_err());
     }
 }
