@@ -244,20 +244,36 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
     assert_eq!(restarted.current().set.id, a, "a restart serves the set switched to");
     drop(restarted);
 
+    followers_converge(&config, &live, &store, other.path(), &app, (&a, &b), &answers_b).await;
+}
+
+/// Two replicas that follow the store, each with its own cache of an artifact store: they
+/// meet the corrupt set once, converge on each newly published set, and `app` (which does
+/// not follow) keeps serving `a`; a restart of the live folder's process serves the newest.
+async fn followers_converge(
+    config: &Config,
+    live: &Path,
+    store: &Store,
+    other: &Path,
+    app: &axum::Router,
+    (a, b): (&str, &str),
+    answers_b: &[Value],
+) {
+    let questions = questions();
     // Two replicas that follow the store, each with its own cache of an artifact store
     // (`file://`, the object-store code path), converge on each newly published set: the
     // live folder (B's files) with the fisac19 runs of the other events too, published now.
     let shared = tempfile::tempdir().unwrap();
     let url = format!("file://{}", shared.path().display());
     let shared_storage = ArtifactStorage::open(Some(&url)).unwrap();
-    shared_storage.push(&live, Path::new("")).await.unwrap();
+    shared_storage.push(live, Path::new("")).await.unwrap();
     let caches = tempfile::tempdir().unwrap();
     let (stop, stopped) = tokio::sync::watch::channel(false);
     let mut replicas = Vec::new();
     for k in 0..2 {
         let cache = caches.path().join(format!("cache-{k}")).display().to_string();
         let following = with(
-            &config,
+            config,
             &[
                 "service.follow_artifacts=true",
                 "service.follow_interval_s=0.2",
@@ -279,15 +295,15 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
             assert!(Instant::now() < deadline, "a follower never tried the corrupt set");
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
-        assert_eq!(answers(app).await, (b.clone(), answers_b.clone()), "it serves what it started with");
+        assert_eq!(answers(app).await, (b.to_owned(), answers_b.to_vec()), "it serves what it started with");
     }
-    for entry in std::fs::read_dir(other.path().join("artifacts")).unwrap() {
+    for entry in std::fs::read_dir(other.join("artifacts")).unwrap() {
         let name = entry.as_ref().unwrap().file_name().to_string_lossy().into_owned();
         if name.starts_with("policy_fisac19_") {
             std::fs::copy(entry.unwrap().path(), live.join(&name)).unwrap();
         }
     }
-    let (newest, new) = cyclesafe::app::sets::publish(&config, &shared_storage, &store, "test: newest").await.unwrap();
+    let (newest, new) = cyclesafe::app::sets::publish(config, &shared_storage, store, "test: newest").await.unwrap();
     assert!(new);
     // Published since the switch to A: a restart serves the live folder, which makes it.
     let restarted = AppState::load(config.clone()).await.unwrap();
@@ -311,7 +327,7 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
         assert!(r.as_str().unwrap().contains(refused), "the corrupt set was tried once: {r}");
     }
     // A replica that does not follow keeps the set it was given.
-    assert_eq!(answers(&app).await.0, a);
+    assert_eq!(answers(app).await.0, a);
     let _ = stop.send(true);
     for (_, background) in replicas {
         background.await.unwrap();

@@ -559,7 +559,12 @@ async fn action_recommendations_with_and_without_the_filter() {
         unsafe_one["filtered"].as_bool().unwrap(),
         unsafe_one["action"]["index"] != unsafe_one["policy_action"]["index"]
     );
-    // Errors: unknown policy, empty batch, negative speed, a string for a number, a huge number.
+}
+
+#[tokio::test]
+async fn action_recommendations_refuse_bad_requests_naming_the_field() {
+    let app = app().await;
+    // Unknown policy, empty batch, negative speed, a string for a number, a huge number.
     let cases = [
         (format!(r#"{{"policy": "nope", "observation": {OBSERVATION}}}"#), None),
         (r#"{"policy": "ours", "observations": []}"#.to_owned(), Some("observations")),
@@ -1282,6 +1287,15 @@ async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon
     let (st, past) = call(&app, "POST", "/v1/safety/value", Some(&body([5.0, -1.0, 0.0], Some(horizon + 0.5)))).await;
     let (_, at_t) = call(&app, "POST", "/v1/safety/value", Some(&body([5.0, -1.0, 0.0], Some(horizon)))).await;
     assert_eq!((st, &past), (StatusCode::OK, &at_t));
+}
+
+#[tokio::test]
+async fn value_requests_refuse_bad_fields_and_answer_http_caches() {
+    use cyclesafe::reach::ValueFunctionName;
+    let app = app().await;
+    let c = config();
+    let (_, meta) =
+        cyclesafe::artifact::load_value_function(c.artifacts_dir(), ValueFunctionName::Nominal, &c).unwrap();
     // Horizons outside (0, cap], or not numbers, are refused naming the field.
     for h in [json!(0.0), json!(-1.0), json!(15.5)] {
         let b = json!({"state": {"dx": 5.0, "dv": -1.0, "dy": 0.0, "speed": 5.0}, "horizon": h}).to_string();
