@@ -1187,13 +1187,19 @@ async fn a_planned_trajectory_is_checked_state_by_state() {
     assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("states[1].speed")), "{v}");
 }
 
+/// The fixture's nominal value function and its sidecar.
+fn nominal_value() -> (cyclesafe::reach::ValueFunction, cyclesafe::artifact::ValueFunctionMeta) {
+    let c = config();
+    cyclesafe::artifact::load_value_function(c.artifacts_dir(), cyclesafe::reach::ValueFunctionName::Nominal, &c)
+        .unwrap()
+}
+
 #[tokio::test]
 async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon() {
-    use cyclesafe::reach::{Encounter, TimeToUnsafe, ValueFunctionName};
+    use cyclesafe::reach::{Encounter, TimeToUnsafe};
     let app = app().await;
     let c = config();
-    let (vf, meta) =
-        cyclesafe::artifact::load_value_function(c.artifacts_dir(), ValueFunctionName::Nominal, &c).unwrap();
+    let (vf, meta) = nominal_value();
     let horizon = meta.horizon;
     assert_eq!(meta.converged, Some(true));
     // States at the grid's nodes near the collision (dx, v_c, dy at nodes, the vehicle at
@@ -1291,11 +1297,8 @@ async fn every_value_answer_carries_the_time_to_unsafe_and_may_ask_for_a_horizon
 
 #[tokio::test]
 async fn value_requests_refuse_bad_fields_and_answer_http_caches() {
-    use cyclesafe::reach::ValueFunctionName;
     let app = app().await;
-    let c = config();
-    let (_, meta) =
-        cyclesafe::artifact::load_value_function(c.artifacts_dir(), ValueFunctionName::Nominal, &c).unwrap();
+    let (_, meta) = nominal_value();
     // Horizons outside (0, cap], or not numbers, are refused naming the field.
     for h in [json!(0.0), json!(-1.0), json!(15.5)] {
         let b = json!({"state": {"dx": 5.0, "dv": -1.0, "dy": 0.0, "speed": 5.0}, "horizon": h}).to_string();
