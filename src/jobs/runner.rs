@@ -292,6 +292,30 @@ impl Lease {
 /// How long a runner waits for a store that is away (a restart) to record a job's end.
 const STORE_PATIENCE: Duration = Duration::from_secs(60);
 
+/// Whether a job queued again keeps the claim it was given among its attempts.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Claim {
+    /// It counts (the process died under it, or it was not for this process).
+    Counted,
+    /// It does not (its process is stopping).
+    NotCounted,
+}
+
+/// Queues job `id`, held by `replica`, again with `message`, waiting out a store that is away.
+async fn requeue(lease: &Lease, id: &str, replica: &str, message: &str, claim: Claim) {
+    let again = || async move {
+        match claim {
+            Claim::Counted => jobs::retry(&lease.store, id, replica, message).await,
+            Claim::NotCounted => jobs::release(&lease.store, id, replica, message).await,
+        }
+    };
+    match crate::store::retrying("queueing a job again", STORE_PATIENCE, again).await {
+        Ok(true) => tracing::info!(job = %id, "job queued again: {message}"),
+        Ok(false) => tracing::warn!(job = %id, "job not queued again: another replica holds it now"),
+        Err(e) => tracing::error!(job = %id, "cannot queue the job again (its lease will expire): {e}"),
+    }
+}
+
 /// What the runner and metrics call a job of a kind this version does not know.
 const UNKNOWN: KindInfo = KindInfo { name: "unknown", uses_cpu: true };
 
@@ -330,22 +354,12 @@ async fn run_one(
         }
         Standing::Held if matches!(outcome, Ok(JobEnd::HandBack(_))) => {
             let Ok(JobEnd::HandBack(message)) = outcome else { unreachable!("matched above") };
-            let release = || jobs::retry(&lease.store, &id, &replica, &message);
-            match crate::store::retrying("handing a job back", STORE_PATIENCE, release).await {
-                Ok(true) => tracing::info!(job = %id, "job handed back to the queue: {message}"),
-                Ok(false) => tracing::warn!(job = %id, "job not handed back: another replica holds it now"),
-                Err(e) => tracing::error!(job = %id, "cannot hand the job back (its lease will expire): {e}"),
-            }
+            requeue(&lease, &id, &replica, &message, Claim::Counted).await;
             return;
         }
         Standing::Releasing if matches!(outcome, Ok(JobEnd::Canceled(_) | JobEnd::HandBack(_))) => {
             let message = format!("handed back by {replica}, which stopped; queued again");
-            let release = || jobs::release(&lease.store, &id, &replica, &message);
-            match crate::store::retrying("handing a job back", STORE_PATIENCE, release).await {
-                Ok(true) => tracing::info!(job = %id, "job handed back to the queue"),
-                Ok(false) => tracing::warn!(job = %id, "job not handed back: another replica holds it now"),
-                Err(e) => tracing::error!(job = %id, "cannot hand the job back (its lease will expire): {e}"),
-            }
+            requeue(&lease, &id, &replica, &message, Claim::NotCounted).await;
             return;
         }
         _ => {}
@@ -353,12 +367,7 @@ async fn run_one(
     let outcome = match outcome {
         Ok(JobEnd::Crashed(why)) if attempts < super::MAX_ATTEMPTS => {
             let message = format!("{why}; queued again (attempt {attempts} of {})", super::MAX_ATTEMPTS);
-            let retry = || jobs::retry(&lease.store, &id, &replica, &message);
-            match crate::store::retrying("queueing a job again", STORE_PATIENCE, retry).await {
-                Ok(true) => tracing::warn!(job = %id, "{message}"),
-                Ok(false) => tracing::warn!(job = %id, "job not queued again: another replica holds it now"),
-                Err(e) => tracing::error!(job = %id, "cannot queue the job again (its lease will expire): {e}"),
-            }
+            requeue(&lease, &id, &replica, &message, Claim::Counted).await;
             return;
         }
         Ok(JobEnd::Crashed(why)) => Err(format!("given up after {attempts} attempts: {why}")),
