@@ -5,6 +5,8 @@ same problems, grids and scheme as cyclesafe (WENO5 + TVD-RK3 + local Lax-Friedr
     python bench_hj_reachability.py 3d   # the paper's game, T = 3 s, 121 x 81 x 33
     python bench_hj_reachability.py 4d [linear|away-from-zero]
                                          # the game with speed, 12 s, 81 x 41 x 21 x 16
+    python bench_hj_reachability.py 4d-kept [linear|away-from-zero]
+                                         # where the kept 4-D values differ, without solving
 
 Run through scripts/bench-hj-reachability.sh, which installs the packages and computes
 cyclesafe's value functions on the reference grids (artifacts/reference-grid/ and
@@ -66,6 +68,8 @@ def main():
     game = sys.argv[1] if len(sys.argv) > 1 else "3d"
     if game == "4d":
         return main_4d(sys.argv[2] if len(sys.argv) > 2 else "linear")
+    if game == "4d-kept":
+        return compare_kept_4d(sys.argv[2] if len(sys.argv) > 2 else "linear")
     if game != "3d":
         print(f"unknown game {game!r}: 3d or 4d")
         return 2
@@ -244,6 +248,36 @@ def main_4d(boundary):
     worst = np.unravel_index(np.argmax(np.pad(inner, 3)), diff.shape)
     print(f"largest interior difference at node {tuple(int(i) for i in worst)}: "
           f"(dx, vc, dy, v) = {tuple(round(float(x), 3) for x in np.asarray(grid.states[worst]))}")
+    where_differ(ours, theirs)
+    return 0
+
+
+def where_differ(ours, theirs, bound=0.02):
+    """Where the two 4-D values differ by more than `bound`: the largest difference at the
+    nodes `m` or more from every edge, for each m, and the axes' nodes of those over the bound
+    three or more from every edge."""
+    diff = np.abs(ours - theirs)
+    for m in range(3, 8):
+        inner = diff[(slice(m, -m),) * diff.ndim]
+        print(f"  {m} or more nodes from every edge: max |dV| {inner.max():.4f} m")
+    inner = diff[(slice(3, -3),) * diff.ndim]
+    over = np.argwhere(inner > bound) + 3
+    values = ours[tuple(over.T)]
+    print(f"  {len(over)} nodes three or more from every edge differ by more than {bound} m"
+          + (f", with V in [{values.min():.1f}, {values.max():.1f}] m" if len(over) else ""))
+    for k, name in enumerate(["dx", "vc", "dy", "v"]):
+        if len(over):
+            print(f"    their {name} nodes: {sorted(set(int(i) for i in over[:, k]))}")
+    band = np.abs(ours) <= 2.0
+    inner_band = band[(slice(3, -3),) * diff.ndim]
+    print(f"  where |V| <= 2 m: max |dV| {diff[band].max():.4f} m at all nodes, "
+          f"{inner[inner_band].max():.4f} m three or more from every edge")
+
+
+def compare_kept_4d(boundary):
+    """The comparison of the kept arrays alone, without solving again."""
+    ours, theirs = np.load(ARTIFACT_4D), np.load(THEIRS_4D.format(boundary=boundary))
+    where_differ(ours, theirs)
     return 0
 
 
