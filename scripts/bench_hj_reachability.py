@@ -7,6 +7,8 @@ same problems, grids and scheme as cyclesafe (WENO5 + TVD-RK3 + local Lax-Friedr
                                          # the game with speed, 12 s, 81 x 41 x 21 x 16
     python bench_hj_reachability.py 4d-kept [linear|away-from-zero]
                                          # where the kept 4-D values differ, without solving
+    HJ_WENO=scale-aware python bench_hj_reachability.py 4d
+                                         # hj_reachability with cyclesafe's WENO5 epsilon
 
 Run through scripts/bench-hj-reachability.sh, which installs the packages and computes
 cyclesafe's value functions on the reference grids (artifacts/reference-grid/ and
@@ -27,9 +29,16 @@ boundary is cyclesafe's linear extrapolation by default, so that the two solve t
 discrete problem; `away-from-zero` is hj_reachability's own default, whose difference from the
 linear rule enters the interior along the speed axes (there the game's speeds only move
 inward from the edges, so what the edge holds is carried in).
+
+The two WENO5s differ in one constant: hj_reachability adds a fixed 1e-6 to the smoothness
+indicators, cyclesafe 1e-6 times the stencil's largest squared difference (Osher & Fedkiw's
+scale-aware form). HJ_WENO=scale-aware gives hj_reachability cyclesafe's (a WENO5 written here
+with hj_reachability's array operations, its time stepping, dissipation and boundary
+unchanged), which separates that choice from the rest of the two solvers.
 """
 
 import json
+import os
 import sys
 import time
 
@@ -196,6 +205,33 @@ BOUNDARIES = {
 }
 
 
+def weno5_scale_aware(values, spacing, boundary_condition):
+    """hj_reachability's WENO5 with cyclesafe's epsilon (src/reach/upwind.rs): `1e-6` times
+    the largest squared first difference of the node's six, instead of a fixed `1e-6`. The
+    same weights `c_k / (S_k + eps)^2` and candidates otherwise."""
+    n = values.shape[0]
+    d = jnp.diff(boundary_condition(values, 3)) / spacing
+    d = [d[k:k + n] for k in range(6)]
+    eps = 1e-6 * jnp.max(jnp.stack([x * x for x in d]), axis=0) + 1e-20
+
+    def combine(v1, v2, v3, v4, v5):
+        phi = (v1 / 3 - 7 * v2 / 6 + 11 * v3 / 6, -v2 / 6 + 5 * v3 / 6 + v4 / 3, v3 / 3 + 5 * v4 / 6 - v5 / 6)
+        s = (13 / 12 * (v1 - 2 * v2 + v3) ** 2 + 0.25 * (v1 - 4 * v2 + 3 * v3) ** 2,
+             13 / 12 * (v2 - 2 * v3 + v4) ** 2 + 0.25 * (v2 - v4) ** 2,
+             13 / 12 * (v3 - 2 * v4 + v5) ** 2 + 0.25 * (3 * v3 - 4 * v4 + v5) ** 2)
+        # c_k / (S_k + eps)^2 scaled by eps^2 (as cyclesafe evaluates it), which f32 holds
+        # where eps^2 itself would underflow.
+        w = [c / (sk / eps + 1) ** 2 for c, sk in zip((0.1, 0.6, 0.3), s)]
+        return sum(wk * pk for wk, pk in zip(w, phi)) / sum(w)
+
+    return combine(*d[:5]), combine(*d[:0:-1])
+
+
+# The WENO5 epsilons the 4-D comparison may use: hj_reachability's own (a fixed 1e-6) and
+# cyclesafe's scale-aware one (HJ_WENO=scale-aware).
+WENO = {"fixed": hj.finite_differences.upwind_first.WENO5, "scale-aware": weno5_scale_aware}
+
+
 def main_4d(boundary):
     if boundary not in BOUNDARIES:
         print(f"unknown boundary {boundary!r}: {' or '.join(BOUNDARIES)}")
@@ -206,15 +242,17 @@ def main_4d(boundary):
         hj.sets.Box(lo, hi), shape, boundary_conditions=(BOUNDARIES[boundary],) * len(shape)
     )
     target = jnp.sqrt(grid.states[..., 0] ** 2 + grid.states[..., 2] ** 2) - 1.0
-    settings = hj.SolverSettings.with_accuracy(
-        "very_high",
+    weno = os.environ.get("HJ_WENO", "fixed")
+    settings = hj.SolverSettings(
+        upwind_scheme=WENO[weno],
+        time_integrator=hj.time_integration.third_order_total_variation_diminishing_runge_kutta,
         artificial_dissipation_scheme=hj.artificial_dissipation.local_lax_friedrichs,
         value_postprocessor=lambda t, v: jnp.minimum(v, target),
     )
     dynamics = SpeedGame()
     print(f"hj_reachability {getattr(hj, '__version__', '?')}, jax {jax.__version__}, devices {jax.devices()}")
     print(f"the game with speed on {' x '.join(map(str, shape))} = {np.prod(shape)} nodes, {HORIZON_4D} s, "
-          f"boundary: {boundary} extrapolation")
+          f"boundary: {boundary} extrapolation, WENO5 epsilon: {weno}")
     start = time.perf_counter()
     v = target
     for k in range(1, round(HORIZON_4D / STEP) + 1):
@@ -225,7 +263,7 @@ def main_4d(boundary):
     theirs = np.asarray(v)
     print(f"hj_reachability: {theirs_s:.1f} s (0.1 s pieces, the minimum over time after each; JIT included)")
     # Kept beside cyclesafe's, so that differences can be looked at without solving again.
-    kept = THEIRS_4D.format(boundary=boundary)
+    kept = THEIRS_4D.format(boundary=boundary + ("" if weno == "fixed" else f"_{weno}"))
     np.save(kept, theirs)
     print(f"hj_reachability's value written to {kept}")
     print(f"unsafe volume: {100.0 * (theirs <= 0).mean():.2f} %")
@@ -276,7 +314,10 @@ def where_differ(ours, theirs, bound=0.02):
 
 def compare_kept_4d(boundary):
     """The comparison of the kept arrays alone, without solving again."""
-    ours, theirs = np.load(ARTIFACT_4D), np.load(THEIRS_4D.format(boundary=boundary))
+    weno = os.environ.get("HJ_WENO", "fixed")
+    kept = THEIRS_4D.format(boundary=boundary + ("" if weno == "fixed" else f"_{weno}"))
+    ours, theirs = np.load(ARTIFACT_4D), np.load(kept)
+    print(f"{ARTIFACT_4D} against {kept}")
     where_differ(ours, theirs)
     return 0
 

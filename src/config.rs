@@ -263,24 +263,53 @@ impl Config {
 
     /// Checks every value against its allowed range: each section by its own module.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let sections: [(&str, Result<(), SettingError>); 12] = [
-            ("dynamics", self.dynamics.validate()),
-            ("reachability", self.reachability.validate()),
-            ("reachability", self.reachability.validate_with(&self.dynamics)),
-            ("comfort", self.comfort.validate()),
-            ("data", self.data.validate()),
-            ("evaluation", self.evaluation.validate()),
-            ("store", self.store.validate()),
-            ("generator", self.generator.validate()),
-            ("navigation", self.navigation.validate()),
-            ("dqn", self.dqn.validate()),
-            ("service", self.service.validate()),
-            ("artifacts", self.artifacts.validate()),
+        type Check<'a> = &'a dyn Fn() -> Result<(), SettingError>;
+        let sections: [(&str, Check<'_>); 12] = [
+            ("dynamics", &|| self.dynamics.validate()),
+            ("reachability", &|| self.reachability.validate()),
+            ("reachability", &|| self.reachability.validate_with(&self.dynamics)),
+            ("comfort", &|| self.comfort.validate()),
+            ("data", &|| self.data.validate()),
+            ("evaluation", &|| self.evaluation.validate()),
+            ("store", &|| self.store.validate()),
+            ("generator", &|| self.generator.validate()),
+            ("navigation", &|| self.navigation.validate()),
+            ("dqn", &|| self.dqn.validate()),
+            ("service", &|| self.service.validate()),
+            ("artifacts", &|| self.artifacts.validate()),
         ];
-        for (section, checked) in sections {
-            checked.map_err(|e| ConfigError::from(e.within(section)))?;
+        for (name, check) in sections {
+            crate::settings::section(name, check)?;
         }
         Ok(())
+    }
+
+    /// Every key of `sections` (`"dqn"`, ...) that `--set` takes a value for, with its
+    /// default here and the rule its check enforces where a schema can state one (what the
+    /// OpenAPI document says a sweep's configuration may set). Keys are the leaves of the
+    /// configuration (`dqn.gamma`, `dynamics.vehicle.accel`), in the printed order.
+    pub fn settable(&self, sections: &[&str]) -> Vec<(String, serde_json::Value, Option<crate::settings::Rule>)> {
+        let rules = crate::settings::recorded_rules(|| {
+            let _ = self.validate();
+        });
+        let mut out = Vec::new();
+        let tree = serde_json::to_value(self).expect("a configuration always serialises");
+        let mut stack: Vec<(String, &serde_json::Value)> =
+            sections.iter().rev().filter_map(|&s| tree.get(s).map(|v| (s.to_owned(), v))).collect();
+        while let Some((key, v)) = stack.pop() {
+            match v {
+                serde_json::Value::Object(o) if !o.is_empty() => {
+                    stack.extend(o.iter().rev().map(|(k, v)| (format!("{key}.{k}"), v)));
+                }
+                // An axis a region leaves open (TOML has no null: it is not written at all).
+                serde_json::Value::Null => {}
+                _ => {
+                    let rule = rules.iter().find(|(k, _)| *k == key).map(|(_, r)| r.clone());
+                    out.push((key, v.clone(), rule));
+                }
+            }
+        }
+        out
     }
 
     /// The artifact directory.

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::reach::sets::{Interval, Region};
 use crate::reach::settings::{ordered, region_ordered};
-use crate::settings::SettingError;
+use crate::settings::{Range, SettingError, choice, count, counts, number};
 
 /// Source of the comfort map.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -101,10 +101,10 @@ impl ComfortConfig {
                 "must hold at least one box when comfort.map = \"boxes\"",
             ));
         }
-        if !(1..=64).contains(&c.da_samples) {
-            return Err(SettingError::new("da_samples", c.da_samples, "must be in [1, 64]"));
-        }
+        choice("map", &c.map);
+        count("da_samples", c.da_samples, Range::closed(1.0, 64.0))?;
         region_ordered("zone", &c.zone)?;
+        crate::settings::names::<crate::comfort::Feature>("features", 1, 16);
         let mut seen = std::collections::HashSet::new();
         if c.features.is_empty() || c.features.len() > 16 || !c.features.iter().all(|f| seen.insert(*f)) {
             return Err(SettingError::new(
@@ -113,30 +113,15 @@ impl ComfortConfig {
                 "needs 1 to 16 distinct features among dx, dv, dy, abs-dy, da, range, closing-rate",
             ));
         }
-        let fpr = c.threshold.false_positive_rate;
-        if !(fpr > 0.0 && fpr < 1.0) {
-            return Err(SettingError::new("threshold.false_positive_rate", fpr, "must be in (0, 1)"));
-        }
+        choice("threshold.rule", &c.threshold.rule);
+        choice("threshold.states", &c.threshold.states);
+        number("threshold.false_positive_rate", c.threshold.false_positive_rate, Range::open(0.0, 1.0))?;
         let ae = &c.autoencoder;
-        if ae.encoder.is_empty() || ae.encoder.iter().any(|&w| !(1..=1024).contains(&w)) {
-            return Err(SettingError::new(
-                "autoencoder.encoder",
-                format!("{:?}", ae.encoder),
-                "needs 1 to n widths in [1, 1024]",
-            ));
-        }
-        if !(1..=100_000).contains(&ae.batch_size) {
-            return Err(SettingError::new("autoencoder.batch_size", ae.batch_size, "must be in [1, 100000]"));
-        }
-        if !(ae.learning_rate > 0.0 && ae.learning_rate < 1.0) {
-            return Err(SettingError::new("autoencoder.learning_rate", ae.learning_rate, "must be in (0, 1)"));
-        }
-        if !(1..=100).contains(&ae.restarts) {
-            return Err(SettingError::new("autoencoder.restarts", ae.restarts, "must be in [1, 100]"));
-        }
-        if ae.epochs > 100_000 {
-            return Err(SettingError::new("autoencoder.epochs", ae.epochs, "must be at most 100000"));
-        }
+        counts("autoencoder.encoder", &ae.encoder, 1, Range::closed(1.0, 1024.0), "widths")?;
+        count("autoencoder.batch_size", ae.batch_size, Range::closed(1.0, 100_000.0))?;
+        number("autoencoder.learning_rate", ae.learning_rate, Range::open(0.0, 1.0))?;
+        count("autoencoder.restarts", ae.restarts, Range::closed(1.0, 100.0))?;
+        count("autoencoder.epochs", ae.epochs, Range::at_most(100_000.0))?;
         let aug = &c.augmentation;
         ordered("augmentation.ttc_scale", aug.ttc_scale)?;
         ordered("augmentation.accel", aug.accel)?;
@@ -146,6 +131,7 @@ impl ComfortConfig {
         if aug.accel.lo >= aug.accel.hi {
             return Err(SettingError::new("augmentation.accel", aug.accel, "needs lo < hi"));
         }
+        crate::settings::regions("discomfort_boxes", &crate::reach::sets::REGION_AXES);
         for (i, b) in c.discomfort_boxes.iter().enumerate() {
             region_ordered(&format!("discomfort_boxes[{i}]"), b)?;
         }

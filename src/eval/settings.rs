@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use crate::reach::ValueFunctionName;
 use crate::reach::sets::Interval;
 use crate::reach::settings::ordered;
-use crate::settings::{SettingError, non_negative, positive};
+use crate::settings::{Range, SettingError, choice, count, non_negative, positive};
 
 /// Evaluation settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -38,12 +38,9 @@ impl EvaluationConfig {
         ordered("alongside", e.alongside)?;
         non_negative("width_offset", e.width_offset)?;
         positive("close_pass", e.close_pass)?;
-        if e.test_events == 0 {
-            return Err(SettingError::new("test_events", 0, "must be at least 1"));
-        }
-        if !(10..=1_000_000).contains(&e.bootstrap) {
-            return Err(SettingError::new("bootstrap", e.bootstrap, "must be in [10, 1000000]"));
-        }
+        count("test_events", e.test_events, Range::at_least(1.0))?;
+        count("bootstrap", e.bootstrap, Range::closed(10.0, 1_000_000.0))?;
+        choice("scored_by", &e.scored_by);
         Ok(())
     }
 }

@@ -24,7 +24,7 @@ pub struct NamedConfiguration {
     #[schema(example = "lateral-2.0")]
     pub name: String,
     /// Configuration keys and values, as `--set KEY=VALUE` takes them.
-    #[schema(value_type = Object, example = json!({"dynamics.cyclist_startled.lateral_velocity": [-2.0, 2.0]}))]
+    #[schema(value_type = Settings)]
     pub set: BTreeMap<String, serde_json::Value>,
 }
 
@@ -40,9 +40,9 @@ impl NamedConfiguration {
     }
 }
 
-/// A JSON value as a TOML literal (what `--set` parses).
 /// Configuration keys and values, as `--set KEY=VALUE` takes them (the schema of one
-/// configuration of a sweep).
+/// configuration of a sweep). The document a server serves lists the keys with their types
+/// and ranges (`service::openapi::settings_schema`).
 #[derive(ToSchema)]
 #[schema(value_type = Object, example = json!({"dynamics.cyclist_startled.lateral_velocity": [-2.0, 2.0]}))]
 pub struct Settings(pub BTreeMap<String, serde_json::Value>);
@@ -57,6 +57,7 @@ pub struct PolicyFiles(pub BTreeMap<String, String>);
 #[derive(ToSchema)]
 pub struct Configurations(pub BTreeMap<String, Settings>);
 
+/// A JSON value as a TOML literal (what `--set` parses).
 fn toml_literal(v: &serde_json::Value) -> String {
     match v {
         serde_json::Value::Array(items) => {

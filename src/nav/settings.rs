@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::settings::{SettingError, non_negative, positive};
+use crate::settings::{Range, SettingError, choice, count, counts, non_negative, number, positive};
 
 /// Navigation episodes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -129,9 +129,7 @@ impl NavigationConfig {
         positive("time_limit_factor", n.time_limit_factor)?;
         non_negative("time_limit_extra", n.time_limit_extra)?;
         for (key, levels) in [("accel_levels", n.accel_levels), ("yaw_levels", n.yaw_levels)] {
-            if !(1..=21).contains(&levels) {
-                return Err(SettingError::new(key, levels, "must be in [1, 21]"));
-            }
+            count(key, levels, Range::closed(1.0, 21.0))?;
         }
         non_negative("overtaking_width", n.overtaking_width)?;
         positive("default_lane_width", n.default_lane_width)?;
@@ -143,16 +141,12 @@ impl NavigationConfig {
             ("reward.collision", rw.collision),
             ("reward.off_road", rw.off_road),
         ] {
-            if !v.is_finite() {
-                return Err(SettingError::new(key, v, "must be a finite number"));
-            }
+            number(key, v, Range::finite())?;
         }
         non_negative("reward.safety_weight", rw.safety_weight)?;
         positive("reward.safety_clip", rw.safety_clip)?;
         non_negative("filter.margin", n.filter.margin)?;
-        if !(0.0..=30.0).contains(&n.filter.lookahead) {
-            return Err(SettingError::new("filter.lookahead", n.filter.lookahead, "must be in [0, 30] s"));
-        }
+        number("filter.lookahead", n.filter.lookahead, Range::closed(0.0, 30.0).unit("s"))?;
         Ok(())
     }
 }
@@ -161,18 +155,11 @@ impl DqnConfig {
     /// Checks every value against its allowed range; errors name the key within `[dqn]`.
     pub fn validate(&self) -> Result<(), SettingError> {
         let q = self;
-        if !(q.learning_rate > 0.0 && q.learning_rate < 1.0) {
-            return Err(SettingError::new("learning_rate", q.learning_rate, "must be in (0, 1)"));
-        }
-        if q.hidden.is_empty() || q.hidden.iter().any(|&w| !(1..=4096).contains(&w)) {
-            return Err(SettingError::new("hidden", format!("{:?}", q.hidden), "needs 1 to n widths in [1, 4096]"));
-        }
-        if !(q.gamma > 0.0 && q.gamma < 1.0) {
-            return Err(SettingError::new("gamma", q.gamma, "must be in (0, 1)"));
-        }
-        if !(1..=65_536).contains(&q.batch_size) {
-            return Err(SettingError::new("batch_size", q.batch_size, "must be in [1, 65536]"));
-        }
+        number("learning_rate", q.learning_rate, Range::open(0.0, 1.0))?;
+        counts("hidden", &q.hidden, 1, Range::closed(1.0, 4096.0), "widths")?;
+        number("gamma", q.gamma, Range::open(0.0, 1.0))?;
+        count("batch_size", q.batch_size, Range::closed(1.0, 65_536.0))?;
+        choice("loss", &q.loss);
         if q.replay_capacity < q.batch_size || q.replay_capacity > 100_000_000 {
             return Err(SettingError::new(
                 "replay_capacity",
@@ -188,23 +175,13 @@ impl DqnConfig {
             ("patience", q.patience),
             ("max_steps", q.max_steps),
         ] {
-            if v == 0 {
-                return Err(SettingError::new(key, v, "must be at least 1"));
-            }
+            count(key, v, Range::at_least(1.0))?;
         }
-        if !(0.0..=1.0).contains(&q.target_tau) {
-            return Err(SettingError::new("target_tau", q.target_tau, "must be in [0, 1]"));
-        }
-        if !(1..=64).contains(&q.n_step) {
-            return Err(SettingError::new("n_step", q.n_step, "must be in [1, 64]"));
-        }
-        if !(1..=64).contains(&q.seeds) {
-            return Err(SettingError::new("seeds", q.seeds, "must be in [1, 64]"));
-        }
+        number("target_tau", q.target_tau, Range::closed(0.0, 1.0))?;
+        count("n_step", q.n_step, Range::closed(1.0, 64.0))?;
+        count("seeds", q.seeds, Range::closed(1.0, 64.0))?;
         for (key, v) in [("epsilon_start", q.epsilon_start), ("epsilon_end", q.epsilon_end)] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(SettingError::new(key, v, "must be in [0, 1]"));
-            }
+            number(key, v, Range::closed(0.0, 1.0))?;
         }
         non_negative("plateau_tolerance", q.plateau_tolerance)?;
         Ok(())

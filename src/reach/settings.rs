@@ -7,7 +7,7 @@ use super::grid::Axis;
 use super::sets::{InputBox, Interval, REGION_AXES, Region};
 use super::solver::{SpatialScheme, Stop};
 use super::time::TimeScheme;
-use crate::settings::{SettingError, positive};
+use crate::settings::{Range, SettingError, choice, count, number, positive};
 
 /// The vehicle: its control box in the paper's game, and what the simulator's vehicle (and
 /// the game with its speed) can do.
@@ -227,9 +227,7 @@ impl DynamicsConfig {
             ordered(&format!("{name}.accel"), b.accel)?;
             ordered(&format!("{name}.lateral_velocity"), b.lateral_velocity)?;
         }
-        if !(d.vehicle.max_yaw.is_finite() && d.vehicle.max_yaw > 0.0 && d.vehicle.max_yaw < 1.5) {
-            return Err(SettingError::new("vehicle.max_yaw", d.vehicle.max_yaw, "must be in (0, 1.5) rad"));
-        }
+        number("vehicle.max_yaw", d.vehicle.max_yaw, Range::open(0.0, 1.5).unit("rad"))?;
         positive("vehicle.max_speed", d.vehicle.max_speed)?;
         positive("cyclist_max_speed", d.cyclist_max_speed)?;
         if !(d.vehicle.accel.lo < 0.0 && d.vehicle.accel.hi > 0.0) {
@@ -251,10 +249,7 @@ fn check_axis(key: &str, axis: Axis) -> Result<(), SettingError> {
             "needs finite min < max",
         ));
     }
-    if !(5..=2049).contains(&axis.nodes) {
-        return Err(SettingError::new(&format!("{key}.nodes"), axis.nodes, "must be in [5, 2049]"));
-    }
-    Ok(())
+    count(&format!("{key}.nodes"), axis.nodes, Range::closed(5.0, 2049.0))
 }
 
 fn check_slices(key: &str, step: f64, horizon: f64, tube_step: f64) -> Result<(), SettingError> {
@@ -274,9 +269,10 @@ impl ReachabilityConfig {
     /// with it: [`ReachabilityConfig::validate_with`].)
     pub fn validate(&self) -> Result<(), SettingError> {
         let r = self;
-        if !(r.cfl > 0.0 && r.cfl <= 1.0) {
-            return Err(SettingError::new("cfl", r.cfl, "must be in (0, 1]"));
-        }
+        choice("game", &r.game);
+        choice("spatial_scheme", &r.spatial_scheme);
+        choice("time_scheme", &r.time_scheme);
+        number("cfl", r.cfl, Range::open_closed(0.0, 1.0))?;
         positive("paper.horizon", r.paper.horizon)?;
         positive("speed.horizon", r.speed.horizon)?;
         if !(r.tube_step.is_finite() && r.tube_step > 0.0 && r.tube_step <= r.paper.horizon.min(r.speed.horizon)) {
@@ -338,11 +334,7 @@ impl ReachabilityConfig {
 
 /// `r` must be an interval `[lo, hi]` with finite `lo <= hi`.
 pub fn ordered(key: &str, r: Interval) -> Result<(), SettingError> {
-    if r.lo.is_finite() && r.hi.is_finite() && r.lo <= r.hi {
-        Ok(())
-    } else {
-        Err(SettingError::new(key, r, "must be [lo, hi] with finite lo <= hi"))
-    }
+    crate::settings::interval(key, r.lo, r.hi, r)
 }
 
 /// Every bounded axis of `r` must be ordered.

@@ -170,7 +170,114 @@ impl Limits {
 pub fn for_config(config: &Config) -> Value {
     let mut doc = document();
     tailor(&mut doc, &Limits::of(config));
+    doc["components"]["schemas"]["Settings"] = settings_schema(config);
     doc
+}
+
+/// The schema of a job's configuration overrides: every key of the model's sections
+/// (`app::jobs::JOB_SECTIONS`) that `--set` takes, typed as its default is, with the rule
+/// its check enforces (`Config::settable`); no other key.
+pub fn settings_schema(config: &Config) -> Value {
+    let properties: serde_json::Map<String, Value> = config
+        .settable(&crate::app::jobs::JOB_SECTIONS)
+        .into_iter()
+        .map(|(key, default, rule)| {
+            let mut schema = match rule {
+                Some(rule) => rule_schema(&rule),
+                None => typed_like(&default),
+            };
+            // Not as `default`: generated clients would send every key's default, overriding
+            // the configuration the jobs would otherwise run with.
+            let current = format!("This server's value: `{default}`.");
+            schema["description"] = json!(match schema["description"].as_str() {
+                Some(d) => format!("{d}. {current}"),
+                None => current,
+            });
+            (key, schema)
+        })
+        .collect();
+    json!({
+        "type": "object",
+        "description": "Configuration keys and values, as `--set KEY=VALUE` takes them: the keys of the model's \
+            sections, each typed and ranged as the server checks it. Rules across keys are checked on \
+            submission and refused with 422 naming the key: an interval's `lo <= hi`, \
+            `dqn.replay_capacity >= dqn.batch_size`, the speed grid's `v` and `vc` axes from 0 to \
+            `dynamics.vehicle.max_speed` and `dynamics.cyclist_max_speed`, slices and checkpoints that are \
+            multiples of `reachability.tube_step`, at most 200,000,000 grid nodes, `comfort.map = \"boxes\"` \
+            with at least one box, a braking and a speeding-up vehicle acceleration.",
+        "properties": properties,
+        "additionalProperties": false,
+        "example": { "dynamics.cyclist_startled.lateral_velocity": [-2.0, 2.0] }
+    })
+}
+
+/// The JSON Schema of a setting's rule.
+fn rule_schema(rule: &crate::settings::Rule) -> Value {
+    use crate::settings::Rule;
+    match rule {
+        Rule::Number(range) => ranged(json!({ "type": "number" }), range),
+        Rule::Count(range) => {
+            let mut schema = ranged(json!({ "type": "integer", "minimum": 0, "maximum": i64::MAX }), range);
+            // Whole ends as whole numbers (`64`, not `64.0`).
+            for end in ["minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum"] {
+                if let Some(at) = schema[end].as_f64().filter(|at| at.fract() == 0.0 && at.abs() < 9e15) {
+                    #[allow(clippy::cast_possible_truncation)] // whole and within i64, checked above
+                    let whole = at as i64;
+                    schema[end] = json!(whole);
+                }
+            }
+            schema
+        }
+        Rule::Choice(names) => json!({ "type": "string", "enum": names }),
+        Rule::List { item, min, max, unique } => {
+            let mut schema = json!({ "type": "array", "items": rule_schema(item), "minItems": min });
+            if let Some(max) = max {
+                schema["maxItems"] = json!(max);
+            }
+            if *unique {
+                schema["uniqueItems"] = json!(true);
+            }
+            schema
+        }
+        Rule::Interval => interval_schema(),
+        Rule::Regions(axes) => json!({ "type": "array", "items": {
+            "type": "object",
+            "properties": axes.iter().map(|a| (a.to_string(), interval_schema())).collect::<serde_json::Map<_, _>>(),
+            "additionalProperties": false,
+        } }),
+    }
+}
+
+fn interval_schema() -> Value {
+    json!({ "type": "array", "items": { "type": "number" }, "minItems": 2, "maxItems": 2, "description": "[lo, hi] with lo <= hi" })
+}
+
+/// `schema` (a number's or an integer's) within `range`'s ends.
+fn ranged(mut schema: Value, range: &crate::settings::Range) -> Value {
+    if let Some(lo) = range.lo {
+        let bound = if lo.inclusive { "minimum" } else { "exclusiveMinimum" };
+        schema.as_object_mut().map(|o| o.remove("minimum"));
+        schema[bound] = json!(lo.at);
+    }
+    if let Some(hi) = range.hi {
+        let bound = if hi.inclusive { "maximum" } else { "exclusiveMaximum" };
+        schema.as_object_mut().map(|o| o.remove("maximum"));
+        schema[bound] = json!(hi.at);
+    }
+    schema
+}
+
+/// The schema of a setting no rule covers: its default's type (a whole number is an
+/// unsigned count, as every such setting is).
+fn typed_like(default: &Value) -> Value {
+    match default {
+        Value::Bool(_) => json!({ "type": "boolean" }),
+        Value::Number(n) if n.is_f64() => json!({ "type": "number" }),
+        Value::Number(_) => json!({ "type": "integer", "minimum": 0, "maximum": i64::MAX }),
+        Value::String(_) => json!({ "type": "string" }),
+        Value::Array(items) => json!({ "type": "array", "items": items.first().map_or(json!({}), typed_like) }),
+        _ => json!({}),
+    }
 }
 
 /// Lays `limits` over a document made by [`document`]: a value request's `horizon` at most
@@ -248,4 +355,69 @@ fn any_values(v: &mut Value) {
 /// The document of `config` as a typed value, for the interactive docs.
 pub fn typed(config: &Config) -> utoipa::openapi::OpenApi {
     serde_json::from_value(for_config(config)).expect("the completed document is an OpenAPI document")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Values just past an end of `schema`'s range (a number's or an integer's).
+    fn past_the_ends(schema: &Value) -> Vec<Value> {
+        let integer = schema["type"] == "integer";
+        let step = |at: f64| if integer { 1.0 } else { 1e-6 * at.abs().max(1.0) };
+        let mut out = Vec::new();
+        for (end, inclusive, below) in [
+            ("minimum", true, true),
+            ("exclusiveMinimum", false, true),
+            ("maximum", true, false),
+            ("exclusiveMaximum", false, false),
+        ] {
+            let Some(at) = schema[end].as_f64() else { continue };
+            let past = match (inclusive, below) {
+                (true, true) => at - step(at),
+                (true, false) => at + step(at),
+                (false, _) => at,
+            };
+            // i64::MAX + 1 cannot be written in TOML: the type, not the range, refuses it.
+            if integer && past.abs() < 9e15 {
+                #[allow(clippy::cast_possible_truncation)] // whole and small, checked above
+                out.push(json!(past as i64));
+            } else if !integer {
+                out.push(json!(past));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn what_the_settings_schema_refuses_the_configuration_refuses_naming_the_key() {
+        let config = Config::defaults();
+        let schema = settings_schema(&config);
+        let properties = schema["properties"].as_object().unwrap();
+        // Every key of the model's sections is there, typed.
+        assert!(properties.len() > 100, "{}", properties.len());
+        assert_eq!(properties["dqn.gamma"]["exclusiveMaximum"], 1.0);
+        assert_eq!(properties["navigation.accel_levels"]["maximum"], 21);
+        assert_eq!(properties["reachability.game"]["enum"], json!(["speed-4d", "paper-3d"]));
+        let mut checked = 0;
+        for (key, property) in properties {
+            let literal = |v: &Value| format!("{key}={v}");
+            let mut refused = past_the_ends(property);
+            if property["enum"].is_array() {
+                refused.push(json!("no-such-name"));
+            }
+            if let Some(item) = property["items"]["maximum"].as_f64() {
+                refused.push(json!([item + 1.0]));
+            }
+            if property["minItems"] == 1 {
+                refused.push(json!([]));
+            }
+            for value in refused {
+                let err = config.with_overrides(&[&literal(&value)]).expect_err(&literal(&value));
+                assert!(err.to_string().contains(key.as_str()), "{}: {err}", literal(&value));
+                checked += 1;
+            }
+        }
+        assert!(checked > 80, "{checked} refusals checked");
+    }
 }

@@ -19,10 +19,14 @@ from cyclesafe_client.models import (  # noqa: E402
     BatchValueRequest,
     ClassifyRequest,
     ComfortSample,
+    Configurations,
     ErrorBody,
     FunctionName,
-    JobRequestType0,
-    JobRequestType0Kind,
+    EvaluateJob,
+    EvaluateJobKind,
+    Settings,
+    SweepJob,
+    SweepJobKind,
     JobState,
     Observation,
     PolicyName,
@@ -67,8 +71,23 @@ obs = Observation(dx=8.0, dv=-6.0, dy=0.4, speed=11.0, lane_left=1.7, lane_right
 r = recommend_action.sync(client=client, body=RecommendRequest(policy=PolicyName.OURS, observation=obs, filter_=True))
 check(len(r.q_values) == 35 and isinstance(r.seed, int), f"recommendation: {r}")
 
+# A sweep's configuration is typed: its keys are attributes, and a value breaking a rule across
+# keys (an interval's lo <= hi, which no schema states) is refused naming the key, nothing queued.
+configurations = Configurations()
+configurations["reversed"] = Settings(dynamics_cyclist_startled_lateral_velocity=[2.0, -2.0])
+sweep = SweepJob(kind=SweepJobKind.SWEEP, policies=[PolicyName.FISAC19], seeds=[1], configurations=configurations)
+check(
+    sweep.to_dict()["configurations"] == {"reversed": {"dynamics.cyclist_startled.lateral_velocity": [2.0, -2.0]}},
+    f"a typed sweep request: {sweep.to_dict()}",
+)
+refused = submit_job.sync_detailed(client=client, body=sweep)
+check(
+    refused.status_code == 422 and "dynamics.cyclist_startled.lateral_velocity" in refused.parsed.detail,
+    f"a reversed interval: {refused.status_code} {refused.content[:300]}",
+)
+
 # An evaluation job: submit, poll, read Table I.
-job = submit_job.sync_detailed(client=client, body=JobRequestType0(kind=JobRequestType0Kind.EVALUATE))
+job = submit_job.sync_detailed(client=client, body=EvaluateJob(kind=EvaluateJobKind.EVALUATE))
 check(job.status_code == 202 and job.headers["location"] == f"/v1/jobs/{job.parsed.id}", f"submit: {job}")
 deadline = time.time() + 300
 status = job.parsed

@@ -187,23 +187,18 @@ macro_rules! registry {
             }
         }
 
-        /// Each kind's schema: its own object with `kind` added.
-        fn kind_schemas() -> Vec<RefOr<Schema>> {
-            vec![$(tagged::<$kind>(),)*]
+        /// Each kind's name, and the name and schema of its arm of `JobRequest`: its own
+        /// object with `kind` added.
+        fn kind_schemas() -> Vec<(&'static str, String, RefOr<Schema>)> {
+            vec![$((<$kind>::NAME, arm_name::<$kind>(), tagged::<$kind>()),)*]
         }
 
         /// Each kind's refinement of its arm of `JobRequest` in an OpenAPI document (what
         /// the typed schema cannot hold, such as `not`).
         pub fn refine_document(doc: &mut serde_json::Value) {
-            let request = &mut doc["components"]["schemas"]["JobRequest"];
-            request["example"] = serde_json::json!({"kind": "evaluate"});
-            let Some(arms) = request["oneOf"].as_array_mut() else { return };
-            for arm in arms {
-                match arm["properties"]["kind"]["enum"][0].as_str() {
-                    $(Some(<$kind>::NAME) => <$kind>::refine_schema(arm),)*
-                    _ => {}
-                }
-            }
+            let schemas = &mut doc["components"]["schemas"];
+            schemas["JobRequest"]["example"] = serde_json::json!({"kind": "evaluate"});
+            $(<$kind>::refine_schema(&mut schemas[arm_name::<$kind>()]);)*
         }
 
         /// The schemas each kind's refers to.
@@ -276,6 +271,11 @@ impl JobSpec {
     }
 }
 
+/// The component name of kind `K`'s arm of `JobRequest` (`EvaluateJob`).
+fn arm_name<K: Kind>() -> String {
+    format!("{}Job", <K as utoipa::ToSchema>::name())
+}
+
 /// Kind `K`'s schema as one arm of `JobRequest`: its object with the `kind` tag required and
 /// no other field.
 fn tagged<K: Kind>() -> RefOr<Schema> {
@@ -299,10 +299,15 @@ impl utoipa::PartialSchema for JobSpec {
             "What a job does, as submitted through the API and kept in the store (the `kind` column\nand the \
                  other fields as the `parameters` JSON): one kind's request.",
         ));
-        for arm in kind_schemas() {
-            one_of = one_of.item(arm);
+        let mut mapping = Vec::new();
+        for (kind, name, _) in kind_schemas() {
+            let at = format!("#/components/schemas/{name}");
+            one_of = one_of.item(utoipa::openapi::Ref::new(at.clone()));
+            mapping.push((kind, at));
         }
-        RefOr::T(Schema::OneOf(one_of.build()))
+        // Which arm a request is, by its `kind` (generated clients read it to type requests).
+        let discriminator = utoipa::openapi::Discriminator::with_mapping("kind", mapping);
+        RefOr::T(Schema::OneOf(one_of.discriminator(Some(discriminator)).build()))
     }
 }
 
@@ -312,6 +317,7 @@ impl utoipa::ToSchema for JobSpec {
     }
 
     fn schemas(out: &mut Vec<(String, RefOr<Schema>)>) {
+        out.extend(kind_schemas().into_iter().map(|(_, name, schema)| (name, schema)));
         referred_schemas(out);
     }
 }
@@ -376,9 +382,18 @@ mod tests {
     #[test]
     fn the_request_schema_is_each_kinds_object_tagged_and_closed() {
         let schema = serde_json::to_value(<JobSpec as utoipa::PartialSchema>::schema()).unwrap();
-        let arms = schema["oneOf"].as_array().expect("a union");
-        assert_eq!(arms.len(), JobKind::ALL.len());
-        for (arm, kind) in arms.iter().zip(JobKind::ALL) {
+        let refs = schema["oneOf"].as_array().expect("a union");
+        let mut components = Vec::new();
+        <JobSpec as utoipa::ToSchema>::schemas(&mut components);
+        assert_eq!(refs.len(), JobKind::ALL.len());
+        for (at, kind) in refs.iter().zip(JobKind::ALL) {
+            // Each arm is a component, which the discriminator maps the kind's name to.
+            let at = at["$ref"].as_str().expect("a reference");
+            assert_eq!(schema["discriminator"]["mapping"][kind.as_str()], at);
+            let name = at.strip_prefix("#/components/schemas/").unwrap();
+            let (_, arm) = components.iter().find(|(n, _)| n == name).expect("the arm is a component");
+            let arm = serde_json::to_value(arm).unwrap();
+            assert_eq!(schema["discriminator"]["propertyName"], "kind");
             assert_eq!(arm["properties"]["kind"]["enum"], serde_json::json!([kind.as_str()]));
             assert!(arm["required"].as_array().unwrap().contains(&"kind".into()), "{arm}");
             assert_eq!(arm["additionalProperties"], false);

@@ -108,6 +108,13 @@ pub fn configured(
         ));
     }
     if let Some(steps) = budget {
+        // The budget replaces the configuration's own `dqn.max_steps`, which must still be
+        // a value it could hold (the same request without the budget would be refused).
+        if set.contains_key("dqn.max_steps") {
+            let given = NamedConfiguration { name: String::new(), set: set.clone() }.overrides();
+            let refs: Vec<&str> = given.iter().map(String::as_str).collect();
+            base.with_overrides(&refs).map_err(|e| format!("configuration: {e}"))?;
+        }
         set.insert("dqn.max_steps".into(), steps.into());
     }
     if set.is_empty() {
@@ -221,6 +228,11 @@ mod tests {
         let (budgeted, other) = configured(&base, Some(&wide), Some(1234)).unwrap();
         assert_eq!(budgeted.dqn.max_steps, 1234);
         assert_ne!(other, relative);
+        // The budget replaces the configuration's `dqn.max_steps`, which must still be one.
+        let steps = |v: serde_json::Value| configured(&base, Some(&named(&[("dqn.max_steps", v)])), Some(9));
+        assert_eq!(steps(serde_json::json!(5)).unwrap().0.dqn.max_steps, 9);
+        assert!(steps(serde_json::json!({})).unwrap_err().contains("dqn.max_steps"));
+        assert!(steps(serde_json::json!(0)).unwrap_err().contains("dqn.max_steps"));
     }
 
     #[test]

@@ -110,7 +110,7 @@ pub struct JobListQuery {
             headers(("Location" = String, description = "The job's URL, `/v1/jobs/{id}`"))),
         (status = 401, description = "A bearer token is required", body = ErrorBody),
         (status = 404, description = "No importable directory `dir` (it must exist below an import root; both cases answer the same), no job `sweep`, or no policy file below an import root", body = ErrorBody),
-        (status = 422, description = "The body has the wrong shape (a wrong type, a missing, unknown or repeated field) or a field a bad value (a configuration key outside the model's sections), a policy file does not meet the policy contract (the message says what is wrong), or a training job is estimated to need more memory than `service.job_memory_mib`", body = ErrorBody),
+        (status = 422, description = "The body has the wrong shape (a wrong type, a missing, unknown or repeated field) or a field a bad value (a configuration key outside the model's sections); or, what no schema can state, a configuration breaks a rule across keys (`Settings` lists them), the `ours` policy is asked for under a configuration without a comfort map, a policy file does not meet the policy contract (the message says what is wrong), a training job is estimated to need more memory than `service.job_memory_mib`, or the evaluation asks for a value function the served set lacks", body = ErrorBody),
         (status = 409, description = "`sweep` names a job that is not a sweep", body = ErrorBody),
         (status = 429, description = "`service.max_queued_jobs` jobs of this kind are already queued", body = ErrorBody),
     ))]
