@@ -169,16 +169,41 @@ async fn the_dashboard_works_in_a_real_browser() {
             .spawn()
             .unwrap(),
     );
+    let client = session(driver_port, profile.0.path()).await;
+    the_dashboard_loads(&client, port).await;
+    the_explorer_answers_a_click_as_the_api_does(&client, port).await;
+    an_evaluation_submitted_from_the_page_shows_table_i(&client).await;
+
+    // No error anywhere: neither the page's own record nor the browser's console.
+    let errors = client.execute("return window.__errors;", vec![]).await.unwrap();
+    assert_eq!(errors, json!([]), "errors on the page");
+    let session = client.session_id().await.unwrap().unwrap();
+    let severe = severe_console_entries(driver_port, &session);
+    assert!(severe.is_empty(), "console errors: {severe:?}");
+
+    let png = client.screenshot().await.unwrap();
+    let path = if std::env::var_os("CYCLESAFE_UPDATE_SCREENSHOTS").is_some() {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/figures/dashboard.png")
+    } else {
+        root.path().join("dashboard.png")
+    };
+    std::fs::write(&path, &png).unwrap();
+    assert!(png.starts_with(b"\x89PNG"), "a PNG screenshot");
+    client.close().await.unwrap();
+}
+
+/// A headless Chromium session through the chromedriver on `driver_port`.
+async fn session(driver_port: u16, profile: &Path) -> Client {
     let mut caps = serde_json::Map::new();
     caps.insert(
         "goog:chromeOptions".into(),
         json!({"args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
                         "--window-size=1400,1300", "--hide-scrollbars",
-                        format!("--user-data-dir={}", profile.0.path().display())]}),
+                        format!("--user-data-dir={}", profile.display())]}),
     );
     caps.insert("goog:loggingPrefs".into(), json!({"browser": "ALL"}));
     let deadline = Instant::now() + Duration::from_secs(30);
-    let client = loop {
+    loop {
         match ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
             .capabilities(caps.clone())
             .connect(&format!("http://127.0.0.1:{driver_port}"))
@@ -191,27 +216,32 @@ async fn the_dashboard_works_in_a_real_browser() {
             }
             Err(e) => panic!("cannot start a chromium session through chromedriver: {e}"),
         }
-    };
+    }
+}
+
+/// The page's status, artifacts and the explorer's map load.
+async fn the_dashboard_loads(client: &Client, port: u16) {
     let base = format!("http://127.0.0.1:{port}");
     client.goto(&format!("{base}/")).await.unwrap();
-    // Status, artifacts and the explorer's map load.
     let ready = wait_for(
-        &client,
+        client,
         "const s = document.getElementById('status').textContent; return s.startsWith('ready') ? s : null;",
         30,
     )
     .await;
     assert!(ready.as_str().is_some_and(|r| r.starts_with("ready; serving artifact set ")), "{ready}");
     let artifacts = wait_for(
-        &client,
+        client,
         "const n = document.querySelectorAll('#artifact-rows tr').length; return n > 0 ? n : null;",
         30,
     )
     .await;
     assert_eq!(artifacts, 7, "value functions, comfort model and four policy runs");
-    wait_for(&client, "return document.getElementById('dy').options.length > 0 ? true : null;", 30).await;
+    wait_for(client, "return document.getElementById('dy').options.length > 0 ? true : null;", 30).await;
+}
 
-    // The explorer answers a click with what the API gives for that state.
+/// The explorer answers a click with what the API gives for that state.
+async fn the_explorer_answers_a_click_as_the_api_does(client: &Client, port: u16) {
     let canvas = client.find(Locator::Id("slice")).await.unwrap();
     let click = MouseActions::new("mouse".into())
         .then(PointerAction::MoveToElement { element: canvas, duration: None, x: 60, y: -40 })
@@ -219,7 +249,7 @@ async fn the_dashboard_works_in_a_real_browser() {
         .then(PointerAction::Up { button: MOUSE_BUTTON_LEFT });
     client.perform_actions(click).await.unwrap();
     let shown = wait_for(
-        &client,
+        client,
         "const d = document.getElementById('point-value').dataset.value; return d === undefined ? null : d;",
         30,
     )
@@ -246,20 +276,22 @@ async fn the_dashboard_works_in_a_real_browser() {
     let api_time = answer["time_to_unsafe"].as_f64().map_or(String::new(), |t| t.to_string());
     assert_eq!(time.as_str().map(|t| t.parse::<f64>().ok()), Some(api_time.parse::<f64>().ok()), "{answer}");
     // The time-to-unsafe map of the slice is drawn.
-    let width = wait_for(&client, "const i = document.getElementById('time-map'); return i.complete && i.naturalWidth > 0 ? i.naturalWidth : null;", 30).await;
+    let width = wait_for(client, "const i = document.getElementById('time-map'); return i.complete && i.naturalWidth > 0 ? i.naturalWidth : null;", 30).await;
     assert!(width.as_u64().unwrap() > 100, "{width}");
     // The point lies where the click was: right of the centre and above it.
     let [dx, dv] = ["dx", "dv"].map(|k| clicked[k].as_f64().unwrap());
     assert!(dx > 10.0 && dv > -5.0, "{clicked}");
     // The game with speed: the slice's speed goes with the state (10 m/s, the default).
     assert_eq!(clicked["speed"].as_f64(), Some(10.0), "{clicked}");
+}
 
-    // An evaluation submitted from the page (with the token) reaches `succeeded` and its
-    // Table I appears.
+/// An evaluation submitted from the page (with the token) reaches `succeeded` and its Table
+/// I appears; the event viewer shows Figure 2 of an evaluated event.
+async fn an_evaluation_submitted_from_the_page_shows_table_i(client: &Client) {
     client.find(Locator::Id("token")).await.unwrap().send_keys(TOKEN).await.unwrap();
     client.find(Locator::Id("submit")).await.unwrap().click().await.unwrap();
     let status = wait_for(
-        &client,
+        client,
         "const r = document.querySelector('#job-rows tr'); return r && ['succeeded', 'failed', 'canceled'].includes(r.dataset.status) ? r.dataset.status : null;",
         180,
     )
@@ -268,30 +300,13 @@ async fn the_dashboard_works_in_a_real_browser() {
     let rows = client.execute("return document.getElementById('job-rows').innerText;", vec![]).await.unwrap();
     assert_eq!(status, "succeeded", "submit: {answer}; jobs: {rows}");
     let table =
-        wait_for(&client, "const t = document.querySelector('#table1-body table'); return t ? t.innerText : null;", 30)
+        wait_for(client, "const t = document.querySelector('#table1-body table'); return t ? t.innerText : null;", 30)
             .await;
     let table = table.as_str().unwrap();
     for policy in ["human", "fisac19", "fisac19+filter", "ours", "ours+filter"] {
         assert!(table.contains(policy), "{table}");
     }
     // The event viewer shows Figure 2 of an evaluated event.
-    let width = wait_for(&client, "const i = document.getElementById('event-picture'); return i.complete && i.naturalWidth > 0 ? i.naturalWidth : null;", 30).await;
+    let width = wait_for(client, "const i = document.getElementById('event-picture'); return i.complete && i.naturalWidth > 0 ? i.naturalWidth : null;", 30).await;
     assert!(width.as_u64().unwrap() > 100, "{width}");
-
-    // No error anywhere: neither the page's own record nor the browser's console.
-    let errors = client.execute("return window.__errors;", vec![]).await.unwrap();
-    assert_eq!(errors, json!([]), "errors on the page");
-    let session = client.session_id().await.unwrap().unwrap();
-    let severe = severe_console_entries(driver_port, &session);
-    assert!(severe.is_empty(), "console errors: {severe:?}");
-
-    let png = client.screenshot().await.unwrap();
-    let path = if std::env::var_os("CYCLESAFE_UPDATE_SCREENSHOTS").is_some() {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/figures/dashboard.png")
-    } else {
-        root.path().join("dashboard.png")
-    };
-    std::fs::write(&path, &png).unwrap();
-    assert!(png.starts_with(b"\x89PNG"), "a PNG screenshot");
-    client.close().await.unwrap();
 }

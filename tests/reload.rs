@@ -97,22 +97,7 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
     let state = Arc::new(AppState::load(config.clone()).await.unwrap());
     let app = service::router(state.clone());
 
-    // A run stored by `cyclesafe evaluate` is served like a job's.
-    let root = config.artifacts_dir().parent().unwrap().to_owned();
-    cli(&root, &["evaluate"], &common::overrides(&root));
-    let (s, _, page) = call(&app, "GET", "/v1/evaluations", None).await;
-    assert_eq!(s, StatusCode::OK, "{page}");
-    assert_eq!(page["total"], 1, "{page}");
-    let run = &page["runs"][0];
-    assert_eq!(run["produced_by"], "cyclesafe evaluate", "{run}");
-    assert_eq!(run["artifact_set"], state.current().set.id.as_str(), "{run}");
-    let (s, _, one) = call(&app, "GET", run["href"].as_str().unwrap(), None).await;
-    assert_eq!(s, StatusCode::OK, "{one}");
-    assert_eq!(one["id"], run["id"]);
-    assert!(one["summary"]["markdown"].as_str().unwrap().contains("fisac19"), "{one}");
-    assert!(!one["rows"].as_array().unwrap().is_empty());
-    assert_eq!(call(&app, "GET", "/v1/evaluations/999", None).await.0, StatusCode::NOT_FOUND);
-    assert_eq!(call(&app, "GET", "/v1/evaluations/x", None).await.0, StatusCode::BAD_REQUEST);
+    stored_runs_are_served(&app, &config, state.current().set.id.as_str()).await;
     let (s, _, listed) = call(&app, "GET", "/v1/artifact-sets", None).await;
     assert_eq!(s, StatusCode::OK, "{listed}");
     let a = listed["serving"].as_str().unwrap().to_owned();
@@ -122,9 +107,51 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
     let (set_a, answers_a) = answers(&app).await;
     assert_eq!(set_a, a, "answers carry the set's id");
 
-    // Set B: the same configuration with a comfort model trained on other events (another
-    // generator seed), hence another comfort value function and other `ours` runs; the
-    // nominal value function and the fisac19 runs stay A's.
+    let (other, b) = publish_another_comfort_model(&config, &live, &store, &storage).await;
+    assert_ne!(a, b);
+    let answers_b = a_reload_during_requests_answers_from_one_set_or_the_other(&app, (&a, &b), &answers_a).await;
+    a_corrupt_set_is_refused(&app, &live, &store, &b, &answers_b).await;
+
+    // Rolling back is a reload of A; a restart serves A too (the live folder holds B's
+    // files), while no set is published after the switch.
+    let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(&format!(r#"{{"artifact_set": "{a}"}}"#))).await;
+    assert_eq!(s, StatusCode::OK, "{r}");
+    assert_eq!(answers(&app).await, (a.clone(), answers_a.clone()), "A's answers again");
+    let restarted = AppState::load(config.clone()).await.unwrap();
+    assert_eq!(restarted.current().set.id, a, "a restart serves the set switched to");
+    drop(restarted);
+
+    followers_converge(&config, &live, &store, other.path(), &app, (&a, &b), &answers_b).await;
+}
+
+/// A run stored by `cyclesafe evaluate` is served like a job's, named by the set it scored.
+async fn stored_runs_are_served(app: &axum::Router, config: &Config, serving: &str) {
+    let root = config.artifacts_dir().parent().unwrap().to_owned();
+    cli(&root, &["evaluate"], &common::overrides(&root));
+    let (s, _, page) = call(app, "GET", "/v1/evaluations", None).await;
+    assert_eq!(s, StatusCode::OK, "{page}");
+    assert_eq!(page["total"], 1, "{page}");
+    let run = &page["runs"][0];
+    assert_eq!(run["produced_by"], "cyclesafe evaluate", "{run}");
+    assert_eq!(run["artifact_set"], serving, "{run}");
+    let (s, _, one) = call(app, "GET", run["href"].as_str().unwrap(), None).await;
+    assert_eq!(s, StatusCode::OK, "{one}");
+    assert_eq!(one["id"], run["id"]);
+    assert!(one["summary"]["markdown"].as_str().unwrap().contains("fisac19"), "{one}");
+    assert!(!one["rows"].as_array().unwrap().is_empty());
+    assert_eq!(call(app, "GET", "/v1/evaluations/999", None).await.0, StatusCode::NOT_FOUND);
+    assert_eq!(call(app, "GET", "/v1/evaluations/x", None).await.0, StatusCode::BAD_REQUEST);
+}
+
+/// Set B: the same configuration with a comfort model trained on other events (another
+/// generator seed), hence another comfort value function and other `ours` runs; the nominal
+/// value function and the fisac19 runs stay A's. Gives the folder it was made in and its id.
+async fn publish_another_comfort_model(
+    config: &Config,
+    live: &Path,
+    store: &Store,
+    storage: &ArtifactStorage,
+) -> (tempfile::TempDir, String) {
     let other = tempfile::tempdir().unwrap();
     let elsewhere = [
         format!("artifacts.dir={:?}", other.path().join("artifacts").display().to_string()),
@@ -139,14 +166,18 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
             std::fs::copy(entry.unwrap().path(), live.join(&name)).unwrap();
         }
     }
-    let (published, new) =
-        cyclesafe::app::sets::publish(&config, &storage, &store, "test: other events").await.unwrap();
+    let (published, new) = cyclesafe::app::sets::publish(config, storage, store, "test: other events").await.unwrap();
     assert!(new);
-    let b = published.id;
-    assert_ne!(a, b);
+    (other, published.id)
+}
 
-    // Reload to B while requests go on: every answer names A or B and equals that set's
-    // answer exactly.
+/// Reload to B while requests go on: every answer names A or B and equals that set's answer
+/// exactly; what depends on the comfort model changed, nothing else did. Gives B's answers.
+async fn a_reload_during_requests_answers_from_one_set_or_the_other(
+    app: &axum::Router,
+    (a, b): (&str, &str),
+    answers_a: &[Value],
+) -> Vec<Value> {
     let questions = questions();
     let swapped = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let hammering = {
@@ -170,15 +201,12 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
     };
     tokio::time::sleep(Duration::from_millis(300)).await;
     let reload = format!(r#"{{"artifact_set": "{b}"}}"#);
-    let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(&reload)).await;
+    let (s, _, r) = call(app, "POST", "/v1/artifacts/reload", Some(&reload)).await;
     swapped.store(true, std::sync::atomic::Ordering::SeqCst);
     assert_eq!(s, StatusCode::OK, "{r}");
-    assert_eq!(
-        (r["artifact_set"].as_str(), r["previous"].as_str(), &r["switched"]),
-        (Some(&*b), Some(&*a), &json!(true))
-    );
+    assert_eq!((r["artifact_set"].as_str(), r["previous"].as_str(), &r["switched"]), (Some(b), Some(a), &json!(true)));
     let seen = hammering.await.unwrap();
-    let (set_b, answers_b) = answers(&app).await;
+    let (set_b, answers_b) = answers(app).await;
     assert_eq!(set_b, b);
     let (mut from_a, mut from_b) = (0, 0);
     for (k, set, v) in &seen {
@@ -200,16 +228,20 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
             assert_eq!(answers_a[k], answers_b[k], "{path} does not depend on the comfort model");
         }
     }
-    let (_, _, artifacts) = call(&app, "GET", "/v1/artifacts", None).await;
+    let (_, _, artifacts) = call(app, "GET", "/v1/artifacts", None).await;
     assert_eq!(artifacts["artifact_set"], b);
-    let (_, _, metrics) = call(&app, "GET", "/metrics", None).await;
+    let (_, _, metrics) = call(app, "GET", "/metrics", None).await;
     let metrics = metrics.as_str().unwrap();
     assert!(metrics.contains(&format!("cyclesafe_artifact_set_info{{set=\"{b}\"}} 1")), "{metrics}");
     assert!(metrics.contains("cyclesafe_artifact_reloads_total{outcome=\"switched\"} 1"), "{metrics}");
 
-    // A corrupt set: refused, and B keeps serving.
+    answers_b
+}
+
+/// A corrupt set is refused, and B keeps serving; unknown and malformed ids are refused too.
+async fn a_corrupt_set_is_refused(app: &axum::Router, live: &Path, store: &Store, b: &str, answers_b: &[Value]) {
     let c = "c".repeat(64);
-    let frozen_b = live.join("sets").join(&b);
+    let frozen_b = live.join("sets").join(b);
     let frozen_c = live.join("sets").join(&c);
     std::fs::create_dir_all(&frozen_c).unwrap();
     for entry in std::fs::read_dir(&frozen_b).unwrap() {
@@ -221,30 +253,19 @@ async fn artifact_sets_switch_refuse_roll_back_and_are_followed() {
     let middle = bytes.len() / 2;
     bytes[middle] ^= 0xff;
     std::fs::write(&onnx, bytes).unwrap();
-    cyclesafe::store::artifact_sets::publish(&store, &c, &[("comfort_model".into(), "x".into())], "test: corrupt")
+    cyclesafe::store::artifact_sets::publish(store, &c, &[("comfort_model".into(), "x".into())], "test: corrupt")
         .await
         .unwrap();
-    let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(&format!(r#"{{"artifact_set": "{c}"}}"#))).await;
+    let (s, _, r) = call(app, "POST", "/v1/artifacts/reload", Some(&format!(r#"{{"artifact_set": "{c}"}}"#))).await;
     assert_eq!(s, StatusCode::CONFLICT, "{r}");
     let detail = r["detail"].as_str().unwrap();
-    assert!(detail.contains("refused") && detail.contains(&b) && detail.contains("comfort"), "{detail}");
-    assert_eq!(answers(&app).await, (b.clone(), answers_b.clone()), "B keeps serving");
+    assert!(detail.contains("refused") && detail.contains(b) && detail.contains("comfort"), "{detail}");
+    assert_eq!(answers(app).await, (b.to_owned(), answers_b.to_vec()), "B keeps serving");
     let (s, _, r) =
-        call(&app, "POST", "/v1/artifacts/reload", Some(&format!(r#"{{"artifact_set": "{}"}}"#, "d".repeat(64)))).await;
+        call(app, "POST", "/v1/artifacts/reload", Some(&format!(r#"{{"artifact_set": "{}"}}"#, "d".repeat(64)))).await;
     assert_eq!(s, StatusCode::NOT_FOUND, "{r}");
-    let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(r#"{"artifact_set": "../x"}"#)).await;
+    let (s, _, r) = call(app, "POST", "/v1/artifacts/reload", Some(r#"{"artifact_set": "../x"}"#)).await;
     assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{r}");
-
-    // Rolling back is a reload of A; a restart serves A too (the live folder holds B's
-    // files), while no set is published after the switch.
-    let (s, _, r) = call(&app, "POST", "/v1/artifacts/reload", Some(&format!(r#"{{"artifact_set": "{a}"}}"#))).await;
-    assert_eq!(s, StatusCode::OK, "{r}");
-    assert_eq!(answers(&app).await, (a.clone(), answers_a.clone()), "A's answers again");
-    let restarted = AppState::load(config.clone()).await.unwrap();
-    assert_eq!(restarted.current().set.id, a, "a restart serves the set switched to");
-    drop(restarted);
-
-    followers_converge(&config, &live, &store, other.path(), &app, (&a, &b), &answers_b).await;
 }
 
 /// Two replicas that follow the store, each with its own cache of an artifact store: they

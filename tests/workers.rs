@@ -202,9 +202,30 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
     let out = cyclesafe(&settings, &root.join("reference")).args(["data", "ensure"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 
-    // The reference: the same runs by a local precompute, with no object store and no fault.
-    let out = cyclesafe(&settings, &root.join("reference")).arg("precompute").output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let names = artifact_names();
+    let reference = reference(&settings, root);
+    phase("the reference precompute");
+    let store = Store::open(&store_url.parse().unwrap()).await.unwrap();
+    let at = Place { store: &store, settings: &settings, root, artifacts_url: &artifacts_url };
+    let (w2, published) = first_sweep_through_a_killed_worker_and_a_stopped_object_store(&at, &phase).await;
+    assert_eq!(fetched_fresh(&at, &names), reference, "the sweep's artifacts are the reference's, byte for byte");
+    second_sweep_through_a_restarted_database(&at, &published, &w2, &phase).await;
+    let w4 = a_stopped_worker_hands_its_run_back(&at, w2).await;
+    a_canceled_sweep_ends_its_children(&at, &w4).await;
+    phase("SIGTERM hand-back and sweep cancellation");
+    store.close().await;
+}
+
+/// Where the test's processes meet: the store, their settings, the folder and the bucket.
+struct Place<'a> {
+    store: &'a Store,
+    settings: &'a [String],
+    root: &'a Path,
+    artifacts_url: &'a str,
+}
+
+/// The artifacts compared: both value functions, the comfort model, two seeds of each policy.
+fn artifact_names() -> Vec<String> {
     let mut names: Vec<String> =
         ["value_nominal.npy", "value_comfort.npy", "comfort_model.onnx"].map(String::from).into();
     for p in ["fisac19", "ours"] {
@@ -212,18 +233,32 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
             names.push(format!("policy_{p}_seed{seed}.onnx"));
         }
     }
-    let reference = hashes(&root.join("reference"), &names);
-    phase("the reference precompute");
+    names
+}
 
-    let store = Store::open(&store_url.parse().unwrap()).await.unwrap();
-    let mut w1 = Worker::start("w1", &settings, root, &artifacts_url);
-    let w2 = Worker::start("w2", &settings, root, &artifacts_url);
-    let id = common::enqueue(&store, &sweep(vec![31, 32]), None).await;
+/// The reference: the same runs by a local precompute, with no object store and no fault.
+fn reference(settings: &[String], root: &Path) -> Vec<(String, String)> {
+    let out = cyclesafe(settings, &root.join("reference")).arg("precompute").output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    hashes(&root.join("reference"), &artifact_names())
+}
+
+/// A sweep over two seeds while one worker is killed in a run and the object store stops
+/// for 10 s: it succeeds, each run trained once, the killed one by the other worker. Gives
+/// that worker and the set the sweep published.
+async fn first_sweep_through_a_killed_worker_and_a_stopped_object_store(
+    at: &Place<'_>,
+    phase: &impl Fn(&str),
+) -> (Worker, String) {
+    let (store, settings, root, artifacts_url) = (at.store, at.settings, at.root, at.artifacts_url);
+    let mut w1 = Worker::start("w1", settings, root, artifacts_url);
+    let w2 = Worker::start("w2", settings, root, artifacts_url);
+    let id = common::enqueue(store, &sweep(vec![31, 32]), None).await;
 
     // Kill w1 in the middle of a training run.
     let deadline = Instant::now() + Duration::from_secs(120);
     let killed = loop {
-        let running = children(&store, &id).await.into_iter().find(|j| {
+        let running = children(store, &id).await.into_iter().find(|j| {
             j.kind == JobKind::TrainPolicy.as_str()
                 && j.state == JobState::Processing
                 && j.replica.as_deref() == Some("w1")
@@ -247,15 +282,15 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
     }
     ctl("CYCLESAFE_TEST_S3_CTL", "resume");
     phase("the object store back");
-    let done = wait_finished(&store, &id, 300).await;
+    let done = wait_finished(store, &id, 300).await;
     assert_eq!(done.state, JobState::Succeeded, "{done:?}\nw2:\n{}", w2.log());
     phase("the first sweep done");
-    let taken_over = job(&store, &killed.id).await;
+    let taken_over = job(store, &killed.id).await;
     assert_eq!(taken_over.state, JobState::Succeeded, "{taken_over:?}");
     assert_eq!(taken_over.replica.as_deref(), Some("w2"), "the killed run was finished by the other worker");
     assert_eq!(taken_over.attempts, 2, "claimed by w1, then taken over by w2");
     // One child per run, each succeeded once.
-    let kids = children(&store, &id).await;
+    let kids = children(store, &id).await;
     let mut runs: Vec<(PolicyName, u64)> = kids
         .iter()
         .filter_map(|j| match JobSpec::of(j) {
@@ -272,20 +307,34 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
     let published = published.unwrap_or_else(|| panic!("the sweep published no set: {:?}", done.result));
     assert!(w2.log().contains("retrying"), "w2 met the object store stopped (and went on):\n{}", w2.log());
 
-    // What the store holds equals the reference: a fresh cache fetches it all.
-    let fresh = root.join("cache-fresh");
-    let out = cyclesafe(&settings, &fresh).args(["--artifacts-url", &artifacts_url, "precompute"]).output().unwrap();
+    (w2, published)
+}
+
+/// What the object store holds, fetched into a fresh cache (nothing remade): the hashes of
+/// `names` there.
+fn fetched_fresh(at: &Place<'_>, names: &[String]) -> Vec<(String, String)> {
+    let fresh = at.root.join("cache-fresh");
+    let out =
+        cyclesafe(at.settings, &fresh).args(["--artifacts-url", at.artifacts_url, "precompute"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         !stdout.contains("(trained;") && !stdout.contains("(written;"),
         "everything was fetched, nothing remade:\n{stdout}"
     );
-    assert_eq!(hashes(&fresh, &names), reference, "the sweep's artifacts are the reference's, byte for byte");
+    hashes(&fresh, names)
+}
 
-    // A server reads the same artifacts from the object store; restart PostgreSQL during a
-    // second sweep while value queries go on.
-    let (server, port) = serve(&settings, &root.join("cache-server"), &artifacts_url);
+/// A server reads the published set from the object store; PostgreSQL restarts during a
+/// second sweep while value queries go on: every query is answered, the sweep succeeds.
+async fn second_sweep_through_a_restarted_database(
+    at: &Place<'_>,
+    published: &str,
+    w2: &Worker,
+    phase: &impl Fn(&str),
+) {
+    let (store, settings, root, artifacts_url) = (at.store, at.settings, at.root, at.artifacts_url);
+    let (server, port) = serve(settings, &root.join("cache-server"), artifacts_url);
     let sets: serde_json::Value =
         serde_json::from_str(common::get(port, "/v1/artifact-sets").split("\r\n\r\n").nth(1).unwrap()).unwrap();
     assert_eq!(
@@ -294,11 +343,11 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
         "{sets}"
     );
     // Its frozen folder, manifest included, is in the object store.
-    let storage = cyclesafe::artifact::storage::ArtifactStorage::open(Some(&artifacts_url)).unwrap();
+    let storage = cyclesafe::artifact::storage::ArtifactStorage::open(Some(artifacts_url)).unwrap();
     let fetched = root.join("fetched-set");
-    let files = storage.pull(&fetched, &cyclesafe::app::sets::relative(&published)).await.unwrap();
+    let files = storage.pull(&fetched, &cyclesafe::app::sets::relative(published)).await.unwrap();
     assert!(files > 4 && fetched.join(cyclesafe::app::sets::MANIFEST).exists(), "{files} files of set {published}");
-    let second = common::enqueue(&store, &sweep(vec![33]), None).await;
+    let second = common::enqueue(store, &sweep(vec![33]), None).await;
     tokio::time::sleep(Duration::from_secs(2)).await;
     let querying = std::thread::spawn(move || {
         let until = Instant::now() + Duration::from_secs(8);
@@ -317,19 +366,22 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
         statuses.len() > 50 && statuses.iter().all(|&s| s == 200),
         "value answers during the restart: {statuses:?}"
     );
-    let done = wait_finished(&store, &second, 300).await;
+    let done = wait_finished(store, &second, 300).await;
     assert_eq!(done.state, JobState::Succeeded, "{done:?}\nw2:\n{}", w2.log());
     phase("the second sweep done");
+}
 
-    // SIGTERM: a worker hands its running job back to the queue and exits; another runs it.
-    let mut w2 = w2;
+/// SIGTERM: a worker hands its running job back to the queue (not counted) and exits;
+/// another runs it. Gives that other worker.
+async fn a_stopped_worker_hands_its_run_back(at: &Place<'_>, mut w2: Worker) -> Worker {
+    let (store, settings, root, artifacts_url) = (at.store, at.settings, at.root, at.artifacts_url);
     sigterm(&mut w2);
-    let mut w3 = Worker::start("w3", &settings, root, &artifacts_url);
+    let mut w3 = Worker::start("w3", settings, root, artifacts_url);
     let run = JobSpec::from(TrainPolicy { policy: PolicyName::Fisac19, seed: 36, budget: None, configuration: None });
-    let handed = common::enqueue(&store, &run, None).await;
+    let handed = common::enqueue(store, &run, None).await;
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
-        let j = job(&store, &handed).await;
+        let j = job(store, &handed).await;
         if j.state == JobState::Processing && j.progress > 0.1 {
             break;
         }
@@ -338,29 +390,32 @@ async fn sweeps_survive_a_killed_worker_a_stopped_object_store_and_a_restarted_d
     }
     sigterm(&mut w3);
     assert!(w3.log().contains("handed back"), "{}", w3.log());
-    let back = job(&store, &handed).await;
+    let back = job(store, &handed).await;
     assert_eq!((back.state, back.attempts, back.replica.as_deref()), (JobState::Enqueued, 0, None), "{back:?}");
-    let w4 = Worker::start("w4", &settings, root, &artifacts_url);
-    let done = wait_finished(&store, &handed, 120).await;
+    let w4 = Worker::start("w4", settings, root, artifacts_url);
+    let done = wait_finished(store, &handed, 120).await;
     assert_eq!(done.state, JobState::Succeeded, "the handed-back run: {done:?}\n{}", w4.log());
     assert_eq!((done.replica.as_deref(), done.attempts), (Some("w4"), 1), "the hand-back was not counted");
-    // Cancel a running sweep: its children end too.
-    let busy = common::enqueue(&store, &sweep(vec![37, 38]), None).await;
+    w4
+}
+
+/// Cancel a running sweep: its children end too.
+async fn a_canceled_sweep_ends_its_children(at: &Place<'_>, w4: &Worker) {
+    let store = at.store;
+    let busy = common::enqueue(store, &sweep(vec![37, 38]), None).await;
     let deadline = Instant::now() + Duration::from_secs(60);
-    while !children(&store, &busy).await.iter().any(|c| c.kind == JobKind::TrainPolicy.as_str()) {
+    while !children(store, &busy).await.iter().any(|c| c.kind == JobKind::TrainPolicy.as_str()) {
         assert!(Instant::now() < deadline, "the sweep enqueued no run:\n{}", w4.log());
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    cyclesafe::store::jobs::request_cancel(&store, &busy).await.unwrap();
-    let canceled = wait_finished(&store, &busy, 60).await;
+    cyclesafe::store::jobs::request_cancel(store, &busy).await.unwrap();
+    let canceled = wait_finished(store, &busy, 60).await;
     assert_eq!(canceled.state, JobState::Canceled, "{canceled:?}");
     let deadline = Instant::now() + Duration::from_secs(60);
-    while children(&store, &busy).await.iter().any(|c| !c.state.is_finished()) && Instant::now() < deadline {
+    while children(store, &busy).await.iter().any(|c| !c.state.is_finished()) && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
-    let kids = children(&store, &busy).await;
+    let kids = children(store, &busy).await;
     assert!(kids.iter().all(|c| c.state.is_finished()), "every child of a canceled sweep ends: {kids:?}");
     assert!(kids.iter().any(|c| c.state == JobState::Canceled), "{kids:?}");
-    phase("SIGTERM hand-back and sweep cancellation");
-    store.close().await;
 }
