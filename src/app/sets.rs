@@ -67,10 +67,11 @@ pub fn record_served(config: &Config, to: &str, newest: Option<Option<&str>>) ->
     Ok(())
 }
 
-/// The set a restart serves instead of the live folder's set `live`: the one this process
-/// was last switched to, while `newest` is still the newest published set; `None` to serve
-/// the live folder (no switch recorded, the switch was to it, or a set was published since).
-pub fn recorded_served(config: &Config, live: &str, newest: Option<&str>) -> Result<Option<String>> {
+/// The set a restart serves instead of the live folder's: the one this process was last
+/// switched to, while `newest` is still the newest published set; `None` to serve the live
+/// folder (no switch recorded, or a set was published since). Read before anything is
+/// loaded, so that a restart loads one set, not the live folder's and then this one.
+pub fn recorded_served(config: &Config, newest: Option<&str>) -> Result<Option<String>> {
     let path = config.artifacts_dir().join(SERVED);
     let text = match std::fs::read_to_string(&path) {
         Ok(text) => text,
@@ -78,7 +79,7 @@ pub fn recorded_served(config: &Config, live: &str, newest: Option<&str>) -> Res
         Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
     };
     let record: Served = serde_json::from_str(&text).with_context(|| format!("reading {}", path.display()))?;
-    Ok((record.newest.as_deref() == newest && record.artifact_set != live).then_some(record.artifact_set))
+    Ok((record.newest.as_deref() == newest).then_some(record.artifact_set))
 }
 
 /// Where set `id` is frozen, relative to the artifacts' root.

@@ -118,11 +118,13 @@ impl AppState {
         if storage.is_shared() {
             tracing::info!("{fetched} artifact file(s) fetched from {storage:?}");
         }
-        let artifacts = Artifacts::load(&config, None)?;
         let store = Store::open(&config.store.url).await.context("opening the store")?;
-        let live_id = artifacts.set().id;
-        let artifacts = Self::recorded_switch(&config, &storage, &store, artifacts).await;
-        let restored = artifacts.set().id != live_id;
+        let switched = Self::recorded_switch(&config, &storage, &store).await;
+        let restored = switched.is_some();
+        let artifacts = match switched {
+            Some(artifacts) => artifacts,
+            None => Artifacts::load(&config, None)?,
+        };
         artifacts.warm()?;
         let nav = NavSettings::from_config(&config);
         let batching = &config.service.batching;
@@ -155,24 +157,24 @@ impl AppState {
     }
 
     /// The set this process was switched to before it restarted, loaded, while no set was
-    /// published since the switch; else, or when that set cannot be had now (said in the
-    /// log), the live folder's (`live`).
-    async fn recorded_switch(config: &Config, storage: &ArtifactStorage, store: &Store, live: Artifacts) -> Artifacts {
+    /// published since the switch; `None` (the live folder's set is served) when there is
+    /// none, or when that set cannot be had now (said in the log). The live folder's set is
+    /// not loaded first: a restart holds one set.
+    async fn recorded_switch(config: &Config, storage: &ArtifactStorage, store: &Store) -> Option<Artifacts> {
         use crate::app::sets;
-        let live_id = live.set().id;
         let newest = match crate::store::artifact_sets::newest(store).await {
             Ok(newest) => newest.map(|s| s.id),
             Err(e) => {
                 tracing::warn!("cannot read the published sets; serving the live folder: {e}");
-                return live;
+                return None;
             }
         };
-        let id = match sets::recorded_served(config, &live_id, newest.as_deref()) {
+        let id = match sets::recorded_served(config, newest.as_deref()) {
             Ok(Some(id)) => id,
-            Ok(None) => return live,
+            Ok(None) => return None,
             Err(e) => {
                 tracing::warn!("the record of the served set is unreadable; serving the live folder: {e:#}");
-                return live;
+                return None;
             }
         };
         let loaded = async {
@@ -184,12 +186,12 @@ impl AppState {
         };
         match loaded.await {
             Ok(artifacts) => {
-                tracing::info!(set = %id, live = %live_id, "serving the artifact set this replica was switched to before it restarted");
-                artifacts
+                tracing::info!(set = %id, "serving the artifact set this replica was switched to before it restarted");
+                Some(artifacts)
             }
             Err(e) => {
-                tracing::warn!(set = %id, "cannot serve the set this replica was switched to; serving the live folder's {live_id}: {e:#}");
-                live
+                tracing::warn!(set = %id, "cannot serve the set this replica was switched to; serving the live folder's: {e:#}");
+                None
             }
         }
     }

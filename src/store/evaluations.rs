@@ -137,20 +137,16 @@ pub async fn save(
     }
     if let Some(job) = origin.job {
         let result = serde_json::json!({ "run_id": id, "scored_by": scored_by, "summary": summary });
-        let now = store.backend().now();
-        let done = sqlx::query(&format!(
-            "UPDATE jobs SET status = 'succeeded', progress = 1, message = $1, result = $2, result_run_id = $3, \
-             finished_at = {now}, updated_at = {now}, lease_until = NULL \
-             WHERE id = $4 AND status = 'processing' AND lease_owner = $5"
-        ))
-        .bind(format!("evaluation run {id}: {}", job.message))
-        .bind(result.to_string())
-        .bind(id)
-        .bind(job.id)
-        .bind(job.owner)
-        .execute(&mut *tx)
-        .await?;
-        if done.rows_affected() == 0 {
+        let message = format!("evaluation run {id}: {}", job.message);
+        let end = super::jobs::JobEnd {
+            id: job.id,
+            by: job.owner,
+            state: super::jobs::JobState::Succeeded,
+            message: &message,
+            result: Some(&result),
+            run: Some(id),
+        };
+        if !super::jobs::finish_on(&mut tx, store.backend(), &end).await? {
             tx.rollback().await?;
             return Err(StoreError::LeaseLost(job.id.to_owned()));
         }

@@ -455,18 +455,45 @@ pub async fn finish(
     message: &str,
     result: Option<&serde_json::Value>,
 ) -> Result<bool, StoreError> {
-    let now = store.backend().now();
+    let end = JobEnd { id, by, state, message, result, run: None };
+    finish_on(&mut *store.pool().acquire().await?, store.backend(), &end).await
+}
+
+/// How a held job ends (what [`finish_on`] writes).
+#[derive(Clone, Copy, Debug)]
+pub struct JobEnd<'a> {
+    /// The job.
+    pub id: &'a str,
+    /// The lease's owner, who must still hold it.
+    pub by: &'a str,
+    /// A finished state.
+    pub state: JobState,
+    /// Its message.
+    pub message: &'a str,
+    /// Its result, if any.
+    pub result: Option<&'a serde_json::Value>,
+    /// The evaluation run it stored, if any.
+    pub run: Option<i64>,
+}
+
+/// [`finish`] on `conn`, so that the end shares a transaction with the writes it reports
+/// (an evaluation's run and rows: `evaluations::save`); `false` (and nothing changed) if the
+/// lease was lost meanwhile.
+pub async fn finish_on(conn: &mut sqlx::AnyConnection, backend: Backend, end: &JobEnd<'_>) -> Result<bool, StoreError> {
+    let now = backend.now();
     let done = sqlx::query(&format!(
-        "UPDATE jobs SET status = $1, message = $2, result = $3, progress = CASE WHEN $4 = 'succeeded' THEN 1 ELSE progress END, \
-         finished_at = {now}, updated_at = {now}, lease_until = NULL WHERE id = $5 AND status = 'processing' AND lease_owner = $6"
+        "UPDATE jobs SET status = $1, message = $2, result = $3, result_run_id = $4, \
+         progress = CASE WHEN $5 = 'succeeded' THEN 1 ELSE progress END, \
+         finished_at = {now}, updated_at = {now}, lease_until = NULL WHERE id = $6 AND status = 'processing' AND lease_owner = $7"
     ))
-    .bind(state.as_str())
-    .bind(message)
-    .bind(result.map(|r| r.to_string()))
-    .bind(state.as_str())
-    .bind(id)
-    .bind(by)
-    .execute(store.pool())
+    .bind(end.state.as_str())
+    .bind(end.message)
+    .bind(end.result.map(|r| r.to_string()))
+    .bind(end.run)
+    .bind(end.state.as_str())
+    .bind(end.id)
+    .bind(end.by)
+    .execute(conn)
     .await?;
     Ok(done.rows_affected() == 1)
 }
