@@ -12,30 +12,18 @@ use std::time::{Duration, Instant};
 mod common;
 use common::config;
 
-use axum::body::Body;
-use axum::http::{Request, StatusCode};
+use axum::http::StatusCode;
 use cyclesafe::artifact::storage::ArtifactStorage;
 use cyclesafe::config::Config;
 use cyclesafe::service::{self, state::AppState};
 use cyclesafe::store::Store;
 use serde_json::{Value, json};
-use tower::ServiceExt;
 
 /// Status, the `x-artifact-set` header and the body.
 async fn call(app: &axum::Router, method: &str, uri: &str, body: Option<&str>) -> (StatusCode, String, Value) {
-    let req = Request::builder()
-        .method(method)
-        .uri(uri)
-        .header("content-type", "application/json")
-        .body(body.map_or_else(Body::empty, |b| Body::from(b.to_owned())))
-        .unwrap();
-    let resp = app.clone().oneshot(req).await.unwrap();
-    let status = resp.status();
-    let set = resp.headers().get("x-artifact-set").map(|v| v.to_str().unwrap().to_owned()).unwrap_or_default();
-    let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
-    let v =
-        serde_json::from_slice(&bytes).unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&bytes).into_owned()));
-    (status, set, v)
+    let a = common::request(app, method, uri, body).await;
+    let set = a.headers.get("x-artifact-set").map(|v| v.to_str().unwrap().to_owned()).unwrap_or_default();
+    (a.status, set, a.body)
 }
 
 /// The questions whose answers are compared across sets: (path, body, depends on the comfort

@@ -123,25 +123,43 @@ pub fn stop(mut server: Server) {
     assert!(exit.success(), "{exit:?}");
 }
 
-/// One in-process JSON request to `app`: the status, the body as JSON (`Null` when it is
-/// not) and the headers.
+/// What an in-process request got: the status, the headers and the body (JSON, or the
+/// text as a JSON string when it is not JSON).
+pub struct Answer {
+    /// The status.
+    pub status: axum::http::StatusCode,
+    /// The headers.
+    pub headers: axum::http::HeaderMap,
+    /// The body.
+    pub body: serde_json::Value,
+}
+
+/// One in-process JSON request to `app` (`body`: none, or the JSON text sent).
+pub async fn request(app: &axum::Router, method: &str, uri: &str, body: Option<&str>) -> Answer {
+    use tower::ServiceExt;
+    let req = axum::http::Request::builder()
+        .method(method)
+        .uri(uri)
+        .header("content-type", "application/json")
+        .body(body.map_or_else(axum::body::Body::empty, |b| axum::body::Body::from(b.to_owned())))
+        .unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    let (status, headers) = (resp.status(), resp.headers().clone());
+    let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+    let body = serde_json::from_slice(&bytes)
+        .unwrap_or_else(|_| serde_json::Value::String(String::from_utf8_lossy(&bytes).into_owned()));
+    Answer { status, headers, body }
+}
+
+/// [`request`] with a body, as a tuple: the status, the body and the headers.
 pub async fn call_json(
     app: &axum::Router,
     method: &str,
     uri: &str,
     body: &str,
 ) -> (axum::http::StatusCode, serde_json::Value, axum::http::HeaderMap) {
-    use tower::ServiceExt;
-    let req = axum::http::Request::builder()
-        .method(method)
-        .uri(uri)
-        .header("content-type", "application/json")
-        .body(axum::body::Body::from(body.to_owned()))
-        .unwrap();
-    let resp = app.clone().oneshot(req).await.unwrap();
-    let (status, headers) = (resp.status(), resp.headers().clone());
-    let bytes = axum::body::to_bytes(resp.into_body(), usize::MAX).await.unwrap();
-    (status, serde_json::from_slice(&bytes).unwrap_or(serde_json::Value::Null), headers)
+    let a = request(app, method, uri, Some(body)).await;
+    (a.status, a.body, a.headers)
 }
 
 /// Queues `spec` as it is, past the admission (tests of the queue itself).
