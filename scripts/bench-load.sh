@@ -69,17 +69,11 @@ for c in $connections; do
     wrk -t1 -c"$c" -d"${seconds}s" --timeout 5s --latency -s "$work/s.lua" "$url" >"$work/wrk.out" 2>&1 || true
     read -r ok1 busy1 other1 <<<"$(statuses "$route")"
     python3 - "$work/wrk.out" "$name" "$c" $((ok1 - ok0)) $((busy1 - busy0)) $((other1 - other0)) "$(rss_mib)" >"$work/row" <<'EOF'
-import re, sys
-out = open(sys.argv[1]).read()
+import sys
+sys.path.insert(0, "scripts/lib")
+from wrk_summary import summary
+rps, p50, p99, sock = summary(sys.argv[1])
 name, c, ok, busy, other, rss = sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6]), sys.argv[7]
-def ms(v):
-    n, u = re.match(r"([\d.]+)(us|ms|s)", v).groups()
-    return float(n) * {"us": 1e-3, "ms": 1.0, "s": 1e3}[u]
-rps = float(re.search(r"Requests/sec:\s+([\d.]+)", out).group(1))
-p50 = ms(re.search(r"^\s+50%\s+(\S+)", out, re.M).group(1))
-p99 = ms(re.search(r"^\s+99%\s+(\S+)", out, re.M).group(1))
-sock = re.search(r"Socket errors: (.*)", out)
-sock = sock.group(1).replace(",", "") if sock else "none"
 total = ok + busy + other
 share = 100.0 * (busy + other) / total if total else 0.0
 print(f"| {name} | {c} | {rps:.0f} | {p50:.3f} | {p99:.3f} | {share:.2f} | {busy} | {other} | {sock} | {rss} |")

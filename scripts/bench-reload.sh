@@ -89,18 +89,12 @@ run() {
   wait "$load" || true
   read -r ok1 busy1 other1 <<<"$(statuses "$route")"
   python3 - "$work/wrk.out" "$work/reloads" "$name" "$switch" $((ok1 - ok0)) $((busy1 - busy0)) $((other1 - other0)) "$(rss_mib)" <<'EOF'
-import json, re, sys
-out = open(sys.argv[1]).read()
+import json, sys
+sys.path.insert(0, "scripts/lib")
+from wrk_summary import summary
+rps, p50, p99, sock = summary(sys.argv[1])
 reloads = [json.loads(l) for l in open(sys.argv[2]) if l.strip()]
 name, switch, ok, busy, other, rss = sys.argv[3], sys.argv[4] == "1", int(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7]), sys.argv[8]
-def ms(v):
-    n, u = re.match(r"([\d.]+)(us|ms|s)", v).groups()
-    return float(n) * {"us": 1e-3, "ms": 1.0, "s": 1e3}[u]
-rps = float(re.search(r"Requests/sec:\s+([\d.]+)", out).group(1))
-p50 = ms(re.search(r"^\s+50%\s+(\S+)", out, re.M).group(1))
-p99 = ms(re.search(r"^\s+99%\s+(\S+)", out, re.M).group(1))
-sock = re.search(r"Socket errors: (.*)", out)
-sock = sock.group(1).replace(",", "") if sock else "none"
 switched = sum(1 for r in reloads if r.get("switched"))
 loads = [r["load_s"] for r in reloads if r.get("switched")]
 load = f"{min(loads):.2f}-{max(loads):.2f}" if loads else "-"
