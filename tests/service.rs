@@ -242,8 +242,14 @@ async fn checked_in_openapi_matches_what_is_served() {
     );
     // The limits as the configurations set them: the game with speed's cap of 30 s by
     // default, 15 s in the quick profile; the speed required within [0, 30] m/s.
-    assert_eq!(Limits::of(&Config::defaults()), Limits { horizon: 30.0, max_speed: Some(30.0), dy: [-6.0, 6.0] });
-    assert_eq!(Limits::of(&config), Limits { horizon: 15.0, max_speed: Some(30.0), dy: [-4.0, 4.0] });
+    assert_eq!(
+        Limits::of(&Config::defaults()),
+        Limits { horizon: 30.0, max_speed: Some(30.0), dy: [-6.0, 6.0], scene_cyclists: 64 }
+    );
+    assert_eq!(
+        Limits::of(&config),
+        Limits { horizon: 15.0, max_speed: Some(30.0), dy: [-4.0, 4.0], scene_cyclists: 64 }
+    );
     let state = &served["components"]["schemas"]["RelativeState"];
     assert!(state["required"].as_array().unwrap().contains(&"speed".into()), "{state}");
     assert_eq!(served["components"]["schemas"]["ValueRequest"]["properties"]["horizon"]["maximum"], 15.0);
@@ -1383,4 +1389,87 @@ async fn a_trajectory_reports_its_shortest_time_to_unsafe_and_the_map_is_drawn()
     assert!(svg.contains("<svg") && svg.contains("time to unsafe [s]") && svg.contains("0.5 s"), "contours labelled");
     let (s, v) = call(&app, "GET", "/v1/pictures/time-to-unsafe?dy=9", None).await;
     assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some("dy")));
+}
+
+/// A scene's observation fields split into the vehicle's and one cyclist's.
+fn scene_parts(observation: &Value) -> (Value, Value) {
+    let o = observation.as_object().unwrap();
+    let pick = |keys: &[&str]| {
+        Value::Object(keys.iter().filter_map(|k| o.get(*k).map(|v| ((*k).to_owned(), v.clone()))).collect())
+    };
+    (pick(&["speed", "lane_left", "lane_right", "goal_distance", "yaw"]), pick(&["dx", "dv", "dy"]))
+}
+
+#[tokio::test]
+async fn a_scene_of_one_cyclist_answers_exactly_as_one_observation_and_more_cyclists_take_the_smallest() {
+    let app = app().await;
+    // Close, far, beside, behind, closing fast: with and without the filter, both policies.
+    let observations = [
+        json!({"dx": 12.0, "dv": -6.0, "dy": 0.4, "speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}),
+        json!({"dx": 1.6, "dv": -8.0, "dy": 0.2, "speed": 12.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}),
+        json!({"dx": 0.5, "dv": -2.0, "dy": 1.4, "speed": 8.0, "lane_left": 0.8, "lane_right": 2.6, "goal_distance": 30.0, "yaw": 0.05}),
+        json!({"dx": -6.0, "dv": -3.0, "dy": 1.2, "speed": 9.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 80.0}),
+        json!({"dx": 25.0, "dv": -14.0, "dy": -0.3, "speed": 20.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 90.0}),
+    ];
+    let mut replaced = 0;
+    for o in &observations {
+        for policy in ["fisac19", "ours"] {
+            for filter in [false, true] {
+                let single = json!({"policy": policy, "filter": filter, "observation": o}).to_string();
+                let (s, one) = call(&app, "POST", "/v1/actions/recommend", Some(&single)).await;
+                assert_eq!(s, StatusCode::OK, "{one}");
+                let (vehicle, cyclist) = scene_parts(o);
+                let scene = json!({"policy": policy, "filter": filter, "vehicle": vehicle, "cyclists": [cyclist]});
+                let (s, v) = call(&app, "POST", "/v1/scenes/recommend", Some(&scene.to_string())).await;
+                assert_eq!(s, StatusCode::OK, "{v}");
+                // The same JSON, number for number (the same bits: both are printed exactly).
+                assert_eq!(v["recommendation"], one, "{o} {policy} {filter}");
+                assert_eq!((&v["critical"], &v["values"][0]), (&json!(0), &v["value"]), "{v}");
+                assert!(v["conflict_scope"].as_str().unwrap().contains("no certificate"), "{v}");
+                replaced += usize::from(one["filtered"] == true);
+            }
+        }
+    }
+    assert!(replaced > 0, "some of these the filter replaces, so its scene path is exercised");
+
+    // Two cyclists: the critical one is the smaller value, the scene's value that value, and
+    // the filter's action keeps no more than either cyclist alone would allow.
+    let (vehicle, near) = scene_parts(&observations[1]);
+    let far = json!({"dx": 30.0, "dv": -1.0, "dy": -1.5});
+    let scene = json!({"policy": "ours", "filter": true, "vehicle": vehicle, "cyclists": [far, near]});
+    let (s, v) = call(&app, "POST", "/v1/scenes/recommend", Some(&scene.to_string())).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let values: Vec<f64> = v["values"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    assert!(values[1] < values[0], "the near cyclist is the critical one: {v}");
+    assert_eq!((&v["critical"], v["value"].as_f64()), (&json!(1), Some(values[1])), "{v}");
+    assert!(v["limiting"].is_u64() && v["conflict"].is_boolean(), "{v}");
+    let near_alone = json!({"policy": "ours", "filter": true, "vehicle": vehicle, "cyclists": [near]});
+    let (_, alone) = call(&app, "POST", "/v1/scenes/recommend", Some(&near_alone.to_string())).await;
+    assert_eq!(
+        v["recommendation"]["policy_action"], alone["recommendation"]["policy_action"],
+        "the policy saw the critical cyclist"
+    );
+    let kept = |a: &Value| a["recommendation"]["backup_value"].as_f64().unwrap_or(f64::NEG_INFINITY);
+    if v["recommendation"]["action"] == alone["recommendation"]["action"] {
+        assert!(kept(&v) <= kept(&alone) + 1e-12, "a scene's value is the smallest over its cyclists: {v} {alone}");
+    }
+
+    // Bad scenes: no cyclists, two alike, too many, a field out of range, each named.
+    let refused = |scene: Value| {
+        let app = app.clone();
+        async move {
+            let (s, v) = call(&app, "POST", "/v1/scenes/recommend", Some(&scene.to_string())).await;
+            assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{scene}: {v}");
+            v["field"].as_str().unwrap_or_default().to_owned()
+        }
+    };
+    let base = |cyclists: Value| json!({"policy": "ours", "vehicle": vehicle, "cyclists": cyclists});
+    assert_eq!(refused(base(json!([]))).await, "cyclists");
+    assert_eq!(refused(base(json!([near, far, near]))).await, "cyclists[2]");
+    let many: Vec<Value> = (0..65).map(|i| json!({"dx": 5.0 + f64::from(i), "dv": 0.0, "dy": 1.0})).collect();
+    assert_eq!(refused(base(json!(many))).await, "cyclists");
+    assert_eq!(refused(base(json!([{"dx": 5.0, "dv": 0.0, "dy": 5000.0}]))).await, "cyclists[0].dy");
+    let mut slow = json!({"policy": "ours", "vehicle": vehicle, "cyclists": [near]});
+    slow["vehicle"]["speed"] = json!(-1.0);
+    assert_eq!(refused(slow).await, "vehicle.speed");
 }

@@ -67,6 +67,10 @@ impl FilterSettings {
     }
 }
 
+/// An action's value in a scene: its limiting cyclist, the next value against it, that
+/// value's rule, what the backup keeps, and the cyclist's reply.
+type Limiting = (usize, f64, Option<ValueRule>, f64, [f64; 2]);
+
 /// One step against the cyclist's best reply: the next pair, its value and rule, the reply.
 type Reply = (Pair, (f64, Option<ValueRule>), [f64; 2]);
 
@@ -121,6 +125,29 @@ pub struct FilterDecision {
     /// The cyclist's best reply to the policy's action over the step: `(a_c [m/s^2], w_c
     /// [m/s])`.
     pub cyclist: [f64; 2],
+}
+
+/// What the filter decided for a scene of several cyclists.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SceneDecision {
+    /// The decision, its values the limiting cyclist's (the smallest over cyclists); its
+    /// `cyclist` is that cyclist's best reply to the policy's action.
+    pub decision: FilterDecision,
+    /// `V(s_i)` now, per cyclist [m].
+    pub values: Vec<f64>,
+    /// The cyclist with the smallest `V` now (the policy acts on its observation).
+    pub critical: usize,
+    /// The cyclist that limits the action taken (its smallest kept value).
+    pub limiting: usize,
+    /// Whether the cyclists' escapes conflict: every `V(s_i)` is above the margin, yet no
+    /// action keeps them all above it one step on (with the lookahead's backup). Its absence
+    /// is no certificate: a conflict that comes later is not seen.
+    pub conflict: bool,
+}
+
+/// The index of the smallest of `values` (the first among equals; 0 for none).
+fn critical(values: &[f64]) -> usize {
+    (0..values.len()).fold(0, |c, i| if values[i] < values[c] { i } else { c })
 }
 
 /// The value function has no cyclist boxes to predict the worst case from.
@@ -243,11 +270,42 @@ impl<'a> SafetyFilter<'a> {
     /// keeps `V` above the margin over the lookahead; otherwise takes the backup's action
     /// when it does so and stays on the road, else the action with the largest such value
     /// among those that keep the AV on the road (among all when none on the road keeps
-    /// `V > 0`; the policy's among equals, then the first).
+    /// `V > 0`; the policy's among equals, then the first). The scene of one cyclist:
+    /// [`SafetyFilter::decide_scene`] is the same rule over several.
     pub fn decide(&self, obs: &RawObservation, chosen: Action, actions: &ActionSet) -> FilterDecision {
-        let here = Pair::of(obs);
-        let (next, (predicted_value, predicted_rule), cyclist) = self.reply(&here, chosen);
-        let kept = self.backup_value(next, predicted_value, actions);
+        self.decide_scene(std::slice::from_ref(obs), chosen, actions).decision
+    }
+
+    /// The filter's decision for a scene (docs/model.md section 8): `scene` holds one
+    /// observation per cyclist, the vehicle's own fields alike in all. An action's value is
+    /// the smallest over cyclists of what the backup keeps after it against that cyclist's
+    /// best reply (the cyclist giving it is the action's limiting one, the first among
+    /// equals), and the rule of [`SafetyFilter::decide`] chooses by it; the backup's action
+    /// is that of the critical cyclist (the smallest `V` now). One cyclist gives exactly
+    /// [`SafetyFilter::decide`]'s decision.
+    ///
+    /// # Panics
+    /// If `scene` is empty.
+    pub fn decide_scene(&self, scene: &[RawObservation], chosen: Action, actions: &ActionSet) -> SceneDecision {
+        assert!(!scene.is_empty(), "a scene has at least one cyclist");
+        let obs = &scene[0];
+        let pairs: Vec<Pair> = scene.iter().map(Pair::of).collect();
+        let now: Vec<f64> = pairs.iter().map(|p| self.valued(p).0).collect();
+        let critical = critical(&now);
+        // An action's value against every cyclist: the limiting cyclist's (next value, its
+        // rule, what the backup keeps, the reply), and which cyclist that is.
+        let score = |a: Action| {
+            let mut limiting: Option<Limiting> = None;
+            for (i, p) in pairs.iter().enumerate() {
+                let (next, (v, rule), reply) = self.reply(p, a);
+                let kept = self.backup_value(next, v, actions);
+                if limiting.as_ref().is_none_or(|l| kept < l.3) {
+                    limiting = Some((i, v, rule, kept, reply));
+                }
+            }
+            limiting.expect("a scene has a cyclist")
+        };
+        let (limit, predicted_value, predicted_rule, kept, cyclist) = score(chosen);
         let mut decision = FilterDecision {
             action: chosen,
             replaced: false,
@@ -258,19 +316,26 @@ impl<'a> SafetyFilter<'a> {
             backup_value: kept,
             cyclist,
         };
-        if kept > self.settings.margin {
-            return decision;
+        let margin = self.settings.margin;
+        let ended = |decision: FilterDecision, limiting: usize| SceneDecision {
+            conflict: now.iter().all(|&v| v > margin) && decision.backup_value <= margin,
+            decision,
+            values: now.clone(),
+            critical,
+            limiting,
+        };
+        if kept > margin {
+            return ended(decision, limit);
         }
-        // An action's next state, its value and rule, and what the backup keeps from it.
-        let score = |a: Action| {
-            let (next, (v, rule), _) = self.reply(&here, a);
-            (a, v, rule, self.backup_value(next, v, actions))
+        let scored = |a: Action| {
+            let (i, v, rule, kept, _) = score(a);
+            (a, v, rule, kept, i)
         };
         // With a lookahead, the backup's own action first: when it keeps the margin on the
         // road it is taken without weighing the others (they cost a rollout each).
-        let backup = (self.settings.lookahead_steps > 0).then(|| score(self.backup_action(&here, actions)));
+        let backup = (self.settings.lookahead_steps > 0).then(|| scored(self.backup_action(&pairs[critical], actions)));
         let best = if let Some(backup) =
-            backup.filter(|b| b.0.index != chosen.index && b.3 > self.settings.margin && self.keeps_on_road(obs, b.0))
+            backup.filter(|b| b.0.index != chosen.index && b.3 > margin && self.keeps_on_road(obs, b.0))
         {
             backup
         } else {
@@ -280,14 +345,14 @@ impl<'a> SafetyFilter<'a> {
                 .filter(|a| a.index != chosen.index)
                 .map(|a| match backup {
                     Some(b) if b.0.index == a.index => b,
-                    _ => score(a),
+                    _ => scored(a),
                 })
                 .collect();
             // The best of `candidates`, the policy's action first so that it wins among equals.
             let best_of = |candidates: &dyn Fn(Action) -> bool| {
-                let mut best = (chosen, f64::NEG_INFINITY, None, f64::NEG_INFINITY);
+                let mut best = (chosen, f64::NEG_INFINITY, None, f64::NEG_INFINITY, limit);
                 if candidates(chosen) {
-                    best = (chosen, predicted_value, predicted_rule, kept);
+                    best = (chosen, predicted_value, predicted_rule, kept, limit);
                 }
                 for s in scores.iter().filter(|s| candidates(s.0)) {
                     if s.3 > best.3 {
@@ -305,9 +370,18 @@ impl<'a> SafetyFilter<'a> {
             }
             best
         };
-        (decision.action, decision.action_value, decision.action_rule, decision.backup_value) = best;
+        let limiting;
+        (decision.action, decision.action_value, decision.action_rule, decision.backup_value, limiting) = best;
         decision.replaced = decision.action.index != chosen.index;
-        decision
+        ended(decision, limiting)
+    }
+
+    /// `V(s_i)` now for each cyclist of `scene` (`-inf` where it cannot be valued), and the
+    /// critical one: the smallest, the first among equals.
+    pub fn scene_values(&self, scene: &[RawObservation]) -> (Vec<f64>, usize) {
+        let now: Vec<f64> = scene.iter().map(|o| self.valued(&Pair::of(o)).0).collect();
+        let c = critical(&now);
+        (now, c)
     }
 
     /// Whether the AV stays on the road one step after `action`: right of the left edge
@@ -351,6 +425,59 @@ mod tests {
         for lookahead in [0.0, 3.0] {
             reckless_policy_braked(&vf, &nav, &fast, floor, FilterSettings::of(&nav, 0.5, lookahead));
         }
+    }
+
+    #[test]
+    fn a_scene_takes_the_smallest_over_its_cyclists_and_a_twin_changes_nothing() {
+        let config = Config::quick();
+        let problem = crate::app::reach_problem(&config);
+        let game = problem.nominal_game();
+        let solution = problem.solve(&game, |_| std::ops::ControlFlow::Continue(())).unwrap();
+        let vf = problem.solved(&solution, &game);
+        let nav = NavSettings::from_config(&config);
+        let floor = nav.actions.all().find(|a| a.accel == 2.0 && a.yaw == 0.0).unwrap();
+        let obs = |dx: f64, dv: f64, dy: f64| RawObservation {
+            dx,
+            dv,
+            dy,
+            speed: 12.0,
+            lane_left: 1.7,
+            lane_right: 1.7,
+            goal_distance: 60.0,
+            yaw: 0.0,
+        };
+        // Closing on one cyclist ahead, another beside on the left.
+        let (ahead, beside) = (obs(6.0, -6.0, 0.3), obs(1.0, -1.0, 1.6));
+        let mut compared = 0;
+        for lookahead in [0.0, 2.0] {
+            let filter = SafetyFilter::new(&vf, FilterSettings::of(&nav, 0.5, lookahead)).unwrap();
+            let one = filter.decide(&ahead, floor, &nav.actions);
+            // A cyclist counted twice is the same scene.
+            let twins = filter.decide_scene(&[ahead, ahead], floor, &nav.actions);
+            assert_eq!(twins.decision, one, "lookahead {lookahead}");
+            assert_eq!((twins.critical, twins.limiting), (0, 0));
+            // Two cyclists: the action taken is valued by the smaller of what the backup
+            // keeps against each alone after it (the same single-cyclist rule, per cyclist).
+            let scene = filter.decide_scene(&[ahead, beside], floor, &nav.actions);
+            let action = scene.decision.action;
+            // (A single-cyclist decision reports the chosen action's value only when it keeps
+            // that action, so the comparison is made where both alone keep it.)
+            let alone = [ahead, beside].map(|o| {
+                let pinned = filter.decide(&o, action, &nav.actions);
+                (pinned.action.index == action.index).then_some(pinned.backup_value)
+            });
+            if let [Some(a), Some(b)] = alone {
+                assert_eq!(scene.decision.backup_value, a.min(b), "lookahead {lookahead}: {scene:?}");
+                assert_eq!(scene.limiting, usize::from(b < a));
+                compared += 1;
+            }
+            let (values, critical) = filter.scene_values(&[ahead, beside]);
+            assert_eq!((scene.values.clone(), scene.critical), (values.clone(), critical));
+            assert_eq!(critical, usize::from(values[1] < values[0]));
+            // The conflict flag says what it says: every value above the margin, none kept.
+            assert_eq!(scene.conflict, values.iter().all(|&v| v > 0.5) && scene.decision.backup_value <= 0.5);
+        }
+        assert!(compared > 0, "the scene's value was compared with the single ones");
     }
 
     /// The filter with `settings` keeps the reckless policy `floor` out of a collision in

@@ -151,6 +151,8 @@ pub struct Limits {
     pub max_speed: Option<f64>,
     /// The grid's `dy` axis [m], which the pictures slice within.
     pub dy: [f64; 2],
+    /// The most cyclists of a scene (`service.max_scene_cyclists`).
+    pub scene_cyclists: usize,
 }
 
 impl Limits {
@@ -161,7 +163,12 @@ impl Limits {
             GameName::Speed4d => (Some(config.dynamics.vehicle.max_speed), r.speed.grid.dy),
             GameName::Paper3d => (None, r.paper.grid.dy),
         };
-        Self { horizon: crate::app::value_horizon(config), max_speed, dy: [dy.min, dy.max] }
+        Self {
+            horizon: crate::app::value_horizon(config),
+            max_speed,
+            dy: [dy.min, dy.max],
+            scene_cyclists: config.service.max_scene_cyclists,
+        }
     }
 }
 
@@ -286,6 +293,7 @@ fn typed_like(default: &Value) -> Value {
 /// checks them (so that every schema-valid request of those operations is answered).
 pub fn tailor(doc: &mut Value, limits: &Limits) {
     let schemas = &mut doc["components"]["schemas"];
+    schemas["SceneRecommendRequest"]["properties"]["cyclists"]["maxItems"] = json!(limits.scene_cyclists);
     for request in ["ValueRequest", "BatchValueRequest"] {
         schemas[request]["properties"]["horizon"]["maximum"] = json!(limits.horizon);
     }

@@ -15,6 +15,8 @@ pub struct ServiceConfig {
     pub max_body_bytes: usize,
     /// Most states or samples per batch request.
     pub max_batch: usize,
+    /// Cyclists per scene request (`POST /v1/scenes/recommend`).
+    pub max_scene_cyclists: usize,
     /// Request timeout [s].
     pub request_timeout: f64,
     /// Batch value queries and pictures computed at once (more wait in a queue).
@@ -93,6 +95,11 @@ impl ServiceConfig {
         if !(1..=1_000_000).contains(&sv.max_batch) {
             return Err(SettingError::new("max_batch", sv.max_batch, "must be in [1, 1000000]"));
         }
+        crate::settings::count(
+            "max_scene_cyclists",
+            sv.max_scene_cyclists,
+            crate::settings::Range::closed(1.0, 1024.0),
+        )?;
         positive("request_timeout", sv.request_timeout)?;
         if !(1..=4096).contains(&sv.max_inflight_cpu) {
             return Err(SettingError::new("max_inflight_cpu", sv.max_inflight_cpu, "must be in [1, 4096]"));

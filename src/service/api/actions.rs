@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::app::inputs::{Observation, Quantity};
-use crate::app::recommend::{decide, safety_filter};
+use crate::app::recommend::{Decision, decide, safety_filter};
 use crate::nav::PolicyName;
 use crate::nav::actions::Action;
 use crate::nav::env::RawObservation;
@@ -131,17 +131,7 @@ async fn recommend_all(
 ) -> Result<(ServedBy, u64, Vec<Recommendation>), ApiError> {
     let observations = check(&observations, single)?;
     let served = state.current();
-    let Some(index) = served.models.policy_index(policy, seed) else {
-        return Err(match seed {
-            Some(s) => ApiError::new(
-                axum::http::StatusCode::NOT_FOUND,
-                crate::service::error::ErrorCode::NotFound,
-                format!("seed: the {} policy has no run with seed {s}", policy.as_str()),
-                Some("seed"),
-            ),
-            None => ApiError::invalid("policy", format!("the {} policy is not loaded", policy.as_str())),
-        });
-    };
+    let index = policy_run(&served, policy, seed)?;
     let seed = served.models.policies[index].meta.seed;
     if filter && served.models.value(policy.value_function()).is_none() {
         return Err(ApiError::unavailable("no value function is loaded for the filter"));
@@ -159,6 +149,39 @@ async fn recommend_all(
         tokio::task::spawn_blocking(decide).await.map_err(|e| ApiError::internal("recommending actions", e))?
     };
     Ok((tag, seed, out))
+}
+
+/// The index of the policy's run `seed` among the served policies (default: its best run);
+/// 404 naming the seed, or 422 when the policy is not loaded.
+pub(super) fn policy_run(served: &ServedSet, policy: PolicyName, seed: Option<u64>) -> Result<usize, ApiError> {
+    served.models.policy_index(policy, seed).ok_or_else(|| match seed {
+        Some(s) => ApiError::new(
+            axum::http::StatusCode::NOT_FOUND,
+            crate::service::error::ErrorCode::NotFound,
+            format!("seed: the {} policy has no run with seed {s}", policy.as_str()),
+            Some("seed"),
+        ),
+        None => ApiError::invalid("policy", format!("the {} policy is not loaded", policy.as_str())),
+    })
+}
+
+/// The answer of decision `d` of `policy`'s run `seed` from its Q-values.
+pub(super) fn recommendation(d: Decision, policy: PolicyName, q_values: Vec<f32>, seed: u64) -> Recommendation {
+    Recommendation {
+        action: d.action,
+        lateral_velocity: d.lateral_velocity,
+        policy_action: d.policy_action,
+        filtered: d.filtered,
+        filtered_with: d.filter.map(|_| policy.value_function()),
+        predicted_value: d.filter.map(|f| f.predicted_value).filter(|v| v.is_finite()),
+        predicted_rule: d.filter.and_then(|f| f.predicted_rule),
+        action_value: d.filter.map(|f| f.action_value).filter(|v| v.is_finite()),
+        action_rule: d.filter.and_then(|f| f.action_rule),
+        backup_value: d.filter.map(|f| f.backup_value).filter(|v| v.is_finite()),
+        worst_cyclist: d.filter.map(|f| f.cyclist),
+        q_values,
+        seed,
+    }
 }
 
 /// The greedy choice for each observation from its Q-values and, with `filter`, the safety
@@ -179,25 +202,7 @@ fn decide_all(
         .filter(|_| filter)
         .and_then(|v| safety_filter(&state.config, &state.nav, &v.value).ok());
     let decisions = decide(&state.nav, safety.as_ref(), observations, &q);
-    decisions
-        .into_iter()
-        .zip(q)
-        .map(|(d, q_values)| Recommendation {
-            action: d.action,
-            lateral_velocity: d.lateral_velocity,
-            policy_action: d.policy_action,
-            filtered: d.filtered,
-            filtered_with: d.filter.map(|_| policy.value_function()),
-            predicted_value: d.filter.map(|f| f.predicted_value).filter(|v| v.is_finite()),
-            predicted_rule: d.filter.and_then(|f| f.predicted_rule),
-            action_value: d.filter.map(|f| f.action_value).filter(|v| v.is_finite()),
-            action_rule: d.filter.and_then(|f| f.action_rule),
-            backup_value: d.filter.map(|f| f.backup_value).filter(|v| v.is_finite()),
-            worst_cyclist: d.filter.map(|f| f.cyclist),
-            q_values,
-            seed,
-        })
-        .collect()
+    decisions.into_iter().zip(q).map(|(d, q_values)| recommendation(d, policy, q_values, seed)).collect()
 }
 
 /// The recommended action for one observation.

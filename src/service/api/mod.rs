@@ -9,6 +9,7 @@ pub mod jobs;
 pub mod ops;
 pub mod pictures;
 pub mod safety;
+pub mod scenes;
 pub mod sets;
 pub mod value_functions;
 

@@ -1,0 +1,201 @@
+//! Scenes: several cyclists at once (docs/model.md section 8). The vehicle's own state once,
+//! each cyclist's relative state; the policy acts on the critical cyclist (the smallest
+//! `V(s_i)`), the safety filter decides for all of them at once.
+
+use axum::Json;
+use axum::extract::State;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::actions::{Recommendation, recommendation};
+use crate::app::inputs::{Observation, Quantity};
+use crate::app::recommend::{Decision, safety_filter};
+use crate::nav::PolicyName;
+use crate::nav::env::RawObservation;
+use crate::nav::policy::greedy;
+use crate::service::error::{ApiError, ErrorBody};
+use crate::service::extract::JsonObject;
+use crate::service::state::{ServedBy, Shared};
+
+/// The vehicle of a scene: an observation's own fields.
+#[derive(Clone, Copy, Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SceneVehicle {
+    /// The vehicle's speed [m/s].
+    #[schema(minimum = 0.0, maximum = 100.0)]
+    pub speed: f64,
+    /// Distance from the vehicle to the left lane line (positive inside the lane) [m].
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub lane_left: f64,
+    /// Distance from the vehicle to the right lane line (positive inside the lane) [m].
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub lane_right: f64,
+    /// Distance along the road to the goal [m].
+    #[schema(minimum = -100000.0, maximum = 100000.0)]
+    pub goal_distance: f64,
+    /// The vehicle's yaw angle to the road [rad] (default 0; strictly within +-1.6).
+    #[schema(minimum = -1.599, maximum = 1.599)]
+    #[serde(default)]
+    pub yaw: f64,
+}
+
+/// One cyclist of a scene: its state relative to the vehicle.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SceneCyclist {
+    /// Longitudinal range, cyclist ahead > 0 [m].
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub dx: f64,
+    /// Longitudinal relative speed `v_c - v cos(yaw)`, closing < 0 [m/s].
+    #[schema(minimum = -100.0, maximum = 100.0)]
+    pub dv: f64,
+    /// Lateral range, cyclist to the left > 0 [m].
+    #[schema(minimum = -1000.0, maximum = 1000.0)]
+    pub dy: f64,
+}
+
+/// A scene to act in.
+#[derive(Clone, Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"policy": "ours", "filter": true, "vehicle": {"speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}, "cyclists": [{"dx": 12.0, "dv": -6.0, "dy": 0.4}, {"dx": 20.0, "dv": -6.0, "dy": -1.2}]}))]
+pub struct SceneRecommendRequest {
+    /// `fisac19` or `ours`.
+    pub policy: PolicyName,
+    /// Pass the action through the HJ safety filter, which checks every action against
+    /// every cyclist's worst case (default false).
+    #[serde(default)]
+    pub filter: bool,
+    /// The training run (seed) of the policy to use; default: the run with the best
+    /// validation return.
+    #[serde(default, deserialize_with = "crate::app::inputs::optional_integer")]
+    pub seed: Option<u64>,
+    /// The vehicle.
+    pub vehicle: SceneVehicle,
+    /// 1 to `service.max_scene_cyclists` (default 64) cyclists, no two alike.
+    #[schema(min_items = 1, max_items = 64)]
+    pub cyclists: Vec<SceneCyclist>,
+}
+
+/// What a scene's recommendation says beyond one cyclist's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SceneRecommendation {
+    /// The recommendation: the policy's choice on the critical cyclist's observation and,
+    /// with the filter, the filter's decision over all cyclists (its values the limiting
+    /// cyclist's). A scene of one cyclist answers exactly `POST /v1/actions/recommend`.
+    pub recommendation: Recommendation,
+    /// `V(s_i)` now per cyclist, by the policy's value function (null where it cannot be
+    /// computed) [m].
+    pub values: Vec<Option<f64>>,
+    /// The critical cyclist (the smallest `V` now; the first among equals), whose
+    /// observation the policy saw.
+    pub critical: usize,
+    /// The scene's value: the smallest `V(s_i)` (the pairwise decomposition, an upper bound
+    /// on the joint value) [m].
+    pub value: Option<f64>,
+    /// With the filter: the cyclist that limits the action taken.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub limiting: Option<usize>,
+    /// With the filter: whether the cyclists' escapes conflict (every `V(s_i)` above the
+    /// filter's margin, yet no action keeps them all above it); see `conflict_scope`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub conflict: Option<bool>,
+    /// What a conflict flag covers.
+    pub conflict_scope: &'static str,
+}
+
+/// What `conflict_scope` says.
+const CONFLICT_SCOPE: &str = "A conflict is looked for one step ahead (with the filter's lookahead): a conflict that comes \
+     later is not flagged, so its absence is no certificate; the scene's value is optimistic wherever the cyclists' \
+     pairwise escapes differ.";
+
+/// The scene's observations, one per cyclist, checked: fields named `vehicle.speed` or
+/// `cyclists[2].dx`; no cyclists, too many or two alike are refused.
+fn observations(req: &SceneRecommendRequest, most: usize) -> Result<Vec<RawObservation>, ApiError> {
+    let n = req.cyclists.len();
+    if n == 0 || n > most {
+        return Err(ApiError::invalid(
+            "cyclists",
+            format!("give 1 to {most} cyclists (`service.max_scene_cyclists`), got {n}"),
+        ));
+    }
+    for (i, c) in req.cyclists.iter().enumerate() {
+        if let Some(j) = req.cyclists[..i].iter().position(|d| d == c) {
+            return Err(ApiError::invalid(&format!("cyclists[{i}]"), format!("the same state as cyclists[{j}]")));
+        }
+    }
+    let v = req.vehicle;
+    let observation = |c: SceneCyclist| Observation {
+        dx: c.dx,
+        dv: c.dv,
+        dy: c.dy,
+        speed: v.speed,
+        lane_left: v.lane_left,
+        lane_right: v.lane_right,
+        goal_distance: v.goal_distance,
+        yaw: v.yaw,
+    };
+    // The vehicle's fields first, so that their errors name the vehicle.
+    observation(SceneCyclist { dx: 0.0, dv: 0.0, dy: 0.0 }).check("vehicle").map_err(|e| {
+        ApiError::invalid(&e.field.replace("vehicle.dx", "vehicle").replace("vehicle.dv", "vehicle"), e.message)
+    })?;
+    req.cyclists.iter().enumerate().map(|(i, c)| Ok(observation(*c).check(&format!("cyclists[{i}]"))?)).collect()
+}
+
+/// The recommended action for a scene of several cyclists.
+#[utoipa::path(post, path = "/v1/scenes/recommend", tag = "actions", operation_id = "recommend_scene_action", request_body = SceneRecommendRequest,
+    responses(
+        (status = 200, description = "The action for the whole scene, each cyclist's value, the critical one and whether their escapes conflict", body = SceneRecommendation, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"))),
+        (status = 404, description = "The policy has no training run with that seed", body = ErrorBody),
+        (status = 422, description = "No cyclists, more than `service.max_scene_cyclists`, two alike, or a field out of range (named)", body = ErrorBody),
+        (status = 429, description = "Overloaded", body = ErrorBody),
+    ))]
+pub async fn recommend(
+    State(state): State<Shared>,
+    JsonObject(req): JsonObject<SceneRecommendRequest>,
+) -> Result<(ServedBy, Json<SceneRecommendation>), ApiError> {
+    let scene = observations(&req, state.config.service.max_scene_cyclists)?;
+    let served = state.current();
+    let index = super::actions::policy_run(&served, req.policy, req.seed)?;
+    let seed = served.models.policies[index].meta.seed;
+    let function = req.policy.value_function();
+    let (values, critical) = {
+        let Some(value) = served.models.value(function) else {
+            return Err(ApiError::unavailable("no value function is loaded to tell the critical cyclist"));
+        };
+        // Loaded value functions always know their game (the artifact stores it).
+        let filter =
+            safety_filter(&state.config, &state.nav, &value.value).map_err(|e| ApiError::unavailable(e.to_string()))?;
+        filter.scene_values(&scene)
+    };
+    let q = served.models.q_values(index, vec![scene[critical].normalised()]).await?.remove(0);
+    let chosen = state.nav.actions.get(greedy(&q));
+    let (state2, tag) = (state.clone(), served.tag());
+    let filtered = req.filter;
+    let answer = tokio::task::spawn_blocking(move || {
+        let value = served.models.value(function).expect("checked above");
+        let filter = safety_filter(&state2.config, &state2.nav, &value.value).expect("checked above");
+        let scene_decision = filtered.then(|| filter.decide_scene(&scene, chosen, &state2.nav.actions));
+        let decision = scene_decision.as_ref().map(|s| s.decision);
+        let (action, replaced) = decision.map_or((chosen, false), |d| (d.action, d.replaced));
+        let d = Decision {
+            action,
+            lateral_velocity: scene[critical].speed * action.yaw.sin(),
+            policy_action: chosen,
+            filtered: replaced,
+            filter: decision,
+        };
+        let finite = |v: f64| Some(v).filter(|v| v.is_finite());
+        SceneRecommendation {
+            recommendation: recommendation(d, req.policy, q, seed),
+            value: finite(values[critical]),
+            values: values.iter().copied().map(finite).collect(),
+            critical,
+            limiting: scene_decision.as_ref().map(|s| s.limiting),
+            conflict: scene_decision.as_ref().map(|s| s.conflict),
+            conflict_scope: CONFLICT_SCOPE,
+        }
+    })
+    .await
+    .map_err(|e| ApiError::internal("recommending for a scene", e))?;
+    Ok((tag, Json(answer)))
+}
