@@ -1473,3 +1473,48 @@ async fn a_scene_of_one_cyclist_answers_exactly_as_one_observation_and_more_cycl
     slow["vehicle"]["speed"] = json!(-1.0);
     assert_eq!(refused(slow).await, "vehicle.speed");
 }
+
+#[tokio::test]
+async fn a_scenes_values_are_each_cyclists_and_its_value_the_smallest() {
+    let app = app().await;
+    let cyclists = json!([{"dx": 30.0, "dv": -1.0, "dy": -1.5}, {"dx": 3.0, "dv": -7.0, "dy": 0.3}, {"dx": -4.0, "dv": 2.0, "dy": 1.4}]);
+    let states: Vec<Value> = cyclists
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            let mut s = c.clone();
+            s["speed"] = json!(11.0);
+            s
+        })
+        .collect();
+    for function in ["nominal", "comfort"] {
+        let batch = json!({"function": function, "states": states}).to_string();
+        let (s, each) = call(&app, "POST", "/v1/safety/values", Some(&batch)).await;
+        assert_eq!(s, StatusCode::OK, "{each}");
+        let scene = json!({"function": function, "speed": 11.0, "cyclists": cyclists}).to_string();
+        let (s, v) = call(&app, "POST", "/v1/scenes/value", Some(&scene)).await;
+        assert_eq!(s, StatusCode::OK, "{v}");
+        // Each cyclist's answer is the batch's, exactly; the scene's value is the smallest.
+        assert_eq!(v["results"], each["results"], "{function}");
+        let values: Vec<f64> =
+            each["results"].as_array().unwrap().iter().map(|r| r["value"].as_f64().unwrap()).collect();
+        let smallest = values.iter().copied().fold(f64::INFINITY, f64::min);
+        assert_eq!(v["value"].as_f64(), Some(smallest), "{v}");
+        assert_eq!(values[v["critical"].as_u64().unwrap() as usize], smallest, "{v}");
+        assert!(v["conflict"].is_boolean() && v["conflict_scope"].as_str().unwrap().contains("no certificate"), "{v}");
+    }
+    // Refused, named: a field out of range, the speed missing (the game with speed), two alike.
+    for (scene, field) in [
+        (json!({"speed": 11.0, "cyclists": [{"dx": 3.0, "dv": -7.0, "dy": 3000.0}]}), "cyclists[0].dy"),
+        (json!({"cyclists": [{"dx": 3.0, "dv": -7.0, "dy": 0.3}]}), "speed"),
+        (json!({"speed": 45.0, "cyclists": [{"dx": 3.0, "dv": -7.0, "dy": 0.3}]}), "speed"),
+        (
+            json!({"speed": 11.0, "cyclists": [{"dx": 3.0, "dv": -7.0, "dy": 0.3}, {"dx": 3.0, "dv": -7.0, "dy": 0.3}]}),
+            "cyclists[1]",
+        ),
+    ] {
+        let (s, v) = call(&app, "POST", "/v1/scenes/value", Some(&scene.to_string())).await;
+        assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some(field)), "{scene}: {v}");
+    }
+}

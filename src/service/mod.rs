@@ -80,6 +80,7 @@ pub(crate) fn endpoints() -> (OpenApiRouter<Shared>, OpenApiRouter<Shared>) {
         .routes(routes!(api::actions::recommend))
         .routes(routes!(api::actions::recommendations))
         .routes(routes!(api::scenes::recommend))
+        .routes(routes!(api::scenes::value))
         .routes(routes!(api::events::list))
         .routes(routes!(api::events::get))
         .routes(routes!(api::ops::artifacts))

@@ -293,9 +293,19 @@ fn typed_like(default: &Value) -> Value {
 /// checks them (so that every schema-valid request of those operations is answered).
 pub fn tailor(doc: &mut Value, limits: &Limits) {
     let schemas = &mut doc["components"]["schemas"];
-    schemas["SceneRecommendRequest"]["properties"]["cyclists"]["maxItems"] = json!(limits.scene_cyclists);
-    for request in ["ValueRequest", "BatchValueRequest"] {
+    for request in ["SceneRecommendRequest", "SceneValueRequest"] {
+        schemas[request]["properties"]["cyclists"]["maxItems"] = json!(limits.scene_cyclists);
+    }
+    for request in ["ValueRequest", "BatchValueRequest", "SceneValueRequest"] {
         schemas[request]["properties"]["horizon"]["maximum"] = json!(limits.horizon);
+    }
+    if let Some(top) = limits.max_speed {
+        let scene = &mut schemas["SceneValueRequest"];
+        scene["properties"]["speed"] = json!({ "type": "number", "minimum": 0.0, "maximum": top,
+            "description": "The vehicle's speed [m/s] (required by the game with speed)." });
+        if let Some(required) = scene["required"].as_array_mut() {
+            required.push(json!("speed"));
+        }
     }
     if let Some(top) = limits.max_speed {
         let state = &mut schemas["RelativeState"];

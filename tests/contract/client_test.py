@@ -14,7 +14,7 @@ from cyclesafe_client import Client  # noqa: E402
 from cyclesafe_client.api.actions import recommend_action  # noqa: E402
 from cyclesafe_client.api.comfort import classify_comfort  # noqa: E402
 from cyclesafe_client.api.jobs import get_job, job_results, submit_job  # noqa: E402
-from cyclesafe_client.api.safety import safety_value, safety_values  # noqa: E402
+from cyclesafe_client.api.safety import safety_value, safety_values, scene_value  # noqa: E402
 from cyclesafe_client.models import (  # noqa: E402
     BatchValueRequest,
     ClassifyRequest,
@@ -32,6 +32,8 @@ from cyclesafe_client.models import (  # noqa: E402
     PolicyName,
     RecommendRequest,
     RelativeState,
+    SceneCyclist,
+    SceneValueRequest,
     ValueRequest,
 )
 
@@ -70,6 +72,19 @@ check(bad.status_code == 200, "da within bounds is accepted")
 obs = Observation(dx=8.0, dv=-6.0, dy=0.4, speed=11.0, lane_left=1.7, lane_right=1.7, goal_distance=60.0)
 r = recommend_action.sync(client=client, body=RecommendRequest(policy=PolicyName.OURS, observation=obs, filter_=True))
 check(len(r.q_values) == 35 and isinstance(r.seed, int), f"recommendation: {r}")
+
+# A scene of two cyclists: each one's value, the critical one, the scene's value the smaller.
+scene = scene_value.sync(
+    client=client,
+    body=SceneValueRequest(
+        speed=11.0, cyclists=[SceneCyclist(dx=30.0, dv=-1.0, dy=-1.5), SceneCyclist(dx=3.0, dv=-7.0, dy=0.3)]
+    ),
+)
+check(
+    len(scene.results) == 2 and scene.value == min(r.value for r in scene.results)
+    and scene.results[scene.critical].value == scene.value,
+    f"scene: {scene}",
+)
 
 # A sweep's configuration is typed: its keys are attributes, and a value breaking a rule across
 # keys (an interval's lo <= hi, which no schema states) is refused naming the key, nothing queued.

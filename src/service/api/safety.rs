@@ -115,13 +115,15 @@ pub struct BatchValueAnswer {
 /// Where a state's fields are named in errors: `state` (one state in a body), `states[i]` (a
 /// batch), or nothing (the query string of a GET).
 #[derive(Clone, Copy)]
-enum StatesAt {
+pub(super) enum StatesAt {
     Body,
     Batch,
     Query,
+    /// A scene's cyclists (`cyclists[2]`).
+    Scene,
 }
 
-fn query(
+pub(super) fn query(
     state: &Shared,
     served: &ServedSet,
     function: FunctionName,
@@ -144,6 +146,7 @@ fn query(
             let at = match at {
                 StatesAt::Body => "state".to_owned(),
                 StatesAt::Batch => format!("states[{i}]"),
+                StatesAt::Scene => format!("cyclists[{i}]"),
                 StatesAt::Query => String::new(),
             };
             let e = s.check(&at)?;

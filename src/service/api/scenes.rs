@@ -15,7 +15,7 @@ use crate::nav::env::RawObservation;
 use crate::nav::policy::greedy;
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::extract::JsonObject;
-use crate::service::state::{ServedBy, Shared};
+use crate::service::state::{ServedBy, ServedSet, Shared};
 
 /// The vehicle of a scene: an observation's own fields.
 #[derive(Clone, Copy, Debug, Deserialize, ToSchema)]
@@ -111,18 +111,7 @@ const CONFLICT_SCOPE: &str = "A conflict is looked for one step ahead (with the 
 /// The scene's observations, one per cyclist, checked: fields named `vehicle.speed` or
 /// `cyclists[2].dx`; no cyclists, too many or two alike are refused.
 fn observations(req: &SceneRecommendRequest, most: usize) -> Result<Vec<RawObservation>, ApiError> {
-    let n = req.cyclists.len();
-    if n == 0 || n > most {
-        return Err(ApiError::invalid(
-            "cyclists",
-            format!("give 1 to {most} cyclists (`service.max_scene_cyclists`), got {n}"),
-        ));
-    }
-    for (i, c) in req.cyclists.iter().enumerate() {
-        if let Some(j) = req.cyclists[..i].iter().position(|d| d == c) {
-            return Err(ApiError::invalid(&format!("cyclists[{i}]"), format!("the same state as cyclists[{j}]")));
-        }
-    }
+    counted(&req.cyclists, most)?;
     let v = req.vehicle;
     let observation = |c: SceneCyclist| Observation {
         dx: c.dx,
@@ -139,6 +128,116 @@ fn observations(req: &SceneRecommendRequest, most: usize) -> Result<Vec<RawObser
         ApiError::invalid(&e.field.replace("vehicle.dx", "vehicle").replace("vehicle.dv", "vehicle"), e.message)
     })?;
     req.cyclists.iter().enumerate().map(|(i, c)| Ok(observation(*c).check(&format!("cyclists[{i}]"))?)).collect()
+}
+
+/// A scene's cyclists are 1 to `most`, no two alike.
+fn counted(cyclists: &[SceneCyclist], most: usize) -> Result<(), ApiError> {
+    let n = cyclists.len();
+    if n == 0 || n > most {
+        return Err(ApiError::invalid(
+            "cyclists",
+            format!("give 1 to {most} cyclists (`service.max_scene_cyclists`), got {n}"),
+        ));
+    }
+    for (i, c) in cyclists.iter().enumerate() {
+        if let Some(j) = cyclists[..i].iter().position(|d| d == c) {
+            return Err(ApiError::invalid(&format!("cyclists[{i}]"), format!("the same state as cyclists[{j}]")));
+        }
+    }
+    Ok(())
+}
+
+/// A scene to value: the vehicle's speed once, each cyclist's relative state.
+#[derive(Clone, Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"function": "nominal", "speed": 11.0, "cyclists": [{"dx": 12.0, "dv": -6.0, "dy": 0.4}, {"dx": 20.0, "dv": -6.0, "dy": -1.2}]}))]
+pub struct SceneValueRequest {
+    /// Which value function (default `nominal`).
+    #[serde(default)]
+    pub function: super::safety::FunctionName,
+    /// The vehicle's speed [m/s] (required by the game with speed).
+    #[serde(default)]
+    #[schema(minimum = 0.0, maximum = 100.0)]
+    pub speed: Option<f64>,
+    /// 1 to `service.max_scene_cyclists` (default 64) cyclists, no two alike.
+    #[schema(min_items = 1, max_items = 64)]
+    pub cyclists: Vec<SceneCyclist>,
+    /// The horizon of the values [s] (as `POST /v1/safety/values` takes it).
+    #[serde(default)]
+    #[schema(exclusive_minimum = 0.0)]
+    pub horizon: Option<f64>,
+}
+
+/// A scene's values.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct SceneValueAnswer {
+    /// Each cyclist's answer, as `POST /v1/safety/values` gives it, in order.
+    pub results: Vec<super::safety::ValueAnswer>,
+    /// The critical cyclist: the smallest value (the first among equals).
+    pub critical: usize,
+    /// The scene's value, the smallest over cyclists (the pairwise decomposition, an upper
+    /// bound on the joint value) [m].
+    pub value: f64,
+    /// Whether the cyclists' escapes conflict, by the safety filter at the full horizon
+    /// with the road not considered (the request has none): every cyclist's value above
+    /// the filter's margin, yet no action keeps them all above it.
+    pub conflict: Option<bool>,
+    /// What the flag covers.
+    pub conflict_scope: &'static str,
+}
+
+/// The safety values of a scene's cyclists, the critical one and whether their escapes
+/// conflict.
+#[utoipa::path(post, path = "/v1/scenes/value", tag = "safety", operation_id = "scene_value", request_body = SceneValueRequest,
+    responses(
+        (status = 200, description = "Each cyclist's value, the critical one, the scene's value and whether the cyclists' escapes conflict", body = SceneValueAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"))),
+        (status = 422, description = "No cyclists, more than `service.max_scene_cyclists`, two alike, a field out of range (named) or the speed missing where the game needs it", body = ErrorBody),
+        (status = 429, description = "Overloaded", body = ErrorBody),
+    ))]
+pub async fn value(
+    State(state): State<Shared>,
+    JsonObject(req): JsonObject<SceneValueRequest>,
+) -> Result<(ServedBy, Json<SceneValueAnswer>), ApiError> {
+    counted(&req.cyclists, state.config.service.max_scene_cyclists)?;
+    let (shared, served) = (state.clone(), state.current());
+    let tag = served.tag();
+    let answer = state.cpu.run("scene value query", move || scene_value(&shared, &served, &req)).await??;
+    Ok((tag, Json(answer)))
+}
+
+fn scene_value(state: &Shared, served: &ServedSet, req: &SceneValueRequest) -> Result<SceneValueAnswer, ApiError> {
+    use crate::app::inputs::{RANGE_BOUND, RelativeState};
+    let states: Vec<RelativeState> =
+        req.cyclists.iter().map(|c| RelativeState { dx: c.dx, dv: c.dv, dy: c.dy, speed: req.speed }).collect();
+    let results =
+        super::safety::query(state, served, req.function, &states, req.horizon, super::safety::StatesAt::Scene)
+            .map_err(|mut e| {
+                // The speed is the vehicle's, given once: named as the request names it.
+                if e.body.field.as_deref().is_some_and(|f| f.ends_with("].speed")) {
+                    e.body.field = Some("speed".into());
+                    e.body.detail = e.body.detail.replacen("cyclists[0].speed", "speed", 1);
+                }
+                e
+            })?;
+    let critical = (0..results.len()).fold(0, |c, i| if results[i].value < results[c].value { i } else { c });
+    // The filter's verdict, the road left open (no lanes are given).
+    let loaded = served.models.value(req.function.into()).expect("queried above");
+    let conflict = safety_filter(&state.config, &state.nav, &loaded.value).ok().map(|filter| {
+        let open_road = |c: &SceneCyclist| RawObservation {
+            dx: c.dx,
+            dv: c.dv,
+            dy: c.dy,
+            speed: req.speed.unwrap_or(0.0),
+            lane_left: RANGE_BOUND,
+            lane_right: RANGE_BOUND,
+            goal_distance: 0.0,
+            yaw: 0.0,
+        };
+        let scene: Vec<RawObservation> = req.cyclists.iter().map(open_road).collect();
+        let actions = &state.nav.actions;
+        filter.decide_scene(&scene, actions.get(0), actions).conflict
+    });
+    Ok(SceneValueAnswer { value: results[critical].value, results, critical, conflict, conflict_scope: CONFLICT_SCOPE })
 }
 
 /// The recommended action for a scene of several cyclists.
