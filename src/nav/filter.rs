@@ -403,14 +403,18 @@ mod tests {
         FilterSettings::of(nav, margin, 0.0)
     }
 
-    #[test]
-    fn the_filter_makes_a_reckless_policy_brake_behind_a_slow_cyclist() {
+    /// The quick profile's nominal value function, solved here, and its navigation settings.
+    fn quick_nominal() -> (ValueFunction, NavSettings) {
         let config = Config::quick();
         let problem = crate::app::reach_problem(&config);
         let game = problem.nominal_game();
         let solution = problem.solve(&game, |_| std::ops::ControlFlow::Continue(())).unwrap();
-        let vf = problem.solved(&solution, &game);
-        let nav = NavSettings::from_config(&config);
+        (problem.solved(&solution, &game), NavSettings::from_config(&config))
+    }
+
+    #[test]
+    fn the_filter_makes_a_reckless_policy_brake_behind_a_slow_cyclist() {
+        let (vf, nav) = quick_nominal();
         // A cyclist at 3 m/s 30 m ahead on a lane too narrow to pass; the AV starts at
         // 14 m/s (the human then drives at 8 m/s to a goal beyond the cyclist) and the reckless policy floors it.
         let times: Vec<f64> = (0..=60).map(|i| i as f64 * 0.1).collect();
@@ -429,12 +433,7 @@ mod tests {
 
     #[test]
     fn a_scene_takes_the_smallest_over_its_cyclists_and_a_twin_changes_nothing() {
-        let config = Config::quick();
-        let problem = crate::app::reach_problem(&config);
-        let game = problem.nominal_game();
-        let solution = problem.solve(&game, |_| std::ops::ControlFlow::Continue(())).unwrap();
-        let vf = problem.solved(&solution, &game);
-        let nav = NavSettings::from_config(&config);
+        let (vf, nav) = quick_nominal();
         let floor = nav.actions.all().find(|a| a.accel == 2.0 && a.yaw == 0.0).unwrap();
         let obs = |dx: f64, dv: f64, dy: f64| RawObservation {
             dx,
