@@ -140,8 +140,10 @@ pub struct SceneDecision {
     /// The cyclist that limits the action taken (its smallest kept value).
     pub limiting: usize,
     /// Whether the cyclists' escapes conflict: every `V(s_i)` is above the margin, yet no
-    /// action keeps them all above it one step on (with the lookahead's backup). Its absence
-    /// is no certificate: a conflict that comes later is not seen.
+    /// action (on the road or not) keeps them all above it one step on (with the lookahead's
+    /// backup). With one cyclist it says that the filter finds no action keeping the margin
+    /// although `V` is above it. Its absence is no certificate: a conflict that comes later
+    /// is not seen.
     pub conflict: bool,
 }
 
@@ -317,15 +319,16 @@ impl<'a> SafetyFilter<'a> {
             cyclist,
         };
         let margin = self.settings.margin;
-        let ended = |decision: FilterDecision, limiting: usize| SceneDecision {
-            conflict: now.iter().all(|&v| v > margin) && decision.backup_value <= margin,
+        // `best` is the largest value any action keeps (on the road or not).
+        let ended = |decision: FilterDecision, limiting: usize, best: f64| SceneDecision {
+            conflict: now.iter().all(|&v| v > margin) && best <= margin,
             decision,
             values: now.clone(),
             critical,
             limiting,
         };
         if kept > margin {
-            return ended(decision, limit);
+            return ended(decision, limit, kept);
         }
         let scored = |a: Action| {
             let (i, v, rule, kept, _) = score(a);
@@ -334,9 +337,11 @@ impl<'a> SafetyFilter<'a> {
         // With a lookahead, the backup's own action first: when it keeps the margin on the
         // road it is taken without weighing the others (they cost a rollout each).
         let backup = (self.settings.lookahead_steps > 0).then(|| scored(self.backup_action(&pairs[critical], actions)));
+        let best_anywhere;
         let best = if let Some(backup) =
             backup.filter(|b| b.0.index != chosen.index && b.3 > margin && self.keeps_on_road(obs, b.0))
         {
+            best_anywhere = backup.3;
             backup
         } else {
             // Every other action scored once (the backup's already is), for both passes below.
@@ -362,18 +367,17 @@ impl<'a> SafetyFilter<'a> {
                 best
             };
             let mut best = best_of(&|a| self.keeps_on_road(obs, a));
-            if best.3 <= 0.0 {
-                let anywhere = best_of(&|_| true);
-                if anywhere.3 > best.3 {
-                    best = anywhere;
-                }
+            let anywhere = best_of(&|_| true);
+            best_anywhere = anywhere.3;
+            if best.3 <= 0.0 && anywhere.3 > best.3 {
+                best = anywhere;
             }
             best
         };
         let limiting;
         (decision.action, decision.action_value, decision.action_rule, decision.backup_value, limiting) = best;
         decision.replaced = decision.action.index != chosen.index;
-        ended(decision, limiting)
+        ended(decision, limiting, best_anywhere)
     }
 
     /// `V(s_i)` now for each cyclist of `scene` (`-inf` where it cannot be valued), and the
@@ -473,8 +477,14 @@ mod tests {
             let (values, critical) = filter.scene_values(&[ahead, beside]);
             assert_eq!((scene.values.clone(), scene.critical), (values.clone(), critical));
             assert_eq!(critical, usize::from(values[1] < values[0]));
-            // The conflict flag says what it says: every value above the margin, none kept.
-            assert_eq!(scene.conflict, values.iter().all(|&v| v > 0.5) && scene.decision.backup_value <= 0.5);
+            // A conflict: every value above the margin, and the action taken (the best any
+            // action keeps, or the best on the road) keeps no more than the margin.
+            if scene.conflict {
+                assert!(values.iter().all(|&v| v > 0.5) && scene.decision.backup_value <= 0.5, "{scene:?}");
+            }
+            if scene.decision.backup_value > 0.5 {
+                assert!(!scene.conflict, "an action keeps the margin: {scene:?}");
+            }
         }
         assert!(compared > 0, "the scene's value was compared with the single ones");
     }

@@ -180,7 +180,8 @@ pub struct SceneValueAnswer {
     pub value: f64,
     /// Whether the cyclists' escapes conflict, by the safety filter at the full horizon
     /// with the road not considered (the request has none): every cyclist's value above
-    /// the filter's margin, yet no action keeps them all above it.
+    /// the filter's margin, yet no action keeps them all above it. Null without the
+    /// vehicle's speed (the paper's game), which the filter's prediction needs.
     pub conflict: Option<bool>,
     /// What the flag covers.
     pub conflict_scope: &'static str,
@@ -222,7 +223,9 @@ fn scene_value(state: &Shared, served: &ServedSet, req: &SceneValueRequest) -> R
     let critical = (0..results.len()).fold(0, |c, i| if results[i].value < results[c].value { i } else { c });
     // The filter's verdict, the road left open (no lanes are given).
     let loaded = served.models.value(req.function.into()).expect("queried above");
-    let conflict = safety_filter(&state.config, &state.nav, &loaded.value).ok().map(|filter| {
+    // Without the vehicle's speed (the paper's game takes none) the filter cannot predict.
+    let filter = safety_filter(&state.config, &state.nav, &loaded.value).ok().filter(|_| req.speed.is_some());
+    let conflict = filter.map(|filter| {
         let open_road = |c: &SceneCyclist| RawObservation {
             dx: c.dx,
             dv: c.dv,
