@@ -123,10 +123,9 @@ fn observations(req: &SceneRecommendRequest, most: usize) -> Result<Vec<RawObser
         goal_distance: v.goal_distance,
         yaw: v.yaw,
     };
-    // The vehicle's fields first, so that their errors name the vehicle.
-    observation(SceneCyclist { dx: 0.0, dv: 0.0, dy: 0.0 }).check("vehicle").map_err(|e| {
-        ApiError::invalid(&e.field.replace("vehicle.dx", "vehicle").replace("vehicle.dv", "vehicle"), e.message)
-    })?;
+    // The vehicle's fields first, so that their errors name the vehicle (a zero relative
+    // state is always within bounds, so only the vehicle's fields can fail here).
+    observation(SceneCyclist { dx: 0.0, dv: 0.0, dy: 0.0 }).check("vehicle")?;
     req.cyclists.iter().enumerate().map(|(i, c)| Ok(observation(*c).check(&format!("cyclists[{i}]"))?)).collect()
 }
 
