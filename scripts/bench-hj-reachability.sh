@@ -6,6 +6,8 @@
 #   bash scripts/bench-hj-reachability.sh [3d|4d]
 # The 4-D comparison uses cyclesafe's boundary rule (linear extrapolation); set
 # HJ_BOUNDARY=away-from-zero for hj_reachability's own default.
+# HJ_WENO=scale-aware and HJ_STEPS=equal give hj_reachability cyclesafe's WENO5 epsilon and
+# time steps, so that the two solve the same discrete problem (see bench_hj_reachability.py).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 source scripts/lib/toolchain.sh

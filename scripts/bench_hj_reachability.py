@@ -9,6 +9,8 @@ same problems, grids and scheme as cyclesafe (WENO5 + TVD-RK3 + local Lax-Friedr
                                          # where the kept 4-D values differ, without solving
     HJ_WENO=scale-aware python bench_hj_reachability.py 4d
                                          # hj_reachability with cyclesafe's WENO5 epsilon
+    HJ_STEPS=equal python bench_hj_reachability.py 4d
+                                         # ... and with cyclesafe's equal time steps
 
 Run through scripts/bench-hj-reachability.sh, which installs the packages and computes
 cyclesafe's value functions on the reference grids (artifacts/reference-grid/ and
@@ -253,17 +255,31 @@ def main_4d(boundary):
     print(f"hj_reachability {getattr(hj, '__version__', '?')}, jax {jax.__version__}, devices {jax.devices()}")
     print(f"the game with speed on {' x '.join(map(str, shape))} = {np.prod(shape)} nodes, {HORIZON_4D} s, "
           f"boundary: {boundary} extrapolation, WENO5 epsilon: {weno}")
+    steps = os.environ.get("HJ_STEPS", "own")
+    if steps not in ("own", "equal"):
+        print(f"unknown HJ_STEPS {steps!r}: own or equal")
+        return 2
+    # hj_reachability's own stepping takes CFL-sized steps and a shorter last one in each
+    # piece; `equal` splits each piece into the fewest equal steps no longer than the CFL
+    # step, as cyclesafe does (src/reach/solver.rs), so that both take the same steps.
+    rate = jnp.max(jnp.sum(jax.vmap(lambda x: dynamics.partial_max_magnitudes(x, 0.0, None, None))(
+        grid.states.reshape(-1, 4)) / jnp.array(grid.spacings), axis=-1))
+    sub = int(np.ceil(STEP / (0.75 / float(rate)))) if steps == "equal" else 1
+    print(f"time steps: {steps} ({sub} per {STEP} s piece)" if steps == "equal" else "time steps: hj_reachability's own")
     start = time.perf_counter()
     v = target
     for k in range(1, round(HORIZON_4D / STEP) + 1):
-        nxt = hj.step(settings, dynamics, grid, -(k - 1) * STEP, v, -k * STEP, progress_bar=False)
+        nxt = v
+        for m in range(sub):
+            t0, t1 = -((k - 1) * STEP + m * STEP / sub), -((k - 1) * STEP + (m + 1) * STEP / sub)
+            nxt = hj.step(settings, dynamics, grid, t0, nxt, t1, progress_bar=False)
         v = jnp.minimum(nxt, v)
     v.block_until_ready()
     theirs_s = time.perf_counter() - start
     theirs = np.asarray(v)
     print(f"hj_reachability: {theirs_s:.1f} s (0.1 s pieces, the minimum over time after each; JIT included)")
     # Kept beside cyclesafe's, so that differences can be looked at without solving again.
-    kept = THEIRS_4D.format(boundary=boundary + ("" if weno == "fixed" else f"_{weno}"))
+    kept = kept_path(boundary)
     np.save(kept, theirs)
     print(f"hj_reachability's value written to {kept}")
     print(f"unsafe volume: {100.0 * (theirs <= 0).mean():.2f} %")
@@ -312,10 +328,17 @@ def where_differ(ours, theirs, bound=0.02):
           f"{inner[inner_band].max():.4f} m three or more from every edge")
 
 
+def kept_path(boundary):
+    """Where a 4-D solve of hj_reachability is kept: named by its boundary, and by its WENO5
+    epsilon and time steps where they are not hj_reachability's own."""
+    weno, steps = os.environ.get("HJ_WENO", "fixed"), os.environ.get("HJ_STEPS", "own")
+    return THEIRS_4D.format(boundary=boundary + ("" if weno == "fixed" else f"_{weno}")
+                            + ("" if steps == "own" else f"_{steps}-steps"))
+
+
 def compare_kept_4d(boundary):
     """The comparison of the kept arrays alone, without solving again."""
-    weno = os.environ.get("HJ_WENO", "fixed")
-    kept = THEIRS_4D.format(boundary=boundary + ("" if weno == "fixed" else f"_{weno}"))
+    kept = kept_path(boundary)
     ours, theirs = np.load(ARTIFACT_4D), np.load(kept)
     print(f"{ARTIFACT_4D} against {kept}")
     where_differ(ours, theirs)
