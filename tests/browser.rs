@@ -309,4 +309,9 @@ async fn an_evaluation_submitted_from_the_page_shows_table_i(client: &Client) {
     // The event viewer shows Figure 2 of an evaluated event.
     let width = wait_for(client, "const i = document.getElementById('event-picture'); return i.complete && i.naturalWidth > 0 ? i.naturalWidth : null;", 30).await;
     assert!(width.as_u64().unwrap() > 100, "{width}");
+    // ... and the scene it was seen in (the quick profile's events are scenes of one).
+    let scene =
+        wait_for(client, "const s = document.getElementById('event-scene').textContent; return s ? s : null;", 30)
+            .await;
+    assert_eq!(scene.as_str(), Some("a scene of one cyclist"), "{scene}");
 }

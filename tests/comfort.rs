@@ -42,7 +42,7 @@ fn raw_fixture() -> &'static Fixture {
 
 fn train(config: Config) -> Fixture {
     let dir = tempfile::tempdir().unwrap();
-    synthetic::generate(dir.path(), 300, 21, |_| {}).unwrap();
+    synthetic::generate(dir.path(), &cyclesafe::data::GeneratorConfig::plain(300, 21), |_| {}).unwrap();
     let (events, _) =
         spmd::read_spmd_dir(dir.path(), &config.data, &cyclesafe::data::spmd::plain_open, &|_, _, _, _| {}).unwrap();
     let kept: Vec<&CyclistEvent> = events.iter().filter(|e| e.dropped_by.is_none()).collect();

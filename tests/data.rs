@@ -5,10 +5,11 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use cyclesafe::config::Config;
-use cyclesafe::data::TransversalSign;
 use cyclesafe::data::event::DropReason;
+use cyclesafe::data::scene::{self, SceneKind, SceneRule};
 use cyclesafe::data::spmd::{self, ImportReport, TableError};
 use cyclesafe::data::synthetic;
+use cyclesafe::data::{GeneratorConfig, TransversalSign};
 use cyclesafe::store::events::{self, ImportOutcome, NewDataset, SplitSettings};
 use cyclesafe::store::splits::Split;
 use cyclesafe::store::{Store, stats};
@@ -27,7 +28,7 @@ fn read(dir: &Path, config: &Config) -> Result<(Vec<cyclesafe::data::event::Cycl
 
 fn generated(events: usize, seed: u64) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
-    synthetic::generate(dir.path(), events, seed, |_| {}).unwrap();
+    synthetic::generate(dir.path(), &GeneratorConfig::plain(events, seed), |_| {}).unwrap();
     dir
 }
 
@@ -46,7 +47,12 @@ fn dataset(report: &ImportReport, path: &Path) -> NewDataset {
     }
 }
 
-const SPLITS: SplitSettings = SplitSettings { seed: 1, test_events: 10, validation_fraction: 0.2 };
+const SPLITS: SplitSettings = SplitSettings {
+    seed: 1,
+    test_events: 10,
+    validation_fraction: 0.2,
+    scenes: SceneRule { gap: 1.0, window: 60.0, max_cyclists: 8 },
+};
 
 #[test]
 fn real_sample_rows_import_with_no_events_and_no_error() {
@@ -86,6 +92,39 @@ fn generated_tables_round_trip_through_the_importer() {
     let mean_dy: f64 = kept.iter().flat_map(|e| e.samples.iter().map(|x| x.dy)).sum::<f64>()
         / kept.iter().map(|e| e.samples.len()).sum::<usize>() as f64;
     assert!(mean_dy < 0.0, "{mean_dy}");
+}
+
+#[test]
+fn generated_scenes_are_grouped_and_recognised_by_the_importer() {
+    // Every pass and hold-back encounter a scene of several cyclists, drawn evenly from the
+    // four kinds.
+    let dir = tempfile::tempdir().unwrap();
+    let generator = GeneratorConfig { events: 400, seed: 13, scene_share: 1.0 };
+    let made = synthetic::generate(dir.path(), &generator, |_| {}).unwrap();
+    let (events, report) = read(dir.path(), &config()).unwrap();
+    assert_eq!(report.malformed_rows, 0);
+    assert_eq!(report.events_found, made.tracks, "one event per generated track: {made:?}");
+    let scenes = scene::group(&events, &SPLITS.scenes);
+    let mut found = [0usize; 5];
+    let mut confusion = [[0usize; 5]; 5];
+    for members in &scenes {
+        let members: Vec<_> = members.iter().map(|&i| &events[i]).collect();
+        let kind = scene::classify(&members);
+        found[kind as usize] += 1;
+        let e = members[0];
+        let truth =
+            made.truth.iter().find(|t| (t.0, t.1) == (e.device, e.trip) && (t.2..t.3).contains(&e.start_time_cs));
+        confusion[truth.unwrap().4 as usize][kind as usize] += 1;
+    }
+    // Each encounter is one scene: the grouping rule neither splits nor merges them.
+    assert_eq!(scenes.len(), made.scenes.iter().sum::<usize>());
+    assert_eq!(found.iter().sum::<usize>(), scenes.len());
+    // The importer's kind is the generator's for (at least 95 % of) the scenes of each kind.
+    for (k, kind) in SceneKind::ALL.iter().enumerate() {
+        let generated = confusion[k].iter().sum::<usize>();
+        assert!(generated > 40, "{kind:?}: {generated} scenes");
+        assert!(confusion[k][k] * 100 >= 95 * generated, "{kind:?}: recognised as {:?}", confusion[k]);
+    }
 }
 
 #[test]

@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use cyclesafe::app::jobs::import::ImportSpmd;
 use cyclesafe::app::jobs::{JobSpec, KIND_NAMES};
+use cyclesafe::data::event::CyclistEvent;
 use cyclesafe::data::spmd::read_spmd_dir;
 use cyclesafe::data::synthetic;
 use cyclesafe::jobs::{Claimant, JobState, Standing};
@@ -49,7 +50,7 @@ fn config() -> cyclesafe::config::Config {
 }
 
 fn split() -> SplitSettings {
-    SplitSettings { seed: 5, test_events: 10, validation_fraction: 0.2 }
+    SplitSettings { seed: 5, test_events: 10, validation_fraction: 0.2, scenes: config().data.scenes }
 }
 
 /// What a sequence of store calls answers, as text that must be the same on both backends.
@@ -71,10 +72,23 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
         seen.push(format!("{} {} events {samples} samples", s.as_str(), loaded.len()));
         // Every kept event comes back with its samples as imported, bit for bit.
         for e in &loaded {
-            let original = found.iter().find(|f| f.start_time_cs == e.event.start_time_cs && f.trip == e.event.trip);
+            let key = |f: &CyclistEvent| (f.trip, f.obstacle_id, f.start_time_cs);
+            let original = found.iter().find(|f| key(f) == key(&e.event));
             assert_eq!(Some(&e.event), original, "event {} round-trips", e.id);
         }
     }
+    // Scenes: each event's scene holds it, and a scene's events share one split.
+    let mut scenes = std::collections::BTreeMap::new();
+    for s in [Split::Train, Split::Validation, Split::Test] {
+        for e in events::load_split(store, s).await.unwrap() {
+            let id = e.scene.expect("imported with scenes");
+            let scene = events::scene(store, id).await.unwrap().unwrap();
+            assert!(scene.events.contains(&e.id));
+            assert_eq!(*scenes.entry(id).or_insert(s), s, "scene {id} lies in one split");
+        }
+    }
+    let stats = cyclesafe::store::stats::stats(store).await.unwrap();
+    seen.push(format!("scenes {} {:?}", scenes.len(), stats.scenes));
     let (total, page) = events::list(store, Some(Split::Test), 3, 1).await.unwrap();
     seen.push(format!("test page {total} {:?}", page.iter().map(|e| (e.trip, e.start_time_cs)).collect::<Vec<_>>()));
     let stats = cyclesafe::store::stats::stats(store).await.unwrap();
@@ -132,7 +146,9 @@ async fn exercise(store: &Store, tables: &Path) -> Vec<String> {
 #[tokio::test]
 async fn the_store_answers_alike_on_sqlite_and_postgres() {
     let tables = tempfile::tempdir().unwrap();
-    synthetic::generate(tables.path(), 40, 11, |_| {}).unwrap();
+    // Half the encounters that can be are scenes, so that both backends group and split them.
+    let generator = cyclesafe::data::GeneratorConfig { events: 40, seed: 11, scene_share: 0.5 };
+    synthetic::generate(tables.path(), &generator, |_| {}).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let sqlite = Store::open(&StoreUrl::Sqlite(dir.path().join("s.sqlite"))).await.unwrap();
     let on_sqlite = exercise(&sqlite, tables.path()).await;
@@ -334,7 +350,7 @@ async fn a_job_of_a_killed_replica_is_finished_by_another_once_its_lease_expires
 async fn an_import_into_postgres_is_all_or_nothing_under_kill_9() {
     let work = tempfile::tempdir().unwrap();
     let tables = work.path().join("tables");
-    synthetic::generate(&tables, 1500, 8, |_| {}).unwrap();
+    synthetic::generate(&tables, &cyclesafe::data::GeneratorConfig::plain(1500, 8), |_| {}).unwrap();
     let url = fresh_database("import").await;
     let overrides = vec![format!("store.url={url:?}")];
     let consistent = |what: &str| {

@@ -171,6 +171,10 @@ async fn events_artifacts_health_and_metrics() {
     let (s, v) = call(&app, "GET", &format!("/v1/events/{id}"), None).await;
     assert_eq!(s, StatusCode::OK);
     assert!(!v["samples"].as_array().unwrap().is_empty());
+    // Its scene, whole: the quick profile's encounters are scenes of one.
+    assert_eq!((v["scene"]["kind"].as_str(), v["scene"]["cyclists"].as_i64()), (Some("single"), Some(1)), "{v}");
+    assert_eq!(v["scene"]["events"], serde_json::json!([id]));
+    assert_eq!(v["event"]["scene_id"], v["scene"]["id"]);
     assert_eq!(call(&app, "GET", "/v1/events/999999", None).await.0, StatusCode::NOT_FOUND);
     assert_eq!(call(&app, "GET", "/v1/events/abc", None).await.0, StatusCode::BAD_REQUEST);
     assert_eq!(call(&app, "GET", "/v1/events?limit=0", None).await.0, StatusCode::UNPROCESSABLE_ENTITY);
@@ -378,7 +382,7 @@ async fn import_job_runs_in_the_background_and_reports() {
     let app = service::router(state.clone());
     // Below `imports` beside the store, the default import root.
     let tables = store_dir.path().join("imports/tables");
-    cyclesafe::data::synthetic::generate(&tables, 20, 3, |_| {}).unwrap();
+    cyclesafe::data::synthetic::generate(&tables, &cyclesafe::data::GeneratorConfig::plain(20, 3), |_| {}).unwrap();
     let body = json!({"kind": "import-spmd", "dir": tables}).to_string();
     let (s, v, location) = call_with(&app, "POST", "/v1/jobs", &body, None).await;
     assert_eq!(s, StatusCode::ACCEPTED, "{v}");
@@ -397,7 +401,8 @@ async fn import_job_runs_in_the_background_and_reports() {
     assert_eq!(call(&app, "GET", &format!("/v1/jobs/{}", uuid::Uuid::new_v4()), None).await.0, StatusCode::NOT_FOUND);
     // Not there and not allowed get the same answer: a client learns nothing of the files.
     let outside = tempfile::tempdir().unwrap();
-    cyclesafe::data::synthetic::generate(outside.path(), 5, 3, |_| {}).unwrap();
+    cyclesafe::data::synthetic::generate(outside.path(), &cyclesafe::data::GeneratorConfig::plain(5, 3), |_| {})
+        .unwrap();
     let mut answers = Vec::new();
     for dir in [json!("/no/such/dir"), json!("/etc"), json!("../../"), json!(outside.path())] {
         let body = json!({"kind": "import-spmd", "dir": dir}).to_string();
@@ -427,7 +432,7 @@ async fn import_job_runs_in_the_background_and_reports() {
 async fn a_job_left_processing_by_a_dead_process_runs_again_after_restart() {
     let (store_dir, state) = state_with_fresh_store().await;
     let tables = store_dir.path().join("imports/tables");
-    cyclesafe::data::synthetic::generate(&tables, 12, 4, |_| {}).unwrap();
+    cyclesafe::data::synthetic::generate(&tables, &cyclesafe::data::GeneratorConfig::plain(12, 4), |_| {}).unwrap();
     // What a crash leaves behind: a job marked processing that nobody runs.
     let spec = JobSpec::from(cyclesafe::app::jobs::import::ImportSpmd { dir: tables.display().to_string() });
     let id = common::enqueue(&state.store, &spec, None).await;

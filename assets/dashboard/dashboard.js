@@ -373,6 +373,14 @@ async function showEvent() {
   const select = $("event");
   if (!select.value) return;
   await showPicture($("event-picture"), `/v1/pictures/event/${select.value}?run=${select.dataset.run}`);
+  // The scene it was seen in: its kind and every event of it.
+  const detail = await json(`/v1/events/${select.value}`);
+  const scene = detail.scene;
+  $("event-scene").textContent = !scene
+    ? "no scene recorded (imported before scenes)"
+    : scene.cyclists === 1
+      ? "a scene of one cyclist"
+      : `scene ${scene.id}: ${scene.kind.replace("_", " ")}, ${scene.cyclists} cyclists (events ${scene.events.join(", ")})`;
 }
 
 const guard = (f) => (...args) => f(...args).catch((e) => showError(e.message));

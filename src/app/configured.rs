@@ -62,6 +62,7 @@ pub fn split_settings(config: &Config) -> SplitSettings {
         seed: config.data.split_seed,
         test_events: config.evaluation.test_events,
         validation_fraction: config.data.validation_fraction,
+        scenes: config.data.scenes,
     }
 }
 

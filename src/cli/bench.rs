@@ -264,8 +264,13 @@ fn bench_import(
         let _ = std::fs::remove_dir_all(&dir);
         // Two other targets per background frame.
         let background = (target as f64 / 2.0 / 10.0 / encounters as f64).max(0.0);
-        let mut report = synthetic::generate_with_background(&dir, encounters, 1, background, |_| {})
-            .with_context(|| format!("generating {}", dir.display()))?;
+        let mut report = synthetic::generate_with_background(
+            &dir,
+            &crate::data::GeneratorConfig::plain(encounters, 1),
+            background,
+            |_| {},
+        )
+        .with_context(|| format!("generating {}", dir.display()))?;
         if junk > 0 {
             append_junk(&dir.join("DataFrontTargets.csv"), junk)?;
             report.rows[0] += junk;
@@ -284,7 +289,12 @@ fn bench_import(
         ctx.block_on(async {
             let store = Store::open(&crate::store::StoreUrl::Sqlite(store_path.clone())).await?;
             let dataset = events::NewDataset::from_report("synthetic", &dir, &imported, serde_json::json!({}));
-            let split = events::SplitSettings { seed: 1, test_events: 60, validation_fraction: 0.15 };
+            let split = events::SplitSettings {
+                seed: 1,
+                test_events: 60,
+                validation_fraction: 0.15,
+                scenes: config.data.scenes,
+            };
             events::import(&store, &dataset, &found, split).await?;
             store.close().await;
             anyhow::Ok(())

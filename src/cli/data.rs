@@ -11,8 +11,9 @@ use serde_json::json;
 
 use crate::comfort::dataset::{DangerShare, danger_share};
 use crate::config::Config;
+use crate::data::scene::SceneKind;
 use crate::data::spmd::{self, ImportReport, TableKind};
-use crate::data::synthetic;
+use crate::data::{GeneratorConfig, synthetic};
 use crate::reach::ValueFunction;
 use crate::reach::ValueFunctionName;
 use crate::store::events::{self, ImportOutcome};
@@ -35,6 +36,10 @@ pub enum DataCommand {
         /// Seed (default: generator.seed).
         #[arg(long)]
         seed: Option<u64>,
+        /// Share of the pass and hold-back encounters that are scenes of several cyclists,
+        /// in [0, 1] (default: generator.scene_share).
+        #[arg(long)]
+        scene_share: Option<f64>,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
@@ -53,8 +58,14 @@ pub enum DataCommand {
 pub fn run(ctx: &crate::app::Context, cmd: &DataCommand) -> Result<()> {
     let config = ctx.config();
     match cmd {
-        DataCommand::Generate { events, seed, out } => {
-            generate(out, events.unwrap_or(config.generator.events), seed.unwrap_or(config.generator.seed))
+        DataCommand::Generate { events, seed, scene_share, out } => {
+            let generator = GeneratorConfig {
+                events: events.unwrap_or(config.generator.events),
+                seed: seed.unwrap_or(config.generator.seed),
+                scene_share: scene_share.unwrap_or(config.generator.scene_share),
+            };
+            generator.validate().map_err(|e| e.within("generator"))?;
+            generate(out, &generator)
         }
         DataCommand::ImportSpmd { dir } => ctx.block_on(async {
             import(config, ctx.store().await?, dir, "spmd", json!({})).await?;
@@ -90,7 +101,8 @@ pub fn run(ctx: &crate::app::Context, cmd: &DataCommand) -> Result<()> {
             if n > 0 {
                 println!("store {}: {n} events, nothing to generate", config.store.url);
             } else {
-                let (events, seed) = (config.generator.events, config.generator.seed);
+                let generator = config.generator;
+                let GeneratorConfig { events, seed, scene_share } = generator;
                 let dir = config
                     .store
                     .url
@@ -98,16 +110,26 @@ pub fn run(ctx: &crate::app::Context, cmd: &DataCommand) -> Result<()> {
                     .and_then(Path::parent)
                     .filter(|p| !p.as_os_str().is_empty())
                     .unwrap_or(Path::new("data"))
-                    .join(format!("synthetic-{events}-seed{seed}"));
-                generate(&dir, events, seed)?;
-                import(config, store, &dir, "synthetic", json!({ "events": events, "seed": seed })).await?;
+                    .join(if scene_share > 0.0 {
+                        format!("synthetic-{events}-seed{seed}-scenes{scene_share}")
+                    } else {
+                        format!("synthetic-{events}-seed{seed}")
+                    });
+                generate(&dir, &generator)?;
+                let parameters = if scene_share > 0.0 {
+                    json!({ "events": events, "seed": seed, "scene_share": scene_share })
+                } else {
+                    json!({ "events": events, "seed": seed })
+                };
+                import(config, store, &dir, "synthetic", parameters).await?;
             }
             Ok(())
         }),
     }
 }
 
-fn generate(out: &Path, events: usize, seed: u64) -> Result<()> {
+fn generate(out: &Path, generator: &GeneratorConfig) -> Result<()> {
+    let GeneratorConfig { events, seed, .. } = *generator;
     let started = Instant::now();
     let bar = ProgressBar::new(events as u64);
     bar.set_style(
@@ -115,7 +137,7 @@ fn generate(out: &Path, events: usize, seed: u64) -> Result<()> {
             .expect("valid template")
             .progress_chars("=> "),
     );
-    let report = synthetic::generate(out, events, seed, |n| bar.set_position(n as u64))
+    let report = synthetic::generate(out, generator, |n| bar.set_position(n as u64))
         .with_context(|| format!("writing synthetic tables to {}", out.display()))?;
     bar.finish_and_clear();
     let [pass, hold, path, far, short] = report.scenarios;
@@ -123,6 +145,11 @@ fn generate(out: &Path, events: usize, seed: u64) -> Result<()> {
         "generated {events} encounters (seed {seed}) in {}: pass {pass}, hold back {hold}, bike path {path}, far {far}, short {short}",
         out.display()
     );
+    if report.scenes[0] < events {
+        let kinds: Vec<String> =
+            SceneKind::ALL.iter().zip(report.scenes).map(|(k, n)| format!("{} {n}", k.as_str())).collect();
+        println!("  scenes: {} ({} cyclist tracks)", kinds.join(", "), report.tracks);
+    }
     println!(
         "  rows: DataFrontTargets {}, DataWsu {}, DataLane {} ({:.1} s)",
         report.rows[0],
@@ -251,6 +278,24 @@ fn print_stats(s: &stats::StoreStats) {
     let [kept, range, duration, right] = s.by_status;
     println!("events: {kept} kept (train {train}, validation {validation}, test {test})");
     println!("dropped: max range {range}, min duration {duration}, right side {right}");
+    let scenes: i64 = s.scenes.per_kind.iter().map(|k| k.1).sum();
+    if scenes > 0 {
+        let kinds: Vec<String> = s
+            .scenes
+            .per_kind
+            .iter()
+            .map(|(k, n, kept)| {
+                format!("{} {n} ({:.1} %, {kept} kept events)", k.as_str(), 100.0 * *n as f64 / scenes as f64)
+            })
+            .collect();
+        println!("scenes: {scenes}: {}", kinds.join(", "));
+    }
+    if s.scenes.without_scene > 0 {
+        println!(
+            "  {} events were imported before scenes were recorded: each is a scene of its own (import the tables into a new store to group them)",
+            s.scenes.without_scene
+        );
+    }
     println!("distributions over kept events:");
     println!(
         "  {:<28} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",

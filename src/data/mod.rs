@@ -2,6 +2,7 @@
 //! settings of extraction (the configuration's `[data]` section).
 
 pub mod event;
+pub mod scene;
 pub mod settings;
 pub mod smoothing;
 pub mod spmd;

@@ -44,6 +44,8 @@ pub struct DataConfig {
     /// What an imported value may be: a row with a value outside its bounds is counted as
     /// malformed and left out.
     pub bounds: ImportBounds,
+    /// Which tracks of a trip make one scene (docs/model.md section 6).
+    pub scenes: super::scene::SceneRule,
 }
 
 /// Physical bounds on imported values (`data.bounds`), each `[lo, hi]`.
@@ -84,13 +86,15 @@ pub fn within(v: f64, [lo, hi]: [f64; 2]) -> bool {
 }
 
 /// The synthetic event generator.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GeneratorConfig {
     /// Cyclist tracks to generate.
     pub events: usize,
     /// Seed.
     pub seed: u64,
+    /// Share of the encounters that are scenes of several cyclists (docs/model.md section 8).
+    pub scene_share: f64,
 }
 
 impl DataConfig {
@@ -118,6 +122,7 @@ impl DataConfig {
                 "must be in [16, data.max_line_bytes]",
             ));
         }
+        data.scenes.validate().map_err(|e| e.within("scenes"))?;
         for (key, [lo, hi]) in data.bounds.named() {
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
                 return Err(SettingError::new(
@@ -132,11 +137,16 @@ impl DataConfig {
 }
 
 impl GeneratorConfig {
+    /// `events` encounters from `seed`, without scenes.
+    pub const fn plain(events: usize, seed: u64) -> Self {
+        Self { events, seed, scene_share: 0.0 }
+    }
+
     /// Checks every value against its allowed range; errors name the key within `[generator]`.
     pub fn validate(&self) -> Result<(), SettingError> {
         if !(1..=10_000_000).contains(&self.events) {
             return Err(SettingError::new("events", self.events, "must be in [1, 10000000]"));
         }
-        Ok(())
+        crate::settings::number("scene_share", self.scene_share, crate::settings::Range::closed(0.0, 1.0))
     }
 }

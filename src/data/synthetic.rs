@@ -21,6 +21,16 @@
 //!
 //! Every frame also holds one to three other targets (cars, trucks, motorbikes,
 //! pedestrians), and a trip may hold several encounters that reuse the camera's obstacle id.
+//!
+//! Scenes (`generator.scene_share`, 0 by default, so that the default dataset is what it
+//! was before scenes): that share of the `pass` and `hold back` encounters carries more
+//! cyclists, each its own track under its own obstacle id, drawn evenly from four kinds
+//! (docs/model.md section 8): a group riding in line (2 to 4 cyclists, 3 to 8 m apart), two
+//! abreast (0.8 to 1.3 m apart across the road), one on each side (the first keeping right,
+//! the second just over the centre line; the driver passes between), and one oncoming in
+//! the overtaking lane
+//! (which caps how far left the driver moves). The other cyclists are tracked while the
+//! first one's track lasts and they are 0.5 to 48 m ahead.
 
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
@@ -30,6 +40,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Gamma, LogNormal, Normal};
 use serde::Serialize;
+
+use super::GeneratorConfig;
+use super::scene::SceneKind;
 
 /// Frames per second of every table.
 const HZ: f64 = 10.0;
@@ -76,6 +89,14 @@ pub struct GenerationReport {
     pub scenarios: [usize; 5],
     /// Data rows written: DataFrontTargets, DataWsu, DataLane.
     pub rows: [u64; 3],
+    /// Scenes per kind, in [`SceneKind::ALL`]'s order (every encounter is a scene; the
+    /// dropped scenarios are single).
+    pub scenes: [usize; 5],
+    /// Cyclist tracks written (one per encounter, plus the other cyclists of scenes).
+    pub tracks: usize,
+    /// Each encounter's scene: (device, trip, first and last row's time [cs], kind), so that
+    /// what the importer makes of a scene can be checked against what was generated.
+    pub truth: Vec<(i64, i64, i64, i64, SceneKind)>,
 }
 
 /// One 10 Hz frame of an encounter's ground truth, in a road frame (x along the road,
@@ -98,6 +119,62 @@ struct Frame {
 struct Encounter {
     lane_width: f64,
     frames: Vec<Frame>,
+    /// The other cyclists of a scene: per cyclist, per frame, where it is (x, y, speed) and
+    /// whether the camera reports it.
+    others: Vec<Vec<(f64, f64, f64, bool)>>,
+}
+
+/// Another cyclist of a scene, drawn before the encounter starts.
+#[derive(Clone, Copy, Debug)]
+struct Companion {
+    /// Along the road: ahead of the first cyclist by this much, when the host's rows start
+    /// (then it rides with it, or at its own speed) [m].
+    x0: f64,
+    /// Lateral position from the lane centre [m] (before its sway).
+    y0: f64,
+    /// Its own speed [m/s], or `None` when it rides with the first cyclist.
+    speed: Option<f64>,
+    sway: (f64, f64, f64),
+}
+
+impl Companion {
+    /// The other cyclists of a scene of `kind` around a first cyclist riding as `plan` says.
+    fn draw(rng: &mut impl Rng, kind: SceneKind, plan: &Plan) -> Vec<Self> {
+        let sway = |rng: &mut dyn rand::RngCore| {
+            (rng.random_range(0.05..0.2), rng.random_range(0.3..0.7), rng.random_range(0.0..std::f64::consts::TAU))
+        };
+        match kind {
+            SceneKind::Single => Vec::new(),
+            SceneKind::InLine => {
+                let mut ahead = 0.0;
+                (0..rng.random_range(1..=3))
+                    .map(|_| {
+                        ahead += rng.random_range(3.0..8.0);
+                        let y0 = plan.cyc_y0 + gaussian(rng, 0.15);
+                        Self { x0: ahead, y0, speed: None, sway: sway(rng) }
+                    })
+                    .collect()
+            }
+            SceneKind::Abreast => {
+                let (x0, y0) = (rng.random_range(-0.5..0.5), plan.cyc_y0 + rng.random_range(0.8..1.3));
+                vec![Self { x0, y0, speed: None, sway: sway(rng) }]
+            }
+            SceneKind::BothSides => {
+                // Just over the centre line (about to turn left, or on a narrow road's other
+                // side), while the first one keeps right.
+                let (x0, y0) = (rng.random_range(2.0..15.0), plan.lane_width / 2.0 + rng.random_range(0.2..0.8));
+                let speed = plan.cyc_speed * rng.random_range(0.8..1.2);
+                vec![Self { x0, y0, speed: Some(speed), sway: sway(rng) }]
+            }
+            SceneKind::Oncoming => {
+                // It closes in on the first cyclist during the host's margin before the
+                // track: from 20-35 m ahead, it is about 0-15 m ahead at the track's start.
+                let x0 = rng.random_range(20.0..35.0);
+                let y0 = plan.lane_width * rng.random_range(0.8..1.1);
+                vec![Self { x0, y0, speed: Some(-rng.random_range(3.0..7.0)), sway: sway(rng) }]
+            }
+        }
+    }
 }
 
 fn gaussian(rng: &mut impl Rng, sd: f64) -> f64 {
@@ -133,6 +210,10 @@ struct Plan {
     cyclist_brake_at: f64,
     short_len: f64,
     far_len: f64,
+    /// How far left of the first cyclist the cyclist the driver passes rides (abreast).
+    pass_offset: f64,
+    /// The leftmost the driver's centre goes while passing (a cyclist on the left).
+    pass_cap: Option<f64>,
 }
 
 impl Plan {
@@ -202,7 +283,16 @@ impl Plan {
             cyclist_brake_at: rng.random_range(1.0..4.0),
             short_len: rng.random_range(0.3..0.9),
             far_len: rng.random_range(1.5..4.0),
+            pass_offset: 0.0,
+            pass_cap: None,
         }
+    }
+
+    /// Where the driver aims while passing the cyclists: `clearance` left of the leftmost
+    /// one it passes, no further left than a cyclist on the left leaves room for.
+    fn pass_target(&self, t: f64) -> f64 {
+        let target = self.cyclist_y(t) + self.pass_offset + self.clearance + 1.2;
+        self.pass_cap.map_or(target, |cap| target.min(cap))
     }
 
     /// The cyclist's planned lateral position at `t`.
@@ -240,7 +330,7 @@ impl Driver {
                         || (!p.follows && dx < p.start_shift_at));
                 if can_pass {
                     self.passing = true;
-                    let target_y = p.cyclist_y(t) + p.clearance + 1.2;
+                    let target_y = p.pass_target(t);
                     let hw = ((target_y - hy) * 1.5).clamp(-p.pass_lateral_speed, p.pass_lateral_speed);
                     (if hv < p.pass_speed { p.pass_accel } else { 0.0 }, hw)
                 } else if p.follows {
@@ -283,10 +373,22 @@ impl Driver {
     }
 }
 
-/// Simulates one encounter at 10 Hz.
-fn simulate(rng: &mut impl Rng, scenario: EncounterKind) -> Encounter {
+/// Simulates one encounter at 10 Hz, with the other cyclists of a scene of `kind`.
+fn simulate(rng: &mut impl Rng, scenario: EncounterKind, kind: SceneKind) -> Encounter {
     let dt = 1.0 / HZ;
-    let plan = Plan::draw(rng, scenario);
+    let mut plan = Plan::draw(rng, scenario);
+    if kind == SceneKind::BothSides {
+        plan.cyc_y0 = -plan.lane_width / 2.0 + rng.random_range(0.4..1.0);
+    }
+    let companions = Companion::draw(rng, kind, &plan);
+    match kind {
+        SceneKind::Abreast => plan.pass_offset = companions[0].y0 - plan.cyc_y0,
+        SceneKind::BothSides | SceneKind::Oncoming => plan.pass_cap = Some(companions[0].y0 - 1.4),
+        SceneKind::Single | SceneKind::InLine => {}
+    }
+    let mut others: Vec<Vec<(f64, f64, f64, bool)>> = vec![Vec::new(); companions.len()];
+    let mut other_x: Vec<f64> = companions.iter().map(|c| plan.dx0 - plan.cyc_speed * HOST_MARGIN + c.x0).collect();
+    let mut other_done = vec![false; companions.len()];
     let margin = (HOST_MARGIN * HZ) as usize;
     let mut frames = Vec::new();
     let (mut hx, mut hy, mut hv) = (0.0, rng.random_range(-0.2..0.2), plan.host_v0);
@@ -313,6 +415,14 @@ fn simulate(rng: &mut impl Rng, scenario: EncounterKind) -> Encounter {
         if track_started && !tracked && track_done_at.is_none() {
             track_done_at = Some(n);
         }
+        for (k, c) in companions.iter().enumerate() {
+            let x = if c.speed.is_some() { other_x[k] } else { cx + c.x0 };
+            let seen = tracked && !other_done[k] && (plan.end_at_range..48.0).contains(&(x - hx));
+            let had = others[k].last().is_some_and(|o| o.3);
+            other_done[k] |= had && !seen;
+            let y = cx_y(c.y0, c.sway.0, c.sway.1, c.sway.2, t) + gaussian(rng, 0.02);
+            others[k].push((x, y, c.speed.unwrap_or(cv), seen));
+        }
         frames.push(Frame {
             host_x: hx,
             host_y: hy,
@@ -335,12 +445,15 @@ fn simulate(rng: &mut impl Rng, scenario: EncounterKind) -> Encounter {
         }
         cv = (cv + a_c * dt).max(1.0);
         cx += cv * dt;
+        for (x, c) in other_x.iter_mut().zip(&companions) {
+            *x += c.speed.unwrap_or(cv) * dt;
+        }
         hv = (hv + ha * dt).max(0.0);
         hx += hv * dt;
         hy += hw * dt;
         t += dt;
     }
-    Encounter { lane_width: plan.lane_width, frames }
+    Encounter { lane_width: plan.lane_width, frames, others }
 }
 
 /// The cyclist's lateral position with its sway.
@@ -451,8 +564,8 @@ pub const LANE_HEADER: [&str; 8] = [
 
 /// Writes `events` encounters (seeded) as DataFrontTargets.csv, DataWsu.csv and
 /// DataLane.csv in `dir`.
-pub fn generate(dir: &Path, events: usize, seed: u64, progress: impl FnMut(usize)) -> io::Result<GenerationReport> {
-    generate_with_background(dir, events, seed, 0.0, progress)
+pub fn generate(dir: &Path, generator: &GeneratorConfig, progress: impl FnMut(usize)) -> io::Result<GenerationReport> {
+    generate_with_background(dir, generator, 0.0, progress)
 }
 
 /// [`generate`], with `background_seconds` of driving without any cyclist after every
@@ -460,11 +573,11 @@ pub fn generate(dir: &Path, events: usize, seed: u64, progress: impl FnMut(usize
 /// rows, which the importer must stream past. Used by the import benchmark.
 pub fn generate_with_background(
     dir: &Path,
-    events: usize,
-    seed: u64,
+    generator: &GeneratorConfig,
     background_seconds: f64,
     mut progress: impl FnMut(usize),
 ) -> io::Result<GenerationReport> {
+    let GeneratorConfig { events, seed, scene_share } = *generator;
     std::fs::create_dir_all(dir)?;
     let mut front = TableWriter::create(&dir.join("DataFrontTargets.csv"), &FRONT_HEADER, true)?;
     let mut wsu = TableWriter::create(&dir.join("DataWsu.csv"), &WSU_HEADER, false)?;
@@ -488,7 +601,19 @@ pub fn generate_with_background(
         for _ in 0..in_trip {
             let scenario = EncounterKind::draw(&mut rng);
             report.scenarios[scenario as usize] += 1;
-            let enc = simulate(&mut rng, scenario);
+            // Drawn only when scenes are asked for, so that without them the draws (and the
+            // dataset) are what they were before scenes.
+            let kind = if scene_share > 0.0
+                && matches!(scenario, EncounterKind::Pass | EncounterKind::HoldBack)
+                && rng.random_bool(scene_share)
+            {
+                SceneKind::ALL[rng.random_range(1..SceneKind::ALL.len())]
+            } else {
+                SceneKind::Single
+            };
+            report.scenes[kind as usize] += 1;
+            let enc = simulate(&mut rng, scenario, kind);
+            report.tracks += 1 + enc.others.iter().filter(|o| o.iter().any(|f| f.3)).count();
             // The camera reuses obstacle ids: keep the id for the next encounter 30 % of
             // the time, so that only the time gap separates the two tracks.
             if !rng.random_bool(0.3) {
@@ -500,6 +625,7 @@ pub fn generate_with_background(
                 EncounterIds { device, trip, obstacle, start_cs: time_cs, gps_epoch_ms, lat0, lon0, heading },
                 (&mut front, &mut wsu, &mut lane),
             )?;
+            report.truth.push((device, trip, time_cs, time_cs + 10 * enc.frames.len() as i64, kind));
             time_cs += (enc.frames.len() as i64) * 10 + rng.random_range(50..400) * 10;
             if background_seconds > 0.0 {
                 let frames = (background_seconds * HZ) as usize;
@@ -628,9 +754,19 @@ fn write_encounter(
     let id = |n: usize| [ids.device.to_string(), ids.trip.to_string(), (ids.start_cs + 10 * n as i64).to_string()];
     for (n, fr) in enc.frames.iter().enumerate() {
         let [device, trip, time] = id(n);
-        // Mobileye targets: the cyclist while tracked, and the other targets.
+        // Mobileye targets: the cyclist while tracked, the scene's other cyclists while
+        // tracked (target ids 6 on, obstacle ids clear of the other targets'), and the other
+        // targets.
         if fr.tracked {
-            front.row(&cyclist_row(rng, fr, ids.obstacle, [&device, &trip, &time]))?;
+            front.row(&cyclist_row(rng, fr, (1, ids.obstacle), [&device, &trip, &time]))?;
+        }
+        for (k, other) in enc.others.iter().enumerate() {
+            let (cyc_x, cyc_y, cyc_v, seen) = other[n];
+            if seen {
+                let ids_k = (6 + k as i64, (ids.obstacle + 10 + 2 * k as i64) % 64);
+                let at = Frame { cyc_x, cyc_y, cyc_v, ..*fr };
+                front.row(&cyclist_row(rng, &at, ids_k, [&device, &trip, &time]))?;
+            }
         }
         if fr.tracked || n % 3 == 0 {
             for (k, &(oid, kind, r0, y, dv)) in others.iter().enumerate() {
@@ -671,9 +807,14 @@ fn write_encounter(
     Ok(())
 }
 
-/// The cyclist's `DataFrontTargets` row in frame `fr` (range, range rate and transversal
-/// with the camera's noise and quantisation).
-fn cyclist_row(rng: &mut impl Rng, fr: &Frame, obstacle: i64, [device, trip, time]: [&String; 3]) -> [String; 11] {
+/// The cyclist's `DataFrontTargets` row in frame `fr` under (target id, obstacle id) (range,
+/// range rate and transversal with the camera's noise and quantisation).
+fn cyclist_row(
+    rng: &mut impl Rng,
+    fr: &Frame,
+    (target, obstacle): (i64, i64),
+    [device, trip, time]: [&String; 3],
+) -> [String; 11] {
     let f = java_float;
     let dx = fr.cyc_x - fr.host_x;
     let range = quantise(dx + gaussian(rng, 0.08 + 0.004 * dx.abs()), MOBILEYE_GRID);
@@ -684,7 +825,7 @@ fn cyclist_row(rng: &mut impl Rng, fr: &Frame, obstacle: i64, [device, trip, tim
         device.clone(),
         trip.clone(),
         time.clone(),
-        "1".into(),
+        target.to_string(),
         obstacle.to_string(),
         f(range),
         f(rate),
@@ -766,7 +907,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for _ in 0..200 {
             let s = EncounterKind::draw(&mut rng);
-            let e = simulate(&mut rng, s);
+            let e = simulate(&mut rng, s, SceneKind::Single);
             let tracked: Vec<&Frame> = e.frames.iter().filter(|f| f.tracked).collect();
             let secs = tracked.len() as f64 / HZ;
             match s {

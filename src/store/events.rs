@@ -6,6 +6,7 @@ use sqlx::{AnyConnection, AnyPool, Row};
 use super::splits::{self, Split};
 use super::{Store, StoreError, placeholders};
 use crate::data::event::{CyclistEvent, DropReason, Sample};
+use crate::data::scene::{self, SceneKind, SceneRule};
 
 /// A dataset about to be stored.
 #[derive(Clone, Debug)]
@@ -43,7 +44,7 @@ impl NewDataset {
     }
 }
 
-/// How splits are drawn.
+/// How scenes are grouped and splits drawn (whole scenes go to one split).
 #[derive(Clone, Copy, Debug)]
 pub struct SplitSettings {
     /// Seed.
@@ -52,6 +53,8 @@ pub struct SplitSettings {
     pub test_events: usize,
     /// Fraction of the rest that is validation.
     pub validation_fraction: f64,
+    /// Which tracks make one scene.
+    pub scenes: SceneRule,
 }
 
 /// What an import did to the store.
@@ -114,10 +117,19 @@ pub async fn import(
     .fetch_one(&mut *tx)
     .await?;
     let (mut inserted, mut duplicates) = (0, 0);
-    for event in events {
-        match insert_event(&mut tx, dataset_id, event).await? {
-            true => inserted += 1,
-            false => duplicates += 1,
+    for members in scene::group(events, &split.scenes) {
+        let scene_id =
+            insert_scene(&mut tx, dataset_id, &members.iter().map(|&i| &events[i]).collect::<Vec<_>>()).await?;
+        let before = inserted;
+        for &i in &members {
+            match insert_event(&mut tx, dataset_id, &events[i], scene_id).await? {
+                true => inserted += 1,
+                false => duplicates += 1,
+            }
+        }
+        if inserted == before {
+            // Every track of it was stored before (under that import's scene).
+            sqlx::query("DELETE FROM scenes WHERE id = $1").bind(scene_id).execute(&mut *tx).await?;
         }
     }
     splits::recompute(&mut tx, split.seed, split.test_events, split.validation_fraction).await?;
@@ -125,13 +137,39 @@ pub async fn import(
     Ok(ImportOutcome::Imported { dataset_id, inserted, duplicates })
 }
 
-/// Inserts one event (and its samples when kept); `false` if it is already stored.
-async fn insert_event(conn: &mut AnyConnection, dataset_id: i64, e: &CyclistEvent) -> Result<bool, StoreError> {
+/// Inserts the scene of `members` (one trip's tracks, in order of first detection); its id.
+async fn insert_scene(conn: &mut AnyConnection, dataset_id: i64, members: &[&CyclistEvent]) -> Result<i64, StoreError> {
+    let first = members[0];
+    let end = members.iter().map(|e| e.end_time_cs).max().unwrap_or(first.end_time_cs);
+    Ok(sqlx::query_scalar(
+        "INSERT INTO scenes (dataset_id, device, trip, start_time_cs, end_time_cs, cyclists, kind) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7) RETURNING id",
+    )
+    .bind(dataset_id)
+    .bind(first.device)
+    .bind(first.trip)
+    .bind(first.start_time_cs)
+    .bind(end)
+    .bind(members.len() as i64)
+    .bind(scene::classify(members).as_str())
+    .fetch_one(&mut *conn)
+    .await?)
+}
+
+/// Inserts one event of scene `scene_id` (and its samples when kept); `false` if it is
+/// already stored.
+async fn insert_event(
+    conn: &mut AnyConnection,
+    dataset_id: i64,
+    e: &CyclistEvent,
+    scene_id: i64,
+) -> Result<bool, StoreError> {
     let s = e.summary();
     let id: Option<i64> = sqlx::query_scalar(
         "INSERT INTO events (dataset_id, device, trip, obstacle_id, start_time_cs, end_time_cs, samples, \
-         duration_s, max_range_m, min_range_m, min_lateral_m, mean_host_speed, mean_cyclist_speed, status, dropped_by) \
-         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15) ON CONFLICT DO NOTHING RETURNING id",
+         duration_s, max_range_m, min_range_m, min_lateral_m, mean_host_speed, mean_cyclist_speed, status, dropped_by, \
+         scene_id) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16) ON CONFLICT DO NOTHING RETURNING id",
     )
     .bind(dataset_id)
     .bind(e.device)
@@ -148,6 +186,7 @@ async fn insert_event(conn: &mut AnyConnection, dataset_id: i64, e: &CyclistEven
     .bind(s.mean_cyclist_speed)
     .bind(if e.dropped_by.is_none() { "kept" } else { "dropped" })
     .bind(e.dropped_by.map(DropReason::as_str))
+    .bind(scene_id)
     .fetch_optional(&mut *conn)
     .await?;
     let Some(event_id) = id else { return Ok(false) };
@@ -188,6 +227,9 @@ pub struct StoredEvent {
     pub id: i64,
     /// Its split (kept events only).
     pub split: Option<Split>,
+    /// Its scene's id (`None` for events imported before scenes were recorded: each such
+    /// event is a scene of its own).
+    pub scene: Option<i64>,
     /// The event (samples loaded for kept events).
     pub event: CyclistEvent,
 }
@@ -214,7 +256,7 @@ fn parse_reason(s: Option<String>) -> Result<Option<DropReason>, StoreError> {
 }
 
 const EVENT_COLUMNS: &str =
-    "e.id, e.device, e.trip, e.obstacle_id, e.start_time_cs, e.end_time_cs, e.dropped_by, s.split";
+    "e.id, e.device, e.trip, e.obstacle_id, e.start_time_cs, e.end_time_cs, e.dropped_by, s.split, e.scene_id";
 
 async fn samples_of(pool: &AnyPool, event_id: i64) -> Result<Vec<Sample>, StoreError> {
     let rows = sqlx::query(
@@ -251,6 +293,7 @@ async fn stored_event(pool: &AnyPool, row: &sqlx::any::AnyRow) -> Result<StoredE
     Ok(StoredEvent {
         id,
         split: parse_split(row.try_get(7)?)?,
+        scene: row.try_get(8)?,
         event: CyclistEvent {
             device: row.try_get(1)?,
             trip: row.try_get(2)?,
@@ -288,10 +331,12 @@ pub struct EventListing {
     pub dropped_by: Option<String>,
     /// Its split (kept events).
     pub split: Option<String>,
+    /// Its scene (none for events imported before scenes were recorded).
+    pub scene_id: Option<i64>,
 }
 
 const LISTING: &str = "SELECT e.id, e.device, e.trip, e.obstacle_id, e.start_time_cs, e.duration_s, e.samples, \
-    e.min_range_m, e.status, e.dropped_by, s.split FROM events e LEFT JOIN splits s ON s.event_id = e.id";
+    e.min_range_m, e.status, e.dropped_by, s.split, e.scene_id FROM events e LEFT JOIN splits s ON s.event_id = e.id";
 
 /// A page of events (kept and dropped, in id order), of one split if given, and how many
 /// match in all.
@@ -395,4 +440,47 @@ pub async fn load_split(store: &Store, split: Split) -> Result<Vec<StoredEvent>,
 /// Number of events in the store.
 pub async fn count(store: &Store) -> Result<i64, StoreError> {
     Ok(sqlx::query_scalar("SELECT COUNT(*) FROM events").fetch_one(store.pool()).await?)
+}
+
+/// A scene as stored: its tracks (kept and dropped) in order of first detection.
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize, utoipa::ToSchema)]
+pub struct StoredScene {
+    /// Scene id.
+    pub id: i64,
+    /// What it looks like (docs/model.md section 6).
+    pub kind: SceneKind,
+    /// Tracks grouped into it at import.
+    pub cyclists: i64,
+    /// First detection of any of its tracks [cs].
+    pub start_time_cs: i64,
+    /// Last detection [cs].
+    pub end_time_cs: i64,
+    /// Its events' ids, in order of first detection.
+    pub events: Vec<i64>,
+}
+
+/// Scene `id` with its events' ids, or `None`.
+pub async fn scene(store: &Store, id: i64) -> Result<Option<StoredScene>, StoreError> {
+    let Some(row) = sqlx::query("SELECT kind, cyclists, start_time_cs, end_time_cs FROM scenes WHERE id = $1")
+        .bind(id)
+        .fetch_optional(store.pool())
+        .await?
+    else {
+        return Ok(None);
+    };
+    let kind: String = row.try_get(0)?;
+    let kind = SceneKind::parse(&kind).ok_or_else(|| StoreError::Corrupt(format!("unknown scene kind `{kind}`")))?;
+    let events: Vec<i64> =
+        sqlx::query_scalar("SELECT id FROM events WHERE scene_id = $1 ORDER BY start_time_cs, obstacle_id, id")
+            .bind(id)
+            .fetch_all(store.pool())
+            .await?;
+    Ok(Some(StoredScene {
+        id,
+        kind,
+        cyclists: row.try_get(1)?,
+        start_time_cs: row.try_get(2)?,
+        end_time_cs: row.try_get(3)?,
+        events,
+    }))
 }

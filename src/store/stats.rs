@@ -4,6 +4,7 @@
 use serde::Serialize;
 
 use super::{Store, StoreError};
+use crate::data::scene::SceneKind;
 
 /// Quantiles of one per-event quantity over the kept events.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -58,6 +59,17 @@ pub struct StoreStats {
     pub by_status: [i64; 4],
     /// Distributions over kept events.
     pub distributions: Vec<Distribution>,
+    /// Scenes per kind.
+    pub scenes: SceneStats,
+}
+
+/// Scenes per kind (docs/model.md section 6).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct SceneStats {
+    /// Per kind, in `SceneKind::ALL`'s order: (kind, scenes, kept events in them).
+    pub per_kind: Vec<(SceneKind, i64, i64)>,
+    /// Events imported before scenes were recorded (each a scene of its own).
+    pub without_scene: i64,
 }
 
 /// The `q`-quantile of sorted values by linear interpolation.
@@ -136,7 +148,24 @@ pub async fn stats(store: &Store) -> Result<StoreStats, StoreError> {
     .into_iter()
     .flatten()
     .collect();
-    Ok(StoreStats { datasets, per_split, by_status, distributions })
+    let mut per_kind = Vec::with_capacity(SceneKind::ALL.len());
+    for kind in SceneKind::ALL {
+        let scenes: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM scenes WHERE kind = $1")
+            .bind(kind.as_str())
+            .fetch_one(pool)
+            .await?;
+        let kept: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM events e JOIN scenes c ON c.id = e.scene_id WHERE c.kind = $1 AND e.status = 'kept'",
+        )
+        .bind(kind.as_str())
+        .fetch_one(pool)
+        .await?;
+        per_kind.push((kind, scenes, kept));
+    }
+    let without_scene =
+        sqlx::query_scalar("SELECT COUNT(*) FROM events WHERE scene_id IS NULL").fetch_one(pool).await?;
+    let scenes = SceneStats { per_kind, without_scene };
+    Ok(StoreStats { datasets, per_split, by_status, distributions, scenes })
 }
 
 #[cfg(test)]

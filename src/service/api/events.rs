@@ -9,7 +9,7 @@ use utoipa::{IntoParams, ToSchema};
 use crate::data::event::Sample;
 use crate::service::error::{ApiError, ErrorBody};
 use crate::service::state::Shared;
-use crate::store::events::{self, EventListing};
+use crate::store::events::{self, EventListing, StoredScene};
 use crate::store::splits::Split;
 
 /// Pagination and filters of the event list.
@@ -48,6 +48,9 @@ pub struct EventDetail {
     /// Samples in the model's frame (kept events; empty for dropped ones).
     #[schema(value_type = Vec<Object>)]
     pub samples: Vec<Sample>,
+    /// The scene it was seen in, with every event of it (docs/model.md section 6); none for
+    /// an event imported before scenes were recorded.
+    pub scene: Option<StoredScene>,
 }
 
 /// Lists events, paginated.
@@ -69,7 +72,7 @@ pub async fn list(
 /// One event with its samples.
 #[utoipa::path(get, path = "/v1/events/{id}", tag = "events", operation_id = "get_event", params(("id" = i64, Path, description = "Event id")),
     responses(
-        (status = 200, description = "The event and its samples", body = EventDetail),
+        (status = 200, description = "The event, its samples and its scene (every event seen with it)", body = EventDetail),
         (status = 400, description = "The id is not an integer", body = ErrorBody),
         (status = 404, description = "No such event", body = ErrorBody),
     ))]
@@ -79,5 +82,9 @@ pub async fn get(
 ) -> Result<Json<EventDetail>, ApiError> {
     let (event, samples) =
         events::get_listed(&state.store, id).await?.ok_or_else(|| ApiError::not_found(format!("no event {id}")))?;
-    Ok(Json(EventDetail { event, samples }))
+    let scene = match event.scene_id {
+        Some(scene) => events::scene(&state.store, scene).await?,
+        None => None,
+    };
+    Ok(Json(EventDetail { event, samples, scene }))
 }
