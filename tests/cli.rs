@@ -141,6 +141,8 @@ fn precompute_query_and_plot_with_the_quick_profile() {
     let value = v["value"].as_f64().unwrap();
     assert!(value > 30.0 && value <= 99.0, "{v}");
 
+    scene_answers(&run, d, value);
+
     let out = run(&["plot", "time-to-unsafe", "--dy", "-0.5", "--out", "fig/time.svg"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let svg = std::fs::read_to_string(d.join("fig/time.svg")).unwrap();
@@ -162,6 +164,49 @@ fn precompute_query_and_plot_with_the_quick_profile() {
     let out = run(&["plot", "value-slice", "--out", "fig/x.jpg"]);
     assert!(!out.status.success());
     assert!(stderr(&out).contains(".png or .svg"), "{}", stderr(&out));
+}
+
+/// `cyclesafe scene`: each cyclist's value as `value` gives it (`alone` for the cyclist at
+/// (100, 0, 0) at 10 m/s), the critical one, the smallest; the CSV form; bad scenes refused.
+fn scene_answers(run: &impl Fn(&[&str]) -> Output, d: &Path, alone: f64) {
+    let value = alone;
+    // A scene: each cyclist's value as `value` gives it, the critical one, the smallest.
+    let out = run(&["scene", "--speed", "10", "--cyclist", "12,-3,1.5", "--cyclist=-4,-2,-1", "--cyclist", "100,0,0"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let scene: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    let values: Vec<f64> = scene["results"].as_array().unwrap().iter().map(|r| r["value"].as_f64().unwrap()).collect();
+    assert_eq!(values[2], value, "the third cyclist is the one valued alone above");
+    let smallest = values.iter().copied().fold(f64::INFINITY, f64::min);
+    assert_eq!(scene["value"].as_f64(), Some(smallest));
+    assert_eq!(values[scene["critical"].as_u64().unwrap() as usize - 1], smallest);
+    assert!(scene["conflict"].is_boolean() && scene["conflict_scope"].as_str().unwrap().contains("no certificate"));
+    for (args, says) in [
+        (&["scene", "--cyclist", "1,0,0"][..], "speed"),
+        (&["scene", "--speed", "10", "--cyclist", "1,0"][..], "three numbers"),
+        (
+            &["scene", "--speed", "10", "--cyclist", "1,0,0", "--cyclist", "1,0,0"][..],
+            "cyclist 2: the same state as cyclist 1",
+        ),
+        (&["scene", "--speed", "10", "--cyclist", "1,0,5000"][..], "cyclist 1.dy"),
+    ] {
+        let out = run(args);
+        assert!(!out.status.success() && stderr(&out).contains(says), "{args:?}: {}", stderr(&out));
+    }
+    std::fs::write(
+        d.join("scenes.csv"),
+        "scene,dx,dv,dy,speed\n1,12,-3,1.5,10\n1,-4,-2,-1,10\n1,100,0,0,10\n2,100,0,0,10\n",
+    )
+    .unwrap();
+    let out = run(&["scene", "--csv", "scenes.csv"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    let rows: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 2, "{text}");
+    assert_eq!((rows[0][1], rows[0][3].parse::<f64>().unwrap()), ("3", smallest));
+    assert_eq!((rows[1][1], rows[1][3].parse::<f64>().unwrap()), ("1", value));
+    std::fs::write(d.join("scenes.csv"), "scene,dx,dv,dy,speed\n1,12,-3,1.5,10\n2,1,0,0,10\n1,5,0,0,10\n").unwrap();
+    let out = run(&["scene", "--csv", "scenes.csv"]);
+    assert!(!out.status.success() && stderr(&out).contains("line 4: scene 1 appears again"), "{}", stderr(&out));
 }
 
 #[test]

@@ -132,6 +132,8 @@ struct ValueFunction {
     inner: cyclesafe::reach::ValueFunction,
     name: ValueFunctionName,
     path: PathBuf,
+    /// The configuration it records (the safety filter of a scene's conflict flag).
+    config: Config,
 }
 
 impl ValueFunction {
@@ -176,7 +178,7 @@ impl ValueFunction {
             let meta = cyclesafe::artifact::read_meta(&dir, name).map_err(runtime_error)?;
             let config = recorded_config(&meta.config, &dir)?;
             let (inner, _) = cyclesafe::artifact::load_value_function(&dir, name, &config).map_err(runtime_error)?;
-            Ok(Self { inner, name, path: dir })
+            Ok(Self { inner, name, path: dir, config })
         })
     }
 
@@ -259,6 +261,59 @@ impl ValueFunction {
         out.set_item("unsafe", column(py, &q, |t| t.query.unsafe_))?;
         out.set_item("inside", column(py, &q, |t| t.query.inside()))?;
         out.set_item("time_to_unsafe", column(py, &q, |t| seconds(t.time_to_unsafe)))?;
+        Ok(out)
+    }
+
+    /// The value of a scene of several cyclists (docs/model.md section 5a), as `cyclesafe
+    /// scene` and `POST /v1/scenes/value` give it: `cyclists` of shape `(k, 3)` (dx [m],
+    /// dv [m/s], dy [m] of each, relative to the one vehicle; 1 to 64, no two alike), the
+    /// vehicle's `speed` [m/s] (the game with speed needs it) at `horizon` [s] (default T).
+    /// A dict: `values` and `time_to_unsafe` per cyclist, `critical` (the index of the
+    /// smallest value), `value` (the scene's: the smallest, an upper bound on the joint
+    /// value), `conflict` (whether no action keeps every cyclist above the filter's margin
+    /// although each is above it, with the road open; `None` without the speed) and
+    /// `conflict_scope` (what the flag covers: its absence is no certificate).
+    #[pyo3(signature = (cyclists, speed = None, horizon = None))]
+    fn scene<'py>(
+        &self,
+        py: Python<'py>,
+        cyclists: PyArrayLike2<'py, f64, AllowTypeChange>,
+        speed: Option<f64>,
+        horizon: Option<f64>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let a = cyclists.as_array();
+        let most = self.config.service.max_scene_cyclists;
+        if a.ncols() != 3 || a.nrows() == 0 || a.nrows() > most {
+            return Err(PyValueError::new_err(format!(
+                "cyclists must have shape (k, 3) with 1 <= k <= {most}, columns dx [m], dv [m/s], dy [m]; got {:?}",
+                a.shape()
+            )));
+        }
+        if let Some(tau) =
+            horizon.filter(|tau| !(tau.is_finite() && *tau > 0.0 && *tau <= self.inner.horizon() + 1e-12))
+        {
+            return Err(PyValueError::new_err(format!("horizon {tau}: must be in (0, {}] s", self.inner.horizon())));
+        }
+        let mut states = Vec::with_capacity(a.nrows());
+        for (i, r) in a.rows().into_iter().enumerate() {
+            let state = cyclesafe::app::inputs::RelativeState { dx: r[0], dv: r[1], dy: r[2], speed };
+            let checked = cyclesafe::app::inputs::Quantity::check(&state, &format!("cyclists row {i}"))
+                .map_err(|e| PyValueError::new_err(format!("{}: {}", e.field, e.message)))?;
+            if let Some(j) = states.iter().position(|s: &Encounter| (s.dx, s.dv, s.dy) == (r[0], r[1], r[2])) {
+                return Err(PyValueError::new_err(format!("cyclists row {i}: the same state as row {j}")));
+            }
+            states.push(checked);
+        }
+        let scene = py
+            .detach(|| cyclesafe::app::scenes::value_scene(&self.config, &self.inner, &states, horizon))
+            .map_err(|(i, e)| state_error(i, e))?;
+        let out = PyDict::new(py);
+        out.set_item("values", column(py, &scene.answers, |t| t.query.value))?;
+        out.set_item("time_to_unsafe", column(py, &scene.answers, |t| seconds(t.time_to_unsafe)))?;
+        out.set_item("critical", scene.critical)?;
+        out.set_item("value", scene.value)?;
+        out.set_item("conflict", scene.conflict)?;
+        out.set_item("conflict_scope", cyclesafe::app::scenes::CONFLICT_SCOPE)?;
         Ok(out)
     }
 

@@ -72,6 +72,38 @@ def test_value_function_answers_what_the_command_line_answers(fixture, name, hor
     assert q["unsafe"].any() and not q["unsafe"].all() and not q["inside"].all()
 
 
+def test_scene_answers_what_the_command_line_answers(fixture):
+    """A scene's value from Python equals `cyclesafe scene --csv`'s, scene by scene; a scene
+    of one is the cyclist's own value; the scene's value is the smallest of its cyclists'."""
+    vf = cyclesafe.ValueFunction.load(fixture.artifacts)
+    rng = np.random.default_rng(5)
+    rows, scenes = [], []
+    for scene in range(40):
+        k = 1 + scene % 4
+        speed = float(rng.uniform(0, 30))
+        cyclists = np.column_stack([rng.uniform(-10, 30, k), rng.uniform(0, 15, k) - speed, rng.uniform(-3, 3, k)])
+        scenes.append((speed, cyclists))
+        rows += [[scene, *c, speed] for c in cyclists]
+    path = fixture.root / "scenes.csv"
+    np.savetxt(path, np.array(rows), delimiter=",", header="scene,dx,dv,dy,speed", comments="", fmt="%.17g")
+    out = list(csv.DictReader(io.StringIO(fixture.run("scene", "--csv", str(path)).stdout)))
+    assert len(out) == len(scenes)
+    for row, (speed, cyclists) in zip(out, scenes):
+        answer = vf.scene(cyclists, speed=speed)
+        np.testing.assert_array_equal(answer["values"], vf.value(np.column_stack([cyclists, np.full(len(cyclists), speed)])))
+        assert answer["value"] == float(row["value"]) == answer["values"].min()
+        assert answer["critical"] + 1 == int(row["critical"]) and answer["critical"] == int(np.argmin(answer["values"]))
+        assert str(answer["conflict"]).lower() == row["conflict"]
+        assert "no certificate" in answer["conflict_scope"]
+    # Without the speed the game with speed refuses; bad scenes are refused naming the row.
+    with pytest.raises(ValueError, match="speed"):
+        vf.scene(scenes[1][1])
+    with pytest.raises(ValueError, match="same state as row 0"):
+        vf.scene(np.array([[5.0, -1.0, 1.0], [5.0, -1.0, 1.0]]), speed=10.0)
+    with pytest.raises(ValueError, match="shape"):
+        vf.scene(np.zeros((0, 3)), speed=10.0)
+
+
 def test_value_function_known_answers_and_refusals(fixture):
     vf = cyclesafe.ValueFunction.load(fixture.artifacts / "value_nominal.npy")
     # Inside the collision disc: V = -r there and the cyclist needs no time at all.

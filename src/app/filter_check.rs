@@ -16,6 +16,7 @@ use crate::nav::invariance::{
     self, Adversary, CheckSettings, OneStepDrop, Run, StartSampling, Starts, Summary, Underneath, against_events,
     against_worst_case,
 };
+use crate::nav::scene_check::{SceneSampling, SceneStart, SceneSummary, scene_runs};
 use crate::nav::{FilterSettings, NavSettings, PolicyName, QFunction, SafetyFilter, Scenario};
 use crate::reach::ValueFunctionName;
 use crate::reach::sets::Interval;
@@ -189,4 +190,63 @@ pub fn check_filter(
         rows.extend(unfiltered);
     }
     Ok(FilterCheckReport { margin: settings.margin, steps, values, drops, rows })
+}
+
+/// The scene check of one value function's filter with one policy underneath, from one kind
+/// of scene start against every cyclist playing one adversary.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SceneCheckRow {
+    /// The value function the filter decides by.
+    pub value_function: ValueFunctionName,
+    /// The policy underneath: `random`, or a learned policy's name and seed.
+    pub underneath: String,
+    /// Where the runs started.
+    pub starts: SceneStart,
+    /// How every cyclist played.
+    pub adversary: Adversary,
+    /// What the runs show.
+    pub summary: SceneSummary,
+}
+
+/// The filter's promise in scenes (docs/model.md section 8): for every loaded value function
+/// of the game with speed, a random policy and the best run of the learned policy rewarded
+/// with it underneath, every kind of scene start, both adversaries; `check.runs` runs of
+/// `check.seconds` each.
+pub fn check_filter_scenes(config: &Config, artifacts: &Artifacts, check: &FilterCheck) -> Result<Vec<SceneCheckRow>> {
+    let nav = NavSettings::from_config(config);
+    let settings = filter_settings(config, &nav);
+    let steps = (check.seconds / nav.dt).round() as usize;
+    let check_settings = CheckSettings { steps, max_yaw: config.dynamics.vehicle.max_yaw, dt: nav.dt };
+    let mut rows = Vec::new();
+    for loaded in artifacts.values.iter() {
+        let name = loaded.meta.name;
+        let filter = SafetyFilter::new(&loaded.value, settings)?;
+        let learned = PolicyName::ALL.into_iter().find(|p| p.value_function() == name).and_then(|p| {
+            let best = best_run(artifacts.policies.iter().filter(|r| r.meta.name == p).map(|r| &r.meta))?;
+            artifacts.policies.iter().find(|r| std::ptr::eq(&r.meta, best))
+        });
+        let mut under = vec![("random".to_owned(), Underneath::Random { seed: check.seed })];
+        if let Some(p) = learned {
+            let label = format!("{} seed {}", p.meta.name.as_str(), p.meta.seed);
+            under.push((label, Underneath::Greedy(&p.native as &dyn QFunction)));
+        }
+        for (label, underneath) in &under {
+            for starts in SceneStart::ALL {
+                for &adversary in &check.adversaries {
+                    let sampling =
+                        SceneSampling { runs: check.runs, margin: settings.margin, starts, seed: check.seed };
+                    let runs = scene_runs(&filter, &nav, *underneath, check_settings, sampling, adversary)
+                        .with_context(|| format!("the {name} filter's {} scenes", starts.as_str()))?;
+                    rows.push(SceneCheckRow {
+                        value_function: name,
+                        underneath: label.clone(),
+                        starts,
+                        adversary,
+                        summary: SceneSummary::of(&runs),
+                    });
+                }
+            }
+        }
+    }
+    Ok(rows)
 }

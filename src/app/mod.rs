@@ -21,6 +21,7 @@ pub mod precompute;
 pub mod progress;
 pub mod recommend;
 mod results;
+pub mod scenes;
 pub mod sets;
 mod stored;
 pub mod trajectory;

@@ -51,7 +51,7 @@ type Checked<Q> = (u64, Q, <Q as Quantity>::Checked);
 /// chunks of checked rows. The header must name every column `Q` needs (in any case and
 /// order); a field that is not a number, or out of its bounds, stops the read with an error
 /// naming the file, the line, the column and what is allowed.
-fn read_rows<Q: Quantity>(path: &Path, mut each: impl FnMut(&[Checked<Q>]) -> Result<()>) -> Result<()> {
+pub(super) fn read_rows<Q: Quantity>(path: &Path, mut each: impl FnMut(&[Checked<Q>]) -> Result<()>) -> Result<()> {
     let input: Box<dyn Read> = if path == Path::new("-") {
         Box::new(std::io::stdin().lock())
     } else {

@@ -11,6 +11,7 @@ mod plot;
 mod precompute;
 mod progress;
 mod query;
+mod scene;
 mod sets;
 mod study;
 mod worker;
@@ -119,6 +120,9 @@ pub enum Command {
     Openapi,
     /// Query a value function at one state (prints JSON), or at every state of a CSV.
     Value(query::ValueArgs),
+    /// Value a scene of several cyclists: each one's value, the critical one, the scene's
+    /// value and whether their escapes conflict (prints JSON); or every scene of a CSV.
+    Scene(scene::SceneArgs),
     /// Classify the comfort samples of a CSV with the comfort model.
     Classify(batch::ClassifyArgs),
     /// Recommend an action for every observation of a CSV.
@@ -197,6 +201,7 @@ fn run_in(ctx: &crate::app::Context, command: Command) -> Result<()> {
         Command::Data(cmd) => data::run(ctx, &cmd),
         Command::Evaluate(args) => evaluate::run(ctx, &args),
         Command::Value(args) => query::run(config, &args),
+        Command::Scene(args) => scene::run(config, &args),
         Command::Export(cmd) => export::run(config, &cmd),
         Command::Classify(args) => batch::classify(config, &args),
         Command::Recommend(args) => batch::recommend(config, &args),

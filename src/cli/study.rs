@@ -52,6 +52,11 @@ pub enum StudyCommand {
         /// Seed of the starting states and of the random policy.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Scenes instead: runs from scenes of two to four cyclists (in line, abreast, one on
+        /// each side, anywhere) with every cyclist's V above the margin, against every
+        /// cyclist at once (docs/model.md section 8).
+        #[arg(long)]
+        scenes: bool,
     },
 }
 
@@ -127,7 +132,8 @@ pub fn run(ctx: &crate::app::Context, cmd: &StudyCommand) -> Result<()> {
     match cmd {
         StudyCommand::Comfort { only, seeds } => study_comfort(ctx, only, *seeds),
         StudyCommand::Learners { only } => study_learners(ctx, only),
-        StudyCommand::Filter { runs, seconds, seed } => study_filter(ctx, *runs, *seconds, *seed),
+        StudyCommand::Filter { runs, seconds, seed, scenes: false } => study_filter(ctx, *runs, *seconds, *seed),
+        StudyCommand::Filter { runs, seconds, seed, scenes: true } => study_filter_scenes(ctx, *runs, *seconds, *seed),
     }
 }
 
@@ -175,6 +181,51 @@ fn study_filter(ctx: &crate::app::Context, runs: usize, seconds: f64, seed: u64)
     }
     print_filter_rows(&report);
     print_filter_failures(&report);
+    Ok(())
+}
+
+/// `cyclesafe study filter --scenes`: the filter's promise in scenes, one row per filter,
+/// policy, kind of scene and adversary.
+fn study_filter_scenes(ctx: &crate::app::Context, runs: usize, seconds: f64, seed: u64) -> Result<()> {
+    use crate::app::filter_check::{FilterCheck, check_filter_scenes};
+    let config = ctx.config();
+    if !(seconds.is_finite() && seconds > 0.0 && seconds <= 600.0) {
+        anyhow::bail!("--seconds must be in (0, 600], got {seconds}");
+    }
+    let artifacts = crate::app::Artifacts::load(config, None)?;
+    let check = FilterCheck { runs, seconds, seed, ..FilterCheck::default() };
+    let rows = check_filter_scenes(config, &artifacts, &check)?;
+    println!(
+        "HJ safety filter in scenes, margin {} m, runs of {seconds} s from scenes with every V(s_i) above the margin, every \
+         cyclist playing the adversary at once (worst-case: its own pairwise d*, uncoordinated; best-reply: its best \
+         corner one step ahead, which for the scene's minimum is also the coordinated one-step search); `flagged`: a \
+         conflict was flagged at some step before the run failed (or at all, for runs that did not)",
+        config.navigation.filter.margin
+    );
+    println!();
+    println!(
+        "| filter by | policy underneath | scenes | cyclists play | runs | reached min V <= 0 | collisions | failed, flagged before | flagged runs | flagged at the start | left the grid | interventions per run | smallest V [m] |"
+    );
+    println!("|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for row in &rows {
+        let s = &row.summary;
+        println!(
+            "| V_{} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.3} |",
+            row.value_function.as_str(),
+            row.underneath,
+            row.starts.as_str(),
+            row.adversary.as_str(),
+            s.runs,
+            s.unsafe_runs,
+            s.collisions,
+            s.failed_with_flag,
+            s.flagged_runs,
+            s.flagged_at_start,
+            s.left_grid,
+            s.interventions_per_run,
+            s.min_value
+        );
+    }
     Ok(())
 }
 

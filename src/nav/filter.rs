@@ -147,8 +147,9 @@ pub struct SceneDecision {
     pub conflict: bool,
 }
 
-/// The index of the smallest of `values` (the first among equals; 0 for none).
-fn critical(values: &[f64]) -> usize {
+/// The index of the smallest of `values` (the first among equals; 0 for none): the critical
+/// cyclist of a scene.
+pub fn critical(values: &[f64]) -> usize {
     (0..values.len()).fold(0, |c, i| if values[i] < values[c] { i } else { c })
 }
 
@@ -397,7 +398,7 @@ impl<'a> SafetyFilter<'a> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::config::Config;
     use crate::nav::env::{Ending, Episode, NavSettings, Road, Scenario};
@@ -408,7 +409,7 @@ mod tests {
     }
 
     /// The quick profile's nominal value function, solved here, and its navigation settings.
-    fn quick_nominal() -> (ValueFunction, NavSettings) {
+    pub(crate) fn quick_nominal() -> (ValueFunction, NavSettings) {
         let config = Config::quick();
         let problem = crate::app::reach_problem(&config);
         let game = problem.nominal_game();

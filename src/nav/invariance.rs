@@ -48,7 +48,12 @@ pub enum Underneath<'a> {
 }
 
 impl Underneath<'_> {
-    fn choose(&self, obs: &RawObservation, nav: &NavSettings, rng: &mut ChaCha8Rng) -> anyhow::Result<Action> {
+    pub(crate) fn choose(
+        &self,
+        obs: &RawObservation,
+        nav: &NavSettings,
+        rng: &mut ChaCha8Rng,
+    ) -> anyhow::Result<Action> {
         Ok(match self {
             Self::Random { .. } => nav.actions.get(rng.random_range(0..nav.actions.len())),
             Self::Greedy(q) => {
@@ -59,7 +64,7 @@ impl Underneath<'_> {
         })
     }
 
-    fn seed(&self, k: usize) -> u64 {
+    pub(crate) fn seed(&self, k: usize) -> u64 {
         match self {
             Self::Random { seed } => seed + k as u64,
             Self::Greedy(_) => 0,
@@ -317,7 +322,7 @@ impl<'a> Tracker<'a> {
 }
 
 /// The corners of a cyclist's box.
-fn corners(b: &InputBox) -> [[f64; 2]; 4] {
+pub(crate) fn corners(b: &InputBox) -> [[f64; 2]; 4] {
     let (a, w) = (b.accel, b.lateral_velocity);
     [[a.lo, w.lo], [a.lo, w.hi], [a.hi, w.lo], [a.hi, w.hi]]
 }
@@ -488,14 +493,43 @@ pub fn against_worst_case(
         .par_iter()
         .enumerate()
         .map(|(k, &(e, cyclist_speed))| {
-            let av = AvState { x: 0.0, y: 0.0, v: e.speed.unwrap_or(0.0), yaw: 0.0 };
-            let cyclist = CyclistState { x: e.dx, y: e.dy, v: cyclist_speed };
-            let ep = Episode::against(&scenario, nav, value, av, cyclist);
-            let mut rng = ChaCha8Rng::seed_from_u64(underneath.seed(k));
-            drive(filter, nav, underneath, settings, ep, Some(adversary), &mut rng)
+            one_run(filter, nav, (underneath, underneath.seed(k)), settings, &scenario, (e, cyclist_speed), adversary)
         })
         .collect::<anyhow::Result<Vec<_>>>()
         .map(|runs| WorstCaseRuns { runs, uncertified })
+}
+
+/// One run on the open road from `e` (the AV straight at the origin, the cyclist at
+/// `cyclist_speed`) against `adversary`, the policy underneath seeded with `seed`.
+fn one_run(
+    filter: &SafetyFilter<'_>,
+    nav: &NavSettings,
+    (underneath, seed): (Underneath<'_>, u64),
+    settings: CheckSettings,
+    scenario: &Scenario,
+    (e, cyclist_speed): (Encounter, f64),
+    adversary: Adversary,
+) -> anyhow::Result<Run> {
+    let av = AvState { x: 0.0, y: 0.0, v: e.speed.unwrap_or(0.0), yaw: 0.0 };
+    let cyclist = CyclistState { x: e.dx, y: e.dy, v: cyclist_speed };
+    let ep = Episode::against(scenario, nav, filter.value(), av, cyclist);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    drive(filter, nav, underneath, settings, ep, Some(adversary), &mut rng)
+}
+
+/// [`one_run`] on an open road as long as the run: the one-cyclist run the scene check's
+/// runs of one cyclist are compared with.
+#[cfg(test)]
+pub(crate) fn single_run(
+    filter: &SafetyFilter<'_>,
+    nav: &NavSettings,
+    underneath: (Underneath<'_>, u64),
+    settings: CheckSettings,
+    start: (Encounter, f64),
+    adversary: Adversary,
+) -> anyhow::Result<Run> {
+    let scenario = open_road(settings.steps as f64 * nav.dt);
+    one_run(filter, nav, underneath, settings, &scenario, start, adversary)
 }
 
 /// Runs against a worst-case cyclist, and how many drawn starts with `V > margin` the

@@ -21,6 +21,7 @@ pub mod filter;
 pub mod invariance;
 pub mod policy;
 pub mod rollout;
+pub mod scene_check;
 pub mod settings;
 
 pub use actions::{Action, ActionSet};

@@ -10,6 +10,7 @@ use utoipa::ToSchema;
 use super::actions::{Recommendation, recommendation};
 use crate::app::inputs::{Observation, Quantity};
 use crate::app::recommend::{Decision, safety_filter};
+use crate::app::scenes;
 use crate::nav::PolicyName;
 use crate::nav::env::RawObservation;
 use crate::nav::policy::greedy;
@@ -102,11 +103,6 @@ pub struct SceneRecommendation {
     /// What a conflict flag covers.
     pub conflict_scope: &'static str,
 }
-
-/// What `conflict_scope` says.
-const CONFLICT_SCOPE: &str = "A conflict is looked for one step ahead (with the filter's lookahead): a conflict that comes \
-     later is not flagged, so its absence is no certificate; the scene's value is optimistic wherever the cyclists' \
-     pairwise escapes differ.";
 
 /// The scene's observations, one per cyclist, checked: fields named `vehicle.speed` or
 /// `cyclists[2].dx`; no cyclists, too many or two alike are refused.
@@ -206,7 +202,7 @@ pub async fn value(
 }
 
 fn scene_value(state: &Shared, served: &ServedSet, req: &SceneValueRequest) -> Result<SceneValueAnswer, ApiError> {
-    use crate::app::inputs::{RANGE_BOUND, RelativeState};
+    use crate::app::inputs::RelativeState;
     let states: Vec<RelativeState> =
         req.cyclists.iter().map(|c| RelativeState { dx: c.dx, dv: c.dv, dy: c.dy, speed: req.speed }).collect();
     let results =
@@ -219,27 +215,21 @@ fn scene_value(state: &Shared, served: &ServedSet, req: &SceneValueRequest) -> R
                 }
                 e
             })?;
-    let critical = (0..results.len()).fold(0, |c, i| if results[i].value < results[c].value { i } else { c });
-    // The filter's verdict, the road left open (no lanes are given).
+    let critical = scenes::critical(&results.iter().map(|r| r.value).collect::<Vec<_>>());
+    // The filter's verdict, the road left open (no lanes are given). Without the vehicle's
+    // speed (the paper's game takes none) the filter cannot predict.
     let loaded = served.models.value(req.function.into()).expect("queried above");
-    // Without the vehicle's speed (the paper's game takes none) the filter cannot predict.
-    let filter = safety_filter(&state.config, &state.nav, &loaded.value).ok().filter(|_| req.speed.is_some());
-    let conflict = filter.map(|filter| {
-        let open_road = |c: &SceneCyclist| RawObservation {
-            dx: c.dx,
-            dv: c.dv,
-            dy: c.dy,
-            speed: req.speed.unwrap_or(0.0),
-            lane_left: RANGE_BOUND,
-            lane_right: RANGE_BOUND,
-            goal_distance: 0.0,
-            yaw: 0.0,
-        };
-        let scene: Vec<RawObservation> = req.cyclists.iter().map(open_road).collect();
-        let actions = &state.nav.actions;
-        filter.decide_scene(&scene, actions.get(0), actions).conflict
-    });
-    Ok(SceneValueAnswer { value: results[critical].value, results, critical, conflict, conflict_scope: CONFLICT_SCOPE })
+    let cyclists: Vec<[f64; 3]> = req.cyclists.iter().map(|c| [c.dx, c.dv, c.dy]).collect();
+    let conflict = req
+        .speed
+        .and_then(|speed| scenes::open_road_conflict(&state.config, &state.nav, &loaded.value, speed, &cyclists));
+    Ok(SceneValueAnswer {
+        value: results[critical].value,
+        results,
+        critical,
+        conflict,
+        conflict_scope: scenes::CONFLICT_SCOPE,
+    })
 }
 
 /// The recommended action for a scene of several cyclists.
@@ -293,7 +283,7 @@ pub async fn recommend(
             critical,
             limiting: scene_decision.as_ref().map(|s| s.limiting),
             conflict: scene_decision.as_ref().map(|s| s.conflict),
-            conflict_scope: CONFLICT_SCOPE,
+            conflict_scope: scenes::CONFLICT_SCOPE,
         }
     })
     .await
