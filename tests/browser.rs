@@ -4,7 +4,7 @@
 //! without them this test fails and says so.
 //!
 //! With `CYCLESAFE_UPDATE_SCREENSHOTS=1` the screenshot goes to `docs/figures/dashboard.png`
-//! (the README shows it); otherwise to a temporary folder.
+//! (docs/http.md shows it); otherwise to a temporary folder.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;

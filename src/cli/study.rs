@@ -1,5 +1,5 @@
 //! `cyclesafe study ...`: comparisons that retrain models under several settings and print
-//! a table, so that the README's choices can be rerun.
+//! a table, so that the choices docs/results.md reports can be rerun.
 
 use anyhow::{Context, Result};
 use clap::Subcommand;

@@ -4,8 +4,8 @@
 //! `YawRateWsu`, byte-order marks, CRLF, Java-style exponents), so that the importer reads it
 //! exactly as it reads real data.
 //!
-//! The figures come from published studies (docs/model.md section 6); every distribution is listed in the
-//! README. A track lasts until the cyclist is alongside the car (out of the front camera's
+//! The figures come from published studies (docs/model.md section 6); every distribution is listed in
+//! docs/data.md. A track lasts until the cyclist is alongside the car (out of the front camera's
 //! view) or until the camera loses it (track life: log-normal, median 3 s, at most 20 s).
 //! Scenarios, with their shares:
 //! - `pass` (55 %): the driver approaches a cyclist riding near the right edge of the lane,
