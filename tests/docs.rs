@@ -85,3 +85,30 @@ fn the_link_pattern_finds_links_and_skips_code() {
     let text = "see [the model](docs/model.md) and ![a picture](docs/figures/x.png).\n```\n[not](a-link)\n```\n";
     assert_eq!(targets(&prose(text)), vec!["docs/model.md", "docs/figures/x.png"]);
 }
+
+/// The command line's reference page, as the binary's own definitions give it.
+fn cli_reference() -> String {
+    let options = clap_markdown::MarkdownOptions::new()
+        .title("The command line: every command and option".to_owned())
+        .show_footer(false);
+    let generated = clap_markdown::help_markdown_custom::<cyclesafe::cli::Cli>(&options);
+    format!(
+        "<!-- Generated from the clap definitions by tests/docs.rs; do not edit. Regenerate with\n     CYCLESAFE_UPDATE_DOCS=1 cargo test --test docs. What the commands are for: cli.md. -->\n\n{}",
+        generated.trim_end()
+    ) + "\n"
+}
+
+#[test]
+fn the_command_line_page_is_what_the_binary_parses() {
+    let path = root().join("docs/cli-reference.md");
+    let want = cli_reference();
+    if std::env::var_os("CYCLESAFE_UPDATE_DOCS").is_some() {
+        std::fs::write(&path, &want).unwrap();
+    }
+    let have = std::fs::read_to_string(&path).unwrap_or_default();
+    assert!(
+        have == want,
+        "docs/cli-reference.md differs from the binary's commands: regenerate it with CYCLESAFE_UPDATE_DOCS=1 cargo test --test docs"
+    );
+    assert!(want.contains("## `cyclesafe scene`") && want.contains("--cyclist"), "the page names the commands");
+}
