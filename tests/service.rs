@@ -248,11 +248,11 @@ async fn checked_in_openapi_matches_what_is_served() {
     // default, 15 s in the quick profile; the speed required within [0, 30] m/s.
     assert_eq!(
         Limits::of(&Config::defaults()),
-        Limits { horizon: 30.0, max_speed: Some(30.0), dy: [-6.0, 6.0], scene_cyclists: 64 }
+        Limits { horizon: 30.0, max_speed: Some(30.0), dy: [-6.0, 6.0], scene_cyclists: 64, batch_scenes: 156 }
     );
     assert_eq!(
         Limits::of(&config),
-        Limits { horizon: 15.0, max_speed: Some(30.0), dy: [-4.0, 4.0], scene_cyclists: 64 }
+        Limits { horizon: 15.0, max_speed: Some(30.0), dy: [-4.0, 4.0], scene_cyclists: 64, batch_scenes: 156 }
     );
     let state = &served["components"]["schemas"]["RelativeState"];
     assert!(state["required"].as_array().unwrap().contains(&"speed".into()), "{state}");
@@ -1521,5 +1521,54 @@ async fn a_scenes_values_are_each_cyclists_and_its_value_the_smallest() {
     ] {
         let (s, v) = call(&app, "POST", "/v1/scenes/value", Some(&scene.to_string())).await;
         assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some(field)), "{scene}: {v}");
+    }
+}
+
+#[tokio::test]
+async fn a_batch_of_scenes_answers_each_as_the_scene_operation_does() {
+    let app = app().await;
+    let scenes = json!([
+        {"speed": 11.0, "cyclists": [{"dx": 30.0, "dv": -1.0, "dy": -1.5}, {"dx": 3.0, "dv": -7.0, "dy": 0.3}]},
+        {"speed": 6.0, "cyclists": [{"dx": -4.0, "dv": 2.0, "dy": 1.4}]},
+        {"speed": 20.0, "cyclists": [{"dx": 12.0, "dv": -9.0, "dy": 0.2}, {"dx": 14.0, "dv": -9.0, "dy": -1.0}, {"dx": 40.0, "dv": -3.0, "dy": 0.0}]}
+    ]);
+    let batch = json!({"function": "comfort", "horizon": 2.0, "scenes": scenes}).to_string();
+    let (s, v) = call(&app, "POST", "/v1/scenes/values", Some(&batch)).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let results = v["results"].as_array().unwrap();
+    assert_eq!(results.len(), 3);
+    for (scene, got) in scenes.as_array().unwrap().iter().zip(results) {
+        let mut one = scene.clone();
+        one["function"] = json!("comfort");
+        one["horizon"] = json!(2.0);
+        let (s, want) = call(&app, "POST", "/v1/scenes/value", Some(&one.to_string())).await;
+        assert_eq!(s, StatusCode::OK, "{want}");
+        assert_eq!(got, &want, "{scene}");
+    }
+    // Refused, named from the batch.
+    let too_many = json!({"scenes": vec![json!({"speed": 1.0, "cyclists": [{"dx": 1.0, "dv": 0.0, "dy": 0.0}]}); 157]});
+    for (body, field) in [
+        (json!({"scenes": []}), "scenes"),
+        (too_many, "scenes"),
+        (
+            json!({"scenes": [{"speed": 1.0, "cyclists": [{"dx": 1.0, "dv": 0.0, "dy": 0.0}]}, {"speed": 1.0, "cyclists": []}]}),
+            "scenes[1].cyclists",
+        ),
+        (
+            json!({"scenes": [{"speed": 1.0, "cyclists": [{"dx": 1.0, "dv": 0.0, "dy": 0.0}]}, {"cyclists": [{"dx": 1.0, "dv": 0.0, "dy": 0.0}]}]}),
+            "scenes[1].speed",
+        ),
+        (
+            json!({"scenes": [{"speed": 1.0, "cyclists": [{"dx": 1.0, "dv": 0.0, "dy": 3000.0}]}]}),
+            "scenes[0].cyclists[0].dy",
+        ),
+        (
+            json!({"horizon": 99.0, "scenes": [{"speed": 1.0, "cyclists": [{"dx": 1.0, "dv": 0.0, "dy": 0.0}]}]}),
+            "horizon",
+        ),
+    ] {
+        let (s, v) = call(&app, "POST", "/v1/scenes/values", Some(&body.to_string())).await;
+        assert_eq!((s, v["field"].as_str()), (StatusCode::UNPROCESSABLE_ENTITY, Some(field)), "{body}: {v}");
+        assert!(v["detail"].as_str().unwrap().starts_with(field), "{v}");
     }
 }

@@ -81,6 +81,7 @@ pub(crate) fn endpoints() -> (OpenApiRouter<Shared>, OpenApiRouter<Shared>) {
         .routes(routes!(api::actions::recommendations))
         .routes(routes!(api::scenes::recommend))
         .routes(routes!(api::scenes::value))
+        .routes(routes!(api::scenes::values))
         .routes(routes!(api::events::list))
         .routes(routes!(api::events::get))
         .routes(routes!(api::ops::artifacts))

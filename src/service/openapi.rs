@@ -153,6 +153,8 @@ pub struct Limits {
     pub dy: [f64; 2],
     /// The most cyclists of a scene (`service.max_scene_cyclists`).
     pub scene_cyclists: usize,
+    /// The most scenes of a batch (`service.max_batch / service.max_scene_cyclists`).
+    pub batch_scenes: usize,
 }
 
 impl Limits {
@@ -168,6 +170,7 @@ impl Limits {
             max_speed,
             dy: [dy.min, dy.max],
             scene_cyclists: config.service.max_scene_cyclists,
+            batch_scenes: super::api::scenes::max_batch_scenes(config),
         }
     }
 }
@@ -293,18 +296,21 @@ fn typed_like(default: &Value) -> Value {
 /// checks them (so that every schema-valid request of those operations is answered).
 pub fn tailor(doc: &mut Value, limits: &Limits) {
     let schemas = &mut doc["components"]["schemas"];
-    for request in ["SceneRecommendRequest", "SceneValueRequest"] {
+    for request in ["SceneRecommendRequest", "SceneValueRequest", "BatchScene"] {
         schemas[request]["properties"]["cyclists"]["maxItems"] = json!(limits.scene_cyclists);
     }
-    for request in ["ValueRequest", "BatchValueRequest", "SceneValueRequest"] {
+    schemas["SceneBatchRequest"]["properties"]["scenes"]["maxItems"] = json!(limits.batch_scenes);
+    for request in ["ValueRequest", "BatchValueRequest", "SceneValueRequest", "SceneBatchRequest"] {
         schemas[request]["properties"]["horizon"]["maximum"] = json!(limits.horizon);
     }
     if let Some(top) = limits.max_speed {
-        let scene = &mut schemas["SceneValueRequest"];
-        scene["properties"]["speed"] = json!({ "type": "number", "minimum": 0.0, "maximum": top,
-            "description": "The vehicle's speed [m/s] (required by the game with speed)." });
-        if let Some(required) = scene["required"].as_array_mut() {
-            required.push(json!("speed"));
+        for request in ["SceneValueRequest", "BatchScene"] {
+            let scene = &mut schemas[request];
+            scene["properties"]["speed"] = json!({ "type": "number", "minimum": 0.0, "maximum": top,
+                "description": "The vehicle's speed [m/s] (required by the game with speed)." });
+            if let Some(required) = scene["required"].as_array_mut() {
+                required.push(json!("speed"));
+            }
         }
     }
     if let Some(top) = limits.max_speed {

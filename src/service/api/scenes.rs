@@ -232,6 +232,101 @@ fn scene_value(state: &Shared, served: &ServedSet, req: &SceneValueRequest) -> R
     })
 }
 
+/// One scene of a batch: the vehicle's speed once, each cyclist's relative state.
+#[derive(Clone, Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct BatchScene {
+    /// The vehicle's speed [m/s] (required by the game with speed).
+    #[serde(default)]
+    #[schema(minimum = 0.0, maximum = 100.0)]
+    pub speed: Option<f64>,
+    /// 1 to `service.max_scene_cyclists` (default 64) cyclists, no two alike.
+    #[schema(min_items = 1, max_items = 64)]
+    pub cyclists: Vec<SceneCyclist>,
+}
+
+/// Several scenes to value at once.
+#[derive(Clone, Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"function": "nominal", "scenes": [{"speed": 11.0, "cyclists": [{"dx": 12.0, "dv": -6.0, "dy": 0.4}, {"dx": 20.0, "dv": -6.0, "dy": -1.2}]}, {"speed": 8.0, "cyclists": [{"dx": 5.0, "dv": -2.0, "dy": 1.0}]}]}))]
+pub struct SceneBatchRequest {
+    /// Which value function (default `nominal`).
+    #[serde(default)]
+    pub function: super::safety::FunctionName,
+    /// 1 to `service.max_batch / service.max_scene_cyclists` scenes (156 by default), so
+    /// that a request holds at most `service.max_batch` cyclists.
+    #[schema(min_items = 1, max_items = 156)]
+    pub scenes: Vec<BatchScene>,
+    /// The horizon of the values [s] (as `POST /v1/safety/values` takes it).
+    #[serde(default)]
+    #[schema(exclusive_minimum = 0.0)]
+    pub horizon: Option<f64>,
+}
+
+/// Each scene's answer, in order.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct SceneBatchAnswer {
+    /// As `POST /v1/scenes/value` answers each scene.
+    pub results: Vec<SceneValueAnswer>,
+}
+
+/// The most scenes a batch may hold: as many as keep its cyclists within `service.max_batch`.
+pub fn max_batch_scenes(config: &crate::config::Config) -> usize {
+    (config.service.max_batch / config.service.max_scene_cyclists.max(1)).max(1)
+}
+
+/// The values of several scenes, each as `POST /v1/scenes/value` gives it.
+#[utoipa::path(post, path = "/v1/scenes/values", tag = "safety", operation_id = "scene_values", request_body = SceneBatchRequest,
+    responses(
+        (status = 200, description = "Each scene's answer, in order", body = SceneBatchAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"))),
+        (status = 422, description = "No scenes or too many, a scene without cyclists or with too many, two cyclists of a scene alike, a field out of range (named, as `scenes[2].cyclists[0].dx`) or a scene's speed missing where the game needs it", body = ErrorBody),
+        (status = 429, description = "Overloaded", body = ErrorBody),
+    ))]
+pub async fn values(
+    State(state): State<Shared>,
+    JsonObject(req): JsonObject<SceneBatchRequest>,
+) -> Result<(ServedBy, Json<SceneBatchAnswer>), ApiError> {
+    super::batch("scenes", req.scenes.len(), max_batch_scenes(&state.config))?;
+    let most = state.config.service.max_scene_cyclists;
+    for (j, scene) in req.scenes.iter().enumerate() {
+        counted(&scene.cyclists, most).map_err(|e| within_scene(e, j))?;
+    }
+    let (shared, served) = (state.clone(), state.current());
+    let tag = served.tag();
+    let results = state
+        .cpu
+        .run("scene batch value query", move || {
+            req.scenes
+                .iter()
+                .enumerate()
+                .map(|(j, scene)| {
+                    let one = SceneValueRequest {
+                        function: req.function,
+                        speed: scene.speed,
+                        cyclists: scene.cyclists.clone(),
+                        horizon: req.horizon,
+                    };
+                    scene_value(&shared, &served, &one).map_err(|e| within_scene(e, j))
+                })
+                .collect::<Result<Vec<_>, ApiError>>()
+        })
+        .await??;
+    Ok((tag, Json(SceneBatchAnswer { results })))
+}
+
+/// A scene's error, its field seen from the batch (`scenes[2].cyclists[0].dx`); the horizon
+/// and the function are the batch's own.
+fn within_scene(mut e: ApiError, j: usize) -> ApiError {
+    if let Some(field) = e.body.field.as_mut().filter(|f| !matches!(f.as_str(), "horizon" | "function")) {
+        let old = field.clone();
+        *field = format!("scenes[{j}].{old}");
+        if e.body.detail.starts_with(&old) {
+            e.body.detail = format!("scenes[{j}].{}", e.body.detail);
+        }
+    }
+    e
+}
+
 /// The recommended action for a scene of several cyclists.
 #[utoipa::path(post, path = "/v1/scenes/recommend", tag = "actions", operation_id = "recommend_scene_action", request_body = SceneRecommendRequest,
     responses(
