@@ -4,8 +4,9 @@
 # each model endpoint at 1, 32 and 256 connections for SECONDS each (default 5), and prints
 # requests/s, p50 and p99 latency, the share of non-2xx answers (429s and others counted
 # from the server's own /metrics), and the server's memory. Ends with the issue's ratios at 32
-# connections (each endpoint's throughput over the single value's of the same run), and the
-# server's memory after eight more runs of recommendations at 256 connections.
+# connections (each endpoint's throughput over the single value's of the same run; scenes of
+# 1, 2 and 4 cyclists against the goal of 1 / (1.2 k)), and the server's memory after eight
+# more runs of recommendations at 256 connections.
 #
 #   bash scripts/bench-load.sh [cyclesafe options, e.g. --profile quick]
 #   SECONDS_PER_RUN=10 CONNECTIONS="1 32 256" bash scripts/bench-load.sh
@@ -50,6 +51,16 @@ scenarios=(
   "recommendation (ours)|/v1/actions/recommend|{\"policy\": \"ours\", \"observation\": $observation}"
   "recommendation (ours + filter)|/v1/actions/recommend|{\"policy\": \"ours\", \"filter\": true, \"observation\": $observation}"
 )
+# Scenes of k = 1, 2 and 4 cyclists (docs/model.md section 5a): the scene's value, and the
+# filtered recommendation for it.
+vehicle='{"speed": 11.0, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60.0}'
+for k in 1 2 4; do
+  cyclists=$(python3 -c "import json; print(json.dumps([{'dx': 12.0 + 6 * i, 'dv': -6.0, 'dy': 0.4 - 0.8 * i} for i in range($k)]))")
+  scenarios+=(
+    "scene value (k = $k)|/v1/scenes/value|{\"speed\": 11.0, \"cyclists\": $cyclists}"
+    "scene recommendation (ours + filter, k = $k)|/v1/scenes/recommend|{\"policy\": \"ours\", \"filter\": true, \"vehicle\": $vehicle, \"cyclists\": $cyclists}"
+  )
+done
 
 rss_mib() { awk '/^VmRSS/ {printf "%.0f", $2 / 1024}' "/proc/$server/status"; }
 hwm_mib() { awk '/^VmHWM/ {printf "%.0f", $2 / 1024}' "/proc/$server/status"; }
@@ -99,5 +110,16 @@ if [[ " $connections " == *" 32 "* ]]; then
   for n in "classification (1 sample)" "recommendation (ours)" "recommendation (ours + filter)"; do
     r=${rate["$n/32"]}
     awk -v n="$n" -v r="$r" -v b="$base" 'BEGIN {printf "at 32 connections, %s: %.0f requests/s = %.0f %% of the single value'"'"'s %.0f\n", n, r, 100 * r / b, b}'
+  done
+  # A scene value of k cyclists costs about k value queries: the goal is at least 1 / (1.2 k)
+  # of the single value's throughput.
+  for k in 1 2 4; do
+    r=${rate["scene value (k = $k)/32"]}
+    awk -v k="$k" -v r="$r" -v b="$base" 'BEGIN {printf "at 32 connections, scene value (k = %d): %.0f requests/s = %.3f of the single value'"'"'s %.0f (goal: at least 1 / (1.2 k) = %.3f): %s\n", k, r, r / b, b, 1 / (1.2 * k), (r / b >= 1 / (1.2 * k)) ? "met" : "NOT met"}'
+  done
+  single=${rate["recommendation (ours + filter)/32"]}
+  for k in 1 2 4; do
+    r=${rate["scene recommendation (ours + filter, k = $k)/32"]}
+    awk -v k="$k" -v r="$r" -v b="$single" 'BEGIN {printf "at 32 connections, scene recommendation (ours + filter, k = %d): %.0f requests/s = %.3f of the filtered recommendation'"'"'s %.0f\n", k, r, r / b, b}'
   done
 fi

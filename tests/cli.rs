@@ -171,7 +171,17 @@ fn precompute_query_and_plot_with_the_quick_profile() {
 fn scene_answers(run: &impl Fn(&[&str]) -> Output, d: &Path, alone: f64) {
     let value = alone;
     // A scene: each cyclist's value as `value` gives it, the critical one, the smallest.
-    let out = run(&["scene", "--speed", "10", "--cyclist", "12,-3,1.5", "--cyclist=-4,-2,-1", "--cyclist", "100,0,0"]);
+    let out = run(&[
+        "scene",
+        "--speed",
+        "10",
+        "--cyclist",
+        "12,-3,1.5",
+        "--cyclist=-4,-2,-1",
+        "--cyclist",
+        "100,0,0",
+        "--conflict",
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let scene: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
     let values: Vec<f64> = scene["results"].as_array().unwrap().iter().map(|r| r["value"].as_f64().unwrap()).collect();

@@ -1497,7 +1497,7 @@ async fn a_scenes_values_are_each_cyclists_and_its_value_the_smallest() {
         let batch = json!({"function": function, "states": states}).to_string();
         let (s, each) = call(&app, "POST", "/v1/safety/values", Some(&batch)).await;
         assert_eq!(s, StatusCode::OK, "{each}");
-        let scene = json!({"function": function, "speed": 11.0, "cyclists": cyclists}).to_string();
+        let scene = json!({"function": function, "speed": 11.0, "cyclists": cyclists, "conflict": true}).to_string();
         let (s, v) = call(&app, "POST", "/v1/scenes/value", Some(&scene)).await;
         assert_eq!(s, StatusCode::OK, "{v}");
         // Each cyclist's answer is the batch's, exactly; the scene's value is the smallest.
@@ -1508,6 +1508,10 @@ async fn a_scenes_values_are_each_cyclists_and_its_value_the_smallest() {
         assert_eq!(v["value"].as_f64(), Some(smallest), "{v}");
         assert_eq!(values[v["critical"].as_u64().unwrap() as usize], smallest, "{v}");
         assert!(v["conflict"].is_boolean() && v["conflict_scope"].as_str().unwrap().contains("no certificate"), "{v}");
+        // Not asked for, the flag is not looked for; the values are the same.
+        let unasked = json!({"function": function, "speed": 11.0, "cyclists": cyclists}).to_string();
+        let (_, w) = call(&app, "POST", "/v1/scenes/value", Some(&unasked)).await;
+        assert_eq!((w["results"].clone(), w["conflict"].is_null()), (v["results"].clone(), true), "{w}");
     }
     // Refused, named: a field out of range, the speed missing (the game with speed), two alike.
     for (scene, field) in [

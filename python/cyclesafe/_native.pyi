@@ -32,7 +32,7 @@ class ValueFunction:
     def query(self, states: _States, horizon: float | None = None) -> dict[str, npt.NDArray[Any]]:
         """value, gradient, optimal_control, unsafe, inside, time_to_unsafe, as arrays."""
     def scene(
-        self, cyclists: _States, speed: float | None = None, horizon: float | None = None
+        self, cyclists: _States, speed: float | None = None, horizon: float | None = None, conflict: bool = False
     ) -> dict[str, Any]:
         """A scene's value: cyclists (k, 3) of dx, dv, dy, the vehicle's speed once; values and time_to_unsafe per
         cyclist, critical (index of the smallest), value (the smallest), conflict (bool or None), conflict_scope."""

@@ -270,16 +270,18 @@ impl ValueFunction {
     /// vehicle's `speed` [m/s] (the game with speed needs it) at `horizon` [s] (default T).
     /// A dict: `values` and `time_to_unsafe` per cyclist, `critical` (the index of the
     /// smallest value), `value` (the scene's: the smallest, an upper bound on the joint
-    /// value), `conflict` (whether no action keeps every cyclist above the filter's margin
-    /// although each is above it, with the road open; `None` without the speed) and
+    /// value), `conflict` (with `conflict=True`: whether no action keeps every cyclist above
+    /// the filter's margin although each is above it, with the road open; `None` when not
+    /// asked and without the speed; it costs a filter decision) and
     /// `conflict_scope` (what the flag covers: its absence is no certificate).
-    #[pyo3(signature = (cyclists, speed = None, horizon = None))]
+    #[pyo3(signature = (cyclists, speed = None, horizon = None, conflict = false))]
     fn scene<'py>(
         &self,
         py: Python<'py>,
         cyclists: PyArrayLike2<'py, f64, AllowTypeChange>,
         speed: Option<f64>,
         horizon: Option<f64>,
+        conflict: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let a = cyclists.as_array();
         let most = self.config.service.max_scene_cyclists;
@@ -305,7 +307,7 @@ impl ValueFunction {
             states.push(checked);
         }
         let scene = py
-            .detach(|| cyclesafe::app::scenes::value_scene(&self.config, &self.inner, &states, horizon))
+            .detach(|| cyclesafe::app::scenes::value_scene(&self.config, &self.inner, &states, horizon, conflict))
             .map_err(|(i, e)| state_error(i, e))?;
         let out = PyDict::new(py);
         out.set_item("values", column(py, &scene.answers, |t| t.query.value))?;

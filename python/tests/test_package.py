@@ -86,15 +86,16 @@ def test_scene_answers_what_the_command_line_answers(fixture):
         rows += [[scene, *c, speed] for c in cyclists]
     path = fixture.root / "scenes.csv"
     np.savetxt(path, np.array(rows), delimiter=",", header="scene,dx,dv,dy,speed", comments="", fmt="%.17g")
-    out = list(csv.DictReader(io.StringIO(fixture.run("scene", "--csv", str(path)).stdout)))
+    out = list(csv.DictReader(io.StringIO(fixture.run("scene", "--csv", str(path), "--conflict").stdout)))
     assert len(out) == len(scenes)
     for row, (speed, cyclists) in zip(out, scenes):
-        answer = vf.scene(cyclists, speed=speed)
+        answer = vf.scene(cyclists, speed=speed, conflict=True)
         np.testing.assert_array_equal(answer["values"], vf.value(np.column_stack([cyclists, np.full(len(cyclists), speed)])))
         assert answer["value"] == float(row["value"]) == answer["values"].min()
         assert answer["critical"] + 1 == int(row["critical"]) and answer["critical"] == int(np.argmin(answer["values"]))
         assert str(answer["conflict"]).lower() == row["conflict"]
         assert "no certificate" in answer["conflict_scope"]
+        assert vf.scene(cyclists, speed=speed)["conflict"] is None
     # Without the speed the game with speed refuses; bad scenes are refused naming the row.
     with pytest.raises(ValueError, match="speed"):
         vf.scene(scenes[1][1])

@@ -54,17 +54,20 @@ pub struct SceneValue {
     pub critical: usize,
     /// The smallest value [m].
     pub value: f64,
-    /// Whether the cyclists' escapes conflict, with the road open.
+    /// Whether the cyclists' escapes conflict, with the road open (when asked).
     pub conflict: Option<bool>,
 }
 
 /// Values a scene of `cyclists` (checked states sharing the vehicle's speed) at `horizon`
-/// (checked to lie in `(0, T]`); an error names the cyclist whose state cannot be valued.
+/// (checked to lie in `(0, T]`), and with `conflict` looks for a conflict (one filter
+/// decision over the scene, about 35 k predicted values); an error names the cyclist whose
+/// state cannot be valued.
 pub fn value_scene(
     config: &Config,
     value: &ValueFunction,
     cyclists: &[Encounter],
     horizon: Option<f64>,
+    conflict: bool,
 ) -> Result<SceneValue, (usize, StateError)> {
     let answers = cyclists
         .iter()
@@ -80,6 +83,7 @@ pub fn value_scene(
     let conflict = cyclists
         .first()
         .and_then(|e| e.speed)
+        .filter(|_| conflict)
         .and_then(|speed| open_road_conflict(config, &NavSettings::from_config(config), value, speed, &relative));
     Ok(SceneValue { value: values.get(critical).copied().unwrap_or(f64::INFINITY), answers, critical, conflict })
 }

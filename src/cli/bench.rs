@@ -82,6 +82,14 @@ pub enum BenchCommand {
         #[arg(long, value_delimiter = ',')]
         junk: Vec<u64>,
     },
+    /// Scenes in-process, one thread (docs/model.md section 5a): scene values and the
+    /// filter's scene decisions per second for scenes of 1, 2 and 4 cyclists, next to single
+    /// value queries and single decisions (the precomputed nominal value function).
+    Scenes {
+        /// Seconds per case.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+    },
 }
 
 /// Peak resident memory of this process [bytes], from `/proc/self/status` (Linux).
@@ -144,6 +152,7 @@ pub fn run(ctx: &crate::app::Context, cmd: &BenchCommand) -> Result<()> {
             bench_import(ctx, rows, junk, *encounters, scratch.as_deref())
         }
         BenchCommand::Comfort { batches, seconds } => bench_comfort(config, batches, *seconds),
+        BenchCommand::Scenes { seconds } => bench_scenes(config, *seconds),
         BenchCommand::Policy { steps, batches, seconds } => bench_policy(ctx, *steps, batches, *seconds),
         BenchCommand::Solver { grids, threads, repeat, per_node, tubes } => {
             for t in tubes {
@@ -464,5 +473,77 @@ fn bench_policy(ctx: &crate::app::Context, steps: usize, batches: &[usize], seco
         );
         Ok(())
     })?;
+    Ok(())
+}
+
+/// Calls `f` for about `seconds` and returns the calls per second.
+fn rate(seconds: f64, mut f: impl FnMut(usize)) -> f64 {
+    let start = std::time::Instant::now();
+    let mut n = 0usize;
+    while n < 16 || start.elapsed().as_secs_f64() < seconds {
+        f(n);
+        n += 1;
+    }
+    n as f64 / start.elapsed().as_secs_f64()
+}
+
+/// `cyclesafe bench scenes`.
+fn bench_scenes(config: &Config, seconds: f64) -> Result<()> {
+    use crate::app::scenes::value_scene;
+    use crate::nav::NavSettings;
+    use crate::nav::env::RawObservation;
+    use crate::reach::Encounter;
+    anyhow::ensure!(seconds.is_finite() && seconds > 0.0, "--seconds must be positive, got {seconds}");
+    let vf = crate::app::ValueFunctions::load(config)?.nominal.value;
+    let nav = NavSettings::from_config(config);
+    let filter = crate::app::recommend::safety_filter(config, &nav, &vf)?;
+    // Cyclists spread ahead of and beside a vehicle at 11 m/s, as the wrk script's scenes.
+    let cyclist = |i: usize| [12.0 + 6.0 * i as f64, -6.0, 0.4 - 0.8 * i as f64];
+    let observation = |[dx, dv, dy]: [f64; 3]| RawObservation {
+        dx,
+        dv,
+        dy,
+        speed: 11.0,
+        lane_left: 1.7,
+        lane_right: 1.7,
+        goal_distance: 60.0,
+        yaw: 0.0,
+    };
+    let one = Encounter::with_speed(cyclist(0), 11.0);
+    let single = rate(seconds, |_| {
+        std::hint::black_box(vf.query_timed(&one, None).ok());
+    });
+    let decide = rate(seconds, |_| {
+        std::hint::black_box(filter.decide(&observation(cyclist(0)), nav.actions.get(0), &nav.actions));
+    });
+    println!("scenes in-process, one thread, V_nominal, the vehicle at 11 m/s");
+    println!("single value queries: {single:.0}/s; single filter decisions: {decide:.0}/s");
+    println!();
+    println!(
+        "| cyclists k | scene values/s | of single values | goal 1 / (1.2 k) | with the conflict flag/s | scene decisions/s | of single decisions | 1 / k |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for k in [1usize, 2, 4] {
+        let states: Vec<Encounter> = (0..k).map(|i| Encounter::with_speed(cyclist(i), 11.0)).collect();
+        let values = rate(seconds, |_| {
+            std::hint::black_box(value_scene(config, &vf, &states, None, false).ok());
+        });
+        let flagged = rate(seconds / 4.0, |_| {
+            std::hint::black_box(value_scene(config, &vf, &states, None, true).ok());
+        });
+        let scene: Vec<RawObservation> = (0..k).map(|i| observation(cyclist(i))).collect();
+        let decisions = rate(seconds, |_| {
+            std::hint::black_box(filter.decide_scene(&scene, nav.actions.get(0), &nav.actions));
+        });
+        println!(
+            "| {k} | {values:.0} | {:.3} | {:.3} | {flagged:.0} | {decisions:.0} | {:.3} | {:.3} |",
+            values / single,
+            1.0 / (1.2 * k as f64),
+            decisions / decide,
+            1.0 / k as f64
+        );
+    }
+    println!();
+    println!("(the conflict flag, asked for, is one filter decision over the scene)");
     Ok(())
 }

@@ -39,6 +39,10 @@ pub struct SceneArgs {
     /// The horizon of the values [s], in (0, T] (default T).
     #[arg(long, allow_negative_numbers = true)]
     pub horizon: Option<f64>,
+    /// Also look for a conflict between the cyclists' escapes (one safety-filter decision
+    /// over each scene, about a hundred times a value's cost).
+    #[arg(long)]
+    pub conflict: bool,
 }
 
 /// A cyclist of `--cyclist DX,DV,DY`.
@@ -77,10 +81,10 @@ fn valued(
     config: &Config,
     vf: &ValueFunction,
     states: &[Encounter],
-    horizon: Option<f64>,
+    (horizon, conflict): (Option<f64>, bool),
     at: &str,
 ) -> Result<SceneValue> {
-    value_scene(config, vf, states, horizon).map_err(|(i, e)| {
+    value_scene(config, vf, states, horizon, conflict).map_err(|(i, e)| {
         let e = state_error(&format!("{at}cyclist {}", i + 1), e);
         anyhow!("{}: {}", e.field, e.message)
     })
@@ -91,7 +95,7 @@ pub fn run(config: &Config, args: &SceneArgs) -> Result<()> {
     let vf = LoadedValue::load(config, args.function)?.value;
     let horizon = check_horizon(args.horizon, &vf, crate::app::value_horizon(config), "--horizon")?;
     if let Some(path) = &args.csv {
-        return scenes_of_csv(config, &vf, horizon, path);
+        return scenes_of_csv(config, &vf, (horizon, args.conflict), path);
     }
     let cyclists: Vec<[f64; 3]> =
         args.cyclists.iter().enumerate().map(|(i, c)| parse_cyclist(i, c)).collect::<Result<_>>()?;
@@ -100,7 +104,7 @@ pub fn run(config: &Config, args: &SceneArgs) -> Result<()> {
         let field = if e.field.ends_with(".speed") { "--speed".to_owned() } else { e.field };
         anyhow!("{field}: {}", e.message)
     })?;
-    let scene = valued(config, &vf, &states, horizon, "")?;
+    let scene = valued(config, &vf, &states, (horizon, args.conflict), "")?;
     let results: Vec<serde_json::Value> = cyclists
         .iter()
         .zip(&scene.answers)
@@ -162,8 +166,8 @@ type Pending = (u64, u64, Vec<Encounter>);
 /// `cyclesafe scene --csv`: one row per scene (its rows one after another): the scene, its
 /// cyclists, the critical one (numbered from 1 within the scene), the scene's value, unsafe,
 /// the time to unsafe (the soonest over its cyclists; empty: none within T) and the conflict
-/// flag (empty without the speed).
-fn scenes_of_csv(config: &Config, vf: &ValueFunction, horizon: Option<f64>, path: &Path) -> Result<()> {
+/// flag (empty unless `--conflict`, and without the speed).
+fn scenes_of_csv(config: &Config, vf: &ValueFunction, asked: (Option<f64>, bool), path: &Path) -> Result<()> {
     let most = config.service.max_scene_cyclists;
     let mut out = csv::Writer::from_writer(std::io::stdout().lock());
     let mut seen = std::collections::HashSet::new();
@@ -178,7 +182,7 @@ fn scenes_of_csv(config: &Config, vf: &ValueFunction, horizon: Option<f64>, path
             bail!("{at}the vehicle's speed differs between its rows (a scene has one vehicle)");
         }
         checked(&relative, speed, most, &at).map_err(|e| anyhow!("{}: {}", e.field, e.message))?;
-        let scene = valued(config, vf, &states, horizon, &at)?;
+        let scene = valued(config, vf, &states, asked, &at)?;
         let soonest =
             scene.answers.iter().filter_map(|t| t.time_to_unsafe.and_then(TimeToUnsafe::seconds)).reduce(f64::min);
         let optional = |v: Option<String>| v.unwrap_or_default();

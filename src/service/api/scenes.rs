@@ -145,7 +145,7 @@ fn counted(cyclists: &[SceneCyclist], most: usize) -> Result<(), ApiError> {
 /// A scene to value: the vehicle's speed once, each cyclist's relative state.
 #[derive(Clone, Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-#[schema(example = json!({"function": "nominal", "speed": 11.0, "cyclists": [{"dx": 12.0, "dv": -6.0, "dy": 0.4}, {"dx": 20.0, "dv": -6.0, "dy": -1.2}]}))]
+#[schema(example = json!({"function": "nominal", "speed": 11.0, "conflict": true, "cyclists": [{"dx": 12.0, "dv": -6.0, "dy": 0.4}, {"dx": 20.0, "dv": -6.0, "dy": -1.2}]}))]
 pub struct SceneValueRequest {
     /// Which value function (default `nominal`).
     #[serde(default)]
@@ -161,6 +161,11 @@ pub struct SceneValueRequest {
     #[serde(default)]
     #[schema(exclusive_minimum = 0.0)]
     pub horizon: Option<f64>,
+    /// Also look for a conflict between the cyclists' escapes: one safety-filter decision
+    /// over the scene (about 35 k predicted values, a hundred times a value's cost; default
+    /// false, and then `conflict` is null).
+    #[serde(default)]
+    pub conflict: bool,
 }
 
 /// A scene's values.
@@ -175,8 +180,9 @@ pub struct SceneValueAnswer {
     pub value: f64,
     /// Whether the cyclists' escapes conflict, by the safety filter at the full horizon
     /// with the road not considered (the request has none): every cyclist's value above
-    /// the filter's margin, yet no action keeps them all above it. Null without the
-    /// vehicle's speed (the paper's game), which the filter's prediction needs.
+    /// the filter's margin, yet no action keeps them all above it. Null unless the request
+    /// asked for it (`conflict: true`), and without the vehicle's speed (the paper's game),
+    /// which the filter's prediction needs.
     pub conflict: Option<bool>,
     /// What the flag covers.
     pub conflict_scope: &'static str,
@@ -222,6 +228,7 @@ fn scene_value(state: &Shared, served: &ServedSet, req: &SceneValueRequest) -> R
     let cyclists: Vec<[f64; 3]> = req.cyclists.iter().map(|c| [c.dx, c.dv, c.dy]).collect();
     let conflict = req
         .speed
+        .filter(|_| req.conflict)
         .and_then(|speed| scenes::open_road_conflict(&state.config, &state.nav, &loaded.value, speed, &cyclists));
     Ok(SceneValueAnswer {
         value: results[critical].value,
@@ -261,6 +268,9 @@ pub struct SceneBatchRequest {
     #[serde(default)]
     #[schema(exclusive_minimum = 0.0)]
     pub horizon: Option<f64>,
+    /// Also look for each scene's conflict (as `POST /v1/scenes/value` does; default false).
+    #[serde(default)]
+    pub conflict: bool,
 }
 
 /// Each scene's answer, in order.
@@ -305,6 +315,7 @@ pub async fn values(
                         speed: scene.speed,
                         cyclists: scene.cyclists.clone(),
                         horizon: req.horizon,
+                        conflict: req.conflict,
                     };
                     scene_value(&shared, &served, &one).map_err(|e| within_scene(e, j))
                 })
