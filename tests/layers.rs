@@ -63,7 +63,10 @@ fn sources(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
 /// The modules `text` names after `prefix` (`crate::` or `cyclesafe::`), outside comments
 /// and after the test module cut off.
 fn imported(text: &str, prefix: &str) -> BTreeSet<String> {
-    let code = match text.find("#[cfg(test)]\nmod tests") {
+    // A test module may be shared with other test modules (`pub(crate) mod tests`).
+    let cut =
+        ["#[cfg(test)]\nmod tests", "#[cfg(test)]\npub(crate) mod tests"].iter().filter_map(|m| text.find(m)).min();
+    let code = match cut {
         Some(k) => &text[..k],
         None => text,
     };
@@ -164,4 +167,6 @@ fn the_reader_of_imports_sees_use_lines_inline_paths_and_skips_tests_and_comment
     let grouped = "use crate::{nav::Episode, eval};\nlet url = \"https://x\"; crate::data::f(); // crate::plot\n";
     let names = imported(grouped, "crate::");
     assert_eq!(names, ["data", "eval", "nav"].map(String::from).into_iter().collect());
+    let shared = "use crate::reach::Grid;\n#[cfg(test)]\npub(crate) mod tests {\n    use crate::app::x;\n}\n";
+    assert_eq!(imported(shared, "crate::"), ["reach"].map(String::from).into_iter().collect());
 }

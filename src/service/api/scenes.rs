@@ -368,31 +368,34 @@ pub async fn recommend(
     let chosen = state.nav.actions.get(greedy(&q));
     let (state2, tag) = (state.clone(), served.tag());
     let filtered = req.filter;
-    let answer = tokio::task::spawn_blocking(move || {
-        let value = served.models.value(function).expect("checked above");
-        let filter = safety_filter(&state2.config, &state2.nav, &value.value).expect("checked above");
-        let scene_decision = filtered.then(|| filter.decide_scene(&scene, chosen, &state2.nav.actions));
-        let decision = scene_decision.as_ref().map(|s| s.decision);
-        let (action, replaced) = decision.map_or((chosen, false), |d| (d.action, d.replaced));
-        let d = Decision {
-            action,
-            lateral_velocity: scene[critical].speed * action.yaw.sin(),
-            policy_action: chosen,
-            filtered: replaced,
-            filter: decision,
-        };
-        let finite = |v: f64| Some(v).filter(|v| v.is_finite());
-        SceneRecommendation {
-            recommendation: recommendation(d, req.policy, q, seed),
-            value: finite(values[critical]),
-            values: values.iter().copied().map(finite).collect(),
-            critical,
-            limiting: scene_decision.as_ref().map(|s| s.limiting),
-            conflict: scene_decision.as_ref().map(|s| s.conflict),
-            conflict_scope: scenes::CONFLICT_SCOPE,
-        }
-    })
-    .await
-    .map_err(|e| ApiError::internal("recommending for a scene", e))?;
+    // Through the CPU gate as a scene value is: a scene of 64 cyclists is 64 decisions' work,
+    // so it waits its turn and is refused (429) when the queue is full.
+    let answer = state
+        .cpu
+        .run("scene recommendation", move || {
+            let value = served.models.value(function).expect("checked above");
+            let filter = safety_filter(&state2.config, &state2.nav, &value.value).expect("checked above");
+            let scene_decision = filtered.then(|| filter.decide_scene(&scene, chosen, &state2.nav.actions));
+            let decision = scene_decision.as_ref().map(|s| s.decision);
+            let (action, replaced) = decision.map_or((chosen, false), |d| (d.action, d.replaced));
+            let d = Decision {
+                action,
+                lateral_velocity: scene[critical].speed * action.yaw.sin(),
+                policy_action: chosen,
+                filtered: replaced,
+                filter: decision,
+            };
+            let finite = |v: f64| Some(v).filter(|v| v.is_finite());
+            SceneRecommendation {
+                recommendation: recommendation(d, req.policy, q, seed),
+                value: finite(values[critical]),
+                values: values.iter().copied().map(finite).collect(),
+                critical,
+                limiting: scene_decision.as_ref().map(|s| s.limiting),
+                conflict: scene_decision.as_ref().map(|s| s.conflict),
+                conflict_scope: scenes::CONFLICT_SCOPE,
+            }
+        })
+        .await?;
     Ok((tag, Json(answer)))
 }
