@@ -543,3 +543,24 @@ fn junk_rows_are_counted_and_only_the_first_few_kept() {
     assert!(ok, "{err}");
     assert!(peak_mib < 100.0, "peak memory {peak_mib:.0} MiB for {JUNK} junk rows");
 }
+
+#[tokio::test]
+async fn an_import_stores_events_in_the_order_read_whatever_their_scenes() {
+    // Row ids are the order training reads events in: grouping them into scenes must not
+    // change it (else the same data trains other models).
+    let dir = tempfile::tempdir().unwrap();
+    let generator = GeneratorConfig { events: 80, seed: 3, scene_share: 1.0 };
+    synthetic::generate(dir.path(), &generator, |_| {}).unwrap();
+    let (found, report) = read(dir.path(), &config()).unwrap();
+    let key = |d: i64, t: i64, o: i64, s: i64| (d, t, o, s);
+    let read_order: Vec<_> = found.iter().map(|e| key(e.device, e.trip, e.obstacle_id, e.start_time_cs)).collect();
+    let mut by_scene = read_order.clone();
+    by_scene.sort_by_key(|k| (k.0, k.1, k.3, k.2));
+    assert_ne!(read_order, by_scene, "the tables are read in another order than the scenes group them");
+    let store = store_in(dir.path()).await;
+    events::import(&store, &dataset(&report, dir.path()), &found, SPLITS).await.unwrap();
+    let (_, listed) = events::list(&store, None, 500, 0).await.unwrap();
+    let stored: Vec<_> = listed.iter().map(|e| key(e.device, e.trip, e.obstacle_id, e.start_time_cs)).collect();
+    assert_eq!(stored, read_order);
+    assert!(listed.iter().all(|e| e.scene_id.is_some()));
+}

@@ -116,21 +116,30 @@ pub async fn import(
     .bind(dropped(DropReason::RightSide))
     .fetch_one(&mut *tx)
     .await?;
-    let (mut inserted, mut duplicates) = (0, 0);
+    // The scenes first; then the events in the order they were read, so that their row ids
+    // (the order training reads them in) do not depend on the grouping.
+    let mut scene_of = vec![0i64; events.len()];
+    let mut stored_in: std::collections::BTreeMap<i64, usize> = std::collections::BTreeMap::new();
     for members in scene::group(events, &split.scenes) {
         let scene_id =
             insert_scene(&mut tx, dataset_id, &members.iter().map(|&i| &events[i]).collect::<Vec<_>>()).await?;
-        let before = inserted;
         for &i in &members {
-            match insert_event(&mut tx, dataset_id, &events[i], scene_id).await? {
-                true => inserted += 1,
-                false => duplicates += 1,
-            }
+            scene_of[i] = scene_id;
         }
-        if inserted == before {
-            // Every track of it was stored before (under that import's scene).
-            sqlx::query("DELETE FROM scenes WHERE id = $1").bind(scene_id).execute(&mut *tx).await?;
+        stored_in.insert(scene_id, 0);
+    }
+    let (mut inserted, mut duplicates) = (0, 0);
+    for (event, &scene_id) in events.iter().zip(&scene_of) {
+        if insert_event(&mut tx, dataset_id, event, scene_id).await? {
+            inserted += 1;
+            *stored_in.entry(scene_id).or_default() += 1;
+        } else {
+            duplicates += 1;
         }
+    }
+    for (scene_id, _) in stored_in.into_iter().filter(|(_, n)| *n == 0) {
+        // Every track of it was stored before (under that import's scene).
+        sqlx::query("DELETE FROM scenes WHERE id = $1").bind(scene_id).execute(&mut *tx).await?;
     }
     splits::recompute(&mut tx, split.seed, split.test_events, split.validation_fraction).await?;
     tx.commit().await?;
