@@ -322,24 +322,34 @@ impl<'a> Tracker<'a> {
 }
 
 /// The corners of a cyclist's box.
-pub(crate) fn corners(b: &InputBox) -> [[f64; 2]; 4] {
+fn corners(b: &InputBox) -> [[f64; 2]; 4] {
     let (a, w) = (b.accel, b.lateral_velocity);
     [[a.lo, w.lo], [a.lo, w.hi], [a.hi, w.lo], [a.hi, w.hi]]
 }
 
 /// The cyclist's input this step: `d*(s)`, or its best reply to `action`.
 fn cyclist_input(filter: &SafetyFilter<'_>, ep: &Episode<'_>, action: Action, adversary: Adversary) -> [f64; 2] {
+    reply(filter, &ep.raw_observation(), &ep.encounter(), action, adversary)
+}
+
+/// The input of the cyclist at `here` (observed as `obs`): `d*(s)`, or its best reply to
+/// `action` (the corner of its box that makes the value one step ahead smallest).
+pub(crate) fn reply(
+    filter: &SafetyFilter<'_>,
+    obs: &RawObservation,
+    here: &Encounter,
+    action: Action,
+    adversary: Adversary,
+) -> [f64; 2] {
     let value = filter.value();
-    let here = ep.encounter();
     match adversary {
-        Adversary::WorstCase => value.worst_disturbance(&here).ok().flatten().unwrap_or([0.0, 0.0]),
+        Adversary::WorstCase => value.worst_disturbance(here).ok().flatten().unwrap_or([0.0, 0.0]),
         Adversary::BestReply => {
-            let Ok(c) = value.coordinates(&here) else { return [0.0, 0.0] };
+            let Ok(c) = value.coordinates(here) else { return [0.0, 0.0] };
             let Some(b) = value.cyclist_box_at(&c[..value.grid().dim()]) else { return [0.0, 0.0] };
-            let obs = ep.raw_observation();
             corners(b)
                 .into_iter()
-                .map(|d| (d, value.at(&filter.predict(&obs, action, d)).map_or(f64::NEG_INFINITY, |v| v.value)))
+                .map(|d| (d, value.at(&filter.predict(obs, action, d)).map_or(f64::NEG_INFINITY, |v| v.value)))
                 .fold(([0.0, 0.0], f64::INFINITY), |best, (d, v)| if v < best.1 { (d, v) } else { best })
                 .0
         }

@@ -27,11 +27,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::actions::Action;
 use super::env::{AvState, CyclistState, NavSettings, RawObservation, encounter};
 use super::filter::SafetyFilter;
-use super::invariance::{Adversary, CheckSettings, Underneath, corners};
-use crate::reach::{Encounter, Model, ValueFunction};
+use super::invariance::{Adversary, CheckSettings, Underneath, reply};
+use crate::reach::{Model, ValueFunction};
 
 /// Where scene runs start.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
@@ -192,29 +191,6 @@ fn observation(av: &AvState, c: Cyclist) -> RawObservation {
     }
 }
 
-/// The cyclist's input this step: `d*(s)`, or its best reply to `action`.
-fn input(
-    filter: &SafetyFilter<'_>,
-    obs: &RawObservation,
-    here: &Encounter,
-    action: Action,
-    adversary: Adversary,
-) -> [f64; 2] {
-    let value = filter.value();
-    match adversary {
-        Adversary::WorstCase => value.worst_disturbance(here).ok().flatten().unwrap_or([0.0, 0.0]),
-        Adversary::BestReply => {
-            let Ok(c) = value.coordinates(here) else { return [0.0, 0.0] };
-            let Some(b) = value.cyclist_box_at(&c[..value.grid().dim()]) else { return [0.0, 0.0] };
-            corners(b)
-                .into_iter()
-                .map(|d| (d, value.at(&filter.predict(obs, action, d)).map_or(f64::NEG_INFINITY, |v| v.value)))
-                .fold(([0.0, 0.0], f64::INFINITY), |best, (d, v)| if v < best.1 { (d, v) } else { best })
-                .0
-        }
-    }
-}
-
 /// One run of the scene `(speed, cyclists)`.
 fn drive(
     filter: &SafetyFilter<'_>,
@@ -270,7 +246,7 @@ fn drive(
         }
         run.interventions += usize::from(decided.decision.replaced);
         let action = decided.decision.action;
-        let inputs: Vec<[f64; 2]> = scene.iter().map(|o| input(filter, o, &o.encounter(), action, adversary)).collect();
+        let inputs: Vec<[f64; 2]> = scene.iter().map(|o| reply(filter, o, &o.encounter(), action, adversary)).collect();
         av = av.advanced(action, nav.dt, nav.max_speed);
         for (c, d) in cyclists.iter_mut().zip(inputs) {
             *c = c.advanced(d, nav.dt, nav.cyclist_max_speed);
