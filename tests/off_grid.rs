@@ -112,7 +112,7 @@ fn reward_filter_and_evaluation_use_the_value_functions_rule() {
     };
     let e = evaluate(&inputs, |_, _| ControlFlow::Continue(())).unwrap();
     let human = e.rows.iter().find(|r| r.policy == EvalPolicy::Human).unwrap();
-    let states: Vec<[f64; 3]> = scenario.human().map(|(_, _, s)| s).collect();
+    let states: Vec<[f64; 3]> = scenario.human().map(|(_, _, s)| s[0]).collect();
     assert_eq!(human.trajectory.len(), states.len());
     for (p, s) in human.trajectory.iter().zip(&states) {
         assert_eq!(p[5], vf.at(&Encounter::relative(*s)).unwrap().value, "{s:?}");

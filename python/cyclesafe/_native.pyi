@@ -86,6 +86,8 @@ class Simulator:
         profile: str | None = None,
         config: str | PathLike[str] | None = None,
         overrides: list[str] = ...,
+        scenes: bool = False,
+        nearest: int = 1,
     ) -> None: ...
     @property
     def dt(self) -> float:
@@ -101,6 +103,9 @@ class Simulator:
     @property
     def observation_scale(self) -> list[float]:
         """What each of the 7 observation entries is divided by."""
+    @property
+    def observation_size(self) -> int:
+        """Entries of an observation: 7, and 4 per cyclist observed beyond the critical one."""
     def reset(self, i: int, event: int) -> npt.NDArray[np.float32]:
         """Starts environment i on the event at index `event` of event_ids."""
     def step(
@@ -115,6 +120,6 @@ class Simulator:
     ]:
         """observations, rewards, terminated, truncated, ending codes, reset (next-step autoreset)."""
     def info(self, i: int) -> dict[str, Any]:
-        """event_id, time [s], steps, ending, relative_state, value [m]."""
+        """event_id, time [s], steps, ending, relative_state, value [m], cyclists."""
     def render(self, i: int, width: int = 640, height: int = 240) -> npt.NDArray[np.uint8]:
         """A (height, width, 3) view from above."""

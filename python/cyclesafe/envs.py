@@ -14,6 +14,13 @@ time limit.
 next-step autoreset: ``gymnasium.make_vec("cyclesafe/CyclistPassing-v0", num_envs=64,
 vectorization_mode="vector_entry_point")``.
 
+With ``scenes=True`` each episode is one of the split's scenes (docs/model.md section 8):
+every cyclist of it replayed, the episode ending at a collision with any of them, the
+reward's safety term and the observation those of the critical cyclist (the smallest
+value). ``nearest=k`` appends the ``k - 1`` other cyclists nearest the vehicle, each as
+``(seen, dx, dv, dy)`` over the scales (zeros where the scene has fewer): ``7 + 4 (k - 1)``
+entries, the first seven still the policies' observation.
+
 Both read the configuration as the command line does (``profile``, ``config``,
 ``overrides``), relative to the working directory: the store's events (``cyclesafe data
 ensure``) and the value function artifacts (``cyclesafe precompute``).
@@ -37,14 +44,14 @@ _ENDING_NAMES = np.array([""] + list(ENDINGS), dtype=object)
 
 
 def _spaces(sim: Simulator) -> tuple[spaces.Box, spaces.Discrete]:
-    observation = spaces.Box(low=-np.inf, high=np.inf, shape=(7,), dtype=np.float32)
+    observation = spaces.Box(low=-np.inf, high=np.inf, shape=(sim.observation_size,), dtype=np.float32)
     return observation, spaces.Discrete(len(sim.actions))
 
 
-def _simulator(metadata: dict, num_envs: int, render_mode: str | None, split, reward, profile, config, overrides):
+def _simulator(metadata: dict, num_envs: int, render_mode: str | None, split, reward, profile, config, overrides, scenes, nearest):
     if render_mode is not None and render_mode not in metadata["render_modes"]:
         raise ValueError(f"render_mode {render_mode!r}: None or 'rgb_array'")
-    return Simulator(num_envs, split, reward, profile, config, list(overrides))
+    return Simulator(num_envs, split, reward, profile, config, list(overrides), scenes, nearest)
 
 
 def _event_index(sim: Simulator, options: dict[str, Any] | None) -> int | None:
@@ -67,6 +74,8 @@ class CyclistPassing(gym.Env):
         profile, config, overrides: the configuration, as ``--profile``, ``--config`` and
             ``--set`` of the command line.
         render_mode: ``None`` or ``"rgb_array"`` (a (240, 640, 3) uint8 view from above).
+        scenes: replay the split's scenes, all their cyclists at once, instead of its events.
+        nearest: cyclists observed (the critical one, then the nearest others), 1 to 8.
 
     ``reset(options={"event_id": ID})`` replays that event; otherwise the event is drawn
     from the split with the environment's seeded generator.
@@ -82,8 +91,10 @@ class CyclistPassing(gym.Env):
         config: str | None = None,
         overrides: Sequence[str] = (),
         render_mode: str | None = None,
+        scenes: bool = False,
+        nearest: int = 1,
     ) -> None:
-        self._sim = _simulator(self.metadata, 1, render_mode, split, reward, profile, config, overrides)
+        self._sim = _simulator(self.metadata, 1, render_mode, split, reward, profile, config, overrides, scenes, nearest)
         self.observation_space, self.action_space = _spaces(self._sim)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self._sim.dt)}
@@ -138,8 +149,12 @@ class CyclistPassingVector(VectorEnv):
         config: str | None = None,
         overrides: Sequence[str] = (),
         render_mode: str | None = None,
+        scenes: bool = False,
+        nearest: int = 1,
     ) -> None:
-        self._sim = _simulator(self.metadata, num_envs, render_mode, split, reward, profile, config, overrides)
+        self._sim = _simulator(
+            self.metadata, num_envs, render_mode, split, reward, profile, config, overrides, scenes, nearest
+        )
         self.num_envs = num_envs
         self.single_observation_space, self.single_action_space = _spaces(self._sim)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
@@ -166,7 +181,7 @@ class CyclistPassingVector(VectorEnv):
                 self._np_random = np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy)))
                 self._np_random_seed = -1
         event = _event_index(self._sim, options)
-        obs = np.empty((self.num_envs, 7), dtype=np.float32)
+        obs = np.empty((self.num_envs, self._sim.observation_size), dtype=np.float32)
         for i in range(self.num_envs):
             e = event if event is not None else int(self._np_random.integers(self._events))
             obs[i] = self._sim.reset(i, e)

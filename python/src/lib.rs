@@ -463,6 +463,8 @@ struct Simulator {
     nav: Arc<NavSettings>,
     value: Arc<cyclesafe::reach::ValueFunction>,
     slots: Vec<Slot>,
+    /// Cyclists observed: the critical one, then `nearest - 1` more.
+    nearest: usize,
 }
 
 impl Simulator {
@@ -477,12 +479,12 @@ impl Simulator {
         Ok(Episode::resume(&self.scenarios[slot.scenario], &self.nav, &self.value, state))
     }
 
-    fn start(&mut self, i: usize, scenario: usize) -> PyResult<[f32; 7]> {
+    fn start(&mut self, i: usize, scenario: usize) -> PyResult<Vec<f32>> {
         if scenario >= self.scenarios.len() {
             return Err(PyIndexError::new_err(format!("event index {scenario} of {}", self.scenarios.len())));
         }
         let e = Episode::new(&self.scenarios[scenario], &self.nav, &self.value);
-        let obs = e.raw_observation().normalised();
+        let obs = e.observation_with_nearest(self.nearest);
         self.slots[i] = Slot { scenario, state: Some(e.state()) };
         Ok(obs)
     }
@@ -495,14 +497,21 @@ fn split_of(name: &str) -> PyResult<Split> {
         .ok_or_else(|| PyValueError::new_err(format!("split {name:?}: train, validation or test")))
 }
 
+/// The most cyclists an observation holds.
+const MAX_NEAREST: usize = 8;
+
 #[pymethods]
 impl Simulator {
     /// `num_envs` environments on the events of `split` (`train`, `validation`, `test`) of
     /// the store, rewarded with the value function of `reward` (`fisac19`: V_nominal,
     /// `ours`: V_comfort), as the configuration (`profile`, `config` file, `overrides`
-    /// `key=value` as for `--set`) says, relative to the working directory.
+    /// `key=value` as for `--set`) says, relative to the working directory. With `scenes`,
+    /// each of the split's scenes is one episode with all its cyclists (docs/model.md
+    /// section 8): the observation is the critical cyclist's, followed, with `nearest` > 1,
+    /// by the `nearest - 1` nearest others as `(seen, dx, dv, dy)`.
     #[new]
-    #[pyo3(signature = (num_envs = 1, split = "train", reward = "ours", profile = None, config = None, overrides = Vec::new()))]
+    #[pyo3(signature = (num_envs = 1, split = "train", reward = "ours", profile = None, config = None, overrides = Vec::new(), scenes = false, nearest = 1))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
         num_envs: usize,
@@ -511,9 +520,14 @@ impl Simulator {
         profile: Option<String>,
         config: Option<PathBuf>,
         overrides: Vec<String>,
+        scenes: bool,
+        nearest: usize,
     ) -> PyResult<Self> {
         if num_envs == 0 {
             return Err(PyValueError::new_err("num_envs must be at least 1"));
+        }
+        if !(1..=MAX_NEAREST).contains(&nearest) {
+            return Err(PyValueError::new_err(format!("nearest must be 1 to {MAX_NEAREST} (cyclists observed)")));
         }
         let split = split_of(split)?;
         let reward = match reward {
@@ -532,7 +546,11 @@ impl Simulator {
             let loaded = ctx.block_on(async { anyhow::Ok(events::load_split(ctx.store().await?, split).await?) });
             ctx.close(std::time::Duration::from_secs(5));
             let events = loaded.map_err(anyhow_error)?;
-            let scenarios = scenarios(events.iter().map(|e| (&e.event, e.id)), &nav);
+            let scenarios: Vec<Scenario> = if scenes {
+                cyclesafe::app::split_scenes(&events, &nav).into_iter().map(|(s, _)| s).collect()
+            } else {
+                scenarios(events.iter().map(|e| (&e.event, e.id)), &nav)
+            };
             if scenarios.is_empty() {
                 return Err(PyRuntimeError::new_err(format!(
                     "the store {url} holds no events in that split; run `cyclesafe data ensure` with the same configuration"
@@ -543,6 +561,7 @@ impl Simulator {
                 nav: Arc::new(nav),
                 value: Arc::new(value),
                 slots: vec![Slot { scenario: 0, state: None }; num_envs],
+                nearest,
             })
         })
     }
@@ -559,7 +578,14 @@ impl Simulator {
         self.slots.len()
     }
 
-    /// The store's ids of the split's events, in order (an event's index is its place here).
+    /// Entries of an observation: 7, and 4 more per cyclist observed beyond the critical one.
+    #[getter]
+    fn observation_size(&self) -> usize {
+        cyclesafe::nav::env::OBSERVATION + 4 * (self.nearest - 1)
+    }
+
+    /// The store's ids of the split's events, in order (an event's index is its place here;
+    /// of a scene: its first event's id).
     #[getter]
     fn event_ids(&self) -> Vec<i64> {
         self.scenarios.iter().map(|s| s.event_id.unwrap_or(-1)).collect()
@@ -628,7 +654,7 @@ impl Simulator {
         if let Some(e) = next.iter().find(|e| !(0..events).contains(e)) {
             return Err(PyValueError::new_err(format!("next event {e}: event indices are 0 to {}", events - 1)));
         }
-        let mut obs = Array2::<f32>::zeros((n, 7));
+        let mut obs = Array2::<f32>::zeros((n, self.observation_size()));
         let (mut reward, mut terminated, mut truncated, mut ending, mut reset) =
             (vec![0.0; n], vec![false; n], vec![false; n], vec![0u8; n], vec![false; n]);
         py.detach(|| {
@@ -639,7 +665,7 @@ impl Simulator {
                     reset[i] = true;
                     let e = Episode::new(&self.scenarios[next[i] as usize], &self.nav, &self.value);
                     self.slots[i] = Slot { scenario: next[i] as usize, state: Some(e.state()) };
-                    e.raw_observation().normalised()
+                    e.observation_with_nearest(self.nearest)
                 } else {
                     let mut e = Episode::resume(&self.scenarios[slot.scenario], &self.nav, &self.value, state);
                     let record = e.step(self.nav.actions.get(actions[i] as usize));
@@ -652,7 +678,7 @@ impl Simulator {
                     ending[i] =
                         e.ending().map_or(0, |end| 1 + Ending::ALL.iter().position(|x| *x == end).unwrap_or(0) as u8);
                     self.slots[i].state = Some(e.state());
-                    e.raw_observation().normalised()
+                    e.observation_with_nearest(self.nearest)
                 };
                 obs.row_mut(i).assign(&Array1::from_iter(o));
             }
@@ -670,7 +696,8 @@ impl Simulator {
     /// What environment `i` is doing: `event_id`, `time` [s], `steps`, `ending` (None while
     /// it runs; `goal`, `collision`, `off-road`, `time-limit`), `relative_state` (dx, dv,
     /// dy), `speed` (the vehicle's [m/s]), `value` (V of its reward's value function at that
-    /// state [m]).
+    /// state [m]), `cyclists` (how many it sees: one for an event, those seen so far of a
+    /// scene; `relative_state` and `value` are the critical one's).
     fn info<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
         let slot = *self.slot(i)?;
         let e = self.episode(&slot)?;
@@ -682,6 +709,7 @@ impl Simulator {
         out.set_item("relative_state", e.relative().to_vec())?;
         out.set_item("speed", e.av().v)?;
         out.set_item("value", self.value.at(&e.encounter()).ok().map(|v| v.value))?;
+        out.set_item("cyclists", e.cyclists().len())?;
         Ok(out)
     }
 
@@ -691,12 +719,11 @@ impl Simulator {
         let slot = *self.slot(i)?;
         let e = self.episode(&slot)?;
         let scenario = &self.scenarios[slot.scenario];
-        let c = e.cyclist();
         let scene = cyclesafe::plot::scene::Scene {
             road: scenario.road,
             goal_x: scenario.goal_x,
             av: e.av(),
-            cyclist: [c[0], c[1]],
+            cyclists: e.cyclists().iter().map(|c| [c[0], c[1]]).collect(),
             collision_radius: self.nav.collision_radius,
             time: e.time(),
             value: self.value.at(&e.encounter()).ok().map(|v| v.value),

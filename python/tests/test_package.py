@@ -344,3 +344,39 @@ def test_the_frame_example_writes_a_png_of_the_scene(fixture):
     done = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 1000
+
+
+def test_the_environment_replays_scenes_with_all_their_cyclists(fixture):
+    # A store of the quick profile's events, all of them in scenes of 1 to 4 cyclists.
+    sets = ["store.url=sqlite://data/quick-scenes.sqlite", "generator.scene_share=1"]
+    fixture.run(*[a for s in sets for a in ("--set", s)], "data", "ensure")
+    plain = CyclistPassing(profile="quick", overrides=sets)
+    env = CyclistPassing(profile="quick", overrides=sets, scenes=True, nearest=3)
+    check_env(env, skip_render_check=True)
+    assert env.observation_space.shape == (7 + 2 * 4,)
+    scenes, events = env.simulator.event_ids, plain.simulator.event_ids
+    assert len(scenes) < len(events) and set(scenes) <= set(events), "a scene is one episode under its first event"
+    # Held at constant speed, some scene shows a second cyclist: the observation then holds
+    # it as (1, dx, dv, dy) after the critical cyclist's seven entries.
+    keep = next(i for i, (a, yaw) in enumerate(env.simulator.actions) if a == 0 and yaw == 0)
+    seen_two = False
+    for scene in scenes[:20]:
+        obs, info = env.reset(options={"event_id": scene})
+        while True:
+            if info["cyclists"] >= 2:
+                seen_two = True
+                assert obs[7] == 1.0 and obs.shape == (15,)
+                assert obs[11] == (1.0 if info["cyclists"] >= 3 else 0.0)
+            else:
+                assert (obs[7:] == 0).all()
+            obs, _, terminated, truncated, info = env.step(keep)
+            if terminated or truncated:
+                break
+        if seen_two:
+            break
+    assert seen_two, "some scene of the first 20 shows two cyclists at once"
+    frame = CyclistPassing(profile="quick", overrides=sets, scenes=True, render_mode="rgb_array")
+    frame.reset(options={"event_id": scene})
+    assert frame.render().shape == (240, 640, 3)
+    with pytest.raises(ValueError, match="nearest"):
+        CyclistPassing(profile="quick", overrides=sets, scenes=True, nearest=0)

@@ -8,8 +8,9 @@ use anyhow::{Context, Result, bail};
 use super::ValueFunctions;
 use crate::artifact::policy_artifact::LoadedPolicy;
 use crate::config::Config;
+use crate::data::scene::SceneKind;
 use crate::eval::{EvalInputs, Evaluation, PassSettings, RunSummary, TableSettings, evaluate_with_table, yardsticks};
-use crate::nav::{NavSettings, PolicyId, QFunction};
+use crate::nav::{NavSettings, PolicyId, QFunction, Scenario};
 use crate::reach::ValueFunctionName;
 use crate::store::events::StoredEvent;
 
@@ -35,6 +36,54 @@ pub fn evaluate_test_events<'a>(
     progress: impl FnMut(f64, &str) -> ControlFlow<()>,
 ) -> Result<(Evaluation, RunSummary)> {
     let scenarios = crate::nav::env::scenarios(test.iter().map(|e| (&e.event, e.id)), nav);
+    evaluate_scenarios(config, nav, values, runs, &scenarios, scored_by, progress)
+}
+
+/// The scenes of a split's events (docs/model.md section 8), in the order of their first events:
+/// each scene's scenario (its first event's id is the row's) and its kind, read from its
+/// kept tracks. An event imported before scenes were recorded is a scene of its own.
+pub fn split_scenes(test: &[StoredEvent], nav: &NavSettings) -> Vec<(Scenario, SceneKind)> {
+    let mut order: Vec<Option<i64>> = Vec::new();
+    let mut members: std::collections::HashMap<i64, Vec<&StoredEvent>> = std::collections::HashMap::new();
+    for e in test {
+        match e.scene {
+            Some(scene) => {
+                let m = members.entry(scene).or_default();
+                if m.is_empty() {
+                    order.push(Some(scene));
+                }
+                m.push(e);
+            }
+            None => order.push(None),
+        }
+    }
+    let mut lone = test.iter().filter(|e| e.scene.is_none());
+    order
+        .into_iter()
+        .filter_map(|scene| {
+            let events: Vec<&StoredEvent> = match scene {
+                Some(id) => members.remove(&id).unwrap_or_default(),
+                None => lone.next().into_iter().collect(),
+            };
+            let tracks: Vec<(&crate::data::event::CyclistEvent, i64)> =
+                events.iter().map(|e| (&e.event, e.id)).collect();
+            let kind = crate::data::scene::classify(&tracks.iter().map(|(e, _)| *e).collect::<Vec<_>>());
+            Some((Scenario::from_scene(&tracks, nav)?, kind))
+        })
+        .collect()
+}
+
+/// Table I over `scenarios` (the test events', or the test scenes'): as
+/// [`evaluate_test_events`].
+pub fn evaluate_scenarios<'a>(
+    config: &Config,
+    nav: &NavSettings,
+    values: &ValueFunctions,
+    runs: Contestants<'a>,
+    scenarios: &[Scenario],
+    scored_by: ValueFunctionName,
+    progress: impl FnMut(f64, &str) -> ControlFlow<()>,
+) -> Result<(Evaluation, RunSummary)> {
     if scenarios.is_empty() {
         bail!("the store holds no test events; run `cyclesafe data ensure` first");
     }
@@ -51,7 +100,7 @@ pub fn evaluate_test_events<'a>(
         bail!("no trained policies in {}; run `cyclesafe precompute`", config.artifacts_dir().display());
     }
     let inputs = EvalInputs {
-        scenarios: &scenarios,
+        scenarios,
         nav,
         yardsticks: yardsticks(scored_by, &values.nominal.value, values.comfort.as_ref().map(|c| &c.value))
             .context("evaluation.scored_by")?,

@@ -32,7 +32,7 @@ pub use artifacts::{ArtifactSet, Artifacts};
 pub use configured::{configured_comfort_field, reach_problem, split_settings, value_horizon};
 pub use context::Context;
 pub use custom_policy::CustomPolicy;
-pub use evaluate::{Contestants, evaluate_test_events};
+pub use evaluate::{Contestants, evaluate_scenarios, evaluate_test_events, split_scenes};
 pub use import::store_import;
 pub use precompute::{PrecomputeOptions, precompute};
 pub use results::{run_rows, save_run};

@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::app::fingerprint;
 use crate::app::{Artifacts, Contestants, evaluate_test_events};
+use crate::data::scene::SceneKind;
 use crate::nav::NavSettings;
 use crate::store::evaluations;
 use crate::store::evaluations::RunOrigin;
@@ -36,6 +37,17 @@ pub struct EvaluateArgs {
         conflicts_with = "export"
     )]
     pub policies: Vec<(String, PathBuf)>,
+    /// Evaluate over the test split's scenes (docs/model.md section 8) instead of its
+    /// events: one row per scene, every cyclist of it replayed, the policy acting on the
+    /// critical cyclist, the filter deciding for all of them, every score on the scene's
+    /// value (the smallest over its cyclists); Table I over all scenes, then per scene kind.
+    /// Not stored (the store's runs are Table I over events).
+    #[arg(long, conflicts_with = "export")]
+    pub scenes: bool,
+    /// With --scenes: draw Figure 2 for a scene of several cyclists (the one the human
+    /// driver spent most states unsafe in) to this file (.png or .svg).
+    #[arg(long, value_name = "FILE", requires = "scenes")]
+    pub figure: Option<PathBuf>,
 }
 
 /// The users' policies `--policy` names, read (never the store's own files), checked and
@@ -59,29 +71,35 @@ fn load_policies(
     ctx.block_on(crate::app::CustomPolicy::load_all(files, nav, limits)).map_err(anyhow::Error::msg)
 }
 
+/// `cyclesafe evaluate --export RUN_ID`: the stored run's rows as CSV.
+fn export(ctx: &crate::app::Context, args: &EvaluateArgs, run_id: i64) -> Result<()> {
+    let store_url = &ctx.config().store.url;
+    let rows = ctx.block_on(async {
+        let store = ctx.store().await?;
+        let run = evaluations::get_run(store, run_id).await?;
+        let rows = crate::app::run_rows(store, run_id, None, false).await?;
+        if run.is_none() {
+            bail!("no evaluation run {run_id} in {}", store_url);
+        }
+        Ok(rows)
+    })?;
+    let csv = crate::eval::to_csv(&rows)?;
+    match &args.csv {
+        Some(path) => {
+            let written = super::output::write_output(path, |out| Ok(out.write_all(csv.as_bytes())?))?;
+            println!("wrote {} rows of run {run_id} to {written}", rows.len());
+        }
+        None => print!("{csv}"),
+    }
+    Ok(())
+}
+
 /// Runs `cyclesafe evaluate`.
 pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
     let config = ctx.config();
     let store_url = &config.store.url;
     if let Some(run_id) = args.export {
-        let rows = ctx.block_on(async {
-            let store = ctx.store().await?;
-            let run = evaluations::get_run(store, run_id).await?;
-            let rows = crate::app::run_rows(store, run_id, None, false).await?;
-            if run.is_none() {
-                bail!("no evaluation run {run_id} in {}", store_url);
-            }
-            Ok(rows)
-        })?;
-        let csv = crate::eval::to_csv(&rows)?;
-        match &args.csv {
-            Some(path) => {
-                let written = super::output::write_output(path, |out| Ok(out.write_all(csv.as_bytes())?))?;
-                println!("wrote {} rows of run {run_id} to {written}", rows.len());
-            }
-            None => print!("{csv}"),
-        }
-        return Ok(());
+        return export(ctx, args, run_id);
     }
     let started = Instant::now();
     let nav = NavSettings::from_config(config);
@@ -101,15 +119,16 @@ pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
         bar.set_message(what.to_owned());
         std::ops::ControlFlow::Continue(())
     };
-    let (evaluation, summary) = evaluate_test_events(
-        config,
-        &nav,
-        &values,
-        Contestants { trained: policies.iter().collect(), custom: &custom },
-        &test,
-        scored_by,
-        progress,
-    )?;
+    let runs = Contestants { trained: policies.iter().collect(), custom: &custom };
+    if args.scenes {
+        let scenes = crate::app::split_scenes(&test, &nav);
+        let scenarios: Vec<_> = scenes.iter().map(|(s, _)| s.clone()).collect();
+        let (evaluation, summary) =
+            crate::app::evaluate_scenarios(config, &nav, &values, runs, &scenarios, scored_by, progress)?;
+        bar.finish_and_clear();
+        return report_scenes(config, args, &scenes, &evaluation, &summary);
+    }
+    let (evaluation, summary) = evaluate_test_events(config, &nav, &values, runs, &test, scored_by, progress)?;
     bar.finish_and_clear();
     let yours: Vec<&str> = custom.iter().map(|p| p.label.as_str()).collect();
     let runs = format!("{} training runs of each learned policy", summary.seeds);
@@ -162,4 +181,87 @@ pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
         started.elapsed().as_secs_f64() - loaded - summary.wall_time_s
     );
     Ok(())
+}
+
+/// Prints Table I over the test scenes, then per scene kind under the run's yardstick, and
+/// writes the rows and the figure `args` ask for.
+fn report_scenes(
+    config: &crate::config::Config,
+    args: &EvaluateArgs,
+    scenes: &[(crate::nav::Scenario, SceneKind)],
+    evaluation: &crate::eval::Evaluation,
+    summary: &crate::eval::RunSummary,
+) -> Result<()> {
+    let several = scenes.iter().filter(|(s, _)| s.cyclist_count() > 1).count();
+    let cyclists: usize = scenes.iter().map(|(s, _)| s.cyclist_count()).sum();
+    println!(
+        "Table I on {} held-out test scenes ({several} of several cyclists, {cyclists} cyclists), {} training runs of each learned policy, every state scored on the scene's value (the smallest over its cyclists):\n",
+        summary.events, summary.seeds
+    );
+    print!("{}", summary.markdown);
+    let settings = crate::eval::TableSettings::from_config(&config.evaluation);
+    let kind_of: std::collections::HashMap<i64, SceneKind> =
+        scenes.iter().filter_map(|(s, k)| Some((s.event_id?, *k))).collect();
+    for kind in SceneKind::ALL {
+        let rows: Vec<crate::eval::EventRow> =
+            evaluation.rows.iter().filter(|r| kind_of.get(&r.event_id) == Some(&kind)).cloned().collect();
+        let count = scenes.iter().filter(|(_, k)| *k == kind).count();
+        if rows.is_empty() {
+            continue;
+        }
+        let table = crate::eval::table::bootstrap_table(&rows, config.evaluation.scored_by, &settings);
+        println!("\n### {} scenes ({count})\n", kind.as_str());
+        print!("{}", crate::eval::table::markdown_table(&table, &settings));
+    }
+    if let Some(path) = &args.csv {
+        let csv = crate::eval::to_csv(&evaluation.rows)?;
+        let written = super::output::write_output(path, |out| Ok(out.write_all(csv.as_bytes())?))?;
+        println!("\nper-scene rows (each scene under its first event's id): {written}");
+    }
+    if let Some(path) = &args.figure {
+        let id = scene_figure(config, scenes, evaluation, path)?;
+        println!("Figure 2 for scene of event {id}: {}", path.display());
+    }
+    Ok(())
+}
+
+/// Draws Figure 2 for the scene of several cyclists the human driver spent most states
+/// unsafe in (the first among equals); returns its first event's id.
+fn scene_figure(
+    config: &crate::config::Config,
+    scenes: &[(crate::nav::Scenario, SceneKind)],
+    evaluation: &crate::eval::Evaluation,
+    path: &std::path::Path,
+) -> Result<i64> {
+    let unsafe_steps = |id: i64| {
+        evaluation
+            .rows
+            .iter()
+            .find(|r| r.event_id == id && r.policy == crate::eval::EvalPolicy::Human)
+            .and_then(|r| r.scores.first())
+            .map_or(0, |s| s.unsafe_steps)
+    };
+    let Some((scenario, kind)) = scenes
+        .iter()
+        .filter(|(s, _)| s.cyclist_count() > 1 && s.event_id.is_some())
+        .max_by_key(|(s, _)| (unsafe_steps(s.event_id.unwrap_or(-1)), std::cmp::Reverse(s.event_id)))
+    else {
+        bail!(
+            "the test split has no scene of several cyclists (the `scenes` profile has: --config config/scenes.toml)"
+        );
+    };
+    let id = scenario.event_id.unwrap_or(-1);
+    let rows: Vec<_> = evaluation.rows.iter().filter(|r| r.event_id == id).cloned().collect();
+    let rows = crate::plot::event::one_run_per_policy(rows, |p| {
+        p.policy().and_then(|name| crate::app::best_seed(config, name))
+    });
+    let picture = crate::plot::event::EventPicture {
+        title: format!("Scene of event {id}: {} cyclists, {}", scenario.cyclist_count(), kind.as_str()),
+        road: scenario.road,
+        goal_x: scenario.goal_x,
+        rows: &rows,
+        others: scenario.tracks().split_off(1),
+    };
+    crate::plot::event::render_event(path, &picture)?;
+    Ok(id)
 }

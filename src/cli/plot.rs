@@ -238,6 +238,7 @@ fn plot_event(ctx: &crate::app::Context, id: i64, run: Option<i64>, path: &std::
         road: scenario.road,
         goal_x: scenario.goal_x,
         rows: &rows,
+        others: Vec::new(),
     };
     crate::plot::event::render_event(path, &picture)?;
     Ok(run_id)

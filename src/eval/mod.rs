@@ -24,6 +24,7 @@ use std::ops::ControlFlow;
 use anyhow::Context as _;
 use serde::{Deserialize, Serialize};
 
+use crate::nav::env::AvState;
 use crate::nav::rollout::{EpisodeResult, run_greedy};
 use crate::nav::{Ending, FilterSettings, NavSettings, PolicyId, PolicyName, QFunction, SafetyFilter, Scenario};
 use crate::reach::ValueFunctionName;
@@ -380,9 +381,10 @@ struct RowHead {
     interventions: usize,
 }
 
-/// A trajectory's states: time, AV position, cyclist position, the state as value functions
-/// take it (the relative state with the AV's speed and yaw).
-type Points = Vec<(f64, [f64; 2], [f64; 2], Encounter)>;
+/// A trajectory's states: time, AV position, the (first) cyclist's position, and the states
+/// as value functions take them (the relative state with the AV's speed and yaw), one per
+/// cyclist seen by then: one for an event, several for a scene.
+type Points = Vec<(f64, [f64; 2], [f64; 2], Vec<Encounter>)>;
 
 /// A state is urgent when the cyclist can force a collision within this time [s]: Table I's
 /// "time to unsafe under 1 s".
@@ -393,10 +395,17 @@ fn score_by(name: ValueFunctionName, value: &ValueFunction, points: &Points) -> 
     let (mut sum, mut shortfall, mut unsafe_steps, mut outside) = (0.0, 0.0, 0, 0);
     let mut urgent = value.times_to_unsafe().map(|_| 0usize);
     let mut values = Vec::with_capacity(points.len());
-    for (_, _, _, s) in points {
+    for (_, _, _, states) in points {
         // Trajectory states are finite (simulated, or imported through a parser that
-        // rejects non-finite numbers).
-        let Ok(valued) = value.at(s) else { continue };
+        // rejects non-finite numbers). A scene's value is the smallest of its cyclists'
+        // (docs/model.md section 8), the critical cyclist's, the first among equals.
+        let Some((s, valued)) = states
+            .iter()
+            .filter_map(|s| value.at(s).ok().map(|v| (s, v)))
+            .reduce(|a, b| if b.1.value < a.1.value { b } else { a })
+        else {
+            continue;
+        };
         let v = valued.value;
         outside += usize::from(!valued.inside());
         sum += v;
@@ -423,8 +432,9 @@ fn score_by(name: ValueFunctionName, value: &ValueFunction, points: &Points) -> 
 fn pass_of(points: &Points, settings: PassSettings) -> Option<Pass> {
     points
         .iter()
-        .filter(|(_, _, _, s)| (settings.alongside.0..=settings.alongside.1).contains(&s.dx))
-        .map(|(_, _, _, s)| Pass { clearance: s.dy.abs() - settings.width_offset, speed_difference: -s.dv })
+        .flat_map(|(_, _, _, states)| states)
+        .filter(|s| (settings.alongside.0..=settings.alongside.1).contains(&s.dx))
+        .map(|s| Pass { clearance: s.dy.abs() - settings.width_offset, speed_difference: -s.dv })
         .min_by(|a, b| a.clearance.total_cmp(&b.clearance))
 }
 
@@ -440,7 +450,8 @@ fn row(head: RowHead, points: Points, inputs: &EvalInputs<'_>) -> EventRow {
             drawn = values;
         }
     }
-    let collisions = points.iter().filter(|(_, _, _, s)| s.dx.hypot(s.dy) - radius <= 0.0).count();
+    let collisions =
+        points.iter().filter(|(_, _, _, states)| states.iter().any(|s| s.dx.hypot(s.dy) - radius <= 0.0)).count();
     let trajectory = points
         .iter()
         .zip(&drawn)
@@ -469,9 +480,11 @@ fn row(head: RowHead, points: Points, inputs: &EvalInputs<'_>) -> EventRow {
 fn human_row(scenario: &Scenario, inputs: &EvalInputs<'_>) -> EventRow {
     let points = scenario
         .human()
-        .map(|(t, av, s)| {
-            let c = [av.x + s[0], av.y + s[2]];
-            (t, [av.x, av.y], c, Encounter { speed: Some(av.v), yaw: av.yaw, ..Encounter::relative(s) })
+        .map(|(t, av, relative)| {
+            let c = [av.x + relative[0][0], av.y + relative[0][2]];
+            let states =
+                relative.into_iter().map(|s| Encounter { speed: Some(av.v), yaw: av.yaw, ..Encounter::relative(s) });
+            (t, [av.x, av.y], c, states.collect())
         })
         .collect();
     // The human's last position is the goal: the logged drive reaches it by definition.
@@ -495,11 +508,15 @@ fn policy_row(
 ) -> EventRow {
     let start = scenario.start();
     let c0 = scenario.cyclist_at(0.0);
-    let mut points = vec![(0.0, [start.x, start.y], [c0[0], c0[1]], crate::nav::env::encounter(&start, c0))];
+    let scene = |t: f64, av: &AvState| scenario.cyclists_at(t).map(|c| crate::nav::env::encounter(av, c)).collect();
+    let mut points = vec![(0.0, [start.x, start.y], [c0[0], c0[1]], scene(0.0, &start))];
     for r in &result.records {
         let c = scenario.cyclist_at(r.t);
-        let e = Encounter { speed: Some(r.av.v), yaw: r.av.yaw, ..Encounter::relative(r.relative) };
-        points.push((r.t, [r.av.x, r.av.y], [c[0], c[1]], e));
+        let states = match scenario.cyclist_count() {
+            1 => vec![Encounter { speed: Some(r.av.v), yaw: r.av.yaw, ..Encounter::relative(r.relative) }],
+            _ => scene(r.t, &r.av),
+        };
+        points.push((r.t, [r.av.x, r.av.y], [c[0], c[1]], states));
     }
     let head = RowHead {
         event_id: scenario.event_id.unwrap_or(-1),
@@ -775,6 +792,84 @@ mod tests {
         let mut s = Scenario::from_tracks(times, cyclist, human, road, 16.0);
         s.event_id = Some(id);
         s
+    }
+
+    /// A recorded track: the host at 10 m/s, the cyclist `dx0` ahead at `speed` on the lane
+    /// centre, 10 Hz for `secs`, first seen at `start_cs`.
+    fn recorded(start_cs: i64, secs: f64, dx0: f64, speed: f64) -> crate::data::event::CyclistEvent {
+        let samples = (0..=(secs * 10.0) as usize)
+            .map(|i| {
+                let t = i as f64 / 10.0;
+                crate::data::event::Sample {
+                    t,
+                    dx: dx0 + (speed - 10.0) * t,
+                    dv: speed - 10.0,
+                    dy: 0.0,
+                    cyclist_accel: 0.0,
+                    host_speed: 10.0,
+                    host_accel: 0.0,
+                    lane_left: Some(1.75),
+                    lane_right: Some(1.75),
+                    host_x: 10.0 * t,
+                    host_y: 0.0,
+                }
+            })
+            .collect();
+        crate::data::event::CyclistEvent {
+            device: 1,
+            trip: 1,
+            obstacle_id: start_cs,
+            start_time_cs: start_cs,
+            end_time_cs: start_cs + (secs * 100.0) as i64,
+            samples,
+            dropped_by: None,
+        }
+    }
+
+    #[test]
+    fn a_scene_is_scored_on_its_smallest_value_and_collides_with_any_cyclist() {
+        let config = Config::defaults();
+        let nav = NavSettings::from_config(&config);
+        let vf = clearance();
+        // A cyclist 35 m ahead at 9 m/s and, from 1 s on, one 12 m ahead at 3 m/s, whom the
+        // recorded human drives through.
+        let (far, near) = (recorded(0, 4.0, 35.0, 9.0), recorded(100, 4.0, 12.0, 3.0));
+        let scenarios = [
+            Scenario::from_event(&far, Some(1), &nav).unwrap(),
+            Scenario::from_scene(&[(&far, 1), (&near, 2)], &nav).unwrap(),
+        ];
+        let inputs = EvalInputs {
+            scenarios: &scenarios,
+            nav: &nav,
+            yardsticks: vec![(ValueFunctionName::Nominal, &vf)],
+            policies: Vec::new(),
+            custom: Vec::new(),
+            filter: crate::app::recommend::filter_settings(&config, &nav),
+            passes: PassSettings { alongside: (-4.5, 0.5), width_offset: 1.2 },
+        };
+        let e = evaluate(&inputs, |_, _| ControlFlow::Continue(())).unwrap();
+        let [alone, scene] = &e.rows[..] else { panic!("{:?}", e.rows.len()) };
+        assert_eq!((alone.steps, scene.steps), (41, 51));
+        // The value is |dx| - 7 here (V = g - 6, on the lane centre); the scene's the smaller
+        // of the two cyclists', the second counted once seen.
+        let (mut unsafe_steps, mut collisions, mut sum) = (0, 0, 0.0);
+        for p in &scene.trajectory {
+            let t = p[0];
+            let mut gap = (35.0 + 9.0 * t - 10.0 * t).abs();
+            if t >= 1.0 - 1e-9 {
+                gap = gap.min((12.0 + 3.0 * (t - 1.0) - 10.0 * (t - 1.0)).abs());
+            }
+            unsafe_steps += usize::from(gap - 7.0 <= 0.0);
+            collisions += usize::from(gap <= 1.0);
+            sum += gap - 7.0;
+        }
+        assert!(unsafe_steps > 10 && collisions > 0, "{unsafe_steps} {collisions}");
+        let score = &scene.scores[0];
+        assert_eq!((score.unsafe_steps, scene.collisions), (unsafe_steps, collisions));
+        assert!((score.safety_factor - sum / 51.0).abs() < 1e-4, "{} vs {}", score.safety_factor, sum / 51.0);
+        assert_eq!((alone.scores[0].unsafe_steps, alone.collisions), (0, 0));
+        // The pass is the closest alongside any cyclist: the second, driven through.
+        assert!(scene.pass.is_some_and(|p| p.clearance < 0.0) && alone.pass.is_none());
     }
 
     #[test]

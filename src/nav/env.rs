@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::actions::{Action, ActionSet};
 use super::settings::{NavigationConfig, RewardConfig};
-use crate::data::event::CyclistEvent;
+use crate::data::event::{CyclistEvent, Sample};
 use crate::reach::DynamicsConfig;
 use crate::reach::dynamics::speed::saturated_step;
 use crate::reach::{Encounter, ValueFunction};
@@ -129,18 +129,51 @@ pub fn encounter(av: &AvState, cyclist: [f64; 3]) -> Encounter {
     Encounter { dx, dv, dy, speed: Some(av.v), yaw: av.yaw }
 }
 
-/// A cyclist event prepared for simulation.
+/// A cyclist's recorded track in a scenario: its `(x, y, longitudinal speed)` at sample
+/// times from the scenario's start. It takes part from its first sample on (docs/model.md
+/// section 8: a cyclist enters a scene when it is first seen).
+#[derive(Clone, Debug, PartialEq)]
+struct Track {
+    times: Vec<f64>,
+    states: Vec<[f64; 3]>,
+}
+
+impl Track {
+    /// The state at `t`: linear between samples, at its last speed and line after the last.
+    fn at(&self, t: f64) -> [f64; 3] {
+        let n = self.times.len();
+        let last = self.times[n - 1];
+        if t >= last {
+            let c = self.states[n - 1];
+            return [c[0] + c[2] * (t - last), c[1], c[2]];
+        }
+        let i = self.times.partition_point(|&x| x <= t).clamp(1, n - 1);
+        let (ta, tb) = (self.times[i - 1], self.times[i]);
+        let w = if tb > ta { ((t - ta) / (tb - ta)).clamp(0.0, 1.0) } else { 0.0 };
+        let (a, b) = (self.states[i - 1], self.states[i]);
+        std::array::from_fn(|d| a[d] + w * (b[d] - a[d]))
+    }
+
+    /// Whether the cyclist has been seen by `t`.
+    fn present(&self, t: f64) -> bool {
+        t >= self.times[0] - 1e-9
+    }
+}
+
+/// A cyclist event, or a scene of several (docs/model.md section 8), prepared for
+/// simulation.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
-    /// The store's id of the event, if it has one.
+    /// The store's id of the event (of a scene: its first event), if it has one.
     pub event_id: Option<i64>,
-    /// Sample times from the first [s].
+    /// The human driver's sample times from the first [s].
     times: Vec<f64>,
-    /// The cyclist's `(x, y, longitudinal speed)` at the samples.
-    cyclist: Vec<[f64; 3]>,
+    /// The cyclists' tracks: one for an event, the first the earliest seen.
+    cyclists: Vec<Track>,
     /// The human driver at the samples.
     human: Vec<AvState>,
-    /// The human's relative states at the samples (as recorded).
+    /// The human's relative states to the one cyclist at the samples (as recorded); empty
+    /// for a scene of several, whose relative states are computed from the tracks.
     human_relative: Vec<[f64; 3]>,
     /// The road.
     pub road: Road,
@@ -158,6 +191,23 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     Some(v[v.len() / 2])
 }
 
+/// The road of recorded samples: the median lane lines seen (one line seen: the other a
+/// default lane width away; none: a default lane around the first sample).
+fn road_of<'a>(samples: impl IntoIterator<Item = &'a Sample> + Clone, nav: &NavSettings) -> Road {
+    let s = samples.clone().into_iter();
+    let left = median(s.filter_map(|x| x.lane_left.map(|l| x.host_y + l)).collect());
+    let right = median(samples.clone().into_iter().filter_map(|x| x.lane_right.map(|r| x.host_y - r)).collect());
+    let half = nav.default_lane_width / 2.0;
+    let first_y = samples.into_iter().next().map_or(0.0, |x| x.host_y);
+    let (left_line, right_line) = match (left, right) {
+        (Some(l), Some(r)) if l > r => (l, r),
+        (Some(l), None) => (l, l - 2.0 * half),
+        (None, Some(r)) => (r + 2.0 * half, r),
+        _ => (first_y + half, first_y - half),
+    };
+    Road { left_line, right_line, left_limit: left_line + nav.overtaking_width }
+}
+
 impl Scenario {
     /// The scenario of a recorded event; `None` for an event with fewer than two samples.
     pub fn from_event(event: &CyclistEvent, event_id: Option<i64>, nav: &NavSettings) -> Option<Self> {
@@ -170,26 +220,70 @@ impl Scenario {
         let cyclist = s.iter().map(|x| [x.host_x + x.dx, x.host_y + x.dy, x.host_speed + x.dv]).collect();
         let human = s.iter().map(|x| AvState { x: x.host_x, y: x.host_y, v: x.host_speed, yaw: 0.0 }).collect();
         let human_relative = s.iter().map(|x| [x.dx, x.dv, x.dy]).collect();
-        let left = median(s.iter().filter_map(|x| x.lane_left.map(|l| x.host_y + l)).collect());
-        let right = median(s.iter().filter_map(|x| x.lane_right.map(|r| x.host_y - r)).collect());
-        let half = nav.default_lane_width / 2.0;
-        let (left_line, right_line) = match (left, right) {
-            (Some(l), Some(r)) if l > r => (l, r),
-            (Some(l), None) => (l, l - 2.0 * half),
-            (None, Some(r)) => (r + 2.0 * half, r),
-            _ => (s[0].host_y + half, s[0].host_y - half),
-        };
         let duration = *times.last().expect("two samples");
         Some(Self {
             event_id,
+            cyclists: vec![Track { times: times.clone(), states: cyclist }],
             times,
-            cyclist,
             human,
             human_relative,
-            road: Road { left_line, right_line, left_limit: left_line + nav.overtaking_width },
+            road: road_of(s, nav),
             goal_x: s[s.len() - 1].host_x,
             time_limit: nav.time_limit.0 * duration + nav.time_limit.1,
         })
+    }
+
+    /// The scenario of a scene (docs/model.md section 8): its events, each one cyclist's
+    /// track with the store's id, in any order; `None` when no event has two samples.
+    ///
+    /// The events are laid on one clock by their first detections, the earliest first. The
+    /// human driver's track is the earliest event's, continued by each later event's host
+    /// samples past its end; a later event's positions are shifted to where the host was
+    /// when it began (between samples: linear; past the end: at the last speed). Each
+    /// cyclist takes part from its first detection; the road is the median of every
+    /// event's lane lines. A scene of one event is exactly that event's scenario.
+    pub fn from_scene(events: &[(&CyclistEvent, i64)], nav: &NavSettings) -> Option<Self> {
+        let mut tracked: Vec<(&CyclistEvent, i64)> =
+            events.iter().copied().filter(|(e, _)| e.samples.len() >= 2).collect();
+        tracked.sort_by_key(|(e, id)| (e.start_time_cs, *id));
+        let (&(first, first_id), rest) = tracked.split_first()?;
+        let mut scenario = Self::from_event(first, Some(first_id), nav)?;
+        if rest.is_empty() {
+            return Some(scenario);
+        }
+        for (e, _) in rest {
+            let s = &e.samples;
+            let (begin, t0) = ((e.start_time_cs - first.start_time_cs) as f64 / 100.0, s[0].t);
+            let shift = scenario.human_x_at(begin) - s[0].host_x;
+            let end = scenario.duration();
+            for x in s.iter().filter(|x| begin + x.t - t0 > end + 1e-9) {
+                scenario.times.push(begin + x.t - t0);
+                scenario.human.push(AvState { x: x.host_x + shift, y: x.host_y, v: x.host_speed, yaw: 0.0 });
+            }
+            scenario.cyclists.push(Track {
+                times: s.iter().map(|x| begin + x.t - t0).collect(),
+                states: s.iter().map(|x| [x.host_x + shift + x.dx, x.host_y + x.dy, x.host_speed + x.dv]).collect(),
+            });
+        }
+        scenario.human_relative.clear();
+        scenario.road = road_of(tracked.iter().flat_map(|(e, _)| &e.samples), nav);
+        scenario.goal_x = scenario.human.last().expect("two samples").x;
+        scenario.time_limit = nav.time_limit.0 * scenario.duration() + nav.time_limit.1;
+        Some(scenario)
+    }
+
+    /// The human driver's longitudinal position at `t` (linear between samples, at the
+    /// last speed after the last).
+    fn human_x_at(&self, t: f64) -> f64 {
+        let n = self.times.len();
+        let last = self.human[n - 1];
+        if t >= self.times[n - 1] {
+            return last.x + last.v * (t - self.times[n - 1]);
+        }
+        let i = self.times.partition_point(|&x| x <= t).clamp(1, n - 1);
+        let (ta, tb) = (self.times[i - 1], self.times[i]);
+        let w = if tb > ta { ((t - ta) / (tb - ta)).clamp(0.0, 1.0) } else { 0.0 };
+        self.human[i - 1].x + w * (self.human[i].x - self.human[i - 1].x)
     }
 
     /// A scenario from explicit tracks (for tests and what-if runs): the cyclist's and the
@@ -203,7 +297,8 @@ impl Scenario {
     ) -> Self {
         let human_relative = cyclist.iter().zip(&human).map(|(c, h)| [c[0] - h.x, c[2] - h.v, c[1] - h.y]).collect();
         let goal_x = human.last().map_or(0.0, |h| h.x);
-        Self { event_id: None, times, cyclist, human, human_relative, road, goal_x, time_limit }
+        let cyclists = vec![Track { times: times.clone(), states: cyclist }];
+        Self { event_id: None, times, cyclists, human, human_relative, road, goal_x, time_limit }
     }
 
     /// The human driver's duration [s].
@@ -216,25 +311,37 @@ impl Scenario {
         self.human[0]
     }
 
-    /// The cyclist's `(x, y, speed)` at time `t`: linear between samples, at its last speed
-    /// and line after the last.
+    /// The (first) cyclist's `(x, y, speed)` at time `t`: linear between samples, at its
+    /// last speed and line after the last.
     pub fn cyclist_at(&self, t: f64) -> [f64; 3] {
-        let n = self.times.len();
-        let last = self.times[n - 1];
-        if t >= last {
-            let c = self.cyclist[n - 1];
-            return [c[0] + c[2] * (t - last), c[1], c[2]];
-        }
-        let i = self.times.partition_point(|&x| x <= t).clamp(1, n - 1);
-        let (ta, tb) = (self.times[i - 1], self.times[i]);
-        let w = if tb > ta { ((t - ta) / (tb - ta)).clamp(0.0, 1.0) } else { 0.0 };
-        let (a, b) = (self.cyclist[i - 1], self.cyclist[i]);
-        std::array::from_fn(|d| a[d] + w * (b[d] - a[d]))
+        self.cyclists[0].at(t)
     }
 
-    /// The human driver's trajectory as recorded: times, states, relative states.
-    pub fn human(&self) -> impl Iterator<Item = (f64, AvState, [f64; 3])> + '_ {
-        self.times.iter().zip(&self.human).zip(&self.human_relative).map(|((&t, &h), &r)| (t, h, r))
+    /// How many cyclists the scenario has (one for an event).
+    pub fn cyclist_count(&self) -> usize {
+        self.cyclists.len()
+    }
+
+    /// The cyclists seen by `t` (the first always is), their `(x, y, speed)` at `t`.
+    pub fn cyclists_at(&self, t: f64) -> impl Iterator<Item = [f64; 3]> + '_ {
+        self.cyclists.iter().filter(move |c| c.present(t)).map(move |c| c.at(t))
+    }
+
+    /// Every cyclist's track as `(t, x, y)` at its samples (for pictures).
+    pub fn tracks(&self) -> Vec<Vec<(f64, f64, f64)>> {
+        self.cyclists.iter().map(|c| c.times.iter().zip(&c.states).map(|(&t, s)| (t, s[0], s[1])).collect()).collect()
+    }
+
+    /// The human driver's trajectory as recorded: times, states, and the relative states to
+    /// the cyclists seen by then (of an event: its one cyclist, as recorded).
+    pub fn human(&self) -> impl Iterator<Item = (f64, AvState, Vec<[f64; 3]>)> + '_ {
+        self.times.iter().zip(&self.human).enumerate().map(|(i, (&t, &h))| {
+            let relative = match self.human_relative.get(i) {
+                Some(&r) => vec![r],
+                None => self.cyclists_at(t).map(|c| relative_state(&h, c)).collect(),
+            };
+            (t, h, relative)
+        })
     }
 }
 
@@ -450,27 +557,83 @@ impl<'a> Episode<'a> {
         self.ending
     }
 
-    /// The cyclist's `(x, y, speed)` now.
-    pub fn cyclist(&self) -> [f64; 3] {
+    /// The `(x, y, speed)` now of the cyclists seen by now: the driven one, the one of an
+    /// event, or those of a scene.
+    pub fn cyclists(&self) -> Vec<[f64; 3]> {
         match self.driven {
-            Some(c) => [c.x, c.y, c.v],
-            None => self.scenario.cyclist_at(self.t),
+            Some(c) => vec![[c.x, c.y, c.v]],
+            None => self.scenario.cyclists_at(self.t).collect(),
         }
     }
 
-    /// The relative state now.
+    /// The cyclist's `(x, y, speed)` now; in a scene of several, the critical one's: the
+    /// smallest value of the episode's value function (docs/model.md section 8; the first
+    /// among equals, a state it cannot value counting as `-inf`).
+    pub fn cyclist(&self) -> [f64; 3] {
+        match self.driven {
+            Some(c) => [c.x, c.y, c.v],
+            None if self.scenario.cyclist_count() == 1 => self.scenario.cyclist_at(self.t),
+            None => {
+                let cyclists = self.cyclists();
+                let values: Vec<f64> = cyclists
+                    .iter()
+                    .map(|&c| self.value.at(&encounter(&self.av, c)).map_or(f64::NEG_INFINITY, |v| v.value))
+                    .collect();
+                cyclists[super::filter::critical(&values)]
+            }
+        }
+    }
+
+    /// The relative state now (to the critical cyclist of a scene).
     pub fn relative(&self) -> [f64; 3] {
         relative_state(&self.av, self.cyclist())
     }
 
-    /// The state now as a value function takes it.
+    /// The state now as a value function takes it (of the critical cyclist of a scene).
     pub fn encounter(&self) -> Encounter {
         encounter(&self.av, self.cyclist())
     }
 
-    /// The observation now, in physical units.
+    /// The observation now, in physical units (of the critical cyclist of a scene: the one
+    /// the policy acts on).
     pub fn raw_observation(&self) -> RawObservation {
-        let [dx, dv, dy] = self.relative();
+        self.observation_of(self.cyclist())
+    }
+
+    /// The observations now of every cyclist seen by now (the vehicle's own fields alike in
+    /// all): what the safety filter decides a scene by.
+    pub fn scene_observations(&self) -> Vec<RawObservation> {
+        self.cyclists().into_iter().map(|c| self.observation_of(c)).collect()
+    }
+
+    /// The policy's observation (the critical cyclist's, [`OBSERVATION`] entries) followed by
+    /// the `nearest - 1` other cyclists nearest the vehicle (by the distance between centres),
+    /// nearest first, each as `(seen, dx, dv, dy)`, the relative state over its scale, and
+    /// `(0, 0, 0, 0)` where the scene has fewer: `OBSERVATION + 4 (nearest - 1)` entries (the
+    /// Gymnasium environment's `nearest` option).
+    pub fn observation_with_nearest(&self, nearest: usize) -> Vec<f32> {
+        let critical = self.cyclist();
+        let mut out = self.observation_of(critical).normalised().to_vec();
+        let mut others: Vec<[f64; 3]> = self.cyclists();
+        if let Some(i) = others.iter().position(|c| *c == critical) {
+            others.remove(i);
+        }
+        let mut relative: Vec<[f64; 3]> = others.into_iter().map(|c| relative_state(&self.av, c)).collect();
+        relative.sort_by(|a, b| a[0].hypot(a[2]).total_cmp(&b[0].hypot(b[2])));
+        for k in 0..nearest.saturating_sub(1) {
+            match relative.get(k) {
+                Some(r) => out.extend(
+                    [1.0, r[0] / OBSERVATION_SCALE[0], r[1] / OBSERVATION_SCALE[1], r[2] / OBSERVATION_SCALE[2]]
+                        .map(|x| x as f32),
+                ),
+                None => out.extend([0.0; 4]),
+            }
+        }
+        out
+    }
+
+    fn observation_of(&self, cyclist: [f64; 3]) -> RawObservation {
+        let [dx, dv, dy] = relative_state(&self.av, cyclist);
         let road = &self.scenario.road;
         RawObservation {
             dx,
@@ -507,7 +670,14 @@ impl<'a> Episode<'a> {
             *c = c.advanced(disturbance, dt, nav.cyclist_max_speed);
         }
         let s = self.relative();
-        let g = s[0].hypot(s[2]) - nav.collision_radius;
+        // A collision with any cyclist of a scene ends the episode.
+        let g = match self.scenario.cyclist_count() {
+            1 => s[0].hypot(s[2]) - nav.collision_radius,
+            _ => self.cyclists().iter().fold(f64::INFINITY, |g, &c| {
+                let [dx, _, dy] = relative_state(&av, c);
+                g.min(dx.hypot(dy) - nav.collision_radius)
+            }),
+        };
         let road = &self.scenario.road;
         let goal_x = self.scenario.goal_x;
         let mut r = RewardTerms {
@@ -726,6 +896,109 @@ mod tests {
         assert_eq!(ending, Ending::TimeLimit);
         assert_eq!(steps, 140, "2 * 2 s + 10 s at 0.1 s");
         assert!(!ending.is_terminal());
+    }
+
+    /// A recorded track: the host at 10 m/s from `host_x0`, the cyclist `dx0` ahead riding at
+    /// `speed` on `dy`, sampled at 10 Hz for `secs`, first seen at `start_cs`.
+    fn recorded(start_cs: i64, secs: f64, dx0: f64, speed: f64, dy: f64) -> CyclistEvent {
+        let n = (secs * 10.0) as usize;
+        let samples = (0..=n)
+            .map(|i| {
+                let t = i as f64 / 10.0;
+                Sample {
+                    t,
+                    dx: dx0 + (speed - 10.0) * t,
+                    dv: speed - 10.0,
+                    dy,
+                    cyclist_accel: 0.0,
+                    host_speed: 10.0,
+                    host_accel: 0.0,
+                    lane_left: Some(1.75),
+                    lane_right: Some(1.75),
+                    host_x: 10.0 * t,
+                    host_y: 0.0,
+                }
+            })
+            .collect();
+        CyclistEvent {
+            device: 1,
+            trip: 1,
+            obstacle_id: start_cs,
+            start_time_cs: start_cs,
+            end_time_cs: start_cs + (secs * 100.0) as i64,
+            samples,
+            dropped_by: None,
+        }
+    }
+
+    #[test]
+    fn a_scene_of_one_event_is_that_events_scenario() {
+        let nav = settings();
+        let e = recorded(500, 4.0, 20.0, 5.0, 0.5);
+        assert_eq!(Scenario::from_scene(&[(&e, 7)], &nav), Scenario::from_event(&e, Some(7), &nav));
+        assert_eq!(Scenario::from_scene(&[], &nav), None);
+    }
+
+    #[test]
+    fn a_scenes_tracks_lie_on_one_clock_and_one_road() {
+        let nav = settings();
+        // The second cyclist is first seen 2 s after the first, 15 m ahead of the host then
+        // (its own event's positions start at 0); its track runs 3 s past the first's end.
+        let (a, b) = (recorded(1_000, 4.0, 20.0, 5.0, 0.0), recorded(1_200, 5.0, 15.0, 4.0, -0.5));
+        let scene = Scenario::from_scene(&[(&b, 2), (&a, 1)], &nav).expect("a scene");
+        assert_eq!((scene.event_id, scene.cyclist_count()), (Some(1), 2));
+        // The host drives 10 m/s from x = 0 for 7 s: 70 m; the time limit is the event's rule.
+        assert!((scene.duration() - 7.0).abs() < 1e-9 && (scene.goal_x - 70.0).abs() < 1e-9, "{}", scene.goal_x);
+        assert!((scene.time_limit - (nav.time_limit.0 * 7.0 + nav.time_limit.1)).abs() < 1e-9);
+        assert_eq!(scene.cyclists_at(1.9).count(), 1);
+        let seen: Vec<[f64; 3]> = scene.cyclists_at(3.0).collect();
+        // At 3 s: the first 20 + 5 * 3 = 35 m; the second 20 + 15 + 4 * 1 = 39 m, on its line.
+        assert_eq!(seen.len(), 2);
+        assert!((seen[0][0] - 35.0).abs() < 1e-9 && (seen[1][0] - 39.0).abs() < 1e-9, "{seen:?}");
+        assert!((seen[1][1] + 0.5).abs() < 1e-12 && seen[1][2] == 4.0);
+        // The human's relative states are to every cyclist seen.
+        let human: Vec<_> = scene.human().collect();
+        assert_eq!(human.len(), 71);
+        assert_eq!(human[30].2.len(), 2);
+        assert!((human[30].2[1][0] - 9.0).abs() < 1e-9, "{:?}", human[30]);
+        assert_eq!(scene.road, Road { left_line: 1.75, right_line: -1.75, left_limit: 1.75 + nav.overtaking_width });
+    }
+
+    #[test]
+    fn a_scene_episode_watches_the_critical_cyclist_and_ends_on_any_collision() {
+        let nav = settings();
+        let vf = clearance_value();
+        // A slow cyclist far ahead and, from 1 s on, a nearer, slower one: constant speed runs
+        // into the second, which the first's event alone never sees.
+        let (far, near) = (recorded(0, 6.0, 40.0, 9.0, 0.0), recorded(100, 6.0, 12.0, 2.0, 0.0));
+        let keep = nav.actions.all().find(|a| a.accel == 0.0 && a.yaw == 0.0).unwrap();
+        let alone = Scenario::from_event(&far, Some(1), &nav).unwrap();
+        let (ending, _, _) = run(&alone, &nav, &vf, keep);
+        assert_ne!(ending, Ending::Collision);
+        let scene = Scenario::from_scene(&[(&far, 1), (&near, 2)], &nav).unwrap();
+        let mut ep = Episode::new(&scene, &nav, &vf);
+        assert!((ep.raw_observation().dx - 40.0).abs() < 1e-9, "only the first is seen at 0 s");
+        for _ in 0..11 {
+            ep.step(keep);
+        }
+        // At 1.1 s the second is 12 - 8 * 0.1 = 11.2 m ahead, the first 40 - 1.1 = 38.9 m.
+        let obs = ep.raw_observation();
+        assert!((obs.dx - 11.2).abs() < 1e-9, "{obs:?}");
+        assert_eq!(ep.scene_observations().len(), 2);
+        // The nearest-cyclists observation: the critical one's, then the far one, then
+        // padding.
+        let wide = ep.observation_with_nearest(3);
+        assert_eq!(wide.len(), OBSERVATION + 8);
+        assert_eq!(wide[..OBSERVATION], ep.raw_observation().normalised());
+        assert_eq!(wide[OBSERVATION], 1.0);
+        assert!((f64::from(wide[OBSERVATION + 1]) * OBSERVATION_SCALE[0] - 38.9).abs() < 1e-4, "{wide:?}");
+        assert_eq!(wide[OBSERVATION + 4..], [0.0; 4]);
+        assert_eq!(ep.observation_with_nearest(1), ep.raw_observation().normalised().to_vec());
+        while ep.ending().is_none() {
+            ep.step(keep);
+        }
+        assert_eq!(ep.ending(), Some(Ending::Collision));
+        assert!(ep.relative()[0].hypot(ep.relative()[2]) <= nav.collision_radius, "{:?}", ep.relative());
     }
 
     #[test]

@@ -61,7 +61,12 @@ pub fn run_greedy(
             let chosen = nav.actions.get(greedy(qs.row(row).as_slice().expect("rows are contiguous")));
             let action = match filter {
                 Some(f) => {
-                    let d = f.decide(&raw[row], chosen, &nav.actions);
+                    // A scene of several cyclists is decided for all at once (docs/model.md
+                    // section 8); one cyclist's decision is the scene decision of one.
+                    let d = match episodes[i].scenario().cyclist_count() {
+                        1 => f.decide(&raw[row], chosen, &nav.actions),
+                        _ => f.decide_scene(&episodes[i].scene_observations(), chosen, &nav.actions).decision,
+                    };
                     results[i].interventions += usize::from(d.replaced);
                     d.action
                 }

@@ -23,6 +23,9 @@ pub struct EventPicture<'a> {
     /// The event's rows (the human's carries the cyclist's track), one run per learned policy
     /// ([`one_run_per_policy`]).
     pub rows: &'a [EventRow],
+    /// A scene's other cyclists (docs/model.md section 8), each as `(t, x, y)` at its
+    /// samples; none for an event.
+    pub others: Vec<Vec<(f64, f64, f64)>>,
 }
 
 /// Draws `picture` to `path` (PNG or SVG).
@@ -90,9 +93,15 @@ where
     for r in p.rows {
         tracks.push((Some(r.policy), r.trajectory.iter().map(|q| (q[0], q[1], q[2])).collect()));
     }
-    let xs = tracks.iter().flat_map(|(_, t)| t.iter().map(|q| q.1)).chain([p.goal_x]);
+    let others = p.others.iter().flatten();
+    let xs =
+        tracks.iter().flat_map(|(_, t)| t.iter().map(|q| q.1)).chain(others.clone().map(|q| q.1)).chain([p.goal_x]);
     let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
-    let ys = tracks.iter().flat_map(|(_, t)| t.iter().map(|q| q.2)).chain([p.road.right_line, p.road.left_limit]);
+    let ys = tracks
+        .iter()
+        .flat_map(|(_, t)| t.iter().map(|q| q.2))
+        .chain(others.map(|q| q.2))
+        .chain([p.road.right_line, p.road.left_limit]);
     let (y0, y1) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(y), b.max(y)));
     let (px, py) = (0.03 * (x1 - x0).max(1.0), 0.08 * (y1 - y0).max(1.0));
     root.fill(&WHITE).map_err(err)?;
@@ -141,6 +150,7 @@ where
                 .map_err(err)?;
         }
     }
+    draw_others(&mut chart, &p.others).map_err(err)?;
     let goal_y = human.trajectory.last().map_or(0.0, |q| q[2]);
     chart
         .draw_series([Circle::new((p.goal_x, goal_y), 9, ShapeStyle::from(&BLACK).stroke_width(2))])
@@ -156,5 +166,34 @@ where
         .draw()
         .map_err(err)?;
     root.present().map_err(err)?;
+    Ok(())
+}
+
+/// A scene's other cyclists: each track in a lighter shade of the cyclist's colour, dots at
+/// whole seconds of the scene's clock, a star where it was first seen; one legend entry.
+fn draw_others<DB: DrawingBackend>(
+    chart: &mut ChartContext<
+        '_,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    others: &[Vec<(f64, f64, f64)>],
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let colour = RGBColor(240, 170, 60);
+    for (k, pts) in others.iter().enumerate() {
+        let line = chart.draw_series(LineSeries::new(pts.iter().map(|q| (q.1, q.2)), colour.stroke_width(2)))?;
+        if k == 0 {
+            line.label("the scene's other cyclists")
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+        }
+        let dots = pts
+            .iter()
+            .filter(|q| (q.0 - q.0.round()).abs() < 1e-6)
+            .map(|q| Circle::new((q.1, q.2), 4, colour.filled()));
+        chart.draw_series(dots)?;
+        if let Some(first) = pts.first() {
+            chart.draw_series([Text::new("*", (first.1, first.2), (FAMILY, 34).into_font().color(&colour))])?;
+        }
+    }
     Ok(())
 }

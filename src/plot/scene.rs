@@ -1,6 +1,6 @@
 //! One moment of a navigation episode seen from above (the Python environment's
-//! `render_mode="rgb_array"`): the road and its lines, the goal, the AV, the cyclist with
-//! its collision disc, and the time and safety value in the caption. The view follows the
+//! `render_mode="rgb_array"`): the road and its lines, the goal, the AV, the cyclists with
+//! their collision discs, and the time and safety value in the caption. The view follows the
 //! AV at one scale in both directions.
 
 use anyhow::Result;
@@ -19,8 +19,8 @@ pub struct Scene {
     pub goal_x: f64,
     /// The AV.
     pub av: AvState,
-    /// The cyclist's position `(x, y)` [m].
-    pub cyclist: [f64; 2],
+    /// The cyclists' positions `(x, y)` [m]: one for an event, those seen of a scene.
+    pub cyclists: Vec<[f64; 2]>,
     /// The collision radius [m].
     pub collision_radius: f64,
     /// Time since the start [s].
@@ -93,15 +93,16 @@ where
         let goal = [(p.goal_x, p.road.right_line), (p.goal_x, p.road.left_limit)];
         chart.draw_series(LineSeries::new(goal, RGBColor(60, 170, 60).stroke_width(3))).map_err(err)?;
     }
-    let [cx, cy] = p.cyclist;
-    let disc = (0..=48).map(|k| {
-        let a = f64::from(k) / 48.0 * std::f64::consts::TAU;
-        (cx + p.collision_radius * a.cos(), cy + p.collision_radius * a.sin())
-    });
-    chart.draw_series(LineSeries::new(disc, RGBColor(220, 60, 40).stroke_width(1))).map_err(err)?;
-    let bike = Polygon::new(footprint(cx, cy, BIKE, 0.0), RGBColor(240, 140, 0).filled());
+    for &[cx, cy] in &p.cyclists {
+        let disc = (0..=48).map(|k| {
+            let a = f64::from(k) / 48.0 * std::f64::consts::TAU;
+            (cx + p.collision_radius * a.cos(), cy + p.collision_radius * a.sin())
+        });
+        chart.draw_series(LineSeries::new(disc, RGBColor(220, 60, 40).stroke_width(1))).map_err(err)?;
+        chart.draw_series([Polygon::new(footprint(cx, cy, BIKE, 0.0), RGBColor(240, 140, 0).filled())]).map_err(err)?;
+    }
     let car = Polygon::new(footprint(p.av.x, p.av.y, CAR, p.av.yaw), RGBColor(40, 100, 200).filled());
-    chart.draw_series([bike, car]).map_err(err)?;
+    chart.draw_series([car]).map_err(err)?;
     let value = p.value.map_or("V unknown".to_owned(), |v| format!("V = {v:.2} m"));
     let text = format!("t = {:.1} s   v = {:.1} m/s   {value}   {}", p.time, p.av.v, p.note);
     let size = f64::from(caption) * 0.6;
@@ -120,7 +121,7 @@ mod tests {
             road: Road { left_line: 1.75, right_line: -1.75, left_limit: 5.25 },
             goal_x: 60.0,
             av: AvState { x: av_x, y: 0.0, v: 10.0, yaw: 0.0 },
-            cyclist,
+            cyclists: vec![cyclist],
             collision_radius: 1.0,
             time: 1.5,
             value: Some(2.0),
@@ -158,5 +159,11 @@ mod tests {
         let later = scene(15.0, [25.0, 0.5]);
         assert_eq!(rgb(&render_rgb(&later, w, h).unwrap(), w, pixel(&later, (w, h), 15.0, 0.0)), [40, 100, 200]);
         assert!(render_rgb(&s, 10, 10).is_err());
+        // Every cyclist of a scene is drawn.
+        let scene_of_two = Scene { cyclists: vec![[25.0, 0.5], [35.0, -1.0]], ..s.clone() };
+        let img = render_rgb(&scene_of_two, w, h).unwrap();
+        for [x, y] in [[25.0, 0.5], [35.0, -1.0]] {
+            assert_eq!(rgb(&img, w, pixel(&s, (w, h), x, y)), [240, 140, 0], "a cyclist at ({x}, {y})");
+        }
     }
 }

@@ -212,6 +212,7 @@ pub async fn event(
             road: scenario.road,
             goal_x: scenario.goal_x,
             rows: &rows,
+            others: Vec::new(),
         };
         render_event(path, &picture)
     })
