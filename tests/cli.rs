@@ -115,6 +115,19 @@ fn precompute_query_and_plot_with_the_quick_profile() {
     assert_eq!(rows.lines().count(), 1 + (1 + (1 + 2 + 1 + 2) * 2) * 10, "{rows}");
     let out = run(&["evaluate", "--export", "1"]);
     assert_eq!(stdout(&out).lines().count(), rows.lines().count());
+    // Over scenes: this data's scenes are all single, so Table I over them is Table I over
+    // the events, row for row and bit for bit (a scene of one is its event's scenario).
+    let out = run(&["evaluate", "--scenes", "--csv", "scene-rows.csv"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stdout(&out).contains("held-out test scenes (0 of several cyclists")
+            && stdout(&out).contains("| single (10) | ours+filter |"),
+        "{}",
+        stdout(&out)
+    );
+    assert_eq!(std::fs::read_to_string(d.join("scene-rows.csv")).unwrap(), rows);
+    let out = run(&["evaluate", "--scenes", "--figure", "scene.png"]);
+    assert!(!out.status.success() && stderr(&out).contains("no scene of several cyclists"), "{}", stderr(&out));
     let event: i64 = rows.lines().nth(1).unwrap().split(',').next().unwrap().parse().unwrap();
     std::fs::create_dir(d.join("fig")).unwrap();
     let out = run(&["plot", "event", &event.to_string(), "--out", "fig/event.svg"]);

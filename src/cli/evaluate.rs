@@ -122,6 +122,9 @@ pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
     let runs = Contestants { trained: policies.iter().collect(), custom: &custom };
     if args.scenes {
         let scenes = crate::app::split_scenes(&test, &nav);
+        if args.figure.is_some() && !scenes.iter().any(|(s, _)| s.cyclist_count() > 1) {
+            bail!(NO_SCENE);
+        }
         let scenarios: Vec<_> = scenes.iter().map(|(s, _)| s.clone()).collect();
         let (evaluation, summary) =
             crate::app::evaluate_scenarios(config, &nav, &values, runs, &scenarios, scored_by, progress)?;
@@ -183,6 +186,9 @@ pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
     Ok(())
 }
 
+const NO_SCENE: &str =
+    "the test split has no scene of several cyclists to draw (the `scenes` profile has: --config config/scenes.toml)";
+
 /// Prints Table I over the test scenes, then per scene kind under the run's yardstick, and
 /// writes the rows and the figure `args` ask for.
 fn report_scenes(
@@ -199,20 +205,7 @@ fn report_scenes(
         summary.events, summary.seeds
     );
     print!("{}", summary.markdown);
-    let settings = crate::eval::TableSettings::from_config(&config.evaluation);
-    let kind_of: std::collections::HashMap<i64, SceneKind> =
-        scenes.iter().filter_map(|(s, k)| Some((s.event_id?, *k))).collect();
-    for kind in SceneKind::ALL {
-        let rows: Vec<crate::eval::EventRow> =
-            evaluation.rows.iter().filter(|r| kind_of.get(&r.event_id) == Some(&kind)).cloned().collect();
-        let count = scenes.iter().filter(|(_, k)| *k == kind).count();
-        if rows.is_empty() {
-            continue;
-        }
-        let table = crate::eval::table::bootstrap_table(&rows, config.evaluation.scored_by, &settings);
-        println!("\n### {} scenes ({count})\n", kind.as_str());
-        print!("{}", crate::eval::table::markdown_table(&table, &settings));
-    }
+    print!("{}", kind_table(config, scenes, &evaluation.rows));
     if let Some(path) = &args.csv {
         let csv = crate::eval::to_csv(&evaluation.rows)?;
         let written = super::output::write_output(path, |out| Ok(out.write_all(csv.as_bytes())?))?;
@@ -264,4 +257,56 @@ fn scene_figure(
     };
     crate::plot::event::render_event(path, &picture)?;
     Ok(id)
+}
+
+/// Table I's policy rows per scene kind, scored by `evaluation.scored_by` (the +filter rows
+/// filtered by it too), with their 95 % bootstrap intervals over that kind's scenes and the
+/// seeds.
+fn kind_table(
+    config: &crate::config::Config,
+    scenes: &[(crate::nav::Scenario, SceneKind)],
+    rows: &[crate::eval::EventRow],
+) -> String {
+    let settings = crate::eval::TableSettings::from_config(&config.evaluation);
+    let by = config.evaluation.scored_by;
+    let kind_of: std::collections::HashMap<i64, SceneKind> =
+        scenes.iter().filter_map(|(s, k)| Some((s.event_id?, *k))).collect();
+    let e = |x: &crate::eval::table::Estimate, digits: usize| {
+        format!("{:.digits$} [{:.digits$}, {:.digits$}]", x.estimate, x.lo, x.hi)
+    };
+    let mut out = format!(
+        "\nPer scene kind, scored by V_{} (95 % intervals over that kind's scenes and the seeds):\n\n\
+         | scenes | policy | safety factor [m] | unsafe states [%] | collisions | goal reached | filter interventions per scene |\n\
+         |---|---|---:|---:|---:|---:|---:|\n",
+        by.as_str()
+    );
+    for kind in SceneKind::ALL {
+        let of_kind: Vec<crate::eval::EventRow> = rows
+            .iter()
+            .filter(|r| kind_of.get(&r.event_id) == Some(&kind) && r.filtered_by.is_none_or(|f| f == by))
+            .cloned()
+            .collect();
+        let count = scenes.iter().filter(|(_, k)| *k == kind).count();
+        if of_kind.is_empty() {
+            continue;
+        }
+        let table = crate::eval::table::bootstrap_table(&of_kind, by, &settings);
+        for r in &table.rows {
+            let interventions = if r.policy.is_filtered() {
+                format!("{:.2}", r.filter_interventions / r.events.max(1) as f64)
+            } else {
+                "-".to_owned()
+            };
+            out.push_str(&format!(
+                "| {} ({count}) | {} | {} | {} | {} | {} | {interventions} |\n",
+                kind.as_str(),
+                r.policy.as_str(),
+                e(&r.safety_factor, 2),
+                e(&r.unsafe_percent, 1),
+                e(&r.collisions, 1),
+                e(&r.goal_reached, 2),
+            ));
+        }
+    }
+    out
 }

@@ -203,9 +203,20 @@ pub async fn value(
     counted(&req.cyclists, state.config.service.max_scene_cyclists)?;
     let (shared, served) = (state.clone(), state.current());
     let tag = served.tag();
-    let answer = state.cpu.run("scene value query", move || scene_value(&shared, &served, &req)).await??;
+    // A small scene without the conflict flag costs a few value queries, as a single value
+    // does, and is answered on the runtime as that is; a larger one, or the flag's filter
+    // decision, waits its turn for the CPU (429 when the queue is full).
+    let answer = if !req.conflict && req.cyclists.len() <= INLINE_SCENE_CYCLISTS {
+        scene_value(&shared, &served, &req)?
+    } else {
+        state.cpu.run("scene value query", move || scene_value(&shared, &served, &req)).await??
+    };
     Ok((tag, Json(answer)))
 }
+
+/// Scenes of at most this many cyclists (without the conflict flag) are valued on the async
+/// runtime: a few tens of microseconds, as for a single value.
+const INLINE_SCENE_CYCLISTS: usize = 8;
 
 fn scene_value(state: &Shared, served: &ServedSet, req: &SceneValueRequest) -> Result<SceneValueAnswer, ApiError> {
     use crate::app::inputs::RelativeState;
