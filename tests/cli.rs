@@ -51,45 +51,9 @@ fn bad_configuration_fails_naming_the_key() {
     assert!(stderr(&out).contains("missing.toml"), "{}", stderr(&out));
 }
 
-#[test]
-fn precompute_query_and_plot_with_the_quick_profile() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    std::fs::write(
-        d.join("whatif.toml"),
-        "[comfort]\nmap = \"boxes\"\ndiscomfort_boxes = [{ dx = [-8.0, 8.0], dy = [-2.0, 2.0] }]\n[artifacts]\ndir = \"art\"\n",
-    )
-    .unwrap();
-    let base = ["--profile", "quick", "--config", "whatif.toml"];
-    let run = |extra: &[&str]| {
-        let args: Vec<&str> = base.iter().chain(extra).copied().collect();
-        cyclesafe(d, &args)
-    };
-
-    assert!(run(&["data", "ensure"]).status.success());
-    let out = run(&["precompute"]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let text = stdout(&out);
-    assert!(
-        text.contains("art/value_nominal.npy (written") && text.contains("art/value_comfort.npy (written"),
-        "{text}"
-    );
-    assert!(
-        text.contains("art/policy_fisac19_seed21.onnx (trained")
-            && text.contains("art/policy_ours_seed22.onnx (trained"),
-        "{text}"
-    );
-    assert!(d.join("art/plots/training_curves.png").exists() && d.join("art/policy_ours_seed21_curve.csv").exists());
-    assert!(text.contains("extra unsafe region"), "{text}");
-    for f in ["value_nominal.npy", "value_nominal.json", "value_comfort.npy", "value_comfort.json"] {
-        assert!(d.join("art").join(f).exists(), "{f}");
-    }
-    // A second run keeps what is up to date.
-    let out = run(&["precompute"]);
-    // (Two value functions and two seeds of each policy.)
-    assert!(stdout(&out).matches("(up to date;").count() == 6, "{}", stdout(&out));
-
-    // Table I on the test events, stored, exported, and one event drawn.
+/// Table I on the test events (the quick profile's artifacts in `d`), stored, exported, over
+/// the scenes, and one event drawn.
+fn table_one_over_events_and_scenes(d: &Path, run: &dyn Fn(&[&str]) -> Output) {
     let out = run(&["evaluate", "--csv", "rows.csv"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stdout(&out);
@@ -138,6 +102,47 @@ fn precompute_query_and_plot_with_the_quick_profile() {
     assert!(!out.status.success() && stderr(&out).contains("no event 999999"), "{}", stderr(&out));
     let out = run(&["evaluate", "--export", "7"]);
     assert!(!out.status.success() && stderr(&out).contains("no evaluation run 7"), "{}", stderr(&out));
+}
+
+#[test]
+fn precompute_query_and_plot_with_the_quick_profile() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(
+        d.join("whatif.toml"),
+        "[comfort]\nmap = \"boxes\"\ndiscomfort_boxes = [{ dx = [-8.0, 8.0], dy = [-2.0, 2.0] }]\n[artifacts]\ndir = \"art\"\n",
+    )
+    .unwrap();
+    let base = ["--profile", "quick", "--config", "whatif.toml"];
+    let run = |extra: &[&str]| {
+        let args: Vec<&str> = base.iter().chain(extra).copied().collect();
+        cyclesafe(d, &args)
+    };
+
+    assert!(run(&["data", "ensure"]).status.success());
+    let out = run(&["precompute"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(
+        text.contains("art/value_nominal.npy (written") && text.contains("art/value_comfort.npy (written"),
+        "{text}"
+    );
+    assert!(
+        text.contains("art/policy_fisac19_seed21.onnx (trained")
+            && text.contains("art/policy_ours_seed22.onnx (trained"),
+        "{text}"
+    );
+    assert!(d.join("art/plots/training_curves.png").exists() && d.join("art/policy_ours_seed21_curve.csv").exists());
+    assert!(text.contains("extra unsafe region"), "{text}");
+    for f in ["value_nominal.npy", "value_nominal.json", "value_comfort.npy", "value_comfort.json"] {
+        assert!(d.join("art").join(f).exists(), "{f}");
+    }
+    // A second run keeps what is up to date.
+    let out = run(&["precompute"]);
+    // (Two value functions and two seeds of each policy.)
+    assert!(stdout(&out).matches("(up to date;").count() == 6, "{}", stdout(&out));
+
+    table_one_over_events_and_scenes(d, &run);
 
     let out = run(&["value", "--function", "comfort", "--dx", "12", "--dv", "-3", "--dy", "1.5", "--speed", "10"]);
     assert!(out.status.success(), "{}", stderr(&out));

@@ -17,7 +17,7 @@ pub fn render_comfort_errors(path: &Path, errors: &[(f32, bool)], threshold: f32
     ensure_font();
     let size = (900, 520);
     match ImageFormat::from_path(path) {
-        Some(ImageFormat::Png) => draw(BitMapBackend::new(path, size).into_drawing_area(), errors, threshold),
+        Some(ImageFormat::Png) => super::write_png(path, size, |root| draw(root, errors, threshold)),
         Some(ImageFormat::Svg) => draw(SVGBackend::new(path, size).into_drawing_area(), errors, threshold),
         None => bail!("{}: the file name must end in .png or .svg", path.display()),
     }

@@ -50,7 +50,7 @@ pub fn one_run_per_policy(rows: Vec<EventRow>, seed: impl Fn(EvalPolicy) -> Opti
 
 pub fn render_event(path: &Path, picture: &EventPicture<'_>) -> Result<()> {
     match ImageFormat::from_path(path) {
-        Some(ImageFormat::Png) => draw(BitMapBackend::new(path, SIZE).into_drawing_area(), picture),
+        Some(ImageFormat::Png) => super::write_png(path, SIZE, |root| draw(root, picture)),
         Some(ImageFormat::Svg) => draw(SVGBackend::new(path, SIZE).into_drawing_area(), picture),
         None => bail!("{}: the file name must end in .png or .svg", path.display()),
     }

@@ -11,6 +11,8 @@ pub mod value_slice;
 use std::path::Path;
 use std::sync::Once;
 
+use plotters::coord::Shift;
+use plotters::prelude::{BitMapBackend, DrawingArea, IntoDrawingArea};
 use plotters::style::{FontStyle, register_font};
 
 /// DejaVu Sans (Bitstream Vera license, see `assets/fonts/LICENSE-DejaVu.txt`).
@@ -26,6 +28,24 @@ pub(crate) fn ensure_font() {
         // The bundled font is a valid TrueType file; a failure here is a build defect.
         register_font(FAMILY, FontStyle::Normal, FONT).unwrap_or_else(|_| panic!("bundled font is invalid"));
     });
+}
+
+/// Draws a `size` RGB picture with `draw` and writes it to `path` as PNG (8-bit RGB).
+pub(crate) fn write_png(
+    path: &Path,
+    (width, height): (u32, u32),
+    draw: impl for<'a> FnOnce(DrawingArea<BitMapBackend<'a>, Shift>) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    let mut buffer = vec![0u8; width as usize * height as usize * 3];
+    draw(BitMapBackend::with_buffer(&mut buffer, (width, height)).into_drawing_area())?;
+    let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width, height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().with_context(|| format!("writing {}", path.display()))?;
+    writer.write_image_data(&buffer).with_context(|| format!("writing {}", path.display()))?;
+    writer.finish().with_context(|| format!("writing {}", path.display()))
 }
 
 /// Image formats.

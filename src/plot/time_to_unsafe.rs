@@ -80,7 +80,7 @@ pub fn render_time_to_unsafe(path: &Path, slice: Slice, panels: &[TimePanel<'_>]
     ensure_font();
     let size = (620 * panels.len() as u32 + 110, 560);
     match ImageFormat::from_path(path) {
-        Some(ImageFormat::Png) => draw(BitMapBackend::new(path, size).into_drawing_area(), slice, panels),
+        Some(ImageFormat::Png) => super::write_png(path, size, |root| draw(root, slice, panels)),
         Some(ImageFormat::Svg) => draw(SVGBackend::new(path, size).into_drawing_area(), slice, panels),
         None => bail!("{}: the file name must end in .png or .svg", path.display()),
     }

@@ -18,7 +18,7 @@ pub fn render_training_curves(path: &Path, curves: &[(&str, &[CurvePoint])]) -> 
     ensure_font();
     let size = (1200, 700);
     match ImageFormat::from_path(path) {
-        Some(ImageFormat::Png) => draw(BitMapBackend::new(path, size).into_drawing_area(), curves),
+        Some(ImageFormat::Png) => super::write_png(path, size, |root| draw(root, curves)),
         Some(ImageFormat::Svg) => draw(SVGBackend::new(path, size).into_drawing_area(), curves),
         None => bail!("{}: the file name must end in .png or .svg", path.display()),
     }

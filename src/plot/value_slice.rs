@@ -256,7 +256,7 @@ pub fn render_value_slice(path: &Path, slices: &[Slice], panels: &[SlicePanel<'_
     ensure_font();
     let size = (620 * panels.len() as u32 + 110, 560 * slices.len() as u32);
     match ImageFormat::from_path(path) {
-        Some(ImageFormat::Png) => draw(BitMapBackend::new(path, size).into_drawing_area(), slices, panels),
+        Some(ImageFormat::Png) => super::write_png(path, size, |root| draw(root, slices, panels)),
         Some(ImageFormat::Svg) => draw(SVGBackend::new(path, size).into_drawing_area(), slices, panels),
         None => bail!("{}: the file name must end in .png or .svg", path.display()),
     }
