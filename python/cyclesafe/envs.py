@@ -14,7 +14,7 @@ time limit.
 next-step autoreset: ``gymnasium.make_vec("cyclesafe/CyclistPassing-v0", num_envs=64,
 vectorization_mode="vector_entry_point")``.
 
-With ``scenes=True`` each episode is one of the split's scenes (docs/model.md section 8):
+With ``scenes=True`` each episode is one of the split's scenes (docs/model.md section 5a):
 every cyclist of it replayed, the episode ending at a collision with any of them, the
 reward's safety term and the observation those of the critical cyclist (the smallest
 value). ``nearest=k`` appends the ``k - 1`` other cyclists nearest the vehicle, each as

@@ -615,7 +615,7 @@ impl Simulator {
     /// Steps every environment with its action (`actions`, shape `(num_envs,)`); an
     /// environment whose episode ended at the previous step starts the event at its entry
     /// of `next_events` instead, with reward 0 and neither flag set (Gymnasium's next-step
-    /// autoreset). Returns observations `(num_envs, 7)` float32, rewards, `terminated` (the
+    /// autoreset). Returns observations `(num_envs, observation_size)` float32, rewards, `terminated` (the
     /// goal, a collision, off the road), `truncated` (the time limit), how each episode
     /// ended at this step (uint8: 0 it goes on, then the index in `ENDINGS` plus one) and
     /// whether each environment was reset by this call.

@@ -39,7 +39,7 @@ pub fn evaluate_test_events<'a>(
     evaluate_scenarios(config, nav, values, runs, &scenarios, scored_by, progress)
 }
 
-/// The scenes of a split's events (docs/model.md section 8), in the order of their first events:
+/// The scenes of a split's events (docs/model.md section 5a), in the order of their first events:
 /// each scene's scenario (its first event's id is the row's) and its kind, read from its
 /// kept tracks. An event imported before scenes were recorded is a scene of its own.
 pub fn split_scenes(test: &[StoredEvent], nav: &NavSettings) -> Vec<(Scenario, SceneKind)> {

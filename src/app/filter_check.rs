@@ -208,7 +208,7 @@ pub struct SceneCheckRow {
     pub summary: SceneSummary,
 }
 
-/// The filter's promise in scenes (docs/model.md section 8): for every loaded value function
+/// The filter's promise in scenes (docs/model.md section 5a): for every loaded value function
 /// of the game with speed, a random policy and the best run of the learned policy rewarded
 /// with it underneath, every kind of scene start, both adversaries; `check.runs` runs of
 /// `check.seconds` each.

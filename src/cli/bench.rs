@@ -517,16 +517,21 @@ fn bench_scenes(config: &Config, seconds: f64) -> Result<()> {
         std::hint::black_box(filter.decide(&observation(cyclist(0)), nav.actions.get(0), &nav.actions));
     });
     println!("scenes in-process, one thread, V_nominal, the vehicle at 11 m/s");
-    println!("single value queries: {single:.0}/s; single filter decisions: {decide:.0}/s");
+    println!("single value queries (the first cyclist's state): {single:.0}/s; single filter decisions: {decide:.0}/s");
     println!();
     println!(
-        "| cyclists k | scene values/s | of single values | goal 1 / (1.2 k) | with the conflict flag/s | scene decisions/s | of single decisions | 1 / k |"
+        "| cyclists k | scene values/s | single values of its cyclists/s | scene over single | goal 1 / (1.2 k) | with the conflict flag/s | scene decisions/s | of single decisions | 1 / k |"
     );
-    println!("|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for k in [1usize, 2, 4] {
         let states: Vec<Encounter> = (0..k).map(|i| Encounter::with_speed(cyclist(i), 11.0)).collect();
         let values = rate(seconds, |_| {
             std::hint::black_box(value_scene(config, &vf, &states, None, false).ok());
+        });
+        // Single values of the same states in turn: a state's cost depends on where it lies
+        // (its time to unsafe), so the scene is compared with its own cyclists queried alone.
+        let alone = rate(seconds, |n| {
+            std::hint::black_box(vf.query_timed(&states[n % k], None).ok());
         });
         let flagged = rate(seconds / 4.0, |_| {
             std::hint::black_box(value_scene(config, &vf, &states, None, true).ok());
@@ -536,8 +541,8 @@ fn bench_scenes(config: &Config, seconds: f64) -> Result<()> {
             std::hint::black_box(filter.decide_scene(&scene, nav.actions.get(0), &nav.actions));
         });
         println!(
-            "| {k} | {values:.0} | {:.3} | {:.3} | {flagged:.0} | {decisions:.0} | {:.3} | {:.3} |",
-            values / single,
+            "| {k} | {values:.0} | {alone:.0} | {:.3} | {:.3} | {flagged:.0} | {decisions:.0} | {:.3} | {:.3} |",
+            values / alone,
             1.0 / (1.2 * k as f64),
             decisions / decide,
             1.0 / k as f64

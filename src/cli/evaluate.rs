@@ -37,7 +37,7 @@ pub struct EvaluateArgs {
         conflicts_with = "export"
     )]
     pub policies: Vec<(String, PathBuf)>,
-    /// Evaluate over the test split's scenes (docs/model.md section 8) instead of its
+    /// Evaluate over the test split's scenes (docs/model.md section 5a) instead of its
     /// events: one row per scene, every cyclist of it replayed, the policy acting on the
     /// critical cyclist, the filter deciding for all of them, every score on the scene's
     /// value (the smallest over its cyclists); Table I over all scenes, then per scene kind.
@@ -122,8 +122,13 @@ pub fn run(ctx: &crate::app::Context, args: &EvaluateArgs) -> Result<()> {
     let runs = Contestants { trained: policies.iter().collect(), custom: &custom };
     if args.scenes {
         let scenes = crate::app::split_scenes(&test, &nav);
-        if args.figure.is_some() && !scenes.iter().any(|(s, _)| s.cyclist_count() > 1) {
-            bail!(NO_SCENE);
+        if let Some(path) = &args.figure {
+            if crate::plot::ImageFormat::from_path(path).is_none() {
+                bail!("--figure {}: the file name must end in .png or .svg", path.display());
+            }
+            if !scenes.iter().any(|(s, _)| s.cyclist_count() > 1) {
+                bail!(NO_SCENE);
+            }
         }
         let scenarios: Vec<_> = scenes.iter().map(|(s, _)| s.clone()).collect();
         let (evaluation, summary) =

@@ -54,7 +54,7 @@ pub enum StudyCommand {
         seed: u64,
         /// Scenes instead: runs from scenes of two to four cyclists (in line, abreast, one on
         /// each side, anywhere) with every cyclist's V above the margin, against every
-        /// cyclist at once (docs/model.md section 8).
+        /// cyclist at once (docs/model.md section 5a).
         #[arg(long)]
         scenes: bool,
     },

@@ -1,4 +1,4 @@
-//! Scenes: the cyclists seen together (docs/model.md section 8 and section 6's scene rule).
+//! Scenes: the cyclists seen together (docs/model.md sections 5a and 6).
 //!
 //! The importer keeps each cyclist's track as its own event; a scene is the set of tracks of
 //! one trip that were in view together. The rule, applied to a trip's tracks in order of

@@ -93,7 +93,7 @@ pub struct GeneratorConfig {
     pub events: usize,
     /// Seed.
     pub seed: u64,
-    /// Share of the encounters that are scenes of several cyclists (docs/model.md section 8).
+    /// Share of the encounters that are scenes of several cyclists (docs/model.md section 5a).
     pub scene_share: f64,
 }
 

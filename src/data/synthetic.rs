@@ -25,7 +25,7 @@
 //! Scenes (`generator.scene_share`, 0 by default, so that the default dataset is what it
 //! was before scenes): that share of the `pass` and `hold back` encounters carries more
 //! cyclists, each its own track under its own obstacle id, drawn evenly from four kinds
-//! (docs/model.md section 8): a group riding in line (2 to 4 cyclists, 3 to 8 m apart), two
+//! (docs/model.md section 5a): a group riding in line (2 to 4 cyclists, 3 to 8 m apart), two
 //! abreast (0.8 to 1.3 m apart across the road), one on each side (the first keeping right,
 //! the second just over the centre line; the driver passes between), and one oncoming in
 //! the overtaking lane

@@ -398,7 +398,7 @@ fn score_by(name: ValueFunctionName, value: &ValueFunction, points: &Points) -> 
     for (_, _, _, states) in points {
         // Trajectory states are finite (simulated, or imported through a parser that
         // rejects non-finite numbers). A scene's value is the smallest of its cyclists'
-        // (docs/model.md section 8), the critical cyclist's, the first among equals.
+        // (docs/model.md section 5a), the critical cyclist's, the first among equals.
         let Some((s, valued)) = states
             .iter()
             .filter_map(|s| value.at(s).ok().map(|v| (s, v)))

@@ -160,7 +160,7 @@ impl Track {
     }
 }
 
-/// A cyclist event, or a scene of several (docs/model.md section 8), prepared for
+/// A cyclist event, or a scene of several (docs/model.md section 5a), prepared for
 /// simulation.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
@@ -233,7 +233,7 @@ impl Scenario {
         })
     }
 
-    /// The scenario of a scene (docs/model.md section 8): its events, each one cyclist's
+    /// The scenario of a scene (docs/model.md section 5a): its events, each one cyclist's
     /// track with the store's id, in any order; `None` when no event has two samples.
     ///
     /// The events are laid on one clock by their first detections, the earliest first. The
@@ -245,7 +245,10 @@ impl Scenario {
     pub fn from_scene(events: &[(&CyclistEvent, i64)], nav: &NavSettings) -> Option<Self> {
         let mut tracked: Vec<(&CyclistEvent, i64)> =
             events.iter().copied().filter(|(e, _)| e.samples.len() >= 2).collect();
-        tracked.sort_by_key(|(e, id)| (e.start_time_cs, *id));
+        // A track's first sample on the trip's clock [s]: its first detection, plus the time
+        // to its first kept sample (detections without the host's row are not kept).
+        let first_seen = |e: &CyclistEvent| e.start_time_cs as f64 / 100.0 + e.samples[0].t;
+        tracked.sort_by(|(a, i), (b, j)| first_seen(a).total_cmp(&first_seen(b)).then(i.cmp(j)));
         let (&(first, first_id), rest) = tracked.split_first()?;
         let mut scenario = Self::from_event(first, Some(first_id), nav)?;
         if rest.is_empty() {
@@ -253,7 +256,7 @@ impl Scenario {
         }
         for (e, _) in rest {
             let s = &e.samples;
-            let (begin, t0) = ((e.start_time_cs - first.start_time_cs) as f64 / 100.0, s[0].t);
+            let (begin, t0) = (first_seen(e) - first_seen(first), s[0].t);
             let shift = scenario.human_x_at(begin) - s[0].host_x;
             let end = scenario.duration();
             for x in s.iter().filter(|x| begin + x.t - t0 > end + 1e-9) {
@@ -567,7 +570,7 @@ impl<'a> Episode<'a> {
     }
 
     /// The cyclist's `(x, y, speed)` now; in a scene of several, the critical one's: the
-    /// smallest value of the episode's value function (docs/model.md section 8; the first
+    /// smallest value of the episode's value function (docs/model.md section 5a; the first
     /// among equals, a state it cannot value counting as `-inf`).
     pub fn cyclist(&self) -> [f64; 3] {
         match self.driven {
@@ -962,6 +965,24 @@ mod tests {
         assert_eq!(human[30].2.len(), 2);
         assert!((human[30].2[1][0] - 9.0).abs() < 1e-9, "{:?}", human[30]);
         assert_eq!(scene.road, Road { left_line: 1.75, right_line: -1.75, left_limit: 1.75 + nav.overtaking_width });
+    }
+
+    #[test]
+    fn a_track_whose_first_detections_were_not_kept_lies_where_it_was_seen() {
+        let nav = settings();
+        // The second track was first detected 1.5 s after the first, but its samples start
+        // 0.5 s later (its first detections had no host row): it is seen from 2 s on.
+        let a = recorded(1_000, 4.0, 20.0, 5.0, 0.0);
+        let mut b = recorded(1_150, 3.0, 15.0, 4.0, -0.5);
+        for x in &mut b.samples {
+            x.t += 0.5;
+        }
+        let scene = Scenario::from_scene(&[(&a, 1), (&b, 2)], &nav).unwrap();
+        assert_eq!((scene.cyclists_at(1.95).count(), scene.cyclists_at(2.0).count()), (1, 2));
+        // At 2 s the host is at 20 m, so the second cyclist is at 20 + 15 m.
+        let seen: Vec<[f64; 3]> = scene.cyclists_at(2.0).collect();
+        assert!((seen[1][0] - 35.0).abs() < 1e-9, "{seen:?}");
+        assert!((scene.duration() - 5.0).abs() < 1e-9);
     }
 
     #[test]

@@ -279,7 +279,7 @@ impl<'a> SafetyFilter<'a> {
         self.decide_scene(std::slice::from_ref(obs), chosen, actions).decision
     }
 
-    /// The filter's decision for a scene (docs/model.md section 8): `scene` holds one
+    /// The filter's decision for a scene (docs/model.md section 5a): `scene` holds one
     /// observation per cyclist, the vehicle's own fields alike in all. An action's value is
     /// the smallest over cyclists of what the backup keeps after it against that cyclist's
     /// best reply (the cyclist giving it is the action's limiting one, the first among

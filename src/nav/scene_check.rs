@@ -1,4 +1,4 @@
-//! The safety filter's promise in scenes, measured (docs/model.md section 8): from scenes of
+//! The safety filter's promise in scenes, measured (docs/model.md section 5a): from scenes of
 //! two to four cyclists with every `V(s_i)` above the filter's margin, the filtered AV (a
 //! random or a learned policy underneath, acting on the critical cyclist) driven in the
 //! simulator's own step against every cyclist at once; how many runs reach

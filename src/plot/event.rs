@@ -23,7 +23,7 @@ pub struct EventPicture<'a> {
     /// The event's rows (the human's carries the cyclist's track), one run per learned policy
     /// ([`one_run_per_policy`]).
     pub rows: &'a [EventRow],
-    /// A scene's other cyclists (docs/model.md section 8), each as `(t, x, y)` at its
+    /// A scene's other cyclists (docs/model.md section 5a), each as `(t, x, y)` at its
     /// samples; none for an event.
     pub others: Vec<Vec<(f64, f64, f64)>>,
 }

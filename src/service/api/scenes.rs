@@ -1,4 +1,4 @@
-//! Scenes: several cyclists at once (docs/model.md section 8). The vehicle's own state once,
+//! Scenes: several cyclists at once (docs/model.md section 5a). The vehicle's own state once,
 //! each cyclist's relative state; the policy acts on the critical cyclist (the smallest
 //! `V(s_i)`), the safety filter decides for all of them at once.
 
