@@ -80,5 +80,5 @@ fn the_runnable_examples_run() {
             ran += 1;
         }
     }
-    assert!(ran >= 2, "{ran} runnable examples found: the README's tour is marked runnable");
+    assert!(ran >= 3, "{ran} runnable examples found: the README's tour and the HTTP walk-through are marked runnable");
 }
