@@ -43,31 +43,21 @@ pub fn evaluate_test_events<'a>(
 /// each scene's scenario (its first event's id is the row's) and its kind, read from its
 /// kept tracks. An event imported before scenes were recorded is a scene of its own.
 pub fn split_scenes(test: &[StoredEvent], nav: &NavSettings) -> Vec<(Scenario, SceneKind)> {
-    let mut order: Vec<Option<i64>> = Vec::new();
-    let mut members: std::collections::HashMap<i64, Vec<&StoredEvent>> = std::collections::HashMap::new();
+    // The scenes in the order of their first events, each with its events.
+    let mut groups: Vec<Vec<&StoredEvent>> = Vec::new();
+    let mut place: std::collections::HashMap<i64, usize> = std::collections::HashMap::new();
     for e in test {
-        match e.scene {
-            Some(scene) => {
-                let m = members.entry(scene).or_default();
-                if m.is_empty() {
-                    order.push(Some(scene));
-                }
-                m.push(e);
-            }
-            None => order.push(None),
+        match e.scene.map(|scene| *place.entry(scene).or_insert(groups.len())) {
+            Some(i) if i < groups.len() => groups[i].push(e),
+            _ => groups.push(vec![e]),
         }
     }
-    let mut lone = test.iter().filter(|e| e.scene.is_none());
-    order
+    groups
         .into_iter()
-        .filter_map(|scene| {
-            let events: Vec<&StoredEvent> = match scene {
-                Some(id) => members.remove(&id).unwrap_or_default(),
-                None => lone.next().into_iter().collect(),
-            };
+        .filter_map(|events| {
             let tracks: Vec<(&crate::data::event::CyclistEvent, i64)> =
                 events.iter().map(|e| (&e.event, e.id)).collect();
-            let kind = crate::data::scene::classify(&tracks.iter().map(|(e, _)| *e).collect::<Vec<_>>());
+            let kind = crate::data::scene::classify(&events.iter().map(|e| &e.event).collect::<Vec<_>>());
             Some((Scenario::from_scene(&tracks, nav)?, kind))
         })
         .collect()

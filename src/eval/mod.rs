@@ -794,38 +794,6 @@ mod tests {
         s
     }
 
-    /// A recorded track: the host at 10 m/s, the cyclist `dx0` ahead at `speed` on the lane
-    /// centre, 10 Hz for `secs`, first seen at `start_cs`.
-    fn recorded(start_cs: i64, secs: f64, dx0: f64, speed: f64) -> crate::data::event::CyclistEvent {
-        let samples = (0..=(secs * 10.0) as usize)
-            .map(|i| {
-                let t = i as f64 / 10.0;
-                crate::data::event::Sample {
-                    t,
-                    dx: dx0 + (speed - 10.0) * t,
-                    dv: speed - 10.0,
-                    dy: 0.0,
-                    cyclist_accel: 0.0,
-                    host_speed: 10.0,
-                    host_accel: 0.0,
-                    lane_left: Some(1.75),
-                    lane_right: Some(1.75),
-                    host_x: 10.0 * t,
-                    host_y: 0.0,
-                }
-            })
-            .collect();
-        crate::data::event::CyclistEvent {
-            device: 1,
-            trip: 1,
-            obstacle_id: start_cs,
-            start_time_cs: start_cs,
-            end_time_cs: start_cs + (secs * 100.0) as i64,
-            samples,
-            dropped_by: None,
-        }
-    }
-
     #[test]
     fn a_scene_is_scored_on_its_smallest_value_and_collides_with_any_cyclist() {
         let config = Config::defaults();
@@ -833,7 +801,8 @@ mod tests {
         let vf = clearance();
         // A cyclist 35 m ahead at 9 m/s and, from 1 s on, one 12 m ahead at 3 m/s, whom the
         // recorded human drives through.
-        let (far, near) = (recorded(0, 4.0, 35.0, 9.0), recorded(100, 4.0, 12.0, 3.0));
+        let recorded = |start, dx0, speed| crate::nav::env::tests::recorded(start, 4.0, dx0, speed, 0.0);
+        let (far, near) = (recorded(0, 35.0, 9.0), recorded(100, 12.0, 3.0));
         let scenarios = [
             Scenario::from_event(&far, Some(1), &nav).unwrap(),
             Scenario::from_scene(&[(&far, 1), (&near, 2)], &nav).unwrap(),

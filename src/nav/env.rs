@@ -672,7 +672,9 @@ impl<'a> Episode<'a> {
         if let Some(c) = &mut self.driven {
             *c = c.advanced(disturbance, dt, nav.cyclist_max_speed);
         }
-        let s = self.relative();
+        // The critical cyclist once (in a scene it takes a value per cyclist).
+        let critical = self.cyclist();
+        let s = relative_state(&self.av, critical);
         // A collision with any cyclist of a scene ends the episode.
         let g = match self.scenario.cyclist_count() {
             1 => s[0].hypot(s[2]) - nav.collision_radius,
@@ -691,7 +693,7 @@ impl<'a> Episode<'a> {
             safety: w.safety_weight
                 * self
                     .value
-                    .at(&self.encounter())
+                    .at(&encounter(&self.av, critical))
                     .map_or(-w.safety_clip, |v| v.value)
                     .clamp(-w.safety_clip, w.safety_clip),
             ..RewardTerms::default()
@@ -715,7 +717,7 @@ impl<'a> Episode<'a> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::config::Config;
     use crate::reach::grid::{Axis, Grid};
@@ -901,9 +903,9 @@ mod tests {
         assert!(!ending.is_terminal());
     }
 
-    /// A recorded track: the host at 10 m/s from `host_x0`, the cyclist `dx0` ahead riding at
+    /// A recorded track: the host at 10 m/s from x = 0, the cyclist `dx0` ahead riding at
     /// `speed` on `dy`, sampled at 10 Hz for `secs`, first seen at `start_cs`.
-    fn recorded(start_cs: i64, secs: f64, dx0: f64, speed: f64, dy: f64) -> CyclistEvent {
+    pub(crate) fn recorded(start_cs: i64, secs: f64, dx0: f64, speed: f64, dy: f64) -> CyclistEvent {
         let n = (secs * 10.0) as usize;
         let samples = (0..=n)
             .map(|i| {
