@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
 # The main job with the default configuration, from a fresh clone: set-up, build, then
-# generate and import the default synthetic events when the store is empty, compute the
-# artifacts (value functions, comfort model, DQN policies; kept when up to date), print
-# Table I on the test events, draw the figures, and serve the API on service.bind
-# (default 127.0.0.1:8080) until Ctrl-C.
+# generate and import the default synthetic events when the store is empty, solve the
+# nominal value function, and serve the API on service.bind (default 127.0.0.1:8080) at
+# once. The rest of the artifacts (comfort model, comfort-aware value function, DQN
+# policies; what is up to date is kept) follows as jobs that server runs (`precompute
+# --jobs`): until then what needs them answers 503 with Retry-After and /readyz lists what
+# is missing, and the server switches to the complete set when it is published, without a
+# restart. Then Table I on the test events and the figures; the server goes on until Ctrl-C.
 # Arguments go to every cyclesafe call, e.g. `scripts/run.sh --profile quick`.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -11,11 +14,39 @@ source scripts/lib/toolchain.sh
 bash scripts/setup.sh
 cargo build --release --locked
 bin=target/release/cyclesafe
+started=$SECONDS
 "$bin" "$@" data ensure
+"$bin" "$@" precompute --nominal-only
 "$bin" "$@" data stats
-"$bin" "$@" precompute
+# The server runs the jobs on both cores while it has little else to answer.
+"$bin" "$@" --set service.job_slots=2 serve &
+server=$!
+stop() {
+  kill -TERM "$server" 2>/dev/null || true
+  wait "$server" 2>/dev/null || true
+}
+trap 'stop; exit 130' INT TERM
+echo "run.sh: serving $((SECONDS - started)) s after the build; the rest of the artifacts follows as jobs" >&2
+"$bin" "$@" precompute --jobs &
+queue=$!
+# Whichever ends first: the jobs (then on to Table I), or the server (it could not start).
+finished=
+status=0
+wait -n -p finished "$server" "$queue" || status=$?
+if [ "$finished" = "$server" ]; then
+  kill -TERM "$queue" 2>/dev/null || true
+  echo "run.sh: the server stopped (status $status) before the artifacts were made" >&2
+  exit 1
+fi
+if [ "$status" != 0 ]; then
+  echo "run.sh: making the artifacts failed (status $status); the server is stopped" >&2
+  stop
+  exit 1
+fi
+echo "run.sh: the complete artifact set $((SECONDS - started)) s after the build" >&2
 "$bin" "$@" plot value-slice
 "$bin" "$@" plot comfort-errors
 "$bin" "$@" evaluate
+echo "run.sh: Table I $((SECONDS - started)) s after the build" >&2
 "$bin" "$@" plot event
-exec "$bin" "$@" serve
+wait "$server"

@@ -342,3 +342,124 @@ async fn followers_converge(
         background.await.unwrap();
     }
 }
+
+/// `POST path` with a JSON body and `Host: localhost`: the raw answer.
+fn post(port: u16, path: &str, body: &str) -> String {
+    common::http(
+        port,
+        &format!(
+            "POST {path} HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\
+             Connection: close\r\n\r\n{body}",
+            body.len()
+        ),
+    )
+}
+
+/// The status of a raw answer.
+fn status(answer: &str) -> u16 {
+    answer.split(' ').nth(1).and_then(|s| s.parse().ok()).unwrap_or_else(|| panic!("no status: {answer}"))
+}
+
+/// The value of header `name` (lowercase) of a raw answer.
+fn header<'a>(answer: &'a str, name: &str) -> Option<&'a str> {
+    let head = answer.split("\r\n\r\n").next()?;
+    head.lines().find_map(|l| l.split_once(':').filter(|(k, _)| k.eq_ignore_ascii_case(name)).map(|(_, v)| v.trim()))
+}
+
+/// The JSON body of a raw answer.
+fn body(answer: &str) -> Value {
+    let text = answer.split_once("\r\n\r\n").map_or("", |(_, b)| b);
+    serde_json::from_str(text).unwrap_or_else(|_| Value::String(text.to_owned()))
+}
+
+/// A server started with the nominal value function alone (`precompute --nominal-only`)
+/// serves it; what needs the rest answers 503 with `Retry-After`, naming the missing part and
+/// the jobs that make it; `/readyz` is ready and lists what is missing (not ready with
+/// `service.ready_when = "complete"`), and `/v1/artifact-sets` says the same. `precompute
+/// --jobs` makes the rest with the first server's jobs, both servers switch to the complete
+/// set without a restart, and that set is, bit for bit, the one `precompute` makes
+/// in-process (the fixture's).
+#[test]
+fn a_server_starts_with_the_nominal_value_and_switches_to_the_complete_set() {
+    let full = cyclesafe::app::Artifacts::load(&config(), None).unwrap().set().id;
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let mut settings = common::overrides(root);
+    cli(root, &["data", "ensure"], &settings);
+    cli(root, &["precompute", "--nominal-only"], &settings);
+    settings.push("service.follow_interval_s=0.2".into());
+    let runs_jobs = [&settings[..], &["service.job_slots=2".to_owned()]].concat();
+    let (_a, a) = common::spawn_server(&runs_jobs, root);
+    let waits =
+        [&settings[..], &["service.ready_when=\"complete\"".to_owned(), "service.job_kinds=[]".to_owned()]].concat();
+    let (_b, b) = common::spawn_server(&waits, root);
+
+    let ready = common::get(a, "/readyz");
+    assert_eq!(status(&ready), 200, "{ready}");
+    assert!(ready.contains("lacks 6 part(s)") && ready.contains("comfort_model (not computed yet)"), "{ready}");
+    assert!(ready.contains("nothing is computing them"), "{ready}");
+    let not_ready = common::get(b, "/readyz");
+    assert_eq!(status(&not_ready), 503, "{not_ready}");
+    assert_eq!(header(&not_ready, "retry-after"), Some("10"), "{not_ready}");
+    let sets = body(&common::get(a, "/v1/artifact-sets"));
+    assert_eq!(sets["complete"], false, "{sets}");
+    let missing: Vec<&str> = sets["missing"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
+    let expected = ["comfort_model", "value_comfort", "policy_fisac19_seed21", "policy_fisac19_seed22"];
+    assert_eq!(&missing[..4], &expected, "{sets}");
+    assert_eq!(&missing[4..], &["policy_ours_seed21", "policy_ours_seed22"], "{sets}");
+
+    // The nominal value is answered; each question that needs a missing part is a 503.
+    let value = |function: &str| {
+        format!(r#"{{"function": "{function}", "state": {{"dx": 5, "dv": 0, "dy": 1, "speed": 10}}}}"#)
+    };
+    let nominal = post(a, "/v1/safety/value", &value("nominal"));
+    assert_eq!(status(&nominal), 200, "{nominal}");
+    assert!(body(&nominal)["value"].is_f64(), "{nominal}");
+    let observation =
+        r#"{"dx": 12, "dv": -6, "dy": 0.4, "speed": 11, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60}"#;
+    let sample = r#"{"samples": [{"dx": -4, "dv": 1, "dy": 1.5, "da": 0}]}"#;
+    for (path, request, part) in [
+        ("/v1/safety/value", value("comfort"), "the comfort value function"),
+        (
+            "/v1/actions/recommend",
+            format!(r#"{{"policy": "fisac19", "observation": {observation}}}"#),
+            "the fisac19 policy",
+        ),
+        (
+            "/v1/actions/recommend",
+            format!(r#"{{"policy": "ours", "seed": 22, "observation": {observation}}}"#),
+            "the ours policy (seed 22)",
+        ),
+        ("/v1/comfort/classify", sample.to_owned(), "the comfort model"),
+        ("/v1/jobs", r#"{"kind": "evaluate"}"#.to_owned(), "an evaluation of the served set"),
+    ] {
+        let answer = post(a, path, &request);
+        assert_eq!(status(&answer), 503, "{path}: {answer}");
+        assert_eq!(header(&answer, "retry-after"), Some("10"), "{path}: {answer}");
+        let detail = body(&answer)["detail"].as_str().unwrap().to_owned();
+        assert!(
+            detail.starts_with(&format!("{part} is not served yet")) && detail.contains("lacks 6 part(s)"),
+            "{detail}"
+        );
+    }
+
+    // The rest, as jobs the first server runs; both switch once the sweep publishes the set.
+    cli(root, &["precompute", "--jobs"], &settings);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    for port in [a, b] {
+        loop {
+            let ready = common::get(port, "/readyz");
+            if status(&ready) == 200 && ready.contains("ready; serving artifact set") {
+                assert!(ready.contains(&full[..12]), "the complete set is the in-process precompute's {full}: {ready}");
+                break;
+            }
+            assert!(Instant::now() < deadline, "no switch to the complete set: {ready}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    let answer = post(a, "/v1/actions/recommend", &format!(r#"{{"policy": "ours", "observation": {observation}}}"#));
+    assert_eq!(status(&answer), 200, "{answer}");
+    assert_eq!(header(&answer, "x-artifact-set"), Some(full.as_str()), "{answer}");
+    let sets = body(&common::get(b, "/v1/artifact-sets"));
+    assert!(sets["complete"] == true && sets["missing"] == json!([]) && sets["serving"] == full.as_str(), "{sets}");
+}

@@ -2,7 +2,7 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const state = { grid: null, values: null, function: "nominal", dyIndex: 0, speedIndex: 0, latestJob: null, runs: null };
+const state = { grid: null, values: null, function: "nominal", dyIndex: 0, speedIndex: 0, latestJob: null, runs: null, partial: false };
 
 function showError(message) {
   window.__errors.push(message);
@@ -50,7 +50,43 @@ async function loadStatus() {
     cell(tr, x.sha256.slice(0, 16) + "…", "muted");
     rows.appendChild(tr);
   }
-  await loadSets();
+  const page = await loadSets();
+  showComputing(page);
+}
+
+// While the served set lacks parts (a server started with the nominal value function
+// alone): what it lacks and the jobs that make it, looked at every 2 s; once the complete
+// set is served, the explorer and the pictures are drawn again from it.
+function showComputing(page) {
+  const wasPartial = state.partial;
+  state.partial = !page.complete;
+  $("computing").hidden = page.complete;
+  if (!page.complete) {
+    const names = page.missing.map((m) => m.name);
+    $("computing-missing").textContent =
+      `Serving set ${page.serving.slice(0, 12)} without ${names.length} part(s): ${names.join(", ")}. ` +
+      "What needs them answers 503 until the complete set is published; the server then switches to it.";
+    const jobs = $("computing-jobs");
+    jobs.replaceChildren();
+    if (page.computing.length === 0) jobs.textContent = "No job is making them: run `cyclesafe precompute --jobs`.";
+    for (const c of page.computing) {
+      const line = document.createElement("div");
+      const p = document.createElement("progress");
+      p.max = 1;
+      p.value = c.progress;
+      line.append(p, ` ${c.kind} ${c.state} ${(100 * c.progress).toFixed(0)} % ${c.message || ""}`);
+      jobs.appendChild(line);
+    }
+    // One look pending at a time, whichever call scheduled it.
+    if (!state.computingTimer) {
+      state.computingTimer = setTimeout(() => {
+        state.computingTimer = null;
+        guard(loadStatus)();
+      }, 2000);
+    }
+  } else if (wasPartial) {
+    guard(loadFunction)();
+  }
 }
 
 // The published sets; "serve" switches this replica to one (a rollback is a switch to an
@@ -75,6 +111,7 @@ async function loadSets() {
     }
     rows.appendChild(tr);
   }
+  return page;
 }
 
 async function switchTo(id) {

@@ -11,6 +11,7 @@ use crate::comfort::ComfortMapSource;
 use crate::comfort::ComfortModel;
 use crate::config::Config;
 use crate::nav::{OBSERVATION, PolicyId, PolicyName, training_seeds};
+use crate::reach::ValueFunctionName;
 
 /// What `cyclesafe precompute` made for a configuration, each part checked against its
 /// sidecar, hash and configuration, and against each other.
@@ -21,6 +22,24 @@ pub struct Artifacts {
     pub comfort_model: Option<(ComfortModel, ComfortModelMeta)>,
     /// Every configured seed of each policy whose value function is configured.
     pub policies: Vec<LoadedPolicy>,
+}
+
+/// A part of the configured set that a partial set lacks (docs/architecture.md, "While the
+/// set is computed"): its artifact name and why it is not there.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
+pub struct MissingPart {
+    /// The artifact's name (`comfort_model`, `value_comfort`, `policy_ours_seed21`, ...).
+    pub name: String,
+    /// Why it is not served: not computed yet, or what is wrong with the file there.
+    pub why: String,
+}
+
+/// Why a part could not be had, as [`MissingPart::why`] says it.
+fn why(e: &anyhow::Error) -> String {
+    match e.downcast_ref::<artifact::ArtifactError>() {
+        Some(artifact::ArtifactError::Missing { .. }) => "not computed yet".into(),
+        _ => format!("{e:#}"),
+    }
 }
 
 /// Which artifacts a process serves: each artifact's name and file hash, and one hash over
@@ -102,6 +121,64 @@ impl Artifacts {
             }
         }
         Ok(Self { values, comfort_model, policies })
+    }
+
+    /// What of the configured set the live folder holds, for a server that starts before the
+    /// rest is computed: the nominal value function, which must be there (an error that says
+    /// how to make it otherwise), and every other part that is present, intact and made with
+    /// this configuration and with the parts it was made from; each part that is not is
+    /// listed with why. Whatever it loads is checked as [`Artifacts::load`] checks it.
+    pub fn load_available(config: &Config) -> Result<(Self, Vec<MissingPart>)> {
+        let dir = config.artifacts_dir();
+        let mut missing = Vec::new();
+        let mut lacks = |name: String, e: &anyhow::Error| missing.push(MissingPart { name, why: why(e) });
+        let nominal = super::LoadedValue::load(config, ValueFunctionName::Nominal).context(
+            "a server needs the nominal value function at least; run `cyclesafe precompute --nominal-only` (or `precompute`)",
+        )?;
+        let mut values = ValueFunctions { nominal, comfort: None };
+        let mut comfort_model = None;
+        let comfort_value = match config.comfort.map {
+            ComfortMapSource::None => None,
+            ComfortMapSource::Boxes => Some(super::LoadedValue::load(config, ValueFunctionName::Comfort)),
+            ComfortMapSource::Learned => {
+                match artifact::load_comfort_model(dir, config).context("loading the comfort model") {
+                    Ok(loaded) => comfort_model = Some(loaded),
+                    Err(e) => lacks("comfort_model".into(), &e),
+                }
+                let value = super::LoadedValue::load(config, ValueFunctionName::Comfort);
+                Some(value.and_then(|v| match &comfort_model {
+                    Some((_, meta)) if v.meta.comfort_model_sha256.as_deref() == Some(meta.onnx_sha256.as_str()) => {
+                        Ok(v)
+                    }
+                    Some(_) => anyhow::bail!("it was made with another comfort model"),
+                    None => anyhow::bail!("it cannot be checked without the comfort model it was made with"),
+                }))
+            }
+        };
+        match comfort_value {
+            Some(Ok(v)) => values.comfort = Some(v),
+            Some(Err(e)) => lacks("value_comfort".into(), &e),
+            None => {}
+        }
+        let mut policies = Vec::new();
+        for name in PolicyName::ALL {
+            if !crate::app::configured::value_function_names(config).contains(&name.value_function()) {
+                continue;
+            }
+            for seed in training_seeds(&config.dqn) {
+                let part = format!("policy_{}_seed{seed}", name.as_str());
+                let Some(value) = values.get(name.value_function()) else {
+                    let e = anyhow::anyhow!("it needs the {} value function", name.value_function().as_str());
+                    lacks(part, &e);
+                    continue;
+                };
+                match load_policy(dir, PolicyId { name, seed }, config, &value.meta.npy_sha256, None) {
+                    Ok(policy) => policies.push(policy),
+                    Err(e) => lacks(part, &e.into()),
+                }
+            }
+        }
+        Ok((Self { values, comfort_model, policies }, missing))
     }
 
     /// Runs every ONNX Runtime session once, so that the first request pays no set-up.

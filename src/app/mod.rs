@@ -28,7 +28,7 @@ pub mod trajectory;
 pub mod user_files;
 mod values;
 
-pub use artifacts::{ArtifactSet, Artifacts};
+pub use artifacts::{ArtifactSet, Artifacts, MissingPart};
 pub use configured::{configured_comfort_field, reach_problem, split_settings, value_horizon};
 pub use context::Context;
 pub use custom_policy::CustomPolicy;

@@ -26,6 +26,9 @@ pub struct PrecomputeOptions {
     pub force: bool,
     /// Stop after the value functions (and, for a learned map, the comfort model).
     pub values_only: bool,
+    /// Stop after the nominal value function: what a server needs to start (the rest can
+    /// follow as jobs behind it).
+    pub nominal_only: bool,
 }
 
 /// How far [`ensure_values`] goes.
@@ -87,10 +90,14 @@ pub fn precompute(ctx: &super::Context, options: PrecomputeOptions, report: Repo
     let storage = crate::artifact::storage::ArtifactStorage::open(config.artifacts.url.as_deref())?;
     let root = std::path::Path::new("");
     ctx.block_on(storage.pull(config.artifacts_dir(), root))?;
-    let made = make(config, &splits, options, report, never);
+    let made = if options.nominal_only {
+        ensure_values(config, &splits, Upto::Nominal, options.force, report, never).map(drop)
+    } else {
+        make(config, &splits, options, report, never)
+    };
     ctx.block_on(storage.push(config.artifacts_dir(), root))?;
     made?;
-    if !options.values_only {
+    if !options.values_only && !options.nominal_only {
         // What a replica may now switch to without a restart.
         let store = ctx.block_on(ctx.store())?;
         let (set, new) = ctx.block_on(super::sets::publish(config, &storage, store, "precompute"))?;

@@ -37,19 +37,8 @@ pub fn run(ctx: &crate::app::Context, command: &JobsCommand) -> Result<()> {
         let store = ctx.store().await?;
         match command {
             JobsCommand::Submit { json, wait: follow } => {
-                use crate::app::jobs::admission::{Door, Pin, Unbounded};
                 let spec: JobSpec = serde_json::from_str(json).context("the job is not a valid job request")?;
-                let config = ctx.config();
-                let import_roots = crate::app::user_files::ImportRoots::from_config(config);
-                let door = Door {
-                    config,
-                    store,
-                    import_roots: &import_roots,
-                    actions: crate::nav::NavSettings::from_config(config).actions.len(),
-                    pin: Pin::Live,
-                    gate: &Unbounded,
-                };
-                let id = door.admit(spec).await?;
+                let id = admit(ctx.config(), store, spec).await?;
                 println!("{id}");
                 if *follow { wait(store, &id).await } else { Ok(()) }
             }
@@ -58,8 +47,34 @@ pub fn run(ctx: &crate::app::Context, command: &JobsCommand) -> Result<()> {
     })
 }
 
-async fn wait(store: &crate::store::Store, id: &str) -> Result<()> {
+/// Queues `spec` through the admission `POST /v1/jobs` uses (the same checks, bound and
+/// words), pinned to what the live servers serve; its id.
+pub(super) async fn admit(
+    config: &crate::config::Config,
+    store: &crate::store::Store,
+    spec: JobSpec,
+) -> Result<String> {
+    use crate::app::jobs::admission::{Door, Pin, Unbounded};
+    let import_roots = crate::app::user_files::ImportRoots::from_config(config);
+    let door = Door {
+        config,
+        store,
+        import_roots: &import_roots,
+        actions: crate::nav::NavSettings::from_config(config).actions.len(),
+        pin: Pin::Live,
+        gate: &Unbounded,
+    };
+    Ok(door.admit(spec).await?)
+}
+
+/// How often a job that is running is reported when only its steps change.
+const REPORT_EVERY: Duration = Duration::from_secs(5);
+
+/// Follows job `id` until it ends, printing its progress (a sweep's with its running
+/// children's); fails unless it succeeded.
+pub(super) async fn wait(store: &crate::store::Store, id: &str) -> Result<()> {
     let mut last = String::new();
+    let mut said = (String::new(), std::time::Instant::now());
     loop {
         let job = match jobs::get(store, id).await {
             Ok(Some(job)) => job,
@@ -70,11 +85,26 @@ async fn wait(store: &crate::store::Store, id: &str) -> Result<()> {
                 continue;
             }
         };
-        let line =
+        let head =
             format!("{} {:>3.0} % {}", job.state.as_str(), 100.0 * job.progress, job.message.as_deref().unwrap_or(""));
-        if line != last {
+        // A sweep's own message counts children; what each running child does follows it.
+        let children = if job.kind == "sweep" && !job.state.is_finished() {
+            let running = jobs::children(store, id).await.unwrap_or_default();
+            running
+                .iter()
+                .filter(|c| c.state == JobState::Processing)
+                .map(|c| format!("; {} {:.0} % {}", c.kind, 100.0 * c.progress, c.message.as_deref().unwrap_or("")))
+                .collect::<String>()
+        } else {
+            String::new()
+        };
+        let line = format!("{head}{children}");
+        // Each change of the job's own state or message is said at once, the steps of what
+        // runs every few seconds.
+        if line != last && (head != said.0 || said.1.elapsed() >= REPORT_EVERY || job.state.is_finished()) {
             eprintln!("{line}");
             last = line;
+            said = (head, std::time::Instant::now());
         }
         if job.state.is_finished() {
             return match job.state {

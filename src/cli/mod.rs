@@ -98,7 +98,8 @@ pub enum Command {
     /// Cyclist events: generate, import, describe.
     #[command(subcommand)]
     Data(data::DataCommand),
-    /// Serve the HTTP API (artifacts must be precomputed).
+    /// Serve the HTTP API: the precomputed artifact set, or, while it is computed, the part of it
+    /// there is (the nominal value function at least; see `precompute --jobs`).
     Serve {
         /// Address to bind (default: service.bind); port 0 picks a free port.
         #[arg(long, env = "CYCLESAFE_BIND")]

@@ -16,8 +16,19 @@ pub struct PrecomputeArgs {
     #[arg(long)]
     pub force: bool,
     /// Stop after the value functions (and, for a learned map, the comfort model): no policies.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "nominal_only")]
     pub values_only: bool,
+    /// Stop after the nominal value function: what `serve` needs to start (the rest can
+    /// follow as jobs: `precompute --jobs`).
+    #[arg(long)]
+    pub nominal_only: bool,
+    /// Queue the precompute as jobs instead of running it here: a sweep of the configured
+    /// policies and seeds, which a server or worker of the store runs (keeping what is up to
+    /// date) and which publishes the set when it is done; a server that lacks parts switches
+    /// to it. An equal sweep already queued or running is followed instead. Follows it until
+    /// it ends, printing its progress; fails unless it succeeded.
+    #[arg(long, conflicts_with_all = ["force", "values_only", "nominal_only"])]
+    pub jobs: bool,
 }
 
 /// Runs `cyclesafe precompute`.
@@ -25,9 +36,46 @@ pub fn run(ctx: &crate::app::Context, args: &PrecomputeArgs) -> Result<()> {
     let config = ctx.config();
     let started = Instant::now();
     let terminal = Terminal::new(config);
-    let options = PrecomputeOptions { force: args.force, values_only: args.values_only };
+    if args.jobs {
+        return queue(ctx);
+    }
+    let options =
+        PrecomputeOptions { force: args.force, values_only: args.values_only, nominal_only: args.nominal_only };
     precompute(ctx, options, &|p| terminal.show(p))?;
-    let what = if args.values_only { " (value functions only)" } else { "" };
+    let what = match (args.values_only, args.nominal_only) {
+        (true, _) => " (value functions only)",
+        (_, true) => " (the nominal value function only)",
+        _ => "",
+    };
     println!("precompute{what} finished in {:.1} s", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// `precompute --jobs`: the configured sweep, queued (or the equal one already queued or
+/// running), followed to its end.
+fn queue(ctx: &crate::app::Context) -> Result<()> {
+    use crate::app::jobs::JobSpec;
+    use crate::app::jobs::sweep::Sweep;
+    let config = ctx.config();
+    let started = Instant::now();
+    ctx.block_on(async {
+        let store = ctx.store().await?;
+        let spec = JobSpec::from(Sweep::configured(config)).normalized();
+        let active = crate::store::jobs::active_of_kind(store, "sweep").await?;
+        let id = match active.into_iter().find(|j| JobSpec::of(j).is_ok_and(|s| s == spec)) {
+            Some(job) => {
+                eprintln!("precompute: following sweep {}, queued before ({})", job.id, job.state.as_str());
+                job.id
+            }
+            None => {
+                let id = super::jobs::admit(config, store, spec).await?;
+                eprintln!("precompute: queued sweep {id}; a server or worker of this store runs it");
+                id
+            }
+        };
+        println!("{id}");
+        super::jobs::wait(store, &id).await
+    })?;
+    println!("precompute (as jobs) finished in {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
 }

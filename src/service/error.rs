@@ -108,6 +108,8 @@ pub struct ApiError {
     pub status: StatusCode,
     /// The body (boxed: errors travel in every handler's `Result`).
     pub body: Box<ErrorBody>,
+    /// `Retry-After` [s], when the client is told when to come back (a 429 always is).
+    pub retry_after: Option<u64>,
 }
 
 impl ApiError {
@@ -123,7 +125,15 @@ impl ApiError {
                 code: code.as_str().into(),
                 field: field.map(String::from),
             }),
+            retry_after: (status == StatusCode::TOO_MANY_REQUESTS).then_some(RETRY_AFTER_S),
         }
+    }
+
+    /// The same error with `Retry-After: seconds`.
+    #[must_use]
+    pub fn retry_after(mut self, seconds: u64) -> Self {
+        self.retry_after = Some(seconds);
+        self
     }
 
     /// A request field with a bad value (422).
@@ -190,8 +200,8 @@ impl IntoResponse for ApiError {
         let mut response = (self.status, body).into_response();
         let headers = response.headers_mut();
         headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
-        if self.status == StatusCode::TOO_MANY_REQUESTS {
-            headers.insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_S));
+        if let Some(seconds) = self.retry_after {
+            headers.insert(header::RETRY_AFTER, HeaderValue::from(seconds));
         }
         if self.status == StatusCode::UNAUTHORIZED {
             headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));

@@ -27,6 +27,10 @@ impl ServedArtifacts for ServedSet {
     fn artifact_set(&self) -> &str {
         &self.set.id
     }
+
+    fn missing(&self) -> Vec<&str> {
+        self.missing.iter().map(|m| m.name.as_str()).collect()
+    }
 }
 
 impl Serving for AppState {
@@ -43,8 +47,8 @@ impl Serving for AppState {
     }
 }
 
-/// Runs the jobs of the kinds `service.job_kinds` names, one CPU-bound job at a time (the
-/// requests share the CPU), until `shutdown` turns true; records this replica (serving on
+/// Runs the jobs of the kinds `service.job_kinds` names, `service.job_slots` CPU-bound jobs
+/// at a time (the requests share the CPU), until `shutdown` turns true; records this replica (serving on
 /// `address`) in the store. With no kinds it only records the replica: a server that runs no
 /// jobs does not requeue, on SQLite, the jobs another process is running.
 pub async fn run(state: Shared, address: String, shutdown: watch::Receiver<bool>) {
@@ -70,7 +74,7 @@ pub async fn run(state: Shared, address: String, shutdown: watch::Receiver<bool>
         lease_s: state.config.service.job_lease_s,
         kinds: kinds.into_iter().map(JobKind::info).collect(),
         known: KINDS.to_vec(),
-        slots: 1,
+        slots: state.config.service.job_slots,
         observe,
         serving: {
             let state = state.clone();

@@ -12,6 +12,7 @@ pub mod infer;
 pub mod jobs;
 pub mod metrics;
 pub mod openapi;
+pub mod partial;
 pub mod reload;
 pub mod server;
 pub mod state;
@@ -233,8 +234,8 @@ pub fn start_background(
     address: &str,
     shutdown: tokio::sync::watch::Receiver<bool>,
 ) -> tokio::task::JoinHandle<()> {
-    let follower =
-        state.config.service.follow_artifacts.then(|| tokio::spawn(reload::follow(state.clone(), shutdown.clone())));
+    let follows = state.config.service.follow_artifacts || !state.current().is_complete();
+    let follower = follows.then(|| tokio::spawn(reload::follow(state.clone(), shutdown.clone())));
     let runner = jobs::run(state, address.to_owned(), shutdown);
     tokio::spawn(async move {
         runner.await;

@@ -82,12 +82,22 @@ fn complete(path: &str, method: &str, op: &mut Value) {
         add("400", "A path parameter of the wrong type");
     }
     add("500", "A failure of the server (details in its log)");
-    add("503", "Timed out (`service.request_timeout`) or something the server needs is unavailable");
-    if let Some(r) = responses.get_mut("429") {
-        r["headers"] = json!({ "Retry-After": {
-            "description": "Seconds to wait before retrying",
-            "schema": { "type": "integer", "minimum": 0 }
-        }});
+    add(
+        "503",
+        "Timed out (`service.request_timeout`), or something the server needs is unavailable: a part of the \
+         artifact set that is still being computed (with `Retry-After`; the detail names the part and the jobs that \
+         make it)",
+    );
+    for (status, description) in [
+        ("429", "Seconds to wait before retrying"),
+        ("503", "Seconds to wait before retrying, when a part of the artifact set is being computed"),
+    ] {
+        if let Some(r) = responses.get_mut(status) {
+            r["headers"] = json!({ "Retry-After": {
+                "description": description,
+                "schema": { "type": "integer", "minimum": 0 }
+            }});
+        }
     }
     if PICTURES.contains(&path) {
         let picture = |media: &str| json!({ "schema": { "type": "string", "contentMediaType": media } });

@@ -107,7 +107,7 @@ async fn switch(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiErr
     if loaded.id != id {
         return Err(refused(anyhow::anyhow!("its files make set {} instead", loaded.id)));
     }
-    let next = ServedSet::start(artifacts, state.batching, &state.metrics);
+    let next = ServedSet::start(artifacts, Vec::new(), state.batching, &state.metrics);
     let parts = serde_json::to_value(&next.set.parts).unwrap_or_default();
     state.served.store(std::sync::Arc::new(next));
     tracing::info!(from = %previous, to = %id, "artifact set switched");
@@ -121,11 +121,12 @@ async fn switch(state: &Shared, wanted: Option<&str>) -> Result<Reloaded, ApiErr
     Ok(Reloaded { artifact_set: id, previous, switched: true, load_s: started.elapsed().as_secs_f64() })
 }
 
-/// With `service.follow_artifacts`: looks for a newer published set every
-/// `service.follow_interval_s` and switches to it, until `shutdown` turns true. Each
-/// publication is followed once: a refused set (409) is not tried again, one that could not
-/// be fetched is tried at the next look, and a set chosen by hand stays until another is
-/// published.
+/// With `service.follow_artifacts`, or while the served set lacks parts: looks for a newer
+/// published set every `service.follow_interval_s` and switches to it, until `shutdown` turns
+/// true (or, without `follow_artifacts`, until the served set is complete). Each publication
+/// is followed once: a refused set (409) is not tried again, one that could not be fetched is
+/// tried at the next look, and a set chosen by hand stays until another is published. While
+/// the served set lacks parts, each look also sees which jobs make them (`partial.rs`).
 pub async fn follow(state: Shared, mut shutdown: tokio::sync::watch::Receiver<bool>) {
     let every = Duration::from_secs_f64(state.config.service.follow_interval_s);
     // The publication order seen at the last look: a set published since is followed, once
@@ -139,6 +140,12 @@ pub async fn follow(state: Shared, mut shutdown: tokio::sync::watch::Receiver<bo
         }
     }
     loop {
+        if !state.current().is_complete() {
+            state.refresh_computing().await;
+        } else if !state.config.service.follow_artifacts {
+            tracing::info!("the served artifact set is complete");
+            return;
+        }
         tokio::select! {
             () = tokio::time::sleep(every) => {}
             _ = shutdown.changed() => return,

@@ -10,7 +10,7 @@ use tokio::sync::Notify;
 use super::batcher::BatchSettings;
 use super::infer::{CpuGate, Models};
 use super::metrics::Metrics;
-use crate::app::{ArtifactSet, Artifacts};
+use crate::app::{ArtifactSet, Artifacts, MissingPart};
 use crate::artifact::storage::ArtifactStorage;
 use crate::config::Config;
 use crate::nav::NavSettings;
@@ -48,6 +48,9 @@ pub struct AppState {
     /// Whether it started with the set it was switched to before a restart (the record of
     /// `app::sets::record_served`) rather than the live folder's.
     pub restored: bool,
+    /// While the served set lacks parts: the jobs that make them, as last seen in the store
+    /// (`service/partial.rs`).
+    pub computing: ArcSwap<Vec<super::partial::Computing>>,
 }
 
 /// One loaded artifact set: its models behind their queues, and what it is.
@@ -56,13 +59,28 @@ pub struct ServedSet {
     pub models: Models,
     /// The set's id and members.
     pub set: ArtifactSet,
+    /// What it lacks of the configured set (empty: it is complete). Only the live folder's
+    /// set a server starts with can lack parts; a published set is whole.
+    pub missing: Vec<MissingPart>,
 }
 
 impl ServedSet {
-    /// The verified `artifacts`, each model behind a queue.
-    pub fn start(artifacts: Artifacts, settings: BatchSettings, metrics: &Metrics) -> Self {
+    /// The verified `artifacts`, each model behind a queue; `missing`, what they lack of the
+    /// configured set.
+    pub fn start(artifacts: Artifacts, missing: Vec<MissingPart>, settings: BatchSettings, metrics: &Metrics) -> Self {
         let set = artifacts.set();
-        Self { models: Models::start(artifacts, settings, metrics), set }
+        Self { models: Models::start(artifacts, settings, metrics), set, missing }
+    }
+
+    /// Whether it holds every part the configuration calls for.
+    pub fn is_complete(&self) -> bool {
+        self.missing.is_empty()
+    }
+
+    /// Whether it lacks the part `name` (`value_comfort`, `comfort_model`), or with a name
+    /// ending in `_`, any part whose name begins so (`policy_ours_`).
+    pub fn lacks(&self, name: &str) -> bool {
+        self.missing.iter().any(|m| if name.ends_with('_') { m.name.starts_with(name) } else { m.name == name })
     }
 
     /// The response header that says an answer came from this set.
@@ -109,8 +127,11 @@ impl AppState {
         self.served.load_full()
     }
 
-    /// Loads and verifies every artifact the configuration calls for and opens the store;
-    /// any missing, corrupt or mismatched artifact is an error that says how to fix it.
+    /// Loads and verifies the artifacts the configuration calls for and opens the store. The
+    /// set it was switched to before a restart is loaded whole; the live folder's may lack
+    /// parts (docs/architecture.md, "While the set is computed"): the nominal value function
+    /// must be there, and what else is missing, or is corrupt or out of date, is served as
+    /// missing (503) and listed by `/readyz` until a complete set is published.
     pub async fn load(config: Config) -> Result<Self> {
         // With a shared store, the local folder is its cache: brought up to date first.
         let storage = ArtifactStorage::open(config.artifacts.url.as_deref())?;
@@ -121,10 +142,20 @@ impl AppState {
         let store = Store::open(&config.store.url).await.context("opening the store")?;
         let switched = Self::recorded_switch(&config, &storage, &store).await;
         let restored = switched.is_some();
-        let artifacts = match switched {
-            Some(artifacts) => artifacts,
-            None => Artifacts::load(&config, None)?,
+        let (artifacts, missing) = match switched {
+            Some(artifacts) => (artifacts, Vec::new()),
+            None => Artifacts::load_available(&config)?,
         };
+        if !missing.is_empty() {
+            let names: Vec<&str> = missing.iter().map(|m| m.name.as_str()).collect();
+            tracing::warn!(
+                "the artifacts folder lacks {} part(s) of the configured set ({}): serving the rest; what needs them \
+                 answers 503 until a complete set is published (`cyclesafe precompute --jobs` makes it with this \
+                 server's jobs)",
+                missing.len(),
+                names.join(", ")
+            );
+        }
         artifacts.warm()?;
         let nav = NavSettings::from_config(&config);
         let batching = &config.service.batching;
@@ -135,7 +166,7 @@ impl AppState {
             max_wait: std::time::Duration::from_micros(batching.max_wait_us),
         };
         let metrics = Arc::new(Metrics::new());
-        let served = ArcSwap::from_pointee(ServedSet::start(artifacts, settings, &metrics));
+        let served = ArcSwap::from_pointee(ServedSet::start(artifacts, missing, settings, &metrics));
         let token = super::auth::token_from_env()?;
         let import_roots = crate::app::user_files::ImportRoots::from_config(&config);
         Ok(Self {
@@ -153,6 +184,7 @@ impl AppState {
             replica: replica_id("replica"),
             storage,
             restored,
+            computing: ArcSwap::from_pointee(Vec::new()),
         })
     }
 

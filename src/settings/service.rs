@@ -51,12 +51,31 @@ pub struct ServiceConfig {
     /// them all).
     #[serde(default = "every_kind")]
     pub job_kinds: Vec<String>,
+    /// CPU-bound jobs `serve` runs at once (the requests share the CPU with them).
+    #[serde(default = "one")]
+    pub job_slots: usize,
+    /// When `/readyz` answers 200: as soon as a set is served (`"serving"`: what a partial
+    /// set lacks answers 503 meanwhile), or only once the served set is complete
+    /// (`"complete"`, for rollouts that need every model).
+    #[serde(default)]
+    pub ready_when: ReadyWhen,
     /// Switch by itself to each newly published artifact set (polling the store).
     #[serde(default)]
     pub follow_artifacts: bool,
     /// How often a replica that follows looks for a newer set [s].
     #[serde(default = "follow_interval")]
     pub follow_interval_s: f64,
+}
+
+/// When a server is ready (`service.ready_when`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReadyWhen {
+    /// As soon as it serves a set, complete or not.
+    #[default]
+    Serving,
+    /// Once the set it serves is complete.
+    Complete,
 }
 
 /// Bounds on one probe of a user's model (`service.policy_probe`).
@@ -155,6 +174,9 @@ impl ServiceConfig {
                 return Err(SettingError::new("job_kinds", format!("{name:?}"), "a kind's name, or \"all\""));
             }
         }
+        if !(1..=256).contains(&sv.job_slots) {
+            return Err(SettingError::new("job_slots", sv.job_slots, "must be in [1, 256]"));
+        }
         if !(0.1..=86_400.0).contains(&sv.follow_interval_s) {
             return Err(SettingError::new("follow_interval_s", sv.follow_interval_s, "must be in [0.1, 86400] s"));
         }
@@ -176,6 +198,10 @@ impl ServiceConfig {
         }
         Ok(())
     }
+}
+
+fn one() -> usize {
+    1
 }
 
 fn follow_interval() -> f64 {

@@ -252,6 +252,15 @@ pub async fn serving(
             let permit = s.cpu().acquire_owned().await.map_err(|e| e.to_string())?;
             let set = s.current();
             let id = set.artifact_set().to_owned();
+            let missing = set.missing();
+            if !missing.is_empty() {
+                return Err(format!(
+                    "the served artifact set {} lacks {} (still being computed, or not computed); submit the \
+                     evaluation again once the complete set is served (GET /readyz says)",
+                    &id[..id.len().min(12)],
+                    missing.join(", ")
+                ));
+            }
             // Claimed for the set it was submitted with; a reload between the claim and now
             // would score another: the job goes to a replica that serves its set, if one does.
             if let Some(pinned) = pinned.filter(|p| *p != id) {

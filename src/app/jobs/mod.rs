@@ -57,6 +57,8 @@ pub trait ServedArtifacts: Send + Sync + 'static {
     fn policies(&self) -> Vec<&LoadedPolicy>;
     /// The id of the artifact set.
     fn artifact_set(&self) -> &str;
+    /// The parts of the configured set it lacks, by name (empty: it is complete).
+    fn missing(&self) -> Vec<&str>;
 }
 
 /// What the bodies share: the configuration, the store, the artifact storage, and in a
@@ -180,6 +182,19 @@ pub const MAX_BUDGET: u64 = 100_000_000;
 /// Whether what a training job needs in memory fits the process's budget; `field` is blamed.
 fn fits(base: &Config, config: &Config, work: TrainingWork, field: &'static str) -> Result<(), (&'static str, String)> {
     memory::within_budget(base, "the job", work.memory_bytes(config)).map_err(|e| (field, e))
+}
+
+/// Whether `spec` makes artifacts of the process's own configuration, in the live folder
+/// (those a partial set lacks): a solve, a comfort model, a run not on a budget, or a sweep,
+/// none with a configuration of its own.
+pub fn makes_live_artifacts(spec: &JobSpec) -> bool {
+    match spec {
+        JobSpec::SolveValue(s) => s.configuration.is_none(),
+        JobSpec::TrainComfort(t) => t.configuration.is_none(),
+        JobSpec::TrainPolicy(t) => t.configuration.is_none() && t.budget.is_none(),
+        JobSpec::Sweep(s) => s.configurations.is_empty(),
+        _ => false,
+    }
 }
 
 /// Refuses `what` when `config` has no comfort map (so no comfort value function).

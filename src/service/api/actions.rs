@@ -131,7 +131,7 @@ async fn recommend_all(
 ) -> Result<(ServedBy, u64, Vec<Recommendation>), ApiError> {
     let observations = check(&observations, single)?;
     let served = state.current();
-    let index = policy_run(&served, policy, seed)?;
+    let index = policy_run(state, &served, policy, seed)?;
     let seed = served.models.policies[index].meta.seed;
     if filter && served.models.value(policy.value_function()).is_none() {
         return Err(ApiError::unavailable("no value function is loaded for the filter"));
@@ -152,8 +152,22 @@ async fn recommend_all(
 }
 
 /// The index of the policy's run `seed` among the served policies (default: its best run);
-/// 404 naming the seed, or 422 when the policy is not loaded.
-pub(super) fn policy_run(served: &ServedSet, policy: PolicyName, seed: Option<u64>) -> Result<usize, ApiError> {
+/// 503 while the served set lacks that run (or, without a seed, every run of the policy),
+/// else 404 naming the seed, or 422 when the policy is not loaded.
+pub(super) fn policy_run(
+    state: &AppState,
+    served: &ServedSet,
+    policy: PolicyName,
+    seed: Option<u64>,
+) -> Result<usize, ApiError> {
+    let part = match seed {
+        Some(s) => format!("policy_{}_seed{s}", policy.as_str()),
+        None => format!("policy_{}_", policy.as_str()),
+    };
+    if served.models.policy_index(policy, seed).is_none() && served.lacks(&part) {
+        let run = seed.map_or(String::new(), |s| format!(" (seed {s})"));
+        return Err(state.not_served_yet(served, &format!("the {} policy{run}", policy.as_str())));
+    }
     served.models.policy_index(policy, seed).ok_or_else(|| match seed {
         Some(s) => ApiError::new(
             axum::http::StatusCode::NOT_FOUND,

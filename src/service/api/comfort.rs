@@ -51,7 +51,7 @@ pub struct ClassifyAnswer {
     responses(
         (status = 200, description = "Reconstruction error, threshold and label per sample", body = ClassifyAnswer, headers(("x-artifact-set" = String, description = "The id of the artifact set that gave the answer"))),
         (status = 429, description = "Overloaded", body = ErrorBody),
-        (status = 503, description = "No comfort model loaded (comfort.map is not learned)", body = ErrorBody),
+        (status = 503, description = "No comfort model loaded: comfort.map is not learned, or the served set lacks it while it is computed (`Retry-After`)", body = ErrorBody),
     ))]
 pub async fn classify(
     State(state): State<Shared>,
@@ -66,6 +66,9 @@ pub async fn classify(
         .map(|(i, s)| Ok(s.check(&format!("samples[{i}]"))?))
         .collect::<Result<Vec<[f32; 4]>, ApiError>>()?;
     let Some(classified) = served.models.classify(rows).await else {
+        if served.lacks("comfort_model") {
+            return Err(state.not_served_yet(&served, "the comfort model"));
+        }
         return Err(ApiError::unavailable("no comfort model is loaded: comfort.map is not \"learned\""));
     };
     let (model, out) = classified?;

@@ -118,6 +118,12 @@ pub async fn submit(State(state): State<Shared>, JsonObject(spec): JsonObject<Jo
     use crate::app::jobs::admission::{Door, Pin};
     // One set for the checks and the pin, whatever a reload swaps in meanwhile.
     let served = state.current();
+    if let crate::app::jobs::JobSpec::Evaluate(e) = &spec
+        && e.sweep.is_none()
+        && !served.is_complete()
+    {
+        return Err(state.not_served_yet(&served, "an evaluation of the served set"));
+    }
     let functions = ValueFunctionName::ALL.into_iter().filter(|n| served.models.value(*n).is_some()).collect();
     let door = Door {
         config: &state.config,

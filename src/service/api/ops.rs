@@ -19,19 +19,45 @@ pub async fn healthz() -> &'static str {
 
 /// Readiness: artifacts loaded and the store answers. The text says so when other replicas
 /// of the store serve other artifacts (each evaluation then runs only on replicas of the set
-/// it was submitted to).
+/// it was submitted to), and, while the served set lacks parts, what it lacks and which jobs
+/// make them: ready for what it serves, or with `service.ready_when = "complete"` not ready
+/// (503 with `Retry-After`) until the set is complete.
 #[utoipa::path(get, path = "/readyz", tag = "operations", operation_id = "readyz",
-    responses((status = 200, description = "Ready", body = String), (status = 503, description = "The store does not answer", body = ErrorBody)))]
+    responses(
+        (status = 200, description = "Ready (the text lists what a partial set lacks)", body = String),
+        (status = 503, description = "The store does not answer, or (`service.ready_when = \"complete\"`) the served set lacks parts", body = ErrorBody),
+    ))]
 pub async fn readyz(State(state): State<Shared>) -> Response {
     if let Err(e) = state.store.ping().await {
         return crate::service::error::ApiError::unavailable(format!("the store does not answer: {e}")).into_response();
     }
-    let serving = state.current().set.id.clone();
+    let served = state.current();
+    let serving = served.set.id.clone();
+    let partial = (!served.is_complete()).then(|| {
+        format!(
+            "{}; {}",
+            crate::service::partial::describe_missing(&served),
+            crate::service::partial::describe(&state.computing.load())
+        )
+    });
+    if let Some(partial) = &partial
+        && state.config.service.ready_when == crate::settings::service::ReadyWhen::Complete
+    {
+        return crate::service::error::ApiError::unavailable(format!(
+            "not ready: {partial} (service.ready_when = \"complete\")"
+        ))
+        .retry_after(crate::service::partial::RETRY_AFTER_S)
+        .into_response();
+    }
+    let ready = match &partial {
+        None => "ready".to_owned(),
+        Some(partial) => format!("ready for what it serves (the nominal value function at least); {partial}"),
+    };
     match other_sets(&state, &serving).await {
-        Ok(others) if others.is_empty() => format!("ready; serving artifact set {}", short(&serving)).into_response(),
+        Ok(others) if others.is_empty() => format!("{ready}; serving artifact set {}", short(&serving)).into_response(),
         Ok(others) => format!(
-            "ready; artifacts differ: this replica {} serves set {}, {}; each evaluation runs only on replicas of the set \
-             it was submitted to",
+            "{ready}; artifacts differ: this replica {} serves set {}, {}; each evaluation runs only on replicas of the \
+             set it was submitted to",
             state.replica,
             short(&serving),
             others.iter().map(|r| format!("{} serves {}", r.id, short(&r.artifact_set))).collect::<Vec<_>>().join(", ")
@@ -41,9 +67,7 @@ pub async fn readyz(State(state): State<Shared>) -> Response {
     }
 }
 
-fn short(set: &str) -> &str {
-    &set[..set.len().min(12)]
-}
+use crate::service::partial::short;
 
 /// The live serving replicas of the store whose artifact set is not this one's (workers
 /// serve no set: they are not compared).
@@ -109,6 +133,8 @@ pub struct ArtifactsAnswer {
     pub artifact_set: String,
     /// The loaded artifacts.
     pub artifacts: Vec<ArtifactInfo>,
+    /// What the served set lacks of the configured one, and why (empty when it is complete).
+    pub missing: Vec<crate::app::MissingPart>,
     /// The store's live replicas (this one included).
     pub replicas: Vec<Replica>,
 }
@@ -154,6 +180,7 @@ pub async fn artifacts(State(state): State<Shared>) -> Result<Json<ArtifactsAnsw
         store: state.store.backend().as_str().into(),
         artifact_set: served.set.id.clone(),
         artifacts: out,
+        missing: served.missing.clone(),
         replicas,
     }))
 }

@@ -132,9 +132,7 @@ pub(super) fn query(
     at: StatesAt,
 ) -> Result<Vec<ValueAnswer>, ApiError> {
     let name = ValueFunctionName::from(function);
-    let loaded = served.models.value(name).ok_or_else(|| {
-        ApiError::invalid("function", "the comfort value function is not configured (comfort.map = \"none\")")
-    })?;
+    let loaded = state.served_value(served, name, not_configured)?;
     let up_to = crate::app::value_horizon(&state.config);
     let horizon = check_horizon(horizon, &loaded.value, up_to, "horizon").map_err(ApiError::from)?;
     let model = loaded.value.model();
@@ -314,12 +312,7 @@ pub async fn trajectory(
         return Err(ApiError::invalid("margin", "must be in [-1000, 1000] m"));
     }
     let name = ValueFunctionName::from(req.function);
-    if served.models.value(name).is_none() {
-        return Err(ApiError::invalid(
-            "function",
-            "the comfort value function is not configured (comfort.map = \"none\")",
-        ));
-    }
+    state.served_value(&served, name, not_configured)?;
     let states: Vec<Encounter> =
         req.states.iter().enumerate().map(|(i, s)| s.check(&format!("states[{i}]"))).collect::<Result<_, _>>()?;
     let dt = req.dt;
@@ -347,4 +340,9 @@ pub async fn trajectory(
             filter_steps: checked.filter_steps,
         }),
     ))
+}
+
+/// The answer for the comfort value function under a configuration without one.
+fn not_configured() -> ApiError {
+    ApiError::invalid("function", "the comfort value function is not configured (comfort.map = \"none\")")
 }

@@ -363,7 +363,7 @@ pub async fn recommend(
 ) -> Result<(ServedBy, Json<SceneRecommendation>), ApiError> {
     let scene = observations(&req, state.config.service.max_scene_cyclists)?;
     let served = state.current();
-    let index = super::actions::policy_run(&served, req.policy, req.seed)?;
+    let index = super::actions::policy_run(&state, &served, req.policy, req.seed)?;
     let seed = served.models.policies[index].meta.seed;
     let function = req.policy.value_function();
     let (values, critical) = {

@@ -40,6 +40,13 @@ pub struct SetMember {
 pub struct ArtifactSets {
     /// The set this replica serves.
     pub serving: String,
+    /// Whether it holds every part the configuration calls for (a server may start with the
+    /// nominal value function alone and switch to the complete set when it is published).
+    pub complete: bool,
+    /// What the served set lacks, and why (empty when complete).
+    pub missing: Vec<crate::app::MissingPart>,
+    /// While it lacks parts: the queued or running jobs that make them.
+    pub computing: Vec<crate::service::partial::Computing>,
     /// Newest first (at most 100).
     pub sets: Vec<ArtifactSetInfo>,
 }
@@ -48,7 +55,9 @@ pub struct ArtifactSets {
 #[utoipa::path(get, path = "/v1/artifact-sets", tag = "artifacts", operation_id = "artifact_sets",
     responses((status = 200, description = "Published sets, newest first", body = ArtifactSets)))]
 pub async fn list(State(state): State<Shared>) -> Result<Json<ArtifactSets>, ApiError> {
-    let serving = state.current().set.id.clone();
+    let served = state.current();
+    let serving = served.set.id.clone();
+    let computing = if served.is_complete() { Vec::new() } else { state.computing.load().to_vec() };
     let mut sets = Vec::new();
     for s in artifact_sets::list(&state.store, 100).await? {
         let artifacts = s.parts()?.into_iter().map(|(name, sha256)| SetMember { name, sha256 }).collect();
@@ -60,7 +69,7 @@ pub async fn list(State(state): State<Shared>) -> Result<Json<ArtifactSets>, Api
             artifacts,
         });
     }
-    Ok(Json(ArtifactSets { serving, sets }))
+    Ok(Json(ArtifactSets { serving, complete: served.is_complete(), missing: served.missing.clone(), computing, sets }))
 }
 
 /// Which set to switch to.

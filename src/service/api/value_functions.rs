@@ -101,14 +101,15 @@ pub async fn index(State(state): State<Shared>) -> Json<ValueFunctionIndex> {
     responses(
         (status = 200, description = "The array as .npy (NumPy format 1.0)"),
         (status = 404, description = "No such value function is loaded", body = ErrorBody),
+        (status = 503, description = "The served set lacks it while it is computed (`Retry-After`)", body = ErrorBody),
     ))]
 pub async fn npy(State(state): State<Shared>, Path(name): Path<String>) -> Result<Response, ApiError> {
     let served = state.current();
-    let loaded = name
-        .parse::<ValueFunctionName>()
-        .ok()
-        .and_then(|n| served.models.value(n))
-        .ok_or_else(|| ApiError::not_found(format!("no value function `{name}` is loaded")))?;
+    let unknown = || ApiError::not_found(format!("no value function `{name}` is loaded"));
+    let loaded = match name.parse::<ValueFunctionName>() {
+        Ok(n) => state.served_value(&served, n, unknown)?,
+        Err(_) => return Err(unknown()),
+    };
     let mut bytes = Vec::new();
     loaded.value.values().write_npy(&mut bytes).map_err(|e| ApiError::internal("encoding the array", e))?;
     let grid: Vec<String> = loaded
