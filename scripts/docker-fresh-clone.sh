@@ -72,6 +72,14 @@ say "run.sh served after $ready_s s"
 value=$(curl -fsS -H 'content-type: application/json' -d '{"state": {"dx": 10, "dv": -3, "dy": 1.5, "speed": 10}}' "$base/v1/safety/value")
 python3 -c 'import json, math, sys; r = json.loads(sys.argv[1]); assert math.isfinite(r["value"]), r' "$value"
 say "value query: $value"
+# The rest of the set follows as jobs; the server switches to it without a restart.
+while [[ $(curl -s "$base/readyz") != "ready; "* ]]; do
+  ((SECONDS < deadline)) || die "bash scripts/run.sh did not complete the artifact set within 90 minutes"
+  [[ $("$docker" inspect -f '{{.State.Running}}' "$name") == true ]] || die "bash scripts/run.sh stopped before the set was complete"
+  sleep 5
+done
+complete_s=$(docker_since "$start")
+say "the complete artifact set served after $complete_s s"
 rec=$(curl -fsS -H 'content-type: application/json' \
   -d '{"policy": "ours", "filter": true, "observation": {"dx": 8, "dv": -6, "dy": 0.4, "speed": 11, "lane_left": 1.7, "lane_right": 1.7, "goal_distance": 60}}' \
   "$base/v1/actions/recommend")
@@ -88,7 +96,8 @@ if ! $serve_only; then
 fi
 
 echo "docker-fresh-clone: Debian 12 minbase, rustc $rust_version, $(nproc) CPUs"
-echo "docker-fresh-clone: bash scripts/run.sh from a fresh clone to /readyz 200: $ready_s s"
+echo "docker-fresh-clone: bash scripts/run.sh from a fresh clone to /readyz 200 (the first value): $ready_s s"
+echo "docker-fresh-clone: bash scripts/run.sh from a fresh clone to the complete artifact set: $complete_s s"
 if $serve_only; then
   echo "docker-fresh-clone: bash scripts/test.sh: not run (--serve-only)"
 else

@@ -463,3 +463,50 @@ fn a_server_starts_with_the_nominal_value_and_switches_to_the_complete_set() {
     let sets = body(&common::get(b, "/v1/artifact-sets"));
     assert!(sets["complete"] == true && sets["missing"] == json!([]) && sets["serving"] == full.as_str(), "{sets}");
 }
+
+/// What a partial folder serves is checked as a complete one is: a complete folder lacks
+/// nothing and makes the set `Artifacts::load` makes; a deleted run is missing alone; a
+/// corrupt comfort model is missing, and so is everything made from it (the comfort-aware
+/// value function, then the ours runs), each saying why; without the nominal value function
+/// nothing is served, and the error says how to make it.
+#[test]
+fn a_partial_folder_serves_only_what_passes_its_checks() {
+    let fixture = config();
+    let dir = tempfile::tempdir().unwrap();
+    for entry in std::fs::read_dir(fixture.artifacts_dir()).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_file() {
+            std::fs::copy(&path, dir.path().join(path.file_name().unwrap())).unwrap();
+        }
+    }
+    let copy = with(&fixture, &[&format!("artifacts.dir={:?}", dir.path().display().to_string())]);
+    let available = || cyclesafe::app::Artifacts::load_available(&copy);
+    let names = |missing: &[cyclesafe::app::MissingPart]| missing.iter().map(|m| m.name.clone()).collect::<Vec<_>>();
+    let (whole, missing) = available().unwrap();
+    assert!(missing.is_empty(), "{missing:?}");
+    assert_eq!(whole.set(), cyclesafe::app::Artifacts::load(&fixture, None).unwrap().set());
+
+    std::fs::remove_file(dir.path().join("policy_fisac19_seed22.onnx")).unwrap();
+    let (_, missing) = available().unwrap();
+    assert_eq!(names(&missing), ["policy_fisac19_seed22"]);
+
+    let model = dir.path().join("comfort_model.onnx");
+    let mut bytes = std::fs::read(&model).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(&model, bytes).unwrap();
+    let (partial, missing) = available().unwrap();
+    assert_eq!(
+        names(&missing),
+        ["comfort_model", "value_comfort", "policy_fisac19_seed22", "policy_ours_seed21", "policy_ours_seed22"]
+    );
+    assert!(missing[0].why.contains("corrupt") || missing[0].why.contains("sha256"), "{missing:?}");
+    assert!(missing[1].why.contains("without the comfort model"), "{missing:?}");
+    assert_eq!(missing[3].why, "it needs the comfort value function", "{missing:?}");
+    assert!(partial.comfort_model.is_none() && partial.values.comfort.is_none());
+    assert_eq!(partial.policies.len(), 1, "fisac19 seed 21 alone");
+
+    std::fs::remove_file(dir.path().join("value_nominal.npy")).unwrap();
+    let e = format!("{:#}", available().err().expect("no nominal value function, no server"));
+    assert!(e.contains("precompute --nominal-only"), "{e}");
+}

@@ -67,6 +67,10 @@ pub(super) async fn admit(
     Ok(door.admit(spec).await?)
 }
 
+/// How long a job may wait in the queue before the one following it is told that nothing
+/// seems to run jobs.
+const UNCLAIMED_HINT: Duration = Duration::from_secs(15);
+
 /// How often a job that is running is reported when only its steps change.
 const REPORT_EVERY: Duration = Duration::from_secs(5);
 
@@ -75,6 +79,7 @@ const REPORT_EVERY: Duration = Duration::from_secs(5);
 pub(super) async fn wait(store: &crate::store::Store, id: &str) -> Result<()> {
     let mut last = String::new();
     let mut said = (String::new(), std::time::Instant::now());
+    let (since, mut hinted) = (std::time::Instant::now(), false);
     loop {
         let job = match jobs::get(store, id).await {
             Ok(Some(job)) => job,
@@ -85,6 +90,14 @@ pub(super) async fn wait(store: &crate::store::Store, id: &str) -> Result<()> {
                 continue;
             }
         };
+        if job.state == JobState::Enqueued && !hinted && since.elapsed() >= UNCLAIMED_HINT {
+            eprintln!(
+                "jobs: no server or worker of this store has taken job {id} in {} s; `cyclesafe serve` and \
+                 `cyclesafe worker` run jobs (service.job_kinds, --kinds)",
+                UNCLAIMED_HINT.as_secs()
+            );
+            hinted = true;
+        }
         let head =
             format!("{} {:>3.0} % {}", job.state.as_str(), 100.0 * job.progress, job.message.as_deref().unwrap_or(""));
         // A sweep's own message counts children; what each running child does follows it.

@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context as _, Result};
 use clap::Args;
 
 use super::progress::Terminal;
@@ -74,8 +74,24 @@ fn queue(ctx: &crate::app::Context) -> Result<()> {
             }
         };
         println!("{id}");
-        super::jobs::wait(store, &id).await
+        super::jobs::wait(store, &id).await?;
+        let job = crate::store::jobs::get(store, &id).await?.context("the sweep vanished from the store")?;
+        let published = job.result.as_ref().map(|r| r["published"].clone()).unwrap_or_default();
+        match published["artifact_set"].as_str() {
+            Some(set) => println!(
+                "  artifact set {set}: published (servers whose set lacks parts switch to it; POST /v1/artifacts/reload \
+                 switches others)"
+            ),
+            None => println!("  no artifact set published: {}", published["why"].as_str().unwrap_or("the sweep says not why")),
+        }
+        // What the in-process precompute draws last: every run's training curves, from the
+        // files the jobs shared.
+        let storage = crate::artifact::storage::ArtifactStorage::open(config.artifacts.url.as_deref())?;
+        storage.pull(config.artifacts_dir(), std::path::Path::new("")).await?;
+        anyhow::Ok(())
     })?;
+    let terminal = Terminal::new(config);
+    crate::app::policies::draw_curves(config, &|p| terminal.show(p))?;
     println!("precompute (as jobs) finished in {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
 }

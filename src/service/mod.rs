@@ -146,7 +146,10 @@ pub fn router(state: Shared) -> Router {
             ServiceBuilder::new()
                 .layer(axum::middleware::from_fn(edge::sanitize_request_id))
                 .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
-                .layer(TraceLayer::new_for_http())
+                // Its spans only: the access log (`metrics::track`) says every answer's status
+                // once, and a failure of the server is logged where it happens (a 503 for a
+                // part still being computed is no error of the server).
+                .layer(TraceLayer::new_for_http().on_failure(()))
                 .layer(PropagateRequestIdLayer::x_request_id()),
         )
         .layer(tower::util::option_layer(cors(&s.cors_origins)))
