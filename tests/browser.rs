@@ -52,27 +52,34 @@ fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
-/// Quick-profile data and artifacts in `root`, and a server on them; its port.
-fn serve(root: &Path) -> (Running, u16) {
+/// The real binary with the quick profile on `root`'s data and artifacts.
+fn cyclesafe(root: &Path) -> Command {
     let overrides = [
         format!("artifacts.dir={:?}", root.join("artifacts").display().to_string()),
         format!("store.url={:?}", root.join("store.sqlite").display().to_string()),
+        "service.follow_interval_s=0.5".to_owned(),
+        "service.job_slots=2".to_owned(),
     ];
-    let base = |c: &mut Command| {
-        c.args(["--profile", "quick"]).current_dir(root);
-        for o in &overrides {
-            c.args(["--set", o]);
-        }
-    };
-    for cmd in [&["data", "ensure"][..], &["precompute"][..]] {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_cyclesafe"));
-        base(&mut c);
-        let out = c.args(cmd).output().unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    }
     let mut c = Command::new(env!("CARGO_BIN_EXE_cyclesafe"));
-    base(&mut c);
-    let mut child = c
+    c.args(["--profile", "quick"]).current_dir(root);
+    for o in &overrides {
+        c.args(["--set", o]);
+    }
+    c
+}
+
+/// Runs `args` to its end; it must succeed.
+fn run(root: &Path, args: &[&str]) {
+    let out = cyclesafe(root).args(args).output().unwrap();
+    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// Quick-profile data and the nominal value function in `root`, and a server on them (which
+/// runs the jobs that make the rest); its port.
+fn serve(root: &Path) -> (Running, u16) {
+    run(root, &["data", "ensure"]);
+    run(root, &["precompute", "--nominal-only"]);
+    let mut child = cyclesafe(root)
         .args(["serve", "--bind", "127.0.0.1:0"])
         .env("CYCLESAFE_TOKEN", TOKEN)
         .stdout(Stdio::piped())
@@ -170,6 +177,7 @@ async fn the_dashboard_works_in_a_real_browser() {
             .unwrap(),
     );
     let client = session(driver_port, profile.0.path()).await;
+    the_dashboard_shows_what_is_computing(&client, port, root.path()).await;
     the_dashboard_loads(&client, port).await;
     the_explorer_answers_a_click_as_the_api_does(&client, port).await;
     an_evaluation_submitted_from_the_page_shows_table_i(&client).await;
@@ -217,6 +225,25 @@ async fn session(driver_port: u16, profile: &Path) -> Client {
             Err(e) => panic!("cannot start a chromium session through chromedriver: {e}"),
         }
     }
+}
+
+/// Served with the nominal value function alone, the page says what the set lacks; once
+/// `precompute --jobs` has made the rest (with the server's jobs), the banner goes and the
+/// page shows the complete set, without a reload of the page.
+async fn the_dashboard_shows_what_is_computing(client: &Client, port: u16, root: &Path) {
+    client.goto(&format!("http://127.0.0.1:{port}/")).await.unwrap();
+    let banner =
+        wait_for(client, "const b = document.getElementById('computing'); return b.hidden ? null : b.innerText;", 30)
+            .await;
+    let banner = banner.as_str().unwrap_or_else(|| panic!("no banner: {banner}"));
+    assert!(banner.contains("without 6 part(s)") && banner.contains("policy_ours_seed22"), "{banner}");
+    assert!(banner.contains("precompute --jobs"), "no job is making them yet: {banner}");
+    let status = client.find(Locator::Id("status")).await.unwrap().text().await.unwrap();
+    assert!(status.starts_with("ready for what it serves"), "{status}");
+    let root = root.to_owned();
+    tokio::task::spawn_blocking(move || run(&root, &["precompute", "--jobs"])).await.unwrap();
+    let gone = wait_for(client, "return document.getElementById('computing').hidden ? true : null;", 60).await;
+    assert_eq!(gone, true, "the banner stays after the set was completed");
 }
 
 /// The page's status, artifacts and the explorer's map load.

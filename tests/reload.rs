@@ -431,6 +431,11 @@ fn a_server_starts_with_the_nominal_value_and_switches_to_the_complete_set() {
             "the ours policy (seed 22)",
         ),
         ("/v1/comfort/classify", sample.to_owned(), "the comfort model"),
+        (
+            "/v1/scenes/value",
+            r#"{"function": "comfort", "speed": 10, "cyclists": [{"dx": 5, "dv": 0, "dy": 1}]}"#.to_owned(),
+            "the comfort value function",
+        ),
         ("/v1/jobs", r#"{"kind": "evaluate"}"#.to_owned(), "an evaluation of the served set"),
     ] {
         let answer = post(a, path, &request);
@@ -442,6 +447,17 @@ fn a_server_starts_with_the_nominal_value_and_switches_to_the_complete_set() {
             "{detail}"
         );
     }
+
+    for (path, part) in [
+        ("/v1/value-functions/comfort", "the comfort value function"),
+        ("/v1/pictures/value-slice", "the comfort value function's panel"),
+    ] {
+        let answer = common::get(a, path);
+        assert_eq!((status(&answer), header(&answer, "retry-after")), (503, Some("10")), "{path}: {answer}");
+        assert!(body(&answer)["detail"].as_str().unwrap().starts_with(part), "{answer}");
+    }
+    let index = body(&common::get(a, "/v1/value-functions"));
+    assert_eq!((index["value_functions"].as_array().unwrap().len(), &index["missing"]), (1, &json!(["comfort"])));
 
     // The rest, as jobs the first server runs; both switch once the sweep publishes the set.
     cli(root, &["precompute", "--jobs"], &settings);

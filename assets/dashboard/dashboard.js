@@ -2,7 +2,7 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const state = { grid: null, values: null, function: "nominal", dyIndex: 0, speedIndex: 0, latestJob: null, runs: null, partial: false };
+const state = { grid: null, values: null, function: "nominal", dyIndex: 0, speedIndex: 0, latestJob: null, runs: null, partial: false, computingTimer: null };
 
 function showError(message) {
   window.__errors.push(message);
@@ -224,7 +224,11 @@ async function loadFunction() {
   state.function = $("function").value;
   const index = await json("/v1/value-functions");
   const info = index.value_functions.find((v) => v.name === state.function);
-  if (!info) { showError(`the ${state.function} value function is not loaded`); return; }
+  if (!info) {
+    const why = index.missing.includes(state.function) ? "is not served yet: it is being computed" : "is not loaded";
+    showError(`the ${state.function} value function ${why}`);
+    return;
+  }
   const buffer = await (await api(info.href)).arrayBuffer();
   const npy = parseNpy(buffer);
   state.grid = { shape: npy.shape, axes: info.axes, game: info.game };
@@ -240,8 +244,17 @@ async function loadFunction() {
   drawSlice();
   const dyValue = coordinate(info.axes[2], state.dyIndex);
   const at = isSpeedGame() ? `dy=${dyValue}&speed=${sliceSpeed()}` : `dy=${dyValue}`;
-  await showPicture($("figure1"), `/v1/pictures/value-slice?${at}`);
-  await showPicture($("time-map"), `/v1/pictures/time-to-unsafe?${at}`);
+  // The pictures show both value functions: drawn once both are served (the banner's
+  // completion draws them).
+  for (const [id, picture] of [["figure1", "value-slice"], ["time-map", "time-to-unsafe"]]) {
+    if (index.missing.length > 0) {
+      $(id).removeAttribute("src");
+      $(id).title = "drawn once the complete artifact set is served";
+    } else {
+      $(id).title = "";
+      await showPicture($(id), `/v1/pictures/${picture}?${at}`);
+    }
+  }
 }
 
 async function showPicture(img, path) {

@@ -161,10 +161,7 @@ impl Artifacts {
             None => {}
         }
         let mut policies = Vec::new();
-        for name in PolicyName::ALL {
-            if !crate::app::configured::value_function_names(config).contains(&name.value_function()) {
-                continue;
-            }
+        for name in super::configured::served_policies(config) {
             for seed in training_seeds(&config.dqn) {
                 let part = format!("policy_{}_seed{seed}", name.as_str());
                 let Some(value) = values.get(name.value_function()) else {

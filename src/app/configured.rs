@@ -17,6 +17,13 @@ pub fn value_function_names(config: &Config) -> Vec<crate::reach::ValueFunctionN
     }
 }
 
+/// The policies a configuration serves: fisac19, and ours when it has a comfort map (whose
+/// value function rewards ours).
+pub fn served_policies(config: &Config) -> Vec<crate::nav::PolicyName> {
+    use crate::nav::PolicyName;
+    if config.comfort.map == ComfortMapSource::None { vec![PolicyName::Fisac19] } else { PolicyName::ALL.to_vec() }
+}
+
 /// The longest horizon a value of the configured game answers [s]: the game with speed's cap
 /// (a value converged before it answers up to it with the converged value; one that did not
 /// converge was solved to it), or the paper's game's fixed horizon.

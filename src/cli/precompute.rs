@@ -33,12 +33,12 @@ pub struct PrecomputeArgs {
 
 /// Runs `cyclesafe precompute`.
 pub fn run(ctx: &crate::app::Context, args: &PrecomputeArgs) -> Result<()> {
-    let config = ctx.config();
-    let started = Instant::now();
-    let terminal = Terminal::new(config);
     if args.jobs {
         return queue(ctx);
     }
+    let config = ctx.config();
+    let started = Instant::now();
+    let terminal = Terminal::new(config);
     let options =
         PrecomputeOptions { force: args.force, values_only: args.values_only, nominal_only: args.nominal_only };
     precompute(ctx, options, &|p| terminal.show(p))?;
@@ -51,15 +51,26 @@ pub fn run(ctx: &crate::app::Context, args: &PrecomputeArgs) -> Result<()> {
     Ok(())
 }
 
-/// `precompute --jobs`: the configured sweep, queued (or the equal one already queued or
-/// running), followed to its end.
+/// `precompute --jobs`: nothing when the artifacts folder holds the complete set and it is
+/// published; otherwise the configured sweep, queued (or the equal one already queued or
+/// running), followed to its end, which must publish the set.
 fn queue(ctx: &crate::app::Context) -> Result<()> {
     use crate::app::jobs::JobSpec;
     use crate::app::jobs::sweep::Sweep;
     let config = ctx.config();
     let started = Instant::now();
+    let storage = crate::artifact::storage::ArtifactStorage::open(config.artifacts.url.as_deref())?;
+    let root = std::path::Path::new("");
     ctx.block_on(async {
         let store = ctx.store().await?;
+        storage.pull(config.artifacts_dir(), root).await?;
+        if let Ok(complete) = crate::app::Artifacts::load(config, None) {
+            let id = complete.set().id;
+            if crate::store::artifact_sets::get(store, &id).await?.is_some() {
+                println!("  artifact set {id}: complete and published already; nothing to queue");
+                return anyhow::Ok(());
+            }
+        }
         let spec = JobSpec::from(Sweep::configured(config)).normalized();
         let active = crate::store::jobs::active_of_kind(store, "sweep").await?;
         let id = match active.into_iter().find(|j| JobSpec::of(j).is_ok_and(|s| s == spec)) {
@@ -77,17 +88,16 @@ fn queue(ctx: &crate::app::Context) -> Result<()> {
         super::jobs::wait(store, &id).await?;
         let job = crate::store::jobs::get(store, &id).await?.context("the sweep vanished from the store")?;
         let published = job.result.as_ref().map(|r| r["published"].clone()).unwrap_or_default();
-        match published["artifact_set"].as_str() {
-            Some(set) => println!(
-                "  artifact set {set}: published (servers whose set lacks parts switch to it; POST /v1/artifacts/reload \
-                 switches others)"
-            ),
-            None => println!("  no artifact set published: {}", published["why"].as_str().unwrap_or("the sweep says not why")),
-        }
-        // What the in-process precompute draws last: every run's training curves, from the
-        // files the jobs shared.
-        let storage = crate::artifact::storage::ArtifactStorage::open(config.artifacts.url.as_deref())?;
-        storage.pull(config.artifacts_dir(), std::path::Path::new("")).await?;
+        let Some(set) = published["artifact_set"].as_str() else {
+            let why = published["why"].as_str().unwrap_or("the sweep does not say why");
+            anyhow::bail!("sweep {id} succeeded but published no artifact set: {why}");
+        };
+        println!(
+            "  artifact set {set}: published (servers whose set lacks parts switch to it; POST /v1/artifacts/reload \
+             switches others)"
+        );
+        // What the in-process precompute draws last, from the files the jobs shared.
+        storage.pull(config.artifacts_dir(), root).await?;
         anyhow::Ok(())
     })?;
     let terminal = Terminal::new(config);

@@ -47,10 +47,10 @@ impl Serving for AppState {
     }
 }
 
-/// Runs the jobs of the kinds `service.job_kinds` names, `service.job_slots` CPU-bound jobs
-/// at a time (the requests share the CPU), until `shutdown` turns true; records this replica (serving on
-/// `address`) in the store. With no kinds it only records the replica: a server that runs no
-/// jobs does not requeue, on SQLite, the jobs another process is running.
+/// Runs the jobs of the kinds `service.job_kinds` names, `service.job_slots` CPU-bound
+/// jobs at a time (the requests share the CPU), until `shutdown` turns true; records this
+/// replica (serving on `address`) in the store. With no kinds it only records the replica: a
+/// server that runs no jobs does not requeue, on SQLite, the jobs another process is running.
 pub async fn run(state: Shared, address: String, shutdown: watch::Receiver<bool>) {
     let me = Replica {
         id: state.replica.clone(),

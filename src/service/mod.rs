@@ -230,8 +230,8 @@ pub async fn serve(config: Config, bind: &str) -> Result<()> {
 }
 
 /// Starts the job runner, recording this replica (serving on `address`) in the store, and
-/// with `service.follow_artifacts` the follower of published sets; both stop once
-/// `shutdown` turns true.
+/// with `service.follow_artifacts`, or while the served set lacks parts, the follower of
+/// published sets; both stop once `shutdown` turns true.
 pub fn start_background(
     state: Shared,
     address: &str,

@@ -15,7 +15,7 @@ use crate::reach::ValueFunctionName;
 use crate::store::{Store, StoreError, jobs};
 
 /// Seconds a client is told to wait (`Retry-After`) for a part that is not served yet.
-pub const RETRY_AFTER_S: u64 = 10;
+pub const PARTIAL_RETRY_AFTER_S: u64 = 10;
 
 /// A queued or running job that makes parts of the live set.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -94,7 +94,7 @@ impl AppState {
             describe_missing(served),
             describe(&computing)
         ))
-        .retry_after(RETRY_AFTER_S)
+        .retry_after(PARTIAL_RETRY_AFTER_S)
     }
 
     /// The value function `name` of `served`: 503 while the served set lacks it, the error

@@ -133,7 +133,9 @@ pub async fn follow(state: Shared, mut shutdown: tokio::sync::watch::Receiver<bo
     // (a hand reload to an older set stays until a newer one is published, also across a
     // restart that served the set it was switched to).
     let mut seen = 0;
-    if state.restored {
+    // Restored, or following only until complete: what was published before is not taken
+    // (an older set, perhaps of other data), only what is published from now on.
+    if state.restored || !state.config.service.follow_artifacts {
         match artifact_sets::newest(&state.store).await {
             Ok(newest) => seen = newest.map_or(0, |s| s.seq),
             Err(e) => tracing::warn!("following artifact sets: {e}"),

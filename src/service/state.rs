@@ -77,10 +77,15 @@ impl ServedSet {
         self.missing.is_empty()
     }
 
-    /// Whether it lacks the part `name` (`value_comfort`, `comfort_model`), or with a name
-    /// ending in `_`, any part whose name begins so (`policy_ours_`).
+    /// Whether it lacks the part `name` (`value_comfort`, `comfort_model`, `policy_ours_seed21`).
     pub fn lacks(&self, name: &str) -> bool {
-        self.missing.iter().any(|m| if name.ends_with('_') { m.name.starts_with(name) } else { m.name == name })
+        self.missing.iter().any(|m| m.name == name)
+    }
+
+    /// Whether it lacks a run of `policy`.
+    pub fn lacks_runs_of(&self, policy: crate::nav::PolicyName) -> bool {
+        let prefix = format!("policy_{}_", policy.as_str());
+        self.missing.iter().any(|m| m.name.starts_with(&prefix))
     }
 
     /// The response header that says an answer came from this set.

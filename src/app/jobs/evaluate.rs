@@ -252,15 +252,6 @@ pub async fn serving(
             let permit = s.cpu().acquire_owned().await.map_err(|e| e.to_string())?;
             let set = s.current();
             let id = set.artifact_set().to_owned();
-            let missing = set.missing();
-            if !missing.is_empty() {
-                return Err(format!(
-                    "the served artifact set {} lacks {} (still being computed, or not computed); submit the \
-                     evaluation again once the complete set is served (GET /readyz says)",
-                    &id[..id.len().min(12)],
-                    missing.join(", ")
-                ));
-            }
             // Claimed for the set it was submitted with; a reload between the claim and now
             // would score another: the job goes to a replica that serves its set, if one does.
             if let Some(pinned) = pinned.filter(|p| *p != id) {
@@ -271,6 +262,15 @@ pub async fn serving(
                     live.iter().filter(|r| r.id != lease.replica()).map(|r| r.artifact_set.as_str()).collect();
                 let handed = (attempts, crate::jobs::MAX_ATTEMPTS);
                 return after_switch(pinned, &id, env.store.backend(), &sets, handed);
+            }
+            let missing = set.missing();
+            if !missing.is_empty() {
+                return Err(format!(
+                    "the served artifact set {} lacks {} (still being computed, or not computed); submit the \
+                     evaluation again once the complete set is served (GET /readyz says)",
+                    &id[..id.len().min(12)],
+                    missing.join(", ")
+                ));
             }
             (Arc::new(Served(set, s.nav().clone(), config.clone())), id, Some(permit))
         }

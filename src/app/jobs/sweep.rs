@@ -102,19 +102,10 @@ impl Sweep {
     /// configured seeds, under the process's own configuration.
     pub fn configured(config: &Config) -> Self {
         Self {
-            policies: served_policies(config),
+            policies: crate::app::configured::served_policies(config),
             seeds: crate::nav::training_seeds(&config.dqn).collect(),
             configurations: BTreeMap::new(),
         }
-    }
-}
-
-/// The policies a configuration serves: fisac19, and ours when it has a comfort map.
-fn served_policies(config: &Config) -> Vec<PolicyName> {
-    if config.comfort.map == crate::comfort::ComfortMapSource::None {
-        vec![PolicyName::Fisac19]
-    } else {
-        PolicyName::ALL.to_vec()
     }
 }
 
@@ -228,7 +219,7 @@ async fn run(
     }
     // The process's own configuration makes a set a replica may switch to, when the sweep
     // trained the runs that set is made of (the configured seeds of every policy served).
-    let served = served_policies(&env.config);
+    let served = crate::app::configured::served_policies(&env.config);
     let covers = served.iter().all(|p| policies.contains(p))
         && crate::nav::training_seeds(&env.config.dqn).all(|s| seeds.contains(&s));
     let published = if !configs.iter().any(NamedConfiguration::is_default) {

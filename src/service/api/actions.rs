@@ -152,19 +152,20 @@ async fn recommend_all(
 }
 
 /// The index of the policy's run `seed` among the served policies (default: its best run);
-/// 503 while the served set lacks that run (or, without a seed, every run of the policy),
-/// else 404 naming the seed, or 422 when the policy is not loaded.
+/// 503 while the served set lacks that run (or, without a seed, any run of the policy: its
+/// best run is the best of them all), else 404 naming the seed, or 422 when the policy is
+/// not loaded.
 pub(super) fn policy_run(
     state: &AppState,
     served: &ServedSet,
     policy: PolicyName,
     seed: Option<u64>,
 ) -> Result<usize, ApiError> {
-    let part = match seed {
-        Some(s) => format!("policy_{}_seed{s}", policy.as_str()),
-        None => format!("policy_{}_", policy.as_str()),
+    let lacking = match seed {
+        Some(s) => served.lacks(&format!("policy_{}_seed{s}", policy.as_str())),
+        None => served.lacks_runs_of(policy),
     };
-    if served.models.policy_index(policy, seed).is_none() && served.lacks(&part) {
+    if lacking {
         let run = seed.map_or(String::new(), |s| format!(" (seed {s})"));
         return Err(state.not_served_yet(served, &format!("the {} policy{run}", policy.as_str())));
     }

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::service::error::{ApiError, ErrorBody};
+use crate::service::partial::short;
 use crate::service::state::Shared;
 use crate::store::replicas::{self, Replica};
 
@@ -46,7 +47,7 @@ pub async fn readyz(State(state): State<Shared>) -> Response {
         return crate::service::error::ApiError::unavailable(format!(
             "not ready: {partial} (service.ready_when = \"complete\")"
         ))
-        .retry_after(crate::service::partial::RETRY_AFTER_S)
+        .retry_after(crate::service::partial::PARTIAL_RETRY_AFTER_S)
         .into_response();
     }
     let ready = match &partial {
@@ -66,8 +67,6 @@ pub async fn readyz(State(state): State<Shared>) -> Response {
         Err(e) => crate::service::error::ApiError::unavailable(format!("the store does not answer: {e}")).into_response(),
     }
 }
-
-use crate::service::partial::short;
 
 /// The live serving replicas of the store whose artifact set is not this one's (workers
 /// serve no set: they are not compared).

@@ -15,7 +15,7 @@ use crate::plot::value_slice::{
     FIGURE_SPEEDS, Plane, Slice, SliceError, figure_slices, render_value_slice, value_panels,
 };
 use crate::service::error::{ApiError, ErrorBody};
-use crate::service::state::Shared;
+use crate::service::state::{ServedSet, Shared};
 use crate::store::{evaluations, events};
 
 /// Picture formats.
@@ -103,6 +103,7 @@ pub async fn value_slice(
 ) -> Result<Response, ApiError> {
     let dy = q.dy.unwrap_or(crate::plot::value_slice::FIGURE_DY);
     let served = state.current();
+    both_panels(&state, &served)?;
     let slices = slices_on_grid(&served, Some(&[dy]), q.speed, &FIGURE_SPEEDS)?;
     render(&state, q.format.unwrap_or_default(), "drawing a value slice", move |path| {
         let values = &served.models.values;
@@ -113,6 +114,15 @@ pub async fn value_slice(
         )
     })
     .await
+}
+
+/// A picture of both value functions is drawn once both are served (503 while the
+/// comfort-aware one is computed), so that it is the picture the complete set draws.
+fn both_panels(state: &crate::service::state::AppState, served: &ServedSet) -> Result<(), ApiError> {
+    if served.lacks("value_comfort") {
+        return Err(state.not_served_yet(served, "the comfort value function's panel"));
+    }
+    Ok(())
 }
 
 /// Which slice of the time-to-unsafe map.
@@ -146,6 +156,7 @@ pub async fn time_to_unsafe(
 ) -> Result<Response, ApiError> {
     let dy = q.dy.unwrap_or(crate::plot::time_to_unsafe::DEFAULT_DY);
     let served = state.current();
+    both_panels(&state, &served)?;
     let slice = slices_on_grid(&served, Some(&[dy]), q.speed, &[DEFAULT_SPEED])?[0];
     render(&state, q.format.unwrap_or_default(), "drawing a time-to-unsafe map", move |path| {
         let values = &served.models.values;
@@ -204,8 +215,9 @@ pub async fn event(
         .ok_or_else(|| ApiError::not_found(format!("event {id} has too few samples")))?;
     // One run per learned policy: the one the recommendation endpoint answers with.
     let served = state.current();
-    let rows =
-        one_run_per_policy(rows, |p| p.policy().and_then(|name| served.models.policy(name, None)).map(|l| l.meta.seed));
+    // The best run of a policy is the best of all its runs: none while some are computed.
+    let best = |name| (!served.lacks_runs_of(name)).then(|| served.models.policy(name, None)).flatten();
+    let rows = one_run_per_policy(rows, |p| p.policy().and_then(best).map(|l| l.meta.seed));
     render(&state, q.format.unwrap_or_default(), "drawing an event", move |path| {
         let picture = EventPicture {
             title: format!("Event {id} (evaluation run {run}): cyclist, human driver and policies"),

@@ -53,6 +53,8 @@ pub struct ValueFunctionInfo {
 pub struct ValueFunctionIndex {
     /// Nominal first.
     pub value_functions: Vec<ValueFunctionInfo>,
+    /// The configured value functions the served set lacks while they are computed (`comfort`).
+    pub missing: Vec<String>,
 }
 
 /// The loaded value functions with their grids.
@@ -90,7 +92,12 @@ pub async fn index(State(state): State<Shared>) -> Json<ValueFunctionIndex> {
             }
         })
         .collect();
-    Json(ValueFunctionIndex { value_functions })
+    let missing = crate::reach::ValueFunctionName::ALL
+        .into_iter()
+        .filter(|n| served.lacks(&format!("value_{}", n.as_str())))
+        .map(|n| n.as_str().to_owned())
+        .collect();
+    Json(ValueFunctionIndex { value_functions, missing })
 }
 
 /// One value function as a NumPy `.npy` array (float32, shaped like its grid, C order); the
