@@ -1,7 +1,9 @@
 # The serving replicas: answer value, comfort, recommendation and job requests. Of the jobs
 # they run only evaluations of the set they serve and imports of their import roots
-# (service.job_kinds); the workers train, solve and sweep. Ready once the artifacts are
-# fetched, verified and warmed (/readyz); alive while the process answers (/healthz).
+# (service.job_kinds); the workers train, solve and sweep. Ready once the complete set is
+# fetched, verified and warmed (/readyz, service.ready_when = "complete": a replica that
+# starts before the set is complete serves no traffic until it has switched to it); alive
+# while the process answers (/healthz).
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -23,7 +25,7 @@ spec:
         - name: server
           image: cyclesafe
           command: ["cyclesafe"]
-          args: ["serve", "--set", 'service.job_kinds=["evaluate", "import-spmd"]']
+          args: ["serve", "--set", 'service.job_kinds=["evaluate", "import-spmd"]', "--set", 'service.ready_when="complete"']
           ports:
             - { name: http, containerPort: 8080 }
           env:
