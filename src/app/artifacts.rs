@@ -70,17 +70,18 @@ impl Artifacts {
     pub fn set(&self) -> ArtifactSet {
         let mut parts: Vec<(String, String)> = Vec::new();
         for v in self.values.iter() {
-            let name = v.meta.name.as_str();
-            parts.push((format!("value_{name}"), v.meta.npy_sha256.clone()));
+            let name = artifact::value_part(v.meta.name);
             if let Some(sha) = &v.meta.cyclist_npy_sha256 {
-                parts.push((format!("value_{name}_cyclist"), sha.clone()));
+                parts.push((format!("{name}_cyclist"), sha.clone()));
             }
+            parts.push((name, v.meta.npy_sha256.clone()));
         }
         if let Some((_, meta)) = &self.comfort_model {
             parts.push(("comfort_model".into(), meta.onnx_sha256.clone()));
         }
         for p in &self.policies {
-            parts.push((format!("policy_{}_seed{}", p.meta.name.as_str(), p.meta.seed), p.meta.onnx_sha256.clone()));
+            let id = PolicyId { name: p.meta.name, seed: p.meta.seed };
+            parts.push((crate::artifact::policy_artifact::policy_part(id), p.meta.onnx_sha256.clone()));
         }
         ArtifactSet::of(parts)
     }
@@ -157,19 +158,20 @@ impl Artifacts {
         };
         match comfort_value {
             Some(Ok(v)) => values.comfort = Some(v),
-            Some(Err(e)) => lacks("value_comfort".into(), &e),
+            Some(Err(e)) => lacks(artifact::value_part(ValueFunctionName::Comfort), &e),
             None => {}
         }
         let mut policies = Vec::new();
         for name in super::configured::served_policies(config) {
             for seed in training_seeds(&config.dqn) {
-                let part = format!("policy_{}_seed{seed}", name.as_str());
+                let id = PolicyId { name, seed };
+                let part = crate::artifact::policy_artifact::policy_part(id);
                 let Some(value) = values.get(name.value_function()) else {
                     let e = anyhow::anyhow!("it needs the {} value function", name.value_function().as_str());
                     lacks(part, &e);
                     continue;
                 };
-                match load_policy(dir, PolicyId { name, seed }, config, &value.meta.npy_sha256, None) {
+                match load_policy(dir, id, config, &value.meta.npy_sha256, None) {
                     Ok(policy) => policies.push(policy),
                     Err(e) => lacks(part, &e.into()),
                 }

@@ -12,6 +12,6 @@ pub use comfort_artifact::{
 };
 pub use settings::{ArtifactsConfig, Configuration};
 pub use value_artifact::{
-    ArtifactError, FieldOrigin, ValueFunctionMeta, load_value_function, read_meta, sha256_hex, value_paths,
-    write_value_function,
+    ArtifactError, FieldOrigin, ValueFunctionMeta, load_value_function, read_meta, sha256_hex, short, value_part,
+    value_paths, write_value_function,
 };

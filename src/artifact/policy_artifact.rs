@@ -61,12 +61,13 @@ pub struct PolicyMeta {
 
 /// Paths of the model, its sidecar and its curves.
 pub fn policy_paths(dir: &Path, id: PolicyId) -> [PathBuf; 3] {
-    let (n, s) = (id.name.as_str(), id.seed);
-    [
-        dir.join(format!("policy_{n}_seed{s}.onnx")),
-        dir.join(format!("policy_{n}_seed{s}.json")),
-        dir.join(format!("policy_{n}_seed{s}_curve.csv")),
-    ]
+    let stem = policy_part(id);
+    [dir.join(format!("{stem}.onnx")), dir.join(format!("{stem}.json")), dir.join(format!("{stem}_curve.csv"))]
+}
+
+/// The name of run `id` among a set's artifacts, and its files' stem (`policy_ours_seed21`).
+pub fn policy_part(id: PolicyId) -> String {
+    format!("policy_{}_seed{}", id.name.as_str(), id.seed)
 }
 
 /// What a run's network depends on: the dynamics, the navigation settings but the safety

@@ -159,9 +159,20 @@ pub enum ArtifactError {
     },
 }
 
+/// The name of value function `name` among a set's artifacts, and its files' stem
+/// (`value_nominal`).
+pub fn value_part(name: ValueFunctionName) -> String {
+    format!("value_{}", name.as_str())
+}
+
+/// The first 12 hex digits of a hash or a set's id, for messages.
+pub fn short(sha: &str) -> &str {
+    &sha[..sha.len().min(12)]
+}
+
 /// Paths of the two files of a named value function in `dir`.
 pub fn value_paths(dir: &Path, name: ValueFunctionName) -> (PathBuf, PathBuf) {
-    let stem = format!("value_{}", name.as_str());
+    let stem = value_part(name);
     (dir.join(format!("{stem}.npy")), dir.join(format!("{stem}.json")))
 }
 

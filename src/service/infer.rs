@@ -65,7 +65,10 @@ impl Models {
         let policy_queues = policies
             .iter()
             .map(|p| {
-                let name = format!("policy_{}_seed{}", p.meta.name.as_str(), p.meta.seed);
+                let name = crate::artifact::policy_artifact::policy_part(crate::nav::PolicyId {
+                    name: p.meta.name,
+                    seed: p.meta.seed,
+                });
                 Batcher::spawn(&name, settings, metrics, q_network_call(p.clone(), metrics))
             })
             .collect();

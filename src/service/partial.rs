@@ -11,6 +11,7 @@ use super::error::ApiError;
 use super::state::{AppState, ServedSet};
 use crate::app::LoadedValue;
 use crate::app::jobs::{JobSpec, makes_live_artifacts};
+use crate::artifact::short;
 use crate::reach::ValueFunctionName;
 use crate::store::{Store, StoreError, jobs};
 
@@ -78,11 +79,6 @@ pub fn describe_missing(served: &ServedSet) -> String {
     format!("artifact set {} lacks {} part(s): {}", short(&served.set.id), served.missing.len(), parts.join(", "))
 }
 
-/// The first 12 hex digits of a set's id.
-pub fn short(set: &str) -> &str {
-    &set[..set.len().min(12)]
-}
-
 impl AppState {
     /// The answer for a request that needs `what` (`the comfort model`), which the served set
     /// lacks: 503 with `Retry-After`, the missing parts and the jobs that make them.
@@ -106,7 +102,7 @@ impl AppState {
         unconfigured: impl FnOnce() -> ApiError,
     ) -> Result<&'s LoadedValue, ApiError> {
         served.models.value(name).ok_or_else(|| {
-            if served.lacks(&format!("value_{}", name.as_str())) {
+            if served.lacks(&crate::artifact::value_part(name)) {
                 self.not_served_yet(served, &format!("the {} value function", name.as_str()))
             } else {
                 unconfigured()

@@ -268,7 +268,7 @@ pub async fn serving(
                 return Err(format!(
                     "the served artifact set {} lacks {} (still being computed, or not computed); submit the \
                      evaluation again once the complete set is served (GET /readyz says)",
-                    &id[..id.len().min(12)],
+                    crate::artifact::short(&id),
                     missing.join(", ")
                 ));
             }

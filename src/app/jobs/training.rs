@@ -21,6 +21,7 @@ use crate::app::child::{self, ChildEnd, ChildError, ChildLine, Limits};
 use crate::app::policies::{RunToTrain, TrainingSets, ensure_policy};
 use crate::app::precompute::{Upto, ensure_values};
 use crate::app::progress::Progress;
+use crate::artifact::short;
 use crate::config::Config;
 use crate::jobs::runner::{JobEnd, Lease, Outcome};
 use crate::jobs::{NamedConfiguration, Standing};
@@ -244,11 +245,6 @@ pub async fn policy(
         "policy": policy, "seed": seed, "onnx_sha256": sha, "memory": result["memory"],
     });
     Ok(JobEnd::Done(message, result))
-}
-
-/// The first 12 characters of a hash, for messages.
-fn short(sha: &str) -> &str {
-    &sha[..sha.len().min(12)]
 }
 
 /// `cyclesafe job-child`: reads the request from the first line of standard input, does the

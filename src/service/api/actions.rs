@@ -161,10 +161,13 @@ pub(super) fn policy_run(
     policy: PolicyName,
     seed: Option<u64>,
 ) -> Result<usize, ApiError> {
-    let lacking = match seed {
-        Some(s) => served.lacks(&format!("policy_{}_seed{s}", policy.as_str())),
-        None => served.lacks_runs_of(policy),
-    };
+    // A complete set (every set but a partial start) lacks nothing: no look.
+    let lacking = !served.is_complete()
+        && match seed {
+            Some(seed) => served
+                .lacks(&crate::artifact::policy_artifact::policy_part(crate::nav::PolicyId { name: policy, seed })),
+            None => served.lacks_runs_of(policy),
+        };
     if lacking {
         let run = seed.map_or(String::new(), |s| format!(" (seed {s})"));
         return Err(state.not_served_yet(served, &format!("the {} policy{run}", policy.as_str())));

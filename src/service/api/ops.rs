@@ -7,8 +7,8 @@ use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use crate::artifact::short;
 use crate::service::error::{ApiError, ErrorBody};
-use crate::service::partial::short;
 use crate::service::state::Shared;
 use crate::store::replicas::{self, Replica};
 
@@ -147,7 +147,7 @@ pub async fn artifacts(State(state): State<Shared>) -> Result<Json<ArtifactsAnsw
         let mut sidecar = serde_json::to_value(&v.meta).unwrap_or_default();
         sidecar.as_object_mut().map(|o| o.remove("config"));
         out.push(ArtifactInfo {
-            name: format!("value_{}", v.meta.name.as_str()),
+            name: crate::artifact::value_part(v.meta.name),
             sha256: v.meta.npy_sha256.clone(),
             sidecar,
         });
@@ -167,7 +167,10 @@ pub async fn artifacts(State(state): State<Shared>) -> Result<Json<ArtifactsAnsw
         let mut sidecar = serde_json::to_value(&p.meta).unwrap_or_default();
         sidecar.as_object_mut().map(|o| o.remove("config"));
         out.push(ArtifactInfo {
-            name: format!("policy_{}_seed{}", p.meta.name.as_str(), p.meta.seed),
+            name: crate::artifact::policy_artifact::policy_part(crate::nav::PolicyId {
+                name: p.meta.name,
+                seed: p.meta.seed,
+            }),
             sha256: p.meta.onnx_sha256.clone(),
             sidecar,
         });

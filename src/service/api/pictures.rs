@@ -119,7 +119,7 @@ pub async fn value_slice(
 /// A picture of both value functions is drawn once both are served (503 while the
 /// comfort-aware one is computed), so that it is the picture the complete set draws.
 fn both_panels(state: &crate::service::state::AppState, served: &ServedSet) -> Result<(), ApiError> {
-    if served.lacks("value_comfort") {
+    if served.lacks(&crate::artifact::value_part(crate::reach::ValueFunctionName::Comfort)) {
         return Err(state.not_served_yet(served, "the comfort value function's panel"));
     }
     Ok(())

@@ -94,7 +94,7 @@ pub async fn index(State(state): State<Shared>) -> Json<ValueFunctionIndex> {
         .collect();
     let missing = crate::reach::ValueFunctionName::ALL
         .into_iter()
-        .filter(|n| served.lacks(&format!("value_{}", n.as_str())))
+        .filter(|n| served.lacks(&crate::artifact::value_part(*n)))
         .map(|n| n.as_str().to_owned())
         .collect();
     Json(ValueFunctionIndex { value_functions, missing })
